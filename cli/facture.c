@@ -1,0 +1,44 @@
+/* facture: one CLI for every user-facing verb (DESIGN.md 4).  This file only
+ * dispatches; each verb is in cmd_<verb>.c. */
+#include <stdio.h>
+#include <string.h>
+
+#include "commands.h"
+
+const fct_command_t FCT_COMMANDS[] = {
+  { NULL, NULL, NULL },
+};
+
+static void
+usage (FILE *out)
+{
+  fprintf (out, "usage: facture <command> [options]\n\ncommands:\n");
+  for (const fct_command_t *c = FCT_COMMANDS; c->name; c++)
+    fprintf (out, "  %-10s %s\n", c->name, c->summary);
+  fprintf (out, "\n'facture <command> --help' describes a command.\n");
+}
+
+int
+main (int argc, char **argv)
+{
+  if (argc < 2)
+    {
+      usage (stderr);
+      return 2;
+    }
+  if (strcmp (argv[1], "--help") == 0 || strcmp (argv[1], "-h") == 0)
+    {
+      usage (stdout);
+      return 0;
+    }
+  if (strcmp (argv[1], "--version") == 0)
+    {
+      printf ("facture %s\n", FCT_VERSION);
+      return 0;
+    }
+  for (const fct_command_t *c = FCT_COMMANDS; c->name; c++)
+    if (strcmp (argv[1], c->name) == 0)
+      return c->run (argc - 1, argv + 1);
+  fprintf (stderr, "facture: unknown command '%s'; run 'facture --help'\n", argv[1]);
+  return 2;
+}

@@ -1,0 +1,60 @@
+/* alloc.c: checked allocation (facture/alloc.h). */
+#include "facture/alloc.h"
+
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+static int
+checked_size (size_t n, size_t size, const char *what, size_t *bytes, fct_err_t *err)
+{
+  if (!fct_size_mul (n, size, bytes) || *bytes > FCT_MAX_ALLOC)
+    return fct_err_set (err, FCT_ENOMEM,
+                        "%s: %zu x %zu bytes exceeds the %zu GiB allocation cap",
+                        what ? what : "buffer", n, size, FCT_MAX_ALLOC >> 30);
+  return 0;
+}
+
+void *
+fct_alloc_array (size_t n, size_t size, const char *what, fct_err_t *err)
+{
+  size_t bytes;
+  if (checked_size (n, size, what, &bytes, err) < 0)
+    return NULL;
+  void *p = malloc (bytes ? bytes : 1);
+  if (!p)
+    fct_err_set (err, FCT_ENOMEM, "%s: out of memory allocating %.1f MiB",
+                 what ? what : "buffer", bytes / 1048576.0);
+  return p;
+}
+
+void *
+fct_calloc_array (size_t n, size_t size, const char *what, fct_err_t *err)
+{
+  size_t bytes;
+  if (checked_size (n, size, what, &bytes, err) < 0)
+    return NULL;
+  void *p = calloc (n ? n : 1, size ? size : 1);
+  if (!p)
+    fct_err_set (err, FCT_ENOMEM, "%s: out of memory allocating %.1f MiB",
+                 what ? what : "buffer", bytes / 1048576.0);
+  return p;
+}
+
+size_t
+fct_peak_rss_bytes (void)
+{
+  FILE *f = fopen ("/proc/self/status", "r");
+  if (!f)
+    return 0;
+  char line[256];
+  size_t kb = 0;
+  while (fgets (line, sizeof line, f))
+    if (strncmp (line, "VmHWM:", 6) == 0)
+      {
+        kb = strtoull (line + 6, NULL, 10);
+        break;
+      }
+  fclose (f);
+  return kb * 1024;
+}

@@ -1,0 +1,94 @@
+/* fit.h: the tile fit — one RTI tile (N photographs under known lights) to
+ * measured surface maps.  `facture fit`, the worker daemon and `facture run`
+ * all call fct_fit_tile; nothing else drives the science.
+ *
+ * The stack is streamed in strips of rows on all cores (never held whole);
+ * each strip is flat-fielded and linearised, then handed to the normal /
+ * albedo / specular fit and to every registered strip sink (the RTI
+ * fitters of facture/rti*.h use this hook), so one decode of the
+ * photographs serves every product.
+ */
+#ifndef FACTURE_FIT_H
+#define FACTURE_FIT_H
+
+#include <stdbool.h>
+#include <stddef.h>
+#include <stdint.h>
+
+#include "facture/err.h"
+#include "facture/log.h"
+#include "facture/pool.h"
+#include "facture/vec.h"
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+typedef enum { FCT_INPUT_AUTO, FCT_INPUT_SRGB, FCT_INPUT_LINEAR } fct_input_color_t;
+typedef enum { FCT_FIT_ROBUST, FCT_FIT_LSQ } fct_fit_method_t;
+
+/* One strip of the linear, flat-fielded stack, as handed to sinks.
+ * Planar layout, rows of `width` floats:
+ *   rgb[((k * 3 + c) * rows + r) * width + x]     light k, channel c
+ * dirs (NULL when the fit uses far lights; then use far_dirs[k]):
+ *   dirs[((k * 3 + a) * rows + r) * width + x]    axis a of the unit direction
+ * used (NULL: every sample usable): 1 where sample (k, r, x) was kept by the
+ * shadow/highlight exclusion of the normal fit:
+ *   used[(k * rows + r) * width + x]
+ * Borrowed; valid during the sink call only. */
+typedef struct {
+  int width, height; /* the tile */
+  int y0, rows;      /* this strip: rows [y0, y0 + rows) */
+  size_t lights;
+  const float *rgb;
+  const fct_vec3_t *far_dirs;
+  const float *dirs;
+  const uint8_t *used;
+} fct_strip_t;
+
+/* A consumer of strips.  begin is called once before the first strip, strip
+ * once per strip in increasing y (it may use the pool), end once after the
+ * last (out_dir is where products go).  Any callback may fail with -1. */
+typedef struct {
+  void *ctx;
+  int (*begin) (void *ctx, int width, int height, size_t lights,
+                const fct_vec3_t *far_dirs, fct_err_t *err);
+  int (*strip) (void *ctx, const fct_strip_t *strip, fct_pool_t *pool, fct_err_t *err);
+  int (*end) (void *ctx, const char *out_dir, fct_err_t *err);
+} fct_strip_sink_t;
+
+#define FCT_FIT_MAX_SINKS 8
+
+typedef struct {
+  const char *lp_path;    /* NULL: TILE_DIR/../../dome.lp, then TILE_DIR/../dome.lp */
+  const char *flat_dir;   /* NULL: TILE_DIR/../../flat when present */
+  bool no_flat;           /* skip flat-field correction */
+  bool per_pixel;         /* per-pixel light directions from dome.json */
+  const char *dome_path;  /* NULL: beside the LP file */
+  double dpi;             /* 0: from painting.json above the tile */
+  fct_input_color_t input;
+  fct_fit_method_t method;
+  int flatten;            /* low-frequency removal strength N (docs/fit.md); 0 = off */
+  int threads;            /* 0: all cores */
+  int strip_rows;         /* 0: automatic */
+  size_t mem_limit;       /* bytes for strip buffers; 0: 1 GiB */
+  fct_strip_sink_t sinks[FCT_FIT_MAX_SINKS];
+  size_t nsinks;
+  const fct_log_t *log;
+} fct_fit_opts_t;
+
+/* Fills opts with the defaults (robust, flatten default, auto colour). */
+void fct_fit_opts_default (fct_fit_opts_t *opts);
+
+/* Fits the tile in tile_dir and writes the products and report.json into
+ * out_dir (created if needed).  Products are written under temporary names
+ * and renamed at the end, report.json last, so a failed fit never leaves a
+ * partial output that looks complete.  Returns 0, or -1 with *err naming
+ * the file and the problem. */
+int fct_fit_tile (const char *tile_dir, const char *out_dir,
+                  const fct_fit_opts_t *opts, fct_err_t *err);
+
+#ifdef __cplusplus
+}
+#endif
+#endif
