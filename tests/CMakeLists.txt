@@ -1,15 +1,16 @@
 # Tests.  Tiers are ctest labels: unit, integration, firmware, browser,
-# fault, slow.  Each unit test is one program tests/unit/test_<module>.c
-# built against the library it tests; exit 0 pass, 77 skip, else fail.
+# fault, slow.  A test program exits 0 to pass, 77 to skip (saying why),
+# anything else to fail.  Benchmarks (tests/bench) are programs, not tests.
+set(FCT_TESTS_DIR ${CMAKE_CURRENT_SOURCE_DIR})
 add_library(fct_check INTERFACE)
 target_include_directories(fct_check INTERFACE ${CMAKE_CURRENT_SOURCE_DIR})
 
-# fct_unit_test(module [libs...]): builds unit/test_<module>.c as test_<module>.
+# fct_unit_test(module [libs...]): builds unit/test_<module>.c as test_<module>,
+# registered as unit.<module>.
 function(fct_unit_test module)
-  add_executable(test_${module} unit/test_${module}.c)
+  add_executable(test_${module} ${FCT_TESTS_DIR}/unit/test_${module}.c)
   target_link_libraries(test_${module} PRIVATE fct_check ${ARGN})
   fct_add_test(NAME unit.${module} LABELS unit COMMAND test_${module})
 endfunction()
 
-fct_unit_test(err fct_common)
-fct_unit_test(alloc fct_common)
+add_subdirectory(unit)

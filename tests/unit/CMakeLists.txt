@@ -1,0 +1,3 @@
+# One line per module: fct_unit_test(<module> <libraries>).
+fct_unit_test(err fct_common)
+fct_unit_test(alloc fct_common)
