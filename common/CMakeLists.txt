@@ -5,6 +5,9 @@ add_library(fct_common STATIC
   src/err.c
   src/log.c
   src/alloc.c
+  src/color.c
+  src/fs.c
+  src/pool.c
 )
 target_include_directories(fct_common PUBLIC include)
 target_link_libraries(fct_common PUBLIC Threads::Threads m)

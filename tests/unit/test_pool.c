@@ -1,0 +1,185 @@
+/* Unit tests of facture/pool.h: coverage of every item exactly once, the
+ * calling thread takes part, thread ids are unique among concurrent calls,
+ * errors stop the loop and are reported, nested use is refused. */
+#include <pthread.h>
+#include <stdatomic.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+
+#include "check.h"
+#include "facture/pool.h"
+
+typedef struct {
+  int threads;
+  atomic_int *hits;            /* per item */
+  atomic_int active[64];       /* calls running per thread id */
+  atomic_int overlap;          /* times an id was used twice at once */
+  atomic_int bad_id;
+  atomic_int used[64];         /* calls per id */
+  pthread_t caller;
+  atomic_int caller_ran;
+} cover_t;
+
+static void
+spin (int us)
+{
+  struct timespec ts = { 0, us * 1000L };
+  nanosleep (&ts, NULL);
+}
+
+static int
+cover_fn (void *ctx, size_t b, size_t e, int thread, fct_err_t *err)
+{
+  cover_t *c = ctx;
+  if (thread < 0 || thread >= c->threads || thread >= 64) {
+    atomic_fetch_add (&c->bad_id, 1);
+    return 0;
+  }
+  if (atomic_fetch_add (&c->active[thread], 1) != 0)
+    atomic_fetch_add (&c->overlap, 1);
+  if (pthread_equal (pthread_self (), c->caller))
+    atomic_store (&c->caller_ran, 1);
+  atomic_fetch_add (&c->used[thread], 1);
+  for (size_t i = b; i < e; i++)
+    atomic_fetch_add (&c->hits[i], 1);
+  spin (200); /* long enough that the other threads get chunks too */
+  atomic_fetch_sub (&c->active[thread], 1);
+  return 0;
+}
+
+typedef struct {
+  size_t fail_at;
+  atomic_size_t calls_after;
+  atomic_int stopped_seen;
+} fail_t;
+
+static int
+fail_fn (void *ctx, size_t b, size_t e, int thread, fct_err_t *err)
+{
+  fail_t *f = ctx;
+  if (f->fail_at >= b && f->fail_at < e)
+    return fct_err_set (err, FCT_EFORMAT, "item %zu is bad", f->fail_at);
+  atomic_fetch_add (&f->calls_after, 1);
+  return 0;
+}
+
+static int
+silent_fail_fn (void *ctx, size_t b, size_t e, int thread, fct_err_t *err)
+{
+  return -1; /* forgets to set err */
+}
+
+typedef struct {
+  fct_pool_t *pool;
+  atomic_int nested_rc;
+  atomic_int nested_code;
+} nest_t;
+
+static int
+noop_fn (void *ctx, size_t b, size_t e, int thread, fct_err_t *err)
+{
+  return 0;
+}
+
+static int
+nest_fn (void *ctx, size_t b, size_t e, int thread, fct_err_t *err)
+{
+  nest_t *n = ctx;
+  fct_err_t e2;
+  fct_err_clear (&e2);
+  int rc = fct_pool_for (n->pool, 10, 1, noop_fn, NULL, &e2);
+  atomic_store (&n->nested_rc, rc);
+  atomic_store (&n->nested_code, (int) e2.code);
+  return 0;
+}
+
+static void
+run_cover (int threads, size_t n, size_t grain)
+{
+  fct_err_t err;
+  fct_err_clear (&err);
+  fct_pool_t *pool = NULL;
+  REQUIRE (fct_pool_new (threads, &pool, &err) == 0);
+  CHECK (fct_pool_threads (pool) == threads);
+  cover_t *c = calloc (1, sizeof *c);
+  REQUIRE (c);
+  c->threads = threads;
+  c->hits = calloc (n ? n : 1, sizeof *c->hits);
+  REQUIRE (c->hits);
+  c->caller = pthread_self ();
+  /* Two loops on one pool: the pool is reusable. */
+  for (int rep = 0; rep < 2; rep++)
+    CHECK (fct_pool_for (pool, n, grain, cover_fn, c, &err) == 0);
+  int all_twice = 1;
+  for (size_t i = 0; i < n; i++)
+    all_twice &= atomic_load (&c->hits[i]) == 2;
+  CHECK_MSG (all_twice, "threads %d n %zu grain %zu: an item was missed or repeated",
+             threads, n, grain);
+  CHECK (atomic_load (&c->overlap) == 0);
+  CHECK (atomic_load (&c->bad_id) == 0);
+  if (n > 0)
+    CHECK (atomic_load (&c->caller_ran) == 1);
+  if (threads > 1 && n >= (size_t) threads * 8) {
+    int ids_used = 0;
+    for (int t = 0; t < threads; t++)
+      ids_used += atomic_load (&c->used[t]) > 0;
+    /* With 200 us chunks, every thread gets work; on a loaded 2-core machine
+     * a thread may be late, so ask only for more than one. */
+    CHECK (ids_used > 1);
+  }
+  free (c->hits);
+  free (c);
+  fct_pool_destroy (&pool);
+  CHECK (pool == NULL);
+}
+
+int
+main (void)
+{
+  CHECK (fct_cpu_count () >= 1);
+  run_cover (1, 100, 0);
+  run_cover (4, 1000, 0);
+  run_cover (4, 1000, 7);
+  run_cover (3, 5, 100); /* grain larger than n */
+  run_cover (8, 3, 1);   /* more threads than items */
+  run_cover (2, 0, 0);   /* nothing to do */
+
+  fct_err_t err;
+  fct_err_clear (&err);
+  fct_pool_t *pool = NULL;
+  REQUIRE (fct_pool_new (0, &pool, &err) == 0);
+  CHECK (fct_pool_threads (pool) == fct_cpu_count ());
+  fct_pool_destroy (&pool);
+  fct_pool_destroy (&pool); /* NULL is fine */
+
+  REQUIRE (fct_pool_new (4, &pool, &err) == 0);
+  /* An error stops the loop and reaches the caller with its message. */
+  fail_t f = { .fail_at = 3 };
+  atomic_init (&f.calls_after, 0);
+  fct_err_clear (&err);
+  CHECK (fct_pool_for (pool, 100000, 1, fail_fn, &f, &err) == -1);
+  CHECK (err.code == FCT_EFORMAT && strstr (err.msg, "item 3 is bad"));
+  /* Stopped early: far fewer than 100000 chunks ran (other threads stop
+   * taking chunks once the flag is set; 99000 leaves ample slack). */
+  CHECK (atomic_load (&f.calls_after) < 99000);
+  /* A failing fn that sets no message still yields an error. */
+  fct_err_clear (&err);
+  CHECK (fct_pool_for (pool, 10, 1, silent_fail_fn, NULL, &err) == -1 && err.code != FCT_OK);
+  /* The pool still works after errors. */
+  fct_err_clear (&err);
+  CHECK (fct_pool_for (pool, 10, 1, noop_fn, NULL, &err) == 0);
+  /* Nested use of the same pool is refused, not a deadlock. */
+  nest_t nt = { .pool = pool };
+  atomic_init (&nt.nested_rc, 0);
+  CHECK (fct_pool_for (pool, 1, 1, nest_fn, &nt, &err) == 0);
+  CHECK (atomic_load (&nt.nested_rc) == -1 && atomic_load (&nt.nested_code) == FCT_EINVAL);
+  fct_err_clear (&err);
+  CHECK (fct_pool_for (NULL, 10, 1, noop_fn, NULL, &err) == -1 && err.code == FCT_EINVAL);
+  fct_pool_destroy (&pool);
+
+  fct_err_clear (&err);
+  CHECK (fct_pool_new (100000, &pool, &err) == -1 && err.code == FCT_ERANGE && pool == NULL);
+  return fct_check_done ();
+}
