@@ -11,3 +11,8 @@ add_library(fct_common STATIC
 )
 target_include_directories(fct_common PUBLIC include)
 target_link_libraries(fct_common PUBLIC Threads::Threads m)
+
+# Farm transport security (farm-edge): CURVE keys, allow-list, ZAP handler.
+pkg_check_modules(ZMQ REQUIRED IMPORTED_TARGET libzmq)
+target_sources(fct_common PRIVATE src/curve.c)
+target_link_libraries(fct_common PUBLIC PkgConfig::ZMQ)
