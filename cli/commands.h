@@ -13,4 +13,6 @@ typedef struct {
 /* The table, terminated by a {NULL} entry (facture.c). */
 extern const fct_command_t FCT_COMMANDS[];
 
+int fct_cmd_keygen (int argc, char **argv);
+
 #endif

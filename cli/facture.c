@@ -6,6 +6,7 @@
 #include "commands.h"
 
 const fct_command_t FCT_COMMANDS[] = {
+  { "keygen", fct_cmd_keygen, "make a CURVE key pair for a farm peer (and allow-list it)" },
   { NULL, NULL, NULL },
 };
 
