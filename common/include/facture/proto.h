@@ -250,8 +250,8 @@ int fct_proto_send (void *sock, const fct_peer_t *peer, const fct_msg_t *m, int 
  * a caller can count it and answer a version mismatch) or FCT_EIO for a
  * socket error (errno as libzmq set it, e.g. EINTR or ETERM).
  * m->json and m->data stay valid until fct_msg_clear (m). */
-int fct_proto_recv (void *sock, fct_peer_t *peer, fct_msg_t *m, fct_proto_reason_t *reason,
-                    fct_err_t *err);
+int fct_proto_recv (void *sock, fct_peer_t *peer, fct_msg_t *m, int zmq_flags,
+                    fct_proto_reason_t *reason, fct_err_t *err);
 
 /* Lower-case hex of a SHA-256 (65 bytes with the NUL). */
 void fct_proto_hex (const uint8_t sha[FCT_SHA_LEN], char hex[2 * FCT_SHA_LEN + 1]);
