@@ -24,3 +24,10 @@ target_link_libraries(fct_common PUBLIC PkgConfig::ZMQ)
 pkg_check_modules(CRYPTO REQUIRED IMPORTED_TARGET libcrypto)
 target_sources(fct_common PRIVATE src/proto.c src/sha256.c)
 target_link_libraries(fct_common PUBLIC PkgConfig::CRYPTO)
+
+# Farm blob client and worker blob cache (farm-edge).
+target_sources(fct_common PRIVATE src/blobclient.c)
+
+# RTI files (rti): PTM, HSH .rti, web RTI, relighting and normals from
+# coefficients (reference/rti-formats.md).
+target_sources(fct_common PRIVATE src/rti_io.c src/rti_basis.c src/rti_ptm.c src/rti_hsh.c)

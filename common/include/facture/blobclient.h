@@ -1,0 +1,144 @@
+/* blobclient.h: the peer side of the farm's blob store (docs/protocol.md
+ * §3 "Blob store") — chunked upload and download with credit-based flow
+ * control and SHA-256 checks — and the worker's blob cache.
+ *
+ * Transfer (ZeroMQ Guide ch. 7, "credit"): the credit is a byte window.
+ * An upload keeps at most `window` bytes of PUT_CHUNK data unacknowledged
+ * by PUT_ACK; a download keeps at most `window` bytes of GET lengths
+ * outstanding.  So neither side ever queues more than the window on the
+ * connection, high-water marks are never reached, and memory is the window
+ * plus one chunk.  Uploads resume from the offset PUT_BEGIN returns (a
+ * partial upload from an earlier connection); downloads keep no state on
+ * the coordinator, so a retry just asks again.  A download is written to a
+ * temporary file, hashed as it arrives, and renamed into place only when
+ * the SHA-256 and size match; a mismatch discards it.
+ *
+ * The client borrows a DEALER socket connected to the coordinator and uses
+ * it from one thread.  Replies are matched by `req` and blob; anything else
+ * that arrives meanwhile (a stale reply from an earlier timeout) is dropped
+ * and counted.  Silence longer than timeout_ms fails with FCT_EIO, after
+ * which the caller should close the socket, open a new one and try again
+ * (Lazy Pirate, docs/protocol.md §2).
+ *
+ * The cache is a directory of blobs named by their hex digest, with a size
+ * limit: least recently used blobs (by the access time the cache itself
+ * sets on every lookup, so relatime mounts do not matter) are evicted,
+ * except those the caller pins (the inputs of the job in hand).  Blobs
+ * reach their place in the cache only after their hash was checked, so the
+ * cache trusts its files.  Thread rules: a cache may be shared by threads
+ * (one mutex).
+ */
+#ifndef FACTURE_BLOBCLIENT_H
+#define FACTURE_BLOBCLIENT_H
+
+#include <stdbool.h>
+#include <stddef.h>
+#include <stdint.h>
+
+#include "facture/err.h"
+#include "facture/proto.h"
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#define FCT_BLOB_CHUNK_DEFAULT (1u << 20)   /* 1 MiB */
+#define FCT_BLOB_WINDOW_DEFAULT (16u << 20) /* 16 MiB */
+#define FCT_BLOB_TIMEOUT_DEFAULT 10000      /* ms of silence before giving up */
+
+typedef struct {
+  uint32_t chunk;     /* bytes per chunk; 0: FCT_BLOB_CHUNK_DEFAULT (capped by the peer's) */
+  uint32_t window;    /* credit in bytes; 0: FCT_BLOB_WINDOW_DEFAULT (capped by the peer's) */
+  int timeout_ms;     /* 0: FCT_BLOB_TIMEOUT_DEFAULT */
+  uint64_t first_req; /* first request number (0: 1); distinct clients on one socket must not overlap */
+} fct_blobclient_opts_t;
+
+typedef struct {
+  uint64_t bytes_sent, bytes_received; /* blob payload only */
+  uint64_t uploads, uploads_present;   /* PUT_BEGIN answered send / present */
+  uint64_t downloads;
+  uint64_t resyncs, bad_hash;          /* PUT_ACK resync / bad_hash seen; downloads that failed their hash */
+  uint64_t dropped;                    /* messages that matched no request */
+} fct_blobclient_stats_t;
+
+typedef struct fct_blobclient fct_blobclient_t;
+
+/* sock: a connected DEALER, borrowed, valid until the client is destroyed
+ * or fct_blobclient_set_socket replaces it.  opts may be NULL.  Caller owns
+ * the result; free with fct_blobclient_destroy. */
+int fct_blobclient_new (void *sock, const fct_blobclient_opts_t *opts, fct_blobclient_t **bc,
+                        fct_err_t *err);
+/* After a reconnect: use this socket from now on (borrowed). */
+void fct_blobclient_set_socket (fct_blobclient_t *bc, void *sock);
+/* Caps chunk and window at what the coordinator announced (WELCOME). */
+void fct_blobclient_limit (fct_blobclient_t *bc, uint32_t chunk_max, uint32_t window);
+void fct_blobclient_stats (const fct_blobclient_t *bc, fct_blobclient_stats_t *stats);
+void fct_blobclient_destroy (fct_blobclient_t **bc_p);
+
+/* BLOB_HAVE: present[i] = 1 when blob i is stored (n <= FCT_PROTO_HASHES_MAX). */
+int fct_blob_have (fct_blobclient_t *bc, const uint8_t (*shas)[FCT_SHA_LEN], size_t n,
+                   uint8_t *present, fct_err_t *err);
+
+/* Uploads a file (sha: its digest, or NULL to compute it; *out_sha gets it
+ * when not NULL).  Returns 0 when the blob is stored (sent now or already
+ * present; *was_present says which, may be NULL).  A file that changes
+ * while it is sent fails with FCT_EIO (bad_hash twice). */
+int fct_blob_put_file (fct_blobclient_t *bc, const char *path, const uint8_t *sha,
+                       uint8_t out_sha[FCT_SHA_LEN], bool *was_present, fct_err_t *err);
+
+/* Uploads len bytes from memory; as fct_blob_put_file. */
+int fct_blob_put_mem (fct_blobclient_t *bc, const void *data, size_t len, const uint8_t *sha,
+                      uint8_t out_sha[FCT_SHA_LEN], bool *was_present, fct_err_t *err);
+
+/* Downloads blob sha of `size` bytes (the manifest's) to path: written as
+ * path.part, hash and size checked, then renamed.  FCT_ENOENT when the
+ * store has no such blob; FCT_EFORMAT when the bytes did not hash to sha
+ * (nothing is left at path). */
+int fct_blob_get_file (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_t size,
+                       const char *path, fct_err_t *err);
+
+/* Downloads into a caller buffer of exactly `size` bytes; hash checked. */
+int fct_blob_get_mem (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_t size,
+                      void *buf, fct_err_t *err);
+
+/* --- the worker's blob cache --- */
+
+typedef struct fct_blobcache fct_blobcache_t;
+
+/* Opens (creating) dir as a cache of at most max_bytes (0: no limit).
+ * Leftover partial downloads are removed.  Caller owns the result; free
+ * with fct_blobcache_destroy. */
+int fct_blobcache_open (const char *dir, uint64_t max_bytes, fct_blobcache_t **cache,
+                        fct_err_t *err);
+
+/* The path a blob has (or will have) in the cache, into out[cap]. */
+int fct_blobcache_path (const fct_blobcache_t *cache, const uint8_t sha[FCT_SHA_LEN], char *out,
+                        size_t cap, fct_err_t *err);
+
+/* true when the blob is in the cache; marks it as just used. */
+bool fct_blobcache_lookup (fct_blobcache_t *cache, const uint8_t sha[FCT_SHA_LEN]);
+
+/* Records a blob that was just written (verified) at its cache path, then
+ * evicts least recently used blobs, never one of pins[0..npins), until the
+ * cache is within its limit.  Returns 0; an eviction that cannot unlink
+ * logs nothing and is retried at the next call. */
+int fct_blobcache_added (fct_blobcache_t *cache, const uint8_t sha[FCT_SHA_LEN], uint64_t size,
+                         const uint8_t (*pins)[FCT_SHA_LEN], size_t npins, fct_err_t *err);
+
+/* Makes dest (creating its parent directories) a hard link to the cached
+ * blob, or a copy when linking is not possible (another file system).  The
+ * job's scratch tree then survives eviction. */
+int fct_blobcache_materialize (fct_blobcache_t *cache, const uint8_t sha[FCT_SHA_LEN],
+                               const char *dest, fct_err_t *err);
+
+typedef struct {
+  uint64_t bytes, blobs, hits, misses, evictions;
+} fct_blobcache_stats_t;
+void fct_blobcache_stats (fct_blobcache_t *cache, fct_blobcache_stats_t *stats);
+
+void fct_blobcache_destroy (fct_blobcache_t **cache_p);
+
+#ifdef __cplusplus
+}
+#endif
+#endif

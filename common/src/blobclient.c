@@ -1,0 +1,857 @@
+/* blobclient.c: chunked blob upload/download with byte credit, and the
+ * worker's LRU blob cache (facture/blobclient.h).
+ *
+ * Upload, per docs/protocol.md §3:
+ *   PUT_BEGIN(req, sha, size) -> PUT_STATE(send, offset, window, chunk_max)
+ *   PUT_CHUNK(req, sha, offset, data) ... while unacked + chunk <= window
+ *   <- PUT_ACK(more, offset) frees credit; PUT_ACK(stored) ends it.
+ * A resync or a lost reply restarts from PUT_BEGIN under a new req, so
+ * that acknowledgements of the abandoned attempt are told apart and
+ * dropped.  bad_hash restarts once from the coordinator's offset (the file
+ * may have been read while it was being copied in); a second one is an
+ * error.
+ *
+ * Download: GET(req, sha, offset, length) while requested-but-unanswered
+ * <= window; CHUNK replies come back in order on the one connection
+ * (DEALER -> ROUTER -> DEALER keeps order, and the coordinator answers in
+ * order), so the hash is computed as the bytes arrive and no re-read is
+ * needed.  A reply out of order is a protocol error.
+ *
+ * Costs: one chunk buffer (chunk bytes) per client; the window bounds what
+ * is queued in libzmq.  Typical: 1 MiB chunks, 16 MiB window.
+ */
+#include "facture/blobclient.h"
+
+#include <dirent.h>
+#include <errno.h>
+#include <fcntl.h>
+#include <inttypes.h>
+#include <pthread.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <time.h>
+#include <unistd.h>
+#include <zmq.h>
+
+#include "facture/fs.h"
+#include "facture/sha256.h"
+
+#define MAX_RESTARTS 5
+
+struct fct_blobclient {
+  void *sock;
+  uint32_t chunk, window;
+  int timeout_ms;
+  uint64_t req;
+  fct_blobclient_stats_t st;
+  uint8_t *buf; /* one chunk */
+  uint32_t buf_cap;
+};
+
+int
+fct_blobclient_new (void *sock, const fct_blobclient_opts_t *opts, fct_blobclient_t **out,
+                    fct_err_t *err)
+{
+  *out = NULL;
+  fct_blobclient_t *bc = calloc (1, sizeof *bc);
+  if (!bc)
+    return fct_err_set (err, FCT_ENOMEM, "no memory for the blob client");
+  bc->sock = sock;
+  bc->chunk = opts && opts->chunk ? opts->chunk : FCT_BLOB_CHUNK_DEFAULT;
+  bc->window = opts && opts->window ? opts->window : FCT_BLOB_WINDOW_DEFAULT;
+  bc->timeout_ms = opts && opts->timeout_ms > 0 ? opts->timeout_ms : FCT_BLOB_TIMEOUT_DEFAULT;
+  bc->req = opts && opts->first_req ? opts->first_req : 1;
+  uint32_t chunk = bc->chunk, window = bc->window;
+  if (chunk < FCT_PROTO_CHUNK_MIN || chunk > FCT_PROTO_CHUNK_MAX)
+    {
+      free (bc);
+      return fct_err_set (err, FCT_EINVAL, "blob chunk %" PRIu32 " bytes: must be %u..%u", chunk,
+                          FCT_PROTO_CHUNK_MIN, FCT_PROTO_CHUNK_MAX);
+    }
+  if (window < chunk || window > FCT_PROTO_WINDOW_MAX)
+    {
+      free (bc);
+      return fct_err_set (err, FCT_EINVAL, "blob window %" PRIu32 " bytes: must be chunk..%u",
+                          window, FCT_PROTO_WINDOW_MAX);
+    }
+  bc->buf_cap = bc->chunk;
+  bc->buf = malloc (bc->buf_cap);
+  if (!bc->buf)
+    {
+      free (bc);
+      return fct_err_set (err, FCT_ENOMEM, "no memory for a %" PRIu32 "-byte chunk", chunk);
+    }
+  *out = bc;
+  return 0;
+}
+
+void
+fct_blobclient_set_socket (fct_blobclient_t *bc, void *sock)
+{
+  bc->sock = sock;
+}
+
+void
+fct_blobclient_limit (fct_blobclient_t *bc, uint32_t chunk_max, uint32_t window)
+{
+  if (chunk_max >= FCT_PROTO_CHUNK_MIN && chunk_max < bc->chunk)
+    bc->chunk = chunk_max;
+  if (window >= bc->chunk && window < bc->window)
+    bc->window = window;
+  if (bc->window < bc->chunk)
+    bc->window = bc->chunk;
+}
+
+void
+fct_blobclient_stats (const fct_blobclient_t *bc, fct_blobclient_stats_t *stats)
+{
+  *stats = bc->st;
+}
+
+void
+fct_blobclient_destroy (fct_blobclient_t **bc_p)
+{
+  if (!bc_p || !*bc_p)
+    return;
+  free ((*bc_p)->buf);
+  free (*bc_p);
+  *bc_p = NULL;
+}
+
+static int64_t
+now_ms (void)
+{
+  struct timespec ts;
+  clock_gettime (CLOCK_MONOTONIC, &ts);
+  return (int64_t) ts.tv_sec * 1000 + ts.tv_nsec / 1000000;
+}
+
+/* Sends m, waiting up to the timeout for the socket to take it (a DEALER
+ * with ZMQ_IMMEDIATE has nowhere to queue while disconnected). */
+static int
+send_msg (fct_blobclient_t *bc, const fct_msg_t *m, fct_err_t *err)
+{
+  int64_t deadline = now_ms () + bc->timeout_ms;
+  for (;;)
+    {
+      fct_err_t e2;
+      fct_err_clear (&e2);
+      if (fct_proto_send (bc->sock, NULL, m, ZMQ_DONTWAIT, &e2) == 0)
+        return 0;
+      if (zmq_errno () != EAGAIN)
+        return fct_err_set (err, e2.code ? e2.code : FCT_EIO, "%s", e2.msg);
+      int64_t left = deadline - now_ms ();
+      if (left <= 0)
+        return fct_err_set (err, FCT_EIO, "coordinator not reachable: could not send %s within "
+                            "%d ms; check that it runs and the endpoint", fct_proto_cmd_name (m->cmd),
+                            bc->timeout_ms);
+      zmq_pollitem_t it = { bc->sock, 0, ZMQ_POLLOUT, 0 };
+      zmq_poll (&it, 1, (long) (left < 100 ? left : 100));
+    }
+}
+
+/* Waits for a `want` message with this req (and blob, when sha is given).
+ * Drops and counts anything else.  Silence for the timeout is FCT_EIO. */
+static int
+recv_match (fct_blobclient_t *bc, fct_cmd_t want, uint64_t req, const uint8_t *sha, fct_msg_t *m,
+            fct_err_t *err)
+{
+  int64_t deadline = now_ms () + bc->timeout_ms;
+  for (;;)
+    {
+      int64_t left = deadline - now_ms ();
+      if (left <= 0)
+        return fct_err_set (err, FCT_EIO, "coordinator silent for %d ms while waiting for %s; "
+                            "reconnect and retry", bc->timeout_ms, fct_proto_cmd_name (want));
+      zmq_pollitem_t it = { bc->sock, 0, ZMQ_POLLIN, 0 };
+      int rc = zmq_poll (&it, 1, (long) left);
+      if (rc < 0 && zmq_errno () == EINTR)
+        continue;
+      if (rc < 0)
+        return fct_err_set (err, FCT_EIO, "zmq_poll: %s", zmq_strerror (zmq_errno ()));
+      if (rc == 0)
+        continue;
+      fct_err_t e2;
+      fct_err_clear (&e2);
+      fct_proto_reason_t reason = FCT_BAD_NONE;
+      rc = fct_proto_recv (bc->sock, NULL, m, ZMQ_DONTWAIT, &reason, &e2);
+      if (rc == 1)
+        continue;
+      if (rc < 0)
+        {
+          if (e2.code == FCT_EPROTO)
+            {
+              bc->st.dropped++;
+              continue;
+            }
+          return fct_err_set (err, FCT_EIO, "%s", e2.msg);
+        }
+      deadline = now_ms () + bc->timeout_ms; /* any message shows the peer alive */
+      if (m->cmd == FCT_CMD_DISCONNECT)
+        {
+          fct_err_set (err, FCT_EIO, "coordinator disconnected us: %s", m->text);
+          fct_msg_clear (m);
+          return -1;
+        }
+      if (m->cmd == want && m->req == req && (!sha || memcmp (m->sha, sha, FCT_SHA_LEN) == 0))
+        return 0;
+      bc->st.dropped++;
+      fct_msg_clear (m);
+    }
+}
+
+int
+fct_blob_have (fct_blobclient_t *bc, const uint8_t (*shas)[FCT_SHA_LEN], size_t n,
+               uint8_t *present, fct_err_t *err)
+{
+  if (n == 0 || n > FCT_PROTO_HASHES_MAX)
+    return fct_err_set (err, FCT_EINVAL, "BLOB_HAVE of %zu blobs: must be 1..%d", n,
+                        FCT_PROTO_HASHES_MAX);
+  fct_msg_t m;
+  fct_msg_init (&m, FCT_CMD_BLOB_HAVE);
+  m.req = bc->req++;
+  m.hashes = (uint8_t (*)[FCT_SHA_LEN]) shas;
+  m.nhashes = n;
+  uint64_t req = m.req;
+  if (send_msg (bc, &m, err) != 0)
+    return -1;
+  fct_msg_init (&m, FCT_CMD_NONE);
+  if (recv_match (bc, FCT_CMD_BLOB_HAVE_REP, req, NULL, &m, err) != 0)
+    return -1;
+  int rc = 0;
+  if (m.npresent != n)
+    rc = fct_err_set (err, FCT_EPROTO, "BLOB_HAVE_REP lists %zu blobs for the %zu asked",
+                      m.npresent, n);
+  else
+    for (size_t i = 0; i < n; i++)
+      present[i] = m.present[i] ? 1 : 0;
+  fct_msg_clear (&m);
+  return rc;
+}
+
+/* Where upload bytes come from. */
+typedef struct {
+  int fd;
+  const uint8_t *mem;
+  uint64_t size;
+  const char *what; /* for messages */
+} source_t;
+
+static int
+source_read (fct_blobclient_t *bc, const source_t *src, uint64_t off, uint32_t n,
+             const uint8_t **out, fct_err_t *err)
+{
+  if (src->mem)
+    {
+      *out = src->mem + off;
+      return 0;
+    }
+  size_t got = 0;
+  while (got < n)
+    {
+      ssize_t r = pread (src->fd, bc->buf + got, n - got, (off_t) (off + got));
+      if (r < 0 && errno == EINTR)
+        continue;
+      if (r < 0)
+        return fct_err_errno (err, errno, "%s: read at offset %" PRIu64, src->what, off + got);
+      if (r == 0)
+        return fct_err_set (err, FCT_EIO, "%s: file shrank while being uploaded (at %" PRIu64
+                            " of %" PRIu64 " bytes); do not modify captures in place",
+                            src->what, off + got, src->size);
+      got += (size_t) r;
+    }
+  *out = bc->buf;
+  return 0;
+}
+
+static int
+put (fct_blobclient_t *bc, const source_t *src, const uint8_t sha[FCT_SHA_LEN], bool *was_present,
+     fct_err_t *err)
+{
+  int restarts = 0, bad_hashes = 0;
+  char hex[2 * FCT_SHA_LEN + 1];
+  fct_proto_hex (sha, hex);
+  if (was_present)
+    *was_present = false;
+  for (;;)
+    {
+      fct_msg_t m;
+      fct_msg_init (&m, FCT_CMD_PUT_BEGIN);
+      uint64_t req = bc->req++;
+      m.req = req;
+      memcpy (m.sha, sha, FCT_SHA_LEN);
+      m.size = src->size;
+      if (send_msg (bc, &m, err) != 0)
+        return -1;
+      if (recv_match (bc, FCT_CMD_PUT_STATE, req, sha, &m, err) != 0)
+        return -1;
+      if (m.status == FCT_PUT_PRESENT)
+        {
+          fct_msg_clear (&m);
+          bc->st.uploads_present++;
+          if (was_present)
+            *was_present = true;
+          return 0;
+        }
+      if (m.status != FCT_PUT_SEND)
+        {
+          fct_err_set (err, FCT_EIO, "%s: the coordinator refused the upload: %s", src->what,
+                       m.text);
+          fct_msg_clear (&m);
+          return -1;
+        }
+      uint64_t sent = m.offset, acked = m.offset;
+      uint32_t chunk = bc->chunk, window = bc->window;
+      if (m.chunk_max >= FCT_PROTO_CHUNK_MIN && m.chunk_max < chunk)
+        chunk = m.chunk_max;
+      if (m.window >= chunk && m.window < window)
+        window = m.window;
+      if (window < chunk)
+        window = chunk;
+      fct_msg_clear (&m);
+      if (sent > src->size)
+        return fct_err_set (err, FCT_EPROTO, "PUT_STATE offset %" PRIu64 " beyond the %" PRIu64
+                            "-byte blob %s", sent, src->size, hex);
+      bool restart = false;
+      while (!restart)
+        {
+          while (sent < src->size && sent - acked < window)
+            {
+              uint64_t left = src->size - sent;
+              uint32_t n = left < chunk ? (uint32_t) left : chunk;
+              if (sent - acked + n > window && sent > acked)
+                break;
+              const uint8_t *bytes = NULL;
+              if (source_read (bc, src, sent, n, &bytes, err) != 0)
+                return -1;
+              fct_msg_init (&m, FCT_CMD_PUT_CHUNK);
+              m.req = req;
+              memcpy (m.sha, sha, FCT_SHA_LEN);
+              m.offset = sent;
+              m.data = bytes;
+              m.data_len = n;
+              if (send_msg (bc, &m, err) != 0)
+                return -1;
+              sent += n;
+              bc->st.bytes_sent += n;
+            }
+          fct_msg_init (&m, FCT_CMD_NONE);
+          if (recv_match (bc, FCT_CMD_PUT_ACK, req, sha, &m, err) != 0)
+            return -1;
+          uint8_t status = (uint8_t) m.status;
+          uint64_t off = m.offset;
+          char note[256];
+          snprintf (note, sizeof note, "%.200s", m.text);
+          fct_msg_clear (&m);
+          switch (status)
+            {
+            case FCT_PUTACK_MORE:
+              if (off > sent)
+                return fct_err_set (err, FCT_EPROTO, "PUT_ACK offset %" PRIu64 " beyond the %"
+                                    PRIu64 " bytes sent", off, sent);
+              if (off > acked)
+                acked = off;
+              break;
+            case FCT_PUTACK_STORED:
+              bc->st.uploads++;
+              return 0;
+            case FCT_PUTACK_BAD_HASH:
+              bc->st.bad_hash++;
+              if (++bad_hashes > 1)
+                return fct_err_set (err, FCT_EIO, "%s: the bytes sent did not hash to %s twice; "
+                                    "the file changes while it is read", src->what, hex);
+              restart = true;
+              break;
+            case FCT_PUTACK_RESYNC:
+              bc->st.resyncs++;
+              restart = true;
+              break;
+            default:
+              return fct_err_set (err, FCT_EIO, "%s: the coordinator could not store blob %s: %s",
+                                  src->what, hex, note);
+            }
+        }
+      if (++restarts > MAX_RESTARTS)
+        return fct_err_set (err, FCT_EIO, "%s: upload of %s restarted %d times; giving up",
+                            src->what, hex, MAX_RESTARTS);
+    }
+}
+
+int
+fct_blob_put_mem (fct_blobclient_t *bc, const void *data, size_t len, const uint8_t *sha,
+                  uint8_t out_sha[FCT_SHA_LEN], bool *was_present, fct_err_t *err)
+{
+  uint8_t digest[FCT_SHA_LEN];
+  if (!sha)
+    {
+      if (fct_sha256 (data, len, digest, err) != 0)
+        return -1;
+      sha = digest;
+    }
+  if (out_sha)
+    memcpy (out_sha, sha, FCT_SHA_LEN);
+  if (len > FCT_PROTO_BLOB_MAX)
+    return fct_err_set (err, FCT_ERANGE, "blob of %zu bytes: more than the 64 GiB accepted", len);
+  source_t src = { -1, data, len, "memory blob" };
+  return put (bc, &src, sha, was_present, err);
+}
+
+int
+fct_blob_put_file (fct_blobclient_t *bc, const char *path, const uint8_t *sha,
+                   uint8_t out_sha[FCT_SHA_LEN], bool *was_present, fct_err_t *err)
+{
+  uint8_t digest[FCT_SHA_LEN];
+  if (!sha)
+    {
+      if (fct_sha256_file (path, digest, NULL, err) != 0)
+        return -1;
+      sha = digest;
+    }
+  if (out_sha)
+    memcpy (out_sha, sha, FCT_SHA_LEN);
+  int fd = open (path, O_RDONLY | O_CLOEXEC);
+  if (fd < 0)
+    return fct_err_errno (err, errno, "%s: cannot open", path);
+  struct stat st;
+  if (fstat (fd, &st) != 0 || !S_ISREG (st.st_mode))
+    {
+      close (fd);
+      return fct_err_set (err, FCT_EINVAL, "%s: not a regular file", path);
+    }
+  if ((uint64_t) st.st_size > FCT_PROTO_BLOB_MAX)
+    {
+      close (fd);
+      return fct_err_set (err, FCT_ERANGE, "%s: %lld bytes, more than the 64 GiB accepted", path,
+                          (long long) st.st_size);
+    }
+  source_t src = { fd, NULL, (uint64_t) st.st_size, path };
+  int rc = put (bc, &src, sha, was_present, err);
+  close (fd);
+  return rc;
+}
+
+/* Where download bytes go. */
+typedef struct {
+  int fd;
+  uint8_t *mem;
+  const char *what;
+} sink_t;
+
+static int
+get (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_t size, const sink_t *sink,
+     fct_err_t *err)
+{
+  char hex[2 * FCT_SHA_LEN + 1];
+  fct_proto_hex (sha, hex);
+  if (size > FCT_PROTO_BLOB_MAX)
+    return fct_err_set (err, FCT_ERANGE, "blob %s: size %" PRIu64 " beyond 64 GiB", hex, size);
+  fct_sha256_t *h = NULL;
+  if (fct_sha256_new (&h, err) != 0)
+    return -1;
+  uint64_t req = bc->req++, asked = 0, got = 0;
+  int rc = 0;
+  while (got < size && rc == 0)
+    {
+      while (asked < size && asked - got < bc->window)
+        {
+          uint64_t left = size - asked;
+          uint32_t n = left < bc->chunk ? (uint32_t) left : bc->chunk;
+          if (asked - got + n > bc->window && asked > got)
+            break;
+          fct_msg_t m;
+          fct_msg_init (&m, FCT_CMD_GET);
+          m.req = req;
+          memcpy (m.sha, sha, FCT_SHA_LEN);
+          m.offset = asked;
+          m.length = n;
+          if (send_msg (bc, &m, err) != 0)
+            {
+              rc = -1;
+              break;
+            }
+          asked += n;
+        }
+      if (rc)
+        break;
+      fct_msg_t m;
+      fct_msg_init (&m, FCT_CMD_NONE);
+      if (recv_match (bc, FCT_CMD_CHUNK, req, sha, &m, err) != 0)
+        {
+          rc = -1;
+          break;
+        }
+      uint64_t left = size - got;
+      uint64_t expect = left < bc->chunk ? left : bc->chunk;
+      if (m.status == FCT_CHUNK_NOT_FOUND)
+        rc = fct_err_set (err, FCT_ENOENT, "blob %s is not in the coordinator's store; upload "
+                          "it again (resubmit the capture)", hex);
+      else if (m.status != FCT_CHUNK_OK)
+        rc = fct_err_set (err, FCT_EIO, "blob %s: the coordinator answered CHUNK status %u at "
+                          "offset %" PRIu64, hex, (unsigned) m.status, m.offset);
+      else if (m.size != size)
+        rc = fct_err_set (err, FCT_EFORMAT, "blob %s: the store holds %" PRIu64 " bytes, the "
+                          "manifest says %" PRIu64, hex, m.size, size);
+      else if (m.offset != got || m.data_len != expect)
+        rc = fct_err_set (err, FCT_EPROTO, "blob %s: CHUNK at %" PRIu64 " of %zu bytes, "
+                          "expected %" PRIu64 " bytes at %" PRIu64, hex, m.offset, m.data_len,
+                          expect, got);
+      else
+        {
+          if (sink->mem)
+            memcpy (sink->mem + got, m.data, m.data_len);
+          else
+            {
+              size_t w = 0;
+              while (w < m.data_len && rc == 0)
+                {
+                  ssize_t r = pwrite (sink->fd, m.data + w, m.data_len - w, (off_t) (got + w));
+                  if (r < 0 && errno == EINTR)
+                    continue;
+                  if (r < 0)
+                    rc = fct_err_errno (err, errno, "%s: write", sink->what);
+                  else
+                    w += (size_t) r;
+                }
+            }
+          if (rc == 0 && fct_sha256_update (h, m.data, m.data_len, err) != 0)
+            rc = -1;
+          got += m.data_len;
+          bc->st.bytes_received += m.data_len;
+        }
+      fct_msg_clear (&m);
+    }
+  uint8_t digest[FCT_SHA_LEN];
+  if (rc == 0 && fct_sha256_final (h, digest, err) != 0)
+    rc = -1;
+  fct_sha256_destroy (&h);
+  if (rc == 0 && memcmp (digest, sha, FCT_SHA_LEN) != 0)
+    {
+      bc->st.bad_hash++;
+      char got_hex[2 * FCT_SHA_LEN + 1];
+      fct_proto_hex (digest, got_hex);
+      rc = fct_err_set (err, FCT_EFORMAT, "blob %s: the bytes received hash to %s; discarded",
+                        hex, got_hex);
+    }
+  if (rc == 0)
+    bc->st.downloads++;
+  return rc;
+}
+
+int
+fct_blob_get_mem (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_t size, void *buf,
+                  fct_err_t *err)
+{
+  sink_t sink = { -1, buf, "memory" };
+  return get (bc, sha, size, &sink, err);
+}
+
+int
+fct_blob_get_file (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_t size,
+                   const char *path, fct_err_t *err)
+{
+  char part[FCT_PATH_MAX + 8];
+  if (snprintf (part, sizeof part, "%s.part", path) >= (int) sizeof part)
+    return fct_err_set (err, FCT_ERANGE, "%s: path too long", path);
+  int fd = open (part, O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+  if (fd < 0)
+    return fct_err_errno (err, errno, "%s: cannot create", part);
+  sink_t sink = { fd, NULL, part };
+  int rc = get (bc, sha, size, &sink, err);
+  /* fsync before rename: a blob in place is trusted by its name alone. */
+  if (rc == 0 && fsync (fd) != 0)
+    rc = fct_err_errno (err, errno, "%s: fsync", part);
+  if (close (fd) != 0 && rc == 0)
+    rc = fct_err_errno (err, errno, "%s: close", part);
+  if (rc == 0 && rename (part, path) != 0)
+    rc = fct_err_errno (err, errno, "%s: rename into place", path);
+  if (rc != 0)
+    unlink (part);
+  return rc;
+}
+
+/* --- the cache --- */
+
+typedef struct {
+  uint8_t sha[FCT_SHA_LEN];
+  uint64_t size;
+  int64_t used_ns; /* last use, CLOCK_REALTIME (matches the file's atime) */
+} centry_t;
+
+struct fct_blobcache {
+  char dir[FCT_PATH_MAX];
+  uint64_t max_bytes;
+  pthread_mutex_t lock;
+  centry_t *e;
+  size_t n, cap;
+  fct_blobcache_stats_t st;
+};
+
+static int64_t
+real_ns (void)
+{
+  struct timespec ts;
+  clock_gettime (CLOCK_REALTIME, &ts);
+  return (int64_t) ts.tv_sec * 1000000000 + ts.tv_nsec;
+}
+
+static centry_t *
+cfind (fct_blobcache_t *c, const uint8_t sha[FCT_SHA_LEN])
+{
+  for (size_t i = 0; i < c->n; i++)
+    if (memcmp (c->e[i].sha, sha, FCT_SHA_LEN) == 0)
+      return &c->e[i];
+  return NULL;
+}
+
+static int
+cadd (fct_blobcache_t *c, const uint8_t sha[FCT_SHA_LEN], uint64_t size, int64_t used,
+      fct_err_t *err)
+{
+  centry_t *e = cfind (c, sha);
+  if (e)
+    {
+      c->st.bytes -= e->size;
+      e->size = size;
+      e->used_ns = used;
+      c->st.bytes += size;
+      return 0;
+    }
+  if (c->n == c->cap)
+    {
+      size_t ncap = c->cap ? c->cap * 2 : 256;
+      centry_t *ne = realloc (c->e, ncap * sizeof *ne);
+      if (!ne)
+        return fct_err_set (err, FCT_ENOMEM, "blob cache: no memory for %zu entries", ncap);
+      c->e = ne;
+      c->cap = ncap;
+    }
+  e = &c->e[c->n++];
+  memcpy (e->sha, sha, FCT_SHA_LEN);
+  e->size = size;
+  e->used_ns = used;
+  c->st.bytes += size;
+  c->st.blobs = c->n;
+  return 0;
+}
+
+static void
+cremove (fct_blobcache_t *c, centry_t *e)
+{
+  c->st.bytes -= e->size;
+  *e = c->e[--c->n];
+  c->st.blobs = c->n;
+}
+
+int
+fct_blobcache_open (const char *dir, uint64_t max_bytes, fct_blobcache_t **out, fct_err_t *err)
+{
+  *out = NULL;
+  if (strlen (dir) + 2 * FCT_SHA_LEN + 8 >= FCT_PATH_MAX)
+    return fct_err_set (err, FCT_ERANGE, "%s: cache path too long", dir);
+  if (fct_mkdir_p (dir, err) != 0)
+    return -1;
+  fct_blobcache_t *c = calloc (1, sizeof *c);
+  if (!c)
+    return fct_err_set (err, FCT_ENOMEM, "no memory for the blob cache");
+  snprintf (c->dir, sizeof c->dir, "%s", dir);
+  c->max_bytes = max_bytes;
+  pthread_mutex_init (&c->lock, NULL);
+  DIR *d = opendir (dir);
+  if (!d)
+    {
+      fct_err_errno (err, errno, "%s: cannot list the blob cache", dir);
+      fct_blobcache_destroy (&c);
+      return -1;
+    }
+  struct dirent *de;
+  while ((de = readdir (d)))
+    {
+      char path[FCT_PATH_MAX];
+      snprintf (path, sizeof path, "%s/%.255s", dir, de->d_name);
+      size_t len = strlen (de->d_name);
+      if (len > 5 && strcmp (de->d_name + len - 5, ".part") == 0)
+        {
+          unlink (path); /* an interrupted download */
+          continue;
+        }
+      uint8_t sha[FCT_SHA_LEN];
+      if (len != 2 * FCT_SHA_LEN || fct_proto_unhex (de->d_name, sha) != 0)
+        continue;
+      struct stat st;
+      if (stat (path, &st) != 0 || !S_ISREG (st.st_mode))
+        continue;
+      int64_t used = (int64_t) st.st_atim.tv_sec * 1000000000 + st.st_atim.tv_nsec;
+      if (cadd (c, sha, (uint64_t) st.st_size, used, err) != 0)
+        {
+          closedir (d);
+          fct_blobcache_destroy (&c);
+          return -1;
+        }
+    }
+  closedir (d);
+  *out = c;
+  return 0;
+}
+
+int
+fct_blobcache_path (const fct_blobcache_t *c, const uint8_t sha[FCT_SHA_LEN], char *out, size_t cap,
+                    fct_err_t *err)
+{
+  char hex[2 * FCT_SHA_LEN + 1];
+  fct_proto_hex (sha, hex);
+  if (snprintf (out, cap, "%s/%s", c->dir, hex) >= (int) cap)
+    return fct_err_set (err, FCT_ERANGE, "%s: cache path too long", c->dir);
+  return 0;
+}
+
+bool
+fct_blobcache_lookup (fct_blobcache_t *c, const uint8_t sha[FCT_SHA_LEN])
+{
+  char path[FCT_PATH_MAX];
+  fct_blobcache_path (c, sha, path, sizeof path, NULL);
+  pthread_mutex_lock (&c->lock);
+  centry_t *e = cfind (c, sha);
+  bool hit = false;
+  if (e)
+    {
+      struct stat st;
+      if (stat (path, &st) == 0 && (uint64_t) st.st_size == e->size)
+        {
+          struct timespec ts[2] = { { 0, UTIME_NOW }, { 0, UTIME_OMIT } };
+          utimensat (AT_FDCWD, path, ts, 0);
+          e->used_ns = real_ns ();
+          hit = true;
+        }
+      else
+        cremove (c, e); /* removed or damaged behind our back */
+    }
+  if (hit)
+    c->st.hits++;
+  else
+    c->st.misses++;
+  pthread_mutex_unlock (&c->lock);
+  return hit;
+}
+
+static bool
+pinned (const uint8_t sha[FCT_SHA_LEN], const uint8_t (*pins)[FCT_SHA_LEN], size_t npins)
+{
+  for (size_t i = 0; i < npins; i++)
+    if (memcmp (pins[i], sha, FCT_SHA_LEN) == 0)
+      return true;
+  return false;
+}
+
+int
+fct_blobcache_added (fct_blobcache_t *c, const uint8_t sha[FCT_SHA_LEN], uint64_t size,
+                     const uint8_t (*pins)[FCT_SHA_LEN], size_t npins, fct_err_t *err)
+{
+  pthread_mutex_lock (&c->lock);
+  int rc = cadd (c, sha, size, real_ns (), err);
+  while (rc == 0 && c->max_bytes && c->st.bytes > c->max_bytes)
+    {
+      centry_t *victim = NULL;
+      for (size_t i = 0; i < c->n; i++)
+        if (!pinned (c->e[i].sha, pins, npins) && memcmp (c->e[i].sha, sha, FCT_SHA_LEN) != 0
+            && (!victim || c->e[i].used_ns < victim->used_ns))
+          victim = &c->e[i];
+      if (!victim)
+        break; /* everything left is in use: over the limit until the job ends */
+      char path[FCT_PATH_MAX];
+      fct_blobcache_path (c, victim->sha, path, sizeof path, NULL);
+      if (unlink (path) != 0 && errno != ENOENT)
+        break;
+      cremove (c, victim);
+      c->st.evictions++;
+    }
+  pthread_mutex_unlock (&c->lock);
+  return rc;
+}
+
+static int
+copy_file (const char *src, const char *dst, fct_err_t *err)
+{
+  int in = open (src, O_RDONLY | O_CLOEXEC);
+  if (in < 0)
+    return fct_err_errno (err, errno, "%s: cannot open", src);
+  int outfd = open (dst, O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+  if (outfd < 0)
+    {
+      int e = errno;
+      close (in);
+      return fct_err_errno (err, e, "%s: cannot create", dst);
+    }
+  char buf[1 << 16];
+  int rc = 0;
+  for (;;)
+    {
+      ssize_t r = read (in, buf, sizeof buf);
+      if (r < 0 && errno == EINTR)
+        continue;
+      if (r < 0)
+        {
+          rc = fct_err_errno (err, errno, "%s: read", src);
+          break;
+        }
+      if (r == 0)
+        break;
+      ssize_t off = 0;
+      while (off < r)
+        {
+          ssize_t w = write (outfd, buf + off, (size_t) (r - off));
+          if (w < 0 && errno == EINTR)
+            continue;
+          if (w < 0)
+            {
+              rc = fct_err_errno (err, errno, "%s: write", dst);
+              break;
+            }
+          off += w;
+        }
+      if (rc)
+        break;
+    }
+  close (in);
+  if (close (outfd) != 0 && rc == 0)
+    rc = fct_err_errno (err, errno, "%s: close", dst);
+  return rc;
+}
+
+int
+fct_blobcache_materialize (fct_blobcache_t *c, const uint8_t sha[FCT_SHA_LEN], const char *dest,
+                           fct_err_t *err)
+{
+  char src[FCT_PATH_MAX], parent[FCT_PATH_MAX];
+  if (fct_blobcache_path (c, sha, src, sizeof src, err) != 0
+      || fct_path_dirname (parent, sizeof parent, dest, err) != 0
+      || fct_mkdir_p (parent, err) != 0)
+    return -1;
+  unlink (dest);
+  if (link (src, dest) == 0)
+    return 0;
+  if (errno == ENOENT)
+    return fct_err_set (err, FCT_ENOENT, "%s: blob evicted from the cache before use", src);
+  return copy_file (src, dest, err);
+}
+
+void
+fct_blobcache_stats (fct_blobcache_t *c, fct_blobcache_stats_t *stats)
+{
+  pthread_mutex_lock (&c->lock);
+  *stats = c->st;
+  pthread_mutex_unlock (&c->lock);
+}
+
+void
+fct_blobcache_destroy (fct_blobcache_t **cp)
+{
+  if (!cp || !*cp)
+    return;
+  fct_blobcache_t *c = *cp;
+  pthread_mutex_destroy (&c->lock);
+  free (c->e);
+  free (c);
+  *cp = NULL;
+}
