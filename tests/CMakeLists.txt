@@ -14,3 +14,8 @@ function(fct_unit_test module)
 endfunction()
 
 add_subdirectory(unit)
+
+option(FCT_FUZZ "Build the libFuzzer targets in tests/fuzz (needs clang)" OFF)
+if(FCT_FUZZ)
+  add_subdirectory(fuzz)
+endif()
