@@ -1,0 +1,775 @@
+/* image_oiio.cpp: the one adapter between Facture and OpenImageIO 2.4
+ * (facture/image.h).  The only C++ in libfacture-common; no C++ type or
+ * exception crosses the extern "C" boundary: every entry point catches
+ * std::bad_alloc (FCT_ENOMEM) and anything else (FCT_EINTERNAL).
+ *
+ * Reading streams.  A reader keeps one ImageInput open and asks it for
+ * rows with read_scanlines in increasing y.  OIIO 2.4's JPEG reader decodes
+ * scanline by scanline through libjpeg (jpeg_read_scanlines) and only
+ * restarts from the top when asked for a row it has already passed; the PNG
+ * reader does the same for non-interlaced files (interlaced PNG is decoded
+ * whole by libpng, unavoidably); TIFF decodes one strip or tile at a time;
+ * EXR reads scanline blocks.  unit.image measures this: peak RSS while
+ * strip-reading a large JPEG stays far below the decoded image size.
+ * Camera RAW (LibRaw) is decoded whole by LibRaw on the first read; that is
+ * LibRaw's design, and a RAW frame (~24 Mpx) is the exception we accept.
+ * Internally rows go through a scratch buffer of at most CHUNK_ROWS rows in
+ * the file's own type, so memory is bounded by the strip the caller asked
+ * for, never by the image.
+ *
+ * Normalisation is done here, not by OIIO: an 8-bit code k becomes exactly
+ * (float) k / 255.0f and a 16-bit code k / 65535.0f, so that
+ * fct_srgb_to_linear_n recognises 8-bit codes and takes its exact table path.
+ * Half and float data are asked of OIIO as float and pass through.
+ *
+ * Truncated files: libjpeg treats a missing tail as a *warning* ("Premature
+ * end of JPEG file") and fills the rest with grey; OIIO 2.4 records that
+ * warning in the ImageInput's error queue but read_scanlines still returns
+ * true.  We therefore check has_error() after every read and turn any
+ * message into FCT_EFORMAT; a reader that failed once stays failed, so a
+ * caller can never read on into grey rows.  PNG, TIFF and EXR truncation
+ * make read_scanlines fail outright.
+ *
+ * Threads: OIIO is told once, process-wide, to use one thread of its own
+ * ("threads" = 1) and no OpenEXR thread pool ("exr_threads" = -1, which
+ * OIIO maps to Imf::setGlobalThreadCount (0)): Facture parallelises over
+ * images and strips with its own pool (facture/pool.h), and nested pools
+ * only oversubscribe the cores.  The decision is made in oiio_setup(),
+ * called through std::call_once by every entry point.  This is OIIO's
+ * global state, set to one constant value; we hold no mutable globals.
+ *
+ * Alpha: OIIO associates (premultiplies) alpha on read and divides it out
+ * on write unless told "oiio:UnassociatedAlpha" = 1; we always say so,
+ * so channel values are the file's values.
+ *
+ * Writing goes to "<path>.tmp" with the plugin chosen from <path>'s
+ * extension, then fsync, rename, fsync of the directory: a reader never
+ * sees a partial file under the final name.  Integer outputs are clamped to
+ * [0, 1] and rounded to nearest here (NaN -> 0) so that the result does not
+ * depend on OIIO's conversion rules.
+ */
+#include "facture/image.h"
+
+#include <OpenImageIO/imageio.h>
+
+#include <fcntl.h>
+#include <strings.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <array>
+#include <cerrno>
+#include <cmath>
+#include <cstdint>
+#include <cstring>
+#include <memory>
+#include <mutex>
+#include <new>
+#include <string>
+#include <vector>
+
+#include "facture/alloc.h"
+#include "facture/fs.h"
+
+namespace {
+
+/* Rows per internal read_scanlines call: large enough to amortise the call,
+ * small enough that the scratch buffer stays a few MB for a 8k-wide image. */
+constexpr int CHUNK_ROWS = 32;
+/* More channels than this in an image file is a corrupt header. */
+constexpr int MAX_CHANNELS = 64;
+
+constexpr std::array<float, 256>
+make_u8_table ()
+{
+  std::array<float, 256> t{};
+  for (int k = 0; k < 256; k++)
+    t[k] = (float) k / 255.0f;
+  return t;
+}
+constexpr std::array<float, 256> U8_TO_FLOAT = make_u8_table ();
+
+std::once_flag oiio_once;
+
+void
+oiio_setup ()
+{
+  OIIO::attribute ("threads", 1);
+  OIIO::attribute ("exr_threads", -1);
+}
+
+void
+setup ()
+{
+  std::call_once (oiio_once, oiio_setup);
+}
+
+/* OIIO messages may hold several lines; flatten them for one-line errors. */
+std::string
+flatten (std::string s)
+{
+  while (!s.empty () && (s.back () == '\n' || s.back () == ' '))
+    s.pop_back ();
+  for (size_t i = 0; i < s.size (); i++)
+    if (s[i] == '\n')
+      s.replace (i, 1, "; ");
+  if (s.empty ())
+    s = "no detail given by the decoder";
+  return s;
+}
+
+const char *
+ext_of (const char *path)
+{
+  const char *slash = strrchr (path, '/');
+  const char *base = slash ? slash + 1 : path;
+  const char *dot = strrchr (base, '.');
+  return dot && dot != base ? dot + 1 : "";
+}
+
+fct_pixtype_t
+pixtype_of (OIIO::TypeDesc t)
+{
+  if (t == OIIO::TypeDesc::UINT8)
+    return FCT_PIX_U8;
+  if (t == OIIO::TypeDesc::UINT16)
+    return FCT_PIX_U16;
+  if (t == OIIO::TypeDesc::HALF)
+    return FCT_PIX_F16;
+  return FCT_PIX_F32; /* float, double and other integer widths read as float */
+}
+
+const char *
+pixtype_name (fct_pixtype_t t)
+{
+  switch (t) {
+  case FCT_PIX_U8:
+    return "8-bit";
+  case FCT_PIX_U16:
+    return "16-bit";
+  case FCT_PIX_F16:
+    return "half float";
+  case FCT_PIX_F32:
+    return "float";
+  }
+  return "unknown";
+}
+
+} // namespace
+
+/* ---------------------------------------------------------------- reader */
+
+struct fct_image_reader {
+  std::unique_ptr<OIIO::ImageInput> in;
+  std::string path;
+  fct_image_info_t info{};
+  int y_origin = 0;     /* the data window's first row (EXR) */
+  int alpha = -1;       /* alpha channel index, -1 if none */
+  OIIO::TypeDesc scratch_type = OIIO::TypeDesc::FLOAT;
+  std::vector<unsigned char> scratch;
+  bool failed = false;
+  fct_err_t fail{}; /* the sticky error of a failed reader */
+};
+
+static int
+reader_open (const char *path, fct_image_reader_t **reader, fct_err_t *err)
+{
+  setup ();
+  struct stat st;
+  if (stat (path, &st) != 0)
+    return fct_err_errno (err, errno, "%s: cannot open image", path);
+  if (!S_ISREG (st.st_mode))
+    return fct_err_set (err, FCT_EINVAL, "%s: not a regular file, expected an image", path);
+  if (st.st_size == 0)
+    return fct_err_set (err, FCT_EFORMAT, "%s: empty file, expected an image; re-copy it", path);
+
+  OIIO::ImageSpec config;
+  config.attribute ("oiio:UnassociatedAlpha", 1);
+  config.attribute ("raw:ColorSpace", "linear"); /* linear transfer, sRGB primaries */
+  config.attribute ("raw:auto_bright", 0);
+  config.attribute ("raw:use_camera_wb", 1);
+  auto in = OIIO::ImageInput::open (path, &config);
+  if (!in) {
+    std::string m = flatten (OIIO::geterror ());
+    return fct_err_set (err, FCT_EFORMAT, "%s: not a readable image (%s)", path, m.c_str ());
+  }
+  const OIIO::ImageSpec &s = in->spec ();
+  if (s.width <= 0 || s.height <= 0 || s.nchannels <= 0)
+    return fct_err_set (err, FCT_EFORMAT, "%s: header gives an empty image (%d x %d, %d channels)",
+                        path, s.width, s.height, s.nchannels);
+  if (s.width > FCT_MAX_DIM || s.height > FCT_MAX_DIM)
+    return fct_err_set (err, FCT_ERANGE,
+                        "%s: %d x %d pixels is beyond the limit of %d per side; corrupt header "
+                        "or an image that must be split first",
+                        path, s.width, s.height, FCT_MAX_DIM);
+  if (s.nchannels > MAX_CHANNELS)
+    return fct_err_set (err, FCT_ERANGE, "%s: %d channels, at most %d accepted", path,
+                        s.nchannels, MAX_CHANNELS);
+  if (s.depth > 1 || s.deep)
+    return fct_err_set (err, FCT_EFORMAT, "%s: volume or deep image, expected a flat 2D image",
+                        path);
+
+  auto *r = new fct_image_reader ();
+  std::unique_ptr<fct_image_reader> guard (r);
+  r->path = path;
+  r->info.width = s.width;
+  r->info.height = s.height;
+  r->info.channels = s.nchannels;
+  r->info.type = pixtype_of (s.format);
+  std::string fmt = in->format_name ();
+  r->info.is_raw = fmt == "raw";
+  snprintf (r->info.format, sizeof r->info.format, "%s", fmt.c_str ());
+  r->y_origin = s.y;
+  r->alpha = s.alpha_channel;
+  if (s.channelformats.empty () && s.format == OIIO::TypeDesc::UINT8)
+    r->scratch_type = OIIO::TypeDesc::UINT8;
+  else if (s.channelformats.empty () && s.format == OIIO::TypeDesc::UINT16)
+    r->scratch_type = OIIO::TypeDesc::UINT16;
+  else
+    r->scratch_type = OIIO::TypeDesc::FLOAT;
+  r->in = std::move (in);
+  fct_err_clear (&r->fail);
+  *reader = guard.release ();
+  return 0;
+}
+
+extern "C" int
+fct_image_reader_open (const char *path, fct_image_reader_t **reader, fct_err_t *err)
+{
+  if (!path || !reader)
+    return fct_err_set (err, FCT_EINVAL, "image_reader_open: NULL argument");
+  *reader = NULL;
+  try {
+    return reader_open (path, reader, err);
+  } catch (const std::bad_alloc &) {
+    return fct_err_set (err, FCT_ENOMEM, "%s: out of memory opening the image", path);
+  } catch (const std::exception &e) {
+    return fct_err_set (err, FCT_EINTERNAL, "%s: unexpected error opening the image: %s", path,
+                        e.what ());
+  } catch (...) {
+    return fct_err_set (err, FCT_EINTERNAL, "%s: unexpected error opening the image", path);
+  }
+}
+
+extern "C" const fct_image_info_t *
+fct_image_reader_info (const fct_image_reader_t *reader)
+{
+  return reader ? &reader->info : NULL;
+}
+
+/* How the file's channels feed the `want` output channels: read `nread`
+ * file channels [0, nread) and, if `replicate`, copy channel 0 into all. */
+static int
+channel_plan (const fct_image_reader_t *r, int want, int *nread, bool *replicate,
+              fct_err_t *err)
+{
+  int have = r->info.channels;
+  /* A grey image, or grey + alpha, feeds any number of channels. */
+  bool grey = have == 1 || (have == 2 && r->alpha == 1);
+  if (want <= 0 || want > MAX_CHANNELS)
+    return fct_err_set (err, FCT_EINVAL, "%s: %d channels asked for, expected 1..%d",
+                        r->path.c_str (), want, MAX_CHANNELS);
+  if (want == 1 || (want <= have && !(grey && want > 1))) {
+    *nread = want;
+    *replicate = false;
+    return 0;
+  }
+  if (grey) {
+    *nread = 1;
+    *replicate = true;
+    return 0;
+  }
+  return fct_err_set (err, FCT_EINVAL, "%s: %d channels asked for but the image has %d",
+                      r->path.c_str (), want, have);
+}
+
+static int
+read_rows (fct_image_reader_t *r, int y0, int y1, int want, float *out, fct_err_t *err)
+{
+  const char *path = r->path.c_str ();
+  if (r->failed) {
+    if (err && err->code == FCT_OK)
+      *err = r->fail;
+    return -1;
+  }
+  if (y0 < 0 || y1 > r->info.height || y0 >= y1)
+    return fct_err_set (err, FCT_EINVAL, "%s: rows [%d, %d) asked for, the image has %d", path,
+                        y0, y1, r->info.height);
+  int nread;
+  bool replicate;
+  if (channel_plan (r, want, &nread, &replicate, err) != 0)
+    return -1;
+  const size_t w = (size_t) r->info.width;
+  const size_t esize = r->scratch_type.size ();
+  size_t chunk_bytes;
+  if (!fct_size_mul3 (w * (size_t) nread, esize, CHUNK_ROWS, &chunk_bytes)
+      || chunk_bytes > FCT_MAX_ALLOC)
+    return fct_err_set (err, FCT_ENOMEM, "%s: row buffer too large", path);
+  if (r->scratch.size () < chunk_bytes)
+    r->scratch.resize (chunk_bytes);
+
+  for (int y = y0; y < y1; y += CHUNK_ROWS) {
+    int ye = std::min (y1, y + CHUNK_ROWS);
+    bool ok = r->in->read_scanlines (0, 0, y + r->y_origin, ye + r->y_origin, 0, 0, nread,
+                                     r->scratch_type, r->scratch.data ());
+    if (!ok || r->in->has_error ()) {
+      std::string m = flatten (r->in->geterror ());
+      r->failed = true;
+      fct_err_clear (&r->fail);
+      fct_err_set (&r->fail, FCT_EFORMAT,
+                   "%s: cannot decode rows %d..%d (%s); the file is truncated or corrupt, "
+                   "re-copy it",
+                   path, y, ye - 1, m.c_str ());
+      if (err && err->code == FCT_OK)
+        *err = r->fail;
+      return -1;
+    }
+    /* Convert and scatter into out. */
+    size_t npix = (size_t) (ye - y) * w;
+    float *dst = out + (size_t) (y - y0) * w * (size_t) want;
+    for (size_t p = 0; p < npix; p++) {
+      float v[MAX_CHANNELS];
+      size_t base = p * (size_t) nread;
+      if (r->scratch_type == OIIO::TypeDesc::UINT8) {
+        const uint8_t *s = r->scratch.data ();
+        for (int c = 0; c < nread; c++)
+          v[c] = U8_TO_FLOAT[s[base + (size_t) c]];
+      } else if (r->scratch_type == OIIO::TypeDesc::UINT16) {
+        const uint16_t *s = reinterpret_cast<const uint16_t *> (r->scratch.data ());
+        for (int c = 0; c < nread; c++)
+          v[c] = (float) s[base + (size_t) c] / 65535.0f;
+      } else {
+        const float *s = reinterpret_cast<const float *> (r->scratch.data ());
+        for (int c = 0; c < nread; c++)
+          v[c] = s[base + (size_t) c];
+      }
+      float *d = dst + p * (size_t) want;
+      if (replicate)
+        for (int c = 0; c < want; c++)
+          d[c] = v[0];
+      else
+        for (int c = 0; c < want; c++)
+          d[c] = v[c];
+    }
+  }
+  return 0;
+}
+
+extern "C" int
+fct_image_reader_read_rows (fct_image_reader_t *reader, int y0, int y1, int channels,
+                            float *out, fct_err_t *err)
+{
+  if (!reader || !out)
+    return fct_err_set (err, FCT_EINVAL, "image_reader_read_rows: NULL argument");
+  try {
+    return read_rows (reader, y0, y1, channels, out, err);
+  } catch (const std::bad_alloc &) {
+    return fct_err_set (err, FCT_ENOMEM, "%s: out of memory reading rows",
+                        reader->path.c_str ());
+  } catch (...) {
+    return fct_err_set (err, FCT_EINTERNAL, "%s: unexpected error reading rows",
+                        reader->path.c_str ());
+  }
+}
+
+extern "C" void
+fct_image_reader_destroy (fct_image_reader_t **reader_p)
+{
+  if (!reader_p || !*reader_p)
+    return;
+  try {
+    if ((*reader_p)->in)
+      (*reader_p)->in->close ();
+  } catch (...) {
+  }
+  delete *reader_p;
+  *reader_p = NULL;
+}
+
+/* ---------------------------------------------------------- whole images */
+
+extern "C" int
+fct_image_alloc (fct_image_t *img, int width, int height, int channels, fct_err_t *err)
+{
+  if (!img)
+    return fct_err_set (err, FCT_EINVAL, "image_alloc: NULL image");
+  img->width = img->height = img->channels = 0;
+  img->data = NULL;
+  if (width <= 0 || height <= 0 || channels <= 0 || width > FCT_MAX_DIM
+      || height > FCT_MAX_DIM || channels > MAX_CHANNELS)
+    return fct_err_set (err, FCT_ERANGE,
+                        "image of %d x %d x %d: sides must be 1..%d, channels 1..%d", width,
+                        height, channels, FCT_MAX_DIM, MAX_CHANNELS);
+  size_t n;
+  if (!fct_size_mul3 ((size_t) width, (size_t) height, (size_t) channels, &n))
+    return fct_err_set (err, FCT_ENOMEM, "image of %d x %d x %d: size overflows", width,
+                        height, channels);
+  char what[96];
+  snprintf (what, sizeof what, "image of %d x %d x %d floats", width, height, channels);
+  float *d = (float *) fct_calloc_array (n, sizeof (float), what, err);
+  if (!d)
+    return -1;
+  img->width = width;
+  img->height = height;
+  img->channels = channels;
+  img->data = d;
+  return 0;
+}
+
+extern "C" void
+fct_image_free (fct_image_t *img)
+{
+  if (!img)
+    return;
+  free (img->data);
+  img->data = NULL;
+  img->width = img->height = img->channels = 0;
+}
+
+extern "C" int
+fct_image_read (const char *path, int channels, fct_image_t *img, fct_err_t *err)
+{
+  if (!img)
+    return fct_err_set (err, FCT_EINVAL, "image_read: NULL image");
+  img->width = img->height = img->channels = 0;
+  img->data = NULL;
+  fct_image_reader_t *r = NULL;
+  if (fct_image_reader_open (path, &r, err) != 0)
+    return -1;
+  const fct_image_info_t *info = fct_image_reader_info (r);
+  int want = channels > 0 ? channels : info->channels;
+  fct_image_t tmp;
+  if (fct_image_alloc (&tmp, info->width, info->height, want, err) != 0) {
+    fct_err_prefix (err, "%s", path);
+    fct_image_reader_destroy (&r);
+    return -1;
+  }
+  int rc = fct_image_reader_read_rows (r, 0, info->height, want, tmp.data, err);
+  fct_image_reader_destroy (&r);
+  if (rc != 0) {
+    fct_image_free (&tmp);
+    return -1;
+  }
+  *img = tmp;
+  return 0;
+}
+
+/* ---------------------------------------------------------------- writer */
+
+struct fct_image_writer {
+  std::unique_ptr<OIIO::ImageOutput> out;
+  std::string path, tmp;
+  int width = 0, height = 0, channels = 0;
+  fct_pixtype_t type = FCT_PIX_F32;
+  int next_y = 0;
+  bool failed = false;
+  std::vector<unsigned char> scratch;
+};
+
+enum class fmt_kind { NONE, EXR, PNG, TIFF, JPEG };
+
+static fmt_kind
+kind_of (const char *path)
+{
+  const char *e = ext_of (path);
+  if (!strcasecmp (e, "exr"))
+    return fmt_kind::EXR;
+  if (!strcasecmp (e, "png"))
+    return fmt_kind::PNG;
+  if (!strcasecmp (e, "tif") || !strcasecmp (e, "tiff"))
+    return fmt_kind::TIFF;
+  if (!strcasecmp (e, "jpg") || !strcasecmp (e, "jpeg"))
+    return fmt_kind::JPEG;
+  return fmt_kind::NONE;
+}
+
+static int
+writer_open (const char *path, int width, int height, int channels,
+             const fct_image_write_opts_t *opts, fct_image_writer_t **writer, fct_err_t *err)
+{
+  setup ();
+  fct_image_write_opts_t o = { FCT_PIX_F32, 0, NULL };
+  if (opts)
+    o = *opts;
+  fmt_kind k = kind_of (path);
+  if (k == fmt_kind::NONE)
+    return fct_err_set (err, FCT_EINVAL,
+                        "%s: cannot tell the image format from the extension \".%s\"; use .exr, "
+                        ".png, .tif, .tiff, .jpg or .jpeg",
+                        path, ext_of (path));
+  if (width <= 0 || height <= 0 || width > FCT_MAX_DIM || height > FCT_MAX_DIM)
+    return fct_err_set (err, FCT_ERANGE, "%s: cannot write %d x %d pixels (sides 1..%d)", path,
+                        width, height, FCT_MAX_DIM);
+  if (channels <= 0 || channels > MAX_CHANNELS)
+    return fct_err_set (err, FCT_EINVAL, "%s: cannot write %d channels (1..%d)", path, channels,
+                        MAX_CHANNELS);
+  if ((int) o.type < FCT_PIX_U8 || (int) o.type > FCT_PIX_F32)
+    return fct_err_set (err, FCT_EINVAL, "%s: unknown pixel type %d", path, (int) o.type);
+  const char *tname = pixtype_name (o.type);
+  OIIO::TypeDesc td;
+  switch (o.type) {
+  case FCT_PIX_U8:
+    td = OIIO::TypeDesc::UINT8;
+    break;
+  case FCT_PIX_U16:
+    td = OIIO::TypeDesc::UINT16;
+    break;
+  case FCT_PIX_F16:
+    td = OIIO::TypeDesc::HALF;
+    break;
+  case FCT_PIX_F32:
+    td = OIIO::TypeDesc::FLOAT;
+    break;
+  }
+  const char *compression = o.compression;
+  switch (k) {
+  case fmt_kind::EXR:
+    if (o.type != FCT_PIX_F16 && o.type != FCT_PIX_F32)
+      return fct_err_set (err, FCT_EINVAL, "%s: EXR stores half or float, not %s; choose "
+                          "FCT_PIX_F16 or FCT_PIX_F32", path, tname);
+    if (!compression)
+      compression = "zip";
+    break;
+  case fmt_kind::PNG:
+    if (o.type != FCT_PIX_U8 && o.type != FCT_PIX_U16)
+      return fct_err_set (err, FCT_EINVAL, "%s: PNG stores 8 or 16 bits, not %s; write EXR or "
+                          "TIFF for float data", path, tname);
+    if (channels > 4)
+      return fct_err_set (err, FCT_EINVAL, "%s: PNG holds 1 to 4 channels, not %d", path,
+                          channels);
+    break;
+  case fmt_kind::TIFF:
+    if (o.type == FCT_PIX_F16)
+      return fct_err_set (err, FCT_EINVAL, "%s: half-float TIFF is not portable; write float "
+                          "(FCT_PIX_F32) or EXR", path);
+    if (!compression)
+      compression = "lzw";
+    break;
+  case fmt_kind::JPEG:
+    if (o.type != FCT_PIX_U8)
+      return fct_err_set (err, FCT_EINVAL, "%s: JPEG stores 8 bits, not %s", path, tname);
+    if (channels != 1 && channels != 3)
+      return fct_err_set (err, FCT_EINVAL, "%s: JPEG holds 1 or 3 channels, not %d", path,
+                          channels);
+    if (o.quality < 0 || o.quality > 100)
+      return fct_err_set (err, FCT_EINVAL, "%s: JPEG quality %d, expected 1..100 (0: 92)", path,
+                          o.quality);
+    break;
+  case fmt_kind::NONE:
+    break;
+  }
+
+  auto *w = new fct_image_writer ();
+  std::unique_ptr<fct_image_writer> guard (w);
+  w->path = path;
+  w->tmp = w->path + ".tmp";
+  if (w->tmp.size () >= FCT_PATH_MAX)
+    return fct_err_set (err, FCT_ERANGE, "%.64s...: path too long", path);
+  w->width = width;
+  w->height = height;
+  w->channels = channels;
+  w->type = o.type;
+
+  w->out = OIIO::ImageOutput::create (w->path);
+  if (!w->out) {
+    std::string m = flatten (OIIO::geterror ());
+    return fct_err_set (err, FCT_EINTERNAL, "%s: no image writer for this format (%s)", path,
+                        m.c_str ());
+  }
+  OIIO::ImageSpec spec (width, height, channels, td);
+  spec.attribute ("oiio:UnassociatedAlpha", 1);
+  if (k == fmt_kind::JPEG) {
+    int q = o.quality ? o.quality : 92;
+    spec.attribute ("Compression", "jpeg:" + std::to_string (q));
+    spec.attribute ("CompressionQuality", q);
+  } else if (compression) {
+    spec.attribute ("Compression", compression);
+  }
+  if (!w->out->open (w->tmp, spec)) {
+    std::string m = flatten (w->out->geterror ());
+    unlink (w->tmp.c_str ());
+    return fct_err_set (err, FCT_EIO, "%s: cannot create the image (%s)", w->tmp.c_str (),
+                        m.c_str ());
+  }
+  *writer = guard.release ();
+  return 0;
+}
+
+extern "C" int
+fct_image_writer_open (const char *path, int width, int height, int channels,
+                       const fct_image_write_opts_t *opts, fct_image_writer_t **writer,
+                       fct_err_t *err)
+{
+  if (!path || !writer)
+    return fct_err_set (err, FCT_EINVAL, "image_writer_open: NULL argument");
+  *writer = NULL;
+  try {
+    return writer_open (path, width, height, channels, opts, writer, err);
+  } catch (const std::bad_alloc &) {
+    return fct_err_set (err, FCT_ENOMEM, "%s: out of memory opening the image", path);
+  } catch (...) {
+    return fct_err_set (err, FCT_EINTERNAL, "%s: unexpected error creating the image", path);
+  }
+}
+
+static inline float
+clamp01 (float v)
+{
+  return v > 0.0f ? (v < 1.0f ? v : 1.0f) : 0.0f; /* NaN -> 0 */
+}
+
+static int
+write_rows (fct_image_writer_t *w, int y0, int y1, const float *rows, fct_err_t *err)
+{
+  const char *path = w->path.c_str ();
+  if (w->failed)
+    return fct_err_set (err, FCT_EINVAL, "%s: an earlier write failed; the file is abandoned",
+                        path);
+  if (y0 != w->next_y || y1 <= y0 || y1 > w->height)
+    return fct_err_set (err, FCT_EINVAL,
+                        "%s: rows [%d, %d) written, expected rows from %d (height %d)", path, y0,
+                        y1, w->next_y, w->height);
+  const size_t row_vals = (size_t) w->width * (size_t) w->channels;
+  for (int y = y0; y < y1; y += CHUNK_ROWS) {
+    int ye = std::min (y1, y + CHUNK_ROWS);
+    const float *src = rows + (size_t) (y - y0) * row_vals;
+    size_t n = (size_t) (ye - y) * row_vals;
+    const void *data = src;
+    OIIO::TypeDesc fmt = OIIO::TypeDesc::FLOAT;
+    if (w->type == FCT_PIX_U8) {
+      w->scratch.resize (n);
+      uint8_t *d = w->scratch.data ();
+      for (size_t i = 0; i < n; i++)
+        d[i] = (uint8_t) lrintf (clamp01 (src[i]) * 255.0f);
+      data = d;
+      fmt = OIIO::TypeDesc::UINT8;
+    } else if (w->type == FCT_PIX_U16) {
+      w->scratch.resize (n * 2);
+      uint16_t *d = reinterpret_cast<uint16_t *> (w->scratch.data ());
+      for (size_t i = 0; i < n; i++)
+        d[i] = (uint16_t) lrintf (clamp01 (src[i]) * 65535.0f);
+      data = d;
+      fmt = OIIO::TypeDesc::UINT16;
+    }
+    if (!w->out->write_scanlines (y, ye, 0, fmt, data)) {
+      std::string m = flatten (w->out->geterror ());
+      w->failed = true;
+      return fct_err_set (err, FCT_EIO, "%s: cannot write rows %d..%d (%s)", w->tmp.c_str (), y,
+                          ye - 1, m.c_str ());
+    }
+  }
+  w->next_y = y1;
+  return 0;
+}
+
+extern "C" int
+fct_image_writer_write_rows (fct_image_writer_t *writer, int y0, int y1, const float *rows,
+                             fct_err_t *err)
+{
+  if (!writer || !rows)
+    return fct_err_set (err, FCT_EINVAL, "image_writer_write_rows: NULL argument");
+  try {
+    return write_rows (writer, y0, y1, rows, err);
+  } catch (const std::bad_alloc &) {
+    writer->failed = true;
+    return fct_err_set (err, FCT_ENOMEM, "%s: out of memory writing rows", writer->path.c_str ());
+  } catch (...) {
+    writer->failed = true;
+    return fct_err_set (err, FCT_EINTERNAL, "%s: unexpected error writing rows",
+                        writer->path.c_str ());
+  }
+}
+
+static int
+fsync_path (const char *path, bool dir)
+{
+  int fd = open (path, O_RDONLY | O_CLOEXEC | (dir ? O_DIRECTORY : 0));
+  if (fd < 0)
+    return -1;
+  int rc = fsync (fd);
+  close (fd);
+  return rc;
+}
+
+static int
+writer_close (fct_image_writer_t *w, fct_err_t *err)
+{
+  const char *path = w->path.c_str ();
+  if (w->failed)
+    return fct_err_set (err, FCT_EINVAL, "%s: an earlier write failed; nothing was written",
+                        path);
+  if (w->next_y != w->height)
+    return fct_err_set (err, FCT_EINVAL,
+                        "%s: closed after %d of %d rows; the image is incomplete and was not "
+                        "written",
+                        path, w->next_y, w->height);
+  bool ok = w->out->close ();
+  std::string m = ok ? std::string () : flatten (w->out->geterror ());
+  w->out.reset ();
+  if (!ok)
+    return fct_err_set (err, FCT_EIO, "%s: cannot finish the image (%s)", w->tmp.c_str (),
+                        m.c_str ());
+  if (fsync_path (w->tmp.c_str (), false) != 0)
+    return fct_err_errno (err, errno, "%s: fsync failed", w->tmp.c_str ());
+  if (rename (w->tmp.c_str (), path) != 0)
+    return fct_err_errno (err, errno, "%s: cannot rename %s into place", path, w->tmp.c_str ());
+  char dir[FCT_PATH_MAX];
+  if (fct_path_dirname (dir, sizeof dir, path, NULL) == 0)
+    (void) fsync_path (dir, true); /* best effort */
+  w->tmp.clear (); /* nothing left to remove */
+  return 0;
+}
+
+extern "C" int
+fct_image_writer_close (fct_image_writer_t **writer_p, fct_err_t *err)
+{
+  if (!writer_p || !*writer_p)
+    return fct_err_set (err, FCT_EINVAL, "image_writer_close: NULL writer");
+  int rc;
+  try {
+    rc = writer_close (*writer_p, err);
+  } catch (const std::bad_alloc &) {
+    rc = fct_err_set (err, FCT_ENOMEM, "%s: out of memory finishing the image",
+                      (*writer_p)->path.c_str ());
+  } catch (...) {
+    rc = fct_err_set (err, FCT_EINTERNAL, "%s: unexpected error finishing the image",
+                      (*writer_p)->path.c_str ());
+  }
+  fct_image_writer_destroy (writer_p);
+  return rc;
+}
+
+extern "C" void
+fct_image_writer_destroy (fct_image_writer_t **writer_p)
+{
+  if (!writer_p || !*writer_p)
+    return;
+  fct_image_writer_t *w = *writer_p;
+  try {
+    if (w->out)
+      w->out->close ();
+    w->out.reset ();
+  } catch (...) {
+  }
+  if (!w->tmp.empty ())
+    unlink (w->tmp.c_str ());
+  delete w;
+  *writer_p = NULL;
+}
+
+extern "C" int
+fct_image_write (const char *path, const fct_image_t *img, const fct_image_write_opts_t *opts,
+                 fct_err_t *err)
+{
+  if (!path || !img || !img->data)
+    return fct_err_set (err, FCT_EINVAL, "image_write: NULL argument");
+  fct_image_writer_t *w = NULL;
+  if (fct_image_writer_open (path, img->width, img->height, img->channels, opts, &w, err) != 0)
+    return -1;
+  if (fct_image_writer_write_rows (w, 0, img->height, img->data, err) != 0) {
+    fct_image_writer_destroy (&w);
+    return -1;
+  }
+  return fct_image_writer_close (&w, err);
+}

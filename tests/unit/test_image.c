@@ -1,0 +1,696 @@
+/* Unit tests of facture/image.h (the OpenImageIO adapter).
+ *
+ * Round trips for every written format and type, strip reads against whole
+ * reads, channel mapping, bad files (missing, empty, wrong magic, truncated
+ * JPEG and PNG, absurd header sizes, unsupported extension), the
+ * tmp-then-rename contract, and a memory figure showing that strip reading
+ * and writing of a large JPEG stream instead of holding the image.
+ */
+#include <math.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <time.h>
+#include <unistd.h>
+
+#include "check.h"
+#include "facture/alloc.h"
+#include "facture/fs.h"
+#include "facture/image.h"
+
+static char root[512];
+
+static void
+path_in (char *out, size_t cap, const char *name)
+{
+  snprintf (out, cap, "%s/%s", root, name);
+}
+
+/* Deterministic pseudo-random floats in [0, 1). */
+static uint32_t rng_state = 12345;
+static float
+frand (void)
+{
+  rng_state = rng_state * 1664525u + 1013904223u;
+  return (float) (rng_state >> 8) / 16777216.0f;
+}
+
+static void
+fill_smooth (fct_image_t *img)
+{
+  for (int y = 0; y < img->height; y++)
+    for (int x = 0; x < img->width; x++)
+      for (int c = 0; c < img->channels; c++)
+        img->data[((size_t) y * img->width + x) * img->channels + c] =
+          0.5f + 0.4f * sinf (0.05f * x + 0.9f * c) * cosf (0.07f * y);
+}
+
+static void
+truncate_file (const char *path, double frac)
+{
+  struct stat st;
+  REQUIRE (stat (path, &st) == 0);
+  REQUIRE (truncate (path, (off_t) (st.st_size * frac)) == 0);
+}
+
+static void
+write_bytes (const char *path, const void *data, size_t n)
+{
+  FILE *f = fopen (path, "wb");
+  REQUIRE (f);
+  REQUIRE (fwrite (data, 1, n, f) == n);
+  fclose (f);
+}
+
+static off_t
+file_size (const char *path)
+{
+  struct stat st;
+  return stat (path, &st) == 0 ? st.st_size : -1;
+}
+
+/* Writes img with opts to name, reads it back with the same channel count. */
+static int
+round_trip (const char *name, const fct_image_t *img, fct_pixtype_t type, fct_image_t *back)
+{
+  char p[1024];
+  path_in (p, sizeof p, name);
+  fct_err_t err;
+  fct_err_clear (&err);
+  fct_image_write_opts_t o = { type, 0, NULL };
+  if (fct_image_write (p, img, &o, &err) != 0) {
+    fprintf (stderr, "%s: write failed: %s\n", name, err.msg);
+    return -1;
+  }
+  char tmp[1100];
+  snprintf (tmp, sizeof tmp, "%s.tmp", p);
+  CHECK_MSG (!fct_is_file (tmp), "%s: tmp file left behind", name);
+  if (fct_image_read (p, img->channels, back, &err) != 0) {
+    fprintf (stderr, "%s: read failed: %s\n", name, err.msg);
+    return -1;
+  }
+  if (back->width != img->width || back->height != img->height
+      || back->channels != img->channels) {
+    fprintf (stderr, "%s: read back %dx%dx%d\n", name, back->width, back->height,
+             back->channels);
+    return -1;
+  }
+  return 0;
+}
+
+static double
+max_abs_diff (const fct_image_t *a, const fct_image_t *b)
+{
+  size_t n = (size_t) a->width * a->height * a->channels;
+  double m = 0;
+  for (size_t i = 0; i < n; i++)
+    m = fmax (m, fabs ((double) a->data[i] - b->data[i]));
+  return m;
+}
+
+static void
+test_round_trips (void)
+{
+  fct_err_t err;
+  fct_err_clear (&err);
+  const int W = 37, H = 23; /* odd sizes: no reliance on multiples of 8 */
+
+  /* Float data with awkward values: bit-exact through float EXR and TIFF. */
+  fct_image_t f;
+  REQUIRE (fct_image_alloc (&f, W, H, 3, &err) == 0);
+  for (size_t i = 0; i < (size_t) W * H * 3; i++)
+    f.data[i] = (frand () - 0.3f) * 1000.0f;
+  f.data[0] = 1e-30f;
+  f.data[1] = -0.0f;
+  f.data[2] = 3.4e38f;
+  const char *float_files[] = { "f32.exr", "f32.tif" };
+  for (int k = 0; k < 2; k++) {
+    fct_image_t b = { 0 };
+    if (round_trip (float_files[k], &f, FCT_PIX_F32, &b) == 0)
+      CHECK_MSG (memcmp (b.data, f.data, sizeof (float) * W * H * 3) == 0, "%s not bit-exact",
+                 float_files[k]);
+    else
+      CHECK_MSG (0, "%s round trip failed", float_files[k]);
+    fct_image_free (&b);
+  }
+  /* The file says what it stores. */
+  {
+    char p[1024];
+    path_in (p, sizeof p, "f32.exr");
+    fct_image_reader_t *r = NULL;
+    REQUIRE (fct_image_reader_open (p, &r, &err) == 0);
+    const fct_image_info_t *info = fct_image_reader_info (r);
+    CHECK (info->type == FCT_PIX_F32 && !strcmp (info->format, "openexr") && !info->is_raw);
+    CHECK (info->width == W && info->height == H && info->channels == 3);
+    fct_image_reader_destroy (&r);
+    CHECK (r == NULL);
+  }
+
+  /* Half EXR: values k/1024 in [-2, 2) have 11 significant bits, exactly
+   * representable in half, so the trip is exact; other values round to
+   * half precision (relative 2^-11). */
+  fct_image_t h;
+  REQUIRE (fct_image_alloc (&h, W, H, 4, &err) == 0);
+  for (size_t i = 0; i < (size_t) W * H * 4; i++)
+    h.data[i] = (float) ((int) (frand () * 4096) - 2048) / 1024.0f;
+  {
+    fct_image_t b = { 0 };
+    if (round_trip ("f16.exr", &h, FCT_PIX_F16, &b) == 0)
+      CHECK (memcmp (b.data, h.data, sizeof (float) * W * H * 4) == 0);
+    else
+      CHECK_MSG (0, "f16.exr round trip failed");
+    fct_image_free (&b);
+    h.data[5] = 0.1f; /* not representable: nearest half is within 2^-11 relative */
+    if (round_trip ("f16b.exr", &h, FCT_PIX_F16, &b) == 0)
+      CHECK_NEAR (b.data[5], 0.1, 0.1 * 0x1p-11);
+    fct_image_free (&b);
+  }
+
+  /* 16-bit PNG and TIFF: values k / 65535 come back exactly. */
+  fct_image_t u16;
+  REQUIRE (fct_image_alloc (&u16, W, H, 3, &err) == 0);
+  for (size_t i = 0; i < (size_t) W * H * 3; i++)
+    u16.data[i] = (float) (int) (frand () * 65536) / 65535.0f;
+  u16.data[0] = 0.0f;
+  u16.data[1] = 1.0f;
+  const char *u16_files[] = { "u16.png", "u16.tif" };
+  for (int k = 0; k < 2; k++) {
+    fct_image_t b = { 0 };
+    if (round_trip (u16_files[k], &u16, FCT_PIX_U16, &b) == 0)
+      CHECK_MSG (memcmp (b.data, u16.data, sizeof (float) * W * H * 3) == 0,
+                 "%s not exact", u16_files[k]);
+    else
+      CHECK_MSG (0, "%s round trip failed", u16_files[k]);
+    fct_image_free (&b);
+  }
+  /* Any float in [0,1] through 16 bits: within half a code, 0.5/65535
+   * (rounding to nearest), plus float rounding 1e-7. */
+  {
+    fct_image_t any;
+    REQUIRE (fct_image_alloc (&any, W, H, 1, &err) == 0);
+    for (size_t i = 0; i < (size_t) W * H; i++)
+      any.data[i] = frand ();
+    fct_image_t b = { 0 };
+    if (round_trip ("any16.png", &any, FCT_PIX_U16, &b) == 0)
+      CHECK_NEAR (max_abs_diff (&any, &b), 0.0, 0.5 / 65535 + 1e-7);
+    fct_image_free (&b);
+    fct_image_free (&any);
+  }
+
+  /* 8-bit PNG and TIFF (3 and 4 channels, alpha kept unassociated): any
+   * float comes back within half a code, 0.5/255 (+1e-7 float rounding),
+   * well inside the 1/255 the spec allows; codes k/255 come back exactly;
+   * out-of-range values clamp and NaN becomes 0. */
+  for (int ch = 3; ch <= 4; ch++) {
+    fct_image_t u8;
+    REQUIRE (fct_image_alloc (&u8, W, H, ch, &err) == 0);
+    for (size_t i = 0; i < (size_t) W * H * ch; i++)
+      u8.data[i] = frand ();
+    const char *names3[] = { "u8.png", "u8.tif" };
+    const char *names4[] = { "u8a.png", "u8a.tif" };
+    for (int k = 0; k < 2; k++) {
+      const char *nm = ch == 3 ? names3[k] : names4[k];
+      fct_image_t b = { 0 };
+      if (round_trip (nm, &u8, FCT_PIX_U8, &b) == 0) {
+        CHECK_NEAR (max_abs_diff (&u8, &b), 0.0, 0.5 / 255 + 1e-7);
+        int codes_exact = 1;
+        for (size_t i = 0; i < (size_t) W * H * ch; i++) {
+          float v = b.data[i];
+          codes_exact &= (float) lrintf (v * 255.0f) / 255.0f == v;
+        }
+        CHECK_MSG (codes_exact, "%s: 8-bit values are not exactly k/255", nm);
+      } else
+        CHECK_MSG (0, "%s round trip failed", nm);
+      fct_image_free (&b);
+    }
+    fct_image_free (&u8);
+  }
+  {
+    fct_image_t c;
+    REQUIRE (fct_image_alloc (&c, 4, 1, 1, &err) == 0);
+    c.data[0] = -0.5f;
+    c.data[1] = 1.7f;
+    c.data[2] = NAN;
+    c.data[3] = 0.5f;
+    fct_image_t b = { 0 };
+    if (round_trip ("clamp.png", &c, FCT_PIX_U8, &b) == 0) {
+      CHECK (b.data[0] == 0.0f && b.data[1] == 1.0f && b.data[2] == 0.0f);
+      CHECK (b.data[3] == 128.0f / 255.0f); /* 127.5 rounds to even-or-up: lrintf -> 128 */
+    }
+    fct_image_free (&b);
+    fct_image_free (&c);
+  }
+
+  /* JPEG: lossy.  A smooth image at quality 95 comes back with a mean error
+   * under 1/255 (measured 0.76 codes) and a worst pixel under 10/255
+   * (measured 6 codes, from 4:2:0 chroma subsampling of channels whose
+   * phases differ; the margin covers libjpeg versions); quality 30 makes a
+   * smaller file than quality 95. */
+  {
+    fct_image_t s;
+    REQUIRE (fct_image_alloc (&s, 96, 64, 3, &err) == 0);
+    fill_smooth (&s);
+    char p95[1024], p30[1024];
+    path_in (p95, sizeof p95, "q95.jpg");
+    path_in (p30, sizeof p30, "q30.jpeg");
+    fct_image_write_opts_t o95 = { FCT_PIX_U8, 95, NULL }, o30 = { FCT_PIX_U8, 30, NULL };
+    CHECK (fct_image_write (p95, &s, &o95, &err) == 0);
+    CHECK (fct_image_write (p30, &s, &o30, &err) == 0);
+    CHECK (file_size (p30) > 0 && file_size (p30) < file_size (p95));
+    fct_image_t b = { 0 };
+    REQUIRE (fct_image_read (p95, 3, &b, &err) == 0);
+    double d = max_abs_diff (&s, &b), mean = 0;
+    for (size_t i = 0; i < (size_t) 96 * 64 * 3; i++)
+      mean += fabs ((double) s.data[i] - b.data[i]) / (96 * 64 * 3);
+    printf ("jpeg q95 error mean %.2f max %.2f codes; sizes q95 %lld q30 %lld bytes\n",
+            mean * 255, d * 255, (long long) file_size (p95), (long long) file_size (p30));
+    CHECK_NEAR (mean, 0.0, 1.0 / 255);
+    CHECK_NEAR (d, 0.0, 10.0 / 255);
+    fct_image_free (&b);
+    /* Grey JPEG. */
+    fct_image_t g;
+    REQUIRE (fct_image_alloc (&g, 40, 30, 1, &err) == 0);
+    fill_smooth (&g);
+    char pg[1024];
+    path_in (pg, sizeof pg, "grey.jpg");
+    CHECK (fct_image_write (pg, &g, &o95, &err) == 0);
+    REQUIRE (fct_image_read (pg, 0, &b, &err) == 0);
+    CHECK (b.channels == 1);
+    /* Grey has no chroma subsampling: worst pixel within 3/255. */
+    printf ("grey jpeg q95 max error %.2f codes\n", max_abs_diff (&g, &b) * 255);
+    CHECK_NEAR (max_abs_diff (&g, &b), 0.0, 3.0 / 255);
+    fct_image_free (&b);
+    fct_image_free (&g);
+    fct_image_free (&s);
+  }
+  CHECK (err.code == FCT_OK);
+  fct_image_free (&f);
+  fct_image_free (&h);
+  fct_image_free (&u16);
+}
+
+/* Strip reads, in order and with odd strip heights, equal one whole read. */
+static void
+test_strips (void)
+{
+  fct_err_t err;
+  fct_err_clear (&err);
+  const int W = 53, H = 97; /* H > the adapter's 32-row chunk, not a multiple */
+  fct_image_t img;
+  REQUIRE (fct_image_alloc (&img, W, H, 3, &err) == 0);
+  fill_smooth (&img);
+  struct {
+    const char *name;
+    fct_pixtype_t type;
+  } files[] = { { "s.jpg", FCT_PIX_U8 }, { "s.png", FCT_PIX_U16 }, { "s.tif", FCT_PIX_U8 },
+                { "s.exr", FCT_PIX_F16 } };
+  for (size_t k = 0; k < sizeof files / sizeof files[0]; k++) {
+    char p[1024];
+    path_in (p, sizeof p, files[k].name);
+    fct_image_write_opts_t o = { files[k].type, 0, NULL };
+    REQUIRE (fct_image_write (p, &img, &o, &err) == 0);
+    fct_image_t whole = { 0 };
+    REQUIRE (fct_image_read (p, 3, &whole, &err) == 0);
+    int heights[] = { 1, 7, 32, 40, 97 };
+    for (int hi = 0; hi < 5; hi++) {
+      fct_image_reader_t *r = NULL;
+      REQUIRE (fct_image_reader_open (p, &r, &err) == 0);
+      float *strip = malloc (sizeof (float) * W * 3 * heights[hi]);
+      REQUIRE (strip);
+      int same = 1;
+      for (int y = 0; y < H; y += heights[hi]) {
+        int ye = y + heights[hi] < H ? y + heights[hi] : H;
+        if (fct_image_reader_read_rows (r, y, ye, 3, strip, &err) != 0) {
+          fprintf (stderr, "%s\n", err.msg);
+          same = 0;
+          break;
+        }
+        same &= memcmp (strip, whole.data + (size_t) y * W * 3,
+                        sizeof (float) * W * 3 * (ye - y)) == 0;
+      }
+      CHECK_MSG (same, "%s: strips of %d rows differ from the whole read", files[k].name,
+                 heights[hi]);
+      /* Going back to earlier rows works (re-decodes from the top). */
+      REQUIRE (fct_image_reader_read_rows (r, 2, 3, 3, strip, &err) == 0);
+      CHECK (memcmp (strip, whole.data + (size_t) 2 * W * 3, sizeof (float) * W * 3) == 0);
+      /* Bad row ranges. */
+      fct_err_t e2;
+      fct_err_clear (&e2);
+      CHECK (fct_image_reader_read_rows (r, 5, 5, 3, strip, &e2) == -1 && e2.code == FCT_EINVAL);
+      fct_err_clear (&e2);
+      CHECK (fct_image_reader_read_rows (r, 90, 98, 3, strip, &e2) == -1
+             && e2.code == FCT_EINVAL);
+      fct_err_clear (&e2);
+      CHECK (fct_image_reader_read_rows (r, 0, 1, 5, strip, &e2) == -1 && e2.code == FCT_EINVAL);
+      CHECK (strstr (e2.msg, files[k].name) != NULL);
+      free (strip);
+      fct_image_reader_destroy (&r);
+    }
+    fct_image_free (&whole);
+  }
+  fct_image_free (&img);
+}
+
+static void
+test_channels (void)
+{
+  fct_err_t err;
+  fct_err_clear (&err);
+  /* 1 -> 3 replication. */
+  fct_image_t g;
+  REQUIRE (fct_image_alloc (&g, 20, 10, 1, &err) == 0);
+  for (int i = 0; i < 200; i++)
+    g.data[i] = (float) (i % 256) / 255.0f;
+  char p[1024];
+  path_in (p, sizeof p, "grey.png");
+  fct_image_write_opts_t o8 = { FCT_PIX_U8, 0, NULL };
+  REQUIRE (fct_image_write (p, &g, &o8, &err) == 0);
+  fct_image_t b = { 0 };
+  REQUIRE (fct_image_read (p, 3, &b, &err) == 0);
+  int rep = b.channels == 3;
+  for (int i = 0; i < 200 && rep; i++)
+    rep = b.data[3 * i] == g.data[i] && b.data[3 * i + 1] == g.data[i]
+          && b.data[3 * i + 2] == g.data[i];
+  CHECK (rep);
+  fct_image_free (&b);
+
+  /* RGBA asked for 3: alpha dropped, colour not premultiplied. */
+  fct_image_t a;
+  REQUIRE (fct_image_alloc (&a, 8, 8, 4, &err) == 0);
+  for (int i = 0; i < 64; i++) {
+    a.data[4 * i] = 200.0f / 255;
+    a.data[4 * i + 1] = 100.0f / 255;
+    a.data[4 * i + 2] = 50.0f / 255;
+    a.data[4 * i + 3] = (float) (i * 4) / 255; /* includes alpha 0 */
+  }
+  path_in (p, sizeof p, "rgba.png");
+  REQUIRE (fct_image_write (p, &a, &o8, &err) == 0);
+  REQUIRE (fct_image_read (p, 3, &b, &err) == 0);
+  int unassoc = b.channels == 3;
+  for (int i = 0; i < 64 && unassoc; i++)
+    unassoc = b.data[3 * i] == 200.0f / 255 && b.data[3 * i + 1] == 100.0f / 255
+              && b.data[3 * i + 2] == 50.0f / 255;
+  CHECK (unassoc);
+  fct_image_free (&b);
+  /* RGBA asked for 1: the first channel. */
+  REQUIRE (fct_image_read (p, 1, &b, &err) == 0);
+  CHECK (b.channels == 1 && b.data[10] == 200.0f / 255);
+  fct_image_free (&b);
+  /* RGB asked for 4: refused. */
+  path_in (p, sizeof p, "u8.png");
+  fct_err_clear (&err);
+  CHECK (fct_image_read (p, 4, &b, &err) == -1 && err.code == FCT_EINVAL);
+  CHECK (b.data == NULL && strstr (err.msg, "u8.png"));
+  fct_image_free (&g);
+  fct_image_free (&a);
+}
+
+static uint32_t
+crc32_png (const unsigned char *p, size_t n)
+{
+  uint32_t c = 0xffffffffu;
+  for (size_t i = 0; i < n; i++) {
+    c ^= p[i];
+    for (int k = 0; k < 8; k++)
+      c = (c >> 1) ^ (0xedb88320u & (0u - (c & 1u)));
+  }
+  return c ^ 0xffffffffu;
+}
+
+static void
+put32 (unsigned char *p, uint32_t v)
+{
+  p[0] = (unsigned char) (v >> 24);
+  p[1] = (unsigned char) (v >> 16);
+  p[2] = (unsigned char) (v >> 8);
+  p[3] = (unsigned char) v;
+}
+
+static void
+test_bad_files (void)
+{
+  fct_err_t err;
+  char p[1024];
+  fct_image_reader_t *r = NULL;
+  fct_image_t b = { 0 };
+
+  /* Missing. */
+  path_in (p, sizeof p, "missing.jpg");
+  fct_err_clear (&err);
+  CHECK (fct_image_reader_open (p, &r, &err) == -1 && err.code == FCT_ENOENT && r == NULL);
+  CHECK (strstr (err.msg, "missing.jpg") != NULL);
+  /* Empty. */
+  path_in (p, sizeof p, "empty.jpg");
+  write_bytes (p, "", 0);
+  fct_err_clear (&err);
+  CHECK (fct_image_reader_open (p, &r, &err) == -1 && err.code == FCT_EFORMAT);
+  CHECK (strstr (err.msg, "empty.jpg") != NULL);
+  /* Wrong magic. */
+  path_in (p, sizeof p, "text.jpg");
+  write_bytes (p, "this is not a JPEG at all\n", 26);
+  fct_err_clear (&err);
+  CHECK (fct_image_reader_open (p, &r, &err) == -1 && err.code == FCT_EFORMAT);
+  CHECK (strstr (err.msg, "text.jpg") != NULL);
+  /* A directory. */
+  fct_err_clear (&err);
+  CHECK (fct_image_reader_open (root, &r, &err) == -1 && err.code != FCT_OK);
+
+  /* Truncated JPEG: the header opens, the decode must fail with
+   * FCT_EFORMAT naming the file and libjpeg's warning, not return grey. */
+  fct_image_t n;
+  fct_err_clear (&err);
+  REQUIRE (fct_image_alloc (&n, 200, 150, 3, &err) == 0);
+  for (size_t i = 0; i < (size_t) 200 * 150 * 3; i++)
+    n.data[i] = frand (); /* noise: the compressed data spans the whole file */
+  path_in (p, sizeof p, "trunc.jpg");
+  fct_image_write_opts_t o8 = { FCT_PIX_U8, 90, NULL };
+  REQUIRE (fct_image_write (p, &n, &o8, &err) == 0);
+  truncate_file (p, 0.6);
+  REQUIRE (fct_image_reader_open (p, &r, &err) == 0);
+  float *rows = malloc (sizeof (float) * 200 * 3 * 150);
+  REQUIRE (rows);
+  int rc = 0;
+  for (int y = 0; y < 150 && rc == 0; y += 10)
+    rc = fct_image_reader_read_rows (r, y, y + 10, 3, rows, &err);
+  CHECK (rc == -1 && err.code == FCT_EFORMAT);
+  CHECK_MSG (strstr (err.msg, "trunc.jpg") && strstr (err.msg, "Premature end"), "got: %s",
+             err.msg);
+  /* Sticky: reading on (even rows before the failure) still fails. */
+  fct_err_clear (&err);
+  CHECK (fct_image_reader_read_rows (r, 140, 150, 3, rows, &err) == -1
+         && err.code == FCT_EFORMAT);
+  fct_image_reader_destroy (&r);
+  fct_err_clear (&err);
+  CHECK (fct_image_read (p, 3, &b, &err) == -1 && err.code == FCT_EFORMAT && b.data == NULL);
+  /* Cut inside the header: fails at open. */
+  truncate_file (p, 0.001);
+  fct_err_clear (&err);
+  CHECK (fct_image_reader_open (p, &r, &err) == -1 && err.code == FCT_EFORMAT);
+
+  /* Truncated PNG. */
+  path_in (p, sizeof p, "trunc.png");
+  fct_image_write_opts_t o16 = { FCT_PIX_U16, 0, NULL };
+  fct_err_clear (&err);
+  REQUIRE (fct_image_write (p, &n, &o16, &err) == 0);
+  truncate_file (p, 0.5);
+  fct_err_clear (&err);
+  CHECK (fct_image_read (p, 3, &b, &err) == -1 && err.code == FCT_EFORMAT && b.data == NULL);
+  CHECK (strstr (err.msg, "trunc.png") != NULL);
+  free (rows);
+  fct_image_free (&n);
+
+  /* Absurd header sizes: a PGM that claims 70000 columns, and a PNG whose
+   * IHDR (with a valid CRC) claims 70000 x 70000. */
+  path_in (p, sizeof p, "huge.pgm");
+  const char pgm[] = "P5\n70000 10\n255\n\x01\x02\x03";
+  write_bytes (p, pgm, sizeof pgm - 1);
+  fct_err_clear (&err);
+  CHECK (fct_image_reader_open (p, &r, &err) == -1 && err.code == FCT_ERANGE);
+  CHECK (strstr (err.msg, "huge.pgm") && strstr (err.msg, "70000"));
+  unsigned char png[8 + 25 + 12];
+  memcpy (png, "\x89PNG\r\n\x1a\n", 8);
+  put32 (png + 8, 13);
+  memcpy (png + 12, "IHDR", 4);
+  put32 (png + 16, 70000);
+  put32 (png + 20, 70000);
+  png[24] = 8;  /* bit depth */
+  png[25] = 2;  /* RGB */
+  png[26] = png[27] = png[28] = 0;
+  put32 (png + 29, crc32_png (png + 12, 17));
+  put32 (png + 33, 0);
+  memcpy (png + 37, "IEND", 4);
+  put32 (png + 41, crc32_png (png + 37, 4));
+  path_in (p, sizeof p, "huge.png");
+  write_bytes (p, png, sizeof png);
+  fct_err_clear (&err);
+  CHECK (fct_image_reader_open (p, &r, &err) == -1
+         && (err.code == FCT_ERANGE || err.code == FCT_EFORMAT));
+  CHECK (strstr (err.msg, "huge.png") != NULL);
+
+  /* Writing: unsupported extension and type/format mismatches. */
+  fct_image_t s;
+  fct_err_clear (&err);
+  REQUIRE (fct_image_alloc (&s, 4, 4, 3, &err) == 0);
+  struct {
+    const char *name;
+    fct_pixtype_t type;
+  } bad[] = { { "out.bmp", FCT_PIX_U8 },   { "noext", FCT_PIX_U8 },
+              { "out.exr", FCT_PIX_U8 },   { "out.png", FCT_PIX_F32 },
+              { "out.jpg", FCT_PIX_U16 },  { "out.tif", FCT_PIX_F16 } };
+  for (size_t k = 0; k < sizeof bad / sizeof bad[0]; k++) {
+    path_in (p, sizeof p, bad[k].name);
+    fct_image_write_opts_t o = { bad[k].type, 0, NULL };
+    fct_err_clear (&err);
+    CHECK_MSG (fct_image_write (p, &s, &o, &err) == -1 && err.code == FCT_EINVAL, "%s",
+               bad[k].name);
+    CHECK (strstr (err.msg, bad[k].name) != NULL);
+    CHECK (!fct_is_file (p));
+  }
+  fct_image_write_opts_t q = { FCT_PIX_U8, 101, NULL };
+  path_in (p, sizeof p, "q.jpg");
+  fct_err_clear (&err);
+  CHECK (fct_image_write (p, &s, &q, &err) == -1 && err.code == FCT_EINVAL);
+  /* Into a missing directory. */
+  path_in (p, sizeof p, "nodir/out.png");
+  fct_err_clear (&err);
+  CHECK (fct_image_write (p, &s, &o8, &err) == -1 && err.code != FCT_OK);
+  CHECK (strstr (err.msg, "out.png") != NULL);
+  /* Bad sizes for alloc. */
+  fct_image_t z;
+  fct_err_clear (&err);
+  CHECK (fct_image_alloc (&z, 0, 5, 3, &err) == -1 && z.data == NULL);
+  fct_err_clear (&err);
+  CHECK (fct_image_alloc (&z, FCT_MAX_DIM + 1, 5, 3, &err) == -1 && err.code == FCT_ERANGE);
+  fct_image_free (&s);
+}
+
+/* The writer: rows in order, tmp-then-rename, abandoning leaves the old file. */
+static void
+test_writer (void)
+{
+  fct_err_t err;
+  fct_err_clear (&err);
+  char p[1024], tmp[1100];
+  path_in (p, sizeof p, "stream.exr");
+  snprintf (tmp, sizeof tmp, "%s.tmp", p);
+  const int W = 16, H = 50;
+  float row[16 * 2 * 10];
+  fct_image_writer_t *w = NULL;
+  fct_image_write_opts_t o = { FCT_PIX_F32, 0, NULL };
+  REQUIRE (fct_image_writer_open (p, W, H, 2, &o, &w, &err) == 0);
+  CHECK (fct_is_file (tmp) && !fct_is_file (p));
+  for (int y = 0; y < H; y += 10) {
+    for (int i = 0; i < W * 2 * 10; i++)
+      row[i] = (float) (y * 1000 + i);
+    CHECK (fct_image_writer_write_rows (w, y, y + 10, row, &err) == 0);
+  }
+  fct_err_t e2;
+  fct_err_clear (&e2);
+  CHECK (fct_image_writer_write_rows (w, 0, 1, row, &e2) == -1 && e2.code == FCT_EINVAL);
+  CHECK (fct_image_writer_close (&w, &err) == 0 && w == NULL);
+  CHECK (fct_is_file (p) && !fct_is_file (tmp));
+  fct_image_t b = { 0 };
+  REQUIRE (fct_image_read (p, 0, &b, &err) == 0);
+  CHECK (b.channels == 2 && b.data[(size_t) 49 * W * 2 + 3] == (float) (40000 + 9 * W * 2 + 3));
+  fct_image_free (&b);
+
+  /* Out of order rows are refused. */
+  REQUIRE (fct_image_writer_open (p, W, H, 2, &o, &w, &err) == 0);
+  fct_err_clear (&e2);
+  CHECK (fct_image_writer_write_rows (w, 10, 20, row, &e2) == -1 && e2.code == FCT_EINVAL);
+  /* Closing an incomplete image fails and leaves the old file intact. */
+  CHECK (fct_image_writer_write_rows (w, 0, 10, row, &err) == 0);
+  fct_err_clear (&e2);
+  CHECK (fct_image_writer_close (&w, &e2) == -1 && e2.code == FCT_EINVAL && w == NULL);
+  CHECK (strstr (e2.msg, "10 of 50") != NULL);
+  CHECK (!fct_is_file (tmp));
+  REQUIRE (fct_image_read (p, 0, &b, &err) == 0);
+  CHECK (b.data[(size_t) 49 * W * 2 + 3] == (float) (40000 + 9 * W * 2 + 3));
+  fct_image_free (&b);
+  /* Destroy abandons the tmp file. */
+  REQUIRE (fct_image_writer_open (p, W, H, 2, &o, &w, &err) == 0);
+  CHECK (fct_image_writer_write_rows (w, 0, 10, row, &err) == 0);
+  fct_image_writer_destroy (&w);
+  CHECK (w == NULL && !fct_is_file (tmp) && fct_is_file (p));
+  fct_image_writer_destroy (&w); /* NULL is fine */
+  CHECK (err.code == FCT_OK);
+}
+
+/* A 4000 x 3000 RGB JPEG (36 MB as 8-bit, 144 MB as float) written and read
+ * in 32-row strips: the peak RSS may grow by at most 12 MB, a third of the
+ * 8-bit image, so decoding or buffering the whole image would fail this.
+ * Measured here: a few MB.  Skipped under AddressSanitizer, whose shadow
+ * memory and quarantine make RSS meaningless. */
+static void
+test_streaming_memory (void)
+{
+#if defined(__SANITIZE_ADDRESS__)
+  printf ("streaming memory check skipped under AddressSanitizer\n");
+  return;
+#else
+  fct_err_t err;
+  fct_err_clear (&err);
+  const int W = 4000, H = 3000, S = 32;
+  char p[1024];
+  path_in (p, sizeof p, "big.jpg");
+  float *strip = malloc (sizeof (float) * W * 3 * S);
+  REQUIRE (strip);
+  for (size_t i = 0; i < (size_t) W * 3 * S; i++)
+    strip[i] = 0.5f;
+  size_t base = fct_peak_rss_bytes ();
+  fct_image_writer_t *w = NULL;
+  fct_image_write_opts_t o = { FCT_PIX_U8, 85, NULL };
+  REQUIRE (fct_image_writer_open (p, W, H, 3, &o, &w, &err) == 0);
+  for (int y = 0; y < H; y += S) {
+    int ye = y + S < H ? y + S : H;
+    for (int i = 0; i < W * 3 * (ye - y); i += 3) {
+      int x = (i / 3) % W, yy = y + (i / 3) / W;
+      strip[i] = (float) ((x ^ yy) & 255) / 255.0f;
+      strip[i + 1] = (float) (x % 256) / 255.0f;
+      strip[i + 2] = (float) (yy % 256) / 255.0f;
+    }
+    REQUIRE (fct_image_writer_write_rows (w, y, ye, strip, &err) == 0);
+  }
+  REQUIRE (fct_image_writer_close (&w, &err) == 0);
+  size_t after_write = fct_peak_rss_bytes ();
+  fct_image_reader_t *r = NULL;
+  REQUIRE (fct_image_reader_open (p, &r, &err) == 0);
+  double sum = 0;
+  for (int y = 0; y < H; y += S) {
+    int ye = y + S < H ? y + S : H;
+    REQUIRE (fct_image_reader_read_rows (r, y, ye, 3, strip, &err) == 0);
+    sum += strip[0];
+  }
+  fct_image_reader_destroy (&r);
+  size_t after_read = fct_peak_rss_bytes ();
+  free (strip);
+  printf ("streaming 4000x3000 JPEG: peak RSS +%.1f MB writing, +%.1f MB reading "
+          "(8-bit image is 36 MB)\n",
+          (after_write - base) / 1048576.0, (after_read - after_write) / 1048576.0);
+  if (base == 0)
+    SKIP ("no VmHWM in /proc/self/status");
+  CHECK (after_write - base < (size_t) 12 << 20);
+  CHECK (after_read - base < (size_t) 12 << 20);
+  CHECK (sum > 0);
+#endif
+}
+
+int
+main (void)
+{
+  const char *tmpdir = getenv ("TMPDIR");
+  snprintf (root, sizeof root, "%s/fct_test_image_XXXXXX", tmpdir ? tmpdir : "/tmp");
+  REQUIRE (mkdtemp (root));
+  test_streaming_memory (); /* first, while the peak RSS is still low */
+  test_round_trips ();
+  test_strips ();
+  test_channels ();
+  test_bad_files ();
+  test_writer ();
+  fct_err_t err;
+  fct_err_clear (&err);
+  CHECK (fct_rm_rf (root, &err) == 0);
+  return fct_check_done ();
+}
