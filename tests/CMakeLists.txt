@@ -14,6 +14,7 @@ function(fct_unit_test module)
 endfunction()
 
 add_subdirectory(unit)
+add_subdirectory(integration)
 
 option(FCT_FUZZ "Build the libFuzzer targets in tests/fuzz (needs clang)" OFF)
 if(FCT_FUZZ)
