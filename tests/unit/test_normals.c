@@ -1,0 +1,316 @@
+/* test_normals.c: the photometric-stereo kernel on stacks built in memory.
+ *
+ * Scene: a Lambertian sphere (and its flat surround) under 90 far lights in
+ * 6 tiers (10..85 degrees elevation, the default dome's pattern), RGB albedo
+ * varying across the image.  Variants add cast shadows (a band of samples
+ * darkened to 10 %) and a specular lobe (Blinn-Phong, exponent 200, strength
+ * 0.6, clipped at 1 and flagged as saturated there).  Truth is known
+ * exactly, so the tests compare angles and albedo against it.
+ */
+#include <math.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "check.h"
+#include "facture/normals.h"
+
+#define W 96
+#define H 64
+#define K 90
+
+typedef struct {
+  float lum[K * W], rgb[K * 3 * W], dirs[K * 3 * W];
+  uint8_t used[K * W];
+  float tn[3 * W], ta[3 * W];
+} row_t;
+
+static fct_vec3_t lights[K];
+static float scratch[K * FCT_PS_CHUNK];
+
+static void
+make_lights (void)
+{
+  static const double elev[6] = { 10, 25, 40, 55, 70, 85 };
+  for (int t = 0; t < 6; t++)
+    for (int i = 0; i < 15; i++)
+      {
+        double az = (i + 0.5 * (t % 2)) * 2 * M_PI / 15, el = elev[t] * M_PI / 180;
+        lights[t * 15 + i] = fct_vec3 (cos (el) * cos (az), cos (el) * sin (az), sin (el));
+      }
+}
+
+/* Truth normal and albedo at pixel (x, y): a sphere of radius 28 centred in
+ * the image, flat (0,0,1) outside. */
+static void
+truth_at (int x, int y, float *n, float *a)
+{
+  double cx = W / 2.0, cy = H / 2.0, r = 28;
+  double dx = (x + 0.5 - cx) / r, dy = -(y + 0.5 - cy) / r;
+  double d2 = dx * dx + dy * dy;
+  if (d2 < 0.95 * 0.95)
+    {
+      n[0] = (float) dx;
+      n[1] = (float) dy;
+      n[2] = (float) sqrt (1 - d2);
+    }
+  else
+    n[0] = n[1] = 0, n[2] = 1;
+  a[0] = 0.2f + 0.6f * x / W;
+  a[1] = 0.5f;
+  a[2] = 0.3f + 0.5f * y / H;
+}
+
+enum { CLEAN = 0, SHADOWS = 1, HIGHLIGHTS = 2 };
+
+static void
+make_row (row_t *r, int y, int flags, const fct_vec3_t *L)
+{
+  for (int x = 0; x < W; x++)
+    {
+      float n[3], a[3];
+      truth_at (x, y, n, a);
+      memcpy (r->tn + 3 * x, n, sizeof n);
+      memcpy (r->ta + 3 * x, a, sizeof a);
+      for (int k = 0; k < K; k++)
+        {
+          double s = n[0] * L[k].x + n[1] * L[k].y + n[2] * L[k].z;
+          s = s > 0 ? s : 0;
+          /* Cast shadow: grazing lights (the 10 and 25 degree tiers) from the left are
+           * blocked over a band of pixels. */
+          if ((flags & SHADOWS) && k < 30 && L[k].x < -0.2 && (x % 7) < 3)
+            s *= 0.1;
+          double spec = 0;
+          if (flags & HIGHLIGHTS)
+            {
+              double hx = L[k].x, hy = L[k].y, hz = L[k].z + 1, hl = sqrt (hx * hx + hy * hy + hz * hz);
+              double nh = (n[0] * hx + n[1] * hy + n[2] * hz) / hl;
+              spec = nh > 0 && s > 0 ? 0.6 * pow (nh, 200) : 0;
+            }
+          bool sat = false;
+          float lum = 0;
+          for (int c = 0; c < 3; c++)
+            {
+              double v = a[c] * s + spec;
+              if (v >= 1)
+                v = 1, sat = true;
+              r->rgb[(k * 3 + c) * W + x] = (float) v;
+            }
+          lum = 0.2126f * r->rgb[(k * 3) * W + x] + 0.7152f * r->rgb[(k * 3 + 1) * W + x]
+                + 0.0722f * r->rgb[(k * 3 + 2) * W + x];
+          r->lum[k * W + x] = lum;
+          r->used[k * W + x] = !sat;
+          r->dirs[(k * 3 + 0) * W + x] = (float) L[k].x;
+          r->dirs[(k * 3 + 1) * W + x] = (float) L[k].y;
+          r->dirs[(k * 3 + 2) * W + x] = (float) L[k].z;
+        }
+    }
+}
+
+static double
+angle (const float *a, const float *b)
+{
+  /* atan2 of |a x b| and a.b: accurate for tiny angles, unlike acos. */
+  double cx = a[1] * b[2] - a[2] * b[1], cy = a[2] * b[0] - a[0] * b[2];
+  double cz = a[0] * b[1] - a[1] * b[0];
+  double d = a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+  return atan2 (sqrt (cx * cx + cy * cy + cz * cz), d) * 180 / M_PI;
+}
+
+static int
+cmp_double (const void *a, const void *b)
+{
+  double x = *(const double *) a, y = *(const double *) b;
+  return x < y ? -1 : x > y;
+}
+
+typedef struct {
+  double mean, p95, max, albedo_mean_rel;
+  fct_ps_stats_t st;
+} result_t;
+
+static result_t
+run_scene (fct_fit_method_t method, int flags, bool per_pixel)
+{
+  static row_t r;
+  static double errs[W * H];
+  fct_ps_params_t p;
+  fct_ps_params_default (&p);
+  p.method = method;
+  fct_ps_t *ps = NULL;
+  fct_err_t err;
+  fct_err_clear (&err);
+  REQUIRE (fct_ps_new (K, lights, &p, &ps, &err) == 0);
+  result_t res;
+  memset (&res, 0, sizeof res);
+  float normal[3 * W], albedo[3 * W];
+  double asum = 0;
+  size_t m = 0;
+  for (int y = 0; y < H; y++)
+    {
+      make_row (&r, y, flags, lights);
+      fct_ps_row_t in = { .n = W, .stride = W, .lum = r.lum, .rgb = r.rgb,
+                          .dirs = per_pixel ? r.dirs : NULL, .used = r.used };
+      fct_ps_out_t out = { .normal = normal, .albedo = albedo };
+      fct_ps_fit_row (ps, &in, &out, &res.st, scratch);
+      for (int x = 0; x < W; x++)
+        {
+          errs[m++] = angle (normal + 3 * x, r.tn + 3 * x);
+          for (int c = 0; c < 3; c++)
+            asum += fabs (albedo[3 * x + c] - r.ta[3 * x + c]) / r.ta[3 * x + c];
+        }
+    }
+  double s = 0;
+  for (size_t i = 0; i < m; i++)
+    s += errs[i];
+  qsort (errs, m, sizeof *errs, cmp_double);
+  res.mean = s / m;
+  res.p95 = errs[(size_t) (0.95 * (m - 1))];
+  res.max = errs[m - 1];
+  res.albedo_mean_rel = asum / (3.0 * m);
+  fct_ps_destroy (&ps);
+  CHECK (ps == NULL);
+  return res;
+}
+
+static void
+test_errors (void)
+{
+  fct_ps_params_t p;
+  fct_ps_params_default (&p);
+  fct_ps_t *ps = NULL;
+  fct_err_t err;
+  fct_err_clear (&err);
+  CHECK (fct_ps_new (2, lights, &p, &ps, &err) == -1 && err.code == FCT_EINVAL);
+  CHECK (strstr (err.msg, "at least 3") != NULL);
+  /* Coplanar: every light in the x-z plane. */
+  fct_vec3_t flat[5];
+  for (int i = 0; i < 5; i++)
+    flat[i] = fct_vec3 (cos (0.3 * i + 0.2), 0, sin (0.3 * i + 0.2));
+  fct_err_clear (&err);
+  CHECK (fct_ps_new (5, flat, &p, &ps, &err) == -1 && strstr (err.msg, "coplanar"));
+  fct_vec3_t bad[3] = { { 1, 0, 0 }, { 0, 1, 0 }, { 0, 0, 2 } };
+  fct_err_clear (&err);
+  CHECK (fct_ps_new (3, bad, &p, &ps, &err) == -1 && strstr (err.msg, "light 3"));
+  CHECK (ps == NULL);
+}
+
+/* Every sample lit (lights above 55 degrees, a gentle field): plain least
+ * squares is exact, so both methods must recover the truth to float
+ * rounding: 0.01 degree (float32 normal equations over 45 lights give about
+ * 1e-4 degree; 0.01 leaves room). */
+static void
+test_exact_when_all_lit (void)
+{
+  static row_t r;
+  fct_vec3_t high[K];
+  for (int k = 0; k < K; k++)
+    high[k] = lights[k];
+  /* Use only tiers 4..6 (55..85 degrees): 45 lights. */
+  size_t nl = 45;
+  fct_ps_params_t p;
+  fct_ps_params_default (&p);
+  for (int m = 0; m < 2; m++)
+    {
+      p.method = m ? FCT_FIT_LSQ : FCT_FIT_ROBUST;
+      fct_ps_t *ps = NULL;
+      fct_err_t err;
+      fct_err_clear (&err);
+      REQUIRE (fct_ps_new (nl, high + 45, &p, &ps, &err) == 0);
+      double worst = 0, aworst = 0;
+      for (int y = 20; y < 44; y++)
+        {
+          /* Build the row with the 45 high lights only. */
+          for (int x = 0; x < W; x++)
+            {
+              float n[3] = { 0.2f * sinf (x * 0.3f), 0.15f * cosf (y * 0.2f), 1 }, a[3];
+              float l = sqrtf (n[0] * n[0] + n[1] * n[1] + 1);
+              for (int c = 0; c < 3; c++)
+                n[c] /= l;
+              a[0] = 0.3f, a[1] = 0.6f, a[2] = 0.9f;
+              memcpy (r.tn + 3 * x, n, sizeof n);
+              memcpy (r.ta + 3 * x, a, sizeof a);
+              for (size_t k = 0; k < nl; k++)
+                {
+                  fct_vec3_t L = high[45 + k];
+                  float s = (float) (n[0] * L.x + n[1] * L.y + n[2] * L.z);
+                  for (int c = 0; c < 3; c++)
+                    r.rgb[(k * 3 + c) * W + x] = a[c] * s;
+                  r.lum[k * W + x] = (0.2126f * a[0] + 0.7152f * a[1] + 0.0722f * a[2]) * s;
+                  r.used[k * W + x] = 1;
+                }
+            }
+          float normal[3 * W], albedo[3 * W];
+          fct_ps_stats_t st;
+          memset (&st, 0, sizeof st);
+          fct_ps_row_t in = { .n = W, .stride = W, .lum = r.lum, .rgb = r.rgb, .used = r.used };
+          fct_ps_out_t out = { .normal = normal, .albedo = albedo };
+          fct_ps_fit_row (ps, &in, &out, &st, scratch);
+          CHECK (st.failed == 0);
+          for (int x = 0; x < W; x++)
+            {
+              double e = angle (normal + 3 * x, r.tn + 3 * x);
+              worst = e > worst ? e : worst;
+              for (int c = 0; c < 3; c++)
+                {
+                  double ae = fabs (albedo[3 * x + c] - r.ta[3 * x + c]);
+                  aworst = ae > aworst ? ae : aworst;
+                }
+            }
+        }
+      CHECK_MSG (worst < 0.01, "method %d: worst angle %g deg", m, worst);
+      /* Albedo to 1e-4 absolute: float rounding of sums of 45 terms. */
+      CHECK_MSG (aworst < 1e-4, "method %d: worst albedo error %g", m, aworst);
+      fct_ps_destroy (&ps);
+    }
+}
+
+int
+main (void)
+{
+  make_lights ();
+  test_errors ();
+  test_exact_when_all_lit ();
+
+  /* Clean sphere with attached shadows: the robust fit gates the unlit
+   * samples and is exact up to the gate's edge.  Bound: mean 0.05 deg,
+   * max 0.5 deg (float rounding is ~1e-4 deg; the margin covers pixels
+   * where a sample sits just above the cos_min gate). */
+  result_t rc = run_scene (FCT_FIT_ROBUST, CLEAN, false);
+  fprintf (stderr, "clean robust: mean %.4f p95 %.4f max %.4f deg, albedo %.4f%%\n", rc.mean,
+           rc.p95, rc.max, 100 * rc.albedo_mean_rel);
+  CHECK (rc.mean < 0.05);
+  CHECK (rc.max < 0.5);
+  CHECK (rc.albedo_mean_rel < 0.002); /* 0.2 %: same reasoning */
+  CHECK (rc.st.failed == 0);
+
+  /* LSQ on the same data is biased by the clamped (attached-shadow)
+   * samples on the tilted part of the sphere: it must be clearly worse. */
+  result_t lc = run_scene (FCT_FIT_LSQ, CLEAN, false);
+  fprintf (stderr, "clean lsq: mean %.4f p95 %.4f max %.4f deg\n", lc.mean, lc.p95, lc.max);
+  CHECK (lc.mean > 5 * rc.mean);
+
+  /* Shadows and highlights: robust must beat LSQ by a wide margin and stay
+   * within 0.5 deg mean / 1.5 deg p95 (measured 0.19 / 0.28; the outliers
+   * are cast shadows at 10 % on up to 12 of the 30 grazing lights and a
+   * Blinn-Phong lobe that saturates near the mirror direction; what is left
+   * comes from the lobe's low tail, which no outlier test can separate from
+   * shading, so the bound is loose by 2.5-5x, not tight). */
+  result_t rs = run_scene (FCT_FIT_ROBUST, SHADOWS | HIGHLIGHTS, false);
+  result_t ls = run_scene (FCT_FIT_LSQ, SHADOWS | HIGHLIGHTS, false);
+  fprintf (stderr, "outliers robust: mean %.3f p95 %.3f deg albedo %.2f%% | lsq mean %.3f p95 %.3f deg albedo %.2f%%\n",
+           rs.mean, rs.p95, 100 * rs.albedo_mean_rel, ls.mean, ls.p95, 100 * ls.albedo_mean_rel);
+  CHECK (rs.mean < 0.5);
+  CHECK (rs.p95 < 1.5);
+  CHECK (ls.mean > 5 * rs.mean);
+  CHECK (rs.albedo_mean_rel < ls.albedo_mean_rel);
+  CHECK (rs.st.highlight > 0 && rs.st.shadow > 0 && rs.st.saturated > 0);
+  CHECK (rs.st.highlight < rs.st.samples / 4);
+
+  /* Per-pixel directions equal to the far ones: the same answer (the two
+   * kernels differ only in where l comes from; 1e-3 deg allows for FMA
+   * contraction differences). */
+  result_t rp = run_scene (FCT_FIT_ROBUST, SHADOWS | HIGHLIGHTS, true);
+  CHECK_NEAR (rp.mean, rs.mean, 1e-3);
+  return fct_check_done ();
+}

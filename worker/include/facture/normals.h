@@ -1,0 +1,148 @@
+/* normals.h: per-pixel photometric stereo on one strip of a linear stack —
+ * normals, RGB albedo, the specular estimates, the median projection and the
+ * residual map.
+ *
+ * The model is Lambertian: the luminance of pixel p under light k is
+ * y_k = b . l_k with b = rho * n (Woodham 1980).  Two methods:
+ *
+ *  - FCT_FIT_LSQ: plain least squares over every light, b = P y with the
+ *    3 x K pseudo-inverse P = (L^T L)^-1 L^T precomputed once for far lights.
+ *  - FCT_FIT_ROBUST: (1) least squares over the samples that are not
+ *    saturated; (2) `irls_iters` passes of iteratively reweighted least
+ *    squares (Holland & Welsch 1977) with Tukey's biweight
+ *    w = (1 - (e / c sigma)^2)^2 for |e| < c sigma, else 0, c = 3.5
+ *    (Beaton & Tukey 1974), on the samples whose predicted cosine n.l is
+ *    above `cos_min` (attached shadows and the terminator, where the clamped
+ *    Lambertian model does not hold, are gated out).  Cast shadows (large
+ *    negative residuals) and highlights (large positive residuals) get zero
+ *    weight.  This is the "trimmed fit, then IRLS" recipe of
+ *    reference/rti-formats.md 5, with a redescending weight so that outliers
+ *    stop pulling entirely.  The first fit is trimmed: least squares over
+ *    the samples between the per-pixel trim_low and 1 - trim_high
+ *    luminance quantiles.  Each IRLS pass re-estimates the scale robustly,
+ *    sigma = 1.4826 MAD of the gated residuals (the median absolute
+ *    residual, consistent for Gaussian noise), never below
+ *    sigma_floor + sigma_rel * rho.
+ *
+ * After the fit, a final pass classifies every sample (shadow: gated out or
+ * e < -c sigma; highlight: saturated or e > c sigma), writes the `used` mask,
+ * and fits the RGB albedo for the fixed normal: rho_c = sum s I_c / sum s^2
+ * over the kept samples, s = n . l_k.  So albedo is "from the same fit".
+ *
+ * Published-workflow products from the same strip: the median projection
+ * (per-channel median over the lights, as Fiji's Z-project; found by 10
+ * bisection steps between the per-pixel minimum and maximum, so exact to
+ * (max - min) / 2048) and the thresholded maximum projection for specular
+ * (greyscale, raised black point, maximum: spec = clamp((g - B) / (1 - B)),
+ * g = sRGB-encoded maximum luminance over the lights).  The residual
+ * estimate of specular is the largest positive residual e = y - b.l over
+ * the lit samples: what the Lambertian fit cannot explain.
+ *
+ * Layout: everything is planar with x innermost so the loops over pixels
+ * vectorise (the kernel is built for AVX2+FMA and for baseline x86-64, picked
+ * at run time).  A row is processed in chunks of FCT_PS_CHUNK pixels so the
+ * chunk's accumulators stay in L1 and its 90 light rows in L2.
+ *
+ * Thread rules: a fct_ps_t is immutable after fct_ps_new and may be shared
+ * by any number of threads; each call of fct_ps_fit_row uses only its
+ * arguments (the caller gives each thread its own stats).
+ */
+#ifndef FACTURE_NORMALS_H
+#define FACTURE_NORMALS_H
+
+#include <stdbool.h>
+#include <stddef.h>
+#include <stdint.h>
+
+#include "facture/err.h"
+#include "facture/fit.h"
+#include "facture/vec.h"
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#define FCT_PS_CHUNK 256
+/* Residual histogram: bins of FCT_PS_HIST_STEP in linear luminance. */
+#define FCT_PS_HIST_BINS 2048
+#define FCT_PS_HIST_STEP 1e-4
+
+typedef struct {
+  fct_fit_method_t method;
+  int irls_iters;        /* robust passes after the initial fit; default 4 */
+  double trim_low;       /* initial fit drops the darkest fraction; default 0.25 */
+  double trim_high;      /* and the brightest fraction; default 0.1 */
+  double tukey_c;        /* default 3.5 (about 85 % Gaussian efficiency; 4.685 gives 95 %
+                            but converges more slowly through shadows and highlights) */
+  double cos_min;        /* attached-shadow gate on n.l; default 0.1 */
+  double sigma_floor;    /* absolute scale floor (linear); default 0.002 */
+  double sigma_rel;      /* scale floor relative to rho; default 0.01 */
+  double spec_black;     /* black point B of the published specular; default 0.8 */
+} fct_ps_params_t;
+
+void fct_ps_params_default (fct_ps_params_t *p);
+
+typedef struct fct_ps fct_ps_t;
+
+/* Precomputes the per-light tables for `lights` far-light unit directions
+ * (copies its input).  Fails with FCT_EINVAL when lights < 3, when a
+ * direction is not finite or not unit, or when the directions do not span
+ * 3-D (then no pseudo-inverse exists).  Caller owns *ps; free with
+ * fct_ps_destroy. */
+int fct_ps_new (size_t lights, const fct_vec3_t *dirs, const fct_ps_params_t *params,
+                fct_ps_t **ps, fct_err_t *err);
+
+void fct_ps_destroy (fct_ps_t **ps_p);
+
+/* One row of n pixels of a planar strip.  For light k and pixel x:
+ *   lum[k * stride + x], rgb[(k * 3 + c) * stride + x],
+ *   dirs[(k * 3 + a) * stride + x] (NULL: the far directions of fct_ps_new),
+ *   used[k * stride + x]: in, 1 where the sample is not saturated; out, 1
+ *   where the final fit kept it (LSQ: every sample).
+ * Borrowed for the call. */
+typedef struct {
+  size_t n, stride;
+  const float *lum, *rgb, *dirs;
+  uint8_t *used;
+} fct_ps_row_t;
+
+/* Outputs for the n pixels of the row, interleaved as the map files are.
+ * Any pointer may be NULL (that product is skipped). */
+typedef struct {
+  float *normal;   /* 3 per pixel, unit; (0,0,1) where the fit failed */
+  float *albedo;   /* 3 per pixel, linear RGB */
+  float *median;   /* 3 per pixel, linear, median over the lights */
+  float *spec_res; /* 1 per pixel, largest positive residual (linear) */
+  float *spec_max; /* 1 per pixel, published thresholded max projection, [0,1] */
+  float *residual; /* 3 per pixel: RMS residual of kept samples, fraction kept,
+                      fraction rejected as shadow */
+} fct_ps_out_t;
+
+typedef struct {
+  uint64_t pixels, samples;
+  uint64_t shadow, highlight, saturated; /* samples */
+  uint64_t failed;                       /* pixels with < 3 kept samples or singular */
+  double sum_rms;
+  uint64_t hist[FCT_PS_HIST_BINS + 1];   /* per-pixel RMS residual; last bin: beyond */
+} fct_ps_stats_t;
+
+/* Floats of scratch that fct_ps_fit_row needs (lights x FCT_PS_CHUNK). */
+size_t fct_ps_scratch_floats (const fct_ps_t *ps);
+
+/* Fits one row.  scratch: fct_ps_scratch_floats floats owned by the calling
+ * thread.  Never fails: a pixel that cannot be fitted gets the normal
+ * (0,0,1), albedo 0 and counts in stats->failed. */
+void fct_ps_fit_row (const fct_ps_t *ps, const fct_ps_row_t *row, const fct_ps_out_t *out,
+                     fct_ps_stats_t *stats, float *scratch);
+
+/* Adds b into a. */
+void fct_ps_stats_add (fct_ps_stats_t *a, const fct_ps_stats_t *b);
+
+/* Quantile q in [0,1] of the per-pixel RMS residual from the histogram
+ * (bin centre; resolution FCT_PS_HIST_STEP). */
+double fct_ps_stats_quantile (const fct_ps_stats_t *s, double q);
+
+#ifdef __cplusplus
+}
+#endif
+#endif
