@@ -9,6 +9,7 @@ add_library(fct_common STATIC
   src/fs.c
   src/pool.c
   src/image_oiio.cpp
+  src/lp.c
 )
 target_include_directories(fct_common PUBLIC include)
 target_link_libraries(fct_common PUBLIC Threads::Threads m)
