@@ -10,6 +10,8 @@ add_library(fct_common STATIC
   src/pool.c
   src/image_oiio.cpp
   src/lp.c
+  src/json.c
+  src/dome.c
 )
 target_include_directories(fct_common PUBLIC include)
 target_link_libraries(fct_common PUBLIC Threads::Threads m)

@@ -65,12 +65,20 @@ int fct_json_req_string (const fct_json_t *obj, const char *key, const char *wha
                          const char **out, fct_err_t *err);
 
 /* --- writer --- */
+/* A writer is a plain value: fct_jw_init, calls in document order, then
+ * fct_jw_write_file (or read buf/len directly: buf is NUL-terminated JSON
+ * text once the document is complete and !failed), then fct_jw_free.
+ * Misuse (a value in an object without a key, unbalanced ends, nesting
+ * beyond 63, a second top-level value) sets failed like an allocation
+ * failure does. */
 typedef struct {
   char *buf;
   size_t len, cap, max; /* max 0 means 64 MiB */
   int depth;
   bool need_comma[64];
   bool failed;          /* set when max was hit or allocation failed */
+  bool after_key;       /* a key was written, its value is due */
+  bool in_object[64];   /* the container at each depth is an object */
 } fct_jw_t;
 
 void fct_jw_init (fct_jw_t *w);
