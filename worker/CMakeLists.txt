@@ -6,3 +6,14 @@ add_library(fct_worker STATIC
 )
 target_include_directories(fct_worker PUBLIC include)
 target_link_libraries(fct_worker PUBLIC fct_common)
+
+# The worker daemon (farm-edge): socket loop + job threads, and the
+# facture-worker binary (docs/farm.md).
+add_library(fct_daemon STATIC src/daemon.c src/daemon_job.c)
+target_include_directories(fct_daemon PUBLIC include)
+target_link_libraries(fct_daemon PUBLIC fct_worker fct_common)
+# Linked only once the tile fit and the JSON reader it calls exist.
+if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/src/fit.c AND EXISTS ${PROJECT_SOURCE_DIR}/common/src/json.c)
+  add_executable(facture-worker daemon_main.c)
+  target_link_libraries(facture-worker PRIVATE fct_daemon)
+endif()

@@ -383,6 +383,39 @@ fct_curve_setup_client (void *s, const fct_curve_keypair_t *client, const char *
            ? -1 : 0;
 }
 
+int
+fct_curve_dealer (void *ctx, const char *endpoint, const fct_curve_keypair_t *kp,
+                  const char *server_public, void **out, fct_err_t *err)
+{
+  *out = NULL;
+  if (!kp && !fct_curve_endpoint_is_local (endpoint))
+    return fct_err_set (err, FCT_EINVAL, "%s is not on this machine: CURVE is required; pass "
+                        "--key FILE.key and --server-key coordinator.pub", endpoint);
+  void *s = zmq_socket (ctx, ZMQ_DEALER);
+  if (!s)
+    return fct_err_set (err, FCT_EINTERNAL, "zmq_socket: %s", zmq_strerror (zmq_errno ()));
+  int zero = 0, one = 1, ivl_max = 30000;
+  int64_t maxmsg = 16 << 20; /* FCT_PROTO_MSG_MAX; curve.h does not pull in proto.h */
+  if (sockopt (s, ZMQ_LINGER, &zero, sizeof zero, "LINGER", err)
+      || sockopt (s, ZMQ_IMMEDIATE, &one, sizeof one, "IMMEDIATE", err)
+      || sockopt (s, ZMQ_MAXMSGSIZE, &maxmsg, sizeof maxmsg, "MAXMSGSIZE", err)
+      || sockopt (s, ZMQ_RECONNECT_IVL_MAX, &ivl_max, sizeof ivl_max, "RECONNECT_IVL_MAX", err)
+      || (kp && fct_curve_setup_client (s, kp, server_public, err) != 0))
+    {
+      zmq_close (s);
+      return -1;
+    }
+  if (zmq_connect (s, endpoint) != 0)
+    {
+      fct_err_set (err, FCT_EINVAL, "%s: cannot connect: %s", endpoint,
+                   zmq_strerror (zmq_errno ()));
+      zmq_close (s);
+      return -1;
+    }
+  *out = s;
+  return 0;
+}
+
 void
 fct_curve_msg_peer (void *msg, char *name, size_t name_cap, char *role, size_t role_cap)
 {

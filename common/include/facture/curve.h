@@ -102,6 +102,14 @@ int fct_curve_setup_null_server (void *socket, fct_err_t *err);
 int fct_curve_setup_client (void *socket, const fct_curve_keypair_t *client,
                             const char *server_public_z85, fct_err_t *err);
 
+/* A DEALER connected to `endpoint` with the farm's socket options
+ * (LINGER 0, IMMEDIATE 1, MAXMSGSIZE FCT_PROTO_MSG_MAX, reconnect back-off
+ * up to 30 s) and, when kp is not NULL, CURVE as a client of
+ * server_public.  A non-local endpoint without kp is refused: CURVE is on
+ * by default off this machine.  Caller owns *sock; close with zmq_close. */
+int fct_curve_dealer (void *ctx, const char *endpoint, const fct_curve_keypair_t *kp,
+                      const char *server_public_z85, void **sock, fct_err_t *err);
+
 /* The authenticated peer of a received message part: the ZAP user id
  * (allow-list name) and the role ("worker", "agent", "client"), copied into
  * the caller's buffers; "" when the connection carried none.  msg is a

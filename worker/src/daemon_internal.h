@@ -1,0 +1,100 @@
+/* daemon_internal.h: what the worker's socket loop (daemon.c) and its job
+ * threads (daemon_job.c) share.
+ *
+ * Ownership: the socket loop creates a wjob_t per JOB and owns it; the job
+ * thread reads the job's inputs and writes its outcome fields, and then
+ * hands the job back by writing its pointer to the "done" pipe.
+ * Between thread start and that message, the loop touches only the atomic
+ * fields (permille, cancel).  The loop frees a job once its thread has been
+ * joined and the coordinator has answered (or the job was dropped).
+ */
+#ifndef FACTURE_DAEMON_INTERNAL_H
+#define FACTURE_DAEMON_INTERNAL_H
+
+#include <pthread.h>
+#include <stdatomic.h>
+#include <stdbool.h>
+#include <stdint.h>
+
+#include "facture/blobclient.h"
+#include "facture/curve.h"
+#include "facture/daemon.h"
+#include "facture/fs.h"
+#include "facture/proto.h"
+
+typedef enum {
+  J_RUNNING,   /* its thread computes (or uploads) */
+  J_FINISHED,  /* outcome ready, not yet sent (no session) */
+  J_AWAIT_ACK  /* RESULT / FAIL sent, waiting for JOB_ACK */
+} jstate_t;
+
+typedef struct fct_wd fct_wd_t;
+
+typedef struct wjob {
+  struct wjob *next;
+  fct_wd_t *wd;
+  /* the JOB, copied */
+  char job[FCT_PROTO_ID_MAX + 1];
+  uint32_t attempt, lease_ms;
+  char kind[FCT_PROTO_KIND_MAX + 1];
+  char painting[FCT_PROTO_ID_MAX + 1];
+  char tile[FCT_PROTO_ID_MAX + 1];
+  char *params;
+  size_t params_len;
+  fct_entry_t *inputs;
+  size_t ninputs;
+  /* loop-owned state */
+  jstate_t state;
+  bool aborted;     /* ABORT received: drop the outcome */
+  bool released;    /* RELEASE sent: drop the outcome */
+  bool upload_only; /* re-run only the upload (JOB_ACK missing) */
+  bool has_thread;
+  pthread_t thr;
+  int64_t sent_ms;
+  /* shared with the thread */
+  _Atomic int cancel;
+  _Atomic unsigned permille;
+  /* the thread's outcome */
+  bool failed;
+  char code[FCT_PROTO_KIND_MAX + 1];
+  char message[FCT_PROTO_TEXT_MAX + 1];
+  char *report;
+  size_t report_len;
+  fct_entry_t *outputs;
+  size_t noutputs;
+  char scratch[FCT_PATH_MAX];
+  double seconds;
+} wjob_t;
+
+struct fct_wd {
+  fct_daemon_opts_t o;
+  const fct_log_t *log;
+  char name[FCT_PROTO_ID_MAX + 1];
+  void *ctx;
+  bool own_ctx;
+  bool curve;
+  fct_curve_keypair_t kp;
+  char server_pub[FCT_CURVE_Z85_LEN + 1];
+  char work[FCT_PATH_MAX - 64];
+  char cache_dir[FCT_PATH_MAX];
+  char scratch_dir[FCT_PATH_MAX];
+  fct_blobcache_t *cache;
+  _Atomic uint32_t chunk_max, window; /* from WELCOME */
+  int threads_per_job;
+  int done_pipe[2]; /* job threads write their wjob_t * to [1] when done */
+};
+
+/* A DEALER to the coordinator with our keys (job threads use their own). */
+int fct_wd_dealer (fct_wd_t *wd, void **sock, fct_err_t *err);
+
+/* The job thread: runs j (or only its upload) and writes j to done_pipe. */
+void *fct_wd_job_main (void *arg);
+
+/* Frees what a job owns (not the struct's thread). */
+void fct_wd_job_free (wjob_t *j);
+
+/* Copies an error code name into a protocol `kind` ("not-found" ->
+ * "not_found"). */
+void fct_wd_code (fct_code_t code, char out[FCT_PROTO_KIND_MAX + 1]);
+
+#endif

@@ -1,0 +1,572 @@
+/* daemon_job.c: one job of the worker, in its own thread.
+ *
+ * Phases (permille in HEARTBEAT shows them): inputs fetched into the blob
+ * cache and linked into SCRATCH/in/<name> (0-300); the kind run (300-900);
+ * every file of SCRATCH/out uploaded and listed in the RESULT manifest
+ * (900-1000).  The scratch tree mirrors the capture folder (docs/protocol.md
+ * §7), so fct_fit_tile (SCRATCH/in/tiles/<tile>, ...) finds ../../dome.lp
+ * and ../../flat exactly as `facture fit` does on the capture itself.
+ *
+ * Blob transfers go through a DEALER of the thread's own.  A transfer that
+ * fails for want of the coordinator (FCT_EIO: silence, unreachable) is
+ * retried on a fresh socket with back-off (0.25 s doubling to 4 s, 8
+ * tries, about 16 s plus the timeouts), which rides over a coordinator
+ * restart; other errors (a blob missing from the store, a hash mismatch)
+ * fail the attempt with their message.
+ *
+ * Error messages that name scratch files are rewritten relative to the
+ * capture ("tiles/r00_c01/img_042.jpg: ..."), so a held job's reason reads
+ * the same as `facture fit` would have said on the capture.
+ */
+#include <errno.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <time.h>
+#include <unistd.h>
+#include <zmq.h>
+
+#include "daemon_internal.h"
+#include "facture/fit.h"
+#include "facture/json.h"
+#include "facture/sha256.h"
+
+#define BLOB_TRIES 8
+#define BLOB_TIMEOUT_MS 5000
+
+void
+fct_wd_code (fct_code_t code, char out[FCT_PROTO_KIND_MAX + 1])
+{
+  snprintf (out, FCT_PROTO_KIND_MAX + 1, "%s", fct_code_name (code));
+  for (char *p = out; *p; p++)
+    if (*p == '-')
+      *p = '_';
+}
+
+void
+fct_wd_job_free (wjob_t *j)
+{
+  if (!j)
+    return;
+  free (j->params);
+  free (j->inputs);
+  free (j->report);
+  free (j->outputs);
+  free (j);
+}
+
+static double
+now_s (void)
+{
+  struct timespec ts;
+  clock_gettime (CLOCK_MONOTONIC, &ts);
+  return (double) ts.tv_sec + ts.tv_nsec * 1e-9;
+}
+
+static void
+sleep_ms (int ms)
+{
+  struct timespec ts = { ms / 1000, (long) (ms % 1000) * 1000000L };
+  while (nanosleep (&ts, &ts) != 0 && errno == EINTR)
+    ;
+}
+
+/* --- a blob connection with Lazy Pirate retries --- */
+
+typedef struct {
+  fct_wd_t *wd;
+  wjob_t *j;
+  void *sock;
+  fct_blobclient_t *bc;
+} bconn_t;
+
+static void
+bconn_close (bconn_t *c)
+{
+  fct_blobclient_destroy (&c->bc);
+  if (c->sock)
+    zmq_close (c->sock);
+  c->sock = NULL;
+}
+
+static int
+bconn_open (bconn_t *c, fct_err_t *err)
+{
+  if (fct_wd_dealer (c->wd, &c->sock, err) != 0)
+    return -1;
+  fct_blobclient_opts_t bo = { 0 };
+  bo.timeout_ms = BLOB_TIMEOUT_MS;
+  if (fct_blobclient_new (c->sock, &bo, &c->bc, err) != 0)
+    {
+      bconn_close (c);
+      return -1;
+    }
+  fct_blobclient_limit (c->bc, atomic_load (&c->wd->chunk_max), atomic_load (&c->wd->window));
+  return 0;
+}
+
+typedef int (*blob_op_t) (bconn_t *c, void *arg, fct_err_t *err);
+
+static int
+with_retry (bconn_t *c, blob_op_t op, void *arg, const char *what, fct_err_t *err)
+{
+  int backoff = 250;
+  fct_err_t e;
+  for (int k = 0; k < BLOB_TRIES; k++)
+    {
+      fct_err_clear (&e);
+      if (!c->sock && bconn_open (c, &e) != 0)
+        break; /* configuration: retrying will not help */
+      if (op (c, arg, &e) == 0)
+        return 0;
+      if (e.code != FCT_EIO || atomic_load (&c->j->cancel))
+        break;
+      fct_log (c->wd->log, FCT_LOG_WARN, "job %s: %s: %s; retrying in %d ms", c->j->job, what,
+               e.msg, backoff);
+      bconn_close (c);
+      for (int waited = 0; waited < backoff && !atomic_load (&c->j->cancel); waited += 50)
+        sleep_ms (50);
+      backoff = backoff * 2 > 4000 ? 4000 : backoff * 2;
+    }
+  *err = e;
+  return -1;
+}
+
+typedef struct {
+  const fct_entry_t *e;
+  const char *dest;
+} get_arg_t;
+
+static int
+op_get (bconn_t *c, void *arg, fct_err_t *err)
+{
+  get_arg_t *a = arg;
+  return fct_blob_get_file (c->bc, a->e->sha, a->e->size, a->dest, err);
+}
+
+typedef struct {
+  const char *path;
+  uint8_t sha[FCT_SHA_LEN];
+} put_arg_t;
+
+static int
+op_put (bconn_t *c, void *arg, fct_err_t *err)
+{
+  put_arg_t *a = arg;
+  return fct_blob_put_file (c->bc, a->path, a->sha, NULL, NULL, err);
+}
+
+/* --- phases --- */
+
+static int
+fetch_inputs (wjob_t *j, bconn_t *c, fct_err_t *err)
+{
+  fct_wd_t *wd = j->wd;
+  uint8_t (*pins)[FCT_SHA_LEN] = NULL;
+  if (j->ninputs)
+    {
+      pins = calloc (j->ninputs, FCT_SHA_LEN);
+      if (!pins)
+        return fct_err_set (err, FCT_ENOMEM, "no memory for %zu input names", j->ninputs);
+      for (size_t i = 0; i < j->ninputs; i++)
+        memcpy (pins[i], j->inputs[i].sha, FCT_SHA_LEN);
+    }
+  char dl[FCT_PATH_MAX], cpath[FCT_PATH_MAX], dest[FCT_PATH_MAX];
+  int rc = 0;
+  snprintf (dl, sizeof dl, "%.4000s/dl", j->scratch);
+  if (fct_mkdir_p (dl, err) != 0)
+    rc = -1;
+  for (size_t i = 0; i < j->ninputs && rc == 0; i++)
+    {
+      const fct_entry_t *e = &j->inputs[i];
+      if (atomic_load (&j->cancel))
+        {
+          rc = fct_err_set (err, FCT_ECANCELED, "job handed back while fetching inputs");
+          break;
+        }
+      if (fct_blobcache_path (wd->cache, e->sha, cpath, sizeof cpath, err) != 0)
+        {
+          rc = -1;
+          break;
+        }
+      if (!fct_blobcache_lookup (wd->cache, e->sha))
+        {
+          char hex[2 * FCT_SHA_LEN + 1];
+          fct_proto_hex (e->sha, hex);
+          char tmp[FCT_PATH_MAX];
+          snprintf (tmp, sizeof tmp, "%.4000s/%s", dl, hex);
+          get_arg_t a = { e, tmp };
+          if (with_retry (c, op_get, &a, e->name, err) != 0)
+            {
+              fct_err_prefix (err, "input %s", e->name);
+              rc = -1;
+              break;
+            }
+          /* Same file system: the cache sees the blob appear whole. */
+          if (rename (tmp, cpath) != 0)
+            {
+              rc = fct_err_errno (err, errno, "%s: move into the blob cache", cpath);
+              break;
+            }
+          if (fct_blobcache_added (wd->cache, e->sha, e->size,
+                                   (const uint8_t (*)[FCT_SHA_LEN]) pins, j->ninputs, err) != 0)
+            {
+              rc = -1;
+              break;
+            }
+        }
+      if (snprintf (dest, sizeof dest, "%.3800s/in/%s", j->scratch, e->name) >= (int) sizeof dest)
+        {
+          rc = fct_err_set (err, FCT_ERANGE, "%s: scratch path too long", e->name);
+          break;
+        }
+      if (fct_blobcache_materialize (wd->cache, e->sha, dest, err) != 0)
+        {
+          rc = -1;
+          break;
+        }
+      atomic_store (&j->permille, (unsigned) (300 * (i + 1) / j->ninputs));
+    }
+  free (pins);
+  return rc;
+}
+
+static int
+parse_params (wjob_t *j, fct_json_t **root, fct_err_t *err)
+{
+  *root = NULL;
+  const char *text = j->params_len ? j->params : "{}";
+  size_t len = j->params_len ? j->params_len : 2;
+  if (fct_json_parse (text, len, NULL, "JOB.params", root, err) != 0)
+    return -1;
+  if (fct_json_type (*root) != FCT_JSON_OBJECT)
+    {
+      fct_json_free (root);
+      return fct_err_set (err, FCT_EINVAL, "JOB.params: must be a JSON object");
+    }
+  return 0;
+}
+
+static int
+run_noop (wjob_t *j, fct_err_t *err)
+{
+  fct_json_t *root;
+  if (parse_params (j, &root, err) != 0)
+    return -1;
+  double ms = fct_json_number (fct_json_get (root, "sleep_ms"), 0);
+  const char *fail = fct_json_string (fct_json_get (root, "fail"), NULL);
+  int rc = 0;
+  if (!(ms >= 0 && ms <= 60000))
+    rc = fct_err_set (err, FCT_EINVAL, "JOB.params: sleep_ms must be 0..60000");
+  for (int waited = 0; rc == 0 && waited < (int) ms; waited += 10)
+    {
+      if (atomic_load (&j->cancel))
+        rc = fct_err_set (err, FCT_ECANCELED, "noop handed back");
+      else
+        sleep_ms ((int) ms - waited < 10 ? (int) ms - waited : 10);
+      atomic_store (&j->permille, (unsigned) (300 + 600 * waited / (ms > 0 ? ms : 1)));
+    }
+  if (rc == 0 && fail)
+    rc = fct_err_set (err, FCT_EINVAL, "%s", fail);
+  fct_json_free (&root);
+  return rc;
+}
+
+/* The fit options of docs/fit.md from JOB.params; unknown members are
+ * refused so that a typo does not silently run the default. */
+static int
+fit_options (wjob_t *j, fct_fit_opts_t *o, fct_err_t *err)
+{
+  fct_json_t *root;
+  if (parse_params (j, &root, err) != 0)
+    return -1;
+  int rc = 0;
+  for (size_t i = 0; i < fct_json_len (root) && rc == 0; i++)
+    {
+      const char *k = fct_json_key_at (root, i);
+      const fct_json_t *v = fct_json_at (root, i);
+      fct_json_type_t t = fct_json_type (v);
+      if (strcmp (k, "method") == 0 && t == FCT_JSON_STRING)
+        {
+          const char *s = fct_json_string (v, "");
+          if (strcmp (s, "robust") == 0)
+            o->method = FCT_FIT_ROBUST;
+          else if (strcmp (s, "lsq") == 0)
+            o->method = FCT_FIT_LSQ;
+          else
+            rc = fct_err_set (err, FCT_EINVAL, "JOB.params.method: \"%s\" is not robust or lsq",
+                              s);
+        }
+      else if (strcmp (k, "input") == 0 && t == FCT_JSON_STRING)
+        {
+          const char *s = fct_json_string (v, "");
+          if (strcmp (s, "auto") == 0)
+            o->input = FCT_INPUT_AUTO;
+          else if (strcmp (s, "srgb") == 0)
+            o->input = FCT_INPUT_SRGB;
+          else if (strcmp (s, "linear") == 0)
+            o->input = FCT_INPUT_LINEAR;
+          else
+            rc = fct_err_set (err, FCT_EINVAL, "JOB.params.input: \"%s\" is not auto, srgb or "
+                              "linear", s);
+        }
+      else if (strcmp (k, "flatten") == 0 && t == FCT_JSON_NUMBER)
+        {
+          double n = fct_json_number (v, -1);
+          if (!(n >= 0 && n <= 1000 && n == (int) n))
+            rc = fct_err_set (err, FCT_EINVAL, "JOB.params.flatten: must be an integer 0..1000");
+          else
+            o->flatten = (int) n;
+        }
+      else if (strcmp (k, "no_flat") == 0 && t == FCT_JSON_BOOL)
+        o->no_flat = fct_json_bool (v, false);
+      else if (strcmp (k, "per_pixel") == 0 && t == FCT_JSON_BOOL)
+        o->per_pixel = fct_json_bool (v, false);
+      else if (strcmp (k, "dpi") == 0 && t == FCT_JSON_NUMBER)
+        {
+          double d = fct_json_number (v, -1);
+          if (!(d > 0 && d < 1e6))
+            rc = fct_err_set (err, FCT_EINVAL, "JOB.params.dpi: must be > 0");
+          else
+            o->dpi = d;
+        }
+      else
+        rc = fct_err_set (err, FCT_EINVAL, "JOB.params: member \"%s\" is unknown or of the wrong "
+                          "type (docs/fit.md lists the options)", k);
+    }
+  fct_json_free (&root);
+  return rc;
+}
+
+static int
+run_fit (wjob_t *j, const char *out_dir, fct_err_t *err)
+{
+  if (!j->tile[0])
+    return fct_err_set (err, FCT_EINVAL, "fit_tile job %s has no tile id", j->job);
+  char tile_dir[FCT_PATH_MAX];
+  snprintf (tile_dir, sizeof tile_dir, "%.3800s/in/tiles/%s", j->scratch, j->tile);
+  if (!fct_is_dir (tile_dir))
+    return fct_err_set (err, FCT_EINVAL, "fit_tile job %s lists no tiles/%s/ inputs; resubmit "
+                        "the capture", j->job, j->tile);
+  fct_fit_opts_t o;
+  fct_fit_opts_default (&o);
+  if (fit_options (j, &o, err) != 0)
+    return -1;
+  o.threads = j->wd->threads_per_job;
+  o.log = j->wd->log;
+  atomic_store (&j->permille, 300);
+  return fct_fit_tile (tile_dir, out_dir, &o, err);
+}
+
+/* Uploads every file under dir (names relative to root), appending to the
+ * outputs manifest. */
+static int
+upload_tree (wjob_t *j, bconn_t *c, const char *root, const char *rel, size_t *cap,
+             fct_err_t *err)
+{
+  char dir[FCT_PATH_MAX];
+  snprintf (dir, sizeof dir, "%.3000s%s%.1000s", root, rel[0] ? "/" : "", rel);
+  char **files = NULL, **dirs = NULL;
+  size_t nf = 0, nd = 0;
+  if (fct_list_files (dir, NULL, &files, &nf, err) != 0)
+    return -1;
+  int rc = 0;
+  for (size_t i = 0; i < nf && rc == 0; i++)
+    {
+      if (atomic_load (&j->cancel))
+        {
+          rc = fct_err_set (err, FCT_ECANCELED, "job handed back while uploading");
+          break;
+        }
+      char name[FCT_PROTO_PATH_MAX + 2];
+      if (snprintf (name, sizeof name, "%s%s%s", rel, rel[0] ? "/" : "", files[i])
+            > FCT_PROTO_PATH_MAX
+          || !fct_proto_valid_path (name, strlen (name)))
+        {
+          rc = fct_err_set (err, FCT_EINVAL, "output %s%s%s: not a valid manifest name",
+                            rel, rel[0] ? "/" : "", files[i]);
+          break;
+        }
+      if (j->noutputs == FCT_PROTO_MANIFEST_MAX)
+        {
+          rc = fct_err_set (err, FCT_ERANGE, "more than %d output files", FCT_PROTO_MANIFEST_MAX);
+          break;
+        }
+      if (j->noutputs == *cap)
+        {
+          size_t ncap = *cap ? *cap * 2 : 32;
+          fct_entry_t *ne = realloc (j->outputs, ncap * sizeof *ne);
+          if (!ne)
+            {
+              rc = fct_err_set (err, FCT_ENOMEM, "no memory for the output manifest");
+              break;
+            }
+          j->outputs = ne;
+          *cap = ncap;
+        }
+      fct_entry_t *e = &j->outputs[j->noutputs];
+      memset (e, 0, sizeof *e);
+      snprintf (e->name, sizeof e->name, "%s", name);
+      char path[FCT_PATH_MAX];
+      snprintf (path, sizeof path, "%.3800s/%s", dir, files[i]);
+      put_arg_t a = { path, { 0 } };
+      if (fct_sha256_file (path, a.sha, &e->size, err) != 0
+          || with_retry (c, op_put, &a, name, err) != 0)
+        {
+          fct_err_prefix (err, "output %s", name);
+          rc = -1;
+          break;
+        }
+      memcpy (e->sha, a.sha, FCT_SHA_LEN);
+      j->noutputs++;
+    }
+  fct_strv_free (&files, nf);
+  if (rc == 0 && fct_list_dirs (dir, &dirs, &nd, err) != 0)
+    return -1;
+  for (size_t i = 0; i < nd && rc == 0; i++)
+    {
+      char sub[1100];
+      snprintf (sub, sizeof sub, "%s%s%.255s", rel, rel[0] ? "/" : "", dirs[i]);
+      rc = upload_tree (j, c, root, sub, cap, err);
+    }
+  fct_strv_free (&dirs, nd);
+  return rc;
+}
+
+/* RESULT.report: {"kind", "seconds"} and, for fit_tile, the members of the
+ * fit's report.json spliced in. */
+static int
+make_report (wjob_t *j, const char *out_dir, fct_err_t *err)
+{
+  char *inner = NULL;
+  size_t inner_len = 0;
+  char rpath[FCT_PATH_MAX];
+  snprintf (rpath, sizeof rpath, "%.4000s/report.json", out_dir);
+  if (strcmp (j->kind, "fit_tile") == 0 && fct_is_file (rpath))
+    {
+      char *text;
+      size_t len;
+      if (fct_read_file (rpath, FCT_PROTO_JSON_MAX - 256, &text, &len, err) != 0)
+        return -1;
+      char *open = memchr (text, '{', len);
+      char *close = NULL;
+      for (size_t k = len; k > 0 && !close; k--)
+        if (text[k - 1] == '}')
+          close = &text[k - 1];
+      if (open && close && close > open)
+        {
+          inner = open + 1;
+          inner_len = (size_t) (close - inner);
+          while (inner_len && (inner[0] == ' ' || inner[0] == '\n' || inner[0] == '\t'
+                               || inner[0] == '\r'))
+            inner++, inner_len--;
+        }
+      size_t cap = inner_len + 256;
+      j->report = malloc (cap);
+      if (!j->report)
+        {
+          free (text);
+          return fct_err_set (err, FCT_ENOMEM, "no memory for the report");
+        }
+      int n = snprintf (j->report, cap, "{\"kind\":\"%s\",\"seconds\":%.3f%s%.*s}", j->kind,
+                        j->seconds, inner_len ? "," : "", (int) inner_len, inner ? inner : "");
+      j->report_len = (size_t) n;
+      free (text);
+    }
+  else
+    {
+      j->report = malloc (128);
+      if (!j->report)
+        return fct_err_set (err, FCT_ENOMEM, "no memory for the report");
+      j->report_len = (size_t) snprintf (j->report, 128, "{\"kind\":\"%s\",\"seconds\":%.3f}",
+                                         j->kind, j->seconds);
+    }
+  /* Check it is JSON at all: a malformed report.json would be refused. */
+  fct_json_t *root = NULL;
+  if (fct_json_parse (j->report, j->report_len, NULL, "report.json", &root, err) != 0)
+    {
+      free (j->report);
+      j->report = NULL;
+      j->report_len = 0;
+      return -1;
+    }
+  fct_json_free (&root);
+  return 0;
+}
+
+/* Rewrites "<scratch>/in/" out of a message, in place. */
+static void
+relative_message (wjob_t *j, char *msg)
+{
+  char prefix[FCT_PATH_MAX];
+  int n = snprintf (prefix, sizeof prefix, "%.4000s/in/", j->scratch);
+  if (n <= 0)
+    return;
+  char *p;
+  while ((p = strstr (msg, prefix)))
+    memmove (p, p + n, strlen (p + n) + 1);
+}
+
+static int
+run (wjob_t *j, fct_err_t *err)
+{
+  char out_dir[FCT_PATH_MAX];
+  snprintf (out_dir, sizeof out_dir, "%.4000s/out", j->scratch);
+  bconn_t c = { j->wd, j, NULL, NULL };
+  int rc = 0;
+  double t0 = now_s ();
+  if (!j->upload_only)
+    {
+      j->noutputs = 0;
+      if (fct_mkdir_p (out_dir, err) != 0 || fetch_inputs (j, &c, err) != 0)
+        rc = -1;
+      else if (strcmp (j->kind, "fit_tile") == 0)
+        rc = run_fit (j, out_dir, err);
+      else if (strcmp (j->kind, "noop") == 0)
+        rc = run_noop (j, err);
+      else
+        rc = fct_err_set (err, FCT_EINVAL, "job kind %s is not run by this worker", j->kind);
+      j->seconds = now_s () - t0;
+    }
+  atomic_store (&j->permille, 900);
+  if (rc == 0)
+    {
+      size_t cap = 0;
+      free (j->outputs);
+      j->outputs = NULL;
+      j->noutputs = 0;
+      if (fct_is_dir (out_dir))
+        rc = upload_tree (j, &c, out_dir, "", &cap, err);
+      free (j->report);
+      j->report = NULL;
+      if (rc == 0)
+        rc = make_report (j, out_dir, err);
+    }
+  bconn_close (&c);
+  atomic_store (&j->permille, 1000);
+  return rc;
+}
+
+void *
+fct_wd_job_main (void *arg)
+{
+  wjob_t *j = arg;
+  fct_err_t err;
+  fct_err_clear (&err);
+  j->failed = false;
+  if (run (j, &err) != 0)
+    {
+      j->failed = true;
+      fct_wd_code (err.code, j->code);
+      relative_message (j, err.msg);
+      snprintf (j->message, sizeof j->message, "%s", err.msg);
+    }
+  /* Hand the job back to the socket loop: a pointer is one atomic pipe
+   * write (< PIPE_BUF). */
+  ssize_t w;
+  do
+    w = write (j->wd->done_pipe[1], &j, sizeof j);
+  while (w < 0 && errno == EINTR);
+  return NULL;
+}
