@@ -991,6 +991,72 @@ fct_proto_decode (const fct_frame_t *frames, size_t n, fct_msg_t *m, fct_proto_r
 /* ---------- ZeroMQ ---------- */
 
 int
+fct_proto_wire (const fct_msg_t *m, const fct_peer_t *peer, fct_wire_t *w, fct_err_t *err)
+{
+  memset (w, 0, sizeof *w);
+  if (fct_proto_encode (m, w->header, &w->body, err)) {
+    fct_buf_free (&w->body);
+    return -1;
+  }
+  w->cmd = m->cmd;
+  if (peer) {
+    w->peer = *peer;
+    w->has_peer = true;
+  }
+  if (spec_of (m->cmd)->data && m->data_len) {
+    w->data = malloc (m->data_len);
+    if (!w->data) {
+      fct_buf_free (&w->body);
+      return fct_err_set (err, FCT_ENOMEM, "no memory for a %zu-byte data frame", m->data_len);
+    }
+    memcpy (w->data, m->data, m->data_len);
+    w->data_len = m->data_len;
+  }
+  return 0;
+}
+
+void
+fct_wire_free (fct_wire_t *w)
+{
+  if (!w)
+    return;
+  fct_buf_free (&w->body);
+  free (w->data);
+  w->data = NULL;
+  w->data_len = 0;
+}
+
+int
+fct_proto_send_wire (void *sock, const fct_wire_t *w, int zmq_flags, fct_err_t *err)
+{
+  const cspec_t *s = spec_of (w->cmd);
+  if (!s)
+    return fct_err_set (err, FCT_EINVAL, "send: not an encoded message");
+  int more = ZMQ_SNDMORE | zmq_flags;
+  int rc = 0;
+  if (w->has_peer && zmq_send (sock, w->peer.id, w->peer.len, more) < 0)
+    rc = -1;
+  else if (zmq_send (sock, w->header, FCT_PROTO_HEADER_LEN, more) < 0)
+    rc = -1;
+  else if (zmq_send (sock, w->body.buf ? (const void *) w->body.buf : (const void *) w->header,
+                     w->body.len, s->data ? more : zmq_flags)
+           < 0)
+    rc = -1;
+  else if (s->data
+           && zmq_send (sock, w->data_len ? (const void *) w->data : (const void *) w->header,
+                        w->data_len, zmq_flags)
+                < 0)
+    rc = -1;
+  if (rc) {
+    int e = errno;
+    fct_err_set (err, FCT_EIO, "send %s: %s", s->name, zmq_strerror (e));
+    errno = e;
+    return -1;
+  }
+  return 0;
+}
+
+int
 fct_proto_send (void *sock, const fct_peer_t *peer, const fct_msg_t *m, int zmq_flags,
                 fct_err_t *err)
 {
@@ -1000,28 +1066,18 @@ fct_proto_send (void *sock, const fct_peer_t *peer, const fct_msg_t *m, int zmq_
     fct_buf_free (&body);
     return -1;
   }
-  const cspec_t *s = spec_of (m->cmd);
-  int more = ZMQ_SNDMORE | zmq_flags;
-  int rc = 0;
-  if (peer && zmq_send (sock, peer->id, peer->len, more) < 0)
-    rc = -1;
-  else if (zmq_send (sock, header, sizeof header, more) < 0)
-    rc = -1;
-  else if (zmq_send (sock, body.buf ? (void *) body.buf : (void *) header, body.len,
-                     s->data ? more : zmq_flags)
-           < 0)
-    rc = -1;
-  else if (s->data
-           && zmq_send (sock, m->data_len ? (const void *) m->data : (const void *) header,
-                        m->data_len, zmq_flags)
-                < 0)
-    rc = -1;
+  fct_wire_t w = { .has_peer = peer != NULL, .cmd = m->cmd, .body = body,
+                   .data = (uint8_t *) m->data, .data_len = m->data_len };
+  if (peer)
+    w.peer = *peer;
+  memcpy (w.header, header, sizeof header);
+  if (!spec_of (m->cmd)->data)
+    w.data_len = 0;
+  int rc = fct_proto_send_wire (sock, &w, zmq_flags, err);
   int e = errno;
   fct_buf_free (&body);
   errno = e;
-  if (rc)
-    return fct_err_set (err, FCT_EIO, "send %s: %s", s->name, zmq_strerror (e));
-  return 0;
+  return rc;
 }
 
 int
@@ -1034,6 +1090,7 @@ fct_proto_recv (void *sock, fct_peer_t *peer, fct_msg_t *m, int zmq_flags,
   if (peer) {
     peer->len = 0;
     peer->user[0] = 0;
+    peer->role[0] = 0;
   }
   hold_t *h = calloc (1, sizeof *h);
   if (!h)
@@ -1075,6 +1132,9 @@ fct_proto_recv (void *sock, fct_peer_t *peer, fct_msg_t *m, int zmq_flags,
         const char *user = zmq_msg_gets (&part, "User-Id");
         if (peer && user && fct_proto_valid_id (user, strlen (user)))
           snprintf (peer->user, sizeof peer->user, "%s", user);
+        const char *role = peer ? zmq_msg_gets (&part, "X-Role") : NULL;
+        if (role && fct_proto_valid_kind (role, strnlen (role, sizeof peer->role)))
+          snprintf (peer->role, sizeof peer->role, "%s", role);
       }
       h->frames[h->n++] = part;
     } else {

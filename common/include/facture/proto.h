@@ -232,6 +232,7 @@ typedef struct {
   uint8_t id[FCT_PROTO_PEER_MAX];
   size_t len;
   char user[FCT_PROTO_ID_MAX + 1]; /* "" without ZAP */
+  char role[16];                   /* ZAP metadata X-Role ("worker", "agent", "client"); "" without */
 } fct_peer_t;
 
 /* Encodes and sends *m on a ZeroMQ socket.  peer: the destination when sock
@@ -252,6 +253,25 @@ int fct_proto_send (void *sock, const fct_peer_t *peer, const fct_msg_t *m, int 
  * m->json and m->data stay valid until fct_msg_clear (m). */
 int fct_proto_recv (void *sock, fct_peer_t *peer, fct_msg_t *m, int zmq_flags,
                     fct_proto_reason_t *reason, fct_err_t *err);
+
+/* A message encoded for sending later (an outbox that is flushed after a
+ * journal commit).  Caller owns it; free with fct_wire_free. */
+typedef struct {
+  fct_peer_t peer;
+  bool has_peer;
+  int cmd;
+  uint8_t header[FCT_PROTO_HEADER_LEN];
+  fct_buf_t body;
+  uint8_t *data; /* a copy of m->data */
+  size_t data_len;
+} fct_wire_t;
+
+/* Encodes *m for peer (NULL: DEALER) into *w; copies everything it needs,
+ * so *m may go away.  Fails like fct_proto_encode. */
+int fct_proto_wire (const fct_msg_t *m, const fct_peer_t *peer, fct_wire_t *w, fct_err_t *err);
+/* Sends an encoded message; returns and sets errno like fct_proto_send. */
+int fct_proto_send_wire (void *sock, const fct_wire_t *w, int zmq_flags, fct_err_t *err);
+void fct_wire_free (fct_wire_t *w);
 
 /* Lower-case hex of a SHA-256 (65 bytes with the NUL). */
 void fct_proto_hex (const uint8_t sha[FCT_SHA_LEN], char hex[2 * FCT_SHA_LEN + 1]);
