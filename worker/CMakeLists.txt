@@ -17,3 +17,13 @@ if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/src/fit.c AND EXISTS ${PROJECT_SOURCE_DIR}
   add_executable(facture-worker daemon_main.c)
   target_link_libraries(facture-worker PRIVATE fct_daemon)
 endif()
+
+# RTI fitting (rti): PTM/HSH least squares as a strip sink of the tile fit,
+# leave-one-out test; the web RTI viewer page is embedded at build time.
+set(FCT_VIEWER_C ${CMAKE_CURRENT_BINARY_DIR}/rti_viewer_html.c)
+add_custom_command(OUTPUT ${FCT_VIEWER_C}
+  COMMAND ${CMAKE_COMMAND} -DIN=${CMAKE_CURRENT_SOURCE_DIR}/web/rti-viewer.html
+          -DOUT=${FCT_VIEWER_C} -DNAME=fct_rti_viewer_html -P ${CMAKE_CURRENT_SOURCE_DIR}/web/embed.cmake
+  DEPENDS web/rti-viewer.html web/embed.cmake
+  COMMENT "Embedding the RTI viewer page")
+target_sources(fct_worker PRIVATE src/rti_fit.c ${FCT_VIEWER_C})

@@ -1,0 +1,1278 @@
+/* rti_fit.c: PTM / HSH fitting as a strip sink, leave-one-out relighting
+ * test, and the streaming quantise-and-write pass (see rti_fit.h).
+ *
+ * The least-squares problem per pixel and channel is min |A c - I|^2 with
+ * A the K x T light weights; its normal equations M c = B (M = A'A,
+ * B = A'I) are solved by Cholesky with a tiny ridge (1e-6 of the mean
+ * diagonal, far below any real signal, so that a degenerate light set
+ * cannot divide by zero).  Three cases, fastest first:
+ *   far lights, no mask:  M is the same for every pixel: factor it once;
+ *     B = sum_k a_k I_k is an axpy over rows of pixels (vectorised, tiles
+ *     of 256 pixels so that B stays in cache): ~3KT flops per pixel.
+ *   far lights, mask:     B as above with the 0/1 mask multiplied in;
+ *     M = M_full - sum over the excluded lights of a_k a_k', factored per
+ *     pixel (T^3/6 flops).
+ *   per-pixel lights:     weights per pixel and light; M and B accumulated
+ *     per pixel (the slow path, as the fit itself is then).
+ * A pixel left with fewer than 2T kept samples is fitted with all its
+ * samples: a fit through too few points would explode and, through the
+ * per-plane ranges, cost every other pixel its precision.
+ * The PTM family (6 terms) and the HSH family (9 terms, or 4 when only
+ * order 2 is needed) share one pass over the samples.  HSH2 comes from the
+ * HSH3 system for free: the leading 4x4 block of the Cholesky factor of M
+ * is the factor of M's leading 4x4 block, and B's first 4 rows are HSH2's.
+ *
+ * Half floats in the temporary file: 11 significant bits, so a value v is
+ * stored within |v| 2^-12.  For PTM planes the quantisation range holds 0
+ * and v, so |v| <= range and the error is <= range/4096, 1/16 of a code
+ * (range/255); for HSH planes it is <= max(|lo|,|hi|) / 4096, which is
+ * below 1/16 code whenever the range is at least its offset from zero and
+ * otherwise below 2.5e-4 of the value (under one 8-bit display step).
+ * Values beyond the half range (65504) would become infinite: coefficients
+ * are clamped to +-65000 first (they are in [0, 1] intensity units; a real
+ * fit is below 100).
+ *
+ * Costs (HSH3 + PTM-LRGB, 90 lights, far lights, no mask): about 4 000
+ * multiply-adds per pixel, 65 G for a full 4896 x 3263 tile; the temporary
+ * file is 36 x 2 bytes per pixel, written and read once.
+ */
+#include <errno.h>
+#include <fcntl.h>
+#include <float.h>
+#include <math.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+#include <unistd.h>
+
+#include "facture/alloc.h"
+#include "facture/color.h"
+#include "facture/fs.h"
+#include "facture/hsh.h"
+#include "facture/ptm.h"
+#include "facture/rti_fit.h"
+#include "facture/webrti.h"
+
+#define TILE_X 256
+#define BLOCK_ROWS 8
+#define CHUNK_ROWS 64
+#define PTM_T 6
+#define MAX_T 15 /* PTM 6 + HSH 9 */
+#define MAX_OUT 3
+#define HALF_CLAMP 65000.0f
+
+/* --- IEEE 754 binary16, round to nearest even --- */
+
+static uint16_t
+f2h (float f)
+{
+  uint32_t x;
+  memcpy (&x, &f, 4);
+  uint32_t sign = (x >> 16) & 0x8000u, ax = x & 0x7fffffffu;
+  if (ax >= 0x7f800000u)
+    return (uint16_t) (sign | (ax > 0x7f800000u ? 0x7e00u : 0x7c00u));
+  if (ax >= 0x477ff000u) /* rounds to >= 65520: overflow */
+    return (uint16_t) (sign | 0x7c00u);
+  if (ax < 0x38800000u) /* below the smallest normal half: subnormal or 0 */
+    {
+      if (ax < 0x33000000u)
+        return (uint16_t) sign;
+      uint32_t m = (ax & 0x7fffffu) | 0x800000u;
+      int shift = 113 - (int) (ax >> 23) + 13; /* 14..24 */
+      uint32_t h = m >> shift, rem = m & ((1u << shift) - 1), half = 1u << (shift - 1);
+      if (rem > half || (rem == half && (h & 1)))
+        h++;
+      return (uint16_t) (sign | h);
+    }
+  uint32_t h = ((ax >> 13) - (112u << 10)), rem = ax & 0x1fffu;
+  if (rem > 0x1000u || (rem == 0x1000u && (h & 1)))
+    h++;
+  return (uint16_t) (sign | h);
+}
+
+static float
+h2f (uint16_t h)
+{
+  uint32_t sign = (uint32_t) (h & 0x8000u) << 16, e = (h >> 10) & 0x1fu, m = h & 0x3ffu, x;
+  if (e == 0)
+    {
+      float f = (float) m * (1.0f / 16777216.0f); /* m * 2^-24 */
+      return sign ? -f : f;
+    }
+  if (e == 31)
+    x = sign | 0x7f800000u | (m << 13);
+  else
+    x = sign | ((e + 112) << 23) | (m << 13);
+  float f;
+  memcpy (&f, &x, 4);
+  return f;
+}
+
+/* --- small dense linear algebra (row-major, leading dimension ld) --- */
+
+/* Cholesky M + ridge I = L L' of the leading n x n block; false if M is not
+ * positive definite. */
+static bool
+chol (const double *M, int n, int ld, double *L)
+{
+  double tr = 0;
+  for (int i = 0; i < n; i++)
+    tr += M[i * ld + i];
+  double ridge = 1e-6 * (tr > 0 ? tr / n : 1) + 1e-30;
+  for (int i = 0; i < n; i++)
+    for (int j = 0; j <= i; j++)
+      {
+        double s = M[i * ld + j] + (i == j ? ridge : 0);
+        for (int k = 0; k < j; k++)
+          s -= L[i * ld + k] * L[j * ld + k];
+        if (i == j)
+          {
+            if (!(s > 0))
+              return false;
+            L[i * ld + i] = sqrt (s);
+          }
+        else
+          L[i * ld + j] = s / L[j * ld + j];
+      }
+  return true;
+}
+
+static void
+chol_solve (const double *L, int n, int ld, const double *b, double *x)
+{
+  double y[MAX_T];
+  for (int i = 0; i < n; i++)
+    {
+      double s = b[i];
+      for (int k = 0; k < i; k++)
+        s -= L[i * ld + k] * y[k];
+      y[i] = s / L[i * ld + i];
+    }
+  for (int i = n - 1; i >= 0; i--)
+    {
+      double s = y[i];
+      for (int k = i + 1; k < n; k++)
+        s -= L[k * ld + i] * x[k];
+      x[i] = s / L[i * ld + i];
+    }
+}
+
+/* --- the fit object --- */
+
+typedef struct {
+  double sse[FCT_RTI_EVAL_MAX][FCT_RTI_BASES];
+  double n[FCT_RTI_EVAL_MAX][FCT_RTI_BASES];
+  double ssim[FCT_RTI_EVAL_MAX][FCT_RTI_BASES];
+  double ssim_n[FCT_RTI_EVAL_MAX][FCT_RTI_BASES];
+} eval_acc_t;
+
+typedef struct {
+  float *B;        /* [3][MAX_T][TILE_X] */
+  double *wpix;    /* per-pixel light weights [K][MAX_T] (per-pixel path) */
+  float *luma;     /* [E][FCT_RTI_BASES + 1][BLOCK_ROWS][W] */
+  fct_rti_quant_t quant[MAX_OUT];
+  eval_acc_t *acc;
+} scratch_t;
+
+struct fct_rti_fit {
+  fct_rti_fit_opts_t o;
+  char out_dir[FCT_PATH_MAX], tmp_dir[FCT_PATH_MAX];
+  /* from begin */
+  int W, H;
+  size_t K;
+  fct_vec3_t *dirs;
+  bool need_ptm, need_hsh;
+  int Th, off_h, Tall;
+  float *A;                  /* [K][Tall] */
+  double Mp[PTM_T * PTM_T], Mh[81], Lp[PTM_T * PTM_T], Lh[81];
+  bool Lp_ok, Lh_ok;
+  /* outputs */
+  int nout;
+  fct_rti_basis_t out_basis[MAX_OUT];
+  int out_off[MAX_OUT], rec;  /* plane offsets in a temporary record; planes per record */
+  fct_rti_t out_hdr[MAX_OUT]; /* scale/bias after end */
+  int tfd;
+  size_t temp_bytes;
+  uint16_t *chunk;           /* [CHUNK_ROWS][W][rec] */
+  int rows_done;
+  /* eval */
+  int E;
+  int eval_idx[FCT_RTI_EVAL_MAX];
+  double (*Lp_e)[PTM_T * PTM_T], (*Lh_e)[81];
+  bool *Lp_e_ok, *Lh_e_ok;
+  fct_rti_eval_t eval[FCT_RTI_BASES];
+  double eval_light_psnr[FCT_RTI_EVAL_MAX][FCT_RTI_BASES];
+  /* threads */
+  int threads;
+  scratch_t *scr;
+  /* report */
+  double seconds;
+  char files[6][64];
+  int nfiles;
+  /* the strip being processed (valid during strip()) */
+  const fct_strip_t *s;
+  int chunk_r0;
+};
+
+static double
+now_s (void)
+{
+  struct timespec ts;
+  clock_gettime (CLOCK_MONOTONIC, &ts);
+  return (double) ts.tv_sec + ts.tv_nsec * 1e-9;
+}
+
+void
+fct_rti_fit_opts_default (fct_rti_fit_opts_t *o)
+{
+  memset (o, 0, sizeof *o);
+  o->hsh = true;
+  o->hsh_order = 3;
+  o->ptm_lrgb = true;
+  o->web = true;
+}
+
+int
+fct_rti_fit_new (const fct_rti_fit_opts_t *opts, fct_rti_fit_t **fit_p, fct_err_t *err)
+{
+  *fit_p = NULL;
+  if (opts->hsh && opts->hsh_order != 2 && opts->hsh_order != 3)
+    return fct_err_set (err, FCT_EINVAL, "--hsh %d: the HSH order must be 2 or 3 (order 4 is "
+                        "not written: RTIViewer mis-evaluates it)", opts->hsh_order);
+  if (opts->eval_lights < 0 || opts->eval_lights > FCT_RTI_EVAL_MAX)
+    return fct_err_set (err, FCT_EINVAL, "--eval-lights %d: expected 1..%d", opts->eval_lights,
+                        FCT_RTI_EVAL_MAX);
+  if (opts->web_quality < 0 || opts->web_quality > 100)
+    return fct_err_set (err, FCT_EINVAL, "web JPEG quality %d: expected 1..100",
+                        opts->web_quality);
+  fct_rti_fit_t *f = calloc (1, sizeof *f);
+  if (!f)
+    return fct_err_set (err, FCT_ENOMEM, "out of memory for the RTI fit");
+  f->o = *opts;
+  f->tfd = -1;
+  if (opts->out_dir)
+    snprintf (f->out_dir, sizeof f->out_dir, "%s", opts->out_dir);
+  const char *t = opts->tmp_dir ? opts->tmp_dir : getenv ("TMPDIR");
+  snprintf (f->tmp_dir, sizeof f->tmp_dir, "%s", t && *t ? t : "/tmp");
+  f->o.out_dir = f->out_dir[0] ? f->out_dir : NULL;
+  f->o.tmp_dir = f->tmp_dir;
+  if (opts->hsh)
+    f->out_basis[f->nout++] = opts->hsh_order == 2 ? FCT_RTI_HSH2 : FCT_RTI_HSH3;
+  if (opts->ptm_lrgb)
+    f->out_basis[f->nout++] = FCT_RTI_PTM_LRGB;
+  if (opts->ptm_rgb)
+    f->out_basis[f->nout++] = FCT_RTI_PTM_RGB;
+  for (int i = 0; i < f->nout; i++)
+    {
+      f->out_off[i] = f->rec;
+      f->rec += fct_rti_planes (f->out_basis[i]);
+    }
+  for (int b = 0; b < FCT_RTI_BASES; b++)
+    f->eval[b].basis = (fct_rti_basis_t) b, f->eval[b].psnr_db = NAN, f->eval[b].ssim = NAN,
+    f->eval[b].psnr_min_db = NAN;
+  *fit_p = f;
+  return 0;
+}
+
+static void
+free_run (fct_rti_fit_t *f)
+{
+  free (f->dirs), f->dirs = NULL;
+  free (f->A), f->A = NULL;
+  free (f->chunk), f->chunk = NULL;
+  free (f->Lp_e), f->Lp_e = NULL;
+  free (f->Lh_e), f->Lh_e = NULL;
+  free (f->Lp_e_ok), f->Lp_e_ok = NULL;
+  free (f->Lh_e_ok), f->Lh_e_ok = NULL;
+  if (f->scr)
+    for (int t = 0; t < f->threads; t++)
+      {
+        free (f->scr[t].B);
+        free (f->scr[t].wpix);
+        free (f->scr[t].luma);
+        free (f->scr[t].acc);
+      }
+  free (f->scr), f->scr = NULL;
+  f->threads = 0;
+  if (f->tfd >= 0)
+    close (f->tfd);
+  f->tfd = -1;
+}
+
+void
+fct_rti_fit_destroy (fct_rti_fit_t **fit_p)
+{
+  if (!fit_p || !*fit_p)
+    return;
+  free_run (*fit_p);
+  free (*fit_p);
+  *fit_p = NULL;
+}
+
+/* Weights of both families for light l into w[Tall]. */
+static void
+weights_all (const fct_rti_fit_t *f, fct_vec3_t l, double *w)
+{
+  if (f->need_ptm)
+    fct_rti_weights (FCT_RTI_PTM_RGB, l, w);
+  if (f->need_hsh)
+    fct_rti_weights (f->Th == 9 ? FCT_RTI_HSH3 : FCT_RTI_HSH2, l, w + f->off_h);
+}
+
+/* Held-out lights spread over the dome: the most zenithal first, then
+ * each time the light farthest (in angle) from those already chosen. */
+static void
+choose_eval (fct_rti_fit_t *f)
+{
+  size_t K = f->K;
+  int E = f->o.eval_lights;
+  if ((size_t) E > K / 4)
+    E = (int) (K / 4); /* never remove more than a quarter of the lights in total */
+  f->E = 0;
+  if (E <= 0)
+    return;
+  size_t first = 0;
+  for (size_t k = 1; k < K; k++)
+    if (f->dirs[k].z > f->dirs[first].z)
+      first = k;
+  f->eval_idx[f->E++] = (int) first;
+  while (f->E < E)
+    {
+      double best = -1;
+      size_t bk = 0;
+      for (size_t k = 0; k < K; k++)
+        {
+          double dmin = DBL_MAX;
+          for (int e = 0; e < f->E; e++)
+            {
+              double a = fct_vec3_angle_deg (f->dirs[k], f->dirs[f->eval_idx[e]]);
+              if (a < dmin)
+                dmin = a;
+            }
+          if (dmin > best)
+            best = dmin, bk = k;
+        }
+      if (best <= 0)
+        break;
+      f->eval_idx[f->E++] = (int) bk;
+    }
+}
+
+static int
+sink_begin (void *ctx, int width, int height, size_t lights, const fct_vec3_t *far_dirs,
+            fct_err_t *err)
+{
+  fct_rti_fit_t *f = ctx;
+  double t0 = now_s ();
+  free_run (f);
+  f->rows_done = 0;
+  if (width < 1 || height < 1 || (size_t) width * (size_t) height > FCT_RTI_MAX_PIXELS)
+    return fct_err_set (err, FCT_ERANGE, "RTI fit: tile of %dx%d pixels is outside the limits",
+                        width, height);
+  f->W = width, f->H = height, f->K = lights;
+  bool want_eval = f->o.eval_lights > 0;
+  f->need_ptm = f->o.ptm_lrgb || f->o.ptm_rgb || want_eval;
+  f->need_hsh = f->o.hsh || want_eval;
+  f->Th = (f->o.hsh && f->o.hsh_order == 3) || want_eval ? 9 : 4;
+  f->off_h = f->need_ptm ? PTM_T : 0;
+  f->Tall = f->off_h + (f->need_hsh ? f->Th : 0);
+  int Tmax = f->need_hsh ? f->Th : PTM_T;
+  if (lights < (size_t) Tmax + 1 || lights > 100000)
+    return fct_err_set (err, FCT_EINVAL, "RTI fit: %zu lights; fitting %d terms needs at least %d",
+                        lights, Tmax, Tmax + 1);
+  if (f->nout == 0 && !want_eval)
+    return fct_err_set (err, FCT_EINVAL, "RTI fit: nothing to do (no HSH, no PTM, no --eval)");
+  f->dirs = fct_alloc_array (lights, sizeof *f->dirs, "light directions", err);
+  f->A = fct_alloc_array (lights, MAX_T * sizeof (float), "RTI light weights", err);
+  if (!f->dirs || !f->A)
+    return -1;
+  memset (f->Mp, 0, sizeof f->Mp);
+  memset (f->Mh, 0, sizeof f->Mh);
+  for (size_t k = 0; k < lights; k++)
+    {
+      fct_vec3_t l = fct_vec3_normalize (far_dirs[k]);
+      if (!(fct_vec3_len (l) > 0))
+        return fct_err_set (err, FCT_EINVAL, "RTI fit: light %zu has no direction", k + 1);
+      f->dirs[k] = l;
+      double w[MAX_T];
+      weights_all (f, l, w);
+      for (int t = 0; t < f->Tall; t++)
+        f->A[k * (size_t) f->Tall + (size_t) t] = (float) w[t];
+      if (f->need_ptm)
+        for (int i = 0; i < PTM_T; i++)
+          for (int j = 0; j < PTM_T; j++)
+            f->Mp[i * PTM_T + j] += w[i] * w[j];
+      if (f->need_hsh)
+        for (int i = 0; i < f->Th; i++)
+          for (int j = 0; j < f->Th; j++)
+            f->Mh[i * 9 + j] += w[f->off_h + i] * w[f->off_h + j];
+    }
+  f->Lp_ok = f->need_ptm && chol (f->Mp, PTM_T, PTM_T, f->Lp);
+  f->Lh_ok = f->need_hsh && chol (f->Mh, f->Th, 9, f->Lh);
+  if ((f->need_ptm && !f->Lp_ok) || (f->need_hsh && !f->Lh_ok))
+    return fct_err_set (err, FCT_EINVAL, "RTI fit: the %zu light directions do not determine the "
+                        "%s coefficients (too few distinct lights?); check the LP file", lights,
+                        f->need_hsh && !f->Lh_ok ? "HSH" : "PTM");
+  choose_eval (f);
+  if (f->E > 0)
+    {
+      f->Lp_e = calloc ((size_t) f->E, sizeof *f->Lp_e);
+      f->Lh_e = calloc ((size_t) f->E, sizeof *f->Lh_e);
+      f->Lp_e_ok = calloc ((size_t) f->E, 1);
+      f->Lh_e_ok = calloc ((size_t) f->E, 1);
+      if (!f->Lp_e || !f->Lh_e || !f->Lp_e_ok || !f->Lh_e_ok)
+        return fct_err_set (err, FCT_ENOMEM, "RTI fit: out of memory");
+      for (int e = 0; e < f->E; e++)
+        {
+          const float *a = f->A + (size_t) f->eval_idx[e] * (size_t) f->Tall;
+          double M[81];
+          for (int i = 0; i < PTM_T; i++)
+            for (int j = 0; j < PTM_T; j++)
+              M[i * PTM_T + j] = f->Mp[i * PTM_T + j] - (double) a[i] * a[j];
+          f->Lp_e_ok[e] = chol (M, PTM_T, PTM_T, f->Lp_e[e]);
+          for (int i = 0; i < 9; i++)
+            for (int j = 0; j < 9; j++)
+              M[i * 9 + j] = f->Mh[i * 9 + j] - (double) a[f->off_h + i] * a[f->off_h + j];
+          f->Lh_e_ok[e] = chol (M, 9, 9, f->Lh_e[e]);
+        }
+    }
+  if (f->nout > 0)
+    {
+      char tmpl[FCT_PATH_MAX + 32];
+      snprintf (tmpl, sizeof tmpl, "%s/facture-rti-XXXXXX", f->tmp_dir);
+      f->tfd = mkstemp (tmpl);
+      if (f->tfd < 0)
+        return fct_err_errno (err, errno, "%s: cannot create the RTI fit's temporary file "
+                              "(set TMPDIR to a disk with room)", tmpl);
+      unlink (tmpl); /* anonymous: gone with the process, even after a crash */
+      f->chunk = fct_alloc_array ((size_t) CHUNK_ROWS * (size_t) width,
+                                  (size_t) f->rec * sizeof (uint16_t), "RTI chunk buffer", err);
+      if (!f->chunk)
+        return -1;
+    }
+  f->temp_bytes = 0;
+  f->seconds += now_s () - t0;
+  return 0;
+}
+
+static int
+ensure_scratch (fct_rti_fit_t *f, int threads, fct_err_t *err)
+{
+  if (f->scr && f->threads >= threads)
+    return 0;
+  if (f->scr)
+    {
+      for (int t = 0; t < f->threads; t++)
+        free (f->scr[t].B), free (f->scr[t].wpix), free (f->scr[t].luma), free (f->scr[t].acc);
+      free (f->scr);
+      f->scr = NULL;
+    }
+  f->scr = calloc ((size_t) threads, sizeof *f->scr);
+  if (!f->scr)
+    return fct_err_set (err, FCT_ENOMEM, "RTI fit: out of memory");
+  f->threads = threads;
+  for (int t = 0; t < threads; t++)
+    {
+      scratch_t *s = &f->scr[t];
+      s->B = fct_alloc_array (3 * MAX_T * TILE_X, sizeof (float), "RTI tile", err);
+      s->wpix = fct_alloc_array (f->K, MAX_T * sizeof (double), "RTI pixel weights", err);
+      if (!s->B || !s->wpix)
+        return -1;
+      for (int i = 0; i < f->nout; i++)
+        fct_rti_quant_init (&s->quant[i], f->out_basis[i]);
+      if (f->E > 0)
+        {
+          s->luma = fct_alloc_array ((size_t) f->E * (FCT_RTI_BASES + 1) * BLOCK_ROWS,
+                                     (size_t) f->W * sizeof (float), "SSIM buffers", err);
+          s->acc = calloc (1, sizeof *s->acc);
+          if (!s->luma || !s->acc)
+            return fct_err_set (err, FCT_ENOMEM, "RTI fit: out of memory for the evaluation");
+        }
+    }
+  return 0;
+}
+
+static float
+luma_srgb (const double rgb[3], double out[3])
+{
+  for (int c = 0; c < 3; c++)
+    {
+      double v = rgb[c] < 0 ? 0 : (rgb[c] > 1 ? 1 : rgb[c]);
+      out[c] = fct_linear_to_srgb ((float) v);
+    }
+  return (float) (0.299 * out[0] + 0.587 * out[1] + 0.114 * out[2]);
+}
+
+/* Solves the families for one pixel and relights / records.  Bp = B of the
+ * PTM family per channel [3][6]; Bh [3][9]; Lp/Lh the factors to use. */
+static void
+pixel_outputs (const fct_rti_fit_t *f, const double *Bp, const double *Bh, const double *Lp,
+               bool lp_ok, const double *Lh, bool lh_ok, float *rec)
+{
+  double cp[3][PTM_T] = { { 0 } }, ch[3][9] = { { 0 } }, ch2[3][4] = { { 0 } };
+  double a[PTM_T] = { 0 }, rho[3] = { 0 };
+  if (f->need_ptm && lp_ok)
+    {
+      double by[PTM_T];
+      for (int c = 0; c < 3; c++)
+        chol_solve (Lp, PTM_T, PTM_T, Bp + c * PTM_T, cp[c]);
+      for (int i = 0; i < PTM_T; i++)
+        by[i] = (Bp[i] + Bp[PTM_T + i] + Bp[2 * PTM_T + i]) / 3;
+      chol_solve (Lp, PTM_T, PTM_T, by, a);
+      double den = 0;
+      for (int i = 0; i < PTM_T; i++)
+        den += a[i] * by[i];
+      double m = 0;
+      for (int c = 0; c < 3; c++)
+        {
+          double num = 0;
+          for (int i = 0; i < PTM_T; i++)
+            num += a[i] * Bp[c * PTM_T + i];
+          rho[c] = den > 1e-30 && num > 0 ? num / den : 0;
+          if (rho[c] > m)
+            m = rho[c];
+        }
+      if (m > 0)
+        {
+          for (int c = 0; c < 3; c++)
+            rho[c] /= m;
+          for (int i = 0; i < PTM_T; i++)
+            a[i] *= m;
+        }
+      else
+        for (int i = 0; i < PTM_T; i++)
+          a[i] = 0;
+    }
+  if (f->need_hsh && lh_ok)
+    for (int c = 0; c < 3; c++)
+      {
+        chol_solve (Lh, f->Th, 9, Bh + c * 9, ch[c]);
+        chol_solve (Lh, 4, 9, Bh + c * 9, ch2[c]);
+      }
+  for (int o = 0; o < f->nout; o++)
+    {
+      float *r = rec + f->out_off[o];
+      switch (f->out_basis[o])
+        {
+        case FCT_RTI_HSH3:
+          for (int c = 0; c < 3; c++)
+            for (int t = 0; t < 9; t++)
+              r[c * 9 + t] = (float) ch[c][t];
+          break;
+        case FCT_RTI_HSH2:
+          for (int c = 0; c < 3; c++)
+            for (int t = 0; t < 4; t++)
+              r[c * 4 + t] = (float) ch2[c][t];
+          break;
+        case FCT_RTI_PTM_LRGB:
+          for (int i = 0; i < PTM_T; i++)
+            r[i] = (float) a[i];
+          for (int c = 0; c < 3; c++)
+            r[6 + c] = (float) rho[c];
+          break;
+        case FCT_RTI_PTM_RGB:
+          for (int c = 0; c < 3; c++)
+            for (int i = 0; i < PTM_T; i++)
+              r[c * 6 + i] = (float) cp[c][i];
+          break;
+        }
+    }
+}
+
+/* Relit predictions of the four bases at held-out light e for one pixel.
+ * B*: this pixel's normal-equation right sides (already without light e),
+ * L*: factors without light e. */
+static void
+eval_predict (const fct_rti_fit_t *f, fct_vec3_t l, const double *Bp, const double *Bh,
+              const double *Lp, bool lp_ok, const double *Lh, bool lh_ok,
+              double pred[FCT_RTI_BASES][3])
+{
+  double cp[3][PTM_T] = { { 0 } }, ch[3][9] = { { 0 } }, ch2[3][4] = { { 0 } }, a[PTM_T] = { 0 },
+         rho[3] = { 0 };
+  if (lp_ok)
+    {
+      double by[PTM_T], den = 0, m = 0;
+      for (int c = 0; c < 3; c++)
+        chol_solve (Lp, PTM_T, PTM_T, Bp + c * PTM_T, cp[c]);
+      for (int i = 0; i < PTM_T; i++)
+        by[i] = (Bp[i] + Bp[PTM_T + i] + Bp[2 * PTM_T + i]) / 3;
+      chol_solve (Lp, PTM_T, PTM_T, by, a);
+      for (int i = 0; i < PTM_T; i++)
+        den += a[i] * by[i];
+      for (int c = 0; c < 3; c++)
+        {
+          double num = 0;
+          for (int i = 0; i < PTM_T; i++)
+            num += a[i] * Bp[c * PTM_T + i];
+          rho[c] = den > 1e-30 && num > 0 ? num / den : 0;
+          if (rho[c] > m)
+            m = rho[c];
+        }
+      (void) m; /* the LRGB rescaling does not change the relit value */
+    }
+  if (lh_ok)
+    for (int c = 0; c < 3; c++)
+      {
+        chol_solve (Lh, 9, 9, Bh + c * 9, ch[c]);
+        chol_solve (Lh, 4, 9, Bh + c * 9, ch2[c]);
+      }
+  double wp[PTM_T], wh[9], wh2[4];
+  fct_rti_weights (FCT_RTI_PTM_RGB, l, wp);
+  fct_rti_weights (FCT_RTI_HSH3, fct_rti_render_light (FCT_RTI_HSH3, l), wh);
+  fct_rti_weights (FCT_RTI_HSH2, fct_rti_render_light (FCT_RTI_HSH2, l), wh2);
+  double L = 0;
+  for (int i = 0; i < PTM_T; i++)
+    L += a[i] * wp[i];
+  for (int c = 0; c < 3; c++)
+    {
+      double vr = 0, v3 = 0, v2 = 0;
+      for (int i = 0; i < PTM_T; i++)
+        vr += cp[c][i] * wp[i];
+      for (int t = 0; t < 9; t++)
+        v3 += ch[c][t] * wh[t];
+      for (int t = 0; t < 4; t++)
+        v2 += ch2[c][t] * wh2[t];
+      pred[FCT_RTI_PTM_LRGB][c] = rho[c] * L;
+      pred[FCT_RTI_PTM_RGB][c] = vr;
+      pred[FCT_RTI_HSH2][c] = v2;
+      pred[FCT_RTI_HSH3][c] = v3;
+    }
+}
+
+/* Rows [r0, r1) of the current strip (one block). */
+static int
+do_block (fct_rti_fit_t *f, int r0, int r1, int thread, fct_err_t *err)
+{
+  const fct_strip_t *s = f->s;
+  scratch_t *sc = &f->scr[thread];
+  const size_t W = (size_t) s->width, R = (size_t) s->rows, K = f->K;
+  const int Tall = f->Tall, Th = f->Th, oh = f->off_h;
+  const bool mask = f->o.use_mask && s->used;
+  const bool perpix = s->dirs != NULL;
+  float recbuf[MAX_OUT * 27 + 16];
+  for (int r = r0; r < r1; r++)
+    {
+      size_t crow = (size_t) (s->y0 + r - f->chunk_r0); /* row within the chunk */
+      for (size_t x0 = 0; x0 < W; x0 += TILE_X)
+        {
+          size_t nx = W - x0 < TILE_X ? W - x0 : TILE_X;
+          float *B = sc->B;
+          if (!perpix)
+            {
+              memset (B, 0, 3 * MAX_T * TILE_X * sizeof (float));
+              for (size_t k = 0; k < K; k++)
+                {
+                  const float *ak = f->A + k * (size_t) Tall;
+                  const uint8_t *u = mask ? s->used + (k * R + (size_t) r) * W + x0 : NULL;
+                  for (int c = 0; c < 3; c++)
+                    {
+                      const float *I = s->rgb + ((k * 3 + (size_t) c) * R + (size_t) r) * W + x0;
+                      float tmp[TILE_X];
+                      const float *v = I;
+                      if (u)
+                        {
+                          for (size_t x = 0; x < nx; x++)
+                            tmp[x] = u[x] ? I[x] : 0.0f;
+                          v = tmp;
+                        }
+                      for (int t = 0; t < Tall; t++)
+                        {
+                          float a = ak[t];
+                          float *b = B + ((size_t) c * MAX_T + (size_t) t) * TILE_X;
+                          for (size_t x = 0; x < nx; x++)
+                            b[x] += a * v[x];
+                        }
+                    }
+                }
+            }
+          for (size_t xi = 0; xi < nx; xi++)
+            {
+              size_t x = x0 + xi;
+              double Bp[3 * PTM_T] = { 0 }, Bh[3 * 9] = { 0 };
+              double Mp[PTM_T * PTM_T], Mh[81], Lp[PTM_T * PTM_T], Lh[81];
+              const double *lp = f->Lp, *lh = f->Lh;
+              bool lp_ok = f->Lp_ok, lh_ok = f->Lh_ok;
+              bool pix_mask = mask;
+              if (!perpix)
+                {
+                  for (int c = 0; c < 3; c++)
+                    {
+                      for (int t = 0; t < PTM_T && f->need_ptm; t++)
+                        Bp[c * PTM_T + t] = B[((size_t) c * MAX_T + (size_t) t) * TILE_X + xi];
+                      for (int t = 0; t < Th && f->need_hsh; t++)
+                        Bh[c * 9 + t] = B[((size_t) c * MAX_T + (size_t) (oh + t)) * TILE_X + xi];
+                    }
+                  if (mask)
+                    {
+                      size_t nexc = 0;
+                      for (size_t k = 0; k < K; k++)
+                        nexc += !s->used[(k * R + (size_t) r) * W + x];
+                      int Tmax = f->need_hsh ? Th : PTM_T;
+                      if (nexc == 0)
+                        pix_mask = false;
+                      else if (K - nexc < (size_t) (2 * Tmax))
+                        {
+                          /* too few kept samples: fit all of them (B without mask) */
+                          pix_mask = false;
+                          memset (Bp, 0, sizeof Bp), memset (Bh, 0, sizeof Bh);
+                          for (size_t k = 0; k < K; k++)
+                            {
+                              const float *ak = f->A + k * (size_t) Tall;
+                              for (int c = 0; c < 3; c++)
+                                {
+                                  double I = s->rgb[((k * 3 + (size_t) c) * R + (size_t) r) * W + x];
+                                  for (int t = 0; t < PTM_T && f->need_ptm; t++)
+                                    Bp[c * PTM_T + t] += ak[t] * I;
+                                  for (int t = 0; t < Th && f->need_hsh; t++)
+                                    Bh[c * 9 + t] += ak[oh + t] * I;
+                                }
+                            }
+                        }
+                      else
+                        {
+                          memcpy (Mp, f->Mp, sizeof Mp);
+                          memcpy (Mh, f->Mh, sizeof Mh);
+                          for (size_t k = 0; k < K; k++)
+                            {
+                              if (s->used[(k * R + (size_t) r) * W + x])
+                                continue;
+                              const float *ak = f->A + k * (size_t) Tall;
+                              for (int i = 0; i < PTM_T && f->need_ptm; i++)
+                                for (int j = 0; j < PTM_T; j++)
+                                  Mp[i * PTM_T + j] -= (double) ak[i] * ak[j];
+                              for (int i = 0; i < Th && f->need_hsh; i++)
+                                for (int j = 0; j < Th; j++)
+                                  Mh[i * 9 + j] -= (double) ak[oh + i] * ak[oh + j];
+                            }
+                        }
+                    }
+                }
+              else
+                {
+                  /* per-pixel light directions: weights and normal equations per pixel */
+                  memset (Mp, 0, sizeof Mp), memset (Mh, 0, sizeof Mh);
+                  size_t kept = 0;
+                  for (int pass = 0; pass < 2; pass++)
+                    {
+                      for (size_t k = 0; k < K; k++)
+                        {
+                          double *w = sc->wpix + k * MAX_T;
+                          if (pass == 0)
+                            {
+                              fct_vec3_t l = fct_vec3 (
+                                s->dirs[((k * 3 + 0) * R + (size_t) r) * W + x],
+                                s->dirs[((k * 3 + 1) * R + (size_t) r) * W + x],
+                                s->dirs[((k * 3 + 2) * R + (size_t) r) * W + x]);
+                              weights_all (f, fct_vec3_normalize (l), w);
+                            }
+                          if (pix_mask && !s->used[(k * R + (size_t) r) * W + x])
+                            continue;
+                          kept++;
+                          for (int c = 0; c < 3; c++)
+                            {
+                              double I = s->rgb[((k * 3 + (size_t) c) * R + (size_t) r) * W + x];
+                              for (int t = 0; t < PTM_T && f->need_ptm; t++)
+                                Bp[c * PTM_T + t] += w[t] * I;
+                              for (int t = 0; t < Th && f->need_hsh; t++)
+                                Bh[c * 9 + t] += w[oh + t] * I;
+                            }
+                          for (int i = 0; i < PTM_T && f->need_ptm; i++)
+                            for (int j = 0; j < PTM_T; j++)
+                              Mp[i * PTM_T + j] += w[i] * w[j];
+                          for (int i = 0; i < Th && f->need_hsh; i++)
+                            for (int j = 0; j < Th; j++)
+                              Mh[i * 9 + j] += w[oh + i] * w[oh + j];
+                        }
+                      int Tmax = f->need_hsh ? Th : PTM_T;
+                      if (!pix_mask || kept >= (size_t) (2 * Tmax))
+                        break;
+                      pix_mask = false, kept = 0; /* too few kept: again with all samples */
+                      memset (Mp, 0, sizeof Mp), memset (Mh, 0, sizeof Mh);
+                      memset (Bp, 0, sizeof Bp), memset (Bh, 0, sizeof Bh);
+                    }
+                }
+              if (perpix || pix_mask)
+                {
+                  lp_ok = f->need_ptm && chol (Mp, PTM_T, PTM_T, Lp);
+                  lh_ok = f->need_hsh && chol (Mh, Th, 9, Lh);
+                  lp = Lp, lh = Lh;
+                }
+              float *rec = f->nout ? recbuf : NULL;
+              if (rec)
+                {
+                  pixel_outputs (f, Bp, Bh, lp, lp_ok, lh, lh_ok, rec);
+                  uint16_t *dst = f->chunk + (crow * W + x) * (size_t) f->rec;
+                  for (int p = 0; p < f->rec; p++)
+                    {
+                      float v = rec[p];
+                      v = v > HALF_CLAMP ? HALF_CLAMP : (v < -HALF_CLAMP ? -HALF_CLAMP : v);
+                      dst[p] = f2h (v);
+                      rec[p] = h2f (dst[p]); /* the ranges follow what is stored */
+                    }
+                  for (int o = 0; o < f->nout; o++)
+                    fct_rti_quant_add (&sc->quant[o], rec + f->out_off[o], 1);
+                }
+              /* leave-one-out */
+              for (int e = 0; e < f->E; e++)
+                {
+                  size_t i = (size_t) f->eval_idx[e];
+                  /* did sample i enter this pixel's normal equations? */
+                  bool used_i = !pix_mask || s->used[(i * R + (size_t) r) * W + x];
+                  double ai[MAX_T];
+                  fct_vec3_t li;
+                  if (perpix)
+                    {
+                      for (int t = 0; t < Tall; t++)
+                        ai[t] = sc->wpix[i * MAX_T + (size_t) t];
+                      li = fct_vec3_normalize (fct_vec3 (
+                        s->dirs[((i * 3 + 0) * R + (size_t) r) * W + x],
+                        s->dirs[((i * 3 + 1) * R + (size_t) r) * W + x],
+                        s->dirs[((i * 3 + 2) * R + (size_t) r) * W + x]));
+                    }
+                  else
+                    {
+                      for (int t = 0; t < Tall; t++)
+                        ai[t] = f->A[i * (size_t) Tall + (size_t) t];
+                      li = f->dirs[i];
+                    }
+                  double Ii[3], Bpe[3 * PTM_T], Bhe[27];
+                  for (int c = 0; c < 3; c++)
+                    Ii[c] = s->rgb[((i * 3 + (size_t) c) * R + (size_t) r) * W + x];
+                  memcpy (Bpe, Bp, sizeof Bpe), memcpy (Bhe, Bh, sizeof Bhe);
+                  const double *lpe = f->Lp_e[e], *lhe = f->Lh_e[e];
+                  bool lpe_ok = f->Lp_e_ok[e], lhe_ok = f->Lh_e_ok[e];
+                  double Lpe[PTM_T * PTM_T], Lhe[81];
+                  if (used_i)
+                    for (int c = 0; c < 3; c++)
+                      {
+                        for (int t = 0; t < PTM_T; t++)
+                          Bpe[c * PTM_T + t] -= ai[t] * Ii[c];
+                        for (int t = 0; t < 9; t++)
+                          Bhe[c * 9 + t] -= ai[oh + t] * Ii[c];
+                      }
+                  if (perpix || pix_mask)
+                    {
+                      double Mpe[PTM_T * PTM_T], Mhe[81];
+                      memcpy (Mpe, Mp, sizeof Mpe), memcpy (Mhe, Mh, sizeof Mhe);
+                      if (used_i)
+                        {
+                          for (int a = 0; a < PTM_T; a++)
+                            for (int b = 0; b < PTM_T; b++)
+                              Mpe[a * PTM_T + b] -= ai[a] * ai[b];
+                          for (int a = 0; a < 9; a++)
+                            for (int b = 0; b < 9; b++)
+                              Mhe[a * 9 + b] -= ai[oh + a] * ai[oh + b];
+                        }
+                      lpe_ok = chol (Mpe, PTM_T, PTM_T, Lpe);
+                      lhe_ok = chol (Mhe, 9, 9, Lhe);
+                      lpe = Lpe, lhe = Lhe;
+                    }
+                  double pred[FCT_RTI_BASES][3], enc[3], encp[3];
+                  eval_predict (f, li, Bpe, Bhe, lpe, lpe_ok, lhe, lhe_ok, pred);
+                  float yI = luma_srgb (Ii, encp);
+                  size_t lr = (size_t) (r - r0);
+                  sc->luma[(((size_t) e * (FCT_RTI_BASES + 1) + FCT_RTI_BASES) * BLOCK_ROWS + lr) * W + x] = yI;
+                  for (int b = 0; b < FCT_RTI_BASES; b++)
+                    {
+                      float yP = luma_srgb (pred[b], enc);
+                      sc->luma[(((size_t) e * (FCT_RTI_BASES + 1) + (size_t) b) * BLOCK_ROWS + lr) * W + x] = yP;
+                      for (int c = 0; c < 3; c++)
+                        sc->acc->sse[e][b] += (enc[c] - encp[c]) * (enc[c] - encp[c]);
+                      sc->acc->n[e][b] += 3;
+                    }
+                }
+            }
+        }
+    }
+  /* SSIM on the block's 8 rows: windows of 8x8, stride 4 along x */
+  if (f->E > 0 && r1 - r0 == BLOCK_ROWS)
+    {
+      const double C1 = 0.01 * 0.01, C2 = 0.03 * 0.03;
+      for (int e = 0; e < f->E; e++)
+        {
+          const float *yi = sc->luma + ((size_t) e * (FCT_RTI_BASES + 1) + FCT_RTI_BASES) * BLOCK_ROWS * W;
+          for (int b = 0; b < FCT_RTI_BASES; b++)
+            {
+              const float *yp = sc->luma + ((size_t) e * (FCT_RTI_BASES + 1) + (size_t) b) * BLOCK_ROWS * W;
+              for (size_t x0 = 0; x0 + 8 <= W; x0 += 4)
+                {
+                  double sp = 0, si = 0, spp = 0, sii = 0, spi = 0;
+                  for (int rr = 0; rr < BLOCK_ROWS; rr++)
+                    for (size_t x = x0; x < x0 + 8; x++)
+                      {
+                        double p = yp[(size_t) rr * W + x], q = yi[(size_t) rr * W + x];
+                        sp += p, si += q, spp += p * p, sii += q * q, spi += p * q;
+                      }
+                  double n = 64, mp = sp / n, mi = si / n;
+                  double vp = spp / n - mp * mp, vi = sii / n - mi * mi, cv = spi / n - mp * mi;
+                  double ss = ((2 * mp * mi + C1) * (2 * cv + C2))
+                              / ((mp * mp + mi * mi + C1) * (vp + vi + C2));
+                  sc->acc->ssim[e][b] += ss;
+                  sc->acc->ssim_n[e][b] += 1;
+                }
+            }
+        }
+    }
+  (void) err;
+  return 0;
+}
+
+static int
+block_fn (void *ctx, size_t begin, size_t end, int thread, fct_err_t *err)
+{
+  fct_rti_fit_t *f = ctx;
+  const fct_strip_t *s = f->s;
+  int base = f->chunk_r0 - s->y0; /* chunk's first row within the strip */
+  int limit = s->rows;
+  if (base + CHUNK_ROWS < limit)
+    limit = base + CHUNK_ROWS;
+  for (size_t b = begin; b < end; b++)
+    {
+      int r0 = base + (int) b * BLOCK_ROWS, r1 = r0 + BLOCK_ROWS;
+      if (r1 > limit)
+        r1 = limit;
+      if (do_block (f, r0, r1, thread, err) < 0)
+        return -1;
+    }
+  return 0;
+}
+
+static int
+sink_strip (void *ctx, const fct_strip_t *s, fct_pool_t *pool, fct_err_t *err)
+{
+  fct_rti_fit_t *f = ctx;
+  double t0 = now_s ();
+  if (s->width != f->W || s->height != f->H || s->lights != f->K || s->y0 != f->rows_done
+      || s->rows < 1 || s->y0 + s->rows > f->H)
+    return fct_err_set (err, FCT_EINTERNAL, "RTI fit: strip rows %d..%d of %dx%d out of order "
+                        "(expected row %d of %dx%d)", s->y0, s->y0 + s->rows, s->width, s->height,
+                        f->rows_done, f->W, f->H);
+  int threads = pool ? fct_pool_threads (pool) : 1;
+  if (ensure_scratch (f, threads, err) < 0)
+    return -1;
+  f->s = s;
+  for (int cr = 0; cr < s->rows; cr += CHUNK_ROWS)
+    {
+      int n = s->rows - cr < CHUNK_ROWS ? s->rows - cr : CHUNK_ROWS;
+      f->chunk_r0 = s->y0 + cr;
+      size_t nblocks = (size_t) ((n + BLOCK_ROWS - 1) / BLOCK_ROWS);
+      int rc = pool ? fct_pool_for (pool, nblocks, 1, block_fn, f, err)
+                    : block_fn (f, 0, nblocks, 0, err);
+      if (rc < 0)
+        return -1;
+      if (f->nout)
+        {
+          size_t bytes = (size_t) n * (size_t) f->W * (size_t) f->rec * sizeof (uint16_t);
+          off_t off = (off_t) ((size_t) f->chunk_r0 * (size_t) f->W * (size_t) f->rec * sizeof (uint16_t));
+          const char *p = (const char *) f->chunk;
+          size_t done = 0;
+          while (done < bytes)
+            {
+              ssize_t w = pwrite (f->tfd, p + done, bytes - done, off + (off_t) done);
+              if (w < 0 && errno == EINTR)
+                continue;
+              if (w <= 0)
+                return fct_err_errno (err, errno, "%s: writing the RTI fit's temporary file "
+                                      "failed (disk full? set TMPDIR)", f->tmp_dir);
+              done += (size_t) w;
+            }
+          f->temp_bytes += bytes;
+        }
+    }
+  f->rows_done += s->rows;
+  f->s = NULL;
+  f->seconds += now_s () - t0;
+  return 0;
+}
+
+static void
+finish_eval (fct_rti_fit_t *f)
+{
+  for (int b = 0; b < FCT_RTI_BASES; b++)
+    {
+      double sse = 0, n = 0, ss = 0, ssn = 0, worst = DBL_MAX;
+      for (int e = 0; e < f->E; e++)
+        {
+          double se = 0, ne = 0;
+          for (int t = 0; t < f->threads; t++)
+            {
+              const eval_acc_t *a = f->scr[t].acc;
+              se += a->sse[e][b], ne += a->n[e][b], ss += a->ssim[e][b], ssn += a->ssim_n[e][b];
+            }
+          double mse = ne > 0 ? se / ne : NAN;
+          double p = mse > 0 ? 10 * log10 (1 / mse) : (mse == 0 ? 99.0 : NAN);
+          f->eval_light_psnr[e][b] = p;
+          if (p < worst)
+            worst = p;
+          sse += se, n += ne;
+        }
+      double mse = n > 0 ? sse / n : NAN;
+      f->eval[b].psnr_db = mse > 0 ? 10 * log10 (1 / mse) : (mse == 0 ? 99.0 : NAN);
+      f->eval[b].ssim = ssn > 0 ? ss / ssn : NAN;
+      f->eval[b].psnr_min_db = f->E > 0 ? worst : NAN;
+    }
+}
+
+static const char *
+out_name (const fct_rti_fit_t *f, fct_rti_basis_t b)
+{
+  if (b == FCT_RTI_HSH2 || b == FCT_RTI_HSH3)
+    return "tile.rti";
+  if (b == FCT_RTI_PTM_RGB && f->o.ptm_lrgb)
+    return "tile-rgb.ptm";
+  return "tile.ptm";
+}
+
+static int
+sink_end (void *ctx, const char *out_dir, fct_err_t *err)
+{
+  fct_rti_fit_t *f = ctx;
+  double t0 = now_s ();
+  if (f->rows_done != f->H)
+    return fct_err_set (err, FCT_EINTERNAL, "RTI fit: only %d of %d rows arrived", f->rows_done,
+                        f->H);
+  if (f->E > 0 && f->scr)
+    finish_eval (f);
+  if (f->nout == 0)
+    {
+      f->seconds += now_s () - t0;
+      return 0;
+    }
+  const char *dir = f->o.out_dir ? f->o.out_dir : out_dir;
+  if (!dir)
+    return fct_err_set (err, FCT_EINVAL, "RTI fit: no output folder");
+  if (fct_mkdir_p (dir, err) < 0)
+    return -1;
+  /* ranges */
+  for (int o = 0; o < f->nout; o++)
+    {
+      fct_rti_quant_t q;
+      fct_rti_quant_init (&q, f->out_basis[o]);
+      for (int t = 0; t < f->threads; t++)
+        fct_rti_quant_merge (&q, &f->scr[t].quant[o]);
+      fct_rti_t *h = &f->out_hdr[o];
+      memset (h, 0, sizeof *h);
+      h->width = f->W, h->height = f->H;
+      fct_rti_quant_finish (&q, h);
+    }
+  fct_hsh_writer_t *hw = NULL;
+  fct_ptm_writer_t *pw[2] = { NULL, NULL };
+  fct_webrti_writer_t *ww[2] = { NULL, NULL };
+  int rc = -1;
+  float *vals = NULL;
+  uint8_t *bytes[MAX_OUT] = { NULL, NULL, NULL };
+  f->nfiles = 0;
+  for (int o = 0; o < f->nout; o++)
+    {
+      fct_rti_basis_t b = f->out_basis[o];
+      char path[FCT_PATH_MAX + 64];
+      snprintf (path, sizeof path, "%s/%s", dir, out_name (f, b));
+      bytes[o] = fct_alloc_array ((size_t) CHUNK_ROWS * (size_t) f->W,
+                                  (size_t) fct_rti_planes (b), "RTI output rows", err);
+      if (!bytes[o])
+        goto fail;
+      if (b == FCT_RTI_HSH2 || b == FCT_RTI_HSH3)
+        {
+          if (fct_hsh_writer_open (path, &f->out_hdr[o], &hw, err) < 0)
+            goto fail;
+        }
+      else if (fct_ptm_writer_open (path, &f->out_hdr[o], &pw[b == FCT_RTI_PTM_RGB], err) < 0)
+        goto fail;
+      snprintf (f->files[f->nfiles++], sizeof f->files[0], "%s", out_name (f, b));
+      if (f->o.web && b != FCT_RTI_PTM_RGB)
+        {
+          bool isw = b == FCT_RTI_PTM_LRGB;
+          snprintf (path, sizeof path, "%s/%s", dir, isw ? "web-ptm" : "web-hsh");
+          if (fct_webrti_writer_open (path, &f->out_hdr[o], f->o.web_quality, f->dirs, f->K,
+                                      &ww[isw], err) < 0)
+            goto fail;
+          snprintf (f->files[f->nfiles++], sizeof f->files[0], "%s/", isw ? "web-ptm" : "web-hsh");
+        }
+    }
+  vals = fct_alloc_array ((size_t) CHUNK_ROWS * (size_t) f->W, (size_t) f->rec * sizeof (float),
+                          "RTI dequantised rows", err);
+  if (!vals)
+    goto fail;
+  for (int y0 = 0; y0 < f->H; y0 += CHUNK_ROWS)
+    {
+      int n = f->H - y0 < CHUNK_ROWS ? f->H - y0 : CHUNK_ROWS;
+      size_t npx = (size_t) n * (size_t) f->W;
+      size_t nbytes = npx * (size_t) f->rec * sizeof (uint16_t);
+      off_t off = (off_t) ((size_t) y0 * (size_t) f->W * (size_t) f->rec * sizeof (uint16_t));
+      size_t done = 0;
+      char *p = (char *) f->chunk;
+      while (done < nbytes)
+        {
+          ssize_t r = pread (f->tfd, p + done, nbytes - done, off + (off_t) done);
+          if (r < 0 && errno == EINTR)
+            continue;
+          if (r <= 0)
+            {
+              fct_err_errno (err, errno, "reading the RTI fit's temporary file failed");
+              goto fail;
+            }
+          done += (size_t) r;
+        }
+      for (int o = 0; o < f->nout; o++)
+        {
+          fct_rti_basis_t b = f->out_basis[o];
+          int P = fct_rti_planes (b);
+          for (size_t i = 0; i < npx; i++)
+            for (int q = 0; q < P; q++)
+              vals[i * (size_t) P + (size_t) q] = h2f (f->chunk[i * (size_t) f->rec + (size_t) (f->out_off[o] + q)]);
+          fct_rti_quantise (&f->out_hdr[o], vals, npx, bytes[o]);
+          int r2;
+          if (b == FCT_RTI_HSH2 || b == FCT_RTI_HSH3)
+            r2 = fct_hsh_writer_rows (hw, y0, n, bytes[o], err);
+          else
+            r2 = fct_ptm_writer_rows (pw[b == FCT_RTI_PTM_RGB], y0, n, bytes[o], err);
+          if (r2 == 0 && f->o.web && b != FCT_RTI_PTM_RGB)
+            r2 = fct_webrti_writer_rows (ww[b == FCT_RTI_PTM_LRGB], y0, n, bytes[o], err);
+          if (r2 < 0)
+            goto fail;
+        }
+    }
+  if (hw && fct_hsh_writer_close (&hw, err) < 0)
+    goto fail;
+  for (int i = 0; i < 2; i++)
+    if (pw[i] && fct_ptm_writer_close (&pw[i], err) < 0)
+      goto fail;
+  for (int i = 0; i < 2; i++)
+    if (ww[i])
+      {
+        char path[FCT_PATH_MAX + 64];
+        snprintf (path, sizeof path, "%s/%s", dir, i ? "web-ptm" : "web-hsh");
+        if (fct_webrti_writer_close (&ww[i], err) < 0 || fct_rti_write_viewer (path, err) < 0)
+          goto fail;
+      }
+  rc = 0;
+fail:
+  fct_hsh_writer_destroy (&hw);
+  for (int i = 0; i < 2; i++)
+    fct_ptm_writer_destroy (&pw[i]), fct_webrti_writer_destroy (&ww[i]);
+  for (int o = 0; o < MAX_OUT; o++)
+    free (bytes[o]);
+  free (vals);
+  if (f->tfd >= 0)
+    close (f->tfd);
+  f->tfd = -1;
+  f->seconds += now_s () - t0;
+  return rc;
+}
+
+fct_strip_sink_t
+fct_rti_fit_sink (fct_rti_fit_t *fit)
+{
+  fct_strip_sink_t s = { fit, sink_begin, sink_strip, sink_end };
+  return s;
+}
+
+size_t
+fct_rti_fit_eval (const fct_rti_fit_t *fit, const fct_rti_eval_t **per_basis)
+{
+  if (per_basis)
+    *per_basis = fit->eval;
+  return (size_t) fit->E;
+}
+
+double
+fct_rti_fit_seconds (const fct_rti_fit_t *fit)
+{
+  return fit->seconds;
+}
+
+void
+fct_rti_fit_report (const fct_rti_fit_t *f, fct_jw_t *w)
+{
+  fct_jw_key (w, "rti");
+  fct_jw_object_begin (w);
+  fct_jw_key (w, "files");
+  fct_jw_array_begin (w);
+  for (int i = 0; i < f->nfiles; i++)
+    fct_jw_string (w, f->files[i]);
+  fct_jw_array_end (w);
+  fct_jw_key (w, "space"), fct_jw_string (w, "linear");
+  fct_jw_key (w, "mask"), fct_jw_bool (w, f->o.use_mask);
+  fct_jw_key (w, "lights"), fct_jw_int (w, (long long) f->K);
+  fct_jw_key (w, "seconds"), fct_jw_number (w, f->seconds);
+  fct_jw_key (w, "temp_bytes"), fct_jw_int (w, (long long) f->temp_bytes);
+  fct_jw_key (w, "quantisation");
+  fct_jw_object_begin (w);
+  for (int o = 0; o < f->nout; o++)
+    {
+      const fct_rti_t *h = &f->out_hdr[o];
+      fct_jw_key (w, fct_rti_basis_name (f->out_basis[o]));
+      fct_jw_object_begin (w);
+      fct_jw_key (w, "scale");
+      fct_jw_array_begin (w);
+      for (int p = 0; p < h->nplanes; p++)
+        fct_jw_number (w, h->scale[p]);
+      fct_jw_array_end (w);
+      fct_jw_key (w, "bias");
+      fct_jw_array_begin (w);
+      for (int p = 0; p < h->nplanes; p++)
+        fct_jw_number (w, h->bias[p]);
+      fct_jw_array_end (w);
+      fct_jw_object_end (w);
+    }
+  fct_jw_object_end (w);
+  if (f->E > 0)
+    {
+      fct_jw_key (w, "leave_one_out");
+      fct_jw_object_begin (w);
+      fct_jw_key (w, "metric");
+      fct_jw_string (w, "refit without light i, relight at light i, compare with photograph i; "
+                        "values clamped to [0,1] and sRGB-encoded; PSNR over pixels and channels "
+                        "(peak 1); SSIM on luma, 8x8 windows stride 4 inside 8-row blocks");
+      fct_jw_key (w, "held_out");
+      fct_jw_array_begin (w);
+      for (int e = 0; e < f->E; e++)
+        {
+          fct_vec3_t l = f->dirs[f->eval_idx[e]];
+          fct_jw_object_begin (w);
+          fct_jw_key (w, "light"), fct_jw_int (w, f->eval_idx[e] + 1);
+          fct_jw_key (w, "dir");
+          fct_jw_array_begin (w);
+          fct_jw_number (w, l.x), fct_jw_number (w, l.y), fct_jw_number (w, l.z);
+          fct_jw_array_end (w);
+          fct_jw_key (w, "psnr_db");
+          fct_jw_object_begin (w);
+          for (int b = 0; b < FCT_RTI_BASES; b++)
+            fct_jw_key (w, fct_rti_basis_name ((fct_rti_basis_t) b)),
+              fct_jw_number (w, f->eval_light_psnr[e][b]);
+          fct_jw_object_end (w);
+          fct_jw_object_end (w);
+        }
+      fct_jw_array_end (w);
+      fct_jw_key (w, "bases");
+      fct_jw_object_begin (w);
+      for (int b = 0; b < FCT_RTI_BASES; b++)
+        {
+          fct_jw_key (w, fct_rti_basis_name ((fct_rti_basis_t) b));
+          fct_jw_object_begin (w);
+          fct_jw_key (w, "psnr_db"), fct_jw_number (w, f->eval[b].psnr_db);
+          fct_jw_key (w, "psnr_min_db"), fct_jw_number (w, f->eval[b].psnr_min_db);
+          fct_jw_key (w, "ssim"), fct_jw_number (w, f->eval[b].ssim);
+          fct_jw_object_end (w);
+        }
+      fct_jw_object_end (w);
+      fct_jw_object_end (w);
+    }
+  fct_jw_object_end (w);
+}
+
+/* The viewer page, embedded at build time (worker/web/embed.cmake). */
+extern const unsigned char fct_rti_viewer_html[];
+extern const size_t fct_rti_viewer_html_len;
+
+int
+fct_rti_write_viewer (const char *dir, fct_err_t *err)
+{
+  char path[FCT_PATH_MAX + 16];
+  if (strlen (dir) >= FCT_PATH_MAX)
+    return fct_err_set (err, FCT_EINVAL, "%s: path too long", dir);
+  snprintf (path, sizeof path, "%.4095s/index.html", dir);
+  return fct_write_file (path, fct_rti_viewer_html, fct_rti_viewer_html_len, err);
+}
