@@ -14,5 +14,6 @@ typedef struct {
 extern const fct_command_t FCT_COMMANDS[];
 
 int fct_cmd_keygen (int argc, char **argv);
+int fct_cmd_fit (int argc, char **argv);
 
 #endif

@@ -7,6 +7,7 @@
 
 const fct_command_t FCT_COMMANDS[] = {
   { "keygen", fct_cmd_keygen, "make a CURVE key pair for a farm peer (and allow-list it)" },
+  { "fit", fct_cmd_fit, "fit one RTI tile: normals, albedo, specular" },
   { NULL, NULL, NULL },
 };
 

@@ -3,6 +3,9 @@
 add_library(fct_worker STATIC
   src/normals.c
   src/flatten.c
+  src/stack.c
+  src/flatfield.c
+  src/fit.c
 )
 target_include_directories(fct_worker PUBLIC include)
 target_link_libraries(fct_worker PUBLIC fct_common)
@@ -27,3 +30,10 @@ add_custom_command(OUTPUT ${FCT_VIEWER_C}
   DEPENDS web/rti-viewer.html web/embed.cmake
   COMMENT "Embedding the RTI viewer page")
 target_sources(fct_worker PRIVATE src/rti_fit.c ${FCT_VIEWER_C})
+
+# The per-pixel kernels (fit): -O3 so GCC vectorises the loops over pixels
+# (at -O2 its cheap cost model vectorises none of them), and no errno /
+# trapping-math so conditional selects can be if-converted.  IEEE results
+# are unchanged (no -ffast-math).
+set_source_files_properties(src/normals.c src/stack.c src/flatten.c src/flatfield.c
+  PROPERTIES COMPILE_OPTIONS "-O3;-fno-trapping-math;-fno-math-errno")

@@ -59,32 +59,45 @@ typedef struct {
 
 #define FCT_FIT_MAX_SINKS 8
 
+struct fct_flat; /* facture/flatfield.h */
+
 typedef struct {
   const char *lp_path;    /* NULL: TILE_DIR/../../dome.lp, then TILE_DIR/../dome.lp */
   const char *flat_dir;   /* NULL: TILE_DIR/../../flat when present */
   bool no_flat;           /* skip flat-field correction */
+  const struct fct_flat *flat_model; /* borrowed; a model the caller built once for
+                                        the capture (then flat_dir is not read) */
+  const char *flat_cache; /* NULL: FLAT_DIR/../.facture-cache/flat-WxH.bin; "" : none */
+  double white;           /* white-target reflectance; 0: truth/synth.json, else 0.99 */
+  double spec_black;      /* black point of the published specular (sRGB); 0: 0.8 */
   bool per_pixel;         /* per-pixel light directions from dome.json */
   const char *dome_path;  /* NULL: beside the LP file */
   double dpi;             /* 0: from painting.json above the tile */
   fct_input_color_t input;
   fct_fit_method_t method;
-  int flatten;            /* low-frequency removal strength N (docs/fit.md); 0 = off */
+  int flatten;            /* low-frequency removal strength N (docs/fit.md); 0 = off;
+                             -1 = the default (FCT_FLATTEN_DEFAULT, 30) */
   int threads;            /* 0: all cores */
   int strip_rows;         /* 0: automatic */
-  size_t mem_limit;       /* bytes for strip buffers; 0: 1 GiB */
+  size_t mem_limit;       /* bytes for strip buffers; 0: 1 GiB (strips are also
+                             capped at 64 rows: taller ones are not faster) */
   fct_strip_sink_t sinks[FCT_FIT_MAX_SINKS];
   size_t nsinks;
   const fct_log_t *log;
 } fct_fit_opts_t;
 
-/* Fills opts with the defaults (robust, flatten default, auto colour). */
+/* Fills opts with the defaults (robust, flatten -1 = default, auto colour,
+ * everything else 0/NULL). */
 void fct_fit_opts_default (fct_fit_opts_t *opts);
 
 /* Fits the tile in tile_dir and writes the products and report.json into
- * out_dir (created if needed).  Products are written under temporary names
- * and renamed at the end, report.json last, so a failed fit never leaves a
- * partial output that looks complete.  Returns 0, or -1 with *err naming
- * the file and the problem. */
+ * out_dir (created if needed).  An old out_dir/report.json is removed
+ * first; products are written under temporary names (".tmp-<name>") and
+ * renamed at the end, report.json last, so a failed fit never leaves a
+ * partial output that looks complete (the temporaries are removed).
+ * Returns 0, or -1 with *err naming the file and the problem.
+ * Thread rules: runs its own pool of opts->threads threads; concurrent
+ * calls on distinct out_dirs are independent. */
 int fct_fit_tile (const char *tile_dir, const char *out_dir,
                   const fct_fit_opts_t *opts, fct_err_t *err);
 

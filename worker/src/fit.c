@@ -1,0 +1,967 @@
+/* fit.c: the tile fit — from a folder of photographs to the maps and
+ * report.json (fit.h).
+ *
+ * Pipeline per strip of rows (all on one pool, all cores):
+ *   [per-pixel only] light directions of every pixel to every LED (rows)
+ *   stack read: decode + linearise + flat-field + luminance (images)
+ *   photometric stereo (rows), normals copied into the tile's normal map
+ *   strip sinks (RTI fitters), then the streamed map rows are written.
+ * After the last strip: the flatten high-pass of the whole normal map,
+ * normal.exr / normal.png, the sinks' end, renames, report.json.
+ *
+ * Memory (K lights, W x H tile, R strip rows, T threads):
+ *   stack strip  K R W (3 floats + 1 float + 1 byte) = 17 K R W bytes
+ *   directions   12 K R W bytes (per-pixel only)
+ *   read buffers T (R + 2) W 12 bytes; fit scratch T K 1 KiB
+ *   strip maps   14 floats R W; normal map 12 W H bytes
+ * With K = 90, W = 4896, R = 64: 480 MB of strip and 190 MB of map.
+ *
+ * Light matching: images are the tile's image files in sorted order.  When
+ * the LP names (basenames) are exactly the image names, each image takes
+ * its own LP line; otherwise image i takes LP line i and a warning says so.
+ * Lights at or below the painting plane (lz <= 0) are dropped with a
+ * warning; fewer than 3 left is an error.
+ */
+#include "facture/fit.h"
+
+#include <errno.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <strings.h>
+#include <time.h>
+#include <unistd.h>
+
+#include "facture/alloc.h"
+#include "facture/color.h"
+#include "facture/dome.h"
+#include "facture/flatfield.h"
+#include "facture/flatten.h"
+#include "facture/fs.h"
+#include "facture/image.h"
+#include "facture/json.h"
+#include "facture/lp.h"
+#include "facture/normals.h"
+#include "facture/stack.h"
+
+#define MAX_STRIP_ROWS 64
+
+static const char *const IMAGE_EXTS[]
+  = { "jpg", "jpeg", "png", "tif", "tiff", "exr", "cr2", "cr3", "nef", "arw", "dng", "raf",
+      "orf", "rw2", "pef", "srw", NULL };
+
+void
+fct_fit_opts_default (fct_fit_opts_t *o)
+{
+  memset (o, 0, sizeof *o);
+  o->input = FCT_INPUT_AUTO;
+  o->method = FCT_FIT_ROBUST;
+  o->flatten = -1;
+}
+
+/* Outputs written while strips stream, then renamed. */
+enum { O_NRAW, O_ALB_EXR, O_ALB_PNG, O_MED_PNG, O_SPEC_EXR, O_SPEC_PNG, O_SMAX_EXR, O_SMAX_PNG,
+       O_RES_EXR, O_NORM_EXR, O_NORM_PNG, O_COUNT };
+static const char *const OUT_NAMES[O_COUNT]
+  = { "normal_raw.exr", "albedo.exr", "albedo.png", "albedo_median.png", "specular.exr",
+      "specular.png", "specular_max.exr", "specular_max.png", "residual.exr", "normal.exr",
+      "normal.png" };
+static const int OUT_CH[O_COUNT] = { 3, 3, 3, 3, 1, 1, 1, 1, 3, 3, 3 };
+
+typedef struct {
+  const fct_fit_opts_t *o;
+  const fct_log_t *log;
+  char tile[FCT_PATH_MAX], out[FCT_PATH_MAX], lp_path[FCT_PATH_MAX], capture[FCT_PATH_MAX];
+  char flat_dir[FCT_PATH_MAX], cache_path[FCT_PATH_MAX], dome_path[FCT_PATH_MAX];
+  char tmp[O_COUNT][FCT_PATH_MAX];
+  bool tmp_made[O_COUNT];
+  char **names;
+  size_t nnames;
+  char **flat_names;
+  size_t nflat;
+  fct_lp_t lp;
+  bool names_matched;
+  /* usable lights */
+  size_t K;
+  size_t *img_of;       /* usable light j -> image index (and flat index) */
+  size_t *lp_line;      /* usable light j -> LP line (and dome LED) */
+  fct_vec3_t *far;      /* K */
+  float *far_lz;        /* K */
+  char **use_names;     /* K borrowed names */
+  fct_stack_t *stack;
+  fct_flat_t *flat_own;
+  const fct_flat_t *flat;
+  bool flat_cached;
+  double white;
+  const char *white_from;
+  float *gain;          /* K * 3 */
+  fct_dome_t *dome;
+  double dpi;
+  fct_pool_t *pool;
+  int threads;
+  fct_ps_t *ps;
+  fct_ps_params_t pp;
+  int W, H, R;
+  size_t strip_bytes;
+  float *rgb, *lum, *dirs;
+  uint8_t *used;
+  float *s_norm, *s_alb, *s_med, *s_sres, *s_smax, *s_res, *enc;
+  float *normal_map;
+  float **scratch;
+  fct_ps_stats_t *stats; /* per thread */
+  uint64_t *kept;        /* per thread x K */
+  fct_image_writer_t *wr[O_COUNT];
+  bool sinks_begun;
+  double t_flat, t_read, t_fit, t_sink, t_write, t_flatten, t_total;
+  int flatten;
+} fit_t;
+
+static double
+now (void)
+{
+  struct timespec ts;
+  clock_gettime (CLOCK_MONOTONIC, &ts);
+  return ts.tv_sec + ts.tv_nsec * 1e-9;
+}
+
+static int
+parent (char *out, const char *path, int levels, fct_err_t *err)
+{
+  char tmp[FCT_PATH_MAX];
+  snprintf (tmp, sizeof tmp, "%s", path);
+  for (int i = 0; i < levels; i++)
+    {
+      /* dirname of "a/b/" must be "a": drop trailing slashes first */
+      size_t n = strlen (tmp);
+      while (n > 1 && tmp[n - 1] == '/')
+        tmp[--n] = '\0';
+      char up[FCT_PATH_MAX];
+      if (fct_path_dirname (up, sizeof up, tmp, err) != 0)
+        return -1;
+      snprintf (tmp, sizeof tmp, "%s", up);
+    }
+  snprintf (out, FCT_PATH_MAX, "%s", tmp);
+  return 0;
+}
+
+/* ---------- set-up ---------- */
+
+static int
+find_lp (fit_t *F, fct_err_t *err)
+{
+  if (F->o->lp_path)
+    {
+      if (!fct_is_file (F->o->lp_path))
+        return fct_err_set (err, FCT_ENOENT, "%s: LP file not found (--lp)", F->o->lp_path);
+      snprintf (F->lp_path, sizeof F->lp_path, "%s", F->o->lp_path);
+      return 0;
+    }
+  for (int lv = 2; lv >= 1; lv--)
+    {
+      char up[FCT_PATH_MAX];
+      if (parent (up, F->tile, lv, err) != 0)
+        return -1;
+      if (fct_path_join (F->lp_path, sizeof F->lp_path, up, "dome.lp", err) != 0)
+        return -1;
+      if (fct_is_file (F->lp_path))
+        return 0;
+    }
+  return fct_err_set (err, FCT_ENOENT,
+                      "%s: no dome.lp found two or one levels up (a capture's CAPTURE/dome.lp); "
+                      "give the light file with --lp",
+                      F->tile);
+}
+
+static int
+match_lights (fit_t *F, fct_err_t *err)
+{
+  if (fct_lp_read (F->lp_path, &F->lp, err) != 0)
+    return -1;
+  if (F->lp.count != F->nnames)
+    return fct_err_set (err, FCT_EFORMAT,
+                        "%s: lists %zu lights but %s has %zu photographs; the LP file must have "
+                        "one line per photograph",
+                        F->lp_path, F->lp.count, F->tile, F->nnames);
+  size_t n = F->nnames;
+  /* lp_of[i]: LP line of image i. */
+  size_t *lp_of = calloc (n, sizeof *lp_of);
+  if (!lp_of)
+    return fct_err_set (err, FCT_ENOMEM, "out of memory");
+  bool all = true;
+  for (size_t i = 0; i < n && all; i++)
+    {
+      bool found = false;
+      for (size_t j = 0; j < n; j++)
+        if (strcmp (fct_lp_basename (F->lp.entries[j].name), F->names[i]) == 0)
+          {
+            lp_of[i] = j;
+            found = true;
+            break;
+          }
+      all = found;
+    }
+  /* A one-to-one match (names are unique within the folder; check the LP
+   * does not name one image twice). */
+  if (all)
+    for (size_t i = 0; i < n && all; i++)
+      for (size_t j = i + 1; j < n; j++)
+        if (lp_of[i] == lp_of[j])
+          {
+            all = false;
+            break;
+          }
+  F->names_matched = all;
+  if (!all)
+    {
+      for (size_t i = 0; i < n; i++)
+        lp_of[i] = i;
+      fct_log (F->log, FCT_LOG_WARN,
+               "%s: the LP's file names do not match the photographs of %s; image %zu of the "
+               "sorted folder takes LP line %zu, and so on (check the order)",
+               F->lp_path, F->tile, (size_t) 1, (size_t) 1);
+    }
+  F->img_of = calloc (n, sizeof *F->img_of);
+  F->lp_line = calloc (n, sizeof *F->lp_line);
+  F->far = calloc (n, sizeof *F->far);
+  F->far_lz = calloc (n, sizeof *F->far_lz);
+  F->use_names = calloc (n, sizeof *F->use_names);
+  if (!F->img_of || !F->lp_line || !F->far || !F->far_lz || !F->use_names)
+    {
+      free (lp_of);
+      return fct_err_set (err, FCT_ENOMEM, "out of memory");
+    }
+  F->K = 0;
+  for (size_t i = 0; i < n; i++)
+    {
+      fct_vec3_t d = F->lp.entries[lp_of[i]].dir;
+      if (!(d.z > 0.0))
+        {
+          fct_log (F->log, FCT_LOG_WARN, "%s: light of %s (line %zu) is at or below the painting "
+                   "plane (lz = %g); it is not used", F->lp_path, F->names[i], lp_of[i] + 2, d.z);
+          continue;
+        }
+      F->img_of[F->K] = i;
+      F->lp_line[F->K] = lp_of[i];
+      F->far[F->K] = d;
+      F->far_lz[F->K] = (float) d.z;
+      F->use_names[F->K] = F->names[i];
+      F->K++;
+    }
+  free (lp_of);
+  if (F->K < 3)
+    return fct_err_set (err, FCT_EINVAL,
+                        "%s: only %zu usable lights (above the painting plane); photometric "
+                        "stereo needs at least 3",
+                        F->lp_path, F->K);
+  return 0;
+}
+
+static double
+json_number_at (const char *path, const char *key, double fallback)
+{
+  if (!fct_is_file (path))
+    return fallback;
+  fct_json_t *root = NULL;
+  fct_err_t e;
+  fct_err_clear (&e);
+  if (fct_json_read_file (path, &root, &e) != 0)
+    return fallback;
+  double v = fct_json_number (fct_json_get (root, key), fallback);
+  fct_json_free (&root);
+  return v;
+}
+
+static int
+setup_flat (fit_t *F, fct_err_t *err)
+{
+  const fct_fit_opts_t *o = F->o;
+  if (o->no_flat)
+    return 0;
+  double t0 = now ();
+  if (o->flat_model)
+    {
+      F->flat = o->flat_model;
+      if (fct_flat_lights (F->flat) != F->nnames || fct_flat_width (F->flat) != F->W
+          || fct_flat_height (F->flat) != F->H)
+        return fct_err_set (err, FCT_EINVAL, "the given flat-field model (%zu lights, %dx%d) does "
+                            "not fit this tile (%zu photographs, %dx%d)", fct_flat_lights (F->flat),
+                            fct_flat_width (F->flat), fct_flat_height (F->flat), F->nnames, F->W, F->H);
+    }
+  else
+    {
+      if (o->flat_dir)
+        {
+          if (!fct_is_dir (o->flat_dir))
+            return fct_err_set (err, FCT_ENOENT, "%s: flat-field folder not found (--flat)",
+                                o->flat_dir);
+          snprintf (F->flat_dir, sizeof F->flat_dir, "%s", o->flat_dir);
+        }
+      else
+        {
+          if (fct_path_join (F->flat_dir, sizeof F->flat_dir, F->capture, "flat", err) != 0)
+            return -1;
+          if (!fct_is_dir (F->flat_dir))
+            {
+              fct_log (F->log, FCT_LOG_WARN, "%s: no flat-field set; fitting without it (albedo "
+                       "is then in camera units, not reflectance; --no-flat silences this)",
+                       F->flat_dir);
+              F->flat_dir[0] = '\0';
+              return 0;
+            }
+        }
+      if (fct_list_files (F->flat_dir, IMAGE_EXTS, &F->flat_names, &F->nflat, err) != 0)
+        return -1;
+      if (F->nflat != F->nnames)
+        return fct_err_set (err, FCT_EFORMAT,
+                            "%s: %zu flat-field images for %zu photographs in %s; the flat set "
+                            "needs one white image per light",
+                            F->flat_dir, F->nflat, F->nnames, F->tile);
+      const char *cache = NULL;
+      if (o->flat_cache)
+        cache = o->flat_cache[0] ? o->flat_cache : NULL;
+      else
+        {
+          char up[FCT_PATH_MAX], name[64];
+          if (parent (up, F->flat_dir, 1, err) != 0)
+            return -1;
+          snprintf (name, sizeof name, ".facture-cache/flat-%dx%d.bin", F->W, F->H);
+          if (fct_path_join (F->cache_path, sizeof F->cache_path, up, name, err) != 0)
+            return -1;
+          cache = F->cache_path;
+        }
+      if (cache && cache != F->cache_path)
+        snprintf (F->cache_path, sizeof F->cache_path, "%s", cache);
+      if (fct_flat_load_or_build (F->flat_dir, F->flat_names, F->nflat, F->W, F->H, o->input,
+                                  cache, F->pool, F->log, &F->flat_own, &F->flat_cached, err)
+          != 0)
+        return -1;
+      F->flat = F->flat_own;
+    }
+  /* White reflectance: option, then the synthetic truth, then 0.99. */
+  char synth[FCT_PATH_MAX];
+  F->white = 0.99;
+  F->white_from = "default";
+  if (o->white > 0)
+    {
+      F->white = o->white;
+      F->white_from = "option";
+    }
+  else if (fct_path_join (synth, sizeof synth, F->capture, "truth/synth.json", err) == 0)
+    {
+      double v = json_number_at (synth, "white_reflectance", 0);
+      if (v > 0 && v <= 1)
+        {
+          F->white = v;
+          F->white_from = "truth/synth.json";
+        }
+    }
+  F->gain = fct_alloc_array (F->K * 3, sizeof (float), "flat gains", err);
+  if (!F->gain)
+    return -1;
+  for (size_t j = 0; j < F->K; j++)
+    for (int c = 0; c < 3; c++)
+      F->gain[j * 3 + c]
+        = (float) (F->white * F->far_lz[j] / fct_flat_mean (F->flat, F->img_of[j], c));
+  F->t_flat = now () - t0;
+  return 0;
+}
+
+static int
+setup_dome (fit_t *F, fct_err_t *err)
+{
+  const fct_fit_opts_t *o = F->o;
+  if (!o->per_pixel)
+    return 0;
+  if (o->dome_path)
+    snprintf (F->dome_path, sizeof F->dome_path, "%s", o->dome_path);
+  else
+    {
+      char up[FCT_PATH_MAX];
+      if (fct_path_dirname (up, sizeof up, F->lp_path, err) != 0
+          || fct_path_join (F->dome_path, sizeof F->dome_path, up, "dome.json", err) != 0)
+        return -1;
+    }
+  if (!fct_is_file (F->dome_path))
+    return fct_err_set (err, FCT_ENOENT, "%s: dome geometry not found; --per-pixel needs "
+                        "dome.json (give it with --dome)", F->dome_path);
+  F->dome = malloc (sizeof *F->dome);
+  if (!F->dome)
+    return fct_err_set (err, FCT_ENOMEM, "out of memory");
+  if (fct_dome_read_json (F->dome_path, F->dome, err) != 0)
+    return -1;
+  if (F->dome->count != F->nnames)
+    return fct_err_set (err, FCT_EFORMAT, "%s: %zu LEDs but %zu photographs in %s",
+                        F->dome_path, F->dome->count, F->nnames, F->tile);
+  F->dpi = o->dpi;
+  if (!(F->dpi > 0))
+    {
+      char pj[FCT_PATH_MAX];
+      if (fct_path_join (pj, sizeof pj, F->capture, "painting.json", err) != 0)
+        return -1;
+      F->dpi = json_number_at (pj, "dpi", 0);
+      if (!(F->dpi > 0 && F->dpi < 100000))
+        return fct_err_set (err, FCT_ENOENT, "%s: no usable \"dpi\"; --per-pixel needs the "
+                            "capture DPI (give it with --dpi)", pj);
+    }
+  return 0;
+}
+
+static int
+setup_buffers (fit_t *F, fct_err_t *err)
+{
+  size_t K = F->K, W = (size_t) F->W;
+  size_t per_row = K * W * (12 + 4 + 1) + (F->o->per_pixel ? K * W * 12 : 0);
+  size_t limit = F->o->mem_limit ? F->o->mem_limit : ((size_t) 1 << 30);
+  size_t rows = limit / per_row;
+  if (rows < 1)
+    rows = 1;
+  if (F->o->strip_rows > 0)
+    rows = (size_t) F->o->strip_rows;
+  if (rows > MAX_STRIP_ROWS && F->o->strip_rows <= 0)
+    rows = MAX_STRIP_ROWS;
+  if (rows > (size_t) F->H)
+    rows = (size_t) F->H;
+  F->R = (int) rows;
+  size_t plane = rows * W;
+  F->strip_bytes = per_row * rows;
+  if (!(F->rgb = fct_alloc_array (K * 3, plane * sizeof (float), "stack strip (RGB)", err))
+      || !(F->lum = fct_alloc_array (K, plane * sizeof (float), "stack strip (luminance)", err))
+      || !(F->used = fct_alloc_array (K, plane, "stack strip (mask)", err)))
+    return -1;
+  if (F->o->per_pixel
+      && !(F->dirs = fct_alloc_array (K * 3, plane * sizeof (float), "light directions", err)))
+    return -1;
+  if (!(F->s_norm = fct_alloc_array (plane, 3 * sizeof (float), "strip maps", err))
+      || !(F->s_alb = fct_alloc_array (plane, 3 * sizeof (float), "strip maps", err))
+      || !(F->s_med = fct_alloc_array (plane, 3 * sizeof (float), "strip maps", err))
+      || !(F->s_res = fct_alloc_array (plane, 3 * sizeof (float), "strip maps", err))
+      || !(F->enc = fct_alloc_array (plane, 3 * sizeof (float), "strip maps", err))
+      || !(F->s_sres = fct_alloc_array (plane, sizeof (float), "strip maps", err))
+      || !(F->s_smax = fct_alloc_array (plane, sizeof (float), "strip maps", err)))
+    return -1;
+  if (!(F->normal_map = fct_alloc_array ((size_t) F->W * F->H, 3 * sizeof (float),
+                                         "normal map of the tile", err)))
+    return -1;
+  F->scratch = calloc ((size_t) F->threads, sizeof *F->scratch);
+  F->stats = calloc ((size_t) F->threads, sizeof *F->stats);
+  F->kept = calloc ((size_t) F->threads * K, sizeof *F->kept);
+  if (!F->scratch || !F->stats || !F->kept)
+    return fct_err_set (err, FCT_ENOMEM, "out of memory");
+  for (int t = 0; t < F->threads; t++)
+    if (!(F->scratch[t] = fct_alloc_array (fct_ps_scratch_floats (F->ps), sizeof (float),
+                                           "fit scratch", err)))
+      return -1;
+  return 0;
+}
+
+static int
+open_writers (fit_t *F, fct_err_t *err)
+{
+  for (int i = 0; i < O_COUNT; i++)
+    {
+      char name[128];
+      snprintf (name, sizeof name, ".tmp-%s", OUT_NAMES[i]);
+      if (fct_path_join (F->tmp[i], sizeof F->tmp[i], F->out, name, err) != 0)
+        return -1;
+    }
+  for (int i = 0; i < O_NORM_EXR; i++)
+    {
+      fct_image_write_opts_t wo = { .type = strstr (OUT_NAMES[i], ".png") ? FCT_PIX_U16 : FCT_PIX_F32 };
+      if (fct_image_writer_open (F->tmp[i], F->W, F->H, OUT_CH[i], &wo, &F->wr[i], err) != 0)
+        return -1;
+      F->tmp_made[i] = true;
+    }
+  return 0;
+}
+
+/* ---------- per strip ---------- */
+
+typedef struct {
+  fit_t *F;
+  int y0, rows;
+} strip_ctx_t;
+
+static int
+dirs_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
+{
+  strip_ctx_t *c = vctx;
+  fit_t *F = c->F;
+  size_t plane = (size_t) c->rows * F->W;
+  for (size_t r = begin; r < end; r++)
+    for (int x = 0; x < F->W; x++)
+      {
+        fct_vec3_t p = fct_dome_pixel_mm (x, c->y0 + (int) r, F->W, F->H, F->dpi);
+        for (size_t j = 0; j < F->K; j++)
+          {
+            double d2;
+            fct_vec3_t l = fct_dome_dir (F->dome, F->lp_line[j], p, &d2);
+            size_t at = r * F->W + x;
+            F->dirs[(j * 3 + 0) * plane + at] = (float) l.x;
+            F->dirs[(j * 3 + 1) * plane + at] = (float) l.y;
+            F->dirs[(j * 3 + 2) * plane + at] = (float) l.z;
+          }
+      }
+  return 0;
+}
+
+static int
+fit_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
+{
+  strip_ctx_t *c = vctx;
+  fit_t *F = c->F;
+  size_t W = (size_t) F->W, plane = (size_t) c->rows * W;
+  for (size_t r = begin; r < end; r++)
+    {
+      size_t off = r * W;
+      fct_ps_row_t row = { .n = W, .stride = plane, .lum = F->lum + off, .rgb = F->rgb + off,
+                           .dirs = F->dirs ? F->dirs + off : NULL, .used = F->used + off };
+      fct_ps_out_t out = { .normal = F->s_norm + 3 * off, .albedo = F->s_alb + 3 * off,
+                           .median = F->s_med + 3 * off, .spec_res = F->s_sres + off,
+                           .spec_max = F->s_smax + off, .residual = F->s_res + 3 * off };
+      fct_ps_fit_row (F->ps, &row, &out, &F->stats[thread], F->scratch[thread]);
+      uint64_t *kept = F->kept + (size_t) thread * F->K;
+      for (size_t k = 0; k < F->K; k++)
+        {
+          const uint8_t *u = F->used + k * plane + off;
+          uint64_t s = 0;
+          for (size_t x = 0; x < W; x++)
+            s += u[x];
+          kept[k] += s;
+        }
+    }
+  return 0;
+}
+
+static void
+encode_srgb (float *dst, const float *src, size_t n)
+{
+  for (size_t i = 0; i < n; i++)
+    {
+      float v = src[i];
+      v = v < 0.f ? 0.f : (v > 1.f ? 1.f : v);
+      dst[i] = v;
+    }
+  fct_linear_to_srgb_n (dst, n);
+}
+
+static int
+write_strip (fit_t *F, int y0, int rows, fct_err_t *err)
+{
+  size_t n = (size_t) rows * F->W;
+  int y1 = y0 + rows;
+  if (fct_image_writer_write_rows (F->wr[O_NRAW], y0, y1, F->s_norm, err) != 0
+      || fct_image_writer_write_rows (F->wr[O_ALB_EXR], y0, y1, F->s_alb, err) != 0
+      || fct_image_writer_write_rows (F->wr[O_SPEC_EXR], y0, y1, F->s_sres, err) != 0
+      || fct_image_writer_write_rows (F->wr[O_SMAX_EXR], y0, y1, F->s_smax, err) != 0
+      || fct_image_writer_write_rows (F->wr[O_RES_EXR], y0, y1, F->s_res, err) != 0)
+    return -1;
+  encode_srgb (F->enc, F->s_alb, 3 * n);
+  if (fct_image_writer_write_rows (F->wr[O_ALB_PNG], y0, y1, F->enc, err) != 0)
+    return -1;
+  encode_srgb (F->enc, F->s_med, 3 * n);
+  if (fct_image_writer_write_rows (F->wr[O_MED_PNG], y0, y1, F->enc, err) != 0)
+    return -1;
+  encode_srgb (F->enc, F->s_sres, n);
+  if (fct_image_writer_write_rows (F->wr[O_SPEC_PNG], y0, y1, F->enc, err) != 0)
+    return -1;
+  /* specular_max is already a display value in [0, 1]. */
+  if (fct_image_writer_write_rows (F->wr[O_SMAX_PNG], y0, y1, F->s_smax, err) != 0)
+    return -1;
+  return 0;
+}
+
+static int
+run_strips (fit_t *F, fct_err_t *err)
+{
+  fct_strip_sink_t *sinks = (fct_strip_sink_t *) F->o->sinks;
+  for (size_t i = 0; i < F->o->nsinks; i++)
+    if (sinks[i].begin && sinks[i].begin (sinks[i].ctx, F->W, F->H, F->K, F->far, err) != 0)
+      return -1;
+  F->sinks_begun = true;
+  for (int y0 = 0; y0 < F->H; y0 += F->R)
+    {
+      int rows = F->H - y0 < F->R ? F->H - y0 : F->R;
+      strip_ctx_t c = { .F = F, .y0 = y0, .rows = rows };
+      double t0 = now ();
+      if (F->dirs && fct_pool_for (F->pool, (size_t) rows, 1, dirs_task, &c, err) != 0)
+        return -1;
+      fct_stack_dest_t d = { .rgb = F->rgb, .lum = F->lum, .unsat = F->used, .flat = F->flat,
+                             .gain = F->flat ? F->gain : NULL, .dirs = F->flat ? F->dirs : NULL,
+                             .far_lz = F->far_lz, .flat_of = F->img_of };
+      if (fct_stack_read (F->stack, F->pool, y0, rows, &d, err) != 0)
+        return -1;
+      double t1 = now ();
+      if (fct_pool_for (F->pool, (size_t) rows, 1, fit_task, &c, err) != 0)
+        return -1;
+      memcpy (F->normal_map + (size_t) y0 * F->W * 3, F->s_norm,
+              (size_t) rows * F->W * 3 * sizeof (float));
+      double t2 = now ();
+      fct_strip_t st = { .width = F->W, .height = F->H, .y0 = y0, .rows = rows, .lights = F->K,
+                         .rgb = F->rgb, .far_dirs = F->far, .dirs = F->dirs, .used = F->used };
+      for (size_t i = 0; i < F->o->nsinks; i++)
+        if (sinks[i].strip && sinks[i].strip (sinks[i].ctx, &st, F->pool, err) != 0)
+          return -1;
+      double t3 = now ();
+      if (write_strip (F, y0, rows, err) != 0)
+        return -1;
+      double t4 = now ();
+      F->t_read += t1 - t0;
+      F->t_fit += t2 - t1;
+      F->t_sink += t3 - t2;
+      F->t_write += t4 - t3;
+    }
+  return 0;
+}
+
+static int
+write_normals (fit_t *F, fct_err_t *err)
+{
+  double t0 = now ();
+  if (fct_flatten_normals (F->normal_map, F->W, F->H, F->flatten, F->pool, err) != 0)
+    return -1;
+  F->t_flatten = now () - t0;
+  t0 = now ();
+  fct_image_write_opts_t fo = { .type = FCT_PIX_F32 }, po = { .type = FCT_PIX_U16 };
+  if (fct_image_writer_open (F->tmp[O_NORM_EXR], F->W, F->H, 3, &fo, &F->wr[O_NORM_EXR], err) != 0)
+    return -1;
+  F->tmp_made[O_NORM_EXR] = true;
+  if (fct_image_writer_open (F->tmp[O_NORM_PNG], F->W, F->H, 3, &po, &F->wr[O_NORM_PNG], err) != 0)
+    return -1;
+  F->tmp_made[O_NORM_PNG] = true;
+  for (int y0 = 0; y0 < F->H; y0 += F->R)
+    {
+      int rows = F->H - y0 < F->R ? F->H - y0 : F->R;
+      const float *src = F->normal_map + (size_t) y0 * F->W * 3;
+      size_t n = (size_t) rows * F->W * 3;
+      for (size_t i = 0; i < n; i++)
+        F->enc[i] = 0.5f + 0.5f * src[i];
+      if (fct_image_writer_write_rows (F->wr[O_NORM_EXR], y0, y0 + rows, src, err) != 0
+          || fct_image_writer_write_rows (F->wr[O_NORM_PNG], y0, y0 + rows, F->enc, err) != 0)
+        return -1;
+    }
+  for (int i = 0; i < O_COUNT; i++)
+    if (F->wr[i] && fct_image_writer_close (&F->wr[i], err) != 0)
+      return -1;
+  F->t_write += now () - t0;
+  return 0;
+}
+
+/* ---------- report ---------- */
+
+static void
+jw_kv_num (fct_jw_t *w, const char *k, double v)
+{
+  fct_jw_key (w, k);
+  fct_jw_number (w, v);
+}
+
+static void
+jw_kv_int (fct_jw_t *w, const char *k, long long v)
+{
+  fct_jw_key (w, k);
+  fct_jw_int (w, v);
+}
+
+static void
+jw_kv_str (fct_jw_t *w, const char *k, const char *v)
+{
+  fct_jw_key (w, k);
+  if (v)
+    fct_jw_string (w, v);
+  else
+    fct_jw_null (w);
+}
+
+static int
+write_report (fit_t *F, const fct_ps_stats_t *st, fct_err_t *err)
+{
+  fct_jw_t w;
+  fct_jw_init (&w);
+  fct_jw_object_begin (&w);
+  jw_kv_str (&w, "kind", "facture.fit_tile");
+  jw_kv_int (&w, "version", 1);
+  jw_kv_str (&w, "tile_dir", F->tile);
+  jw_kv_int (&w, "width", F->W);
+  jw_kv_int (&w, "height", F->H);
+  fct_jw_key (&w, "options");
+  fct_jw_object_begin (&w);
+  jw_kv_str (&w, "method", F->pp.method == FCT_FIT_ROBUST ? "robust" : "lsq");
+  jw_kv_int (&w, "irls_iters", F->pp.irls_iters);
+  jw_kv_num (&w, "tukey_c", F->pp.tukey_c);
+  jw_kv_num (&w, "cos_min", F->pp.cos_min);
+  jw_kv_num (&w, "trim_low", F->pp.trim_low);
+  jw_kv_num (&w, "trim_high", F->pp.trim_high);
+  jw_kv_num (&w, "spec_black", F->pp.spec_black);
+  jw_kv_int (&w, "flatten", F->flatten);
+  jw_kv_num (&w, "flatten_sigma_px", fct_flatten_sigma_px (F->flatten));
+  fct_jw_key (&w, "per_pixel");
+  fct_jw_bool (&w, F->o->per_pixel);
+  jw_kv_str (&w, "input", F->o->input == FCT_INPUT_SRGB ? "srgb"
+                          : F->o->input == FCT_INPUT_LINEAR ? "linear" : "auto");
+  jw_kv_int (&w, "threads", F->threads);
+  jw_kv_int (&w, "strip_rows", F->R);
+  fct_jw_object_end (&w);
+  fct_jw_key (&w, "inputs");
+  fct_jw_object_begin (&w);
+  jw_kv_str (&w, "lp", F->lp_path);
+  fct_jw_key (&w, "lp_names_matched");
+  fct_jw_bool (&w, F->names_matched);
+  jw_kv_str (&w, "flat_dir", F->flat ? (F->flat_dir[0] ? F->flat_dir : "(given by the caller)") : NULL);
+  jw_kv_str (&w, "flat_cache", F->flat_own && F->cache_path[0] ? F->cache_path : NULL);
+  fct_jw_key (&w, "flat_from_cache");
+  fct_jw_bool (&w, F->flat_cached);
+  fct_jw_key (&w, "albedo_calibrated");
+  fct_jw_bool (&w, F->flat != NULL);
+  if (F->flat)
+    {
+      jw_kv_num (&w, "white_reflectance", F->white);
+      jw_kv_str (&w, "white_reflectance_from", F->white_from);
+    }
+  if (F->dome)
+    {
+      jw_kv_str (&w, "dome", F->dome_path);
+      jw_kv_num (&w, "dpi", F->dpi);
+    }
+  fct_jw_key (&w, "images");
+  fct_jw_array_begin (&w);
+  for (size_t i = 0; i < F->nnames; i++)
+    fct_jw_string (&w, F->names[i]);
+  fct_jw_array_end (&w);
+  fct_jw_object_end (&w);
+
+  fct_jw_key (&w, "lights");
+  fct_jw_object_begin (&w);
+  jw_kv_int (&w, "count", (long long) F->nnames);
+  jw_kv_int (&w, "used", (long long) F->K);
+  fct_jw_key (&w, "per_light");
+  fct_jw_array_begin (&w);
+  uint64_t npx = (uint64_t) F->W * F->H;
+  for (size_t j = 0; j < F->K; j++)
+    {
+      uint64_t kept = 0;
+      for (int t = 0; t < F->threads; t++)
+        kept += F->kept[(size_t) t * F->K + j];
+      fct_jw_object_begin (&w);
+      jw_kv_str (&w, "image", F->use_names[j]);
+      fct_jw_key (&w, "dir");
+      fct_jw_array_begin (&w);
+      fct_jw_number (&w, F->far[j].x);
+      fct_jw_number (&w, F->far[j].y);
+      fct_jw_number (&w, F->far[j].z);
+      fct_jw_array_end (&w);
+      jw_kv_str (&w, "encoding", fct_stack_encoding (F->stack, j));
+      jw_kv_num (&w, "kept_fraction", npx ? (double) kept / npx : 0);
+      fct_jw_object_end (&w);
+    }
+  fct_jw_array_end (&w);
+  fct_jw_object_end (&w);
+
+  fct_jw_key (&w, "samples");
+  fct_jw_object_begin (&w);
+  jw_kv_int (&w, "pixels", (long long) st->pixels);
+  jw_kv_int (&w, "total", (long long) st->samples);
+  jw_kv_int (&w, "shadow", (long long) st->shadow);
+  jw_kv_int (&w, "highlight", (long long) st->highlight);
+  jw_kv_int (&w, "saturated", (long long) st->saturated);
+  jw_kv_num (&w, "shadow_fraction", st->samples ? (double) st->shadow / st->samples : 0);
+  jw_kv_num (&w, "highlight_fraction", st->samples ? (double) st->highlight / st->samples : 0);
+  jw_kv_int (&w, "pixels_failed", (long long) st->failed);
+  fct_jw_object_end (&w);
+
+  fct_jw_key (&w, "residual");
+  fct_jw_object_begin (&w);
+  jw_kv_str (&w, "unit", "linear luminance (reflectance when calibrated), RMS over kept samples per pixel");
+  uint64_t ok = st->pixels - st->failed;
+  jw_kv_num (&w, "mean", ok ? st->sum_rms / ok : 0);
+  jw_kv_num (&w, "p50", fct_ps_stats_quantile (st, 0.5));
+  jw_kv_num (&w, "p95", fct_ps_stats_quantile (st, 0.95));
+  jw_kv_num (&w, "p99", fct_ps_stats_quantile (st, 0.99));
+  fct_jw_object_end (&w);
+
+  fct_jw_key (&w, "time_s");
+  fct_jw_object_begin (&w);
+  jw_kv_num (&w, "flat_model", F->t_flat);
+  jw_kv_num (&w, "read_decode", F->t_read);
+  jw_kv_num (&w, "fit", F->t_fit);
+  jw_kv_num (&w, "sinks", F->t_sink);
+  jw_kv_num (&w, "flatten", F->t_flatten);
+  jw_kv_num (&w, "write", F->t_write);
+  jw_kv_num (&w, "total", F->t_total);
+  fct_jw_object_end (&w);
+
+  fct_jw_key (&w, "memory");
+  fct_jw_object_begin (&w);
+  jw_kv_int (&w, "strip_bytes", (long long) F->strip_bytes);
+  jw_kv_int (&w, "normal_map_bytes", (long long) ((size_t) F->W * F->H * 12));
+  jw_kv_int (&w, "peak_rss_bytes", (long long) fct_peak_rss_bytes ());
+  fct_jw_object_end (&w);
+
+  fct_jw_key (&w, "outputs");
+  fct_jw_array_begin (&w);
+  for (int i = 0; i < O_COUNT; i++)
+    fct_jw_string (&w, OUT_NAMES[i]);
+  fct_jw_array_end (&w);
+  fct_jw_object_end (&w);
+
+  char path[FCT_PATH_MAX];
+  int rc = fct_path_join (path, sizeof path, F->out, "report.json", err);
+  if (rc == 0)
+    rc = fct_jw_write_file (&w, path, err);
+  fct_jw_free (&w);
+  return rc;
+}
+
+/* ---------- driver ---------- */
+
+static int
+fit_run (fit_t *F, fct_err_t *err)
+{
+  double t0 = now ();
+  const fct_fit_opts_t *o = F->o;
+  if (o->method != FCT_FIT_ROBUST && o->method != FCT_FIT_LSQ)
+    return fct_err_set (err, FCT_EINVAL, "fit: unknown method");
+  F->flatten = o->flatten < 0 ? FCT_FLATTEN_DEFAULT : o->flatten;
+  if (F->flatten > FCT_FLATTEN_MAX)
+    return fct_err_set (err, FCT_EINVAL, "--flatten %d: strength must be 0 (off) to %d",
+                        F->flatten, FCT_FLATTEN_MAX);
+  if (!fct_is_dir (F->tile))
+    return fct_err_set (err, FCT_ENOENT, "%s: tile folder not found", F->tile);
+  if (parent (F->capture, F->tile, 2, err) != 0 || find_lp (F, err) != 0)
+    return -1;
+  if (fct_list_files (F->tile, IMAGE_EXTS, &F->names, &F->nnames, err) != 0)
+    return -1;
+  if (F->nnames == 0)
+    return fct_err_set (err, FCT_ENOENT, "%s: no photographs (.jpg .png .tif .exr or camera RAW)",
+                        F->tile);
+  if (match_lights (F, err) != 0)
+    return -1;
+  /* Output folder; an old report.json goes first so a failed run cannot
+   * leave a complete-looking folder behind. */
+  if (fct_mkdir_p (F->out, err) != 0)
+    return -1;
+  char rp[FCT_PATH_MAX];
+  if (fct_path_join (rp, sizeof rp, F->out, "report.json", err) != 0)
+    return -1;
+  if (unlink (rp) != 0 && errno != ENOENT)
+    return fct_err_errno (err, errno, "%s: cannot remove the old report", rp);
+
+  char **use = F->use_names;
+  if (fct_stack_open (F->tile, use, F->K, o->input, &F->stack, err) != 0)
+    return -1;
+  F->W = fct_stack_width (F->stack);
+  F->H = fct_stack_height (F->stack);
+  if (fct_pool_new (o->threads, &F->pool, err) != 0)
+    return -1;
+  F->threads = fct_pool_threads (F->pool);
+  if (setup_flat (F, err) != 0 || setup_dome (F, err) != 0)
+    return -1;
+  fct_ps_params_default (&F->pp);
+  F->pp.method = o->method;
+  if (o->spec_black > 0)
+    F->pp.spec_black = o->spec_black;
+  if (fct_ps_new (F->K, F->far, &F->pp, &F->ps, err) != 0)
+    {
+      fct_err_prefix (err, "%s", F->lp_path);
+      return -1;
+    }
+  if (setup_buffers (F, err) != 0 || open_writers (F, err) != 0)
+    return -1;
+  fct_log (F->log, FCT_LOG_INFO, "fit %s: %dx%d, %zu lights, %s, strips of %d rows, %d threads%s",
+           F->tile, F->W, F->H, F->K, o->method == FCT_FIT_ROBUST ? "robust" : "lsq", F->R,
+           F->threads, F->flat ? ", flat-fielded" : "");
+  if (run_strips (F, err) != 0 || write_normals (F, err) != 0)
+    return -1;
+  fct_strip_sink_t *sinks = (fct_strip_sink_t *) o->sinks;
+  for (size_t i = 0; i < o->nsinks; i++)
+    if (sinks[i].end && sinks[i].end (sinks[i].ctx, F->out, err) != 0)
+      return -1;
+  for (int i = 0; i < O_COUNT; i++)
+    {
+      char dst[FCT_PATH_MAX];
+      if (fct_path_join (dst, sizeof dst, F->out, OUT_NAMES[i], err) != 0)
+        return -1;
+      if (rename (F->tmp[i], dst) != 0)
+        return fct_err_errno (err, errno, "%s: cannot rename into place", dst);
+      F->tmp_made[i] = false;
+    }
+  fct_ps_stats_t *all = calloc (1, sizeof *all);
+  if (!all)
+    return fct_err_set (err, FCT_ENOMEM, "out of memory");
+  for (int t = 0; t < F->threads; t++)
+    fct_ps_stats_add (all, &F->stats[t]);
+  F->t_total = now () - t0;
+  int rc = write_report (F, all, err);
+  if (rc == 0)
+    fct_log (F->log, FCT_LOG_INFO, "fit %s: done in %.2f s (read %.2f, fit %.2f, write %.2f); "
+             "shadow %.1f %%, highlight %.1f %% of samples -> %s", F->tile, F->t_total, F->t_read,
+             F->t_fit, F->t_write, all->samples ? 100.0 * all->shadow / all->samples : 0,
+             all->samples ? 100.0 * all->highlight / all->samples : 0, F->out);
+  free (all);
+  return rc;
+}
+
+static void
+fit_free (fit_t *F)
+{
+  for (int i = 0; i < O_COUNT; i++)
+    {
+      fct_image_writer_destroy (&F->wr[i]);
+      if (F->tmp_made[i])
+        unlink (F->tmp[i]);
+    }
+  fct_strv_free (&F->names, F->nnames);
+  fct_strv_free (&F->flat_names, F->nflat);
+  fct_lp_free (&F->lp);
+  free (F->img_of);
+  free (F->lp_line);
+  free (F->far);
+  free (F->far_lz);
+  free (F->use_names);
+  fct_stack_destroy (&F->stack);
+  fct_flat_destroy (&F->flat_own);
+  free (F->gain);
+  free (F->dome);
+  fct_ps_destroy (&F->ps);
+  free (F->rgb);
+  free (F->lum);
+  free (F->dirs);
+  free (F->used);
+  free (F->s_norm);
+  free (F->s_alb);
+  free (F->s_med);
+  free (F->s_sres);
+  free (F->s_smax);
+  free (F->s_res);
+  free (F->enc);
+  free (F->normal_map);
+  if (F->scratch)
+    for (int t = 0; t < F->threads; t++)
+      free (F->scratch[t]);
+  free (F->scratch);
+  free (F->stats);
+  free (F->kept);
+  fct_pool_destroy (&F->pool);
+}
+
+int
+fct_fit_tile (const char *tile_dir, const char *out_dir, const fct_fit_opts_t *opts,
+              fct_err_t *err)
+{
+  fit_t *F = calloc (1, sizeof *F);
+  if (!F)
+    return fct_err_set (err, FCT_ENOMEM, "fit: out of memory");
+  F->o = opts;
+  F->log = opts->log;
+  int rc = -1;
+  if (snprintf (F->tile, sizeof F->tile, "%s", tile_dir) >= (int) sizeof F->tile
+      || snprintf (F->out, sizeof F->out, "%s", out_dir) >= (int) sizeof F->out)
+    fct_err_set (err, FCT_ERANGE, "fit: path too long");
+  else if (opts->nsinks > FCT_FIT_MAX_SINKS)
+    fct_err_set (err, FCT_EINVAL, "fit: %zu sinks (at most %d)", opts->nsinks, FCT_FIT_MAX_SINKS);
+  else
+    rc = fit_run (F, err);
+  fit_free (F);
+  free (F);
+  return rc;
+}

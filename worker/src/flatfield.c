@@ -1,0 +1,580 @@
+/* flatfield.c: the smoothed white-image model and its cache (flatfield.h).
+ *
+ * Grid: cell (i, j) covers pixels [i f, (i+1) f) x [j f, (j+1) f); its
+ * centre is at ((i + 0.5) f - 0.5, (j + 0.5) f - 0.5) in pixel coordinates.
+ * The builder keeps double sums and counts per cell; finish turns them into
+ * means, applies a 3x3 median then a normalised Gaussian (sigma 1 cell,
+ * radius 3), stores the smoothed value F and its inverse.
+ *
+ * Cache file (native byte order, this machine's floats):
+ *   "FCTFLAT1" | u64 key | i32 width height f gw gh | u64 lights |
+ *   f64 means[lights*3] | f32 grid[lights*3*gw*gh]
+ * The key is FNV-1a 64 over the format version, the tile size and, per
+ * flat file, its name, size and mtime (s, ns).  A file with another key or
+ * a wrong length is ignored and rewritten.
+ */
+#include "facture/flatfield.h"
+
+#include <errno.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include "facture/alloc.h"
+#include "facture/fs.h"
+#include "facture/stack.h"
+
+struct fct_flat_builder {
+  int w, h, f, gw, gh;
+  size_t k;
+  double *sum; /* k * 3 * cells */
+  double *cnt; /* cells (the same for every light) */
+};
+
+struct fct_flat {
+  int w, h, f, gw, gh;
+  size_t k;
+  double *mean;  /* k * 3 */
+  float *grid;   /* k * 3 * cells: smoothed F */
+  float *inv;    /* k * 3 * cells: mean / F */
+  int *xi;       /* per pixel x: left cell */
+  float *xt;     /* per pixel x: weight of the right cell */
+};
+
+static int
+grid_factor (int w, int h)
+{
+  int m = w > h ? w : h;
+  return (m + FCT_FLAT_MAX_CELLS - 1) / FCT_FLAT_MAX_CELLS;
+}
+
+int
+fct_flat_builder_new (int width, int height, size_t lights, fct_flat_builder_t **out,
+                      fct_err_t *err)
+{
+  *out = NULL;
+  if (width < 1 || height < 1 || width > FCT_MAX_DIM || height > FCT_MAX_DIM || lights < 1
+      || lights > FCT_STACK_MAX_IMAGES)
+    return fct_err_set (err, FCT_ERANGE, "flat-field: bad size %dx%d x %zu lights", width,
+                        height, lights);
+  fct_flat_builder_t *b = calloc (1, sizeof *b);
+  if (!b)
+    return fct_err_set (err, FCT_ENOMEM, "flat-field builder: out of memory");
+  b->w = width;
+  b->h = height;
+  b->f = grid_factor (width, height);
+  b->gw = (width + b->f - 1) / b->f;
+  b->gh = (height + b->f - 1) / b->f;
+  b->k = lights;
+  size_t cells = (size_t) b->gw * b->gh;
+  b->sum = fct_calloc_array (lights * 3 * cells, sizeof (double), "flat-field sums", err);
+  b->cnt = fct_calloc_array (cells, sizeof (double), "flat-field counts", err);
+  if (!b->sum || !b->cnt)
+    {
+      fct_flat_builder_destroy (&b);
+      return -1;
+    }
+  for (int y = 0; y < height; y++)
+    for (int x = 0; x < width; x++)
+      b->cnt[(size_t) (y / b->f) * b->gw + x / b->f] += 1.0;
+  *out = b;
+  return 0;
+}
+
+void
+fct_flat_builder_destroy (fct_flat_builder_t **b_p)
+{
+  if (!b_p || !*b_p)
+    return;
+  free ((*b_p)->sum);
+  free ((*b_p)->cnt);
+  free (*b_p);
+  *b_p = NULL;
+}
+
+void
+fct_flat_builder_add (fct_flat_builder_t *b, size_t k, int y0, int rows, const float *rgb,
+                      size_t chan_stride)
+{
+  size_t cells = (size_t) b->gw * b->gh;
+  for (int c = 0; c < 3; c++)
+    {
+      double *g = b->sum + (k * 3 + c) * cells;
+      for (int r = 0; r < rows; r++)
+        {
+          int y = y0 + r;
+          const float *row = rgb + c * chan_stride + (size_t) r * b->w;
+          double *gr = g + (size_t) (y / b->f) * b->gw;
+          for (int x0 = 0; x0 < b->w; x0 += b->f)
+            {
+              int x1 = x0 + b->f < b->w ? x0 + b->f : b->w;
+              double s = 0;
+              for (int x = x0; x < x1; x++)
+                s += row[x];
+              gr[x0 / b->f] += s;
+            }
+        }
+    }
+}
+
+static int
+cmp_float (const void *a, const void *b)
+{
+  float x = *(const float *) a, y = *(const float *) b;
+  return x < y ? -1 : x > y;
+}
+
+/* 3x3 median (window clipped at the border), then normalised Gaussian. */
+static void
+smooth (float *g, float *tmp, int gw, int gh)
+{
+  for (int j = 0; j < gh; j++)
+    for (int i = 0; i < gw; i++)
+      {
+        float v[9];
+        int m = 0;
+        for (int dj = -1; dj <= 1; dj++)
+          for (int di = -1; di <= 1; di++)
+            {
+              int a = i + di, b = j + dj;
+              if (a >= 0 && a < gw && b >= 0 && b < gh)
+                v[m++] = g[(size_t) b * gw + a];
+            }
+        qsort (v, (size_t) m, sizeof *v, cmp_float);
+        tmp[(size_t) j * gw + i] = (m % 2) ? v[m / 2] : 0.5f * (v[m / 2 - 1] + v[m / 2]);
+      }
+  static const double kern[7] = { 0.011109, 0.135335, 0.606531, 1.0, 0.606531, 0.135335, 0.011109 };
+  /* horizontal: tmp -> g; vertical: g -> tmp -> copy */
+  for (int j = 0; j < gh; j++)
+    for (int i = 0; i < gw; i++)
+      {
+        double s = 0, ws = 0;
+        for (int t = -3; t <= 3; t++)
+          if (i + t >= 0 && i + t < gw)
+            {
+              s += kern[t + 3] * tmp[(size_t) j * gw + i + t];
+              ws += kern[t + 3];
+            }
+        g[(size_t) j * gw + i] = (float) (s / ws);
+      }
+  for (int j = 0; j < gh; j++)
+    for (int i = 0; i < gw; i++)
+      {
+        double s = 0, ws = 0;
+        for (int t = -3; t <= 3; t++)
+          if (j + t >= 0 && j + t < gh)
+            {
+              s += kern[t + 3] * g[(size_t) (j + t) * gw + i];
+              ws += kern[t + 3];
+            }
+        tmp[(size_t) j * gw + i] = (float) (s / ws);
+      }
+  memcpy (g, tmp, (size_t) gw * gh * sizeof *g);
+}
+
+static int
+flat_alloc (int w, int h, size_t k, fct_flat_t **out, fct_err_t *err)
+{
+  fct_flat_t *f = calloc (1, sizeof *f);
+  if (!f)
+    return fct_err_set (err, FCT_ENOMEM, "flat-field model: out of memory");
+  f->w = w;
+  f->h = h;
+  f->k = k;
+  f->f = grid_factor (w, h);
+  f->gw = (w + f->f - 1) / f->f;
+  f->gh = (h + f->f - 1) / f->f;
+  size_t cells = (size_t) f->gw * f->gh;
+  f->mean = fct_calloc_array (k * 3, sizeof (double), "flat-field means", err);
+  f->grid = fct_alloc_array (k * 3 * cells, sizeof (float), "flat-field grid", err);
+  f->inv = fct_alloc_array (k * 3 * cells, sizeof (float), "flat-field inverse", err);
+  f->xi = fct_alloc_array ((size_t) w, sizeof (int), "flat-field index", err);
+  f->xt = fct_alloc_array ((size_t) w, sizeof (float), "flat-field weights", err);
+  if (!f->mean || !f->grid || !f->inv || !f->xi || !f->xt)
+    {
+      fct_flat_destroy (&f);
+      return -1;
+    }
+  for (int x = 0; x < w; x++)
+    {
+      double u = (x + 0.5) / f->f - 0.5;
+      int i0 = (int) floor (u);
+      double t = u - i0;
+      if (i0 < 0)
+        i0 = 0, t = 0;
+      if (i0 >= f->gw - 1)
+        i0 = f->gw - 1, t = 0;
+      f->xi[x] = i0;
+      f->xt[x] = (float) t;
+    }
+  *out = f;
+  return 0;
+}
+
+/* Means and inverse grids from f->grid; checks every light is lit. */
+static int
+flat_finish_inverse (fct_flat_t *f, fct_err_t *err)
+{
+  size_t cells = (size_t) f->gw * f->gh;
+  for (size_t k = 0; k < f->k; k++)
+    for (int c = 0; c < 3; c++)
+      {
+        const float *g = f->grid + (k * 3 + c) * cells;
+        float *iv = f->inv + (k * 3 + c) * cells;
+        double m = f->mean[k * 3 + c];
+        if (!(m > 1e-6) || !isfinite (m))
+          return fct_err_set (err, FCT_EFORMAT,
+                              "flat-field image %zu: channel %d is black (mean %g); the white "
+                              "target must be lit by every light",
+                              k + 1, c, m);
+        /* Cells darker than 1 % of the mean are clamped there so a dark
+         * corner cannot blow the correction up. */
+        for (size_t i = 0; i < cells; i++)
+          {
+            double v = g[i] > 0.01 * m ? g[i] : 0.01 * m;
+            iv[i] = (float) (m / v);
+          }
+      }
+  return 0;
+}
+
+int
+fct_flat_builder_finish (fct_flat_builder_t **b_p, fct_flat_t **out, fct_err_t *err)
+{
+  *out = NULL;
+  fct_flat_builder_t *b = *b_p;
+  fct_flat_t *f = NULL;
+  if (flat_alloc (b->w, b->h, b->k, &f, err) != 0)
+    {
+      fct_flat_builder_destroy (b_p);
+      return -1;
+    }
+  size_t cells = (size_t) f->gw * f->gh;
+  float *tmp = fct_alloc_array (cells, sizeof (float), "flat-field scratch", err);
+  if (!tmp)
+    {
+      fct_flat_destroy (&f);
+      fct_flat_builder_destroy (b_p);
+      return -1;
+    }
+  double npx = (double) b->w * b->h;
+  for (size_t k = 0; k < b->k; k++)
+    for (int c = 0; c < 3; c++)
+      {
+        const double *s = b->sum + (k * 3 + c) * cells;
+        float *g = f->grid + (k * 3 + c) * cells;
+        double tot = 0;
+        for (size_t i = 0; i < cells; i++)
+          {
+            tot += s[i];
+            g[i] = (float) (s[i] / b->cnt[i]);
+          }
+        f->mean[k * 3 + c] = tot / npx;
+        smooth (g, tmp, f->gw, f->gh);
+      }
+  free (tmp);
+  fct_flat_builder_destroy (b_p);
+  if (flat_finish_inverse (f, err) != 0)
+    {
+      fct_flat_destroy (&f);
+      return -1;
+    }
+  *out = f;
+  return 0;
+}
+
+void
+fct_flat_destroy (fct_flat_t **f_p)
+{
+  if (!f_p || !*f_p)
+    return;
+  fct_flat_t *f = *f_p;
+  free (f->mean);
+  free (f->grid);
+  free (f->inv);
+  free (f->xi);
+  free (f->xt);
+  free (f);
+  *f_p = NULL;
+}
+
+size_t
+fct_flat_lights (const fct_flat_t *f)
+{
+  return f->k;
+}
+
+int
+fct_flat_width (const fct_flat_t *f)
+{
+  return f->w;
+}
+
+int
+fct_flat_height (const fct_flat_t *f)
+{
+  return f->h;
+}
+
+double
+fct_flat_mean (const fct_flat_t *f, size_t k, int c)
+{
+  return f->mean[k * 3 + c];
+}
+
+static inline void
+row_weights (const fct_flat_t *f, double y, int *j0, int *j1, float *t)
+{
+  double v = (y + 0.5) / f->f - 0.5;
+  int j = (int) floor (v);
+  double tv = v - j;
+  if (j < 0)
+    j = 0, tv = 0;
+  if (j >= f->gh - 1)
+    j = f->gh - 1, tv = 0;
+  *j0 = j;
+  *j1 = j + 1 < f->gh ? j + 1 : j;
+  *t = (float) tv;
+}
+
+double
+fct_flat_value (const fct_flat_t *f, size_t k, int c, double x, double y)
+{
+  const float *g = f->grid + (k * 3 + c) * (size_t) f->gw * f->gh;
+  int j0, j1;
+  float tv;
+  row_weights (f, y, &j0, &j1, &tv);
+  double u = (x + 0.5) / f->f - 0.5;
+  int i0 = (int) floor (u);
+  double tu = u - i0;
+  if (i0 < 0)
+    i0 = 0, tu = 0;
+  if (i0 >= f->gw - 1)
+    i0 = f->gw - 1, tu = 0;
+  int i1 = i0 + 1 < f->gw ? i0 + 1 : i0;
+  double a = g[(size_t) j0 * f->gw + i0] * (1 - tu) + g[(size_t) j0 * f->gw + i1] * tu;
+  double b = g[(size_t) j1 * f->gw + i0] * (1 - tu) + g[(size_t) j1 * f->gw + i1] * tu;
+  return a * (1 - tv) + b * tv;
+}
+
+void
+fct_flat_inv_row (const fct_flat_t *f, size_t k, int c, int y, float *out)
+{
+  const float *g = f->inv + (k * 3 + c) * (size_t) f->gw * f->gh;
+  int j0, j1;
+  float tv;
+  row_weights (f, y, &j0, &j1, &tv);
+  float line[FCT_FLAT_MAX_CELLS + 1];
+  for (int i = 0; i < f->gw; i++)
+    line[i] = g[(size_t) j0 * f->gw + i] * (1.f - tv) + g[(size_t) j1 * f->gw + i] * tv;
+  line[f->gw] = line[f->gw - 1];
+  for (int x = 0; x < f->w; x++)
+    {
+      int i = f->xi[x];
+      out[x] = line[i] + (line[i + 1] - line[i]) * f->xt[x];
+    }
+}
+
+/* ---- cache ---- */
+
+static uint64_t
+fnv (uint64_t h, const void *data, size_t n)
+{
+  const unsigned char *p = data;
+  for (size_t i = 0; i < n; i++)
+    {
+      h ^= p[i];
+      h *= 1099511628211ULL;
+    }
+  return h;
+}
+
+static int
+flat_key (const char *dir, char *const *names, size_t n, int w, int h, uint64_t *key,
+          fct_err_t *err)
+{
+  uint64_t k = 14695981039346656037ULL;
+  const char ver[] = "fctflat-v1";
+  k = fnv (k, ver, sizeof ver);
+  k = fnv (k, &w, sizeof w);
+  k = fnv (k, &h, sizeof h);
+  for (size_t i = 0; i < n; i++)
+    {
+      char path[FCT_PATH_MAX];
+      if (fct_path_join (path, sizeof path, dir, names[i], err) != 0)
+        return -1;
+      struct stat st;
+      if (stat (path, &st) != 0)
+        return fct_err_errno (err, errno, "%s: cannot read the flat-field image", path);
+      int64_t v[3] = { (int64_t) st.st_size, (int64_t) st.st_mtim.tv_sec,
+                       (int64_t) st.st_mtim.tv_nsec };
+      k = fnv (k, names[i], strlen (names[i]) + 1);
+      k = fnv (k, v, sizeof v);
+    }
+  *key = k;
+  return 0;
+}
+
+typedef struct {
+  char magic[8];
+  uint64_t key;
+  int32_t w, h, f, gw, gh, pad;
+  uint64_t lights;
+} cache_head_t;
+
+static int
+cache_load (const char *path, uint64_t key, int w, int h, size_t n, fct_flat_t **out)
+{
+  FILE *fp = fopen (path, "rb");
+  if (!fp)
+    return -1;
+  cache_head_t hd;
+  fct_flat_t *f = NULL;
+  fct_err_t e;
+  fct_err_clear (&e);
+  int rc = -1;
+  if (fread (&hd, sizeof hd, 1, fp) != 1 || memcmp (hd.magic, "FCTFLAT1", 8) != 0 || hd.key != key
+      || hd.w != w || hd.h != h || hd.lights != n)
+    goto done;
+  if (flat_alloc (w, h, n, &f, &e) != 0)
+    goto done;
+  if (hd.f != f->f || hd.gw != f->gw || hd.gh != f->gh)
+    goto done;
+  size_t cells = (size_t) f->gw * f->gh;
+  if (fread (f->mean, sizeof (double), n * 3, fp) != n * 3
+      || fread (f->grid, sizeof (float), n * 3 * cells, fp) != n * 3 * cells || fgetc (fp) != EOF)
+    goto done;
+  if (flat_finish_inverse (f, &e) != 0)
+    goto done;
+  *out = f;
+  f = NULL;
+  rc = 0;
+done:
+  fct_flat_destroy (&f);
+  fclose (fp);
+  return rc;
+}
+
+static int
+cache_save (const char *path, uint64_t key, const fct_flat_t *f, fct_err_t *err)
+{
+  char tmp[FCT_PATH_MAX];
+  if (snprintf (tmp, sizeof tmp, "%s.tmp%ld", path, (long) getpid ()) >= (int) sizeof tmp)
+    return fct_err_set (err, FCT_ERANGE, "%s: path too long", path);
+  char dir[FCT_PATH_MAX];
+  if (fct_path_dirname (dir, sizeof dir, path, err) != 0 || fct_mkdir_p (dir, err) != 0)
+    return -1;
+  FILE *fp = fopen (tmp, "wb");
+  if (!fp)
+    return fct_err_errno (err, errno, "%s: cannot write the flat-field cache", tmp);
+  cache_head_t hd;
+  memset (&hd, 0, sizeof hd);
+  memcpy (hd.magic, "FCTFLAT1", 8);
+  hd.key = key;
+  hd.w = f->w;
+  hd.h = f->h;
+  hd.f = f->f;
+  hd.gw = f->gw;
+  hd.gh = f->gh;
+  hd.lights = f->k;
+  size_t cells = (size_t) f->gw * f->gh;
+  bool ok = fwrite (&hd, sizeof hd, 1, fp) == 1
+            && fwrite (f->mean, sizeof (double), f->k * 3, fp) == f->k * 3
+            && fwrite (f->grid, sizeof (float), f->k * 3 * cells, fp) == f->k * 3 * cells;
+  ok = (fclose (fp) == 0) && ok;
+  if (!ok || rename (tmp, path) != 0)
+    {
+      int e = errno;
+      unlink (tmp);
+      return fct_err_errno (err, e, "%s: cannot write the flat-field cache", path);
+    }
+  return 0;
+}
+
+typedef struct {
+  fct_flat_builder_t *b;
+  const float *rgb;
+  int y0, rows;
+  size_t plane;
+} add_ctx_t;
+
+static int
+add_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
+{
+  add_ctx_t *c = vctx;
+  for (size_t k = begin; k < end; k++)
+    fct_flat_builder_add (c->b, k, c->y0, c->rows, c->rgb + k * 3 * c->plane, c->plane);
+  return 0;
+}
+
+int
+fct_flat_load_or_build (const char *dir, char *const *names, size_t n, int width, int height,
+                        fct_input_color_t input, const char *cache_path, fct_pool_t *pool,
+                        const fct_log_t *log, fct_flat_t **flat, bool *from_cache,
+                        fct_err_t *err)
+{
+  *flat = NULL;
+  *from_cache = false;
+  uint64_t key = 0;
+  if (flat_key (dir, names, n, width, height, &key, err) != 0)
+    return -1;
+  if (cache_path && cache_load (cache_path, key, width, height, n, flat) == 0)
+    {
+      *from_cache = true;
+      return 0;
+    }
+  fct_stack_t *st = NULL;
+  fct_flat_builder_t *b = NULL;
+  float *rgb = NULL;
+  int rc = -1;
+  if (fct_stack_open (dir, names, n, input, &st, err) != 0)
+    return -1;
+  if (fct_stack_width (st) != width || fct_stack_height (st) != height)
+    {
+      fct_err_set (err, FCT_EFORMAT,
+                   "%s: flat-field image is %dx%d but the tile's photographs are %dx%d; use the "
+                   "flat set of this camera set-up or --no-flat",
+                   fct_stack_path (st, 0), fct_stack_width (st), fct_stack_height (st), width,
+                   height);
+      goto done;
+    }
+  if (fct_flat_builder_new (width, height, n, &b, err) != 0)
+    goto done;
+  /* Strips of 16 rows (a multiple of nothing in particular: the block sums
+   * accept any row range). */
+  int rows = 16 < height ? 16 : height;
+  size_t plane = (size_t) rows * width;
+  rgb = fct_alloc_array (n * 3, plane * sizeof (float), "flat-field strip", err);
+  if (!rgb)
+    goto done;
+  for (int y0 = 0; y0 < height; y0 += rows)
+    {
+      int r = height - y0 < rows ? height - y0 : rows;
+      /* A short last strip is written with stride r * width; the builder
+       * is told that stride. */
+      fct_stack_dest_t d = { .rgb = rgb };
+      if (fct_stack_read (st, pool, y0, r, &d, err) != 0)
+        goto done;
+      add_ctx_t ac = { .b = b, .rgb = rgb, .y0 = y0, .rows = r, .plane = (size_t) r * width };
+      if ((pool ? fct_pool_for (pool, n, 1, add_task, &ac, err) : add_task (&ac, 0, n, 0, err)) != 0)
+        goto done;
+    }
+  if (fct_flat_builder_finish (&b, flat, err) != 0)
+    goto done;
+  if (cache_path)
+    {
+      fct_err_t ce;
+      fct_err_clear (&ce);
+      if (cache_save (cache_path, key, *flat, &ce) != 0)
+        fct_log (log, FCT_LOG_WARN, "flat-field cache not written (%s); the next tile decodes the flats again", ce.msg);
+    }
+  rc = 0;
+done:
+  free (rgb);
+  fct_flat_builder_destroy (&b);
+  fct_stack_destroy (&st);
+  return rc;
+}

@@ -1,0 +1,326 @@
+/* stack.c: strip reading of a photograph stack (see stack.h).
+ *
+ * Parallel over images: task k reads rows [y0, y0 + rows) of image k into
+ * the thread's interleaved buffer and converts them to planar linear
+ * (+ flat-field, + luminance, + saturation) in the output, so each decoded
+ * row is touched once while it is in cache.  Conversion of 8-bit and 16-bit
+ * values goes through 256 / 65536-entry tables built at open (the adapter
+ * hands integer files over as code / full-scale floats, so the index is
+ * exact); float files use the formula.
+ */
+#include "facture/stack.h"
+
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "facture/alloc.h"
+#include "facture/color.h"
+#include "facture/fs.h"
+#include "facture/image.h"
+
+typedef enum { ENC_LINEAR, ENC_SRGB } enc_t;
+
+struct fct_stack {
+  size_t n;
+  int w, h;
+  fct_image_reader_t **rd;
+  char **paths;
+  enc_t *enc;
+  fct_pixtype_t *type;
+  float lut8[256];  /* sRGB code -> linear */
+  float *lut16;     /* 65536, built when some 16-bit file is sRGB */
+  /* per-thread buffers */
+  int threads;
+  size_t buf_floats;
+  float **buf;
+};
+
+void
+fct_stack_destroy (fct_stack_t **s_p)
+{
+  if (!s_p || !*s_p)
+    return;
+  fct_stack_t *s = *s_p;
+  for (size_t k = 0; k < s->n; k++)
+    {
+      if (s->rd)
+        fct_image_reader_destroy (&s->rd[k]);
+      if (s->paths)
+        free (s->paths[k]);
+    }
+  if (s->buf)
+    for (int t = 0; t < s->threads; t++)
+      free (s->buf[t]);
+  free (s->buf);
+  free (s->rd);
+  free (s->paths);
+  free (s->enc);
+  free (s->type);
+  free (s->lut16);
+  free (s);
+  *s_p = NULL;
+}
+
+int
+fct_stack_open (const char *dir, char *const *names, size_t n, fct_input_color_t input,
+                fct_stack_t **out, fct_err_t *err)
+{
+  *out = NULL;
+  if (n == 0)
+    return fct_err_set (err, FCT_ENOENT, "%s: no photographs to read", dir);
+  if (n > FCT_STACK_MAX_IMAGES)
+    return fct_err_set (err, FCT_ERANGE, "%s: %zu photographs is beyond the limit of %d", dir, n,
+                        FCT_STACK_MAX_IMAGES);
+  fct_stack_t *s = calloc (1, sizeof *s);
+  if (!s)
+    return fct_err_set (err, FCT_ENOMEM, "stack: out of memory");
+  s->n = n;
+  s->rd = calloc (n, sizeof *s->rd);
+  s->paths = calloc (n, sizeof *s->paths);
+  s->enc = calloc (n, sizeof *s->enc);
+  s->type = calloc (n, sizeof *s->type);
+  if (!s->rd || !s->paths || !s->enc || !s->type)
+    {
+      fct_stack_destroy (&s);
+      return fct_err_set (err, FCT_ENOMEM, "stack: out of memory");
+    }
+  for (int i = 0; i < 256; i++)
+    s->lut8[i] = fct_srgb_to_linear (i / 255.f);
+  bool need16 = false;
+  for (size_t k = 0; k < n; k++)
+    {
+      char path[FCT_PATH_MAX];
+      if (fct_path_join (path, sizeof path, dir, names[k], err) != 0)
+        goto fail;
+      s->paths[k] = strdup (path);
+      if (!s->paths[k])
+        {
+          fct_err_set (err, FCT_ENOMEM, "stack: out of memory");
+          goto fail;
+        }
+      if (fct_image_reader_open (path, &s->rd[k], err) != 0)
+        goto fail;
+      const fct_image_info_t *info = fct_image_reader_info (s->rd[k]);
+      if (k == 0)
+        {
+          s->w = info->width;
+          s->h = info->height;
+        }
+      else if (info->width != s->w || info->height != s->h)
+        {
+          fct_err_set (err, FCT_EFORMAT,
+                       "%s: image is %dx%d but %s is %dx%d; every photograph of a tile must "
+                       "have the same size",
+                       path, info->width, info->height, s->paths[0], s->w, s->h);
+          goto fail;
+        }
+      if (info->channels < 1)
+        {
+          fct_err_set (err, FCT_EFORMAT, "%s: image has no channels", path);
+          goto fail;
+        }
+      s->type[k] = info->type;
+      if (info->is_raw)
+        s->enc[k] = ENC_LINEAR;
+      else if (input == FCT_INPUT_SRGB)
+        s->enc[k] = ENC_SRGB;
+      else if (input == FCT_INPUT_LINEAR)
+        s->enc[k] = ENC_LINEAR;
+      else
+        s->enc[k] = info->type == FCT_PIX_U8 ? ENC_SRGB : ENC_LINEAR;
+      if (s->enc[k] == ENC_SRGB && info->type == FCT_PIX_U16)
+        need16 = true;
+    }
+  if (need16)
+    {
+      s->lut16 = fct_alloc_array (65536, sizeof (float), "16-bit sRGB table", err);
+      if (!s->lut16)
+        goto fail;
+      for (int i = 0; i < 65536; i++)
+        s->lut16[i] = fct_srgb_to_linear (i / 65535.f);
+    }
+  *out = s;
+  return 0;
+fail:
+  fct_stack_destroy (&s);
+  return -1;
+}
+
+int
+fct_stack_width (const fct_stack_t *s)
+{
+  return s->w;
+}
+
+int
+fct_stack_height (const fct_stack_t *s)
+{
+  return s->h;
+}
+
+size_t
+fct_stack_count (const fct_stack_t *s)
+{
+  return s->n;
+}
+
+const char *
+fct_stack_path (const fct_stack_t *s, size_t k)
+{
+  return k < s->n ? s->paths[k] : NULL;
+}
+
+const char *
+fct_stack_encoding (const fct_stack_t *s, size_t k)
+{
+  return k < s->n && s->enc[k] == ENC_SRGB ? "srgb" : "linear";
+}
+
+typedef struct {
+  fct_stack_t *s;
+  int y0, rows;
+  const fct_stack_dest_t *d;
+} read_ctx_t;
+
+static inline float
+decode (const fct_stack_t *s, size_t k, float v)
+{
+  if (s->enc[k] == ENC_LINEAR)
+    return v;
+  if (s->type[k] == FCT_PIX_U8)
+    {
+      int i = (int) (v * 255.f + 0.5f);
+      return s->lut8[i < 0 ? 0 : (i > 255 ? 255 : i)];
+    }
+  if (s->type[k] == FCT_PIX_U16)
+    {
+      int i = (int) (v * 65535.f + 0.5f);
+      return s->lut16[i < 0 ? 0 : (i > 65535 ? 65535 : i)];
+    }
+  return fct_srgb_to_linear (v);
+}
+
+static int
+read_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
+{
+  read_ctx_t *c = vctx;
+  fct_stack_t *s = c->s;
+  const fct_stack_dest_t *d = c->d;
+  const int w = s->w, rows = c->rows;
+  const size_t plane = (size_t) rows * w;
+  float *buf = s->buf[thread];
+  float *mult = buf + (size_t) rows * w * 3; /* 3 rows of multipliers */
+  for (size_t k = begin; k < end; k++)
+    {
+      if (fct_image_reader_read_rows (s->rd[k], c->y0, c->y0 + rows, 3, buf, err) != 0)
+        return -1;
+      const bool integer = s->type[k] == FCT_PIX_U8 || s->type[k] == FCT_PIX_U16;
+      const bool lut8 = s->enc[k] == ENC_SRGB && s->type[k] == FCT_PIX_U8;
+      for (int r = 0; r < rows; r++)
+        {
+          const float *in = buf + (size_t) r * w * 3;
+          int y = c->y0 + r;
+          bool any_mult = d->flat || d->gain || d->dirs;
+          if (any_mult)
+            for (int ch = 0; ch < 3; ch++)
+              {
+                float *m = mult + (size_t) ch * w;
+                if (d->flat)
+                  fct_flat_inv_row (d->flat, d->flat_of ? d->flat_of[k] : k, ch, y, m);
+                else
+                  for (int x = 0; x < w; x++)
+                    m[x] = 1.f;
+                float g = d->gain ? d->gain[k * 3 + ch] : 1.f;
+                if (d->dirs)
+                  {
+                    const float *lz = d->dirs + ((k * 3 + 2) * rows + r) * (size_t) w;
+                    float inv = 1.f / d->far_lz[k];
+                    for (int x = 0; x < w; x++)
+                      m[x] *= g * lz[x] * inv;
+                  }
+                else
+                  for (int x = 0; x < w; x++)
+                    m[x] *= g;
+              }
+          float *oR = d->rgb + (k * 3 + 0) * plane + (size_t) r * w;
+          float *oG = d->rgb + (k * 3 + 1) * plane + (size_t) r * w;
+          float *oB = d->rgb + (k * 3 + 2) * plane + (size_t) r * w;
+          uint8_t *un = d->unsat ? d->unsat + k * plane + (size_t) r * w : NULL;
+          if (un)
+            for (int x = 0; x < w; x++)
+              {
+                bool sat = integer
+                           && (in[3 * x] >= FCT_STACK_SAT_LEVEL || in[3 * x + 1] >= FCT_STACK_SAT_LEVEL
+                               || in[3 * x + 2] >= FCT_STACK_SAT_LEVEL);
+                un[x] = !sat;
+              }
+          if (lut8)
+            for (int x = 0; x < w; x++)
+              {
+                int ir = (int) (in[3 * x] * 255.f + 0.5f), ig = (int) (in[3 * x + 1] * 255.f + 0.5f);
+                int ib = (int) (in[3 * x + 2] * 255.f + 0.5f);
+                oR[x] = s->lut8[ir & 255];
+                oG[x] = s->lut8[ig & 255];
+                oB[x] = s->lut8[ib & 255];
+              }
+          else
+            for (int x = 0; x < w; x++)
+              {
+                oR[x] = decode (s, k, in[3 * x]);
+                oG[x] = decode (s, k, in[3 * x + 1]);
+                oB[x] = decode (s, k, in[3 * x + 2]);
+              }
+          if (any_mult)
+            for (int x = 0; x < w; x++)
+              {
+                oR[x] *= mult[x];
+                oG[x] *= mult[w + x];
+                oB[x] *= mult[2 * (size_t) w + x];
+              }
+          if (d->lum)
+            {
+              float *ol = d->lum + k * plane + (size_t) r * w;
+              for (int x = 0; x < w; x++)
+                ol[x] = 0.2126f * oR[x] + 0.7152f * oG[x] + 0.0722f * oB[x];
+            }
+        }
+    }
+  return 0;
+}
+
+int
+fct_stack_read (fct_stack_t *s, fct_pool_t *pool, int y0, int rows, const fct_stack_dest_t *dest,
+                fct_err_t *err)
+{
+  if (rows < 1 || y0 < 0 || y0 + rows > s->h)
+    return fct_err_set (err, FCT_EINTERNAL, "stack_read: rows [%d, %d) outside 0..%d", y0,
+                        y0 + rows, s->h);
+  if (dest->dirs && !dest->far_lz)
+    return fct_err_set (err, FCT_EINTERNAL, "stack_read: dirs without far_lz");
+  int threads = pool ? fct_pool_threads (pool) : 1;
+  size_t need;
+  if (!fct_size_mul3 ((size_t) rows + 1, (size_t) s->w, 3, &need))
+    return fct_err_set (err, FCT_ERANGE, "stack strip buffer size overflows");
+  need += (size_t) s->w * 3;
+  if (!s->buf || threads > s->threads || need > s->buf_floats)
+    {
+      if (s->buf)
+        for (int t = 0; t < s->threads; t++)
+          free (s->buf[t]);
+      free (s->buf);
+      s->threads = 0;
+      s->buf = calloc ((size_t) threads, sizeof *s->buf);
+      if (!s->buf)
+        return fct_err_set (err, FCT_ENOMEM, "stack buffers: out of memory");
+      s->threads = threads;
+      for (int t = 0; t < threads; t++)
+        if (!(s->buf[t] = fct_alloc_array (need, sizeof (float), "stack strip buffer", err)))
+          return -1;
+      s->buf_floats = need;
+    }
+  read_ctx_t c = { .s = s, .y0 = y0, .rows = rows, .d = dest };
+  if (pool)
+    return fct_pool_for (pool, s->n, 1, read_task, &c, err);
+  return read_task (&c, 0, s->n, 0, err);
+}
