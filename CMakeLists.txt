@@ -67,5 +67,6 @@ endfunction()
 
 add_subdirectory(common)
 add_subdirectory(worker)
+add_subdirectory(capture-agent)
 add_subdirectory(cli)
 add_subdirectory(tests)

@@ -27,6 +27,7 @@
 #include <fcntl.h>
 #include <inttypes.h>
 #include <pthread.h>
+#include <stdatomic.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -35,6 +36,7 @@
 #include <unistd.h>
 #include <zmq.h>
 
+#include "facture/curve.h"
 #include "facture/fs.h"
 #include "facture/sha256.h"
 
@@ -229,6 +231,16 @@ fct_blob_have (fct_blobclient_t *bc, const uint8_t (*shas)[FCT_SHA_LEN], size_t 
       present[i] = m.present[i] ? 1 : 0;
   fct_msg_clear (&m);
   return rc;
+}
+
+int
+fct_blob_request (fct_blobclient_t *bc, fct_msg_t *request, fct_msg_t *reply, fct_err_t *err)
+{
+  request->req = bc->req++;
+  if (send_msg (bc, request, err) != 0)
+    return -1;
+  fct_msg_init (reply, FCT_CMD_NONE);
+  return recv_match (bc, FCT_CMD_REPLY, request->req, NULL, reply, err);
 }
 
 /* Where upload bytes come from. */
@@ -569,6 +581,222 @@ fct_blob_get_file (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_
   if (rc != 0)
     unlink (part);
   return rc;
+}
+
+/* --- the self-reconnecting link --- */
+
+struct fct_farmlink {
+  void *ctx;
+  char endpoint[512];
+  bool curve;
+  fct_curve_keypair_t kp;
+  char server_public[FCT_CURVE_Z85_LEN + 1];
+  int timeout_ms, tries;
+  const _Atomic int *cancel;
+  uint32_t chunk_max, window;
+  void *sock;
+  fct_blobclient_t *bc;
+  fct_blobclient_stats_t past; /* of closed connections */
+  unsigned connects;
+  uint64_t next_req;
+};
+
+int
+fct_farmlink_new (const fct_farmlink_opts_t *o, fct_farmlink_t **out, fct_err_t *err)
+{
+  *out = NULL;
+  if (!o->zmq_ctx || !o->endpoint)
+    return fct_err_set (err, FCT_EINVAL, "farm link: no context or endpoint");
+  fct_farmlink_t *l = calloc (1, sizeof *l);
+  if (!l)
+    return fct_err_set (err, FCT_ENOMEM, "no memory for a farm link");
+  l->ctx = o->zmq_ctx;
+  if (snprintf (l->endpoint, sizeof l->endpoint, "%s", o->endpoint) >= (int) sizeof l->endpoint)
+    {
+      free (l);
+      return fct_err_set (err, FCT_ERANGE, "endpoint too long");
+    }
+  if (o->keypair)
+    {
+      l->curve = true;
+      l->kp = *(const fct_curve_keypair_t *) o->keypair;
+      snprintf (l->server_public, sizeof l->server_public, "%s",
+                o->server_public ? o->server_public : "");
+    }
+  l->timeout_ms = o->timeout_ms > 0 ? o->timeout_ms : 5000;
+  l->tries = o->tries > 0 ? o->tries : 8;
+  l->cancel = o->cancel;
+  l->chunk_max = o->chunk_max;
+  l->window = o->window;
+  l->next_req = 1;
+  *out = l;
+  return 0;
+}
+
+static void
+link_close (fct_farmlink_t *l)
+{
+  if (l->bc)
+    {
+      fct_blobclient_stats_t s;
+      fct_blobclient_stats (l->bc, &s);
+      l->past.bytes_sent += s.bytes_sent;
+      l->past.bytes_received += s.bytes_received;
+      l->past.uploads += s.uploads;
+      l->past.uploads_present += s.uploads_present;
+      l->past.downloads += s.downloads;
+      l->past.resyncs += s.resyncs;
+      l->past.bad_hash += s.bad_hash;
+      l->past.dropped += s.dropped;
+      l->next_req = l->bc->req;
+    }
+  fct_blobclient_destroy (&l->bc);
+  if (l->sock)
+    zmq_close (l->sock);
+  l->sock = NULL;
+}
+
+static int
+link_open (fct_farmlink_t *l, fct_err_t *err)
+{
+  if (fct_curve_dealer (l->ctx, l->endpoint, l->curve ? &l->kp : NULL, l->server_public, &l->sock,
+                        err) != 0)
+    return -1;
+  /* Request numbers keep growing across connections, so that nothing
+   * meant for an earlier one could ever match. */
+  fct_blobclient_opts_t bo = { 0, 0, l->timeout_ms, l->next_req };
+  if (fct_blobclient_new (l->sock, &bo, &l->bc, err) != 0)
+    {
+      zmq_close (l->sock);
+      l->sock = NULL;
+      return -1;
+    }
+  fct_blobclient_limit (l->bc, l->chunk_max, l->window);
+  l->connects++;
+  return 0;
+}
+
+typedef struct {
+  int kind; /* 0 request, 1 have, 2 put, 3 get */
+  fct_msg_t *request, *reply;
+  const uint8_t (*shas)[FCT_SHA_LEN];
+  size_t n;
+  uint8_t *present;
+  const char *path;
+  const uint8_t *sha;
+  uint64_t size;
+  bool *was_present;
+} link_op_t;
+
+static bool
+cancelled (const fct_farmlink_t *l)
+{
+  return l->cancel && atomic_load (l->cancel);
+}
+
+static int
+link_run (fct_farmlink_t *l, link_op_t *op, fct_err_t *err)
+{
+  int backoff = 250;
+  fct_err_t e;
+  fct_err_clear (&e);
+  for (int k = 0; k < l->tries; k++)
+    {
+      fct_err_clear (&e);
+      if (cancelled (l))
+        return fct_err_set (err, FCT_ECANCELED, "stopped while talking to %s", l->endpoint);
+      if (!l->sock && link_open (l, &e) != 0)
+        break;
+      int rc;
+      switch (op->kind)
+        {
+        case 0: rc = fct_blob_request (l->bc, op->request, op->reply, &e); break;
+        case 1: rc = fct_blob_have (l->bc, op->shas, op->n, op->present, &e); break;
+        case 2: rc = fct_blob_put_file (l->bc, op->path, op->sha, NULL, op->was_present, &e); break;
+        default: rc = fct_blob_get_file (l->bc, op->sha, op->size, op->path, &e); break;
+        }
+      if (rc == 0)
+        return 0;
+      if (e.code != FCT_EIO)
+        break;
+      link_close (l);
+      if (k + 1 == l->tries)
+        break;
+      for (int waited = 0; waited < backoff && !cancelled (l); waited += 50)
+        {
+          struct timespec ts = { 0, 50 * 1000000L };
+          nanosleep (&ts, NULL);
+        }
+      backoff = backoff * 2 > 4000 ? 4000 : backoff * 2;
+    }
+  *err = e;
+  return -1;
+}
+
+int
+fct_farmlink_request (fct_farmlink_t *l, fct_msg_t *request, fct_msg_t *reply, fct_err_t *err)
+{
+  link_op_t op = { .kind = 0, .request = request, .reply = reply };
+  return link_run (l, &op, err);
+}
+
+int
+fct_farmlink_have (fct_farmlink_t *l, const uint8_t (*shas)[FCT_SHA_LEN], size_t n,
+                   uint8_t *present, fct_err_t *err)
+{
+  link_op_t op = { .kind = 1, .shas = shas, .n = n, .present = present };
+  return link_run (l, &op, err);
+}
+
+int
+fct_farmlink_put_file (fct_farmlink_t *l, const char *path, const uint8_t sha[FCT_SHA_LEN],
+                       bool *was_present, fct_err_t *err)
+{
+  link_op_t op = { .kind = 2, .path = path, .sha = sha, .was_present = was_present };
+  return link_run (l, &op, err);
+}
+
+int
+fct_farmlink_get_file (fct_farmlink_t *l, const uint8_t sha[FCT_SHA_LEN], uint64_t size,
+                       const char *path, fct_err_t *err)
+{
+  link_op_t op = { .kind = 3, .path = path, .sha = sha, .size = size };
+  return link_run (l, &op, err);
+}
+
+void
+fct_farmlink_stats (const fct_farmlink_t *l, fct_blobclient_stats_t *s)
+{
+  *s = l->past;
+  if (l->bc)
+    {
+      fct_blobclient_stats_t c;
+      fct_blobclient_stats (l->bc, &c);
+      s->bytes_sent += c.bytes_sent;
+      s->bytes_received += c.bytes_received;
+      s->uploads += c.uploads;
+      s->uploads_present += c.uploads_present;
+      s->downloads += c.downloads;
+      s->resyncs += c.resyncs;
+      s->bad_hash += c.bad_hash;
+      s->dropped += c.dropped;
+    }
+}
+
+unsigned
+fct_farmlink_connects (const fct_farmlink_t *l)
+{
+  return l->connects;
+}
+
+void
+fct_farmlink_destroy (fct_farmlink_t **lp)
+{
+  if (!lp || !*lp)
+    return;
+  link_close (*lp);
+  free (*lp);
+  *lp = NULL;
 }
 
 /* --- the cache --- */

@@ -7,12 +7,12 @@
  * §7), so fct_fit_tile (SCRATCH/in/tiles/<tile>, ...) finds ../../dome.lp
  * and ../../flat exactly as `facture fit` does on the capture itself.
  *
- * Blob transfers go through a DEALER of the thread's own.  A transfer that
- * fails for want of the coordinator (FCT_EIO: silence, unreachable) is
- * retried on a fresh socket with back-off (0.25 s doubling to 4 s, 8
- * tries, about 16 s plus the timeouts), which rides over a coordinator
- * restart; other errors (a blob missing from the store, a hash mismatch)
- * fail the attempt with their message.
+ * Blob transfers go through a farm link of the thread's own
+ * (facture/blobclient.h): a transfer that fails for want of the
+ * coordinator is retried on a fresh socket with back-off (0.25 s doubling
+ * to 4 s, 8 tries, about 16 s plus the 5 s timeouts), which rides over a
+ * coordinator restart; other errors (a blob missing from the store, a hash
+ * mismatch) fail the attempt with their message.
  *
  * Error messages that name scratch files are rewritten relative to the
  * capture ("tiles/r00_c01/img_042.jpg: ..."), so a held job's reason reads
@@ -72,95 +72,29 @@ sleep_ms (int ms)
     ;
 }
 
-/* --- a blob connection with Lazy Pirate retries --- */
-
-typedef struct {
-  fct_wd_t *wd;
-  wjob_t *j;
-  void *sock;
-  fct_blobclient_t *bc;
-} bconn_t;
-
-static void
-bconn_close (bconn_t *c)
-{
-  fct_blobclient_destroy (&c->bc);
-  if (c->sock)
-    zmq_close (c->sock);
-  c->sock = NULL;
-}
-
+/* A farm link of the job's own (it reconnects by itself, and stops
+ * retrying when the job is handed back). */
 static int
-bconn_open (bconn_t *c, fct_err_t *err)
+open_link (wjob_t *j, fct_farmlink_t **link, fct_err_t *err)
 {
-  if (fct_wd_dealer (c->wd, &c->sock, err) != 0)
-    return -1;
-  fct_blobclient_opts_t bo = { 0 };
-  bo.timeout_ms = BLOB_TIMEOUT_MS;
-  if (fct_blobclient_new (c->sock, &bo, &c->bc, err) != 0)
-    {
-      bconn_close (c);
-      return -1;
-    }
-  fct_blobclient_limit (c->bc, atomic_load (&c->wd->chunk_max), atomic_load (&c->wd->window));
-  return 0;
-}
-
-typedef int (*blob_op_t) (bconn_t *c, void *arg, fct_err_t *err);
-
-static int
-with_retry (bconn_t *c, blob_op_t op, void *arg, const char *what, fct_err_t *err)
-{
-  int backoff = 250;
-  fct_err_t e;
-  for (int k = 0; k < BLOB_TRIES; k++)
-    {
-      fct_err_clear (&e);
-      if (!c->sock && bconn_open (c, &e) != 0)
-        break; /* configuration: retrying will not help */
-      if (op (c, arg, &e) == 0)
-        return 0;
-      if (e.code != FCT_EIO || atomic_load (&c->j->cancel))
-        break;
-      fct_log (c->wd->log, FCT_LOG_WARN, "job %s: %s: %s; retrying in %d ms", c->j->job, what,
-               e.msg, backoff);
-      bconn_close (c);
-      for (int waited = 0; waited < backoff && !atomic_load (&c->j->cancel); waited += 50)
-        sleep_ms (50);
-      backoff = backoff * 2 > 4000 ? 4000 : backoff * 2;
-    }
-  *err = e;
-  return -1;
-}
-
-typedef struct {
-  const fct_entry_t *e;
-  const char *dest;
-} get_arg_t;
-
-static int
-op_get (bconn_t *c, void *arg, fct_err_t *err)
-{
-  get_arg_t *a = arg;
-  return fct_blob_get_file (c->bc, a->e->sha, a->e->size, a->dest, err);
-}
-
-typedef struct {
-  const char *path;
-  uint8_t sha[FCT_SHA_LEN];
-} put_arg_t;
-
-static int
-op_put (bconn_t *c, void *arg, fct_err_t *err)
-{
-  put_arg_t *a = arg;
-  return fct_blob_put_file (c->bc, a->path, a->sha, NULL, NULL, err);
+  fct_wd_t *wd = j->wd;
+  fct_farmlink_opts_t lo = { 0 };
+  lo.zmq_ctx = wd->ctx;
+  lo.endpoint = wd->o.endpoint;
+  lo.keypair = wd->curve ? &wd->kp : NULL;
+  lo.server_public = wd->server_pub;
+  lo.timeout_ms = BLOB_TIMEOUT_MS;
+  lo.tries = BLOB_TRIES;
+  lo.cancel = &j->cancel;
+  lo.chunk_max = atomic_load (&wd->chunk_max);
+  lo.window = atomic_load (&wd->window);
+  return fct_farmlink_new (&lo, link, err);
 }
 
 /* --- phases --- */
 
 static int
-fetch_inputs (wjob_t *j, bconn_t *c, fct_err_t *err)
+fetch_inputs (wjob_t *j, fct_farmlink_t *link, fct_err_t *err)
 {
   fct_wd_t *wd = j->wd;
   uint8_t (*pins)[FCT_SHA_LEN] = NULL;
@@ -196,8 +130,7 @@ fetch_inputs (wjob_t *j, bconn_t *c, fct_err_t *err)
           fct_proto_hex (e->sha, hex);
           char tmp[FCT_PATH_MAX];
           snprintf (tmp, sizeof tmp, "%.4000s/%s", dl, hex);
-          get_arg_t a = { e, tmp };
-          if (with_retry (c, op_get, &a, e->name, err) != 0)
+          if (fct_farmlink_get_file (link, e->sha, e->size, tmp, err) != 0)
             {
               fct_err_prefix (err, "input %s", e->name);
               rc = -1;
@@ -314,8 +247,8 @@ fit_options (wjob_t *j, fct_fit_opts_t *o, fct_err_t *err)
       else if (strcmp (k, "flatten") == 0 && t == FCT_JSON_NUMBER)
         {
           double n = fct_json_number (v, -1);
-          if (!(n >= 0 && n <= 1000 && n == (int) n))
-            rc = fct_err_set (err, FCT_EINVAL, "JOB.params.flatten: must be an integer 0..1000");
+          if (!(n >= 0 && n <= 4096 && n == (int) n))
+            rc = fct_err_set (err, FCT_EINVAL, "JOB.params.flatten: must be an integer 0..4096");
           else
             o->flatten = (int) n;
         }
@@ -330,6 +263,22 @@ fit_options (wjob_t *j, fct_fit_opts_t *o, fct_err_t *err)
             rc = fct_err_set (err, FCT_EINVAL, "JOB.params.dpi: must be > 0");
           else
             o->dpi = d;
+        }
+      else if (strcmp (k, "white") == 0 && t == FCT_JSON_NUMBER)
+        {
+          double d = fct_json_number (v, -1);
+          if (!(d >= 1e-3 && d <= 1.0))
+            rc = fct_err_set (err, FCT_EINVAL, "JOB.params.white: must be 0.001..1");
+          else
+            o->white = d;
+        }
+      else if (strcmp (k, "spec_black") == 0 && t == FCT_JSON_NUMBER)
+        {
+          double d = fct_json_number (v, -1);
+          if (!(d >= 0.01 && d <= 0.99))
+            rc = fct_err_set (err, FCT_EINVAL, "JOB.params.spec_black: must be 0.01..0.99");
+          else
+            o->spec_black = d;
         }
       else
         rc = fct_err_set (err, FCT_EINVAL, "JOB.params: member \"%s\" is unknown or of the wrong "
@@ -362,7 +311,7 @@ run_fit (wjob_t *j, const char *out_dir, fct_err_t *err)
 /* Uploads every file under dir (names relative to root), appending to the
  * outputs manifest. */
 static int
-upload_tree (wjob_t *j, bconn_t *c, const char *root, const char *rel, size_t *cap,
+upload_tree (wjob_t *j, fct_farmlink_t *link, const char *root, const char *rel, size_t *cap,
              fct_err_t *err)
 {
   char dir[FCT_PATH_MAX];
@@ -410,15 +359,13 @@ upload_tree (wjob_t *j, bconn_t *c, const char *root, const char *rel, size_t *c
       snprintf (e->name, sizeof e->name, "%s", name);
       char path[FCT_PATH_MAX];
       snprintf (path, sizeof path, "%.3800s/%s", dir, files[i]);
-      put_arg_t a = { path, { 0 } };
-      if (fct_sha256_file (path, a.sha, &e->size, err) != 0
-          || with_retry (c, op_put, &a, name, err) != 0)
+      if (fct_sha256_file (path, e->sha, &e->size, err) != 0
+          || fct_farmlink_put_file (link, path, e->sha, NULL, err) != 0)
         {
           fct_err_prefix (err, "output %s", name);
           rc = -1;
           break;
         }
-      memcpy (e->sha, a.sha, FCT_SHA_LEN);
       j->noutputs++;
     }
   fct_strv_free (&files, nf);
@@ -428,7 +375,7 @@ upload_tree (wjob_t *j, bconn_t *c, const char *root, const char *rel, size_t *c
     {
       char sub[1100];
       snprintf (sub, sizeof sub, "%s%s%.255s", rel, rel[0] ? "/" : "", dirs[i]);
-      rc = upload_tree (j, c, root, sub, cap, err);
+      rc = upload_tree (j, link, root, sub, cap, err);
     }
   fct_strv_free (&dirs, nd);
   return rc;
@@ -513,13 +460,15 @@ run (wjob_t *j, fct_err_t *err)
 {
   char out_dir[FCT_PATH_MAX];
   snprintf (out_dir, sizeof out_dir, "%.4000s/out", j->scratch);
-  bconn_t c = { j->wd, j, NULL, NULL };
+  fct_farmlink_t *link = NULL;
+  if (open_link (j, &link, err) != 0)
+    return -1;
   int rc = 0;
   double t0 = now_s ();
   if (!j->upload_only)
     {
       j->noutputs = 0;
-      if (fct_mkdir_p (out_dir, err) != 0 || fetch_inputs (j, &c, err) != 0)
+      if (fct_mkdir_p (out_dir, err) != 0 || fetch_inputs (j, link, err) != 0)
         rc = -1;
       else if (strcmp (j->kind, "fit_tile") == 0)
         rc = run_fit (j, out_dir, err);
@@ -537,13 +486,13 @@ run (wjob_t *j, fct_err_t *err)
       j->outputs = NULL;
       j->noutputs = 0;
       if (fct_is_dir (out_dir))
-        rc = upload_tree (j, &c, out_dir, "", &cap, err);
+        rc = upload_tree (j, link, out_dir, "", &cap, err);
       free (j->report);
       j->report = NULL;
       if (rc == 0)
         rc = make_report (j, out_dir, err);
     }
-  bconn_close (&c);
+  fct_farmlink_destroy (&link);
   atomic_store (&j->permille, 1000);
   return rc;
 }

@@ -101,6 +101,51 @@ int fct_blob_get_file (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uin
 int fct_blob_get_mem (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_t size,
                       void *buf, fct_err_t *err);
 
+/* A request/reply on the same socket: sets request->req, sends it, and
+ * waits for the REPLY with that req (docs/protocol.md §3, producer and
+ * client requests).  *reply is filled (clear it with fct_msg_clear). */
+int fct_blob_request (fct_blobclient_t *bc, fct_msg_t *request, fct_msg_t *reply, fct_err_t *err);
+
+/* --- a link to the coordinator that reconnects by itself ---
+ *
+ * Lazy Pirate (docs/protocol.md §2): an operation that fails for want of
+ * the coordinator (FCT_EIO: silence for timeout_ms, unreachable) closes
+ * the DEALER, waits (0.25 s doubling to 4 s), opens a new one and tries
+ * again, up to `tries` times; requests are idempotent, so resending is
+ * safe.  Other errors (a refused upload, a missing blob, a hash mismatch,
+ * a configuration error) are returned at once.  Used by the worker's job
+ * threads, the capture agent and the client verbs.  One thread per link. */
+
+typedef struct fct_farmlink fct_farmlink_t;
+
+typedef struct {
+  void *zmq_ctx;               /* borrowed; must outlive the link */
+  const char *endpoint;        /* copied */
+  const void *keypair;         /* a const fct_curve_keypair_t * (copied), or NULL: no CURVE */
+  const char *server_public;   /* Z85 (copied); with keypair */
+  int timeout_ms;              /* silence per try; 0: 5000 */
+  int tries;                   /* 0: 8 */
+  const _Atomic int *cancel;   /* non-zero stops retrying (FCT_ECANCELED); may be NULL */
+  uint32_t chunk_max, window;  /* caps from WELCOME; 0: defaults */
+} fct_farmlink_opts_t;
+
+/* Connects lazily (at the first operation).  Caller owns the result; free
+ * with fct_farmlink_destroy. */
+int fct_farmlink_new (const fct_farmlink_opts_t *opts, fct_farmlink_t **link, fct_err_t *err);
+int fct_farmlink_request (fct_farmlink_t *link, fct_msg_t *request, fct_msg_t *reply,
+                          fct_err_t *err);
+int fct_farmlink_have (fct_farmlink_t *link, const uint8_t (*shas)[FCT_SHA_LEN], size_t n,
+                       uint8_t *present, fct_err_t *err);
+int fct_farmlink_put_file (fct_farmlink_t *link, const char *path, const uint8_t sha[FCT_SHA_LEN],
+                           bool *was_present, fct_err_t *err);
+int fct_farmlink_get_file (fct_farmlink_t *link, const uint8_t sha[FCT_SHA_LEN], uint64_t size,
+                           const char *path, fct_err_t *err);
+/* Statistics summed over every connection the link opened. */
+void fct_farmlink_stats (const fct_farmlink_t *link, fct_blobclient_stats_t *stats);
+/* Connections (re)opened so far. */
+unsigned fct_farmlink_connects (const fct_farmlink_t *link);
+void fct_farmlink_destroy (fct_farmlink_t **link_p);
+
 /* --- the worker's blob cache --- */
 
 typedef struct fct_blobcache fct_blobcache_t;
