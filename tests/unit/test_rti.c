@@ -523,8 +523,9 @@ test_hsh_normals (void)
   /* The 3-light solve is exact for a Lambertian pixel; the HSH3 fit of
    * max(0, n.l) is not (the clamp at the terminator is not in the basis),
    * which shifts normals up to 35 degrees from the zenith by a few
-   * degrees.  Measured: 2.3 degrees worst; tolerance 4. */
+   * degrees.  Measured: 1.98 degrees worst; tolerance 4. */
   CHECK_MSG (worst < 4, "HSH normal worst error %.2f deg", worst);
+  printf ("HSH3 normal of a fitted Lambertian pixel: worst %.2f deg\n", worst);
   /* and the PTM route for the same pixels (LRGB, luminance polynomial max) */
   worst = 0;
   for (int i = 0; i < 50; i++)
@@ -539,8 +540,9 @@ test_hsh_normals (void)
         worst = a;
     }
   /* the biquadratic's peak of a clamped cosine is biased toward the
-   * zenith; measured 7.6 degrees at 34 degrees tilt; tolerance 10 */
+   * zenith; measured 7.95 degrees worst (tilts up to 34 degrees); tolerance 10 */
   CHECK_MSG (worst < 10, "PTM normal worst error %.2f deg", worst);
+  printf ("PTM-RGB normal of a fitted Lambertian pixel: worst %.2f deg\n", worst);
 }
 
 static void
