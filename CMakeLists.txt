@@ -67,6 +67,7 @@ endfunction()
 
 add_subdirectory(common)
 add_subdirectory(worker)
+add_subdirectory(coordinator)
 add_subdirectory(capture-agent)
 add_subdirectory(cli)
 add_subdirectory(tests)

@@ -1,0 +1,28 @@
+/* journal_priv.h: what journal.c and journal_status.c share — the handle
+ * and the prepared-statement cache.  Private to the coordinator library. */
+#ifndef FACTURE_JOURNAL_PRIV_H
+#define FACTURE_JOURNAL_PRIV_H
+
+#include <sqlite3.h>
+
+#include "facture/journal.h"
+
+/* Statements are prepared once (SQLITE_PREPARE_PERSISTENT) and reused. */
+#define JQ_MAX 64
+
+struct fct_journal {
+  sqlite3 *db;
+  char path[1024];
+  fct_journal_policy_t policy;
+  uint64_t rng;
+  bool in_txn;
+  sqlite3_stmt *st[JQ_MAX];
+};
+
+/* The cached statement for sql (a string literal; its index is slot),
+ * reset with bindings cleared.  NULL with *err set on failure. */
+sqlite3_stmt *fct_jq (fct_journal_t *j, int slot, const char *sql, fct_err_t *err);
+/* Message for the last SQLite error of j. */
+int fct_jerr (fct_journal_t *j, fct_err_t *err, const char *what);
+
+#endif
