@@ -7,3 +7,7 @@ add_executable(facture
 target_compile_definitions(facture PRIVATE FCT_VERSION="${PROJECT_VERSION}")
 target_link_libraries(facture PRIVATE fct_common)
 target_link_libraries(facture PRIVATE fct_worker)
+# facture run (farm-edge): the embedded farm — coordinator, worker threads
+# and the import agent in one process.
+target_sources(facture PRIVATE cmd_run.c)
+target_link_libraries(facture PRIVATE fct_coord fct_daemon fct_agent)

@@ -6,6 +6,7 @@
 #include "commands.h"
 
 const fct_command_t FCT_COMMANDS[] = {
+  { "run", fct_cmd_run, "fit a whole capture on an embedded farm (coordinator + workers + agent)" },
   { "keygen", fct_cmd_keygen, "make a CURVE key pair for a farm peer (and allow-list it)" },
   { "fit", fct_cmd_fit, "fit one RTI tile: normals, albedo, specular" },
   { NULL, NULL, NULL },

@@ -1,0 +1,459 @@
+/* cmd_run.c: `facture run CAPTURE --out OUT` — the embedded farm.
+ *
+ * The coordinator, N worker threads and the import agent in one process,
+ * through the same code paths as the separate daemons (DESIGN.md 5): the
+ * coordinator binds tcp://127.0.0.1:<free port> with its journal and blob
+ * store in OUT/.farm/, each worker is fct_daemon_run in a thread of its own,
+ * the agent is fct_agent_import, and the results come back through the
+ * blob protocol (STATUS + GET), exactly as `facture fetch` would get them.
+ * OUT/tiles/<tile>/ then holds what the worker's fct_fit_tile wrote, which
+ * is what `facture fit` writes.  A tile's folder appears only when all its
+ * files are in (downloaded into OUT/tiles/.<tile>.part/ and renamed).
+ *
+ * Running it again on the same OUT resumes: the journal in OUT/.farm knows
+ * which tiles are done (the agent's SUBMITs answer 208), so only what is
+ * missing is computed.
+ *
+ * Threads: the coordinator loop runs in a thread and stops on an atomic
+ * flag; workers stop when a byte arrives on their own pipe.
+ */
+#include <errno.h>
+#include <inttypes.h>
+#include <pthread.h>
+#include <stdatomic.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+#include <unistd.h>
+#include <zmq.h>
+
+#include "commands.h"
+#include "facture/agent.h"
+#include "facture/blobclient.h"
+#include "facture/coord.h"
+#include "facture/daemon.h"
+#include "facture/fs.h"
+#include "facture/json.h"
+#include "facture/pool.h"
+#include "facture/proto.h"
+
+#define RUN_MAX_WORKERS 64
+
+static void
+usage (FILE *out)
+{
+  fprintf (out,
+           "usage: facture run CAPTURE --out OUT [options]\n"
+           "  Fits every tile of CAPTURE on an embedded farm (coordinator, workers and the\n"
+           "  import agent in this process); OUT/tiles/<tile>/ holds what `facture fit` writes.\n"
+           "  --workers N     worker threads (default 2, at most the cores)\n"
+           "  --threads N     cores in all, split between the workers (default: all)\n"
+           "  --params JSON   fit options for every tile (docs/fit.md), e.g. '{\"flatten\":20}'\n"
+           "  --timeout S     give up after S seconds (default 86400)\n"
+           "  --log LEVEL     error|warn|info|debug (default warn)\n"
+           "Exit status: 0 every tile done; 3 some tile held (its reason is printed);\n"
+           "4 the farm could not run.\n");
+}
+
+typedef struct {
+  fct_coord_t *coord;
+  _Atomic int stop;
+  fct_err_t err;
+  int rc;
+} coord_thread_t;
+
+static void *
+coord_main (void *arg)
+{
+  coord_thread_t *ct = arg;
+  fct_err_clear (&ct->err);
+  while (!atomic_load (&ct->stop))
+    if (fct_coord_step (ct->coord, 50, &ct->err) != 0)
+      {
+        ct->rc = -1;
+        break;
+      }
+  return NULL;
+}
+
+typedef struct {
+  fct_daemon_opts_t o;
+  char name[32], work[FCT_PATH_MAX];
+  int pipe[2];
+  pthread_t thr;
+  bool started;
+  fct_err_t err;
+  int rc;
+} worker_thread_t;
+
+static void *
+worker_main (void *arg)
+{
+  worker_thread_t *w = arg;
+  fct_err_clear (&w->err);
+  w->rc = fct_daemon_run (&w->o, &w->err);
+  return NULL;
+}
+
+typedef struct {
+  char tile[FCT_PROTO_ID_MAX + 1];
+  char job[FCT_PROTO_ID_MAX + 1];
+  int state; /* 0 pending, 1 done (fetched), 2 held, 3 canceled */
+  char reason[FCT_PROTO_TEXT_MAX + 1];
+} tile_t;
+
+/* Downloads a done job's outputs into OUT/tiles/<tile>/. */
+static int
+fetch_outputs (fct_farmlink_t *link, const fct_json_t *job, const char *out, const char *tile,
+               fct_err_t *err)
+{
+  char part[FCT_PATH_MAX], dest[FCT_PATH_MAX], file[FCT_PATH_MAX];
+  snprintf (part, sizeof part, "%.3800s/tiles/.%s.part", out, tile);
+  snprintf (dest, sizeof dest, "%.3800s/tiles/%s", out, tile);
+  if (fct_is_dir (part) && fct_rm_rf (part, err) != 0)
+    return -1;
+  if (fct_mkdir_p (part, err) != 0)
+    return -1;
+  const fct_json_t *outs = fct_json_get (job, "outputs");
+  if (fct_json_type (outs) != FCT_JSON_ARRAY)
+    return fct_err_set (err, FCT_EPROTO, "job %s: STATUS has no outputs list", tile);
+  for (size_t i = 0; i < fct_json_len (outs); i++)
+    {
+      const fct_json_t *o = fct_json_at (outs, i);
+      const char *name = fct_json_string (fct_json_get (o, "name"), NULL);
+      const char *hex = fct_json_string (fct_json_get (o, "sha256"), NULL);
+      double size = fct_json_number (fct_json_get (o, "size"), -1);
+      uint8_t sha[FCT_SHA_LEN];
+      if (!name || !fct_proto_valid_path (name, strlen (name)) || !hex
+          || fct_proto_unhex (hex, sha) != 0 || !(size >= 0))
+        return fct_err_set (err, FCT_EPROTO, "job %s: output %zu is malformed in STATUS", tile, i);
+      snprintf (file, sizeof file, "%.3800s/%s", part, name);
+      char parent[FCT_PATH_MAX];
+      if (fct_path_dirname (parent, sizeof parent, file, err) != 0 || fct_mkdir_p (parent, err) != 0
+          || fct_farmlink_get_file (link, sha, (uint64_t) size, file, err) != 0)
+        return -1;
+    }
+  if (fct_is_dir (dest) && fct_rm_rf (dest, err) != 0)
+    return -1;
+  if (rename (part, dest) != 0)
+    return fct_err_errno (err, errno, "%s: rename into place", dest);
+  return 0;
+}
+
+/* STATUS of one job; *state_out: "queued", "leased", "done", "held", ... */
+static int
+job_status (fct_farmlink_t *link, const char *job, fct_json_t **root, fct_err_t *err)
+{
+  fct_msg_t m, r;
+  fct_msg_init (&m, FCT_CMD_STATUS);
+  m.scope = FCT_SCOPE_JOB;
+  snprintf (m.id, sizeof m.id, "%s", job);
+  if (fct_farmlink_request (link, &m, &r, err) != 0)
+    return -1;
+  int rc = 0;
+  if (r.status != 200)
+    rc = fct_err_set (err, FCT_EPROTO, "STATUS %s: %u %s", job, (unsigned) r.status, r.text);
+  else
+    rc = fct_json_parse (r.json ? r.json : "{}", r.json ? r.json_len : 2, NULL, "STATUS reply",
+                         root, err);
+  fct_msg_clear (&r);
+  return rc;
+}
+
+static int64_t
+now_ms (void)
+{
+  struct timespec ts;
+  clock_gettime (CLOCK_MONOTONIC, &ts);
+  return (int64_t) ts.tv_sec * 1000 + ts.tv_nsec / 1000000;
+}
+
+int
+fct_cmd_run (int argc, char **argv)
+{
+  const char *capture = NULL, *out = NULL, *params = NULL;
+  int nworkers = 2, threads = 0;
+  long timeout_s = 86400;
+  fct_log_t log = { NULL, FCT_LOG_WARN, "run" };
+  for (int i = 1; i < argc; i++)
+    {
+      const char *a = argv[i], *v = i + 1 < argc ? argv[i + 1] : NULL;
+      if (!strcmp (a, "--help") || !strcmp (a, "-h"))
+        {
+          usage (stdout);
+          return 0;
+        }
+      if (a[0] != '-')
+        {
+          if (capture)
+            {
+              fprintf (stderr, "facture run: one CAPTURE only (got '%s' too)\n", a);
+              return 2;
+            }
+          capture = a;
+          continue;
+        }
+      if (!v)
+        {
+          fprintf (stderr, "facture run: %s needs a value\n", a);
+          return 2;
+        }
+      i++;
+      char *end = NULL;
+      long n = strtol (v, &end, 10);
+      bool isnum = *v && !*end;
+      if (!strcmp (a, "--out"))
+        out = v;
+      else if (!strcmp (a, "--params"))
+        params = v;
+      else if (!strcmp (a, "--workers") && isnum && n >= 1 && n <= RUN_MAX_WORKERS)
+        nworkers = (int) n;
+      else if (!strcmp (a, "--threads") && isnum && n >= 1 && n <= 4096)
+        threads = (int) n;
+      else if (!strcmp (a, "--timeout") && isnum && n >= 1)
+        timeout_s = n;
+      else if (!strcmp (a, "--log") && fct_log_level_parse (v, &log.level) == 0)
+        ;
+      else
+        {
+          fprintf (stderr, "facture run: bad option or value: %s %s\n", a, v);
+          usage (stderr);
+          return 2;
+        }
+    }
+  if (!capture || !out)
+    {
+      usage (stderr);
+      return 2;
+    }
+  if (threads <= 0)
+    threads = fct_cpu_count ();
+  if (nworkers > threads)
+    nworkers = threads;
+
+  fct_err_t err;
+  fct_err_clear (&err);
+  char farm[FCT_PATH_MAX], path[FCT_PATH_MAX], painting[FCT_PROTO_ID_MAX + 1] = "";
+  snprintf (farm, sizeof farm, "%.4000s/.farm", out);
+  /* The capture must be readable before anything starts. */
+  fct_json_t *pj = NULL;
+  snprintf (path, sizeof path, "%.4000s/painting.json", capture);
+  if (fct_json_read_file (path, &pj, &err) != 0)
+    {
+      fprintf (stderr, "facture run: %s\n", err.msg);
+      return fct_code_exit_status (err.code);
+    }
+  snprintf (painting, sizeof painting, "%s", fct_json_string (fct_json_get (pj, "id"), ""));
+  fct_json_free (&pj);
+  char **tiles_dirs = NULL;
+  size_t ntiles = 0;
+  snprintf (path, sizeof path, "%.4000s/tiles", capture);
+  if (fct_list_dirs (path, &tiles_dirs, &ntiles, &err) != 0 || fct_mkdir_p (farm, &err) != 0)
+    {
+      fprintf (stderr, "facture run: %s\n", err.msg);
+      fct_strv_free (&tiles_dirs, ntiles);
+      return fct_code_exit_status (err.code);
+    }
+
+  /* The coordinator. */
+  fct_coord_config_t cfg;
+  fct_coord_config_default (&cfg);
+  snprintf (path, sizeof path, "%.4000s/coordinator", farm);
+  const char *lvl = log.level == FCT_LOG_DEBUG ? "debug" : log.level == FCT_LOG_INFO ? "info"
+                    : log.level == FCT_LOG_WARN ? "warn" : "error";
+  if (fct_coord_config_set (&cfg, "bind", "tcp://127.0.0.1:0", "facture run", &err) != 0
+      || fct_coord_config_set (&cfg, "state_dir", path, "facture run", &err) != 0
+      || fct_coord_config_set (&cfg, "curve", "off", "facture run", &err) != 0
+      || fct_coord_config_set (&cfg, "log_level", lvl, "facture run", &err) != 0)
+    {
+      fprintf (stderr, "facture run: %s\n", err.msg);
+      fct_strv_free (&tiles_dirs, ntiles);
+      return 70;
+    }
+  fct_log_t clog = { NULL, log.level, "run/coordinator" };
+  coord_thread_t ct = { 0 };
+  if (fct_coord_new (&cfg, &clog, &ct.coord, &err) != 0)
+    {
+      fprintf (stderr, "facture run: %s\n", err.msg);
+      fct_strv_free (&tiles_dirs, ntiles);
+      return fct_code_exit_status (err.code);
+    }
+  char endpoint[256];
+  snprintf (endpoint, sizeof endpoint, "%s", fct_coord_endpoint (ct.coord));
+  pthread_t cthr;
+  if (pthread_create (&cthr, NULL, coord_main, &ct) != 0)
+    {
+      fprintf (stderr, "facture run: cannot start the coordinator thread\n");
+      fct_coord_destroy (&ct.coord);
+      fct_strv_free (&tiles_dirs, ntiles);
+      return 4;
+    }
+
+  /* The workers. */
+  fct_log_t wlog = { NULL, log.level, "run/worker" };
+  worker_thread_t *ws = calloc ((size_t) nworkers, sizeof *ws);
+  int status = 0;
+  for (int i = 0; ws && i < nworkers; i++)
+    {
+      worker_thread_t *w = &ws[i];
+      fct_daemon_opts_default (&w->o);
+      snprintf (w->name, sizeof w->name, "run-w%d", i + 1);
+      snprintf (w->work, sizeof w->work, "%.4000s/%s", farm, w->name);
+      if (pipe (w->pipe) != 0)
+        break;
+      w->o.endpoint = endpoint;
+      w->o.name = w->name;
+      w->o.work_dir = w->work;
+      w->o.threads = threads / nworkers > 0 ? threads / nworkers : 1;
+      w->o.stop_fd = w->pipe[0];
+      w->o.finish_on_stop = false;
+      w->o.log = &wlog;
+      w->started = pthread_create (&w->thr, NULL, worker_main, w) == 0;
+    }
+
+  /* The agent. */
+  fct_agent_opts_t ao;
+  fct_agent_opts_default (&ao);
+  fct_log_t alog = { NULL, log.level, "run/agent" };
+  ao.endpoint = endpoint;
+  ao.log = &alog;
+  ao.params_json = params;
+  snprintf (path, sizeof path, "%.4000s/agent", farm);
+  ao.state_dir = path;
+  fct_agent_stats_t ast;
+  fct_err_t aerr;
+  fct_err_clear (&aerr);
+  int arc = fct_agent_import (capture, &ao, &ast, &aerr);
+  if (arc != 0)
+    fprintf (stderr, "facture run: import: %s\n", aerr.msg);
+
+  /* Wait for every submitted tile, fetching each as it is done. */
+  tile_t *tiles = calloc (ntiles ? ntiles : 1, sizeof *tiles);
+  void *ctx = zmq_ctx_new ();
+  fct_farmlink_t *link = NULL;
+  fct_farmlink_opts_t lo = { 0 };
+  lo.zmq_ctx = ctx;
+  lo.endpoint = endpoint;
+  lo.tries = 3;
+  if (!tiles || fct_farmlink_new (&lo, &link, &err) != 0)
+    status = 4;
+  size_t pending = 0, done = 0, held = 0;
+  for (size_t i = 0; tiles && i < ntiles; i++)
+    {
+      snprintf (tiles[i].tile, sizeof tiles[i].tile, "%s", tiles_dirs[i]);
+      snprintf (tiles[i].job, sizeof tiles[i].job, "%s.%s", painting, tiles_dirs[i]);
+      pending++;
+    }
+  int64_t deadline = now_ms () + timeout_s * 1000;
+  int64_t last_print = 0;
+  while (status == 0 && pending > 0)
+    {
+      for (size_t i = 0; i < ntiles && status == 0; i++)
+        {
+          tile_t *t = &tiles[i];
+          if (t->state != 0)
+            continue;
+          fct_json_t *root = NULL;
+          fct_err_clear (&err);
+          if (job_status (link, t->job, &root, &err) != 0)
+            {
+              if (err.code == FCT_EPROTO && strstr (err.msg, " 404 "))
+                {
+                  /* never submitted (the import refused it) */
+                  t->state = 3;
+                  snprintf (t->reason, sizeof t->reason, "not submitted");
+                  pending--;
+                  continue;
+                }
+              fprintf (stderr, "facture run: %s\n", err.msg);
+              status = 4;
+              break;
+            }
+          const fct_json_t *job = fct_json_get (root, "job");
+          const char *state = fct_json_string (fct_json_get (job, "state"), "");
+          if (!strcmp (state, "done"))
+            {
+              fct_err_clear (&err);
+              if (fetch_outputs (link, job, out, t->tile, &err) != 0)
+                {
+                  fprintf (stderr, "facture run: tile %s: %s\n", t->tile, err.msg);
+                  status = 4;
+                }
+              else
+                {
+                  t->state = 1;
+                  done++;
+                  pending--;
+                }
+            }
+          else if (!strcmp (state, "held") || !strcmp (state, "canceled"))
+            {
+              t->state = state[0] == 'h' ? 2 : 3;
+              snprintf (t->reason, sizeof t->reason, "%s",
+                        fct_json_string (fct_json_get (job, "reason"), state));
+              held++;
+              pending--;
+            }
+          fct_json_free (&root);
+        }
+      if (status || pending == 0)
+        break;
+      if (now_ms () > deadline)
+        {
+          fprintf (stderr, "facture run: %zu tile(s) still pending after %ld s; giving up (run "
+                   "again to resume)\n", pending, timeout_s);
+          status = 4;
+          break;
+        }
+      if (now_ms () - last_print > 5000)
+        {
+          fprintf (stderr, "facture run: %zu/%zu tiles done, %zu held\n", done, ntiles, held);
+          last_print = now_ms ();
+        }
+      struct timespec ts = { 0, 200 * 1000000L };
+      nanosleep (&ts, NULL);
+    }
+  fct_farmlink_destroy (&link);
+  zmq_ctx_term (ctx);
+
+  /* Stop everything: workers first (they say DISCONNECT), then the coordinator. */
+  for (int i = 0; ws && i < nworkers; i++)
+    if (ws[i].started)
+      {
+        if (write (ws[i].pipe[1], "x", 1) != 1)
+          fprintf (stderr, "facture run: cannot stop worker %d\n", i + 1);
+      }
+  for (int i = 0; ws && i < nworkers; i++)
+    {
+      if (ws[i].started)
+        {
+          pthread_join (ws[i].thr, NULL);
+          if (ws[i].rc != 0)
+            fprintf (stderr, "facture run: worker %s: %s\n", ws[i].name, ws[i].err.msg);
+        }
+      if (ws[i].pipe[0] > 0)
+        {
+          close (ws[i].pipe[0]);
+          close (ws[i].pipe[1]);
+        }
+    }
+  free (ws);
+  atomic_store (&ct.stop, 1);
+  pthread_join (cthr, NULL);
+  if (ct.rc != 0)
+    fprintf (stderr, "facture run: coordinator: %s\n", ct.err.msg);
+  fct_coord_destroy (&ct.coord);
+
+  for (size_t i = 0; tiles && i < ntiles; i++)
+    if (tiles[i].state >= 2)
+      fprintf (stderr, "facture run: tile %s %s: %s\n", tiles[i].tile,
+               tiles[i].state == 2 ? "held" : "not done", tiles[i].reason);
+  printf ("facture run: %zu of %zu tiles done, %zu held or failed; results in %s/tiles/\n", done,
+          ntiles, ntiles - done, out);
+  free (tiles);
+  fct_strv_free (&tiles_dirs, ntiles);
+  if (status)
+    return status;
+  return done == ntiles && arc == 0 ? 0 : 3;
+}
