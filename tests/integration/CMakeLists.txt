@@ -2,7 +2,7 @@
 # loopback, driven by harness.{h,c}; each bounded in time.
 add_library(fct_harness STATIC harness.c)
 target_include_directories(fct_harness PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
-target_link_libraries(fct_harness PUBLIC fct_check)
+target_link_libraries(fct_harness PUBLIC fct_check fct_common)
 
 # fct_farm_test(name labels timeout [libs...]): farm_<name>.c -> test farm.<name>.
 function(fct_farm_test name labels timeout)
@@ -12,3 +12,15 @@ function(fct_farm_test name labels timeout)
 endfunction()
 
 fct_farm_test(checker unit 10)
+
+# The tile fit (fit): `facture fit` as a process on prepared tiles.
+# fct_fit_test(name labels timeout): fit_<name>.c -> test fit.<name>.
+function(fct_fit_test name labels timeout)
+  add_executable(fit_${name} fit_${name}.c)
+  target_link_libraries(fit_${name} PRIVATE fct_check fct_common)
+  add_dependencies(fit_${name} facture)
+  fct_add_test(NAME fit.${name} LABELS ${labels} COMMAND fit_${name} TIMEOUT ${timeout})
+endfunction()
+fct_fit_test(bad_input integration 60)
+fct_fit_test(real integration 60)
+fct_farm_test(noop integration 60)

@@ -505,3 +505,160 @@ fct_ck_ok (const fct_ck_report_t *r)
 {
   return r->lost == 0 && r->unexpected == 0 && r->duplicated == 0 && r->acked > 0;
 }
+
+/* --- the test client --- */
+
+#include <zmq.h>
+
+#include "facture/blobclient.h"
+#include "facture/json.h"
+#include "facture/proto.h"
+
+int
+fct_hc_open (fct_hc_t *hc, const char *endpoint, int tries)
+{
+  memset (hc, 0, sizeof *hc);
+  hc->ctx = zmq_ctx_new ();
+  fct_farmlink_opts_t lo = { 0 };
+  lo.zmq_ctx = hc->ctx;
+  lo.endpoint = endpoint;
+  lo.tries = tries > 0 ? tries : 3;
+  lo.timeout_ms = 3000;
+  fct_err_t err;
+  fct_err_clear (&err);
+  fct_farmlink_t *l = NULL;
+  if (fct_farmlink_new (&lo, &l, &err) != 0)
+    {
+      fprintf (stderr, "harness: %s\n", err.msg);
+      return -1;
+    }
+  hc->link = l;
+  return 0;
+}
+
+void
+fct_hc_close (fct_hc_t *hc)
+{
+  fct_farmlink_t *l = hc->link;
+  fct_farmlink_destroy (&l);
+  hc->link = NULL;
+  if (hc->ctx)
+    zmq_ctx_term (hc->ctx);
+  hc->ctx = NULL;
+}
+
+static int
+hc_request (fct_hc_t *hc, fct_msg_t *m, char **json, size_t *json_len, char *text, size_t tcap)
+{
+  fct_msg_t r;
+  fct_err_t err;
+  fct_err_clear (&err);
+  if (fct_farmlink_request (hc->link, m, &r, &err) != 0)
+    {
+      fprintf (stderr, "harness: %s: %s\n", fct_proto_cmd_name (m->cmd), err.msg);
+      return -1;
+    }
+  int status = r.status;
+  if (text && tcap)
+    snprintf (text, tcap, "%s", r.text);
+  if (json)
+    {
+      *json = malloc (r.json_len + 1);
+      if (*json)
+        {
+          memcpy (*json, r.json ? r.json : "", r.json_len);
+          (*json)[r.json_len] = '\0';
+          *json_len = r.json_len;
+        }
+    }
+  fct_msg_clear (&r);
+  return status;
+}
+
+int
+fct_hc_declare (fct_hc_t *hc, const char *painting, unsigned tiles_expected)
+{
+  fct_msg_t m;
+  fct_msg_init (&m, FCT_CMD_DECLARE);
+  snprintf (m.painting, sizeof m.painting, "%s", painting);
+  m.tiles_expected = tiles_expected;
+  m.priority = 5;
+  m.json = "{}";
+  m.json_len = 2;
+  return hc_request (hc, &m, NULL, NULL, NULL, 0);
+}
+
+int
+fct_hc_submit_noop (fct_hc_t *hc, const char *job, const char *painting, const char *params)
+{
+  fct_msg_t m;
+  fct_msg_init (&m, FCT_CMD_SUBMIT);
+  snprintf (m.job, sizeof m.job, "%s", job);
+  snprintf (m.kind, sizeof m.kind, "noop");
+  snprintf (m.painting, sizeof m.painting, "%s", painting);
+  m.json = params ? params : "{}";
+  m.json_len = strlen (m.json);
+  return hc_request (hc, &m, NULL, NULL, NULL, 0);
+}
+
+int
+fct_hc_job_state (fct_hc_t *hc, const char *job, char *state, size_t scap, char *reason,
+                  size_t rcap, int *attempt)
+{
+  fct_msg_t m;
+  fct_msg_init (&m, FCT_CMD_STATUS);
+  m.scope = FCT_SCOPE_JOB;
+  snprintf (m.id, sizeof m.id, "%s", job);
+  char *json = NULL;
+  size_t len = 0;
+  if (scap)
+    state[0] = '\0';
+  if (rcap)
+    reason[0] = '\0';
+  int st = hc_request (hc, &m, &json, &len, NULL, 0);
+  if (st == 200 && json)
+    {
+      fct_json_t *root = NULL;
+      fct_err_t err;
+      fct_err_clear (&err);
+      if (fct_json_parse (json, len, NULL, "STATUS", &root, &err) == 0)
+        {
+          const fct_json_t *j = fct_json_get (root, "job");
+          if (scap)
+            snprintf (state, scap, "%s", fct_json_string (fct_json_get (j, "state"), ""));
+          if (rcap)
+            snprintf (reason, rcap, "%s", fct_json_string (fct_json_get (j, "reason"), ""));
+          if (attempt)
+            *attempt = (int) fct_json_number (fct_json_get (j, "attempt"), -1);
+          fct_json_free (&root);
+        }
+    }
+  free (json);
+  return st;
+}
+
+long long
+fct_hc_counter (fct_hc_t *hc, const char *name)
+{
+  fct_msg_t m;
+  fct_msg_init (&m, FCT_CMD_STATUS);
+  m.scope = FCT_SCOPE_FARM;
+  char *json = NULL;
+  size_t len = 0;
+  long long v = -1;
+  if (hc_request (hc, &m, &json, &len, NULL, 0) == 200 && json)
+    {
+      fct_json_t *root = NULL;
+      fct_err_t err;
+      fct_err_clear (&err);
+      if (fct_json_parse (json, len, NULL, "STATUS", &root, &err) == 0)
+        {
+          const fct_json_t *c = fct_json_get (fct_json_get (root, "counters"), name);
+          if (fct_json_type (c) == FCT_JSON_NUMBER)
+            v = (long long) fct_json_number (c, -1);
+          fct_json_free (&root);
+        }
+    }
+  free (json);
+  return v;
+}

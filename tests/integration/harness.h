@@ -144,3 +144,25 @@ void fct_ck_check (const fct_checker_t *ck, fct_ck_report_t *r);
 bool fct_ck_ok (const fct_ck_report_t *r);
 
 #endif
+
+/* --- a farm client for tests (STATUS, SUBMIT noop), over facture/blobclient.h --- */
+
+typedef struct {
+  void *ctx;
+  void *link; /* fct_farmlink_t * */
+} fct_hc_t;
+
+/* Connects lazily to endpoint (no CURVE); tries: per request (0: 3). */
+int fct_hc_open (fct_hc_t *hc, const char *endpoint, int tries);
+void fct_hc_close (fct_hc_t *hc);
+/* DECLARE a painting (idempotent).  Returns the REPLY status, -1 when unreachable. */
+int fct_hc_declare (fct_hc_t *hc, const char *painting, unsigned tiles_expected);
+/* SUBMIT a noop job with params JSON.  Returns the REPLY status (201, 208,
+ * ...), -1 when the coordinator could not be reached. */
+int fct_hc_submit_noop (fct_hc_t *hc, const char *job, const char *painting, const char *params);
+/* STATUS of one job: state ("queued", "done", "held", ...; "" when
+ * unknown) and reason.  Returns the REPLY status, -1 when unreachable. */
+int fct_hc_job_state (fct_hc_t *hc, const char *job, char *state, size_t scap, char *reason,
+                      size_t rcap, int *attempt);
+/* A farm-wide counter from STATUS scope farm ("bad_frames", ...), -1 if absent. */
+long long fct_hc_counter (fct_hc_t *hc, const char *name);

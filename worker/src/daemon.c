@@ -75,17 +75,18 @@ typedef struct {
   wjob_t *jobs;
   int answered;
   bool stopping;
+  bool ready_pending; /* READY not yet taken by the socket (still connecting) */
   int64_t stop_deadline;
   char kinds[FCT_PROTO_KINDS_MAX][FCT_PROTO_KIND_MAX + 1];
   size_t nkinds;
   fct_ref_t refs[FCT_PROTO_REFS_MAX]; /* scratch for READY / HEARTBEAT */
 } loop_t;
 
-static void
+static bool
 send_msg (loop_t *L, const fct_msg_t *m)
 {
   if (!L->sock)
-    return;
+    return false;
   fct_err_t err;
   fct_err_clear (&err);
   /* DONTWAIT: with ZMQ_IMMEDIATE and no connection the message is dropped
@@ -94,9 +95,10 @@ send_msg (loop_t *L, const fct_msg_t *m)
     {
       if (zmq_errno () != EAGAIN)
         fct_log (L->wd->log, FCT_LOG_WARN, "send %s: %s", fct_proto_cmd_name (m->cmd), err.msg);
-      return;
+      return false;
     }
   L->last_send = now_ms ();
+  return true;
 }
 
 static size_t
@@ -132,8 +134,9 @@ send_ready (loop_t *L)
   m.nkinds = L->nkinds;
   m.refs = L->refs;
   m.nrefs = held_refs (L, L->refs, FCT_PROTO_REFS_MAX);
-  send_msg (L, &m);
-  fct_log (wd->log, FCT_LOG_INFO, "READY sent to %s (%zu jobs held)", wd->o.endpoint, m.nrefs);
+  L->ready_pending = !send_msg (L, &m);
+  if (!L->ready_pending)
+    fct_log (wd->log, FCT_LOG_INFO, "READY sent to %s (%zu jobs held)", wd->o.endpoint, m.nrefs);
 }
 
 static void
@@ -731,9 +734,13 @@ fct_daemon_run (const fct_daemon_opts_t *opts, fct_err_t *err)
           send_ready (L);
         }
       int64_t t = now_ms ();
+      if (L->ready_pending && !L->session)
+        send_ready (L); /* the connection may be up now */
       int64_t next_hb = L->last_send + L->hb_ms;
       if (L->jobs && L->last_hb + L->hb_ms < next_hb)
         next_hb = L->last_hb + L->hb_ms;
+      if (L->ready_pending && next_hb > t + 20)
+        next_hb = t + 20;
       poll_once (L, (long) (next_hb - t > 0 ? next_hb - t : 0));
       t = now_ms ();
       if (L->sock && t - L->last_recv > (int64_t) L->liveness * L->hb_ms)

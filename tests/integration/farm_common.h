@@ -1,0 +1,118 @@
+/* farm_common.h: the pieces every farm test starts with — a coordinator
+ * process on a free loopback port with fast timers, and worker processes.
+ * Header-only (static functions) so each test stays one file. */
+#ifndef FACTURE_TESTS_FARM_COMMON_H
+#define FACTURE_TESTS_FARM_COMMON_H
+
+#include <stdio.h>
+#include <string.h>
+
+#include "harness.h"
+
+/* Fast timers so that faults are detected within a second or two:
+ * heartbeat 200 ms x liveness 3 = a lost worker after 0.6 s; lease 2 s;
+ * back-off 100 ms doubling to 400 ms; 3 attempts before a hold. */
+#define FARM_HB_MS "200"
+
+static char farm_endpoint[128];
+
+static fct_proc_t *
+farm_start_coordinator (fct_h_t *h, int port, const char *extra_set)
+{
+  snprintf (farm_endpoint, sizeof farm_endpoint, "tcp://127.0.0.1:%d", port);
+  static char state[1024];
+  snprintf (state, sizeof state, "%s", fct_h_path (h, "coord"));
+  char *argv[32];
+  int n = 0;
+  argv[n++] = (char *) fct_h_binpath (h, "facture-coordinator");
+  argv[n++] = "--bind";
+  argv[n++] = farm_endpoint;
+  argv[n++] = "--state";
+  argv[n++] = state;
+  argv[n++] = "--set";
+  argv[n++] = "heartbeat_ms=" FARM_HB_MS;
+  argv[n++] = "--set";
+  argv[n++] = "liveness=3";
+  argv[n++] = "--set";
+  argv[n++] = "lease_ms=2000";
+  argv[n++] = "--set";
+  argv[n++] = "backoff_base_ms=100";
+  argv[n++] = "--set";
+  argv[n++] = "backoff_max_ms=400";
+  argv[n++] = "--set";
+  argv[n++] = "max_attempts=3";
+  if (extra_set)
+    {
+      argv[n++] = "--set";
+      argv[n++] = (char *) extra_set;
+    }
+  argv[n] = NULL;
+  return fct_h_spawn (h, "coordinator", argv);
+}
+
+static fct_proc_t *
+farm_start_worker (fct_h_t *h, const char *name, const char *slots, const char *threads)
+{
+  static char work[8][1024];
+  static int next;
+  char *w = work[next++ % 8];
+  char rel[128];
+  snprintf (rel, sizeof rel, "work-%s", name);
+  snprintf (w, 1024, "%s", fct_h_path (h, rel));
+  char *argv[] = { (char *) fct_h_binpath (h, "facture-worker"),
+                   "--coordinator", farm_endpoint,
+                   "--name", (char *) name,
+                   "--work", w,
+                   "--slots", (char *) slots,
+                   "--threads", (char *) threads,
+                   "--heartbeat-ms", FARM_HB_MS,
+                   NULL };
+  return fct_h_spawn (h, name, argv);
+}
+
+typedef struct {
+  fct_hc_t *hc;
+  const char *const *jobs;
+  size_t n;
+  size_t finished;
+} farm_wait_t;
+
+/* true when every job is done or held. */
+static bool
+farm_all_finished (void *arg)
+{
+  farm_wait_t *w = arg;
+  w->finished = 0;
+  for (size_t i = 0; i < w->n; i++)
+    {
+      char state[32];
+      if (fct_hc_job_state (w->hc, w->jobs[i], state, sizeof state, NULL, 0, NULL) != 200)
+        return false;
+      if (!strcmp (state, "done") || !strcmp (state, "held"))
+        w->finished++;
+    }
+  return w->finished == w->n;
+}
+
+/* Fills the checker's done/held from STATUS and its stored counts from
+ * every worker log. */
+static void
+farm_collect (fct_h_t *h, fct_hc_t *hc, fct_checker_t *ck, const char *const *jobs, size_t n)
+{
+  for (size_t i = 0; i < n; i++)
+    {
+      char state[32];
+      if (fct_hc_job_state (hc, jobs[i], state, sizeof state, NULL, 0, NULL) == 200)
+        {
+          if (!strcmp (state, "done"))
+            fct_ck_done (ck, jobs[i]);
+          else if (!strcmp (state, "held"))
+            fct_ck_held (ck, jobs[i]);
+        }
+    }
+  for (size_t i = 0; i < h->nprocs; i++)
+    if (strncmp (h->procs[i].name, "worker", 6) == 0 || strncmp (h->procs[i].name, "agent", 5) == 0)
+      fct_ck_scan_log (ck, h->procs[i].log);
+}
+
+#endif
