@@ -1,0 +1,181 @@
+/* test_blobstore.c: the coordinator's content-addressed store
+ * (facture/blobstore.h) on a real directory.
+ *
+ * Shown: a chunked upload becomes visible only when complete and its bytes
+ * hash to its name; wrong bytes are discarded (bad_hash) and never visible;
+ * an out-of-order chunk asks for a resync; an interrupted upload resumes
+ * from the partial file and still verifies; a second connection cannot
+ * interleave an upload of the same blob; the upload limit refuses; reads
+ * are exact, bounded and report range and absence; size-0 blobs work.
+ * All checks are exact byte comparisons.
+ */
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <unistd.h>
+
+#include "check.h"
+#include "facture/blobstore.h"
+#include "facture/fs.h"
+#include "facture/sha256.h"
+
+#define SIZE (3u * 1000u * 1000u + 17u)
+#define CHUNK (1u << 20)
+
+static uint8_t *
+pattern (size_t n, unsigned seed)
+{
+  uint8_t *p = malloc (n);
+  uint32_t x = seed * 2654435761u + 1;
+  for (size_t i = 0; i < n; i++) {
+    x ^= x << 13;
+    x ^= x >> 17;
+    x ^= x << 5;
+    p[i] = (uint8_t) x;
+  }
+  return p;
+}
+
+static int
+upload (fct_blobstore_t *bs, const char *owner, const uint8_t sha[32], const uint8_t *data,
+        size_t from, size_t to, uint64_t *next)
+{
+  int status = -1;
+  char note[256];
+  for (size_t off = from; off < to; off += CHUNK) {
+    size_t len = to - off < CHUNK ? to - off : CHUNK;
+    fct_blobstore_put_chunk (bs, owner, strlen (owner), sha, off, data + off, len, &status, next,
+                             note, sizeof note);
+    if (status != FCT_PUTACK_MORE)
+      break;
+  }
+  return status;
+}
+
+int
+main (void)
+{
+  char root[256];
+  snprintf (root, sizeof root, "/tmp/fct_blobstore_%ld", (long) getpid ());
+  fct_err_t err;
+  fct_err_clear (&err);
+  fct_blobstore_t *bs = NULL;
+  REQUIRE (fct_blobstore_open (root, 2, 1, &bs, &err) == 0);
+
+  uint8_t *data = pattern (SIZE, 1), sha[32];
+  REQUIRE (fct_sha256 (data, SIZE, sha, &err) == 0);
+  CHECK (!fct_blobstore_has (bs, sha, NULL));
+
+  /* A whole upload. */
+  int status;
+  uint64_t offset, next, size;
+  char note[256];
+  REQUIRE (fct_blobstore_put_begin (bs, "peerA", 5, sha, SIZE, &status, &offset, note, sizeof note,
+                                    &err)
+           == 0);
+  CHECK (status == FCT_PUT_SEND && offset == 0);
+  CHECK (upload (bs, "peerA", sha, data, 0, 2 * CHUNK, &next) == FCT_PUTACK_MORE);
+  CHECK (!fct_blobstore_has (bs, sha, NULL)); /* not visible before the end */
+  /* Another connection may not interleave. */
+  REQUIRE (fct_blobstore_put_begin (bs, "peerB", 5, sha, SIZE, &status, &offset, note, sizeof note,
+                                    &err)
+           == 0);
+  CHECK (status == FCT_PUT_REFUSED && strstr (note, "another connection"));
+  /* Out of order: resync, then resume from the partial file. */
+  fct_blobstore_put_chunk (bs, "peerA", 5, sha, 5, data + 5, 10, &status, &next, note, sizeof note);
+  CHECK (status == FCT_PUTACK_RESYNC && next == 2 * CHUNK);
+  REQUIRE (fct_blobstore_put_begin (bs, "peerA", 5, sha, SIZE, &status, &offset, note, sizeof note,
+                                    &err)
+           == 0);
+  CHECK (status == FCT_PUT_SEND && offset == 2 * CHUNK);
+  CHECK (upload (bs, "peerA", sha, data, offset, SIZE, &next) == FCT_PUTACK_STORED);
+  CHECK (next == SIZE);
+  CHECK (fct_blobstore_has (bs, sha, &size) && size == SIZE);
+  /* The stored file hashes to its name. */
+  char path[4096];
+  uint8_t got[32];
+  REQUIRE (fct_blobstore_path (bs, sha, path, sizeof path, &err) == 0);
+  REQUIRE (fct_sha256_file (path, got, &size, &err) == 0);
+  CHECK (memcmp (got, sha, 32) == 0 && size == SIZE);
+  /* Already present. */
+  REQUIRE (fct_blobstore_put_begin (bs, "peerB", 5, sha, SIZE, &status, &offset, note, sizeof note,
+                                    &err)
+           == 0);
+  CHECK (status == FCT_PUT_PRESENT);
+
+  /* Reads: exact, short at the end, range, absent. */
+  uint8_t *buf = malloc (CHUNK);
+  size_t n;
+  fct_blobstore_read (bs, sha, 12345, 1000, buf, &n, &size, &status);
+  CHECK (status == FCT_CHUNK_OK && n == 1000 && size == SIZE && !memcmp (buf, data + 12345, 1000));
+  fct_blobstore_read (bs, sha, SIZE - 7, 1000, buf, &n, &size, &status);
+  CHECK (status == FCT_CHUNK_OK && n == 7 && !memcmp (buf, data + SIZE - 7, 7));
+  fct_blobstore_read (bs, sha, SIZE + 1, 10, buf, &n, &size, &status);
+  CHECK (status == FCT_CHUNK_RANGE && n == 0);
+  uint8_t other[32] = { 7 };
+  fct_blobstore_read (bs, other, 0, 10, buf, &n, &size, &status);
+  CHECK (status == FCT_CHUNK_NOT_FOUND);
+
+  /* Wrong bytes under a name: discarded, never visible. */
+  uint8_t *bad = pattern (SIZE, 2), badsha[32];
+  memcpy (badsha, sha, 32);
+  badsha[0] ^= 1;
+  REQUIRE (fct_blobstore_put_begin (bs, "peerC", 5, badsha, SIZE, &status, &offset, note,
+                                    sizeof note, &err)
+           == 0);
+  CHECK (status == FCT_PUT_SEND);
+  CHECK (upload (bs, "peerC", badsha, bad, 0, SIZE, &next) == FCT_PUTACK_BAD_HASH);
+  CHECK (!fct_blobstore_has (bs, badsha, NULL));
+  /* ... and a fresh upload under that name starts at 0 again. */
+  REQUIRE (fct_blobstore_put_begin (bs, "peerC", 5, badsha, SIZE, &status, &offset, note,
+                                    sizeof note, &err)
+           == 0);
+  CHECK (status == FCT_PUT_SEND && offset == 0);
+
+  /* A chunk without a session, and the upload limit (2). */
+  fct_blobstore_put_chunk (bs, "peerZ", 5, sha, 0, data, 10, &status, &next, note, sizeof note);
+  CHECK (status == FCT_PUTACK_RESYNC);
+  uint8_t s2[32] = { 2 }, s3[32] = { 3 };
+  REQUIRE (fct_blobstore_put_begin (bs, "peerD", 5, s2, 100, &status, &offset, note, sizeof note,
+                                    &err)
+           == 0);
+  CHECK (status == FCT_PUT_SEND);
+  REQUIRE (fct_blobstore_put_begin (bs, "peerD", 5, s3, 100, &status, &offset, note, sizeof note,
+                                    &err)
+           == 0);
+  CHECK (status == FCT_PUT_REFUSED && strstr (note, "uploads in progress"));
+  fct_blobstore_drop_owner (bs, "peerC", 5);
+  REQUIRE (fct_blobstore_put_begin (bs, "peerD", 5, s3, 100, &status, &offset, note, sizeof note,
+                                    &err)
+           == 0);
+  CHECK (status == FCT_PUT_SEND);
+
+  /* Size 0: only the empty digest. */
+  uint8_t empty[32];
+  REQUIRE (fct_sha256 (NULL, 0, empty, &err) == 0);
+  REQUIRE (fct_blobstore_put_begin (bs, "peerE", 5, empty, 0, &status, &offset, note, sizeof note,
+                                    &err)
+           == 0);
+  CHECK (status == FCT_PUT_PRESENT && fct_blobstore_has (bs, empty, &size) && size == 0);
+  REQUIRE (fct_blobstore_put_begin (bs, "peerE", 5, s2, 0, &status, &offset, note, sizeof note,
+                                    &err)
+           == 0);
+  CHECK (status == FCT_PUT_REFUSED);
+
+  /* put_bytes: the name is the digest. */
+  uint8_t s4[32];
+  REQUIRE (fct_blobstore_put_bytes (bs, "hello", 5, s4, &err) == 0);
+  fct_blobstore_read (bs, s4, 0, 100, buf, &n, &size, &status);
+  CHECK (status == FCT_CHUNK_OK && n == 5 && !memcmp (buf, "hello", 5));
+
+  fct_blobstore_stats_t st;
+  fct_blobstore_stats (bs, &st);
+  CHECK (st.stored == 3 && st.bad_hash == 1 && st.resumed == 1);
+  fct_blobstore_close (&bs);
+  CHECK (bs == NULL);
+  free (buf);
+  free (data);
+  free (bad);
+  fct_rm_rf (root, &err);
+  return fct_check_done ();
+}
