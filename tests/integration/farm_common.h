@@ -16,7 +16,7 @@
 
 static char farm_endpoint[128];
 
-static fct_proc_t *
+static inline fct_proc_t *
 farm_start_coordinator (fct_h_t *h, int port, const char *extra_set)
 {
   snprintf (farm_endpoint, sizeof farm_endpoint, "tcp://127.0.0.1:%d", port);
@@ -50,7 +50,7 @@ farm_start_coordinator (fct_h_t *h, int port, const char *extra_set)
   return fct_h_spawn (h, "coordinator", argv);
 }
 
-static fct_proc_t *
+static inline fct_proc_t *
 farm_start_worker (fct_h_t *h, const char *name, const char *slots, const char *threads)
 {
   static char work[8][1024];
@@ -78,7 +78,7 @@ typedef struct {
 } farm_wait_t;
 
 /* true when every job is done or held. */
-static bool
+static inline bool
 farm_all_finished (void *arg)
 {
   farm_wait_t *w = arg;
@@ -96,7 +96,7 @@ farm_all_finished (void *arg)
 
 /* Fills the checker's done/held from STATUS and its stored counts from
  * every worker log. */
-static void
+static inline void
 farm_collect (fct_h_t *h, fct_hc_t *hc, fct_checker_t *ck, const char *const *jobs, size_t n)
 {
   for (size_t i = 0; i < n; i++)
