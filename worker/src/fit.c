@@ -250,7 +250,7 @@ match_lights (fit_t *F, fct_err_t *err)
     }
   free (lp_of);
   if (F->K < 3)
-    return fct_err_set (err, FCT_EINVAL,
+    return fct_err_set (err, FCT_EFORMAT,
                         "%s: only %zu usable lights (above the painting plane); photometric "
                         "stereo needs at least 3",
                         F->lp_path, F->K);
@@ -863,6 +863,8 @@ fit_run (fit_t *F, fct_err_t *err)
   if (fct_ps_new (F->K, F->far, &F->pp, &F->ps, err) != 0)
     {
       fct_err_prefix (err, "%s", F->lp_path);
+      if (err)
+        err->code = FCT_EFORMAT; /* the LP file's content, not a usage error */
       return -1;
     }
   if (setup_buffers (F, err) != 0 || open_writers (F, err) != 0)
