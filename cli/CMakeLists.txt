@@ -11,3 +11,5 @@ target_link_libraries(facture PRIVATE fct_worker)
 # and the import agent in one process.
 target_sources(facture PRIVATE cmd_run.c)
 target_link_libraries(facture PRIVATE fct_coord fct_daemon fct_agent)
+# RTI verbs (rti): rti, relight, normals.
+target_sources(facture PRIVATE cmd_rti.c cmd_relight.c cmd_normals.c)

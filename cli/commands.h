@@ -4,6 +4,8 @@
 #ifndef FACTURE_CLI_COMMANDS_H
 #define FACTURE_CLI_COMMANDS_H
 
+#include "facture/rti_fit.h"
+
 typedef struct {
   const char *name;
   int (*run) (int argc, char **argv); /* argv[0] is the verb */
@@ -16,5 +18,16 @@ extern const fct_command_t FCT_COMMANDS[];
 int fct_cmd_keygen (int argc, char **argv);
 int fct_cmd_run (int argc, char **argv);
 int fct_cmd_fit (int argc, char **argv);
+
+int fct_cmd_rti (int argc, char **argv);
+int fct_cmd_relight (int argc, char **argv);
+int fct_cmd_normals (int argc, char **argv);
+
+/* The RTI options shared by `facture rti` and `facture fit` (cmd_rti.c):
+ * if argv[*i] is one, applies it to *o (advancing *i past its value) and
+ * returns 1; 0 if it is not an RTI option; -1 after a message on a bad
+ * value.  fct_cli_rti_help is their help text. */
+int fct_cli_rti_option (int argc, char **argv, int *i, fct_rti_fit_opts_t *o);
+const char *fct_cli_rti_help (void);
 
 #endif

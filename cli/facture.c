@@ -9,6 +9,9 @@ const fct_command_t FCT_COMMANDS[] = {
   { "run", fct_cmd_run, "fit a whole capture on an embedded farm (coordinator + workers + agent)" },
   { "keygen", fct_cmd_keygen, "make a CURVE key pair for a farm peer (and allow-list it)" },
   { "fit", fct_cmd_fit, "fit one RTI tile: normals, albedo, specular" },
+  { "rti", fct_cmd_rti, "write a tile's RTI files (HSH .rti, PTM, web RTI); --eval: leave-one-out" },
+  { "relight", fct_cmd_relight, "render a .ptm, .rti or web RTI under a light" },
+  { "normals", fct_cmd_normals, "normal map of a .ptm (polynomial peak) or .rti (HSH)" },
   { NULL, NULL, NULL },
 };
 

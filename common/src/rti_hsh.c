@@ -73,12 +73,15 @@ read_hsh (fct_rtiio_in_t *in, fct_rti_t *rti, fct_err_t *err)
   char line[FCT_RTIIO_LINE_MAX], shown[48];
   memset (rti, 0, sizeof *rti);
   int comments = 0;
+  bool linear = false;
   for (;;)
     {
       if (fct_rtiio_in_line (in, line, sizeof line, err) < 0)
         return fct_err_set (err, FCT_EFORMAT, "%s: not an .rti file", what);
       if (line[0] != '#')
         break;
+      if (strncmp (line, "#FACTURE_TRANSFER linear", 24) == 0)
+        linear = true;
       if (++comments > MAX_COMMENT_LINES)
         return fct_err_set (err, FCT_EFORMAT, "%s: more than %d comment lines; not an .rti file",
                             what, MAX_COMMENT_LINES);
@@ -122,6 +125,7 @@ read_hsh (fct_rtiio_in_t *in, fct_rti_t *rti, fct_err_t *err)
                         "(a float intermediate file of the HSH fitter cannot be viewed)",
                         what, tbe[2]);
   rti->basis = terms == 4 ? FCT_RTI_HSH2 : FCT_RTI_HSH3;
+  rti->transfer = linear ? FCT_RTI_TRANSFER_LINEAR : FCT_RTI_TRANSFER_DISPLAY;
   rti->width = (int) whc[0], rti->height = (int) whc[1];
   rti->nplanes = 3 * (int) terms;
   uint8_t sb[2 * 9 * 4];
@@ -204,8 +208,9 @@ fct_hsh_writer_open (const char *path, const fct_rti_t *hdr, fct_hsh_writer_t **
     return fct_err_set (err, FCT_ENOMEM, "%s: out of memory", path);
   w->width = hdr->width, w->height = hdr->height, w->nplanes = hdr->nplanes;
   char head[256];
-  int n = snprintf (head, sizeof head, "#HSH1.2\r\n3\r\n%d %d 3\r\n%d 2 1\r\n", hdr->width,
-                    hdr->height, T);
+  int n = snprintf (head, sizeof head, "#HSH1.2\r\n%s3\r\n%d %d 3\r\n%d 2 1\r\n",
+                    hdr->transfer == FCT_RTI_TRANSFER_LINEAR ? "#FACTURE_TRANSFER linear\r\n" : "",
+                    hdr->width, hdr->height, T);
   uint8_t sb[2 * 9 * 4];
   for (int t = 0; t < T; t++)
     put_le_float (sb + 4 * t, hdr->scale[t]), put_le_float (sb + 4 * (T + t), hdr->bias[t]);

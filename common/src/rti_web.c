@@ -135,6 +135,8 @@ fct_webrti_parse_info (const char *text, size_t len, const char *what, fct_rti_t
       goto done;
     }
   hdr->width = (int) w, hdr->height = (int) h, hdr->nplanes = (int) np;
+  hdr->transfer = strcmp (fct_json_string (fct_json_get (root, "transfer"), ""), "linear") == 0
+                    ? FCT_RTI_TRANSFER_LINEAR : FCT_RTI_TRANSFER_DISPLAY;
   if ((size_t) w * (size_t) h > FCT_RTI_MAX_PIXELS)
     {
       fct_err_set (err, FCT_ERANGE, "%s: %ldx%ld pixels is beyond the limit", what, w, h);
@@ -398,7 +400,8 @@ write_info (const fct_webrti_writer_t *w, fct_err_t *err)
   fct_jw_key (&j, "colorspace"), fct_jw_string (&j, h->basis == FCT_RTI_PTM_LRGB ? "lrgb" : "rgb");
   fct_jw_key (&j, "nplanes"), fct_jw_int (&j, h->nplanes);
   fct_jw_key (&j, "quality"), fct_jw_int (&j, w->quality);
-  fct_jw_key (&j, "transfer"), fct_jw_string (&j, "linear");
+  if (h->transfer == FCT_RTI_TRANSFER_LINEAR)
+    fct_jw_key (&j, "transfer"), fct_jw_string (&j, "linear");
   if (w->nlights)
     {
       fct_jw_key (&j, "lights");

@@ -299,6 +299,14 @@ test_hsh_roundtrip_and_layout (void)
       /* top row first, and R terms then G then B within a pixel */
       CHECK (memcmp (d + off, rti.data, 3 * (size_t) T) == 0);
       CHECK (d[off + (size_t) T] == rti.data[T]); /* G term 0 of pixel (0, 0) */
+      CHECK (back.transfer == FCT_RTI_TRANSFER_DISPLAY);
+      /* the linear-light marker travels as a comment line */
+      rti.transfer = FCT_RTI_TRANSFER_LINEAR;
+      fct_rti_free (&back);
+      fct_err_clear (&err);
+      REQUIRE (fct_hsh_write (path, &rti, &err) == 0 && fct_hsh_read (path, &back, &err) == 0);
+      CHECK (back.transfer == FCT_RTI_TRANSFER_LINEAR);
+      same_rti (&rti, &back, 0, "hsh round trip, linear");
       free (d);
       fct_rti_free (&rti);
       fct_rti_free (&back);
@@ -324,6 +332,7 @@ test_web_roundtrip (void)
               = (uint8_t) (40 + 5 * x + 3 * y + 7 * p);
       snprintf (dir, sizeof dir, "%s/web%d", tmpdir, i);
       fct_vec3_t lights[2] = { { 0, 0, 1 }, { 0.6, 0, 0.8 } };
+      rti.transfer = i % 2 ? FCT_RTI_TRANSFER_LINEAR : FCT_RTI_TRANSFER_DISPLAY;
       fct_err_clear (&err);
       REQUIRE (fct_webrti_write (dir, &rti, 100, lights, 2, &err) == 0);
       fct_err_clear (&err);
@@ -335,6 +344,7 @@ test_web_roundtrip (void)
            * by at most 3 (measured 3).  A plane-order bug moves it by >= 7:
            * neighbouring planes differ by 7 codes in this pattern. */
           same_rti (&rti, &back, 3, "web round trip");
+          CHECK (back.transfer == rti.transfer);
           fct_rti_free (&back);
         }
       /* the plane order: web plane 3k+c is channel c of plane_k.jpg */

@@ -1056,6 +1056,7 @@ sink_end (void *ctx, const char *out_dir, fct_err_t *err)
       memset (h, 0, sizeof *h);
       h->width = f->W, h->height = f->H;
       fct_rti_quant_finish (&q, h);
+      h->transfer = FCT_RTI_TRANSFER_LINEAR; /* fitted on the linear stack */
     }
   fct_hsh_writer_t *hw = NULL;
   fct_ptm_writer_t *pw[2] = { NULL, NULL };

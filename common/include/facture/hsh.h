@@ -2,7 +2,8 @@
  * fitter writes them and RTIViewer reads them.
  *
  * Layout (reference/rti-formats.md 2.2):
- *   "#HSH1.2\r\n"          comment lines starting with '#'
+ *   "#HSH1.2\r\n"          comment lines starting with '#' (Facture adds
+ *                          "#FACTURE_TRANSFER linear" for linear-light fits)
  *   "3\r\n"                RTI type 3 = HSH
  *   "W H 3\r\n"            width, height, colour channels
  *   "T 2 1\r\n"            terms (4 or 9), basis type 2, element size 1 byte

@@ -58,6 +58,17 @@ typedef enum {
 } fct_rti_basis_t;
 
 #define FCT_RTI_BASES 4
+
+/* What the coefficients' values mean: Facture fits linear light; other
+ * fitters (CHI's HSH fitter, HP's PTMfitter, relight) fit the 8-bit sRGB
+ * pixel values, so their relit values are display values already.
+ * .rti carries it as a comment line "#FACTURE_TRANSFER linear", the web
+ * format as "transfer": "linear"; PTM has no room for it (unknown). */
+typedef enum {
+  FCT_RTI_TRANSFER_UNKNOWN,
+  FCT_RTI_TRANSFER_LINEAR,
+  FCT_RTI_TRANSFER_DISPLAY
+} fct_rti_transfer_t;
 #define FCT_RTI_MAX_TERMS 9
 #define FCT_RTI_MAX_PLANES 27
 
@@ -72,6 +83,7 @@ typedef struct {
   float scale[FCT_RTI_MAX_PLANES];  /* value = byte / 255 * scale + bias */
   float bias[FCT_RTI_MAX_PLANES];
   uint8_t *data;                    /* height rows, top first, width * nplanes bytes each */
+  fct_rti_transfer_t transfer;
 } fct_rti_t;
 
 /* Terms of the light polynomial: 6 for PTM, 4 and 9 for HSH2/HSH3. */

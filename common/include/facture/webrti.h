@@ -5,8 +5,8 @@
  * "colorspace": "lrgb" | "rgb", nplanes, quality, and one material with
  * per-plane "scale" and "bias"; a plane texel c (0..255) dequantises as
  * v = (c / 255 - bias) * scale.  Facture adds "lights" (the fitting lights,
- * x y z flattened) and "transfer": "linear" (the coefficients were fitted
- * in linear light; a viewer encodes the relit value to sRGB for display).
+ * x y z flattened) and, for linear-light fits (fct_rti_t.transfer),
+ * "transfer": "linear": a viewer then encodes the relit value to sRGB.
  * plane_k.jpg (k = 0 .. nplanes/3 - 1) is an RGB JPEG, rows top first,
  * holding planes 3k, 3k+1, 3k+2 in R, G, B:
  *   ptm + lrgb  (9): plane 0-2 RGB albedo; 3-5 coefficients of (1, lx, ly);
