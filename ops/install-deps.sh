@@ -10,12 +10,16 @@ PACKAGES=(
   libzmq3-dev libsqlite3-dev sqlite3 libmicrohttpd-dev
   libopenmesh-dev libfftw3-dev libssl-dev
   clang libclang-rt-14-dev
+  libjpeg-dev chromium
 )
 
 missing=()
 for p in "${PACKAGES[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
 done
+# node + npm drive the browser tests (tests/browser); a node from another
+# source (nodesource) already brings npm, so ask Debian only when absent.
+command -v npm >/dev/null || missing+=(nodejs npm)
 [ ${#missing[@]} -eq 0 ] && exit 0
 
 SUDO=

@@ -28,6 +28,10 @@ while [ $# -gt 0 ]; do
 done
 
 [ "$deps" = 1 ] && ops/install-deps.sh
+# The browser tests' driver (playwright-core, tests/browser/package.json).
+if [ "$deps" = 1 ] && [ ! -d tests/browser/node_modules/playwright-core ] && command -v npm >/dev/null; then
+  (cd tests/browser && npm install --no-audit --no-fund --silent) || echo "test.sh: npm install failed; the browser tests will skip" >&2
+fi
 
 cmake -S . -B "$dir" -G Ninja -DCMAKE_BUILD_TYPE="$type" >/dev/null
 cmake --build "$dir" -j "$(nproc)"
