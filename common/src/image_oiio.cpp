@@ -15,7 +15,9 @@
  * LibRaw's design, and a RAW frame (~24 Mpx) is the exception we accept.
  * Internally rows go through a scratch buffer of at most CHUNK_ROWS rows in
  * the file's own type, so memory is bounded by the strip the caller asked
- * for, never by the image.
+ * for, never by the image.  OIIO is always asked for native data
+ * (TypeDesc::UNKNOWN) and all channels: any other request makes OIIO 2.4
+ * allocate a ~64 MB staging buffer per call (see read_rows).
  *
  * Normalisation is done here, not by OIIO: an 8-bit code k becomes exactly
  * (float) k / 255.0f and a 16-bit code k / 65535.0f, so that
@@ -166,8 +168,12 @@ struct fct_image_reader {
   fct_image_info_t info{};
   int y_origin = 0;     /* the data window's first row (EXR) */
   int alpha = -1;       /* alpha channel index, -1 if none */
+  /* What read_scanlines is asked for: the file's own type and all its
+   * channels whenever possible (see read_rows for why). */
   OIIO::TypeDesc scratch_type = OIIO::TypeDesc::FLOAT;
-  std::vector<unsigned char> scratch;
+  bool per_channel = false; /* channels of different types: read as float */
+  std::vector<unsigned char> scratch; /* CHUNK_ROWS rows as read */
+  std::vector<float> fscratch;        /* the same rows converted to float */
   bool failed = false;
   fct_err_t fail{}; /* the sticky error of a failed reader */
 };
@@ -222,12 +228,10 @@ reader_open (const char *path, fct_image_reader_t **reader, fct_err_t *err)
   snprintf (r->info.format, sizeof r->info.format, "%s", fmt.c_str ());
   r->y_origin = s.y;
   r->alpha = s.alpha_channel;
-  if (s.channelformats.empty () && s.format == OIIO::TypeDesc::UINT8)
-    r->scratch_type = OIIO::TypeDesc::UINT8;
-  else if (s.channelformats.empty () && s.format == OIIO::TypeDesc::UINT16)
-    r->scratch_type = OIIO::TypeDesc::UINT16;
-  else
-    r->scratch_type = OIIO::TypeDesc::FLOAT;
+  /* Mixed per-channel types (some EXRs): OIIO converts to float, through
+   * its large staging buffer; rare enough to accept. */
+  r->per_channel = !s.channelformats.empty ();
+  r->scratch_type = r->per_channel ? OIIO::TypeDesc::FLOAT : s.format;
   r->in = std::move (in);
   fct_err_clear (&r->fail);
   *reader = guard.release ();
@@ -300,19 +304,42 @@ read_rows (fct_image_reader_t *r, int y0, int y1, int want, float *out, fct_err_
   bool replicate;
   if (channel_plan (r, want, &nread, &replicate, err) != 0)
     return -1;
+  /* OIIO 2.4.7's ImageInput::read_scanlines reads straight into the
+   * caller's buffer only when asked for TypeDesc::UNKNOWN (native) and all
+   * channels; for anything else, even the file's own type named
+   * explicitly, it allocates a staging buffer of ~64 MB (imageinput.cpp,
+   * "try to use around 64 MB") on every call.  Measured: unit.image under
+   * ASan went from 36 s to 2 s when we switched.  So we always ask for
+   * native data and every channel, a CHUNK_ROWS strip at a time, and
+   * convert and pick channels here. */
   const size_t w = (size_t) r->info.width;
+  const size_t fch = (size_t) r->info.channels; /* channels read from the file */
   const size_t esize = r->scratch_type.size ();
-  size_t chunk_bytes;
-  if (!fct_size_mul3 (w * (size_t) nread, esize, CHUNK_ROWS, &chunk_bytes)
+  size_t chunk_vals, chunk_bytes;
+  if (!fct_size_mul3 (w, fch, CHUNK_ROWS, &chunk_vals)
+      || !fct_size_mul (chunk_vals, esize > 4 ? esize : 4, &chunk_bytes)
       || chunk_bytes > FCT_MAX_ALLOC)
     return fct_err_set (err, FCT_ENOMEM, "%s: row buffer too large", path);
-  if (r->scratch.size () < chunk_bytes)
-    r->scratch.resize (chunk_bytes);
+  if (r->scratch.size () < chunk_vals * esize)
+    r->scratch.resize (chunk_vals * esize);
+  const bool direct_float = r->scratch_type == OIIO::TypeDesc::FLOAT;
+  const bool u8 = r->scratch_type == OIIO::TypeDesc::UINT8;
+  const bool u16 = r->scratch_type == OIIO::TypeDesc::UINT16;
+  if (!u8 && !u16 && !direct_float && r->fscratch.size () < chunk_vals)
+    r->fscratch.resize (chunk_vals);
 
   for (int y = y0; y < y1; y += CHUNK_ROWS) {
     int ye = std::min (y1, y + CHUNK_ROWS);
-    bool ok = r->in->read_scanlines (0, 0, y + r->y_origin, ye + r->y_origin, 0, 0, nread,
-                                     r->scratch_type, r->scratch.data ());
+    size_t nvals = (size_t) (ye - y) * w * fch;
+    /* TypeDesc::UNKNOWN means "native": the one request every OIIO 2.x
+     * version serves without staging. */
+    bool ok = r->in->read_scanlines (0, 0, y + r->y_origin, ye + r->y_origin, 0, 0, (int) fch,
+                                     r->per_channel ? OIIO::TypeDesc::FLOAT
+                                                    : OIIO::TypeDesc::UNKNOWN,
+                                     r->scratch.data ());
+    if (ok && !u8 && !u16 && !direct_float)
+      ok = OIIO::convert_pixel_values (r->scratch_type, r->scratch.data (),
+                                       OIIO::TypeDesc::FLOAT, r->fscratch.data (), (int) nvals);
     if (!ok || r->in->has_error ()) {
       std::string m = flatten (r->in->geterror ());
       r->failed = true;
@@ -325,25 +352,25 @@ read_rows (fct_image_reader_t *r, int y0, int y1, int want, float *out, fct_err_
         *err = r->fail;
       return -1;
     }
-    /* Convert and scatter into out. */
+    /* Normalise, pick channels and scatter into out. */
+    const float *fs = direct_float ? reinterpret_cast<const float *> (r->scratch.data ())
+                                   : r->fscratch.data ();
+    const uint8_t *s8 = r->scratch.data ();
+    const uint16_t *s16 = reinterpret_cast<const uint16_t *> (r->scratch.data ());
     size_t npix = (size_t) (ye - y) * w;
     float *dst = out + (size_t) (y - y0) * w * (size_t) want;
     for (size_t p = 0; p < npix; p++) {
       float v[MAX_CHANNELS];
-      size_t base = p * (size_t) nread;
-      if (r->scratch_type == OIIO::TypeDesc::UINT8) {
-        const uint8_t *s = r->scratch.data ();
+      size_t base = p * fch;
+      if (u8)
         for (int c = 0; c < nread; c++)
-          v[c] = U8_TO_FLOAT[s[base + (size_t) c]];
-      } else if (r->scratch_type == OIIO::TypeDesc::UINT16) {
-        const uint16_t *s = reinterpret_cast<const uint16_t *> (r->scratch.data ());
+          v[c] = U8_TO_FLOAT[s8[base + (size_t) c]];
+      else if (u16)
         for (int c = 0; c < nread; c++)
-          v[c] = (float) s[base + (size_t) c] / 65535.0f;
-      } else {
-        const float *s = reinterpret_cast<const float *> (r->scratch.data ());
+          v[c] = (float) s16[base + (size_t) c] / 65535.0f;
+      else
         for (int c = 0; c < nread; c++)
-          v[c] = s[base + (size_t) c];
-      }
+          v[c] = fs[base + (size_t) c];
       float *d = dst + p * (size_t) want;
       if (replicate)
         for (int c = 0; c < want; c++)
@@ -636,23 +663,32 @@ write_rows (fct_image_writer_t *w, int y0, int y1, const float *rows, fct_err_t 
     const float *src = rows + (size_t) (y - y0) * row_vals;
     size_t n = (size_t) (ye - y) * row_vals;
     const void *data = src;
-    OIIO::TypeDesc fmt = OIIO::TypeDesc::FLOAT;
     if (w->type == FCT_PIX_U8) {
       w->scratch.resize (n);
       uint8_t *d = w->scratch.data ();
       for (size_t i = 0; i < n; i++)
         d[i] = (uint8_t) lrintf (clamp01 (src[i]) * 255.0f);
       data = d;
-      fmt = OIIO::TypeDesc::UINT8;
     } else if (w->type == FCT_PIX_U16) {
       w->scratch.resize (n * 2);
       uint16_t *d = reinterpret_cast<uint16_t *> (w->scratch.data ());
       for (size_t i = 0; i < n; i++)
         d[i] = (uint16_t) lrintf (clamp01 (src[i]) * 65535.0f);
       data = d;
-      fmt = OIIO::TypeDesc::UINT16;
+    } else if (w->type == FCT_PIX_F16) {
+      /* Convert here so that OIIO gets its native type and needs no
+       * staging buffer of its own. */
+      w->scratch.resize (n * 2);
+      if (!OIIO::convert_pixel_values (OIIO::TypeDesc::FLOAT, src, OIIO::TypeDesc::HALF,
+                                       w->scratch.data (), (int) n)) {
+        w->failed = true;
+        return fct_err_set (err, FCT_EINTERNAL, "%s: float to half conversion failed", path);
+      }
+      data = w->scratch.data ();
     }
-    if (!w->out->write_scanlines (y, ye, 0, fmt, data)) {
+    /* data is in the file's type by now: say "native" (UNKNOWN) so that
+     * OIIO converts nothing and stages nothing. */
+    if (!w->out->write_scanlines (y, ye, 0, OIIO::TypeDesc::UNKNOWN, data)) {
       std::string m = flatten (w->out->geterror ());
       w->failed = true;
       return fct_err_set (err, FCT_EIO, "%s: cannot write rows %d..%d (%s)", w->tmp.c_str (), y,

@@ -18,3 +18,9 @@ fct_unit_test(flatfield fct_worker)
 fct_unit_test(rti_fit fct_worker)
 fct_unit_test(journal fct_coord)
 fct_unit_test(blobstore fct_coord)
+# unit.image reads a truncated PNG on purpose; OpenImageIO leaks there (see
+# lsan.supp).  The suppression matches a frame inside OIIO, which only the slow
+# unwinder finds; the other options repeat ops/test.sh's.
+set_property(TEST unit.image APPEND PROPERTY ENVIRONMENT
+  "LSAN_OPTIONS=suppressions=${CMAKE_CURRENT_SOURCE_DIR}/lsan.supp:print_suppressions=0"
+  "ASAN_OPTIONS=detect_leaks=1:abort_on_error=1:fast_unwind_on_malloc=0")
