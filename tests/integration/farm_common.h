@@ -115,4 +115,38 @@ farm_collect (fct_h_t *h, fct_hc_t *hc, fct_checker_t *ck, const char *const *jo
       fct_ck_scan_log (ck, h->procs[i].log);
 }
 
+/* Submits n noop jobs named prefix%03d with params; records them in ck. */
+static inline void
+farm_submit_noops (fct_h_t *h, fct_hc_t *hc, fct_checker_t *ck, char (*names)[64],
+                   const char **jobs, size_t from, size_t n, const char *painting,
+                   const char *params)
+{
+  for (size_t i = from; i < from + n; i++)
+    {
+      snprintf (names[i], 64, "%s.n%03zu", painting, i);
+      jobs[i] = names[i];
+      fct_ck_submit (ck, jobs[i]);
+      int st = fct_hc_submit_noop (hc, jobs[i], painting, params);
+      if (st == 201 || st == 208)
+        fct_ck_ack (ck, jobs[i]);
+      else
+        fct_h_fail (h, "SUBMIT %s answered %d", jobs[i], st);
+    }
+}
+
+/* The first job (of n) leased to `worker`, or NULL. */
+static inline const char *
+farm_job_on (fct_hc_t *hc, const char **jobs, size_t n, const char *worker)
+{
+  for (size_t i = 0; i < n; i++)
+    {
+      char state[32], w[128];
+      fct_hc_job_string (hc, jobs[i], "state", state, sizeof state);
+      fct_hc_job_string (hc, jobs[i], "worker", w, sizeof w);
+      if (!strcmp (state, "leased") && !strcmp (w, worker))
+        return jobs[i];
+    }
+  return NULL;
+}
+
 #endif

@@ -662,3 +662,30 @@ fct_hc_counter (fct_hc_t *hc, const char *name)
   free (json);
   return v;
 }
+
+int
+fct_hc_job_string (fct_hc_t *hc, const char *job, const char *key, char *out, size_t cap)
+{
+  fct_msg_t m;
+  fct_msg_init (&m, FCT_CMD_STATUS);
+  m.scope = FCT_SCOPE_JOB;
+  snprintf (m.id, sizeof m.id, "%s", job);
+  char *json = NULL;
+  size_t len = 0;
+  out[0] = '\0';
+  int st = hc_request (hc, &m, &json, &len, NULL, 0);
+  if (st == 200 && json)
+    {
+      fct_json_t *root = NULL;
+      fct_err_t err;
+      fct_err_clear (&err);
+      if (fct_json_parse (json, len, NULL, "STATUS", &root, &err) == 0)
+        {
+          snprintf (out, cap, "%s",
+                    fct_json_string (fct_json_get (fct_json_get (root, "job"), key), ""));
+          fct_json_free (&root);
+        }
+    }
+  free (json);
+  return st;
+}

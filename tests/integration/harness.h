@@ -166,3 +166,6 @@ int fct_hc_job_state (fct_hc_t *hc, const char *job, char *state, size_t scap, c
                       size_t rcap, int *attempt);
 /* A farm-wide counter from STATUS scope farm ("bad_frames", ...), -1 if absent. */
 long long fct_hc_counter (fct_hc_t *hc, const char *name);
+/* A string member of STATUS job ("worker", "state", "reason", ...) into
+ * out ("" when absent).  Returns the REPLY status, -1 when unreachable. */
+int fct_hc_job_string (fct_hc_t *hc, const char *job, const char *key, char *out, size_t cap);

@@ -255,12 +255,30 @@ on_job (loop_t *L, const fct_msg_t *m)
   fct_wd_t *wd = L->wd;
   if (find_job (L, m->job, m->attempt))
     return; /* a repeat of a JOB we hold */
+  /* A new attempt of a job we still run: the coordinator has given up on
+   * the old one (its ABORT may follow).  The new attempt supersedes it and
+   * the old one no longer takes a slot. */
+  for (wjob_t *o = L->jobs, *next; o; o = next)
+    {
+      next = o->next;
+      if (strcmp (o->job, m->job) != 0 || o->aborted)
+        continue;
+      fct_log (wd->log, FCT_LOG_INFO, "job %s: attempt %" PRIu32 " supersedes %" PRIu32, m->job,
+               m->attempt, o->attempt);
+      if (o->state == J_RUNNING)
+        {
+          o->aborted = true;
+          atomic_store (&o->cancel, 1);
+        }
+      else
+        forget (L, o);
+    }
   if (L->stopping)
     {
       send_release (L, m->job, m->attempt, "worker stopping");
       return;
     }
-  if (running (L, true) >= wd->o.slots)
+  if (running (L, false) >= wd->o.slots)
     {
       send_release (L, m->job, m->attempt, "no free slot");
       return;
@@ -763,8 +781,13 @@ fct_daemon_run (const fct_daemon_opts_t *opts, fct_err_t *err)
           L->backoff = L->backoff * 2 > BACKOFF_MAX_MS ? BACKOFF_MAX_MS : L->backoff * 2;
           continue;
         }
-      if (t - L->last_send >= L->hb_ms || (L->jobs && t - L->last_hb >= L->hb_ms))
+      /* No heartbeat before WELCOME: it would overtake nothing but could
+       * reach the coordinator before our READY is handled. */
+      if (L->session
+          && (t - L->last_send >= L->hb_ms || (L->jobs && t - L->last_hb >= L->hb_ms)))
         send_heartbeat (L);
+      else if (!L->session && !L->ready_pending && t - L->last_send >= (int64_t) 2 * L->hb_ms)
+        send_ready (L); /* READY unanswered (lost on a reconnecting pipe): again */
       if (L->session)
         for (wjob_t *j = L->jobs; j; j = j->next)
           if (j->state == J_AWAIT_ACK && t - j->sent_ms > RESEND_MS && !j->released)
