@@ -16,6 +16,7 @@ endfunction()
 add_subdirectory(unit)
 add_subdirectory(integration)
 add_subdirectory(browser)
+add_subdirectory(fuzz/rti)
 
 option(FCT_FUZZ "Build the libFuzzer targets in tests/fuzz (needs clang)" OFF)
 if(FCT_FUZZ)
