@@ -300,8 +300,8 @@ read_rows (fct_image_reader_t *r, int y0, int y1, int want, float *out, fct_err_
   if (y0 < 0 || y1 > r->info.height || y0 >= y1)
     return fct_err_set (err, FCT_EINVAL, "%s: rows [%d, %d) asked for, the image has %d", path,
                         y0, y1, r->info.height);
-  int nread;
-  bool replicate;
+  int nread = 0;
+  bool replicate = false;
   if (channel_plan (r, want, &nread, &replicate, err) != 0)
     return -1;
   /* OIIO 2.4.7's ImageInput::read_scanlines reads straight into the

@@ -119,25 +119,82 @@ run_cover (int threads, size_t n, size_t grain)
              threads, n, grain);
   CHECK (atomic_load (&c->overlap) == 0);
   CHECK (atomic_load (&c->bad_id) == 0);
-  if (n > 0)
-    CHECK (atomic_load (&c->caller_ran) == 1);
-  if (threads > 1 && n >= (size_t) threads * 8) {
-    int ids_used = 0;
-    for (int t = 0; t < threads; t++)
-      ids_used += atomic_load (&c->used[t]) > 0;
-    /* With 200 us chunks, every thread gets work; on a loaded 2-core machine
-     * a thread may be late, so ask only for more than one. */
-    CHECK (ids_used > 1);
-  }
+  if (threads == 1 && n > 0)
+    CHECK (atomic_load (&c->caller_ran) == 1); /* with no workers, only the caller */
   free (c->hits);
   free (c);
   fct_pool_destroy (&pool);
   CHECK (pool == NULL);
 }
 
+/* Participation and distinct ids, proven without timing luck: a pool of T
+ * (T - 1 workers + the caller) runs T items of grain 1, and each item
+ * waits until all T have started.  That can only happen if every
+ * participant, the caller included, holds one item at the same time, so
+ * the T ids seen must be distinct and cover 0..T-1.  If a participant were
+ * missing, the wait would time out (5 s, far above any scheduling delay)
+ * and the checks fail. */
+typedef struct {
+  int n;
+  atomic_int started;
+  atomic_int met;
+  atomic_int by_caller;
+  atomic_int id_seen[16];
+  pthread_t caller;
+} meet_t;
+
+static int
+meet_fn (void *ctx, size_t b, size_t e, int thread, fct_err_t *err)
+{
+  meet_t *m = ctx;
+  if (pthread_equal (pthread_self (), m->caller))
+    atomic_fetch_add (&m->by_caller, 1);
+  if (thread >= 0 && thread < 16)
+    atomic_fetch_add (&m->id_seen[thread], 1);
+  atomic_fetch_add (&m->started, 1);
+  struct timespec t0, t;
+  clock_gettime (CLOCK_MONOTONIC, &t0);
+  for (;;) {
+    if (atomic_load (&m->started) >= m->n) {
+      atomic_fetch_add (&m->met, 1);
+      return 0;
+    }
+    clock_gettime (CLOCK_MONOTONIC, &t);
+    if (t.tv_sec - t0.tv_sec > 5)
+      return 0;
+    spin (50);
+  }
+}
+
+static void
+test_all_participate (int threads)
+{
+  fct_err_t err;
+  fct_err_clear (&err);
+  fct_pool_t *pool = NULL;
+  REQUIRE (fct_pool_new (threads, &pool, &err) == 0);
+  for (int rep = 0; rep < 3; rep++) {
+    meet_t m;
+    memset (&m, 0, sizeof m);
+    m.n = threads;
+    m.caller = pthread_self ();
+    CHECK (fct_pool_for (pool, (size_t) threads, 1, meet_fn, &m, &err) == 0);
+    CHECK_MSG (atomic_load (&m.met) == threads, "pool of %d: only %d met", threads,
+               atomic_load (&m.met));
+    CHECK (atomic_load (&m.by_caller) == 1);
+    int distinct = 1;
+    for (int t = 0; t < threads; t++)
+      distinct &= atomic_load (&m.id_seen[t]) == 1;
+    CHECK_MSG (distinct, "pool of %d: thread ids not distinct among concurrent calls", threads);
+  }
+  fct_pool_destroy (&pool);
+}
+
 int
 main (void)
 {
+  test_all_participate (2);
+  test_all_participate (4);
   CHECK (fct_cpu_count () >= 1);
   run_cover (1, 100, 0);
   run_cover (4, 1000, 0);
