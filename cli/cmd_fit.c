@@ -33,7 +33,10 @@ usage (FILE *out)
            "  --threads N         threads (default: all cores)\n"
            "  --strip-rows N      rows per strip (default: automatic, at most 64)\n"
            "  --mem-limit MIB     strip memory budget (default 1024)\n"
-           "  --log LEVEL         error|warn|info|debug (default info)\n");
+           "  --log LEVEL         error|warn|info|debug (default info)\n"
+           "  --rti               also write the RTI files (tile.rti, tile.ptm, web RTIs;\n"
+           "                      docs/rti.md); any option below implies it:\n");
+  fputs (fct_cli_rti_help (), out);
 }
 
 static int
@@ -73,12 +76,16 @@ fct_cmd_fit (int argc, char **argv)
   fct_fit_opts_default (&o);
   fct_log_t log = { .stream = stderr, .level = FCT_LOG_INFO, .tag = "fit" };
   const char *tile = NULL, *out = NULL;
+  fct_rti_fit_opts_t rti_o; /* RTI sink (cmd_rti.c, worker/include/facture/rti_fit.h) */
+  fct_rti_fit_opts_default (&rti_o);
+  bool rti = false;
   for (int i = 1; i < argc; i++)
     {
       const char *a = argv[i];
       const char *v = i + 1 < argc ? argv[i + 1] : NULL;
       long n;
       double d;
+      int r;
       if (!strcmp (a, "--help") || !strcmp (a, "-h"))
         {
           usage (stdout);
@@ -88,6 +95,14 @@ fct_cmd_fit (int argc, char **argv)
         o.no_flat = true;
       else if (!strcmp (a, "--per-pixel"))
         o.per_pixel = true;
+      else if (!strcmp (a, "--rti"))
+        rti = true;
+      else if ((r = fct_cli_rti_option (argc, argv, &i, &rti_o)) != 0)
+        {
+          if (r < 0)
+            return 2;
+          rti = true;
+        }
       else if (a[0] == '-' && a[1] == '-' && !v)
         {
           fprintf (stderr, "facture fit: %s needs a value\n", a);
@@ -204,10 +219,15 @@ fct_cmd_fit (int argc, char **argv)
   o.log = &log;
   fct_err_t err;
   fct_err_clear (&err);
-  if (fct_fit_tile (tile, out, &o, &err) != 0)
+  fct_rti_fit_t *rfit = NULL;
+  if (rti && fct_rti_fit_new (&rti_o, &rfit, &err) == 0)
+    o.sinks[o.nsinks++] = fct_rti_fit_sink (rfit);
+  if (err.code != FCT_OK || fct_fit_tile (tile, out, &o, &err) != 0)
     {
+      fct_rti_fit_destroy (&rfit);
       fprintf (stderr, "facture fit: %s\n", err.msg);
       return fct_code_exit_status (err.code);
     }
+  fct_rti_fit_destroy (&rfit);
   return 0;
 }
