@@ -7,7 +7,7 @@ target_link_libraries(fct_harness PUBLIC fct_check fct_common)
 # fct_farm_test(name labels timeout [libs...]): farm_<name>.c -> test farm.<name>.
 function(fct_farm_test name labels timeout)
   add_executable(farm_${name} farm_${name}.c)
-  target_link_libraries(farm_${name} PRIVATE fct_harness ${ARGN})
+  target_link_libraries(farm_${name} PRIVATE fct_harness Threads::Threads ${ARGN})
   fct_add_test(NAME farm.${name} LABELS ${labels} COMMAND farm_${name} TIMEOUT ${timeout})
 endfunction()
 
@@ -27,3 +27,12 @@ fct_farm_test(noop integration 60)
 fct_farm_test(blobs integration 60)
 fct_farm_test(worker_kill "integration;fault" 60)
 fct_farm_test(sigstop "integration;fault" 60)
+fct_farm_test(coord_restart "integration;fault" 90)
+
+# Coordinator tests (farm-core): coord_<name>.c -> test coord.<name>.
+function(fct_coord_test name labels timeout)
+  add_executable(coord_${name} coord_${name}.c)
+  target_link_libraries(coord_${name} PRIVATE fct_harness ${ARGN})
+  fct_add_test(NAME coord.${name} LABELS ${labels} COMMAND coord_${name} TIMEOUT ${timeout})
+endfunction()
+fct_coord_test(protocol integration 60 fct_common)

@@ -1,0 +1,85 @@
+/* farm.coord_restart (fault): kill -9 of the coordinator mid-run, then a
+ * restart on the same port and state folder.
+ *
+ * Two workers (2 slots each) work through 24 noop jobs of 300 ms.  About
+ * a second in, the coordinator is killed; while it is down the test's
+ * client submits 8 more jobs (its SUBMITs wait and are resent: Lazy
+ * Pirate); after 1.5 s the coordinator is restarted.  Then every
+ * acknowledged job must be done (nothing acknowledged lost), no job stored
+ * twice (the workers' JOB_ACK "stored" lines, and the journal's first
+ * result wins), and both workers must have reconnected by themselves
+ * (a second WELCOME in each log).  The checker does the accounting.
+ * Bounded: 60 s. */
+#include <pthread.h>
+#include <stdio.h>
+#include <string.h>
+
+#include "farm_common.h"
+
+#define N1 24
+#define N2 8
+
+static fct_h_t h;
+static fct_checker_t ck;
+static char names[N1 + N2][64];
+static const char *jobs[N1 + N2];
+
+/* Submits the second batch from a thread while the coordinator is down. */
+static void *
+late_submitter (void *arg)
+{
+  fct_hc_t hc2;
+  /* 12 tries of up to 3 s (back-off 0.25 s doubling to 4 s): rides over
+   * the 1.5 s outage. */
+  if (fct_hc_open (&hc2, farm_endpoint, 12) != 0)
+    return NULL;
+  farm_submit_noops (&h, &hc2, &ck, names, jobs, N1, N2, "cr", "{\"sleep_ms\": 300}");
+  fct_hc_close (&hc2);
+  return arg;
+}
+
+int
+main (void)
+{
+  fct_h_init (&h, "farm-crestart");
+  int port = fct_h_free_port ();
+  fct_proc_t *coord = farm_start_coordinator (&h, port, NULL);
+  fct_proc_t *w1 = farm_start_worker (&h, "worker-1", "2", "1");
+  fct_proc_t *w2 = farm_start_worker (&h, "worker-2", "2", "1");
+  fct_hc_t hc;
+  if (fct_hc_open (&hc, farm_endpoint, 12) != 0 || fct_hc_declare (&hc, "cr", 0) / 100 != 2)
+    fct_h_fail (&h, "DECLARE");
+  fct_ck_init (&ck);
+  farm_submit_noops (&h, &hc, &ck, names, jobs, 0, N1, "cr", "{\"sleep_ms\": 300}");
+  fct_h_sleep_ms (1000);
+  fct_h_kill9 (coord);
+  fprintf (stderr, "coordinator killed\n");
+  pthread_t t;
+  pthread_create (&t, NULL, late_submitter, NULL);
+  fct_h_sleep_ms (1500);
+  coord = farm_start_coordinator (&h, port, NULL);
+  fprintf (stderr, "coordinator restarted\n");
+  void *ok = NULL;
+  pthread_join (t, &ok);
+  (void) ok;
+  for (int i = N1; i < N1 + N2; i++)
+    if (!jobs[i])
+      fct_h_fail (&h, "the late submissions did not all go through");
+
+  farm_wait_t wt = { &hc, jobs, N1 + N2, 0 };
+  if (!fct_h_wait_until (farm_all_finished, &wt, 40000, 200))
+    fct_h_fail (&h, "only %zu of %d jobs finished after the restart", wt.finished, N1 + N2);
+  farm_collect (&h, &hc, &ck, jobs, N1 + N2);
+  fct_ck_report_t r;
+  fct_ck_check (&ck, &r);
+  if (!fct_ck_ok (&r) || r.done != N1 + N2)
+    fct_h_fail (&h, "checker: %zu of %d done", r.done, N1 + N2);
+  size_t wel1 = fct_h_log_count (w1, "WELCOME"), wel2 = fct_h_log_count (w2, "WELCOME");
+  fprintf (stderr, "WELCOMEs: worker-1 %zu, worker-2 %zu\n", wel1, wel2);
+  if (wel1 < 2 || wel2 < 2)
+    fct_h_fail (&h, "a worker did not reconnect to the restarted coordinator");
+  fct_hc_close (&hc);
+  fct_h_cleanup (&h);
+  fprintf (stderr, "PASS\n");
+  return 0;
+}
