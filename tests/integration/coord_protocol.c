@@ -54,11 +54,27 @@ send (void *s, fct_msg_t *m)
     fct_h_fail (&H, "send %s: %s", fct_proto_cmd_name (m->cmd), err.msg);
 }
 
-/* Receives the next message of command cmd (others are skipped, HEARTBEATs
- * always), within timeout_ms; false on timeout. */
+/* Messages received while waiting for another command, kept for later
+ * (a JOB may arrive before the JOB_ACK being waited for). */
+#define STASH_MAX 64
+static struct {
+  void *s;
+  fct_msg_t m;
+} stash[STASH_MAX];
+static size_t nstash;
+
+/* Receives the next message of command cmd within timeout_ms (others are
+ * stashed, HEARTBEATs dropped); false on timeout. */
 static bool
 recv_cmd (void *s, int cmd, fct_msg_t *m, int timeout_ms)
 {
+  for (size_t i = 0; i < nstash; i++)
+    if (stash[i].s == s && (int) stash[i].m.cmd == cmd) {
+      *m = stash[i].m;
+      memmove (&stash[i], &stash[i + 1], (nstash - i - 1) * sizeof stash[0]);
+      nstash--;
+      return true;
+    }
   int64_t end = fct_h_now_ms () + timeout_ms;
   for (;;) {
     int64_t left = end - fct_h_now_ms ();
@@ -74,7 +90,12 @@ recv_cmd (void *s, int cmd, fct_msg_t *m, int timeout_ms)
       fct_h_fail (&H, "the coordinator sent a message we refuse: %s", err.msg);
     if ((int) m->cmd == cmd)
       return true;
-    fct_msg_clear (m);
+    if (m->cmd != FCT_CMD_HEARTBEAT && nstash < STASH_MAX) {
+      stash[nstash].s = s;
+      stash[nstash++].m = *m;
+      fct_msg_init (m, FCT_CMD_NONE);
+    } else
+      fct_msg_clear (m);
   }
 }
 

@@ -511,11 +511,19 @@ fct_ck_ok (const fct_ck_report_t *r)
 #include <zmq.h>
 
 #include "facture/blobclient.h"
+#include "facture/curve.h"
 #include "facture/json.h"
 #include "facture/proto.h"
 
 int
 fct_hc_open (fct_hc_t *hc, const char *endpoint, int tries)
+{
+  return fct_hc_open_curve (hc, endpoint, tries, NULL, NULL);
+}
+
+int
+fct_hc_open_curve (fct_hc_t *hc, const char *endpoint, int tries, const char *key_path,
+                   const char *server_key_path)
 {
   memset (hc, 0, sizeof *hc);
   hc->ctx = zmq_ctx_new ();
@@ -526,6 +534,18 @@ fct_hc_open (fct_hc_t *hc, const char *endpoint, int tries)
   lo.timeout_ms = 3000;
   fct_err_t err;
   fct_err_clear (&err);
+  fct_curve_keypair_t kp, srv;
+  if (key_path)
+    {
+      if (fct_curve_keypair_load (key_path, &kp, &err) != 0
+          || fct_curve_keypair_load (server_key_path, &srv, &err) != 0)
+        {
+          fprintf (stderr, "harness: %s\n", err.msg);
+          return -1;
+        }
+      lo.keypair = &kp;
+      lo.server_public = srv.public_z85;
+    }
   fct_farmlink_t *l = NULL;
   if (fct_farmlink_new (&lo, &l, &err) != 0)
     {

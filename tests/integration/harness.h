@@ -154,6 +154,9 @@ typedef struct {
 
 /* Connects lazily to endpoint (no CURVE); tries: per request (0: 3). */
 int fct_hc_open (fct_hc_t *hc, const char *endpoint, int tries);
+/* The same with CURVE: our .key file and the coordinator's .pub. */
+int fct_hc_open_curve (fct_hc_t *hc, const char *endpoint, int tries, const char *key_path,
+                       const char *server_key_path);
 void fct_hc_close (fct_hc_t *hc);
 /* DECLARE a painting (idempotent).  Returns the REPLY status, -1 when unreachable. */
 int fct_hc_declare (fct_hc_t *hc, const char *painting, unsigned tiles_expected);
