@@ -16,12 +16,21 @@ typedef struct {
 extern const fct_command_t FCT_COMMANDS[];
 
 int fct_cmd_keygen (int argc, char **argv);
+int fct_cmd_synth (int argc, char **argv);
 int fct_cmd_run (int argc, char **argv);
 int fct_cmd_fit (int argc, char **argv);
 
 int fct_cmd_rti (int argc, char **argv);
 int fct_cmd_relight (int argc, char **argv);
 int fct_cmd_normals (int argc, char **argv);
+
+/* Farm client verbs (farm-core): cmd_{submit,status,watch,cancel,retry,fetch}.c */
+int fct_cmd_submit (int argc, char **argv);
+int fct_cmd_status (int argc, char **argv);
+int fct_cmd_watch (int argc, char **argv);
+int fct_cmd_cancel (int argc, char **argv);
+int fct_cmd_retry (int argc, char **argv);
+int fct_cmd_fetch (int argc, char **argv);
 
 /* The RTI options shared by `facture rti` and `facture fit` (cmd_rti.c):
  * if argv[*i] is one, applies it to *o (advancing *i past its value) and

@@ -12,6 +12,13 @@ const fct_command_t FCT_COMMANDS[] = {
   { "rti", fct_cmd_rti, "write a tile's RTI files (HSH .rti, PTM, web RTI); --eval: leave-one-out" },
   { "relight", fct_cmd_relight, "render a .ptm, .rti or web RTI under a light" },
   { "normals", fct_cmd_normals, "normal map of a .ptm (polynomial peak) or .rti (HSH)" },
+  { "submit", fct_cmd_submit, "queue a capture's tiles (or no-op jobs) on the farm" },
+  { "status", fct_cmd_status, "what the farm, a collection, painting, tile or job is doing" },
+  { "watch", fct_cmd_watch, "live progress bars until the jobs of a target are finished" },
+  { "cancel", fct_cmd_cancel, "cancel the unfinished jobs of a target" },
+  { "retry", fct_cmd_retry, "queue held or canceled jobs of a target again" },
+  { "fetch", fct_cmd_fetch, "download the results of a target into a folder" },
+  { "synth", fct_cmd_synth, "make a virtual painting (a synthetic capture with its truth)" },
   { NULL, NULL, NULL },
 };
 
