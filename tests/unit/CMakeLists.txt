@@ -24,3 +24,7 @@ fct_unit_test(blobstore fct_coord)
 set_property(TEST unit.image APPEND PROPERTY ENVIRONMENT
   "LSAN_OPTIONS=suppressions=${CMAKE_CURRENT_SOURCE_DIR}/lsan.supp:print_suppressions=0"
   "ASAN_OPTIONS=detect_leaks=1:abort_on_error=1:fast_unwind_on_malloc=0")
+# RTI end to end (rti): facture rti / relight / normals as processes.
+add_executable(test_rti_cli ${FCT_TESTS_DIR}/unit/test_rti_cli.c)
+target_link_libraries(test_rti_cli PRIVATE fct_check fct_common)
+fct_add_test(NAME integration.rti_cli LABELS integration COMMAND test_rti_cli TIMEOUT 120)
