@@ -38,3 +38,8 @@ target_sources(fct_common PRIVATE src/rti_io.c src/rti_basis.c src/rti_ptm.c src
 # The web RTI planes are written 4:4:4 through libjpeg itself (rti_web.c says why).
 pkg_check_modules(JPEG REQUIRED IMPORTED_TARGET libjpeg)
 target_link_libraries(fct_common PRIVATE PkgConfig::JPEG)
+
+# The virtual painting (synth): surface model, cast shadows, renderer, capture
+# writer (facture/synth.h, docs/synth.md).
+target_sources(fct_common PRIVATE src/synth_surface.c src/synth_shadow.c src/synth_render.c
+  src/synth_capture.c)
