@@ -2,7 +2,8 @@
  * docs/coordinator.md, sample in ops/coordinator.conf).
  *
  * Format: one `key = value` per line; blank lines and lines whose first
- * non-blank character is '#' are ignored.  Every key has a default, every
+ * non-blank character is '#' are ignored, and so is a trailing comment
+ * that starts with whitespace then '#' (so a value cannot contain " #").  Every key has a default, every
  * number a range; an unknown key or a value out of range is an error that
  * names the file, the line and the accepted values (a typo must not
  * silently fall back to a default).
@@ -173,7 +174,13 @@ fct_coord_config_read (const char *path, fct_coord_config_t *cfg, fct_err_t *err
       break;
     }
     *eq = 0;
-    rc = fct_coord_config_set (cfg, trim (s), trim (eq + 1), what, err);
+    char *value = eq + 1;
+    for (char *h = strchr (value, '#'); h; h = strchr (h + 1, '#'))
+      if (h > value && isspace ((unsigned char) h[-1])) {
+        *h = 0;
+        break;
+      }
+    rc = fct_coord_config_set (cfg, trim (s), trim (value), what, err);
   }
   if (!rc && ferror (f))
     rc = fct_err_errno (err, errno, "%s: read failed", path);

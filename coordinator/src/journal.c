@@ -143,7 +143,7 @@ fct_journal_policy_default (fct_journal_policy_t *p)
   p->backoff_max_ms = 60000;
   p->lease_ms = 30000;
   p->max_run_ms = 6ll * 3600 * 1000;
-  p->seed = 0x5eed;
+  p->seed = 24301;
 }
 
 int
