@@ -677,6 +677,144 @@ test_streaming_memory (void)
 #endif
 }
 
+
+/* ------------------------------------------------------------ camera RAW */
+
+/* A minimal DNG written from the DNG 1.4 specification: one IFD with a
+ * 16-bit uncompressed Bayer (RGGB) strip of a constant value, identity
+ * ColorMatrix1, neutral AsShotNeutral, black 0, white 65535.  LibRaw
+ * (through OIIO's raw plugin) reads it like a camera file. */
+typedef struct {
+  uint16_t tag, type;
+  uint32_t count;
+  uint32_t value;         /* inline value, or ignored when blob */
+  const void *blob;       /* data longer than 4 bytes */
+  size_t blob_len;
+} tiff_ent_t;
+
+static void
+le16 (unsigned char *p, uint16_t v)
+{
+  p[0] = (unsigned char) v;
+  p[1] = (unsigned char) (v >> 8);
+}
+
+static void
+le32 (unsigned char *p, uint32_t v)
+{
+  le16 (p, (uint16_t) v);
+  le16 (p + 2, (uint16_t) (v >> 16));
+}
+
+static void
+write_dng (const char *path, int w, int h, uint16_t value)
+{
+  static const char make[] = "Facture", model[] = "Facture test";
+  unsigned char cfa_dim[4], cm[72], neutral[24];
+  le16 (cfa_dim, 2);
+  le16 (cfa_dim + 2, 2);
+  for (int i = 0; i < 9; i++) {
+    le32 (cm + 8 * i, i % 4 == 0 ? 10000 : 0); /* diagonal of a 3x3: 1 */
+    le32 (cm + 8 * i + 4, 10000);
+  }
+  for (int i = 0; i < 3; i++) {
+    le32 (neutral + 8 * i, 1);
+    le32 (neutral + 8 * i + 4, 1);
+  }
+  size_t data_len = (size_t) w * h * 2;
+  tiff_ent_t e[] = {
+    { 254, 4, 1, 0, NULL, 0 },          { 256, 4, 1, (uint32_t) w, NULL, 0 },
+    { 257, 4, 1, (uint32_t) h, NULL, 0 }, { 258, 3, 1, 16, NULL, 0 },
+    { 259, 3, 1, 1, NULL, 0 },          { 262, 3, 1, 32803, NULL, 0 }, /* CFA */
+    { 271, 2, sizeof make, 0, make, sizeof make },
+    { 272, 2, sizeof model, 0, model, sizeof model },
+    { 273, 4, 1, 0, NULL, 0 }, /* strip offset, filled below */
+    { 274, 3, 1, 1, NULL, 0 },          { 277, 3, 1, 1, NULL, 0 },
+    { 278, 4, 1, (uint32_t) h, NULL, 0 }, { 279, 4, 1, (uint32_t) data_len, NULL, 0 },
+    { 284, 3, 1, 1, NULL, 0 },
+    { 33421, 3, 2, 0, cfa_dim, 4 },     { 33422, 1, 4, 0, "\x00\x01\x01\x02", 4 },
+    { 50706, 1, 4, 0, "\x01\x04\x00\x00", 4 },
+    { 50708, 2, sizeof model, 0, model, sizeof model },
+    { 50714, 4, 1, 0, NULL, 0 },        { 50717, 4, 1, 65535, NULL, 0 },
+    { 50721, 10, 9, 0, cm, sizeof cm }, { 50728, 5, 3, 0, neutral, sizeof neutral },
+    { 50778, 3, 1, 21, NULL, 0 },
+  };
+  const size_t n = sizeof e / sizeof e[0];
+  size_t ifd = 8, extra = ifd + 2 + 12 * n + 4, extra_len = 0;
+  for (size_t i = 0; i < n; i++)
+    if (e[i].blob_len > 4)
+      extra_len += (e[i].blob_len + 1) & ~(size_t) 1;
+  size_t data_off = extra + extra_len, total = data_off + data_len;
+  unsigned char *f = calloc (1, total);
+  REQUIRE (f);
+  memcpy (f, "II*\0", 4);
+  le32 (f + 4, (uint32_t) ifd);
+  le16 (f + ifd, (uint16_t) n);
+  size_t x = extra;
+  for (size_t i = 0; i < n; i++) {
+    unsigned char *d = f + ifd + 2 + 12 * i;
+    le16 (d, e[i].tag);
+    le16 (d + 2, e[i].type);
+    le32 (d + 4, e[i].count);
+    if (e[i].tag == 273)
+      le32 (d + 8, (uint32_t) data_off);
+    else if (e[i].blob_len > 4) {
+      le32 (d + 8, (uint32_t) x);
+      memcpy (f + x, e[i].blob, e[i].blob_len);
+      x += (e[i].blob_len + 1) & ~(size_t) 1;
+    } else if (e[i].blob)
+      memcpy (d + 8, e[i].blob, e[i].blob_len);
+    else if (e[i].type == 3)
+      le16 (d + 8, (uint16_t) e[i].value);
+    else
+      le32 (d + 8, e[i].value);
+  }
+  for (size_t i = 0; i < (size_t) w * h; i++)
+    le16 (f + data_off + 2 * i, value);
+  write_bytes (path, f, total);
+  free (f);
+}
+
+/* RAW is decoded linear: DNGs of constant 8000 and 16000 (of 65535) read
+ * back as 8000/65535 and twice that.  Tolerances: 2/65535 absolute (LibRaw's
+ * integer pipeline was measured 1 code off), ratio 2 within 1e-3.  An sRGB
+ * decode would give a ratio of about 1.38 and fail. */
+static void
+test_raw (void)
+{
+  char pa[1024], pb[1024];
+  path_in (pa, sizeof pa, "a.dng");
+  path_in (pb, sizeof pb, "b.dng");
+  write_dng (pa, 64, 48, 8000);
+  write_dng (pb, 64, 48, 16000);
+  fct_err_t err;
+  fct_err_clear (&err);
+  fct_image_reader_t *r = NULL;
+  /* Debian 12's OpenImageIO is built with LibRaw; a failure here is a
+   * failure, not a skip, so that a regression cannot hide as "no plugin". */
+  if (fct_image_reader_open (pa, &r, &err) != 0) {
+    CHECK_MSG (0, "crafted DNG refused: %s", err.msg);
+    return;
+  }
+  const fct_image_info_t *info = fct_image_reader_info (r);
+  CHECK (info->is_raw && !strcmp (info->format, "raw"));
+  CHECK (info->width == 64 && info->height == 48 && info->channels == 3);
+  fct_image_reader_destroy (&r);
+  fct_image_t a = { 0 }, b = { 0 };
+  REQUIRE (fct_image_read (pa, 3, &a, &err) == 0);
+  REQUIRE (fct_image_read (pb, 3, &b, &err) == 0);
+  /* Centre pixel, away from demosaicing borders. */
+  size_t c = ((size_t) 24 * 64 + 32) * 3;
+  for (int ch = 0; ch < 3; ch++) {
+    CHECK_NEAR (a.data[c + ch], 8000.0 / 65535, 2.0 / 65535);
+    CHECK_NEAR (b.data[c + ch] / a.data[c + ch], 2.0, 1e-3);
+  }
+  printf ("raw: 8000 -> %.1f, 16000 -> %.1f (of 65535)\n", a.data[c] * 65535.0,
+          b.data[c] * 65535.0);
+  fct_image_free (&a);
+  fct_image_free (&b);
+}
+
 int
 main (void)
 {
@@ -689,6 +827,7 @@ main (void)
   test_channels ();
   test_bad_files ();
   test_writer ();
+  test_raw ();
   fct_err_t err;
   fct_err_clear (&err);
   CHECK (fct_rm_rf (root, &err) == 0);
