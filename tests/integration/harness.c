@@ -709,3 +709,54 @@ fct_hc_job_string (fct_hc_t *hc, const char *job, const char *key, char *out, si
   free (json);
   return st;
 }
+
+#include "facture/fs.h"
+
+int
+fct_hc_fetch (fct_hc_t *hc, const char *job, const char *dest_dir)
+{
+  fct_msg_t m;
+  fct_msg_init (&m, FCT_CMD_STATUS);
+  m.scope = FCT_SCOPE_JOB;
+  snprintf (m.id, sizeof m.id, "%s", job);
+  char *json = NULL;
+  size_t len = 0;
+  if (hc_request (hc, &m, &json, &len, NULL, 0) != 200 || !json)
+    {
+      free (json);
+      return -1;
+    }
+  fct_json_t *root = NULL;
+  fct_err_t err;
+  fct_err_clear (&err);
+  int n = -1;
+  if (fct_json_parse (json, len, NULL, "STATUS", &root, &err) == 0
+      && fct_mkdir_p (dest_dir, &err) == 0)
+    {
+      const fct_json_t *outs = fct_json_get (fct_json_get (root, "job"), "outputs");
+      n = 0;
+      for (size_t i = 0; i < fct_json_len (outs) && n >= 0; i++)
+        {
+          const fct_json_t *o = fct_json_at (outs, i);
+          const char *name = fct_json_string (fct_json_get (o, "name"), "");
+          uint8_t sha[FCT_SHA_LEN];
+          char path[2048];
+          snprintf (path, sizeof path, "%s/%s", dest_dir, name);
+          if (fct_proto_unhex (fct_json_string (fct_json_get (o, "sha256"), ""), sha) != 0
+              || fct_farmlink_get_file (hc->link, sha,
+                                        (uint64_t) fct_json_number (fct_json_get (o, "size"), 0),
+                                        path, &err) != 0)
+            {
+              fprintf (stderr, "harness: fetch %s/%s: %s\n", job, name, err.msg);
+              n = -1;
+            }
+          else
+            n++;
+        }
+    }
+  else
+    fprintf (stderr, "harness: fetch %s: %s\n", job, err.msg);
+  fct_json_free (&root);
+  free (json);
+  return n;
+}

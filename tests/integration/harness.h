@@ -172,3 +172,6 @@ long long fct_hc_counter (fct_hc_t *hc, const char *name);
 /* A string member of STATUS job ("worker", "state", "reason", ...) into
  * out ("" when absent).  Returns the REPLY status, -1 when unreachable. */
 int fct_hc_job_string (fct_hc_t *hc, const char *job, const char *key, char *out, size_t cap);
+/* Downloads a done job's outputs (STATUS outputs + GET) into dest_dir
+ * (created).  Returns the number of files, -1 on failure. */
+int fct_hc_fetch (fct_hc_t *hc, const char *job, const char *dest_dir);

@@ -1,0 +1,194 @@
+/* farm.fit: a 2x2 virtual painting through the farm, and through
+ * `facture run`, against `facture fit` alone.
+ *
+ * `facture synth` makes a small capture (2x2 tiles of 160x120, 24 lights);
+ * a coordinator, two workers and `facture-capture import` process it;
+ * every tile must be done and its outputs, fetched back through the blob
+ * protocol, must be the very files `facture fit` writes on the capture:
+ * the same names, PNGs byte for byte, EXR pixels bit for bit (tolerance 0:
+ * the same code on the same bytes; EXR headers carry a DateTime, so the
+ * files themselves are compared by pixels), and a report.json.  A second
+ * import must submit nothing new (every SUBMIT 208) and upload no blob,
+ * and the first must have uploaded each distinct file exactly once.
+ * Then `facture run` on the same capture must give the same files again.
+ * Bounded: 120 s (synth and four fits on a shared 2-core machine). */
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "facture/fs.h"
+#include "facture/image.h"
+#include "check.h"
+#include "farm_common.h"
+
+static const char *TILES[4] = { "r00_c00", "r00_c01", "r01_c00", "r01_c01" };
+
+/* 0 when dir b holds the same products as dir a; prints what differs. */
+static int
+same_products (const char *a, const char *b)
+{
+  char **fa = NULL, **fb = NULL;
+  size_t na = 0, nb = 0;
+  fct_err_t err;
+  fct_err_clear (&err);
+  if (fct_list_files (a, NULL, &fa, &na, &err) || fct_list_files (b, NULL, &fb, &nb, &err))
+    {
+      fprintf (stderr, "%s\n", err.msg);
+      return -1;
+    }
+  int bad = 0;
+  if (na != nb)
+    {
+      fprintf (stderr, "%s has %zu files, %s has %zu\n", a, na, b, nb);
+      bad++;
+    }
+  for (size_t i = 0; i < na && i < nb; i++)
+    {
+      if (strcmp (fa[i], fb[i]) != 0)
+        {
+          fprintf (stderr, "file %zu: %s vs %s\n", i, fa[i], fb[i]);
+          bad++;
+          continue;
+        }
+      char pa[2048], pb[2048];
+      snprintf (pa, sizeof pa, "%s/%s", a, fa[i]);
+      snprintf (pb, sizeof pb, "%s/%s", b, fb[i]);
+      size_t len = strlen (fa[i]);
+      if (len > 4 && !strcmp (fa[i] + len - 4, ".exr"))
+        {
+          fct_image_t ia = { 0 }, ib = { 0 };
+          if (fct_image_read (pa, 0, &ia, &err) || fct_image_read (pb, 0, &ib, &err))
+            {
+              fprintf (stderr, "%s\n", err.msg);
+              bad++;
+            }
+          else if (ia.width != ib.width || ia.height != ib.height || ia.channels != ib.channels
+                   || memcmp (ia.data, ib.data,
+                              sizeof (float) * (size_t) ia.width * ia.height * ia.channels))
+            {
+              fprintf (stderr, "%s: pixels differ\n", pb);
+              bad++;
+            }
+          fct_image_free (&ia);
+          fct_image_free (&ib);
+        }
+      else if (strcmp (fa[i], "report.json") != 0)
+        {
+          char *da = NULL, *db = NULL;
+          size_t la = 0, lb = 0;
+          if (fct_read_file (pa, 1 << 28, &da, &la, &err) || fct_read_file (pb, 1 << 28, &db, &lb, &err)
+              || la != lb || memcmp (da, db, la) != 0)
+            {
+              fprintf (stderr, "%s: bytes differ\n", pb);
+              bad++;
+            }
+          free (da);
+          free (db);
+        }
+    }
+  fct_strv_free (&fa, na);
+  fct_strv_free (&fb, nb);
+  return bad ? -1 : 0;
+}
+
+int
+main (void)
+{
+  fct_h_t h;
+  fct_h_init (&h, "farm-fit");
+  if (!fct_h_have_bin (&h, "facture-capture"))
+    SKIP ("facture-capture not built");
+  static char cap[1024];
+  snprintf (cap, sizeof cap, "%s", fct_h_path (&h, "capture"));
+  char *sargv[] = { (char *) fct_h_binpath (&h, "facture"), "synth", cap, "--tiles", "2x2",
+                    "--tile-size", "160x120", "--lights", "24", "--seed", "3", "--quiet",
+                    "--no-painting-truth", "--no-ir", "--threads", "2", NULL };
+  if (fct_h_run (&h, "synth", sargv, 60000) != 0)
+    fct_h_fail (&h, "facture synth failed");
+
+  farm_start_coordinator (&h, fct_h_free_port (), NULL);
+  farm_start_worker (&h, "worker-1", "1", "1");
+  farm_start_worker (&h, "worker-2", "1", "1");
+  char *aargv[] = { (char *) fct_h_binpath (&h, "facture-capture"), "import", cap,
+                    "--coordinator", farm_endpoint, NULL };
+  if (fct_h_run (&h, "agent", aargv, 60000) != 0)
+    fct_h_fail (&h, "facture-capture import failed");
+  fct_proc_t *agent = &h.procs[h.nprocs - 1];
+
+  fct_hc_t hc;
+  if (fct_hc_open (&hc, farm_endpoint, 10) != 0)
+    fct_h_fail (&h, "client");
+  static char jobn[4][64];
+  const char *jobs[4];
+  for (int i = 0; i < 4; i++)
+    {
+      snprintf (jobn[i], sizeof jobn[i], "synth-3.%s", TILES[i]);
+      jobs[i] = jobn[i];
+    }
+  farm_wait_t wt = { &hc, jobs, 4, 0 };
+  if (!fct_h_wait_until (farm_all_finished, &wt, 60000, 200))
+    fct_h_fail (&h, "only %zu of 4 tiles finished", wt.finished);
+  static fct_checker_t ck;
+  fct_ck_init (&ck);
+  farm_collect (&h, &hc, &ck, jobs, 4);
+  fct_ck_report_t r;
+  fct_ck_check (&ck, &r);
+  if (!fct_ck_ok (&r) || r.done != 4)
+    fct_h_fail (&h, "checker: %zu of 4 done", r.done);
+
+  /* Each distinct file uploaded once: 4 shared (painting.json, dome.lp,
+   * dome.json, truth/synth.json) + 24 flats + 4 x 24 photographs. */
+  if (fct_h_log_count (agent, "124 blobs uploaded") != 1)
+    fct_h_fail (&h, "the first import did not upload exactly 124 blobs");
+  /* Again: nothing new, nothing uploaded. */
+  if (fct_h_run (&h, "agent", aargv, 60000) != 0)
+    fct_h_fail (&h, "second import failed");
+  if (fct_h_log_count (agent, "status=208") != 4 || fct_h_log_count (agent, " 0 blobs uploaded") != 1)
+    fct_h_fail (&h, "the second import was not a no-op (208 x4, 0 blobs)");
+
+  int bad = 0;
+  for (int i = 0; i < 4; i++)
+    {
+      char farm_dir[128], ref_dir[128], tile_dir[1100];
+      snprintf (farm_dir, sizeof farm_dir, "farm/%s", TILES[i]);
+      snprintf (ref_dir, sizeof ref_dir, "ref/%s", TILES[i]);
+      static char fd[1024], rd[1024];
+      snprintf (fd, sizeof fd, "%s", fct_h_path (&h, farm_dir));
+      snprintf (rd, sizeof rd, "%s", fct_h_path (&h, ref_dir));
+      if (fct_hc_fetch (&hc, jobs[i], fd) <= 0)
+        fct_h_fail (&h, "fetching %s", jobs[i]);
+      snprintf (tile_dir, sizeof tile_dir, "%s/tiles/%s", cap, TILES[i]);
+      char *fargv[] = { (char *) fct_h_binpath (&h, "facture"), "fit", tile_dir, "--out", rd,
+                        "--threads", "1", "--log", "warn", NULL };
+      if (fct_h_run (&h, "fit", fargv, 60000) != 0)
+        fct_h_fail (&h, "facture fit %s failed", TILES[i]);
+      if (same_products (rd, fd) != 0)
+        {
+          fprintf (stderr, "tile %s: the farm's products differ from facture fit's\n", TILES[i]);
+          bad++;
+        }
+    }
+  fct_hc_close (&hc);
+  if (bad)
+    fct_h_fail (&h, "%d tile(s) differ", bad);
+
+  /* The embedded farm gives the same files. */
+  static char out[1024];
+  snprintf (out, sizeof out, "%s", fct_h_path (&h, "run"));
+  char *rargv[] = { (char *) fct_h_binpath (&h, "facture"), "run", cap, "--out", out,
+                    "--workers", "2", "--threads", "2", NULL };
+  if (fct_h_run (&h, "run", rargv, 90000) != 0)
+    fct_h_fail (&h, "facture run failed");
+  for (int i = 0; i < 4; i++)
+    {
+      char a[1100], b[1100], rel[64];
+      snprintf (rel, sizeof rel, "ref/%s", TILES[i]);
+      snprintf (a, sizeof a, "%s", fct_h_path (&h, rel));
+      snprintf (b, sizeof b, "%s/tiles/%s", out, TILES[i]);
+      if (same_products (a, b) != 0)
+        fct_h_fail (&h, "facture run: tile %s differs from facture fit", TILES[i]);
+    }
+  fct_h_cleanup (&h);
+  fprintf (stderr, "PASS\n");
+  return 0;
+}
