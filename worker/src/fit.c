@@ -106,7 +106,7 @@ typedef struct {
   size_t strip_bytes;
   float *rgb, *lum, *dirs;
   uint8_t *used;
-  float *s_norm, *s_alb, *s_med, *s_sres, *s_smax, *s_res, *enc;
+  float *s_norm, *s_alb, *s_med, *s_sres, *s_smax, *s_res, *enc, *enc_med, *enc_spec;
   float *normal_map;
   float **scratch;
   fct_ps_stats_t *stats; /* per thread */
@@ -437,6 +437,8 @@ setup_buffers (fit_t *F, fct_err_t *err)
       || !(F->s_med = fct_alloc_array (plane, 3 * sizeof (float), "strip maps", err))
       || !(F->s_res = fct_alloc_array (plane, 3 * sizeof (float), "strip maps", err))
       || !(F->enc = fct_alloc_array (plane, 3 * sizeof (float), "strip maps", err))
+      || !(F->enc_med = fct_alloc_array (plane, 3 * sizeof (float), "strip maps", err))
+      || !(F->enc_spec = fct_alloc_array (plane, sizeof (float), "strip maps", err))
       || !(F->s_sres = fct_alloc_array (plane, sizeof (float), "strip maps", err))
       || !(F->s_smax = fct_alloc_array (plane, sizeof (float), "strip maps", err)))
     return -1;
@@ -467,7 +469,11 @@ open_writers (fit_t *F, fct_err_t *err)
     }
   for (int i = 0; i < O_NORM_EXR; i++)
     {
-      fct_image_write_opts_t wo = { .type = strstr (OUT_NAMES[i], ".png") ? FCT_PIX_U16 : FCT_PIX_F32 };
+      /* PNG: 16-bit.  EXR: the normals in float; albedo, specular and the
+       * residual in half (11-bit mantissa, 5e-4 relative: far below their
+       * noise) so that they compress in half the time. */
+      fct_image_write_opts_t wo = { .type = strstr (OUT_NAMES[i], ".png") ? FCT_PIX_U16
+                                            : i == O_NRAW ? FCT_PIX_F32 : FCT_PIX_F16 };
       if (fct_image_writer_open (F->tmp[i], F->W, F->H, OUT_CH[i], &wo, &F->wr[i], err) != 0)
         return -1;
       F->tmp_made[i] = true;
@@ -545,30 +551,55 @@ encode_srgb (float *dst, const float *src, size_t n)
   fct_linear_to_srgb_n (dst, n);
 }
 
+/* One streamed output of a strip: its writer, its source rows, whether it
+ * is encoded to sRGB first (into its own buffer). */
+typedef struct {
+  fit_t *F;
+  int y0, rows;
+} wctx_t;
+
+static int
+write_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
+{
+  wctx_t *c = vctx;
+  fit_t *F = c->F;
+  size_t n = (size_t) c->rows * F->W;
+  int y1 = c->y0 + c->rows;
+  for (size_t j = begin; j < end; j++)
+    {
+      const float *src = NULL;
+      float *enc = NULL;
+      switch ((int) j)
+        {
+        case O_NRAW: src = F->s_norm; break;
+        case O_ALB_EXR: src = F->s_alb; break;
+        case O_SPEC_EXR: src = F->s_sres; break;
+        case O_SMAX_EXR: src = F->s_smax; break;
+        case O_RES_EXR: src = F->s_res; break;
+        case O_SMAX_PNG: src = F->s_smax; break; /* already a display value in [0, 1] */
+        case O_ALB_PNG: src = F->s_alb; enc = F->enc; break;
+        case O_MED_PNG: src = F->s_med; enc = F->enc_med; break;
+        case O_SPEC_PNG: src = F->s_sres; enc = F->enc_spec; break;
+        default: continue;
+        }
+      if (enc)
+        {
+          encode_srgb (enc, src, n * (size_t) OUT_CH[j]);
+          src = enc;
+        }
+      if (fct_image_writer_write_rows (F->wr[j], c->y0, y1, src, err) != 0)
+        return -1;
+    }
+  return 0;
+}
+
+/* The streamed outputs are independent files: they are compressed in
+ * parallel on the pool (one writer per task). */
 static int
 write_strip (fit_t *F, int y0, int rows, fct_err_t *err)
 {
-  size_t n = (size_t) rows * F->W;
-  int y1 = y0 + rows;
-  if (fct_image_writer_write_rows (F->wr[O_NRAW], y0, y1, F->s_norm, err) != 0
-      || fct_image_writer_write_rows (F->wr[O_ALB_EXR], y0, y1, F->s_alb, err) != 0
-      || fct_image_writer_write_rows (F->wr[O_SPEC_EXR], y0, y1, F->s_sres, err) != 0
-      || fct_image_writer_write_rows (F->wr[O_SMAX_EXR], y0, y1, F->s_smax, err) != 0
-      || fct_image_writer_write_rows (F->wr[O_RES_EXR], y0, y1, F->s_res, err) != 0)
-    return -1;
-  encode_srgb (F->enc, F->s_alb, 3 * n);
-  if (fct_image_writer_write_rows (F->wr[O_ALB_PNG], y0, y1, F->enc, err) != 0)
-    return -1;
-  encode_srgb (F->enc, F->s_med, 3 * n);
-  if (fct_image_writer_write_rows (F->wr[O_MED_PNG], y0, y1, F->enc, err) != 0)
-    return -1;
-  encode_srgb (F->enc, F->s_sres, n);
-  if (fct_image_writer_write_rows (F->wr[O_SPEC_PNG], y0, y1, F->enc, err) != 0)
-    return -1;
-  /* specular_max is already a display value in [0, 1]. */
-  if (fct_image_writer_write_rows (F->wr[O_SMAX_PNG], y0, y1, F->s_smax, err) != 0)
-    return -1;
-  return 0;
+  wctx_t c = { .F = F, .y0 = y0, .rows = rows };
+  return fct_pool_for (F->pool, O_NORM_EXR, 1, write_task, &c, err);
 }
 
 static int
@@ -614,6 +645,30 @@ run_strips (fit_t *F, fct_err_t *err)
   return 0;
 }
 
+/* Task 0 writes normal.exr, task 1 normal.png (0.5 + 0.5 n), in parallel. */
+static int
+normal_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
+{
+  fit_t *F = vctx;
+  for (size_t j = begin; j < end; j++)
+    for (int y0 = 0; y0 < F->H; y0 += F->R)
+      {
+        int rows = F->H - y0 < F->R ? F->H - y0 : F->R;
+        const float *src = F->normal_map + (size_t) y0 * F->W * 3;
+        size_t n = (size_t) rows * F->W * 3;
+        if (j == 1)
+          {
+            for (size_t i = 0; i < n; i++)
+              F->enc[i] = 0.5f + 0.5f * src[i];
+            src = F->enc;
+          }
+        if (fct_image_writer_write_rows (F->wr[j ? O_NORM_PNG : O_NORM_EXR], y0, y0 + rows, src,
+                                         err) != 0)
+          return -1;
+      }
+  return 0;
+}
+
 static int
 write_normals (fit_t *F, fct_err_t *err)
 {
@@ -629,17 +684,8 @@ write_normals (fit_t *F, fct_err_t *err)
   if (fct_image_writer_open (F->tmp[O_NORM_PNG], F->W, F->H, 3, &po, &F->wr[O_NORM_PNG], err) != 0)
     return -1;
   F->tmp_made[O_NORM_PNG] = true;
-  for (int y0 = 0; y0 < F->H; y0 += F->R)
-    {
-      int rows = F->H - y0 < F->R ? F->H - y0 : F->R;
-      const float *src = F->normal_map + (size_t) y0 * F->W * 3;
-      size_t n = (size_t) rows * F->W * 3;
-      for (size_t i = 0; i < n; i++)
-        F->enc[i] = 0.5f + 0.5f * src[i];
-      if (fct_image_writer_write_rows (F->wr[O_NORM_EXR], y0, y0 + rows, src, err) != 0
-          || fct_image_writer_write_rows (F->wr[O_NORM_PNG], y0, y0 + rows, F->enc, err) != 0)
-        return -1;
-    }
+  if (fct_pool_for (F->pool, 2, 1, normal_task, F, err) != 0)
+    return -1;
   for (int i = 0; i < O_COUNT; i++)
     if (F->wr[i] && fct_image_writer_close (&F->wr[i], err) != 0)
       return -1;
@@ -936,6 +982,8 @@ fit_free (fit_t *F)
   free (F->s_smax);
   free (F->s_res);
   free (F->enc);
+  free (F->enc_med);
+  free (F->enc_spec);
   free (F->normal_map);
   if (F->scratch)
     for (int t = 0; t < F->threads; t++)

@@ -24,9 +24,14 @@
 #include "facture/color.h"
 
 #define CH FCT_PS_CHUNK
-#define MEDIAN_STEPS 11
+#define MEDIAN_STEPS 10
 #define TRIM_STEPS 8
-#define MAD_STEPS 10
+#ifndef MAD_STEPS
+#define MAD_STEPS 8
+#endif
+#ifndef SCALE_ITERS
+#define SCALE_ITERS 4
+#endif
 
 struct fct_ps {
   size_t k;
@@ -325,20 +330,94 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t n, const 
     }
 
   /* IRLS passes with Tukey's biweight on the lit, unsaturated samples.
-   * Each pass: residuals of the previous b (kept in ebuf, |e| of gated-out
-   * samples set to FLT_MAX), the scale sigma = 1.4826 MAD of the gated
-   * residuals (bisection), then the weighted normal equations. */
+   * The first SCALE_ITERS passes re-estimate the scale: residuals of the
+   * previous b (kept in ebuf, gated-out samples set to FLT_MAX), then
+   * sigma = 1.4826 MAD of the gated residuals by bisection, then the
+   * weighted normal equations.  Later passes keep that scale and fuse the
+   * residual and the accumulation into one pass. */
   if (robust)
     for (int it = 0; it < p->irls_iters; it++)
       {
-        float ng[CH], emax[CH];
+        const bool rescale = it < SCALE_ITERS;
+        float pbx[CH], pby[CH], pbz[CH];
         for (size_t i = 0; i < n; i++)
           {
             float rho = sqrtf (A.bx[i] * A.bx[i] + A.by[i] * A.by[i] + A.bz[i] * A.bz[i]);
             A.inv_rho[i] = rho > 0.f ? 1.f / rho : 0.f;
-            ng[i] = 0.f;
-            emax[i] = 0.f;
+            pbx[i] = A.bx[i];
+            pby[i] = A.by[i];
+            pbz[i] = A.bz[i];
           }
+        if (rescale)
+          {
+            float ng[CH], emax[CH], se2[CH];
+            for (size_t i = 0; i < n; i++)
+              ng[i] = emax[i] = se2[i] = 0.f;
+            for (size_t k = 0; k < K; k++)
+              {
+                const float *y = row->lum + k * S + x0;
+                const uint8_t *u = row->used + k * S + x0;
+                const float *dx = pp ? row->dirs + (k * 3 + 0) * S + x0 : NULL;
+                const float *dy = pp ? row->dirs + (k * 3 + 1) * S + x0 : NULL;
+                const float *dz = pp ? row->dirs + (k * 3 + 2) * S + x0 : NULL;
+                const float fx = ps->dir[3 * k], fy = ps->dir[3 * k + 1], fz = ps->dir[3 * k + 2];
+                float *e = ebuf + k * CH;
+                for (size_t i = 0; i < n; i++)
+                  {
+                    float lx = pp ? dx[i] : fx, ly = pp ? dy[i] : fy, lz = pp ? dz[i] : fz;
+                    float d = pbx[i] * lx + pby[i] * ly + pbz[i] * lz;
+                    bool g = u[i] && d * A.inv_rho[i] > cos_min;
+                    float ev = y[i] - d;
+                    float ae = ev < 0.f ? -ev : ev;
+                    e[i] = g ? ev : FLT_MAX;
+                    ng[i] += g ? 1.f : 0.f;
+                    se2[i] += g ? ev * ev : 0.f;
+                    emax[i] = (g && ae > emax[i]) ? ae : emax[i];
+                  }
+              }
+            /* MAD by bisection on [0, hi]: count(|e| <= hi) >= ceil(ng/2)
+             * holds for hi = max |e| and, by Markov's inequality, for
+             * hi = sqrt(2) RMS; the smaller is the tighter bracket. */
+            float mlo[CH], mhi[CH], half[CH];
+            for (size_t i = 0; i < n; i++)
+              {
+                float rms2 = ng[i] > 0.f ? 1.415f * sqrtf (se2[i] / ng[i]) : 0.f;
+                mlo[i] = 0.f;
+                mhi[i] = rms2 < emax[i] ? rms2 : emax[i];
+                half[i] = ceilf (0.5f * ng[i]);
+              }
+            for (int step = 0; step < MAD_STEPS; step++)
+              {
+                float mid[CH], cnt[CH];
+                for (size_t i = 0; i < n; i++)
+                  {
+                    mid[i] = 0.5f * (mlo[i] + mhi[i]);
+                    cnt[i] = 0.f;
+                  }
+                for (size_t k = 0; k < K; k++)
+                  {
+                    const float *e = ebuf + k * CH;
+                    for (size_t i = 0; i < n; i++)
+                      cnt[i] += (e[i] <= mid[i] && e[i] >= -mid[i]) ? 1.f : 0.f;
+                  }
+                for (size_t i = 0; i < n; i++)
+                  {
+                    bool up = cnt[i] >= half[i];
+                    mhi[i] = up ? mid[i] : mhi[i];
+                    mlo[i] = up ? mlo[i] : mid[i];
+                  }
+              }
+            const float c = (float) p->tukey_c, fl = (float) p->sigma_floor;
+            const float rel = (float) p->sigma_rel;
+            for (size_t i = 0; i < n; i++)
+              {
+                float rho = A.inv_rho[i] > 0.f ? 1.f / A.inv_rho[i] : 0.f;
+                float sg = 1.4826f * mhi[i], smin = fl + rel * rho;
+                sg = sg > smin ? sg : smin;
+                A.inv_cs[i] = 1.f / (c * sg);
+              }
+          }
+        acc_zero (&A, n);
         for (size_t k = 0; k < K; k++)
           {
             const float *y = row->lum + k * S + x0;
@@ -347,71 +426,21 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t n, const 
             const float *dy = pp ? row->dirs + (k * 3 + 1) * S + x0 : NULL;
             const float *dz = pp ? row->dirs + (k * 3 + 2) * S + x0 : NULL;
             const float fx = ps->dir[3 * k], fy = ps->dir[3 * k + 1], fz = ps->dir[3 * k + 2];
-            float *e = ebuf + k * CH;
-            for (size_t i = 0; i < n; i++)
-              {
-                float lx = pp ? dx[i] : fx, ly = pp ? dy[i] : fy, lz = pp ? dz[i] : fz;
-                float d = A.bx[i] * lx + A.by[i] * ly + A.bz[i] * lz;
-                bool g = u[i] && d * A.inv_rho[i] > cos_min;
-                float ev = y[i] - d;
-                float ae = ev < 0.f ? -ev : ev;
-                e[i] = g ? ev : FLT_MAX;
-                ng[i] += g ? 1.f : 0.f;
-                emax[i] = (g && ae > emax[i]) ? ae : emax[i];
-              }
-          }
-        /* MAD by bisection: smallest t (to 2^-MAD_STEPS of emax) with
-         * count(|e| <= t) >= ceil(ng / 2). */
-        float mlo[CH], mhi[CH], half[CH];
-        for (size_t i = 0; i < n; i++)
-          {
-            mlo[i] = 0.f;
-            mhi[i] = emax[i];
-            half[i] = ceilf (0.5f * ng[i]);
-          }
-        for (int step = 0; step < MAD_STEPS; step++)
-          {
-            float mid[CH], cnt[CH];
-            for (size_t i = 0; i < n; i++)
-              {
-                mid[i] = 0.5f * (mlo[i] + mhi[i]);
-                cnt[i] = 0.f;
-              }
-            for (size_t k = 0; k < K; k++)
-              {
-                const float *e = ebuf + k * CH;
-                for (size_t i = 0; i < n; i++)
-                  cnt[i] += (e[i] <= mid[i] && e[i] >= -mid[i]) ? 1.f : 0.f;
-              }
-            for (size_t i = 0; i < n; i++)
-              {
-                bool up = cnt[i] >= half[i];
-                mhi[i] = up ? mid[i] : mhi[i];
-                mlo[i] = up ? mlo[i] : mid[i];
-              }
-          }
-        const float c = (float) p->tukey_c, fl = (float) p->sigma_floor, rel = (float) p->sigma_rel;
-        for (size_t i = 0; i < n; i++)
-          {
-            float rho = A.inv_rho[i] > 0.f ? 1.f / A.inv_rho[i] : 0.f;
-            float sg = 1.4826f * mhi[i], smin = fl + rel * rho;
-            sg = sg > smin ? sg : smin;
-            A.inv_cs[i] = 1.f / (c * sg);
-          }
-        acc_zero (&A, n);
-        for (size_t k = 0; k < K; k++)
-          {
-            const float *y = row->lum + k * S + x0;
-            const float *dx = pp ? row->dirs + (k * 3 + 0) * S + x0 : NULL;
-            const float *dy = pp ? row->dirs + (k * 3 + 1) * S + x0 : NULL;
-            const float *dz = pp ? row->dirs + (k * 3 + 2) * S + x0 : NULL;
-            const float fx = ps->dir[3 * k], fy = ps->dir[3 * k + 1], fz = ps->dir[3 * k + 2];
             const float *e = ebuf + k * CH;
             for (size_t i = 0; i < n; i++)
               {
                 float lx = pp ? dx[i] : fx, ly = pp ? dy[i] : fy, lz = pp ? dz[i] : fz;
-                float t = e[i] * A.inv_cs[i];
-                t = 1.f - t * t; /* e = FLT_MAX (gated out) gives -inf: weight 0 */
+                float ev;
+                if (rescale)
+                  ev = e[i];
+                else
+                  {
+                    float d = pbx[i] * lx + pby[i] * ly + pbz[i] * lz;
+                    bool g = u[i] && d * A.inv_rho[i] > cos_min;
+                    ev = g ? y[i] - d : FLT_MAX;
+                  }
+                float t = ev * A.inv_cs[i];
+                t = 1.f - t * t; /* ev = FLT_MAX (gated out) gives -inf: weight 0 */
                 float w = t > 0.f ? t * t : 0.f;
                 A.a00[i] += w * (lx * lx);
                 A.a01[i] += w * (lx * ly);
@@ -546,11 +575,12 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t n, const 
       const size_t half = (K + 1) / 2;
       for (int c = 0; c < 3; c++)
         {
-          float lo[CH], hi[CH], cnt[CH];
+          float lo[CH], hi[CH], cnt[CH], sum[CH];
           for (size_t i = 0; i < n; i++)
             {
               lo[i] = FLT_MAX;
               hi[i] = -FLT_MAX;
+              sum[i] = 0.f;
             }
           for (size_t k = 0; k < K; k++)
             {
@@ -559,7 +589,17 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t n, const 
                 {
                   lo[i] = v[i] < lo[i] ? v[i] : lo[i];
                   hi[i] = v[i] > hi[i] ? v[i] : hi[i];
+                  sum[i] += v[i];
                 }
+            }
+          /* For non-negative samples the median is at most twice the mean
+           * (Markov), a much tighter bracket than the maximum when a
+           * highlight is among them. */
+          for (size_t i = 0; i < n; i++)
+            {
+              float m2 = 2.f * sum[i] / (float) K;
+              hi[i] = (lo[i] >= 0.f && m2 < hi[i]) ? m2 : hi[i];
+              lo[i] = lo[i] >= 0.f ? 0.f : lo[i];
             }
           /* Invariant: count(v <= hi) >= half; lo moves up to just below the median. */
           for (int step = 0; step < MEDIAN_STEPS; step++)

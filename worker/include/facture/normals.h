@@ -19,10 +19,13 @@
  *    reference/rti-formats.md 5, with a redescending weight so that outliers
  *    stop pulling entirely.  The first fit is trimmed: least squares over
  *    the samples between the per-pixel trim_low and 1 - trim_high
- *    luminance quantiles.  Each IRLS pass re-estimates the scale robustly,
- *    sigma = 1.4826 MAD of the gated residuals (the median absolute
- *    residual, consistent for Gaussian noise), never below
- *    sigma_floor + sigma_rel * rho.
+ *    luminance quantiles.  Every IRLS pass (up to 4; later ones keep the
+ *    4th scale) re-estimates the scale robustly, sigma = 1.4826 MAD of the
+ *    gated residuals (the median absolute residual, consistent for
+ *    Gaussian noise; 8 bisection steps on [0, sqrt(2) RMS]), never below
+ *    sigma_floor + sigma_rel * rho.  Re-estimating each pass is what lets
+ *    the fit shed shadows and highlights: freezing the scale after two
+ *    passes tripled the error of the unit test's glossy sphere.
  *
  * After the fit, a final pass classifies every sample (shadow: gated out or
  * e < -c sigma; highlight: saturated or e > c sigma), writes the `used` mask,
@@ -31,8 +34,8 @@
  *
  * Published-workflow products from the same strip: the median projection
  * (per-channel median over the lights, as Fiji's Z-project; found by 10
- * bisection steps between the per-pixel minimum and maximum, so exact to
- * (max - min) / 2048) and the thresholded maximum projection for specular
+ * bisection steps on [0, min(max, 2 mean)] — the median of non-negative
+ * samples is at most twice their mean — so exact to mean / 512) and the thresholded maximum projection for specular
  * (greyscale, raised black point, maximum: spec = clamp((g - B) / (1 - B)),
  * g = sRGB-encoded maximum luminance over the lights).  The residual
  * estimate of specular is the largest positive residual e = y - b.l over
