@@ -35,7 +35,9 @@ static bool sent[MAXJOBS], acked[MAXJOBS];
 static fct_proc_t *
 start (void)
 {
-  char *argv[] = { bin, "--bind", ep, "--state", state, "--set", "heartbeat_ms=200", "--set",
+  /* heartbeat 1 s: the scripted worker below sends nothing while it waits,
+   * and must not be declared lost (3 s) during the test. */
+  char *argv[] = { bin, "--bind", ep, "--state", state, "--set", "heartbeat_ms=1000", "--set",
                    "lease_ms=5000", NULL };
   fct_proc_t *p = fct_h_spawn (&H, "coordinator", argv);
   fct_h_sleep_ms (300);
@@ -125,13 +127,14 @@ main (void)
     fct_proc_t *coord = start ();
     void *s = dealer ();
     seed = seed * 6364136223846793005ull + 1442695040888963407ull;
-    int64_t kill_at = fct_h_now_ms () + 150 + (int64_t) ((seed >> 33) % 350);
+    int64_t kill_at = fct_h_now_ms () + 50 + (int64_t) ((seed >> 33) % 300);
     /* Keep up to 64 submissions in flight; record each 201/208. */
     int inflight = 0;
     fct_msg_t r;
     fct_msg_init (&r, FCT_CMD_NONE);
-    while (fct_h_now_ms () < kill_at && next < MAXJOBS) {
-      while (inflight < 64 && next < MAXJOBS) {
+    int limit = next + 1500; /* bounded work per round */
+    while (fct_h_now_ms () < kill_at && next < limit) {
+      while (inflight < 64 && next < limit) {
         send_submit (s, next++);
         inflight++;
       }
