@@ -49,15 +49,17 @@ fct_dome_default (fct_dome_t *dome)
 {
   memset (dome, 0, sizeof *dome);
   dome->radius_mm = DOME_RADIUS_MM;
-  for (int t = 0; t < DOME_TIERS; t++) {
-    double el = deg (10.0 + 15.0 * t);
-    for (int j = 0; j < DOME_PER_TIER; j++) {
-      double az = deg (24.0 * j + 12.0 * (t % 2));
-      dome->led_mm[dome->count++] =
-        fct_vec3 (DOME_RADIUS_MM * cos (el) * cos (az), DOME_RADIUS_MM * cos (el) * sin (az),
-                  DOME_RADIUS_MM * sin (el));
+  for (int t = 0; t < DOME_TIERS; t++)
+    {
+      double el = deg (10.0 + 15.0 * t);
+      for (int j = 0; j < DOME_PER_TIER; j++)
+        {
+          double az = deg (24.0 * j + 12.0 * (t % 2));
+          dome->led_mm[dome->count++]
+              = fct_vec3 (DOME_RADIUS_MM * cos (el) * cos (az),
+                          DOME_RADIUS_MM * cos (el) * sin (az), DOME_RADIUS_MM * sin (el));
+        }
     }
-  }
 }
 
 int
@@ -71,61 +73,72 @@ fct_dome_read_json (const char *path, fct_dome_t *dome, fct_err_t *err)
   int rc = -1;
   fct_dome_t d;
   memset (&d, 0, sizeof d);
-  if (fct_json_type (root) != FCT_JSON_OBJECT) {
-    fct_err_set (err, FCT_EFORMAT, "%s: expected an object {\"radius_mm\": ..., \"leds\": [...]}",
-                 path);
-    goto done;
-  }
+  if (fct_json_type (root) != FCT_JSON_OBJECT)
+    {
+      fct_err_set (err, FCT_EFORMAT, "%s: expected an object {\"radius_mm\": ..., \"leds\": [...]}",
+                   path);
+      goto done;
+    }
   if (fct_json_req_number (root, "radius_mm", path, &d.radius_mm, err) != 0)
     goto done;
-  if (!(d.radius_mm > 0 && d.radius_mm <= DOME_MAX_RADIUS_MM)) {
-    fct_err_set (err, FCT_ERANGE, "%s: field \"radius_mm\" is %g, expected a number in (0, %g]",
-                 path, d.radius_mm, DOME_MAX_RADIUS_MM);
-    goto done;
-  }
+  if (!(d.radius_mm > 0 && d.radius_mm <= DOME_MAX_RADIUS_MM))
+    {
+      fct_err_set (err, FCT_ERANGE, "%s: field \"radius_mm\" is %g, expected a number in (0, %g]",
+                   path, d.radius_mm, DOME_MAX_RADIUS_MM);
+      goto done;
+    }
   const fct_json_t *leds = fct_json_get (root, "leds");
-  if (fct_json_type (leds) != FCT_JSON_ARRAY) {
-    fct_err_set (err, FCT_EFORMAT, "%s: field \"leds\" must be an array of [x, y, z] in mm",
-                 path);
-    goto done;
-  }
+  if (fct_json_type (leds) != FCT_JSON_ARRAY)
+    {
+      fct_err_set (err, FCT_EFORMAT, "%s: field \"leds\" must be an array of [x, y, z] in mm",
+                   path);
+      goto done;
+    }
   size_t n = fct_json_len (leds);
-  if (n < 1 || n > FCT_DOME_MAX_LEDS) {
-    fct_err_set (err, FCT_ERANGE, "%s: field \"leds\" has %zu entries, expected 1..%d", path, n,
-                 FCT_DOME_MAX_LEDS);
-    goto done;
-  }
-  for (size_t i = 0; i < n; i++) {
-    const fct_json_t *e = fct_json_at (leds, i);
-    double v[3];
-    bool ok = fct_json_type (e) == FCT_JSON_ARRAY && fct_json_len (e) == 3;
-    for (size_t k = 0; ok && k < 3; k++) {
-      const fct_json_t *c = fct_json_at (e, k);
-      ok = fct_json_type (c) == FCT_JSON_NUMBER;
-      v[k] = fct_json_number (c, NAN);
-      ok = ok && isfinite (v[k]);
-    }
-    if (!ok) {
-      fct_err_set (err, FCT_EFORMAT, "%s: leds[%zu] must be [x, y, z], three numbers in mm", path,
-                   i);
+  if (n < 1 || n > FCT_DOME_MAX_LEDS)
+    {
+      fct_err_set (err, FCT_ERANGE, "%s: field \"leds\" has %zu entries, expected 1..%d", path, n,
+                   FCT_DOME_MAX_LEDS);
       goto done;
     }
-    fct_vec3_t p = fct_vec3 (v[0], v[1], v[2]);
-    if (!(p.z > 0)) {
-      fct_err_set (err, FCT_ERANGE,
-                   "%s: leds[%zu] has z = %g mm; an LED must be above the painting plane (z > 0)",
-                   path, i, p.z);
-      goto done;
+  for (size_t i = 0; i < n; i++)
+    {
+      const fct_json_t *e = fct_json_at (leds, i);
+      double v[3];
+      bool ok = fct_json_type (e) == FCT_JSON_ARRAY && fct_json_len (e) == 3;
+      for (size_t k = 0; ok && k < 3; k++)
+        {
+          const fct_json_t *c = fct_json_at (e, k);
+          ok = fct_json_type (c) == FCT_JSON_NUMBER;
+          v[k] = fct_json_number (c, NAN);
+          ok = ok && isfinite (v[k]);
+        }
+      if (!ok)
+        {
+          fct_err_set (err, FCT_EFORMAT, "%s: leds[%zu] must be [x, y, z], three numbers in mm",
+                       path, i);
+          goto done;
+        }
+      fct_vec3_t p = fct_vec3 (v[0], v[1], v[2]);
+      if (!(p.z > 0))
+        {
+          fct_err_set (
+              err, FCT_ERANGE,
+              "%s: leds[%zu] has z = %g mm; an LED must be above the painting plane (z > 0)", path,
+              i, p.z);
+          goto done;
+        }
+      if (fct_vec3_len (p) > 10 * d.radius_mm)
+        {
+          fct_err_set (
+              err, FCT_ERANGE,
+              "%s: leds[%zu] is %g mm from the centre, more than 10 x radius_mm (%g); check "
+              "the units (mm)",
+              path, i, fct_vec3_len (p), d.radius_mm);
+          goto done;
+        }
+      d.led_mm[i] = p;
     }
-    if (fct_vec3_len (p) > 10 * d.radius_mm) {
-      fct_err_set (err, FCT_ERANGE,
-                   "%s: leds[%zu] is %g mm from the centre, more than 10 x radius_mm (%g); check "
-                   "the units (mm)",
-                   path, i, fct_vec3_len (p), d.radius_mm);
-      goto done;
-    }
-    d.led_mm[i] = p;
-  }
   d.count = n;
   *dome = d;
   rc = 0;
@@ -149,13 +162,14 @@ fct_dome_write_json (const char *path, const fct_dome_t *dome, fct_err_t *err)
   fct_jw_number (&w, dome->radius_mm);
   fct_jw_key (&w, "leds");
   fct_jw_array_begin (&w);
-  for (size_t i = 0; i < dome->count; i++) {
-    fct_jw_array_begin (&w);
-    fct_jw_number (&w, dome->led_mm[i].x);
-    fct_jw_number (&w, dome->led_mm[i].y);
-    fct_jw_number (&w, dome->led_mm[i].z);
-    fct_jw_array_end (&w);
-  }
+  for (size_t i = 0; i < dome->count; i++)
+    {
+      fct_jw_array_begin (&w);
+      fct_jw_number (&w, dome->led_mm[i].x);
+      fct_jw_number (&w, dome->led_mm[i].y);
+      fct_jw_number (&w, dome->led_mm[i].z);
+      fct_jw_array_end (&w);
+    }
   fct_jw_array_end (&w);
   fct_jw_object_end (&w);
   int rc = fct_jw_write_file (&w, path, err);
@@ -171,42 +185,50 @@ format_name (const char *fmt, size_t index, char *out, size_t cap, fct_err_t *er
 {
   size_t n = 0;
   int conversions = 0;
-  for (const char *p = fmt; *p; p++) {
-    char piece[64];
-    size_t pl;
-    if (*p != '%') {
-      piece[0] = *p;
-      pl = 1;
-    } else if (p[1] == '%') {
-      piece[0] = '%';
-      pl = 1;
-      p++;
-    } else {
-      const char *q = p + 1;
-      bool zero = false;
-      if (*q == '0') {
-        zero = true;
-        q++;
-      }
-      int width = 0;
-      while (*q >= '0' && *q <= '9' && width < 100)
-        width = width * 10 + (*q++ - '0');
-      if (q[0] != 'z' || q[1] != 'u' || width >= 40)
-        return fct_err_set (err, FCT_EINVAL,
-                            "LP name format \"%s\": only %%zu (e.g. \"img_%%03zu.jpg\") and %%%% "
-                            "are accepted",
-                            fmt);
-      conversions++;
-      int k = zero ? snprintf (piece, sizeof piece, "%0*zu", width, index)
-                   : snprintf (piece, sizeof piece, "%*zu", width, index);
-      pl = (size_t) k;
-      p = q + 1;
+  for (const char *p = fmt; *p; p++)
+    {
+      char piece[64];
+      size_t pl;
+      if (*p != '%')
+        {
+          piece[0] = *p;
+          pl = 1;
+        }
+      else if (p[1] == '%')
+        {
+          piece[0] = '%';
+          pl = 1;
+          p++;
+        }
+      else
+        {
+          const char *q = p + 1;
+          bool zero = false;
+          if (*q == '0')
+            {
+              zero = true;
+              q++;
+            }
+          int width = 0;
+          while (*q >= '0' && *q <= '9' && width < 100)
+            width = width * 10 + (*q++ - '0');
+          if (q[0] != 'z' || q[1] != 'u' || width >= 40)
+            return fct_err_set (
+                err, FCT_EINVAL,
+                "LP name format \"%s\": only %%zu (e.g. \"img_%%03zu.jpg\") and %%%% "
+                "are accepted",
+                fmt);
+          conversions++;
+          int k = zero ? snprintf (piece, sizeof piece, "%0*zu", width, index)
+                       : snprintf (piece, sizeof piece, "%*zu", width, index);
+          pl = (size_t)k;
+          p = q + 1;
+        }
+      if (n + pl >= cap)
+        return fct_err_set (err, FCT_ERANGE, "LP name format \"%s\": name too long", fmt);
+      memcpy (out + n, piece, pl);
+      n += pl;
     }
-    if (n + pl >= cap)
-      return fct_err_set (err, FCT_ERANGE, "LP name format \"%s\": name too long", fmt);
-    memcpy (out + n, piece, pl);
-    n += pl;
-  }
   out[n] = '\0';
   if (conversions != 1)
     return fct_err_set (err, FCT_EINVAL,
@@ -231,24 +253,29 @@ fct_dome_to_lp (const fct_dome_t *dome, const char *name_fmt, fct_lp_t *lp, fct_
   out.entries = calloc (dome->count, sizeof *out.entries);
   if (!out.entries)
     return fct_err_set (err, FCT_ENOMEM, "dome_to_lp: out of memory");
-  for (size_t i = 0; i < dome->count; i++) {
-    fct_vec3_t d = fct_vec3_normalize (dome->led_mm[i]);
-    if (fct_vec3_len (d) == 0 || !isfinite (d.x) || !isfinite (d.y) || !isfinite (d.z)) {
-      fct_lp_free (&out);
-      return fct_err_set (err, FCT_EINVAL, "dome LED %zu is at the centre or not finite", i + 1);
+  for (size_t i = 0; i < dome->count; i++)
+    {
+      fct_vec3_t d = fct_vec3_normalize (dome->led_mm[i]);
+      if (fct_vec3_len (d) == 0 || !isfinite (d.x) || !isfinite (d.y) || !isfinite (d.z))
+        {
+          fct_lp_free (&out);
+          return fct_err_set (err, FCT_EINVAL, "dome LED %zu is at the centre or not finite",
+                              i + 1);
+        }
+      if (format_name (name_fmt, i + 1, name, sizeof name, err) != 0)
+        {
+          fct_lp_free (&out);
+          return -1;
+        }
+      out.entries[i].name = strdup (name);
+      if (!out.entries[i].name)
+        {
+          fct_lp_free (&out);
+          return fct_err_set (err, FCT_ENOMEM, "dome_to_lp: out of memory");
+        }
+      out.entries[i].dir = d;
+      out.count = i + 1;
     }
-    if (format_name (name_fmt, i + 1, name, sizeof name, err) != 0) {
-      fct_lp_free (&out);
-      return -1;
-    }
-    out.entries[i].name = strdup (name);
-    if (!out.entries[i].name) {
-      fct_lp_free (&out);
-      return fct_err_set (err, FCT_ENOMEM, "dome_to_lp: out of memory");
-    }
-    out.entries[i].dir = d;
-    out.count = i + 1;
-  }
   *lp = out;
   return 0;
 }

@@ -55,22 +55,24 @@ fct_mkdir_p (const char *path, fct_err_t *err)
   char buf[FCT_PATH_MAX];
   memcpy (buf, path, len + 1);
   /* Create each prefix ending before a '/', then the whole path. */
-  for (size_t i = 1; i <= len; i++) {
-    if (buf[i] != '/' && buf[i] != '\0')
-      continue;
-    if (buf[i - 1] == '/')
-      continue; /* doubled slash */
-    char save = buf[i];
-    buf[i] = '\0';
-    if (mkdir (buf, 0777) != 0) {
-      int e = errno;
-      if (e != EEXIST)
-        return fct_err_errno (err, e, "%s: cannot create directory", buf);
-      if (!fct_is_dir (buf))
-        return fct_err_set (err, FCT_EIO, "%s: exists and is not a directory", buf);
+  for (size_t i = 1; i <= len; i++)
+    {
+      if (buf[i] != '/' && buf[i] != '\0')
+        continue;
+      if (buf[i - 1] == '/')
+        continue; /* doubled slash */
+      char save = buf[i];
+      buf[i] = '\0';
+      if (mkdir (buf, 0777) != 0)
+        {
+          int e = errno;
+          if (e != EEXIST)
+            return fct_err_errno (err, e, "%s: cannot create directory", buf);
+          if (!fct_is_dir (buf))
+            return fct_err_set (err, FCT_EIO, "%s: exists and is not a directory", buf);
+        }
+      buf[i] = save;
     }
-    buf[i] = save;
-  }
   return 0;
 }
 
@@ -78,38 +80,42 @@ static int
 rm_tree (char *path, size_t len, fct_err_t *err)
 {
   struct stat st;
-  if (lstat (path, &st) != 0) {
-    if (errno == ENOENT)
-      return 0;
-    return fct_err_errno (err, errno, "%s: cannot stat", path);
-  }
-  if (S_ISDIR (st.st_mode)) {
-    DIR *d = opendir (path);
-    if (!d)
-      return fct_err_errno (err, errno, "%s: cannot open directory", path);
-    struct dirent *de;
-    int rc = 0;
-    while (rc == 0 && (errno = 0, de = readdir (d)) != NULL) {
-      if (!strcmp (de->d_name, ".") || !strcmp (de->d_name, ".."))
-        continue;
-      size_t nlen = strlen (de->d_name);
-      if (len + 1 + nlen >= FCT_PATH_MAX) {
-        rc = fct_err_set (err, FCT_ERANGE, "%s/%s: path too long to remove", path,
-                          de->d_name);
-        break;
-      }
-      path[len] = '/';
-      memcpy (path + len + 1, de->d_name, nlen + 1);
-      rc = rm_tree (path, len + 1 + nlen, err);
-      path[len] = '\0';
+  if (lstat (path, &st) != 0)
+    {
+      if (errno == ENOENT)
+        return 0;
+      return fct_err_errno (err, errno, "%s: cannot stat", path);
     }
-    closedir (d);
-    if (rc != 0)
-      return rc;
-    if (rmdir (path) != 0)
-      return fct_err_errno (err, errno, "%s: cannot remove directory", path);
-    return 0;
-  }
+  if (S_ISDIR (st.st_mode))
+    {
+      DIR *d = opendir (path);
+      if (!d)
+        return fct_err_errno (err, errno, "%s: cannot open directory", path);
+      struct dirent *de;
+      int rc = 0;
+      while (rc == 0 && (errno = 0, de = readdir (d)) != NULL)
+        {
+          if (!strcmp (de->d_name, ".") || !strcmp (de->d_name, ".."))
+            continue;
+          size_t nlen = strlen (de->d_name);
+          if (len + 1 + nlen >= FCT_PATH_MAX)
+            {
+              rc = fct_err_set (err, FCT_ERANGE, "%s/%s: path too long to remove", path,
+                                de->d_name);
+              break;
+            }
+          path[len] = '/';
+          memcpy (path + len + 1, de->d_name, nlen + 1);
+          rc = rm_tree (path, len + 1 + nlen, err);
+          path[len] = '\0';
+        }
+      closedir (d);
+      if (rc != 0)
+        return rc;
+      if (rmdir (path) != 0)
+        return fct_err_errno (err, errno, "%s: cannot remove directory", path);
+      return 0;
+    }
   if (unlink (path) != 0)
     return fct_err_errno (err, errno, "%s: cannot remove", path);
   return 0;
@@ -144,15 +150,15 @@ fct_path_join (char *out, size_t cap, const char *a, const char *b, fct_err_t *e
   size_t la = strlen (a), lb = strlen (b);
   while (la > 0 && a[la - 1] == '/' && !(la == 1))
     la--;
-  while (lb > 0 && b[0] == '/') {
-    b++;
-    lb--;
-  }
+  while (lb > 0 && b[0] == '/')
+    {
+      b++;
+      lb--;
+    }
   bool sep = la > 0 && lb > 0 && a[la - 1] != '/';
   size_t total = la + (sep ? 1 : 0) + lb;
   if (total + 1 > cap)
-    return fct_err_set (err, FCT_ERANGE, "%s/%s: joined path longer than %zu bytes", a, b,
-                        cap - 1);
+    return fct_err_set (err, FCT_ERANGE, "%s/%s: joined path longer than %zu bytes", a, b, cap - 1);
   memmove (out, a, la);
   if (sep)
     out[la] = '/';
@@ -174,18 +180,20 @@ fct_path_dirname (char *out, size_t cap, const char *path, fct_err_t *err)
     cut--;
   const char *res;
   size_t rlen;
-  if (cut == 0) {
-    res = ".";
-    rlen = 1;
-  } else {
-    while (cut > 1 && path[cut - 1] == '/')
-      cut--; /* "a//b" -> "a", "/b" -> "/" */
-    res = path;
-    rlen = cut;
-  }
+  if (cut == 0)
+    {
+      res = ".";
+      rlen = 1;
+    }
+  else
+    {
+      while (cut > 1 && path[cut - 1] == '/')
+        cut--; /* "a//b" -> "a", "/b" -> "/" */
+      res = path;
+      rlen = cut;
+    }
   if (rlen + 1 > cap)
-    return fct_err_set (err, FCT_ERANGE, "%s: parent path longer than %zu bytes", path,
-                        cap - 1);
+    return fct_err_set (err, FCT_ERANGE, "%s: parent path longer than %zu bytes", path, cap - 1);
   memmove (out, res, rlen);
   out[rlen] = '\0';
   return 0;
@@ -205,7 +213,7 @@ fct_strv_free (char ***v_p, size_t count)
 static int
 cmp_str (const void *a, const void *b)
 {
-  return strcmp (*(char *const *) a, *(char *const *) b);
+  return strcmp (*(char *const *)a, *(char *const *)b);
 }
 
 static bool
@@ -224,8 +232,8 @@ ext_matches (const char *name, const char *const *exts)
 
 /* want_dirs: list subdirectories, else regular files filtered by exts. */
 static int
-list (const char *dir, bool want_dirs, const char *const *exts, char ***names,
-      size_t *count, fct_err_t *err)
+list (const char *dir, bool want_dirs, const char *const *exts, char ***names, size_t *count,
+      fct_err_t *err)
 {
   if (!dir || !names || !count)
     return fct_err_set (err, FCT_EINVAL, "list: NULL argument");
@@ -238,46 +246,53 @@ list (const char *dir, bool want_dirs, const char *const *exts, char ***names,
   size_t n = 0, cap = 0;
   int rc = 0;
   struct dirent *de;
-  while ((errno = 0, de = readdir (d)) != NULL) {
-    const char *nm = de->d_name;
-    if (nm[0] == '.')
-      continue; /* hidden, "." and ".." */
-    char full[FCT_PATH_MAX];
-    if (fct_path_join (full, sizeof full, dir, nm, err) != 0) {
-      rc = -1;
-      break;
+  while ((errno = 0, de = readdir (d)) != NULL)
+    {
+      const char *nm = de->d_name;
+      if (nm[0] == '.')
+        continue; /* hidden, "." and ".." */
+      char full[FCT_PATH_MAX];
+      if (fct_path_join (full, sizeof full, dir, nm, err) != 0)
+        {
+          rc = -1;
+          break;
+        }
+      bool keep = want_dirs ? fct_is_dir (full) : (fct_is_file (full) && ext_matches (nm, exts));
+      if (!keep)
+        continue;
+      if (n == cap)
+        {
+          if (cap >= LIST_MAX)
+            {
+              rc = fct_err_set (err, FCT_ERANGE, "%s: more than %d entries", dir, LIST_MAX);
+              break;
+            }
+          size_t ncap = cap ? cap * 2 : 32;
+          char **nv = realloc (v, ncap * sizeof *nv);
+          if (!nv)
+            {
+              rc = fct_err_set (err, FCT_ENOMEM, "%s: out of memory listing", dir);
+              break;
+            }
+          v = nv;
+          cap = ncap;
+        }
+      v[n] = strdup (nm);
+      if (!v[n])
+        {
+          rc = fct_err_set (err, FCT_ENOMEM, "%s: out of memory listing", dir);
+          break;
+        }
+      n++;
     }
-    bool keep = want_dirs ? fct_is_dir (full) : (fct_is_file (full) && ext_matches (nm, exts));
-    if (!keep)
-      continue;
-    if (n == cap) {
-      if (cap >= LIST_MAX) {
-        rc = fct_err_set (err, FCT_ERANGE, "%s: more than %d entries", dir, LIST_MAX);
-        break;
-      }
-      size_t ncap = cap ? cap * 2 : 32;
-      char **nv = realloc (v, ncap * sizeof *nv);
-      if (!nv) {
-        rc = fct_err_set (err, FCT_ENOMEM, "%s: out of memory listing", dir);
-        break;
-      }
-      v = nv;
-      cap = ncap;
-    }
-    v[n] = strdup (nm);
-    if (!v[n]) {
-      rc = fct_err_set (err, FCT_ENOMEM, "%s: out of memory listing", dir);
-      break;
-    }
-    n++;
-  }
   if (rc == 0 && errno != 0)
     rc = fct_err_errno (err, errno, "%s: cannot read directory", dir);
   closedir (d);
-  if (rc != 0) {
-    fct_strv_free (&v, n);
-    return -1;
-  }
+  if (rc != 0)
+    {
+      fct_strv_free (&v, n);
+      return -1;
+    }
   if (n > 1)
     qsort (v, n, sizeof *v, cmp_str);
   *names = v;
@@ -310,63 +325,70 @@ fct_read_file (const char *path, size_t max, char **data, size_t *len, fct_err_t
   if (fd < 0)
     return fct_err_errno (err, errno, "%s: cannot open", path);
   struct stat st;
-  if (fstat (fd, &st) != 0) {
-    int e = errno;
-    close (fd);
-    return fct_err_errno (err, e, "%s: cannot stat", path);
-  }
-  if (S_ISDIR (st.st_mode)) {
-    close (fd);
-    return fct_err_set (err, FCT_EINVAL, "%s: is a directory, expected a file", path);
-  }
+  if (fstat (fd, &st) != 0)
+    {
+      int e = errno;
+      close (fd);
+      return fct_err_errno (err, e, "%s: cannot stat", path);
+    }
+  if (S_ISDIR (st.st_mode))
+    {
+      close (fd);
+      return fct_err_set (err, FCT_EINVAL, "%s: is a directory, expected a file", path);
+    }
   if (max == SIZE_MAX)
     max = SIZE_MAX - 1;
   /* Read in chunks up to max + 1 so a file that grows or reports no size
    * (a pipe) is still bounded. */
-  size_t cap = S_ISREG (st.st_mode) && (uintmax_t) st.st_size <= max ? (size_t) st.st_size + 1
-                                                                      : 4096;
+  size_t cap = S_ISREG (st.st_mode) && (uintmax_t)st.st_size <= max ? (size_t)st.st_size + 1 : 4096;
   if (cap > max + 1)
     cap = max + 1;
   char *buf = malloc (cap + 1);
-  if (!buf) {
-    close (fd);
-    return fct_err_set (err, FCT_ENOMEM, "%s: cannot allocate %zu bytes to read it", path,
-                        cap + 1);
-  }
-  size_t n = 0;
-  for (;;) {
-    if (n == cap) {
-      if (cap > max)
-        break;
-      size_t ncap = cap > (max + 1) / 2 ? max + 1 : cap * 2;
-      char *nb = realloc (buf, ncap + 1);
-      if (!nb) {
-        free (buf);
-        close (fd);
-        return fct_err_set (err, FCT_ENOMEM, "%s: cannot allocate %zu bytes to read it", path,
-                            ncap + 1);
-      }
-      buf = nb;
-      cap = ncap;
-    }
-    ssize_t r = read (fd, buf + n, cap - n);
-    if (r < 0) {
-      if (errno == EINTR)
-        continue;
-      int e = errno;
-      free (buf);
+  if (!buf)
+    {
       close (fd);
-      return fct_err_errno (err, e, "%s: read failed", path);
+      return fct_err_set (err, FCT_ENOMEM, "%s: cannot allocate %zu bytes to read it", path,
+                          cap + 1);
     }
-    if (r == 0)
-      break;
-    n += (size_t) r;
-  }
+  size_t n = 0;
+  for (;;)
+    {
+      if (n == cap)
+        {
+          if (cap > max)
+            break;
+          size_t ncap = cap > (max + 1) / 2 ? max + 1 : cap * 2;
+          char *nb = realloc (buf, ncap + 1);
+          if (!nb)
+            {
+              free (buf);
+              close (fd);
+              return fct_err_set (err, FCT_ENOMEM, "%s: cannot allocate %zu bytes to read it", path,
+                                  ncap + 1);
+            }
+          buf = nb;
+          cap = ncap;
+        }
+      ssize_t r = read (fd, buf + n, cap - n);
+      if (r < 0)
+        {
+          if (errno == EINTR)
+            continue;
+          int e = errno;
+          free (buf);
+          close (fd);
+          return fct_err_errno (err, e, "%s: read failed", path);
+        }
+      if (r == 0)
+        break;
+      n += (size_t)r;
+    }
   close (fd);
-  if (n > max) {
-    free (buf);
-    return fct_err_set (err, FCT_ERANGE, "%s: larger than the limit of %zu bytes", path, max);
-  }
+  if (n > max)
+    {
+      free (buf);
+      return fct_err_set (err, FCT_ERANGE, "%s: larger than the limit of %zu bytes", path, max);
+    }
   buf[n] = '\0';
   *data = buf;
   if (len)
@@ -381,10 +403,11 @@ fsync_parent (const char *path)
   if (fct_path_dirname (dir, sizeof dir, path, NULL) != 0)
     return;
   int dfd = open (dir, O_RDONLY | O_DIRECTORY | O_CLOEXEC);
-  if (dfd >= 0) {
-    (void) fsync (dfd); /* best effort: some file systems refuse */
-    close (dfd);
-  }
+  if (dfd >= 0)
+    {
+      (void)fsync (dfd); /* best effort: some file systems refuse */
+      close (dfd);
+    }
 }
 
 int
@@ -394,42 +417,47 @@ fct_write_file (const char *path, const void *data, size_t len, fct_err_t *err)
     return fct_err_set (err, FCT_EINVAL, "write_file: NULL argument");
   char tmp[FCT_PATH_MAX];
   int n = snprintf (tmp, sizeof tmp, "%s.tmp", path);
-  if (n < 0 || (size_t) n >= sizeof tmp)
+  if (n < 0 || (size_t)n >= sizeof tmp)
     return fct_err_set (err, FCT_ERANGE, "%.64s...: path too long", path);
   int fd = open (tmp, O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0666);
   if (fd < 0)
     return fct_err_errno (err, errno, "%s: cannot create", tmp);
   const char *p = data;
   size_t left = len;
-  while (left > 0) {
-    ssize_t w = write (fd, p, left);
-    if (w < 0) {
-      if (errno == EINTR)
-        continue;
+  while (left > 0)
+    {
+      ssize_t w = write (fd, p, left);
+      if (w < 0)
+        {
+          if (errno == EINTR)
+            continue;
+          int e = errno;
+          close (fd);
+          unlink (tmp);
+          return fct_err_errno (err, e, "%s: write failed", tmp);
+        }
+      p += w;
+      left -= (size_t)w;
+    }
+  if (fsync (fd) != 0)
+    {
       int e = errno;
       close (fd);
       unlink (tmp);
-      return fct_err_errno (err, e, "%s: write failed", tmp);
+      return fct_err_errno (err, e, "%s: fsync failed", tmp);
     }
-    p += w;
-    left -= (size_t) w;
-  }
-  if (fsync (fd) != 0) {
-    int e = errno;
-    close (fd);
-    unlink (tmp);
-    return fct_err_errno (err, e, "%s: fsync failed", tmp);
-  }
-  if (close (fd) != 0) {
-    int e = errno;
-    unlink (tmp);
-    return fct_err_errno (err, e, "%s: close failed", tmp);
-  }
-  if (rename (tmp, path) != 0) {
-    int e = errno;
-    unlink (tmp);
-    return fct_err_errno (err, e, "%s: cannot rename %s into place", path, tmp);
-  }
+  if (close (fd) != 0)
+    {
+      int e = errno;
+      unlink (tmp);
+      return fct_err_errno (err, e, "%s: close failed", tmp);
+    }
+  if (rename (tmp, path) != 0)
+    {
+      int e = errno;
+      unlink (tmp);
+      return fct_err_errno (err, e, "%s: cannot rename %s into place", path, tmp);
+    }
   fsync_parent (path);
   return 0;
 }

@@ -74,7 +74,8 @@
 #include "facture/alloc.h"
 #include "facture/fs.h"
 
-namespace {
+namespace
+{
 
 /* Rows per internal read_scanlines call: large enough to amortise the call,
  * small enough that the scratch buffer stays a few MB for a 8k-wide image. */
@@ -87,7 +88,7 @@ make_u8_table ()
 {
   std::array<float, 256> t{};
   for (int k = 0; k < 256; k++)
-    t[k] = (float) k / 255.0f;
+    t[k] = (float)k / 255.0f;
   return t;
 }
 constexpr std::array<float, 256> U8_TO_FLOAT = make_u8_table ();
@@ -145,16 +146,13 @@ pixtype_of (OIIO::TypeDesc t)
 const char *
 pixtype_name (fct_pixtype_t t)
 {
-  switch (t) {
-  case FCT_PIX_U8:
-    return "8-bit";
-  case FCT_PIX_U16:
-    return "16-bit";
-  case FCT_PIX_F16:
-    return "half float";
-  case FCT_PIX_F32:
-    return "float";
-  }
+  switch (t)
+    {
+    case FCT_PIX_U8: return "8-bit";
+    case FCT_PIX_U16: return "16-bit";
+    case FCT_PIX_F16: return "half float";
+    case FCT_PIX_F32: return "float";
+    }
   return "unknown";
 }
 
@@ -162,16 +160,17 @@ pixtype_name (fct_pixtype_t t)
 
 /* ---------------------------------------------------------------- reader */
 
-struct fct_image_reader {
+struct fct_image_reader
+{
   std::unique_ptr<OIIO::ImageInput> in;
   std::string path;
   fct_image_info_t info{};
-  int y_origin = 0;     /* the data window's first row (EXR) */
-  int alpha = -1;       /* alpha channel index, -1 if none */
+  int y_origin = 0; /* the data window's first row (EXR) */
+  int alpha = -1;   /* alpha channel index, -1 if none */
   /* What read_scanlines is asked for: the file's own type and all its
    * channels whenever possible (see read_rows for why). */
   OIIO::TypeDesc scratch_type = OIIO::TypeDesc::FLOAT;
-  bool per_channel = false; /* channels of different types: read as float */
+  bool per_channel = false;           /* channels of different types: read as float */
   std::vector<unsigned char> scratch; /* CHUNK_ROWS rows as read */
   std::vector<float> fscratch;        /* the same rows converted to float */
   bool failed = false;
@@ -196,10 +195,11 @@ reader_open (const char *path, fct_image_reader_t **reader, fct_err_t *err)
   config.attribute ("raw:auto_bright", 0);
   config.attribute ("raw:use_camera_wb", 1);
   auto in = OIIO::ImageInput::open (path, &config);
-  if (!in) {
-    std::string m = flatten (OIIO::geterror ());
-    return fct_err_set (err, FCT_EFORMAT, "%s: not a readable image (%s)", path, m.c_str ());
-  }
+  if (!in)
+    {
+      std::string m = flatten (OIIO::geterror ());
+      return fct_err_set (err, FCT_EFORMAT, "%s: not a readable image (%s)", path, m.c_str ());
+    }
   const OIIO::ImageSpec &s = in->spec ();
   if (s.width <= 0 || s.height <= 0 || s.nchannels <= 0)
     return fct_err_set (err, FCT_EFORMAT, "%s: header gives an empty image (%d x %d, %d channels)",
@@ -210,8 +210,8 @@ reader_open (const char *path, fct_image_reader_t **reader, fct_err_t *err)
                         "or an image that must be split first",
                         path, s.width, s.height, FCT_MAX_DIM);
   if (s.nchannels > MAX_CHANNELS)
-    return fct_err_set (err, FCT_ERANGE, "%s: %d channels, at most %d accepted", path,
-                        s.nchannels, MAX_CHANNELS);
+    return fct_err_set (err, FCT_ERANGE, "%s: %d channels, at most %d accepted", path, s.nchannels,
+                        MAX_CHANNELS);
   if (s.depth > 1 || s.deep)
     return fct_err_set (err, FCT_EFORMAT, "%s: volume or deep image, expected a flat 2D image",
                         path);
@@ -244,16 +244,23 @@ fct_image_reader_open (const char *path, fct_image_reader_t **reader, fct_err_t 
   if (!path || !reader)
     return fct_err_set (err, FCT_EINVAL, "image_reader_open: NULL argument");
   *reader = NULL;
-  try {
-    return reader_open (path, reader, err);
-  } catch (const std::bad_alloc &) {
-    return fct_err_set (err, FCT_ENOMEM, "%s: out of memory opening the image", path);
-  } catch (const std::exception &e) {
-    return fct_err_set (err, FCT_EINTERNAL, "%s: unexpected error opening the image: %s", path,
-                        e.what ());
-  } catch (...) {
-    return fct_err_set (err, FCT_EINTERNAL, "%s: unexpected error opening the image", path);
-  }
+  try
+    {
+      return reader_open (path, reader, err);
+    }
+  catch (const std::bad_alloc &)
+    {
+      return fct_err_set (err, FCT_ENOMEM, "%s: out of memory opening the image", path);
+    }
+  catch (const std::exception &e)
+    {
+      return fct_err_set (err, FCT_EINTERNAL, "%s: unexpected error opening the image: %s", path,
+                          e.what ());
+    }
+  catch (...)
+    {
+      return fct_err_set (err, FCT_EINTERNAL, "%s: unexpected error opening the image", path);
+    }
 }
 
 extern "C" const fct_image_info_t *
@@ -265,8 +272,7 @@ fct_image_reader_info (const fct_image_reader_t *reader)
 /* How the file's channels feed the `want` output channels: read `nread`
  * file channels [0, nread) and, if `replicate`, copy channel 0 into all. */
 static int
-channel_plan (const fct_image_reader_t *r, int want, int *nread, bool *replicate,
-              fct_err_t *err)
+channel_plan (const fct_image_reader_t *r, int want, int *nread, bool *replicate, fct_err_t *err)
 {
   int have = r->info.channels;
   /* A grey image, or grey + alpha, feeds any number of channels. */
@@ -274,16 +280,18 @@ channel_plan (const fct_image_reader_t *r, int want, int *nread, bool *replicate
   if (want <= 0 || want > MAX_CHANNELS)
     return fct_err_set (err, FCT_EINVAL, "%s: %d channels asked for, expected 1..%d",
                         r->path.c_str (), want, MAX_CHANNELS);
-  if (want == 1 || (want <= have && !(grey && want > 1))) {
-    *nread = want;
-    *replicate = false;
-    return 0;
-  }
-  if (grey) {
-    *nread = 1;
-    *replicate = true;
-    return 0;
-  }
+  if (want == 1 || (want <= have && !(grey && want > 1)))
+    {
+      *nread = want;
+      *replicate = false;
+      return 0;
+    }
+  if (grey)
+    {
+      *nread = 1;
+      *replicate = true;
+      return 0;
+    }
   return fct_err_set (err, FCT_EINVAL, "%s: %d channels asked for but the image has %d",
                       r->path.c_str (), want, have);
 }
@@ -292,14 +300,15 @@ static int
 read_rows (fct_image_reader_t *r, int y0, int y1, int want, float *out, fct_err_t *err)
 {
   const char *path = r->path.c_str ();
-  if (r->failed) {
-    if (err && err->code == FCT_OK)
-      *err = r->fail;
-    return -1;
-  }
+  if (r->failed)
+    {
+      if (err && err->code == FCT_OK)
+        *err = r->fail;
+      return -1;
+    }
   if (y0 < 0 || y1 > r->info.height || y0 >= y1)
-    return fct_err_set (err, FCT_EINVAL, "%s: rows [%d, %d) asked for, the image has %d", path,
-                        y0, y1, r->info.height);
+    return fct_err_set (err, FCT_EINVAL, "%s: rows [%d, %d) asked for, the image has %d", path, y0,
+                        y1, r->info.height);
   int nread = 0;
   bool replicate = false;
   if (channel_plan (r, want, &nread, &replicate, err) != 0)
@@ -312,8 +321,8 @@ read_rows (fct_image_reader_t *r, int y0, int y1, int want, float *out, fct_err_
    * ASan went from 36 s to 2 s when we switched.  So we always ask for
    * native data and every channel, a CHUNK_ROWS strip at a time, and
    * convert and pick channels here. */
-  const size_t w = (size_t) r->info.width;
-  const size_t fch = (size_t) r->info.channels; /* channels read from the file */
+  const size_t w = (size_t)r->info.width;
+  const size_t fch = (size_t)r->info.channels; /* channels read from the file */
   const size_t esize = r->scratch_type.size ();
   size_t chunk_vals, chunk_bytes;
   if (!fct_size_mul3 (w, fch, CHUNK_ROWS, &chunk_vals)
@@ -328,76 +337,82 @@ read_rows (fct_image_reader_t *r, int y0, int y1, int want, float *out, fct_err_
   if (!u8 && !u16 && !direct_float && r->fscratch.size () < chunk_vals)
     r->fscratch.resize (chunk_vals);
 
-  for (int y = y0; y < y1; y += CHUNK_ROWS) {
-    int ye = std::min (y1, y + CHUNK_ROWS);
-    size_t nvals = (size_t) (ye - y) * w * fch;
-    /* TypeDesc::UNKNOWN means "native": the one request every OIIO 2.x
-     * version serves without staging. */
-    bool ok = r->in->read_scanlines (0, 0, y + r->y_origin, ye + r->y_origin, 0, 0, (int) fch,
-                                     r->per_channel ? OIIO::TypeDesc::FLOAT
-                                                    : OIIO::TypeDesc::UNKNOWN,
-                                     r->scratch.data ());
-    if (ok && !u8 && !u16 && !direct_float)
-      ok = OIIO::convert_pixel_values (r->scratch_type, r->scratch.data (),
-                                       OIIO::TypeDesc::FLOAT, r->fscratch.data (), (int) nvals);
-    if (!ok || r->in->has_error ()) {
-      std::string m = flatten (r->in->geterror ());
-      r->failed = true;
-      fct_err_clear (&r->fail);
-      fct_err_set (&r->fail, FCT_EFORMAT,
-                   "%s: cannot decode rows %d..%d (%s); the file is truncated or corrupt, "
-                   "re-copy it",
-                   path, y, ye - 1, m.c_str ());
-      if (err && err->code == FCT_OK)
-        *err = r->fail;
-      return -1;
+  for (int y = y0; y < y1; y += CHUNK_ROWS)
+    {
+      int ye = std::min (y1, y + CHUNK_ROWS);
+      size_t nvals = (size_t)(ye - y) * w * fch;
+      /* TypeDesc::UNKNOWN means "native": the one request every OIIO 2.x
+       * version serves without staging. */
+      bool ok = r->in->read_scanlines (
+          0, 0, y + r->y_origin, ye + r->y_origin, 0, 0, (int)fch,
+          r->per_channel ? OIIO::TypeDesc::FLOAT : OIIO::TypeDesc::UNKNOWN, r->scratch.data ());
+      if (ok && !u8 && !u16 && !direct_float)
+        ok = OIIO::convert_pixel_values (r->scratch_type, r->scratch.data (), OIIO::TypeDesc::FLOAT,
+                                         r->fscratch.data (), (int)nvals);
+      if (!ok || r->in->has_error ())
+        {
+          std::string m = flatten (r->in->geterror ());
+          r->failed = true;
+          fct_err_clear (&r->fail);
+          fct_err_set (&r->fail, FCT_EFORMAT,
+                       "%s: cannot decode rows %d..%d (%s); the file is truncated or corrupt, "
+                       "re-copy it",
+                       path, y, ye - 1, m.c_str ());
+          if (err && err->code == FCT_OK)
+            *err = r->fail;
+          return -1;
+        }
+      /* Normalise, pick channels and scatter into out. */
+      const float *fs = direct_float ? reinterpret_cast<const float *> (r->scratch.data ())
+                                     : r->fscratch.data ();
+      const uint8_t *s8 = r->scratch.data ();
+      const uint16_t *s16 = reinterpret_cast<const uint16_t *> (r->scratch.data ());
+      size_t npix = (size_t)(ye - y) * w;
+      float *dst = out + (size_t)(y - y0) * w * (size_t)want;
+      for (size_t p = 0; p < npix; p++)
+        {
+          float v[MAX_CHANNELS];
+          size_t base = p * fch;
+          if (u8)
+            for (int c = 0; c < nread; c++)
+              v[c] = U8_TO_FLOAT[s8[base + (size_t)c]];
+          else if (u16)
+            for (int c = 0; c < nread; c++)
+              v[c] = (float)s16[base + (size_t)c] / 65535.0f;
+          else
+            for (int c = 0; c < nread; c++)
+              v[c] = fs[base + (size_t)c];
+          float *d = dst + p * (size_t)want;
+          if (replicate)
+            for (int c = 0; c < want; c++)
+              d[c] = v[0];
+          else
+            for (int c = 0; c < want; c++)
+              d[c] = v[c];
+        }
     }
-    /* Normalise, pick channels and scatter into out. */
-    const float *fs = direct_float ? reinterpret_cast<const float *> (r->scratch.data ())
-                                   : r->fscratch.data ();
-    const uint8_t *s8 = r->scratch.data ();
-    const uint16_t *s16 = reinterpret_cast<const uint16_t *> (r->scratch.data ());
-    size_t npix = (size_t) (ye - y) * w;
-    float *dst = out + (size_t) (y - y0) * w * (size_t) want;
-    for (size_t p = 0; p < npix; p++) {
-      float v[MAX_CHANNELS];
-      size_t base = p * fch;
-      if (u8)
-        for (int c = 0; c < nread; c++)
-          v[c] = U8_TO_FLOAT[s8[base + (size_t) c]];
-      else if (u16)
-        for (int c = 0; c < nread; c++)
-          v[c] = (float) s16[base + (size_t) c] / 65535.0f;
-      else
-        for (int c = 0; c < nread; c++)
-          v[c] = fs[base + (size_t) c];
-      float *d = dst + p * (size_t) want;
-      if (replicate)
-        for (int c = 0; c < want; c++)
-          d[c] = v[0];
-      else
-        for (int c = 0; c < want; c++)
-          d[c] = v[c];
-    }
-  }
   return 0;
 }
 
 extern "C" int
-fct_image_reader_read_rows (fct_image_reader_t *reader, int y0, int y1, int channels,
-                            float *out, fct_err_t *err)
+fct_image_reader_read_rows (fct_image_reader_t *reader, int y0, int y1, int channels, float *out,
+                            fct_err_t *err)
 {
   if (!reader || !out)
     return fct_err_set (err, FCT_EINVAL, "image_reader_read_rows: NULL argument");
-  try {
-    return read_rows (reader, y0, y1, channels, out, err);
-  } catch (const std::bad_alloc &) {
-    return fct_err_set (err, FCT_ENOMEM, "%s: out of memory reading rows",
-                        reader->path.c_str ());
-  } catch (...) {
-    return fct_err_set (err, FCT_EINTERNAL, "%s: unexpected error reading rows",
-                        reader->path.c_str ());
-  }
+  try
+    {
+      return read_rows (reader, y0, y1, channels, out, err);
+    }
+  catch (const std::bad_alloc &)
+    {
+      return fct_err_set (err, FCT_ENOMEM, "%s: out of memory reading rows", reader->path.c_str ());
+    }
+  catch (...)
+    {
+      return fct_err_set (err, FCT_EINTERNAL, "%s: unexpected error reading rows",
+                          reader->path.c_str ());
+    }
 }
 
 extern "C" void
@@ -405,11 +420,14 @@ fct_image_reader_destroy (fct_image_reader_t **reader_p)
 {
   if (!reader_p || !*reader_p)
     return;
-  try {
-    if ((*reader_p)->in)
-      (*reader_p)->in->close ();
-  } catch (...) {
-  }
+  try
+    {
+      if ((*reader_p)->in)
+        (*reader_p)->in->close ();
+    }
+  catch (...)
+    {
+    }
   delete *reader_p;
   *reader_p = NULL;
 }
@@ -423,18 +441,18 @@ fct_image_alloc (fct_image_t *img, int width, int height, int channels, fct_err_
     return fct_err_set (err, FCT_EINVAL, "image_alloc: NULL image");
   img->width = img->height = img->channels = 0;
   img->data = NULL;
-  if (width <= 0 || height <= 0 || channels <= 0 || width > FCT_MAX_DIM
-      || height > FCT_MAX_DIM || channels > MAX_CHANNELS)
+  if (width <= 0 || height <= 0 || channels <= 0 || width > FCT_MAX_DIM || height > FCT_MAX_DIM
+      || channels > MAX_CHANNELS)
     return fct_err_set (err, FCT_ERANGE,
-                        "image of %d x %d x %d: sides must be 1..%d, channels 1..%d", width,
-                        height, channels, FCT_MAX_DIM, MAX_CHANNELS);
+                        "image of %d x %d x %d: sides must be 1..%d, channels 1..%d", width, height,
+                        channels, FCT_MAX_DIM, MAX_CHANNELS);
   size_t n;
-  if (!fct_size_mul3 ((size_t) width, (size_t) height, (size_t) channels, &n))
-    return fct_err_set (err, FCT_ENOMEM, "image of %d x %d x %d: size overflows", width,
-                        height, channels);
+  if (!fct_size_mul3 ((size_t)width, (size_t)height, (size_t)channels, &n))
+    return fct_err_set (err, FCT_ENOMEM, "image of %d x %d x %d: size overflows", width, height,
+                        channels);
   char what[96];
   snprintf (what, sizeof what, "image of %d x %d x %d floats", width, height, channels);
-  float *d = (float *) fct_calloc_array (n, sizeof (float), what, err);
+  float *d = (float *)fct_calloc_array (n, sizeof (float), what, err);
   if (!d)
     return -1;
   img->width = width;
@@ -467,24 +485,27 @@ fct_image_read (const char *path, int channels, fct_image_t *img, fct_err_t *err
   const fct_image_info_t *info = fct_image_reader_info (r);
   int want = channels > 0 ? channels : info->channels;
   fct_image_t tmp;
-  if (fct_image_alloc (&tmp, info->width, info->height, want, err) != 0) {
-    fct_err_prefix (err, "%s", path);
-    fct_image_reader_destroy (&r);
-    return -1;
-  }
+  if (fct_image_alloc (&tmp, info->width, info->height, want, err) != 0)
+    {
+      fct_err_prefix (err, "%s", path);
+      fct_image_reader_destroy (&r);
+      return -1;
+    }
   int rc = fct_image_reader_read_rows (r, 0, info->height, want, tmp.data, err);
   fct_image_reader_destroy (&r);
-  if (rc != 0) {
-    fct_image_free (&tmp);
-    return -1;
-  }
+  if (rc != 0)
+    {
+      fct_image_free (&tmp);
+      return -1;
+    }
   *img = tmp;
   return 0;
 }
 
 /* ---------------------------------------------------------------- writer */
 
-struct fct_image_writer {
+struct fct_image_writer
+{
   std::unique_ptr<OIIO::ImageOutput> out;
   std::string path, tmp;
   int width = 0, height = 0, channels = 0;
@@ -494,7 +515,14 @@ struct fct_image_writer {
   std::vector<unsigned char> scratch;
 };
 
-enum class fmt_kind { NONE, EXR, PNG, TIFF, JPEG };
+enum class fmt_kind
+{
+  NONE,
+  EXR,
+  PNG,
+  TIFF,
+  JPEG
+};
 
 static fmt_kind
 kind_of (const char *path)
@@ -531,61 +559,60 @@ writer_open (const char *path, int width, int height, int channels,
   if (channels <= 0 || channels > MAX_CHANNELS)
     return fct_err_set (err, FCT_EINVAL, "%s: cannot write %d channels (1..%d)", path, channels,
                         MAX_CHANNELS);
-  if ((int) o.type < FCT_PIX_U8 || (int) o.type > FCT_PIX_F32)
-    return fct_err_set (err, FCT_EINVAL, "%s: unknown pixel type %d", path, (int) o.type);
+  if ((int)o.type < FCT_PIX_U8 || (int)o.type > FCT_PIX_F32)
+    return fct_err_set (err, FCT_EINVAL, "%s: unknown pixel type %d", path, (int)o.type);
   const char *tname = pixtype_name (o.type);
   OIIO::TypeDesc td;
-  switch (o.type) {
-  case FCT_PIX_U8:
-    td = OIIO::TypeDesc::UINT8;
-    break;
-  case FCT_PIX_U16:
-    td = OIIO::TypeDesc::UINT16;
-    break;
-  case FCT_PIX_F16:
-    td = OIIO::TypeDesc::HALF;
-    break;
-  case FCT_PIX_F32:
-    td = OIIO::TypeDesc::FLOAT;
-    break;
-  }
+  switch (o.type)
+    {
+    case FCT_PIX_U8: td = OIIO::TypeDesc::UINT8; break;
+    case FCT_PIX_U16: td = OIIO::TypeDesc::UINT16; break;
+    case FCT_PIX_F16: td = OIIO::TypeDesc::HALF; break;
+    case FCT_PIX_F32: td = OIIO::TypeDesc::FLOAT; break;
+    }
   const char *compression = o.compression;
-  switch (k) {
-  case fmt_kind::EXR:
-    if (o.type != FCT_PIX_F16 && o.type != FCT_PIX_F32)
-      return fct_err_set (err, FCT_EINVAL, "%s: EXR stores half or float, not %s; choose "
-                          "FCT_PIX_F16 or FCT_PIX_F32", path, tname);
-    if (!compression)
-      compression = "zip";
-    break;
-  case fmt_kind::PNG:
-    if (o.type != FCT_PIX_U8 && o.type != FCT_PIX_U16)
-      return fct_err_set (err, FCT_EINVAL, "%s: PNG stores 8 or 16 bits, not %s; write EXR or "
-                          "TIFF for float data", path, tname);
-    if (channels > 4)
-      return fct_err_set (err, FCT_EINVAL, "%s: PNG holds 1 to 4 channels, not %d", path,
-                          channels);
-    break;
-  case fmt_kind::TIFF:
-    if (o.type == FCT_PIX_F16)
-      return fct_err_set (err, FCT_EINVAL, "%s: half-float TIFF is not portable; write float "
-                          "(FCT_PIX_F32) or EXR", path);
-    if (!compression)
-      compression = "lzw";
-    break;
-  case fmt_kind::JPEG:
-    if (o.type != FCT_PIX_U8)
-      return fct_err_set (err, FCT_EINVAL, "%s: JPEG stores 8 bits, not %s", path, tname);
-    if (channels != 1 && channels != 3)
-      return fct_err_set (err, FCT_EINVAL, "%s: JPEG holds 1 or 3 channels, not %d", path,
-                          channels);
-    if (o.quality < 0 || o.quality > 100)
-      return fct_err_set (err, FCT_EINVAL, "%s: JPEG quality %d, expected 1..100 (0: 92)", path,
-                          o.quality);
-    break;
-  case fmt_kind::NONE:
-    break;
-  }
+  switch (k)
+    {
+    case fmt_kind::EXR:
+      if (o.type != FCT_PIX_F16 && o.type != FCT_PIX_F32)
+        return fct_err_set (err, FCT_EINVAL,
+                            "%s: EXR stores half or float, not %s; choose "
+                            "FCT_PIX_F16 or FCT_PIX_F32",
+                            path, tname);
+      if (!compression)
+        compression = "zip";
+      break;
+    case fmt_kind::PNG:
+      if (o.type != FCT_PIX_U8 && o.type != FCT_PIX_U16)
+        return fct_err_set (err, FCT_EINVAL,
+                            "%s: PNG stores 8 or 16 bits, not %s; write EXR or "
+                            "TIFF for float data",
+                            path, tname);
+      if (channels > 4)
+        return fct_err_set (err, FCT_EINVAL, "%s: PNG holds 1 to 4 channels, not %d", path,
+                            channels);
+      break;
+    case fmt_kind::TIFF:
+      if (o.type == FCT_PIX_F16)
+        return fct_err_set (err, FCT_EINVAL,
+                            "%s: half-float TIFF is not portable; write float "
+                            "(FCT_PIX_F32) or EXR",
+                            path);
+      if (!compression)
+        compression = "lzw";
+      break;
+    case fmt_kind::JPEG:
+      if (o.type != FCT_PIX_U8)
+        return fct_err_set (err, FCT_EINVAL, "%s: JPEG stores 8 bits, not %s", path, tname);
+      if (channels != 1 && channels != 3)
+        return fct_err_set (err, FCT_EINVAL, "%s: JPEG holds 1 or 3 channels, not %d", path,
+                            channels);
+      if (o.quality < 0 || o.quality > 100)
+        return fct_err_set (err, FCT_EINVAL, "%s: JPEG quality %d, expected 1..100 (0: 92)", path,
+                            o.quality);
+      break;
+    case fmt_kind::NONE: break;
+    }
 
   auto *w = new fct_image_writer ();
   std::unique_ptr<fct_image_writer> guard (w);
@@ -599,26 +626,31 @@ writer_open (const char *path, int width, int height, int channels,
   w->type = o.type;
 
   w->out = OIIO::ImageOutput::create (w->path);
-  if (!w->out) {
-    std::string m = flatten (OIIO::geterror ());
-    return fct_err_set (err, FCT_EINTERNAL, "%s: no image writer for this format (%s)", path,
-                        m.c_str ());
-  }
+  if (!w->out)
+    {
+      std::string m = flatten (OIIO::geterror ());
+      return fct_err_set (err, FCT_EINTERNAL, "%s: no image writer for this format (%s)", path,
+                          m.c_str ());
+    }
   OIIO::ImageSpec spec (width, height, channels, td);
   spec.attribute ("oiio:UnassociatedAlpha", 1);
-  if (k == fmt_kind::JPEG) {
-    int q = o.quality ? o.quality : 92;
-    spec.attribute ("Compression", "jpeg:" + std::to_string (q));
-    spec.attribute ("CompressionQuality", q);
-  } else if (compression) {
-    spec.attribute ("Compression", compression);
-  }
-  if (!w->out->open (w->tmp, spec)) {
-    std::string m = flatten (w->out->geterror ());
-    unlink (w->tmp.c_str ());
-    return fct_err_set (err, FCT_EIO, "%s: cannot create the image (%s)", w->tmp.c_str (),
-                        m.c_str ());
-  }
+  if (k == fmt_kind::JPEG)
+    {
+      int q = o.quality ? o.quality : 92;
+      spec.attribute ("Compression", "jpeg:" + std::to_string (q));
+      spec.attribute ("CompressionQuality", q);
+    }
+  else if (compression)
+    {
+      spec.attribute ("Compression", compression);
+    }
+  if (!w->out->open (w->tmp, spec))
+    {
+      std::string m = flatten (w->out->geterror ());
+      unlink (w->tmp.c_str ());
+      return fct_err_set (err, FCT_EIO, "%s: cannot create the image (%s)", w->tmp.c_str (),
+                          m.c_str ());
+    }
   *writer = guard.release ();
   return 0;
 }
@@ -631,13 +663,18 @@ fct_image_writer_open (const char *path, int width, int height, int channels,
   if (!path || !writer)
     return fct_err_set (err, FCT_EINVAL, "image_writer_open: NULL argument");
   *writer = NULL;
-  try {
-    return writer_open (path, width, height, channels, opts, writer, err);
-  } catch (const std::bad_alloc &) {
-    return fct_err_set (err, FCT_ENOMEM, "%s: out of memory opening the image", path);
-  } catch (...) {
-    return fct_err_set (err, FCT_EINTERNAL, "%s: unexpected error creating the image", path);
-  }
+  try
+    {
+      return writer_open (path, width, height, channels, opts, writer, err);
+    }
+  catch (const std::bad_alloc &)
+    {
+      return fct_err_set (err, FCT_ENOMEM, "%s: out of memory opening the image", path);
+    }
+  catch (...)
+    {
+      return fct_err_set (err, FCT_EINTERNAL, "%s: unexpected error creating the image", path);
+    }
 }
 
 static inline float
@@ -657,44 +694,52 @@ write_rows (fct_image_writer_t *w, int y0, int y1, const float *rows, fct_err_t 
     return fct_err_set (err, FCT_EINVAL,
                         "%s: rows [%d, %d) written, expected rows from %d (height %d)", path, y0,
                         y1, w->next_y, w->height);
-  const size_t row_vals = (size_t) w->width * (size_t) w->channels;
-  for (int y = y0; y < y1; y += CHUNK_ROWS) {
-    int ye = std::min (y1, y + CHUNK_ROWS);
-    const float *src = rows + (size_t) (y - y0) * row_vals;
-    size_t n = (size_t) (ye - y) * row_vals;
-    const void *data = src;
-    if (w->type == FCT_PIX_U8) {
-      w->scratch.resize (n);
-      uint8_t *d = w->scratch.data ();
-      for (size_t i = 0; i < n; i++)
-        d[i] = (uint8_t) lrintf (clamp01 (src[i]) * 255.0f);
-      data = d;
-    } else if (w->type == FCT_PIX_U16) {
-      w->scratch.resize (n * 2);
-      uint16_t *d = reinterpret_cast<uint16_t *> (w->scratch.data ());
-      for (size_t i = 0; i < n; i++)
-        d[i] = (uint16_t) lrintf (clamp01 (src[i]) * 65535.0f);
-      data = d;
-    } else if (w->type == FCT_PIX_F16) {
-      /* Convert here so that OIIO gets its native type and needs no
-       * staging buffer of its own. */
-      w->scratch.resize (n * 2);
-      if (!OIIO::convert_pixel_values (OIIO::TypeDesc::FLOAT, src, OIIO::TypeDesc::HALF,
-                                       w->scratch.data (), (int) n)) {
-        w->failed = true;
-        return fct_err_set (err, FCT_EINTERNAL, "%s: float to half conversion failed", path);
-      }
-      data = w->scratch.data ();
+  const size_t row_vals = (size_t)w->width * (size_t)w->channels;
+  for (int y = y0; y < y1; y += CHUNK_ROWS)
+    {
+      int ye = std::min (y1, y + CHUNK_ROWS);
+      const float *src = rows + (size_t)(y - y0) * row_vals;
+      size_t n = (size_t)(ye - y) * row_vals;
+      const void *data = src;
+      if (w->type == FCT_PIX_U8)
+        {
+          w->scratch.resize (n);
+          uint8_t *d = w->scratch.data ();
+          for (size_t i = 0; i < n; i++)
+            d[i] = (uint8_t)lrintf (clamp01 (src[i]) * 255.0f);
+          data = d;
+        }
+      else if (w->type == FCT_PIX_U16)
+        {
+          w->scratch.resize (n * 2);
+          uint16_t *d = reinterpret_cast<uint16_t *> (w->scratch.data ());
+          for (size_t i = 0; i < n; i++)
+            d[i] = (uint16_t)lrintf (clamp01 (src[i]) * 65535.0f);
+          data = d;
+        }
+      else if (w->type == FCT_PIX_F16)
+        {
+          /* Convert here so that OIIO gets its native type and needs no
+           * staging buffer of its own. */
+          w->scratch.resize (n * 2);
+          if (!OIIO::convert_pixel_values (OIIO::TypeDesc::FLOAT, src, OIIO::TypeDesc::HALF,
+                                           w->scratch.data (), (int)n))
+            {
+              w->failed = true;
+              return fct_err_set (err, FCT_EINTERNAL, "%s: float to half conversion failed", path);
+            }
+          data = w->scratch.data ();
+        }
+      /* data is in the file's type by now: say "native" (UNKNOWN) so that
+       * OIIO converts nothing and stages nothing. */
+      if (!w->out->write_scanlines (y, ye, 0, OIIO::TypeDesc::UNKNOWN, data))
+        {
+          std::string m = flatten (w->out->geterror ());
+          w->failed = true;
+          return fct_err_set (err, FCT_EIO, "%s: cannot write rows %d..%d (%s)", w->tmp.c_str (), y,
+                              ye - 1, m.c_str ());
+        }
     }
-    /* data is in the file's type by now: say "native" (UNKNOWN) so that
-     * OIIO converts nothing and stages nothing. */
-    if (!w->out->write_scanlines (y, ye, 0, OIIO::TypeDesc::UNKNOWN, data)) {
-      std::string m = flatten (w->out->geterror ());
-      w->failed = true;
-      return fct_err_set (err, FCT_EIO, "%s: cannot write rows %d..%d (%s)", w->tmp.c_str (), y,
-                          ye - 1, m.c_str ());
-    }
-  }
   w->next_y = y1;
   return 0;
 }
@@ -705,16 +750,21 @@ fct_image_writer_write_rows (fct_image_writer_t *writer, int y0, int y1, const f
 {
   if (!writer || !rows)
     return fct_err_set (err, FCT_EINVAL, "image_writer_write_rows: NULL argument");
-  try {
-    return write_rows (writer, y0, y1, rows, err);
-  } catch (const std::bad_alloc &) {
-    writer->failed = true;
-    return fct_err_set (err, FCT_ENOMEM, "%s: out of memory writing rows", writer->path.c_str ());
-  } catch (...) {
-    writer->failed = true;
-    return fct_err_set (err, FCT_EINTERNAL, "%s: unexpected error writing rows",
-                        writer->path.c_str ());
-  }
+  try
+    {
+      return write_rows (writer, y0, y1, rows, err);
+    }
+  catch (const std::bad_alloc &)
+    {
+      writer->failed = true;
+      return fct_err_set (err, FCT_ENOMEM, "%s: out of memory writing rows", writer->path.c_str ());
+    }
+  catch (...)
+    {
+      writer->failed = true;
+      return fct_err_set (err, FCT_EINTERNAL, "%s: unexpected error writing rows",
+                          writer->path.c_str ());
+    }
 }
 
 static int
@@ -733,8 +783,7 @@ writer_close (fct_image_writer_t *w, fct_err_t *err)
 {
   const char *path = w->path.c_str ();
   if (w->failed)
-    return fct_err_set (err, FCT_EINVAL, "%s: an earlier write failed; nothing was written",
-                        path);
+    return fct_err_set (err, FCT_EINVAL, "%s: an earlier write failed; nothing was written", path);
   if (w->next_y != w->height)
     return fct_err_set (err, FCT_EINVAL,
                         "%s: closed after %d of %d rows; the image is incomplete and was not "
@@ -752,8 +801,8 @@ writer_close (fct_image_writer_t *w, fct_err_t *err)
     return fct_err_errno (err, errno, "%s: cannot rename %s into place", path, w->tmp.c_str ());
   char dir[FCT_PATH_MAX];
   if (fct_path_dirname (dir, sizeof dir, path, NULL) == 0)
-    (void) fsync_path (dir, true); /* best effort */
-  w->tmp.clear (); /* nothing left to remove */
+    (void)fsync_path (dir, true); /* best effort */
+  w->tmp.clear ();                /* nothing left to remove */
   return 0;
 }
 
@@ -763,15 +812,20 @@ fct_image_writer_close (fct_image_writer_t **writer_p, fct_err_t *err)
   if (!writer_p || !*writer_p)
     return fct_err_set (err, FCT_EINVAL, "image_writer_close: NULL writer");
   int rc;
-  try {
-    rc = writer_close (*writer_p, err);
-  } catch (const std::bad_alloc &) {
-    rc = fct_err_set (err, FCT_ENOMEM, "%s: out of memory finishing the image",
-                      (*writer_p)->path.c_str ());
-  } catch (...) {
-    rc = fct_err_set (err, FCT_EINTERNAL, "%s: unexpected error finishing the image",
-                      (*writer_p)->path.c_str ());
-  }
+  try
+    {
+      rc = writer_close (*writer_p, err);
+    }
+  catch (const std::bad_alloc &)
+    {
+      rc = fct_err_set (err, FCT_ENOMEM, "%s: out of memory finishing the image",
+                        (*writer_p)->path.c_str ());
+    }
+  catch (...)
+    {
+      rc = fct_err_set (err, FCT_EINTERNAL, "%s: unexpected error finishing the image",
+                        (*writer_p)->path.c_str ());
+    }
   fct_image_writer_destroy (writer_p);
   return rc;
 }
@@ -782,12 +836,15 @@ fct_image_writer_destroy (fct_image_writer_t **writer_p)
   if (!writer_p || !*writer_p)
     return;
   fct_image_writer_t *w = *writer_p;
-  try {
-    if (w->out)
-      w->out->close ();
-    w->out.reset ();
-  } catch (...) {
-  }
+  try
+    {
+      if (w->out)
+        w->out->close ();
+      w->out.reset ();
+    }
+  catch (...)
+    {
+    }
   if (!w->tmp.empty ())
     unlink (w->tmp.c_str ());
   delete w;
@@ -803,9 +860,10 @@ fct_image_write (const char *path, const fct_image_t *img, const fct_image_write
   fct_image_writer_t *w = NULL;
   if (fct_image_writer_open (path, img->width, img->height, img->channels, opts, &w, err) != 0)
     return -1;
-  if (fct_image_writer_write_rows (w, 0, img->height, img->data, err) != 0) {
-    fct_image_writer_destroy (&w);
-    return -1;
-  }
+  if (fct_image_writer_write_rows (w, 0, img->height, img->data, err) != 0)
+    {
+      fct_image_writer_destroy (&w);
+      return -1;
+    }
   return fct_image_writer_close (&w, err);
 }

@@ -36,14 +36,16 @@
 
 struct fct_pool;
 
-typedef struct {
+typedef struct
+{
   struct fct_pool *pool;
   int id;
   pthread_t tid;
 } worker_t;
 
-struct fct_pool {
-  int threads; /* participants, including the caller */
+struct fct_pool
+{
+  int threads;       /* participants, including the caller */
   worker_t *workers; /* threads - 1 of them */
   int started;       /* workers actually created */
 
@@ -70,7 +72,7 @@ fct_cpu_count (void)
   long n = sysconf (_SC_NPROCESSORS_ONLN);
   if (n < 1)
     return 1;
-  return n > POOL_MAX_THREADS ? POOL_MAX_THREADS : (int) n;
+  return n > POOL_MAX_THREADS ? POOL_MAX_THREADS : (int)n;
 }
 
 /* Runs chunks of the current loop until none are left or the loop stops. */
@@ -79,22 +81,24 @@ run_share (fct_pool_t *p, int id)
 {
   fct_err_t err;
   fct_err_clear (&err);
-  while (!atomic_load_explicit (&p->stop, memory_order_relaxed)) {
-    size_t b = atomic_fetch_add_explicit (&p->next, p->grain, memory_order_relaxed);
-    if (b >= p->n)
-      break;
-    size_t e = p->n - b < p->grain ? p->n : b + p->grain;
-    if (p->fn (p->ctx, b, e, id, &err) != 0) {
-      atomic_store (&p->stop, true);
-      pthread_mutex_lock (&p->mu);
-      if (err.code == FCT_OK)
-        fct_err_set (&err, FCT_EINTERNAL, "a parallel task failed without saying why");
-      if (p->first.code == FCT_OK)
-        p->first = err;
-      pthread_mutex_unlock (&p->mu);
-      break;
+  while (!atomic_load_explicit (&p->stop, memory_order_relaxed))
+    {
+      size_t b = atomic_fetch_add_explicit (&p->next, p->grain, memory_order_relaxed);
+      if (b >= p->n)
+        break;
+      size_t e = p->n - b < p->grain ? p->n : b + p->grain;
+      if (p->fn (p->ctx, b, e, id, &err) != 0)
+        {
+          atomic_store (&p->stop, true);
+          pthread_mutex_lock (&p->mu);
+          if (err.code == FCT_OK)
+            fct_err_set (&err, FCT_EINTERNAL, "a parallel task failed without saying why");
+          if (p->first.code == FCT_OK)
+            p->first = err;
+          pthread_mutex_unlock (&p->mu);
+          break;
+        }
     }
-  }
 }
 
 static void *
@@ -104,18 +108,19 @@ worker_main (void *arg)
   fct_pool_t *p = w->pool;
   unsigned long seen = 0;
   pthread_mutex_lock (&p->mu);
-  for (;;) {
-    while (!p->shutdown && p->generation == seen)
-      pthread_cond_wait (&p->wake, &p->mu);
-    if (p->shutdown)
-      break;
-    seen = p->generation;
-    pthread_mutex_unlock (&p->mu);
-    run_share (p, w->id);
-    pthread_mutex_lock (&p->mu);
-    p->finished++;
-    pthread_cond_signal (&p->done);
-  }
+  for (;;)
+    {
+      while (!p->shutdown && p->generation == seen)
+        pthread_cond_wait (&p->wake, &p->mu);
+      if (p->shutdown)
+        break;
+      seen = p->generation;
+      pthread_mutex_unlock (&p->mu);
+      run_share (p, w->id);
+      pthread_mutex_lock (&p->mu);
+      p->finished++;
+      pthread_cond_signal (&p->done);
+    }
   pthread_mutex_unlock (&p->mu);
   return NULL;
 }
@@ -142,24 +147,28 @@ fct_pool_new (int threads, fct_pool_t **pool, fct_err_t *err)
   atomic_init (&p->next, 0);
   atomic_init (&p->stop, false);
   fct_err_clear (&p->first);
-  if (threads > 1) {
-    p->workers = calloc ((size_t) threads - 1, sizeof *p->workers);
-    if (!p->workers) {
-      fct_pool_destroy (&p);
-      return fct_err_set (err, FCT_ENOMEM, "thread pool: out of memory");
+  if (threads > 1)
+    {
+      p->workers = calloc ((size_t)threads - 1, sizeof *p->workers);
+      if (!p->workers)
+        {
+          fct_pool_destroy (&p);
+          return fct_err_set (err, FCT_ENOMEM, "thread pool: out of memory");
+        }
+      for (int i = 0; i < threads - 1; i++)
+        {
+          p->workers[i].pool = p;
+          p->workers[i].id = i + 1;
+          int rc = pthread_create (&p->workers[i].tid, NULL, worker_main, &p->workers[i]);
+          if (rc != 0)
+            {
+              fct_pool_destroy (&p);
+              return fct_err_errno (err, rc, "thread pool: cannot start thread %d of %d", i + 1,
+                                    threads);
+            }
+          p->started++;
+        }
     }
-    for (int i = 0; i < threads - 1; i++) {
-      p->workers[i].pool = p;
-      p->workers[i].id = i + 1;
-      int rc = pthread_create (&p->workers[i].tid, NULL, worker_main, &p->workers[i]);
-      if (rc != 0) {
-        fct_pool_destroy (&p);
-        return fct_err_errno (err, rc, "thread pool: cannot start thread %d of %d", i + 1,
-                              threads);
-      }
-      p->started++;
-    }
-  }
   *pool = p;
   return 0;
 }
@@ -171,8 +180,7 @@ fct_pool_threads (const fct_pool_t *pool)
 }
 
 int
-fct_pool_for (fct_pool_t *pool, size_t n, size_t grain, fct_pool_fn fn, void *ctx,
-              fct_err_t *err)
+fct_pool_for (fct_pool_t *pool, size_t n, size_t grain, fct_pool_fn fn, void *ctx, fct_err_t *err)
 {
   if (!pool || !fn)
     return fct_err_set (err, FCT_EINVAL, "pool_for: NULL pool or function");
@@ -187,11 +195,12 @@ fct_pool_for (fct_pool_t *pool, size_t n, size_t grain, fct_pool_fn fn, void *ct
                         "use of one pool); give each caller its own pool");
   if (grain > n)
     grain = n;
-  if (grain == 0) {
-    grain = n / ((size_t) pool->threads * 8);
-    if (grain == 0)
-      grain = 1;
-  }
+  if (grain == 0)
+    {
+      grain = n / ((size_t)pool->threads * 8);
+      if (grain == 0)
+        grain = 1;
+    }
   /* No worker is inside a loop here (the previous call waited for all). */
   pool->fn = fn;
   pool->ctx = ctx;
@@ -202,13 +211,14 @@ fct_pool_for (fct_pool_t *pool, size_t n, size_t grain, fct_pool_fn fn, void *ct
   fct_err_clear (&pool->first);
 
   int workers = pool->started;
-  if (workers > 0) {
-    pthread_mutex_lock (&pool->mu);
-    pool->finished = 0;
-    pool->generation++;
-    pthread_cond_broadcast (&pool->wake);
-    pthread_mutex_unlock (&pool->mu);
-  }
+  if (workers > 0)
+    {
+      pthread_mutex_lock (&pool->mu);
+      pool->finished = 0;
+      pool->generation++;
+      pthread_cond_broadcast (&pool->wake);
+      pthread_mutex_unlock (&pool->mu);
+    }
   run_share (pool, 0);
   pthread_mutex_lock (&pool->mu);
   while (pool->finished < workers)
@@ -216,11 +226,12 @@ fct_pool_for (fct_pool_t *pool, size_t n, size_t grain, fct_pool_fn fn, void *ct
   fct_err_t first = pool->first;
   pthread_mutex_unlock (&pool->mu);
   atomic_store (&pool->busy, false);
-  if (first.code != FCT_OK) {
-    if (err && err->code == FCT_OK)
-      *err = first;
-    return -1;
-  }
+  if (first.code != FCT_OK)
+    {
+      if (err && err->code == FCT_OK)
+        *err = first;
+      return -1;
+    }
   return 0;
 }
 

@@ -25,25 +25,27 @@ LLVMFuzzerTestOneInput (const uint8_t *data, size_t size)
   fct_lp_t lp = { 0 };
   fct_err_t err;
   fct_err_clear (&err);
-  int rc = fct_lp_parse ((const char *) data, size, "fuzz.lp", &lp, &err);
-  if (rc != 0) {
-    if (lp.count != 0 || lp.entries != NULL || err.code == FCT_OK || err.msg[0] == '\0')
-      abort ();
-    return 0;
-  }
+  int rc = fct_lp_parse ((const char *)data, size, "fuzz.lp", &lp, &err);
+  if (rc != 0)
+    {
+      if (lp.count != 0 || lp.entries != NULL || err.code == FCT_OK || err.msg[0] == '\0')
+        abort ();
+      return 0;
+    }
   if (lp.count < 1 || lp.count > FCT_LP_MAX || !lp.entries)
     abort ();
-  for (size_t i = 0; i < lp.count; i++) {
-    const fct_lp_entry_t *e = &lp.entries[i];
-    double l = fct_vec3_len (e->dir);
-    if (!isfinite (l) || fabs (l - 1) > 1e-9)
-      abort ();
-    size_t n = strlen (e->name);
-    if (n == 0 || strpbrk (e->name, "\t\r\n") || e->name[0] == ' ' || e->name[n - 1] == ' '
-        || strstr (e->name, "  "))
-      abort ();
-    (void) fct_lp_basename (e->name);
-  }
+  for (size_t i = 0; i < lp.count; i++)
+    {
+      const fct_lp_entry_t *e = &lp.entries[i];
+      double l = fct_vec3_len (e->dir);
+      if (!isfinite (l) || fabs (l - 1) > 1e-9)
+        abort ();
+      size_t n = strlen (e->name);
+      if (n == 0 || strpbrk (e->name, "\t\r\n") || e->name[0] == ' ' || e->name[n - 1] == ' '
+          || strstr (e->name, "  "))
+        abort ();
+      (void)fct_lp_basename (e->name);
+    }
   fct_lp_free (&lp);
   return 0;
 }

@@ -22,7 +22,7 @@ now_s (void)
 {
   struct timespec ts;
   clock_gettime (CLOCK_MONOTONIC, &ts);
-  return (double) ts.tv_sec + 1e-9 * (double) ts.tv_nsec;
+  return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
 }
 
 int
@@ -49,17 +49,20 @@ main (void)
    * float rounding (relative 1.2e-7). */
   float v[256];
   for (int k = 0; k < 256; k++)
-    v[k] = (float) k / 255.0f;
+    v[k] = (float)k / 255.0f;
   fct_srgb_to_linear_n (v, 256);
   int table_exact = 1;
-  for (int k = 0; k < 256; k++) {
-    float s = fct_srgb_to_linear ((float) k / 255.0f);
-    if (memcmp (&s, &v[k], sizeof s) != 0) {
-      fprintf (stderr, "code %d: table %.9g, formula %.9g\n", k, v[k], s);
-      table_exact = 0;
+  for (int k = 0; k < 256; k++)
+    {
+      float s = fct_srgb_to_linear ((float)k / 255.0f);
+      if (memcmp (&s, &v[k], sizeof s) != 0)
+        {
+          fprintf (stderr, "code %d: table %.9g, formula %.9g\n", k, v[k], s);
+          table_exact = 0;
+        }
+      CHECK_NEAR (v[k], ref_decode ((float)k / 255.0f),
+                  1.2e-7 * ref_decode ((float)k / 255.0f) + 1e-12);
     }
-    CHECK_NEAR (v[k], ref_decode ((float) k / 255.0f), 1.2e-7 * ref_decode ((float) k / 255.0f) + 1e-12);
-  }
   CHECK (table_exact);
 
   /* Non-code values take the formula: equal to the scalar function. */
@@ -76,11 +79,12 @@ main (void)
   /* Round trip over [0,1]: decode(encode(x)) == x within 2e-6 absolute
    * (two float roundings through a power law with slope up to 12.92). */
   double worst = 0;
-  for (int i = 0; i <= 10000; i++) {
-    float x = (float) i / 10000.0f;
-    float y = fct_srgb_to_linear (fct_linear_to_srgb (x));
-    worst = fmax (worst, fabs ((double) y - x));
-  }
+  for (int i = 0; i <= 10000; i++)
+    {
+      float x = (float)i / 10000.0f;
+      float y = fct_srgb_to_linear (fct_linear_to_srgb (x));
+      worst = fmax (worst, fabs ((double)y - x));
+    }
   CHECK_NEAR (worst, 0.0, 2e-6);
   /* The _n encode matches the scalar one. */
   float e[3] = { 0.0f, 0.214f, 1.0f };
@@ -94,10 +98,13 @@ main (void)
   CHECK (codes_ok);
 
   /* Speed figure: 8-bit codes through the table vs the formula. */
-  enum { N = 1 << 20 };
+  enum
+  {
+    N = 1 << 20
+  };
   static float a[N], b[N];
   for (size_t i = 0; i < N; i++)
-    a[i] = b[i] = (float) (i * 2654435761u % 256) / 255.0f;
+    a[i] = b[i] = (float)(i * 2654435761u % 256) / 255.0f;
   double t0 = now_s ();
   fct_srgb_to_linear_n (a, N);
   double t1 = now_s ();

@@ -23,7 +23,7 @@ bad_json (const char *dir, const char *text, fct_code_t code, const char *needle
   REQUIRE (fct_write_file (path, text, strlen (text), &err) == 0);
   fct_err_clear (&err);
   int rc = fct_dome_read_json (path, &back, &err);
-  CHECK_MSG (rc == -1 && err.code == code, "<<%s>>: rc %d code %d %s", text, rc, (int) err.code,
+  CHECK_MSG (rc == -1 && err.code == code, "<<%s>>: rc %d code %d %s", text, rc, (int)err.code,
              err.msg);
   CHECK_MSG (strstr (err.msg, needle) && strstr (err.msg, "bad.json"),
              "<<%s>>: message \"%s\" lacks \"%s\"", text, err.msg, needle);
@@ -39,17 +39,18 @@ main (void)
   /* Every LED on the 350 mm sphere (1e-9 mm: double rounding of r cos sin),
    * tier elevations 10..85 deg, 24 deg azimuth steps, odd tiers offset 12. */
   int on_sphere = 1, elev_ok = 1, az_ok = 1;
-  for (size_t k = 0; k < 90; k++) {
-    fct_vec3_t p = dome.led_mm[k];
-    on_sphere &= fabs (fct_vec3_len (p) - 350) < 1e-9;
-    int tier = (int) k / 15, j = (int) k % 15;
-    double el = asin (p.z / 350) * 180 / M_PI;
-    elev_ok &= fabs (el - (10 + 15 * tier)) < 1e-9;
-    double az = atan2 (p.y, p.x) * 180 / M_PI;
-    double want = 24.0 * j + 12.0 * (tier % 2);
-    double diff = fmod (az - want + 720, 360);
-    az_ok &= diff < 1e-9 || diff > 360 - 1e-9;
-  }
+  for (size_t k = 0; k < 90; k++)
+    {
+      fct_vec3_t p = dome.led_mm[k];
+      on_sphere &= fabs (fct_vec3_len (p) - 350) < 1e-9;
+      int tier = (int)k / 15, j = (int)k % 15;
+      double el = asin (p.z / 350) * 180 / M_PI;
+      elev_ok &= fabs (el - (10 + 15 * tier)) < 1e-9;
+      double az = atan2 (p.y, p.x) * 180 / M_PI;
+      double want = 24.0 * j + 12.0 * (tier % 2);
+      double diff = fmod (az - want + 720, 360);
+      az_ok &= diff < 1e-9 || diff > 360 - 1e-9;
+    }
   CHECK (on_sphere && elev_ok && az_ok);
   /* LED 1 is at azimuth 0 (+x), lowest tier; LED 16 starts the second tier
    * half a step round, counter-clockwise (toward +y). */
@@ -62,7 +63,8 @@ main (void)
   fct_lp_t lp = { 0 };
   REQUIRE (fct_dome_to_lp (&dome, "img_%03zu.jpg", &lp, &err) == 0);
   CHECK (lp.count == 90);
-  CHECK (!strcmp (lp.entries[0].name, "img_001.jpg") && !strcmp (lp.entries[89].name, "img_090.jpg"));
+  CHECK (!strcmp (lp.entries[0].name, "img_001.jpg")
+         && !strcmp (lp.entries[89].name, "img_090.jpg"));
   CHECK_NEAR (lp.entries[0].dir.z, sin (10 * M_PI / 180), 1e-12);
   CHECK_NEAR (fct_vec3_len (lp.entries[44].dir), 1, 1e-12);
   fct_lp_free (&lp);
@@ -70,12 +72,13 @@ main (void)
   CHECK (!strcmp (lp.entries[9].name, "10%.png"));
   fct_lp_free (&lp);
   const char *bad_fmts[] = { "img.jpg", "%s.jpg", "%d.jpg", "%zu_%zu.jpg", "%n", "%zd", "%999zu" };
-  for (size_t i = 0; i < sizeof bad_fmts / sizeof bad_fmts[0]; i++) {
-    fct_err_clear (&err);
-    CHECK_MSG (fct_dome_to_lp (&dome, bad_fmts[i], &lp, &err) == -1 && err.code == FCT_EINVAL
-                 && lp.entries == NULL,
-               "format %s accepted", bad_fmts[i]);
-  }
+  for (size_t i = 0; i < sizeof bad_fmts / sizeof bad_fmts[0]; i++)
+    {
+      fct_err_clear (&err);
+      CHECK_MSG (fct_dome_to_lp (&dome, bad_fmts[i], &lp, &err) == -1 && err.code == FCT_EINVAL
+                     && lp.entries == NULL,
+                 "format %s accepted", bad_fmts[i]);
+    }
 
   /* Directions: from the centre, the far-light LP direction; from a point,
    * toward the LED with the right squared distance. */
@@ -91,7 +94,7 @@ main (void)
   /* p + sqrt(d2) * d1 lands on the LED (1e-9 mm). */
   fct_vec3_t hit = fct_vec3 (p.x + sqrt (d2) * d1.x, p.y + sqrt (d2) * d1.y, sqrt (d2) * d1.z);
   CHECK_NEAR (fct_vec3_len (fct_vec3_sub (hit, dome.led_mm[7])), 0, 1e-9);
-  (void) fct_dome_dir (&dome, 0, p, NULL); /* dist2 may be NULL */
+  (void)fct_dome_dir (&dome, 0, p, NULL); /* dist2 may be NULL */
 
   /* Pixel positions: 254 DPI is 0.1 mm per pixel.  In a 100 x 50 tile the
    * centre of pixel (0, 0) is at (-4.95, +2.45) mm (top-left, y up) and
@@ -109,7 +112,8 @@ main (void)
 
   /* dome.json round trip: 17-digit numbers, so positions come back exactly. */
   char dir[512], path[1024];
-  snprintf (dir, sizeof dir, "%s/fct_test_dome_XXXXXX", getenv ("TMPDIR") ? getenv ("TMPDIR") : "/tmp");
+  snprintf (dir, sizeof dir, "%s/fct_test_dome_XXXXXX",
+            getenv ("TMPDIR") ? getenv ("TMPDIR") : "/tmp");
   REQUIRE (mkdtemp (dir));
   snprintf (path, sizeof path, "%s/dome.json", dir);
   REQUIRE (fct_dome_write_json (path, &dome, &err) == 0);
@@ -119,7 +123,8 @@ main (void)
 
   /* A hand-written dome. */
   snprintf (path, sizeof path, "%s/small.json", dir);
-  const char *small = "{\"radius_mm\": 100, \"leds\": [[0, 0, 100], [50, 0, 86.6]], \"note\": \"x\"}";
+  const char *small
+      = "{\"radius_mm\": 100, \"leds\": [[0, 0, 100], [50, 0, 86.6]], \"note\": \"x\"}";
   REQUIRE (fct_write_file (path, small, strlen (small), &err) == 0);
   REQUIRE (fct_dome_read_json (path, &back, &err) == 0);
   CHECK (back.count == 2 && back.led_mm[1].x == 50);
@@ -142,9 +147,9 @@ main (void)
     size_t cap = 20 + 1001 * 10;
     char *t = malloc (cap);
     REQUIRE (t);
-    size_t n = (size_t) snprintf (t, cap, "{\"radius_mm\": 350, \"leds\": [");
+    size_t n = (size_t)snprintf (t, cap, "{\"radius_mm\": 350, \"leds\": [");
     for (int i = 0; i < 1001; i++)
-      n += (size_t) snprintf (t + n, cap - n, "%s[0,0,1]", i ? "," : "");
+      n += (size_t)snprintf (t + n, cap - n, "%s[0,0,1]", i ? "," : "");
     snprintf (t + n, cap - n, "]}");
     bad_json (dir, t, FCT_ERANGE, "1001 entries");
     free (t);

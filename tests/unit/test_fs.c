@@ -111,7 +111,7 @@ main (void)
   snprintf (tmpf, sizeof tmpf, "%s/data.bin.tmp", root);
   char payload[3000];
   for (size_t i = 0; i < sizeof payload; i++)
-    payload[i] = (char) (i * 7 + 1);
+    payload[i] = (char)(i * 7 + 1);
   payload[100] = '\0'; /* binary safe */
   fct_err_clear (&err);
   REQUIRE (fct_write_file (f, payload, sizeof payload, &err) == 0);

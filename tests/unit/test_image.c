@@ -34,7 +34,7 @@ static float
 frand (void)
 {
   rng_state = rng_state * 1664525u + 1013904223u;
-  return (float) (rng_state >> 8) / 16777216.0f;
+  return (float)(rng_state >> 8) / 16777216.0f;
 }
 
 static void
@@ -43,8 +43,8 @@ fill_smooth (fct_image_t *img)
   for (int y = 0; y < img->height; y++)
     for (int x = 0; x < img->width; x++)
       for (int c = 0; c < img->channels; c++)
-        img->data[((size_t) y * img->width + x) * img->channels + c] =
-          0.5f + 0.4f * sinf (0.05f * x + 0.9f * c) * cosf (0.07f * y);
+        img->data[((size_t)y * img->width + x) * img->channels + c]
+            = 0.5f + 0.4f * sinf (0.05f * x + 0.9f * c) * cosf (0.07f * y);
 }
 
 static void
@@ -52,7 +52,7 @@ truncate_file (const char *path, double frac)
 {
   struct stat st;
   REQUIRE (stat (path, &st) == 0);
-  REQUIRE (truncate (path, (off_t) (st.st_size * frac)) == 0);
+  REQUIRE (truncate (path, (off_t)(st.st_size * frac)) == 0);
 }
 
 static void
@@ -80,33 +80,34 @@ round_trip (const char *name, const fct_image_t *img, fct_pixtype_t type, fct_im
   fct_err_t err;
   fct_err_clear (&err);
   fct_image_write_opts_t o = { type, 0, NULL };
-  if (fct_image_write (p, img, &o, &err) != 0) {
-    fprintf (stderr, "%s: write failed: %s\n", name, err.msg);
-    return -1;
-  }
+  if (fct_image_write (p, img, &o, &err) != 0)
+    {
+      fprintf (stderr, "%s: write failed: %s\n", name, err.msg);
+      return -1;
+    }
   char tmp[1100];
   snprintf (tmp, sizeof tmp, "%s.tmp", p);
   CHECK_MSG (!fct_is_file (tmp), "%s: tmp file left behind", name);
-  if (fct_image_read (p, img->channels, back, &err) != 0) {
-    fprintf (stderr, "%s: read failed: %s\n", name, err.msg);
-    return -1;
-  }
-  if (back->width != img->width || back->height != img->height
-      || back->channels != img->channels) {
-    fprintf (stderr, "%s: read back %dx%dx%d\n", name, back->width, back->height,
-             back->channels);
-    return -1;
-  }
+  if (fct_image_read (p, img->channels, back, &err) != 0)
+    {
+      fprintf (stderr, "%s: read failed: %s\n", name, err.msg);
+      return -1;
+    }
+  if (back->width != img->width || back->height != img->height || back->channels != img->channels)
+    {
+      fprintf (stderr, "%s: read back %dx%dx%d\n", name, back->width, back->height, back->channels);
+      return -1;
+    }
   return 0;
 }
 
 static double
 max_abs_diff (const fct_image_t *a, const fct_image_t *b)
 {
-  size_t n = (size_t) a->width * a->height * a->channels;
+  size_t n = (size_t)a->width * a->height * a->channels;
   double m = 0;
   for (size_t i = 0; i < n; i++)
-    m = fmax (m, fabs ((double) a->data[i] - b->data[i]));
+    m = fmax (m, fabs ((double)a->data[i] - b->data[i]));
   return m;
 }
 
@@ -120,21 +121,22 @@ test_round_trips (void)
   /* Float data with awkward values: bit-exact through float EXR and TIFF. */
   fct_image_t f;
   REQUIRE (fct_image_alloc (&f, W, H, 3, &err) == 0);
-  for (size_t i = 0; i < (size_t) W * H * 3; i++)
+  for (size_t i = 0; i < (size_t)W * H * 3; i++)
     f.data[i] = (frand () - 0.3f) * 1000.0f;
   f.data[0] = 1e-30f;
   f.data[1] = -0.0f;
   f.data[2] = 3.4e38f;
   const char *float_files[] = { "f32.exr", "f32.tif" };
-  for (int k = 0; k < 2; k++) {
-    fct_image_t b = { 0 };
-    if (round_trip (float_files[k], &f, FCT_PIX_F32, &b) == 0)
-      CHECK_MSG (memcmp (b.data, f.data, sizeof (float) * W * H * 3) == 0, "%s not bit-exact",
-                 float_files[k]);
-    else
-      CHECK_MSG (0, "%s round trip failed", float_files[k]);
-    fct_image_free (&b);
-  }
+  for (int k = 0; k < 2; k++)
+    {
+      fct_image_t b = { 0 };
+      if (round_trip (float_files[k], &f, FCT_PIX_F32, &b) == 0)
+        CHECK_MSG (memcmp (b.data, f.data, sizeof (float) * W * H * 3) == 0, "%s not bit-exact",
+                   float_files[k]);
+      else
+        CHECK_MSG (0, "%s round trip failed", float_files[k]);
+      fct_image_free (&b);
+    }
   /* The file says what it stores. */
   {
     char p[1024];
@@ -153,8 +155,8 @@ test_round_trips (void)
    * half precision (relative 2^-11). */
   fct_image_t h;
   REQUIRE (fct_image_alloc (&h, W, H, 4, &err) == 0);
-  for (size_t i = 0; i < (size_t) W * H * 4; i++)
-    h.data[i] = (float) ((int) (frand () * 4096) - 2048) / 1024.0f;
+  for (size_t i = 0; i < (size_t)W * H * 4; i++)
+    h.data[i] = (float)((int)(frand () * 4096) - 2048) / 1024.0f;
   {
     fct_image_t b = { 0 };
     if (round_trip ("f16.exr", &h, FCT_PIX_F16, &b) == 0)
@@ -171,26 +173,27 @@ test_round_trips (void)
   /* 16-bit PNG and TIFF: values k / 65535 come back exactly. */
   fct_image_t u16;
   REQUIRE (fct_image_alloc (&u16, W, H, 3, &err) == 0);
-  for (size_t i = 0; i < (size_t) W * H * 3; i++)
-    u16.data[i] = (float) (int) (frand () * 65536) / 65535.0f;
+  for (size_t i = 0; i < (size_t)W * H * 3; i++)
+    u16.data[i] = (float)(int)(frand () * 65536) / 65535.0f;
   u16.data[0] = 0.0f;
   u16.data[1] = 1.0f;
   const char *u16_files[] = { "u16.png", "u16.tif" };
-  for (int k = 0; k < 2; k++) {
-    fct_image_t b = { 0 };
-    if (round_trip (u16_files[k], &u16, FCT_PIX_U16, &b) == 0)
-      CHECK_MSG (memcmp (b.data, u16.data, sizeof (float) * W * H * 3) == 0,
-                 "%s not exact", u16_files[k]);
-    else
-      CHECK_MSG (0, "%s round trip failed", u16_files[k]);
-    fct_image_free (&b);
-  }
+  for (int k = 0; k < 2; k++)
+    {
+      fct_image_t b = { 0 };
+      if (round_trip (u16_files[k], &u16, FCT_PIX_U16, &b) == 0)
+        CHECK_MSG (memcmp (b.data, u16.data, sizeof (float) * W * H * 3) == 0, "%s not exact",
+                   u16_files[k]);
+      else
+        CHECK_MSG (0, "%s round trip failed", u16_files[k]);
+      fct_image_free (&b);
+    }
   /* Any float in [0,1] through 16 bits: within half a code, 0.5/65535
    * (rounding to nearest), plus float rounding 1e-7. */
   {
     fct_image_t any;
     REQUIRE (fct_image_alloc (&any, W, H, 1, &err) == 0);
-    for (size_t i = 0; i < (size_t) W * H; i++)
+    for (size_t i = 0; i < (size_t)W * H; i++)
       any.data[i] = frand ();
     fct_image_t b = { 0 };
     if (round_trip ("any16.png", &any, FCT_PIX_U16, &b) == 0)
@@ -203,30 +206,35 @@ test_round_trips (void)
    * float comes back within half a code, 0.5/255 (+1e-7 float rounding),
    * well inside the 1/255 the spec allows; codes k/255 come back exactly;
    * out-of-range values clamp and NaN becomes 0. */
-  for (int ch = 3; ch <= 4; ch++) {
-    fct_image_t u8;
-    REQUIRE (fct_image_alloc (&u8, W, H, ch, &err) == 0);
-    for (size_t i = 0; i < (size_t) W * H * ch; i++)
-      u8.data[i] = frand ();
-    const char *names3[] = { "u8.png", "u8.tif" };
-    const char *names4[] = { "u8a.png", "u8a.tif" };
-    for (int k = 0; k < 2; k++) {
-      const char *nm = ch == 3 ? names3[k] : names4[k];
-      fct_image_t b = { 0 };
-      if (round_trip (nm, &u8, FCT_PIX_U8, &b) == 0) {
-        CHECK_NEAR (max_abs_diff (&u8, &b), 0.0, 0.5 / 255 + 1e-7);
-        int codes_exact = 1;
-        for (size_t i = 0; i < (size_t) W * H * ch; i++) {
-          float v = b.data[i];
-          codes_exact &= (float) lrintf (v * 255.0f) / 255.0f == v;
+  for (int ch = 3; ch <= 4; ch++)
+    {
+      fct_image_t u8;
+      REQUIRE (fct_image_alloc (&u8, W, H, ch, &err) == 0);
+      for (size_t i = 0; i < (size_t)W * H * ch; i++)
+        u8.data[i] = frand ();
+      const char *names3[] = { "u8.png", "u8.tif" };
+      const char *names4[] = { "u8a.png", "u8a.tif" };
+      for (int k = 0; k < 2; k++)
+        {
+          const char *nm = ch == 3 ? names3[k] : names4[k];
+          fct_image_t b = { 0 };
+          if (round_trip (nm, &u8, FCT_PIX_U8, &b) == 0)
+            {
+              CHECK_NEAR (max_abs_diff (&u8, &b), 0.0, 0.5 / 255 + 1e-7);
+              int codes_exact = 1;
+              for (size_t i = 0; i < (size_t)W * H * ch; i++)
+                {
+                  float v = b.data[i];
+                  codes_exact &= (float)lrintf (v * 255.0f) / 255.0f == v;
+                }
+              CHECK_MSG (codes_exact, "%s: 8-bit values are not exactly k/255", nm);
+            }
+          else
+            CHECK_MSG (0, "%s round trip failed", nm);
+          fct_image_free (&b);
         }
-        CHECK_MSG (codes_exact, "%s: 8-bit values are not exactly k/255", nm);
-      } else
-        CHECK_MSG (0, "%s round trip failed", nm);
-      fct_image_free (&b);
+      fct_image_free (&u8);
     }
-    fct_image_free (&u8);
-  }
   {
     fct_image_t c;
     REQUIRE (fct_image_alloc (&c, 4, 1, 1, &err) == 0);
@@ -235,10 +243,11 @@ test_round_trips (void)
     c.data[2] = NAN;
     c.data[3] = 0.5f;
     fct_image_t b = { 0 };
-    if (round_trip ("clamp.png", &c, FCT_PIX_U8, &b) == 0) {
-      CHECK (b.data[0] == 0.0f && b.data[1] == 1.0f && b.data[2] == 0.0f);
-      CHECK (b.data[3] == 128.0f / 255.0f); /* 127.5 rounds to even-or-up: lrintf -> 128 */
-    }
+    if (round_trip ("clamp.png", &c, FCT_PIX_U8, &b) == 0)
+      {
+        CHECK (b.data[0] == 0.0f && b.data[1] == 1.0f && b.data[2] == 0.0f);
+        CHECK (b.data[3] == 128.0f / 255.0f); /* 127.5 rounds to even-or-up: lrintf -> 128 */
+      }
     fct_image_free (&b);
     fct_image_free (&c);
   }
@@ -262,10 +271,10 @@ test_round_trips (void)
     fct_image_t b = { 0 };
     REQUIRE (fct_image_read (p95, 3, &b, &err) == 0);
     double d = max_abs_diff (&s, &b), mean = 0;
-    for (size_t i = 0; i < (size_t) 96 * 64 * 3; i++)
-      mean += fabs ((double) s.data[i] - b.data[i]) / (96 * 64 * 3);
-    printf ("jpeg q95 error mean %.2f max %.2f codes; sizes q95 %lld q30 %lld bytes\n",
-            mean * 255, d * 255, (long long) file_size (p95), (long long) file_size (p30));
+    for (size_t i = 0; i < (size_t)96 * 64 * 3; i++)
+      mean += fabs ((double)s.data[i] - b.data[i]) / (96 * 64 * 3);
+    printf ("jpeg q95 error mean %.2f max %.2f codes; sizes q95 %lld q30 %lld bytes\n", mean * 255,
+            d * 255, (long long)file_size (p95), (long long)file_size (p30));
     CHECK_NEAR (mean, 0.0, 1.0 / 255);
     CHECK_NEAR (d, 0.0, 10.0 / 255);
     fct_image_free (&b);
@@ -301,55 +310,65 @@ test_strips (void)
   fct_image_t img;
   REQUIRE (fct_image_alloc (&img, W, H, 3, &err) == 0);
   fill_smooth (&img);
-  struct {
+  struct
+  {
     const char *name;
     fct_pixtype_t type;
-  } files[] = { { "s.jpg", FCT_PIX_U8 }, { "s.png", FCT_PIX_U16 }, { "s.tif", FCT_PIX_U8 },
+  } files[] = { { "s.jpg", FCT_PIX_U8 },
+                { "s.png", FCT_PIX_U16 },
+                { "s.tif", FCT_PIX_U8 },
                 { "s.exr", FCT_PIX_F16 } };
-  for (size_t k = 0; k < sizeof files / sizeof files[0]; k++) {
-    char p[1024];
-    path_in (p, sizeof p, files[k].name);
-    fct_image_write_opts_t o = { files[k].type, 0, NULL };
-    REQUIRE (fct_image_write (p, &img, &o, &err) == 0);
-    fct_image_t whole = { 0 };
-    REQUIRE (fct_image_read (p, 3, &whole, &err) == 0);
-    int heights[] = { 1, 7, 32, 40, 97 };
-    for (int hi = 0; hi < 5; hi++) {
-      fct_image_reader_t *r = NULL;
-      REQUIRE (fct_image_reader_open (p, &r, &err) == 0);
-      float *strip = malloc (sizeof (float) * W * 3 * heights[hi]);
-      REQUIRE (strip);
-      int same = 1;
-      for (int y = 0; y < H; y += heights[hi]) {
-        int ye = y + heights[hi] < H ? y + heights[hi] : H;
-        if (fct_image_reader_read_rows (r, y, ye, 3, strip, &err) != 0) {
-          fprintf (stderr, "%s\n", err.msg);
-          same = 0;
-          break;
+  for (size_t k = 0; k < sizeof files / sizeof files[0]; k++)
+    {
+      char p[1024];
+      path_in (p, sizeof p, files[k].name);
+      fct_image_write_opts_t o = { files[k].type, 0, NULL };
+      REQUIRE (fct_image_write (p, &img, &o, &err) == 0);
+      fct_image_t whole = { 0 };
+      REQUIRE (fct_image_read (p, 3, &whole, &err) == 0);
+      int heights[] = { 1, 7, 32, 40, 97 };
+      for (int hi = 0; hi < 5; hi++)
+        {
+          fct_image_reader_t *r = NULL;
+          REQUIRE (fct_image_reader_open (p, &r, &err) == 0);
+          float *strip = malloc (sizeof (float) * W * 3 * heights[hi]);
+          REQUIRE (strip);
+          int same = 1;
+          for (int y = 0; y < H; y += heights[hi])
+            {
+              int ye = y + heights[hi] < H ? y + heights[hi] : H;
+              if (fct_image_reader_read_rows (r, y, ye, 3, strip, &err) != 0)
+                {
+                  fprintf (stderr, "%s\n", err.msg);
+                  same = 0;
+                  break;
+                }
+              same &= memcmp (strip, whole.data + (size_t)y * W * 3,
+                              sizeof (float) * W * 3 * (ye - y))
+                      == 0;
+            }
+          CHECK_MSG (same, "%s: strips of %d rows differ from the whole read", files[k].name,
+                     heights[hi]);
+          /* Going back to earlier rows works (re-decodes from the top). */
+          REQUIRE (fct_image_reader_read_rows (r, 2, 3, 3, strip, &err) == 0);
+          CHECK (memcmp (strip, whole.data + (size_t)2 * W * 3, sizeof (float) * W * 3) == 0);
+          /* Bad row ranges. */
+          fct_err_t e2;
+          fct_err_clear (&e2);
+          CHECK (fct_image_reader_read_rows (r, 5, 5, 3, strip, &e2) == -1
+                 && e2.code == FCT_EINVAL);
+          fct_err_clear (&e2);
+          CHECK (fct_image_reader_read_rows (r, 90, 98, 3, strip, &e2) == -1
+                 && e2.code == FCT_EINVAL);
+          fct_err_clear (&e2);
+          CHECK (fct_image_reader_read_rows (r, 0, 1, 5, strip, &e2) == -1
+                 && e2.code == FCT_EINVAL);
+          CHECK (strstr (e2.msg, files[k].name) != NULL);
+          free (strip);
+          fct_image_reader_destroy (&r);
         }
-        same &= memcmp (strip, whole.data + (size_t) y * W * 3,
-                        sizeof (float) * W * 3 * (ye - y)) == 0;
-      }
-      CHECK_MSG (same, "%s: strips of %d rows differ from the whole read", files[k].name,
-                 heights[hi]);
-      /* Going back to earlier rows works (re-decodes from the top). */
-      REQUIRE (fct_image_reader_read_rows (r, 2, 3, 3, strip, &err) == 0);
-      CHECK (memcmp (strip, whole.data + (size_t) 2 * W * 3, sizeof (float) * W * 3) == 0);
-      /* Bad row ranges. */
-      fct_err_t e2;
-      fct_err_clear (&e2);
-      CHECK (fct_image_reader_read_rows (r, 5, 5, 3, strip, &e2) == -1 && e2.code == FCT_EINVAL);
-      fct_err_clear (&e2);
-      CHECK (fct_image_reader_read_rows (r, 90, 98, 3, strip, &e2) == -1
-             && e2.code == FCT_EINVAL);
-      fct_err_clear (&e2);
-      CHECK (fct_image_reader_read_rows (r, 0, 1, 5, strip, &e2) == -1 && e2.code == FCT_EINVAL);
-      CHECK (strstr (e2.msg, files[k].name) != NULL);
-      free (strip);
-      fct_image_reader_destroy (&r);
+      fct_image_free (&whole);
     }
-    fct_image_free (&whole);
-  }
   fct_image_free (&img);
 }
 
@@ -362,7 +381,7 @@ test_channels (void)
   fct_image_t g;
   REQUIRE (fct_image_alloc (&g, 20, 10, 1, &err) == 0);
   for (int i = 0; i < 200; i++)
-    g.data[i] = (float) (i % 256) / 255.0f;
+    g.data[i] = (float)(i % 256) / 255.0f;
   char p[1024];
   path_in (p, sizeof p, "grey.png");
   fct_image_write_opts_t o8 = { FCT_PIX_U8, 0, NULL };
@@ -379,12 +398,13 @@ test_channels (void)
   /* RGBA asked for 3: alpha dropped, colour not premultiplied. */
   fct_image_t a;
   REQUIRE (fct_image_alloc (&a, 8, 8, 4, &err) == 0);
-  for (int i = 0; i < 64; i++) {
-    a.data[4 * i] = 200.0f / 255;
-    a.data[4 * i + 1] = 100.0f / 255;
-    a.data[4 * i + 2] = 50.0f / 255;
-    a.data[4 * i + 3] = (float) (i * 4) / 255; /* includes alpha 0 */
-  }
+  for (int i = 0; i < 64; i++)
+    {
+      a.data[4 * i] = 200.0f / 255;
+      a.data[4 * i + 1] = 100.0f / 255;
+      a.data[4 * i + 2] = 50.0f / 255;
+      a.data[4 * i + 3] = (float)(i * 4) / 255; /* includes alpha 0 */
+    }
   path_in (p, sizeof p, "rgba.png");
   REQUIRE (fct_image_write (p, &a, &o8, &err) == 0);
   REQUIRE (fct_image_read (p, 3, &b, &err) == 0);
@@ -411,21 +431,22 @@ static uint32_t
 crc32_png (const unsigned char *p, size_t n)
 {
   uint32_t c = 0xffffffffu;
-  for (size_t i = 0; i < n; i++) {
-    c ^= p[i];
-    for (int k = 0; k < 8; k++)
-      c = (c >> 1) ^ (0xedb88320u & (0u - (c & 1u)));
-  }
+  for (size_t i = 0; i < n; i++)
+    {
+      c ^= p[i];
+      for (int k = 0; k < 8; k++)
+        c = (c >> 1) ^ (0xedb88320u & (0u - (c & 1u)));
+    }
   return c ^ 0xffffffffu;
 }
 
 static void
 put32 (unsigned char *p, uint32_t v)
 {
-  p[0] = (unsigned char) (v >> 24);
-  p[1] = (unsigned char) (v >> 16);
-  p[2] = (unsigned char) (v >> 8);
-  p[3] = (unsigned char) v;
+  p[0] = (unsigned char)(v >> 24);
+  p[1] = (unsigned char)(v >> 16);
+  p[2] = (unsigned char)(v >> 8);
+  p[3] = (unsigned char)v;
 }
 
 static void
@@ -462,7 +483,7 @@ test_bad_files (void)
   fct_image_t n;
   fct_err_clear (&err);
   REQUIRE (fct_image_alloc (&n, 200, 150, 3, &err) == 0);
-  for (size_t i = 0; i < (size_t) 200 * 150 * 3; i++)
+  for (size_t i = 0; i < (size_t)200 * 150 * 3; i++)
     n.data[i] = frand (); /* noise: the compressed data spans the whole file */
   path_in (p, sizeof p, "trunc.jpg");
   fct_image_write_opts_t o8 = { FCT_PIX_U8, 90, NULL };
@@ -479,8 +500,7 @@ test_bad_files (void)
              err.msg);
   /* Sticky: reading on (even rows before the failure) still fails. */
   fct_err_clear (&err);
-  CHECK (fct_image_reader_read_rows (r, 140, 150, 3, rows, &err) == -1
-         && err.code == FCT_EFORMAT);
+  CHECK (fct_image_reader_read_rows (r, 140, 150, 3, rows, &err) == -1 && err.code == FCT_EFORMAT);
   fct_image_reader_destroy (&r);
   fct_err_clear (&err);
   CHECK (fct_image_read (p, 3, &b, &err) == -1 && err.code == FCT_EFORMAT && b.data == NULL);
@@ -515,8 +535,8 @@ test_bad_files (void)
   memcpy (png + 12, "IHDR", 4);
   put32 (png + 16, 70000);
   put32 (png + 20, 70000);
-  png[24] = 8;  /* bit depth */
-  png[25] = 2;  /* RGB */
+  png[24] = 8; /* bit depth */
+  png[25] = 2; /* RGB */
   png[26] = png[27] = png[28] = 0;
   put32 (png + 29, crc32_png (png + 12, 17));
   put32 (png + 33, 0);
@@ -533,21 +553,22 @@ test_bad_files (void)
   fct_image_t s;
   fct_err_clear (&err);
   REQUIRE (fct_image_alloc (&s, 4, 4, 3, &err) == 0);
-  struct {
+  struct
+  {
     const char *name;
     fct_pixtype_t type;
-  } bad[] = { { "out.bmp", FCT_PIX_U8 },   { "noext", FCT_PIX_U8 },
-              { "out.exr", FCT_PIX_U8 },   { "out.png", FCT_PIX_F32 },
-              { "out.jpg", FCT_PIX_U16 },  { "out.tif", FCT_PIX_F16 } };
-  for (size_t k = 0; k < sizeof bad / sizeof bad[0]; k++) {
-    path_in (p, sizeof p, bad[k].name);
-    fct_image_write_opts_t o = { bad[k].type, 0, NULL };
-    fct_err_clear (&err);
-    CHECK_MSG (fct_image_write (p, &s, &o, &err) == -1 && err.code == FCT_EINVAL, "%s",
-               bad[k].name);
-    CHECK (strstr (err.msg, bad[k].name) != NULL);
-    CHECK (!fct_is_file (p));
-  }
+  } bad[] = { { "out.bmp", FCT_PIX_U8 },  { "noext", FCT_PIX_U8 },    { "out.exr", FCT_PIX_U8 },
+              { "out.png", FCT_PIX_F32 }, { "out.jpg", FCT_PIX_U16 }, { "out.tif", FCT_PIX_F16 } };
+  for (size_t k = 0; k < sizeof bad / sizeof bad[0]; k++)
+    {
+      path_in (p, sizeof p, bad[k].name);
+      fct_image_write_opts_t o = { bad[k].type, 0, NULL };
+      fct_err_clear (&err);
+      CHECK_MSG (fct_image_write (p, &s, &o, &err) == -1 && err.code == FCT_EINVAL, "%s",
+                 bad[k].name);
+      CHECK (strstr (err.msg, bad[k].name) != NULL);
+      CHECK (!fct_is_file (p));
+    }
   fct_image_write_opts_t q = { FCT_PIX_U8, 101, NULL };
   path_in (p, sizeof p, "q.jpg");
   fct_err_clear (&err);
@@ -581,11 +602,12 @@ test_writer (void)
   fct_image_write_opts_t o = { FCT_PIX_F32, 0, NULL };
   REQUIRE (fct_image_writer_open (p, W, H, 2, &o, &w, &err) == 0);
   CHECK (fct_is_file (tmp) && !fct_is_file (p));
-  for (int y = 0; y < H; y += 10) {
-    for (int i = 0; i < W * 2 * 10; i++)
-      row[i] = (float) (y * 1000 + i);
-    CHECK (fct_image_writer_write_rows (w, y, y + 10, row, &err) == 0);
-  }
+  for (int y = 0; y < H; y += 10)
+    {
+      for (int i = 0; i < W * 2 * 10; i++)
+        row[i] = (float)(y * 1000 + i);
+      CHECK (fct_image_writer_write_rows (w, y, y + 10, row, &err) == 0);
+    }
   fct_err_t e2;
   fct_err_clear (&e2);
   CHECK (fct_image_writer_write_rows (w, 0, 1, row, &e2) == -1 && e2.code == FCT_EINVAL);
@@ -593,7 +615,7 @@ test_writer (void)
   CHECK (fct_is_file (p) && !fct_is_file (tmp));
   fct_image_t b = { 0 };
   REQUIRE (fct_image_read (p, 0, &b, &err) == 0);
-  CHECK (b.channels == 2 && b.data[(size_t) 49 * W * 2 + 3] == (float) (40000 + 9 * W * 2 + 3));
+  CHECK (b.channels == 2 && b.data[(size_t)49 * W * 2 + 3] == (float)(40000 + 9 * W * 2 + 3));
   fct_image_free (&b);
 
   /* Out of order rows are refused. */
@@ -607,7 +629,7 @@ test_writer (void)
   CHECK (strstr (e2.msg, "10 of 50") != NULL);
   CHECK (!fct_is_file (tmp));
   REQUIRE (fct_image_read (p, 0, &b, &err) == 0);
-  CHECK (b.data[(size_t) 49 * W * 2 + 3] == (float) (40000 + 9 * W * 2 + 3));
+  CHECK (b.data[(size_t)49 * W * 2 + 3] == (float)(40000 + 9 * W * 2 + 3));
   fct_image_free (&b);
   /* Destroy abandons the tmp file. */
   REQUIRE (fct_image_writer_open (p, W, H, 2, &o, &w, &err) == 0);
@@ -637,32 +659,35 @@ test_streaming_memory (void)
   path_in (p, sizeof p, "big.jpg");
   float *strip = malloc (sizeof (float) * W * 3 * S);
   REQUIRE (strip);
-  for (size_t i = 0; i < (size_t) W * 3 * S; i++)
+  for (size_t i = 0; i < (size_t)W * 3 * S; i++)
     strip[i] = 0.5f;
   size_t base = fct_peak_rss_bytes ();
   fct_image_writer_t *w = NULL;
   fct_image_write_opts_t o = { FCT_PIX_U8, 85, NULL };
   REQUIRE (fct_image_writer_open (p, W, H, 3, &o, &w, &err) == 0);
-  for (int y = 0; y < H; y += S) {
-    int ye = y + S < H ? y + S : H;
-    for (int i = 0; i < W * 3 * (ye - y); i += 3) {
-      int x = (i / 3) % W, yy = y + (i / 3) / W;
-      strip[i] = (float) ((x ^ yy) & 255) / 255.0f;
-      strip[i + 1] = (float) (x % 256) / 255.0f;
-      strip[i + 2] = (float) (yy % 256) / 255.0f;
+  for (int y = 0; y < H; y += S)
+    {
+      int ye = y + S < H ? y + S : H;
+      for (int i = 0; i < W * 3 * (ye - y); i += 3)
+        {
+          int x = (i / 3) % W, yy = y + (i / 3) / W;
+          strip[i] = (float)((x ^ yy) & 255) / 255.0f;
+          strip[i + 1] = (float)(x % 256) / 255.0f;
+          strip[i + 2] = (float)(yy % 256) / 255.0f;
+        }
+      REQUIRE (fct_image_writer_write_rows (w, y, ye, strip, &err) == 0);
     }
-    REQUIRE (fct_image_writer_write_rows (w, y, ye, strip, &err) == 0);
-  }
   REQUIRE (fct_image_writer_close (&w, &err) == 0);
   size_t after_write = fct_peak_rss_bytes ();
   fct_image_reader_t *r = NULL;
   REQUIRE (fct_image_reader_open (p, &r, &err) == 0);
   double sum = 0;
-  for (int y = 0; y < H; y += S) {
-    int ye = y + S < H ? y + S : H;
-    REQUIRE (fct_image_reader_read_rows (r, y, ye, 3, strip, &err) == 0);
-    sum += strip[0];
-  }
+  for (int y = 0; y < H; y += S)
+    {
+      int ye = y + S < H ? y + S : H;
+      REQUIRE (fct_image_reader_read_rows (r, y, ye, 3, strip, &err) == 0);
+      sum += strip[0];
+    }
   fct_image_reader_destroy (&r);
   size_t after_read = fct_peak_rss_bytes ();
   free (strip);
@@ -671,12 +696,11 @@ test_streaming_memory (void)
           (after_write - base) / 1048576.0, (after_read - after_write) / 1048576.0);
   if (base == 0)
     SKIP ("no VmHWM in /proc/self/status");
-  CHECK (after_write - base < (size_t) 12 << 20);
-  CHECK (after_read - base < (size_t) 12 << 20);
+  CHECK (after_write - base < (size_t)12 << 20);
+  CHECK (after_read - base < (size_t)12 << 20);
   CHECK (sum > 0);
 #endif
 }
-
 
 /* ------------------------------------------------------------ camera RAW */
 
@@ -684,26 +708,27 @@ test_streaming_memory (void)
  * 16-bit uncompressed Bayer (RGGB) strip of a constant value, identity
  * ColorMatrix1, neutral AsShotNeutral, black 0, white 65535.  LibRaw
  * (through OIIO's raw plugin) reads it like a camera file. */
-typedef struct {
+typedef struct
+{
   uint16_t tag, type;
   uint32_t count;
-  uint32_t value;         /* inline value, or ignored when blob */
-  const void *blob;       /* data longer than 4 bytes */
+  uint32_t value;   /* inline value, or ignored when blob */
+  const void *blob; /* data longer than 4 bytes */
   size_t blob_len;
 } tiff_ent_t;
 
 static void
 le16 (unsigned char *p, uint16_t v)
 {
-  p[0] = (unsigned char) v;
-  p[1] = (unsigned char) (v >> 8);
+  p[0] = (unsigned char)v;
+  p[1] = (unsigned char)(v >> 8);
 }
 
 static void
 le32 (unsigned char *p, uint32_t v)
 {
-  le16 (p, (uint16_t) v);
-  le16 (p + 2, (uint16_t) (v >> 16));
+  le16 (p, (uint16_t)v);
+  le16 (p + 2, (uint16_t)(v >> 16));
 }
 
 static void
@@ -713,63 +738,76 @@ write_dng (const char *path, int w, int h, uint16_t value)
   unsigned char cfa_dim[4], cm[72], neutral[24];
   le16 (cfa_dim, 2);
   le16 (cfa_dim + 2, 2);
-  for (int i = 0; i < 9; i++) {
-    le32 (cm + 8 * i, i % 4 == 0 ? 10000 : 0); /* diagonal of a 3x3: 1 */
-    le32 (cm + 8 * i + 4, 10000);
-  }
-  for (int i = 0; i < 3; i++) {
-    le32 (neutral + 8 * i, 1);
-    le32 (neutral + 8 * i + 4, 1);
-  }
-  size_t data_len = (size_t) w * h * 2;
+  for (int i = 0; i < 9; i++)
+    {
+      le32 (cm + 8 * i, i % 4 == 0 ? 10000 : 0); /* diagonal of a 3x3: 1 */
+      le32 (cm + 8 * i + 4, 10000);
+    }
+  for (int i = 0; i < 3; i++)
+    {
+      le32 (neutral + 8 * i, 1);
+      le32 (neutral + 8 * i + 4, 1);
+    }
+  size_t data_len = (size_t)w * h * 2;
   tiff_ent_t e[] = {
-    { 254, 4, 1, 0, NULL, 0 },          { 256, 4, 1, (uint32_t) w, NULL, 0 },
-    { 257, 4, 1, (uint32_t) h, NULL, 0 }, { 258, 3, 1, 16, NULL, 0 },
-    { 259, 3, 1, 1, NULL, 0 },          { 262, 3, 1, 32803, NULL, 0 }, /* CFA */
+    { 254, 4, 1, 0, NULL, 0 },
+    { 256, 4, 1, (uint32_t)w, NULL, 0 },
+    { 257, 4, 1, (uint32_t)h, NULL, 0 },
+    { 258, 3, 1, 16, NULL, 0 },
+    { 259, 3, 1, 1, NULL, 0 },
+    { 262, 3, 1, 32803, NULL, 0 }, /* CFA */
     { 271, 2, sizeof make, 0, make, sizeof make },
     { 272, 2, sizeof model, 0, model, sizeof model },
     { 273, 4, 1, 0, NULL, 0 }, /* strip offset, filled below */
-    { 274, 3, 1, 1, NULL, 0 },          { 277, 3, 1, 1, NULL, 0 },
-    { 278, 4, 1, (uint32_t) h, NULL, 0 }, { 279, 4, 1, (uint32_t) data_len, NULL, 0 },
+    { 274, 3, 1, 1, NULL, 0 },
+    { 277, 3, 1, 1, NULL, 0 },
+    { 278, 4, 1, (uint32_t)h, NULL, 0 },
+    { 279, 4, 1, (uint32_t)data_len, NULL, 0 },
     { 284, 3, 1, 1, NULL, 0 },
-    { 33421, 3, 2, 0, cfa_dim, 4 },     { 33422, 1, 4, 0, "\x00\x01\x01\x02", 4 },
+    { 33421, 3, 2, 0, cfa_dim, 4 },
+    { 33422, 1, 4, 0, "\x00\x01\x01\x02", 4 },
     { 50706, 1, 4, 0, "\x01\x04\x00\x00", 4 },
     { 50708, 2, sizeof model, 0, model, sizeof model },
-    { 50714, 4, 1, 0, NULL, 0 },        { 50717, 4, 1, 65535, NULL, 0 },
-    { 50721, 10, 9, 0, cm, sizeof cm }, { 50728, 5, 3, 0, neutral, sizeof neutral },
+    { 50714, 4, 1, 0, NULL, 0 },
+    { 50717, 4, 1, 65535, NULL, 0 },
+    { 50721, 10, 9, 0, cm, sizeof cm },
+    { 50728, 5, 3, 0, neutral, sizeof neutral },
     { 50778, 3, 1, 21, NULL, 0 },
   };
   const size_t n = sizeof e / sizeof e[0];
   size_t ifd = 8, extra = ifd + 2 + 12 * n + 4, extra_len = 0;
   for (size_t i = 0; i < n; i++)
     if (e[i].blob_len > 4)
-      extra_len += (e[i].blob_len + 1) & ~(size_t) 1;
+      extra_len += (e[i].blob_len + 1) & ~(size_t)1;
   size_t data_off = extra + extra_len, total = data_off + data_len;
   unsigned char *f = calloc (1, total);
   REQUIRE (f);
   memcpy (f, "II*\0", 4);
-  le32 (f + 4, (uint32_t) ifd);
-  le16 (f + ifd, (uint16_t) n);
+  le32 (f + 4, (uint32_t)ifd);
+  le16 (f + ifd, (uint16_t)n);
   size_t x = extra;
-  for (size_t i = 0; i < n; i++) {
-    unsigned char *d = f + ifd + 2 + 12 * i;
-    le16 (d, e[i].tag);
-    le16 (d + 2, e[i].type);
-    le32 (d + 4, e[i].count);
-    if (e[i].tag == 273)
-      le32 (d + 8, (uint32_t) data_off);
-    else if (e[i].blob_len > 4) {
-      le32 (d + 8, (uint32_t) x);
-      memcpy (f + x, e[i].blob, e[i].blob_len);
-      x += (e[i].blob_len + 1) & ~(size_t) 1;
-    } else if (e[i].blob)
-      memcpy (d + 8, e[i].blob, e[i].blob_len);
-    else if (e[i].type == 3)
-      le16 (d + 8, (uint16_t) e[i].value);
-    else
-      le32 (d + 8, e[i].value);
-  }
-  for (size_t i = 0; i < (size_t) w * h; i++)
+  for (size_t i = 0; i < n; i++)
+    {
+      unsigned char *d = f + ifd + 2 + 12 * i;
+      le16 (d, e[i].tag);
+      le16 (d + 2, e[i].type);
+      le32 (d + 4, e[i].count);
+      if (e[i].tag == 273)
+        le32 (d + 8, (uint32_t)data_off);
+      else if (e[i].blob_len > 4)
+        {
+          le32 (d + 8, (uint32_t)x);
+          memcpy (f + x, e[i].blob, e[i].blob_len);
+          x += (e[i].blob_len + 1) & ~(size_t)1;
+        }
+      else if (e[i].blob)
+        memcpy (d + 8, e[i].blob, e[i].blob_len);
+      else if (e[i].type == 3)
+        le16 (d + 8, (uint16_t)e[i].value);
+      else
+        le32 (d + 8, e[i].value);
+    }
+  for (size_t i = 0; i < (size_t)w * h; i++)
     le16 (f + data_off + 2 * i, value);
   write_bytes (path, f, total);
   free (f);
@@ -792,10 +830,11 @@ test_raw (void)
   fct_image_reader_t *r = NULL;
   /* Debian 12's OpenImageIO is built with LibRaw; a failure here is a
    * failure, not a skip, so that a regression cannot hide as "no plugin". */
-  if (fct_image_reader_open (pa, &r, &err) != 0) {
-    CHECK_MSG (0, "crafted DNG refused: %s", err.msg);
-    return;
-  }
+  if (fct_image_reader_open (pa, &r, &err) != 0)
+    {
+      CHECK_MSG (0, "crafted DNG refused: %s", err.msg);
+      return;
+    }
   const fct_image_info_t *info = fct_image_reader_info (r);
   CHECK (info->is_raw && !strcmp (info->format, "raw"));
   CHECK (info->width == 64 && info->height == 48 && info->channels == 3);
@@ -804,11 +843,12 @@ test_raw (void)
   REQUIRE (fct_image_read (pa, 3, &a, &err) == 0);
   REQUIRE (fct_image_read (pb, 3, &b, &err) == 0);
   /* Centre pixel, away from demosaicing borders. */
-  size_t c = ((size_t) 24 * 64 + 32) * 3;
-  for (int ch = 0; ch < 3; ch++) {
-    CHECK_NEAR (a.data[c + ch], 8000.0 / 65535, 2.0 / 65535);
-    CHECK_NEAR (b.data[c + ch] / a.data[c + ch], 2.0, 1e-3);
-  }
+  size_t c = ((size_t)24 * 64 + 32) * 3;
+  for (int ch = 0; ch < 3; ch++)
+    {
+      CHECK_NEAR (a.data[c + ch], 8000.0 / 65535, 2.0 / 65535);
+      CHECK_NEAR (b.data[c + ch] / a.data[c + ch], 2.0, 1e-3);
+    }
   printf ("raw: 8000 -> %.1f, 16000 -> %.1f (of 65535)\n", a.data[c] * 65535.0,
           b.data[c] * 65535.0);
   fct_image_free (&a);

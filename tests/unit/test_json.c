@@ -29,8 +29,8 @@ parse_bad (const char *text, const fct_json_limits_t *lim, fct_code_t code, cons
   fct_err_t err;
   fct_err_clear (&err);
   int rc = fct_json_parse (text, strlen (text), lim, "t.json", &root, &err);
-  CHECK_MSG (rc == -1 && root == NULL && err.code == code, "<<%.60s>> rc %d code %d msg %s",
-             text, rc, (int) err.code, err.msg);
+  CHECK_MSG (rc == -1 && root == NULL && err.code == code, "<<%.60s>> rc %d code %d msg %s", text,
+             rc, (int)err.code, err.msg);
   CHECK_MSG (strstr (err.msg, needle) != NULL, "<<%.60s>>: message \"%s\" lacks \"%s\"", text,
              err.msg, needle);
 }
@@ -58,7 +58,8 @@ main (void)
   const fct_json_t *g = fct_json_get (r, "grid");
   CHECK (fct_json_len (g) == 3 && fct_json_number (fct_json_at (g, 0), 0) == 1);
   CHECK (fct_json_number (fct_json_at (fct_json_at (g, 1), 1), 0) == 3);
-  CHECK (fct_json_type (fct_json_at (g, 2)) == FCT_JSON_OBJECT && fct_json_len (fct_json_at (g, 2)) == 0);
+  CHECK (fct_json_type (fct_json_at (g, 2)) == FCT_JSON_OBJECT
+         && fct_json_len (fct_json_at (g, 2)) == 0);
   CHECK (fct_json_at (g, 3) == NULL);
   CHECK (fct_json_len (fct_json_get (r, "empty")) == 0);
   CHECK (!strcmp (fct_json_string (fct_json_get (r, "esc"), ""),
@@ -136,8 +137,8 @@ main (void)
   parse_bad ("\"\\ude00\"", NULL, FCT_EFORMAT, "unpaired UTF-16 surrogate");
   parse_bad ("\"\\u0000\"", NULL, FCT_EFORMAT, "NUL");
   parse_bad ("\"\xc3\"", NULL, FCT_EFORMAT, "invalid UTF-8");
-  parse_bad ("\"\xc0\xaf\"", NULL, FCT_EFORMAT, "invalid UTF-8");      /* overlong */
-  parse_bad ("\"\xed\xa0\x80\"", NULL, FCT_EFORMAT, "invalid UTF-8");  /* surrogate */
+  parse_bad ("\"\xc0\xaf\"", NULL, FCT_EFORMAT, "invalid UTF-8");         /* overlong */
+  parse_bad ("\"\xed\xa0\x80\"", NULL, FCT_EFORMAT, "invalid UTF-8");     /* surrogate */
   parse_bad ("\"\xf4\x90\x80\x80\"", NULL, FCT_EFORMAT, "invalid UTF-8"); /* > U+10FFFF */
   {
     const char t[] = "[1,\0 2]";
@@ -231,7 +232,8 @@ main (void)
   fct_json_free (&r);
 
   char dir[512], path[1024];
-  snprintf (dir, sizeof dir, "%s/fct_test_json_XXXXXX", getenv ("TMPDIR") ? getenv ("TMPDIR") : "/tmp");
+  snprintf (dir, sizeof dir, "%s/fct_test_json_XXXXXX",
+            getenv ("TMPDIR") ? getenv ("TMPDIR") : "/tmp");
   REQUIRE (mkdtemp (dir));
   snprintf (path, sizeof path, "%s/out.json", dir);
   CHECK (fct_jw_write_file (&w, path, &err) == 0);
@@ -242,50 +244,53 @@ main (void)
   CHECK (w.buf == NULL);
 
   /* Misuse and limits make the writer fail, and nothing is written. */
-  struct {
+  struct
+  {
     int kind;
   } cases[] = { { 0 }, { 1 }, { 2 }, { 3 }, { 4 }, { 5 } };
-  for (size_t k = 0; k < sizeof cases / sizeof cases[0]; k++) {
-    fct_jw_init (&w);
-    switch (cases[k].kind) {
-    case 0: /* value without a key */
-      fct_jw_object_begin (&w);
-      fct_jw_int (&w, 1);
-      fct_jw_object_end (&w);
-      break;
-    case 1: /* mismatched end */
-      fct_jw_array_begin (&w);
-      fct_jw_object_end (&w);
-      break;
-    case 2: /* key outside an object */
-      fct_jw_array_begin (&w);
-      fct_jw_key (&w, "k");
-      fct_jw_array_end (&w);
-      break;
-    case 3: /* too deep */
-      for (int i = 0; i < 70; i++)
-        fct_jw_array_begin (&w);
-      for (int i = 0; i < 70; i++)
-        fct_jw_array_end (&w);
-      break;
-    case 4: /* over max */
-      w.max = 100;
-      fct_jw_array_begin (&w);
-      for (int i = 0; i < 100; i++)
-        fct_jw_string (&w, "abcdef");
-      fct_jw_array_end (&w);
-      break;
-    case 5: /* two top-level values */
-      fct_jw_int (&w, 1);
-      fct_jw_int (&w, 2);
-      break;
+  for (size_t k = 0; k < sizeof cases / sizeof cases[0]; k++)
+    {
+      fct_jw_init (&w);
+      switch (cases[k].kind)
+        {
+        case 0: /* value without a key */
+          fct_jw_object_begin (&w);
+          fct_jw_int (&w, 1);
+          fct_jw_object_end (&w);
+          break;
+        case 1: /* mismatched end */
+          fct_jw_array_begin (&w);
+          fct_jw_object_end (&w);
+          break;
+        case 2: /* key outside an object */
+          fct_jw_array_begin (&w);
+          fct_jw_key (&w, "k");
+          fct_jw_array_end (&w);
+          break;
+        case 3: /* too deep */
+          for (int i = 0; i < 70; i++)
+            fct_jw_array_begin (&w);
+          for (int i = 0; i < 70; i++)
+            fct_jw_array_end (&w);
+          break;
+        case 4: /* over max */
+          w.max = 100;
+          fct_jw_array_begin (&w);
+          for (int i = 0; i < 100; i++)
+            fct_jw_string (&w, "abcdef");
+          fct_jw_array_end (&w);
+          break;
+        case 5: /* two top-level values */
+          fct_jw_int (&w, 1);
+          fct_jw_int (&w, 2);
+          break;
+        }
+      CHECK_MSG (w.failed, "writer misuse case %d not detected", cases[k].kind);
+      snprintf (path, sizeof path, "%s/bad%zu.json", dir, k);
+      fct_err_clear (&err);
+      CHECK (fct_jw_write_file (&w, path, &err) == -1 && !fct_is_file (path));
+      fct_jw_free (&w);
     }
-    CHECK_MSG (w.failed, "writer misuse case %d not detected", cases[k].kind);
-    snprintf (path, sizeof path, "%s/bad%zu.json", dir, k);
-    fct_err_clear (&err);
-    CHECK (fct_jw_write_file (&w, path, &err) == -1 && !fct_is_file (path));
-    fct_jw_free (&w);
-  }
   /* An unfinished document is refused too. */
   fct_jw_init (&w);
   fct_jw_object_begin (&w);

@@ -26,7 +26,7 @@ expect_fail (const char *text, fct_code_t code, const char *needle)
   fct_err_t err;
   int rc = parse (text, &lp, &err);
   CHECK_MSG (rc == -1 && err.code == code && lp.count == 0 && lp.entries == NULL,
-             "text <<%s>> rc %d code %d", text, rc, (int) err.code);
+             "text <<%s>> rc %d code %d", text, rc, (int)err.code);
   CHECK_MSG (strstr (err.msg, needle) != NULL, "message \"%s\" lacks \"%s\"", err.msg, needle);
 }
 
@@ -36,10 +36,11 @@ test_real_file (void)
   const char *data = getenv ("FCT_DATA_DIR");
   char p[4096];
   snprintf (p, sizeof p, "%s/rti-loewenkopf-240/dirs.lp", data ? data : "../shared/data");
-  if (!fct_is_file (p)) {
-    printf ("real LP check skipped: %s is absent\n", p);
-    return;
-  }
+  if (!fct_is_file (p))
+    {
+      printf ("real LP check skipped: %s is absent\n", p);
+      return;
+    }
   fct_lp_t lp = { 0 };
   fct_err_t err;
   fct_err_clear (&err);
@@ -54,18 +55,20 @@ test_real_file (void)
   CHECK_NEAR (lp.entries[0].dir.z, 0.98910415, 1e-7);
   int unit = 1, upper = 1;
   double zmin = 1;
-  for (size_t i = 0; i < lp.count; i++) {
-    unit &= fabs (fct_vec3_len (lp.entries[i].dir) - 1) < 1e-12; /* double rounding */
-    upper &= lp.entries[i].dir.z > 0;
-    zmin = fmin (zmin, lp.entries[i].dir.z);
-  }
+  for (size_t i = 0; i < lp.count; i++)
+    {
+      unit &= fabs (fct_vec3_len (lp.entries[i].dir) - 1) < 1e-12; /* double rounding */
+      upper &= lp.entries[i].dir.z > 0;
+      zmin = fmin (zmin, lp.entries[i].dir.z);
+    }
   CHECK (unit && upper);
   /* The README: elevations reach grazing, lz about 0.02. */
   CHECK (zmin < 0.1);
   /* Write it back and read again: 6 decimals, so within 1e-6 per component
    * (5e-7 rounding, plus renormalisation). */
   char tmpdir[512], out[1024];
-  snprintf (tmpdir, sizeof tmpdir, "%s/fct_test_lp_XXXXXX", getenv ("TMPDIR") ? getenv ("TMPDIR") : "/tmp");
+  snprintf (tmpdir, sizeof tmpdir, "%s/fct_test_lp_XXXXXX",
+            getenv ("TMPDIR") ? getenv ("TMPDIR") : "/tmp");
   REQUIRE (mkdtemp (tmpdir));
   snprintf (out, sizeof out, "%s/copy.lp", tmpdir);
   REQUIRE (fct_lp_write (out, &lp, &err) == 0);
@@ -74,12 +77,13 @@ test_real_file (void)
   CHECK (back.count == lp.count);
   double worst = 0;
   int names = 1;
-  for (size_t i = 0; i < lp.count && i < back.count; i++) {
-    worst = fmax (worst, fabs (back.entries[i].dir.x - lp.entries[i].dir.x));
-    worst = fmax (worst, fabs (back.entries[i].dir.y - lp.entries[i].dir.y));
-    worst = fmax (worst, fabs (back.entries[i].dir.z - lp.entries[i].dir.z));
-    names &= !strcmp (back.entries[i].name, lp.entries[i].name);
-  }
+  for (size_t i = 0; i < lp.count && i < back.count; i++)
+    {
+      worst = fmax (worst, fabs (back.entries[i].dir.x - lp.entries[i].dir.x));
+      worst = fmax (worst, fabs (back.entries[i].dir.y - lp.entries[i].dir.y));
+      worst = fmax (worst, fabs (back.entries[i].dir.z - lp.entries[i].dir.z));
+      names &= !strcmp (back.entries[i].name, lp.entries[i].name);
+    }
   CHECK (names);
   CHECK_NEAR (worst, 0.0, 1e-6);
   fct_lp_free (&back);
@@ -140,7 +144,8 @@ main (void)
   expect_fail ("1\na 0 0 0x1p0\n", FCT_EFORMAT, "t.lp:2: lz");
   expect_fail ("1\na 0 0 1e999\n", FCT_EFORMAT, "t.lp:2: lz");
   expect_fail ("1\na 0 0 1.\n.5\n", FCT_EFORMAT, "t.lp:3:"); /* "1." is fine, extra line not */
-  expect_fail ("1\na 0 1\n", FCT_EFORMAT, "t.lp:2: expected \"<filename> <lx> <ly> <lz>\", found 3 tokens");
+  expect_fail ("1\na 0 1\n", FCT_EFORMAT,
+               "t.lp:2: expected \"<filename> <lx> <ly> <lz>\", found 3 tokens");
   expect_fail ("1\n0 0 1\n", FCT_EFORMAT, "found 3 tokens");
   expect_fail ("1\na 0 0 1e\n", FCT_EFORMAT, "t.lp:2: lz");
   expect_fail ("1\na 0 - 1\n", FCT_EFORMAT, "t.lp:2: ly");
@@ -171,7 +176,8 @@ main (void)
 
   /* Writer refusals. */
   char tmpdir[512], out[1024];
-  snprintf (tmpdir, sizeof tmpdir, "%s/fct_test_lp_XXXXXX", getenv ("TMPDIR") ? getenv ("TMPDIR") : "/tmp");
+  snprintf (tmpdir, sizeof tmpdir, "%s/fct_test_lp_XXXXXX",
+            getenv ("TMPDIR") ? getenv ("TMPDIR") : "/tmp");
   REQUIRE (mkdtemp (tmpdir));
   snprintf (out, sizeof out, "%s/w.lp", tmpdir);
   fct_lp_entry_t e[2] = { { "ok name.jpg", { 0, 0, 2 } }, { "tab\there.jpg", { 0, 0, 1 } } };
@@ -188,7 +194,8 @@ main (void)
   char *text = NULL;
   size_t len;
   REQUIRE (fct_read_file (out, 1000, &text, &len, &err) == 0);
-  CHECK (!strcmp (text, "2\nok name.jpg 0.000000 0.000000 1.000000\nb.jpg 0.707107 0.707107 0.000000\n"));
+  CHECK (!strcmp (text,
+                  "2\nok name.jpg 0.000000 0.000000 1.000000\nb.jpg 0.707107 0.707107 0.000000\n"));
   free (text);
   REQUIRE (fct_lp_read (out, &lp, &err) == 0);
   CHECK (lp.count == 2 && !strcmp (lp.entries[0].name, "ok name.jpg"));

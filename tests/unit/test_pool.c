@@ -11,13 +11,14 @@
 #include "check.h"
 #include "facture/pool.h"
 
-typedef struct {
+typedef struct
+{
   int threads;
-  atomic_int *hits;            /* per item */
-  atomic_int active[64];       /* calls running per thread id */
-  atomic_int overlap;          /* times an id was used twice at once */
+  atomic_int *hits;      /* per item */
+  atomic_int active[64]; /* calls running per thread id */
+  atomic_int overlap;    /* times an id was used twice at once */
   atomic_int bad_id;
-  atomic_int used[64];         /* calls per id */
+  atomic_int used[64]; /* calls per id */
   pthread_t caller;
   atomic_int caller_ran;
 } cover_t;
@@ -33,10 +34,11 @@ static int
 cover_fn (void *ctx, size_t b, size_t e, int thread, fct_err_t *err)
 {
   cover_t *c = ctx;
-  if (thread < 0 || thread >= c->threads || thread >= 64) {
-    atomic_fetch_add (&c->bad_id, 1);
-    return 0;
-  }
+  if (thread < 0 || thread >= c->threads || thread >= 64)
+    {
+      atomic_fetch_add (&c->bad_id, 1);
+      return 0;
+    }
   if (atomic_fetch_add (&c->active[thread], 1) != 0)
     atomic_fetch_add (&c->overlap, 1);
   if (pthread_equal (pthread_self (), c->caller))
@@ -49,7 +51,8 @@ cover_fn (void *ctx, size_t b, size_t e, int thread, fct_err_t *err)
   return 0;
 }
 
-typedef struct {
+typedef struct
+{
   size_t fail_at;
   atomic_size_t calls_after;
   atomic_int stopped_seen;
@@ -71,7 +74,8 @@ silent_fail_fn (void *ctx, size_t b, size_t e, int thread, fct_err_t *err)
   return -1; /* forgets to set err */
 }
 
-typedef struct {
+typedef struct
+{
   fct_pool_t *pool;
   atomic_int nested_rc;
   atomic_int nested_code;
@@ -91,7 +95,7 @@ nest_fn (void *ctx, size_t b, size_t e, int thread, fct_err_t *err)
   fct_err_clear (&e2);
   int rc = fct_pool_for (n->pool, 10, 1, noop_fn, NULL, &e2);
   atomic_store (&n->nested_rc, rc);
-  atomic_store (&n->nested_code, (int) e2.code);
+  atomic_store (&n->nested_code, (int)e2.code);
   return 0;
 }
 
@@ -115,8 +119,8 @@ run_cover (int threads, size_t n, size_t grain)
   int all_twice = 1;
   for (size_t i = 0; i < n; i++)
     all_twice &= atomic_load (&c->hits[i]) == 2;
-  CHECK_MSG (all_twice, "threads %d n %zu grain %zu: an item was missed or repeated",
-             threads, n, grain);
+  CHECK_MSG (all_twice, "threads %d n %zu grain %zu: an item was missed or repeated", threads, n,
+             grain);
   CHECK (atomic_load (&c->overlap) == 0);
   CHECK (atomic_load (&c->bad_id) == 0);
   if (threads == 1 && n > 0)
@@ -134,7 +138,8 @@ run_cover (int threads, size_t n, size_t grain)
  * the T ids seen must be distinct and cover 0..T-1.  If a participant were
  * missing, the wait would time out (5 s, far above any scheduling delay)
  * and the checks fail. */
-typedef struct {
+typedef struct
+{
   int n;
   atomic_int started;
   atomic_int met;
@@ -154,16 +159,18 @@ meet_fn (void *ctx, size_t b, size_t e, int thread, fct_err_t *err)
   atomic_fetch_add (&m->started, 1);
   struct timespec t0, t;
   clock_gettime (CLOCK_MONOTONIC, &t0);
-  for (;;) {
-    if (atomic_load (&m->started) >= m->n) {
-      atomic_fetch_add (&m->met, 1);
-      return 0;
+  for (;;)
+    {
+      if (atomic_load (&m->started) >= m->n)
+        {
+          atomic_fetch_add (&m->met, 1);
+          return 0;
+        }
+      clock_gettime (CLOCK_MONOTONIC, &t);
+      if (t.tv_sec - t0.tv_sec > 5)
+        return 0;
+      spin (50);
     }
-    clock_gettime (CLOCK_MONOTONIC, &t);
-    if (t.tv_sec - t0.tv_sec > 5)
-      return 0;
-    spin (50);
-  }
 }
 
 static void
@@ -173,20 +180,21 @@ test_all_participate (int threads)
   fct_err_clear (&err);
   fct_pool_t *pool = NULL;
   REQUIRE (fct_pool_new (threads, &pool, &err) == 0);
-  for (int rep = 0; rep < 3; rep++) {
-    meet_t m;
-    memset (&m, 0, sizeof m);
-    m.n = threads;
-    m.caller = pthread_self ();
-    CHECK (fct_pool_for (pool, (size_t) threads, 1, meet_fn, &m, &err) == 0);
-    CHECK_MSG (atomic_load (&m.met) == threads, "pool of %d: only %d met", threads,
-               atomic_load (&m.met));
-    CHECK (atomic_load (&m.by_caller) == 1);
-    int distinct = 1;
-    for (int t = 0; t < threads; t++)
-      distinct &= atomic_load (&m.id_seen[t]) == 1;
-    CHECK_MSG (distinct, "pool of %d: thread ids not distinct among concurrent calls", threads);
-  }
+  for (int rep = 0; rep < 3; rep++)
+    {
+      meet_t m;
+      memset (&m, 0, sizeof m);
+      m.n = threads;
+      m.caller = pthread_self ();
+      CHECK (fct_pool_for (pool, (size_t)threads, 1, meet_fn, &m, &err) == 0);
+      CHECK_MSG (atomic_load (&m.met) == threads, "pool of %d: only %d met", threads,
+                 atomic_load (&m.met));
+      CHECK (atomic_load (&m.by_caller) == 1);
+      int distinct = 1;
+      for (int t = 0; t < threads; t++)
+        distinct &= atomic_load (&m.id_seen[t]) == 1;
+      CHECK_MSG (distinct, "pool of %d: thread ids not distinct among concurrent calls", threads);
+    }
   fct_pool_destroy (&pool);
 }
 

@@ -25,95 +25,98 @@
 #include "facture/err.h"
 
 #ifdef __cplusplus
-extern "C" {
+extern "C"
+{
 #endif
 
-typedef enum {
-  FCT_PIX_U8,  /* 8-bit unsigned, normalised */
-  FCT_PIX_U16, /* 16-bit unsigned, normalised */
-  FCT_PIX_F16, /* half float (EXR) */
-  FCT_PIX_F32  /* 32-bit float */
-} fct_pixtype_t;
+  typedef enum
+  {
+    FCT_PIX_U8,  /* 8-bit unsigned, normalised */
+    FCT_PIX_U16, /* 16-bit unsigned, normalised */
+    FCT_PIX_F16, /* half float (EXR) */
+    FCT_PIX_F32  /* 32-bit float */
+  } fct_pixtype_t;
 
-typedef struct {
-  int width, height, channels;
-  fct_pixtype_t type;   /* the type stored in the file */
-  bool is_raw;          /* a camera RAW file: values are linear */
-  char format[32];      /* OpenImageIO's format name: "jpeg", "png", "tiff", "openexr", "raw" */
-} fct_image_info_t;
+  typedef struct
+  {
+    int width, height, channels;
+    fct_pixtype_t type; /* the type stored in the file */
+    bool is_raw;        /* a camera RAW file: values are linear */
+    char format[32];    /* OpenImageIO's format name: "jpeg", "png", "tiff", "openexr", "raw" */
+  } fct_image_info_t;
 
-/* A whole image in memory, interleaved float channels, rows top first.
- * A plain value: data is owned by whoever holds the struct. */
-typedef struct {
-  int width, height, channels;
-  float *data; /* width * height * channels floats */
-} fct_image_t;
+  /* A whole image in memory, interleaved float channels, rows top first.
+   * A plain value: data is owned by whoever holds the struct. */
+  typedef struct
+  {
+    int width, height, channels;
+    float *data; /* width * height * channels floats */
+  } fct_image_t;
 
-typedef struct fct_image_reader fct_image_reader_t;
+  typedef struct fct_image_reader fct_image_reader_t;
 
-/* Opens `path` and reads its header.  Fails (FCT_ENOENT, FCT_EFORMAT,
- * FCT_ERANGE for sides beyond FCT_MAX_DIM) with a message naming the file.
- * Caller owns the result; free with fct_image_reader_destroy. */
-int fct_image_reader_open (const char *path, fct_image_reader_t **reader,
-                           fct_err_t *err);
+  /* Opens `path` and reads its header.  Fails (FCT_ENOENT, FCT_EFORMAT,
+   * FCT_ERANGE for sides beyond FCT_MAX_DIM) with a message naming the file.
+   * Caller owns the result; free with fct_image_reader_destroy. */
+  int fct_image_reader_open (const char *path, fct_image_reader_t **reader, fct_err_t *err);
 
-/* Borrowed, valid until the reader is destroyed. */
-const fct_image_info_t *fct_image_reader_info (const fct_image_reader_t *reader);
+  /* Borrowed, valid until the reader is destroyed. */
+  const fct_image_info_t *fct_image_reader_info (const fct_image_reader_t *reader);
 
-/* Reads rows [y0, y1) into out, `channels` floats per pixel interleaved
- * (out holds (y1 - y0) * width * channels floats).  Channel mapping: a
- * 1-channel file asked for 3 is replicated; extra channels (alpha) are
- * dropped; asking for more channels than exist otherwise is FCT_EINVAL.
- * Strips should be asked for in increasing y; asking for earlier rows works
- * but may re-decode from the top.  A truncated or corrupt file gives
- * FCT_EFORMAT with the decoder's message and the file name. */
-int fct_image_reader_read_rows (fct_image_reader_t *reader, int y0, int y1,
-                                int channels, float *out, fct_err_t *err);
+  /* Reads rows [y0, y1) into out, `channels` floats per pixel interleaved
+   * (out holds (y1 - y0) * width * channels floats).  Channel mapping: a
+   * 1-channel file asked for 3 is replicated; extra channels (alpha) are
+   * dropped; asking for more channels than exist otherwise is FCT_EINVAL.
+   * Strips should be asked for in increasing y; asking for earlier rows works
+   * but may re-decode from the top.  A truncated or corrupt file gives
+   * FCT_EFORMAT with the decoder's message and the file name. */
+  int fct_image_reader_read_rows (fct_image_reader_t *reader, int y0, int y1, int channels,
+                                  float *out, fct_err_t *err);
 
-void fct_image_reader_destroy (fct_image_reader_t **reader_p);
+  void fct_image_reader_destroy (fct_image_reader_t **reader_p);
 
-/* Reads a whole image with its own channel count (channels <= 0) or the
- * given one (mapping as above).  For small images and tests.
- * Caller owns img->data; free with fct_image_free. */
-int fct_image_read (const char *path, int channels, fct_image_t *img, fct_err_t *err);
+  /* Reads a whole image with its own channel count (channels <= 0) or the
+   * given one (mapping as above).  For small images and tests.
+   * Caller owns img->data; free with fct_image_free. */
+  int fct_image_read (const char *path, int channels, fct_image_t *img, fct_err_t *err);
 
-/* Allocates a zeroed width x height x channels image (bounded, checked).
- * Caller owns img->data; free with fct_image_free. */
-int fct_image_alloc (fct_image_t *img, int width, int height, int channels,
-                     fct_err_t *err);
+  /* Allocates a zeroed width x height x channels image (bounded, checked).
+   * Caller owns img->data; free with fct_image_free. */
+  int fct_image_alloc (fct_image_t *img, int width, int height, int channels, fct_err_t *err);
 
-void fct_image_free (fct_image_t *img);
+  void fct_image_free (fct_image_t *img);
 
-typedef struct {
-  fct_pixtype_t type; /* stored type; integer types clamp to [0, 1] first */
-  int quality;        /* JPEG quality 1-100; 0 means 92 */
-  const char *compression; /* OpenImageIO compression name or NULL for the format's default
-                              ("zip" for EXR, "lzw" for TIFF) */
-} fct_image_write_opts_t;
+  typedef struct
+  {
+    fct_pixtype_t type;      /* stored type; integer types clamp to [0, 1] first */
+    int quality;             /* JPEG quality 1-100; 0 means 92 */
+    const char *compression; /* OpenImageIO compression name or NULL for the format's default
+                                ("zip" for EXR, "lzw" for TIFF) */
+  } fct_image_write_opts_t;
 
-/* Writes img to path; the format follows the extension (.exr .png .tif
- * .tiff .jpg .jpeg).  Writes to "path.tmp" and renames, so a failed write
- * never leaves a partial file that looks complete. */
-int fct_image_write (const char *path, const fct_image_t *img,
-                     const fct_image_write_opts_t *opts, fct_err_t *err);
+  /* Writes img to path; the format follows the extension (.exr .png .tif
+   * .tiff .jpg .jpeg).  Writes to "path.tmp" and renames, so a failed write
+   * never leaves a partial file that looks complete. */
+  int fct_image_write (const char *path, const fct_image_t *img, const fct_image_write_opts_t *opts,
+                       fct_err_t *err);
 
-/* A writer that takes rows in order, for outputs too big to hold whole.
- * Same format rules and the same tmp-then-rename on close. */
-typedef struct fct_image_writer fct_image_writer_t;
+  /* A writer that takes rows in order, for outputs too big to hold whole.
+   * Same format rules and the same tmp-then-rename on close. */
+  typedef struct fct_image_writer fct_image_writer_t;
 
-int fct_image_writer_open (const char *path, int width, int height, int channels,
-                           const fct_image_write_opts_t *opts,
-                           fct_image_writer_t **writer, fct_err_t *err);
+  int fct_image_writer_open (const char *path, int width, int height, int channels,
+                             const fct_image_write_opts_t *opts, fct_image_writer_t **writer,
+                             fct_err_t *err);
 
-/* Appends rows [y0, y1); y0 must equal the number of rows written so far. */
-int fct_image_writer_write_rows (fct_image_writer_t *writer, int y0, int y1,
-                                 const float *rows, fct_err_t *err);
+  /* Appends rows [y0, y1); y0 must equal the number of rows written so far. */
+  int fct_image_writer_write_rows (fct_image_writer_t *writer, int y0, int y1, const float *rows,
+                                   fct_err_t *err);
 
-/* Finishes the file and renames it into place; 0 on success. */
-int fct_image_writer_close (fct_image_writer_t **writer_p, fct_err_t *err);
+  /* Finishes the file and renames it into place; 0 on success. */
+  int fct_image_writer_close (fct_image_writer_t **writer_p, fct_err_t *err);
 
-/* Abandons the file (removes the tmp file).  Accepts NULL. */
-void fct_image_writer_destroy (fct_image_writer_t **writer_p);
+  /* Abandons the file (removes the tmp file).  Accepts NULL. */
+  void fct_image_writer_destroy (fct_image_writer_t **writer_p);
 
 #ifdef __cplusplus
 }
