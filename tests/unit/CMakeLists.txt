@@ -27,4 +27,6 @@ set_property(TEST unit.image APPEND PROPERTY ENVIRONMENT
 # RTI end to end (rti): facture rti / relight / normals as processes.
 add_executable(test_rti_cli ${FCT_TESTS_DIR}/unit/test_rti_cli.c)
 target_link_libraries(test_rti_cli PRIVATE fct_check fct_common)
-fct_add_test(NAME integration.rti_cli LABELS integration COMMAND test_rti_cli TIMEOUT 120)
+fct_add_test(NAME integration.rti_cli LABELS integration COMMAND test_rti_cli real TIMEOUT 120)
+fct_add_test(NAME integration.rti_virtual LABELS integration COMMAND test_rti_cli virtual TIMEOUT 180)
+fct_unit_test(synth fct_common)

@@ -1,7 +1,8 @@
 /* test_rti_cli.c (integration.rti_cli): `facture rti`, `relight` and
  * `normals` end to end, as processes, on the real capture
  * FCT_DATA_DIR/rti-loewenkopf-240 (240 lights, 64x43 JPEGs; skipped when
- * absent) and, when `facture synth` exists, on the virtual painting.
+ * absent; argument "real", the default) and on a virtual painting made by
+ * `facture synth` (argument "virtual").
  *
  * Checks:
  *  - `facture rti --eval` succeeds and report.json holds the leave-one-out
@@ -31,6 +32,8 @@
 #include "facture/fs.h"
 #include "facture/image.h"
 #include "facture/json.h"
+#include "facture/rtibasis.h"
+#include "facture/rtifile.h"
 
 static char bin[4096], tmp[512];
 
@@ -199,29 +202,218 @@ real_capture (const char *data)
   CHECK (!fct_is_file (path));
 }
 
+/* PSNR (peak 1) between two 8-bit images read as [0, 1] floats. */
+static double
+psnr_files (const char *a, const char *b)
+{
+  fct_image_t ia, ib;
+  fct_err_t err;
+  fct_err_clear (&err);
+  REQUIRE (fct_image_read (a, 3, &ia, &err) == 0);
+  REQUIRE (fct_image_read (b, 3, &ib, &err) == 0);
+  REQUIRE (ia.width == ib.width && ia.height == ib.height);
+  double sse = 0;
+  size_t n = (size_t) ia.width * (size_t) ia.height * 3;
+  for (size_t i = 0; i < n; i++)
+    sse += (ia.data[i] - ib.data[i]) * (ia.data[i] - ib.data[i]);
+  fct_image_free (&ia), fct_image_free (&ib);
+  return 10 * log10 ((double) n / sse);
+}
+
+/* Reads "img_NNN.jpg x y z" of dome.lp for 1-based light k. */
+static void
+lp_light (const char *lp, int k, char *out, size_t cap)
+{
+  FILE *f = fopen (lp, "r");
+  REQUIRE (f);
+  char line[512];
+  int i = -1;
+  out[0] = 0;
+  while (fgets (line, sizeof line, f))
+    if (i++ == k - 1)
+      {
+        char name[256];
+        double x, y, z;
+        if (sscanf (line, "%255s %lf %lf %lf", name, &x, &y, &z) == 4)
+          snprintf (out, cap, "%.6f,%.6f,%.6f", x, y, z);
+        break;
+      }
+  fclose (f);
+  REQUIRE (out[0]);
+}
+
+static void
+virtual_painting (void)
+{
+  char cap[600], msg[4096], path[900], out[700];
+  snprintf (cap, sizeof cap, "%s/vp", tmp);
+  int rc = run (msg, sizeof msg, "%s synth %s --tiles 1x1 --tile-size 320x214 --seed 3 --quiet", bin, cap);
+  REQUIRE (rc == 0);
+  char tile[700];
+  snprintf (tile, sizeof tile, "%s/tiles/r00_c00", cap);
+  /* 1. leave-one-out on the flat-fielded stack (the figures for the notes) */
+  snprintf (out, sizeof out, "%s/vpo", tmp);
+  rc = run (msg, sizeof msg, "%s rti %s --ptm both --eval --out %s > %s/veval.txt", bin, tile, out, tmp);
+  CHECK_MSG (rc == 0, "facture rti --eval on the virtual painting: %s", msg);
+  if (rc != 0)
+    return;
+  snprintf (path, sizeof path, "%s/veval.txt", tmp);
+  char *text;
+  size_t len;
+  fct_err_t err;
+  fct_err_clear (&err);
+  if (fct_read_file (path, 1 << 16, &text, &len, &err) == 0)
+    {
+      printf ("virtual painting (90 lights, 320x214, seed 3), %s", text);
+      free (text);
+    }
+  snprintf (path, sizeof path, "%s/report.json", out);
+  fct_json_t *rep = NULL;
+  REQUIRE (fct_json_read_file (path, &rep, &err) == 0);
+  const fct_json_t *bases = fct_json_get (fct_json_get (fct_json_get (rep, "rti"), "leave_one_out"), "bases");
+  const char *names[4] = { "ptm-lrgb", "ptm-rgb", "hsh2", "hsh3" };
+  for (int b = 0; b < 4; b++)
+    {
+      double p = fct_json_number (fct_json_get (fct_json_get (bases, names[b]), "psnr_db"), NAN);
+      double ss = fct_json_number (fct_json_get (fct_json_get (bases, names[b]), "ssim"), NAN);
+      /* Measured 16.0 / 16.0 / 16.9 / 17.5 dB, SSIM 0.67 / 0.67 / 0.62 /
+       * 0.60: four of the eight held-out lights are at 10 degrees, where
+       * the impasto's cast shadows and the varnish are out of reach of any
+       * of these bases (34.6 dB for HSH3 at the zenith light).  Floors
+       * 13 dB and 0.45. */
+      CHECK_MSG (p > 13 && ss > 0.45, "virtual %s: leave-one-out PSNR %.2f dB, SSIM %.3f", names[b], p, ss);
+    }
+  fct_json_free (&rep);
+  /* 2. orientation against the truth normals, every format: relit from the
+   * top over relit from the bottom is > 1 where the truth faces up and < 1
+   * where it faces down (the albedo cancels in the ratio); likewise right
+   * over left. */
+  snprintf (path, sizeof path, "%s/truth/tiles/r00_c00/normal.exr", cap);
+  fct_image_t truth;
+  REQUIRE (fct_image_read (path, 3, &truth, &err) == 0);
+  const char *files[5] = { "tile.rti", "tile.ptm", "tile-rgb.ptm", "web-hsh", "web-ptm" };
+  for (int f = 0; f < 5; f++)
+    {
+      /* in-process through the library the CLI calls (process start-up
+       * costs more than the relighting; the CLI itself is run above and in
+       * the real-capture test) */
+      fct_rti_t rti;
+      snprintf (path, sizeof path, "%s/%s", out, files[f]);
+      REQUIRE (fct_rti_load (path, &rti, &err) == 0);
+      fct_image_t im[4];
+      const fct_vec3_t L[4] = { { 0, 0.8, 0.6 }, { 0, -0.8, 0.6 }, { 0.8, 0, 0.6 }, { -0.8, 0, 0.6 } };
+      for (int l = 0; l < 4; l++)
+        {
+          im[l].width = rti.width, im[l].height = rti.height, im[l].channels = 3;
+          REQUIRE (fct_rti_relight (&rti, L[l], &im[l].data, &err) == 0);
+        }
+      double acc[4] = { 0 };
+      int cnt[4] = { 0 };
+      for (size_t i = 0; i < (size_t) truth.width * (size_t) truth.height; i++)
+        {
+          double nx = truth.data[3 * i], ny = truth.data[3 * i + 1];
+          double y[4];
+          for (int l = 0; l < 4; l++)
+            y[l] = im[l].data[3 * i] + im[l].data[3 * i + 1] + im[l].data[3 * i + 2] + 1e-4;
+          if (ny > 0.15)
+            acc[0] += log (y[0] / y[1]), cnt[0]++;
+          if (ny < -0.15)
+            acc[1] += log (y[0] / y[1]), cnt[1]++;
+          if (nx > 0.15)
+            acc[2] += log (y[2] / y[3]), cnt[2]++;
+          if (nx < -0.15)
+            acc[3] += log (y[2] / y[3]), cnt[3]++;
+        }
+      for (int q = 0; q < 4; q++)
+        acc[q] /= cnt[q] ? cnt[q] : 1;
+      printf ("%-13s mean log(top/bottom): up-facing %+.2f, down-facing %+.2f; log(right/left): "
+              "right-facing %+.2f, left-facing %+.2f\n", files[f], acc[0], acc[1], acc[2], acc[3]);
+      /* a swapped axis or flipped rows reverses the signs; margin 0.1 */
+      CHECK_MSG (acc[0] > 0.1 && acc[1] < -0.1 && acc[2] > 0.1 && acc[3] < -0.1,
+                 "%s: relighting orientation is wrong", files[f]);
+      for (int l = 0; l < 4; l++)
+        fct_image_free (&im[l]);
+      /* normals of the file against the truth */
+      fct_image_t n = { rti.width, rti.height, 3, NULL };
+      REQUIRE (fct_rti_normals (&rti, &n.data, &err) == 0);
+      fct_rti_free (&rti);
+      double sum = 0, sxy[2] = { 0 }, sxx[2] = { 0 }, syy[2] = { 0 };
+      size_t np = (size_t) n.width * (size_t) n.height;
+      for (size_t i = 0; i < np; i++)
+        {
+          double d = 0;
+          for (int c = 0; c < 3; c++)
+            d += (double) n.data[3 * i + c] * truth.data[3 * i + c];
+          sum += acos (d > 1 ? 1 : (d < -1 ? -1 : d)) * 180 / M_PI;
+          for (int c = 0; c < 2; c++)
+            sxy[c] += n.data[3 * i + c] * truth.data[3 * i + c], sxx[c] += n.data[3 * i + c] * n.data[3 * i + c],
+              syy[c] += truth.data[3 * i + c] * truth.data[3 * i + c];
+        }
+      double cx = sxy[0] / sqrt (sxx[0] * syy[0]), cy = sxy[1] / sqrt (sxx[1] * syy[1]);
+      printf ("%-13s normals vs truth: mean %.1f deg, correlation nx %.2f, ny %.2f\n", files[f],
+              sum / (double) np, cx, cy);
+      /* Not a measurement tool (docs/rti.md): the bar is the orientation,
+       * correlation > 0.5 per axis (a flip gives a negative one). */
+      CHECK_MSG (cx > 0.5 && cy > 0.5, "%s: normals vs truth correlation %.2f / %.2f", files[f], cx, cy);
+      fct_image_free (&n);
+    }
+  fct_image_free (&truth);
+  /* 3. relit files vs the photographs at fitting lights: fitted without the
+   * flat field, so that the RTI models the photographs themselves */
+  snprintf (out, sizeof out, "%s/vpn", tmp);
+  rc = run (msg, sizeof msg, "%s rti %s --no-flat --ptm lrgb --no-web --out %s", bin, tile, out);
+  REQUIRE (rc == 0);
+  char lp[800], l[128], h[800], p[800], photo[800];
+  snprintf (lp, sizeof lp, "%s/dome.lp", cap);
+  const int ks[3] = { 45, 79, 90 }; /* 40, 85 and 85 degrees elevation */
+  double ph = 0, pp = 0, hp = 0;
+  for (int i = 0; i < 3; i++)
+    {
+      lp_light (lp, ks[i], l, sizeof l);
+      snprintf (h, sizeof h, "%s/h.png", tmp);
+      snprintf (p, sizeof p, "%s/p.png", tmp);
+      snprintf (photo, sizeof photo, "%s/img_%03d.jpg", tile, ks[i]);
+      CHECK (run (NULL, 0, "%s relight %s/tile.rti --light %s --out %s", bin, out, l, h) == 0);
+      CHECK (run (NULL, 0, "%s relight %s/tile.ptm --light %s --out %s", bin, out, l, p) == 0);
+      double a = psnr_files (h, photo), b = psnr_files (p, photo), c = psnr_files (h, p);
+      printf ("light %d (%s): HSH3 vs photo %.1f dB, PTM-LRGB vs photo %.1f dB, HSH3 vs PTM %.1f dB\n",
+              ks[i], l, a, b, c);
+      ph += a / 3, pp += b / 3, hp += c / 3;
+    }
+  /* Measured means: HSH3 30.6, PTM-LRGB 27.4, HSH3 vs PTM 31.8 dB (at 10
+   * degrees elevation the photographs' cast shadows bring both to ~17.5
+   * dB, which is why these lights are high).  Floors 2.5 dB below. */
+  CHECK_MSG (ph > 28 && pp > 24.9 && hp > 29.2, "relit vs photos: HSH %.1f, PTM %.1f, HSH vs PTM %.1f dB",
+             ph, pp, hp);
+}
+
 int
-main (void)
+main (int argc, char **argv)
 {
   const char *b = getenv ("FCT_BIN"), *d = getenv ("FCT_DATA_DIR");
   if (!b)
     SKIP ("FCT_BIN is not set (run through ctest)");
+  bool virt = argc > 1 && !strcmp (argv[1], "virtual");
   snprintf (bin, sizeof bin, "%s/facture", b);
   snprintf (tmp, sizeof tmp, "/tmp/test_rti_cli_%d", (int) getpid ());
   fct_err_t err;
   fct_err_clear (&err);
   REQUIRE (fct_mkdir_p (tmp, &err) == 0);
-  char data[4096];
-  snprintf (data, sizeof data, "%s/rti-loewenkopf-240", d ? d : "../shared/data");
-  char lp[4200];
-  snprintf (lp, sizeof lp, "%s/dirs.lp", data);
-  bool have_real = fct_is_file (lp);
-  if (have_real)
-    real_capture (data);
+  if (virt)
+    virtual_painting ();
   else
-    printf ("SKIP (part): %s is absent\n", data);
+    {
+      char data[4096], lp[4200];
+      snprintf (data, sizeof data, "%s/rti-loewenkopf-240", d ? d : "../shared/data");
+      snprintf (lp, sizeof lp, "%s/dirs.lp", data);
+      if (!fct_is_file (lp))
+        {
+          fct_rm_rf (tmp, &err);
+          SKIP ("%s is absent", data);
+        }
+      real_capture (data);
+    }
   fct_err_clear (&err);
   fct_rm_rf (tmp, &err);
-  if (!have_real)
-    SKIP ("%s is absent: nothing to test", data);
   return fct_check_done ();
 }
