@@ -8,14 +8,16 @@
  * scanline by scanline through libjpeg (jpeg_read_scanlines) and only
  * restarts from the top when asked for a row it has already passed; the PNG
  * reader does the same for non-interlaced files (interlaced PNG is decoded
- * whole by libpng, unavoidably); TIFF decodes one strip or tile at a time;
- * EXR reads scanline blocks.  unit.image measures this: peak RSS while
- * strip-reading a large JPEG stays far below the decoded image size.
+ * whole by libpng, unavoidably); TIFF decodes one strip at a time; EXR
+ * reads scanline blocks.  Tiled TIFF and EXR cannot be read by scanline:
+ * for them we read one band of tiles (tile height x full width) with
+ * read_tiles and serve rows from it.  unit.image measures this: peak RSS
+ * while strip-reading a large JPEG stays far below the decoded image size.
  * Camera RAW (LibRaw) is decoded whole by LibRaw on the first read; that is
  * LibRaw's design, and a RAW frame (~24 Mpx) is the exception we accept.
- * Internally rows go through a scratch buffer of at most CHUNK_ROWS rows in
- * the file's own type, so memory is bounded by the strip the caller asked
- * for, never by the image.  OIIO is always asked for native data
+ * Internally rows go through a scratch buffer of at most CHUNK_ROWS rows
+ * (or one tile band) in the file's own type, so memory is bounded by the
+ * strip or band, never by the image.  OIIO is always asked for native data
  * (TypeDesc::UNKNOWN) and all channels: any other request makes OIIO 2.4
  * allocate a ~64 MB staging buffer per call (see read_rows).
  *
@@ -171,8 +173,11 @@ struct fct_image_reader
    * channels whenever possible (see read_rows for why). */
   OIIO::TypeDesc scratch_type = OIIO::TypeDesc::FLOAT;
   bool per_channel = false;           /* channels of different types: read as float */
-  std::vector<unsigned char> scratch; /* CHUNK_ROWS rows as read */
+  std::vector<unsigned char> scratch; /* CHUNK_ROWS rows (or one tile band) as read */
   std::vector<float> fscratch;        /* the same rows converted to float */
+  int x_origin = 0, z_origin = 0;
+  int tile_h = 0;   /* tile height of a tiled file, 0 for scanline files */
+  int band_y0 = -1; /* first row of the tile band held in scratch, -1: none */
   bool failed = false;
   fct_err_t fail{}; /* the sticky error of a failed reader */
 };
@@ -227,6 +232,9 @@ reader_open (const char *path, fct_image_reader_t **reader, fct_err_t *err)
   r->info.is_raw = fmt == "raw";
   snprintf (r->info.format, sizeof r->info.format, "%s", fmt.c_str ());
   r->y_origin = s.y;
+  r->x_origin = s.x;
+  r->z_origin = s.z;
+  r->tile_h = s.tile_width > 0 ? std::max (1, s.tile_height) : 0;
   r->alpha = s.alpha_channel;
   /* Mixed per-channel types (some EXRs): OIIO converts to float, through
    * its large staging buffer; rare enough to accept. */
@@ -319,36 +327,76 @@ read_rows (fct_image_reader_t *r, int y0, int y1, int want, float *out, fct_err_
    * explicitly, it allocates a staging buffer of ~64 MB (imageinput.cpp,
    * "try to use around 64 MB") on every call.  Measured: unit.image under
    * ASan went from 36 s to 2 s when we switched.  So we always ask for
-   * native data and every channel, a CHUNK_ROWS strip at a time, and
-   * convert and pick channels here. */
+   * native data and every channel, and convert and pick channels here.
+   *
+   * Tiled files (TIFF, EXR) cannot be read by scanline at all ("Can not
+   * read scanlines from a tiled image"): for them we read one band of tiles
+   * (tile_height rows, the full width) with read_tiles and serve rows from
+   * it, so that each tile is decoded once when rows are asked in order. */
   const size_t w = (size_t)r->info.width;
   const size_t fch = (size_t)r->info.channels; /* channels read from the file */
   const size_t esize = r->scratch_type.size ();
+  const size_t max_rows = r->tile_h > 0 ? (size_t)r->tile_h : (size_t)CHUNK_ROWS;
   size_t chunk_vals, chunk_bytes;
-  if (!fct_size_mul3 (w, fch, CHUNK_ROWS, &chunk_vals)
+  if (!fct_size_mul3 (w, fch, max_rows, &chunk_vals)
       || !fct_size_mul (chunk_vals, esize > 4 ? esize : 4, &chunk_bytes)
       || chunk_bytes > FCT_MAX_ALLOC)
-    return fct_err_set (err, FCT_ENOMEM, "%s: row buffer too large", path);
+    return fct_err_set (err, FCT_ENOMEM, "%s: row buffer of %zu rows too large", path, max_rows);
   if (r->scratch.size () < chunk_vals * esize)
     r->scratch.resize (chunk_vals * esize);
   const bool direct_float = r->scratch_type == OIIO::TypeDesc::FLOAT;
   const bool u8 = r->scratch_type == OIIO::TypeDesc::UINT8;
   const bool u16 = r->scratch_type == OIIO::TypeDesc::UINT16;
-  if (!u8 && !u16 && !direct_float && r->fscratch.size () < chunk_vals)
+  const bool convert = !u8 && !u16 && !direct_float;
+  if (convert && r->fscratch.size () < chunk_vals)
     r->fscratch.resize (chunk_vals);
+  /* TypeDesc::UNKNOWN means "native": the request OIIO serves without
+   * staging. */
+  const OIIO::TypeDesc ask = r->per_channel ? OIIO::TypeDesc::FLOAT : OIIO::TypeDesc::UNKNOWN;
+  const size_t row_vals = w * fch;
 
-  for (int y = y0; y < y1; y += CHUNK_ROWS)
+  int y = y0;
+  while (y < y1)
     {
-      int ye = std::min (y1, y + CHUNK_ROWS);
-      size_t nvals = (size_t)(ye - y) * w * fch;
-      /* TypeDesc::UNKNOWN means "native": the one request every OIIO 2.x
-       * version serves without staging. */
-      bool ok = r->in->read_scanlines (
-          0, 0, y + r->y_origin, ye + r->y_origin, 0, 0, (int)fch,
-          r->per_channel ? OIIO::TypeDesc::FLOAT : OIIO::TypeDesc::UNKNOWN, r->scratch.data ());
-      if (ok && !u8 && !u16 && !direct_float)
-        ok = OIIO::convert_pixel_values (r->scratch_type, r->scratch.data (), OIIO::TypeDesc::FLOAT,
-                                         r->fscratch.data (), (int)nvals);
+      int ye;          /* rows [y, ye) come from this fetch */
+      size_t off_rows; /* row y's position in scratch */
+      bool ok = true;
+      int fail_y0, fail_y1;
+      if (r->tile_h > 0)
+        {
+          int b = y - y % r->tile_h;
+          if (r->band_y0 != b)
+            {
+              int rows = std::min (r->tile_h, r->info.height - b);
+              r->band_y0 = -1;
+              ok = r->in->read_tiles (0, 0, r->x_origin, r->x_origin + r->info.width,
+                                      b + r->y_origin, b + r->y_origin + rows, r->z_origin,
+                                      r->z_origin + 1, 0, (int)fch, ask, r->scratch.data ());
+              if (ok && convert)
+                ok = OIIO::convert_pixel_values (r->scratch_type, r->scratch.data (),
+                                                 OIIO::TypeDesc::FLOAT, r->fscratch.data (),
+                                                 (int)((size_t)rows * row_vals));
+              if (ok && !r->in->has_error ())
+                r->band_y0 = b;
+            }
+          ye = std::min (y1, b + r->tile_h);
+          off_rows = (size_t)(y - b);
+          fail_y0 = b;
+          fail_y1 = b + r->tile_h;
+        }
+      else
+        {
+          ye = std::min (y1, y + CHUNK_ROWS);
+          off_rows = 0;
+          ok = r->in->read_scanlines (0, 0, y + r->y_origin, ye + r->y_origin, 0, 0, (int)fch, ask,
+                                      r->scratch.data ());
+          if (ok && convert)
+            ok = OIIO::convert_pixel_values (r->scratch_type, r->scratch.data (),
+                                             OIIO::TypeDesc::FLOAT, r->fscratch.data (),
+                                             (int)((size_t)(ye - y) * row_vals));
+          fail_y0 = y;
+          fail_y1 = ye;
+        }
       if (!ok || r->in->has_error ())
         {
           std::string m = flatten (r->in->geterror ());
@@ -357,16 +405,18 @@ read_rows (fct_image_reader_t *r, int y0, int y1, int want, float *out, fct_err_
           fct_err_set (&r->fail, FCT_EFORMAT,
                        "%s: cannot decode rows %d..%d (%s); the file is truncated or corrupt, "
                        "re-copy it",
-                       path, y, ye - 1, m.c_str ());
+                       path, fail_y0, std::min (fail_y1, r->info.height) - 1, m.c_str ());
           if (err && err->code == FCT_OK)
             *err = r->fail;
           return -1;
         }
       /* Normalise, pick channels and scatter into out. */
-      const float *fs = direct_float ? reinterpret_cast<const float *> (r->scratch.data ())
-                                     : r->fscratch.data ();
-      const uint8_t *s8 = r->scratch.data ();
-      const uint16_t *s16 = reinterpret_cast<const uint16_t *> (r->scratch.data ());
+      const size_t first = off_rows * row_vals;
+      const float *fs = (direct_float ? reinterpret_cast<const float *> (r->scratch.data ())
+                                      : r->fscratch.data ())
+                        + first;
+      const uint8_t *s8 = r->scratch.data () + first;
+      const uint16_t *s16 = reinterpret_cast<const uint16_t *> (r->scratch.data ()) + first;
       size_t npix = (size_t)(ye - y) * w;
       float *dst = out + (size_t)(y - y0) * w * (size_t)want;
       for (size_t p = 0; p < npix; p++)
@@ -390,6 +440,7 @@ read_rows (fct_image_reader_t *r, int y0, int y1, int want, float *out, fct_err_
             for (int c = 0; c < want; c++)
               d[c] = v[c];
         }
+      y = ye;
     }
   return 0;
 }

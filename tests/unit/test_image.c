@@ -702,6 +702,75 @@ test_streaming_memory (void)
 #endif
 }
 
+/* Tiled TIFF and EXR (common from other imaging software) cannot be read by
+ * scanline; the adapter reads bands of tiles.  Tiled copies are made with
+ * oiiotool (openimageio-tools, installed by ops/install-deps.sh) from files
+ * our writer made; 300 x 200 with 64 x 64 tiles leaves partial tiles at the
+ * right and bottom.  Whole and strip reads must equal the scanline file's
+ * exactly: the pixels are the same numbers, only the layout differs. */
+static void
+test_tiled (void)
+{
+  if (system ("command -v oiiotool >/dev/null 2>&1") != 0)
+    {
+      printf ("tiled-file check skipped: oiiotool not found (install openimageio-tools)\n");
+      return;
+    }
+  fct_err_t err;
+  fct_err_clear (&err);
+  fct_image_t img;
+  REQUIRE (fct_image_alloc (&img, 300, 200, 3, &err) == 0);
+  fill_smooth (&img);
+  struct
+  {
+    const char *scan, *tiled;
+    fct_pixtype_t type;
+  } files[] = { { "scan16.tif", "tiled16.tif", FCT_PIX_U16 },
+                { "scanh.exr", "tiledh.exr", FCT_PIX_F16 } };
+  for (size_t k = 0; k < 2; k++)
+    {
+      char ps[1024], pt[1024], cmd[2200];
+      path_in (ps, sizeof ps, files[k].scan);
+      path_in (pt, sizeof pt, files[k].tiled);
+      fct_image_write_opts_t o = { files[k].type, 0, NULL };
+      REQUIRE (fct_image_write (ps, &img, &o, &err) == 0);
+      snprintf (cmd, sizeof cmd, "oiiotool '%s' --tile 64 64 -o '%s'", ps, pt);
+      REQUIRE (system (cmd) == 0);
+      fct_image_t a = { 0 }, b = { 0 };
+      REQUIRE (fct_image_read (ps, 3, &a, &err) == 0);
+      if (fct_image_read (pt, 3, &b, &err) != 0)
+        {
+          CHECK_MSG (0, "%s: %s", files[k].tiled, err.msg);
+          fct_image_free (&a);
+          continue;
+        }
+      CHECK_MSG (memcmp (a.data, b.data, sizeof (float) * 300 * 200 * 3) == 0, "%s differs from %s",
+                 files[k].tiled, files[k].scan);
+      /* Strips of 7 rows cross the 64-row bands at odd places. */
+      fct_image_reader_t *r = NULL;
+      REQUIRE (fct_image_reader_open (pt, &r, &err) == 0);
+      float strip[300 * 3 * 7];
+      int same = 1;
+      for (int y = 0; y < 200 && same; y += 7)
+        {
+          int ye = y + 7 < 200 ? y + 7 : 200;
+          REQUIRE (fct_image_reader_read_rows (r, y, ye, 3, strip, &err) == 0);
+          same = memcmp (strip, a.data + (size_t)y * 300 * 3, sizeof (float) * 300 * 3 * (ye - y))
+                 == 0;
+        }
+      CHECK_MSG (same, "%s: strips differ", files[k].tiled);
+      /* Back to an earlier band, then one row of the last (partial) band. */
+      REQUIRE (fct_image_reader_read_rows (r, 3, 4, 3, strip, &err) == 0);
+      CHECK (memcmp (strip, a.data + (size_t)3 * 300 * 3, sizeof (float) * 300 * 3) == 0);
+      REQUIRE (fct_image_reader_read_rows (r, 199, 200, 3, strip, &err) == 0);
+      CHECK (memcmp (strip, a.data + (size_t)199 * 300 * 3, sizeof (float) * 300 * 3) == 0);
+      fct_image_reader_destroy (&r);
+      fct_image_free (&a);
+      fct_image_free (&b);
+    }
+  fct_image_free (&img);
+}
+
 /* ------------------------------------------------------------ camera RAW */
 
 /* A minimal DNG written from the DNG 1.4 specification: one IFD with a
@@ -868,6 +937,7 @@ main (void)
   test_bad_files ();
   test_writer ();
   test_raw ();
+  test_tiled ();
   fct_err_t err;
   fct_err_clear (&err);
   CHECK (fct_rm_rf (root, &err) == 0);
