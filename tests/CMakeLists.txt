@@ -15,6 +15,7 @@ endfunction()
 
 add_subdirectory(unit)
 add_subdirectory(integration)
+add_subdirectory(bench)
 add_subdirectory(browser)
 add_subdirectory(fuzz/rti)
 

@@ -109,7 +109,7 @@ fetch_inputs (wjob_t *j, fct_farmlink_t *link, fct_err_t *err)
   char dl[FCT_PATH_MAX], cpath[FCT_PATH_MAX], dest[FCT_PATH_MAX];
   int rc = 0;
   snprintf (dl, sizeof dl, "%.4000s/dl", j->scratch);
-  if (fct_mkdir_p (dl, err) != 0)
+  if (j->ninputs && fct_mkdir_p (dl, err) != 0)
     rc = -1;
   for (size_t i = 0; i < j->ninputs && rc == 0; i++)
     {
@@ -468,7 +468,10 @@ run (wjob_t *j, fct_err_t *err)
   if (!j->upload_only)
     {
       j->noutputs = 0;
-      if (fct_mkdir_p (out_dir, err) != 0 || fetch_inputs (j, link, err) != 0)
+      /* A noop without inputs touches no file (the bench measures the
+       * protocol, not mkdir). */
+      bool files = j->ninputs > 0 || strcmp (j->kind, "noop") != 0;
+      if ((files && fct_mkdir_p (out_dir, err) != 0) || fetch_inputs (j, link, err) != 0)
         rc = -1;
       else if (strcmp (j->kind, "fit_tile") == 0)
         rc = run_fit (j, out_dir, err);

@@ -1,0 +1,15 @@
+# Benchmarks: programs that print ratios measured side by side in one run
+# (DESIGN.md 9), not timed tests.
+
+# bench_farm (farm): jobs/s, blob throughput against raw TCP, scaling.
+# (Restored by fit after an accidental overwrite: check it is as you had it.)
+add_executable(bench_farm farm.c)
+target_link_libraries(bench_farm PRIVATE fct_harness fct_common)
+
+# fit_tile (fit): full-size tile fit against decode-only of the same JPEGs;
+# a tiny smoke run under the `slow` label keeps it working.
+add_executable(fit_tile fit_tile.c)
+target_link_libraries(fit_tile PRIVATE fct_common)
+add_dependencies(fit_tile facture)
+fct_add_test(NAME bench.fit_tile_smoke LABELS slow
+  COMMAND fit_tile --size 160x107 TIMEOUT 120)

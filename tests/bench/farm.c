@@ -1,0 +1,350 @@
+/* bench_farm: the farm's three figures, each measured side by side in one
+ * run (issue 4):
+ *   (a) no-op jobs per second through one coordinator with 1, 2, 4 and 8
+ *       worker processes (target >= 2000/s);
+ *   (b) a blob through the chunked, credit-controlled protocol against a
+ *       raw TCP copy of the same bytes on loopback (target >= 70 % of raw);
+ *   (c) an 8-tile virtual painting with one single-threaded worker against
+ *       two (target >= 1.8x on 2 cores).
+ * Not a ctest test: run it by hand, on an otherwise idle machine:
+ *   FCT_BIN=build/bin build/bin/bench_farm [--jobs N] [--slots S] [--mb M] [--only a|b|c]
+ * It prints each figure and its target; the exit status is 0 whatever the
+ * figures (they depend on the machine).
+ *
+ * (a) The jobs are submitted before the workers start (pipelined, 64
+ * SUBMITs in flight so the coordinator's group commit is what limits the
+ * submission, not round trips), then the clock runs from the workers'
+ * start until STATUS reports every job done.  So it measures lease ->
+ * RESULT -> durable commit -> JOB_ACK, the steady state of a farm.  Each
+ * worker takes --slots jobs at once (default 32): with one slot every job
+ * costs a full round trip plus one fsync of the journal, so a worker is
+ * bounded by 1 / fsync latency; with more slots the coordinator's group
+ * commit stores many results per fsync.
+ * (b) Both sides write what they receive to a file and fsync it: the blob
+ * store must (a stored blob is durable), so the raw copy does too.
+ * (c) Inputs are uploaded before the clock starts; the clock runs from the
+ * workers' start to the last tile done, blob fetches included.
+ */
+#include <arpa/inet.h>
+#include <fcntl.h>
+#include <netinet/in.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/socket.h>
+#include <sys/wait.h>
+#include <unistd.h>
+#include <zmq.h>
+
+#include "facture/blobclient.h"
+#include "facture/curve.h"
+#include "facture/json.h"
+#include "facture/sha256.h"
+#include "facture/proto.h"
+#include "farm_common.h"
+
+/* Done count of a painting (STATUS scope painting), -1 on error. */
+static long
+painting_done (fct_hc_t *hc, const char *painting)
+{
+  fct_msg_t m, r;
+  fct_msg_init (&m, FCT_CMD_STATUS);
+  m.scope = FCT_SCOPE_PAINTING;
+  snprintf (m.id, sizeof m.id, "%s", painting);
+  fct_err_t err;
+  fct_err_clear (&err);
+  if (fct_farmlink_request (hc->link, &m, &r, &err) != 0)
+    return -1;
+  long done = -1;
+  fct_json_t *root = NULL;
+  if (r.status == 200 && fct_json_parse (r.json, r.json_len, NULL, "STATUS", &root, &err) == 0)
+    done = (long) fct_json_number (fct_json_get (fct_json_get (root, "jobs"), "done"), -1);
+  fct_json_free (&root);
+  fct_msg_clear (&r);
+  return done;
+}
+
+/* SUBMITs n noop jobs named <painting>.j<i>, 64 in flight. */
+static int
+submit_pipelined (const char *endpoint, const char *painting, long n)
+{
+  void *ctx = zmq_ctx_new (), *s = NULL;
+  fct_err_t err;
+  fct_err_clear (&err);
+  if (fct_curve_dealer (ctx, endpoint, NULL, NULL, &s, &err) != 0)
+    return -1;
+  long sent = 0, answered = 0, ok = 0;
+  int64_t deadline = fct_h_now_ms () + 300000;
+  while (answered < n && fct_h_now_ms () < deadline)
+    {
+      while (sent < n && sent - answered < 64)
+        {
+          fct_msg_t m;
+          fct_msg_init (&m, FCT_CMD_SUBMIT);
+          m.req = (uint64_t) sent + 1;
+          snprintf (m.job, sizeof m.job, "%s.j%06ld", painting, sent);
+          snprintf (m.kind, sizeof m.kind, "noop");
+          snprintf (m.painting, sizeof m.painting, "%s", painting);
+          m.json = "{}";
+          m.json_len = 2;
+          if (fct_proto_send (s, NULL, &m, 0, &err) != 0)
+            break;
+          sent++;
+        }
+      zmq_pollitem_t it = { s, 0, ZMQ_POLLIN, 0 };
+      if (zmq_poll (&it, 1, 5000) <= 0)
+        break;
+      fct_msg_t r;
+      fct_proto_reason_t why;
+      while (fct_proto_recv (s, NULL, &r, ZMQ_DONTWAIT, &why, &err) == 0)
+        {
+          if (r.cmd == FCT_CMD_REPLY)
+            {
+              answered++;
+              ok += r.status == 201 || r.status == 208;
+            }
+          fct_msg_clear (&r);
+        }
+    }
+  zmq_close (s);
+  zmq_ctx_term (ctx);
+  return ok == n ? 0 : -1;
+}
+
+static void
+bench_noop (fct_h_t *h, long jobs, const char *slots)
+{
+  static const int counts[4] = { 1, 2, 4, 8 };
+  printf ("(a) no-op jobs through one coordinator (%ld jobs per run, %s slots per worker; "
+          "target >= 2000/s)\n", jobs, slots);
+  for (int c = 0; c < 4; c++)
+    {
+      int k = counts[c];
+      char state[64];
+      snprintf (state, sizeof state, "coord-a%d", k);
+      int port = fct_h_free_port ();
+      snprintf (farm_endpoint, sizeof farm_endpoint, "tcp://127.0.0.1:%d", port);
+      char *cargv[] = { (char *) fct_h_binpath (h, "facture-coordinator"), "--bind", farm_endpoint,
+                        "--state", (char *) fct_h_path (h, state), NULL };
+      fct_proc_t *coord = fct_h_spawn (h, state, cargv);
+      fct_hc_t hc;
+      char painting[32];
+      snprintf (painting, sizeof painting, "noop%d", k);
+      if (fct_hc_open (&hc, farm_endpoint, 10) != 0 || fct_hc_declare (&hc, painting, 0) / 100 != 2)
+        fct_h_fail (h, "coordinator did not answer");
+      int64_t s0 = fct_h_now_ms ();
+      if (submit_pipelined (farm_endpoint, painting, jobs) != 0)
+        fct_h_fail (h, "submission failed");
+      int64_t s1 = fct_h_now_ms ();
+      fct_proc_t *ws[8];
+      int64_t t0 = fct_h_now_ms ();
+      for (int i = 0; i < k; i++)
+        {
+          char name[32];
+          snprintf (name, sizeof name, "worker-a%d-%d", k, i);
+          ws[i] = farm_start_worker (h, name, slots, "1");
+        }
+      long done = 0;
+      while (done < jobs && fct_h_now_ms () - t0 < 300000)
+        {
+          fct_h_sleep_ms (20);
+          done = painting_done (&hc, painting);
+        }
+      int64_t t1 = fct_h_now_ms ();
+      printf ("    %d worker(s): %7.0f jobs/s  (%ld jobs in %.2f s; submission %.0f/s)\n", k,
+              done * 1000.0 / (double) (t1 - t0), done, (t1 - t0) / 1000.0,
+              jobs * 1000.0 / (double) (s1 - s0 + 1));
+      fflush (stdout);
+      fct_hc_close (&hc);
+      for (int i = 0; i < k; i++)
+        fct_h_kill9 (ws[i]);
+      fct_h_kill9 (coord);
+    }
+}
+
+/* A raw TCP copy of buf to a child that writes it to path and fsyncs. */
+static double
+raw_tcp_seconds (const unsigned char *buf, size_t n, const char *path)
+{
+  int ls = socket (AF_INET, SOCK_STREAM, 0);
+  struct sockaddr_in a = { 0 };
+  a.sin_family = AF_INET;
+  a.sin_addr.s_addr = htonl (INADDR_LOOPBACK);
+  socklen_t al = sizeof a;
+  if (ls < 0 || bind (ls, (struct sockaddr *) &a, sizeof a) || listen (ls, 1)
+      || getsockname (ls, (struct sockaddr *) &a, &al))
+    return -1;
+  int64_t t0 = fct_h_now_ms ();
+  pid_t pid = fork ();
+  if (pid == 0)
+    {
+      int c = accept (ls, NULL, NULL);
+      int fd = open (path, O_WRONLY | O_CREAT | O_TRUNC, 0644);
+      static unsigned char rb[1 << 20];
+      ssize_t r;
+      while ((r = read (c, rb, sizeof rb)) > 0)
+        if (write (fd, rb, (size_t) r) != r)
+          _exit (1);
+      fsync (fd);
+      close (fd);
+      _exit (0);
+    }
+  int s = socket (AF_INET, SOCK_STREAM, 0);
+  if (connect (s, (struct sockaddr *) &a, sizeof a) != 0)
+    return -1;
+  size_t off = 0;
+  while (off < n)
+    {
+      ssize_t w = write (s, buf + off, n - off > (1 << 20) ? (1 << 20) : n - off);
+      if (w <= 0)
+        return -1;
+      off += (size_t) w;
+    }
+  close (s);
+  int st;
+  waitpid (pid, &st, 0);
+  close (ls);
+  return (fct_h_now_ms () - t0) / 1000.0;
+}
+
+static void
+bench_blob (fct_h_t *h, size_t mb)
+{
+  size_t n = mb << 20;
+  unsigned char *buf = malloc (n);
+  if (!buf)
+    fct_h_fail (h, "no memory for %zu MB", mb);
+  uint64_t x = 88172645463325252ull;
+  for (size_t i = 0; i < n; i += 8)
+    {
+      x ^= x << 13, x ^= x >> 7, x ^= x << 17;
+      memcpy (buf + i, &x, n - i < 8 ? n - i : 8);
+    }
+  int port = fct_h_free_port ();
+  snprintf (farm_endpoint, sizeof farm_endpoint, "tcp://127.0.0.1:%d", port);
+  char *cargv[] = { (char *) fct_h_binpath (h, "facture-coordinator"), "--bind", farm_endpoint,
+                    "--state", (char *) fct_h_path (h, "coord-b"), NULL };
+  fct_proc_t *coord = fct_h_spawn (h, "coord-b", cargv);
+  fct_h_sleep_ms (300);
+  void *ctx = zmq_ctx_new (), *s = NULL;
+  fct_err_t err;
+  fct_err_clear (&err);
+  fct_blobclient_t *bc = NULL;
+  fct_blobclient_opts_t bo = { 0, 0, 30000, 1 }; /* 1 MiB chunks, 16 MiB window */
+  if (fct_curve_dealer (ctx, farm_endpoint, NULL, NULL, &s, &err) != 0
+      || fct_blobclient_new (s, &bo, &bc, &err) != 0)
+    fct_h_fail (h, "%s", err.msg);
+  /* The digest is the uploader's job anyway (it names the blob): not timed. */
+  uint8_t sha[FCT_SHA_LEN];
+  fct_sha256 (buf, n, sha, &err);
+  double raw = raw_tcp_seconds (buf, n, fct_h_path (h, "raw.bin"));
+  int64_t t0 = fct_h_now_ms ();
+  if (fct_blob_put_mem (bc, buf, n, sha, NULL, NULL, &err) != 0)
+    fct_h_fail (h, "upload: %s", err.msg);
+  double up = (fct_h_now_ms () - t0) / 1000.0;
+  t0 = fct_h_now_ms ();
+  if (fct_blob_get_file (bc, sha, n, fct_h_path (h, "down.bin"), &err) != 0)
+    fct_h_fail (h, "download: %s", err.msg);
+  double down = (fct_h_now_ms () - t0) / 1000.0;
+  double raw2 = raw_tcp_seconds (buf, n, fct_h_path (h, "raw2.bin"));
+  double rawbest = raw < raw2 ? raw : raw2;
+  printf ("(b) %zu MB blob, 1 MiB chunks, 16 MiB credit (target >= 70 %% of raw TCP)\n", mb);
+  printf ("    raw TCP copy + fsync: %6.0f MB/s (best of 2: %.2f s, %.2f s)\n", mb / rawbest,
+          raw, raw2);
+  printf ("    upload   (PUT, hash-verified, fsynced): %6.0f MB/s = %3.0f %% of raw\n", mb / up,
+          100.0 * rawbest / up);
+  printf ("    download (GET, hash-verified, fsynced): %6.0f MB/s = %3.0f %% of raw\n", mb / down,
+          100.0 * rawbest / down);
+  fflush (stdout);
+  fct_blobclient_destroy (&bc);
+  zmq_close (s);
+  zmq_ctx_term (ctx);
+  fct_h_kill9 (coord);
+  free (buf);
+}
+
+static double
+painting_run (fct_h_t *h, const char *cap, int workers)
+{
+  char state[64];
+  snprintf (state, sizeof state, "coord-c%d", workers);
+  int port = fct_h_free_port ();
+  snprintf (farm_endpoint, sizeof farm_endpoint, "tcp://127.0.0.1:%d", port);
+  char *cargv[] = { (char *) fct_h_binpath (h, "facture-coordinator"), "--bind", farm_endpoint,
+                    "--state", (char *) fct_h_path (h, state), NULL };
+  fct_proc_t *coord = fct_h_spawn (h, state, cargv);
+  char agent[32];
+  snprintf (agent, sizeof agent, "agent-c%d", workers);
+  char *aargv[] = { (char *) fct_h_binpath (h, "facture-capture"), "import", (char *) cap,
+                    "--coordinator", farm_endpoint, "--state",
+                    (char *) fct_h_path (h, agent), NULL };
+  if (fct_h_run (h, agent, aargv, 120000) != 0)
+    fct_h_fail (h, "import failed");
+  fct_hc_t hc;
+  fct_hc_open (&hc, farm_endpoint, 10);
+  int64_t t0 = fct_h_now_ms ();
+  fct_proc_t *ws[2];
+  for (int i = 0; i < workers; i++)
+    {
+      char name[32];
+      snprintf (name, sizeof name, "worker-c%d-%d", workers, i);
+      ws[i] = farm_start_worker (h, name, "1", "1");
+    }
+  long done = 0;
+  while (done < 8 && fct_h_now_ms () - t0 < 600000)
+    {
+      fct_h_sleep_ms (50);
+      done = painting_done (&hc, "synth-5");
+    }
+  double s = (fct_h_now_ms () - t0) / 1000.0;
+  fct_hc_close (&hc);
+  for (int i = 0; i < workers; i++)
+    fct_h_kill9 (ws[i]);
+  fct_h_kill9 (coord);
+  return done == 8 ? s : -1;
+}
+
+static void
+bench_painting (fct_h_t *h)
+{
+  static char cap[1024];
+  snprintf (cap, sizeof cap, "%s", fct_h_path (h, "capture8"));
+  char *sargv[] = { (char *) fct_h_binpath (h, "facture"), "synth", cap, "--tiles", "4x2",
+                    "--tile-size", "640x427", "--lights", "45", "--seed", "5", "--quiet",
+                    "--no-painting-truth", "--no-ir", NULL };
+  if (fct_h_run (h, "synth", sargv, 600000) != 0)
+    fct_h_fail (h, "facture synth failed");
+  double one = painting_run (h, cap, 1), two = painting_run (h, cap, 2);
+  printf ("(c) 8 tiles of 640x427 x 45 lights, single-threaded workers (target >= 1.8x)\n");
+  printf ("    1 worker: %.2f s   2 workers: %.2f s   speed-up %.2fx\n", one, two, one / two);
+  fflush (stdout);
+}
+
+int
+main (int argc, char **argv)
+{
+  long jobs = 2000;
+  size_t mb = 256;
+  const char *only = NULL, *slots = "32";
+  for (int i = 1; i + 1 < argc; i += 2)
+    {
+      if (!strcmp (argv[i], "--jobs"))
+        jobs = atol (argv[i + 1]);
+      else if (!strcmp (argv[i], "--mb"))
+        mb = (size_t) atol (argv[i + 1]);
+      else if (!strcmp (argv[i], "--slots"))
+        slots = argv[i + 1];
+      else if (!strcmp (argv[i], "--only"))
+        only = argv[i + 1];
+    }
+  fct_h_t h;
+  fct_h_init (&h, "bench-farm");
+  if (!only || strchr (only, 'a'))
+    bench_noop (&h, jobs > 0 ? jobs : 2000, slots);
+  if (!only || strchr (only, 'b'))
+    bench_blob (&h, mb > 0 ? mb : 256);
+  if (!only || strchr (only, 'c'))
+    bench_painting (&h);
+  fct_h_cleanup (&h);
+  return 0;
+}
