@@ -1,0 +1,263 @@
+/* fit_tile.c: the tile-fit benchmark of issue 2.
+ *
+ *   fit_tile [--size WxH] [--threads N] [--dir DIR] [--keep]
+ *
+ * Makes a one-tile virtual painting (default full size, 4896x3263, 90 JPEGs)
+ * with `facture synth`, then in the same run, on the same cores:
+ *   1. decode only: every JPEG of the tile read whole through the same
+ *      image adapter (fct_image_reader_read_rows, 64-row strips, float RGB)
+ *      in parallel over the images on a pool of all cores;
+ *   2. `facture fit` of the tile, twice: the first run builds the capture's
+ *      flat-field model (decoding the 90 flats too) and caches it, the
+ *      second reads the cache — the steady state of a capture's many tiles.
+ * It prints the wall times, the ratios fit / decode (the issue's target is
+ * <= 1.5 for the steady state) and the fit's peak RSS (target <= 2 GiB),
+ * measured by wait4 on the fit process, and the fit's own stage times.
+ * Exit status 0 when it ran (the figures are reported, not judged), 1 when
+ * something failed.
+ */
+#include <errno.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/resource.h>
+#include <sys/wait.h>
+#include <time.h>
+#include <unistd.h>
+
+#include "facture/alloc.h"
+#include "facture/fs.h"
+#include "facture/image.h"
+#include "facture/pool.h"
+
+static double
+now (void)
+{
+  struct timespec ts;
+  clock_gettime (CLOCK_MONOTONIC, &ts);
+  return ts.tv_sec + ts.tv_nsec * 1e-9;
+}
+
+/* Runs argv, waits; *secs wall time, *rss_kb peak RSS of the child. */
+static int
+run (char *const argv[], double *secs, long *rss_kb)
+{
+  double t0 = now ();
+  pid_t pid = fork ();
+  if (pid < 0)
+    return -1;
+  if (pid == 0)
+    {
+      execv (argv[0], argv);
+      fprintf (stderr, "fit_tile: cannot run %s: %s\n", argv[0], strerror (errno));
+      _exit (127);
+    }
+  int st = 0;
+  struct rusage ru;
+  memset (&ru, 0, sizeof ru);
+  if (wait4 (pid, &st, 0, &ru) < 0)
+    return -1;
+  *secs = now () - t0;
+  if (rss_kb)
+    *rss_kb = ru.ru_maxrss;
+  return WIFEXITED (st) ? WEXITSTATUS (st) : -1;
+}
+
+typedef struct {
+  char **paths;
+  float **buf;
+  int rows;
+} dec_t;
+
+static int
+decode_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
+{
+  dec_t *d = vctx;
+  for (size_t k = begin; k < end; k++)
+    {
+      fct_image_reader_t *r = NULL;
+      if (fct_image_reader_open (d->paths[k], &r, err) != 0)
+        return -1;
+      const fct_image_info_t *info = fct_image_reader_info (r);
+      for (int y = 0; y < info->height; y += d->rows)
+        {
+          int y1 = y + d->rows < info->height ? y + d->rows : info->height;
+          if (fct_image_reader_read_rows (r, y, y1, 3, d->buf[thread], err) != 0)
+            {
+              fct_image_reader_destroy (&r);
+              return -1;
+            }
+        }
+      fct_image_reader_destroy (&r);
+    }
+  return 0;
+}
+
+static void
+print_stage_times (const char *report)
+{
+  char *text = NULL;
+  size_t len = 0;
+  fct_err_t err;
+  fct_err_clear (&err);
+  if (fct_read_file (report, 1 << 24, &text, &len, &err) != 0)
+    return;
+  const char *t = strstr (text, "\"time_s\"");
+  if (t)
+    {
+      const char *e = strchr (t, '}');
+      printf ("  fit stages: %.*s\n", (int) (e ? e - t + 1 : 200), t);
+    }
+  const char *m = strstr (text, "\"memory\"");
+  if (m)
+    {
+      const char *e = strchr (m, '}');
+      printf ("  fit memory: %.*s\n", (int) (e ? e - m + 1 : 200), m);
+    }
+  free (text);
+}
+
+int
+main (int argc, char **argv)
+{
+  int w = 4896, h = 3263, threads = 0;
+  bool keep = false;
+  char dir[1024] = "";
+  for (int i = 1; i < argc; i++)
+    {
+      if (!strcmp (argv[i], "--size") && i + 1 < argc && sscanf (argv[i + 1], "%dx%d", &w, &h) == 2)
+        i++;
+      else if (!strcmp (argv[i], "--threads") && i + 1 < argc)
+        threads = atoi (argv[++i]);
+      else if (!strcmp (argv[i], "--dir") && i + 1 < argc)
+        snprintf (dir, sizeof dir, "%s", argv[++i]);
+      else if (!strcmp (argv[i], "--keep"))
+        keep = true;
+      else
+        {
+          fprintf (stderr, "usage: fit_tile [--size WxH] [--threads N] [--dir DIR] [--keep]\n");
+          return 2;
+        }
+    }
+  if (w < 16 || h < 16 || w > 20000 || h > 20000)
+    {
+      fprintf (stderr, "fit_tile: --size %dx%d is outside 16..20000\n", w, h);
+      return 2;
+    }
+  const char *bin = getenv ("FCT_BIN");
+  char facture[1100];
+  if (bin)
+    snprintf (facture, sizeof facture, "%s/facture", bin);
+  else
+    {
+      /* Beside this program (build/bin). */
+      char self[1024];
+      ssize_t n = readlink ("/proc/self/exe", self, sizeof self - 1);
+      if (n <= 0)
+        return 1;
+      self[n] = '\0';
+      char *slash = strrchr (self, '/');
+      if (slash)
+        *slash = '\0';
+      snprintf (facture, sizeof facture, "%s/facture", self);
+    }
+  if (!dir[0])
+    {
+      snprintf (dir, sizeof dir, "/tmp/fct-bench-XXXXXX");
+      if (!mkdtemp (dir))
+        return 1;
+    }
+  char cap[1100], tile[1200], out1[1100], out2[1100], sz[32], th[16];
+  snprintf (cap, sizeof cap, "%s/cap", dir);
+  snprintf (tile, sizeof tile, "%s/tiles/r00_c00", cap);
+  snprintf (out1, sizeof out1, "%s/fit1", dir);
+  snprintf (out2, sizeof out2, "%s/fit2", dir);
+  snprintf (sz, sizeof sz, "%dx%d", w, h);
+  snprintf (th, sizeof th, "%d", threads);
+  fct_err_t err;
+  fct_err_clear (&err);
+  int status = 1;
+  double t_synth = 0, t_dec = 0, t_fit1 = 0, t_fit2 = 0;
+  long rss1 = 0, rss2 = 0;
+  char **names = NULL;
+  size_t count = 0;
+
+  printf ("fit_tile: %dx%d, %d cores, in %s\n", w, h, threads > 0 ? threads : fct_cpu_count (),
+          dir);
+  char *synth_argv[] = { facture, "synth", cap, "--tiles", "1x1", "--tile-size", sz, "--quiet",
+                         "--no-ir", "--no-painting-truth", "--threads", th, NULL };
+  if (run (synth_argv, &t_synth, NULL) != 0)
+    {
+      fprintf (stderr, "fit_tile: facture synth failed\n");
+      goto done;
+    }
+  printf ("  synth: %.2f s\n", t_synth);
+
+  /* 1. Decode only. */
+  static const char *const exts[] = { "jpg", "jpeg", NULL };
+  if (fct_list_files (tile, exts, &names, &count, &err) != 0 || count == 0)
+    {
+      fprintf (stderr, "fit_tile: %s: no JPEGs (%s)\n", tile, err.msg);
+      goto done;
+    }
+  {
+    fct_pool_t *pool = NULL;
+    if (fct_pool_new (threads, &pool, &err) != 0)
+      goto done;
+    int nt = fct_pool_threads (pool);
+    dec_t d = { .rows = 64 };
+    d.paths = calloc (count, sizeof *d.paths);
+    d.buf = calloc ((size_t) nt, sizeof *d.buf);
+    bool ok = d.paths && d.buf;
+    for (size_t k = 0; ok && k < count; k++)
+      {
+        char p[1400];
+        snprintf (p, sizeof p, "%s/%s", tile, names[k]);
+        ok = (d.paths[k] = strdup (p)) != NULL;
+      }
+    for (int t = 0; ok && t < nt; t++)
+      ok = (d.buf[t] = fct_alloc_array ((size_t) d.rows * w * 3, sizeof (float), "decode buffer",
+                                        &err)) != NULL;
+    double t0 = now ();
+    ok = ok && fct_pool_for (pool, count, 1, decode_task, &d, &err) == 0;
+    t_dec = now () - t0;
+    for (size_t k = 0; d.paths && k < count; k++)
+      free (d.paths[k]);
+    for (int t = 0; d.buf && t < nt; t++)
+      free (d.buf[t]);
+    free (d.paths);
+    free (d.buf);
+    fct_pool_destroy (&pool);
+    if (!ok)
+      {
+        fprintf (stderr, "fit_tile: decode failed: %s\n", err.msg);
+        goto done;
+      }
+  }
+  printf ("  decode only (%zu JPEGs, same adapter, all cores): %.2f s\n", count, t_dec);
+
+  /* 2. The fit, cold (builds and caches the flat model) and warm. */
+  char *fit1[] = { facture, "fit", tile, "--out", out1, "--threads", th, "--log", "warn", NULL };
+  char *fit2[] = { facture, "fit", tile, "--out", out2, "--threads", th, "--log", "warn", NULL };
+  if (run (fit1, &t_fit1, &rss1) != 0 || run (fit2, &t_fit2, &rss2) != 0)
+    {
+      fprintf (stderr, "fit_tile: facture fit failed\n");
+      goto done;
+    }
+  printf ("  fit, flat model built and cached: %.2f s, peak RSS %.0f MiB\n", t_fit1, rss1 / 1024.0);
+  printf ("  fit, flat model from the cache:   %.2f s, peak RSS %.0f MiB\n", t_fit2, rss2 / 1024.0);
+  char rep[1200];
+  snprintf (rep, sizeof rep, "%s/report.json", out2);
+  print_stage_times (rep);
+  printf ("RATIO fit/decode = %.2f (steady state, target <= 1.5); first tile of a capture %.2f\n",
+          t_fit2 / t_dec, t_fit1 / t_dec);
+  printf ("PEAK_RSS = %.0f MiB (target <= 2048)\n", (rss1 > rss2 ? rss1 : rss2) / 1024.0);
+  status = 0;
+done:
+  fct_strv_free (&names, count);
+  if (!keep)
+    fct_rm_rf (dir, &err);
+  else
+    printf ("kept %s\n", dir);
+  return status;
+}
