@@ -452,7 +452,11 @@ write_synth_json (const char *path, const syn_ctx_t *ctx, const fct_synth_layout
   char seed[32];
   snprintf (seed, sizeof seed, "%llu", (unsigned long long) p->seed);
   jw_str (&w, "seed", seed);
-  jw_str (&w, "generator", "facture synth " "(docs/synth.md)");
+  jw_str (&w, "generator", "facture synth (docs/synth.md)");
+  /* The figures a fit needs most, at the top level as well. */
+  jw_num (&w, "white_reflectance", p->white_reflectance);
+  jw_num (&w, "gain", p->gain);
+  jw_num (&w, "dpi", p->dpi);
   fct_jw_key (&w, "capture");
   fct_jw_object_begin (&w);
   jw_num (&w, "tiles_x", p->tiles_x);

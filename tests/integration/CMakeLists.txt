@@ -44,3 +44,8 @@ fct_coord_test(crash "integration;fault" 90 fct_coord)
 fct_farm_test(corrupt "integration;fault" 180)
 fct_coord_test(rate integration 120 fct_common)
 fct_coord_test(cli integration 90)
+
+# The virtual painting (synth): facture synth as a process.
+add_executable(synth_cli synth_cli.c)
+target_link_libraries(synth_cli PRIVATE fct_check fct_common)
+fct_add_test(NAME integration.synth_cli LABELS integration COMMAND synth_cli TIMEOUT 120)
