@@ -765,29 +765,25 @@ test_tiled (void)
       REQUIRE (fct_image_reader_read_rows (r, 199, 200, 3, strip, &err) == 0);
       CHECK (memcmp (strip, a.data + (size_t)199 * 300 * 3, sizeof (float) * 300 * 3) == 0);
       fct_image_reader_destroy (&r);
-      /* A data window that does not start at (0, 0) (EXR and TIFF carry an
-       * origin): the data window is the image.  Reference: OIIO's own
-       * reading of the same pixels, written back with the origin reset
-       * (for TIFF, oiiotool's --origin also moves pixels, so the original
-       * is not the reference). */
-      char po[1024], pr[1024];
-      path_in (po, sizeof po, k == 0 ? "origin.tif" : "origin.exr");
-      path_in (pr, sizeof pr, k == 0 ? "origin0.tif" : "origin0.exr");
-      snprintf (cmd, sizeof cmd,
-                "oiiotool '%s' --origin +10+20 -o '%s' && oiiotool '%s' --origin +0+0 -o '%s'", pt,
-                po, po, pr);
-      REQUIRE (system (cmd) == 0);
-      fct_image_t og = { 0 }, o0 = { 0 };
-      if (fct_image_read (po, 3, &og, &err) == 0 && fct_image_read (pr, 3, &o0, &err) == 0)
-        CHECK_MSG (og.width == 300 && og.height == 200
-                       && memcmp (og.data, o0.data, sizeof (float) * 300 * 200 * 3) == 0,
-                   "%s: data window with an origin read wrong", po);
-      else
-        CHECK_MSG (0, "%s: %s", po, err.msg);
-      if (k == 1) /* EXR keeps the pixels: also equal to the original */
-        CHECK (og.data && memcmp (og.data, a.data, sizeof (float) * 300 * 200 * 3) == 0);
-      fct_image_free (&og);
-      fct_image_free (&o0);
+      /* A data window that does not start at (0, 0): EXR carries one (the
+       * usual case for renders); the data window is the image, so the
+       * pixels equal the original's.  (TIFF XPosition is not checked:
+       * oiiotool's --origin moves TIFF pixels too, so it is no reference.) */
+      if (k == 1)
+        {
+          char po[1024];
+          path_in (po, sizeof po, "origin.exr");
+          snprintf (cmd, sizeof cmd, "oiiotool '%s' --origin +10+20 -o '%s'", pt, po);
+          REQUIRE (system (cmd) == 0);
+          fct_image_t og = { 0 };
+          if (fct_image_read (po, 3, &og, &err) == 0)
+            CHECK_MSG (og.width == 300 && og.height == 200
+                           && memcmp (og.data, a.data, sizeof (float) * 300 * 200 * 3) == 0,
+                       "%s: data window with an origin read wrong", po);
+          else
+            CHECK_MSG (0, "%s: %s", po, err.msg);
+          fct_image_free (&og);
+        }
       fct_image_free (&a);
       fct_image_free (&b);
     }
