@@ -65,11 +65,15 @@ extern "C"
 
   /* Reads rows [y0, y1) into out, `channels` floats per pixel interleaved
    * (out holds (y1 - y0) * width * channels floats).  Channel mapping: a
-   * 1-channel file asked for 3 is replicated; extra channels (alpha) are
-   * dropped; asking for more channels than exist otherwise is FCT_EINVAL.
+   * grey file (1 channel, or grey + alpha) asked for more channels has its
+   * grey value replicated into each; extra channels (alpha) are dropped;
+   * asking for more channels than exist otherwise is FCT_EINVAL.
    * Strips should be asked for in increasing y; asking for earlier rows works
-   * but may re-decode from the top.  A truncated or corrupt file gives
-   * FCT_EFORMAT with the decoder's message and the file name. */
+   * but may re-decode from the top.  Tiled TIFF/EXR files are decoded one
+   * band of tiles at a time; an EXR data window is the image (row 0 is its
+   * first row).  A truncated or corrupt file gives FCT_EFORMAT with the
+   * decoder's message and the file name, and the reader stays failed: later
+   * calls return the same error. */
   int fct_image_reader_read_rows (fct_image_reader_t *reader, int y0, int y1, int channels,
                                   float *out, fct_err_t *err);
 
