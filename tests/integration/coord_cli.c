@@ -40,7 +40,10 @@ cli (fct_proc_t **log, const char *a0, const char *a1, const char *a2, const cha
   argv[n++] = "--coordinator";
   argv[n++] = ep;
   argv[n] = NULL;
+  int64_t t0 = fct_h_now_ms ();
   int rc = fct_h_run (&H, name, argv, 30000);
+  if (getenv ("FCT_TEST_VERBOSE"))
+    fprintf (stderr, "%s: exit %d in %lld ms\n", name, rc, (long long) (fct_h_now_ms () - t0));
   if (log)
     *log = &H.procs[H.nprocs - 1];
   return rc;
@@ -63,7 +66,7 @@ main (void)
   char *cargv[] = { cbin, "--bind", "tcp://127.0.0.1:0", "--state", state, "--endpoint-file",
                     epfile, "--set", "max_attempts=2", "--set", "backoff_base_ms=100", NULL };
   fct_h_spawn (&H, "coordinator", cargv);
-  for (int i = 0; i < 100 && access (epfile, F_OK) != 0; i++)
+  for (int i = 0; i < 300 && access (epfile, F_OK) != 0; i++)
     fct_h_sleep_ms (50);
   FILE *f = fopen (epfile, "r");
   if (!f || !fgets (ep, sizeof ep, f))

@@ -40,7 +40,30 @@ start (void)
   char *argv[] = { bin, "--bind", ep, "--state", state, "--set", "heartbeat_ms=1000", "--set",
                    "lease_ms=5000", NULL };
   fct_proc_t *p = fct_h_spawn (&H, "coordinator", argv);
-  fct_h_sleep_ms (300);
+  /* Ready when it answers a STATUS (an ASan build starts slowly). */
+  void *s = zmq_socket (ctx, ZMQ_DEALER);
+  int zero = 0;
+  zmq_setsockopt (s, ZMQ_LINGER, &zero, sizeof zero);
+  REQUIRE (zmq_connect (s, ep) == 0);
+  bool up = false;
+  for (int t = 0; t < 150 && !up; t++) {
+    fct_msg_t q, r;
+    fct_msg_init (&q, FCT_CMD_STATUS);
+    fct_msg_init (&r, FCT_CMD_NONE);
+    q.req = 424242;
+    fct_err_t err;
+    fct_err_clear (&err);
+    fct_proto_send (s, NULL, &q, ZMQ_DONTWAIT, &err);
+    zmq_pollitem_t it = { s, 0, ZMQ_POLLIN, 0 };
+    if (zmq_poll (&it, 1, 100) > 0) {
+      fct_proto_reason_t reason;
+      up = fct_proto_recv (s, NULL, &r, 0, &reason, &err) == 0 && r.cmd == FCT_CMD_REPLY;
+      fct_msg_clear (&r);
+    }
+  }
+  zmq_close (s);
+  if (!up)
+    fct_h_fail (&H, "the coordinator did not answer within 15 s of its start");
   return p;
 }
 

@@ -253,7 +253,7 @@ main (void)
                    "backoff_base_ms=200", "--set", "chunk_max=65536", "--set", "window=262144",
                    "--set", "log_level=debug", NULL };
   fct_h_spawn (&H, "coordinator", argv);
-  for (int i = 0; i < 100 && access (epfile, F_OK) != 0; i++)
+  for (int i = 0; i < 300 && access (epfile, F_OK) != 0; i++)
     fct_h_sleep_ms (50);
   FILE *f = fopen (epfile, "r");
   if (!f || !fgets (ep, sizeof ep, f))

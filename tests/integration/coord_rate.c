@@ -60,7 +60,7 @@ run (int nworkers, int n, int round)
                    "--set", "heartbeat_ms=2000", NULL };
   snprintf (name, sizeof name, "coordinator%d", round);
   fct_proc_t *coord = fct_h_spawn (&H, name, argv);
-  for (int i = 0; i < 100 && access (epfile, F_OK) != 0; i++)
+  for (int i = 0; i < 300 && access (epfile, F_OK) != 0; i++)
     fct_h_sleep_ms (50);
   FILE *f = fopen (epfile, "r");
   if (!f || !fgets (ep, sizeof ep, f))
