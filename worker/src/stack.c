@@ -310,6 +310,7 @@ fct_stack_read (fct_stack_t *s, fct_pool_t *pool, int y0, int rows, const fct_st
           free (s->buf[t]);
       free (s->buf);
       s->threads = 0;
+      s->buf_floats = 0;
       s->buf = calloc ((size_t) threads, sizeof *s->buf);
       if (!s->buf)
         return fct_err_set (err, FCT_ENOMEM, "stack buffers: out of memory");
