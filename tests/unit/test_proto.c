@@ -387,8 +387,10 @@ reason_of (const fct_msg_t *m)
   wire_t w;
   fct_msg_t d;
   fct_proto_reason_t reason = FCT_BAD_NONE;
-  if (encode (m, &w) != 0)
+  if (encode (m, &w) != 0) {
+    wire_free (&w);
     return FCT_BAD_COUNT_;
+  }
   fct_msg_init (&d, FCT_CMD_NONE);
   if (decode_wire (&w, nframes_of (m->cmd), &d, &reason) == 0)
     reason = FCT_BAD_NONE;
@@ -430,6 +432,7 @@ test_fields (void)
   fct_err_clear (&err);
   CHECK (fct_proto_encode (&m, h, &b, &err) == -1 && strstr (err.msg, "READY.slots"));
   CHECK (b.len == 0);
+  fct_buf_free (&b);
   sample (FCT_CMD_JOB, &m);
   m.lease_ms = 999;
   CHECK (reason_of (&m) == FCT_BAD_COUNT_);
