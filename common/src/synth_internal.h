@@ -127,6 +127,8 @@ typedef struct {
   double pitch_mm;        /* capture pixel pitch */
   int margin_px;          /* shadow margin around a tile's height grid */
   double bias_mm;         /* shadow ray start bias */
+  double inv_full_well;   /* 1 / full_well_e, 0: no noise */
+  double read_var;        /* (read_noise_e / full_well_e)^2 */
   float srgb_lut[SYN_SRGB_LUT + 1];
 } syn_ctx_t;
 

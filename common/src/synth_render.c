@@ -57,6 +57,12 @@ syn_ctx_prepare (syn_ctx_t *ctx)
   for (int i = 0; i <= SYN_SRGB_LUT; i++)
     ctx->srgb_lut[i] = fct_linear_to_srgb ((float) i / SYN_SRGB_LUT);
   ctx->pitch_mm = syn_pitch_mm (ctx->p->dpi);
+  if (ctx->p->full_well_e > 0)
+    {
+      double rn = ctx->p->read_noise_e / ctx->p->full_well_e;
+      ctx->inv_full_well = 1.0 / ctx->p->full_well_e;
+      ctx->read_var = rn * rn;
+    }
   /* The lowest elevation of any LED seen from any tile corner. */
   double tan_min = 1e9;
   int cx[2] = { 0, ctx->p->tile_w - 1 }, cy[2] = { 0, ctx->p->tile_h - 1 };
@@ -107,13 +113,8 @@ encode (const syn_ctx_t *ctx, double v)
 static inline float
 expose (const syn_ctx_t *ctx, double v, uint64_t h)
 {
-  const fct_synth_params_t *p = ctx->p;
-  if (p->full_well_e > 0)
-    {
-      double var = (v > 0 ? v : 0) / p->full_well_e;
-      double rn = p->read_noise_e / p->full_well_e;
-      v += sqrt (var + rn * rn) * syn_gauss_fast (h);
-    }
+  if (ctx->inv_full_well > 0)
+    v += sqrt ((v > 0 ? v : 0) * ctx->inv_full_well + ctx->read_var) * syn_gauss_fast (h);
   v = syn_clamp (v, 0.0, 1.0);
   return encode (ctx, v);
 }
@@ -273,8 +274,9 @@ render_strip (const render_job_t *j, size_t k, int y0, int rows, float *out)
                                                ctx->bias_mm))
                 {
                   double e = p->gain * r2n / d2 * cosi;
-                  fct_vec3_t hv = fct_vec3_normalize (fct_vec3 (om.x, om.y, om.z + 1));
-                  double nh = nn[0] * hv.x + nn[1] * hv.y + nn[2] * hv.z;
+                  double hz = om.z + 1;
+                  double nh = (nn[0] * om.x + nn[1] * om.y + nn[2] * hz)
+                              / sqrt (om.x * om.x + om.y * om.y + hz * hz);
                   double spec = nh > cut ? t->spec[idx] * snorm * pow (nh, m) : 0;
                   for (int c = 0; c < 3; c++)
                     v[c] = e * (t->albedo[idx * 3 + c] + spec);

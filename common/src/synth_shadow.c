@@ -18,7 +18,7 @@
  *     maximum is below the ray's height there, and jumps to where the ray
  *     leaves that block (nothing inside can reach the ray, which only
  *     rises); when even the cell at level 0 is not below, the bilinear
- *     patch is tested at the ray's entry, middle and exit in that cell;
+ *     patch is tested at the ray's middle and exit in that cell;
  *   - the march stops lit when the ray is above the global maximum, leaves
  *     the grid, or reaches the light's foot point.
  * Typical cost: a few tens of steps per pixel even at grazing light.
@@ -219,15 +219,15 @@ fct_synth_hmap_shadowed (const fct_synth_hmap_t *m, double gx, double gy, double
       double dexit = d + (tx < ty ? tx : ty);
       if (level == 0 && m->lev[0][(size_t) cj * lw0 + ci] >= z)
         {
-          /* The bilinear patch against the ray at entry, middle and exit. */
+          /* The bilinear patch against the ray at its middle and exit in
+           * the cell (the entry was the previous cell's exit, or the point
+           * itself). */
           double dm = 0.5 * (d + dexit);
           double de = dexit < dend ? dexit : dend;
-          double probe[3] = { d, dm, de };
+          double probe[2] = { dm, de };
           const float *a = m->z + (size_t) cj * m->w + ci, *b = a + m->w;
-          for (int k = 0; k < 3; k++)
+          for (int k = 0; k < 2; k++)
             {
-              if (!(probe[k] > 0))
-                continue;
               double tpx = syn_clamp (gx + ux * probe[k] - ci, 0, 1);
               double tpy = syn_clamp (gy + uy * probe[k] - cj, 0, 1);
               double top = a[0] + (a[1] - a[0]) * tpx, bot = b[0] + (b[1] - b[0]) * tpx;
