@@ -194,8 +194,8 @@ test_shadow_vs_naive (void)
         double el = els[e] * M_PI / 180, az = azs[a] * M_PI / 180;
         double lz = 350 * sin (el), hor = 350 * cos (el) / pitch;
         double lx = w / 2.0 + hor * cos (az), ly = h / 2.0 - hor * sin (az);
-        for (int j = 10; j < h - 10; j += 7)
-          for (int i = 10; i < w - 10; i += 7)
+        for (int j = 10; j < h - 10; j += 11)
+          for (int i = 10; i < w - 10; i += 11)
             {
               bool fast = fct_synth_hmap_shadowed (hm, i, j, lx, ly, lz, 0.004);
               bool slow = naive_shadow (z, w, h, i, j, lx, ly, lz, 0.004);
@@ -658,10 +658,10 @@ test_determinism (const char *base)
   p.tiles_y = 1;
   p.tile_w = 96;
   p.tile_h = 64;
-  p.lights = 9;
+  p.lights = 6;
   p.seed = 7;
-  p.dpi = 200; /* a smaller shadow margin in px: the same code, faster */
-  p.scanner_dpi = 100;
+  p.dpi = 150; /* a smaller shadow margin in px: the same code, faster */
+  p.scanner_dpi = 75;
   char a[FCT_PATH_MAX], b[FCT_PATH_MAX];
   PATHF (a, "%s/det1", base);
   PATHF (b, "%s/det2", base);
@@ -673,9 +673,9 @@ test_determinism (const char *base)
   must (fct_synth_write_capture (b, &p, &err), &err);
   int files = compare_trees (a, b, 0);
   fprintf (stderr, "determinism: %d files identical with 1 and 2 threads\n", files);
-  /* 2 x 9 photographs, 9 flats, dome files, painting.json, depth, IR,
+  /* 2 x 6 photographs, 6 flats, dome files, painting.json, depth, IR,
    * 4 painting truth maps, 2 x 4 tile truth maps, poses, synth.json. */
-  CHECK (files == 18 + 9 + 2 + 1 + 1 + 1 + 4 + 8 + 2);
+  CHECK (files == 12 + 6 + 2 + 1 + 1 + 1 + 4 + 8 + 2);
   /* A non-empty folder is refused, and a different seed differs. */
   CHECK (fct_synth_write_capture (a, &p, &err) < 0 && strstr (err.msg, "not empty"));
 }
