@@ -30,6 +30,8 @@ add_custom_command(OUTPUT ${FCT_VIEWER_C}
   DEPENDS web/rti-viewer.html web/embed.cmake
   COMMENT "Embedding the RTI viewer page")
 target_sources(fct_worker PRIVATE src/rti_fit.c ${FCT_VIEWER_C})
+# -O3: GCC vectorises the per-pixel products only there (see the fit's note).
+set_source_files_properties(src/rti_fit.c PROPERTIES COMPILE_OPTIONS "-O3;-fno-trapping-math;-fno-math-errno")
 
 # The per-pixel kernels (fit): -O3 so GCC vectorises the loops over pixels
 # (at -O2 its cheap cost model vectorises none of them), and no errno /

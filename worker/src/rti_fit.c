@@ -55,7 +55,7 @@
 #include "facture/rti_fit.h"
 #include "facture/webrti.h"
 
-#define TILE_X 256
+#define TILE_X 64
 #define BLOCK_ROWS 8
 #define CHUNK_ROWS 64
 #define PTM_T 6
@@ -71,6 +71,10 @@ f2h (float f)
   uint32_t x;
   memcpy (&x, &f, 4);
   uint32_t sign = (x >> 16) & 0x8000u, ax = x & 0x7fffffffu;
+  /* the common case, a normal half: rebias the exponent and round the 13
+   * dropped bits to nearest even, in one add */
+  if (ax - 0x38800000u < 0x477ff000u - 0x38800000u)
+    return (uint16_t) (sign | ((ax - 0x38000000u + 0xfffu + ((ax >> 13) & 1u)) >> 13));
   if (ax >= 0x7f800000u)
     return (uint16_t) (sign | (ax > 0x7f800000u ? 0x7e00u : 0x7c00u));
   if (ax >= 0x477ff000u) /* rounds to >= 65520: overflow */
@@ -96,6 +100,13 @@ static float
 h2f (uint16_t h)
 {
   uint32_t sign = (uint32_t) (h & 0x8000u) << 16, e = (h >> 10) & 0x1fu, m = h & 0x3ffu, x;
+  if (e - 1u < 30u) /* normal */
+    {
+      x = sign | (((uint32_t) (h & 0x7fffu) << 13) + (112u << 23));
+      float f;
+      memcpy (&f, &x, 4);
+      return f;
+    }
   if (e == 0)
     {
       float f = (float) m * (1.0f / 16777216.0f); /* m * 2^-24 */
@@ -186,8 +197,10 @@ struct fct_rti_fit {
   bool need_ptm, need_hsh;
   int Th, off_h, Tall;
   float *A;                  /* [K][Tall] */
+  float *Av;                 /* [K][Tall][4]: A broadcast for the SIMD kernel (16-byte aligned) */
   double Mp[PTM_T * PTM_T], Mh[81], Lp[PTM_T * PTM_T], Lh[81];
   bool Lp_ok, Lh_ok;
+  float Pinv[PTM_T * PTM_T], Hinv[81], Hinv2[16]; /* inverses (fast path), Hinv is Th x Th */
   /* outputs */
   int nout;
   fct_rti_basis_t out_basis[MAX_OUT];
@@ -281,6 +294,7 @@ free_run (fct_rti_fit_t *f)
 {
   free (f->dirs), f->dirs = NULL;
   free (f->A), f->A = NULL;
+  free (f->Av), f->Av = NULL;
   free (f->chunk), f->chunk = NULL;
   free (f->Lp_e), f->Lp_e = NULL;
   free (f->Lh_e), f->Lh_e = NULL;
@@ -386,8 +400,11 @@ sink_begin (void *ctx, int width, int height, size_t lights, const fct_vec3_t *f
     return fct_err_set (err, FCT_EINVAL, "RTI fit: nothing to do (no HSH, no PTM, no --eval)");
   f->dirs = fct_alloc_array (lights, sizeof *f->dirs, "light directions", err);
   f->A = fct_alloc_array (lights, MAX_T * sizeof (float), "RTI light weights", err);
+  f->Av = aligned_alloc (16, lights * MAX_T * 4 * sizeof (float));
   if (!f->dirs || !f->A)
     return -1;
+  if (!f->Av)
+    return fct_err_set (err, FCT_ENOMEM, "RTI fit: out of memory for the light weights");
   memset (f->Mp, 0, sizeof f->Mp);
   memset (f->Mh, 0, sizeof f->Mh);
   for (size_t k = 0; k < lights; k++)
@@ -399,7 +416,11 @@ sink_begin (void *ctx, int width, int height, size_t lights, const fct_vec3_t *f
       double w[MAX_T];
       weights_all (f, l, w);
       for (int t = 0; t < f->Tall; t++)
-        f->A[k * (size_t) f->Tall + (size_t) t] = (float) w[t];
+        {
+          f->A[k * (size_t) f->Tall + (size_t) t] = (float) w[t];
+          for (int q = 0; q < 4; q++)
+            f->Av[(k * (size_t) f->Tall + (size_t) t) * 4 + (size_t) q] = (float) w[t];
+        }
       if (f->need_ptm)
         for (int i = 0; i < PTM_T; i++)
           for (int j = 0; j < PTM_T; j++)
@@ -415,6 +436,31 @@ sink_begin (void *ctx, int width, int height, size_t lights, const fct_vec3_t *f
     return fct_err_set (err, FCT_EINVAL, "RTI fit: the %zu light directions do not determine the "
                         "%s coefficients (too few distinct lights?); check the LP file", lights,
                         f->need_hsh && !f->Lh_ok ? "HSH" : "PTM");
+  /* explicit inverses for the far-light fast path: a matrix-vector product
+   * per pixel, vectorised over the pixels of a tile */
+  for (int j = 0; j < 9; j++)
+    {
+      double e[9] = { 0 }, x[9];
+      e[j] = 1;
+      if (f->need_ptm && j < PTM_T)
+        {
+          chol_solve (f->Lp, PTM_T, PTM_T, e, x);
+          for (int i = 0; i < PTM_T; i++)
+            f->Pinv[i * PTM_T + j] = (float) x[i];
+        }
+      if (f->need_hsh && j < f->Th)
+        {
+          chol_solve (f->Lh, f->Th, 9, e, x);
+          for (int i = 0; i < f->Th; i++)
+            f->Hinv[i * f->Th + j] = (float) x[i];
+        }
+      if (f->need_hsh && j < 4)
+        {
+          chol_solve (f->Lh, 4, 9, e, x);
+          for (int i = 0; i < 4; i++)
+            f->Hinv2[i * 4 + j] = (float) x[i];
+        }
+    }
   choose_eval (f);
   if (f->E > 0)
     {
@@ -641,6 +687,202 @@ eval_predict (const fct_rti_fit_t *f, fct_vec3_t l, const double *Bp, const doub
     }
 }
 
+/* B[t][x] = sum_k A[k][t] I_k[x] (times the mask) for the nx pixels of a
+ * tile: the normal equations' right-hand sides, the bulk of the work.
+ * Register-blocked: 4 pixels (one SSE vector) by all T terms in
+ * registers, one pass over the K lights; the weights are pre-broadcast
+ * (f->Av).  T is a compile-time constant in each instance so that the
+ * accumulators stay in registers. */
+typedef float v4sf __attribute__ ((vector_size (16)));
+
+static inline __attribute__ ((always_inline)) void
+acc_kernel (const int T, const v4sf *restrict Av, const float *restrict A, size_t K,
+            const float *I0, size_t kstride, const uint8_t *u0, size_t ustride, size_t nx,
+            float *restrict B)
+{
+  size_t x = 0;
+  for (; x + 4 <= nx; x += 4)
+    {
+      v4sf acc[MAX_T];
+      for (int t = 0; t < T; t++)
+        acc[t] = (v4sf) { 0, 0, 0, 0 };
+      for (size_t k = 0; k < K; k++)
+        {
+          v4sf v;
+          memcpy (&v, I0 + k * kstride + x, sizeof v);
+          if (u0)
+            {
+              const uint8_t *u = u0 + k * ustride + x;
+              v4sf m = { u[0] ? 1.0f : 0.0f, u[1] ? 1.0f : 0.0f, u[2] ? 1.0f : 0.0f,
+                         u[3] ? 1.0f : 0.0f };
+              v *= m;
+            }
+          const v4sf *a = Av + k * (size_t) T;
+          for (int t = 0; t < T; t++)
+            acc[t] += a[t] * v;
+        }
+      for (int t = 0; t < T; t++)
+        memcpy (B + (size_t) t * TILE_X + x, &acc[t], sizeof acc[t]);
+    }
+  for (; x < nx; x++) /* the tail, one pixel at a time */
+    {
+      float acc[MAX_T] = { 0 };
+      for (size_t k = 0; k < K; k++)
+        {
+          float v = I0[k * kstride + x];
+          if (u0 && !u0[k * ustride + x])
+            continue;
+          for (int t = 0; t < T; t++)
+            acc[t] += A[k * (size_t) T + (size_t) t] * v;
+        }
+      for (int t = 0; t < T; t++)
+        B[(size_t) t * TILE_X + x] = acc[t];
+    }
+}
+
+static void
+accumulate (const fct_rti_fit_t *f, const float *I0, size_t kstride, const uint8_t *u0,
+            size_t ustride, size_t nx, float *B)
+{
+  const v4sf *Av = (const v4sf *) f->Av;
+  switch (f->Tall)
+    {
+#define ACC_CASE(T)                                                                \
+    case T:                                                                        \
+      if (u0)                                                                      \
+        acc_kernel (T, Av, f->A, f->K, I0, kstride, u0, ustride, nx, B);          \
+      else                                                                         \
+        acc_kernel (T, Av, f->A, f->K, I0, kstride, NULL, ustride, nx, B);        \
+      break;
+      ACC_CASE (4) ACC_CASE (6) ACC_CASE (9) ACC_CASE (10) ACC_CASE (15)
+#undef ACC_CASE
+    default:
+      acc_kernel (f->Tall, Av, f->A, f->K, I0, kstride, u0, ustride, nx, B);
+    }
+}
+
+/* Stores one pixel's record (canonical planes of every output basis) as
+ * half floats and adds what is stored to the running ranges. */
+static inline void
+store_rec (const fct_rti_fit_t *f, scratch_t *sc, float *rec, uint16_t *dst)
+{
+  for (int p = 0; p < f->rec; p++)
+    {
+      float v = rec[p];
+      v = v > HALF_CLAMP ? HALF_CLAMP : (v < -HALF_CLAMP ? -HALF_CLAMP : v);
+      dst[p] = f2h (v);
+      rec[p] = h2f (dst[p]); /* the ranges follow what is stored */
+    }
+  for (int o = 0; o < f->nout; o++)
+    fct_rti_quant_add (&sc->quant[o], rec + f->out_off[o], 1);
+}
+
+/* The far-light, unmasked fit of the nx pixels of a tile from B: the
+ * products with the shared inverses, vectorised over the pixels, then the
+ * per-pixel LRGB normalisation and the records.  Same results as
+ * pixel_outputs up to float rounding (the inverses are float). */
+static void
+fast_tile (const fct_rti_fit_t *f, scratch_t *sc, const float *B, size_t nx, uint16_t *dst)
+{
+  float C[3][MAX_T][TILE_X], C2[3][4][TILE_X];
+  const int Th = f->Th, oh = f->off_h;
+  const bool h2 = f->need_hsh && Th == 9; /* HSH2 from the HSH3 system's leading block */
+  for (int c = 0; c < 3; c++)
+    {
+      const float *Bc = B + (size_t) c * MAX_T * TILE_X;
+      if (f->need_ptm)
+        for (int i = 0; i < PTM_T; i++)
+          {
+            float *o = C[c][i];
+            memset (o, 0, sizeof (float) * nx);
+            for (int j = 0; j < PTM_T; j++)
+              {
+                float a = f->Pinv[i * PTM_T + j];
+                const float *b = Bc + (size_t) j * TILE_X;
+                for (size_t x = 0; x < nx; x++)
+                  o[x] += a * b[x];
+              }
+          }
+      if (f->need_hsh)
+        for (int i = 0; i < Th; i++)
+          {
+            float *o = C[c][oh + i];
+            memset (o, 0, sizeof (float) * nx);
+            for (int j = 0; j < Th; j++)
+              {
+                float a = f->Hinv[i * Th + j];
+                const float *b = Bc + (size_t) (oh + j) * TILE_X;
+                for (size_t x = 0; x < nx; x++)
+                  o[x] += a * b[x];
+              }
+          }
+      if (h2)
+        for (int i = 0; i < 4; i++)
+          {
+            float *o = C2[c][i];
+            memset (o, 0, sizeof (float) * nx);
+            for (int j = 0; j < 4; j++)
+              {
+                float a = f->Hinv2[i * 4 + j];
+                const float *b = Bc + (size_t) (oh + j) * TILE_X;
+                for (size_t x = 0; x < nx; x++)
+                  o[x] += a * b[x];
+              }
+          }
+    }
+  float rec[MAX_OUT * 27 + 16];
+  for (size_t x = 0; x < nx; x++)
+    {
+      for (int o = 0; o < f->nout; o++)
+        {
+          float *r = rec + f->out_off[o];
+          switch (f->out_basis[o])
+            {
+            case FCT_RTI_HSH3:
+              for (int c = 0; c < 3; c++)
+                for (int t = 0; t < 9; t++)
+                  r[c * 9 + t] = C[c][oh + t][x];
+              break;
+            case FCT_RTI_HSH2:
+              for (int c = 0; c < 3; c++)
+                for (int t = 0; t < 4; t++)
+                  r[c * 4 + t] = h2 ? C2[c][t][x] : C[c][oh + t][x];
+              break;
+            case FCT_RTI_PTM_RGB:
+              for (int c = 0; c < 3; c++)
+                for (int i = 0; i < PTM_T; i++)
+                  r[c * 6 + i] = C[c][i][x];
+              break;
+            case FCT_RTI_PTM_LRGB:
+              {
+                double a[PTM_T], den = 0, num[3] = { 0 }, m = 0, rho[3];
+                for (int i = 0; i < PTM_T; i++)
+                  {
+                    double by = ((double) B[(size_t) i * TILE_X + x]
+                                 + B[((size_t) MAX_T + (size_t) i) * TILE_X + x]
+                                 + B[((size_t) 2 * MAX_T + (size_t) i) * TILE_X + x]) / 3;
+                    a[i] = ((double) C[0][i][x] + C[1][i][x] + C[2][i][x]) / 3;
+                    den += a[i] * by;
+                    for (int c = 0; c < 3; c++)
+                      num[c] += a[i] * B[((size_t) c * MAX_T + (size_t) i) * TILE_X + x];
+                  }
+                for (int c = 0; c < 3; c++)
+                  {
+                    rho[c] = den > 1e-30 && num[c] > 0 ? num[c] / den : 0;
+                    m = rho[c] > m ? rho[c] : m;
+                  }
+                for (int i = 0; i < PTM_T; i++)
+                  r[i] = m > 0 ? (float) (a[i] * m) : 0.0f;
+                for (int c = 0; c < 3; c++)
+                  r[6 + c] = m > 0 ? (float) (rho[c] / m) : 0.0f;
+              }
+              break;
+            }
+        }
+      store_rec (f, sc, rec, dst + x * (size_t) f->rec);
+    }
+}
+
 /* Rows [r0, r1) of the current strip (one block). */
 static int
 do_block (fct_rti_fit_t *f, int r0, int r1, int thread, fct_err_t *err)
@@ -660,33 +902,15 @@ do_block (fct_rti_fit_t *f, int r0, int r1, int thread, fct_err_t *err)
           size_t nx = W - x0 < TILE_X ? W - x0 : TILE_X;
           float *B = sc->B;
           if (!perpix)
-            {
-              memset (B, 0, 3 * MAX_T * TILE_X * sizeof (float));
-              for (size_t k = 0; k < K; k++)
-                {
-                  const float *ak = f->A + k * (size_t) Tall;
-                  const uint8_t *u = mask ? s->used + (k * R + (size_t) r) * W + x0 : NULL;
-                  for (int c = 0; c < 3; c++)
-                    {
-                      const float *I = s->rgb + ((k * 3 + (size_t) c) * R + (size_t) r) * W + x0;
-                      float tmp[TILE_X];
-                      const float *v = I;
-                      if (u)
-                        {
-                          for (size_t x = 0; x < nx; x++)
-                            tmp[x] = u[x] ? I[x] : 0.0f;
-                          v = tmp;
-                        }
-                      for (int t = 0; t < Tall; t++)
-                        {
-                          float a = ak[t];
-                          float *b = B + ((size_t) c * MAX_T + (size_t) t) * TILE_X;
-                          for (size_t x = 0; x < nx; x++)
-                            b[x] += a * v[x];
-                        }
-                    }
-                }
-            }
+            for (int c = 0; c < 3; c++)
+              accumulate (f, s->rgb + ((size_t) c * R + (size_t) r) * W + x0, 3 * R * W,
+                          mask ? s->used + (size_t) r * W + x0 : NULL, R * W, nx,
+                          B + (size_t) c * MAX_T * TILE_X);
+          const bool fast = !perpix && !mask;
+          if (fast && f->nout)
+            fast_tile (f, sc, B, nx, f->chunk + (crow * W + x0) * (size_t) f->rec);
+          if (fast && f->E == 0)
+            continue; /* nothing left per pixel */
           for (size_t xi = 0; xi < nx; xi++)
             {
               size_t x = x0 + xi;
@@ -799,20 +1023,10 @@ do_block (fct_rti_fit_t *f, int r0, int r1, int thread, fct_err_t *err)
                   lh_ok = f->need_hsh && chol (Mh, Th, 9, Lh);
                   lp = Lp, lh = Lh;
                 }
-              float *rec = f->nout ? recbuf : NULL;
-              if (rec)
+              if (f->nout && !fast)
                 {
-                  pixel_outputs (f, Bp, Bh, lp, lp_ok, lh, lh_ok, rec);
-                  uint16_t *dst = f->chunk + (crow * W + x) * (size_t) f->rec;
-                  for (int p = 0; p < f->rec; p++)
-                    {
-                      float v = rec[p];
-                      v = v > HALF_CLAMP ? HALF_CLAMP : (v < -HALF_CLAMP ? -HALF_CLAMP : v);
-                      dst[p] = f2h (v);
-                      rec[p] = h2f (dst[p]); /* the ranges follow what is stored */
-                    }
-                  for (int o = 0; o < f->nout; o++)
-                    fct_rti_quant_add (&sc->quant[o], rec + f->out_off[o], 1);
+                  pixel_outputs (f, Bp, Bh, lp, lp_ok, lh, lh_ok, recbuf);
+                  store_rec (f, sc, recbuf, f->chunk + (crow * W + x) * (size_t) f->rec);
                 }
               /* leave-one-out */
               for (int e = 0; e < f->E; e++)
