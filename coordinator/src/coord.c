@@ -718,6 +718,18 @@ on_request (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m, fct_err_t *
       reply (c, p, m->req, 400, note, NULL, 0);
       return 0;
     }
+    /* Every input must be stored already, or the job could only fail. */
+    for (size_t i = 0; i < m->nentries; i++) {
+      uint64_t size;
+      if (!fct_blobstore_has (c->blobs, m->entries[i].sha, &size) || size != m->entries[i].size) {
+        snprintf (note, sizeof note,
+                  "SUBMIT %s: input %s is not in the blob store (or has another size); upload it "
+                  "first (PUT_BEGIN)",
+                  m->job, m->entries[i].name);
+        reply (c, p, m->req, 400, note, NULL, 0);
+        return 0;
+      }
+    }
     if (txn (c, err)
         || fct_journal_submit (c->journal, m, c->wall, &status, note, sizeof note, err))
       return -1;

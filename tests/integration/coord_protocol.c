@@ -157,6 +157,19 @@ job_state (void *s, const char *job, char *reason, size_t cap)
   return state;
 }
 
+/* "missing" when the coordinator answers 404 for the job. */
+static const char *
+job_state_or_missing (void *s, const char *job, char *buf, size_t cap)
+{
+  fct_msg_t m;
+  fct_msg_init (&m, FCT_CMD_STATUS);
+  m.scope = FCT_SCOPE_JOB;
+  snprintf (m.id, sizeof m.id, "%s", job);
+  int st = request (s, &m, NULL, 3000000);
+  snprintf (buf, cap, "%s", st == 404 ? "missing" : "present");
+  return buf;
+}
+
 static int
 submit (void *s, const char *job, const char *params, uint64_t req)
 {
@@ -308,6 +321,25 @@ main (void)
   CHECK (submit (cl, "J1", "{}", 2) == 208);
   CHECK (submit (cl, "J1", "{\"x\": 1}", 3) == 409);
   CHECK (submit (cl, "J2", "{\"fail\": \"boom\"}", 4) == 201);
+  /* An input that was never uploaded: refused (400), nothing stored. */
+  {
+    fct_msg_t m;
+    fct_entry_t e = { "tiles/t/img.jpg", 123, { 5 } };
+    fct_msg_init (&m, FCT_CMD_SUBMIT);
+    snprintf (m.job, sizeof m.job, "J9");
+    snprintf (m.kind, sizeof m.kind, "fit_tile");
+    snprintf (m.painting, sizeof m.painting, "P1");
+    m.entries = &e;
+    m.nentries = 1;
+    CHECK (request (cl, &m, NULL, 6) == 400);
+    char r[64];
+    CHECK (!strcmp (job_state_or_missing (cl, "J9", r, sizeof r), "missing"));
+    fct_msg_init (&m, FCT_CMD_SUBMIT);
+    snprintf (m.job, sizeof m.job, "J9");
+    snprintf (m.kind, sizeof m.kind, "bogus_kind");
+    snprintf (m.painting, sizeof m.painting, "P1");
+    CHECK (request (cl, &m, NULL, 7) == 400);
+  }
 
   /* --- a worker session --- */
   void *w1 = dealer ();
