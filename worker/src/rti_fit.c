@@ -709,7 +709,11 @@ acc_kernel (const int T, const v4sf *restrict Av, const float *restrict A, size_
       for (size_t k = 0; k < K; k++)
         {
           v4sf v;
-          memcpy (&v, I0 + k * kstride + x, sizeof v);
+          const float *pk = I0 + k * kstride + x;
+          /* 90 rows far apart defeat the hardware prefetcher: ask for
+           * the next cache line of this light's row now */
+          __builtin_prefetch (pk + 16);
+          memcpy (&v, pk, sizeof v);
           if (u0)
             {
               const uint8_t *u = u0 + k * ustride + x;
