@@ -162,7 +162,7 @@ fct_synth_layout_make (const fct_synth_params_t *p, fct_synth_layout_t *l, fct_e
       {
         int i = r * p->tiles_x + c;
         fct_synth_pose_t *t = &l->tiles[i];
-        snprintf (t->id, sizeof t->id, "r%02d_c%02d", r, c);
+        snprintf (t->id, sizeof t->id, "r%02u_c%02u", (unsigned) r % 100u, (unsigned) c % 100u);
         t->row = r;
         t->col = c;
         t->nominal_x = (double) c * (p->tile_w - l->overlap_x);
