@@ -564,6 +564,10 @@ struct fct_image_writer
   int next_y = 0;
   bool failed = false;
   std::vector<unsigned char> scratch;
+  int tile = 0;                    /* tile side, 0 for scanline files */
+  size_t row_bytes = 0;            /* one row in the file's type */
+  std::vector<unsigned char> band; /* tile rows of a tiled file, filled in order */
+  OIIO::TypeDesc file_type;        /* the type stored, for write_tiles */
 };
 
 enum class fmt_kind
@@ -592,7 +596,8 @@ kind_of (const char *path)
 
 static int
 writer_open (const char *path, int width, int height, int channels,
-             const fct_image_write_opts_t *opts, fct_image_writer_t **writer, fct_err_t *err)
+             const fct_image_write_opts_t *opts, int tile, fct_image_writer_t **writer,
+             fct_err_t *err)
 {
   setup ();
   fct_image_write_opts_t o = { FCT_PIX_F32, 0, NULL };
@@ -665,6 +670,15 @@ writer_open (const char *path, int width, int height, int channels,
     case fmt_kind::NONE: break;
     }
 
+  if (tile != 0)
+    {
+      if (k != fmt_kind::TIFF && k != fmt_kind::EXR)
+        return fct_err_set (err, FCT_EINVAL, "%s: tiles are for TIFF and EXR only", path);
+      if (tile < 16 || tile > 4096 || tile % 16 != 0)
+        return fct_err_set (err, FCT_EINVAL,
+                            "%s: tile side %d, expected a multiple of 16 in 16..4096", path, tile);
+    }
+
   auto *w = new fct_image_writer ();
   std::unique_ptr<fct_image_writer> guard (w);
   w->path = path;
@@ -684,6 +698,18 @@ writer_open (const char *path, int width, int height, int channels,
                           m.c_str ());
     }
   OIIO::ImageSpec spec (width, height, channels, td);
+  w->row_bytes = (size_t)width * (size_t)channels * td.size ();
+  w->file_type = td;
+  if (tile)
+    {
+      spec.tile_width = spec.tile_height = tile;
+      spec.tile_depth = 1;
+      w->tile = tile;
+      size_t band_bytes;
+      if (!fct_size_mul (w->row_bytes, (size_t)tile, &band_bytes) || band_bytes > FCT_MAX_ALLOC)
+        return fct_err_set (err, FCT_ENOMEM, "%s: tile band too large", path);
+      w->band.resize (band_bytes);
+    }
   spec.attribute ("oiio:UnassociatedAlpha", 1);
   if (k == fmt_kind::JPEG)
     {
@@ -707,16 +733,16 @@ writer_open (const char *path, int width, int height, int channels,
 }
 
 extern "C" int
-fct_image_writer_open (const char *path, int width, int height, int channels,
-                       const fct_image_write_opts_t *opts, fct_image_writer_t **writer,
-                       fct_err_t *err)
+fct_image_writer_open_tiled (const char *path, int width, int height, int channels,
+                             const fct_image_write_opts_t *opts, int tile,
+                             fct_image_writer_t **writer, fct_err_t *err)
 {
   if (!path || !writer)
     return fct_err_set (err, FCT_EINVAL, "image_writer_open: NULL argument");
   *writer = NULL;
   try
     {
-      return writer_open (path, width, height, channels, opts, writer, err);
+      return writer_open (path, width, height, channels, opts, tile, writer, err);
     }
   catch (const std::bad_alloc &)
     {
@@ -726,6 +752,14 @@ fct_image_writer_open (const char *path, int width, int height, int channels,
     {
       return fct_err_set (err, FCT_EINTERNAL, "%s: unexpected error creating the image", path);
     }
+}
+
+extern "C" int
+fct_image_writer_open (const char *path, int width, int height, int channels,
+                       const fct_image_write_opts_t *opts, fct_image_writer_t **writer,
+                       fct_err_t *err)
+{
+  return fct_image_writer_open_tiled (path, width, height, channels, opts, 0, writer, err);
 }
 
 static inline float
@@ -746,9 +780,11 @@ write_rows (fct_image_writer_t *w, int y0, int y1, const float *rows, fct_err_t 
                         "%s: rows [%d, %d) written, expected rows from %d (height %d)", path, y0,
                         y1, w->next_y, w->height);
   const size_t row_vals = (size_t)w->width * (size_t)w->channels;
-  for (int y = y0; y < y1; y += CHUNK_ROWS)
+  for (int y = y0, ye; y < y1; y = ye)
     {
-      int ye = std::min (y1, y + CHUNK_ROWS);
+      ye = std::min (y1, y + CHUNK_ROWS);
+      if (w->tile)
+        ye = std::min (ye, y - y % w->tile + w->tile); /* stay inside one band */
       const float *src = rows + (size_t)(y - y0) * row_vals;
       size_t n = (size_t)(ye - y) * row_vals;
       const void *data = src;
@@ -783,7 +819,27 @@ write_rows (fct_image_writer_t *w, int y0, int y1, const float *rows, fct_err_t 
         }
       /* data is in the file's type by now: say "native" (UNKNOWN) so that
        * OIIO converts nothing and stages nothing. */
-      if (!w->out->write_scanlines (y, ye, 0, OIIO::TypeDesc::UNKNOWN, data))
+      bool ok;
+      if (w->tile)
+        {
+          /* Collect the band; write it when its last row is in.  OIIO 2.4's
+           * generic write_tiles (TIFF) garbles the partial tiles at the
+           * right and bottom edges when told "native" (UNKNOWN); naming the
+           * stored type with explicit strides writes them right (unit.image
+           * compares a tiled file with a scanline one). */
+          int b = y - y % w->tile;
+          memcpy (w->band.data () + (size_t)(y - b) * w->row_bytes, data,
+                  (size_t)(ye - y) * w->row_bytes);
+          ok = true;
+          if (ye == b + w->tile || ye == w->height)
+            ok = w->out->write_tiles (0, w->width, b, ye, 0, 1, w->file_type, w->band.data (),
+                                      (OIIO::stride_t) (w->row_bytes / w->width),
+                                      (OIIO::stride_t)w->row_bytes,
+                                      (OIIO::stride_t) (w->row_bytes * (size_t)(ye - b)));
+        }
+      else
+        ok = w->out->write_scanlines (y, ye, 0, OIIO::TypeDesc::UNKNOWN, data);
+      if (!ok)
         {
           std::string m = flatten (w->out->geterror ());
           w->failed = true;

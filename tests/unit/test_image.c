@@ -703,19 +703,111 @@ test_streaming_memory (void)
 }
 
 /* Tiled TIFF and EXR (common from other imaging software) cannot be read by
- * scanline; the adapter reads bands of tiles.  Tiled copies are made with
- * oiiotool (openimageio-tools, installed by ops/install-deps.sh) from files
- * our writer made; 300 x 200 with 64 x 64 tiles leaves partial tiles at the
- * right and bottom.  Whole and strip reads must equal the scanline file's
- * exactly: the pixels are the same numbers, only the layout differs. */
+ * scanline; the adapter reads bands of tiles.  The tiled files come from our
+ * own tiled writer, fed in 50-row strips that do not line up with the
+ * 64-row bands; 300 x 200 with 64 x 64 tiles leaves partial tiles at the
+ * right and bottom.  That the files really are tiled is checked in their
+ * bytes (TIFF tag 322 TileWidth; the EXR "tiles" attribute).  Whole and
+ * strip reads must equal the scanline file's exactly: same numbers, other
+ * layout. */
+static bool
+is_tiled_file (const char *path, bool exr)
+{
+  FILE *f = fopen (path, "rb");
+  if (!f)
+    return false;
+  unsigned char buf[4096];
+  size_t n = fread (buf, 1, sizeof buf, f);
+  fclose (f);
+  if (exr)
+    {
+      const char key[] = "tiles\0tiledesc"; /* attribute name, then type name */
+      for (size_t i = 0; i + sizeof key - 1 <= n; i++)
+        if (!memcmp (buf + i, key, sizeof key - 1))
+          return true;
+      return false;
+    }
+  if (n < 8 || memcmp (buf, "II*\0", 4) != 0)
+    return false; /* our writer makes little-endian TIFF on x86 */
+  size_t ifd = buf[4] | buf[5] << 8 | (size_t)buf[6] << 16 | (size_t)buf[7] << 24;
+  if (ifd + 2 > n)
+    return false;
+  size_t count = buf[ifd] | buf[ifd + 1] << 8;
+  for (size_t i = 0; i < count && ifd + 2 + 12 * i + 2 <= n; i++)
+    {
+      const unsigned char *e = buf + ifd + 2 + 12 * i;
+      if ((e[0] | e[1] << 8) == 322)
+        return true;
+    }
+  return false;
+}
+
+/* Moves the data window of an uncompressed scanline EXR of `height` lines
+ * by (dx, dy), in place.  Returns false if the layout is not the expected
+ * one (which fails the test rather than testing nothing). */
+static bool
+shift_exr_window (const char *path, int dx, int dy, int height)
+{
+  char *d = NULL;
+  size_t n = 0;
+  fct_err_t err;
+  fct_err_clear (&err);
+  if (fct_read_file (path, 1 << 24, &d, &n, &err) != 0)
+    return false;
+  bool ok = false;
+  const char key[] = "dataWindow\0box2i\0";
+  size_t at = 0;
+  for (size_t i = 8; i + sizeof key - 1 + 20 <= n; i++)
+    if (!memcmp (d + i, key, sizeof key - 1))
+      {
+        at = i + sizeof key - 1 + 4; /* after the attribute size */
+        break;
+      }
+  /* The header ends with a NUL after the last attribute; the offset table
+   * (height uint64) follows.  Find it as the byte after "\0\0" that ends
+   * the last attribute: simplest is to search for the first offset, which
+   * points just past the table. */
+  if (at)
+    {
+      int32_t box[4];
+      memcpy (box, d + at, 16);
+      box[0] += dx, box[1] += dy, box[2] += dx, box[3] += dy;
+      memcpy (d + at, box, 16);
+      for (size_t t = at + 16; t + 8 * (size_t)height <= n; t++)
+        {
+          uint64_t first;
+          memcpy (&first, d + t, 8);
+          if (d[t - 1] == '\0' && first == t + 8 * (size_t)height)
+            {
+              ok = true;
+              for (int y = 0; y < height && ok; y++)
+                {
+                  uint64_t off;
+                  memcpy (&off, d + t + 8 * (size_t)y, 8);
+                  if (off + 4 > n)
+                    {
+                      ok = false;
+                      break;
+                    }
+                  int32_t line;
+                  memcpy (&line, d + off, 4);
+                  ok = line == y;
+                  line += dy;
+                  memcpy (d + off, &line, 4);
+                }
+              break;
+            }
+        }
+    }
+  if (ok)
+    ok = fct_write_file (path, d, n, &err) == 0;
+  free (d);
+  return ok;
+}
+
 static void
 test_tiled (void)
 {
-  if (system ("command -v oiiotool >/dev/null 2>&1") != 0)
-    {
-      printf ("tiled-file check skipped: oiiotool not found (install openimageio-tools)\n");
-      return;
-    }
   fct_err_t err;
   fct_err_clear (&err);
   fct_image_t img;
@@ -729,13 +821,19 @@ test_tiled (void)
                 { "scanh.exr", "tiledh.exr", FCT_PIX_F16 } };
   for (size_t k = 0; k < 2; k++)
     {
-      char ps[1024], pt[1024], cmd[4400];
+      char ps[1024], pt[1024];
       path_in (ps, sizeof ps, files[k].scan);
       path_in (pt, sizeof pt, files[k].tiled);
       fct_image_write_opts_t o = { files[k].type, 0, NULL };
       REQUIRE (fct_image_write (ps, &img, &o, &err) == 0);
-      snprintf (cmd, sizeof cmd, "oiiotool '%s' --tile 64 64 -o '%s'", ps, pt);
-      REQUIRE (system (cmd) == 0);
+      fct_image_writer_t *w = NULL;
+      REQUIRE (fct_image_writer_open_tiled (pt, 300, 200, 3, &o, 64, &w, &err) == 0);
+      for (int y = 0; y < 200; y += 50)
+        REQUIRE (fct_image_writer_write_rows (w, y, y + 50, img.data + (size_t)y * 300 * 3, &err)
+                 == 0);
+      REQUIRE (fct_image_writer_close (&w, &err) == 0);
+      CHECK_MSG (is_tiled_file (pt, k == 1), "%s is not tiled", pt);
+      CHECK (!is_tiled_file (ps, k == 1));
       fct_image_t a = { 0 }, b = { 0 };
       REQUIRE (fct_image_read (ps, 3, &a, &err) == 0);
       if (fct_image_read (pt, 3, &b, &err) != 0)
@@ -767,14 +865,17 @@ test_tiled (void)
       fct_image_reader_destroy (&r);
       /* A data window that does not start at (0, 0): EXR carries one (the
        * usual case for renders); the data window is the image, so the
-       * pixels equal the original's.  (TIFF XPosition is not checked:
-       * oiiotool's --origin moves TIFF pixels too, so it is no reference.) */
+       * pixels equal the original's.  The file is our own uncompressed
+       * scanline EXR with its dataWindow moved by (+10, +20) in place
+       * (OpenEXR 2.0 layout: the box2i attribute, and the y that starts
+       * each one-line block listed in the offset table). */
       if (k == 1)
         {
           char po[1024];
           path_in (po, sizeof po, "origin.exr");
-          snprintf (cmd, sizeof cmd, "oiiotool '%s' --origin +10+20 -o '%s'", pt, po);
-          REQUIRE (system (cmd) == 0);
+          fct_image_write_opts_t raw_exr = { FCT_PIX_F16, 0, "none" };
+          REQUIRE (fct_image_write (po, &img, &raw_exr, &err) == 0);
+          REQUIRE (shift_exr_window (po, 10, 20, 200));
           fct_image_t og = { 0 };
           if (fct_image_read (po, 3, &og, &err) == 0)
             CHECK_MSG (og.width == 300 && og.height == 200
@@ -787,6 +888,18 @@ test_tiled (void)
       fct_image_free (&a);
       fct_image_free (&b);
     }
+  /* Tiles only for TIFF and EXR, sides a multiple of 16. */
+  char p[1024];
+  fct_image_writer_t *w = NULL;
+  fct_image_write_opts_t o8 = { FCT_PIX_U8, 0, NULL };
+  path_in (p, sizeof p, "tiled.png");
+  fct_err_clear (&err);
+  CHECK (fct_image_writer_open_tiled (p, 300, 200, 3, &o8, 64, &w, &err) == -1
+         && err.code == FCT_EINVAL && w == NULL);
+  path_in (p, sizeof p, "tiled.tif");
+  fct_err_clear (&err);
+  CHECK (fct_image_writer_open_tiled (p, 300, 200, 3, &o8, 40, &w, &err) == -1
+         && err.code == FCT_EINVAL && strstr (err.msg, "multiple of 16"));
   fct_image_free (&img);
 }
 
@@ -949,14 +1062,28 @@ main (void)
   const char *tmpdir = getenv ("TMPDIR");
   snprintf (root, sizeof root, "%s/fct_test_image_XXXXXX", tmpdir ? tmpdir : "/tmp");
   REQUIRE (mkdtemp (root));
-  test_streaming_memory (); /* first, while the peak RSS is still low */
-  test_round_trips ();
-  test_strips ();
-  test_channels ();
-  test_bad_files ();
-  test_writer ();
-  test_raw ();
-  test_tiled ();
+  /* Each part is timed (printed, not asserted) to keep the test fast. */
+  struct
+  {
+    const char *name;
+    void (*fn) (void);
+  } parts[] = { { "streaming", test_streaming_memory }, /* first: peak RSS still low */
+                { "round trips", test_round_trips },
+                { "strips", test_strips },
+                { "channels", test_channels },
+                { "bad files", test_bad_files },
+                { "writer", test_writer },
+                { "raw", test_raw },
+                { "tiled", test_tiled } };
+  for (size_t i = 0; i < sizeof parts / sizeof parts[0]; i++)
+    {
+      struct timespec t0, t1;
+      clock_gettime (CLOCK_MONOTONIC, &t0);
+      parts[i].fn ();
+      clock_gettime (CLOCK_MONOTONIC, &t1);
+      printf ("%-12s %.2f s\n", parts[i].name,
+              (double)(t1.tv_sec - t0.tv_sec) + 1e-9 * (double)(t1.tv_nsec - t0.tv_nsec));
+    }
   fct_err_t err;
   fct_err_clear (&err);
   CHECK (fct_rm_rf (root, &err) == 0);

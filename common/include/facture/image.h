@@ -112,6 +112,14 @@ extern "C"
                              const fct_image_write_opts_t *opts, fct_image_writer_t **writer,
                              fct_err_t *err);
 
+  /* As fct_image_writer_open, for TIFF or EXR in square tiles of side `tile`
+   * (a multiple of 16, 16..4096) instead of scanlines; tile 0 means
+   * scanlines.  Rows are still given in order; the writer holds one band of
+   * tiles (tile rows x width). */
+  int fct_image_writer_open_tiled (const char *path, int width, int height, int channels,
+                                   const fct_image_write_opts_t *opts, int tile,
+                                   fct_image_writer_t **writer, fct_err_t *err);
+
   /* Appends rows [y0, y1); y0 must equal the number of rows written so far. */
   int fct_image_writer_write_rows (fct_image_writer_t *writer, int y0, int y1, const float *rows,
                                    fct_err_t *err);
