@@ -251,6 +251,27 @@ main (int argc, char **argv)
   print_stage_times (rep);
   printf ("RATIO fit/decode = %.2f (steady state, target <= 1.5); first tile of a capture %.2f\n",
           t_fit2 / t_dec, t_fit1 / t_dec);
+  /* 3. (rti) The same warm fit with the RTI files too (HSH3 .rti, PTM-LRGB,
+   * both web RTIs), in the same run: what they add (issue 3: <= 25 %). */
+  {
+    char out3[1100];
+    snprintf (out3, sizeof out3, "%s/fit3", dir);
+    char *fit3[] = { facture, "fit", tile, "--out", out3, "--threads", th, "--log", "warn", "--rti",
+                     NULL };
+    double t_fit3 = 0;
+    long rss3 = 0;
+    if (run (fit3, &t_fit3, &rss3) != 0)
+      {
+        fprintf (stderr, "fit_tile: facture fit --rti failed\n");
+        goto done;
+      }
+    printf ("  fit --rti (+ HSH3 .rti, PTM-LRGB, web RTIs): %.2f s, peak RSS %.0f MiB\n", t_fit3,
+            rss3 / 1024.0);
+    printf ("RTI_ADDS = %.0f %% of the fit time (fit --rti / fit - 1, target <= 25 %%)\n",
+            100 * (t_fit3 / t_fit2 - 1));
+    if (rss3 > rss2)
+      rss2 = rss3;
+  }
   printf ("PEAK_RSS = %.0f MiB (target <= 2048)\n", (rss1 > rss2 ? rss1 : rss2) / 1024.0);
   status = 0;
 done:
