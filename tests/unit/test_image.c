@@ -529,25 +529,50 @@ test_bad_files (void)
   fct_err_clear (&err);
   CHECK (fct_image_reader_open (p, &r, &err) == -1 && err.code == FCT_ERANGE);
   CHECK (strstr (err.msg, "huge.pgm") && strstr (err.msg, "70000"));
-  unsigned char png[8 + 25 + 12];
-  memcpy (png, "\x89PNG\r\n\x1a\n", 8);
-  put32 (png + 8, 13);
-  memcpy (png + 12, "IHDR", 4);
-  put32 (png + 16, 70000);
-  put32 (png + 20, 70000);
-  png[24] = 8; /* bit depth */
-  png[25] = 2; /* RGB */
-  png[26] = png[27] = png[28] = 0;
-  put32 (png + 29, crc32_png (png + 12, 17));
-  put32 (png + 33, 0);
-  memcpy (png + 37, "IEND", 4);
-  put32 (png + 41, crc32_png (png + 37, 4));
-  path_in (p, sizeof p, "huge.png");
-  write_bytes (p, png, sizeof png);
-  fct_err_clear (&err);
-  CHECK (fct_image_reader_open (p, &r, &err) == -1
-         && (err.code == FCT_ERANGE || err.code == FCT_EFORMAT));
-  CHECK (strstr (err.msg, "huge.png") != NULL);
+  /* The PNG: IHDR, a 3-byte IDAT (libpng reads the header up to the first
+   * IDAT), IEND; CRCs computed. */
+  for (int big = 0; big < 2; big++)
+    {
+      unsigned char png[8 + 25 + 15 + 12];
+      memcpy (png, "\x89PNG\r\n\x1a\n", 8);
+      put32 (png + 8, 13);
+      memcpy (png + 12, "IHDR", 4);
+      put32 (png + 16, big ? 70000 : 60000);
+      put32 (png + 20, big ? 70000 : 60000);
+      png[24] = big ? 8 : 16; /* bit depth */
+      png[25] = big ? 2 : 6;  /* RGB, or RGBA */
+      png[26] = png[27] = png[28] = 0;
+      put32 (png + 29, crc32_png (png + 12, 17));
+      put32 (png + 33, 3);
+      memcpy (png + 37, "IDAT\x78\x9c\x00", 7);
+      put32 (png + 44, crc32_png (png + 37, 7));
+      put32 (png + 48, 0);
+      memcpy (png + 52, "IEND", 4);
+      put32 (png + 56, crc32_png (png + 52, 4));
+      path_in (p, sizeof p, big ? "huge.png" : "hollow.png");
+      write_bytes (p, png, sizeof png);
+      fct_err_clear (&err);
+      if (big)
+        {
+          /* 70000 x 70000: refused from the header. */
+          CHECK_MSG (fct_image_reader_open (p, &r, &err) == -1 && err.code == FCT_ERANGE, "%s",
+                     err.msg);
+          CHECK (strstr (err.msg, "huge.png") && strstr (err.msg, "70000"));
+        }
+      else
+        {
+          /* 60000 x 60000 x 4 x 16-bit (28 GB) within the limits but with no
+           * data: opens (nothing image-sized is allocated), and the first
+           * strip fails cleanly. */
+          REQUIRE (fct_image_reader_open (p, &r, &err) == 0);
+          float *two = malloc (sizeof (float) * 60000 * 4 * 2);
+          REQUIRE (two);
+          CHECK (fct_image_reader_read_rows (r, 0, 2, 4, two, &err) == -1 && err.code == FCT_EFORMAT
+                 && strstr (err.msg, "hollow.png"));
+          free (two);
+          fct_image_reader_destroy (&r);
+        }
+    }
 
   /* Writing: unsupported extension and type/format mismatches. */
   fct_image_t s;
