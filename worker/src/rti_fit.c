@@ -1,5 +1,6 @@
-/* rti_fit.c: PTM / HSH fitting as a strip sink, leave-one-out relighting
- * test, and the streaming quantise-and-write pass (see rti_fit.h).
+/* rti_fit.c: PTM / HSH fitting as a strip sink and the leave-one-out
+ * relighting test (see rti_fit.h); the quantise-and-write pass that ends a
+ * fit is in rti_out.c, the shared object in rti_fit_internal.h.
  *
  * The least-squares problem per pixel and channel is min |A c - I|^2 with
  * A the K x T light weights; its normal equations M c = B (M = A'A,
@@ -54,72 +55,7 @@
 #include "facture/ptm.h"
 #include "facture/rti_fit.h"
 #include "facture/webrti.h"
-
-#define TILE_X 64
-#define BLOCK_ROWS 8
-#define CHUNK_ROWS 64
-#define PTM_T 6
-#define MAX_T 15 /* PTM 6 + HSH 9 */
-#define MAX_OUT 3
-#define HALF_CLAMP 65000.0f
-
-/* --- IEEE 754 binary16, round to nearest even --- */
-
-static uint16_t
-f2h (float f)
-{
-  uint32_t x;
-  memcpy (&x, &f, 4);
-  uint32_t sign = (x >> 16) & 0x8000u, ax = x & 0x7fffffffu;
-  /* the common case, a normal half: rebias the exponent and round the 13
-   * dropped bits to nearest even, in one add */
-  if (ax - 0x38800000u < 0x477ff000u - 0x38800000u)
-    return (uint16_t) (sign | ((ax - 0x38000000u + 0xfffu + ((ax >> 13) & 1u)) >> 13));
-  if (ax >= 0x7f800000u)
-    return (uint16_t) (sign | (ax > 0x7f800000u ? 0x7e00u : 0x7c00u));
-  if (ax >= 0x477ff000u) /* rounds to >= 65520: overflow */
-    return (uint16_t) (sign | 0x7c00u);
-  if (ax < 0x38800000u) /* below the smallest normal half: subnormal or 0 */
-    {
-      if (ax < 0x33000000u)
-        return (uint16_t) sign;
-      uint32_t m = (ax & 0x7fffffu) | 0x800000u;
-      int shift = 113 - (int) (ax >> 23) + 13; /* 14..24 */
-      uint32_t h = m >> shift, rem = m & ((1u << shift) - 1), half = 1u << (shift - 1);
-      if (rem > half || (rem == half && (h & 1)))
-        h++;
-      return (uint16_t) (sign | h);
-    }
-  uint32_t h = ((ax >> 13) - (112u << 10)), rem = ax & 0x1fffu;
-  if (rem > 0x1000u || (rem == 0x1000u && (h & 1)))
-    h++;
-  return (uint16_t) (sign | h);
-}
-
-static float
-h2f (uint16_t h)
-{
-  uint32_t sign = (uint32_t) (h & 0x8000u) << 16, e = (h >> 10) & 0x1fu, m = h & 0x3ffu, x;
-  if (e - 1u < 30u) /* normal */
-    {
-      x = sign | (((uint32_t) (h & 0x7fffu) << 13) + (112u << 23));
-      float f;
-      memcpy (&f, &x, 4);
-      return f;
-    }
-  if (e == 0)
-    {
-      float f = (float) m * (1.0f / 16777216.0f); /* m * 2^-24 */
-      return sign ? -f : f;
-    }
-  if (e == 31)
-    x = sign | 0x7f800000u | (m << 13);
-  else
-    x = sign | ((e + 112) << 23) | (m << 13);
-  float f;
-  memcpy (&f, &x, 4);
-  return f;
-}
+#include "rti_fit_internal.h"
 
 /* --- small dense linear algebra (row-major, leading dimension ld) --- */
 
@@ -168,73 +104,6 @@ chol_solve (const double *L, int n, int ld, const double *b, double *x)
         s -= L[k * ld + i] * x[k];
       x[i] = s / L[i * ld + i];
     }
-}
-
-/* --- the fit object --- */
-
-typedef struct {
-  double sse[FCT_RTI_EVAL_MAX][FCT_RTI_BASES];
-  double n[FCT_RTI_EVAL_MAX][FCT_RTI_BASES];
-  double ssim[FCT_RTI_EVAL_MAX][FCT_RTI_BASES];
-  double ssim_n[FCT_RTI_EVAL_MAX][FCT_RTI_BASES];
-} eval_acc_t;
-
-typedef struct {
-  float *B;        /* [3][MAX_T][TILE_X] */
-  double *wpix;    /* per-pixel light weights [K][MAX_T] (per-pixel path) */
-  float *luma;     /* [E][FCT_RTI_BASES + 1][BLOCK_ROWS][W] */
-  fct_rti_quant_t quant[MAX_OUT];
-  eval_acc_t *acc;
-} scratch_t;
-
-struct fct_rti_fit {
-  fct_rti_fit_opts_t o;
-  char out_dir[FCT_PATH_MAX], tmp_dir[FCT_PATH_MAX];
-  /* from begin */
-  int W, H;
-  size_t K;
-  fct_vec3_t *dirs;
-  bool need_ptm, need_hsh;
-  int Th, off_h, Tall;
-  float *A;                  /* [K][Tall] */
-  float *Av;                 /* [K][Tall][4]: A broadcast for the SIMD kernel (16-byte aligned) */
-  double Mp[PTM_T * PTM_T], Mh[81], Lp[PTM_T * PTM_T], Lh[81];
-  bool Lp_ok, Lh_ok;
-  float Pinv[PTM_T * PTM_T], Hinv[81], Hinv2[16]; /* inverses (fast path), Hinv is Th x Th */
-  /* outputs */
-  int nout;
-  fct_rti_basis_t out_basis[MAX_OUT];
-  int out_off[MAX_OUT], rec;  /* plane offsets in a temporary record; planes per record */
-  fct_rti_t out_hdr[MAX_OUT]; /* scale/bias after end */
-  int tfd;
-  size_t temp_bytes;
-  uint16_t *chunk;           /* [CHUNK_ROWS][W][rec] */
-  int rows_done;
-  /* eval */
-  int E;
-  int eval_idx[FCT_RTI_EVAL_MAX];
-  double (*Lp_e)[PTM_T * PTM_T], (*Lh_e)[81];
-  bool *Lp_e_ok, *Lh_e_ok;
-  fct_rti_eval_t eval[FCT_RTI_BASES];
-  double eval_light_psnr[FCT_RTI_EVAL_MAX][FCT_RTI_BASES];
-  /* threads */
-  int threads;
-  scratch_t *scr;
-  /* report */
-  double seconds;
-  char files[6][64];
-  int nfiles;
-  /* the strip being processed (valid during strip()) */
-  const fct_strip_t *s;
-  int chunk_r0;
-};
-
-static double
-now_s (void)
-{
-  struct timespec ts;
-  clock_gettime (CLOCK_MONOTONIC, &ts);
-  return (double) ts.tv_sec + ts.tv_nsec * 1e-9;
 }
 
 void
@@ -379,7 +248,7 @@ sink_begin (void *ctx, int width, int height, size_t lights, const fct_vec3_t *f
             fct_err_t *err)
 {
   fct_rti_fit_t *f = ctx;
-  double t0 = now_s ();
+  double t0 = fct_rti_now ();
   free_run (f);
   f->rows_done = 0;
   if (width < 1 || height < 1 || (size_t) width * (size_t) height > FCT_RTI_MAX_PIXELS)
@@ -499,7 +368,7 @@ sink_begin (void *ctx, int width, int height, size_t lights, const fct_vec3_t *f
         return -1;
     }
   f->temp_bytes = 0;
-  f->seconds += now_s () - t0;
+  f->seconds += fct_rti_now () - t0;
   return 0;
 }
 
@@ -1161,7 +1030,7 @@ static int
 sink_strip (void *ctx, const fct_strip_t *s, fct_pool_t *pool, fct_err_t *err)
 {
   fct_rti_fit_t *f = ctx;
-  double t0 = now_s ();
+  double t0 = fct_rti_now ();
   if (s->width != f->W || s->height != f->H || s->lights != f->K || s->y0 != f->rows_done
       || s->rows < 1 || s->y0 + s->rows > f->H)
     return fct_err_set (err, FCT_EINTERNAL, "RTI fit: strip rows %d..%d of %dx%d out of order "
@@ -1201,7 +1070,7 @@ sink_strip (void *ctx, const fct_strip_t *s, fct_pool_t *pool, fct_err_t *err)
     }
   f->rows_done += s->rows;
   f->s = NULL;
-  f->seconds += now_s () - t0;
+  f->seconds += fct_rti_now () - t0;
   return 0;
 }
 
@@ -1233,151 +1102,21 @@ finish_eval (fct_rti_fit_t *f)
     }
 }
 
-static const char *
-out_name (const fct_rti_fit_t *f, fct_rti_basis_t b)
-{
-  if (b == FCT_RTI_HSH2 || b == FCT_RTI_HSH3)
-    return "tile.rti";
-  if (b == FCT_RTI_PTM_RGB && f->o.ptm_lrgb)
-    return "tile-rgb.ptm";
-  return "tile.ptm";
-}
-
 static int
 sink_end (void *ctx, const char *out_dir, fct_err_t *err)
 {
   fct_rti_fit_t *f = ctx;
-  double t0 = now_s ();
+  double t0 = fct_rti_now ();
   if (f->rows_done != f->H)
     return fct_err_set (err, FCT_EINTERNAL, "RTI fit: only %d of %d rows arrived", f->rows_done,
                         f->H);
   if (f->E > 0 && f->scr)
     finish_eval (f);
-  if (f->nout == 0)
-    {
-      f->seconds += now_s () - t0;
-      return 0;
-    }
-  const char *dir = f->o.out_dir ? f->o.out_dir : out_dir;
-  if (!dir)
-    return fct_err_set (err, FCT_EINVAL, "RTI fit: no output folder");
-  if (fct_mkdir_p (dir, err) < 0)
-    return -1;
-  /* ranges */
-  for (int o = 0; o < f->nout; o++)
-    {
-      fct_rti_quant_t q;
-      fct_rti_quant_init (&q, f->out_basis[o]);
-      for (int t = 0; t < f->threads; t++)
-        fct_rti_quant_merge (&q, &f->scr[t].quant[o]);
-      fct_rti_t *h = &f->out_hdr[o];
-      memset (h, 0, sizeof *h);
-      h->width = f->W, h->height = f->H;
-      fct_rti_quant_finish (&q, h);
-      h->transfer = FCT_RTI_TRANSFER_LINEAR; /* fitted on the linear stack */
-    }
-  fct_hsh_writer_t *hw = NULL;
-  fct_ptm_writer_t *pw[2] = { NULL, NULL };
-  fct_webrti_writer_t *ww[2] = { NULL, NULL };
-  int rc = -1;
-  float *vals = NULL;
-  uint8_t *bytes[MAX_OUT] = { NULL, NULL, NULL };
-  f->nfiles = 0;
-  for (int o = 0; o < f->nout; o++)
-    {
-      fct_rti_basis_t b = f->out_basis[o];
-      char path[FCT_PATH_MAX + 64];
-      snprintf (path, sizeof path, "%s/%s", dir, out_name (f, b));
-      bytes[o] = fct_alloc_array ((size_t) CHUNK_ROWS * (size_t) f->W,
-                                  (size_t) fct_rti_planes (b), "RTI output rows", err);
-      if (!bytes[o])
-        goto fail;
-      if (b == FCT_RTI_HSH2 || b == FCT_RTI_HSH3)
-        {
-          if (fct_hsh_writer_open (path, &f->out_hdr[o], &hw, err) < 0)
-            goto fail;
-        }
-      else if (fct_ptm_writer_open (path, &f->out_hdr[o], &pw[b == FCT_RTI_PTM_RGB], err) < 0)
-        goto fail;
-      snprintf (f->files[f->nfiles++], sizeof f->files[0], "%s", out_name (f, b));
-      if (f->o.web && b != FCT_RTI_PTM_RGB)
-        {
-          bool isw = b == FCT_RTI_PTM_LRGB;
-          snprintf (path, sizeof path, "%s/%s", dir, isw ? "web-ptm" : "web-hsh");
-          if (fct_webrti_writer_open (path, &f->out_hdr[o], f->o.web_quality, f->dirs, f->K,
-                                      &ww[isw], err) < 0)
-            goto fail;
-          snprintf (f->files[f->nfiles++], sizeof f->files[0], "%s/", isw ? "web-ptm" : "web-hsh");
-        }
-    }
-  vals = fct_alloc_array ((size_t) CHUNK_ROWS * (size_t) f->W, (size_t) f->rec * sizeof (float),
-                          "RTI dequantised rows", err);
-  if (!vals)
-    goto fail;
-  for (int y0 = 0; y0 < f->H; y0 += CHUNK_ROWS)
-    {
-      int n = f->H - y0 < CHUNK_ROWS ? f->H - y0 : CHUNK_ROWS;
-      size_t npx = (size_t) n * (size_t) f->W;
-      size_t nbytes = npx * (size_t) f->rec * sizeof (uint16_t);
-      off_t off = (off_t) ((size_t) y0 * (size_t) f->W * (size_t) f->rec * sizeof (uint16_t));
-      size_t done = 0;
-      char *p = (char *) f->chunk;
-      while (done < nbytes)
-        {
-          ssize_t r = pread (f->tfd, p + done, nbytes - done, off + (off_t) done);
-          if (r < 0 && errno == EINTR)
-            continue;
-          if (r <= 0)
-            {
-              fct_err_errno (err, errno, "reading the RTI fit's temporary file failed");
-              goto fail;
-            }
-          done += (size_t) r;
-        }
-      for (int o = 0; o < f->nout; o++)
-        {
-          fct_rti_basis_t b = f->out_basis[o];
-          int P = fct_rti_planes (b);
-          for (size_t i = 0; i < npx; i++)
-            for (int q = 0; q < P; q++)
-              vals[i * (size_t) P + (size_t) q] = h2f (f->chunk[i * (size_t) f->rec + (size_t) (f->out_off[o] + q)]);
-          fct_rti_quantise (&f->out_hdr[o], vals, npx, bytes[o]);
-          int r2;
-          if (b == FCT_RTI_HSH2 || b == FCT_RTI_HSH3)
-            r2 = fct_hsh_writer_rows (hw, y0, n, bytes[o], err);
-          else
-            r2 = fct_ptm_writer_rows (pw[b == FCT_RTI_PTM_RGB], y0, n, bytes[o], err);
-          if (r2 == 0 && f->o.web && b != FCT_RTI_PTM_RGB)
-            r2 = fct_webrti_writer_rows (ww[b == FCT_RTI_PTM_LRGB], y0, n, bytes[o], err);
-          if (r2 < 0)
-            goto fail;
-        }
-    }
-  if (hw && fct_hsh_writer_close (&hw, err) < 0)
-    goto fail;
-  for (int i = 0; i < 2; i++)
-    if (pw[i] && fct_ptm_writer_close (&pw[i], err) < 0)
-      goto fail;
-  for (int i = 0; i < 2; i++)
-    if (ww[i])
-      {
-        char path[FCT_PATH_MAX + 64];
-        snprintf (path, sizeof path, "%s/%s", dir, i ? "web-ptm" : "web-hsh");
-        if (fct_webrti_writer_close (&ww[i], err) < 0 || fct_rti_write_viewer (path, err) < 0)
-          goto fail;
-      }
-  rc = 0;
-fail:
-  fct_hsh_writer_destroy (&hw);
-  for (int i = 0; i < 2; i++)
-    fct_ptm_writer_destroy (&pw[i]), fct_webrti_writer_destroy (&ww[i]);
-  for (int o = 0; o < MAX_OUT; o++)
-    free (bytes[o]);
-  free (vals);
+  int rc = f->nout > 0 ? fct_rti_fit_write (f, out_dir, err) : 0;
   if (f->tfd >= 0)
     close (f->tfd);
   f->tfd = -1;
-  f->seconds += now_s () - t0;
+  f->seconds += fct_rti_now () - t0;
   return rc;
 }
 
@@ -1402,96 +1141,3 @@ fct_rti_fit_seconds (const fct_rti_fit_t *fit)
   return fit->seconds;
 }
 
-void
-fct_rti_fit_report (const fct_rti_fit_t *f, fct_jw_t *w)
-{
-  fct_jw_key (w, "rti");
-  fct_jw_object_begin (w);
-  fct_jw_key (w, "files");
-  fct_jw_array_begin (w);
-  for (int i = 0; i < f->nfiles; i++)
-    fct_jw_string (w, f->files[i]);
-  fct_jw_array_end (w);
-  fct_jw_key (w, "space"), fct_jw_string (w, "linear");
-  fct_jw_key (w, "mask"), fct_jw_bool (w, f->o.use_mask);
-  fct_jw_key (w, "lights"), fct_jw_int (w, (long long) f->K);
-  fct_jw_key (w, "seconds"), fct_jw_number (w, f->seconds);
-  fct_jw_key (w, "temp_bytes"), fct_jw_int (w, (long long) f->temp_bytes);
-  fct_jw_key (w, "quantisation");
-  fct_jw_object_begin (w);
-  for (int o = 0; o < f->nout; o++)
-    {
-      const fct_rti_t *h = &f->out_hdr[o];
-      fct_jw_key (w, fct_rti_basis_name (f->out_basis[o]));
-      fct_jw_object_begin (w);
-      fct_jw_key (w, "scale");
-      fct_jw_array_begin (w);
-      for (int p = 0; p < h->nplanes; p++)
-        fct_jw_number (w, h->scale[p]);
-      fct_jw_array_end (w);
-      fct_jw_key (w, "bias");
-      fct_jw_array_begin (w);
-      for (int p = 0; p < h->nplanes; p++)
-        fct_jw_number (w, h->bias[p]);
-      fct_jw_array_end (w);
-      fct_jw_object_end (w);
-    }
-  fct_jw_object_end (w);
-  if (f->E > 0)
-    {
-      fct_jw_key (w, "leave_one_out");
-      fct_jw_object_begin (w);
-      fct_jw_key (w, "metric");
-      fct_jw_string (w, "refit without light i, relight at light i, compare with photograph i; "
-                        "values clamped to [0,1] and sRGB-encoded; PSNR over pixels and channels "
-                        "(peak 1); SSIM on luma, 8x8 windows stride 4 inside 8-row blocks");
-      fct_jw_key (w, "held_out");
-      fct_jw_array_begin (w);
-      for (int e = 0; e < f->E; e++)
-        {
-          fct_vec3_t l = f->dirs[f->eval_idx[e]];
-          fct_jw_object_begin (w);
-          fct_jw_key (w, "light"), fct_jw_int (w, f->eval_idx[e] + 1);
-          fct_jw_key (w, "dir");
-          fct_jw_array_begin (w);
-          fct_jw_number (w, l.x), fct_jw_number (w, l.y), fct_jw_number (w, l.z);
-          fct_jw_array_end (w);
-          fct_jw_key (w, "psnr_db");
-          fct_jw_object_begin (w);
-          for (int b = 0; b < FCT_RTI_BASES; b++)
-            fct_jw_key (w, fct_rti_basis_name ((fct_rti_basis_t) b)),
-              fct_jw_number (w, f->eval_light_psnr[e][b]);
-          fct_jw_object_end (w);
-          fct_jw_object_end (w);
-        }
-      fct_jw_array_end (w);
-      fct_jw_key (w, "bases");
-      fct_jw_object_begin (w);
-      for (int b = 0; b < FCT_RTI_BASES; b++)
-        {
-          fct_jw_key (w, fct_rti_basis_name ((fct_rti_basis_t) b));
-          fct_jw_object_begin (w);
-          fct_jw_key (w, "psnr_db"), fct_jw_number (w, f->eval[b].psnr_db);
-          fct_jw_key (w, "psnr_min_db"), fct_jw_number (w, f->eval[b].psnr_min_db);
-          fct_jw_key (w, "ssim"), fct_jw_number (w, f->eval[b].ssim);
-          fct_jw_object_end (w);
-        }
-      fct_jw_object_end (w);
-      fct_jw_object_end (w);
-    }
-  fct_jw_object_end (w);
-}
-
-/* The viewer page, embedded at build time (worker/web/embed.cmake). */
-extern const unsigned char fct_rti_viewer_html[];
-extern const size_t fct_rti_viewer_html_len;
-
-int
-fct_rti_write_viewer (const char *dir, fct_err_t *err)
-{
-  char path[FCT_PATH_MAX + 16];
-  if (strlen (dir) >= FCT_PATH_MAX)
-    return fct_err_set (err, FCT_EINVAL, "%s: path too long", dir);
-  snprintf (path, sizeof path, "%.4095s/index.html", dir);
-  return fct_write_file (path, fct_rti_viewer_html, fct_rti_viewer_html_len, err);
-}

@@ -1,0 +1,161 @@
+/* rti_fit_internal.h (private to worker/src/rti_*.c): the RTI fit object
+ * shared by the fitting side (rti_fit.c: sink callbacks, kernels, solves,
+ * leave-one-out) and the output side (rti_out.c: the quantise-and-write
+ * pass over the temporary file, the report, the viewer page).
+ *
+ * A temporary record per pixel holds the canonical planes (rtibasis.h) of
+ * every output basis, concatenated in out_basis order, as IEEE half floats
+ * (see rti_fit.c for the error bound); rows of W records, top first, at
+ * offset y * W * rec * 2 in the anonymous file tfd.
+ */
+#ifndef FACTURE_RTI_FIT_INTERNAL_H
+#define FACTURE_RTI_FIT_INTERNAL_H
+
+#include <stdbool.h>
+#include <stdint.h>
+#include <string.h>
+#include <time.h>
+
+#include "facture/fs.h"
+#include "facture/rti_fit.h"
+
+#define TILE_X 64
+#define BLOCK_ROWS 8
+#define CHUNK_ROWS 64
+#define PTM_T 6
+#define MAX_T 15 /* PTM 6 + HSH 9 */
+#define MAX_OUT 3
+#define HALF_CLAMP 65000.0f
+
+/* --- IEEE 754 binary16, round to nearest even --- */
+
+static inline uint16_t
+f2h (float f)
+{
+  uint32_t x;
+  memcpy (&x, &f, 4);
+  uint32_t sign = (x >> 16) & 0x8000u, ax = x & 0x7fffffffu;
+  /* the common case, a normal half: rebias the exponent and round the 13
+   * dropped bits to nearest even, in one add */
+  if (ax - 0x38800000u < 0x477ff000u - 0x38800000u)
+    return (uint16_t) (sign | ((ax - 0x38000000u + 0xfffu + ((ax >> 13) & 1u)) >> 13));
+  if (ax >= 0x7f800000u)
+    return (uint16_t) (sign | (ax > 0x7f800000u ? 0x7e00u : 0x7c00u));
+  if (ax >= 0x477ff000u) /* rounds to >= 65520: overflow */
+    return (uint16_t) (sign | 0x7c00u);
+  if (ax < 0x38800000u) /* below the smallest normal half: subnormal or 0 */
+    {
+      if (ax < 0x33000000u)
+        return (uint16_t) sign;
+      uint32_t m = (ax & 0x7fffffu) | 0x800000u;
+      int shift = 113 - (int) (ax >> 23) + 13; /* 14..24 */
+      uint32_t h = m >> shift, rem = m & ((1u << shift) - 1), half = 1u << (shift - 1);
+      if (rem > half || (rem == half && (h & 1)))
+        h++;
+      return (uint16_t) (sign | h);
+    }
+  uint32_t h = ((ax >> 13) - (112u << 10)), rem = ax & 0x1fffu;
+  if (rem > 0x1000u || (rem == 0x1000u && (h & 1)))
+    h++;
+  return (uint16_t) (sign | h);
+}
+
+static inline float
+h2f (uint16_t h)
+{
+  uint32_t sign = (uint32_t) (h & 0x8000u) << 16, e = (h >> 10) & 0x1fu, m = h & 0x3ffu, x;
+  if (e - 1u < 30u) /* normal */
+    {
+      x = sign | (((uint32_t) (h & 0x7fffu) << 13) + (112u << 23));
+      float f;
+      memcpy (&f, &x, 4);
+      return f;
+    }
+  if (e == 0)
+    {
+      float f = (float) m * (1.0f / 16777216.0f); /* m * 2^-24 */
+      return sign ? -f : f;
+    }
+  if (e == 31)
+    x = sign | 0x7f800000u | (m << 13);
+  else
+    x = sign | ((e + 112) << 23) | (m << 13);
+  float f;
+  memcpy (&f, &x, 4);
+  return f;
+}
+
+/* --- the fit object --- */
+
+typedef struct {
+  double sse[FCT_RTI_EVAL_MAX][FCT_RTI_BASES];
+  double n[FCT_RTI_EVAL_MAX][FCT_RTI_BASES];
+  double ssim[FCT_RTI_EVAL_MAX][FCT_RTI_BASES];
+  double ssim_n[FCT_RTI_EVAL_MAX][FCT_RTI_BASES];
+} eval_acc_t;
+
+typedef struct {
+  float *B;        /* [3][MAX_T][TILE_X] */
+  double *wpix;    /* per-pixel light weights [K][MAX_T] (per-pixel path) */
+  float *luma;     /* [E][FCT_RTI_BASES + 1][BLOCK_ROWS][W] */
+  fct_rti_quant_t quant[MAX_OUT];
+  eval_acc_t *acc;
+} scratch_t;
+
+struct fct_rti_fit {
+  fct_rti_fit_opts_t o;
+  char out_dir[FCT_PATH_MAX], tmp_dir[FCT_PATH_MAX];
+  /* from begin */
+  int W, H;
+  size_t K;
+  fct_vec3_t *dirs;
+  bool need_ptm, need_hsh;
+  int Th, off_h, Tall;
+  float *A;                  /* [K][Tall] */
+  float *Av;                 /* [K][Tall][4]: A broadcast for the SIMD kernel (16-byte aligned) */
+  double Mp[PTM_T * PTM_T], Mh[81], Lp[PTM_T * PTM_T], Lh[81];
+  bool Lp_ok, Lh_ok;
+  float Pinv[PTM_T * PTM_T], Hinv[81], Hinv2[16]; /* inverses (fast path), Hinv is Th x Th */
+  /* outputs */
+  int nout;
+  fct_rti_basis_t out_basis[MAX_OUT];
+  int out_off[MAX_OUT], rec;  /* plane offsets in a temporary record; planes per record */
+  fct_rti_t out_hdr[MAX_OUT]; /* scale/bias after end */
+  int tfd;
+  size_t temp_bytes;
+  uint16_t *chunk;           /* [CHUNK_ROWS][W][rec] */
+  int rows_done;
+  /* eval */
+  int E;
+  int eval_idx[FCT_RTI_EVAL_MAX];
+  double (*Lp_e)[PTM_T * PTM_T], (*Lh_e)[81];
+  bool *Lp_e_ok, *Lh_e_ok;
+  fct_rti_eval_t eval[FCT_RTI_BASES];
+  double eval_light_psnr[FCT_RTI_EVAL_MAX][FCT_RTI_BASES];
+  /* threads */
+  int threads;
+  scratch_t *scr;
+  /* report */
+  double seconds;
+  char files[6][64];
+  int nfiles;
+  /* the strip being processed (valid during strip()) */
+  const fct_strip_t *s;
+  int chunk_r0;
+};
+
+static inline double
+fct_rti_now (void)
+{
+  struct timespec ts;
+  clock_gettime (CLOCK_MONOTONIC, &ts);
+  return (double) ts.tv_sec + ts.tv_nsec * 1e-9;
+}
+
+/* The output pass (rti_out.c): merges the ranges, quantises the temporary
+ * file's records and streams them into tile.rti / tile.ptm / the web RTIs
+ * in dir (f->o.out_dir first), then writes the viewer pages.  Each file is
+ * written under a temporary name and renamed when complete. */
+int fct_rti_fit_write (fct_rti_fit_t *f, const char *out_dir, fct_err_t *err);
+
+#endif
