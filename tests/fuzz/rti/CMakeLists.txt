@@ -51,6 +51,13 @@ else()
     message(STATUS "clang not found: the RTI fuzz targets are not built")
     return()
   endif()
+  execute_process(COMMAND ${FCT_CLANG} --print-runtime-dir OUTPUT_VARIABLE FCT_CLANG_RT
+                  OUTPUT_STRIP_TRAILING_WHITESPACE ERROR_QUIET)
+  file(GLOB FCT_LIBFUZZER "${FCT_CLANG_RT}/libclang_rt.fuzzer*.a")
+  if(NOT FCT_LIBFUZZER)
+    message(STATUS "clang has no libFuzzer runtime (libclang-rt-14-dev): the RTI fuzz targets are not built")
+    return()
+  endif()
   include(ExternalProject)
   set(FCT_FUZZ_RTI_BIN ${CMAKE_CURRENT_BINARY_DIR}/sub)
   ExternalProject_Add(fct_fuzz_rti
