@@ -923,7 +923,9 @@ int
 fct_proto_decode (const fct_frame_t *frames, size_t n, fct_msg_t *m, fct_proto_reason_t *reason,
                   fct_err_t *err)
 {
-  fct_msg_clear (m);
+  /* *m is output only: never read (callers may pass an uninitialised
+   * struct), so a reused message must be cleared by its owner first. */
+  fct_msg_init (m, FCT_CMD_NONE);
   if (reason)
     *reason = FCT_BAD_NONE;
   if (n < 1 || !frames)
@@ -1084,7 +1086,7 @@ int
 fct_proto_recv (void *sock, fct_peer_t *peer, fct_msg_t *m, int zmq_flags,
                 fct_proto_reason_t *reason, fct_err_t *err)
 {
-  fct_msg_clear (m);
+  fct_msg_init (m, FCT_CMD_NONE); /* output only, as in fct_proto_decode */
   if (reason)
     *reason = FCT_BAD_NONE;
   if (peer) {

@@ -212,8 +212,8 @@ typedef struct {
 void fct_buf_free (fct_buf_t *b);
 
 /* Decodes frames[0..n) (header, body, optional data; no routing id) into
- * *m, which is cleared first (so it must hold an initialised message:
- * fct_msg_init once, then reuse).  On failure returns -1, *reason (may be NULL)
+ * *m.  *m is output only: its previous contents are neither read nor freed
+ * (it may be uninitialised), so clear a message before reusing it.  On failure returns -1, *reason (may be NULL)
  * says why, *err describes the first bad field ("JOB.lease_ms: 12 is out of
  * range 1000..86400000"), and *m is cleared.  m->json and m->data borrow
  * from the frames; m owns the lists (fct_msg_clear). */
@@ -243,8 +243,8 @@ typedef struct {
 int fct_proto_send (void *sock, const fct_peer_t *peer, const fct_msg_t *m, int zmq_flags,
                     fct_err_t *err);
 
-/* Receives one whole message from a ZeroMQ socket into *m (cleared first:
- * it must hold an initialised message, as for fct_proto_decode).
+/* Receives one whole message from a ZeroMQ socket into *m (output only, as
+ * for fct_proto_decode: clear a message before reusing it).
  * peer: filled with the routing id when sock is a ROUTER, NULL for a DEALER.
  * zmq_flags: 0 (block) or ZMQ_DONTWAIT.
  * Returns 0 with a valid message; 1 when ZMQ_DONTWAIT found nothing; -1 on
