@@ -21,7 +21,7 @@ fct_err_clear (fct_err_t *err)
   err->msg[0] = '\0';
 }
 
-static int
+__attribute__ ((format (printf, 4, 0))) static int
 vset (fct_err_t *err, fct_code_t code, const char *suffix, const char *fmt, va_list ap)
 {
   if (!err || err->code != FCT_OK)
