@@ -464,9 +464,13 @@ get (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_t size, const 
     return -1;
   uint64_t req = bc->req++, asked = 0, got = 0;
   int rc = 0;
+  /* The first GET goes alone: a coordinator whose chunk_max is below ours
+   * answers it short (docs/protocol.md, Changes 07:55), and every later
+   * request then uses its size, so the pipelined offsets stay contiguous. */
+  bool probing = true;
   while (got < size && rc == 0)
     {
-      while (asked < size && asked - got < bc->window)
+      while (asked < size && asked - got < bc->window && !(probing && asked > 0))
         {
           uint64_t left = size - asked;
           uint32_t n = left < bc->chunk ? (uint32_t) left : bc->chunk;
@@ -496,6 +500,14 @@ get (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_t size, const 
         }
       uint64_t left = size - got;
       uint64_t expect = left < bc->chunk ? left : bc->chunk;
+      if (probing && m.status == FCT_CHUNK_OK && m.offset == 0 && m.data_len > 0
+          && m.data_len < expect)
+        {
+          bc->chunk = (uint32_t) m.data_len; /* the coordinator's chunk_max */
+          expect = m.data_len;
+          asked = m.data_len;
+        }
+      probing = false;
       if (m.status == FCT_CHUNK_NOT_FOUND)
         rc = fct_err_set (err, FCT_ENOENT, "blob %s is not in the coordinator's store; upload "
                           "it again (resubmit the capture)", hex);

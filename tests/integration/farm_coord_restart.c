@@ -1,8 +1,9 @@
 /* farm.coord_restart (fault): kill -9 of the coordinator mid-run, then a
  * restart on the same port and state folder.
  *
- * Two workers (2 slots each) work through 24 noop jobs of 300 ms.  About
- * a second in, the coordinator is killed; while it is down the test's
+ * Two workers (2 slots each) work through 24 noop jobs of 300 ms.  Once
+ * both are in session and at least 4 jobs are stored, the coordinator is
+ * killed; while it is down the test's
  * client submits 8 more jobs (its SUBMITs wait and are resent: Lazy
  * Pirate); after 1.5 s the coordinator is restarted.  Then every
  * acknowledged job must be done (nothing acknowledged lost), no job stored
@@ -51,9 +52,17 @@ main (void)
     fct_h_fail (&h, "DECLARE");
   fct_ck_init (&ck);
   farm_submit_noops (&h, &hc, &ck, names, jobs, 0, N1, "cr", "{\"sleep_ms\": 300}");
-  fct_h_sleep_ms (1000);
+  /* Mid-run: both workers in session and a few jobs stored, not all. */
+  int64_t until = fct_h_now_ms () + 30000;
+  while (fct_h_now_ms () < until
+         && (fct_h_log_count (w1, "WELCOME") == 0 || fct_h_log_count (w2, "WELCOME") == 0
+             || fct_h_log_count (w1, "outcome=stored") + fct_h_log_count (w2, "outcome=stored") < 4))
+    fct_h_sleep_ms (20);
+  size_t stored_before = fct_h_log_count (w1, "outcome=stored") + fct_h_log_count (w2, "outcome=stored");
+  if (stored_before < 4 || stored_before >= N1)
+    fct_h_fail (&h, "could not catch the farm mid-run (%zu of %d stored)", stored_before, N1);
   fct_h_kill9 (coord);
-  fprintf (stderr, "coordinator killed\n");
+  fprintf (stderr, "coordinator killed with %zu of %d jobs stored\n", stored_before, N1);
   pthread_t t;
   pthread_create (&t, NULL, late_submitter, NULL);
   fct_h_sleep_ms (1500);

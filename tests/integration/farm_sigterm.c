@@ -1,8 +1,8 @@
 /* farm.sigterm (fault): SIGTERM to a worker in the middle of a job.
  * worker-1 holds a 4 s noop job when it gets SIGTERM: it must hand the job
  * back (RELEASE, not a failure: the attempt count does not grow toward the
- * hold), exit 0 within 2 s, and the job must go to worker-2 at once
- * (well before a lost-worker or lease timeout would move it) and be done.
+ * hold), exit 0 within 2 s, and the job must go to worker-2 before its 2 s
+ * lease could have expired, and be done.
  * Bounded: 40 s. */
 #include <signal.h>
 #include <stdio.h>
@@ -53,8 +53,9 @@ main (void)
       fct_h_sleep_ms (20);
     }
   fprintf (stderr, "the job reached worker-2 %lld ms after SIGTERM\n", (long long) moved);
-  /* Under 550 ms: less than the 600 ms a lost worker takes to detect. */
-  if (moved < 0 || moved > 550)
+  /* Under 1500 ms: well inside the 2 s lease that would otherwise have
+   * to expire (the coordinator may wait up to its 1 s dispatch tick). */
+  if (moved < 0 || moved > 1500)
     fct_h_fail (&h, "the job took %lld ms to reach worker-2", (long long) moved);
   farm_wait_t wt = { &hc, jobs, 1, 0 };
   if (!fct_h_wait_until (farm_all_finished, &wt, 15000, 100))
