@@ -2,7 +2,8 @@
 // `facture rti` writes beside each web RTI (worker/web/rti-viewer.html),
 // in Debian's chromium driven by playwright-core.
 //
-// For the HSH and the PTM-LRGB web RTI of a real capture it checks that
+// For the HSH and the PTM-LRGB web RTI of the real capture
+// FCT_DATA_DIR/rti-loewenkopf-240 it checks that
 //  1. the page loads the RTI and draws it (WebGL, software rendering);
 //  2. moving the light changes the canvas (mean change > 8 levels of 255),
 //     both through the page's API and by dragging the mouse;
@@ -13,8 +14,8 @@
 //     flipped row order, a swapped axis or a wrong plane gives tens of
 //     levels).  Measured on the real capture: mean 0.000, max 0 levels for
 //     both RTIs (swiftshader and the CPU round to the same bytes).
-// Skips (exit 77, saying why) when chromium, node_modules or the data are
-// absent.  Environment (set by ctest): FCT_BIN, FCT_SRC, FCT_DATA_DIR.
+// Uses a small virtual painting (`facture synth`) when the real capture is
+// absent.  Skips (exit 77, saying why) when chromium or node_modules are.  Environment (set by ctest): FCT_BIN, FCT_SRC, FCT_DATA_DIR.
 import { execFileSync } from "node:child_process";
 import fs from "node:fs";
 import http from "node:http";
@@ -36,15 +37,26 @@ const bin = process.env.FCT_BIN;
 const facture = bin ? path.join(bin, "facture") : null;
 if (!facture || !fs.existsSync(facture)) skip("FCT_BIN/facture not found (run through ctest)");
 const data = path.join(process.env.FCT_DATA_DIR || path.join(here, "../../../shared/data"), "rti-loewenkopf-240");
-if (!fs.existsSync(path.join(data, "dirs.lp"))) skip(data + " is absent");
+const haveReal = fs.existsSync(path.join(data, "dirs.lp"));
 
 let failures = 0;
 const check = (ok, msg) => { if (!ok) { failures++; console.error("FAIL: " + msg); } else console.log("ok: " + msg); };
 
 const work = fs.mkdtempSync(path.join(os.tmpdir(), "fct-browser-"));
 const out = path.join(work, "out");
-execFileSync(facture, ["rti", path.join(data, "jpg"), "--lp", path.join(data, "dirs.lp"), "--no-flat",
-                       "--out", out, "--web-quality", "95"], { stdio: "inherit" });
+if (haveReal) {
+  // the real capture (240 lights, 64x43)
+  execFileSync(facture, ["rti", path.join(data, "jpg"), "--lp", path.join(data, "dirs.lp"), "--no-flat",
+                         "--out", out, "--web-quality", "95"], { stdio: "inherit" });
+} else {
+  // no real data here: a small virtual painting instead
+  console.log("note: " + data + " is absent; using a virtual painting");
+  const cap = path.join(work, "cap");
+  execFileSync(facture, ["synth", cap, "--tiles", "1x1", "--tile-size", "96x64", "--quiet", "--no-ir"],
+               { stdio: "inherit" });
+  execFileSync(facture, ["rti", path.join(cap, "tiles", "r00_c00"), "--out", out, "--web-quality", "95"],
+               { stdio: "inherit" });
+}
 
 const types = { ".html": "text/html", ".json": "application/json", ".jpg": "image/jpeg", ".png": "image/png" };
 const server = http.createServer((req, res) => {
@@ -112,7 +124,8 @@ try {
       continue;
     }
     const size = await page.evaluate(() => [document.getElementById("c").width, document.getElementById("c").height]);
-    check(size[0] === 64 && size[1] === 43, rti + ": canvas is the RTI's size (" + size + ")");
+    const info = JSON.parse(fs.readFileSync(path.join(out, rti, "info.json"), "utf8"));
+    check(size[0] === info.width && size[1] === info.height, rti + ": canvas is the RTI's size (" + size + ")");
     const L1 = [0.0, 0.7, 0.714], L2 = [0.7, -0.3, 0.648];
     await page.evaluate((l) => window.fctViewer.setLight(...l), L1);
     const p1 = await canvasPixels(page);
