@@ -92,7 +92,9 @@ paintings (fct_journal_t *j, fct_jw_t *w, const char *where, const char *id, fct
             "(SELECT count (*) FROM jobs WHERE painting = p.id AND state = 'done'), "
             "(SELECT count (*) FROM jobs WHERE painting = p.id AND state = 'held'), "
             "(SELECT count (*) FROM jobs WHERE painting = p.id AND state = 'leased'), "
-            "(SELECT count (*) FROM jobs WHERE painting = p.id AND state = 'canceled') "
+            "(SELECT count (*) FROM jobs WHERE painting = p.id AND state = 'canceled'), "
+            "(SELECT count (*) FROM jobs WHERE painting = p.id AND state = 'done' "
+            " AND kind = 'fit_tile') "
             "FROM paintings p WHERE %s ORDER BY p.priority DESC, p.id LIMIT %d",
             where, FCT_JOURNAL_LIST_MAX + 1);
   sqlite3_stmt *s = prep (j, sql, err);
@@ -116,6 +118,11 @@ paintings (fct_journal_t *j, fct_jw_t *w, const char *where, const char *id, fct
     col_int (w, "held", s, 7);
     col_int (w, "leased", s, 8);
     col_int (w, "canceled", s, 9);
+    col_int (w, "tiles_done", s, 10);
+    /* Every declared tile fitted: the painting stages may start. */
+    fct_jw_key (w, "tiles_complete");
+    fct_jw_bool (w, sqlite3_column_int64 (s, 3) > 0
+                      && sqlite3_column_int64 (s, 10) >= sqlite3_column_int64 (s, 3));
     fct_jw_object_end (w);
   }
   bool truncated = rc == SQLITE_ROW;
