@@ -15,7 +15,8 @@
 //     levels).  Measured on the real capture: mean 0.000, max 0 levels for
 //     both RTIs (swiftshader and the CPU round to the same bytes).
 // Uses a small virtual painting (`facture synth`) when the real capture is
-// absent.  Skips (exit 77, saying why) when chromium or node_modules are.  Environment (set by ctest): FCT_BIN, FCT_SRC, FCT_DATA_DIR.
+// absent.  Skips (exit 77, saying why) when chromium or node_modules are.
+// Environment (set by ctest): FCT_BIN, FCT_SRC, FCT_DATA_DIR.
 import { execFileSync } from "node:child_process";
 import fs from "node:fs";
 import http from "node:http";
