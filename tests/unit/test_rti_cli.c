@@ -173,6 +173,25 @@ real_capture (const char *data)
     CHECK_MSG (psnr > 30, "HSH vs PTM at light 1: %.1f dB", psnr);
     fct_image_free (&ia), fct_image_free (&ib);
   }
+  /* `facture rti` leaves no scratch maps behind */
+  CHECK_MSG (run (NULL, 0, "ls -a %s | grep -q rti-maps", out) != 0, "scratch maps left in %s", out);
+  /* `facture fit --rti` writes the RTI files beside the maps, in one run */
+  {
+    char fo[700], a[800], b[800];
+    snprintf (fo, sizeof fo, "%s/fitrti", tmp);
+    rc = run (msg, sizeof msg, "%s fit %s/jpg --lp %s/dirs.lp --no-flat --out %s --rti --hsh 2 --no-web --log warn",
+              bin, data, data, fo);
+    CHECK_MSG (rc == 0, "facture fit --rti: exit %d: %s", rc, msg);
+    snprintf (a, sizeof a, "%s/normal.exr", fo);
+    snprintf (b, sizeof b, "%s/tile.rti", fo);
+    CHECK (fct_is_file (a) && fct_is_file (b));
+    fct_rti_t h;
+    fct_err_clear (&err);
+    CHECK (fct_rti_load (b, &h, &err) == 0 && h.basis == FCT_RTI_HSH2);
+    fct_rti_free (&h);
+    snprintf (a, sizeof a, "%s/web-hsh", fo);
+    CHECK (!fct_is_dir (a)); /* --no-web */
+  }
   /* bad input */
   rc = run (msg, sizeof msg, "%s relight %s/nothing.ptm --light 0,0,1 --out %s/x.png", bin, out, tmp);
   CHECK_MSG (rc != 0 && strstr (msg, "nothing.ptm"), "missing file: exit %d, %s", rc, msg);
