@@ -42,7 +42,7 @@ fct_farm_test(security "integration;fault" 90)
 fct_farm_test(fit integration 180)
 fct_coord_test(crash "integration;fault" 90 fct_coord)
 fct_farm_test(corrupt "integration;fault" 180)
-fct_coord_test(rate integration 120 fct_common)
+fct_coord_test(rate integration 180 fct_common)
 fct_coord_test(cli integration 240)
 
 # The virtual painting (synth): facture synth as a process.

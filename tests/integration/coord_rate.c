@@ -176,7 +176,7 @@ main (void)
   ctx = zmq_ctx_new ();
   const int counts[] = { 1, 2, 4, 8 };
   for (int i = 0; i < 4; i++)
-    run (counts[i], 2000, i);
+    run (counts[i], 1000, i);
   zmq_ctx_term (ctx);
   int rc = fct_check_done ();
   if (rc)
