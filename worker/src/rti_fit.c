@@ -60,7 +60,8 @@
 /* --- small dense linear algebra (row-major, leading dimension ld) --- */
 
 /* Cholesky M + ridge I = L L' of the leading n x n block; false if M is not
- * positive definite. */
+ * positive definite.  The diagonal of L is stored inverted (1 / l_ii), so
+ * that neither the factorisation's later rows nor the solves divide. */
 static bool
 chol (const double *M, int n, int ld, double *L)
 {
@@ -78,14 +79,15 @@ chol (const double *M, int n, int ld, double *L)
           {
             if (!(s > 0))
               return false;
-            L[i * ld + i] = sqrt (s);
+            L[i * ld + i] = 1 / sqrt (s);
           }
         else
-          L[i * ld + j] = s / L[j * ld + j];
+          L[i * ld + j] = s * L[j * ld + j];
       }
   return true;
 }
 
+/* Solves (L L') x = b with the factor of chol (inverted diagonal). */
 static void
 chol_solve (const double *L, int n, int ld, const double *b, double *x)
 {
@@ -95,14 +97,14 @@ chol_solve (const double *L, int n, int ld, const double *b, double *x)
       double s = b[i];
       for (int k = 0; k < i; k++)
         s -= L[i * ld + k] * y[k];
-      y[i] = s / L[i * ld + i];
+      y[i] = s * L[i * ld + i];
     }
   for (int i = n - 1; i >= 0; i--)
     {
       double s = y[i];
       for (int k = i + 1; k < n; k++)
         s -= L[k * ld + i] * x[k];
-      x[i] = s / L[i * ld + i];
+      x[i] = s * L[i * ld + i];
     }
 }
 
