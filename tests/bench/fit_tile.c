@@ -1,7 +1,9 @@
 /* fit_tile.c: the tile-fit benchmark of issue 2.
  *
- *   fit_tile [--size WxH] [--threads N] [--dir DIR] [--keep]
+ *   fit_tile [--size WxH] [--threads N] [--dir DIR] [--keep] [--capture CAP]
  *
+ * --capture CAP uses an existing capture folder (its tiles/r00_c00 and
+ * flat/) instead of making one; --size is then ignored.
  * Makes a one-tile virtual painting (default full size, 4896x3263, 90 JPEGs)
  * with `facture synth`, then in the same run, on the same cores:
  *   1. decode only: every JPEG of the tile read whole through the same
@@ -122,7 +124,7 @@ main (int argc, char **argv)
 {
   int w = 4896, h = 3263, threads = 0;
   bool keep = false;
-  char dir[1024] = "";
+  char dir[1024] = "", given[1024] = "";
   for (int i = 1; i < argc; i++)
     {
       if (!strcmp (argv[i], "--size") && i + 1 < argc && sscanf (argv[i + 1], "%dx%d", &w, &h) == 2)
@@ -133,6 +135,8 @@ main (int argc, char **argv)
         snprintf (dir, sizeof dir, "%s", argv[++i]);
       else if (!strcmp (argv[i], "--keep"))
         keep = true;
+      else if (!strcmp (argv[i], "--capture") && i + 1 < argc)
+        snprintf (given, sizeof given, "%s", argv[++i]);
       else
         {
           fprintf (stderr, "usage: fit_tile [--size WxH] [--threads N] [--dir DIR] [--keep]\n");
@@ -168,7 +172,10 @@ main (int argc, char **argv)
         return 1;
     }
   char cap[1100], tile[1200], out1[1100], out2[1100], sz[32], th[16];
-  snprintf (cap, sizeof cap, "%s/cap", dir);
+  if (given[0])
+    snprintf (cap, sizeof cap, "%s", given);
+  else
+    snprintf (cap, sizeof cap, "%s/cap", dir);
   snprintf (tile, sizeof tile, "%s/tiles/r00_c00", cap);
   snprintf (out1, sizeof out1, "%s/fit1", dir);
   snprintf (out2, sizeof out2, "%s/fit2", dir);
@@ -182,16 +189,23 @@ main (int argc, char **argv)
   char **names = NULL;
   size_t count = 0;
 
-  printf ("fit_tile: %dx%d, %d cores, in %s\n", w, h, threads > 0 ? threads : fct_cpu_count (),
-          dir);
-  char *synth_argv[] = { facture, "synth", cap, "--tiles", "1x1", "--tile-size", sz, "--quiet",
-                         "--no-ir", "--no-painting-truth", "--threads", th, NULL };
-  if (run (synth_argv, &t_synth, NULL) != 0)
+  setvbuf (stdout, NULL, _IOLBF, 0);
+  if (given[0])
+    printf ("fit_tile: capture %s, %d cores, in %s\n", cap,
+            threads > 0 ? threads : fct_cpu_count (), dir);
+  else
     {
-      fprintf (stderr, "fit_tile: facture synth failed\n");
-      goto done;
+      printf ("fit_tile: %dx%d, %d cores, in %s\n", w, h, threads > 0 ? threads : fct_cpu_count (),
+              dir);
+      char *synth_argv[] = { facture, "synth", cap, "--tiles", "1x1", "--tile-size", sz, "--quiet",
+                             "--no-ir", "--no-painting-truth", "--threads", th, NULL };
+      if (run (synth_argv, &t_synth, NULL) != 0)
+        {
+          fprintf (stderr, "fit_tile: facture synth failed\n");
+          goto done;
+        }
+      printf ("  synth: %.2f s\n", t_synth);
     }
-  printf ("  synth: %.2f s\n", t_synth);
 
   /* 1. Decode only. */
   static const char *const exts[] = { "jpg", "jpeg", NULL };
@@ -236,7 +250,15 @@ main (int argc, char **argv)
   }
   printf ("  decode only (%zu JPEGs, same adapter, all cores): %.2f s\n", count, t_dec);
 
-  /* 2. The fit, cold (builds and caches the flat model) and warm. */
+  /* 2. The fit, cold (builds and caches the flat model) and warm.  The
+   * cache of an earlier run goes first, so that the first fit is cold. */
+  {
+    char cache[1200];
+    snprintf (cache, sizeof cache, "%s/.facture-cache", cap);
+    if (fct_is_dir (cache))
+      fct_rm_rf (cache, &err);
+    fct_err_clear (&err);
+  }
   char *fit1[] = { facture, "fit", tile, "--out", out1, "--threads", th, "--log", "warn", NULL };
   char *fit2[] = { facture, "fit", tile, "--out", out2, "--threads", th, "--log", "warn", NULL };
   if (run (fit1, &t_fit1, &rss1) != 0 || run (fit2, &t_fit2, &rss2) != 0)
