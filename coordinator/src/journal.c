@@ -52,6 +52,7 @@ static const char *const SCHEMA =
   "CREATE INDEX jobs_worker ON jobs (worker, state);"
   "CREATE INDEX jobs_tile ON jobs (painting, tile);"
   "CREATE INDEX jobs_lease ON jobs (state, lease_expires_ms);"
+  "CREATE INDEX jobs_ready ON jobs (state, not_before_ms);"
   "CREATE TABLE files (job TEXT NOT NULL REFERENCES jobs (id), role INTEGER NOT NULL,"
   "  name TEXT NOT NULL, size INTEGER NOT NULL, sha BLOB NOT NULL,"
   "  PRIMARY KEY (job, role, name)) WITHOUT ROWID;"
@@ -532,7 +533,8 @@ fct_journal_lease (fct_journal_t *j, const char kinds[][FCT_PROTO_KIND_MAX + 1],
     len += (size_t) snprintf (list + len, sizeof list - len, "%s,", kinds[i]);
   sqlite3_stmt *s = fct_jq (j, Q_LEASE_PICK,
                             "SELECT j.seq, j.id, j.kind, coalesce (p.collection, ''), j.painting, "
-                            "j.tile, j.params, j.attempt, j.priority FROM jobs j "
+                            "j.tile, j.params, j.attempt, j.priority "
+                            "FROM jobs j INDEXED BY jobs_queue "
                             "JOIN paintings p ON p.id = j.painting "
                             "WHERE j.state = 'queued' AND j.not_before_ms <= ?1 "
                             "AND instr (?2, ',' || j.kind || ',') > 0 "

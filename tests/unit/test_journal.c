@@ -19,6 +19,7 @@
 #include <string.h>
 #include <sqlite3.h>
 #include <sys/wait.h>
+#include <time.h>
 #include <unistd.h>
 
 #include "check.h"
@@ -397,6 +398,49 @@ test_crash (void)
   }
 }
 
+/* Leasing reads the queue index: the cost of a lease does not grow with
+ * the queue.  20 000 queued jobs, 500 leases: measured 0.04 s with the
+ * index; a plan that sorts the queue per lease sorts 20 000 rows 500 times.
+ * Bound 2 s: loose enough for a loaded shared machine (50x the measured
+ * time), tight enough to catch a per-lease sort. */
+static void
+test_scale (void)
+{
+  char path[512];
+  snprintf (path, sizeof path, "%s/scale.db", dir);
+  fct_journal_t *j = NULL;
+  fct_err_t err;
+  fct_err_clear (&err);
+  REQUIRE (fct_journal_open (path, NULL, &j, &err) == 0);
+  REQUIRE (fct_journal_begin (j, &err) == 0);
+  for (int i = 0; i < 20000; i++) {
+    fct_msg_t m;
+    char id[32];
+    snprintf (id, sizeof id, "s%05d", i);
+    submit_msg (&m, id, i % 2 ? "PA" : "PB", "{}", NULL, 0);
+    int status;
+    char note[256];
+    REQUIRE (fct_journal_submit (j, &m, 1000, &status, note, sizeof note, &err) == 0);
+  }
+  REQUIRE (fct_journal_commit (j, &err) == 0);
+  struct timespec a, b;
+  clock_gettime (CLOCK_MONOTONIC, &a);
+  REQUIRE (fct_journal_begin (j, &err) == 0);
+  for (int i = 0; i < 500; i++) {
+    fct_journal_job_t job;
+    REQUIRE (lease (j, "w", 2000, &job));
+    fct_journal_job_clear (&job);
+    int64_t when;
+    REQUIRE (fct_journal_next_ready (j, &when, &err) == 0);
+  }
+  REQUIRE (fct_journal_commit (j, &err) == 0);
+  clock_gettime (CLOCK_MONOTONIC, &b);
+  double secs = (double) (b.tv_sec - a.tv_sec) + (double) (b.tv_nsec - a.tv_nsec) / 1e9;
+  fprintf (stderr, "500 leases from a queue of 20000: %.3f s\n", secs);
+  CHECK (secs < 2.0);
+  fct_journal_close (&j);
+}
+
 int
 main (void)
 {
@@ -406,6 +450,7 @@ main (void)
   REQUIRE (fct_mkdir_p (dir, &err) == 0);
   test_lifecycle ();
   test_crash ();
+  test_scale ();
   fct_rm_rf (dir, &err);
   return fct_check_done ();
 }
