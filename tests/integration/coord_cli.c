@@ -36,14 +36,14 @@ cli (fct_proc_t **log, const char *a0, const char *a1, const char *a2, const cha
   int n = 0;
   argv[n++] = fbin;
   for (int i = 0; i < 6 && args[i]; i++)
-    argv[n++] = (char *) args[i];
+    argv[n++] = (char *)args[i];
   argv[n++] = "--coordinator";
   argv[n++] = ep;
   argv[n] = NULL;
   int64_t t0 = fct_h_now_ms ();
   int rc = fct_h_run (&H, name, argv, 30000);
   if (getenv ("FCT_TEST_VERBOSE"))
-    fprintf (stderr, "%s: exit %d in %lld ms\n", name, rc, (long long) (fct_h_now_ms () - t0));
+    fprintf (stderr, "%s: exit %d in %lld ms\n", name, rc, (long long)(fct_h_now_ms () - t0));
   if (log)
     *log = &H.procs[H.nprocs - 1];
   return rc;
@@ -63,8 +63,18 @@ main (void)
   snprintf (work, sizeof work, "%s", fct_h_path (&H, "work"));
   snprintf (cbin, sizeof cbin, "%s", fct_h_binpath (&H, "facture-coordinator"));
   snprintf (wbin, sizeof wbin, "%s", fct_h_binpath (&H, "facture-worker"));
-  char *cargv[] = { cbin, "--bind", "tcp://127.0.0.1:0", "--state", state, "--endpoint-file",
-                    epfile, "--set", "max_attempts=2", "--set", "backoff_base_ms=100", NULL };
+  char *cargv[] = { cbin,
+                    "--bind",
+                    "tcp://127.0.0.1:0",
+                    "--state",
+                    state,
+                    "--endpoint-file",
+                    epfile,
+                    "--set",
+                    "max_attempts=2",
+                    "--set",
+                    "backoff_base_ms=100",
+                    NULL };
   fct_h_spawn (&H, "coordinator", cargv);
   for (int i = 0; i < 300 && access (epfile, F_OK) != 0; i++)
     fct_h_sleep_ms (50);
@@ -77,8 +87,8 @@ main (void)
   /* Usage errors and an unreachable coordinator. */
   CHECK (cli (NULL, "status", "--bogus", NULL, NULL, NULL, NULL) == 2);
   {
-    char *argv[] = { fbin, "status", "--coordinator", "tcp://127.0.0.1:1", "--timeout", "200",
-                     NULL };
+    char *argv[]
+        = { fbin, "status", "--coordinator", "tcp://127.0.0.1:1", "--timeout", "200", NULL };
     CHECK (fct_h_run (&H, "unreachable", argv, 10000) == 7);
   }
 
@@ -95,13 +105,22 @@ main (void)
   /* Two jobs that always fail: held after 2 attempts. */
   CHECK (cli (NULL, "submit", "--noop", "2", "--painting", "P2", "--fail") != 0); /* needs value */
   {
-    char *argv[] = { fbin, "submit", "--noop", "2", "--painting", "P2", "--fail",
-                     "decoder: truncated JPEG", "--coordinator", ep, NULL };
+    char *argv[] = { fbin,
+                     "submit",
+                     "--noop",
+                     "2",
+                     "--painting",
+                     "P2",
+                     "--fail",
+                     "decoder: truncated JPEG",
+                     "--coordinator",
+                     ep,
+                     NULL };
     CHECK (fct_h_run (&H, "submit-fail", argv, 30000) == 0);
   }
 
-  char *wargv[] = { wbin, "--coordinator", ep, "--name", "w1", "--slots", "2", "--work", work,
-                    "--kinds", "noop", NULL };
+  char *wargv[] = { wbin, "--coordinator", ep,   "--name",  "w1",   "--slots",
+                    "2",  "--work",        work, "--kinds", "noop", NULL };
   fct_h_spawn (&H, "worker", wargv);
 
   /* P1: 5 jobs done, 1 canceled -> watch exits 1 (something canceled). */

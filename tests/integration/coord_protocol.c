@@ -57,7 +57,8 @@ send (void *s, fct_msg_t *m)
 /* Messages received while waiting for another command, kept for later
  * (a JOB may arrive before the JOB_ACK being waited for). */
 #define STASH_MAX 64
-static struct {
+static struct
+{
   void *s;
   fct_msg_t m;
 } stash[STASH_MAX];
@@ -69,34 +70,38 @@ static bool
 recv_cmd (void *s, int cmd, fct_msg_t *m, int timeout_ms)
 {
   for (size_t i = 0; i < nstash; i++)
-    if (stash[i].s == s && (int) stash[i].m.cmd == cmd) {
-      *m = stash[i].m;
-      memmove (&stash[i], &stash[i + 1], (nstash - i - 1) * sizeof stash[0]);
-      nstash--;
-      return true;
-    }
+    if (stash[i].s == s && (int)stash[i].m.cmd == cmd)
+      {
+        *m = stash[i].m;
+        memmove (&stash[i], &stash[i + 1], (nstash - i - 1) * sizeof stash[0]);
+        nstash--;
+        return true;
+      }
   int64_t end = fct_h_now_ms () + timeout_ms;
-  for (;;) {
-    int64_t left = end - fct_h_now_ms ();
-    if (left <= 0)
-      return false;
-    zmq_pollitem_t it = { s, 0, ZMQ_POLLIN, 0 };
-    if (zmq_poll (&it, 1, (long) left) <= 0)
-      continue;
-    fct_proto_reason_t reason;
-    fct_err_t err;
-    fct_err_clear (&err);
-    if (fct_proto_recv (s, NULL, m, 0, &reason, &err) != 0)
-      fct_h_fail (&H, "the coordinator sent a message we refuse: %s", err.msg);
-    if ((int) m->cmd == cmd)
-      return true;
-    if (m->cmd != FCT_CMD_HEARTBEAT && nstash < STASH_MAX) {
-      stash[nstash].s = s;
-      stash[nstash++].m = *m;
-      fct_msg_init (m, FCT_CMD_NONE);
-    } else
-      fct_msg_clear (m);
-  }
+  for (;;)
+    {
+      int64_t left = end - fct_h_now_ms ();
+      if (left <= 0)
+        return false;
+      zmq_pollitem_t it = { s, 0, ZMQ_POLLIN, 0 };
+      if (zmq_poll (&it, 1, (long)left) <= 0)
+        continue;
+      fct_proto_reason_t reason;
+      fct_err_t err;
+      fct_err_clear (&err);
+      if (fct_proto_recv (s, NULL, m, 0, &reason, &err) != 0)
+        fct_h_fail (&H, "the coordinator sent a message we refuse: %s", err.msg);
+      if ((int)m->cmd == cmd)
+        return true;
+      if (m->cmd != FCT_CMD_HEARTBEAT && nstash < STASH_MAX)
+        {
+          stash[nstash].s = s;
+          stash[nstash++].m = *m;
+          fct_msg_init (m, FCT_CMD_NONE);
+        }
+      else
+        fct_msg_clear (m);
+    }
 }
 
 static int
@@ -106,21 +111,23 @@ request (void *s, fct_msg_t *m, fct_json_t **body, uint64_t req)
   send (s, m);
   fct_msg_t r;
   fct_msg_init (&r, FCT_CMD_NONE);
-  for (;;) {
-    if (!recv_cmd (s, FCT_CMD_REPLY, &r, 5000))
-      fct_h_fail (&H, "no REPLY to %s within 5 s", fct_proto_cmd_name (m->cmd));
-    if (r.req == req)
-      break;
-    fct_msg_clear (&r);
-  }
+  for (;;)
+    {
+      if (!recv_cmd (s, FCT_CMD_REPLY, &r, 5000))
+        fct_h_fail (&H, "no REPLY to %s within 5 s", fct_proto_cmd_name (m->cmd));
+      if (r.req == req)
+        break;
+      fct_msg_clear (&r);
+    }
   int status = r.status;
-  if (body) {
-    fct_err_t err;
-    fct_err_clear (&err);
-    *body = NULL;
-    if (r.json_len && fct_json_parse (r.json, r.json_len, NULL, "reply", body, &err))
-      fct_h_fail (&H, "reply body: %s", err.msg);
-  }
+  if (body)
+    {
+      fct_err_t err;
+      fct_err_clear (&err);
+      *body = NULL;
+      if (r.json_len && fct_json_parse (r.json, r.json_len, NULL, "reply", body, &err))
+        fct_h_fail (&H, "reply body: %s", err.msg);
+    }
   fct_msg_clear (&r);
   return status;
 }
@@ -261,10 +268,26 @@ main (void)
   snprintf (epfile, sizeof epfile, "%s", fct_h_path (&H, "endpoint"));
   snprintf (state, sizeof state, "%s", fct_h_path (&H, "state"));
   snprintf (bin, sizeof bin, "%s", fct_h_binpath (&H, "facture-coordinator"));
-  char *argv[] = { bin, "--bind", "tcp://127.0.0.1:0", "--state", state, "--endpoint-file", epfile,
-                   "--set", "heartbeat_ms=200", "--set", "max_attempts=2", "--set",
-                   "backoff_base_ms=200", "--set", "chunk_max=65536", "--set", "window=262144",
-                   "--set", "log_level=debug", NULL };
+  char *argv[] = { bin,
+                   "--bind",
+                   "tcp://127.0.0.1:0",
+                   "--state",
+                   state,
+                   "--endpoint-file",
+                   epfile,
+                   "--set",
+                   "heartbeat_ms=200",
+                   "--set",
+                   "max_attempts=2",
+                   "--set",
+                   "backoff_base_ms=200",
+                   "--set",
+                   "chunk_max=65536",
+                   "--set",
+                   "window=262144",
+                   "--set",
+                   "log_level=debug",
+                   NULL };
   fct_h_spawn (&H, "coordinator", argv);
   for (int i = 0; i < 300 && access (epfile, F_OK) != 0; i++)
     fct_h_sleep_ms (50);
@@ -276,22 +299,23 @@ main (void)
   void *cl = dealer ();
   /* --- malformed input, each followed by a STATUS that must be answered --- */
   uint8_t hdr[8] = { 'F', 'C', 'T', 'P', 1, FCT_CMD_STATUS, 0, 0 };
-  raw (cl, "garbage", 7, NULL, 0, 1);                      /* signature */
-  raw (cl, hdr, 8, "\x00\x01", 2, 2);                      /* truncated STATUS body */
+  raw (cl, "garbage", 7, NULL, 0, 1); /* signature */
+  raw (cl, hdr, 8, "\x00\x01", 2, 2); /* truncated STATUS body */
   uint8_t v2[8] = { 'F', 'C', 'T', 'P', 2, FCT_CMD_STATUS, 0, 0 };
-  raw (cl, v2, 8, "", 0, 2);                               /* version */
+  raw (cl, v2, 8, "", 0, 2); /* version */
   uint8_t unk[8] = { 'F', 'C', 'T', 'P', 1, 0x7e, 0, 0 };
-  raw (cl, unk, 8, "", 0, 2);                              /* unknown command */
+  raw (cl, unk, 8, "", 0, 2); /* unknown command */
   uint8_t flg[8] = { 'F', 'C', 'T', 'P', 1, FCT_CMD_STATUS, 0, 1 };
-  raw (cl, flg, 8, "", 0, 2);                              /* flags */
-  raw (cl, hdr, 8, NULL, 0, 1);                            /* one frame */
+  raw (cl, flg, 8, "", 0, 2);   /* flags */
+  raw (cl, hdr, 8, NULL, 0, 1); /* one frame */
   uint8_t wel[8] = { 'F', 'C', 'T', 'P', 1, FCT_CMD_WELCOME, 0, 0 };
   uint8_t welbody[21] = { 0 };
-  welbody[10] = 0x03; welbody[11] = 0xe8; /* heartbeat_ms 1000 */
-  welbody[12] = 3;                        /* liveness */
-  welbody[15] = 0x10;                     /* chunk_max 4096 */
-  welbody[19] = 0x10;                     /* window 4096 */
-  raw (cl, wel, 8, welbody, sizeof welbody, 2);            /* valid, but not for a coordinator */
+  welbody[10] = 0x03;
+  welbody[11] = 0xe8;                           /* heartbeat_ms 1000 */
+  welbody[12] = 3;                              /* liveness */
+  welbody[15] = 0x10;                           /* chunk_max 4096 */
+  welbody[19] = 0x10;                           /* window 4096 */
+  raw (cl, wel, 8, welbody, sizeof welbody, 2); /* valid, but not for a coordinator */
   fct_msg_t vm;
   fct_msg_init (&vm, FCT_CMD_NONE);
   CHECK (recv_cmd (cl, FCT_CMD_DISCONNECT, &vm, 3000) && strstr (vm.text, "version 2"));
@@ -306,7 +330,7 @@ main (void)
   /* Oversized: libzmq drops the connection (ZMQ_MAXMSGSIZE); a new one works. */
   {
     void *big = dealer ();
-    size_t n = (size_t) FCT_PROTO_MSG_MAX + 4096;
+    size_t n = (size_t)FCT_PROTO_MSG_MAX + 4096;
     uint8_t *p = calloc (1, n);
     zmq_send (big, hdr, 8, ZMQ_SNDMORE);
     zmq_send (big, p, n, 0);
@@ -369,20 +393,22 @@ main (void)
     fct_msg_clear (&a);
     size_t len = strlen (report);
     int last = -1;
-    for (size_t off = 0; off < len; off += 5) {
-      fct_msg_init (&m, FCT_CMD_PUT_CHUNK);
-      m.req = 77;
-      memcpy (m.sha, sha, 32);
-      m.offset = off;
-      m.data = (const uint8_t *) report + off;
-      m.data_len = len - off < 5 ? len - off : 5;
-      send (w1, &m);
-    }
-    for (size_t off = 0; off < len; off += 5) {
-      REQUIRE (recv_cmd (w1, FCT_CMD_PUT_ACK, &a, 5000));
-      last = a.status;
-      fct_msg_clear (&a);
-    }
+    for (size_t off = 0; off < len; off += 5)
+      {
+        fct_msg_init (&m, FCT_CMD_PUT_CHUNK);
+        m.req = 77;
+        memcpy (m.sha, sha, 32);
+        m.offset = off;
+        m.data = (const uint8_t *)report + off;
+        m.data_len = len - off < 5 ? len - off : 5;
+        send (w1, &m);
+      }
+    for (size_t off = 0; off < len; off += 5)
+      {
+        REQUIRE (recv_cmd (w1, FCT_CMD_PUT_ACK, &a, 5000));
+        last = a.status;
+        fct_msg_clear (&a);
+      }
     CHECK (last == FCT_PUTACK_STORED);
   }
   heartbeat (w1, "J1", 1);
@@ -414,7 +440,7 @@ main (void)
   /* Back-off of the first failure: [base/2, base] = [100, 200] ms, plus up
    * to one loop tick (heartbeat_ms / 4 = 50 ms) and scheduling slack. */
   CHECK_MSG (job.attempt == 2 && waited >= 90 && waited <= 600, "attempt %u after %lld ms",
-             job.attempt, (long long) waited);
+             job.attempt, (long long)waited);
   fm.attempt = 2;
   send (w1, &fm);
   REQUIRE (recv_cmd (w1, FCT_CMD_JOB_ACK, &ack, 5000));
@@ -434,10 +460,11 @@ main (void)
   ready (w2, "w2", NULL, 0);
   /* w1 falls silent; w2 keeps heartbeating.  Lost after 3 x 200 ms. */
   bool got = false;
-  for (int k = 0; k < 40 && !got; k++) {
-    heartbeat (w2, NULL, 0);
-    got = recv_cmd (w2, FCT_CMD_JOB, &job, 100);
-  }
+  for (int k = 0; k < 40 && !got; k++)
+    {
+      heartbeat (w2, NULL, 0);
+      got = recv_cmd (w2, FCT_CMD_JOB, &job, 100);
+    }
   CHECK (got && !strcmp (job.job, "J3") && job.attempt == 2);
   fct_msg_clear (&job);
   CHECK (counter (cl, "lost_workers") == 1);
@@ -462,23 +489,25 @@ main (void)
     fct_msg_t g, c;
     char buf[64] = "";
     size_t len = strlen (report), have = 0;
-    for (size_t off = 0; off < len; off += 4) {
-      fct_msg_init (&g, FCT_CMD_GET);
-      g.req = 100 + off;
-      memcpy (g.sha, sha, 32);
-      g.offset = off;
-      g.length = 4;
-      send (cl, &g);
-    }
+    for (size_t off = 0; off < len; off += 4)
+      {
+        fct_msg_init (&g, FCT_CMD_GET);
+        g.req = 100 + off;
+        memcpy (g.sha, sha, 32);
+        g.offset = off;
+        g.length = 4;
+        send (cl, &g);
+      }
     fct_msg_init (&c, FCT_CMD_NONE);
-    for (size_t off = 0; off < len; off += 4) {
-      REQUIRE (recv_cmd (cl, FCT_CMD_CHUNK, &c, 5000));
-      CHECK (c.status == FCT_CHUNK_OK && c.size == len);
-      if (c.offset + c.data_len <= sizeof buf)
-        memcpy (buf + c.offset, c.data, c.data_len);
-      have += c.data_len;
-      fct_msg_clear (&c);
-    }
+    for (size_t off = 0; off < len; off += 4)
+      {
+        REQUIRE (recv_cmd (cl, FCT_CMD_CHUNK, &c, 5000));
+        CHECK (c.status == FCT_CHUNK_OK && c.size == len);
+        if (c.offset + c.data_len <= sizeof buf)
+          memcpy (buf + c.offset, c.data, c.data_len);
+        have += c.data_len;
+        fct_msg_clear (&c);
+      }
     CHECK (have == len && !memcmp (buf, report, len));
     uint8_t none[32] = { 1 };
     fct_msg_init (&g, FCT_CMD_GET);
@@ -495,25 +524,27 @@ main (void)
   {
     const int N = 500;
     int64_t t = fct_h_now_ms ();
-    for (int k = 0; k < N; k++) {
-      fct_msg_t m;
-      fct_msg_init (&m, FCT_CMD_SUBMIT);
-      m.req = 10000 + (uint64_t) k;
-      snprintf (m.job, sizeof m.job, "bulk.%05d", k);
-      snprintf (m.kind, sizeof m.kind, "noop");
-      snprintf (m.painting, sizeof m.painting, "P2");
-      send (cl, &m);
-    }
+    for (int k = 0; k < N; k++)
+      {
+        fct_msg_t m;
+        fct_msg_init (&m, FCT_CMD_SUBMIT);
+        m.req = 10000 + (uint64_t)k;
+        snprintf (m.job, sizeof m.job, "bulk.%05d", k);
+        snprintf (m.kind, sizeof m.kind, "noop");
+        snprintf (m.painting, sizeof m.painting, "P2");
+        send (cl, &m);
+      }
     int ok = 0;
     fct_msg_t r;
     fct_msg_init (&r, FCT_CMD_NONE);
-    for (int k = 0; k < N; k++) {
-      if (!recv_cmd (cl, FCT_CMD_REPLY, &r, 10000))
-        break;
-      ok += r.status == 201;
-      fct_msg_clear (&r);
-    }
-    double secs = (double) (fct_h_now_ms () - t) / 1000.0;
+    for (int k = 0; k < N; k++)
+      {
+        if (!recv_cmd (cl, FCT_CMD_REPLY, &r, 10000))
+          break;
+        ok += r.status == 201;
+        fct_msg_clear (&r);
+      }
+    double secs = (double)(fct_h_now_ms () - t) / 1000.0;
     CHECK (ok == N);
     printf ("pipelined SUBMIT: %d acknowledged in %.3f s = %.0f/s, %.0f commits\n", ok, secs,
             ok / secs, counter (cl, "commits"));

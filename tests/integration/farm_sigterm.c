@@ -1,8 +1,8 @@
 /* farm.sigterm (fault): SIGTERM to a worker in the middle of a job.
  * worker-1 holds a 4 s noop job when it gets SIGTERM: it must hand the job
  * back (RELEASE, not a failure: the attempt count does not grow toward the
- * hold), exit 0 within 2 s, and the job must go to worker-2 before its 2 s
- * lease could have expired, and be done.
+ * hold), exit 0 within 2 s, and the job must move to worker-2 because of
+ * the hand-back (no lease expiry, no lost worker) and be done.
  * Bounded: 40 s. */
 #include <signal.h>
 #include <stdio.h>
@@ -53,17 +53,22 @@ main (void)
       fct_h_sleep_ms (20);
     }
   fprintf (stderr, "the job reached worker-2 %lld ms after SIGTERM\n", (long long) moved);
-  /* Under 1500 ms: well inside the 2 s lease that would otherwise have
-   * to expire (the coordinator may wait up to its 1 s dispatch tick). */
-  if (moved < 0 || moved > 1500)
+  /* Timing is only a sanity bound (5 s; sanitizer builds on a loaded
+   * machine are slow): the proof that the hand-back moved the job is in
+   * the counters below — a release, and no lease expiry, lost worker or
+   * failure. */
+  if (moved < 0 || moved > 5000)
     fct_h_fail (&h, "the job took %lld ms to reach worker-2", (long long) moved);
   farm_wait_t wt = { &hc, jobs, 1, 0 };
   if (!fct_h_wait_until (farm_all_finished, &wt, 15000, 100))
     fct_h_fail (&h, "the job did not finish on worker-2");
-  long long failures = fct_hc_counter (&hc, "failures"), releases = fct_hc_counter (&hc, "releases");
-  fprintf (stderr, "releases %lld, failures %lld\n", releases, failures);
-  if (releases < 1 || failures != 0)
-    fct_h_fail (&h, "expected a release and no failure");
+  long long failures = fct_hc_counter (&hc, "failures"), releases = fct_hc_counter (&hc, "releases"),
+            expiries = fct_hc_counter (&hc, "lease_expiries"),
+            lost = fct_hc_counter (&hc, "lost_workers");
+  fprintf (stderr, "releases %lld, failures %lld, lease expiries %lld, lost workers %lld\n",
+           releases, failures, expiries, lost);
+  if (releases < 1 || failures != 0 || expiries != 0 || lost != 0)
+    fct_h_fail (&h, "expected a release and no failure, expiry or lost worker");
   farm_collect (&h, &hc, &ck, jobs, 1);
   fct_ck_report_t r;
   fct_ck_check (&ck, &r);

@@ -329,6 +329,10 @@ fct_h_dump_logs (fct_h_t *h, size_t max_bytes)
 void
 fct_h_cleanup (fct_h_t *h)
 {
+  /* Once cleaned up, the exit hook must not touch h again: it may be a
+   * local of main () that is gone by then. */
+  if (cleanup_target == h)
+    cleanup_target = NULL;
   for (size_t i = 0; i < h->nprocs; i++)
     if (h->procs[i].pid)
       {
