@@ -74,7 +74,7 @@ fct_cmd_normals (int argc, char **argv)
       fct_rti_free (&rti);
       return fail (&err);
     }
-  size_t n = (size_t) rti.width * (size_t) rti.height * 3;
+  size_t n = (size_t)rti.width * (size_t)rti.height * 3;
   if (!exr)
     for (size_t i = 0; i < n; i++)
       xyz[i] = 0.5f + 0.5f * xyz[i];

@@ -60,7 +60,12 @@ parse_light (const char *s, fct_vec3_t *l)
   return fct_vec3_len (*l) > 0 && v[2] >= 0 ? 0 : -1;
 }
 
-typedef enum { SPACE_AUTO, SPACE_LINEAR, SPACE_DISPLAY } space_t;
+typedef enum
+{
+  SPACE_AUTO,
+  SPACE_LINEAR,
+  SPACE_DISPLAY
+} space_t;
 
 static int
 parse_space (const char *v, space_t *s)
@@ -141,8 +146,10 @@ fct_cmd_relight (int argc, char **argv)
     }
   if (parse_light (light, &l) < 0)
     {
-      fprintf (stderr, "facture relight: --light '%s': expected three numbers x,y,z with z >= 0 "
-               "and not all zero (e.g. 0,0.7,0.7 for light from the image top)\n", light);
+      fprintf (stderr,
+               "facture relight: --light '%s': expected three numbers x,y,z with z >= 0 "
+               "and not all zero (e.g. 0,0.7,0.7 for light from the image top)\n",
+               light);
       return 2;
     }
   const char *ext = ext_of (out);
@@ -158,25 +165,26 @@ fct_cmd_relight (int argc, char **argv)
   fct_rti_t rti;
   if (fct_rti_load (in, &rti, &err) < 0)
     return fail ("relight", &err);
-  bool linear = space == SPACE_LINEAR
-                || (space == SPACE_AUTO && rti.transfer != FCT_RTI_TRANSFER_DISPLAY);
+  bool linear
+      = space == SPACE_LINEAR || (space == SPACE_AUTO && rti.transfer != FCT_RTI_TRANSFER_DISPLAY);
   float *rgb;
   if (fct_rti_relight (&rti, l, &rgb, &err) < 0)
     {
       fct_rti_free (&rti);
       return fail ("relight", &err);
     }
-  size_t n = (size_t) rti.width * (size_t) rti.height * 3;
+  size_t n = (size_t)rti.width * (size_t)rti.height * 3;
   if (exr && !linear)
     for (size_t i = 0; i < n; i++)
       rgb[i] = fct_srgb_to_linear (rgb[i]);
   else if (!exr && linear)
     fct_linear_to_srgb_n (rgb, n);
   fct_image_t img = { rti.width, rti.height, 3, rgb };
-  fct_image_write_opts_t wo = { exr ? FCT_PIX_F32 : (depth == 16 && strcasecmp (ext, "jpg")
-                                                     && strcasecmp (ext, "jpeg") ? FCT_PIX_U16
-                                                                                 : FCT_PIX_U8),
-                                95, NULL };
+  fct_image_write_opts_t wo
+      = { exr ? FCT_PIX_F32
+              : (depth == 16 && strcasecmp (ext, "jpg") && strcasecmp (ext, "jpeg") ? FCT_PIX_U16
+                                                                                    : FCT_PIX_U8),
+          95, NULL };
   int rc = fct_image_write (out, &img, &wo, &err);
   free (rgb);
   fct_rti_free (&rti);

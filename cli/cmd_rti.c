@@ -20,15 +20,15 @@
 #include "facture/log.h"
 #include "facture/rti_fit.h"
 
-static const char RTI_OPTS_HELP[] =
-  "  --hsh 2|3|none      HSH order of tile.rti (default 3; order 4 is never written)\n"
-  "  --ptm lrgb|rgb|both|none  PTM 1.2 format of tile.ptm (default lrgb; both: tile.ptm\n"
-  "                      is LRGB and tile-rgb.ptm RGB)\n"
-  "  --no-web            no web RTI folders (web-hsh/, web-ptm/ with index.html)\n"
-  "  --web-quality Q     JPEG quality of the web planes (default 90)\n"
-  "  --rti-mask          fit only the samples the normal fit kept (no shadows or\n"
-  "                      highlights)\n"
-  "  --rti-tmp DIR       folder for the coefficient scratch file (default $TMPDIR, /tmp)\n";
+static const char RTI_OPTS_HELP[]
+    = "  --hsh 2|3|none      HSH order of tile.rti (default 3; order 4 is never written)\n"
+      "  --ptm lrgb|rgb|both|none  PTM 1.2 format of tile.ptm (default lrgb; both: tile.ptm\n"
+      "                      is LRGB and tile-rgb.ptm RGB)\n"
+      "  --no-web            no web RTI folders (web-hsh/, web-ptm/ with index.html)\n"
+      "  --web-quality Q     JPEG quality of the web planes (default 90)\n"
+      "  --rti-mask          fit only the samples the normal fit kept (no shadows or\n"
+      "                      highlights)\n"
+      "  --rti-tmp DIR       folder for the coefficient scratch file (default $TMPDIR, /tmp)\n";
 
 int
 fct_cli_rti_option (int argc, char **argv, int *i, fct_rti_fit_opts_t *o)
@@ -62,8 +62,10 @@ fct_cli_rti_option (int argc, char **argv, int *i, fct_rti_fit_opts_t *o)
         o->hsh = true, o->hsh_order = v[0] - '0';
       else
         {
-          fprintf (stderr, "facture: --hsh is 2, 3 or none (got '%s'; order 4 is not written: "
-                   "RTIViewer mis-evaluates it)\n", v);
+          fprintf (stderr,
+                   "facture: --hsh is 2, 3 or none (got '%s'; order 4 is not written: "
+                   "RTIViewer mis-evaluates it)\n",
+                   v);
           return -1;
         }
     }
@@ -92,7 +94,7 @@ fct_cli_rti_option (int argc, char **argv, int *i, fct_rti_fit_opts_t *o)
           fprintf (stderr, "facture: --web-quality is 1..100 (got '%s')\n", v);
           return -1;
         }
-      o->web_quality = (int) q;
+      o->web_quality = (int)q;
     }
   else
     o->tmp_dir = v;
@@ -120,7 +122,8 @@ usage (FILE *out)
            "  --eval-only         the figures only, no RTI files\n"
            "Tile options, as for 'facture fit': --lp FILE --flat DIR --no-flat --per-pixel\n"
            "  --dome FILE --input linear|srgb --threads N --strip-rows N --mem-limit MIB\n"
-           "  --log LEVEL\n", RTI_OPTS_HELP);
+           "  --log LEVEL\n",
+           RTI_OPTS_HELP);
 }
 
 int
@@ -182,8 +185,8 @@ fct_cmd_rti (int argc, char **argv)
               return 2;
             }
         }
-      else if (!strcmp (a, "--threads") || !strcmp (a, "--strip-rows")
-               || !strcmp (a, "--mem-limit") || !strcmp (a, "--eval-lights"))
+      else if (!strcmp (a, "--threads") || !strcmp (a, "--strip-rows") || !strcmp (a, "--mem-limit")
+               || !strcmp (a, "--eval-lights"))
         {
           char *end;
           long n = strtol (argv[++i], &end, 10);
@@ -193,18 +196,18 @@ fct_cmd_rti (int argc, char **argv)
               return 2;
             }
           if (!strcmp (a, "--threads"))
-            fo.threads = (int) n;
+            fo.threads = (int)n;
           else if (!strcmp (a, "--strip-rows"))
-            fo.strip_rows = (int) n;
+            fo.strip_rows = (int)n;
           else if (!strcmp (a, "--mem-limit"))
-            fo.mem_limit = (size_t) n << 20;
+            fo.mem_limit = (size_t)n << 20;
           else if (n < 1 || n > FCT_RTI_EVAL_MAX)
             {
               fprintf (stderr, "facture rti: --eval-lights is 1..%d\n", FCT_RTI_EVAL_MAX);
               return 2;
             }
           else
-            eval_lights = (int) n, eval = true;
+            eval_lights = (int)n, eval = true;
         }
       else if (!strcmp (a, "--log"))
         {
@@ -244,8 +247,9 @@ fct_cmd_rti (int argc, char **argv)
   fct_err_t err;
   fct_err_clear (&err);
   char report[FCT_PATH_MAX], scratch[FCT_PATH_MAX], name[64];
-  snprintf (name, sizeof name, ".rti-maps-%d", (int) getpid ());
-  if (fct_mkdir_p (out, &err) < 0 || fct_path_join (report, sizeof report, out, "report.json", &err) < 0
+  snprintf (name, sizeof name, ".rti-maps-%d", (int)getpid ());
+  if (fct_mkdir_p (out, &err) < 0
+      || fct_path_join (report, sizeof report, out, "report.json", &err) < 0
       || fct_path_join (scratch, sizeof scratch, out, name, &err) < 0)
     {
       fprintf (stderr, "facture rti: %s\n", err.msg);
@@ -285,7 +289,7 @@ fct_cmd_rti (int argc, char **argv)
       printf ("leave-one-out over %zu held-out lights (PSNR over pixels and channels, sRGB):\n", E);
       for (int b = 0; b < FCT_RTI_BASES; b++)
         printf ("  %-9s PSNR %6.2f dB (worst light %6.2f dB)  SSIM %.4f\n",
-                fct_rti_basis_name ((fct_rti_basis_t) b), ev[b].psnr_db, ev[b].psnr_min_db,
+                fct_rti_basis_name ((fct_rti_basis_t)b), ev[b].psnr_db, ev[b].psnr_min_db,
                 ev[b].ssim);
     }
   fct_rti_fit_destroy (&fit);

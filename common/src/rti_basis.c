@@ -61,7 +61,7 @@ static const char *const BASIS_NAMES[FCT_RTI_BASES] = { "ptm-lrgb", "ptm-rgb", "
 const char *
 fct_rti_basis_name (fct_rti_basis_t basis)
 {
-  return (unsigned) basis < FCT_RTI_BASES ? BASIS_NAMES[basis] : "unknown";
+  return (unsigned)basis < FCT_RTI_BASES ? BASIS_NAMES[basis] : "unknown";
 }
 
 int
@@ -70,7 +70,7 @@ fct_rti_basis_parse (const char *name, fct_rti_basis_t *basis)
   for (int b = 0; b < FCT_RTI_BASES; b++)
     if (strcmp (name, BASIS_NAMES[b]) == 0)
       {
-        *basis = (fct_rti_basis_t) b;
+        *basis = (fct_rti_basis_t)b;
         return 0;
       }
   return -1;
@@ -126,19 +126,18 @@ fct_rti_render_light (fct_rti_basis_t basis, fct_vec3_t l)
 int
 fct_rti_check (const fct_rti_t *rti, const char *what, fct_err_t *err)
 {
-  if ((unsigned) rti->basis >= FCT_RTI_BASES)
-    return fct_err_set (err, FCT_EFORMAT, "%s: unknown RTI basis %d", what, (int) rti->basis);
+  if ((unsigned)rti->basis >= FCT_RTI_BASES)
+    return fct_err_set (err, FCT_EFORMAT, "%s: unknown RTI basis %d", what, (int)rti->basis);
   if (rti->width < 1 || rti->height < 1 || rti->width > FCT_MAX_DIM || rti->height > FCT_MAX_DIM)
     return fct_err_set (err, FCT_ERANGE,
                         "%s: image size %dx%d is outside 1..%d per side; the header is corrupt",
                         what, rti->width, rti->height, FCT_MAX_DIM);
-  if ((size_t) rti->width * (size_t) rti->height > FCT_RTI_MAX_PIXELS)
-    return fct_err_set (err, FCT_ERANGE, "%s: %dx%d pixels is beyond the limit of %zu pixels",
-                        what, rti->width, rti->height, FCT_RTI_MAX_PIXELS);
+  if ((size_t)rti->width * (size_t)rti->height > FCT_RTI_MAX_PIXELS)
+    return fct_err_set (err, FCT_ERANGE, "%s: %dx%d pixels is beyond the limit of %zu pixels", what,
+                        rti->width, rti->height, FCT_RTI_MAX_PIXELS);
   if (rti->nplanes != fct_rti_planes (rti->basis))
     return fct_err_set (err, FCT_EINTERNAL, "%s: %d planes for basis %s (expected %d)", what,
-                        rti->nplanes, fct_rti_basis_name (rti->basis),
-                        fct_rti_planes (rti->basis));
+                        rti->nplanes, fct_rti_basis_name (rti->basis), fct_rti_planes (rti->basis));
   for (int p = 0; p < rti->nplanes; p++)
     if (!isfinite (rti->scale[p]) || !isfinite (rti->bias[p]))
       return fct_err_set (err, FCT_EFORMAT, "%s: scale or bias of plane %d is not a finite number",
@@ -152,7 +151,7 @@ fct_rti_alloc (fct_rti_t *rti, fct_err_t *err)
   rti->data = NULL;
   if (fct_rti_check (rti, "RTI", err) < 0)
     return -1;
-  rti->data = fct_alloc_array ((size_t) rti->width * (size_t) rti->height, (size_t) rti->nplanes,
+  rti->data = fct_alloc_array ((size_t)rti->width * (size_t)rti->height, (size_t)rti->nplanes,
                                "RTI coefficient planes", err);
   return rti->data ? 0 : -1;
 }
@@ -169,7 +168,8 @@ fct_rti_free (fct_rti_t *rti)
 void
 fct_rti_pixel (const fct_rti_t *rti, int x, int y, float *coef)
 {
-  const uint8_t *px = rti->data + ((size_t) y * (size_t) rti->width + (size_t) x) * (size_t) rti->nplanes;
+  const uint8_t *px
+      = rti->data + ((size_t)y * (size_t)rti->width + (size_t)x) * (size_t)rti->nplanes;
   for (int p = 0; p < rti->nplanes; p++)
     coef[p] = px[p] * (1.0f / 255.0f) * rti->scale[p] + rti->bias[p];
 }
@@ -177,7 +177,7 @@ fct_rti_pixel (const fct_rti_t *rti, int x, int y, float *coef)
 static float
 clamp01 (double v)
 {
-  return v < 0 ? 0.0f : (v > 1 ? 1.0f : (float) v);
+  return v < 0 ? 0.0f : (v > 1 ? 1.0f : (float)v);
 }
 
 /* Unclamped relit RGB from precomputed weights. */
@@ -220,9 +220,11 @@ fct_rti_relight (const fct_rti_t *rti, fct_vec3_t l, float **rgb, fct_err_t *err
   if (fct_rti_check (rti, "RTI", err) < 0)
     return -1;
   if (!(fct_vec3_len (l) > 0) || !isfinite (fct_vec3_len (l)))
-    return fct_err_set (err, FCT_EINVAL, "light (%g, %g, %g) is not a usable direction; give x,y,z "
-                        "with z > 0", l.x, l.y, l.z);
-  size_t n = (size_t) rti->width * (size_t) rti->height;
+    return fct_err_set (err, FCT_EINVAL,
+                        "light (%g, %g, %g) is not a usable direction; give x,y,z "
+                        "with z > 0",
+                        l.x, l.y, l.z);
+  size_t n = (size_t)rti->width * (size_t)rti->height;
   float *out = fct_alloc_array (n, 3 * sizeof (float), "relit image", err);
   if (!out)
     return -1;
@@ -235,7 +237,7 @@ fct_rti_relight (const fct_rti_t *rti, fct_vec3_t l, float **rgb, fct_err_t *err
         double v[3];
         fct_rti_pixel (rti, x, y, coef);
         eval_w (rti->basis, coef, w, v);
-        float *o = out + ((size_t) y * (size_t) rti->width + (size_t) x) * 3;
+        float *o = out + ((size_t)y * (size_t)rti->width + (size_t)x) * 3;
         for (int c = 0; c < 3; c++)
           o[c] = clamp01 (v[c]);
       }
@@ -420,7 +422,7 @@ fct_rti_normals (const fct_rti_t *rti, float **xyz, fct_err_t *err)
   *xyz = NULL;
   if (fct_rti_check (rti, "RTI", err) < 0)
     return -1;
-  size_t n = (size_t) rti->width * (size_t) rti->height;
+  size_t n = (size_t)rti->width * (size_t)rti->height;
   float *out = fct_alloc_array (n, 3 * sizeof (float), "normal map", err);
   if (!out)
     return -1;
@@ -430,8 +432,8 @@ fct_rti_normals (const fct_rti_t *rti, float **xyz, fct_err_t *err)
       {
         fct_rti_pixel (rti, x, y, coef);
         fct_vec3_t v = fct_rti_pixel_normal (rti->basis, coef);
-        float *o = out + ((size_t) y * (size_t) rti->width + (size_t) x) * 3;
-        o[0] = (float) v.x, o[1] = (float) v.y, o[2] = (float) v.z;
+        float *o = out + ((size_t)y * (size_t)rti->width + (size_t)x) * 3;
+        o[0] = (float)v.x, o[1] = (float)v.y, o[2] = (float)v.z;
       }
   *xyz = out;
   return 0;
@@ -454,7 +456,7 @@ fct_rti_quant_add (fct_rti_quant_t *q, const float *values, size_t n)
   for (size_t i = 0; i < n; i++)
     for (int p = 0; p < P; p++)
       {
-        double v = values[i * (size_t) P + (size_t) p];
+        double v = values[i * (size_t)P + (size_t)p];
         if (!isfinite (v))
           continue;
         if (v < q->lo[p])
@@ -502,15 +504,15 @@ ptm_range (double lo, double hi, float *scale, float *bias)
     B = 1;
   if (B == 255 && hi > 0)
     B = 254;
-  if (lo < 0 && -lo / (double) B > step)
-    step = -lo / (double) B;
-  if (hi > 0 && hi / (double) (255 - B) > step)
-    step = hi / (double) (255 - B);
+  if (lo < 0 && -lo / (double)B > step)
+    step = -lo / (double)B;
+  if (hi > 0 && hi / (double)(255 - B) > step)
+    step = hi / (double)(255 - B);
   /* float rounding of the stored scale must not shrink the range below
    * [lo, hi]: nudge up by one part in 10^6 (far below one code). */
   step *= 1 + 1e-6;
-  *scale = (float) (step * 255);
-  *bias = (float) (-(double) B * step);
+  *scale = (float)(step * 255);
+  *bias = (float)(-(double)B * step);
 }
 
 void
@@ -553,9 +555,9 @@ fct_rti_quant_finish (const fct_rti_quant_t *q, fct_rti_t *rti)
       if (lo > hi)
         s = 1, bi = 0;
       else if (hi - lo <= 0)
-        s = 1, bi = (float) lo;
+        s = 1, bi = (float)lo;
       else
-        s = (float) ((hi - lo) * (1 + 1e-6)), bi = (float) lo;
+        s = (float)((hi - lo) * (1 + 1e-6)), bi = (float)lo;
       for (int c = 0; c < 3; c++)
         rti->scale[c * T + t] = s, rti->bias[c * T + t] = bi;
     }
@@ -571,8 +573,8 @@ fct_rti_quantise (const fct_rti_t *rti, const float *values, size_t n, uint8_t *
   for (size_t i = 0; i < n; i++)
     for (int p = 0; p < P; p++)
       {
-        size_t k = i * (size_t) P + (size_t) p;
+        size_t k = i * (size_t)P + (size_t)p;
         float v = (values[k] - rti->bias[p]) * inv[p];
-        bytes[k] = !(v > 0) ? 0 : (v >= 255 ? 255 : (uint8_t) lrintf (v));
+        bytes[k] = !(v > 0) ? 0 : (v >= 255 ? 255 : (uint8_t)lrintf (v));
       }
 }

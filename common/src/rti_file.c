@@ -27,6 +27,8 @@ fct_rti_load (const char *path, fct_rti_t *rti, fct_err_t *err)
     return fct_ptm_read (path, rti, err);
   if (got >= 1 && head[0] == '#')
     return fct_hsh_read (path, rti, err);
-  return fct_err_set (err, FCT_EFORMAT, "%s: not a PTM (.ptm), an HSH .rti or a web RTI folder "
-                      "(info.json); check the path", path);
+  return fct_err_set (err, FCT_EFORMAT,
+                      "%s: not a PTM (.ptm), an HSH .rti or a web RTI folder "
+                      "(info.json); check the path",
+                      path);
 }

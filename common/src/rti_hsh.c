@@ -23,7 +23,7 @@ printable (const char *s, char *out, size_t cap)
 {
   size_t n = 0;
   for (; *s && n + 1 < cap; s++)
-    out[n++] = isprint ((unsigned char) *s) ? *s : '?';
+    out[n++] = isprint ((unsigned char)*s) ? *s : '?';
   out[n] = 0;
 }
 
@@ -37,22 +37,26 @@ ints (const char *line, int n, long *v, const char *what, const char *field, fct
       errno = 0;
       v[i] = strtol (p, &end, 10);
       if (end == p || errno == ERANGE)
-        return fct_err_set (err, FCT_EFORMAT, "%s: %s line: expected %d integers, found %d; the "
-                            "header is corrupt", what, field, n, i);
+        return fct_err_set (err, FCT_EFORMAT,
+                            "%s: %s line: expected %d integers, found %d; the "
+                            "header is corrupt",
+                            what, field, n, i);
       p = end;
     }
   while (*p == ' ' || *p == '\t')
     p++;
   if (*p)
-    return fct_err_set (err, FCT_EFORMAT, "%s: %s line: unexpected text after %d integers; the "
-                        "header is corrupt", what, field, n);
+    return fct_err_set (err, FCT_EFORMAT,
+                        "%s: %s line: unexpected text after %d integers; the "
+                        "header is corrupt",
+                        what, field, n);
   return 0;
 }
 
 static float
 le_float (const uint8_t *b)
 {
-  uint32_t u = (uint32_t) b[0] | (uint32_t) b[1] << 8 | (uint32_t) b[2] << 16 | (uint32_t) b[3] << 24;
+  uint32_t u = (uint32_t)b[0] | (uint32_t)b[1] << 8 | (uint32_t)b[2] << 16 | (uint32_t)b[3] << 24;
   float f;
   memcpy (&f, &u, sizeof f);
   return f;
@@ -63,7 +67,7 @@ put_le_float (uint8_t *b, float f)
 {
   uint32_t u;
   memcpy (&u, &f, sizeof u);
-  b[0] = (uint8_t) u, b[1] = (uint8_t) (u >> 8), b[2] = (uint8_t) (u >> 16), b[3] = (uint8_t) (u >> 24);
+  b[0] = (uint8_t)u, b[1] = (uint8_t)(u >> 8), b[2] = (uint8_t)(u >> 16), b[3] = (uint8_t)(u >> 24);
 }
 
 static int
@@ -92,19 +96,25 @@ read_hsh (fct_rtiio_in_t *in, fct_rti_t *rti, fct_err_t *err)
   if (ints (line, 1, &type, what, "RTI type", &probe) < 0)
     {
       printable (line, shown, sizeof shown);
-      return fct_err_set (err, FCT_EFORMAT, "%s: not an .rti file (expected the RTI type after "
-                          "the '#' lines, found \"%s\")", what, shown);
+      return fct_err_set (err, FCT_EFORMAT,
+                          "%s: not an .rti file (expected the RTI type after "
+                          "the '#' lines, found \"%s\")",
+                          what, shown);
     }
   if (type != 3)
-    return fct_err_set (err, FCT_EFORMAT, "%s: RTI type %ld is not supported; only HSH (type 3) "
-                        "is (1 = PTM: use a .ptm file, 2 = SH, 4 = adaptive basis)", what, type);
+    return fct_err_set (err, FCT_EFORMAT,
+                        "%s: RTI type %ld is not supported; only HSH (type 3) "
+                        "is (1 = PTM: use a .ptm file, 2 = SH, 4 = adaptive basis)",
+                        what, type);
   long whc[3], tbe[3];
   if (fct_rtiio_in_line (in, line, sizeof line, err) < 0
       || ints (line, 3, whc, what, "\"width height channels\"", err) < 0)
     return -1;
   if (whc[0] < 1 || whc[1] < 1 || whc[0] > FCT_MAX_DIM || whc[1] > FCT_MAX_DIM)
-    return fct_err_set (err, FCT_ERANGE, "%s: size %ldx%ld is outside 1..%d per side; the header "
-                        "is corrupt", what, whc[0], whc[1], FCT_MAX_DIM);
+    return fct_err_set (err, FCT_ERANGE,
+                        "%s: size %ldx%ld is outside 1..%d per side; the header "
+                        "is corrupt",
+                        what, whc[0], whc[1], FCT_MAX_DIM);
   if (whc[2] != 3)
     return fct_err_set (err, FCT_EFORMAT, "%s: %ld colour channels; only 3 (RGB) are supported",
                         what, whc[2]);
@@ -113,45 +123,54 @@ read_hsh (fct_rtiio_in_t *in, fct_rti_t *rti, fct_err_t *err)
     return -1;
   long terms = tbe[0] == 1 ? 4 : (tbe[0] == 2 ? 9 : tbe[0]);
   if (terms == 16)
-    return fct_err_set (err, FCT_EFORMAT, "%s: 16-term (order 4) HSH is not supported: RTIViewer "
-                        "and the CHI fitter disagree on its basis; refit with order 2 or 3", what);
+    return fct_err_set (err, FCT_EFORMAT,
+                        "%s: 16-term (order 4) HSH is not supported: RTIViewer "
+                        "and the CHI fitter disagree on its basis; refit with order 2 or 3",
+                        what);
   if (terms != 4 && terms != 9)
     return fct_err_set (err, FCT_EFORMAT, "%s: %ld HSH terms; only 4 or 9 are valid", what, terms);
   if (tbe[1] != 2)
-    return fct_err_set (err, FCT_EFORMAT, "%s: basis type %ld; only 2 (RGB separate) is "
-                        "supported", what, tbe[1]);
+    return fct_err_set (err, FCT_EFORMAT,
+                        "%s: basis type %ld; only 2 (RGB separate) is "
+                        "supported",
+                        what, tbe[1]);
   if (tbe[2] != 1)
-    return fct_err_set (err, FCT_EFORMAT, "%s: element size %ld; only 1 (bytes) is supported "
+    return fct_err_set (err, FCT_EFORMAT,
+                        "%s: element size %ld; only 1 (bytes) is supported "
                         "(a float intermediate file of the HSH fitter cannot be viewed)",
                         what, tbe[2]);
   rti->basis = terms == 4 ? FCT_RTI_HSH2 : FCT_RTI_HSH3;
   rti->transfer = linear ? FCT_RTI_TRANSFER_LINEAR : FCT_RTI_TRANSFER_DISPLAY;
-  rti->width = (int) whc[0], rti->height = (int) whc[1];
-  rti->nplanes = 3 * (int) terms;
+  rti->width = (int)whc[0], rti->height = (int)whc[1];
+  rti->nplanes = 3 * (int)terms;
   uint8_t sb[2 * 9 * 4];
-  if (fct_rtiio_in_read (in, sb, (size_t) (8 * terms), err) < 0)
+  if (fct_rtiio_in_read (in, sb, (size_t)(8 * terms), err) < 0)
     return -1;
   for (int t = 0; t < terms; t++)
     {
       float s = le_float (sb + 4 * t), b = le_float (sb + 4 * (terms + t));
       if (!isfinite (s) || !isfinite (b) || fabsf (s) > 1e30f || fabsf (b) > 1e30f)
-        return fct_err_set (err, FCT_EFORMAT, "%s: scale or bias of term %d is not a usable "
-                            "number; the file is corrupt", what, t);
+        return fct_err_set (err, FCT_EFORMAT,
+                            "%s: scale or bias of term %d is not a usable "
+                            "number; the file is corrupt",
+                            what, t);
       for (int c = 0; c < 3; c++)
         rti->scale[c * terms + t] = s, rti->bias[c * terms + t] = b;
     }
-  size_t W = (size_t) rti->width, H = (size_t) rti->height, need;
-  if (!fct_size_mul3 (W, H, (size_t) rti->nplanes, &need) || W * H > FCT_RTI_MAX_PIXELS)
+  size_t W = (size_t)rti->width, H = (size_t)rti->height, need;
+  if (!fct_size_mul3 (W, H, (size_t)rti->nplanes, &need) || W * H > FCT_RTI_MAX_PIXELS)
     return fct_err_set (err, FCT_ERANGE, "%s: %zux%zu pixels is beyond the limit", what, W, H);
   size_t left = fct_rtiio_in_left (in);
   if (left < need)
-    return fct_err_set (err, FCT_EFORMAT, "%s: truncated: the header promises %zux%zu pixels "
+    return fct_err_set (err, FCT_EFORMAT,
+                        "%s: truncated: the header promises %zux%zu pixels "
                         "(%zu bytes of data) but only %zu bytes follow; re-copy the file",
                         what, W, H, need, left);
   if (left > need)
-    return fct_err_set (err, FCT_EFORMAT, "%s: %zu bytes after the %zu bytes of data that the "
-                        "header describes; the header does not match the data", what,
-                        left - need, need);
+    return fct_err_set (err, FCT_EFORMAT,
+                        "%s: %zu bytes after the %zu bytes of data that the "
+                        "header describes; the header does not match the data",
+                        what, left - need, need);
   if (fct_rti_alloc (rti, err) < 0)
     return -1;
   if (fct_rtiio_in_read (in, rti->data, need, err) < 0)
@@ -182,14 +201,14 @@ fct_hsh_parse (const void *data, size_t len, const char *what, fct_rti_t *rti, f
   return read_hsh (&in, rti, err);
 }
 
-struct fct_hsh_writer {
+struct fct_hsh_writer
+{
   fct_rtiio_out_t out;
   int width, height, next, nplanes;
 };
 
 int
-fct_hsh_writer_open (const char *path, const fct_rti_t *hdr, fct_hsh_writer_t **w_p,
-                     fct_err_t *err)
+fct_hsh_writer_open (const char *path, const fct_rti_t *hdr, fct_hsh_writer_t **w_p, fct_err_t *err)
 {
   *w_p = NULL;
   if (hdr->basis != FCT_RTI_HSH2 && hdr->basis != FCT_RTI_HSH3)
@@ -201,8 +220,10 @@ fct_hsh_writer_open (const char *path, const fct_rti_t *hdr, fct_hsh_writer_t **
   for (int t = 0; t < T; t++)
     for (int c = 1; c < 3; c++)
       if (hdr->scale[c * T + t] != hdr->scale[t] || hdr->bias[c * T + t] != hdr->bias[t])
-        return fct_err_set (err, FCT_EINVAL, "%s: term %d has different scale/bias per channel; "
-                            "an .rti stores one per term", path, t);
+        return fct_err_set (err, FCT_EINVAL,
+                            "%s: term %d has different scale/bias per channel; "
+                            "an .rti stores one per term",
+                            path, t);
   fct_hsh_writer_t *w = calloc (1, sizeof *w);
   if (!w)
     return fct_err_set (err, FCT_ENOMEM, "%s: out of memory", path);
@@ -215,8 +236,8 @@ fct_hsh_writer_open (const char *path, const fct_rti_t *hdr, fct_hsh_writer_t **
   for (int t = 0; t < T; t++)
     put_le_float (sb + 4 * t, hdr->scale[t]), put_le_float (sb + 4 * (T + t), hdr->bias[t]);
   if (fct_rtiio_out_open (&w->out, path, err) < 0
-      || fct_rtiio_out_write (&w->out, -1, head, (size_t) n, err) < 0
-      || fct_rtiio_out_write (&w->out, -1, sb, (size_t) (8 * T), err) < 0)
+      || fct_rtiio_out_write (&w->out, -1, head, (size_t)n, err) < 0
+      || fct_rtiio_out_write (&w->out, -1, sb, (size_t)(8 * T), err) < 0)
     {
       fct_hsh_writer_destroy (&w);
       return -1;
@@ -231,8 +252,9 @@ fct_hsh_writer_rows (fct_hsh_writer_t *w, int y0, int rows, const uint8_t *px, f
   if (y0 != w->next || rows < 0 || y0 + rows > w->height)
     return fct_err_set (err, FCT_EINTERNAL, "%s: rows %d..%d written out of order (next %d)",
                         w->out.path, y0, y0 + rows, w->next);
-  if (fct_rtiio_out_write (&w->out, -1, px,
-                           (size_t) rows * (size_t) w->width * (size_t) w->nplanes, err) < 0)
+  if (fct_rtiio_out_write (&w->out, -1, px, (size_t)rows * (size_t)w->width * (size_t)w->nplanes,
+                           err)
+      < 0)
     return -1;
   w->next += rows;
   return 0;

@@ -24,7 +24,7 @@ fct_rtiio_in_file (fct_rtiio_in_t *in, const char *path, fct_err_t *err)
       in->f = NULL;
       return fct_err_set (err, FCT_EIO, "%s: not a regular file", path);
     }
-  in->len = (size_t) st.st_size;
+  in->len = (size_t)st.st_size;
   return 0;
 }
 
@@ -75,19 +75,25 @@ fct_rtiio_in_line (fct_rtiio_in_t *in, char *line, size_t cap, fct_err_t *err)
     {
       uint8_t ch;
       if (fct_rtiio_in_left (in) == 0)
-        return fct_err_set (err, FCT_EFORMAT, "%s: the header ends early (offset %zu); the file "
-                            "is truncated or not in this format", in->what, start);
+        return fct_err_set (err, FCT_EFORMAT,
+                            "%s: the header ends early (offset %zu); the file "
+                            "is truncated or not in this format",
+                            in->what, start);
       if (fct_rtiio_in_read (in, &ch, 1, err) < 0)
         return -1;
       if (ch == '\n')
         break;
       if (ch == 0)
-        return fct_err_set (err, FCT_EFORMAT, "%s: binary data in the header at offset %zu; "
-                            "not a file of this format", in->what, in->pos - 1);
+        return fct_err_set (err, FCT_EFORMAT,
+                            "%s: binary data in the header at offset %zu; "
+                            "not a file of this format",
+                            in->what, in->pos - 1);
       if (n + 1 >= cap)
-        return fct_err_set (err, FCT_EFORMAT, "%s: header line at offset %zu is longer than %zu "
-                            "bytes; not a file of this format", in->what, start, cap - 1);
-      line[n++] = (char) ch;
+        return fct_err_set (err, FCT_EFORMAT,
+                            "%s: header line at offset %zu is longer than %zu "
+                            "bytes; not a file of this format",
+                            in->what, start, cap - 1);
+      line[n++] = (char)ch;
     }
   if (n > 0 && line[n - 1] == '\r')
     n--;
@@ -111,12 +117,11 @@ fct_rtiio_out_open (fct_rtiio_out_t *out, const char *path, fct_err_t *err)
 }
 
 int
-fct_rtiio_out_write (fct_rtiio_out_t *out, long long off, const void *buf, size_t n,
-                     fct_err_t *err)
+fct_rtiio_out_write (fct_rtiio_out_t *out, long long off, const void *buf, size_t n, fct_err_t *err)
 {
   if (!out->f)
     return fct_err_set (err, FCT_EINTERNAL, "%s: write after close", out->path);
-  if (off >= 0 && fseeko (out->f, (off_t) off, SEEK_SET) < 0)
+  if (off >= 0 && fseeko (out->f, (off_t)off, SEEK_SET) < 0)
     return fct_err_errno (err, errno, "%s: seek to %lld failed", out->tmp, off);
   if (off < 0 && fseeko (out->f, 0, SEEK_END) < 0)
     return fct_err_errno (err, errno, "%s: seek to end failed", out->tmp);

@@ -22,7 +22,8 @@
 /* Longest header line accepted by the RTI readers. */
 #define FCT_RTIIO_LINE_MAX 512
 
-typedef struct {
+typedef struct
+{
   const uint8_t *mem; /* memory source, or NULL */
   size_t len;         /* memory: total bytes; file: file size */
   size_t pos;         /* bytes consumed so far */
@@ -46,7 +47,8 @@ int fct_rtiio_in_read (fct_rtiio_in_t *in, void *buf, size_t n, fct_err_t *err);
  * NUL byte, a line longer than cap - 1 or the end of input. */
 int fct_rtiio_in_line (fct_rtiio_in_t *in, char *line, size_t cap, fct_err_t *err);
 
-typedef struct {
+typedef struct
+{
   FILE *f;
   char path[FCT_RTIIO_PATH_MAX];
   char tmp[FCT_RTIIO_PATH_MAX + 8];

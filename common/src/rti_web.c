@@ -73,11 +73,11 @@ req_int (const fct_json_t *root, const char *key, const char *what, long lo, lon
 {
   const fct_json_t *v = fct_json_get (root, key);
   double d = fct_json_number (v, NAN);
-  if (!v || fct_json_type (v) != FCT_JSON_NUMBER || !(d >= (double) lo && d <= (double) hi)
+  if (!v || fct_json_type (v) != FCT_JSON_NUMBER || !(d >= (double)lo && d <= (double)hi)
       || d != floor (d))
     return fct_err_set (err, FCT_EFORMAT, "%s: field \"%s\" must be an integer in %ld..%ld", what,
                         key, lo, hi);
-  *out = (long) d;
+  *out = (long)d;
   return 0;
 }
 
@@ -109,8 +109,10 @@ fct_webrti_parse_info (const char *text, size_t len, const char *what, fct_rti_t
   fmt = fct_json_string (fct_json_get (root, "format"), "jpg");
   if (strcmp (fmt, "jpg") != 0)
     {
-      fct_err_set (err, FCT_EFORMAT, "%s: field \"format\" is \"%.32s\"; only \"jpg\" planes are "
-                   "supported", what, fmt);
+      fct_err_set (err, FCT_EFORMAT,
+                   "%s: field \"format\" is \"%.32s\"; only \"jpg\" planes are "
+                   "supported",
+                   what, fmt);
       goto done;
     }
   if (strcmp (type, "ptm") == 0 && strcmp (cs, "lrgb") == 0)
@@ -123,9 +125,10 @@ fct_webrti_parse_info (const char *text, size_t len, const char *what, fct_rti_t
     hdr->basis = FCT_RTI_HSH3;
   else
     {
-      fct_err_set (err, FCT_EFORMAT, "%s: type \"%.32s\" with colorspace \"%.32s\" and %ld planes "
-                   "is not supported (ptm+lrgb 9, ptm+rgb 18, hsh+rgb 12 or 27)", what, type, cs,
-                   np);
+      fct_err_set (err, FCT_EFORMAT,
+                   "%s: type \"%.32s\" with colorspace \"%.32s\" and %ld planes "
+                   "is not supported (ptm+lrgb 9, ptm+rgb 18, hsh+rgb 12 or 27)",
+                   what, type, cs, np);
       goto done;
     }
   if (np != fct_rti_planes (hdr->basis))
@@ -134,10 +137,11 @@ fct_webrti_parse_info (const char *text, size_t len, const char *what, fct_rti_t
                    cs, fct_rti_planes (hdr->basis));
       goto done;
     }
-  hdr->width = (int) w, hdr->height = (int) h, hdr->nplanes = (int) np;
+  hdr->width = (int)w, hdr->height = (int)h, hdr->nplanes = (int)np;
   hdr->transfer = strcmp (fct_json_string (fct_json_get (root, "transfer"), ""), "linear") == 0
-                    ? FCT_RTI_TRANSFER_LINEAR : FCT_RTI_TRANSFER_DISPLAY;
-  if ((size_t) w * (size_t) h > FCT_RTI_MAX_PIXELS)
+                      ? FCT_RTI_TRANSFER_LINEAR
+                      : FCT_RTI_TRANSFER_DISPLAY;
+  if ((size_t)w * (size_t)h > FCT_RTI_MAX_PIXELS)
     {
       fct_err_set (err, FCT_ERANGE, "%s: %ldx%ld pixels is beyond the limit", what, w, h);
       goto done;
@@ -147,32 +151,38 @@ fct_webrti_parse_info (const char *text, size_t len, const char *what, fct_rti_t
   if (fct_json_type (mats) != FCT_JSON_ARRAY || fct_json_len (mats) != 1
       || fct_json_type (m) != FCT_JSON_OBJECT)
     {
-      fct_err_set (err, FCT_EFORMAT, "%s: field \"materials\" must be an array of exactly one "
-                   "object", what);
+      fct_err_set (err, FCT_EFORMAT,
+                   "%s: field \"materials\" must be an array of exactly one "
+                   "object",
+                   what);
       goto done;
     }
   const fct_json_t *sc = fct_json_get (m, "scale"), *bi = fct_json_get (m, "bias");
   if (fct_json_type (sc) != FCT_JSON_ARRAY || fct_json_type (bi) != FCT_JSON_ARRAY
-      || fct_json_len (sc) != (size_t) np || fct_json_len (bi) != (size_t) np)
+      || fct_json_len (sc) != (size_t)np || fct_json_len (bi) != (size_t)np)
     {
-      fct_err_set (err, FCT_EFORMAT, "%s: materials[0] needs \"scale\" and \"bias\" arrays of %ld "
-                   "numbers", what, np);
+      fct_err_set (err, FCT_EFORMAT,
+                   "%s: materials[0] needs \"scale\" and \"bias\" arrays of %ld "
+                   "numbers",
+                   what, np);
       goto done;
     }
   for (int p = 0; p < hdr->nplanes; p++)
     {
       int wp = fct_webrti_plane_of (hdr->basis, p);
-      const fct_json_t *sv = fct_json_at (sc, (size_t) wp), *bv = fct_json_at (bi, (size_t) wp);
+      const fct_json_t *sv = fct_json_at (sc, (size_t)wp), *bv = fct_json_at (bi, (size_t)wp);
       double s = fct_json_number (sv, NAN), b = fct_json_number (bv, NAN);
       if (fct_json_type (sv) != FCT_JSON_NUMBER || fct_json_type (bv) != FCT_JSON_NUMBER
           || !isfinite (s) || !isfinite (b) || fabs (s) > 1e30 || fabs (b) > 1e30)
         {
-          fct_err_set (err, FCT_EFORMAT, "%s: materials[0] scale/bias of plane %d is not a usable "
-                       "number", what, wp);
+          fct_err_set (err, FCT_EFORMAT,
+                       "%s: materials[0] scale/bias of plane %d is not a usable "
+                       "number",
+                       what, wp);
           goto done;
         }
-      hdr->scale[p] = (float) s;
-      hdr->bias[p] = (float) (-b * s);
+      hdr->scale[p] = (float)s;
+      hdr->bias[p] = (float)(-b * s);
     }
   rc = 0;
 done:
@@ -182,7 +192,8 @@ done:
 
 /* --- libjpeg plumbing --- */
 
-typedef struct {
+typedef struct
+{
   struct jpeg_error_mgr pub;
   jmp_buf jb;
   char msg[JMSG_LENGTH_MAX];
@@ -191,7 +202,7 @@ typedef struct {
 static void
 jerr_exit (j_common_ptr c)
 {
-  jerr_t *e = (jerr_t *) c->err;
+  jerr_t *e = (jerr_t *)c->err;
   (*c->err->format_message) (c, e->msg);
   longjmp (e->jb, 1);
 }
@@ -214,7 +225,8 @@ jerr_init (jerr_t *e, struct jpeg_error_mgr **slot)
   e->msg[0] = 0;
 }
 
-typedef struct {
+typedef struct
+{
   struct jpeg_compress_struct ci;
   jerr_t je;
   FILE *f;
@@ -222,7 +234,8 @@ typedef struct {
   char path[FCT_PATH_MAX + 32], tmp[FCT_PATH_MAX + 40];
 } jout_t;
 
-struct fct_webrti_writer {
+struct fct_webrti_writer
+{
   fct_rti_t hdr;
   int quality, next, nfiles;
   char dir[FCT_PATH_MAX];
@@ -245,8 +258,8 @@ jout_start (jout_t *o, int width, int height, int quality, fct_err_t *err)
   jpeg_create_compress (&o->ci);
   o->started = true;
   jpeg_stdio_dest (&o->ci, o->f);
-  o->ci.image_width = (JDIMENSION) width;
-  o->ci.image_height = (JDIMENSION) height;
+  o->ci.image_width = (JDIMENSION)width;
+  o->ci.image_height = (JDIMENSION)height;
   o->ci.input_components = 3;
   o->ci.in_color_space = JCS_RGB;
   jpeg_set_defaults (&o->ci);
@@ -308,8 +321,10 @@ fct_webrti_writer_open (const char *dir, const fct_rti_t *hdr, int quality,
     return fct_err_set (err, FCT_EINVAL, "%s: JPEG quality %d, expected 1..100", dir, quality);
   for (int p = 0; p < hdr->nplanes; p++)
     if (!(hdr->scale[p] > 0))
-      return fct_err_set (err, FCT_EINVAL, "%s: plane %d has scale %g; the web format needs "
-                          "scale > 0", dir, p, hdr->scale[p]);
+      return fct_err_set (err, FCT_EINVAL,
+                          "%s: plane %d has scale %g; the web format needs "
+                          "scale > 0",
+                          dir, p, hdr->scale[p]);
   if (strlen (dir) + 32 >= FCT_PATH_MAX)
     return fct_err_set (err, FCT_EINVAL, "%s: path too long", dir);
   if (fct_mkdir_p (dir, err) < 0)
@@ -322,8 +337,8 @@ fct_webrti_writer_open (const char *dir, const fct_rti_t *hdr, int quality,
   w->quality = quality ? quality : 90;
   w->nfiles = hdr->nplanes / 3;
   snprintf (w->dir, sizeof w->dir, "%s", dir);
-  w->files = calloc ((size_t) w->nfiles, sizeof *w->files);
-  w->row = fct_alloc_array ((size_t) hdr->width, 3, "web RTI row", err);
+  w->files = calloc ((size_t)w->nfiles, sizeof *w->files);
+  w->row = fct_alloc_array ((size_t)hdr->width, 3, "web RTI row", err);
   if (nlights && lights)
     {
       w->lights = fct_alloc_array (nlights, sizeof *lights, "light list", err);
@@ -352,24 +367,23 @@ fct_webrti_writer_open (const char *dir, const fct_rti_t *hdr, int quality,
 }
 
 int
-fct_webrti_writer_rows (fct_webrti_writer_t *w, int y0, int rows, const uint8_t *px,
-                        fct_err_t *err)
+fct_webrti_writer_rows (fct_webrti_writer_t *w, int y0, int rows, const uint8_t *px, fct_err_t *err)
 {
   if (y0 != w->next || rows < 0 || y0 + rows > w->hdr.height)
     return fct_err_set (err, FCT_EINTERNAL, "%s: rows %d..%d written out of order (next %d)",
                         w->dir, y0, y0 + rows, w->next);
-  size_t W = (size_t) w->hdr.width, P = (size_t) w->hdr.nplanes;
+  size_t W = (size_t)w->hdr.width, P = (size_t)w->hdr.nplanes;
   int canon[FCT_RTI_MAX_PLANES]; /* canonical plane of web plane wp */
   for (int p = 0; p < w->hdr.nplanes; p++)
     canon[fct_webrti_plane_of (w->hdr.basis, p)] = p;
   for (int r = 0; r < rows; r++)
     {
-      const uint8_t *src = px + (size_t) r * W * P;
+      const uint8_t *src = px + (size_t)r * W * P;
       for (int k = 0; k < w->nfiles; k++)
         {
           for (size_t x = 0; x < W; x++)
             for (int c = 0; c < 3; c++)
-              w->row[x * 3 + (size_t) c] = src[x * P + (size_t) canon[3 * k + c]];
+              w->row[x * 3 + (size_t)c] = src[x * P + (size_t)canon[3 * k + c]];
           if (jout_row (&w->files[k], w->row, err) < 0)
             return -1;
         }
@@ -388,7 +402,7 @@ write_info (const fct_webrti_writer_t *w, fct_err_t *err)
     {
       int wp = fct_webrti_plane_of (h->basis, p);
       ws[wp] = h->scale[p];
-      wb[wp] = -(double) h->bias[p] / h->scale[p];
+      wb[wp] = -(double)h->bias[p] / h->scale[p];
     }
   fct_jw_t j;
   fct_jw_init (&j);
@@ -512,7 +526,8 @@ fct_webrti_write (const char *dir, const fct_rti_t *rti, int quality, const fct_
 
 /* --- reader --- */
 
-typedef struct {
+typedef struct
+{
   struct jpeg_decompress_struct di;
   jerr_t je;
   FILE *f;
@@ -534,7 +549,7 @@ read_plane (const char *path, int k, fct_rti_t *rti, const int *canon, fct_err_t
       fct_err_errno (err, errno, "%s: cannot open (a plane of the web RTI)", path);
       goto out;
     }
-  in->row = fct_alloc_array ((size_t) rti->width, 3, "web RTI row", err);
+  in->row = fct_alloc_array ((size_t)rti->width, 3, "web RTI row", err);
   if (!in->row)
     goto out;
   jerr_init (&in->je, &in->di.err);
@@ -548,7 +563,7 @@ read_plane (const char *path, int k, fct_rti_t *rti, const int *canon, fct_err_t
   created = true;
   jpeg_stdio_src (&in->di, in->f);
   jpeg_read_header (&in->di, TRUE);
-  if ((int) in->di.image_width != rti->width || (int) in->di.image_height != rti->height)
+  if ((int)in->di.image_width != rti->width || (int)in->di.image_height != rti->height)
     {
       fct_err_set (err, FCT_EFORMAT, "%s: plane is %ux%u but info.json says %dx%d", path,
                    in->di.image_width, in->di.image_height, rti->width, rti->height);
@@ -562,7 +577,7 @@ read_plane (const char *path, int k, fct_rti_t *rti, const int *canon, fct_err_t
                    in->di.output_components);
       goto out;
     }
-  size_t W = (size_t) rti->width, P = (size_t) rti->nplanes;
+  size_t W = (size_t)rti->width, P = (size_t)rti->nplanes;
   while (in->di.output_scanline < in->di.output_height)
     {
       size_t y = in->di.output_scanline;
@@ -571,7 +586,7 @@ read_plane (const char *path, int k, fct_rti_t *rti, const int *canon, fct_err_t
       uint8_t *dst = rti->data + y * W * P;
       for (size_t x = 0; x < W; x++)
         for (int c = 0; c < 3; c++)
-          dst[x * P + (size_t) canon[3 * k + c]] = in->row[x * 3 + (size_t) c];
+          dst[x * P + (size_t)canon[3 * k + c]] = in->row[x * 3 + (size_t)c];
     }
   jpeg_finish_decompress (&in->di);
   rc = 0;

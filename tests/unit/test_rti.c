@@ -37,7 +37,7 @@ static double
 frand (void)
 {
   rng = rng * 1103515245u + 12345u;
-  return ((rng >> 8) & 0xffffff) / (double) 0x1000000;
+  return ((rng >> 8) & 0xffffff) / (double)0x1000000;
 }
 
 /* HSH terms 0..8 from the spherical table (theta, phi). */
@@ -63,7 +63,8 @@ test_hsh_weights (void)
 {
   for (int i = 0; i < 200; i++)
     {
-      fct_vec3_t l = fct_vec3_normalize (fct_vec3 (frand () * 2 - 1, frand () * 2 - 1, frand () + 0.01));
+      fct_vec3_t l
+          = fct_vec3_normalize (fct_vec3 (frand () * 2 - 1, frand () * 2 - 1, frand () + 0.01));
       double a[9], b[9];
       fct_rti_weights (FCT_RTI_HSH3, l, a);
       hsh_spherical (l, b);
@@ -89,8 +90,8 @@ static void
 make_rti (fct_rti_basis_t b, int w, int h, fct_rti_t *rti, float **vals_out)
 {
   int P = fct_rti_planes (b);
-  size_t n = (size_t) w * (size_t) h;
-  float *v = malloc (n * (size_t) P * sizeof *v);
+  size_t n = (size_t)w * (size_t)h;
+  float *v = malloc (n * (size_t)P * sizeof *v);
   REQUIRE (v);
   for (size_t i = 0; i < n; i++)
     for (int p = 0; p < P; p++)
@@ -100,7 +101,7 @@ make_rti (fct_rti_basis_t b, int w, int h, fct_rti_t *rti, float **vals_out)
           x = frand (); /* albedo in [0, 1] */
         else
           x = (x - 0.3) * (1 + p % 4); /* mixed signs and ranges per plane */
-        v[i * (size_t) P + (size_t) p] = (float) x;
+        v[i * (size_t)P + (size_t)p] = (float)x;
       }
   fct_rti_quant_t q;
   fct_rti_quant_init (&q, b);
@@ -125,7 +126,7 @@ test_quant (void)
     {
       fct_rti_t rti;
       float *v;
-      make_rti ((fct_rti_basis_t) b, 17, 11, &rti, &v);
+      make_rti ((fct_rti_basis_t)b, 17, 11, &rti, &v);
       int P = rti.nplanes;
       double worst = 0;
       float coef[FCT_RTI_MAX_PLANES];
@@ -135,7 +136,7 @@ test_quant (void)
             fct_rti_pixel (&rti, x, y, coef);
             for (int p = 0; p < P; p++)
               {
-                double e = fabs (coef[p] - v[((size_t) y * 17 + (size_t) x) * (size_t) P + (size_t) p]);
+                double e = fabs (coef[p] - v[((size_t)y * 17 + (size_t)x) * (size_t)P + (size_t)p]);
                 double step = rti.scale[p] / 255;
                 if (e / step > worst)
                   worst = e / step;
@@ -168,10 +169,10 @@ slurp (const char *path, size_t *len)
   fseek (f, 0, SEEK_END);
   long n = ftell (f);
   fseek (f, 0, SEEK_SET);
-  uint8_t *d = malloc ((size_t) n + 1);
-  REQUIRE (d && fread (d, 1, (size_t) n, f) == (size_t) n);
+  uint8_t *d = malloc ((size_t)n + 1);
+  REQUIRE (d && fread (d, 1, (size_t)n, f) == (size_t)n);
   fclose (f);
-  *len = (size_t) n;
+  *len = (size_t)n;
   return d;
 }
 
@@ -179,7 +180,8 @@ static void
 same_rti (const fct_rti_t *a, const fct_rti_t *b, int max_byte_diff, const char *what)
 {
   CHECK_MSG (a->basis == b->basis && a->width == b->width && a->height == b->height
-             && a->nplanes == b->nplanes, "%s: header differs", what);
+                 && a->nplanes == b->nplanes,
+             "%s: header differs", what);
   if (a->basis != b->basis || a->width != b->width || a->height != b->height)
     return;
   for (int p = 0; p < a->nplanes; p++)
@@ -187,14 +189,15 @@ same_rti (const fct_rti_t *a, const fct_rti_t *b, int max_byte_diff, const char 
       /* scales and biases travel as %.9g text or float32: 1e-6 relative */
       CHECK_MSG (fabs (a->scale[p] - b->scale[p]) <= 1e-6 * fabs (a->scale[p]) + 1e-9,
                  "%s: scale %d %g vs %g", what, p, a->scale[p], b->scale[p]);
-      CHECK_MSG (fabs (a->bias[p] - b->bias[p]) <= 1e-6 * (fabs (a->bias[p]) + fabs (a->scale[p])) + 1e-9,
+      CHECK_MSG (fabs (a->bias[p] - b->bias[p])
+                     <= 1e-6 * (fabs (a->bias[p]) + fabs (a->scale[p])) + 1e-9,
                  "%s: bias %d %g vs %g", what, p, a->bias[p], b->bias[p]);
     }
-  size_t n = (size_t) a->width * (size_t) a->height * (size_t) a->nplanes;
+  size_t n = (size_t)a->width * (size_t)a->height * (size_t)a->nplanes;
   int worst = 0;
   for (size_t i = 0; i < n; i++)
     {
-      int d = abs ((int) a->data[i] - (int) b->data[i]);
+      int d = abs ((int)a->data[i] - (int)b->data[i]);
       if (d > worst)
         worst = d;
     }
@@ -210,7 +213,7 @@ test_ptm_roundtrip_and_layout (void)
   for (int b = FCT_RTI_PTM_LRGB; b <= FCT_RTI_PTM_RGB; b++)
     {
       fct_rti_t rti, back;
-      make_rti ((fct_rti_basis_t) b, 5, 3, &rti, NULL);
+      make_rti ((fct_rti_basis_t)b, 5, 3, &rti, NULL);
       snprintf (path, sizeof path, "%s/t%d.ptm", tmpdir, b);
       fct_err_clear (&err);
       REQUIRE (fct_ptm_write (path, &rti, &err) == 0);
@@ -227,12 +230,12 @@ test_ptm_roundtrip_and_layout (void)
       size_t bpp = b == FCT_RTI_PTM_RGB ? 18 : 9;
       size_t off = len - 15 * bpp;
       /* first block, first pixel = image row 2 (the bottom), x 0 */
-      const uint8_t *bl = rti.data + (2 * 5 + 0) * (size_t) rti.nplanes;
+      const uint8_t *bl = rti.data + (2 * 5 + 0) * (size_t)rti.nplanes;
       CHECK (memcmp (d + off, bl, 6) == 0);
       /* first block, 6th pixel = row 1 (moving up), x 0 */
-      CHECK (memcmp (d + off + 5 * 6, rti.data + (1 * 5) * (size_t) rti.nplanes, 6) == 0);
+      CHECK (memcmp (d + off + 5 * 6, rti.data + (1 * 5) * (size_t)rti.nplanes, 6) == 0);
       /* last pixel of the first block = top row, x 4 */
-      CHECK (memcmp (d + off + 14 * 6, rti.data + 4 * (size_t) rti.nplanes, 6) == 0);
+      CHECK (memcmp (d + off + 14 * 6, rti.data + 4 * (size_t)rti.nplanes, 6) == 0);
       if (b == FCT_RTI_PTM_LRGB) /* second block: RGB of the bottom-left pixel */
         CHECK (memcmp (d + off + 15 * 6, bl + 6, 3) == 0);
       else /* second block: G coefficients of the bottom-left pixel */
@@ -240,7 +243,7 @@ test_ptm_roundtrip_and_layout (void)
       /* the scale line, and the bias line as integers */
       double S0;
       long B0;
-      const char *p = (const char *) d + strlen (head);
+      const char *p = (const char *)d + strlen (head);
       CHECK (sscanf (p, "%lf", &S0) == 1);
       CHECK_NEAR (S0, rti.scale[0], 1e-6 * fabs (S0));
       p = strchr (p, '\n') + 1;
@@ -254,12 +257,13 @@ test_ptm_roundtrip_and_layout (void)
    * interleaved LRGB are read too */
   {
     uint8_t buf[256];
-    int n = snprintf ((char *) buf, sizeof buf, "PTM_1.1\nPTM_FORMAT_LRGB\n2 1\n1 1 1 1 1 1\n0 0 0 0 0 0\n");
+    int n = snprintf ((char *)buf, sizeof buf,
+                      "PTM_1.1\nPTM_FORMAT_LRGB\n2 1\n1 1 1 1 1 1\n0 0 0 0 0 0\n");
     for (int i = 0; i < 18; i++)
-      buf[n + i] = (uint8_t) (10 + i);
+      buf[n + i] = (uint8_t)(10 + i);
     fct_rti_t r;
     fct_err_clear (&err);
-    REQUIRE (fct_ptm_parse (buf, (size_t) n + 18, "mem", &r, &err) == 0);
+    REQUIRE (fct_ptm_parse (buf, (size_t)n + 18, "mem", &r, &err) == 0);
     CHECK (r.width == 2 && r.height == 1);
     CHECK (r.data[0] == 10 && r.data[8] == 18 && r.data[9] == 19);
     float c[9];
@@ -277,7 +281,7 @@ test_hsh_roundtrip_and_layout (void)
   for (int b = FCT_RTI_HSH2; b <= FCT_RTI_HSH3; b++)
     {
       fct_rti_t rti, back;
-      make_rti ((fct_rti_basis_t) b, 4, 3, &rti, NULL);
+      make_rti ((fct_rti_basis_t)b, 4, 3, &rti, NULL);
       snprintf (path, sizeof path, "%s/t%d.rti", tmpdir, b);
       fct_err_clear (&err);
       REQUIRE (fct_hsh_write (path, &rti, &err) == 0);
@@ -286,19 +290,19 @@ test_hsh_roundtrip_and_layout (void)
       same_rti (&rti, &back, 0, "hsh round trip");
       size_t len;
       uint8_t *d = slurp (path, &len);
-      int T = fct_rti_terms ((fct_rti_basis_t) b);
+      int T = fct_rti_terms ((fct_rti_basis_t)b);
       char head[64];
       snprintf (head, sizeof head, "#HSH1.2\r\n3\r\n4 3 3\r\n%d 2 1\r\n", T);
       CHECK (memcmp (d, head, strlen (head)) == 0);
       float s0, b0;
       memcpy (&s0, d + strlen (head), 4);
-      memcpy (&b0, d + strlen (head) + 4 * (size_t) T, 4);
+      memcpy (&b0, d + strlen (head) + 4 * (size_t)T, 4);
       CHECK (s0 == rti.scale[0] && b0 == rti.bias[0]);
-      size_t off = strlen (head) + 8 * (size_t) T;
-      CHECK (len == off + 12 * 3 * (size_t) T);
+      size_t off = strlen (head) + 8 * (size_t)T;
+      CHECK (len == off + 12 * 3 * (size_t)T);
       /* top row first, and R terms then G then B within a pixel */
-      CHECK (memcmp (d + off, rti.data, 3 * (size_t) T) == 0);
-      CHECK (d[off + (size_t) T] == rti.data[T]); /* G term 0 of pixel (0, 0) */
+      CHECK (memcmp (d + off, rti.data, 3 * (size_t)T) == 0);
+      CHECK (d[off + (size_t)T] == rti.data[T]); /* G term 0 of pixel (0, 0) */
       CHECK (back.transfer == FCT_RTI_TRANSFER_DISPLAY);
       /* the linear-light marker travels as a comment line */
       rti.transfer = FCT_RTI_TRANSFER_LINEAR;
@@ -328,8 +332,8 @@ test_web_roundtrip (void)
       for (int y = 0; y < 16; y++)
         for (int x = 0; x < 24; x++)
           for (int p = 0; p < rti.nplanes; p++)
-            rti.data[((size_t) y * 24 + (size_t) x) * (size_t) rti.nplanes + (size_t) p]
-              = (uint8_t) (40 + 5 * x + 3 * y + 7 * p);
+            rti.data[((size_t)y * 24 + (size_t)x) * (size_t)rti.nplanes + (size_t)p]
+                = (uint8_t)(40 + 5 * x + 3 * y + 7 * p);
       snprintf (dir, sizeof dir, "%s/web%d", tmpdir, i);
       fct_vec3_t lights[2] = { { 0, 0, 1 }, { 0.6, 0, 0.8 } };
       rti.transfer = i % 2 ? FCT_RTI_TRANSFER_LINEAR : FCT_RTI_TRANSFER_DISPLAY;
@@ -351,7 +355,7 @@ test_web_roundtrip (void)
       char info[600];
       snprintf (info, sizeof info, "%s/info.json", dir);
       size_t len;
-      char *text = (char *) slurp (info, &len);
+      char *text = (char *)slurp (info, &len);
       text[len] = 0;
       CHECK (strstr (text, "\"nplanes\"") && strstr (text, "\"materials\""));
       CHECK (strstr (text, b == FCT_RTI_PTM_LRGB ? "\"lrgb\"" : "\"rgb\""));
@@ -364,7 +368,7 @@ test_web_roundtrip (void)
   for (int wp = 0; wp < 9; wp++)
     CHECK (fct_webrti_plane_of (FCT_RTI_PTM_LRGB, lrgb[wp]) == wp);
   CHECK (fct_webrti_plane_of (FCT_RTI_HSH3, 9 + 2) == 3 * 2 + 1); /* G term 2 -> plane 7 */
-  CHECK (fct_webrti_plane_of (FCT_RTI_PTM_RGB, 12 + 5) == 2); /* B a5 (constant) -> plane 2 */
+  CHECK (fct_webrti_plane_of (FCT_RTI_PTM_RGB, 12 + 5) == 2);     /* B a5 (constant) -> plane 2 */
 }
 
 static void
@@ -512,7 +516,7 @@ fit_lambert (fct_rti_basis_t b, fct_vec3_t nrm, double rho, float *coef)
     }
   for (int c = 0; c < 3; c++)
     for (int t = 0; t < T; t++)
-      coef[c * T + t] = (float) (B[t] / M[t * T + t]);
+      coef[c * T + t] = (float)(B[t] / M[t * T + t]);
 }
 
 static void
@@ -569,8 +573,12 @@ test_bad_files (void)
   fct_err_t err;
   fct_rti_t r;
   /* every truncation of a valid PTM and .rti fails cleanly */
-  const struct { fct_rti_basis_t b; int (*write) (const char *, const fct_rti_t *, fct_err_t *);
-                 int (*parse) (const void *, size_t, const char *, fct_rti_t *, fct_err_t *); } fm[] = {
+  const struct
+  {
+    fct_rti_basis_t b;
+    int (*write) (const char *, const fct_rti_t *, fct_err_t *);
+    int (*parse) (const void *, size_t, const char *, fct_rti_t *, fct_err_t *);
+  } fm[] = {
     { FCT_RTI_PTM_LRGB, fct_ptm_write, fct_ptm_parse },
     { FCT_RTI_PTM_RGB, fct_ptm_write, fct_ptm_parse },
     { FCT_RTI_HSH3, fct_hsh_write, fct_hsh_parse },
@@ -589,7 +597,8 @@ test_bad_files (void)
         {
           fct_err_clear (&err);
           int rc = fm[i].parse (d, n, "cut.file", &r, &err);
-          CHECK_MSG (rc < 0 && strstr (err.msg, "cut.file"), "truncated to %zu: rc %d msg %s", n, rc, err.msg);
+          CHECK_MSG (rc < 0 && strstr (err.msg, "cut.file"), "truncated to %zu: rc %d msg %s", n,
+                     rc, err.msg);
           if (rc == 0)
             fct_rti_free (&r);
         }
@@ -598,12 +607,17 @@ test_bad_files (void)
       memcpy (longer, d, len);
       longer[len] = 0;
       fct_err_clear (&err);
-      expect_fail (fm[i].parse (longer, len + 1, "long.file", &r, &err), &err, "after", "trailing byte");
+      expect_fail (fm[i].parse (longer, len + 1, "long.file", &r, &err), &err, "after",
+                   "trailing byte");
       free (longer);
       free (d);
       fct_rti_free (&rti);
     }
-  const struct { const char *text; const char *needle; } ptm_cases[] = {
+  const struct
+  {
+    const char *text;
+    const char *needle;
+  } ptm_cases[] = {
     { "PTM_9.9\nPTM_FORMAT_RGB\n1\n1\n1 1 1 1 1 1\n0 0 0 0 0 0\n", "not a PTM" },
     { "\x89PNG\r\n", "not a PTM" },
     { "PTM_1.2\nPTM_FORMAT_JPEG_LRGB\n1\n1\n", "not supported" },
@@ -624,7 +638,11 @@ test_bad_files (void)
       if (rc == 0)
         fct_rti_free (&r);
     }
-  const struct { const char *text; const char *needle; } hsh_cases[] = {
+  const struct
+  {
+    const char *text;
+    const char *needle;
+  } hsh_cases[] = {
     { "#HSH1.2\n1\n2 2 3\n9 2 1\n", "type 1" },
     { "#HSH1.2\n3\n2 2 3\n16 2 1\n", "order 4" },
     { "#HSH1.2\n3\n2 2 3\n9 2 4\n", "element size" },
@@ -665,21 +683,36 @@ test_bad_files (void)
     expect_fail (fct_hsh_parse (buf, n, "nan.rti", &r, &err), &err, "usable number", "NaN scale");
     free (buf);
   }
-  const struct { const char *text; const char *needle; } web_cases[] = {
+  const struct
+  {
+    const char *text;
+    const char *needle;
+  } web_cases[] = {
     { "[]", "not a JSON object" },
-    { "{\"width\": 2, \"height\": 2, \"nplanes\": 9, \"type\": \"rbf\", \"colorspace\": \"mrgb\"}", "not supported" },
-    { "{\"width\": 1e9, \"height\": 2, \"nplanes\": 9, \"type\": \"ptm\", \"colorspace\": \"lrgb\"}", "width" },
-    { "{\"width\": 2, \"height\": 2, \"nplanes\": 9, \"type\": \"ptm\", \"colorspace\": \"lrgb\", \"materials\": []}", "materials" },
-    { "{\"width\": 2, \"height\": 2, \"nplanes\": 18, \"type\": \"ptm\", \"colorspace\": \"lrgb\"}", "nplanes" },
-    { "{\"width\": 2, \"height\": 2, \"nplanes\": 9, \"type\": \"ptm\", \"colorspace\": \"lrgb\", \"materials\": [{\"scale\": [1,1,1], \"bias\": [0,0,0]}]}", "scale" },
+    { "{\"width\": 2, \"height\": 2, \"nplanes\": 9, \"type\": \"rbf\", \"colorspace\": \"mrgb\"}",
+      "not supported" },
+    { "{\"width\": 1e9, \"height\": 2, \"nplanes\": 9, \"type\": \"ptm\", \"colorspace\": "
+      "\"lrgb\"}",
+      "width" },
+    { "{\"width\": 2, \"height\": 2, \"nplanes\": 9, \"type\": \"ptm\", \"colorspace\": \"lrgb\", "
+      "\"materials\": []}",
+      "materials" },
+    { "{\"width\": 2, \"height\": 2, \"nplanes\": 18, \"type\": \"ptm\", \"colorspace\": \"lrgb\"}",
+      "nplanes" },
+    { "{\"width\": 2, \"height\": 2, \"nplanes\": 9, \"type\": \"ptm\", \"colorspace\": \"lrgb\", "
+      "\"materials\": [{\"scale\": [1,1,1], \"bias\": [0,0,0]}]}",
+      "scale" },
     { "{\"width\": 2.5, \"height\": 2, \"nplanes\": 9}", "width" },
-    { "{\"width\": 2, \"height\": 2, \"nplanes\": 9, \"format\": \"png\", \"type\": \"ptm\", \"colorspace\": \"lrgb\"}", "jpg" },
+    { "{\"width\": 2, \"height\": 2, \"nplanes\": 9, \"format\": \"png\", \"type\": \"ptm\", "
+      "\"colorspace\": \"lrgb\"}",
+      "jpg" },
     { "{\"width\":", "info.json" },
   };
   for (size_t i = 0; i < sizeof web_cases / sizeof web_cases[0]; i++)
     {
       fct_err_clear (&err);
-      int rc = fct_webrti_parse_info (web_cases[i].text, strlen (web_cases[i].text), "info.json", &r, &err);
+      int rc = fct_webrti_parse_info (web_cases[i].text, strlen (web_cases[i].text), "info.json",
+                                      &r, &err);
       expect_fail (rc, &err, web_cases[i].needle, web_cases[i].text);
     }
   /* a web RTI whose plane is missing or is not a JPEG */
@@ -703,7 +736,8 @@ test_bad_files (void)
   }
   /* a missing file */
   fct_err_clear (&err);
-  expect_fail (fct_ptm_read ("/nonexistent/x.ptm", &r, &err), &err, "/nonexistent/x.ptm", "missing");
+  expect_fail (fct_ptm_read ("/nonexistent/x.ptm", &r, &err), &err, "/nonexistent/x.ptm",
+               "missing");
   /* writers refuse what the format cannot hold */
   {
     fct_rti_t rti;
@@ -724,7 +758,7 @@ test_bad_files (void)
 int
 main (void)
 {
-  snprintf (tmpdir, sizeof tmpdir, "/tmp/test_rti_%d", (int) getpid ());
+  snprintf (tmpdir, sizeof tmpdir, "/tmp/test_rti_%d", (int)getpid ());
   fct_err_t err;
   fct_err_clear (&err);
   REQUIRE (fct_mkdir_p (tmpdir, &err) == 0);

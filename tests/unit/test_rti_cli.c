@@ -38,8 +38,8 @@
 static char bin[4096], tmp[512];
 
 /* Runs a shell command line; returns the exit status, stderr in *msg. */
-static int
-run (char *msg, size_t cap, const char *fmt, ...) __attribute__ ((format (printf, 3, 4)));
+static int run (char *msg, size_t cap, const char *fmt, ...)
+    __attribute__ ((format (printf, 3, 4)));
 static int
 run (char *msg, size_t cap, const char *fmt, ...)
 {
@@ -73,10 +73,12 @@ quarter_mean (const fct_image_t *img, int c, int which)
   for (int y = 0; y < img->height; y++)
     for (int x = 0; x < img->width; x++)
       {
-        bool in = which == 0 ? x < img->width / 4 : which == 1 ? x >= img->width * 3 / 4
-                : which == 2 ? y < img->height / 4 : y >= img->height * 3 / 4;
+        bool in = which == 0   ? x < img->width / 4
+                  : which == 1 ? x >= img->width * 3 / 4
+                  : which == 2 ? y < img->height / 4
+                               : y >= img->height * 3 / 4;
         if (in)
-          s += img->data[((size_t) y * (size_t) img->width + (size_t) x) * 3 + (size_t) c], n++;
+          s += img->data[((size_t)y * (size_t)img->width + (size_t)x) * 3 + (size_t)c], n++;
       }
   return s / n;
 }
@@ -86,7 +88,8 @@ real_capture (const char *data)
 {
   char out[600], msg[4096], path[800];
   snprintf (out, sizeof out, "%s/loew", tmp);
-  int rc = run (msg, sizeof msg, "%s rti %s/jpg --lp %s/dirs.lp --no-flat --ptm both --eval --out %s > %s/eval.txt",
+  int rc = run (msg, sizeof msg,
+                "%s rti %s/jpg --lp %s/dirs.lp --no-flat --ptm both --eval --out %s > %s/eval.txt",
                 bin, data, data, out, tmp);
   CHECK_MSG (rc == 0, "facture rti: exit %d: %s", rc, msg);
   if (rc != 0)
@@ -105,7 +108,8 @@ real_capture (const char *data)
   snprintf (path, sizeof path, "%s/report.json", out);
   fct_json_t *rep = NULL;
   REQUIRE (fct_json_read_file (path, &rep, &err) == 0);
-  const fct_json_t *bases = fct_json_get (fct_json_get (fct_json_get (rep, "rti"), "leave_one_out"), "bases");
+  const fct_json_t *bases
+      = fct_json_get (fct_json_get (fct_json_get (rep, "rti"), "leave_one_out"), "bases");
   const char *names[4] = { "ptm-lrgb", "ptm-rgb", "hsh2", "hsh3" };
   for (int b = 0; b < 4; b++)
     {
@@ -150,8 +154,9 @@ real_capture (const char *data)
           top[s] = quarter_mean (&im, 1, 2);
           fct_image_free (&im);
         }
-      CHECK_MSG (top[0] > top[1] + 0.02, "%s: top rows relit from the top %.3f, from the bottom %.3f",
-                 files[f], top[0], top[1]);
+      CHECK_MSG (top[0] > top[1] + 0.02,
+                 "%s: top rows relit from the top %.3f, from the bottom %.3f", files[f], top[0],
+                 top[1]);
     }
   /* HSH vs PTM relit at a fitting light (light 1, near the zenith) */
   {
@@ -164,7 +169,7 @@ real_capture (const char *data)
     fct_image_t ia, ib;
     REQUIRE (fct_image_read (a, 3, &ia, &err) == 0 && fct_image_read (b, 3, &ib, &err) == 0);
     double sse = 0;
-    size_t n = (size_t) ia.width * (size_t) ia.height * 3;
+    size_t n = (size_t)ia.width * (size_t)ia.height * 3;
     for (size_t i = 0; i < n; i++)
       sse += (ia.data[i] - ib.data[i]) * (ia.data[i] - ib.data[i]);
     double psnr = 10 * log10 (n / sse);
@@ -174,12 +179,14 @@ real_capture (const char *data)
     fct_image_free (&ia), fct_image_free (&ib);
   }
   /* `facture rti` leaves no scratch maps behind */
-  CHECK_MSG (run (NULL, 0, "ls -a %s | grep -q rti-maps", out) != 0, "scratch maps left in %s", out);
+  CHECK_MSG (run (NULL, 0, "ls -a %s | grep -q rti-maps", out) != 0, "scratch maps left in %s",
+             out);
   /* `facture fit --rti` writes the RTI files beside the maps, in one run */
   {
     char fo[700], a[800], b[800];
     snprintf (fo, sizeof fo, "%s/fitrti", tmp);
-    rc = run (msg, sizeof msg, "%s fit %s/jpg --lp %s/dirs.lp --no-flat --out %s --rti --hsh 2 --no-web --log warn",
+    rc = run (msg, sizeof msg,
+              "%s fit %s/jpg --lp %s/dirs.lp --no-flat --out %s --rti --hsh 2 --no-web --log warn",
               bin, data, data, fo);
     CHECK_MSG (rc == 0, "facture fit --rti: exit %d: %s", rc, msg);
     snprintf (a, sizeof a, "%s/normal.exr", fo);
@@ -193,7 +200,8 @@ real_capture (const char *data)
     CHECK (!fct_is_dir (a)); /* --no-web */
   }
   /* bad input */
-  rc = run (msg, sizeof msg, "%s relight %s/nothing.ptm --light 0,0,1 --out %s/x.png", bin, out, tmp);
+  rc = run (msg, sizeof msg, "%s relight %s/nothing.ptm --light 0,0,1 --out %s/x.png", bin, out,
+            tmp);
   CHECK_MSG (rc != 0 && strstr (msg, "nothing.ptm"), "missing file: exit %d, %s", rc, msg);
   snprintf (path, sizeof path, "%s/cut.ptm", tmp);
   CHECK (run (NULL, 0, "head -c 20000 %s/tile.ptm > %s", out, path) == 0);
@@ -205,13 +213,17 @@ real_capture (const char *data)
   CHECK_MSG (rc == 2 && strstr (msg, "--light"), "zero light: exit %d, %s", rc, msg);
   rc = run (msg, sizeof msg, "%s normals %s/tile.rti --out %s/n.bmp", bin, out, tmp);
   CHECK_MSG (rc == 2, "normals to .bmp: exit %d, %s", rc, msg);
-  rc = run (msg, sizeof msg, "%s rti %s/jpg --lp %s/dirs.lp --hsh 4 --out %s/h4", bin, data, data, tmp);
+  rc = run (msg, sizeof msg, "%s rti %s/jpg --lp %s/dirs.lp --hsh 4 --out %s/h4", bin, data, data,
+            tmp);
   CHECK_MSG (rc == 2 && strstr (msg, "order 4"), "--hsh 4: exit %d, %s", rc, msg);
   /* a corrupt photograph: failure, and nothing that looks complete */
   char bad[600];
   snprintf (bad, sizeof bad, "%s/badtile", tmp);
-  CHECK (run (NULL, 0, "mkdir -p %s && cp %s/jpg/*.jpg %s/ && head -c 700 %s/jpg/Loewenkopf_klein_0100.jpg > %s/Loewenkopf_klein_0100.jpg",
-              bad, data, bad, data, bad) == 0);
+  CHECK (run (NULL, 0,
+              "mkdir -p %s && cp %s/jpg/*.jpg %s/ && head -c 700 %s/jpg/Loewenkopf_klein_0100.jpg "
+              "> %s/Loewenkopf_klein_0100.jpg",
+              bad, data, bad, data, bad)
+         == 0);
   snprintf (out, sizeof out, "%s/badout", tmp);
   rc = run (msg, sizeof msg, "%s rti %s --lp %s/dirs.lp --no-flat --out %s", bin, bad, data, out);
   CHECK_MSG (rc != 0 && strstr (msg, "0100"), "corrupt photograph: exit %d, %s", rc, msg);
@@ -232,11 +244,11 @@ psnr_files (const char *a, const char *b)
   REQUIRE (fct_image_read (b, 3, &ib, &err) == 0);
   REQUIRE (ia.width == ib.width && ia.height == ib.height);
   double sse = 0;
-  size_t n = (size_t) ia.width * (size_t) ia.height * 3;
+  size_t n = (size_t)ia.width * (size_t)ia.height * 3;
   for (size_t i = 0; i < n; i++)
     sse += (ia.data[i] - ib.data[i]) * (ia.data[i] - ib.data[i]);
   fct_image_free (&ia), fct_image_free (&ib);
-  return 10 * log10 ((double) n / sse);
+  return 10 * log10 ((double)n / sse);
 }
 
 /* Reads "img_NNN.jpg x y z" of dome.lp for 1-based light k. */
@@ -266,13 +278,15 @@ virtual_painting (void)
 {
   char cap[600], msg[4096], path[900], out[700];
   snprintf (cap, sizeof cap, "%s/vp", tmp);
-  int rc = run (msg, sizeof msg, "%s synth %s --tiles 1x1 --tile-size 320x214 --seed 3 --quiet", bin, cap);
+  int rc = run (msg, sizeof msg, "%s synth %s --tiles 1x1 --tile-size 320x214 --seed 3 --quiet",
+                bin, cap);
   REQUIRE (rc == 0);
   char tile[700];
   snprintf (tile, sizeof tile, "%s/tiles/r00_c00", cap);
   /* 1. leave-one-out on the flat-fielded stack (the figures for the notes) */
   snprintf (out, sizeof out, "%s/vpo", tmp);
-  rc = run (msg, sizeof msg, "%s rti %s --ptm both --eval --out %s > %s/veval.txt", bin, tile, out, tmp);
+  rc = run (msg, sizeof msg, "%s rti %s --ptm both --eval --out %s > %s/veval.txt", bin, tile, out,
+            tmp);
   CHECK_MSG (rc == 0, "facture rti --eval on the virtual painting: %s", msg);
   if (rc != 0)
     return;
@@ -289,7 +303,8 @@ virtual_painting (void)
   snprintf (path, sizeof path, "%s/report.json", out);
   fct_json_t *rep = NULL;
   REQUIRE (fct_json_read_file (path, &rep, &err) == 0);
-  const fct_json_t *bases = fct_json_get (fct_json_get (fct_json_get (rep, "rti"), "leave_one_out"), "bases");
+  const fct_json_t *bases
+      = fct_json_get (fct_json_get (fct_json_get (rep, "rti"), "leave_one_out"), "bases");
   const char *names[4] = { "ptm-lrgb", "ptm-rgb", "hsh2", "hsh3" };
   for (int b = 0; b < 4; b++)
     {
@@ -300,7 +315,8 @@ virtual_painting (void)
        * the impasto's cast shadows and the varnish are out of reach of any
        * of these bases (34.6 dB for HSH3 at the zenith light).  Floors
        * 13 dB and 0.45. */
-      CHECK_MSG (p > 13 && ss > 0.45, "virtual %s: leave-one-out PSNR %.2f dB, SSIM %.3f", names[b], p, ss);
+      CHECK_MSG (p > 13 && ss > 0.45, "virtual %s: leave-one-out PSNR %.2f dB, SSIM %.3f", names[b],
+                 p, ss);
     }
   fct_json_free (&rep);
   /* 2. orientation against the truth normals, every format: relit from the
@@ -320,7 +336,8 @@ virtual_painting (void)
       snprintf (path, sizeof path, "%s/%s", out, files[f]);
       REQUIRE (fct_rti_load (path, &rti, &err) == 0);
       fct_image_t im[4];
-      const fct_vec3_t L[4] = { { 0, 0.8, 0.6 }, { 0, -0.8, 0.6 }, { 0.8, 0, 0.6 }, { -0.8, 0, 0.6 } };
+      const fct_vec3_t L[4]
+          = { { 0, 0.8, 0.6 }, { 0, -0.8, 0.6 }, { 0.8, 0, 0.6 }, { -0.8, 0, 0.6 } };
       for (int l = 0; l < 4; l++)
         {
           im[l].width = rti.width, im[l].height = rti.height, im[l].channels = 3;
@@ -328,7 +345,7 @@ virtual_painting (void)
         }
       double acc[4] = { 0 };
       int cnt[4] = { 0 };
-      for (size_t i = 0; i < (size_t) truth.width * (size_t) truth.height; i++)
+      for (size_t i = 0; i < (size_t)truth.width * (size_t)truth.height; i++)
         {
           double nx = truth.data[3 * i], ny = truth.data[3 * i + 1];
           double y[4];
@@ -346,7 +363,8 @@ virtual_painting (void)
       for (int q = 0; q < 4; q++)
         acc[q] /= cnt[q] ? cnt[q] : 1;
       printf ("%-13s mean log(top/bottom): up-facing %+.2f, down-facing %+.2f; log(right/left): "
-              "right-facing %+.2f, left-facing %+.2f\n", files[f], acc[0], acc[1], acc[2], acc[3]);
+              "right-facing %+.2f, left-facing %+.2f\n",
+              files[f], acc[0], acc[1], acc[2], acc[3]);
       /* a swapped axis or flipped rows reverses the signs; margin 0.1 */
       CHECK_MSG (acc[0] > 0.1 && acc[1] < -0.1 && acc[2] > 0.1 && acc[3] < -0.1,
                  "%s: relighting orientation is wrong", files[f]);
@@ -357,23 +375,25 @@ virtual_painting (void)
       REQUIRE (fct_rti_normals (&rti, &n.data, &err) == 0);
       fct_rti_free (&rti);
       double sum = 0, sxy[2] = { 0 }, sxx[2] = { 0 }, syy[2] = { 0 };
-      size_t np = (size_t) n.width * (size_t) n.height;
+      size_t np = (size_t)n.width * (size_t)n.height;
       for (size_t i = 0; i < np; i++)
         {
           double d = 0;
           for (int c = 0; c < 3; c++)
-            d += (double) n.data[3 * i + c] * truth.data[3 * i + c];
+            d += (double)n.data[3 * i + c] * truth.data[3 * i + c];
           sum += acos (d > 1 ? 1 : (d < -1 ? -1 : d)) * 180 / M_PI;
           for (int c = 0; c < 2; c++)
-            sxy[c] += n.data[3 * i + c] * truth.data[3 * i + c], sxx[c] += n.data[3 * i + c] * n.data[3 * i + c],
-              syy[c] += truth.data[3 * i + c] * truth.data[3 * i + c];
+            sxy[c] += n.data[3 * i + c] * truth.data[3 * i + c],
+                sxx[c] += n.data[3 * i + c] * n.data[3 * i + c],
+                syy[c] += truth.data[3 * i + c] * truth.data[3 * i + c];
         }
       double cx = sxy[0] / sqrt (sxx[0] * syy[0]), cy = sxy[1] / sqrt (sxx[1] * syy[1]);
       printf ("%-13s normals vs truth: mean %.1f deg, correlation nx %.2f, ny %.2f\n", files[f],
-              sum / (double) np, cx, cy);
+              sum / (double)np, cx, cy);
       /* Not a measurement tool (docs/rti.md): the bar is the orientation,
        * correlation > 0.5 per axis (a flip gives a negative one). */
-      CHECK_MSG (cx > 0.5 && cy > 0.5, "%s: normals vs truth correlation %.2f / %.2f", files[f], cx, cy);
+      CHECK_MSG (cx > 0.5 && cy > 0.5, "%s: normals vs truth correlation %.2f / %.2f", files[f], cx,
+                 cy);
       fct_image_free (&n);
     }
   fct_image_free (&truth);
@@ -395,15 +415,16 @@ virtual_painting (void)
       CHECK (run (NULL, 0, "%s relight %s/tile.rti --light %s --out %s", bin, out, l, h) == 0);
       CHECK (run (NULL, 0, "%s relight %s/tile.ptm --light %s --out %s", bin, out, l, p) == 0);
       double a = psnr_files (h, photo), b = psnr_files (p, photo), c = psnr_files (h, p);
-      printf ("light %d (%s): HSH3 vs photo %.1f dB, PTM-LRGB vs photo %.1f dB, HSH3 vs PTM %.1f dB\n",
-              ks[i], l, a, b, c);
+      printf (
+          "light %d (%s): HSH3 vs photo %.1f dB, PTM-LRGB vs photo %.1f dB, HSH3 vs PTM %.1f dB\n",
+          ks[i], l, a, b, c);
       ph += a / 3, pp += b / 3, hp += c / 3;
     }
   /* Measured means: HSH3 30.6, PTM-LRGB 27.4, HSH3 vs PTM 31.8 dB (at 10
    * degrees elevation the photographs' cast shadows bring both to ~17.5
    * dB, which is why these lights are high).  Floors 2.5 dB below. */
-  CHECK_MSG (ph > 28 && pp > 24.9 && hp > 29.2, "relit vs photos: HSH %.1f, PTM %.1f, HSH vs PTM %.1f dB",
-             ph, pp, hp);
+  CHECK_MSG (ph > 28 && pp > 24.9 && hp > 29.2,
+             "relit vs photos: HSH %.1f, PTM %.1f, HSH vs PTM %.1f dB", ph, pp, hp);
 }
 
 int
@@ -414,7 +435,7 @@ main (int argc, char **argv)
     SKIP ("FCT_BIN is not set (run through ctest)");
   bool virt = argc > 1 && !strcmp (argv[1], "virtual");
   snprintf (bin, sizeof bin, "%s/facture", b);
-  snprintf (tmp, sizeof tmp, "/tmp/test_rti_cli_%d", (int) getpid ());
+  snprintf (tmp, sizeof tmp, "/tmp/test_rti_cli_%d", (int)getpid ());
   fct_err_t err;
   fct_err_clear (&err);
   REQUIRE (fct_mkdir_p (tmp, &err) == 0);

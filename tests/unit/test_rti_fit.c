@@ -84,7 +84,7 @@ render (void)
           double rho[3], d = fmax (0, fct_vec3_dot (true_normal (x, y), lights[k]));
           albedo (x, y, rho);
           for (int c = 0; c < 3; c++)
-            s[(((size_t) k * 3 + (size_t) c) * H + (size_t) y) * W + (size_t) x] = (float) (rho[c] * d);
+            s[(((size_t)k * 3 + (size_t)c) * H + (size_t)y) * W + (size_t)x] = (float)(rho[c] * d);
         }
   return s;
 }
@@ -95,21 +95,21 @@ cut (const float *full, size_t per_k, int y0, int rows, float *out)
 {
   for (size_t k = 0; k < per_k; k++)
     for (int r = 0; r < rows; r++)
-      memcpy (out + (k * (size_t) rows + (size_t) r) * W, full + (k * H + (size_t) (y0 + r)) * W,
+      memcpy (out + (k * (size_t)rows + (size_t)r) * W, full + (k * H + (size_t)(y0 + r)) * W,
               W * sizeof (float));
 }
 
 /* Runs the sink over the stack in strips of `strip` rows. */
 static int
-run_sink (fct_rti_fit_t *fit, const float *stack, const uint8_t *used, const float *dirs,
-          int strip, fct_pool_t *pool, const char *out, fct_err_t *err)
+run_sink (fct_rti_fit_t *fit, const float *stack, const uint8_t *used, const float *dirs, int strip,
+          fct_pool_t *pool, const char *out, fct_err_t *err)
 {
   fct_strip_sink_t s = fct_rti_fit_sink (fit);
   if (s.begin (s.ctx, W, H, K, lights, err) < 0)
     return -1;
-  float *rgb = malloc (sizeof (float) * K * 3 * (size_t) strip * W);
-  float *dd = dirs ? malloc (sizeof (float) * K * 3 * (size_t) strip * W) : NULL;
-  uint8_t *uu = used ? malloc ((size_t) K * (size_t) strip * W) : NULL;
+  float *rgb = malloc (sizeof (float) * K * 3 * (size_t)strip * W);
+  float *dd = dirs ? malloc (sizeof (float) * K * 3 * (size_t)strip * W) : NULL;
+  uint8_t *uu = used ? malloc ((size_t)K * (size_t)strip * W) : NULL;
   int rc = 0;
   for (int y0 = 0; y0 < H && rc == 0; y0 += strip)
     {
@@ -120,8 +120,8 @@ run_sink (fct_rti_fit_t *fit, const float *stack, const uint8_t *used, const flo
       if (uu)
         for (int k = 0; k < K; k++)
           for (int r = 0; r < rows; r++)
-            memcpy (uu + ((size_t) k * (size_t) rows + (size_t) r) * W,
-                    used + ((size_t) k * H + (size_t) (y0 + r)) * W, W);
+            memcpy (uu + ((size_t)k * (size_t)rows + (size_t)r) * W,
+                    used + ((size_t)k * H + (size_t)(y0 + r)) * W, W);
       fct_strip_t st = { W, H, y0, rows, K, rgb, lights, dd, uu };
       rc = s.strip (s.ctx, &st, pool, err);
     }
@@ -182,7 +182,7 @@ ref_fit (const float *stack, fct_rti_basis_t b, int x, int y, int skip, float *c
       fct_rti_weights (b, lights[k], w);
       double I[3];
       for (int c = 0; c < 3; c++)
-        I[c] = stack[(((size_t) k * 3 + (size_t) c) * H + (size_t) y) * W + (size_t) x];
+        I[c] = stack[(((size_t)k * 3 + (size_t)c) * H + (size_t)y) * W + (size_t)x];
       for (int r = 0; r < T; r++)
         {
           for (int c = 0; c < 3; c++)
@@ -201,7 +201,7 @@ ref_fit (const float *stack, fct_rti_basis_t b, int x, int y, int skip, float *c
     {
       for (int c = 0; c < 3; c++)
         for (int t = 0; t < T; t++)
-          coef[c * T + t] = (float) Bs[t * 4 + c];
+          coef[c * T + t] = (float)Bs[t * 4 + c];
       return;
     }
   double a[6], rho[3], den = 0, m = 0;
@@ -216,15 +216,15 @@ ref_fit (const float *stack, fct_rti_basis_t b, int x, int y, int skip, float *c
       m = fmax (m, rho[c]);
     }
   for (int i = 0; i < 6; i++)
-    coef[i] = (float) (a[i] * m);
+    coef[i] = (float)(a[i] * m);
   for (int c = 0; c < 3; c++)
-    coef[6 + c] = (float) (rho[c] / m);
+    coef[6 + c] = (float)(rho[c] / m);
 }
 
 static double
 srgb (double v)
 {
-  return fct_linear_to_srgb ((float) (v < 0 ? 0 : (v > 1 ? 1 : v)));
+  return fct_linear_to_srgb ((float)(v < 0 ? 0 : (v > 1 ? 1 : v)));
 }
 
 /* PSNR (sRGB, peak 1) of a relit RTI against the photographs at every
@@ -243,8 +243,9 @@ psnr_vs_photos (const fct_rti_t *rti, const float *stack)
         for (int x = 0; x < W; x++)
           for (int c = 0; c < 3; c++)
             {
-              double d = srgb (img[((size_t) y * W + (size_t) x) * 3 + (size_t) c])
-                         - srgb (stack[(((size_t) k * 3 + (size_t) c) * H + (size_t) y) * W + (size_t) x]);
+              double d
+                  = srgb (img[((size_t)y * W + (size_t)x) * 3 + (size_t)c])
+                    - srgb (stack[(((size_t)k * 3 + (size_t)c) * H + (size_t)y) * W + (size_t)x]);
               sse += d * d, n++;
             }
       free (img);
@@ -263,7 +264,7 @@ psnr_between (const fct_rti_t *a, const fct_rti_t *b)
       fct_err_clear (&err);
       REQUIRE (fct_rti_relight (a, lights[k], &ia, &err) == 0);
       REQUIRE (fct_rti_relight (b, lights[k], &ib, &err) == 0);
-      for (size_t i = 0; i < (size_t) W * H * 3; i++)
+      for (size_t i = 0; i < (size_t)W * H * 3; i++)
         {
           double d = srgb (ia[i]) - srgb (ib[i]);
           sse += d * d, n++;
@@ -287,7 +288,7 @@ region_mean (const float *img, int axis, int sign)
         double v = axis == 0 ? t.x : t.y;
         if (t.z < 1 && sign * v > 0.4)
           {
-            const float *p = img + ((size_t) y * W + (size_t) x) * 3;
+            const float *p = img + ((size_t)y * W + (size_t)x) * 3;
             s += (p[0] + p[1] + p[2]) / 3, n++;
           }
       }
@@ -305,7 +306,8 @@ check_orientation (const fct_rti_t *rti, const char *what)
   double up = region_mean (img, 1, +1), down = region_mean (img, 1, -1);
   /* Lambertian truth: about 0.68 vs 0.12 of the albedo; a flip or a
    * swapped axis reverses or equalises them.  Margin: 2x. */
-  CHECK_MSG (up > 2 * down, "%s: light from the top: up-facing %.3f, down-facing %.3f", what, up, down);
+  CHECK_MSG (up > 2 * down, "%s: light from the top: up-facing %.3f, down-facing %.3f", what, up,
+             down);
   free (img);
   fct_err_clear (&err);
   REQUIRE (fct_rti_relight (rti, fct_vec3 (0.8, 0, 0.6), &img, &err) == 0);
@@ -325,7 +327,7 @@ check_orientation (const fct_rti_t *rti, const char *what)
         fct_vec3_t t = true_normal (x, y);
         if (t.z < 0.6)
           continue; /* steep rim: attached shadows dominate */
-        const float *p = n + ((size_t) y * W + (size_t) x) * 3;
+        const float *p = n + ((size_t)y * W + (size_t)x) * 3;
         fct_vec3_t m = fct_vec3 (p[0], p[1], p[2]);
         sum += fct_vec3_angle_deg (t, m), cnt++;
         if (t.y > 0.4)
@@ -405,7 +407,8 @@ test_fit_files (const float *stack, fct_pool_t *pool)
                   worst = codes;
               }
           }
-      CHECK_MSG (worst <= 0.6, "%s: coefficients off by %.3f codes", fct_rti_basis_name (files[f]->basis), worst);
+      CHECK_MSG (worst <= 0.6, "%s: coefficients off by %.3f codes",
+                 fct_rti_basis_name (files[f]->basis), worst);
       printf ("%-9s coefficients within %.3f codes of the reference fit\n",
               fct_rti_basis_name (files[f]->basis), worst);
     }
@@ -426,14 +429,15 @@ test_fit_files (const float *stack, fct_pool_t *pool)
          pr = psnr_vs_photos (&rgb, stack), hp = psnr_between (&hsh, &lrgb),
          ww = psnr_between (&hsh, &wh), wl = psnr_between (&lrgb, &wp);
   printf ("PSNR vs photos: hsh3 %.1f, ptm-lrgb %.1f, ptm-rgb %.1f dB; hsh vs ptm %.1f; web vs file "
-          "hsh %.1f, ptm %.1f dB\n", ph, pl, pr, hp, ww, wl);
+          "hsh %.1f, ptm %.1f dB\n",
+          ph, pl, pr, hp, ww, wl);
   CHECK (ph > 28.3);
   CHECK (pl > 26.0);
   CHECK (pr > 26.0);
   CHECK (hp > 28.9);
   CHECK (ww > 36.5 && wl > 36.5);
   fct_rti_free (&hsh), fct_rti_free (&lrgb), fct_rti_free (&rgb), fct_rti_free (&wh),
-    fct_rti_free (&wp);
+      fct_rti_free (&wp);
   /* the report names the files */
   fct_jw_t j;
   fct_jw_init (&j);
@@ -453,9 +457,9 @@ static void
 test_mask (const float *stack, fct_pool_t *pool)
 {
   float *bad = malloc (sizeof (float) * K * 3 * H * W);
-  uint8_t *used = malloc ((size_t) K * H * W);
+  uint8_t *used = malloc ((size_t)K * H * W);
   memcpy (bad, stack, sizeof (float) * K * 3 * H * W);
-  memset (used, 1, (size_t) K * H * W);
+  memset (used, 1, (size_t)K * H * W);
   unsigned r = 7;
   for (int k = 0; k < K; k++)
     for (int i = 0; i < H * W; i++)
@@ -463,9 +467,9 @@ test_mask (const float *stack, fct_pool_t *pool)
         r = r * 1103515245u + 12345u;
         if ((r >> 16) % 100 < 12) /* 12 % of the samples are "shadowed" */
           {
-            used[(size_t) k * H * W + (size_t) i] = 0;
+            used[(size_t)k * H * W + (size_t)i] = 0;
             for (int c = 0; c < 3; c++)
-              bad[((size_t) k * 3 + (size_t) c) * H * W + (size_t) i] = 0;
+              bad[((size_t)k * 3 + (size_t)c) * H * W + (size_t)i] = 0;
           }
       }
   double psnr[2];
@@ -490,7 +494,8 @@ test_mask (const float *stack, fct_pool_t *pool)
       psnr[m] = psnr_vs_photos (&hsh, stack); /* against the clean photographs */
       fct_rti_free (&hsh);
     }
-  printf ("mask: HSH3 PSNR vs clean photos %.1f dB without, %.1f dB with the mask\n", psnr[0], psnr[1]);
+  printf ("mask: HSH3 PSNR vs clean photos %.1f dB without, %.1f dB with the mask\n", psnr[0],
+          psnr[1]);
   /* measured 23.9 vs 30.7 dB; the mask must win by at least 4 dB */
   CHECK (psnr[1] > psnr[0] + 4);
   free (bad), free (used);
@@ -505,9 +510,9 @@ test_per_pixel (const float *stack, fct_pool_t *pool)
   for (int k = 0; k < K; k++)
     for (int i = 0; i < H * W; i++)
       {
-        dirs[((size_t) k * 3 + 0) * H * W + (size_t) i] = (float) lights[k].x;
-        dirs[((size_t) k * 3 + 1) * H * W + (size_t) i] = (float) lights[k].y;
-        dirs[((size_t) k * 3 + 2) * H * W + (size_t) i] = (float) lights[k].z;
+        dirs[((size_t)k * 3 + 0) * H * W + (size_t)i] = (float)lights[k].x;
+        dirs[((size_t)k * 3 + 1) * H * W + (size_t)i] = (float)lights[k].y;
+        dirs[((size_t)k * 3 + 2) * H * W + (size_t)i] = (float)lights[k].z;
       }
   fct_rti_t got[2][2];
   for (int m = 0; m < 2; m++)
@@ -532,9 +537,9 @@ test_per_pixel (const float *stack, fct_pool_t *pool)
   for (int f = 0; f < 2; f++)
     {
       int worst = 0;
-      size_t n = (size_t) W * H * (size_t) got[0][f].nplanes;
+      size_t n = (size_t)W * H * (size_t)got[0][f].nplanes;
       for (size_t i = 0; i < n; i++)
-        worst = fmax (worst, abs ((int) got[0][f].data[i] - (int) got[1][f].data[i]));
+        worst = fmax (worst, abs ((int)got[0][f].data[i] - (int)got[1][f].data[i]));
       CHECK_MSG (worst <= 1, "per-pixel vs far lights: bytes differ by %d", worst);
       fct_rti_free (&got[0][f]), fct_rti_free (&got[1][f]);
     }
@@ -584,7 +589,8 @@ test_eval (const float *stack, fct_pool_t *pool)
               for (int c = 0; c < 3; c++)
                 {
                   double d = srgb (rgb[c])
-                             - srgb (stack[(((size_t) held[e] * 3 + (size_t) c) * H + (size_t) y) * W + (size_t) x]);
+                             - srgb (stack[(((size_t)held[e] * 3 + (size_t)c) * H + (size_t)y) * W
+                                           + (size_t)x]);
                   sse += d * d, n++;
                 }
             }
@@ -640,7 +646,7 @@ test_misuse (const float *stack)
 int
 main (void)
 {
-  snprintf (tmpdir, sizeof tmpdir, "/tmp/test_rti_fit_%d", (int) getpid ());
+  snprintf (tmpdir, sizeof tmpdir, "/tmp/test_rti_fit_%d", (int)getpid ());
   fct_err_t err;
   fct_err_clear (&err);
   REQUIRE (fct_mkdir_p (tmpdir, &err) == 0);

@@ -123,14 +123,15 @@ fct_rti_fit_new (const fct_rti_fit_opts_t *opts, fct_rti_fit_t **fit_p, fct_err_
 {
   *fit_p = NULL;
   if (opts->hsh && opts->hsh_order != 2 && opts->hsh_order != 3)
-    return fct_err_set (err, FCT_EINVAL, "--hsh %d: the HSH order must be 2 or 3 (order 4 is "
-                        "not written: RTIViewer mis-evaluates it)", opts->hsh_order);
+    return fct_err_set (err, FCT_EINVAL,
+                        "--hsh %d: the HSH order must be 2 or 3 (order 4 is "
+                        "not written: RTIViewer mis-evaluates it)",
+                        opts->hsh_order);
   if (opts->eval_lights < 0 || opts->eval_lights > FCT_RTI_EVAL_MAX)
     return fct_err_set (err, FCT_EINVAL, "--eval-lights %d: expected 1..%d", opts->eval_lights,
                         FCT_RTI_EVAL_MAX);
   if (opts->web_quality < 0 || opts->web_quality > 100)
-    return fct_err_set (err, FCT_EINVAL, "web JPEG quality %d: expected 1..100",
-                        opts->web_quality);
+    return fct_err_set (err, FCT_EINVAL, "web JPEG quality %d: expected 1..100", opts->web_quality);
   fct_rti_fit_t *f = calloc (1, sizeof *f);
   if (!f)
     return fct_err_set (err, FCT_ENOMEM, "out of memory for the RTI fit");
@@ -154,7 +155,7 @@ fct_rti_fit_new (const fct_rti_fit_opts_t *opts, fct_rti_fit_t **fit_p, fct_err_
       f->rec += fct_rti_planes (f->out_basis[i]);
     }
   for (int b = 0; b < FCT_RTI_BASES; b++)
-    f->eval[b].basis = (fct_rti_basis_t) b, f->eval[b].psnr_db = NAN, f->eval[b].ssim = NAN,
+    f->eval[b].basis = (fct_rti_basis_t)b, f->eval[b].psnr_db = NAN, f->eval[b].ssim = NAN,
     f->eval[b].psnr_min_db = NAN;
   *fit_p = f;
   return 0;
@@ -213,8 +214,8 @@ choose_eval (fct_rti_fit_t *f)
 {
   size_t K = f->K;
   int E = f->o.eval_lights;
-  if ((size_t) E > K / 4)
-    E = (int) (K / 4); /* never remove more than a quarter of the lights in total */
+  if ((size_t)E > K / 4)
+    E = (int)(K / 4); /* never remove more than a quarter of the lights in total */
   f->E = 0;
   if (E <= 0)
     return;
@@ -222,7 +223,7 @@ choose_eval (fct_rti_fit_t *f)
   for (size_t k = 1; k < K; k++)
     if (f->dirs[k].z > f->dirs[first].z)
       first = k;
-  f->eval_idx[f->E++] = (int) first;
+  f->eval_idx[f->E++] = (int)first;
   while (f->E < E)
     {
       double best = -1;
@@ -241,7 +242,7 @@ choose_eval (fct_rti_fit_t *f)
         }
       if (best <= 0)
         break;
-      f->eval_idx[f->E++] = (int) bk;
+      f->eval_idx[f->E++] = (int)bk;
     }
 }
 
@@ -253,7 +254,7 @@ sink_begin (void *ctx, int width, int height, size_t lights, const fct_vec3_t *f
   double t0 = fct_rti_now ();
   free_run (f);
   f->rows_done = 0;
-  if (width < 1 || height < 1 || (size_t) width * (size_t) height > FCT_RTI_MAX_PIXELS)
+  if (width < 1 || height < 1 || (size_t)width * (size_t)height > FCT_RTI_MAX_PIXELS)
     return fct_err_set (err, FCT_ERANGE, "RTI fit: tile of %dx%d pixels is outside the limits",
                         width, height);
   f->W = width, f->H = height, f->K = lights;
@@ -264,7 +265,7 @@ sink_begin (void *ctx, int width, int height, size_t lights, const fct_vec3_t *f
   f->off_h = f->need_ptm ? PTM_T : 0;
   f->Tall = f->off_h + (f->need_hsh ? f->Th : 0);
   int Tmax = f->need_hsh ? f->Th : PTM_T;
-  if (lights < (size_t) Tmax + 1 || lights > 100000)
+  if (lights < (size_t)Tmax + 1 || lights > 100000)
     return fct_err_set (err, FCT_EINVAL, "RTI fit: %zu lights; fitting %d terms needs at least %d",
                         lights, Tmax, Tmax + 1);
   if (f->nout == 0 && !want_eval)
@@ -288,9 +289,9 @@ sink_begin (void *ctx, int width, int height, size_t lights, const fct_vec3_t *f
       weights_all (f, l, w);
       for (int t = 0; t < f->Tall; t++)
         {
-          f->A[k * (size_t) f->Tall + (size_t) t] = (float) w[t];
+          f->A[k * (size_t)f->Tall + (size_t)t] = (float)w[t];
           for (int q = 0; q < 4; q++)
-            f->Av[(k * (size_t) f->Tall + (size_t) t) * 4 + (size_t) q] = (float) w[t];
+            f->Av[(k * (size_t)f->Tall + (size_t)t) * 4 + (size_t)q] = (float)w[t];
         }
       if (f->need_ptm)
         for (int i = 0; i < PTM_T; i++)
@@ -304,9 +305,10 @@ sink_begin (void *ctx, int width, int height, size_t lights, const fct_vec3_t *f
   f->Lp_ok = f->need_ptm && chol (f->Mp, PTM_T, PTM_T, f->Lp);
   f->Lh_ok = f->need_hsh && chol (f->Mh, f->Th, 9, f->Lh);
   if ((f->need_ptm && !f->Lp_ok) || (f->need_hsh && !f->Lh_ok))
-    return fct_err_set (err, FCT_EINVAL, "RTI fit: the %zu light directions do not determine the "
-                        "%s coefficients (too few distinct lights?); check the LP file", lights,
-                        f->need_hsh && !f->Lh_ok ? "HSH" : "PTM");
+    return fct_err_set (err, FCT_EINVAL,
+                        "RTI fit: the %zu light directions do not determine the "
+                        "%s coefficients (too few distinct lights?); check the LP file",
+                        lights, f->need_hsh && !f->Lh_ok ? "HSH" : "PTM");
   /* explicit inverses for the far-light fast path: a matrix-vector product
    * per pixel, vectorised over the pixels of a tile */
   for (int j = 0; j < 9; j++)
@@ -317,41 +319,41 @@ sink_begin (void *ctx, int width, int height, size_t lights, const fct_vec3_t *f
         {
           chol_solve (f->Lp, PTM_T, PTM_T, e, x);
           for (int i = 0; i < PTM_T; i++)
-            f->Pinv[i * PTM_T + j] = (float) x[i];
+            f->Pinv[i * PTM_T + j] = (float)x[i];
         }
       if (f->need_hsh && j < f->Th)
         {
           chol_solve (f->Lh, f->Th, 9, e, x);
           for (int i = 0; i < f->Th; i++)
-            f->Hinv[i * f->Th + j] = (float) x[i];
+            f->Hinv[i * f->Th + j] = (float)x[i];
         }
       if (f->need_hsh && j < 4)
         {
           chol_solve (f->Lh, 4, 9, e, x);
           for (int i = 0; i < 4; i++)
-            f->Hinv2[i * 4 + j] = (float) x[i];
+            f->Hinv2[i * 4 + j] = (float)x[i];
         }
     }
   choose_eval (f);
   if (f->E > 0)
     {
-      f->Lp_e = calloc ((size_t) f->E, sizeof *f->Lp_e);
-      f->Lh_e = calloc ((size_t) f->E, sizeof *f->Lh_e);
-      f->Lp_e_ok = calloc ((size_t) f->E, 1);
-      f->Lh_e_ok = calloc ((size_t) f->E, 1);
+      f->Lp_e = calloc ((size_t)f->E, sizeof *f->Lp_e);
+      f->Lh_e = calloc ((size_t)f->E, sizeof *f->Lh_e);
+      f->Lp_e_ok = calloc ((size_t)f->E, 1);
+      f->Lh_e_ok = calloc ((size_t)f->E, 1);
       if (!f->Lp_e || !f->Lh_e || !f->Lp_e_ok || !f->Lh_e_ok)
         return fct_err_set (err, FCT_ENOMEM, "RTI fit: out of memory");
       for (int e = 0; e < f->E; e++)
         {
-          const float *a = f->A + (size_t) f->eval_idx[e] * (size_t) f->Tall;
+          const float *a = f->A + (size_t)f->eval_idx[e] * (size_t)f->Tall;
           double M[81];
           for (int i = 0; i < PTM_T; i++)
             for (int j = 0; j < PTM_T; j++)
-              M[i * PTM_T + j] = f->Mp[i * PTM_T + j] - (double) a[i] * a[j];
+              M[i * PTM_T + j] = f->Mp[i * PTM_T + j] - (double)a[i] * a[j];
           f->Lp_e_ok[e] = chol (M, PTM_T, PTM_T, f->Lp_e[e]);
           for (int i = 0; i < 9; i++)
             for (int j = 0; j < 9; j++)
-              M[i * 9 + j] = f->Mh[i * 9 + j] - (double) a[f->off_h + i] * a[f->off_h + j];
+              M[i * 9 + j] = f->Mh[i * 9 + j] - (double)a[f->off_h + i] * a[f->off_h + j];
           f->Lh_e_ok[e] = chol (M, 9, 9, f->Lh_e[e]);
         }
     }
@@ -361,11 +363,13 @@ sink_begin (void *ctx, int width, int height, size_t lights, const fct_vec3_t *f
       snprintf (tmpl, sizeof tmpl, "%s/facture-rti-XXXXXX", f->tmp_dir);
       f->tfd = mkstemp (tmpl);
       if (f->tfd < 0)
-        return fct_err_errno (err, errno, "%s: cannot create the RTI fit's temporary file "
-                              "(set TMPDIR to a disk with room)", tmpl);
+        return fct_err_errno (err, errno,
+                              "%s: cannot create the RTI fit's temporary file "
+                              "(set TMPDIR to a disk with room)",
+                              tmpl);
       unlink (tmpl); /* anonymous: gone with the process, even after a crash */
-      f->chunk = fct_alloc_array ((size_t) CHUNK_ROWS * (size_t) width,
-                                  (size_t) f->rec * sizeof (uint16_t), "RTI chunk buffer", err);
+      f->chunk = fct_alloc_array ((size_t)CHUNK_ROWS * (size_t)width,
+                                  (size_t)f->rec * sizeof (uint16_t), "RTI chunk buffer", err);
       if (!f->chunk)
         return -1;
     }
@@ -386,7 +390,7 @@ ensure_scratch (fct_rti_fit_t *f, int threads, fct_err_t *err)
       free (f->scr);
       f->scr = NULL;
     }
-  f->scr = calloc ((size_t) threads, sizeof *f->scr);
+  f->scr = calloc ((size_t)threads, sizeof *f->scr);
   if (!f->scr)
     return fct_err_set (err, FCT_ENOMEM, "RTI fit: out of memory");
   f->threads = threads;
@@ -401,8 +405,8 @@ ensure_scratch (fct_rti_fit_t *f, int threads, fct_err_t *err)
         fct_rti_quant_init (&s->quant[i], f->out_basis[i]);
       if (f->E > 0)
         {
-          s->luma = fct_alloc_array ((size_t) f->E * (FCT_RTI_BASES + 1) * BLOCK_ROWS,
-                                     (size_t) f->W * sizeof (float), "SSIM buffers", err);
+          s->luma = fct_alloc_array ((size_t)f->E * (FCT_RTI_BASES + 1) * BLOCK_ROWS,
+                                     (size_t)f->W * sizeof (float), "SSIM buffers", err);
           s->acc = calloc (1, sizeof *s->acc);
           if (!s->luma || !s->acc)
             return fct_err_set (err, FCT_ENOMEM, "RTI fit: out of memory for the evaluation");
@@ -417,9 +421,9 @@ luma_srgb (const double rgb[3], double out[3])
   for (int c = 0; c < 3; c++)
     {
       double v = rgb[c] < 0 ? 0 : (rgb[c] > 1 ? 1 : rgb[c]);
-      out[c] = fct_linear_to_srgb ((float) v);
+      out[c] = fct_linear_to_srgb ((float)v);
     }
-  return (float) (0.299 * out[0] + 0.587 * out[1] + 0.114 * out[2]);
+  return (float)(0.299 * out[0] + 0.587 * out[1] + 0.114 * out[2]);
 }
 
 /* Solves the families for one pixel and relights / records.  Bp = B of the
@@ -476,23 +480,23 @@ pixel_outputs (const fct_rti_fit_t *f, const double *Bp, const double *Bh, const
         case FCT_RTI_HSH3:
           for (int c = 0; c < 3; c++)
             for (int t = 0; t < 9; t++)
-              r[c * 9 + t] = (float) ch[c][t];
+              r[c * 9 + t] = (float)ch[c][t];
           break;
         case FCT_RTI_HSH2:
           for (int c = 0; c < 3; c++)
             for (int t = 0; t < 4; t++)
-              r[c * 4 + t] = (float) ch2[c][t];
+              r[c * 4 + t] = (float)ch2[c][t];
           break;
         case FCT_RTI_PTM_LRGB:
           for (int i = 0; i < PTM_T; i++)
-            r[i] = (float) a[i];
+            r[i] = (float)a[i];
           for (int c = 0; c < 3; c++)
-            r[6 + c] = (float) rho[c];
+            r[6 + c] = (float)rho[c];
           break;
         case FCT_RTI_PTM_RGB:
           for (int c = 0; c < 3; c++)
             for (int i = 0; i < PTM_T; i++)
-              r[c * 6 + i] = (float) cp[c][i];
+              r[c * 6 + i] = (float)cp[c][i];
           break;
         }
     }
@@ -527,7 +531,7 @@ eval_predict (const fct_rti_fit_t *f, fct_vec3_t l, const double *Bp, const doub
           if (rho[c] > m)
             m = rho[c];
         }
-      (void) m; /* the LRGB rescaling does not change the relit value */
+      (void)m; /* the LRGB rescaling does not change the relit value */
     }
   if (lh_ok)
     for (int c = 0; c < 3; c++)
@@ -576,7 +580,7 @@ acc_kernel (const int T, const v4sf *restrict Av, const float *restrict A, size_
     {
       v4sf acc[MAX_T];
       for (int t = 0; t < T; t++)
-        acc[t] = (v4sf) { 0, 0, 0, 0 };
+        acc[t] = (v4sf){ 0, 0, 0, 0 };
       for (size_t k = 0; k < K; k++)
         {
           v4sf v;
@@ -592,12 +596,12 @@ acc_kernel (const int T, const v4sf *restrict Av, const float *restrict A, size_
                          u[3] ? 1.0f : 0.0f };
               v *= m;
             }
-          const v4sf *a = Av + k * (size_t) T;
+          const v4sf *a = Av + k * (size_t)T;
           for (int t = 0; t < T; t++)
             acc[t] += a[t] * v;
         }
       for (int t = 0; t < T; t++)
-        memcpy (B + (size_t) t * TILE_X + x, &acc[t], sizeof acc[t]);
+        memcpy (B + (size_t)t * TILE_X + x, &acc[t], sizeof acc[t]);
     }
   for (; x < nx; x++) /* the tail, one pixel at a time */
     {
@@ -608,10 +612,10 @@ acc_kernel (const int T, const v4sf *restrict Av, const float *restrict A, size_
           if (u0 && !u0[k * ustride + x])
             continue;
           for (int t = 0; t < T; t++)
-            acc[t] += A[k * (size_t) T + (size_t) t] * v;
+            acc[t] += A[k * (size_t)T + (size_t)t] * v;
         }
       for (int t = 0; t < T; t++)
-        B[(size_t) t * TILE_X + x] = acc[t];
+        B[(size_t)t * TILE_X + x] = acc[t];
     }
 }
 
@@ -619,20 +623,20 @@ static void
 accumulate (const fct_rti_fit_t *f, const float *I0, size_t kstride, const uint8_t *u0,
             size_t ustride, size_t nx, float *B)
 {
-  const v4sf *Av = (const v4sf *) f->Av;
+  const v4sf *Av = (const v4sf *)f->Av;
   switch (f->Tall)
     {
-#define ACC_CASE(T)                                                                \
-    case T:                                                                        \
-      if (u0)                                                                      \
-        acc_kernel (T, Av, f->A, f->K, I0, kstride, u0, ustride, nx, B);          \
-      else                                                                         \
-        acc_kernel (T, Av, f->A, f->K, I0, kstride, NULL, ustride, nx, B);        \
-      break;
-      ACC_CASE (4) ACC_CASE (6) ACC_CASE (9) ACC_CASE (10) ACC_CASE (15)
+#define ACC_CASE(T)                                                                                \
+  case T:                                                                                          \
+    if (u0)                                                                                        \
+      acc_kernel (T, Av, f->A, f->K, I0, kstride, u0, ustride, nx, B);                             \
+    else                                                                                           \
+      acc_kernel (T, Av, f->A, f->K, I0, kstride, NULL, ustride, nx, B);                           \
+    break;
+      ACC_CASE (4)
+      ACC_CASE (6) ACC_CASE (9) ACC_CASE (10) ACC_CASE (15)
 #undef ACC_CASE
-    default:
-      acc_kernel (f->Tall, Av, f->A, f->K, I0, kstride, u0, ustride, nx, B);
+          default : acc_kernel (f->Tall, Av, f->A, f->K, I0, kstride, u0, ustride, nx, B);
     }
 }
 
@@ -664,7 +668,7 @@ fast_tile (const fct_rti_fit_t *f, scratch_t *sc, const float *B, size_t nx, uin
   const bool h2 = f->need_hsh && Th == 9; /* HSH2 from the HSH3 system's leading block */
   for (int c = 0; c < 3; c++)
     {
-      const float *Bc = B + (size_t) c * MAX_T * TILE_X;
+      const float *Bc = B + (size_t)c * MAX_T * TILE_X;
       if (f->need_ptm)
         for (int i = 0; i < PTM_T; i++)
           {
@@ -673,7 +677,7 @@ fast_tile (const fct_rti_fit_t *f, scratch_t *sc, const float *B, size_t nx, uin
             for (int j = 0; j < PTM_T; j++)
               {
                 float a = f->Pinv[i * PTM_T + j];
-                const float *b = Bc + (size_t) j * TILE_X;
+                const float *b = Bc + (size_t)j * TILE_X;
                 for (size_t x = 0; x < nx; x++)
                   o[x] += a * b[x];
               }
@@ -686,7 +690,7 @@ fast_tile (const fct_rti_fit_t *f, scratch_t *sc, const float *B, size_t nx, uin
             for (int j = 0; j < Th; j++)
               {
                 float a = f->Hinv[i * Th + j];
-                const float *b = Bc + (size_t) (oh + j) * TILE_X;
+                const float *b = Bc + (size_t)(oh + j) * TILE_X;
                 for (size_t x = 0; x < nx; x++)
                   o[x] += a * b[x];
               }
@@ -699,7 +703,7 @@ fast_tile (const fct_rti_fit_t *f, scratch_t *sc, const float *B, size_t nx, uin
             for (int j = 0; j < 4; j++)
               {
                 float a = f->Hinv2[i * 4 + j];
-                const float *b = Bc + (size_t) (oh + j) * TILE_X;
+                const float *b = Bc + (size_t)(oh + j) * TILE_X;
                 for (size_t x = 0; x < nx; x++)
                   o[x] += a * b[x];
               }
@@ -733,13 +737,14 @@ fast_tile (const fct_rti_fit_t *f, scratch_t *sc, const float *B, size_t nx, uin
                 double a[PTM_T], den = 0, num[3] = { 0 }, m = 0, rho[3];
                 for (int i = 0; i < PTM_T; i++)
                   {
-                    double by = ((double) B[(size_t) i * TILE_X + x]
-                                 + B[((size_t) MAX_T + (size_t) i) * TILE_X + x]
-                                 + B[((size_t) 2 * MAX_T + (size_t) i) * TILE_X + x]) / 3;
-                    a[i] = ((double) C[0][i][x] + C[1][i][x] + C[2][i][x]) / 3;
+                    double by = ((double)B[(size_t)i * TILE_X + x]
+                                 + B[((size_t)MAX_T + (size_t)i) * TILE_X + x]
+                                 + B[((size_t)2 * MAX_T + (size_t)i) * TILE_X + x])
+                                / 3;
+                    a[i] = ((double)C[0][i][x] + C[1][i][x] + C[2][i][x]) / 3;
                     den += a[i] * by;
                     for (int c = 0; c < 3; c++)
-                      num[c] += a[i] * B[((size_t) c * MAX_T + (size_t) i) * TILE_X + x];
+                      num[c] += a[i] * B[((size_t)c * MAX_T + (size_t)i) * TILE_X + x];
                   }
                 for (int c = 0; c < 3; c++)
                   {
@@ -747,14 +752,14 @@ fast_tile (const fct_rti_fit_t *f, scratch_t *sc, const float *B, size_t nx, uin
                     m = rho[c] > m ? rho[c] : m;
                   }
                 for (int i = 0; i < PTM_T; i++)
-                  r[i] = m > 0 ? (float) (a[i] * m) : 0.0f;
+                  r[i] = m > 0 ? (float)(a[i] * m) : 0.0f;
                 for (int c = 0; c < 3; c++)
-                  r[6 + c] = m > 0 ? (float) (rho[c] / m) : 0.0f;
+                  r[6 + c] = m > 0 ? (float)(rho[c] / m) : 0.0f;
               }
               break;
             }
         }
-      store_rec (f, sc, rec, dst + x * (size_t) f->rec);
+      store_rec (f, sc, rec, dst + x * (size_t)f->rec);
     }
 }
 
@@ -764,26 +769,26 @@ do_block (fct_rti_fit_t *f, int r0, int r1, int thread, fct_err_t *err)
 {
   const fct_strip_t *s = f->s;
   scratch_t *sc = &f->scr[thread];
-  const size_t W = (size_t) s->width, R = (size_t) s->rows, K = f->K;
+  const size_t W = (size_t)s->width, R = (size_t)s->rows, K = f->K;
   const int Tall = f->Tall, Th = f->Th, oh = f->off_h;
   const bool mask = f->o.use_mask && s->used;
   const bool perpix = s->dirs != NULL;
   float recbuf[MAX_OUT * 27 + 16];
   for (int r = r0; r < r1; r++)
     {
-      size_t crow = (size_t) (s->y0 + r - f->chunk_r0); /* row within the chunk */
+      size_t crow = (size_t)(s->y0 + r - f->chunk_r0); /* row within the chunk */
       for (size_t x0 = 0; x0 < W; x0 += TILE_X)
         {
           size_t nx = W - x0 < TILE_X ? W - x0 : TILE_X;
           float *B = sc->B;
           if (!perpix)
             for (int c = 0; c < 3; c++)
-              accumulate (f, s->rgb + ((size_t) c * R + (size_t) r) * W + x0, 3 * R * W,
-                          mask ? s->used + (size_t) r * W + x0 : NULL, R * W, nx,
-                          B + (size_t) c * MAX_T * TILE_X);
+              accumulate (f, s->rgb + ((size_t)c * R + (size_t)r) * W + x0, 3 * R * W,
+                          mask ? s->used + (size_t)r * W + x0 : NULL, R * W, nx,
+                          B + (size_t)c * MAX_T * TILE_X);
           const bool fast = !perpix && !mask;
           if (fast && f->nout)
-            fast_tile (f, sc, B, nx, f->chunk + (crow * W + x0) * (size_t) f->rec);
+            fast_tile (f, sc, B, nx, f->chunk + (crow * W + x0) * (size_t)f->rec);
           if (fast && f->E == 0)
             continue; /* nothing left per pixel */
           for (size_t xi = 0; xi < nx; xi++)
@@ -799,29 +804,29 @@ do_block (fct_rti_fit_t *f, int r0, int r1, int thread, fct_err_t *err)
                   for (int c = 0; c < 3; c++)
                     {
                       for (int t = 0; t < PTM_T && f->need_ptm; t++)
-                        Bp[c * PTM_T + t] = B[((size_t) c * MAX_T + (size_t) t) * TILE_X + xi];
+                        Bp[c * PTM_T + t] = B[((size_t)c * MAX_T + (size_t)t) * TILE_X + xi];
                       for (int t = 0; t < Th && f->need_hsh; t++)
-                        Bh[c * 9 + t] = B[((size_t) c * MAX_T + (size_t) (oh + t)) * TILE_X + xi];
+                        Bh[c * 9 + t] = B[((size_t)c * MAX_T + (size_t)(oh + t)) * TILE_X + xi];
                     }
                   if (mask)
                     {
                       size_t nexc = 0;
                       for (size_t k = 0; k < K; k++)
-                        nexc += !s->used[(k * R + (size_t) r) * W + x];
+                        nexc += !s->used[(k * R + (size_t)r) * W + x];
                       int Tmax = f->need_hsh ? Th : PTM_T;
                       if (nexc == 0)
                         pix_mask = false;
-                      else if (K - nexc < (size_t) (2 * Tmax))
+                      else if (K - nexc < (size_t)(2 * Tmax))
                         {
                           /* too few kept samples: fit all of them (B without mask) */
                           pix_mask = false;
                           memset (Bp, 0, sizeof Bp), memset (Bh, 0, sizeof Bh);
                           for (size_t k = 0; k < K; k++)
                             {
-                              const float *ak = f->A + k * (size_t) Tall;
+                              const float *ak = f->A + k * (size_t)Tall;
                               for (int c = 0; c < 3; c++)
                                 {
-                                  double I = s->rgb[((k * 3 + (size_t) c) * R + (size_t) r) * W + x];
+                                  double I = s->rgb[((k * 3 + (size_t)c) * R + (size_t)r) * W + x];
                                   for (int t = 0; t < PTM_T && f->need_ptm; t++)
                                     Bp[c * PTM_T + t] += ak[t] * I;
                                   for (int t = 0; t < Th && f->need_hsh; t++)
@@ -835,15 +840,15 @@ do_block (fct_rti_fit_t *f, int r0, int r1, int thread, fct_err_t *err)
                           memcpy (Mh, f->Mh, sizeof Mh);
                           for (size_t k = 0; k < K; k++)
                             {
-                              if (s->used[(k * R + (size_t) r) * W + x])
+                              if (s->used[(k * R + (size_t)r) * W + x])
                                 continue;
-                              const float *ak = f->A + k * (size_t) Tall;
+                              const float *ak = f->A + k * (size_t)Tall;
                               for (int i = 0; i < PTM_T && f->need_ptm; i++)
                                 for (int j = 0; j < PTM_T; j++)
-                                  Mp[i * PTM_T + j] -= (double) ak[i] * ak[j];
+                                  Mp[i * PTM_T + j] -= (double)ak[i] * ak[j];
                               for (int i = 0; i < Th && f->need_hsh; i++)
                                 for (int j = 0; j < Th; j++)
-                                  Mh[i * 9 + j] -= (double) ak[oh + i] * ak[oh + j];
+                                  Mh[i * 9 + j] -= (double)ak[oh + i] * ak[oh + j];
                             }
                         }
                     }
@@ -860,18 +865,18 @@ do_block (fct_rti_fit_t *f, int r0, int r1, int thread, fct_err_t *err)
                           double *w = sc->wpix + k * MAX_T;
                           if (pass == 0)
                             {
-                              fct_vec3_t l = fct_vec3 (
-                                s->dirs[((k * 3 + 0) * R + (size_t) r) * W + x],
-                                s->dirs[((k * 3 + 1) * R + (size_t) r) * W + x],
-                                s->dirs[((k * 3 + 2) * R + (size_t) r) * W + x]);
+                              fct_vec3_t l
+                                  = fct_vec3 (s->dirs[((k * 3 + 0) * R + (size_t)r) * W + x],
+                                              s->dirs[((k * 3 + 1) * R + (size_t)r) * W + x],
+                                              s->dirs[((k * 3 + 2) * R + (size_t)r) * W + x]);
                               weights_all (f, fct_vec3_normalize (l), w);
                             }
-                          if (pix_mask && !s->used[(k * R + (size_t) r) * W + x])
+                          if (pix_mask && !s->used[(k * R + (size_t)r) * W + x])
                             continue;
                           kept++;
                           for (int c = 0; c < 3; c++)
                             {
-                              double I = s->rgb[((k * 3 + (size_t) c) * R + (size_t) r) * W + x];
+                              double I = s->rgb[((k * 3 + (size_t)c) * R + (size_t)r) * W + x];
                               for (int t = 0; t < PTM_T && f->need_ptm; t++)
                                 Bp[c * PTM_T + t] += w[t] * I;
                               for (int t = 0; t < Th && f->need_hsh; t++)
@@ -885,7 +890,7 @@ do_block (fct_rti_fit_t *f, int r0, int r1, int thread, fct_err_t *err)
                               Mh[i * 9 + j] += w[oh + i] * w[oh + j];
                         }
                       int Tmax = f->need_hsh ? Th : PTM_T;
-                      if (!pix_mask || kept >= (size_t) (2 * Tmax))
+                      if (!pix_mask || kept >= (size_t)(2 * Tmax))
                         break;
                       pix_mask = false, kept = 0; /* too few kept: again with all samples */
                       memset (Mp, 0, sizeof Mp), memset (Mh, 0, sizeof Mh);
@@ -901,34 +906,34 @@ do_block (fct_rti_fit_t *f, int r0, int r1, int thread, fct_err_t *err)
               if (f->nout && !fast)
                 {
                   pixel_outputs (f, Bp, Bh, lp, lp_ok, lh, lh_ok, recbuf);
-                  store_rec (f, sc, recbuf, f->chunk + (crow * W + x) * (size_t) f->rec);
+                  store_rec (f, sc, recbuf, f->chunk + (crow * W + x) * (size_t)f->rec);
                 }
               /* leave-one-out */
               for (int e = 0; e < f->E; e++)
                 {
-                  size_t i = (size_t) f->eval_idx[e];
+                  size_t i = (size_t)f->eval_idx[e];
                   /* did sample i enter this pixel's normal equations? */
-                  bool used_i = !pix_mask || s->used[(i * R + (size_t) r) * W + x];
+                  bool used_i = !pix_mask || s->used[(i * R + (size_t)r) * W + x];
                   double ai[MAX_T];
                   fct_vec3_t li;
                   if (perpix)
                     {
                       for (int t = 0; t < Tall; t++)
-                        ai[t] = sc->wpix[i * MAX_T + (size_t) t];
-                      li = fct_vec3_normalize (fct_vec3 (
-                        s->dirs[((i * 3 + 0) * R + (size_t) r) * W + x],
-                        s->dirs[((i * 3 + 1) * R + (size_t) r) * W + x],
-                        s->dirs[((i * 3 + 2) * R + (size_t) r) * W + x]));
+                        ai[t] = sc->wpix[i * MAX_T + (size_t)t];
+                      li = fct_vec3_normalize (
+                          fct_vec3 (s->dirs[((i * 3 + 0) * R + (size_t)r) * W + x],
+                                    s->dirs[((i * 3 + 1) * R + (size_t)r) * W + x],
+                                    s->dirs[((i * 3 + 2) * R + (size_t)r) * W + x]));
                     }
                   else
                     {
                       for (int t = 0; t < Tall; t++)
-                        ai[t] = f->A[i * (size_t) Tall + (size_t) t];
+                        ai[t] = f->A[i * (size_t)Tall + (size_t)t];
                       li = f->dirs[i];
                     }
                   double Ii[3], Bpe[3 * PTM_T], Bhe[27];
                   for (int c = 0; c < 3; c++)
-                    Ii[c] = s->rgb[((i * 3 + (size_t) c) * R + (size_t) r) * W + x];
+                    Ii[c] = s->rgb[((i * 3 + (size_t)c) * R + (size_t)r) * W + x];
                   memcpy (Bpe, Bp, sizeof Bpe), memcpy (Bhe, Bh, sizeof Bhe);
                   const double *lpe = f->Lp_e[e], *lhe = f->Lh_e[e];
                   bool lpe_ok = f->Lp_e_ok[e], lhe_ok = f->Lh_e_ok[e];
@@ -961,12 +966,16 @@ do_block (fct_rti_fit_t *f, int r0, int r1, int thread, fct_err_t *err)
                   double pred[FCT_RTI_BASES][3], enc[3], encp[3];
                   eval_predict (f, li, Bpe, Bhe, lpe, lpe_ok, lhe, lhe_ok, pred);
                   float yI = luma_srgb (Ii, encp);
-                  size_t lr = (size_t) (r - r0);
-                  sc->luma[(((size_t) e * (FCT_RTI_BASES + 1) + FCT_RTI_BASES) * BLOCK_ROWS + lr) * W + x] = yI;
+                  size_t lr = (size_t)(r - r0);
+                  sc->luma[(((size_t)e * (FCT_RTI_BASES + 1) + FCT_RTI_BASES) * BLOCK_ROWS + lr) * W
+                           + x]
+                      = yI;
                   for (int b = 0; b < FCT_RTI_BASES; b++)
                     {
                       float yP = luma_srgb (pred[b], enc);
-                      sc->luma[(((size_t) e * (FCT_RTI_BASES + 1) + (size_t) b) * BLOCK_ROWS + lr) * W + x] = yP;
+                      sc->luma[(((size_t)e * (FCT_RTI_BASES + 1) + (size_t)b) * BLOCK_ROWS + lr) * W
+                               + x]
+                          = yP;
                       for (int c = 0; c < 3; c++)
                         sc->acc->sse[e][b] += (enc[c] - encp[c]) * (enc[c] - encp[c]);
                       sc->acc->n[e][b] += 3;
@@ -981,17 +990,19 @@ do_block (fct_rti_fit_t *f, int r0, int r1, int thread, fct_err_t *err)
       const double C1 = 0.01 * 0.01, C2 = 0.03 * 0.03;
       for (int e = 0; e < f->E; e++)
         {
-          const float *yi = sc->luma + ((size_t) e * (FCT_RTI_BASES + 1) + FCT_RTI_BASES) * BLOCK_ROWS * W;
+          const float *yi
+              = sc->luma + ((size_t)e * (FCT_RTI_BASES + 1) + FCT_RTI_BASES) * BLOCK_ROWS * W;
           for (int b = 0; b < FCT_RTI_BASES; b++)
             {
-              const float *yp = sc->luma + ((size_t) e * (FCT_RTI_BASES + 1) + (size_t) b) * BLOCK_ROWS * W;
+              const float *yp
+                  = sc->luma + ((size_t)e * (FCT_RTI_BASES + 1) + (size_t)b) * BLOCK_ROWS * W;
               for (size_t x0 = 0; x0 + 8 <= W; x0 += 4)
                 {
                   double sp = 0, si = 0, spp = 0, sii = 0, spi = 0;
                   for (int rr = 0; rr < BLOCK_ROWS; rr++)
                     for (size_t x = x0; x < x0 + 8; x++)
                       {
-                        double p = yp[(size_t) rr * W + x], q = yi[(size_t) rr * W + x];
+                        double p = yp[(size_t)rr * W + x], q = yi[(size_t)rr * W + x];
                         sp += p, si += q, spp += p * p, sii += q * q, spi += p * q;
                       }
                   double n = 64, mp = sp / n, mi = si / n;
@@ -1004,7 +1015,7 @@ do_block (fct_rti_fit_t *f, int r0, int r1, int thread, fct_err_t *err)
             }
         }
     }
-  (void) err;
+  (void)err;
   return 0;
 }
 
@@ -1019,7 +1030,7 @@ block_fn (void *ctx, size_t begin, size_t end, int thread, fct_err_t *err)
     limit = base + CHUNK_ROWS;
   for (size_t b = begin; b < end; b++)
     {
-      int r0 = base + (int) b * BLOCK_ROWS, r1 = r0 + BLOCK_ROWS;
+      int r0 = base + (int)b * BLOCK_ROWS, r1 = r0 + BLOCK_ROWS;
       if (r1 > limit)
         r1 = limit;
       if (do_block (f, r0, r1, thread, err) < 0)
@@ -1035,9 +1046,10 @@ sink_strip (void *ctx, const fct_strip_t *s, fct_pool_t *pool, fct_err_t *err)
   double t0 = fct_rti_now ();
   if (s->width != f->W || s->height != f->H || s->lights != f->K || s->y0 != f->rows_done
       || s->rows < 1 || s->y0 + s->rows > f->H)
-    return fct_err_set (err, FCT_EINTERNAL, "RTI fit: strip rows %d..%d of %dx%d out of order "
-                        "(expected row %d of %dx%d)", s->y0, s->y0 + s->rows, s->width, s->height,
-                        f->rows_done, f->W, f->H);
+    return fct_err_set (err, FCT_EINTERNAL,
+                        "RTI fit: strip rows %d..%d of %dx%d out of order "
+                        "(expected row %d of %dx%d)",
+                        s->y0, s->y0 + s->rows, s->width, s->height, f->rows_done, f->W, f->H);
   int threads = pool ? fct_pool_threads (pool) : 1;
   if (ensure_scratch (f, threads, err) < 0)
     return -1;
@@ -1046,26 +1058,29 @@ sink_strip (void *ctx, const fct_strip_t *s, fct_pool_t *pool, fct_err_t *err)
     {
       int n = s->rows - cr < CHUNK_ROWS ? s->rows - cr : CHUNK_ROWS;
       f->chunk_r0 = s->y0 + cr;
-      size_t nblocks = (size_t) ((n + BLOCK_ROWS - 1) / BLOCK_ROWS);
+      size_t nblocks = (size_t)((n + BLOCK_ROWS - 1) / BLOCK_ROWS);
       int rc = pool ? fct_pool_for (pool, nblocks, 1, block_fn, f, err)
                     : block_fn (f, 0, nblocks, 0, err);
       if (rc < 0)
         return -1;
       if (f->nout)
         {
-          size_t bytes = (size_t) n * (size_t) f->W * (size_t) f->rec * sizeof (uint16_t);
-          off_t off = (off_t) ((size_t) f->chunk_r0 * (size_t) f->W * (size_t) f->rec * sizeof (uint16_t));
-          const char *p = (const char *) f->chunk;
+          size_t bytes = (size_t)n * (size_t)f->W * (size_t)f->rec * sizeof (uint16_t);
+          off_t off
+              = (off_t)((size_t)f->chunk_r0 * (size_t)f->W * (size_t)f->rec * sizeof (uint16_t));
+          const char *p = (const char *)f->chunk;
           size_t done = 0;
           while (done < bytes)
             {
-              ssize_t w = pwrite (f->tfd, p + done, bytes - done, off + (off_t) done);
+              ssize_t w = pwrite (f->tfd, p + done, bytes - done, off + (off_t)done);
               if (w < 0 && errno == EINTR)
                 continue;
               if (w <= 0)
-                return fct_err_errno (err, errno, "%s: writing the RTI fit's temporary file "
-                                      "failed (disk full? set TMPDIR)", f->tmp_dir);
-              done += (size_t) w;
+                return fct_err_errno (err, errno,
+                                      "%s: writing the RTI fit's temporary file "
+                                      "failed (disk full? set TMPDIR)",
+                                      f->tmp_dir);
+              done += (size_t)w;
             }
           f->temp_bytes += bytes;
         }
@@ -1134,7 +1149,7 @@ fct_rti_fit_eval (const fct_rti_fit_t *fit, const fct_rti_eval_t **per_basis)
 {
   if (per_basis)
     *per_basis = fit->eval;
-  return (size_t) fit->E;
+  return (size_t)fit->E;
 }
 
 double
@@ -1142,4 +1157,3 @@ fct_rti_fit_seconds (const fct_rti_fit_t *fit)
 {
   return fit->seconds;
 }
-

@@ -38,42 +38,42 @@ f2h (float f)
   /* the common case, a normal half: rebias the exponent and round the 13
    * dropped bits to nearest even, in one add */
   if (ax - 0x38800000u < 0x477ff000u - 0x38800000u)
-    return (uint16_t) (sign | ((ax - 0x38000000u + 0xfffu + ((ax >> 13) & 1u)) >> 13));
+    return (uint16_t)(sign | ((ax - 0x38000000u + 0xfffu + ((ax >> 13) & 1u)) >> 13));
   if (ax >= 0x7f800000u)
-    return (uint16_t) (sign | (ax > 0x7f800000u ? 0x7e00u : 0x7c00u));
+    return (uint16_t)(sign | (ax > 0x7f800000u ? 0x7e00u : 0x7c00u));
   if (ax >= 0x477ff000u) /* rounds to >= 65520: overflow */
-    return (uint16_t) (sign | 0x7c00u);
+    return (uint16_t)(sign | 0x7c00u);
   if (ax < 0x38800000u) /* below the smallest normal half: subnormal or 0 */
     {
       if (ax < 0x33000000u)
-        return (uint16_t) sign;
+        return (uint16_t)sign;
       uint32_t m = (ax & 0x7fffffu) | 0x800000u;
-      int shift = 113 - (int) (ax >> 23) + 13; /* 14..24 */
+      int shift = 113 - (int)(ax >> 23) + 13; /* 14..24 */
       uint32_t h = m >> shift, rem = m & ((1u << shift) - 1), half = 1u << (shift - 1);
       if (rem > half || (rem == half && (h & 1)))
         h++;
-      return (uint16_t) (sign | h);
+      return (uint16_t)(sign | h);
     }
   uint32_t h = ((ax >> 13) - (112u << 10)), rem = ax & 0x1fffu;
   if (rem > 0x1000u || (rem == 0x1000u && (h & 1)))
     h++;
-  return (uint16_t) (sign | h);
+  return (uint16_t)(sign | h);
 }
 
 static inline float
 h2f (uint16_t h)
 {
-  uint32_t sign = (uint32_t) (h & 0x8000u) << 16, e = (h >> 10) & 0x1fu, m = h & 0x3ffu, x;
+  uint32_t sign = (uint32_t)(h & 0x8000u) << 16, e = (h >> 10) & 0x1fu, m = h & 0x3ffu, x;
   if (e - 1u < 30u) /* normal */
     {
-      x = sign | (((uint32_t) (h & 0x7fffu) << 13) + (112u << 23));
+      x = sign | (((uint32_t)(h & 0x7fffu) << 13) + (112u << 23));
       float f;
       memcpy (&f, &x, 4);
       return f;
     }
   if (e == 0)
     {
-      float f = (float) m * (1.0f / 16777216.0f); /* m * 2^-24 */
+      float f = (float)m * (1.0f / 16777216.0f); /* m * 2^-24 */
       return sign ? -f : f;
     }
   if (e == 31)
@@ -87,22 +87,25 @@ h2f (uint16_t h)
 
 /* --- the fit object --- */
 
-typedef struct {
+typedef struct
+{
   double sse[FCT_RTI_EVAL_MAX][FCT_RTI_BASES];
   double n[FCT_RTI_EVAL_MAX][FCT_RTI_BASES];
   double ssim[FCT_RTI_EVAL_MAX][FCT_RTI_BASES];
   double ssim_n[FCT_RTI_EVAL_MAX][FCT_RTI_BASES];
 } eval_acc_t;
 
-typedef struct {
-  float *B;        /* [3][MAX_T][TILE_X] */
-  double *wpix;    /* per-pixel light weights [K][MAX_T] (per-pixel path) */
-  float *luma;     /* [E][FCT_RTI_BASES + 1][BLOCK_ROWS][W] */
+typedef struct
+{
+  float *B;     /* [3][MAX_T][TILE_X] */
+  double *wpix; /* per-pixel light weights [K][MAX_T] (per-pixel path) */
+  float *luma;  /* [E][FCT_RTI_BASES + 1][BLOCK_ROWS][W] */
   fct_rti_quant_t quant[MAX_OUT];
   eval_acc_t *acc;
 } scratch_t;
 
-struct fct_rti_fit {
+struct fct_rti_fit
+{
   fct_rti_fit_opts_t o;
   char out_dir[FCT_PATH_MAX], tmp_dir[FCT_PATH_MAX];
   /* from begin */
@@ -111,8 +114,8 @@ struct fct_rti_fit {
   fct_vec3_t *dirs;
   bool need_ptm, need_hsh;
   int Th, off_h, Tall;
-  float *A;                  /* [K][Tall] */
-  float *Av;                 /* [K][Tall][4]: A broadcast for the SIMD kernel (16-byte aligned) */
+  float *A;  /* [K][Tall] */
+  float *Av; /* [K][Tall][4]: A broadcast for the SIMD kernel (16-byte aligned) */
   double Mp[PTM_T * PTM_T], Mh[81], Lp[PTM_T * PTM_T], Lh[81];
   bool Lp_ok, Lh_ok;
   float Pinv[PTM_T * PTM_T], Hinv[81], Hinv2[16]; /* inverses (fast path), Hinv is Th x Th */
@@ -123,7 +126,7 @@ struct fct_rti_fit {
   fct_rti_t out_hdr[MAX_OUT]; /* scale/bias after end */
   int tfd;
   size_t temp_bytes;
-  uint16_t *chunk;           /* [CHUNK_ROWS][W][rec] */
+  uint16_t *chunk; /* [CHUNK_ROWS][W][rec] */
   int rows_done;
   /* eval */
   int E;
@@ -149,7 +152,7 @@ fct_rti_now (void)
 {
   struct timespec ts;
   clock_gettime (CLOCK_MONOTONIC, &ts);
-  return (double) ts.tv_sec + ts.tv_nsec * 1e-9;
+  return (double)ts.tv_sec + ts.tv_nsec * 1e-9;
 }
 
 /* The output pass (rti_out.c): merges the ranges, quantises the temporary

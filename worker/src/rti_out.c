@@ -66,8 +66,8 @@ fct_rti_fit_write (fct_rti_fit_t *f, const char *out_dir, fct_err_t *err)
       fct_rti_basis_t b = f->out_basis[o];
       char path[FCT_PATH_MAX + 64];
       snprintf (path, sizeof path, "%s/%s", dir, out_name (f, b));
-      bytes[o] = fct_alloc_array ((size_t) CHUNK_ROWS * (size_t) f->W,
-                                  (size_t) fct_rti_planes (b), "RTI output rows", err);
+      bytes[o] = fct_alloc_array ((size_t)CHUNK_ROWS * (size_t)f->W, (size_t)fct_rti_planes (b),
+                                  "RTI output rows", err);
       if (!bytes[o])
         goto fail;
       if (b == FCT_RTI_HSH2 || b == FCT_RTI_HSH3)
@@ -83,26 +83,27 @@ fct_rti_fit_write (fct_rti_fit_t *f, const char *out_dir, fct_err_t *err)
           bool isw = b == FCT_RTI_PTM_LRGB;
           snprintf (path, sizeof path, "%s/%s", dir, isw ? "web-ptm" : "web-hsh");
           if (fct_webrti_writer_open (path, &f->out_hdr[o], f->o.web_quality, f->dirs, f->K,
-                                      &ww[isw], err) < 0)
+                                      &ww[isw], err)
+              < 0)
             goto fail;
           snprintf (f->files[f->nfiles++], sizeof f->files[0], "%s/", isw ? "web-ptm" : "web-hsh");
         }
     }
-  vals = fct_alloc_array ((size_t) CHUNK_ROWS * (size_t) f->W, (size_t) f->rec * sizeof (float),
+  vals = fct_alloc_array ((size_t)CHUNK_ROWS * (size_t)f->W, (size_t)f->rec * sizeof (float),
                           "RTI dequantised rows", err);
   if (!vals)
     goto fail;
   for (int y0 = 0; y0 < f->H; y0 += CHUNK_ROWS)
     {
       int n = f->H - y0 < CHUNK_ROWS ? f->H - y0 : CHUNK_ROWS;
-      size_t npx = (size_t) n * (size_t) f->W;
-      size_t nbytes = npx * (size_t) f->rec * sizeof (uint16_t);
-      off_t off = (off_t) ((size_t) y0 * (size_t) f->W * (size_t) f->rec * sizeof (uint16_t));
+      size_t npx = (size_t)n * (size_t)f->W;
+      size_t nbytes = npx * (size_t)f->rec * sizeof (uint16_t);
+      off_t off = (off_t)((size_t)y0 * (size_t)f->W * (size_t)f->rec * sizeof (uint16_t));
       size_t done = 0;
-      char *p = (char *) f->chunk;
+      char *p = (char *)f->chunk;
       while (done < nbytes)
         {
-          ssize_t r = pread (f->tfd, p + done, nbytes - done, off + (off_t) done);
+          ssize_t r = pread (f->tfd, p + done, nbytes - done, off + (off_t)done);
           if (r < 0 && errno == EINTR)
             continue;
           if (r <= 0)
@@ -110,7 +111,7 @@ fct_rti_fit_write (fct_rti_fit_t *f, const char *out_dir, fct_err_t *err)
               fct_err_errno (err, errno, "reading the RTI fit's temporary file failed");
               goto fail;
             }
-          done += (size_t) r;
+          done += (size_t)r;
         }
       for (int o = 0; o < f->nout; o++)
         {
@@ -118,7 +119,8 @@ fct_rti_fit_write (fct_rti_fit_t *f, const char *out_dir, fct_err_t *err)
           int P = fct_rti_planes (b);
           for (size_t i = 0; i < npx; i++)
             for (int q = 0; q < P; q++)
-              vals[i * (size_t) P + (size_t) q] = h2f (f->chunk[i * (size_t) f->rec + (size_t) (f->out_off[o] + q)]);
+              vals[i * (size_t)P + (size_t)q]
+                  = h2f (f->chunk[i * (size_t)f->rec + (size_t)(f->out_off[o] + q)]);
           fct_rti_quantise (&f->out_hdr[o], vals, npx, bytes[o]);
           int r2;
           if (b == FCT_RTI_HSH2 || b == FCT_RTI_HSH3)
@@ -167,9 +169,9 @@ fct_rti_fit_report (const fct_rti_fit_t *f, fct_jw_t *w)
   fct_jw_array_end (w);
   fct_jw_key (w, "space"), fct_jw_string (w, "linear");
   fct_jw_key (w, "mask"), fct_jw_bool (w, f->o.use_mask);
-  fct_jw_key (w, "lights"), fct_jw_int (w, (long long) f->K);
+  fct_jw_key (w, "lights"), fct_jw_int (w, (long long)f->K);
   fct_jw_key (w, "seconds"), fct_jw_number (w, f->seconds);
-  fct_jw_key (w, "temp_bytes"), fct_jw_int (w, (long long) f->temp_bytes);
+  fct_jw_key (w, "temp_bytes"), fct_jw_int (w, (long long)f->temp_bytes);
   fct_jw_key (w, "quantisation");
   fct_jw_object_begin (w);
   for (int o = 0; o < f->nout; o++)
@@ -212,8 +214,8 @@ fct_rti_fit_report (const fct_rti_fit_t *f, fct_jw_t *w)
           fct_jw_key (w, "psnr_db");
           fct_jw_object_begin (w);
           for (int b = 0; b < FCT_RTI_BASES; b++)
-            fct_jw_key (w, fct_rti_basis_name ((fct_rti_basis_t) b)),
-              fct_jw_number (w, f->eval_light_psnr[e][b]);
+            fct_jw_key (w, fct_rti_basis_name ((fct_rti_basis_t)b)),
+                fct_jw_number (w, f->eval_light_psnr[e][b]);
           fct_jw_object_end (w);
           fct_jw_object_end (w);
         }
@@ -222,7 +224,7 @@ fct_rti_fit_report (const fct_rti_fit_t *f, fct_jw_t *w)
       fct_jw_object_begin (w);
       for (int b = 0; b < FCT_RTI_BASES; b++)
         {
-          fct_jw_key (w, fct_rti_basis_name ((fct_rti_basis_t) b));
+          fct_jw_key (w, fct_rti_basis_name ((fct_rti_basis_t)b));
           fct_jw_object_begin (w);
           fct_jw_key (w, "psnr_db"), fct_jw_number (w, f->eval[b].psnr_db);
           fct_jw_key (w, "psnr_min_db"), fct_jw_number (w, f->eval[b].psnr_min_db);

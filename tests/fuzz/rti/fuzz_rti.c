@@ -34,19 +34,19 @@ exercise (const fct_rti_t *r)
   fct_err_clear (&err);
   if (fct_rti_check (r, "fuzz", &err) != 0)
     abort (); /* a reader returned an RTI its own checker refuses */
-  if (!r->data || (size_t) r->width * (size_t) r->height > 4096)
+  if (!r->data || (size_t)r->width * (size_t)r->height > 4096)
     return; /* keep each run fast: relight only small images */
   float *rgb = NULL, *n = NULL;
   if (fct_rti_relight (r, fct_vec3 (0.3, 0.4, 0.8), &rgb, &err) != 0)
     abort ();
   if (fct_rti_normals (r, &n, &err) != 0)
     abort ();
-  for (size_t i = 0; i < (size_t) r->width * (size_t) r->height; i++)
+  for (size_t i = 0; i < (size_t)r->width * (size_t)r->height; i++)
     {
       if (!(rgb[3 * i] >= 0 && rgb[3 * i] <= 1))
         abort (); /* relit values are clamped to [0, 1], never NaN */
-      double len = sqrt ((double) n[3 * i] * n[3 * i] + (double) n[3 * i + 1] * n[3 * i + 1]
-                         + (double) n[3 * i + 2] * n[3 * i + 2]);
+      double len = sqrt ((double)n[3 * i] * n[3 * i] + (double)n[3 * i + 1] * n[3 * i + 1]
+                         + (double)n[3 * i + 2] * n[3 * i + 2]);
       if (!(fabs (len - 1) < 1e-3))
         abort (); /* normals are unit vectors, never NaN */
     }
@@ -66,7 +66,7 @@ LLVMFuzzerTestOneInput (const uint8_t *data, size_t size)
 #elif FCT_FUZZ_TARGET == 2
   rc = fct_hsh_parse (data, size, "fuzz.rti", &r, &err);
 #else
-  rc = fct_webrti_parse_info ((const char *) data, size, "info.json", &r, &err);
+  rc = fct_webrti_parse_info ((const char *)data, size, "info.json", &r, &err);
 #endif
   if (rc == 0)
     {
