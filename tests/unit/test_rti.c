@@ -28,6 +28,7 @@
 #include "facture/hsh.h"
 #include "facture/ptm.h"
 #include "facture/rtibasis.h"
+#include "facture/rtifile.h"
 #include "facture/webrti.h"
 
 static char tmpdir[256];
@@ -755,6 +756,32 @@ test_bad_files (void)
   }
 }
 
+/* fct_rti_load sniffs the content, not the extension */
+static void
+test_load (void)
+{
+  fct_err_t err;
+  fct_rti_t rti, back;
+  char path[512];
+  make_rti (FCT_RTI_HSH2, 3, 3, &rti, NULL);
+  snprintf (path, sizeof path, "%s/renamed.ptm", tmpdir); /* an .rti under a .ptm name */
+  fct_err_clear (&err);
+  REQUIRE (fct_hsh_write (path, &rti, &err) == 0);
+  CHECK (fct_rti_load (path, &back, &err) == 0 && back.basis == FCT_RTI_HSH2);
+  fct_rti_free (&back);
+  snprintf (path, sizeof path, "%s/web-load", tmpdir);
+  REQUIRE (fct_webrti_write (path, &rti, 90, NULL, 0, &err) == 0);
+  CHECK (fct_rti_load (path, &back, &err) == 0 && back.basis == FCT_RTI_HSH2);
+  fct_rti_free (&back);
+  snprintf (path, sizeof path, "%s/garbage.rti", tmpdir);
+  FILE *f = fopen (path, "wb");
+  fputs ("GIF89a", f);
+  fclose (f);
+  fct_err_clear (&err);
+  expect_fail (fct_rti_load (path, &back, &err), &err, "not a PTM", "garbage");
+  fct_rti_free (&rti);
+}
+
 int
 main (void)
 {
@@ -771,6 +798,7 @@ main (void)
   test_ptm_normals ();
   test_hsh_normals ();
   test_bad_files ();
+  test_load ();
   fct_err_clear (&err);
   fct_rm_rf (tmpdir, &err);
   return fct_check_done ();
