@@ -58,17 +58,19 @@ print_job (const fct_json_t *j, bool detail)
   if (!detail)
     return;
   const fct_json_t *outs = fct_json_get (j, "outputs");
-  for (size_t i = 0; i < fct_json_len (outs); i++) {
-    const fct_json_t *o = fct_json_at (outs, i);
-    printf ("    output %-28s %12.0f bytes  %.16s\n", str (o, "name"), num (o, "size"),
-            str (o, "sha256"));
-  }
+  for (size_t i = 0; i < fct_json_len (outs); i++)
+    {
+      const fct_json_t *o = fct_json_at (outs, i);
+      printf ("    output %-28s %12.0f bytes  %.16s\n", str (o, "name"), num (o, "size"),
+              str (o, "sha256"));
+    }
   const fct_json_t *ev = fct_json_get (j, "events");
-  for (size_t i = 0; i < fct_json_len (ev); i++) {
-    const fct_json_t *e = fct_json_at (ev, i);
-    printf ("    event  %-10s attempt %.0f %s %s\n", str (e, "what"), num (e, "attempt"),
-            str (e, "worker"), str (e, "text"));
-  }
+  for (size_t i = 0; i < fct_json_len (ev); i++)
+    {
+      const fct_json_t *e = fct_json_at (ev, i);
+      printf ("    event  %-10s attempt %.0f %s %s\n", str (e, "what"), num (e, "attempt"),
+              str (e, "worker"), str (e, "text"));
+    }
 }
 
 int
@@ -80,85 +82,104 @@ fct_cmd_status (int argc, char **argv)
   bool json = false, target = false;
   fct_err_t err;
   fct_err_clear (&err);
-  for (int i = 1; i < argc;) {
-    int r = fct_client_option (argc, argv, &i, &co, &err);
-    if (r < 0) {
+  for (int i = 1; i < argc;)
+    {
+      int r = fct_client_option (argc, argv, &i, &co, &err);
+      if (r < 0)
+        {
+          fprintf (stderr, "facture status: %s\n", err.msg);
+          return FCT_EXIT_USAGE;
+        }
+      if (r)
+        continue;
+      if (!strcmp (argv[i], "--help") || !strcmp (argv[i], "-h"))
+        {
+          help (stdout);
+          return 0;
+        }
+      else if (!strcmp (argv[i], "--jobs"))
+        {
+          m.flags |= FCT_STATUS_JOBS;
+          i++;
+        }
+      else if (!strcmp (argv[i], "--json"))
+        {
+          json = true;
+          i++;
+        }
+      else if (argv[i][0] == '-' || target)
+        {
+          fprintf (stderr, "facture status: unexpected argument %s\n", argv[i]);
+          help (stderr);
+          return FCT_EXIT_USAGE;
+        }
+      else
+        {
+          if (fct_client_target (argc, argv, &i, &m, &err))
+            {
+              fprintf (stderr, "facture status: %s\n", err.msg);
+              return FCT_EXIT_USAGE;
+            }
+          target = true;
+        }
+    }
+  fct_client_t *cl = NULL;
+  if (fct_client_new (&co, &cl, &err))
+    {
       fprintf (stderr, "facture status: %s\n", err.msg);
       return FCT_EXIT_USAGE;
     }
-    if (r)
-      continue;
-    if (!strcmp (argv[i], "--help") || !strcmp (argv[i], "-h")) {
-      help (stdout);
-      return 0;
-    } else if (!strcmp (argv[i], "--jobs")) {
-      m.flags |= FCT_STATUS_JOBS;
-      i++;
-    } else if (!strcmp (argv[i], "--json")) {
-      json = true;
-      i++;
-    } else if (argv[i][0] == '-' || target) {
-      fprintf (stderr, "facture status: unexpected argument %s\n", argv[i]);
-      help (stderr);
-      return FCT_EXIT_USAGE;
-    } else {
-      if (fct_client_target (argc, argv, &i, &m, &err)) {
-        fprintf (stderr, "facture status: %s\n", err.msg);
-        return FCT_EXIT_USAGE;
-      }
-      target = true;
-    }
-  }
-  fct_client_t *cl = NULL;
-  if (fct_client_new (&co, &cl, &err)) {
-    fprintf (stderr, "facture status: %s\n", err.msg);
-    return FCT_EXIT_USAGE;
-  }
   int status;
   fct_json_t *body = NULL;
   char *raw = NULL;
   char text[FCT_PROTO_TEXT_MAX + 1];
-  if (fct_client_call (cl, &m, &status, &body, json ? &raw : NULL, text, sizeof text, &err)) {
-    fprintf (stderr, "facture status: %s\n", err.msg);
-    fct_client_destroy (&cl);
-    return fct_client_exit_for_error (&err);
-  }
+  if (fct_client_call (cl, &m, &status, &body, json ? &raw : NULL, text, sizeof text, &err))
+    {
+      fprintf (stderr, "facture status: %s\n", err.msg);
+      fct_client_destroy (&cl);
+      return fct_client_exit_for_error (&err);
+    }
   int rc = fct_client_exit_for_status (status);
   if (status != 200)
     fprintf (stderr, "facture status: %d %s\n", status, text);
   else if (json)
     printf ("%s\n", raw);
   free (raw);
-  if (status == 200 && !json) {
-    if (m.scope == FCT_SCOPE_FARM) {
-      printf ("coordinator %s (session %s)\n", fct_client_endpoint (cl), str (body, "session"));
-      const fct_json_t *ws = fct_json_get (body, "workers");
-      printf ("workers: %zu\n", fct_json_len (ws));
-      for (size_t i = 0; i < fct_json_len (ws); i++) {
-        const fct_json_t *w = fct_json_at (ws, i);
-        printf ("  %-20s %.0f/%.0f busy, %.0f threads, seen %.1f s ago\n", str (w, "name"),
-                num (w, "busy"), num (w, "slots"), num (w, "threads"),
-                num (w, "last_seen_ms") / 1000);
-      }
+  if (status == 200 && !json)
+    {
+      if (m.scope == FCT_SCOPE_FARM)
+        {
+          printf ("coordinator %s (session %s)\n", fct_client_endpoint (cl), str (body, "session"));
+          const fct_json_t *ws = fct_json_get (body, "workers");
+          printf ("workers: %zu\n", fct_json_len (ws));
+          for (size_t i = 0; i < fct_json_len (ws); i++)
+            {
+              const fct_json_t *w = fct_json_at (ws, i);
+              printf ("  %-20s %.0f/%.0f busy, %.0f threads, seen %.1f s ago\n", str (w, "name"),
+                      num (w, "busy"), num (w, "slots"), num (w, "threads"),
+                      num (w, "last_seen_ms") / 1000);
+            }
+        }
+      if (m.scope <= FCT_SCOPE_PAINTING)
+        {
+          print_counts (fct_json_get (body, "jobs"));
+          const fct_json_t *ps = fct_json_get (body, "paintings");
+          for (size_t i = 0; i < fct_json_len (ps); i++)
+            {
+              const fct_json_t *p = fct_json_at (ps, i);
+              printf ("  painting %-16s %-16s priority %.0f: %.0f/%.0f done, %.0f leased, %.0f held"
+                      "%s\n",
+                      str (p, "painting"), str (p, "collection"), num (p, "priority"),
+                      num (p, "done"), num (p, "total"), num (p, "leased"), num (p, "held"),
+                      num (p, "tiles_expected") > 0 ? " (tiles declared)" : "");
+            }
+        }
+      const fct_json_t *jl = fct_json_get (body, "job_list");
+      for (size_t i = 0; i < fct_json_len (jl); i++)
+        print_job (fct_json_at (jl, i), m.scope >= FCT_SCOPE_TILE);
+      if (fct_json_get (body, "job"))
+        print_job (fct_json_get (body, "job"), true);
     }
-    if (m.scope <= FCT_SCOPE_PAINTING) {
-      print_counts (fct_json_get (body, "jobs"));
-      const fct_json_t *ps = fct_json_get (body, "paintings");
-      for (size_t i = 0; i < fct_json_len (ps); i++) {
-        const fct_json_t *p = fct_json_at (ps, i);
-        printf ("  painting %-16s %-16s priority %.0f: %.0f/%.0f done, %.0f leased, %.0f held"
-                "%s\n",
-                str (p, "painting"), str (p, "collection"), num (p, "priority"), num (p, "done"),
-                num (p, "total"), num (p, "leased"), num (p, "held"),
-                num (p, "tiles_expected") > 0 ? " (tiles declared)" : "");
-      }
-    }
-    const fct_json_t *jl = fct_json_get (body, "job_list");
-    for (size_t i = 0; i < fct_json_len (jl); i++)
-      print_job (fct_json_at (jl, i), m.scope >= FCT_SCOPE_TILE);
-    if (fct_json_get (body, "job"))
-      print_job (fct_json_get (body, "job"), true);
-  }
   fct_json_free (&body);
   fct_client_destroy (&cl);
   return rc;

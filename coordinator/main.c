@@ -12,7 +12,7 @@ static volatile sig_atomic_t stop;
 static void
 on_signal (int sig)
 {
-  (void) sig;
+  (void)sig;
   stop = 1;
 }
 
@@ -38,51 +38,60 @@ main (int argc, char **argv)
   /* The config file first, so that options override it. */
   for (int i = 1; i < argc; i++)
     if (!strcmp (argv[i], "--config") && i + 1 < argc
-        && fct_coord_config_read (argv[i + 1], &cfg, &err)) {
-      fprintf (stderr, "facture-coordinator: %s\n", err.msg);
-      return fct_code_exit_status (err.code);
-    }
-  for (int i = 1; i < argc; i++) {
-    const char *a = argv[i];
-    if (!strcmp (a, "--help") || !strcmp (a, "-h")) {
-      usage (stdout);
-      return 0;
-    }
-    if (i + 1 >= argc) {
-      fprintf (stderr, "facture-coordinator: %s needs a value (or is unknown)\n", a);
-      usage (stderr);
-      return 2;
-    }
-    const char *v = argv[++i];
-    int rc = 0;
-    if (!strcmp (a, "--config"))
-      continue;
-    else if (!strcmp (a, "--bind"))
-      rc = fct_coord_config_set (&cfg, "bind", v, "--bind", &err);
-    else if (!strcmp (a, "--state"))
-      rc = fct_coord_config_set (&cfg, "state_dir", v, "--state", &err);
-    else if (!strcmp (a, "--endpoint-file"))
-      rc = fct_coord_config_set (&cfg, "endpoint_file", v, "--endpoint-file", &err);
-    else if (!strcmp (a, "--set")) {
-      char key[128];
-      const char *eq = strchr (v, '=');
-      if (!eq || (size_t) (eq - v) >= sizeof key) {
-        fprintf (stderr, "facture-coordinator: --set %s: expected KEY=VALUE\n", v);
-        return 2;
+        && fct_coord_config_read (argv[i + 1], &cfg, &err))
+      {
+        fprintf (stderr, "facture-coordinator: %s\n", err.msg);
+        return fct_code_exit_status (err.code);
       }
-      memcpy (key, v, (size_t) (eq - v));
-      key[eq - v] = 0;
-      rc = fct_coord_config_set (&cfg, key, eq + 1, "--set", &err);
-    } else {
-      fprintf (stderr, "facture-coordinator: unknown option %s\n", a);
-      usage (stderr);
-      return 2;
+  for (int i = 1; i < argc; i++)
+    {
+      const char *a = argv[i];
+      if (!strcmp (a, "--help") || !strcmp (a, "-h"))
+        {
+          usage (stdout);
+          return 0;
+        }
+      if (i + 1 >= argc)
+        {
+          fprintf (stderr, "facture-coordinator: %s needs a value (or is unknown)\n", a);
+          usage (stderr);
+          return 2;
+        }
+      const char *v = argv[++i];
+      int rc = 0;
+      if (!strcmp (a, "--config"))
+        continue;
+      else if (!strcmp (a, "--bind"))
+        rc = fct_coord_config_set (&cfg, "bind", v, "--bind", &err);
+      else if (!strcmp (a, "--state"))
+        rc = fct_coord_config_set (&cfg, "state_dir", v, "--state", &err);
+      else if (!strcmp (a, "--endpoint-file"))
+        rc = fct_coord_config_set (&cfg, "endpoint_file", v, "--endpoint-file", &err);
+      else if (!strcmp (a, "--set"))
+        {
+          char key[128];
+          const char *eq = strchr (v, '=');
+          if (!eq || (size_t)(eq - v) >= sizeof key)
+            {
+              fprintf (stderr, "facture-coordinator: --set %s: expected KEY=VALUE\n", v);
+              return 2;
+            }
+          memcpy (key, v, (size_t)(eq - v));
+          key[eq - v] = 0;
+          rc = fct_coord_config_set (&cfg, key, eq + 1, "--set", &err);
+        }
+      else
+        {
+          fprintf (stderr, "facture-coordinator: unknown option %s\n", a);
+          usage (stderr);
+          return 2;
+        }
+      if (rc)
+        {
+          fprintf (stderr, "facture-coordinator: %s\n", err.msg);
+          return 2;
+        }
     }
-    if (rc) {
-      fprintf (stderr, "facture-coordinator: %s\n", err.msg);
-      return 2;
-    }
-  }
   fct_log_t log = { NULL, cfg.log_level, "coordinator" };
   struct sigaction sa;
   memset (&sa, 0, sizeof sa);
@@ -91,15 +100,17 @@ main (int argc, char **argv)
   sigaction (SIGTERM, &sa, NULL);
   signal (SIGPIPE, SIG_IGN);
   fct_coord_t *c = NULL;
-  if (fct_coord_new (&cfg, &log, &c, &err)) {
-    fprintf (stderr, "facture-coordinator: %s\n", err.msg);
-    return fct_code_exit_status (err.code);
-  }
+  if (fct_coord_new (&cfg, &log, &c, &err))
+    {
+      fprintf (stderr, "facture-coordinator: %s\n", err.msg);
+      return fct_code_exit_status (err.code);
+    }
   int rc = fct_coord_run (c, &stop, &err);
   fct_coord_destroy (&c);
-  if (rc) {
-    fprintf (stderr, "facture-coordinator: %s\n", err.msg);
-    return fct_code_exit_status (err.code);
-  }
+  if (rc)
+    {
+      fprintf (stderr, "facture-coordinator: %s\n", err.msg);
+      return fct_code_exit_status (err.code);
+    }
   return 0;
 }

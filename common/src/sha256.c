@@ -15,7 +15,8 @@
 
 #define READ_CHUNK (1u << 20)
 
-struct fct_sha256 {
+struct fct_sha256
+{
   EVP_MD_CTX *md;
 };
 
@@ -27,11 +28,12 @@ fct_sha256_new (fct_sha256_t **ctx, fct_err_t *err)
   if (!c)
     return fct_err_set (err, FCT_ENOMEM, "sha256: no memory for a context");
   c->md = EVP_MD_CTX_new ();
-  if (!c->md || EVP_DigestInit_ex (c->md, EVP_sha256 (), NULL) != 1) {
-    EVP_MD_CTX_free (c->md);
-    free (c);
-    return fct_err_set (err, FCT_EINTERNAL, "sha256: libcrypto could not start a digest");
-  }
+  if (!c->md || EVP_DigestInit_ex (c->md, EVP_sha256 (), NULL) != 1)
+    {
+      EVP_MD_CTX_free (c->md);
+      free (c);
+      return fct_err_set (err, FCT_EINTERNAL, "sha256: libcrypto could not start a digest");
+    }
   *ctx = c;
   return 0;
 }
@@ -68,7 +70,7 @@ int
 fct_sha256 (const void *data, size_t len, uint8_t out[FCT_SHA256_LEN], fct_err_t *err)
 {
   unsigned int n = 0;
-  if (EVP_Digest (data ? data : (const void *) "", len, out, &n, EVP_sha256 (), NULL) != 1
+  if (EVP_Digest (data ? data : (const void *)"", len, out, &n, EVP_sha256 (), NULL) != 1
       || n != FCT_SHA256_LEN)
     return fct_err_set (err, FCT_EINTERNAL, "sha256: libcrypto digest failed");
   return 0;
@@ -82,26 +84,29 @@ fct_sha256_file (const char *path, uint8_t out[FCT_SHA256_LEN], uint64_t *size, 
     return fct_err_errno (err, errno, "%s: cannot open to hash", path);
   uint8_t *buf = malloc (READ_CHUNK);
   fct_sha256_t *ctx = NULL;
-  if (!buf) {
-    close (fd);
-    return fct_err_set (err, FCT_ENOMEM, "%s: no memory to hash", path);
-  }
+  if (!buf)
+    {
+      close (fd);
+      return fct_err_set (err, FCT_ENOMEM, "%s: no memory to hash", path);
+    }
   int rc = fct_sha256_new (&ctx, err);
   uint64_t total = 0;
-  while (!rc) {
-    ssize_t n = read (fd, buf, READ_CHUNK);
-    if (n < 0 && errno == EINTR)
-      continue;
-    if (n < 0) {
-      rc = fct_err_errno (err, errno, "%s: read failed at byte %llu", path,
-                          (unsigned long long) total);
-      break;
+  while (!rc)
+    {
+      ssize_t n = read (fd, buf, READ_CHUNK);
+      if (n < 0 && errno == EINTR)
+        continue;
+      if (n < 0)
+        {
+          rc = fct_err_errno (err, errno, "%s: read failed at byte %llu", path,
+                              (unsigned long long)total);
+          break;
+        }
+      if (n == 0)
+        break;
+      total += (uint64_t)n;
+      rc = fct_sha256_update (ctx, buf, (size_t)n, err);
     }
-    if (n == 0)
-      break;
-    total += (uint64_t) n;
-    rc = fct_sha256_update (ctx, buf, (size_t) n, err);
-  }
   if (!rc)
     rc = fct_sha256_final (ctx, out, err);
   if (!rc && size)

@@ -30,7 +30,8 @@
 #define IDLE_TAKEOVER_MS 60000
 #define COPY_CHUNK (1u << 20)
 
-typedef struct {
+typedef struct
+{
   bool used;
   uint8_t owner[FCT_PROTO_PEER_MAX];
   size_t owner_len;
@@ -41,7 +42,8 @@ typedef struct {
   int64_t last_ms;
 } upload_t;
 
-struct fct_blobstore {
+struct fct_blobstore
+{
   char root[FCT_PATH_MAX - 256]; /* leaves room for objects/ab/<64 hex> */
   uint32_t max_uploads;
   uint64_t reserve;
@@ -55,7 +57,7 @@ mono_ms (void)
 {
   struct timespec ts;
   clock_gettime (CLOCK_MONOTONIC, &ts);
-  return (int64_t) ts.tv_sec * 1000 + ts.tv_nsec / 1000000;
+  return (int64_t)ts.tv_sec * 1000 + ts.tv_nsec / 1000000;
 }
 
 int
@@ -73,10 +75,11 @@ fct_blobstore_open (const char *root, uint32_t max_uploads, uint64_t reserve, fc
   bs->reserve = reserve ? reserve : (256ull << 20);
   bs->up = calloc (bs->max_uploads, sizeof *bs->up);
   char dir[FCT_PATH_MAX];
-  if (!bs->up) {
-    free (bs);
-    return fct_err_set (err, FCT_ENOMEM, "no memory for the blob store");
-  }
+  if (!bs->up)
+    {
+      free (bs);
+      return fct_err_set (err, FCT_ENOMEM, "no memory for the blob store");
+    }
   snprintf (dir, sizeof dir, "%s/objects", root);
   if (fct_mkdir_p (dir, err))
     goto fail;
@@ -123,7 +126,7 @@ fct_blobstore_path (const fct_blobstore_t *bs, const uint8_t sha[FCT_SHA_LEN], c
   char hex[2 * FCT_SHA_LEN + 1];
   fct_proto_hex (sha, hex);
   int n = snprintf (out, cap, "%s/objects/%.2s/%s", bs->root, hex, hex);
-  if (n < 0 || (size_t) n >= cap)
+  if (n < 0 || (size_t)n >= cap)
     return fct_err_set (err, FCT_ERANGE, "blob path too long");
   return 0;
 }
@@ -145,7 +148,7 @@ fct_blobstore_has (fct_blobstore_t *bs, const uint8_t sha[FCT_SHA_LEN], uint64_t
       || !S_ISREG (st.st_mode))
     return false;
   if (size)
-    *size = (uint64_t) st.st_size;
+    *size = (uint64_t)st.st_size;
   return true;
 }
 
@@ -184,15 +187,16 @@ find (fct_blobstore_t *bs, const void *owner, size_t owner_len, const uint8_t sh
 {
   if (same_blob)
     *same_blob = NULL;
-  for (uint32_t i = 0; i < bs->max_uploads; i++) {
-    upload_t *u = &bs->up[i];
-    if (!u->used || memcmp (u->sha, sha, FCT_SHA_LEN) != 0)
-      continue;
-    if (u->owner_len == owner_len && memcmp (u->owner, owner, owner_len) == 0)
-      return u;
-    if (same_blob)
-      *same_blob = u;
-  }
+  for (uint32_t i = 0; i < bs->max_uploads; i++)
+    {
+      upload_t *u = &bs->up[i];
+      if (!u->used || memcmp (u->sha, sha, FCT_SHA_LEN) != 0)
+        continue;
+      if (u->owner_len == owner_len && memcmp (u->owner, owner, owner_len) == 0)
+        return u;
+      if (same_blob)
+        *same_blob = u;
+    }
   return NULL;
 }
 
@@ -211,114 +215,134 @@ fct_blobstore_put_begin (fct_blobstore_t *bs, const void *owner, size_t owner_le
   *offset = 0;
   note[0] = 0;
   *status = FCT_PUT_REFUSED;
-  if (owner_len > FCT_PROTO_PEER_MAX) {
-    snprintf (note, cap, "owner id too long");
-    return 0;
-  }
-  if (fct_blobstore_has (bs, sha, NULL)) {
-    *status = FCT_PUT_PRESENT;
-    *offset = size;
-    return 0;
-  }
-  if (size == 0) {
-    if (!is_empty_sha (sha)) {
-      bs->st.refused++;
-      snprintf (note, cap, "size 0 but the digest is not that of no bytes");
+  if (owner_len > FCT_PROTO_PEER_MAX)
+    {
+      snprintf (note, cap, "owner id too long");
       return 0;
     }
-    if (fct_blobstore_put_bytes (bs, "", 0, (uint8_t[FCT_SHA_LEN]) { 0 }, err))
-      return -1;
-    *status = FCT_PUT_PRESENT;
-    return 0;
-  }
+  if (fct_blobstore_has (bs, sha, NULL))
+    {
+      *status = FCT_PUT_PRESENT;
+      *offset = size;
+      return 0;
+    }
+  if (size == 0)
+    {
+      if (!is_empty_sha (sha))
+        {
+          bs->st.refused++;
+          snprintf (note, cap, "size 0 but the digest is not that of no bytes");
+          return 0;
+        }
+      if (fct_blobstore_put_bytes (bs, "", 0, (uint8_t[FCT_SHA_LEN]){ 0 }, err))
+        return -1;
+      *status = FCT_PUT_PRESENT;
+      return 0;
+    }
   upload_t *other = NULL, *u = find (bs, owner, owner_len, sha, &other);
   int64_t now = mono_ms ();
-  if (!u && other) {
-    if (now - other->last_ms < IDLE_TAKEOVER_MS) {
-      bs->st.refused++;
-      snprintf (note, cap, "this blob is being uploaded by another connection; retry later");
-      return 0;
+  if (!u && other)
+    {
+      if (now - other->last_ms < IDLE_TAKEOVER_MS)
+        {
+          bs->st.refused++;
+          snprintf (note, cap, "this blob is being uploaded by another connection; retry later");
+          return 0;
+        }
+      session_close (other); /* idle: take over */
     }
-    session_close (other); /* idle: take over */
-  }
   if (u)
     session_close (u); /* a new PUT_BEGIN restarts the session from the file */
   struct statvfs vfs;
-  if (statvfs (bs->root, &vfs) == 0) {
-    uint64_t avail = (uint64_t) vfs.f_bavail * vfs.f_frsize;
-    if (avail < bs->reserve || size > avail - bs->reserve) {
-      bs->st.refused++;
-      snprintf (note, cap, "disk full: %llu MB free, blob needs %llu MB plus %llu MB reserve",
-                (unsigned long long) (avail >> 20), (unsigned long long) (size >> 20),
-                (unsigned long long) (bs->reserve >> 20));
-      return 0;
+  if (statvfs (bs->root, &vfs) == 0)
+    {
+      uint64_t avail = (uint64_t)vfs.f_bavail * vfs.f_frsize;
+      if (avail < bs->reserve || size > avail - bs->reserve)
+        {
+          bs->st.refused++;
+          snprintf (note, cap, "disk full: %llu MB free, blob needs %llu MB plus %llu MB reserve",
+                    (unsigned long long)(avail >> 20), (unsigned long long)(size >> 20),
+                    (unsigned long long)(bs->reserve >> 20));
+          return 0;
+        }
     }
-  }
   u = NULL;
   for (uint32_t i = 0; i < bs->max_uploads && !u; i++)
     if (!bs->up[i].used)
       u = &bs->up[i];
-  if (!u) {
-    /* Evict the longest-idle session if it is idle long enough. */
-    upload_t *old = NULL;
-    for (uint32_t i = 0; i < bs->max_uploads; i++)
-      if (!old || bs->up[i].last_ms < old->last_ms)
-        old = &bs->up[i];
-    if (old && now - old->last_ms >= IDLE_TAKEOVER_MS) {
-      session_close (old);
-      u = old;
-    } else {
-      bs->st.refused++;
-      snprintf (note, cap, "%u uploads in progress (the limit); retry later", bs->max_uploads);
-      return 0;
+  if (!u)
+    {
+      /* Evict the longest-idle session if it is idle long enough. */
+      upload_t *old = NULL;
+      for (uint32_t i = 0; i < bs->max_uploads; i++)
+        if (!old || bs->up[i].last_ms < old->last_ms)
+          old = &bs->up[i];
+      if (old && now - old->last_ms >= IDLE_TAKEOVER_MS)
+        {
+          session_close (old);
+          u = old;
+        }
+      else
+        {
+          bs->st.refused++;
+          snprintf (note, cap, "%u uploads in progress (the limit); retry later", bs->max_uploads);
+          return 0;
+        }
     }
-  }
   char part[FCT_PATH_MAX];
   part_path (bs, sha, part, sizeof part);
   int fd = open (part, O_RDWR | O_CREAT | O_CLOEXEC, 0644);
-  if (fd < 0) {
-    snprintf (note, cap, "cannot create the upload file");
-    return fct_err_errno (err, errno, "%s: cannot create", part);
-  }
+  if (fd < 0)
+    {
+      snprintf (note, cap, "cannot create the upload file");
+      return fct_err_errno (err, errno, "%s: cannot create", part);
+    }
   struct stat st;
-  if (fstat (fd, &st) != 0) {
-    close (fd);
-    return fct_err_errno (err, errno, "%s: cannot stat", part);
-  }
-  uint64_t have = (uint64_t) st.st_size;
-  if (have > size) {
-    if (ftruncate (fd, 0) != 0) {
+  if (fstat (fd, &st) != 0)
+    {
       close (fd);
-      return fct_err_errno (err, errno, "%s: cannot truncate", part);
+      return fct_err_errno (err, errno, "%s: cannot stat", part);
     }
-    have = 0;
-  }
+  uint64_t have = (uint64_t)st.st_size;
+  if (have > size)
+    {
+      if (ftruncate (fd, 0) != 0)
+        {
+          close (fd);
+          return fct_err_errno (err, errno, "%s: cannot truncate", part);
+        }
+      have = 0;
+    }
   fct_sha256_t *ctx = NULL;
-  if (fct_sha256_new (&ctx, err)) {
-    close (fd);
-    return -1;
-  }
-  /* Re-hash what an earlier connection left. */
-  if (have) {
-    uint8_t *buf = malloc (COPY_CHUNK);
-    uint64_t done = 0;
-    while (buf && done < have) {
-      size_t want = have - done < COPY_CHUNK ? (size_t) (have - done) : COPY_CHUNK;
-      ssize_t n = pread (fd, buf, want, (off_t) done);
-      if (n <= 0)
-        break;
-      fct_sha256_update (ctx, buf, (size_t) n, NULL);
-      done += (uint64_t) n;
-    }
-    free (buf);
-    if (done != have) {
-      fct_sha256_destroy (&ctx);
+  if (fct_sha256_new (&ctx, err))
+    {
       close (fd);
-      snprintf (note, cap, "cannot read the partial upload");
-      return fct_err_set (err, FCT_EIO, "%s: cannot re-read the partial upload", part);
+      return -1;
     }
-    bs->st.resumed++;
-  }
+  /* Re-hash what an earlier connection left. */
+  if (have)
+    {
+      uint8_t *buf = malloc (COPY_CHUNK);
+      uint64_t done = 0;
+      while (buf && done < have)
+        {
+          size_t want = have - done < COPY_CHUNK ? (size_t)(have - done) : COPY_CHUNK;
+          ssize_t n = pread (fd, buf, want, (off_t)done);
+          if (n <= 0)
+            break;
+          fct_sha256_update (ctx, buf, (size_t)n, NULL);
+          done += (uint64_t)n;
+        }
+      free (buf);
+      if (done != have)
+        {
+          fct_sha256_destroy (&ctx);
+          close (fd);
+          snprintf (note, cap, "cannot read the partial upload");
+          return fct_err_set (err, FCT_EIO, "%s: cannot re-read the partial upload", part);
+        }
+      bs->st.resumed++;
+    }
   u->used = true;
   memcpy (u->owner, owner, owner_len);
   u->owner_len = owner_len;
@@ -340,71 +364,79 @@ fct_blobstore_put_chunk (fct_blobstore_t *bs, const void *owner, size_t owner_le
 {
   note[0] = 0;
   upload_t *u = find (bs, owner, owner_len, sha, NULL);
-  if (!u) {
-    *status = FCT_PUTACK_RESYNC;
-    *next = 0;
-    snprintf (note, cap, "no upload of this blob in progress on this connection; send PUT_BEGIN");
-    return 0;
-  }
-  *next = u->offset;
-  if (offset != u->offset || len > u->size - u->offset) {
-    *status = FCT_PUTACK_RESYNC;
-    snprintf (note, cap, "chunk at %llu+%zu, expected offset %llu of %llu",
-              (unsigned long long) offset, len, (unsigned long long) u->offset,
-              (unsigned long long) u->size);
-    session_close (u);
-    return 0;
-  }
-  size_t done = 0;
-  while (done < len) {
-    ssize_t n = pwrite (u->fd, data + done, len - done, (off_t) (offset + done));
-    if (n < 0 && errno == EINTR)
-      continue;
-    if (n <= 0) {
-      *status = FCT_PUTACK_IO;
-      snprintf (note, cap, "write failed: %s", strerror (errno));
-      session_close (u);
-      return -1;
+  if (!u)
+    {
+      *status = FCT_PUTACK_RESYNC;
+      *next = 0;
+      snprintf (note, cap, "no upload of this blob in progress on this connection; send PUT_BEGIN");
+      return 0;
     }
-    done += (size_t) n;
-  }
+  *next = u->offset;
+  if (offset != u->offset || len > u->size - u->offset)
+    {
+      *status = FCT_PUTACK_RESYNC;
+      snprintf (note, cap, "chunk at %llu+%zu, expected offset %llu of %llu",
+                (unsigned long long)offset, len, (unsigned long long)u->offset,
+                (unsigned long long)u->size);
+      session_close (u);
+      return 0;
+    }
+  size_t done = 0;
+  while (done < len)
+    {
+      ssize_t n = pwrite (u->fd, data + done, len - done, (off_t)(offset + done));
+      if (n < 0 && errno == EINTR)
+        continue;
+      if (n <= 0)
+        {
+          *status = FCT_PUTACK_IO;
+          snprintf (note, cap, "write failed: %s", strerror (errno));
+          session_close (u);
+          return -1;
+        }
+      done += (size_t)n;
+    }
   fct_sha256_update (u->ctx, data, len, NULL);
   u->offset += len;
   u->last_ms = mono_ms ();
   bs->st.bytes_in += len;
   *next = u->offset;
-  if (u->offset < u->size) {
-    *status = FCT_PUTACK_MORE;
-    return 0;
-  }
+  if (u->offset < u->size)
+    {
+      *status = FCT_PUTACK_MORE;
+      return 0;
+    }
   /* Complete: durable, verified, then visible. */
   uint8_t got[FCT_SHA_LEN];
   char part[FCT_PATH_MAX];
   part_path (bs, sha, part, sizeof part);
   fct_err_t e;
   fct_err_clear (&e);
-  if (fsync (u->fd) != 0 || fct_sha256_final (u->ctx, got, &e)) {
-    *status = FCT_PUTACK_IO;
-    snprintf (note, cap, "cannot fsync the upload: %s", strerror (errno));
-    session_close (u);
-    return -1;
-  }
+  if (fsync (u->fd) != 0 || fct_sha256_final (u->ctx, got, &e))
+    {
+      *status = FCT_PUTACK_IO;
+      snprintf (note, cap, "cannot fsync the upload: %s", strerror (errno));
+      session_close (u);
+      return -1;
+    }
   session_close (u);
-  if (memcmp (got, sha, FCT_SHA_LEN) != 0) {
-    unlink (part);
-    bs->st.bad_hash++;
-    *status = FCT_PUTACK_BAD_HASH;
-    *next = 0;
-    char hex[2 * FCT_SHA_LEN + 1];
-    fct_proto_hex (got, hex);
-    snprintf (note, cap, "the bytes hash to %s, not to the blob's name; discarded", hex);
-    return 0;
-  }
-  if (publish (bs, part, sha, &e)) {
-    *status = FCT_PUTACK_IO;
-    snprintf (note, cap, "%s", e.msg);
-    return -1;
-  }
+  if (memcmp (got, sha, FCT_SHA_LEN) != 0)
+    {
+      unlink (part);
+      bs->st.bad_hash++;
+      *status = FCT_PUTACK_BAD_HASH;
+      *next = 0;
+      char hex[2 * FCT_SHA_LEN + 1];
+      fct_proto_hex (got, hex);
+      snprintf (note, cap, "the bytes hash to %s, not to the blob's name; discarded", hex);
+      return 0;
+    }
+  if (publish (bs, part, sha, &e))
+    {
+      *status = FCT_PUTACK_IO;
+      snprintf (note, cap, "%s", e.msg);
+      return -1;
+    }
   *status = FCT_PUTACK_STORED;
   return 0;
 }
@@ -412,11 +444,12 @@ fct_blobstore_put_chunk (fct_blobstore_t *bs, const void *owner, size_t owner_le
 void
 fct_blobstore_drop_owner (fct_blobstore_t *bs, const void *owner, size_t owner_len)
 {
-  for (uint32_t i = 0; i < bs->max_uploads; i++) {
-    upload_t *u = &bs->up[i];
-    if (u->used && u->owner_len == owner_len && memcmp (u->owner, owner, owner_len) == 0)
-      session_close (u);
-  }
+  for (uint32_t i = 0; i < bs->max_uploads; i++)
+    {
+      upload_t *u = &bs->up[i];
+      if (u->used && u->owner_len == owner_len && memcmp (u->owner, owner, owner_len) == 0)
+        session_close (u);
+    }
 }
 
 void
@@ -426,43 +459,49 @@ fct_blobstore_read (fct_blobstore_t *bs, const uint8_t sha[FCT_SHA_LEN], uint64_
   *got = 0;
   *size = 0;
   char path[FCT_PATH_MAX];
-  if (fct_blobstore_path (bs, sha, path, sizeof path, NULL)) {
-    *status = FCT_CHUNK_IO;
-    return;
-  }
+  if (fct_blobstore_path (bs, sha, path, sizeof path, NULL))
+    {
+      *status = FCT_CHUNK_IO;
+      return;
+    }
   int fd = open (path, O_RDONLY | O_CLOEXEC);
-  if (fd < 0) {
-    *status = errno == ENOENT ? FCT_CHUNK_NOT_FOUND : FCT_CHUNK_IO;
-    return;
-  }
+  if (fd < 0)
+    {
+      *status = errno == ENOENT ? FCT_CHUNK_NOT_FOUND : FCT_CHUNK_IO;
+      return;
+    }
   struct stat st;
-  if (fstat (fd, &st) != 0) {
-    close (fd);
-    *status = FCT_CHUNK_IO;
-    return;
-  }
-  *size = (uint64_t) st.st_size;
-  if (offset > *size) {
-    close (fd);
-    *status = FCT_CHUNK_RANGE;
-    return;
-  }
+  if (fstat (fd, &st) != 0)
+    {
+      close (fd);
+      *status = FCT_CHUNK_IO;
+      return;
+    }
+  *size = (uint64_t)st.st_size;
+  if (offset > *size)
+    {
+      close (fd);
+      *status = FCT_CHUNK_RANGE;
+      return;
+    }
   if (len > *size - offset)
-    len = (size_t) (*size - offset);
+    len = (size_t)(*size - offset);
   size_t done = 0;
-  while (done < len) {
-    ssize_t n = pread (fd, buf + done, len - done, (off_t) (offset + done));
-    if (n < 0 && errno == EINTR)
-      continue;
-    if (n <= 0)
-      break;
-    done += (size_t) n;
-  }
+  while (done < len)
+    {
+      ssize_t n = pread (fd, buf + done, len - done, (off_t)(offset + done));
+      if (n < 0 && errno == EINTR)
+        continue;
+      if (n <= 0)
+        break;
+      done += (size_t)n;
+    }
   close (fd);
-  if (done != len) {
-    *status = FCT_CHUNK_IO;
-    return;
-  }
+  if (done != len)
+    {
+      *status = FCT_CHUNK_IO;
+      return;
+    }
   *got = done;
   bs->st.bytes_out += done;
   *status = FCT_CHUNK_OK;
@@ -474,8 +513,8 @@ store_stream (fct_blobstore_t *bs, int fd_in, const void *data, size_t len, cons
               uint8_t sha[FCT_SHA_LEN], fct_err_t *err)
 {
   char tmp[FCT_PATH_MAX];
-  snprintf (tmp, sizeof tmp, "%s/tmp/import-%ld-%llu.tmp", bs->root, (long) getpid (),
-            (unsigned long long) bs->tmp_seq++);
+  snprintf (tmp, sizeof tmp, "%s/tmp/import-%ld-%llu.tmp", bs->root, (long)getpid (),
+            (unsigned long long)bs->tmp_seq++);
   int fd = open (tmp, O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
   if (fd < 0)
     return fct_err_errno (err, errno, "%s: cannot create", tmp);
@@ -485,29 +524,34 @@ store_stream (fct_blobstore_t *bs, int fd_in, const void *data, size_t len, cons
   if (!rc && fd_in >= 0 && !buf)
     rc = fct_err_set (err, FCT_ENOMEM, "no memory to copy %s", what);
   size_t off = 0;
-  while (!rc) {
-    const uint8_t *p;
-    ssize_t n;
-    if (fd_in >= 0) {
-      n = read (fd_in, buf, COPY_CHUNK);
-      if (n < 0 && errno == EINTR)
-        continue;
-      if (n < 0) {
-        rc = fct_err_errno (err, errno, "%s: read failed", what);
+  while (!rc)
+    {
+      const uint8_t *p;
+      ssize_t n;
+      if (fd_in >= 0)
+        {
+          n = read (fd_in, buf, COPY_CHUNK);
+          if (n < 0 && errno == EINTR)
+            continue;
+          if (n < 0)
+            {
+              rc = fct_err_errno (err, errno, "%s: read failed", what);
+              break;
+            }
+          p = buf;
+        }
+      else
+        {
+          n = (ssize_t)(len - off > COPY_CHUNK ? COPY_CHUNK : len - off);
+          p = (const uint8_t *)data + off;
+          off += (size_t)n;
+        }
+      if (n == 0)
         break;
-      }
-      p = buf;
-    } else {
-      n = (ssize_t) (len - off > COPY_CHUNK ? COPY_CHUNK : len - off);
-      p = (const uint8_t *) data + off;
-      off += (size_t) n;
+      fct_sha256_update (ctx, p, (size_t)n, NULL);
+      if (write (fd, p, (size_t)n) != n)
+        rc = fct_err_errno (err, errno, "%s: write failed", tmp);
     }
-    if (n == 0)
-      break;
-    fct_sha256_update (ctx, p, (size_t) n, NULL);
-    if (write (fd, p, (size_t) n) != n)
-      rc = fct_err_errno (err, errno, "%s: write failed", tmp);
-  }
   if (!rc && fsync (fd) != 0)
     rc = fct_err_errno (err, errno, "%s: fsync failed", tmp);
   if (close (fd) != 0 && !rc)
@@ -516,10 +560,11 @@ store_stream (fct_blobstore_t *bs, int fd_in, const void *data, size_t len, cons
     rc = fct_sha256_final (ctx, sha, err);
   fct_sha256_destroy (&ctx);
   free (buf);
-  if (!rc && fct_blobstore_has (bs, sha, NULL)) {
-    unlink (tmp);
-    return 0;
-  }
+  if (!rc && fct_blobstore_has (bs, sha, NULL))
+    {
+      unlink (tmp);
+      return 0;
+    }
   if (!rc)
     rc = publish (bs, tmp, sha, err);
   if (rc)

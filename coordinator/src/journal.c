@@ -31,56 +31,81 @@
 #include <stdlib.h>
 #include <string.h>
 
-static const char *const SCHEMA =
-  "CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);"
-  "CREATE TABLE collections (id TEXT PRIMARY KEY, created_ms INTEGER NOT NULL);"
-  "CREATE TABLE paintings (id TEXT PRIMARY KEY, collection TEXT REFERENCES collections (id),"
-  "  tiles_expected INTEGER NOT NULL DEFAULT 0, priority INTEGER NOT NULL DEFAULT 5,"
-  "  info TEXT NOT NULL DEFAULT '{}', created_ms INTEGER NOT NULL);"
-  "CREATE TABLE jobs (seq INTEGER PRIMARY KEY AUTOINCREMENT, id TEXT NOT NULL UNIQUE,"
-  "  kind TEXT NOT NULL, painting TEXT NOT NULL REFERENCES paintings (id),"
-  "  tile TEXT NOT NULL DEFAULT '', params TEXT NOT NULL, digest BLOB NOT NULL,"
-  "  state TEXT NOT NULL CHECK (state IN ('queued','leased','done','held','canceled')),"
-  "  priority INTEGER NOT NULL, attempt INTEGER NOT NULL DEFAULT 0,"
-  "  failures INTEGER NOT NULL DEFAULT 0, max_attempts INTEGER NOT NULL,"
-  "  not_before_ms INTEGER NOT NULL DEFAULT 0, worker TEXT NOT NULL DEFAULT '',"
-  "  lease_expires_ms INTEGER NOT NULL DEFAULT 0, leased_ms INTEGER NOT NULL DEFAULT 0,"
-  "  permille INTEGER NOT NULL DEFAULT 0, note TEXT NOT NULL DEFAULT '',"
-  "  reason TEXT NOT NULL DEFAULT '', duplicates INTEGER NOT NULL DEFAULT 0,"
-  "  created_ms INTEGER NOT NULL, updated_ms INTEGER NOT NULL);"
-  "CREATE INDEX jobs_queue ON jobs (state, priority DESC, seq);"
-  "CREATE INDEX jobs_worker ON jobs (worker, state);"
-  "CREATE INDEX jobs_tile ON jobs (painting, tile);"
-  "CREATE INDEX jobs_lease ON jobs (state, lease_expires_ms);"
-  "CREATE INDEX jobs_ready ON jobs (state, not_before_ms);"
-  "CREATE TABLE files (job TEXT NOT NULL REFERENCES jobs (id), role INTEGER NOT NULL,"
-  "  name TEXT NOT NULL, size INTEGER NOT NULL, sha BLOB NOT NULL,"
-  "  PRIMARY KEY (job, role, name)) WITHOUT ROWID;"
-  "CREATE TABLE results (job TEXT PRIMARY KEY REFERENCES jobs (id), attempt INTEGER NOT NULL,"
-  "  worker TEXT NOT NULL, report TEXT NOT NULL, stored_ms INTEGER NOT NULL);"
-  "CREATE TABLE events (seq INTEGER PRIMARY KEY AUTOINCREMENT, t_ms INTEGER NOT NULL,"
-  "  job TEXT NOT NULL, what TEXT NOT NULL, attempt INTEGER NOT NULL, worker TEXT NOT NULL,"
-  "  text TEXT NOT NULL);"
-  "CREATE INDEX events_job ON events (job, seq);";
+static const char *const SCHEMA
+    = "CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);"
+      "CREATE TABLE collections (id TEXT PRIMARY KEY, created_ms INTEGER NOT NULL);"
+      "CREATE TABLE paintings (id TEXT PRIMARY KEY, collection TEXT REFERENCES collections (id),"
+      "  tiles_expected INTEGER NOT NULL DEFAULT 0, priority INTEGER NOT NULL DEFAULT 5,"
+      "  info TEXT NOT NULL DEFAULT '{}', created_ms INTEGER NOT NULL);"
+      "CREATE TABLE jobs (seq INTEGER PRIMARY KEY AUTOINCREMENT, id TEXT NOT NULL UNIQUE,"
+      "  kind TEXT NOT NULL, painting TEXT NOT NULL REFERENCES paintings (id),"
+      "  tile TEXT NOT NULL DEFAULT '', params TEXT NOT NULL, digest BLOB NOT NULL,"
+      "  state TEXT NOT NULL CHECK (state IN ('queued','leased','done','held','canceled')),"
+      "  priority INTEGER NOT NULL, attempt INTEGER NOT NULL DEFAULT 0,"
+      "  failures INTEGER NOT NULL DEFAULT 0, max_attempts INTEGER NOT NULL,"
+      "  not_before_ms INTEGER NOT NULL DEFAULT 0, worker TEXT NOT NULL DEFAULT '',"
+      "  lease_expires_ms INTEGER NOT NULL DEFAULT 0, leased_ms INTEGER NOT NULL DEFAULT 0,"
+      "  permille INTEGER NOT NULL DEFAULT 0, note TEXT NOT NULL DEFAULT '',"
+      "  reason TEXT NOT NULL DEFAULT '', duplicates INTEGER NOT NULL DEFAULT 0,"
+      "  created_ms INTEGER NOT NULL, updated_ms INTEGER NOT NULL);"
+      "CREATE INDEX jobs_queue ON jobs (state, priority DESC, seq);"
+      "CREATE INDEX jobs_worker ON jobs (worker, state);"
+      "CREATE INDEX jobs_tile ON jobs (painting, tile);"
+      "CREATE INDEX jobs_lease ON jobs (state, lease_expires_ms);"
+      "CREATE INDEX jobs_ready ON jobs (state, not_before_ms);"
+      "CREATE TABLE files (job TEXT NOT NULL REFERENCES jobs (id), role INTEGER NOT NULL,"
+      "  name TEXT NOT NULL, size INTEGER NOT NULL, sha BLOB NOT NULL,"
+      "  PRIMARY KEY (job, role, name)) WITHOUT ROWID;"
+      "CREATE TABLE results (job TEXT PRIMARY KEY REFERENCES jobs (id), attempt INTEGER NOT NULL,"
+      "  worker TEXT NOT NULL, report TEXT NOT NULL, stored_ms INTEGER NOT NULL);"
+      "CREATE TABLE events (seq INTEGER PRIMARY KEY AUTOINCREMENT, t_ms INTEGER NOT NULL,"
+      "  job TEXT NOT NULL, what TEXT NOT NULL, attempt INTEGER NOT NULL, worker TEXT NOT NULL,"
+      "  text TEXT NOT NULL);"
+      "CREATE INDEX events_job ON events (job, seq);";
 
-enum {
-  Q_EVENT, Q_JOB_GET, Q_COLL_INS, Q_PAINT_GET, Q_PAINT_INS, Q_PAINT_SETCOLL, Q_JOB_INS,
-  Q_FILE_INS, Q_PAINT_UPD, Q_PRIO_P, Q_PRIO_J, Q_LEASE_PICK, Q_LEASE_SET, Q_FILES_IN,
-  Q_RENEW, Q_RENEW_NOTE, Q_DONE, Q_RESULT_INS, Q_DUP, Q_FAIL_HOLD, Q_FAIL_QUEUE, Q_RELEASE,
-  Q_EXPIRED, Q_LEASED_BY, Q_NEXT_READY, Q_COUNTS, Q_RECOVER, Q_DUPSUM,
+enum
+{
+  Q_EVENT,
+  Q_JOB_GET,
+  Q_COLL_INS,
+  Q_PAINT_GET,
+  Q_PAINT_INS,
+  Q_PAINT_SETCOLL,
+  Q_JOB_INS,
+  Q_FILE_INS,
+  Q_PAINT_UPD,
+  Q_PRIO_P,
+  Q_PRIO_J,
+  Q_LEASE_PICK,
+  Q_LEASE_SET,
+  Q_FILES_IN,
+  Q_RENEW,
+  Q_RENEW_NOTE,
+  Q_DONE,
+  Q_RESULT_INS,
+  Q_DUP,
+  Q_FAIL_HOLD,
+  Q_FAIL_QUEUE,
+  Q_RELEASE,
+  Q_EXPIRED,
+  Q_LEASED_BY,
+  Q_NEXT_READY,
+  Q_COUNTS,
+  Q_RECOVER,
+  Q_DUPSUM,
   Q_COUNT_
 };
 
-_Static_assert (Q_COUNT_ <= JQ_MAX, "statement cache too small");
+_Static_assert(Q_COUNT_ <= JQ_MAX, "statement cache too small");
 
 int
 fct_jerr (fct_journal_t *j, fct_err_t *err, const char *what)
 {
   int rc = sqlite3_errcode (j->db);
-  fct_code_t code = rc == SQLITE_FULL ? FCT_EIO
-                    : rc == SQLITE_BUSY || rc == SQLITE_LOCKED ? FCT_EIO
+  fct_code_t code = rc == SQLITE_FULL                             ? FCT_EIO
+                    : rc == SQLITE_BUSY || rc == SQLITE_LOCKED    ? FCT_EIO
                     : rc == SQLITE_CORRUPT || rc == SQLITE_NOTADB ? FCT_EFORMAT
-                                                               : FCT_EIO;
+                                                                  : FCT_EIO;
   return fct_err_set (err, code, "%s: journal %s: %s", j->path, what, sqlite3_errmsg (j->db));
 }
 
@@ -88,13 +113,15 @@ sqlite3_stmt *
 fct_jq (fct_journal_t *j, int slot, const char *sql, fct_err_t *err)
 {
   sqlite3_stmt *s = j->st[slot];
-  if (!s) {
-    if (sqlite3_prepare_v3 (j->db, sql, -1, SQLITE_PREPARE_PERSISTENT, &s, NULL) != SQLITE_OK) {
-      fct_jerr (j, err, "prepare");
-      return NULL;
+  if (!s)
+    {
+      if (sqlite3_prepare_v3 (j->db, sql, -1, SQLITE_PREPARE_PERSISTENT, &s, NULL) != SQLITE_OK)
+        {
+          fct_jerr (j, err, "prepare");
+          return NULL;
+        }
+      j->st[slot] = s;
     }
-    j->st[slot] = s;
-  }
   sqlite3_reset (s);
   sqlite3_clear_bindings (s);
   return s;
@@ -104,11 +131,12 @@ static int
 exec (fct_journal_t *j, const char *sql, fct_err_t *err)
 {
   char *msg = NULL;
-  if (sqlite3_exec (j->db, sql, NULL, NULL, &msg) != SQLITE_OK) {
-    fct_err_set (err, FCT_EIO, "%s: journal: %s", j->path, msg ? msg : "error");
-    sqlite3_free (msg);
-    return -1;
-  }
+  if (sqlite3_exec (j->db, sql, NULL, NULL, &msg) != SQLITE_OK)
+    {
+      fct_err_set (err, FCT_EIO, "%s: journal: %s", j->path, msg ? msg : "error");
+      sqlite3_free (msg);
+      return -1;
+    }
   return 0;
 }
 
@@ -133,7 +161,7 @@ static void
 copy_col (sqlite3_stmt *s, int col, char *out, size_t cap)
 {
   const unsigned char *t = sqlite3_column_text (s, col);
-  snprintf (out, cap, "%s", t ? (const char *) t : "");
+  snprintf (out, cap, "%s", t ? (const char *)t : "");
 }
 
 void
@@ -161,15 +189,16 @@ fct_journal_open (const char *path, const fct_journal_policy_t *policy, fct_jour
   else
     fct_journal_policy_default (&j->policy);
   j->rng = j->policy.seed ? j->policy.seed : 1;
-  if (sqlite3_open_v2 (path, &j->db, SQLITE_OPEN_READWRITE | SQLITE_OPEN_CREATE | SQLITE_OPEN_NOMUTEX,
-                       NULL)
-      != SQLITE_OK) {
-    fct_err_set (err, FCT_EIO, "%s: cannot open the journal: %s; check the state directory", path,
-                 j->db ? sqlite3_errmsg (j->db) : "out of memory");
-    sqlite3_close (j->db);
-    free (j);
-    return -1;
-  }
+  if (sqlite3_open_v2 (path, &j->db,
+                       SQLITE_OPEN_READWRITE | SQLITE_OPEN_CREATE | SQLITE_OPEN_NOMUTEX, NULL)
+      != SQLITE_OK)
+    {
+      fct_err_set (err, FCT_EIO, "%s: cannot open the journal: %s; check the state directory", path,
+                   j->db ? sqlite3_errmsg (j->db) : "out of memory");
+      sqlite3_close (j->db);
+      free (j);
+      return -1;
+    }
   sqlite3_busy_timeout (j->db, 5000);
   sqlite3_extended_result_codes (j->db, 0);
   if (exec (j, "PRAGMA journal_mode=WAL; PRAGMA synchronous=FULL; PRAGMA foreign_keys=ON;", err))
@@ -178,44 +207,51 @@ fct_journal_open (const char *path, const fct_journal_policy_t *policy, fct_jour
   sqlite3_stmt *s = NULL;
   if (sqlite3_prepare_v2 (j->db, "SELECT count(*) FROM sqlite_master WHERE name='meta'", -1, &s,
                           NULL)
-        != SQLITE_OK
-      || sqlite3_step (s) != SQLITE_ROW) {
-    sqlite3_finalize (s);
-    fct_jerr (j, err, "read schema (is this a Facture journal?)");
-    goto fail;
-  }
+          != SQLITE_OK
+      || sqlite3_step (s) != SQLITE_ROW)
+    {
+      sqlite3_finalize (s);
+      fct_jerr (j, err, "read schema (is this a Facture journal?)");
+      goto fail;
+    }
   int has_meta = sqlite3_column_int (s, 0);
   sqlite3_finalize (s);
-  if (!has_meta) {
-    char sql[256];
-    snprintf (sql, sizeof sql,
-              "INSERT INTO meta VALUES ('schema', '%d'); INSERT INTO meta VALUES ('created', "
-              "strftime('%%s','now'));",
-              FCT_JOURNAL_SCHEMA);
-    if (exec (j, "BEGIN IMMEDIATE", err) || exec (j, SCHEMA, err) || exec (j, sql, err)
-        || exec (j, "COMMIT", err)) {
-      exec (j, "ROLLBACK", NULL);
-      goto fail;
+  if (!has_meta)
+    {
+      char sql[256];
+      snprintf (sql, sizeof sql,
+                "INSERT INTO meta VALUES ('schema', '%d'); INSERT INTO meta VALUES ('created', "
+                "strftime('%%s','now'));",
+                FCT_JOURNAL_SCHEMA);
+      if (exec (j, "BEGIN IMMEDIATE", err) || exec (j, SCHEMA, err) || exec (j, sql, err)
+          || exec (j, "COMMIT", err))
+        {
+          exec (j, "ROLLBACK", NULL);
+          goto fail;
+        }
     }
-  } else {
-    if (sqlite3_prepare_v2 (j->db, "SELECT value FROM meta WHERE key='schema'", -1, &s, NULL)
-          != SQLITE_OK
-        || sqlite3_step (s) != SQLITE_ROW) {
+  else
+    {
+      if (sqlite3_prepare_v2 (j->db, "SELECT value FROM meta WHERE key='schema'", -1, &s, NULL)
+              != SQLITE_OK
+          || sqlite3_step (s) != SQLITE_ROW)
+        {
+          sqlite3_finalize (s);
+          fct_err_set (err, FCT_EFORMAT, "%s: journal has no schema version; not a Facture journal",
+                       path);
+          goto fail;
+        }
+      int v = atoi ((const char *)sqlite3_column_text (s, 0));
       sqlite3_finalize (s);
-      fct_err_set (err, FCT_EFORMAT, "%s: journal has no schema version; not a Facture journal",
-                   path);
-      goto fail;
+      if (v != FCT_JOURNAL_SCHEMA)
+        {
+          fct_err_set (err, FCT_EFORMAT,
+                       "%s: journal schema version %d, this coordinator reads version %d; use the "
+                       "matching coordinator or a new state directory",
+                       path, v, FCT_JOURNAL_SCHEMA);
+          goto fail;
+        }
     }
-    int v = atoi ((const char *) sqlite3_column_text (s, 0));
-    sqlite3_finalize (s);
-    if (v != FCT_JOURNAL_SCHEMA) {
-      fct_err_set (err, FCT_EFORMAT,
-                   "%s: journal schema version %d, this coordinator reads version %d; use the "
-                   "matching coordinator or a new state directory",
-                   path, v, FCT_JOURNAL_SCHEMA);
-      goto fail;
-    }
-  }
   *jp = j;
   return 0;
 fail:
@@ -256,10 +292,11 @@ fct_journal_commit (fct_journal_t *j, fct_err_t *err)
   if (!j->in_txn)
     return 0;
   j->in_txn = false;
-  if (exec (j, "COMMIT", err)) {
-    exec (j, "ROLLBACK", NULL);
-    return -1;
-  }
+  if (exec (j, "COMMIT", err))
+    {
+      exec (j, "ROLLBACK", NULL);
+      return -1;
+    }
   return 0;
 }
 
@@ -294,14 +331,14 @@ event (fct_journal_t *j, const char *job, const char *what, uint32_t attempt, co
 int
 fct_journal_recover (fct_journal_t *j, int64_t now_ms, size_t *n, fct_err_t *err)
 {
-  sqlite3_stmt *s = fct_jq (j, Q_RECOVER,
-                            "UPDATE jobs SET lease_expires_ms = ?1 WHERE state = 'leased'", err);
+  sqlite3_stmt *s
+      = fct_jq (j, Q_RECOVER, "UPDATE jobs SET lease_expires_ms = ?1 WHERE state = 'leased'", err);
   if (!s)
     return -1;
   sqlite3_bind_int64 (s, 1, now_ms + j->policy.lease_ms);
   if (step_done (j, s, err, "renew leases at start-up"))
     return -1;
-  *n = (size_t) sqlite3_changes (j->db);
+  *n = (size_t)sqlite3_changes (j->db);
   return 0;
 }
 
@@ -312,46 +349,49 @@ ensure_painting (fct_journal_t *j, const char *collection, const char *painting,
                  bool *conflict, char *note, size_t cap, int *priority, fct_err_t *err)
 {
   *conflict = false;
-  if (collection[0]) {
-    sqlite3_stmt *s = fct_jq (j, Q_COLL_INS,
-                              "INSERT OR IGNORE INTO collections (id, created_ms) VALUES (?1, ?2)",
-                              err);
-    if (!s)
-      return -1;
-    bind_text (s, 1, collection);
-    sqlite3_bind_int64 (s, 2, now);
-    if (step_done (j, s, err, "insert collection"))
-      return -1;
-  }
-  sqlite3_stmt *s = fct_jq (j, Q_PAINT_GET,
-                            "SELECT coalesce (collection, ''), priority FROM paintings WHERE id = ?1",
-                            err);
+  if (collection[0])
+    {
+      sqlite3_stmt *s = fct_jq (
+          j, Q_COLL_INS, "INSERT OR IGNORE INTO collections (id, created_ms) VALUES (?1, ?2)", err);
+      if (!s)
+        return -1;
+      bind_text (s, 1, collection);
+      sqlite3_bind_int64 (s, 2, now);
+      if (step_done (j, s, err, "insert collection"))
+        return -1;
+    }
+  sqlite3_stmt *s
+      = fct_jq (j, Q_PAINT_GET,
+                "SELECT coalesce (collection, ''), priority FROM paintings WHERE id = ?1", err);
   if (!s)
     return -1;
   bind_text (s, 1, painting);
   int rc = sqlite3_step (s);
-  if (rc == SQLITE_ROW) {
-    char have[FCT_PROTO_ID_MAX + 1];
-    copy_col (s, 0, have, sizeof have);
-    *priority = sqlite3_column_int (s, 1);
-    sqlite3_reset (s);
-    if (collection[0] && have[0] && strcmp (have, collection) != 0) {
-      *conflict = true;
-      snprintf (note, cap, "painting %s belongs to collection %s, not %s", painting, have,
-                collection);
+  if (rc == SQLITE_ROW)
+    {
+      char have[FCT_PROTO_ID_MAX + 1];
+      copy_col (s, 0, have, sizeof have);
+      *priority = sqlite3_column_int (s, 1);
+      sqlite3_reset (s);
+      if (collection[0] && have[0] && strcmp (have, collection) != 0)
+        {
+          *conflict = true;
+          snprintf (note, cap, "painting %s belongs to collection %s, not %s", painting, have,
+                    collection);
+          return 0;
+        }
+      if (collection[0] && !have[0])
+        {
+          sqlite3_stmt *u = fct_jq (j, Q_PAINT_SETCOLL,
+                                    "UPDATE paintings SET collection = ?2 WHERE id = ?1", err);
+          if (!u)
+            return -1;
+          bind_text (u, 1, painting);
+          bind_text (u, 2, collection);
+          return step_done (j, u, err, "set painting collection");
+        }
       return 0;
     }
-    if (collection[0] && !have[0]) {
-      sqlite3_stmt *u = fct_jq (j, Q_PAINT_SETCOLL,
-                                "UPDATE paintings SET collection = ?2 WHERE id = ?1", err);
-      if (!u)
-        return -1;
-      bind_text (u, 1, painting);
-      bind_text (u, 2, collection);
-      return step_done (j, u, err, "set painting collection");
-    }
-    return 0;
-  }
   sqlite3_reset (s);
   if (rc != SQLITE_DONE)
     return fct_jerr (j, err, "read painting");
@@ -371,27 +411,28 @@ static int
 insert_files (fct_journal_t *j, const char *job, int role, const fct_entry_t *e, size_t n,
               fct_err_t *err)
 {
-  for (size_t i = 0; i < n; i++) {
-    sqlite3_stmt *s = fct_jq (j, Q_FILE_INS,
-                              "INSERT INTO files (job, role, name, size, sha) "
-                              "VALUES (?1, ?2, ?3, ?4, ?5)",
-                              err);
-    if (!s)
-      return -1;
-    bind_text (s, 1, job);
-    sqlite3_bind_int (s, 2, role);
-    bind_text (s, 3, e[i].name);
-    sqlite3_bind_int64 (s, 4, (sqlite3_int64) e[i].size);
-    sqlite3_bind_blob (s, 5, e[i].sha, FCT_SHA_LEN, SQLITE_TRANSIENT);
-    if (step_done (j, s, err, "insert file"))
-      return -1;
-  }
+  for (size_t i = 0; i < n; i++)
+    {
+      sqlite3_stmt *s = fct_jq (j, Q_FILE_INS,
+                                "INSERT INTO files (job, role, name, size, sha) "
+                                "VALUES (?1, ?2, ?3, ?4, ?5)",
+                                err);
+      if (!s)
+        return -1;
+      bind_text (s, 1, job);
+      sqlite3_bind_int (s, 2, role);
+      bind_text (s, 3, e[i].name);
+      sqlite3_bind_int64 (s, 4, (sqlite3_int64)e[i].size);
+      sqlite3_bind_blob (s, 5, e[i].sha, FCT_SHA_LEN, SQLITE_TRANSIENT);
+      if (step_done (j, s, err, "insert file"))
+        return -1;
+    }
   return 0;
 }
 
 int
-fct_journal_submit (fct_journal_t *j, const fct_msg_t *m, int64_t now_ms, int *status,
-                    char *note, size_t cap, fct_err_t *err)
+fct_journal_submit (fct_journal_t *j, const fct_msg_t *m, int64_t now_ms, int *status, char *note,
+                    size_t cap, fct_err_t *err)
 {
   uint8_t digest[FCT_SHA_LEN];
   if (fct_proto_submit_digest (m, digest, err))
@@ -402,16 +443,18 @@ fct_journal_submit (fct_journal_t *j, const fct_msg_t *m, int64_t now_ms, int *s
     return -1;
   bind_text (s, 1, m->job);
   int rc = sqlite3_step (s);
-  if (rc == SQLITE_ROW) {
-    bool same = sqlite3_column_bytes (s, 0) == FCT_SHA_LEN
-                && memcmp (sqlite3_column_blob (s, 0), digest, FCT_SHA_LEN) == 0;
-    sqlite3_reset (s);
-    *status = same ? 208 : 409;
-    snprintf (note, cap,
-              same ? "job %s is already stored" : "job %s exists with other content; use a new id",
-              m->job);
-    return 0;
-  }
+  if (rc == SQLITE_ROW)
+    {
+      bool same = sqlite3_column_bytes (s, 0) == FCT_SHA_LEN
+                  && memcmp (sqlite3_column_blob (s, 0), digest, FCT_SHA_LEN) == 0;
+      sqlite3_reset (s);
+      *status = same ? 208 : 409;
+      snprintf (note, cap,
+                same ? "job %s is already stored"
+                     : "job %s exists with other content; use a new id",
+                m->job);
+      return 0;
+    }
   sqlite3_reset (s);
   if (rc != SQLITE_DONE)
     return fct_jerr (j, err, "look up job");
@@ -419,10 +462,11 @@ fct_journal_submit (fct_journal_t *j, const fct_msg_t *m, int64_t now_ms, int *s
   int priority = 5;
   if (ensure_painting (j, m->collection, m->painting, now_ms, &conflict, note, cap, &priority, err))
     return -1;
-  if (conflict) {
-    *status = 409;
-    return 0;
-  }
+  if (conflict)
+    {
+      *status = 409;
+      return 0;
+    }
   s = fct_jq (j, Q_JOB_INS,
               "INSERT INTO jobs (id, kind, painting, tile, params, digest, state, priority, "
               "max_attempts, created_ms, updated_ms) "
@@ -434,13 +478,14 @@ fct_journal_submit (fct_journal_t *j, const fct_msg_t *m, int64_t now_ms, int *s
   bind_text (s, 2, m->kind);
   bind_text (s, 3, m->painting);
   bind_text (s, 4, m->tile);
-  sqlite3_bind_text (s, 5, m->json_len ? m->json : "{}", m->json_len ? (int) m->json_len : 2,
+  sqlite3_bind_text (s, 5, m->json_len ? m->json : "{}", m->json_len ? (int)m->json_len : 2,
                      SQLITE_TRANSIENT);
   sqlite3_bind_blob (s, 6, digest, FCT_SHA_LEN, SQLITE_TRANSIENT);
   sqlite3_bind_int (s, 7, priority);
   sqlite3_bind_int64 (s, 8, j->policy.max_attempts);
   sqlite3_bind_int64 (s, 9, now_ms);
-  if (step_done (j, s, err, "insert job") || insert_files (j, m->job, 0, m->entries, m->nentries, err)
+  if (step_done (j, s, err, "insert job")
+      || insert_files (j, m->job, 0, m->entries, m->nentries, err)
       || event (j, m->job, "submitted", 0, "", m->kind, now_ms, err))
     return -1;
   *status = 201;
@@ -457,10 +502,11 @@ fct_journal_declare (fct_journal_t *j, const fct_msg_t *m, int64_t now_ms, int *
   note[0] = 0;
   if (ensure_painting (j, m->collection, m->painting, now_ms, &conflict, note, cap, &priority, err))
     return -1;
-  if (conflict) {
-    *status = 409;
-    return 0;
-  }
+  if (conflict)
+    {
+      *status = 409;
+      return 0;
+    }
   sqlite3_stmt *s = fct_jq (j, Q_PAINT_UPD,
                             "UPDATE paintings SET tiles_expected = ?2, priority = ?3, info = ?4 "
                             "WHERE id = ?1",
@@ -470,7 +516,7 @@ fct_journal_declare (fct_journal_t *j, const fct_msg_t *m, int64_t now_ms, int *
   bind_text (s, 1, m->painting);
   sqlite3_bind_int64 (s, 2, m->tiles_expected);
   sqlite3_bind_int (s, 3, m->priority);
-  sqlite3_bind_text (s, 4, m->json_len ? m->json : "{}", m->json_len ? (int) m->json_len : 2,
+  sqlite3_bind_text (s, 4, m->json_len ? m->json : "{}", m->json_len ? (int)m->json_len : 2,
                      SQLITE_TRANSIENT);
   if (step_done (j, s, err, "update painting"))
     return -1;
@@ -493,10 +539,11 @@ fct_journal_set_priority (fct_journal_t *j, const char *painting, int priority, 
   sqlite3_bind_int (s, 2, priority);
   if (step_done (j, s, err, "set priority"))
     return -1;
-  if (sqlite3_changes (j->db) == 0) {
-    *status = 404;
-    return 0;
-  }
+  if (sqlite3_changes (j->db) == 0)
+    {
+      *status = 404;
+      return 0;
+    }
   s = fct_jq (j, Q_PRIO_J, "UPDATE jobs SET priority = ?2 WHERE painting = ?1", err);
   if (!s)
     return -1;
@@ -530,7 +577,7 @@ fct_journal_lease (fct_journal_t *j, const char kinds[][FCT_PROTO_KIND_MAX + 1],
   size_t len = 0;
   list[len++] = ',';
   for (size_t i = 0; i < nkinds; i++)
-    len += (size_t) snprintf (list + len, sizeof list - len, "%s,", kinds[i]);
+    len += (size_t)snprintf (list + len, sizeof list - len, "%s,", kinds[i]);
   sqlite3_stmt *s = fct_jq (j, Q_LEASE_PICK,
                             "SELECT j.seq, j.id, j.kind, coalesce (p.collection, ''), j.painting, "
                             "j.tile, j.params, j.attempt, j.priority "
@@ -543,16 +590,18 @@ fct_journal_lease (fct_journal_t *j, const char kinds[][FCT_PROTO_KIND_MAX + 1],
   if (!s)
     return -1;
   sqlite3_bind_int64 (s, 1, now_ms);
-  sqlite3_bind_text (s, 2, list, (int) len, SQLITE_TRANSIENT);
+  sqlite3_bind_text (s, 2, list, (int)len, SQLITE_TRANSIENT);
   int rc = sqlite3_step (s);
-  if (rc == SQLITE_DONE) {
-    sqlite3_reset (s);
-    return 0;
-  }
-  if (rc != SQLITE_ROW) {
-    sqlite3_reset (s);
-    return fct_jerr (j, err, "pick a job");
-  }
+  if (rc == SQLITE_DONE)
+    {
+      sqlite3_reset (s);
+      return 0;
+    }
+  if (rc != SQLITE_ROW)
+    {
+      sqlite3_reset (s);
+      return fct_jerr (j, err, "pick a job");
+    }
   fct_msg_t *m = &job->msg;
   fct_msg_init (m, FCT_CMD_JOB);
   sqlite3_int64 seq = sqlite3_column_int64 (s, 0);
@@ -562,18 +611,19 @@ fct_journal_lease (fct_journal_t *j, const char kinds[][FCT_PROTO_KIND_MAX + 1],
   copy_col (s, 4, m->painting, sizeof m->painting);
   copy_col (s, 5, m->tile, sizeof m->tile);
   int plen = sqlite3_column_bytes (s, 6);
-  job->params = malloc ((size_t) plen + 1);
-  if (!job->params) {
-    sqlite3_reset (s);
-    return fct_err_set (err, FCT_ENOMEM, "no memory for job params");
-  }
-  memcpy (job->params, sqlite3_column_text (s, 6), (size_t) plen);
+  job->params = malloc ((size_t)plen + 1);
+  if (!job->params)
+    {
+      sqlite3_reset (s);
+      return fct_err_set (err, FCT_ENOMEM, "no memory for job params");
+    }
+  memcpy (job->params, sqlite3_column_text (s, 6), (size_t)plen);
   job->params[plen] = 0;
   m->json = job->params;
-  m->json_len = (size_t) plen;
-  m->attempt = (uint32_t) sqlite3_column_int64 (s, 7) + 1;
-  m->priority = (uint8_t) sqlite3_column_int (s, 8);
-  m->lease_ms = (uint32_t) j->policy.lease_ms;
+  m->json_len = (size_t)plen;
+  m->attempt = (uint32_t)sqlite3_column_int64 (s, 7) + 1;
+  m->priority = (uint8_t)sqlite3_column_int (s, 8);
+  m->lease_ms = (uint32_t)j->policy.lease_ms;
   sqlite3_reset (s);
 
   s = fct_jq (j, Q_LEASE_SET,
@@ -597,31 +647,35 @@ fct_journal_lease (fct_journal_t *j, const char kinds[][FCT_PROTO_KIND_MAX + 1],
   bind_text (s, 1, m->job);
   sqlite3_bind_int (s, 2, 0);
   size_t cap = 0;
-  while ((rc = sqlite3_step (s)) == SQLITE_ROW) {
-    if (m->nentries == cap) {
-      size_t ncap = cap ? cap * 2 : 16;
-      if (ncap > FCT_PROTO_MANIFEST_MAX)
-        ncap = FCT_PROTO_MANIFEST_MAX;
-      fct_entry_t *e = ncap > cap ? realloc (m->entries, ncap * sizeof *e) : NULL;
-      if (!e) {
-        sqlite3_reset (s);
-        fct_err_set (err, FCT_ENOMEM, "job %s: too many inputs or no memory", m->job);
-        goto fail;
-      }
-      m->entries = e;
-      cap = ncap;
+  while ((rc = sqlite3_step (s)) == SQLITE_ROW)
+    {
+      if (m->nentries == cap)
+        {
+          size_t ncap = cap ? cap * 2 : 16;
+          if (ncap > FCT_PROTO_MANIFEST_MAX)
+            ncap = FCT_PROTO_MANIFEST_MAX;
+          fct_entry_t *e = ncap > cap ? realloc (m->entries, ncap * sizeof *e) : NULL;
+          if (!e)
+            {
+              sqlite3_reset (s);
+              fct_err_set (err, FCT_ENOMEM, "job %s: too many inputs or no memory", m->job);
+              goto fail;
+            }
+          m->entries = e;
+          cap = ncap;
+        }
+      fct_entry_t *e = &m->entries[m->nentries++];
+      copy_col (s, 0, e->name, sizeof e->name);
+      e->size = (uint64_t)sqlite3_column_int64 (s, 1);
+      if (sqlite3_column_bytes (s, 2) == FCT_SHA_LEN)
+        memcpy (e->sha, sqlite3_column_blob (s, 2), FCT_SHA_LEN);
     }
-    fct_entry_t *e = &m->entries[m->nentries++];
-    copy_col (s, 0, e->name, sizeof e->name);
-    e->size = (uint64_t) sqlite3_column_int64 (s, 1);
-    if (sqlite3_column_bytes (s, 2) == FCT_SHA_LEN)
-      memcpy (e->sha, sqlite3_column_blob (s, 2), FCT_SHA_LEN);
-  }
   sqlite3_reset (s);
-  if (rc != SQLITE_DONE) {
-    fct_jerr (j, err, "read inputs");
-    goto fail;
-  }
+  if (rc != SQLITE_DONE)
+    {
+      fct_jerr (j, err, "read inputs");
+      goto fail;
+    }
   if (event (j, m->job, "leased", m->attempt, worker, "", now_ms, err))
     goto fail;
   *found = true;
@@ -635,16 +689,17 @@ int
 fct_journal_renew (fct_journal_t *j, const char *job, uint32_t attempt, const char *worker,
                    int64_t now_ms, int permille, const char *note, bool *renewed, fct_err_t *err)
 {
-  sqlite3_stmt *s = note ? fct_jq (j, Q_RENEW_NOTE,
-                                   "UPDATE jobs SET lease_expires_ms = ?4, permille = ?5, note = ?6 "
-                                   "WHERE id = ?1 AND attempt = ?2 AND worker = ?3 "
-                                   "AND state = 'leased'",
-                                   err)
-                         : fct_jq (j, Q_RENEW,
-                                   "UPDATE jobs SET lease_expires_ms = ?4, permille = ?5 "
-                                   "WHERE id = ?1 AND attempt = ?2 AND worker = ?3 "
-                                   "AND state = 'leased'",
-                                   err);
+  sqlite3_stmt *s = note
+                        ? fct_jq (j, Q_RENEW_NOTE,
+                                  "UPDATE jobs SET lease_expires_ms = ?4, permille = ?5, note = ?6 "
+                                  "WHERE id = ?1 AND attempt = ?2 AND worker = ?3 "
+                                  "AND state = 'leased'",
+                                  err)
+                        : fct_jq (j, Q_RENEW,
+                                  "UPDATE jobs SET lease_expires_ms = ?4, permille = ?5 "
+                                  "WHERE id = ?1 AND attempt = ?2 AND worker = ?3 "
+                                  "AND state = 'leased'",
+                                  err);
   if (!s)
     return -1;
   bind_text (s, 1, job);
@@ -677,29 +732,30 @@ fct_journal_result (fct_journal_t *j, const fct_msg_t *m, const char *worker, in
   sqlite3_bind_int64 (s, 4, now_ms);
   if (step_done (j, s, err, "store result"))
     return -1;
-  if (sqlite3_changes (j->db) == 1) {
-    s = fct_jq (j, Q_RESULT_INS,
-                "INSERT INTO results (job, attempt, worker, report, stored_ms) "
-                "VALUES (?1, ?2, ?3, ?4, ?5)",
-                err);
-    if (!s)
-      return -1;
-    bind_text (s, 1, m->job);
-    sqlite3_bind_int64 (s, 2, m->attempt);
-    bind_text (s, 3, worker);
-    sqlite3_bind_text (s, 4, m->json_len ? m->json : "{}", m->json_len ? (int) m->json_len : 2,
-                       SQLITE_TRANSIENT);
-    sqlite3_bind_int64 (s, 5, now_ms);
-    if (step_done (j, s, err, "insert result")
-        || insert_files (j, m->job, 1, m->entries, m->nentries, err)
-        || event (j, m->job, "done", m->attempt, worker, "", now_ms, err))
-      return -1;
-    *outcome = FCT_OUTCOME_STORED;
-    return 0;
-  }
+  if (sqlite3_changes (j->db) == 1)
+    {
+      s = fct_jq (j, Q_RESULT_INS,
+                  "INSERT INTO results (job, attempt, worker, report, stored_ms) "
+                  "VALUES (?1, ?2, ?3, ?4, ?5)",
+                  err);
+      if (!s)
+        return -1;
+      bind_text (s, 1, m->job);
+      sqlite3_bind_int64 (s, 2, m->attempt);
+      bind_text (s, 3, worker);
+      sqlite3_bind_text (s, 4, m->json_len ? m->json : "{}", m->json_len ? (int)m->json_len : 2,
+                         SQLITE_TRANSIENT);
+      sqlite3_bind_int64 (s, 5, now_ms);
+      if (step_done (j, s, err, "insert result")
+          || insert_files (j, m->job, 1, m->entries, m->nentries, err)
+          || event (j, m->job, "done", m->attempt, worker, "", now_ms, err))
+        return -1;
+      *outcome = FCT_OUTCOME_STORED;
+      return 0;
+    }
   /* Not stored: a duplicate of a done job, or stale. */
-  s = fct_jq (j, Q_DUP, "UPDATE jobs SET duplicates = duplicates + 1 WHERE id = ?1 AND state = 'done'",
-              err);
+  s = fct_jq (j, Q_DUP,
+              "UPDATE jobs SET duplicates = duplicates + 1 WHERE id = ?1 AND state = 'done'", err);
   if (!s)
     return -1;
   bind_text (s, 1, m->job);
@@ -716,7 +772,8 @@ fct_journal_result (fct_journal_t *j, const fct_msg_t *m, const char *worker, in
   bind_text (g, 1, m->job);
   int known = sqlite3_step (g) == SQLITE_ROW;
   sqlite3_reset (g);
-  if (known && event (j, m->job, dup ? "duplicate" : "stale", m->attempt, worker, text, now_ms, err))
+  if (known
+      && event (j, m->job, dup ? "duplicate" : "stale", m->attempt, worker, text, now_ms, err))
     return -1;
   return 0;
 }
@@ -734,7 +791,7 @@ backoff (fct_journal_t *j, uint32_t failures)
   j->rng ^= j->rng >> 7;
   j->rng ^= j->rng << 17;
   int64_t half = d / 2;
-  return half + (half > 0 ? (int64_t) (j->rng % (uint64_t) (half + 1)) : 0);
+  return half + (half > 0 ? (int64_t)(j->rng % (uint64_t)(half + 1)) : 0);
 }
 
 int
@@ -755,17 +812,19 @@ fct_journal_fail (fct_journal_t *j, const char *job, uint32_t attempt, const cha
   sqlite3_bind_int64 (s, 2, attempt);
   bind_text (s, 3, worker ? worker : "");
   int rc = sqlite3_step (s);
-  if (rc == SQLITE_DONE) {
-    sqlite3_reset (s);
-    *outcome = FCT_OUTCOME_STALE;
-    return 0;
-  }
-  if (rc != SQLITE_ROW) {
-    sqlite3_reset (s);
-    return fct_jerr (j, err, "read job for failure");
-  }
-  uint32_t failures = (uint32_t) sqlite3_column_int64 (s, 0) + 1;
-  uint32_t max_attempts = (uint32_t) sqlite3_column_int64 (s, 1);
+  if (rc == SQLITE_DONE)
+    {
+      sqlite3_reset (s);
+      *outcome = FCT_OUTCOME_STALE;
+      return 0;
+    }
+  if (rc != SQLITE_ROW)
+    {
+      sqlite3_reset (s);
+      return fct_jerr (j, err, "read job for failure");
+    }
+  uint32_t failures = (uint32_t)sqlite3_column_int64 (s, 0) + 1;
+  uint32_t max_attempts = (uint32_t)sqlite3_column_int64 (s, 1);
   char holder[FCT_PROTO_ID_MAX + 1];
   copy_col (s, 2, holder, sizeof holder);
   sqlite3_reset (s);
@@ -790,13 +849,14 @@ fct_journal_fail (fct_journal_t *j, const char *job, uint32_t attempt, const cha
   *outcome = hold ? FCT_OUTCOME_HELD : FCT_OUTCOME_REQUEUED;
   if (event (j, job, what, attempt, holder, reason, now_ms, err))
     return -1;
-  if (hold) {
-    char text[FCT_PROTO_TEXT_MAX + 128];
-    snprintf (text, sizeof text, "after %u failed attempts: %s", failures, reason);
-    return event (j, job, "held", attempt, holder, text, now_ms, err);
-  }
+  if (hold)
+    {
+      char text[FCT_PROTO_TEXT_MAX + 128];
+      snprintf (text, sizeof text, "after %u failed attempts: %s", failures, reason);
+      return event (j, job, "held", attempt, holder, text, now_ms, err);
+    }
   char text[64];
-  snprintf (text, sizeof text, "retry in %lld ms", (long long) (not_before - now_ms));
+  snprintf (text, sizeof text, "retry in %lld ms", (long long)(not_before - now_ms));
   return event (j, job, "requeued", attempt, holder, text, now_ms, err);
 }
 
@@ -817,10 +877,11 @@ fct_journal_release (fct_journal_t *j, const char *job, uint32_t attempt, const 
   sqlite3_bind_int64 (s, 4, now_ms);
   if (step_done (j, s, err, "release job"))
     return -1;
-  if (sqlite3_changes (j->db) == 0) {
-    *outcome = FCT_OUTCOME_STALE;
-    return 0;
-  }
+  if (sqlite3_changes (j->db) == 0)
+    {
+      *outcome = FCT_OUTCOME_STALE;
+      return 0;
+    }
   *outcome = FCT_OUTCOME_REQUEUED;
   return event (j, job, "released", attempt, worker, reason, now_ms, err);
 }
@@ -834,32 +895,36 @@ collect_leases (fct_journal_t *j, sqlite3_stmt *s, fct_journal_lease_t **out, si
   *n = 0;
   size_t cap = 0;
   int rc;
-  while ((rc = sqlite3_step (s)) == SQLITE_ROW) {
-    if (*n == cap) {
-      size_t ncap = cap ? cap * 2 : 16;
-      fct_journal_lease_t *p = realloc (*out, ncap * sizeof *p);
-      if (!p) {
-        sqlite3_reset (s);
-        free (*out);
-        *out = NULL;
-        *n = 0;
-        return fct_err_set (err, FCT_ENOMEM, "no memory for a lease list");
-      }
-      *out = p;
-      cap = ncap;
+  while ((rc = sqlite3_step (s)) == SQLITE_ROW)
+    {
+      if (*n == cap)
+        {
+          size_t ncap = cap ? cap * 2 : 16;
+          fct_journal_lease_t *p = realloc (*out, ncap * sizeof *p);
+          if (!p)
+            {
+              sqlite3_reset (s);
+              free (*out);
+              *out = NULL;
+              *n = 0;
+              return fct_err_set (err, FCT_ENOMEM, "no memory for a lease list");
+            }
+          *out = p;
+          cap = ncap;
+        }
+      fct_journal_lease_t *l = &(*out)[(*n)++];
+      copy_col (s, 0, l->job, sizeof l->job);
+      l->attempt = (uint32_t)sqlite3_column_int64 (s, 1);
+      copy_col (s, 2, l->worker, sizeof l->worker);
     }
-    fct_journal_lease_t *l = &(*out)[(*n)++];
-    copy_col (s, 0, l->job, sizeof l->job);
-    l->attempt = (uint32_t) sqlite3_column_int64 (s, 1);
-    copy_col (s, 2, l->worker, sizeof l->worker);
-  }
   sqlite3_reset (s);
-  if (rc != SQLITE_DONE) {
-    free (*out);
-    *out = NULL;
-    *n = 0;
-    return fct_jerr (j, err, "list leases");
-  }
+  if (rc != SQLITE_DONE)
+    {
+      free (*out);
+      *out = NULL;
+      *n = 0;
+      return fct_jerr (j, err, "list leases");
+    }
   return 0;
 }
 
@@ -897,15 +962,16 @@ fct_journal_leased_by (fct_journal_t *j, const char *worker, fct_journal_lease_t
 static const char *
 scope_where (int scope)
 {
-  switch (scope) {
-  case FCT_SCOPE_FARM: return "1";
-  case FCT_SCOPE_COLLECTION:
-    return "painting IN (SELECT id FROM paintings WHERE collection = ?1)";
-  case FCT_SCOPE_PAINTING: return "painting = ?1";
-  case FCT_SCOPE_TILE: return "painting = ?1 AND tile = ?2";
-  case FCT_SCOPE_JOB: return "id = ?1";
-  default: return NULL;
-  }
+  switch (scope)
+    {
+    case FCT_SCOPE_FARM: return "1";
+    case FCT_SCOPE_COLLECTION:
+      return "painting IN (SELECT id FROM paintings WHERE collection = ?1)";
+    case FCT_SCOPE_PAINTING: return "painting = ?1";
+    case FCT_SCOPE_TILE: return "painting = ?1 AND tile = ?2";
+    case FCT_SCOPE_JOB: return "id = ?1";
+    default: return NULL;
+    }
 }
 
 static int
@@ -945,10 +1011,11 @@ scoped (fct_journal_t *j, const char *head, int scope, const char *tail, const c
   char sql[1024];
   snprintf (sql, sizeof sql, "%s WHERE (%s) %s", head, scope_where (scope), tail);
   sqlite3_stmt *s = NULL;
-  if (sqlite3_prepare_v2 (j->db, sql, -1, &s, NULL) != SQLITE_OK) {
-    fct_jerr (j, err, "prepare");
-    return NULL;
-  }
+  if (sqlite3_prepare_v2 (j->db, sql, -1, &s, NULL) != SQLITE_OK)
+    {
+      fct_jerr (j, err, "prepare");
+      return NULL;
+    }
   if (scope != FCT_SCOPE_FARM)
     bind_text (s, 1, id);
   if (scope == FCT_SCOPE_TILE)
@@ -967,10 +1034,11 @@ fct_journal_cancel (fct_journal_t *j, int scope, const char *id, const char *til
   bool exists;
   if (scope_exists (j, scope, id, tile, &exists, err))
     return -1;
-  if (!exists) {
-    *status = 404;
-    return 0;
-  }
+  if (!exists)
+    {
+      *status = 404;
+      return 0;
+    }
   sqlite3_stmt *s = scoped (j, "SELECT id, attempt, worker FROM jobs", scope,
                             "AND state = 'leased'", id, tile, err);
   if (!s)
@@ -998,8 +1066,8 @@ fct_journal_cancel (fct_journal_t *j, int scope, const char *id, const char *til
   sqlite3_finalize (e);
   if (rc != SQLITE_DONE)
     goto fail;
-  s = scoped (j, "UPDATE jobs SET state = 'canceled', lease_expires_ms = 0, updated_ms = ?3",
-              scope, "AND state IN ('queued','leased','held')", id, tile, err);
+  s = scoped (j, "UPDATE jobs SET state = 'canceled', lease_expires_ms = 0, updated_ms = ?3", scope,
+              "AND state IN ('queued','leased','held')", id, tile, err);
   if (!s)
     goto fail_noerr;
   sqlite3_bind_int64 (s, 3, now_ms);
@@ -1007,7 +1075,7 @@ fct_journal_cancel (fct_journal_t *j, int scope, const char *id, const char *til
   sqlite3_finalize (s);
   if (rc != SQLITE_DONE)
     goto fail;
-  *changed = (size_t) sqlite3_changes (j->db);
+  *changed = (size_t)sqlite3_changes (j->db);
   *status = 200;
   return 0;
 fail:
@@ -1027,24 +1095,27 @@ fct_journal_retry (fct_journal_t *j, int scope, const char *id, const char *tile
   bool exists;
   if (scope_exists (j, scope, id, tile, &exists, err))
     return -1;
-  if (!exists) {
-    *status = 404;
-    return 0;
-  }
-  if (scope == FCT_SCOPE_JOB) {
-    sqlite3_stmt *g = NULL;
-    if (sqlite3_prepare_v2 (j->db, "SELECT state FROM jobs WHERE id = ?1", -1, &g, NULL)
-        != SQLITE_OK)
-      return fct_jerr (j, err, "prepare");
-    bind_text (g, 1, id);
-    bool done = sqlite3_step (g) == SQLITE_ROW
-                && strcmp ((const char *) sqlite3_column_text (g, 0), "done") == 0;
-    sqlite3_finalize (g);
-    if (done) {
-      *status = 409;
+  if (!exists)
+    {
+      *status = 404;
       return 0;
     }
-  }
+  if (scope == FCT_SCOPE_JOB)
+    {
+      sqlite3_stmt *g = NULL;
+      if (sqlite3_prepare_v2 (j->db, "SELECT state FROM jobs WHERE id = ?1", -1, &g, NULL)
+          != SQLITE_OK)
+        return fct_jerr (j, err, "prepare");
+      bind_text (g, 1, id);
+      bool done = sqlite3_step (g) == SQLITE_ROW
+                  && strcmp ((const char *)sqlite3_column_text (g, 0), "done") == 0;
+      sqlite3_finalize (g);
+      if (done)
+        {
+          *status = 409;
+          return 0;
+        }
+    }
   char sql[1024];
   snprintf (sql, sizeof sql,
             "INSERT INTO events (t_ms, job, what, attempt, worker, text) "
@@ -1074,7 +1145,7 @@ fct_journal_retry (fct_journal_t *j, int scope, const char *id, const char *tile
   sqlite3_finalize (s);
   if (rc != SQLITE_DONE)
     return fct_jerr (j, err, "retry");
-  *changed = (size_t) sqlite3_changes (j->db);
+  *changed = (size_t)sqlite3_changes (j->db);
   *status = 200;
   return 0;
 }
@@ -1104,20 +1175,21 @@ fct_journal_counts (fct_journal_t *j, fct_journal_counts_t *c, fct_err_t *err)
   if (!s)
     return -1;
   int rc;
-  while ((rc = sqlite3_step (s)) == SQLITE_ROW) {
-    const char *st = (const char *) sqlite3_column_text (s, 0);
-    uint64_t n = (uint64_t) sqlite3_column_int64 (s, 1);
-    if (!strcmp (st, "queued"))
-      c->queued = n;
-    else if (!strcmp (st, "leased"))
-      c->leased = n;
-    else if (!strcmp (st, "done"))
-      c->done = n;
-    else if (!strcmp (st, "held"))
-      c->held = n;
-    else if (!strcmp (st, "canceled"))
-      c->canceled = n;
-  }
+  while ((rc = sqlite3_step (s)) == SQLITE_ROW)
+    {
+      const char *st = (const char *)sqlite3_column_text (s, 0);
+      uint64_t n = (uint64_t)sqlite3_column_int64 (s, 1);
+      if (!strcmp (st, "queued"))
+        c->queued = n;
+      else if (!strcmp (st, "leased"))
+        c->leased = n;
+      else if (!strcmp (st, "done"))
+        c->done = n;
+      else if (!strcmp (st, "held"))
+        c->held = n;
+      else if (!strcmp (st, "canceled"))
+        c->canceled = n;
+    }
   sqlite3_reset (s);
   if (rc != SQLITE_DONE)
     return fct_jerr (j, err, "count jobs");
@@ -1125,7 +1197,7 @@ fct_journal_counts (fct_journal_t *j, fct_journal_counts_t *c, fct_err_t *err)
   if (!s)
     return -1;
   if (sqlite3_step (s) == SQLITE_ROW)
-    c->duplicates = (uint64_t) sqlite3_column_int64 (s, 0);
+    c->duplicates = (uint64_t)sqlite3_column_int64 (s, 0);
   sqlite3_reset (s);
   return 0;
 }

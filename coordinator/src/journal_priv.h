@@ -10,7 +10,8 @@
 /* Statements are prepared once (SQLITE_PREPARE_PERSISTENT) and reused. */
 #define JQ_MAX 64
 
-struct fct_journal {
+struct fct_journal
+{
   sqlite3 *db;
   char path[1024];
   fct_journal_policy_t policy;

@@ -21,7 +21,7 @@ col_string (fct_jw_t *w, const char *key, sqlite3_stmt *s, int col)
 {
   const unsigned char *t = sqlite3_column_text (s, col);
   fct_jw_key (w, key);
-  fct_jw_string (w, t ? (const char *) t : "");
+  fct_jw_string (w, t ? (const char *)t : "");
 }
 
 static void
@@ -35,10 +35,11 @@ static sqlite3_stmt *
 prep (fct_journal_t *j, const char *sql, fct_err_t *err)
 {
   sqlite3_stmt *s = NULL;
-  if (sqlite3_prepare_v2 (j->db, sql, -1, &s, NULL) != SQLITE_OK) {
-    fct_jerr (j, err, "prepare status");
-    return NULL;
-  }
+  if (sqlite3_prepare_v2 (j->db, sql, -1, &s, NULL) != SQLITE_OK)
+    {
+      fct_jerr (j, err, "prepare status");
+      return NULL;
+    }
   return s;
 }
 
@@ -59,23 +60,25 @@ counts (fct_journal_t *j, fct_jw_t *w, const char *where, const char *id, const 
   long long n[5] = { 0 };
   static const char *const NAMES[5] = { "queued", "leased", "done", "held", "canceled" };
   int rc;
-  while ((rc = sqlite3_step (s)) == SQLITE_ROW) {
-    const char *st = (const char *) sqlite3_column_text (s, 0);
-    for (int k = 0; k < 5; k++)
-      if (st && !strcmp (st, NAMES[k]))
-        n[k] = sqlite3_column_int64 (s, 1);
-  }
+  while ((rc = sqlite3_step (s)) == SQLITE_ROW)
+    {
+      const char *st = (const char *)sqlite3_column_text (s, 0);
+      for (int k = 0; k < 5; k++)
+        if (st && !strcmp (st, NAMES[k]))
+          n[k] = sqlite3_column_int64 (s, 1);
+    }
   sqlite3_finalize (s);
   if (rc != SQLITE_DONE)
     return fct_jerr (j, err, "count jobs");
   fct_jw_key (w, "jobs");
   fct_jw_object_begin (w);
   long long total = 0;
-  for (int k = 0; k < 5; k++) {
-    fct_jw_key (w, NAMES[k]);
-    fct_jw_int (w, n[k]);
-    total += n[k];
-  }
+  for (int k = 0; k < 5; k++)
+    {
+      fct_jw_key (w, NAMES[k]);
+      fct_jw_int (w, n[k]);
+      total += n[k];
+    }
   fct_jw_key (w, "total");
   fct_jw_int (w, total);
   fct_jw_object_end (w);
@@ -105,35 +108,37 @@ paintings (fct_journal_t *j, fct_jw_t *w, const char *where, const char *id, fct
   fct_jw_key (w, "paintings");
   fct_jw_array_begin (w);
   int rc, count = 0;
-  while ((rc = sqlite3_step (s)) == SQLITE_ROW && count < FCT_JOURNAL_LIST_MAX) {
-    count++;
-    fct_jw_object_begin (w);
-    col_string (w, "painting", s, 0);
-    col_string (w, "collection", s, 1);
-    col_int (w, "priority", s, 2);
-    col_int (w, "tiles_expected", s, 3);
-    col_string (w, "info", s, 4);
-    col_int (w, "total", s, 5);
-    col_int (w, "done", s, 6);
-    col_int (w, "held", s, 7);
-    col_int (w, "leased", s, 8);
-    col_int (w, "canceled", s, 9);
-    col_int (w, "tiles_done", s, 10);
-    /* Every declared tile fitted: the painting stages may start. */
-    fct_jw_key (w, "tiles_complete");
-    fct_jw_bool (w, sqlite3_column_int64 (s, 3) > 0
-                      && sqlite3_column_int64 (s, 10) >= sqlite3_column_int64 (s, 3));
-    fct_jw_object_end (w);
-  }
+  while ((rc = sqlite3_step (s)) == SQLITE_ROW && count < FCT_JOURNAL_LIST_MAX)
+    {
+      count++;
+      fct_jw_object_begin (w);
+      col_string (w, "painting", s, 0);
+      col_string (w, "collection", s, 1);
+      col_int (w, "priority", s, 2);
+      col_int (w, "tiles_expected", s, 3);
+      col_string (w, "info", s, 4);
+      col_int (w, "total", s, 5);
+      col_int (w, "done", s, 6);
+      col_int (w, "held", s, 7);
+      col_int (w, "leased", s, 8);
+      col_int (w, "canceled", s, 9);
+      col_int (w, "tiles_done", s, 10);
+      /* Every declared tile fitted: the painting stages may start. */
+      fct_jw_key (w, "tiles_complete");
+      fct_jw_bool (w, sqlite3_column_int64 (s, 3) > 0
+                          && sqlite3_column_int64 (s, 10) >= sqlite3_column_int64 (s, 3));
+      fct_jw_object_end (w);
+    }
   bool truncated = rc == SQLITE_ROW;
   sqlite3_finalize (s);
   if (rc != SQLITE_DONE && rc != SQLITE_ROW)
     return fct_jerr (j, err, "list paintings");
   fct_jw_array_end (w);
-  if (truncated) {
-    fct_jw_key (w, "paintings_truncated");
-    fct_jw_bool (w, true);
-  }
+  if (truncated)
+    {
+      fct_jw_key (w, "paintings_truncated");
+      fct_jw_bool (w, true);
+    }
   return 0;
 }
 
@@ -151,17 +156,18 @@ files (fct_journal_t *j, fct_jw_t *w, const char *key, const char *job, int role
   fct_jw_key (w, key);
   fct_jw_array_begin (w);
   int rc;
-  while ((rc = sqlite3_step (s)) == SQLITE_ROW) {
-    fct_jw_object_begin (w);
-    col_string (w, "name", s, 0);
-    col_int (w, "size", s, 1);
-    char hex[2 * FCT_SHA_LEN + 1] = "";
-    if (sqlite3_column_bytes (s, 2) == FCT_SHA_LEN)
-      fct_proto_hex (sqlite3_column_blob (s, 2), hex);
-    fct_jw_key (w, "sha256");
-    fct_jw_string (w, hex);
-    fct_jw_object_end (w);
-  }
+  while ((rc = sqlite3_step (s)) == SQLITE_ROW)
+    {
+      fct_jw_object_begin (w);
+      col_string (w, "name", s, 0);
+      col_int (w, "size", s, 1);
+      char hex[2 * FCT_SHA_LEN + 1] = "";
+      if (sqlite3_column_bytes (s, 2) == FCT_SHA_LEN)
+        fct_proto_hex (sqlite3_column_blob (s, 2), hex);
+      fct_jw_key (w, "sha256");
+      fct_jw_string (w, hex);
+      fct_jw_object_end (w);
+    }
   sqlite3_finalize (s);
   fct_jw_array_end (w);
   if (rc != SQLITE_DONE)
@@ -169,9 +175,9 @@ files (fct_journal_t *j, fct_jw_t *w, const char *key, const char *job, int role
   return 0;
 }
 
-#define JOB_COLS                                                                                 \
-  "j.id, j.kind, coalesce (p.collection, ''), j.painting, j.tile, j.state, j.attempt, "        \
-  "j.failures, j.max_attempts, j.reason, j.worker, j.lease_expires_ms, j.not_before_ms, "      \
+#define JOB_COLS                                                                                   \
+  "j.id, j.kind, coalesce (p.collection, ''), j.painting, j.tile, j.state, j.attempt, "            \
+  "j.failures, j.max_attempts, j.reason, j.worker, j.lease_expires_ms, j.not_before_ms, "          \
   "j.permille, j.note, j.duplicates, j.priority"
 
 /* One job as an object; detail adds files, report and events. */
@@ -191,7 +197,7 @@ job_object (fct_journal_t *j, fct_jw_t *w, sqlite3_stmt *s, int64_t now, bool de
   col_int (w, "max_attempts", s, 8);
   col_string (w, "reason", s, 9);
   col_string (w, "worker", s, 10);
-  const char *state = (const char *) sqlite3_column_text (s, 5);
+  const char *state = (const char *)sqlite3_column_text (s, 5);
   int64_t lease = sqlite3_column_int64 (s, 11), nb = sqlite3_column_int64 (s, 12);
   fct_jw_key (w, "lease_left_ms");
   fct_jw_int (w, state && !strcmp (state, "leased") && lease > now ? lease - now : 0);
@@ -201,43 +207,46 @@ job_object (fct_journal_t *j, fct_jw_t *w, sqlite3_stmt *s, int64_t now, bool de
   col_string (w, "note", s, 14);
   col_int (w, "duplicates", s, 15);
   col_int (w, "priority", s, 16);
-  if (detail) {
-    char id[FCT_PROTO_ID_MAX + 1];
-    snprintf (id, sizeof id, "%s", (const char *) sqlite3_column_text (s, 0));
-    if (files (j, w, "inputs", id, 0, err) || files (j, w, "outputs", id, 1, err))
-      return -1;
-    sqlite3_stmt *r = prep (j, "SELECT report, attempt, worker FROM results WHERE job = ?1", err);
-    if (!r)
-      return -1;
-    sqlite3_bind_text (r, 1, id, -1, SQLITE_TRANSIENT);
-    if (sqlite3_step (r) == SQLITE_ROW) {
-      col_string (w, "report", r, 0);
-      col_int (w, "result_attempt", r, 1);
-      col_string (w, "result_worker", r, 2);
+  if (detail)
+    {
+      char id[FCT_PROTO_ID_MAX + 1];
+      snprintf (id, sizeof id, "%s", (const char *)sqlite3_column_text (s, 0));
+      if (files (j, w, "inputs", id, 0, err) || files (j, w, "outputs", id, 1, err))
+        return -1;
+      sqlite3_stmt *r = prep (j, "SELECT report, attempt, worker FROM results WHERE job = ?1", err);
+      if (!r)
+        return -1;
+      sqlite3_bind_text (r, 1, id, -1, SQLITE_TRANSIENT);
+      if (sqlite3_step (r) == SQLITE_ROW)
+        {
+          col_string (w, "report", r, 0);
+          col_int (w, "result_attempt", r, 1);
+          col_string (w, "result_worker", r, 2);
+        }
+      sqlite3_finalize (r);
+      sqlite3_stmt *e = prep (j,
+                              "SELECT t_ms, what, attempt, worker, text FROM (SELECT * FROM events "
+                              "WHERE job = ?1 ORDER BY seq DESC LIMIT ?2) ORDER BY seq",
+                              err);
+      if (!e)
+        return -1;
+      sqlite3_bind_text (e, 1, id, -1, SQLITE_TRANSIENT);
+      sqlite3_bind_int (e, 2, EVENTS_MAX);
+      fct_jw_key (w, "events");
+      fct_jw_array_begin (w);
+      while (sqlite3_step (e) == SQLITE_ROW)
+        {
+          fct_jw_object_begin (w);
+          col_int (w, "t", e, 0);
+          col_string (w, "what", e, 1);
+          col_int (w, "attempt", e, 2);
+          col_string (w, "worker", e, 3);
+          col_string (w, "text", e, 4);
+          fct_jw_object_end (w);
+        }
+      sqlite3_finalize (e);
+      fct_jw_array_end (w);
     }
-    sqlite3_finalize (r);
-    sqlite3_stmt *e = prep (j,
-                            "SELECT t_ms, what, attempt, worker, text FROM (SELECT * FROM events "
-                            "WHERE job = ?1 ORDER BY seq DESC LIMIT ?2) ORDER BY seq",
-                            err);
-    if (!e)
-      return -1;
-    sqlite3_bind_text (e, 1, id, -1, SQLITE_TRANSIENT);
-    sqlite3_bind_int (e, 2, EVENTS_MAX);
-    fct_jw_key (w, "events");
-    fct_jw_array_begin (w);
-    while (sqlite3_step (e) == SQLITE_ROW) {
-      fct_jw_object_begin (w);
-      col_int (w, "t", e, 0);
-      col_string (w, "what", e, 1);
-      col_int (w, "attempt", e, 2);
-      col_string (w, "worker", e, 3);
-      col_string (w, "text", e, 4);
-      fct_jw_object_end (w);
-    }
-    sqlite3_finalize (e);
-    fct_jw_array_end (w);
-  }
   fct_jw_object_end (w);
   return 0;
 }
@@ -261,22 +270,25 @@ job_list (fct_journal_t *j, fct_jw_t *w, const char *where, const char *id, cons
   fct_jw_key (w, "job_list");
   fct_jw_array_begin (w);
   int rc, count = 0;
-  while ((rc = sqlite3_step (s)) == SQLITE_ROW && count < FCT_JOURNAL_LIST_MAX) {
-    count++;
-    if (job_object (j, w, s, now, detail, err)) {
-      sqlite3_finalize (s);
-      return -1;
+  while ((rc = sqlite3_step (s)) == SQLITE_ROW && count < FCT_JOURNAL_LIST_MAX)
+    {
+      count++;
+      if (job_object (j, w, s, now, detail, err))
+        {
+          sqlite3_finalize (s);
+          return -1;
+        }
     }
-  }
   bool truncated = rc == SQLITE_ROW;
   sqlite3_finalize (s);
   fct_jw_array_end (w);
   if (rc != SQLITE_DONE && rc != SQLITE_ROW)
     return fct_jerr (j, err, "list jobs");
-  if (truncated) {
-    fct_jw_key (w, "truncated");
-    fct_jw_bool (w, true);
-  }
+  if (truncated)
+    {
+      fct_jw_key (w, "truncated");
+      fct_jw_bool (w, true);
+    }
   return 0;
 }
 
@@ -285,87 +297,98 @@ fct_journal_status (fct_journal_t *j, int scope, const char *id, const char *til
                     int64_t now_ms, fct_jw_t *w, int *status, fct_err_t *err)
 {
   *status = 200;
-  switch (scope) {
-  case FCT_SCOPE_FARM:
-    if (counts (j, w, "1", NULL, NULL, err) || paintings (j, w, "1", NULL, err))
-      return -1;
-    if ((flags & FCT_STATUS_JOBS) && job_list (j, w, "1", NULL, NULL, now_ms, false, err))
-      return -1;
-    return 0;
-  case FCT_SCOPE_COLLECTION: {
-    sqlite3_stmt *s = prep (j, "SELECT 1 FROM collections WHERE id = ?1", err);
-    if (!s)
-      return -1;
-    sqlite3_bind_text (s, 1, id, -1, SQLITE_TRANSIENT);
-    bool found = sqlite3_step (s) == SQLITE_ROW;
-    sqlite3_finalize (s);
-    if (!found) {
-      *status = 404;
+  switch (scope)
+    {
+    case FCT_SCOPE_FARM:
+      if (counts (j, w, "1", NULL, NULL, err) || paintings (j, w, "1", NULL, err))
+        return -1;
+      if ((flags & FCT_STATUS_JOBS) && job_list (j, w, "1", NULL, NULL, now_ms, false, err))
+        return -1;
       return 0;
+    case FCT_SCOPE_COLLECTION:
+      {
+        sqlite3_stmt *s = prep (j, "SELECT 1 FROM collections WHERE id = ?1", err);
+        if (!s)
+          return -1;
+        sqlite3_bind_text (s, 1, id, -1, SQLITE_TRANSIENT);
+        bool found = sqlite3_step (s) == SQLITE_ROW;
+        sqlite3_finalize (s);
+        if (!found)
+          {
+            *status = 404;
+            return 0;
+          }
+        fct_jw_key (w, "collection");
+        fct_jw_string (w, id);
+        const char *where = "painting IN (SELECT id FROM paintings WHERE collection = ?1)";
+        if (counts (j, w, where, id, NULL, err) || paintings (j, w, "p.collection = ?1", id, err))
+          return -1;
+        if ((flags & FCT_STATUS_JOBS)
+            && job_list (j, w, "p.collection = ?1", id, NULL, now_ms, false, err))
+          return -1;
+        return 0;
+      }
+    case FCT_SCOPE_PAINTING:
+      {
+        sqlite3_stmt *s = prep (j, "SELECT 1 FROM paintings WHERE id = ?1", err);
+        if (!s)
+          return -1;
+        sqlite3_bind_text (s, 1, id, -1, SQLITE_TRANSIENT);
+        bool found = sqlite3_step (s) == SQLITE_ROW;
+        sqlite3_finalize (s);
+        if (!found)
+          {
+            *status = 404;
+            return 0;
+          }
+        if (counts (j, w, "painting = ?1", id, NULL, err) || paintings (j, w, "p.id = ?1", id, err))
+          return -1;
+        if ((flags & FCT_STATUS_JOBS)
+            && job_list (j, w, "j.painting = ?1", id, NULL, now_ms, false, err))
+          return -1;
+        return 0;
+      }
+    case FCT_SCOPE_TILE:
+      {
+        sqlite3_stmt *s = prep (j, "SELECT 1 FROM jobs WHERE painting = ?1 AND tile = ?2", err);
+        if (!s)
+          return -1;
+        sqlite3_bind_text (s, 1, id, -1, SQLITE_TRANSIENT);
+        sqlite3_bind_text (s, 2, tile, -1, SQLITE_TRANSIENT);
+        bool found = sqlite3_step (s) == SQLITE_ROW;
+        sqlite3_finalize (s);
+        if (!found)
+          {
+            *status = 404;
+            return 0;
+          }
+        return job_list (j, w, "j.painting = ?1 AND j.tile = ?2", id, tile, now_ms, true, err);
+      }
+    case FCT_SCOPE_JOB:
+      {
+        sqlite3_stmt *s
+            = prep (j,
+                    "SELECT " JOB_COLS " FROM jobs j JOIN paintings p ON p.id = j.painting "
+                    "WHERE j.id = ?1",
+                    err);
+        if (!s)
+          return -1;
+        sqlite3_bind_text (s, 1, id, -1, SQLITE_TRANSIENT);
+        int rc = sqlite3_step (s);
+        if (rc != SQLITE_ROW)
+          {
+            sqlite3_finalize (s);
+            if (rc != SQLITE_DONE)
+              return fct_jerr (j, err, "read job");
+            *status = 404;
+            return 0;
+          }
+        fct_jw_key (w, "job");
+        rc = job_object (j, w, s, now_ms, true, err);
+        sqlite3_finalize (s);
+        return rc;
+      }
+    default:
+      return fct_err_set (err, FCT_EINVAL, "status: scope %d is not one of farm..job", scope);
     }
-    fct_jw_key (w, "collection");
-    fct_jw_string (w, id);
-    const char *where = "painting IN (SELECT id FROM paintings WHERE collection = ?1)";
-    if (counts (j, w, where, id, NULL, err) || paintings (j, w, "p.collection = ?1", id, err))
-      return -1;
-    if ((flags & FCT_STATUS_JOBS)
-        && job_list (j, w, "p.collection = ?1", id, NULL, now_ms, false, err))
-      return -1;
-    return 0;
-  }
-  case FCT_SCOPE_PAINTING: {
-    sqlite3_stmt *s = prep (j, "SELECT 1 FROM paintings WHERE id = ?1", err);
-    if (!s)
-      return -1;
-    sqlite3_bind_text (s, 1, id, -1, SQLITE_TRANSIENT);
-    bool found = sqlite3_step (s) == SQLITE_ROW;
-    sqlite3_finalize (s);
-    if (!found) {
-      *status = 404;
-      return 0;
-    }
-    if (counts (j, w, "painting = ?1", id, NULL, err) || paintings (j, w, "p.id = ?1", id, err))
-      return -1;
-    if ((flags & FCT_STATUS_JOBS) && job_list (j, w, "j.painting = ?1", id, NULL, now_ms, false, err))
-      return -1;
-    return 0;
-  }
-  case FCT_SCOPE_TILE: {
-    sqlite3_stmt *s = prep (j, "SELECT 1 FROM jobs WHERE painting = ?1 AND tile = ?2", err);
-    if (!s)
-      return -1;
-    sqlite3_bind_text (s, 1, id, -1, SQLITE_TRANSIENT);
-    sqlite3_bind_text (s, 2, tile, -1, SQLITE_TRANSIENT);
-    bool found = sqlite3_step (s) == SQLITE_ROW;
-    sqlite3_finalize (s);
-    if (!found) {
-      *status = 404;
-      return 0;
-    }
-    return job_list (j, w, "j.painting = ?1 AND j.tile = ?2", id, tile, now_ms, true, err);
-  }
-  case FCT_SCOPE_JOB: {
-    sqlite3_stmt *s = prep (j,
-                            "SELECT " JOB_COLS " FROM jobs j JOIN paintings p ON p.id = j.painting "
-                            "WHERE j.id = ?1",
-                            err);
-    if (!s)
-      return -1;
-    sqlite3_bind_text (s, 1, id, -1, SQLITE_TRANSIENT);
-    int rc = sqlite3_step (s);
-    if (rc != SQLITE_ROW) {
-      sqlite3_finalize (s);
-      if (rc != SQLITE_DONE)
-        return fct_jerr (j, err, "read job");
-      *status = 404;
-      return 0;
-    }
-    fct_jw_key (w, "job");
-    rc = job_object (j, w, s, now_ms, true, err);
-    sqlite3_finalize (s);
-    return rc;
-  }
-  default:
-    return fct_err_set (err, FCT_EINVAL, "status: scope %d is not one of farm..job", scope);
-  }
 }

@@ -27,12 +27,13 @@ pattern (size_t n, unsigned seed)
 {
   uint8_t *p = malloc (n);
   uint32_t x = seed * 2654435761u + 1;
-  for (size_t i = 0; i < n; i++) {
-    x ^= x << 13;
-    x ^= x >> 17;
-    x ^= x << 5;
-    p[i] = (uint8_t) x;
-  }
+  for (size_t i = 0; i < n; i++)
+    {
+      x ^= x << 13;
+      x ^= x >> 17;
+      x ^= x << 5;
+      p[i] = (uint8_t)x;
+    }
   return p;
 }
 
@@ -42,13 +43,14 @@ upload (fct_blobstore_t *bs, const char *owner, const uint8_t sha[32], const uin
 {
   int status = -1;
   char note[256];
-  for (size_t off = from; off < to; off += CHUNK) {
-    size_t len = to - off < CHUNK ? to - off : CHUNK;
-    fct_blobstore_put_chunk (bs, owner, strlen (owner), sha, off, data + off, len, &status, next,
-                             note, sizeof note);
-    if (status != FCT_PUTACK_MORE)
-      break;
-  }
+  for (size_t off = from; off < to; off += CHUNK)
+    {
+      size_t len = to - off < CHUNK ? to - off : CHUNK;
+      fct_blobstore_put_chunk (bs, owner, strlen (owner), sha, off, data + off, len, &status, next,
+                               note, sizeof note);
+      if (status != FCT_PUTACK_MORE)
+        break;
+    }
   return status;
 }
 
@@ -56,7 +58,7 @@ int
 main (void)
 {
   char root[256];
-  snprintf (root, sizeof root, "/tmp/fct_blobstore_%ld", (long) getpid ());
+  snprintf (root, sizeof root, "/tmp/fct_blobstore_%ld", (long)getpid ());
   fct_err_t err;
   fct_err_clear (&err);
   fct_blobstore_t *bs = NULL;
@@ -70,23 +72,23 @@ main (void)
   int status;
   uint64_t offset, next, size;
   char note[256];
-  REQUIRE (fct_blobstore_put_begin (bs, "peerA", 5, sha, SIZE, &status, &offset, note, sizeof note,
-                                    &err)
-           == 0);
+  REQUIRE (
+      fct_blobstore_put_begin (bs, "peerA", 5, sha, SIZE, &status, &offset, note, sizeof note, &err)
+      == 0);
   CHECK (status == FCT_PUT_SEND && offset == 0);
   CHECK (upload (bs, "peerA", sha, data, 0, 2 * CHUNK, &next) == FCT_PUTACK_MORE);
   CHECK (!fct_blobstore_has (bs, sha, NULL)); /* not visible before the end */
   /* Another connection may not interleave. */
-  REQUIRE (fct_blobstore_put_begin (bs, "peerB", 5, sha, SIZE, &status, &offset, note, sizeof note,
-                                    &err)
-           == 0);
+  REQUIRE (
+      fct_blobstore_put_begin (bs, "peerB", 5, sha, SIZE, &status, &offset, note, sizeof note, &err)
+      == 0);
   CHECK (status == FCT_PUT_REFUSED && strstr (note, "another connection"));
   /* Out of order: resync, then resume from the partial file. */
   fct_blobstore_put_chunk (bs, "peerA", 5, sha, 5, data + 5, 10, &status, &next, note, sizeof note);
   CHECK (status == FCT_PUTACK_RESYNC && next == 2 * CHUNK);
-  REQUIRE (fct_blobstore_put_begin (bs, "peerA", 5, sha, SIZE, &status, &offset, note, sizeof note,
-                                    &err)
-           == 0);
+  REQUIRE (
+      fct_blobstore_put_begin (bs, "peerA", 5, sha, SIZE, &status, &offset, note, sizeof note, &err)
+      == 0);
   CHECK (status == FCT_PUT_SEND && offset == 2 * CHUNK);
   CHECK (upload (bs, "peerA", sha, data, offset, SIZE, &next) == FCT_PUTACK_STORED);
   CHECK (next == SIZE);
@@ -98,9 +100,9 @@ main (void)
   REQUIRE (fct_sha256_file (path, got, &size, &err) == 0);
   CHECK (memcmp (got, sha, 32) == 0 && size == SIZE);
   /* Already present. */
-  REQUIRE (fct_blobstore_put_begin (bs, "peerB", 5, sha, SIZE, &status, &offset, note, sizeof note,
-                                    &err)
-           == 0);
+  REQUIRE (
+      fct_blobstore_put_begin (bs, "peerB", 5, sha, SIZE, &status, &offset, note, sizeof note, &err)
+      == 0);
   CHECK (status == FCT_PUT_PRESENT);
 
   /* Reads: exact, short at the end, range, absent. */
@@ -136,30 +138,30 @@ main (void)
   fct_blobstore_put_chunk (bs, "peerZ", 5, sha, 0, data, 10, &status, &next, note, sizeof note);
   CHECK (status == FCT_PUTACK_RESYNC);
   uint8_t s2[32] = { 2 }, s3[32] = { 3 };
-  REQUIRE (fct_blobstore_put_begin (bs, "peerD", 5, s2, 100, &status, &offset, note, sizeof note,
-                                    &err)
-           == 0);
+  REQUIRE (
+      fct_blobstore_put_begin (bs, "peerD", 5, s2, 100, &status, &offset, note, sizeof note, &err)
+      == 0);
   CHECK (status == FCT_PUT_SEND);
-  REQUIRE (fct_blobstore_put_begin (bs, "peerD", 5, s3, 100, &status, &offset, note, sizeof note,
-                                    &err)
-           == 0);
+  REQUIRE (
+      fct_blobstore_put_begin (bs, "peerD", 5, s3, 100, &status, &offset, note, sizeof note, &err)
+      == 0);
   CHECK (status == FCT_PUT_REFUSED && strstr (note, "uploads in progress"));
   fct_blobstore_drop_owner (bs, "peerC", 5);
-  REQUIRE (fct_blobstore_put_begin (bs, "peerD", 5, s3, 100, &status, &offset, note, sizeof note,
-                                    &err)
-           == 0);
+  REQUIRE (
+      fct_blobstore_put_begin (bs, "peerD", 5, s3, 100, &status, &offset, note, sizeof note, &err)
+      == 0);
   CHECK (status == FCT_PUT_SEND);
 
   /* Size 0: only the empty digest. */
   uint8_t empty[32];
   REQUIRE (fct_sha256 (NULL, 0, empty, &err) == 0);
-  REQUIRE (fct_blobstore_put_begin (bs, "peerE", 5, empty, 0, &status, &offset, note, sizeof note,
-                                    &err)
-           == 0);
+  REQUIRE (
+      fct_blobstore_put_begin (bs, "peerE", 5, empty, 0, &status, &offset, note, sizeof note, &err)
+      == 0);
   CHECK (status == FCT_PUT_PRESENT && fct_blobstore_has (bs, empty, &size) && size == 0);
-  REQUIRE (fct_blobstore_put_begin (bs, "peerE", 5, s2, 0, &status, &offset, note, sizeof note,
-                                    &err)
-           == 0);
+  REQUIRE (
+      fct_blobstore_put_begin (bs, "peerE", 5, s2, 0, &status, &offset, note, sizeof note, &err)
+      == 0);
   CHECK (status == FCT_PUT_REFUSED);
 
   /* put_bytes: the name is the digest. */

@@ -14,10 +14,10 @@
  * exact: no tolerance beyond the documented jitter window [d/2, d].
  */
 #include <signal.h>
+#include <sqlite3.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-#include <sqlite3.h>
 #include <sys/wait.h>
 #include <time.h>
 #include <unistd.h>
@@ -30,8 +30,8 @@
 static char dir[256];
 
 static void
-submit_msg (fct_msg_t *m, const char *job, const char *painting, const char *params,
-            fct_entry_t *e, size_t ne)
+submit_msg (fct_msg_t *m, const char *job, const char *painting, const char *params, fct_entry_t *e,
+            size_t ne)
 {
   fct_msg_init (m, FCT_CMD_SUBMIT);
   m->req = 1;
@@ -337,65 +337,68 @@ test_lifecycle (void)
 static void
 test_crash (void)
 {
-  uint64_t seed = (uint64_t) getpid () * 2654435761u;
-  fprintf (stderr, "test_crash seed %llu\n", (unsigned long long) seed);
-  for (int round = 0; round < 5; round++) {
-    char path[512];
-    snprintf (path, sizeof path, "%s/crash%d.db", dir, round);
-    int fds[2];
-    REQUIRE (pipe (fds) == 0);
-    pid_t pid = fork ();
-    REQUIRE (pid >= 0);
-    if (pid == 0) {
+  uint64_t seed = (uint64_t)getpid () * 2654435761u;
+  fprintf (stderr, "test_crash seed %llu\n", (unsigned long long)seed);
+  for (int round = 0; round < 5; round++)
+    {
+      char path[512];
+      snprintf (path, sizeof path, "%s/crash%d.db", dir, round);
+      int fds[2];
+      REQUIRE (pipe (fds) == 0);
+      pid_t pid = fork ();
+      REQUIRE (pid >= 0);
+      if (pid == 0)
+        {
+          close (fds[0]);
+          fct_journal_t *j = NULL;
+          fct_err_t err;
+          fct_err_clear (&err);
+          if (fct_journal_open (path, NULL, &j, &err))
+            _exit (3);
+          for (int i = 0;; i++)
+            {
+              char id[32];
+              snprintf (id, sizeof id, "job%06d", i);
+              if (submit (j, id, "P", "{}", 1000 + i) != 201)
+                _exit (4);
+              /* Acknowledge only after the commit returned. */
+              if (write (fds[1], &i, sizeof i) != sizeof i)
+                _exit (5);
+            }
+        }
+      close (fds[1]);
+      /* Wait for the first acknowledgement (the schema is created), then kill
+       * at a random moment within the next 100 ms: fsync-bound commits take
+       * a few ms each, so the kill lands inside some commit or between one
+       * and its acknowledgement. */
+      int last = -1, v;
+      if (read (fds[0], &v, sizeof v) == sizeof v)
+        last = v;
+      seed = seed * 6364136223846793005ull + 1442695040888963407ull;
+      usleep ((useconds_t)((seed >> 33) % 100000));
+      kill (pid, SIGKILL);
+      while (read (fds[0], &v, sizeof v) == sizeof v)
+        last = v;
       close (fds[0]);
+      int wst;
+      waitpid (pid, &wst, 0);
+      CHECK (WIFSIGNALED (wst));
       fct_journal_t *j = NULL;
       fct_err_t err;
       fct_err_clear (&err);
-      if (fct_journal_open (path, NULL, &j, &err))
-        _exit (3);
-      for (int i = 0;; i++) {
-        char id[32];
-        snprintf (id, sizeof id, "job%06d", i);
-        if (submit (j, id, "P", "{}", 1000 + i) != 201)
-          _exit (4);
-        /* Acknowledge only after the commit returned. */
-        if (write (fds[1], &i, sizeof i) != sizeof i)
-          _exit (5);
-      }
+      REQUIRE (fct_journal_open (path, NULL, &j, &err) == 0);
+      CHECK (fct_journal_check (j, &err) == 0);
+      fct_journal_counts_t c;
+      REQUIRE (fct_journal_counts (j, &c, &err) == 0);
+      /* Every acknowledged job is there; at most one more (committed, not yet
+       * acknowledged when the kill came). */
+      CHECK_MSG (last >= 0 && c.queued >= (uint64_t)last + 1 && c.queued <= (uint64_t)last + 2,
+                 "round %d: acknowledged %d, found %llu", round, last + 1,
+                 (unsigned long long)c.queued);
+      fprintf (stderr, "crash round %d: %d acknowledged, %llu in the journal\n", round, last + 1,
+               (unsigned long long)c.queued);
+      fct_journal_close (&j);
     }
-    close (fds[1]);
-    /* Wait for the first acknowledgement (the schema is created), then kill
-     * at a random moment within the next 100 ms: fsync-bound commits take
-     * a few ms each, so the kill lands inside some commit or between one
-     * and its acknowledgement. */
-    int last = -1, v;
-    if (read (fds[0], &v, sizeof v) == sizeof v)
-      last = v;
-    seed = seed * 6364136223846793005ull + 1442695040888963407ull;
-    usleep ((useconds_t) ((seed >> 33) % 100000));
-    kill (pid, SIGKILL);
-    while (read (fds[0], &v, sizeof v) == sizeof v)
-      last = v;
-    close (fds[0]);
-    int wst;
-    waitpid (pid, &wst, 0);
-    CHECK (WIFSIGNALED (wst));
-    fct_journal_t *j = NULL;
-    fct_err_t err;
-    fct_err_clear (&err);
-    REQUIRE (fct_journal_open (path, NULL, &j, &err) == 0);
-    CHECK (fct_journal_check (j, &err) == 0);
-    fct_journal_counts_t c;
-    REQUIRE (fct_journal_counts (j, &c, &err) == 0);
-    /* Every acknowledged job is there; at most one more (committed, not yet
-     * acknowledged when the kill came). */
-    CHECK_MSG (last >= 0 && c.queued >= (uint64_t) last + 1 && c.queued <= (uint64_t) last + 2,
-               "round %d: acknowledged %d, found %llu", round, last + 1,
-               (unsigned long long) c.queued);
-    fprintf (stderr, "crash round %d: %d acknowledged, %llu in the journal\n", round, last + 1,
-             (unsigned long long) c.queued);
-    fct_journal_close (&j);
-  }
 }
 
 /* Leasing reads the queue index: the cost of a lease does not grow with
@@ -413,29 +416,31 @@ test_scale (void)
   fct_err_clear (&err);
   REQUIRE (fct_journal_open (path, NULL, &j, &err) == 0);
   REQUIRE (fct_journal_begin (j, &err) == 0);
-  for (int i = 0; i < 20000; i++) {
-    fct_msg_t m;
-    char id[32];
-    snprintf (id, sizeof id, "s%05d", i);
-    submit_msg (&m, id, i % 2 ? "PA" : "PB", "{}", NULL, 0);
-    int status;
-    char note[256];
-    REQUIRE (fct_journal_submit (j, &m, 1000, &status, note, sizeof note, &err) == 0);
-  }
+  for (int i = 0; i < 20000; i++)
+    {
+      fct_msg_t m;
+      char id[32];
+      snprintf (id, sizeof id, "s%05d", i);
+      submit_msg (&m, id, i % 2 ? "PA" : "PB", "{}", NULL, 0);
+      int status;
+      char note[256];
+      REQUIRE (fct_journal_submit (j, &m, 1000, &status, note, sizeof note, &err) == 0);
+    }
   REQUIRE (fct_journal_commit (j, &err) == 0);
   struct timespec a, b;
   clock_gettime (CLOCK_MONOTONIC, &a);
   REQUIRE (fct_journal_begin (j, &err) == 0);
-  for (int i = 0; i < 500; i++) {
-    fct_journal_job_t job;
-    REQUIRE (lease (j, "w", 2000, &job));
-    fct_journal_job_clear (&job);
-    int64_t when;
-    REQUIRE (fct_journal_next_ready (j, &when, &err) == 0);
-  }
+  for (int i = 0; i < 500; i++)
+    {
+      fct_journal_job_t job;
+      REQUIRE (lease (j, "w", 2000, &job));
+      fct_journal_job_clear (&job);
+      int64_t when;
+      REQUIRE (fct_journal_next_ready (j, &when, &err) == 0);
+    }
   REQUIRE (fct_journal_commit (j, &err) == 0);
   clock_gettime (CLOCK_MONOTONIC, &b);
-  double secs = (double) (b.tv_sec - a.tv_sec) + (double) (b.tv_nsec - a.tv_nsec) / 1e9;
+  double secs = (double)(b.tv_sec - a.tv_sec) + (double)(b.tv_nsec - a.tv_nsec) / 1e9;
   fprintf (stderr, "500 leases from a queue of 20000: %.3f s\n", secs);
   CHECK (secs < 2.0);
   fct_journal_close (&j);
@@ -444,7 +449,7 @@ test_scale (void)
 int
 main (void)
 {
-  snprintf (dir, sizeof dir, "/tmp/fct_journal_%ld", (long) getpid ());
+  snprintf (dir, sizeof dir, "/tmp/fct_journal_%ld", (long)getpid ());
   fct_err_t err;
   fct_err_clear (&err);
   REQUIRE (fct_mkdir_p (dir, &err) == 0);

@@ -20,7 +20,8 @@
 #include "facture/proto.h"
 #include "facture/sha256.h"
 
-typedef struct {
+typedef struct
+{
   uint8_t header[8];
   fct_buf_t body;
   const uint8_t *data;
@@ -53,11 +54,11 @@ decode_bytes (const uint8_t *header, size_t hlen, const uint8_t *body, size_t bl
               fct_proto_reason_t *reason)
 {
   static const uint8_t empty[1];
-  fct_frame_t fr[3] = { { header, hlen }, { body ? body : empty, blen },
-                        { data ? data : empty, dlen } };
+  fct_frame_t fr[3]
+      = { { header, hlen }, { body ? body : empty, blen }, { data ? data : empty, dlen } };
   fct_err_t err;
   fct_err_clear (&err);
-  return fct_proto_decode (fr, (size_t) nframes, out, reason, &err);
+  return fct_proto_decode (fr, (size_t)nframes, out, reason, &err);
 }
 
 static int
@@ -71,7 +72,7 @@ static void
 fill_sha (uint8_t sha[32], int seed)
 {
   for (int i = 0; i < 32; i++)
-    sha[i] = (uint8_t) (seed * 31 + i * 7);
+    sha[i] = (uint8_t)(seed * 31 + i * 7);
 }
 
 static fct_entry_t ENTRIES[3];
@@ -88,11 +89,12 @@ sample (fct_cmd_t cmd, fct_msg_t *m)
   snprintf (ENTRIES[0].name, sizeof ENTRIES[0].name, "dome.lp");
   snprintf (ENTRIES[1].name, sizeof ENTRIES[1].name, "tiles/r00_c01/img_001.jpg");
   snprintf (ENTRIES[2].name, sizeof ENTRIES[2].name, "flat/img_001.jpg");
-  for (int i = 0; i < 3; i++) {
-    ENTRIES[i].size = 1000u + (uint64_t) i * 8000000u;
-    fill_sha (ENTRIES[i].sha, i);
-    fill_sha (HASHES[i], 10 + i);
-  }
+  for (int i = 0; i < 3; i++)
+    {
+      ENTRIES[i].size = 1000u + (uint64_t)i * 8000000u;
+      fill_sha (ENTRIES[i].sha, i);
+      fill_sha (HASHES[i], 10 + i);
+    }
   snprintf (REFS[0].job, sizeof REFS[0].job, "P1.r00_c00");
   REFS[0].attempt = 2;
   REFS[0].permille = 500;
@@ -100,177 +102,176 @@ sample (fct_cmd_t cmd, fct_msg_t *m)
   REFS[1].attempt = 1;
   REFS[1].permille = 0;
   static const char params[] = "{\"method\": \"robust\", \"flatten\": 20, \"t\": \"\xc3\xa9\"}";
-  switch (cmd) {
-  case FCT_CMD_READY:
-    snprintf (m->worker, sizeof m->worker, "lab-pc-07");
-    m->slots = 1;
-    m->threads = 8;
-    m->mem_mb = 16000;
-    m->heartbeat_ms = 1000;
-    snprintf (m->kinds[0], sizeof m->kinds[0], "fit_tile");
-    snprintf (m->kinds[1], sizeof m->kinds[1], "noop");
-    m->nkinds = 2;
-    m->refs = REFS;
-    m->nrefs = 2;
-    break;
-  case FCT_CMD_WELCOME:
-    m->session = 0x0123456789abcdefull;
-    m->heartbeat_ms = 1000;
-    m->liveness = 3;
-    m->chunk_max = 1 << 20;
-    m->window = 16 << 20;
-    break;
-  case FCT_CMD_HEARTBEAT:
-    m->refs = REFS;
-    m->nrefs = 1;
-    break;
-  case FCT_CMD_DISCONNECT:
-    snprintf (m->text, sizeof m->text, "no session; send READY");
-    break;
-  case FCT_CMD_JOB:
-  case FCT_CMD_SUBMIT:
-    snprintf (m->job, sizeof m->job, "P1.r00_c01");
-    m->attempt = 1;
-    m->lease_ms = 30000;
-    snprintf (m->kind, sizeof m->kind, "fit_tile");
-    snprintf (m->collection, sizeof m->collection, "rijks-2026");
-    snprintf (m->painting, sizeof m->painting, "P1");
-    snprintf (m->tile, sizeof m->tile, "r00_c01");
-    m->priority = 7;
-    m->json = params;
-    m->json_len = strlen (params);
-    m->entries = ENTRIES;
-    m->nentries = 3;
-    m->req = 99;
-    break;
-  case FCT_CMD_PROGRESS:
-    snprintf (m->job, sizeof m->job, "P1.r00_c01");
-    m->attempt = 3;
-    m->permille = 1000;
-    snprintf (m->text, sizeof m->text, "strip 12/12");
-    break;
-  case FCT_CMD_RESULT:
-    snprintf (m->job, sizeof m->job, "P1.r00_c01");
-    m->attempt = 1;
-    m->json = "{\"seconds\": 1.5}";
-    m->json_len = strlen (m->json);
-    m->entries = ENTRIES;
-    m->nentries = 2;
-    break;
-  case FCT_CMD_FAIL:
-    snprintf (m->job, sizeof m->job, "P1.r00_c01");
-    m->attempt = 2;
-    snprintf (m->code, sizeof m->code, "format");
-    snprintf (m->text, sizeof m->text, "tiles/r00_c01/img_042.jpg: truncated JPEG");
-    break;
-  case FCT_CMD_RELEASE:
-  case FCT_CMD_ABORT:
-    snprintf (m->job, sizeof m->job, "P1.r00_c01");
-    m->attempt = 4;
-    snprintf (m->text, sizeof m->text, "SIGTERM");
-    break;
-  case FCT_CMD_JOB_ACK:
-    snprintf (m->job, sizeof m->job, "P1.r00_c01");
-    m->attempt = 4;
-    m->outcome = FCT_OUTCOME_DUPLICATE;
-    break;
-  case FCT_CMD_BLOB_HAVE:
-    m->req = 1;
-    m->hashes = HASHES;
-    m->nhashes = 3;
-    break;
-  case FCT_CMD_BLOB_HAVE_REP:
-    m->req = 1;
-    m->present = PRESENT;
-    m->npresent = 3;
-    break;
-  case FCT_CMD_PUT_BEGIN:
-    m->req = 2;
-    fill_sha (m->sha, 5);
-    m->size = 8123456;
-    break;
-  case FCT_CMD_PUT_STATE:
-    m->req = 2;
-    fill_sha (m->sha, 5);
-    m->status = FCT_PUT_SEND;
-    m->offset = 1 << 20;
-    m->window = 16 << 20;
-    m->chunk_max = 1 << 20;
-    break;
-  case FCT_CMD_PUT_CHUNK:
-    m->req = 3;
-    fill_sha (m->sha, 5);
-    m->offset = 4096;
-    m->data = DATA;
-    m->data_len = sizeof DATA;
-    break;
-  case FCT_CMD_PUT_ACK:
-    m->req = 3;
-    fill_sha (m->sha, 5);
-    m->status = FCT_PUTACK_MORE;
-    m->offset = 9096;
-    break;
-  case FCT_CMD_GET:
-    m->req = 4;
-    fill_sha (m->sha, 6);
-    m->offset = 0;
-    m->length = 1 << 20;
-    break;
-  case FCT_CMD_CHUNK:
-    m->req = 4;
-    fill_sha (m->sha, 6);
-    m->status = FCT_CHUNK_OK;
-    m->offset = 100;
-    m->size = 100 + sizeof DATA;
-    m->data = DATA;
-    m->data_len = sizeof DATA;
-    break;
-  case FCT_CMD_DECLARE:
-    m->req = 5;
-    snprintf (m->collection, sizeof m->collection, "rijks-2026");
-    snprintf (m->painting, sizeof m->painting, "P1");
-    m->tiles_expected = 4;
-    m->priority = 9;
-    m->json = "{\"title\": \"Still life\"}";
-    m->json_len = strlen (m->json);
-    break;
-  case FCT_CMD_STATUS:
-    m->req = 6;
-    m->scope = FCT_SCOPE_TILE;
-    snprintf (m->id, sizeof m->id, "P1");
-    snprintf (m->tile, sizeof m->tile, "r00_c01");
-    m->flags = FCT_STATUS_JOBS;
-    break;
-  case FCT_CMD_CANCEL:
-  case FCT_CMD_RETRY:
-    m->req = 7;
-    m->scope = FCT_SCOPE_PAINTING;
-    snprintf (m->id, sizeof m->id, "P1");
-    break;
-  case FCT_CMD_PRIORITY:
-    m->req = 8;
-    snprintf (m->painting, sizeof m->painting, "P1");
-    m->priority = 0;
-    break;
-  case FCT_CMD_REPLY:
-    m->req = 9;
-    m->status = 201;
-    snprintf (m->text, sizeof m->text, "stored");
-    m->json = "{\"job\": \"P1.r00_c01\"}";
-    m->json_len = strlen (m->json);
-    break;
-  default:
-    break;
-  }
+  switch (cmd)
+    {
+    case FCT_CMD_READY:
+      snprintf (m->worker, sizeof m->worker, "lab-pc-07");
+      m->slots = 1;
+      m->threads = 8;
+      m->mem_mb = 16000;
+      m->heartbeat_ms = 1000;
+      snprintf (m->kinds[0], sizeof m->kinds[0], "fit_tile");
+      snprintf (m->kinds[1], sizeof m->kinds[1], "noop");
+      m->nkinds = 2;
+      m->refs = REFS;
+      m->nrefs = 2;
+      break;
+    case FCT_CMD_WELCOME:
+      m->session = 0x0123456789abcdefull;
+      m->heartbeat_ms = 1000;
+      m->liveness = 3;
+      m->chunk_max = 1 << 20;
+      m->window = 16 << 20;
+      break;
+    case FCT_CMD_HEARTBEAT:
+      m->refs = REFS;
+      m->nrefs = 1;
+      break;
+    case FCT_CMD_DISCONNECT: snprintf (m->text, sizeof m->text, "no session; send READY"); break;
+    case FCT_CMD_JOB:
+    case FCT_CMD_SUBMIT:
+      snprintf (m->job, sizeof m->job, "P1.r00_c01");
+      m->attempt = 1;
+      m->lease_ms = 30000;
+      snprintf (m->kind, sizeof m->kind, "fit_tile");
+      snprintf (m->collection, sizeof m->collection, "rijks-2026");
+      snprintf (m->painting, sizeof m->painting, "P1");
+      snprintf (m->tile, sizeof m->tile, "r00_c01");
+      m->priority = 7;
+      m->json = params;
+      m->json_len = strlen (params);
+      m->entries = ENTRIES;
+      m->nentries = 3;
+      m->req = 99;
+      break;
+    case FCT_CMD_PROGRESS:
+      snprintf (m->job, sizeof m->job, "P1.r00_c01");
+      m->attempt = 3;
+      m->permille = 1000;
+      snprintf (m->text, sizeof m->text, "strip 12/12");
+      break;
+    case FCT_CMD_RESULT:
+      snprintf (m->job, sizeof m->job, "P1.r00_c01");
+      m->attempt = 1;
+      m->json = "{\"seconds\": 1.5}";
+      m->json_len = strlen (m->json);
+      m->entries = ENTRIES;
+      m->nentries = 2;
+      break;
+    case FCT_CMD_FAIL:
+      snprintf (m->job, sizeof m->job, "P1.r00_c01");
+      m->attempt = 2;
+      snprintf (m->code, sizeof m->code, "format");
+      snprintf (m->text, sizeof m->text, "tiles/r00_c01/img_042.jpg: truncated JPEG");
+      break;
+    case FCT_CMD_RELEASE:
+    case FCT_CMD_ABORT:
+      snprintf (m->job, sizeof m->job, "P1.r00_c01");
+      m->attempt = 4;
+      snprintf (m->text, sizeof m->text, "SIGTERM");
+      break;
+    case FCT_CMD_JOB_ACK:
+      snprintf (m->job, sizeof m->job, "P1.r00_c01");
+      m->attempt = 4;
+      m->outcome = FCT_OUTCOME_DUPLICATE;
+      break;
+    case FCT_CMD_BLOB_HAVE:
+      m->req = 1;
+      m->hashes = HASHES;
+      m->nhashes = 3;
+      break;
+    case FCT_CMD_BLOB_HAVE_REP:
+      m->req = 1;
+      m->present = PRESENT;
+      m->npresent = 3;
+      break;
+    case FCT_CMD_PUT_BEGIN:
+      m->req = 2;
+      fill_sha (m->sha, 5);
+      m->size = 8123456;
+      break;
+    case FCT_CMD_PUT_STATE:
+      m->req = 2;
+      fill_sha (m->sha, 5);
+      m->status = FCT_PUT_SEND;
+      m->offset = 1 << 20;
+      m->window = 16 << 20;
+      m->chunk_max = 1 << 20;
+      break;
+    case FCT_CMD_PUT_CHUNK:
+      m->req = 3;
+      fill_sha (m->sha, 5);
+      m->offset = 4096;
+      m->data = DATA;
+      m->data_len = sizeof DATA;
+      break;
+    case FCT_CMD_PUT_ACK:
+      m->req = 3;
+      fill_sha (m->sha, 5);
+      m->status = FCT_PUTACK_MORE;
+      m->offset = 9096;
+      break;
+    case FCT_CMD_GET:
+      m->req = 4;
+      fill_sha (m->sha, 6);
+      m->offset = 0;
+      m->length = 1 << 20;
+      break;
+    case FCT_CMD_CHUNK:
+      m->req = 4;
+      fill_sha (m->sha, 6);
+      m->status = FCT_CHUNK_OK;
+      m->offset = 100;
+      m->size = 100 + sizeof DATA;
+      m->data = DATA;
+      m->data_len = sizeof DATA;
+      break;
+    case FCT_CMD_DECLARE:
+      m->req = 5;
+      snprintf (m->collection, sizeof m->collection, "rijks-2026");
+      snprintf (m->painting, sizeof m->painting, "P1");
+      m->tiles_expected = 4;
+      m->priority = 9;
+      m->json = "{\"title\": \"Still life\"}";
+      m->json_len = strlen (m->json);
+      break;
+    case FCT_CMD_STATUS:
+      m->req = 6;
+      m->scope = FCT_SCOPE_TILE;
+      snprintf (m->id, sizeof m->id, "P1");
+      snprintf (m->tile, sizeof m->tile, "r00_c01");
+      m->flags = FCT_STATUS_JOBS;
+      break;
+    case FCT_CMD_CANCEL:
+    case FCT_CMD_RETRY:
+      m->req = 7;
+      m->scope = FCT_SCOPE_PAINTING;
+      snprintf (m->id, sizeof m->id, "P1");
+      break;
+    case FCT_CMD_PRIORITY:
+      m->req = 8;
+      snprintf (m->painting, sizeof m->painting, "P1");
+      m->priority = 0;
+      break;
+    case FCT_CMD_REPLY:
+      m->req = 9;
+      m->status = 201;
+      snprintf (m->text, sizeof m->text, "stored");
+      m->json = "{\"job\": \"P1.r00_c01\"}";
+      m->json_len = strlen (m->json);
+      break;
+    default: break;
+    }
 }
 
 static const fct_cmd_t ALL[] = {
-  FCT_CMD_READY, FCT_CMD_WELCOME, FCT_CMD_HEARTBEAT, FCT_CMD_DISCONNECT, FCT_CMD_JOB,
-  FCT_CMD_PROGRESS, FCT_CMD_RESULT, FCT_CMD_FAIL, FCT_CMD_RELEASE, FCT_CMD_JOB_ACK,
-  FCT_CMD_ABORT, FCT_CMD_BLOB_HAVE, FCT_CMD_BLOB_HAVE_REP, FCT_CMD_PUT_BEGIN,
-  FCT_CMD_PUT_STATE, FCT_CMD_PUT_CHUNK, FCT_CMD_PUT_ACK, FCT_CMD_GET, FCT_CMD_CHUNK,
-  FCT_CMD_SUBMIT, FCT_CMD_DECLARE, FCT_CMD_STATUS, FCT_CMD_CANCEL, FCT_CMD_RETRY,
-  FCT_CMD_PRIORITY, FCT_CMD_REPLY,
+  FCT_CMD_READY,         FCT_CMD_WELCOME,   FCT_CMD_HEARTBEAT, FCT_CMD_DISCONNECT,
+  FCT_CMD_JOB,           FCT_CMD_PROGRESS,  FCT_CMD_RESULT,    FCT_CMD_FAIL,
+  FCT_CMD_RELEASE,       FCT_CMD_JOB_ACK,   FCT_CMD_ABORT,     FCT_CMD_BLOB_HAVE,
+  FCT_CMD_BLOB_HAVE_REP, FCT_CMD_PUT_BEGIN, FCT_CMD_PUT_STATE, FCT_CMD_PUT_CHUNK,
+  FCT_CMD_PUT_ACK,       FCT_CMD_GET,       FCT_CMD_CHUNK,     FCT_CMD_SUBMIT,
+  FCT_CMD_DECLARE,       FCT_CMD_STATUS,    FCT_CMD_CANCEL,    FCT_CMD_RETRY,
+  FCT_CMD_PRIORITY,      FCT_CMD_REPLY,
 };
 #define NALL (sizeof ALL / sizeof ALL[0])
 
@@ -285,59 +286,62 @@ nframes_of (fct_cmd_t c)
 static void
 test_roundtrip (void)
 {
-  for (size_t i = 0; i < NALL; i++) {
-    fct_msg_t m, d;
-    sample (ALL[i], &m);
-    wire_t w, w2;
-    REQUIRE (encode (&m, &w) == 0);
-    fct_proto_reason_t reason;
-    fct_msg_init (&d, FCT_CMD_NONE);
-    int rc = decode_wire (&w, nframes_of (ALL[i]), &d, &reason);
-    CHECK_MSG (rc == 0, "%s: reason %s", fct_proto_cmd_name (ALL[i]),
-               fct_proto_reason_name (reason));
-    if (rc)
-      continue;
-    CHECK (d.cmd == ALL[i]);
-    CHECK (strcmp (d.job, m.job) == 0);
-    CHECK (d.nentries == m.nentries);
-    for (size_t k = 0; k < d.nentries && k < m.nentries; k++) {
-      CHECK (strcmp (d.entries[k].name, m.entries[k].name) == 0);
-      CHECK (d.entries[k].size == m.entries[k].size);
-      CHECK (memcmp (d.entries[k].sha, m.entries[k].sha, 32) == 0);
+  for (size_t i = 0; i < NALL; i++)
+    {
+      fct_msg_t m, d;
+      sample (ALL[i], &m);
+      wire_t w, w2;
+      REQUIRE (encode (&m, &w) == 0);
+      fct_proto_reason_t reason;
+      fct_msg_init (&d, FCT_CMD_NONE);
+      int rc = decode_wire (&w, nframes_of (ALL[i]), &d, &reason);
+      CHECK_MSG (rc == 0, "%s: reason %s", fct_proto_cmd_name (ALL[i]),
+                 fct_proto_reason_name (reason));
+      if (rc)
+        continue;
+      CHECK (d.cmd == ALL[i]);
+      CHECK (strcmp (d.job, m.job) == 0);
+      CHECK (d.nentries == m.nentries);
+      for (size_t k = 0; k < d.nentries && k < m.nentries; k++)
+        {
+          CHECK (strcmp (d.entries[k].name, m.entries[k].name) == 0);
+          CHECK (d.entries[k].size == m.entries[k].size);
+          CHECK (memcmp (d.entries[k].sha, m.entries[k].sha, 32) == 0);
+        }
+      CHECK (d.nrefs == m.nrefs);
+      for (size_t k = 0; k < d.nrefs && k < m.nrefs; k++)
+        CHECK (strcmp (d.refs[k].job, m.refs[k].job) == 0 && d.refs[k].attempt == m.refs[k].attempt
+               && d.refs[k].permille == m.refs[k].permille);
+      CHECK (d.nhashes == m.nhashes
+             && (!d.nhashes || memcmp (d.hashes, m.hashes, 32 * d.nhashes) == 0));
+      CHECK (d.npresent == m.npresent
+             && (!d.npresent || memcmp (d.present, m.present, d.npresent) == 0));
+      CHECK (d.json_len == m.json_len && (!d.json_len || memcmp (d.json, m.json, d.json_len) == 0));
+      CHECK (d.data_len == m.data_len && (!d.data_len || memcmp (d.data, m.data, d.data_len) == 0));
+      CHECK (d.nkinds == m.nkinds);
+      REQUIRE (encode (&d, &w2) == 0);
+      CHECK_MSG (w2.body.len == w.body.len && memcmp (w2.body.buf, w.body.buf, w.body.len) == 0,
+                 "%s re-encodes differently", fct_proto_cmd_name (ALL[i]));
+      CHECK (memcmp (w.header, w2.header, 8) == 0);
+      if (ALL[i] == FCT_CMD_READY)
+        CHECK (strcmp (d.worker, "lab-pc-07") == 0 && d.slots == 1 && d.threads == 8
+               && d.mem_mb == 16000 && d.heartbeat_ms == 1000 && strcmp (d.kinds[1], "noop") == 0);
+      if (ALL[i] == FCT_CMD_WELCOME)
+        CHECK (d.session == 0x0123456789abcdefull && d.liveness == 3 && d.window == 16u << 20);
+      if (ALL[i] == FCT_CMD_JOB)
+        CHECK (d.attempt == 1 && d.lease_ms == 30000 && d.priority == 7
+               && strcmp (d.painting, "P1") == 0 && strcmp (d.tile, "r00_c01") == 0
+               && strcmp (d.collection, "rijks-2026") == 0 && strcmp (d.kind, "fit_tile") == 0);
+      if (ALL[i] == FCT_CMD_FAIL)
+        CHECK (strcmp (d.code, "format") == 0 && strstr (d.text, "truncated JPEG"));
+      if (ALL[i] == FCT_CMD_CHUNK)
+        CHECK (d.offset == 100 && d.size == 100 + sizeof DATA && d.req == 4);
+      if (ALL[i] == FCT_CMD_REPLY)
+        CHECK (d.status == 201 && d.req == 9 && strcmp (d.text, "stored") == 0);
+      wire_free (&w);
+      wire_free (&w2);
+      fct_msg_clear (&d);
     }
-    CHECK (d.nrefs == m.nrefs);
-    for (size_t k = 0; k < d.nrefs && k < m.nrefs; k++)
-      CHECK (strcmp (d.refs[k].job, m.refs[k].job) == 0 && d.refs[k].attempt == m.refs[k].attempt
-             && d.refs[k].permille == m.refs[k].permille);
-    CHECK (d.nhashes == m.nhashes && (!d.nhashes || memcmp (d.hashes, m.hashes, 32 * d.nhashes) == 0));
-    CHECK (d.npresent == m.npresent
-           && (!d.npresent || memcmp (d.present, m.present, d.npresent) == 0));
-    CHECK (d.json_len == m.json_len && (!d.json_len || memcmp (d.json, m.json, d.json_len) == 0));
-    CHECK (d.data_len == m.data_len && (!d.data_len || memcmp (d.data, m.data, d.data_len) == 0));
-    CHECK (d.nkinds == m.nkinds);
-    REQUIRE (encode (&d, &w2) == 0);
-    CHECK_MSG (w2.body.len == w.body.len && memcmp (w2.body.buf, w.body.buf, w.body.len) == 0,
-               "%s re-encodes differently", fct_proto_cmd_name (ALL[i]));
-    CHECK (memcmp (w.header, w2.header, 8) == 0);
-    if (ALL[i] == FCT_CMD_READY)
-      CHECK (strcmp (d.worker, "lab-pc-07") == 0 && d.slots == 1 && d.threads == 8
-             && d.mem_mb == 16000 && d.heartbeat_ms == 1000 && strcmp (d.kinds[1], "noop") == 0);
-    if (ALL[i] == FCT_CMD_WELCOME)
-      CHECK (d.session == 0x0123456789abcdefull && d.liveness == 3 && d.window == 16u << 20);
-    if (ALL[i] == FCT_CMD_JOB)
-      CHECK (d.attempt == 1 && d.lease_ms == 30000 && d.priority == 7
-             && strcmp (d.painting, "P1") == 0 && strcmp (d.tile, "r00_c01") == 0
-             && strcmp (d.collection, "rijks-2026") == 0 && strcmp (d.kind, "fit_tile") == 0);
-    if (ALL[i] == FCT_CMD_FAIL)
-      CHECK (strcmp (d.code, "format") == 0 && strstr (d.text, "truncated JPEG"));
-    if (ALL[i] == FCT_CMD_CHUNK)
-      CHECK (d.offset == 100 && d.size == 100 + sizeof DATA && d.req == 4);
-    if (ALL[i] == FCT_CMD_REPLY)
-      CHECK (d.status == 201 && d.req == 9 && strcmp (d.text, "stored") == 0);
-    wire_free (&w);
-    wire_free (&w2);
-    fct_msg_clear (&d);
-  }
 }
 
 /* Every strict prefix of every body is refused, and so is one extra byte. */
@@ -345,37 +349,41 @@ static void
 test_truncation (void)
 {
   size_t refused = 0, total = 0;
-  for (size_t i = 0; i < NALL; i++) {
-    fct_msg_t m, d;
-    sample (ALL[i], &m);
-    wire_t w;
-    REQUIRE (encode (&m, &w) == 0);
-    fct_msg_init (&d, FCT_CMD_NONE);
-    for (size_t len = 0; len < w.body.len; len++) {
+  for (size_t i = 0; i < NALL; i++)
+    {
+      fct_msg_t m, d;
+      sample (ALL[i], &m);
+      wire_t w;
+      REQUIRE (encode (&m, &w) == 0);
+      fct_msg_init (&d, FCT_CMD_NONE);
+      for (size_t len = 0; len < w.body.len; len++)
+        {
+          fct_proto_reason_t reason = FCT_BAD_NONE;
+          total++;
+          if (decode_bytes (w.header, 8, w.body.buf, len, w.data, w.data_len, nframes_of (ALL[i]),
+                            &d, &reason)
+              != 0)
+            {
+              refused++;
+              CHECK (reason == FCT_BAD_FIELD || reason == FCT_BAD_SIZE);
+              CHECK (d.cmd == FCT_CMD_NONE && d.entries == NULL && d.refs == NULL);
+            }
+          else
+            fprintf (stderr, "%s: prefix of %zu/%zu bytes accepted\n", fct_proto_cmd_name (ALL[i]),
+                     len, w.body.len);
+          fct_msg_clear (&d);
+        }
+      uint8_t *longer = malloc (w.body.len + 1);
+      memcpy (longer, w.body.buf, w.body.len);
+      longer[w.body.len] = 0;
       fct_proto_reason_t reason = FCT_BAD_NONE;
-      total++;
-      if (decode_bytes (w.header, 8, w.body.buf, len, w.data, w.data_len, nframes_of (ALL[i]), &d,
-                        &reason)
-          != 0) {
-        refused++;
-        CHECK (reason == FCT_BAD_FIELD || reason == FCT_BAD_SIZE);
-        CHECK (d.cmd == FCT_CMD_NONE && d.entries == NULL && d.refs == NULL);
-      } else
-        fprintf (stderr, "%s: prefix of %zu/%zu bytes accepted\n", fct_proto_cmd_name (ALL[i]),
-                 len, w.body.len);
-      fct_msg_clear (&d);
+      CHECK (decode_bytes (w.header, 8, longer, w.body.len + 1, w.data, w.data_len,
+                           nframes_of (ALL[i]), &d, &reason)
+             != 0);
+      CHECK (reason == FCT_BAD_FIELD);
+      free (longer);
+      wire_free (&w);
     }
-    uint8_t *longer = malloc (w.body.len + 1);
-    memcpy (longer, w.body.buf, w.body.len);
-    longer[w.body.len] = 0;
-    fct_proto_reason_t reason = FCT_BAD_NONE;
-    CHECK (decode_bytes (w.header, 8, longer, w.body.len + 1, w.data, w.data_len,
-                         nframes_of (ALL[i]), &d, &reason)
-           != 0);
-    CHECK (reason == FCT_BAD_FIELD);
-    free (longer);
-    wire_free (&w);
-  }
   CHECK (refused == total);
 }
 
@@ -387,10 +395,11 @@ reason_of (const fct_msg_t *m)
   wire_t w;
   fct_msg_t d;
   fct_proto_reason_t reason = FCT_BAD_NONE;
-  if (encode (m, &w) != 0) {
-    wire_free (&w);
-    return FCT_BAD_COUNT_;
-  }
+  if (encode (m, &w) != 0)
+    {
+      wire_free (&w);
+      return FCT_BAD_COUNT_;
+    }
   fct_msg_init (&d, FCT_CMD_NONE);
   if (decode_wire (&w, nframes_of (m->cmd), &d, &reason) == 0)
     reason = FCT_BAD_NONE;
@@ -489,17 +498,18 @@ test_fields (void)
 
   /* Decoder side, on patched bytes of valid messages. */
   /* READY body: u8 len "lab-pc-07"(9) then slots u16 at 10..11. */
-  CHECK (patched (FCT_CMD_READY, 10, 1) == FCT_BAD_NONE);   /* slots 0x0101 = 257: valid */
-  CHECK (patched (FCT_CMD_READY, 11, 0) == FCT_BAD_FIELD);  /* slots 0 */
+  CHECK (patched (FCT_CMD_READY, 10, 1) == FCT_BAD_NONE);     /* slots 0x0101 = 257: valid */
+  CHECK (patched (FCT_CMD_READY, 11, 0) == FCT_BAD_FIELD);    /* slots 0 */
   CHECK (patched (FCT_CMD_READY, 10, 0x10) == FCT_BAD_FIELD); /* slots 4097 > 1024 */
-  CHECK (patched (FCT_CMD_READY, 3, '/') == FCT_BAD_FIELD);  /* worker id with '/' */
-  CHECK (patched (FCT_CMD_READY, 1, '.') == FCT_BAD_FIELD);  /* id starting with '.' */
-  CHECK (patched (FCT_CMD_READY, 0, 200) == FCT_BAD_FIELD);  /* id length over 128 */
+  CHECK (patched (FCT_CMD_READY, 3, '/') == FCT_BAD_FIELD);   /* worker id with '/' */
+  CHECK (patched (FCT_CMD_READY, 1, '.') == FCT_BAD_FIELD);   /* id starting with '.' */
+  CHECK (patched (FCT_CMD_READY, 0, 200) == FCT_BAD_FIELD);   /* id length over 128 */
   /* BLOB_HAVE_REP: req u64, count u16, then 0/1 bytes. */
   CHECK (patched (FCT_CMD_BLOB_HAVE_REP, 10, 2) == FCT_BAD_FIELD);
   /* BLOB_HAVE count 0xffff > 4096 */
   CHECK (patched (FCT_CMD_BLOB_HAVE, 8, 0xff) == FCT_BAD_SIZE);
-  /* JSON length over 1 MiB in DECLARE: req 8, coll 11, painting 3, tiles 4, prio 1 -> json len at 27. */
+  /* JSON length over 1 MiB in DECLARE: req 8, coll 11, painting 3, tiles 4, prio 1 -> json len
+   * at 27. */
   CHECK (patched (FCT_CMD_DECLARE, 27, 0x7f) == FCT_BAD_SIZE);
 
   /* Header checks. */
@@ -541,7 +551,8 @@ test_fields (void)
   CHECK (!fct_proto_valid_path ("a/b/", 4));
   CHECK (!fct_proto_valid_path ("a/b/c/d/e/f/g/h/i", 17)); /* 9 components */
   CHECK (!fct_proto_valid_path ("tiles/.hidden", 13));
-  CHECK (fct_proto_valid_id ("a", 1) && !fct_proto_valid_id ("", 0) && !fct_proto_valid_id ("a b", 3));
+  CHECK (fct_proto_valid_id ("a", 1) && !fct_proto_valid_id ("", 0)
+         && !fct_proto_valid_id ("a b", 3));
   uint8_t sha[32], back[32];
   char hex[65];
   fill_sha (sha, 3);
@@ -560,30 +571,33 @@ test_mutations (void)
 {
   uint64_t seed = 0x9e3779b97f4a7c15ull;
   size_t accepted = 0;
-  for (int it = 0; it < 20000; it++) {
-    fct_cmd_t cmd = ALL[it % NALL];
-    fct_msg_t m, d;
-    sample (cmd, &m);
-    wire_t w;
-    REQUIRE (encode (&m, &w) == 0);
-    int flips = 1 + (int) (seed % 3);
-    for (int k = 0; k < flips && w.body.len; k++) {
-      seed = seed * 6364136223846793005ull + 1442695040888963407ull;
-      size_t at = (size_t) (seed >> 33) % w.body.len;
-      w.body.buf[at] ^= (uint8_t) (1u << ((seed >> 20) & 7));
+  for (int it = 0; it < 20000; it++)
+    {
+      fct_cmd_t cmd = ALL[it % NALL];
+      fct_msg_t m, d;
+      sample (cmd, &m);
+      wire_t w;
+      REQUIRE (encode (&m, &w) == 0);
+      int flips = 1 + (int)(seed % 3);
+      for (int k = 0; k < flips && w.body.len; k++)
+        {
+          seed = seed * 6364136223846793005ull + 1442695040888963407ull;
+          size_t at = (size_t)(seed >> 33) % w.body.len;
+          w.body.buf[at] ^= (uint8_t)(1u << ((seed >> 20) & 7));
+        }
+      fct_proto_reason_t reason;
+      fct_msg_init (&d, FCT_CMD_NONE);
+      if (decode_wire (&w, nframes_of (cmd), &d, &reason) == 0)
+        {
+          accepted++;
+          wire_t w2;
+          REQUIRE (encode (&d, &w2) == 0);
+          CHECK (w2.body.len == w.body.len && memcmp (w2.body.buf, w.body.buf, w.body.len) == 0);
+          wire_free (&w2);
+        }
+      fct_msg_clear (&d);
+      wire_free (&w);
     }
-    fct_proto_reason_t reason;
-    fct_msg_init (&d, FCT_CMD_NONE);
-    if (decode_wire (&w, nframes_of (cmd), &d, &reason) == 0) {
-      accepted++;
-      wire_t w2;
-      REQUIRE (encode (&d, &w2) == 0);
-      CHECK (w2.body.len == w.body.len && memcmp (w2.body.buf, w.body.buf, w.body.len) == 0);
-      wire_free (&w2);
-    }
-    fct_msg_clear (&d);
-    wire_free (&w);
-  }
   /* Many single-bit flips land in hashes, sizes or text and stay valid. */
   CHECK (accepted > 1000 && accepted < 20000);
 }
@@ -623,7 +637,8 @@ test_sha256 (void)
   fct_proto_hex (out, hex);
   CHECK (size == 3 && strncmp (hex, "ba7816bf", 8) == 0);
   unlink (path);
-  CHECK (fct_sha256_file ("/nonexistent/x", out, NULL, &err) == -1 && strstr (err.msg, "/nonexistent/x"));
+  CHECK (fct_sha256_file ("/nonexistent/x", out, NULL, &err) == -1
+         && strstr (err.msg, "/nonexistent/x"));
 }
 
 static void
@@ -717,39 +732,42 @@ test_zmq (void)
 static void
 write_corpus (const char *dir)
 {
-  for (size_t i = 0; i < NALL; i++) {
-    fct_msg_t m;
-    sample (ALL[i], &m);
-    wire_t w;
-    REQUIRE (encode (&m, &w) == 0);
-    char path[512];
-    snprintf (path, sizeof path, "%s/%s", dir, fct_proto_cmd_name (ALL[i]));
-    FILE *f = fopen (path, "wb");
-    REQUIRE (f);
-    int n = nframes_of (ALL[i]);
-    fputc (n - 1, f);
-    fputc (0, f);
-    fputc (8, f);
-    fwrite (w.header, 1, 8, f);
-    if (n == 3) {
-      fputc ((int) (w.body.len >> 8), f);
-      fputc ((int) (w.body.len & 255), f);
+  for (size_t i = 0; i < NALL; i++)
+    {
+      fct_msg_t m;
+      sample (ALL[i], &m);
+      wire_t w;
+      REQUIRE (encode (&m, &w) == 0);
+      char path[512];
+      snprintf (path, sizeof path, "%s/%s", dir, fct_proto_cmd_name (ALL[i]));
+      FILE *f = fopen (path, "wb");
+      REQUIRE (f);
+      int n = nframes_of (ALL[i]);
+      fputc (n - 1, f);
+      fputc (0, f);
+      fputc (8, f);
+      fwrite (w.header, 1, 8, f);
+      if (n == 3)
+        {
+          fputc ((int)(w.body.len >> 8), f);
+          fputc ((int)(w.body.len & 255), f);
+        }
+      fwrite (w.body.buf, 1, w.body.len, f);
+      if (n == 3)
+        fwrite (w.data, 1, w.data_len > 64 ? 64 : w.data_len, f);
+      fclose (f);
+      wire_free (&w);
     }
-    fwrite (w.body.buf, 1, w.body.len, f);
-    if (n == 3)
-      fwrite (w.data, 1, w.data_len > 64 ? 64 : w.data_len, f);
-    fclose (f);
-    wire_free (&w);
-  }
 }
 
 int
 main (void)
 {
-  if (getenv ("FCT_WRITE_CORPUS")) {
-    write_corpus (getenv ("FCT_WRITE_CORPUS"));
-    return 0;
-  }
+  if (getenv ("FCT_WRITE_CORPUS"))
+    {
+      write_corpus (getenv ("FCT_WRITE_CORPUS"));
+      return 0;
+    }
   test_roundtrip ();
   test_truncation ();
   test_fields ();

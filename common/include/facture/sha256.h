@@ -18,28 +18,29 @@
 #include "facture/err.h"
 
 #ifdef __cplusplus
-extern "C" {
+extern "C"
+{
 #endif
 
 #define FCT_SHA256_LEN 32
 
-typedef struct fct_sha256 fct_sha256_t;
+  typedef struct fct_sha256 fct_sha256_t;
 
-/* A fresh context.  Caller owns *ctx; free with fct_sha256_destroy. */
-int fct_sha256_new (fct_sha256_t **ctx, fct_err_t *err);
-/* Adds len bytes.  Fails only if libcrypto does. */
-int fct_sha256_update (fct_sha256_t *ctx, const void *data, size_t len, fct_err_t *err);
-/* Writes the digest and resets the context for a new message. */
-int fct_sha256_final (fct_sha256_t *ctx, uint8_t out[FCT_SHA256_LEN], fct_err_t *err);
-void fct_sha256_destroy (fct_sha256_t **ctx_p);
+  /* A fresh context.  Caller owns *ctx; free with fct_sha256_destroy. */
+  int fct_sha256_new (fct_sha256_t **ctx, fct_err_t *err);
+  /* Adds len bytes.  Fails only if libcrypto does. */
+  int fct_sha256_update (fct_sha256_t *ctx, const void *data, size_t len, fct_err_t *err);
+  /* Writes the digest and resets the context for a new message. */
+  int fct_sha256_final (fct_sha256_t *ctx, uint8_t out[FCT_SHA256_LEN], fct_err_t *err);
+  void fct_sha256_destroy (fct_sha256_t **ctx_p);
 
-/* One-shot digest of a buffer. */
-int fct_sha256 (const void *data, size_t len, uint8_t out[FCT_SHA256_LEN], fct_err_t *err);
+  /* One-shot digest of a buffer. */
+  int fct_sha256 (const void *data, size_t len, uint8_t out[FCT_SHA256_LEN], fct_err_t *err);
 
-/* Digest of a whole file; *size (may be NULL) receives its length.
- * Errors name the path. */
-int fct_sha256_file (const char *path, uint8_t out[FCT_SHA256_LEN], uint64_t *size,
-                     fct_err_t *err);
+  /* Digest of a whole file; *size (may be NULL) receives its length.
+   * Errors name the path. */
+  int fct_sha256_file (const char *path, uint8_t out[FCT_SHA256_LEN], uint64_t *size,
+                       fct_err_t *err);
 
 #ifdef __cplusplus
 }

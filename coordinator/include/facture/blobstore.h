@@ -27,58 +27,61 @@
 #include "facture/proto.h"
 
 #ifdef __cplusplus
-extern "C" {
+extern "C"
+{
 #endif
 
-typedef struct fct_blobstore fct_blobstore_t;
+  typedef struct fct_blobstore fct_blobstore_t;
 
-typedef struct {
-  uint64_t bytes_in, bytes_out, stored, bad_hash, resumed, refused;
-} fct_blobstore_stats_t;
+  typedef struct
+  {
+    uint64_t bytes_in, bytes_out, stored, bad_hash, resumed, refused;
+  } fct_blobstore_stats_t;
 
-/* Opens (creating) the store under root.  max_uploads 0: 64.  reserve_bytes:
- * free disk space to keep (PUT_BEGIN is refused below it); 0: 256 MiB.
- * Caller owns *bs; free with fct_blobstore_close. */
-int fct_blobstore_open (const char *root, uint32_t max_uploads, uint64_t reserve_bytes,
-                        fct_blobstore_t **bs, fct_err_t *err);
-void fct_blobstore_close (fct_blobstore_t **bs_p);
+  /* Opens (creating) the store under root.  max_uploads 0: 64.  reserve_bytes:
+   * free disk space to keep (PUT_BEGIN is refused below it); 0: 256 MiB.
+   * Caller owns *bs; free with fct_blobstore_close. */
+  int fct_blobstore_open (const char *root, uint32_t max_uploads, uint64_t reserve_bytes,
+                          fct_blobstore_t **bs, fct_err_t *err);
+  void fct_blobstore_close (fct_blobstore_t **bs_p);
 
-/* true when the blob is stored; *size (may be NULL) gets its length. */
-bool fct_blobstore_has (fct_blobstore_t *bs, const uint8_t sha[FCT_SHA_LEN], uint64_t *size);
-/* The blob's path (whether or not it exists). */
-int fct_blobstore_path (const fct_blobstore_t *bs, const uint8_t sha[FCT_SHA_LEN], char *out,
-                        size_t cap, fct_err_t *err);
+  /* true when the blob is stored; *size (may be NULL) gets its length. */
+  bool fct_blobstore_has (fct_blobstore_t *bs, const uint8_t sha[FCT_SHA_LEN], uint64_t *size);
+  /* The blob's path (whether or not it exists). */
+  int fct_blobstore_path (const fct_blobstore_t *bs, const uint8_t sha[FCT_SHA_LEN], char *out,
+                          size_t cap, fct_err_t *err);
 
-/* PUT_BEGIN: *status FCT_PUT_SEND (from *offset), FCT_PUT_PRESENT or
- * FCT_PUT_REFUSED (note says why).  Fails (-1) only on our own I/O errors
- * that the caller should log; the peer then gets REFUSED too. */
-int fct_blobstore_put_begin (fct_blobstore_t *bs, const void *owner, size_t owner_len,
-                             const uint8_t sha[FCT_SHA_LEN], uint64_t size, int *status,
-                             uint64_t *offset, char *note, size_t note_cap, fct_err_t *err);
+  /* PUT_BEGIN: *status FCT_PUT_SEND (from *offset), FCT_PUT_PRESENT or
+   * FCT_PUT_REFUSED (note says why).  Fails (-1) only on our own I/O errors
+   * that the caller should log; the peer then gets REFUSED too. */
+  int fct_blobstore_put_begin (fct_blobstore_t *bs, const void *owner, size_t owner_len,
+                               const uint8_t sha[FCT_SHA_LEN], uint64_t size, int *status,
+                               uint64_t *offset, char *note, size_t note_cap, fct_err_t *err);
 
-/* PUT_CHUNK: *status FCT_PUTACK_MORE, _STORED, _BAD_HASH, _RESYNC or _IO;
- * *next is the next offset expected (or where to resume). */
-int fct_blobstore_put_chunk (fct_blobstore_t *bs, const void *owner, size_t owner_len,
-                             const uint8_t sha[FCT_SHA_LEN], uint64_t offset, const uint8_t *data,
-                             size_t len, int *status, uint64_t *next, char *note, size_t note_cap);
+  /* PUT_CHUNK: *status FCT_PUTACK_MORE, _STORED, _BAD_HASH, _RESYNC or _IO;
+   * *next is the next offset expected (or where to resume). */
+  int fct_blobstore_put_chunk (fct_blobstore_t *bs, const void *owner, size_t owner_len,
+                               const uint8_t sha[FCT_SHA_LEN], uint64_t offset, const uint8_t *data,
+                               size_t len, int *status, uint64_t *next, char *note,
+                               size_t note_cap);
 
-/* Forgets the uploads of an owner (a lost peer); their partial files stay
- * for a resume. */
-void fct_blobstore_drop_owner (fct_blobstore_t *bs, const void *owner, size_t owner_len);
+  /* Forgets the uploads of an owner (a lost peer); their partial files stay
+   * for a resume. */
+  void fct_blobstore_drop_owner (fct_blobstore_t *bs, const void *owner, size_t owner_len);
 
-/* GET: reads up to len bytes at offset into buf.  *status FCT_CHUNK_OK,
- * _NOT_FOUND, _RANGE or _IO; *got the bytes read; *size the blob's size. */
-void fct_blobstore_read (fct_blobstore_t *bs, const uint8_t sha[FCT_SHA_LEN], uint64_t offset,
-                         size_t len, uint8_t *buf, size_t *got, uint64_t *size, int *status);
+  /* GET: reads up to len bytes at offset into buf.  *status FCT_CHUNK_OK,
+   * _NOT_FOUND, _RANGE or _IO; *got the bytes read; *size the blob's size. */
+  void fct_blobstore_read (fct_blobstore_t *bs, const uint8_t sha[FCT_SHA_LEN], uint64_t offset,
+                           size_t len, uint8_t *buf, size_t *got, uint64_t *size, int *status);
 
-/* Stores a local file or buffer (tests, embedded use): hashed, copied to a
- * temporary file, fsynced, renamed.  *sha receives the name. */
-int fct_blobstore_put_file (fct_blobstore_t *bs, const char *path, uint8_t sha[FCT_SHA_LEN],
-                            fct_err_t *err);
-int fct_blobstore_put_bytes (fct_blobstore_t *bs, const void *data, size_t len,
-                             uint8_t sha[FCT_SHA_LEN], fct_err_t *err);
+  /* Stores a local file or buffer (tests, embedded use): hashed, copied to a
+   * temporary file, fsynced, renamed.  *sha receives the name. */
+  int fct_blobstore_put_file (fct_blobstore_t *bs, const char *path, uint8_t sha[FCT_SHA_LEN],
+                              fct_err_t *err);
+  int fct_blobstore_put_bytes (fct_blobstore_t *bs, const void *data, size_t len,
+                               uint8_t sha[FCT_SHA_LEN], fct_err_t *err);
 
-void fct_blobstore_stats (const fct_blobstore_t *bs, fct_blobstore_stats_t *st);
+  void fct_blobstore_stats (const fct_blobstore_t *bs, fct_blobstore_stats_t *st);
 
 #ifdef __cplusplus
 }
