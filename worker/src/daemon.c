@@ -609,6 +609,9 @@ setup (fct_wd_t *wd, const fct_daemon_opts_t *opts, fct_err_t *err)
       memcpy (wd->server_pub, srv.public_z85, sizeof wd->server_pub);
       wd->curve = true;
     }
+  if (!wd->curve && !fct_curve_endpoint_is_local (wd->o.endpoint))
+    return fct_err_set (err, FCT_EINVAL, "%s is not on this machine: CURVE is required; pass "
+                        "--key FILE.key and --server-key coordinator.pub", wd->o.endpoint);
   if (wd->o.name)
     snprintf (wd->name, sizeof wd->name, "%s", wd->o.name);
   else if (wd->o.key_path)
@@ -735,7 +738,7 @@ fct_daemon_run (const fct_daemon_opts_t *opts, fct_err_t *err)
   L->liveness = 3;
   L->backoff = BACKOFF_MIN_MS;
   fct_log (wd->log, FCT_LOG_INFO, "worker %s: %d slot(s), %d thread(s) per job, %s, cache %s",
-           wd->name, wd->o.slots, wd->threads_per_job, wd->curve ? "CURVE" : "no CURVE (loopback)",
+           wd->name, wd->o.slots, wd->threads_per_job, wd->curve ? "CURVE" : "loopback without CURVE",
            wd->cache_dir);
   int rc = 0;
   while (!stop_done (L))
