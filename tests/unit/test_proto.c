@@ -599,6 +599,7 @@ test_mutations (void)
       wire_free (&w);
     }
   /* Many single-bit flips land in hashes, sizes or text and stay valid. */
+  fprintf (stderr, "mutations: %zu of 20000 accepted, each re-encoded identically\n", accepted);
   CHECK (accepted > 1000 && accepted < 20000);
 }
 
