@@ -13,7 +13,9 @@
 //     the browser's own JPEG decoder, and 8-bit rounding of both; a
 //     flipped row order, a swapped axis or a wrong plane gives tens of
 //     levels).  Measured on the real capture: mean 0.000, max 0 levels for
-//     both RTIs (swiftshader and the CPU round to the same bytes).
+//     both RTIs (swiftshader and the CPU round to the same bytes);
+//  4. opened from disk (file://), the page asks for the files and renders
+//     the picked info.json and planes the same way.
 // Uses a small virtual painting (`facture synth`) when the real capture is
 // absent.  Skips (exit 77, saying why) when chromium or node_modules are.
 // Environment (set by ctest): FCT_BIN, FCT_SRC, FCT_DATA_DIR.
@@ -152,6 +154,35 @@ try {
     check(l[0] > 0.7 && Math.abs(l[1]) < 0.05, rti + ": dragging to the right puts the light at +x (" + l.map((x) => x.toFixed(2)) + ")");
     const p3 = await canvasPixels(page);
     check(compare(p2, p3).mean > 3, rti + ": the canvas follows the drag");
+    await page.close();
+  }
+  // 4. opened from disk (file://): the page asks for the files; picking
+  // info.json and the planes gives the same picture as over HTTP
+  {
+    const page = await browser.newPage();
+    const dir = path.join(out, "web-hsh");
+    await page.goto("file://" + path.join(dir, "index.html"));
+    await page.waitForSelector("#files", { state: "attached" });
+    const files = fs.readdirSync(dir).filter((f) => f === "info.json" || f.endsWith(".jpg"));
+    await page.setInputFiles("#files", files.map((f) => path.join(dir, f)));
+    let loaded = true;
+    try {
+      await page.evaluate(() => window.fctViewer.ready);
+    } catch (e) {
+      loaded = false;
+      check(false, "file://: viewer did not load: " + e + " " + (await page.textContent("#err")));
+    }
+    if (loaded) {
+      const L = [0.7, -0.3, 0.648];
+      await page.evaluate((l) => window.fctViewer.setLight(...l), L);
+      const p = await canvasPixels(page);
+      const png = path.join(out, "file-relight.png");
+      execFileSync(facture, ["relight", dir, "--light", L.join(","), "--out", png]);
+      const ref = await imagePixels(page, "data:image/png;base64," + fs.readFileSync(png).toString("base64"));
+      const m = compare(p, ref);
+      check(m.mean <= 1.0 && m.within >= 0.99, "file://: picked files render as facture relight (mean " +
+            m.mean.toFixed(3) + ")");
+    }
     await page.close();
   }
 } finally {
