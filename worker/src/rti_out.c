@@ -5,8 +5,9 @@
  * report; the embedded viewer page.
  *
  * Memory: one chunk of CHUNK_ROWS rows of records (shared with the fitting
- * side's buffer), its floats and its bytes per basis: about 40 MB for a full
- * 4896-pixel-wide tile with HSH3 + PTM-LRGB.  Every file goes through its
+ * side's buffer, 23 MB), the floats of one basis (34 MB) and the bytes of
+ * each (11 MB): under 70 MB for a full 4896-pixel-wide tile with HSH3 +
+ * PTM-LRGB.  Every file goes through its
  * writer's tmp-then-rename, so a failure leaves nothing that looks complete.
  */
 #include <errno.h>
@@ -89,7 +90,10 @@ fct_rti_fit_write (fct_rti_fit_t *f, const char *out_dir, fct_err_t *err)
           snprintf (f->files[f->nfiles++], sizeof f->files[0], "%s/", isw ? "web-ptm" : "web-hsh");
         }
     }
-  vals = fct_alloc_array ((size_t)CHUNK_ROWS * (size_t)f->W, (size_t)f->rec * sizeof (float),
+  int maxp = 0; /* vals holds one basis at a time */
+  for (int o = 0; o < f->nout; o++)
+    maxp = fct_rti_planes (f->out_basis[o]) > maxp ? fct_rti_planes (f->out_basis[o]) : maxp;
+  vals = fct_alloc_array ((size_t)CHUNK_ROWS * (size_t)f->W, (size_t)maxp * sizeof (float),
                           "RTI dequantised rows", err);
   if (!vals)
     goto fail;

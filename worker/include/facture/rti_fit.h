@@ -24,8 +24,9 @@
  * 2^-11, at most 1/16 of one 8-bit code of the final files, see
  * rti_fit.c), with running per-plane min/max; end() quantises in a second,
  * sequential pass over that file and streams the rows into the writers.
- * Resident memory is a few chunk buffers (64 rows x width x planes), about
- * 25 MB for a full tile with HSH3 + PTM-LRGB; the temporary file is
+ * Resident memory is a few chunk buffers (64 rows x width x planes): 23 MB
+ * while fitting, under 70 MB in the final pass, for a full tile with HSH3 +
+ * PTM-LRGB (measured: +14 MB peak RSS at 1224 x 816); the temporary file is
  * width x height x 2 bytes x planes (1.15 GB for that case), in tmp_dir.
  *
  * Leave-one-out (eval_lights > 0): for a spread of held-out lights i
