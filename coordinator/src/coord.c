@@ -55,6 +55,7 @@ typedef struct
   size_t nkinds;
   int64_t last_recv, last_sent, given_work; /* monotonic ms */
   bool skip;                                /* no job of its kinds this round */
+  bool gone; /* a send found its connection gone: no more JOBs until it is lost or reconnects */
 } session_t;
 
 typedef struct
@@ -318,6 +319,7 @@ on_ready (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m, fct_err_t *er
   memcpy (s->kinds, m->kinds, sizeof s->kinds);
   s->last_recv = c->mono;
   s->given_work = fresh ? 0 : s->given_work;
+  s->gone = false;
   fct_log (&c->log, FCT_LOG_INFO, "worker %s ready: %u slot(s), %u thread(s), %zu job(s) in hand",
            s->name, s->slots, s->threads, m->nrefs);
 
@@ -1049,7 +1051,7 @@ dispatch (fct_coord_t *c, fct_err_t *err)
       for (size_t i = 0; i < c->nsess; i++)
         {
           session_t *s = &c->sess[i];
-          if (s->used && !s->skip && s->busy < s->slots
+          if (s->used && !s->skip && !s->gone && s->busy < s->slots
               && (!best || s->given_work < best->given_work))
             best = s;
         }
@@ -1119,10 +1121,17 @@ flush (fct_coord_t *c, fct_err_t *err)
         c->n.messages_out++;
       else
         {
-          if (errno == EAGAIN)
+          int why = errno;
+          if (why == EAGAIN)
             c->n.send_eagain++;
           else
             c->n.send_fail++;
+          if (why == EHOSTUNREACH && o->w.has_peer)
+            {
+              session_t *gone = by_peer (c, &o->w.peer);
+              if (gone)
+                gone->gone = true;
+            }
           if (o->is_job)
             {
               /* The worker never got it: hand the job back at once. */
