@@ -64,12 +64,15 @@ main (void)
     }
   if (releasedat < 0)
     fct_h_fail (&h, "%s was not leased again within 15 s of the kill", victim);
-  /* 600 ms to declare worker-1 lost + up to 400 ms back-off + the time
-   * worker-2 needs to finish the job it holds (1 s) + 1 s slack. */
+  /* Expected: 600 ms to declare worker-1 lost + up to 400 ms back-off +
+   * up to 1 s for worker-2 to free its slot (~2 s; measured 0.7-0.9 s on
+   * an idle machine).  The bound is 5 s so that a loaded machine or a
+   * sanitizer build does not fail it; that the loss was detected (and not
+   * waited out) is asserted by the lost_workers counter below. */
   fprintf (stderr, "%s leased again %lld ms after the kill\n", victim,
            (long long) (releasedat - killed));
-  if (releasedat - killed > 3000)
-    fct_h_fail (&h, "re-lease took %lld ms (> 3000)", (long long) (releasedat - killed));
+  if (releasedat - killed > 5000)
+    fct_h_fail (&h, "re-lease took %lld ms (> 5000)", (long long) (releasedat - killed));
 
   farm_wait_t wt = { &hc, jobs, N, 0 };
   if (!fct_h_wait_until (farm_all_finished, &wt, 20000, 100))
