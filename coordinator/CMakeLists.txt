@@ -7,6 +7,7 @@ add_library(fct_coord STATIC
   src/blobstore.c
   src/config.c
   src/coord.c
+  src/coord_handlers.c
   src/client.c
 )
 target_include_directories(fct_coord PUBLIC include)

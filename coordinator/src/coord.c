@@ -1,5 +1,6 @@
-/* coord.c: the coordinator's loop — sessions, scheduler and message
- * handlers (facture/coord.h, docs/protocol.md §4–§6).
+/* coord.c: the coordinator's loop — outbox, sessions, timers, scheduler
+ * and life cycle (facture/coord.h, docs/protocol.md §4–§6).  The handler of
+ * each command is in coord_handlers.c; coord_priv.h is what they share.
  *
  * One thread, one ROUTER socket.  Each iteration:
  *   1. poll with a timeout bounded by the next timer;
@@ -23,7 +24,7 @@
  * Worker sessions live in memory only; leases live in the journal, keyed by
  * worker name, so a coordinator restart or a worker reconnect loses none.
  */
-#include "facture/coord.h"
+#include "coord_priv.h"
 
 #include <errno.h>
 #include <inttypes.h>
@@ -38,58 +39,6 @@
 #include "facture/curve.h"
 #include "facture/json.h"
 #include "facture/proto.h"
-
-#define BATCH 256
-#define OUTBOX_MAX (32u << 20)
-#define SESSIONS_MAX 4096
-#define EXPIRY_EVERY_MS 250
-#define RESYNC_EVERY_MS 2000
-
-typedef struct
-{
-  bool used;
-  fct_peer_t peer;
-  char name[FCT_PROTO_ID_MAX + 1];
-  uint32_t slots, busy, threads, mem_mb;
-  char kinds[FCT_PROTO_KINDS_MAX][FCT_PROTO_KIND_MAX + 1];
-  size_t nkinds;
-  int64_t last_recv, last_sent, given_work; /* monotonic ms */
-  bool skip;                                /* no job of its kinds this round */
-  bool gone; /* a send found its connection gone: no more JOBs until it is lost or reconnects */
-} session_t;
-
-typedef struct
-{
-  fct_wire_t w;
-  bool is_job; /* a JOB: release the lease if it cannot be sent */
-  char job[FCT_PROTO_ID_MAX + 1];
-  uint32_t attempt;
-  char worker[FCT_PROTO_ID_MAX + 1];
-} out_t;
-
-struct fct_coord
-{
-  fct_coord_config_t cfg;
-  fct_log_t log;
-  void *ctx, *sock;
-  fct_zap_t *zap;
-  char endpoint[256];
-  uint64_t session_id;
-  fct_journal_t *journal;
-  fct_blobstore_t *blobs;
-  session_t *sess;
-  size_t nsess;
-  out_t *out;
-  size_t nout, capout, outbytes;
-  fct_coord_counters_t n;
-  int64_t mono, wall;
-  int64_t next_expiry, next_resync, next_ready;
-  bool may_dispatch;
-  uint8_t *chunk_buf;
-};
-
-static const char *const KINDS[] = { "fit_tile", "noop", "mosaic", "depth",  "register",
-                                     "fuse",     "mesh", "export", "render", "technical" };
 
 static int64_t
 mono_ms (void)
@@ -109,8 +58,8 @@ wall_ms (void)
 
 /* ---------- outbox ---------- */
 
-static out_t *
-enqueue (fct_coord_t *c, const fct_peer_t *peer, const fct_msg_t *m)
+out_t *
+co_enqueue (fct_coord_t *c, const fct_peer_t *peer, const fct_msg_t *m)
 {
   if (c->nout == c->capout)
     {
@@ -141,9 +90,9 @@ enqueue (fct_coord_t *c, const fct_peer_t *peer, const fct_msg_t *m)
   return o;
 }
 
-static void
-reply (fct_coord_t *c, const fct_peer_t *peer, uint64_t req, int status, const char *text,
-       const char *json, size_t json_len)
+void
+co_reply (fct_coord_t *c, const fct_peer_t *peer, uint64_t req, int status, const char *text,
+          const char *json, size_t json_len)
 {
   fct_msg_t m;
   fct_msg_init (&m, FCT_CMD_REPLY);
@@ -152,21 +101,21 @@ reply (fct_coord_t *c, const fct_peer_t *peer, uint64_t req, int status, const c
   snprintf (m.text, sizeof m.text, "%s", text ? text : "");
   m.json = json;
   m.json_len = json_len;
-  enqueue (c, peer, &m);
+  co_enqueue (c, peer, &m);
 }
 
-static void
-disconnect (fct_coord_t *c, const fct_peer_t *peer, const char *why)
+void
+co_disconnect (fct_coord_t *c, const fct_peer_t *peer, const char *why)
 {
   fct_msg_t m;
   fct_msg_init (&m, FCT_CMD_DISCONNECT);
   snprintf (m.text, sizeof m.text, "%s", why);
-  enqueue (c, peer, &m);
+  co_enqueue (c, peer, &m);
 }
 
-static void
-job_ack (fct_coord_t *c, const fct_peer_t *peer, const char *job, uint32_t attempt, int outcome,
-         const char *note)
+void
+co_job_ack (fct_coord_t *c, const fct_peer_t *peer, const char *job, uint32_t attempt, int outcome,
+            const char *note)
 {
   fct_msg_t m;
   fct_msg_init (&m, FCT_CMD_JOB_ACK);
@@ -174,12 +123,12 @@ job_ack (fct_coord_t *c, const fct_peer_t *peer, const char *job, uint32_t attem
   m.attempt = attempt;
   m.outcome = (uint8_t)outcome;
   snprintf (m.text, sizeof m.text, "%s", note ? note : "");
-  enqueue (c, peer, &m);
+  co_enqueue (c, peer, &m);
 }
 
-static void
-abort_job (fct_coord_t *c, const fct_peer_t *peer, const char *job, uint32_t attempt,
-           const char *why)
+void
+co_abort_job (fct_coord_t *c, const fct_peer_t *peer, const char *job, uint32_t attempt,
+              const char *why)
 {
   fct_msg_t m;
   fct_msg_init (&m, FCT_CMD_ABORT);
@@ -187,13 +136,13 @@ abort_job (fct_coord_t *c, const fct_peer_t *peer, const char *job, uint32_t att
   m.attempt = attempt;
   snprintf (m.text, sizeof m.text, "%s", why);
   c->n.aborts++;
-  enqueue (c, peer, &m);
+  co_enqueue (c, peer, &m);
 }
 
 /* ---------- sessions ---------- */
 
-static session_t *
-by_peer (fct_coord_t *c, const fct_peer_t *p)
+session_t *
+co_by_peer (fct_coord_t *c, const fct_peer_t *p)
 {
   for (size_t i = 0; i < c->nsess; i++)
     if (c->sess[i].used && c->sess[i].peer.len == p->len
@@ -202,8 +151,8 @@ by_peer (fct_coord_t *c, const fct_peer_t *p)
   return NULL;
 }
 
-static session_t *
-by_name (fct_coord_t *c, const char *name)
+session_t *
+co_by_name (fct_coord_t *c, const char *name)
 {
   for (size_t i = 0; i < c->nsess; i++)
     if (c->sess[i].used && strcmp (c->sess[i].name, name) == 0)
@@ -211,8 +160,8 @@ by_name (fct_coord_t *c, const char *name)
   return NULL;
 }
 
-static session_t *
-new_session (fct_coord_t *c)
+session_t *
+co_new_session (fct_coord_t *c)
 {
   for (size_t i = 0; i < c->nsess; i++)
     if (!c->sess[i].used)
@@ -222,37 +171,37 @@ new_session (fct_coord_t *c)
   return &c->sess[c->nsess++];
 }
 
-static void
-drop_session (fct_coord_t *c, session_t *s)
+void
+co_drop_session (fct_coord_t *c, session_t *s)
 {
   fct_blobstore_drop_owner (c->blobs, s->peer.id, s->peer.len);
   memset (s, 0, sizeof *s);
 }
 
-static void
-busy_dec (fct_coord_t *c, const char *worker)
+void
+co_busy_dec (fct_coord_t *c, const char *worker)
 {
-  session_t *s = by_name (c, worker);
+  session_t *s = co_by_name (c, worker);
   if (s && s->busy)
     s->busy--;
   c->may_dispatch = true;
 }
 
 /* A journal write inside the batch transaction. */
-static int
-txn (fct_coord_t *c, fct_err_t *err)
+int
+co_txn (fct_coord_t *c, fct_err_t *err)
 {
   return fct_journal_begin (c->journal, err);
 }
 
 /* Fails every lease of a worker (lost, disconnected, restarted). */
-static int
-fail_leases_of (fct_coord_t *c, const char *worker, const char *what, const char *message,
-                fct_err_t *err)
+int
+co_fail_leases_of (fct_coord_t *c, const char *worker, const char *what, const char *message,
+                   fct_err_t *err)
 {
   fct_journal_lease_t *l = NULL;
   size_t n = 0;
-  if (fct_journal_leased_by (c->journal, worker, &l, &n, err) || txn (c, err))
+  if (fct_journal_leased_by (c->journal, worker, &l, &n, err) || co_txn (c, err))
     return -1;
   for (size_t i = 0; i < n; i++)
     {
@@ -270,673 +219,6 @@ fail_leases_of (fct_coord_t *c, const char *worker, const char *what, const char
   free (l);
   c->may_dispatch = true;
   return 0;
-}
-
-/* ---------- handlers ---------- */
-
-static bool
-role_ok (const fct_peer_t *p, const char *want1, const char *want2)
-{
-  if (!p->role[0] || !strcmp (p->role, "local"))
-    return true;
-  return !strcmp (p->role, want1) || (want2 && !strcmp (p->role, want2));
-}
-
-static int
-on_ready (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m, fct_err_t *err)
-{
-  if (!role_ok (p, "worker", NULL) || (p->user[0] && strcmp (p->user, m->worker) != 0))
-    {
-      c->n.identity++;
-      fct_log (&c->log, FCT_LOG_WARN, "READY as \"%s\" refused: authenticated as \"%s\" (%s)",
-               m->worker, p->user, p->role);
-      disconnect (c, p, "READY refused: worker name does not match your key's name and role");
-      return 0;
-    }
-  session_t *old = by_name (c, m->worker);
-  if (old && (old->peer.len != p->len || memcmp (old->peer.id, p->id, p->len) != 0))
-    {
-      disconnect (c, &old->peer, "replaced by a new connection under the same name");
-      drop_session (c, old);
-    }
-  session_t *s = by_peer (c, p);
-  if (s && strcmp (s->name, m->worker) != 0)
-    drop_session (c, s);
-  s = by_peer (c, p);
-  if (!s && !(s = new_session (c)))
-    {
-      disconnect (c, p, "too many workers connected");
-      return 0;
-    }
-  bool fresh = !s->used;
-  s->used = true;
-  s->peer = *p;
-  snprintf (s->name, sizeof s->name, "%s", m->worker);
-  s->slots = m->slots;
-  s->threads = m->threads;
-  s->mem_mb = m->mem_mb;
-  s->nkinds = m->nkinds;
-  memcpy (s->kinds, m->kinds, sizeof s->kinds);
-  s->last_recv = c->mono;
-  s->given_work = fresh ? 0 : s->given_work;
-  s->gone = false;
-  fct_log (&c->log, FCT_LOG_INFO, "worker %s ready: %u slot(s), %u thread(s), %zu job(s) in hand",
-           s->name, s->slots, s->threads, m->nrefs);
-
-  fct_msg_t w;
-  fct_msg_init (&w, FCT_CMD_WELCOME);
-  w.session = c->session_id;
-  w.heartbeat_ms = c->cfg.heartbeat_ms;
-  w.liveness = (uint8_t)c->cfg.liveness;
-  w.chunk_max = c->cfg.chunk_max;
-  w.window = c->cfg.window;
-  enqueue (c, p, &w);
-  s->last_sent = c->mono;
-
-  /* Reconcile: listed and current -> renewed; leased but not listed ->
-   * failed; listed but not current -> ABORT. */
-  fct_journal_lease_t *l = NULL;
-  size_t n = 0;
-  if (fct_journal_leased_by (c->journal, s->name, &l, &n, err) || txn (c, err))
-    {
-      free (l);
-      return -1;
-    }
-  s->busy = 0;
-  for (size_t i = 0; i < n; i++)
-    {
-      bool listed = false;
-      for (size_t k = 0; k < m->nrefs; k++)
-        if (!strcmp (m->refs[k].job, l[i].job) && m->refs[k].attempt == l[i].attempt)
-          listed = true;
-      if (listed)
-        {
-          bool renewed;
-          if (fct_journal_renew (c->journal, l[i].job, l[i].attempt, s->name, c->wall, 0, NULL,
-                                 &renewed, err))
-            goto fail;
-          s->busy++;
-        }
-      else
-        {
-          int outcome;
-          if (fct_journal_fail (c->journal, l[i].job, l[i].attempt, s->name, "lost", "lost",
-                                "worker reconnected without this job", c->wall, &outcome, err))
-            goto fail;
-          c->n.failures++;
-          if (outcome == FCT_OUTCOME_HELD)
-            c->n.held++;
-        }
-    }
-  for (size_t k = 0; k < m->nrefs; k++)
-    {
-      bool current = false;
-      for (size_t i = 0; i < n; i++)
-        if (!strcmp (m->refs[k].job, l[i].job) && m->refs[k].attempt == l[i].attempt)
-          current = true;
-      if (!current)
-        abort_job (c, p, m->refs[k].job, m->refs[k].attempt, "this attempt is not leased to you");
-    }
-  free (l);
-  c->may_dispatch = true;
-  return 0;
-fail:
-  free (l);
-  return -1;
-}
-
-static session_t *
-need_session (fct_coord_t *c, const fct_peer_t *p)
-{
-  session_t *s = by_peer (c, p);
-  if (!s)
-    {
-      c->n.no_session++;
-      disconnect (c, p, "no session; send READY");
-    }
-  return s;
-}
-
-static int
-renew_refs (fct_coord_t *c, session_t *s, const fct_msg_t *m, fct_err_t *err)
-{
-  for (size_t k = 0; k < m->nrefs; k++)
-    {
-      bool renewed;
-      if (txn (c, err)
-          || fct_journal_renew (c->journal, m->refs[k].job, m->refs[k].attempt, s->name, c->wall,
-                                m->refs[k].permille, NULL, &renewed, err))
-        return -1;
-      if (!renewed)
-        abort_job (c, &s->peer, m->refs[k].job, m->refs[k].attempt,
-                   "this attempt is not leased to you (re-leased, canceled or unknown)");
-    }
-  return 0;
-}
-
-static bool
-report_ok (const fct_msg_t *m, char *why, size_t cap)
-{
-  if (!m->json_len)
-    return true;
-  fct_json_t *root = NULL;
-  fct_err_t e;
-  fct_err_clear (&e);
-  if (fct_json_parse (m->json, m->json_len, NULL, "RESULT.report", &root, &e))
-    {
-      snprintf (why, cap, "%s", e.msg);
-      return false;
-    }
-  bool obj = fct_json_type (root) == FCT_JSON_OBJECT;
-  fct_json_free (&root);
-  if (!obj)
-    snprintf (why, cap, "RESULT.report must be a JSON object");
-  return obj;
-}
-
-static int
-on_result (fct_coord_t *c, session_t *s, const fct_msg_t *m, fct_err_t *err)
-{
-  /* Every output must already be in the store, with its size. */
-  for (size_t i = 0; i < m->nentries; i++)
-    {
-      uint64_t size;
-      if (!fct_blobstore_has (c->blobs, m->entries[i].sha, &size) || size != m->entries[i].size)
-        {
-          c->n.missing_results++;
-          char note[FCT_PROTO_TEXT_MAX];
-          snprintf (note, sizeof note, "output %s is not in the blob store; upload it and resend",
-                    m->entries[i].name);
-          job_ack (c, &s->peer, m->job, m->attempt, FCT_OUTCOME_MISSING, note);
-          return 0;
-        }
-    }
-  char why[FCT_ERR_MSG_MAX];
-  if (txn (c, err))
-    return -1;
-  if (!report_ok (m, why, sizeof why))
-    {
-      int outcome;
-      if (fct_journal_fail (c->journal, m->job, m->attempt, s->name, "invalid", "proto", why,
-                            c->wall, &outcome, err))
-        return -1;
-      c->n.invalid_results++;
-      if (outcome != FCT_OUTCOME_STALE)
-        {
-          c->n.failures++;
-          busy_dec (c, s->name);
-        }
-      job_ack (c, &s->peer, m->job, m->attempt, FCT_OUTCOME_INVALID, why);
-      return 0;
-    }
-  int outcome;
-  if (fct_journal_result (c->journal, m, s->name, c->wall, &outcome, err))
-    return -1;
-  const char *note = "";
-  if (outcome == FCT_OUTCOME_STORED)
-    {
-      c->n.results++;
-      busy_dec (c, s->name);
-      note = "stored";
-    }
-  else if (outcome == FCT_OUTCOME_DUPLICATE)
-    {
-      c->n.duplicate_results++;
-      note = "the job already has a result; this one is ignored";
-    }
-  else
-    {
-      c->n.stale_results++;
-      note = "this attempt is no longer leased to you; result ignored";
-    }
-  job_ack (c, &s->peer, m->job, m->attempt, outcome, note);
-  return 0;
-}
-
-static int
-on_fail (fct_coord_t *c, session_t *s, const fct_msg_t *m, fct_err_t *err)
-{
-  int outcome;
-  if (txn (c, err)
-      || fct_journal_fail (c->journal, m->job, m->attempt, s->name, "failed", m->code, m->text,
-                           c->wall, &outcome, err))
-    return -1;
-  if (outcome != FCT_OUTCOME_STALE)
-    {
-      c->n.failures++;
-      busy_dec (c, s->name);
-      if (outcome == FCT_OUTCOME_HELD)
-        {
-          c->n.held++;
-          fct_log (&c->log, FCT_LOG_WARN, "job %s held after attempt %u: %s: %s", m->job,
-                   m->attempt, m->code, m->text);
-        }
-    }
-  job_ack (c, &s->peer, m->job, m->attempt, outcome,
-           outcome == FCT_OUTCOME_HELD    ? "held: no attempts left"
-           : outcome == FCT_OUTCOME_STALE ? "this attempt is no longer leased to you"
-                                          : "requeued with back-off");
-  return 0;
-}
-
-static int
-on_release (fct_coord_t *c, session_t *s, const fct_msg_t *m, fct_err_t *err)
-{
-  int outcome;
-  if (txn (c, err)
-      || fct_journal_release (c->journal, m->job, m->attempt, s->name, m->text, c->wall, &outcome,
-                              err))
-    return -1;
-  if (outcome == FCT_OUTCOME_REQUEUED)
-    {
-      c->n.releases++;
-      busy_dec (c, s->name);
-    }
-  job_ack (c, &s->peer, m->job, m->attempt, outcome,
-           outcome == FCT_OUTCOME_REQUEUED ? "requeued"
-                                           : "this attempt is no longer leased to you");
-  return 0;
-}
-
-static void
-on_blob (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m)
-{
-  fct_msg_t r;
-  char note[FCT_PROTO_TEXT_MAX];
-  fct_err_t err;
-  fct_err_clear (&err);
-  switch (m->cmd)
-    {
-    case FCT_CMD_BLOB_HAVE:
-      {
-        uint8_t present[FCT_PROTO_HASHES_MAX];
-        for (size_t i = 0; i < m->nhashes; i++)
-          present[i] = fct_blobstore_has (c->blobs, m->hashes[i], NULL) ? 1 : 0;
-        fct_msg_init (&r, FCT_CMD_BLOB_HAVE_REP);
-        r.req = m->req;
-        r.present = present;
-        r.npresent = m->nhashes;
-        enqueue (c, p, &r);
-        return;
-      }
-    case FCT_CMD_PUT_BEGIN:
-      {
-        int status;
-        uint64_t offset;
-        if (fct_blobstore_put_begin (c->blobs, p->id, p->len, m->sha, m->size, &status, &offset,
-                                     note, sizeof note, &err))
-          fct_log (&c->log, FCT_LOG_ERROR, "blob store: %s", err.msg);
-        fct_msg_init (&r, FCT_CMD_PUT_STATE);
-        r.req = m->req;
-        memcpy (r.sha, m->sha, FCT_SHA_LEN);
-        r.status = (uint16_t)status;
-        r.offset = offset;
-        r.window = status == FCT_PUT_SEND ? c->cfg.window : 0;
-        r.chunk_max = status == FCT_PUT_SEND ? c->cfg.chunk_max : 0;
-        snprintf (r.text, sizeof r.text, "%s", note);
-        enqueue (c, p, &r);
-        return;
-      }
-    case FCT_CMD_PUT_CHUNK:
-      {
-        int status;
-        uint64_t next;
-        if (m->data_len > c->cfg.chunk_max)
-          {
-            status = FCT_PUTACK_RESYNC;
-            next = m->offset;
-            snprintf (note, sizeof note, "chunk of %zu bytes over chunk_max %u", m->data_len,
-                      c->cfg.chunk_max);
-            fct_blobstore_drop_owner (c->blobs, p->id, p->len);
-          }
-        else if (fct_blobstore_put_chunk (c->blobs, p->id, p->len, m->sha, m->offset, m->data,
-                                          m->data_len, &status, &next, note, sizeof note))
-          fct_log (&c->log, FCT_LOG_ERROR, "blob store: %s", note);
-        c->n.blob_bytes_in += status == FCT_PUTACK_RESYNC ? 0 : m->data_len;
-        if (status == FCT_PUTACK_STORED)
-          c->n.blobs_stored++;
-        if (status == FCT_PUTACK_BAD_HASH)
-          c->n.blob_bad_hash++;
-        fct_msg_init (&r, FCT_CMD_PUT_ACK);
-        r.req = m->req;
-        memcpy (r.sha, m->sha, FCT_SHA_LEN);
-        r.status = (uint16_t)status;
-        r.offset = next;
-        snprintf (r.text, sizeof r.text, "%s", note);
-        enqueue (c, p, &r);
-        return;
-      }
-    case FCT_CMD_GET:
-      {
-        size_t got = 0;
-        uint64_t size = 0;
-        int status;
-        size_t len = m->length < c->cfg.chunk_max ? m->length : c->cfg.chunk_max;
-        fct_blobstore_read (c->blobs, m->sha, m->offset, len, c->chunk_buf, &got, &size, &status);
-        fct_msg_init (&r, FCT_CMD_CHUNK);
-        r.req = m->req;
-        memcpy (r.sha, m->sha, FCT_SHA_LEN);
-        r.status = (uint16_t)status;
-        r.offset = m->offset;
-        r.size = size;
-        r.data = c->chunk_buf;
-        r.data_len = status == FCT_CHUNK_OK ? got : 0;
-        c->n.blob_bytes_out += r.data_len;
-        enqueue (c, p, &r);
-        return;
-      }
-    default: return;
-    }
-}
-
-static bool
-known_kind (const char *k)
-{
-  for (size_t i = 0; i < sizeof KINDS / sizeof KINDS[0]; i++)
-    if (!strcmp (KINDS[i], k))
-      return true;
-  return false;
-}
-
-static void
-write_counters (fct_coord_t *c, fct_jw_t *w)
-{
-  const fct_coord_counters_t *n = &c->n;
-  struct
-  {
-    const char *name;
-    uint64_t v;
-  } const T[] = {
-    { "bad_frames", n->bad_frames },
-    { "bad_frames_frames", n->bad_frames_reason[FCT_BAD_FRAMES] },
-    { "bad_frames_signature", n->bad_frames_reason[FCT_BAD_SIGNATURE] },
-    { "bad_frames_version", n->bad_frames_reason[FCT_BAD_VERSION] },
-    { "bad_frames_command", n->bad_frames_reason[FCT_BAD_COMMAND] },
-    { "bad_frames_field", n->bad_frames_reason[FCT_BAD_FIELD] },
-    { "bad_frames_size", n->bad_frames_reason[FCT_BAD_SIZE] },
-    { "unexpected", n->unexpected },
-    { "identity", n->identity },
-    { "no_session", n->no_session },
-    { "messages_in", n->messages_in },
-    { "messages_out", n->messages_out },
-    { "send_eagain", n->send_eagain },
-    { "send_fail", n->send_fail },
-    { "submits", n->submits },
-    { "submits_dup", n->submits_dup },
-    { "submits_conflict", n->submits_conflict },
-    { "leases", n->leases },
-    { "releases", n->releases },
-    { "results", n->results },
-    { "duplicate_results", n->duplicate_results },
-    { "stale_results", n->stale_results },
-    { "missing_results", n->missing_results },
-    { "invalid_results", n->invalid_results },
-    { "failures", n->failures },
-    { "lost_workers", n->lost_workers },
-    { "lease_expiries", n->lease_expiries },
-    { "held", n->held },
-    { "canceled", n->canceled },
-    { "retried", n->retried },
-    { "aborts", n->aborts },
-    { "blob_bytes_in", n->blob_bytes_in },
-    { "blob_bytes_out", n->blob_bytes_out },
-    { "blobs_stored", n->blobs_stored },
-    { "blob_bad_hash", n->blob_bad_hash },
-    { "commits", n->commits },
-  };
-  fct_jw_key (w, "counters");
-  fct_jw_object_begin (w);
-  for (size_t i = 0; i < sizeof T / sizeof T[0]; i++)
-    {
-      fct_jw_key (w, T[i].name);
-      fct_jw_int (w, (long long)T[i].v);
-    }
-  fct_jw_object_end (w);
-}
-
-static void
-write_workers (fct_coord_t *c, fct_jw_t *w)
-{
-  fct_jw_key (w, "workers");
-  fct_jw_array_begin (w);
-  for (size_t i = 0; i < c->nsess; i++)
-    {
-      session_t *s = &c->sess[i];
-      if (!s->used)
-        continue;
-      fct_jw_object_begin (w);
-      fct_jw_key (w, "name");
-      fct_jw_string (w, s->name);
-      fct_jw_key (w, "slots");
-      fct_jw_int (w, s->slots);
-      fct_jw_key (w, "busy");
-      fct_jw_int (w, s->busy);
-      fct_jw_key (w, "threads");
-      fct_jw_int (w, s->threads);
-      fct_jw_key (w, "last_seen_ms");
-      fct_jw_int (w, c->mono - s->last_recv);
-      fct_jw_key (w, "kinds");
-      fct_jw_array_begin (w);
-      for (size_t k = 0; k < s->nkinds; k++)
-        fct_jw_string (w, s->kinds[k]);
-      fct_jw_array_end (w);
-      fct_jw_object_end (w);
-    }
-  fct_jw_array_end (w);
-}
-
-static int
-on_status (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m, fct_err_t *err)
-{
-  fct_jw_t w;
-  fct_jw_init (&w);
-  w.max = FCT_PROTO_REPLY_JSON_MAX;
-  fct_jw_object_begin (&w);
-  int status = 200;
-  if (m->scope == FCT_SCOPE_FARM)
-    {
-      char hex[17];
-      snprintf (hex, sizeof hex, "%016" PRIx64, c->session_id);
-      fct_jw_key (&w, "session");
-      fct_jw_string (&w, hex);
-      write_counters (c, &w);
-    }
-  if (m->scope == FCT_SCOPE_FARM || (m->flags & FCT_STATUS_WORKERS))
-    write_workers (c, &w);
-  if (fct_journal_status (c->journal, m->scope, m->id, m->tile, m->flags, c->wall, &w, &status,
-                          err))
-    {
-      fct_jw_free (&w);
-      return -1;
-    }
-  fct_jw_object_end (&w);
-  if (w.failed)
-    reply (c, p, m->req, 500, "status document over 8 MiB; ask for a narrower scope", NULL, 0);
-  else if (status == 404)
-    reply (c, p, m->req, 404, "no such collection, painting, tile or job", NULL, 0);
-  else
-    reply (c, p, m->req, 200, "ok", w.buf, w.len);
-  fct_jw_free (&w);
-  return 0;
-}
-
-static int
-on_request (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m, fct_err_t *err)
-{
-  char note[FCT_PROTO_TEXT_MAX + 1] = "";
-  char body[512];
-  int status = 200;
-  if (m->cmd != FCT_CMD_STATUS && !role_ok (p, "agent", "client"))
-    {
-      c->n.identity++;
-      reply (c, p, m->req, 400, "your key's role may not send this request", NULL, 0);
-      return 0;
-    }
-  switch (m->cmd)
-    {
-    case FCT_CMD_SUBMIT:
-      if (!known_kind (m->kind))
-        {
-          snprintf (
-              note, sizeof note,
-              "SUBMIT.kind \"%s\" is not a job kind of this coordinator (fit_tile, noop, ...)",
-              m->kind);
-          reply (c, p, m->req, 400, note, NULL, 0);
-          return 0;
-        }
-      /* Every input must be stored already, or the job could only fail. */
-      for (size_t i = 0; i < m->nentries; i++)
-        {
-          uint64_t size;
-          if (!fct_blobstore_has (c->blobs, m->entries[i].sha, &size) || size != m->entries[i].size)
-            {
-              snprintf (
-                  note, sizeof note,
-                  "SUBMIT %s: input %s is not in the blob store (or has another size); upload it "
-                  "first (PUT_BEGIN)",
-                  m->job, m->entries[i].name);
-              reply (c, p, m->req, 400, note, NULL, 0);
-              return 0;
-            }
-        }
-      if (txn (c, err)
-          || fct_journal_submit (c->journal, m, c->wall, &status, note, sizeof note, err))
-        return -1;
-      c->n.submits++;
-      if (status == 208)
-        c->n.submits_dup++;
-      if (status == 409)
-        c->n.submits_conflict++;
-      if (status == 201)
-        c->may_dispatch = true;
-      snprintf (body, sizeof body, "{\"job\": \"%s\"}", m->job); /* ids need no escaping */
-      reply (c, p, m->req, status, note, body, strlen (body));
-      return 0;
-    case FCT_CMD_DECLARE:
-      if (txn (c, err)
-          || fct_journal_declare (c->journal, m, c->wall, &status, note, sizeof note, err))
-        return -1;
-      reply (c, p, m->req, status, note, NULL, 0);
-      return 0;
-    case FCT_CMD_PRIORITY:
-      if (txn (c, err)
-          || fct_journal_set_priority (c->journal, m->painting, m->priority, &status, err))
-        return -1;
-      reply (c, p, m->req, status, status == 200 ? "priority set" : "no such painting", NULL, 0);
-      return 0;
-    case FCT_CMD_CANCEL:
-      {
-        size_t changed, naborted;
-        fct_journal_lease_t *ab = NULL;
-        if (txn (c, err)
-            || fct_journal_cancel (c->journal, m->scope, m->id, m->tile, c->wall, &status, &changed,
-                                   &ab, &naborted, err))
-          return -1;
-        for (size_t i = 0; i < naborted; i++)
-          {
-            session_t *s = by_name (c, ab[i].worker);
-            if (s)
-              {
-                abort_job (c, &s->peer, ab[i].job, ab[i].attempt, "canceled by request");
-                if (s->busy)
-                  s->busy--;
-              }
-          }
-        free (ab);
-        c->n.canceled += changed;
-        snprintf (body, sizeof body, "{\"changed\": %zu}", changed);
-        reply (c, p, m->req, status, status == 200 ? "canceled" : "nothing matches", body,
-               strlen (body));
-        c->may_dispatch = true;
-        return 0;
-      }
-    case FCT_CMD_RETRY:
-      {
-        size_t changed;
-        if (txn (c, err)
-            || fct_journal_retry (c->journal, m->scope, m->id, m->tile, c->wall, &status, &changed,
-                                  err))
-          return -1;
-        c->n.retried += changed;
-        snprintf (body, sizeof body, "{\"changed\": %zu}", changed);
-        reply (c, p, m->req, status,
-               status == 200   ? "queued again"
-               : status == 409 ? "the job is done; a done job is not retried"
-                               : "nothing matches",
-               body, strlen (body));
-        c->may_dispatch = true;
-        return 0;
-      }
-    case FCT_CMD_STATUS: return on_status (c, p, m, err);
-    default: return 0;
-    }
-}
-
-static int
-handle (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m, fct_err_t *err)
-{
-  session_t *s = by_peer (c, p);
-  if (s)
-    s->last_recv = c->mono; /* any message counts as a heartbeat */
-  switch (m->cmd)
-    {
-    case FCT_CMD_READY: return on_ready (c, p, m, err);
-    case FCT_CMD_HEARTBEAT:
-      if (!(s = need_session (c, p)))
-        return 0;
-      return renew_refs (c, s, m, err);
-    case FCT_CMD_PROGRESS:
-      {
-        if (!(s = need_session (c, p)))
-          return 0;
-        bool renewed;
-        if (txn (c, err)
-            || fct_journal_renew (c->journal, m->job, m->attempt, s->name, c->wall, m->permille,
-                                  m->text, &renewed, err))
-          return -1;
-        if (!renewed)
-          abort_job (c, p, m->job, m->attempt, "this attempt is not leased to you");
-        return 0;
-      }
-    case FCT_CMD_RESULT:
-      if (!(s = need_session (c, p)))
-        return 0;
-      return on_result (c, s, m, err);
-    case FCT_CMD_FAIL:
-      if (!(s = need_session (c, p)))
-        return 0;
-      return on_fail (c, s, m, err);
-    case FCT_CMD_RELEASE:
-      if (!(s = need_session (c, p)))
-        return 0;
-      return on_release (c, s, m, err);
-    case FCT_CMD_DISCONNECT:
-      if (s)
-        {
-          fct_log (&c->log, FCT_LOG_INFO, "worker %s disconnected: %s", s->name, m->text);
-          char msg[FCT_PROTO_TEXT_MAX + 64];
-          snprintf (msg, sizeof msg, "worker disconnected: %s", m->text);
-          char name[FCT_PROTO_ID_MAX + 1];
-          snprintf (name, sizeof name, "%s", s->name);
-          drop_session (c, s);
-          return fail_leases_of (c, name, "lost", msg, err);
-        }
-      return 0;
-    case FCT_CMD_BLOB_HAVE:
-    case FCT_CMD_PUT_BEGIN:
-    case FCT_CMD_PUT_CHUNK:
-    case FCT_CMD_GET: on_blob (c, p, m); return 0;
-    case FCT_CMD_SUBMIT:
-    case FCT_CMD_DECLARE:
-    case FCT_CMD_STATUS:
-    case FCT_CMD_CANCEL:
-    case FCT_CMD_RETRY:
-    case FCT_CMD_PRIORITY: return on_request (c, p, m, err);
-    default:
-      /* Commands the coordinator sends, never receives. */
-      c->n.unexpected++;
-      return 0;
-    }
 }
 
 /* ---------- timers and dispatch ---------- */
@@ -958,8 +240,8 @@ timers (fct_coord_t *c, fct_err_t *err)
                     (double)(c->mono - s->last_recv) / 1000.0);
           fct_log (&c->log, FCT_LOG_WARN, "%s", msg);
           c->n.lost_workers++;
-          drop_session (c, s);
-          if (fail_leases_of (c, name, "lost", msg, err))
+          co_drop_session (c, s);
+          if (co_fail_leases_of (c, name, "lost", msg, err))
             return -1;
           continue;
         }
@@ -967,7 +249,7 @@ timers (fct_coord_t *c, fct_err_t *err)
         {
           fct_msg_t h;
           fct_msg_init (&h, FCT_CMD_HEARTBEAT);
-          enqueue (c, &s->peer, &h);
+          co_enqueue (c, &s->peer, &h);
           s->last_sent = c->mono;
         }
     }
@@ -978,7 +260,7 @@ timers (fct_coord_t *c, fct_err_t *err)
       size_t n = 0;
       if (fct_journal_expired (c->journal, c->wall, &l, &n, err))
         return -1;
-      if (n && txn (c, err))
+      if (n && co_txn (c, err))
         {
           free (l);
           return -1;
@@ -1003,10 +285,10 @@ timers (fct_coord_t *c, fct_err_t *err)
           c->n.failures++;
           if (outcome == FCT_OUTCOME_HELD)
             c->n.held++;
-          session_t *s = by_name (c, l[i].worker);
+          session_t *s = co_by_name (c, l[i].worker);
           if (s)
             {
-              abort_job (c, &s->peer, l[i].job, l[i].attempt, "lease expired");
+              co_abort_job (c, &s->peer, l[i].job, l[i].attempt, "lease expired");
               if (s->busy)
                 s->busy--;
             }
@@ -1059,7 +341,7 @@ dispatch (fct_coord_t *c, fct_err_t *err)
         break;
       fct_journal_job_t job;
       bool found;
-      if (txn (c, err)
+      if (co_txn (c, err)
           || fct_journal_lease (c->journal, (const char (*)[FCT_PROTO_KIND_MAX + 1]) best->kinds,
                                 best->nkinds, best->name, c->wall, &job, &found, err))
         return -1;
@@ -1068,7 +350,7 @@ dispatch (fct_coord_t *c, fct_err_t *err)
           best->skip = true;
           continue;
         }
-      out_t *o = enqueue (c, &best->peer, &job.msg);
+      out_t *o = co_enqueue (c, &best->peer, &job.msg);
       if (o)
         {
           o->is_job = true;
@@ -1128,7 +410,7 @@ flush (fct_coord_t *c, fct_err_t *err)
             c->n.send_fail++;
           if (why == EHOSTUNREACH && o->w.has_peer)
             {
-              session_t *gone = by_peer (c, &o->w.peer);
+              session_t *gone = co_by_peer (c, &o->w.peer);
               if (gone)
                 gone->gone = true;
             }
@@ -1136,12 +418,12 @@ flush (fct_coord_t *c, fct_err_t *err)
             {
               /* The worker never got it: hand the job back at once. */
               int outcome;
-              if (!txn (c, err)
+              if (!co_txn (c, err)
                   && !fct_journal_release (c->journal, o->job, o->attempt, o->worker,
                                            "JOB could not be sent", c->wall, &outcome, err)
                   && outcome == FCT_OUTCOME_REQUEUED)
                 {
-                  busy_dec (c, o->worker);
+                  co_busy_dec (c, o->worker);
                   release_n++;
                 }
             }
@@ -1191,7 +473,7 @@ fct_coord_step (fct_coord_t *c, int timeout_ms, fct_err_t *err)
                 c->n.bad_frames_reason[reason]++;
               fct_log (&c->log, FCT_LOG_DEBUG, "dropped a bad message: %s", e.msg);
               if (reason == FCT_BAD_VERSION && peer.len)
-                disconnect (c, &peer, e.msg);
+                co_disconnect (c, &peer, e.msg);
               continue;
             }
           if (errno == EINTR)
@@ -1200,7 +482,7 @@ fct_coord_step (fct_coord_t *c, int timeout_ms, fct_err_t *err)
           break;
         }
       c->n.messages_in++;
-      rc = handle (c, &peer, &m, err);
+      rc = co_handle (c, &peer, &m, err);
       fct_msg_clear (&m);
     }
   fct_msg_clear (&m);
