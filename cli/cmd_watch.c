@@ -207,7 +207,13 @@ fct_cmd_watch (int argc, char **argv)
           snprintf (last, sizeof last, "%s", line);
         }
       fct_json_free (&body);
-      bool finished = total > 0 && c[1] == 0 && c[2] == 0;
+      if (total == 0) {
+      /* Nothing to wait for: say so rather than wait forever. */
+      printf ("no jobs in this target\n");
+      rc = FCT_EXIT_OK;
+      break;
+    }
+    bool finished = c[1] == 0 && c[2] == 0;
       if (finished)
         {
           rc = c[3] + c[4] > 0 ? FCT_EXIT_INCOMPLETE : FCT_EXIT_OK;
