@@ -127,12 +127,28 @@ real_capture (const char *data)
   const char *files[4] = { "tile.rti", "tile.ptm", "tile-rgb.ptm", "web-hsh" };
   for (int f = 0; f < 4; f++)
     {
-      snprintf (path, sizeof path, "%s/n.exr", tmp);
-      rc = run (msg, sizeof msg, "%s normals %s/%s --out %s", bin, out, files[f], path);
-      CHECK_MSG (rc == 0, "facture normals %s: %s", files[f], msg);
-      fct_image_t n;
-      fct_err_clear (&err);
-      REQUIRE (fct_image_read (path, 3, &n, &err) == 0);
+      /* the first file through the CLI (normals, relight: PNG and EXR
+       * writing, sRGB encoding), the others in-process through the library
+       * the CLI calls (each process start costs over a second here) */
+      bool cli = f == 0;
+      fct_image_t n = { 0 };
+      fct_rti_t rti = { 0 };
+      if (cli)
+        {
+          snprintf (path, sizeof path, "%s/n.exr", tmp);
+          rc = run (msg, sizeof msg, "%s normals %s/%s --out %s", bin, out, files[f], path);
+          CHECK_MSG (rc == 0, "facture normals %s: %s", files[f], msg);
+          fct_err_clear (&err);
+          REQUIRE (fct_image_read (path, 3, &n, &err) == 0);
+        }
+      else
+        {
+          snprintf (path, sizeof path, "%s/%s", out, files[f]);
+          fct_err_clear (&err);
+          REQUIRE (fct_rti_load (path, &rti, &err) == 0);
+          n.width = rti.width, n.height = rti.height, n.channels = 3;
+          REQUIRE (fct_rti_normals (&rti, &n.data, &err) == 0);
+        }
       CHECK (n.width == 64 && n.height == 43);
       double l = quarter_mean (&n, 0, 0), r = quarter_mean (&n, 0, 1), t = quarter_mean (&n, 1, 2),
              b = quarter_mean (&n, 1, 3);
@@ -145,18 +161,28 @@ real_capture (const char *data)
       double top[2];
       for (int s = 0; s < 2; s++)
         {
-          snprintf (path, sizeof path, "%s/relit%d.png", tmp, s);
-          rc = run (msg, sizeof msg, "%s relight %s/%s --light 0,%s0.7,0.7 --out %s", bin, out,
-                    files[f], s ? "-" : "", path);
-          CHECK_MSG (rc == 0, "facture relight %s: %s", files[f], msg);
-          fct_image_t im;
-          REQUIRE (fct_image_read (path, 3, &im, &err) == 0);
+          fct_image_t im = { 0 };
+          if (cli)
+            {
+              snprintf (path, sizeof path, "%s/relit%d.png", tmp, s);
+              rc = run (msg, sizeof msg, "%s relight %s/%s --light 0,%s0.7,0.7 --out %s", bin, out,
+                        files[f], s ? "-" : "", path);
+              CHECK_MSG (rc == 0, "facture relight %s: %s", files[f], msg);
+              REQUIRE (fct_image_read (path, 3, &im, &err) == 0);
+            }
+          else
+            {
+              im.width = rti.width, im.height = rti.height, im.channels = 3;
+              REQUIRE (fct_rti_relight (&rti, fct_vec3 (0, s ? -0.7 : 0.7, 0.7), &im.data, &err)
+                       == 0);
+            }
           top[s] = quarter_mean (&im, 1, 2);
           fct_image_free (&im);
         }
       CHECK_MSG (top[0] > top[1] + 0.02,
                  "%s: top rows relit from the top %.3f, from the bottom %.3f", files[f], top[0],
                  top[1]);
+      fct_rti_free (&rti);
     }
   /* HSH vs PTM relit at a fitting light (light 1, near the zenith) */
   {
