@@ -30,6 +30,7 @@
 #include "daemon_internal.h"
 #include "facture/fit.h"
 #include "facture/json.h"
+#include "facture/rti_fit.h"
 #include "facture/sha256.h"
 
 #define BLOB_TRIES 8
@@ -209,7 +210,7 @@ run_noop (wjob_t *j, fct_err_t *err)
 /* The fit options of docs/fit.md from JOB.params; unknown members are
  * refused so that a typo does not silently run the default. */
 static int
-fit_options (wjob_t *j, fct_fit_opts_t *o, fct_err_t *err)
+fit_options (wjob_t *j, fct_fit_opts_t *o, bool *rti, fct_err_t *err)
 {
   fct_json_t *root;
   if (parse_params (j, &root, err) != 0)
@@ -254,6 +255,8 @@ fit_options (wjob_t *j, fct_fit_opts_t *o, fct_err_t *err)
         }
       else if (strcmp (k, "no_flat") == 0 && t == FCT_JSON_BOOL)
         o->no_flat = fct_json_bool (v, false);
+      else if (strcmp (k, "rti") == 0 && t == FCT_JSON_BOOL)
+        *rti = fct_json_bool (v, false); /* `facture fit --rti`, default RTI options */
       else if (strcmp (k, "per_pixel") == 0 && t == FCT_JSON_BOOL)
         o->per_pixel = fct_json_bool (v, false);
       else if (strcmp (k, "dpi") == 0 && t == FCT_JSON_NUMBER)
@@ -300,12 +303,25 @@ run_fit (wjob_t *j, const char *out_dir, fct_err_t *err)
                         "the capture", j->job, j->tile);
   fct_fit_opts_t o;
   fct_fit_opts_default (&o);
-  if (fit_options (j, &o, err) != 0)
+  bool rti = false;
+  if (fit_options (j, &o, &rti, err) != 0)
     return -1;
   o.threads = j->wd->threads_per_job;
   o.log = j->wd->log;
   atomic_store (&j->permille, 300);
-  return fct_fit_tile (tile_dir, out_dir, &o, err);
+  /* The same sink `facture fit --rti` adds, so the products match. */
+  fct_rti_fit_t *rfit = NULL;
+  if (rti)
+    {
+      fct_rti_fit_opts_t ro;
+      fct_rti_fit_opts_default (&ro);
+      if (fct_rti_fit_new (&ro, &rfit, err) != 0)
+        return -1;
+      o.sinks[o.nsinks++] = fct_rti_fit_sink (rfit);
+    }
+  int rc = fct_fit_tile (tile_dir, out_dir, &o, err);
+  fct_rti_fit_destroy (&rfit);
+  return rc;
 }
 
 /* Uploads every file under dir (names relative to root), appending to the
