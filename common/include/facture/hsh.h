@@ -27,29 +27,26 @@
 #include "facture/rtibasis.h"
 
 #ifdef __cplusplus
-extern "C"
-{
+extern "C" {
 #endif
 
-  /* Reads an .rti (HSH) file.  Caller owns rti->data; free with fct_rti_free. */
-  int fct_hsh_read (const char *path, fct_rti_t *rti, fct_err_t *err);
+/* Reads an .rti (HSH) file.  Caller owns rti->data; free with fct_rti_free. */
+int fct_hsh_read (const char *path, fct_rti_t *rti, fct_err_t *err);
 
-  /* The same from memory; copies its input.  For tests and fuzzing. */
-  int fct_hsh_parse (const void *data, size_t len, const char *what, fct_rti_t *rti,
-                     fct_err_t *err);
+/* The same from memory; copies its input.  For tests and fuzzing. */
+int fct_hsh_parse (const void *data, size_t len, const char *what, fct_rti_t *rti, fct_err_t *err);
 
-  /* Writes rti (FCT_RTI_HSH2 or FCT_RTI_HSH3; scale/bias shared per term) to
-   * path, tmp then rename. */
-  int fct_hsh_write (const char *path, const fct_rti_t *rti, fct_err_t *err);
+/* Writes rti (FCT_RTI_HSH2 or FCT_RTI_HSH3; scale/bias shared per term) to
+ * path, tmp then rename. */
+int fct_hsh_write (const char *path, const fct_rti_t *rti, fct_err_t *err);
 
-  /* Row-streaming writer, same contract as the PTM one (ptm.h). */
-  typedef struct fct_hsh_writer fct_hsh_writer_t;
-  int fct_hsh_writer_open (const char *path, const fct_rti_t *hdr, fct_hsh_writer_t **w,
-                           fct_err_t *err);
-  int fct_hsh_writer_rows (fct_hsh_writer_t *w, int y0, int rows, const uint8_t *px,
-                           fct_err_t *err);
-  int fct_hsh_writer_close (fct_hsh_writer_t **w_p, fct_err_t *err);
-  void fct_hsh_writer_destroy (fct_hsh_writer_t **w_p);
+/* Row-streaming writer, same contract as the PTM one (ptm.h). */
+typedef struct fct_hsh_writer fct_hsh_writer_t;
+int fct_hsh_writer_open (const char *path, const fct_rti_t *hdr, fct_hsh_writer_t **w,
+                         fct_err_t *err);
+int fct_hsh_writer_rows (fct_hsh_writer_t *w, int y0, int rows, const uint8_t *px, fct_err_t *err);
+int fct_hsh_writer_close (fct_hsh_writer_t **w_p, fct_err_t *err);
+void fct_hsh_writer_destroy (fct_hsh_writer_t **w_p);
 
 #ifdef __cplusplus
 }

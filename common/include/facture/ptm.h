@@ -24,42 +24,39 @@
 #include "facture/rtibasis.h"
 
 #ifdef __cplusplus
-extern "C"
-{
+extern "C" {
 #endif
 
-  /* Reads a .ptm file.  Errors name the file and what is wrong (magic,
-   * format, sizes, truncation, trailing bytes).  Caller owns rti->data; free
-   * with fct_rti_free. */
-  int fct_ptm_read (const char *path, fct_rti_t *rti, fct_err_t *err);
+/* Reads a .ptm file.  Errors name the file and what is wrong (magic,
+ * format, sizes, truncation, trailing bytes).  Caller owns rti->data; free
+ * with fct_rti_free. */
+int fct_ptm_read (const char *path, fct_rti_t *rti, fct_err_t *err);
 
-  /* The same from memory (`what` names it in messages); for tests and fuzzing.
-   * Copies its input. */
-  int fct_ptm_parse (const void *data, size_t len, const char *what, fct_rti_t *rti,
-                     fct_err_t *err);
+/* The same from memory (`what` names it in messages); for tests and fuzzing.
+ * Copies its input. */
+int fct_ptm_parse (const void *data, size_t len, const char *what, fct_rti_t *rti, fct_err_t *err);
 
-  /* Writes rti (basis FCT_RTI_PTM_LRGB or FCT_RTI_PTM_RGB) to path (tmp then
-   * rename).  The scale/bias must be PTM-representable: one per coefficient
-   * shared by the channels, the bias an integer byte, as fct_rti_quant_finish
-   * makes them. */
-  int fct_ptm_write (const char *path, const fct_rti_t *rti, fct_err_t *err);
+/* Writes rti (basis FCT_RTI_PTM_LRGB or FCT_RTI_PTM_RGB) to path (tmp then
+ * rename).  The scale/bias must be PTM-representable: one per coefficient
+ * shared by the channels, the bias an integer byte, as fct_rti_quant_finish
+ * makes them. */
+int fct_ptm_write (const char *path, const fct_rti_t *rti, fct_err_t *err);
 
-  /* A writer fed rows in order (for tiles too big to hold quantised whole).
-   * hdr gives basis, size, scale and bias; its data is not used. */
-  typedef struct fct_ptm_writer fct_ptm_writer_t;
+/* A writer fed rows in order (for tiles too big to hold quantised whole).
+ * hdr gives basis, size, scale and bias; its data is not used. */
+typedef struct fct_ptm_writer fct_ptm_writer_t;
 
-  /* Caller owns the result; finish with fct_ptm_writer_close or abandon with
-   * fct_ptm_writer_destroy. */
-  int fct_ptm_writer_open (const char *path, const fct_rti_t *hdr, fct_ptm_writer_t **w,
-                           fct_err_t *err);
-  /* rows x width pixels of canonical bytes (rtibasis.h), image rows
-   * [y0, y0 + rows) top first; y0 must be the next row not yet written. */
-  int fct_ptm_writer_rows (fct_ptm_writer_t *w, int y0, int rows, const uint8_t *px,
-                           fct_err_t *err);
-  /* Fails if rows are missing; renames the file into place on success. */
-  int fct_ptm_writer_close (fct_ptm_writer_t **w_p, fct_err_t *err);
-  /* Abandons (removes the temporary file).  Accepts NULL. */
-  void fct_ptm_writer_destroy (fct_ptm_writer_t **w_p);
+/* Caller owns the result; finish with fct_ptm_writer_close or abandon with
+ * fct_ptm_writer_destroy. */
+int fct_ptm_writer_open (const char *path, const fct_rti_t *hdr, fct_ptm_writer_t **w,
+                         fct_err_t *err);
+/* rows x width pixels of canonical bytes (rtibasis.h), image rows
+ * [y0, y0 + rows) top first; y0 must be the next row not yet written. */
+int fct_ptm_writer_rows (fct_ptm_writer_t *w, int y0, int rows, const uint8_t *px, fct_err_t *err);
+/* Fails if rows are missing; renames the file into place on success. */
+int fct_ptm_writer_close (fct_ptm_writer_t **w_p, fct_err_t *err);
+/* Abandons (removes the temporary file).  Accepts NULL. */
+void fct_ptm_writer_destroy (fct_ptm_writer_t **w_p);
 
 #ifdef __cplusplus
 }

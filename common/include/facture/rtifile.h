@@ -12,12 +12,11 @@
 #include "facture/rtibasis.h"
 
 #ifdef __cplusplus
-extern "C"
-{
+extern "C" {
 #endif
 
-  /* Caller owns rti->data; free with fct_rti_free. */
-  int fct_rti_load (const char *path, fct_rti_t *rti, fct_err_t *err);
+/* Caller owns rti->data; free with fct_rti_free. */
+int fct_rti_load (const char *path, fct_rti_t *rti, fct_err_t *err);
 
 #ifdef __cplusplus
 }

@@ -28,44 +28,43 @@
 #include "facture/vec.h"
 
 #ifdef __cplusplus
-extern "C"
-{
+extern "C" {
 #endif
 
 /* Largest info.json accepted (bytes). */
 #define FCT_WEBRTI_INFO_MAX (1u << 20)
 
-  /* The web plane index that holds canonical plane p of basis (rtibasis.h). */
-  int fct_webrti_plane_of (fct_rti_basis_t basis, int p);
+/* The web plane index that holds canonical plane p of basis (rtibasis.h). */
+int fct_webrti_plane_of (fct_rti_basis_t basis, int p);
 
-  /* Parses info.json text into the header fields of *hdr (data stays NULL).
-   * Errors name `what` and the field. */
-  int fct_webrti_parse_info (const char *text, size_t len, const char *what, fct_rti_t *hdr,
-                             fct_err_t *err);
+/* Parses info.json text into the header fields of *hdr (data stays NULL).
+ * Errors name `what` and the field. */
+int fct_webrti_parse_info (const char *text, size_t len, const char *what, fct_rti_t *hdr,
+                           fct_err_t *err);
 
-  /* Reads a web RTI: path is the folder or its info.json.  Caller owns
-   * rti->data; free with fct_rti_free. */
-  int fct_webrti_read (const char *path, fct_rti_t *rti, fct_err_t *err);
+/* Reads a web RTI: path is the folder or its info.json.  Caller owns
+ * rti->data; free with fct_rti_free. */
+int fct_webrti_read (const char *path, fct_rti_t *rti, fct_err_t *err);
 
-  typedef struct fct_webrti_writer fct_webrti_writer_t;
+typedef struct fct_webrti_writer fct_webrti_writer_t;
 
-  /* Opens dir (created if needed) for an RTI of hdr's basis (ptm-lrgb,
-   * ptm-rgb, hsh2, hsh3), JPEG quality 1..100 (0: 90), and the fitting
-   * lights (may be NULL).  Planes are written as rows arrive; info.json is
-   * written last, by close, so a folder without it is not a web RTI.
-   * Caller owns the result; close or destroy it. */
-  int fct_webrti_writer_open (const char *dir, const fct_rti_t *hdr, int quality,
-                              const fct_vec3_t *lights, size_t nlights, fct_webrti_writer_t **w,
-                              fct_err_t *err);
-  /* Canonical bytes of rows [y0, y0 + rows), top first, in order. */
-  int fct_webrti_writer_rows (fct_webrti_writer_t *w, int y0, int rows, const uint8_t *px,
-                              fct_err_t *err);
-  int fct_webrti_writer_close (fct_webrti_writer_t **w_p, fct_err_t *err);
-  /* Abandons: removes the planes written so far.  Accepts NULL. */
-  void fct_webrti_writer_destroy (fct_webrti_writer_t **w_p);
+/* Opens dir (created if needed) for an RTI of hdr's basis (ptm-lrgb,
+ * ptm-rgb, hsh2, hsh3), JPEG quality 1..100 (0: 90), and the fitting
+ * lights (may be NULL).  Planes are written as rows arrive; info.json is
+ * written last, by close, so a folder without it is not a web RTI.
+ * Caller owns the result; close or destroy it. */
+int fct_webrti_writer_open (const char *dir, const fct_rti_t *hdr, int quality,
+                            const fct_vec3_t *lights, size_t nlights, fct_webrti_writer_t **w,
+                            fct_err_t *err);
+/* Canonical bytes of rows [y0, y0 + rows), top first, in order. */
+int fct_webrti_writer_rows (fct_webrti_writer_t *w, int y0, int rows, const uint8_t *px,
+                            fct_err_t *err);
+int fct_webrti_writer_close (fct_webrti_writer_t **w_p, fct_err_t *err);
+/* Abandons: removes the planes written so far.  Accepts NULL. */
+void fct_webrti_writer_destroy (fct_webrti_writer_t **w_p);
 
-  int fct_webrti_write (const char *dir, const fct_rti_t *rti, int quality,
-                        const fct_vec3_t *lights, size_t nlights, fct_err_t *err);
+int fct_webrti_write (const char *dir, const fct_rti_t *rti, int quality, const fct_vec3_t *lights,
+                      size_t nlights, fct_err_t *err);
 
 #ifdef __cplusplus
 }

@@ -53,68 +53,67 @@
 #include "facture/rtibasis.h"
 
 #ifdef __cplusplus
-extern "C"
-{
+extern "C" {
 #endif
 
 #define FCT_RTI_EVAL_MAX 64
 
-  typedef struct
-  {
-    bool hsh;            /* write tile.rti */
-    int hsh_order;       /* 2 or 3 */
-    bool ptm_lrgb;       /* write tile.ptm as LRGB */
-    bool ptm_rgb;        /* write an RGB PTM (tile.ptm, or tile-rgb.ptm beside an LRGB one) */
-    bool web;            /* web RTIs for HSH and PTM-LRGB (those that are written) */
-    int web_quality;     /* JPEG quality of the web planes; 0: 90 */
-    bool use_mask;       /* fit only the samples the normal fit kept (strip->used) */
-    int eval_lights;     /* > 0: leave-one-out over this many held-out lights */
-    const char *out_dir; /* NULL: the out_dir the fit engine passes to end() */
-    const char *tmp_dir; /* NULL: $TMPDIR, then /tmp */
-  } fct_rti_fit_opts_t;
+typedef struct
+{
+  bool hsh;            /* write tile.rti */
+  int hsh_order;       /* 2 or 3 */
+  bool ptm_lrgb;       /* write tile.ptm as LRGB */
+  bool ptm_rgb;        /* write an RGB PTM (tile.ptm, or tile-rgb.ptm beside an LRGB one) */
+  bool web;            /* web RTIs for HSH and PTM-LRGB (those that are written) */
+  int web_quality;     /* JPEG quality of the web planes; 0: 90 */
+  bool use_mask;       /* fit only the samples the normal fit kept (strip->used) */
+  int eval_lights;     /* > 0: leave-one-out over this many held-out lights */
+  const char *out_dir; /* NULL: the out_dir the fit engine passes to end() */
+  const char *tmp_dir; /* NULL: $TMPDIR, then /tmp */
+} fct_rti_fit_opts_t;
 
-  /* HSH order 3, PTM-LRGB, web RTIs, no mask, no leave-one-out. */
-  void fct_rti_fit_opts_default (fct_rti_fit_opts_t *opts);
+/* HSH order 3, PTM-LRGB, web RTIs, no mask, no leave-one-out. */
+void fct_rti_fit_opts_default (fct_rti_fit_opts_t *opts);
 
-  typedef struct fct_rti_fit fct_rti_fit_t;
+typedef struct fct_rti_fit fct_rti_fit_t;
 
-  /* Copies its input (the strings too).  Caller owns the result; free with
-   * fct_rti_fit_destroy. */
-  int fct_rti_fit_new (const fct_rti_fit_opts_t *opts, fct_rti_fit_t **fit, fct_err_t *err);
+/* Copies its input (the strings too).  Caller owns the result; free with
+ * fct_rti_fit_destroy. */
+int fct_rti_fit_new (const fct_rti_fit_opts_t *opts, fct_rti_fit_t **fit, fct_err_t *err);
 
-  /* The sink to put in fct_fit_opts_t.sinks; its ctx is fit, which must
-   * outlive the fit run. */
-  fct_strip_sink_t fct_rti_fit_sink (fct_rti_fit_t *fit);
+/* The sink to put in fct_fit_opts_t.sinks; its ctx is fit, which must
+ * outlive the fit run. */
+fct_strip_sink_t fct_rti_fit_sink (fct_rti_fit_t *fit);
 
-  /* Leave-one-out figures of one basis, after end(). */
-  typedef struct
-  {
-    fct_rti_basis_t basis;
-    double psnr_db;     /* over every held-out light, pixel and channel */
-    double ssim;        /* mean over windows and held-out lights; NAN if no window fitted */
-    double psnr_min_db; /* of the worst held-out light */
-  } fct_rti_eval_t;
+/* Leave-one-out figures of one basis, after end(). */
+typedef struct
+{
+  fct_rti_basis_t basis;
+  double psnr_db;     /* over every held-out light, pixel and channel */
+  double ssim;        /* mean over windows and held-out lights; NAN if no window fitted */
+  double psnr_min_db; /* of the worst held-out light */
+} fct_rti_eval_t;
 
-  /* Number of held-out lights actually used (0 without eval) and the
-   * per-basis figures (FCT_RTI_BASES entries, indexed by fct_rti_basis_t).
-   * Borrowed, valid until the fit is destroyed. */
-  size_t fct_rti_fit_eval (const fct_rti_fit_t *fit, const fct_rti_eval_t **per_basis);
+/* Number of held-out lights actually used (0 without eval) and the
+ * per-basis figures (FCT_RTI_BASES entries, indexed by fct_rti_basis_t).
+ * Borrowed, valid until the fit is destroyed. */
+size_t fct_rti_fit_eval (const fct_rti_fit_t *fit, const fct_rti_eval_t **per_basis);
 
-  /* Appends the RTI part of a report as the members of the current JSON
-   * object: files written, bases, mask, quantisation ranges, time spent in
-   * this sink, temporary bytes, and the leave-one-out figures (held-out
-   * light indices and directions, per basis and per light). */
-  void fct_rti_fit_report (const fct_rti_fit_t *fit, fct_jw_t *w);
+/* Appends the RTI part of a report as the members of the current JSON
+ * object: files written, bases, mask, quantisation ranges, time spent in
+ * this sink, temporary bytes, and the leave-one-out figures (held-out
+ * light indices and directions, per basis and per light). */
+void fct_rti_fit_report (const fct_rti_fit_t *fit, fct_jw_t *w);
 
-  /* Seconds spent in this sink's callbacks (fitting, temporary I/O, final
-   * quantisation and writing): what the RTI products add to a tile fit. */
-  double fct_rti_fit_seconds (const fct_rti_fit_t *fit);
+/* Seconds spent in this sink's callbacks (fitting, temporary I/O, final
+ * quantisation and writing): what the RTI products add to a tile fit. */
+double fct_rti_fit_seconds (const fct_rti_fit_t *fit);
 
-  void fct_rti_fit_destroy (fct_rti_fit_t **fit_p);
+void fct_rti_fit_destroy (fct_rti_fit_t **fit_p);
 
-  /* Writes the viewer page (worker/web/rti-viewer.html, embedded at build
-   * time) as dir/index.html. */
-  int fct_rti_write_viewer (const char *dir, fct_err_t *err);
+/* Writes the viewer page (worker/web/rti-viewer.html, embedded at build
+ * time) as dir/index.html. */
+int fct_rti_write_viewer (const char *dir, fct_err_t *err);
 
 #ifdef __cplusplus
 }
