@@ -19,5 +19,3 @@ target_sources(facture PRIVATE cmd_submit.c cmd_status.c cmd_watch.c cmd_cancel.
 target_link_libraries(facture PRIVATE fct_coord fct_agent)
 # The virtual painting (synth).
 target_sources(facture PRIVATE cmd_synth.c)
-# The virtual painting (synth).
-target_sources(facture PRIVATE cmd_synth.c)

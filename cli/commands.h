@@ -17,7 +17,6 @@ extern const fct_command_t FCT_COMMANDS[];
 
 int fct_cmd_keygen (int argc, char **argv);
 int fct_cmd_synth (int argc, char **argv);
-int fct_cmd_synth (int argc, char **argv);
 int fct_cmd_run (int argc, char **argv);
 int fct_cmd_fit (int argc, char **argv);
 

@@ -19,7 +19,6 @@ const fct_command_t FCT_COMMANDS[] = {
   { "retry", fct_cmd_retry, "queue held or canceled jobs of a target again" },
   { "fetch", fct_cmd_fetch, "download the results of a target into a folder" },
   { "synth", fct_cmd_synth, "make a virtual painting (a synthetic capture with its truth)" },
-  { "synth", fct_cmd_synth, "make a virtual painting (a synthetic capture with its truth)" },
   { NULL, NULL, NULL },
 };
 
