@@ -42,6 +42,13 @@ add_compile_options(${FCT_WARN})
 if(NOT CMAKE_BUILD_TYPE STREQUAL "Release")
   add_compile_options(-Werror)
 endif()
+# GCC's truncation and overflow heuristics depend on the optimisation level:
+# the sanitizer builds (-O1) see "may be truncated" paths that the dev build
+# (-O2) proves impossible.  The dev build keeps them as errors.
+if(CMAKE_BUILD_TYPE MATCHES "^(Asan|Tsan)$" AND CMAKE_C_COMPILER_ID STREQUAL "GNU")
+  add_compile_options(-Wno-error=format-truncation -Wno-error=stringop-truncation
+                      -Wno-error=stringop-overflow -Wno-error=maybe-uninitialized)
+endif()
 add_compile_definitions(_POSIX_C_SOURCE=200809L _DEFAULT_SOURCE)
 
 find_package(PkgConfig REQUIRED)
