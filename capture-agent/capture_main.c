@@ -14,23 +14,24 @@
 static void
 usage (FILE *out)
 {
-  fprintf (out,
-    "usage: facture-capture import CAPTURE_DIR [options]\n"
-    "       facture-capture watch DIR [options]\n"
-    "  --coordinator EP    coordinator endpoint (default tcp://127.0.0.1:5570)\n"
-    "  --key FILE.key      our CURVE key pair (role agent); required off loopback\n"
-    "  --server-key F.pub  the coordinator's public key\n"
-    "  --collection ID     collection of the painting\n"
-    "  --priority N        painting priority 0..9 (default 5)\n"
-    "  --params JSON       fit options for every tile (docs/fit.md), e.g. '{\"flatten\":20}'\n"
-    "  --state DIR         digest memo (default CAPTURE_DIR/.facture-agent)\n"
-    "  --timeout-ms N      silence before a request is resent (default 5000)\n"
-    "  --stable-ms N       watch: a tile must be unchanged this long (default 2000)\n"
-    "  --poll-ms N         watch: scan interval (default 500)\n"
-    "  --idle-exit-ms N    watch: exit when everything is submitted and idle this long\n"
-    "  --log-level L       error, warn, info (default) or debug\n"
-    "Exit status: 0 every tile stored; 3 a tile is incomplete or unreadable; 4 the\n"
-    "coordinator could not be reached; 6 the coordinator refused something.\n");
+  fprintf (
+      out,
+      "usage: facture-capture import CAPTURE_DIR [options]\n"
+      "       facture-capture watch DIR [options]\n"
+      "  --coordinator EP    coordinator endpoint (default tcp://127.0.0.1:5570)\n"
+      "  --key FILE.key      our CURVE key pair (role agent); required off loopback\n"
+      "  --server-key F.pub  the coordinator's public key\n"
+      "  --collection ID     collection of the painting\n"
+      "  --priority N        painting priority 0..9 (default 5)\n"
+      "  --params JSON       fit options for every tile (docs/fit.md), e.g. '{\"flatten\":20}'\n"
+      "  --state DIR         digest memo (default CAPTURE_DIR/.facture-agent)\n"
+      "  --timeout-ms N      silence before a request is resent (default 5000)\n"
+      "  --stable-ms N       watch: a tile must be unchanged this long (default 2000)\n"
+      "  --poll-ms N         watch: scan interval (default 500)\n"
+      "  --idle-exit-ms N    watch: exit when everything is submitted and idle this long\n"
+      "  --log-level L       error, warn, info (default) or debug\n"
+      "Exit status: 0 every tile stored; 3 a tile is incomplete or unreadable; 4 the\n"
+      "coordinator could not be reached; 6 the coordinator refused something.\n");
 }
 
 static int
@@ -43,7 +44,7 @@ num (const char *opt, const char *v, long lo, long hi, int *out)
       fprintf (stderr, "facture-capture: %s %s: expected an integer %ld..%ld\n", opt, v, lo, hi);
       return -1;
     }
-  *out = (int) n;
+  *out = (int)n;
   return 0;
 }
 

@@ -14,13 +14,12 @@
 static void
 usage (FILE *out)
 {
-  fprintf (out,
-           "usage: facture keygen BASE [--force] [--allow FILE --name NAME --role ROLE]\n"
-           "  Writes BASE.key (secret, mode 0600) and BASE.pub, prints the public key.\n"
-           "  --force        replace existing BASE.key / BASE.pub\n"
-           "  --allow FILE   also add the key to the allow-list FILE\n"
-           "  --name NAME    the peer's name in the allow-list (default: BASE's file name)\n"
-           "  --role ROLE    worker, agent or client (default worker)\n");
+  fprintf (out, "usage: facture keygen BASE [--force] [--allow FILE --name NAME --role ROLE]\n"
+                "  Writes BASE.key (secret, mode 0600) and BASE.pub, prints the public key.\n"
+                "  --force        replace existing BASE.key / BASE.pub\n"
+                "  --allow FILE   also add the key to the allow-list FILE\n"
+                "  --name NAME    the peer's name in the allow-list (default: BASE's file name)\n"
+                "  --role ROLE    worker, agent or client (default worker)\n");
 }
 
 int
@@ -39,7 +38,8 @@ fct_cmd_keygen (int argc, char **argv)
       else if (strcmp (a, "--force") == 0)
         force = true;
       else if ((strcmp (a, "--allow") == 0 || strcmp (a, "--name") == 0
-                || strcmp (a, "--role") == 0) && i + 1 < argc)
+                || strcmp (a, "--role") == 0)
+               && i + 1 < argc)
         {
           const char *v = argv[++i];
           if (a[2] == 'a')
@@ -76,7 +76,8 @@ fct_cmd_keygen (int argc, char **argv)
   fct_err_t err;
   fct_err_clear (&err);
   fct_curve_keypair_t kp;
-  if (fct_curve_keypair_new (&kp, &err) != 0 || fct_curve_keypair_save (base, &kp, force, &err) != 0)
+  if (fct_curve_keypair_new (&kp, &err) != 0
+      || fct_curve_keypair_save (base, &kp, force, &err) != 0)
     {
       fprintf (stderr, "facture keygen: %s\n", err.msg);
       return fct_code_exit_status (err.code);

@@ -56,7 +56,8 @@ usage (FILE *out)
            "4 the farm could not run.\n");
 }
 
-typedef struct {
+typedef struct
+{
   fct_coord_t *coord;
   _Atomic int stop;
   fct_err_t err;
@@ -77,7 +78,8 @@ coord_main (void *arg)
   return NULL;
 }
 
-typedef struct {
+typedef struct
+{
   fct_daemon_opts_t o;
   char name[32], work[FCT_PATH_MAX];
   int pipe[2];
@@ -96,7 +98,8 @@ worker_main (void *arg)
   return NULL;
 }
 
-typedef struct {
+typedef struct
+{
   char tile[FCT_PROTO_ID_MAX + 1];
   char job[FCT_PROTO_ID_MAX + 1];
   int state; /* 0 pending, 1 done (fetched), 2 held, 3 canceled */
@@ -131,7 +134,7 @@ fetch_outputs (fct_farmlink_t *link, const fct_json_t *job, const char *out, con
       snprintf (file, sizeof file, "%.3800s/%s", part, name);
       char parent[FCT_PATH_MAX];
       if (fct_path_dirname (parent, sizeof parent, file, err) != 0 || fct_mkdir_p (parent, err) != 0
-          || fct_farmlink_get_file (link, sha, (uint64_t) size, file, err) != 0)
+          || fct_farmlink_get_file (link, sha, (uint64_t)size, file, err) != 0)
         return -1;
     }
   if (fct_is_dir (dest) && fct_rm_rf (dest, err) != 0)
@@ -153,7 +156,7 @@ job_status (fct_farmlink_t *link, const char *job, fct_json_t **root, fct_err_t 
     return -1;
   int rc = 0;
   if (r.status != 200)
-    rc = fct_err_set (err, FCT_EPROTO, "STATUS %s: %u %s", job, (unsigned) r.status, r.text);
+    rc = fct_err_set (err, FCT_EPROTO, "STATUS %s: %u %s", job, (unsigned)r.status, r.text);
   else
     rc = fct_json_parse (r.json ? r.json : "{}", r.json ? r.json_len : 2, NULL, "STATUS reply",
                          root, err);
@@ -166,7 +169,7 @@ now_ms (void)
 {
   struct timespec ts;
   clock_gettime (CLOCK_MONOTONIC, &ts);
-  return (int64_t) ts.tv_sec * 1000 + ts.tv_nsec / 1000000;
+  return (int64_t)ts.tv_sec * 1000 + ts.tv_nsec / 1000000;
 }
 
 int
@@ -208,9 +211,9 @@ fct_cmd_run (int argc, char **argv)
       else if (!strcmp (a, "--params"))
         params = v;
       else if (!strcmp (a, "--workers") && isnum && n >= 1 && n <= RUN_MAX_WORKERS)
-        nworkers = (int) n;
+        nworkers = (int)n;
       else if (!strcmp (a, "--threads") && isnum && n >= 1 && n <= 4096)
-        threads = (int) n;
+        threads = (int)n;
       else if (!strcmp (a, "--timeout") && isnum && n >= 1)
         timeout_s = n;
       else if (!strcmp (a, "--log") && fct_log_level_parse (v, &log.level) == 0)
@@ -260,8 +263,10 @@ fct_cmd_run (int argc, char **argv)
   fct_coord_config_t cfg;
   fct_coord_config_default (&cfg);
   snprintf (path, sizeof path, "%.4000s/coordinator", farm);
-  const char *lvl = log.level == FCT_LOG_DEBUG ? "debug" : log.level == FCT_LOG_INFO ? "info"
-                    : log.level == FCT_LOG_WARN ? "warn" : "error";
+  const char *lvl = log.level == FCT_LOG_DEBUG  ? "debug"
+                    : log.level == FCT_LOG_INFO ? "info"
+                    : log.level == FCT_LOG_WARN ? "warn"
+                                                : "error";
   if (fct_coord_config_set (&cfg, "bind", "tcp://127.0.0.1:0", "facture run", &err) != 0
       || fct_coord_config_set (&cfg, "state_dir", path, "facture run", &err) != 0
       || fct_coord_config_set (&cfg, "curve", "off", "facture run", &err) != 0
@@ -292,7 +297,7 @@ fct_cmd_run (int argc, char **argv)
 
   /* The workers. */
   fct_log_t wlog = { NULL, log.level, "run/worker" };
-  worker_thread_t *ws = calloc ((size_t) nworkers, sizeof *ws);
+  worker_thread_t *ws = calloc ((size_t)nworkers, sizeof *ws);
   int status = 0;
   for (int i = 0; ws && i < nworkers; i++)
     {
@@ -401,8 +406,10 @@ fct_cmd_run (int argc, char **argv)
         break;
       if (now_ms () > deadline)
         {
-          fprintf (stderr, "facture run: %zu tile(s) still pending after %ld s; giving up (run "
-                   "again to resume)\n", pending, timeout_s);
+          fprintf (stderr,
+                   "facture run: %zu tile(s) still pending after %ld s; giving up (run "
+                   "again to resume)\n",
+                   pending, timeout_s);
           status = 4;
           break;
         }

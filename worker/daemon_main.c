@@ -13,22 +13,21 @@
 static void
 usage (FILE *out)
 {
-  fprintf (out,
-    "usage: facture-worker [options]\n"
-    "  --coordinator EP    coordinator endpoint (default tcp://127.0.0.1:5570)\n"
-    "  --name NAME         worker name (default: the key's base name, else host-pid)\n"
-    "  --slots N           jobs at once (default 1)\n"
-    "  --threads N         cores to compute with, split between slots (default: all)\n"
-    "  --mem-mb N          memory to announce (default: MemTotal)\n"
-    "  --work DIR          cache/ and scratch/ (default /tmp/facture-worker-NAME)\n"
-    "  --cache-mb N        blob cache limit (default 8192)\n"
-    "  --key FILE.key      our CURVE key pair (facture keygen); required off loopback\n"
-    "  --server-key F.pub  the coordinator's public key\n"
-    "  --heartbeat-ms N    heartbeat offered before WELCOME (default 1000)\n"
-    "  --kinds LIST        job kinds, comma-separated (default fit_tile,noop)\n"
-    "  --finish-on-term    on SIGTERM finish running jobs (default: hand them back)\n"
-    "  --max-jobs N        exit after N jobs are answered (benches)\n"
-    "  --log-level L       error, warn, info (default) or debug\n");
+  fprintf (out, "usage: facture-worker [options]\n"
+                "  --coordinator EP    coordinator endpoint (default tcp://127.0.0.1:5570)\n"
+                "  --name NAME         worker name (default: the key's base name, else host-pid)\n"
+                "  --slots N           jobs at once (default 1)\n"
+                "  --threads N         cores to compute with, split between slots (default: all)\n"
+                "  --mem-mb N          memory to announce (default: MemTotal)\n"
+                "  --work DIR          cache/ and scratch/ (default /tmp/facture-worker-NAME)\n"
+                "  --cache-mb N        blob cache limit (default 8192)\n"
+                "  --key FILE.key      our CURVE key pair (facture keygen); required off loopback\n"
+                "  --server-key F.pub  the coordinator's public key\n"
+                "  --heartbeat-ms N    heartbeat offered before WELCOME (default 1000)\n"
+                "  --kinds LIST        job kinds, comma-separated (default fit_tile,noop)\n"
+                "  --finish-on-term    on SIGTERM finish running jobs (default: hand them back)\n"
+                "  --max-jobs N        exit after N jobs are answered (benches)\n"
+                "  --log-level L       error, warn, info (default) or debug\n");
 }
 
 static int
@@ -89,7 +88,8 @@ main (int argc, char **argv)
         {
           if (fct_log_level_parse (v, &log.level) != 0)
             {
-              fprintf (stderr, "facture-worker: --log-level %s: use error, warn, info or debug\n", v);
+              fprintf (stderr, "facture-worker: --log-level %s: use error, warn, info or debug\n",
+                       v);
               return 2;
             }
         }
@@ -97,37 +97,37 @@ main (int argc, char **argv)
         {
           if (num (a, v, 1, FCT_DAEMON_MAX_SLOTS, &n))
             return 2;
-          o.slots = (int) n;
+          o.slots = (int)n;
         }
       else if (strcmp (a, "--threads") == 0)
         {
           if (num (a, v, 1, 4096, &n))
             return 2;
-          o.threads = (int) n;
+          o.threads = (int)n;
         }
       else if (strcmp (a, "--mem-mb") == 0)
         {
           if (num (a, v, 1, 1L << 30, &n))
             return 2;
-          o.mem_mb = (uint32_t) n;
+          o.mem_mb = (uint32_t)n;
         }
       else if (strcmp (a, "--cache-mb") == 0)
         {
           if (num (a, v, 1, 1L << 30, &n))
             return 2;
-          o.cache_max = (uint64_t) n << 20;
+          o.cache_max = (uint64_t)n << 20;
         }
       else if (strcmp (a, "--heartbeat-ms") == 0)
         {
           if (num (a, v, 100, 60000, &n))
             return 2;
-          o.heartbeat_ms = (uint32_t) n;
+          o.heartbeat_ms = (uint32_t)n;
         }
       else if (strcmp (a, "--max-jobs") == 0)
         {
           if (num (a, v, 1, 1L << 30, &n))
             return 2;
-          o.max_jobs = (int) n;
+          o.max_jobs = (int)n;
         }
       else
         {

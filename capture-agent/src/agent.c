@@ -40,9 +40,8 @@
 #define AGENT_MEMO_MAX 200000
 #define AGENT_TILES_MAX 100000
 
-static const char *const IMAGE_EXTS[] = { "jpg", "jpeg", "tif", "tiff", "png", "exr", "cr2",
-                                          "cr3", "nef", "arw", "dng", "orf", "raf", "rw2",
-                                          NULL };
+static const char *const IMAGE_EXTS[] = { "jpg", "jpeg", "tif", "tiff", "png", "exr", "cr2", "cr3",
+                                          "nef", "arw",  "dng", "orf",  "raf", "rw2", NULL };
 
 void
 fct_agent_opts_default (fct_agent_opts_t *o)
@@ -53,14 +52,16 @@ fct_agent_opts_default (fct_agent_opts_t *o)
   o->stop_fd = -1;
 }
 
-typedef struct {
+typedef struct
+{
   char *path; /* relative to the capture */
   uint64_t size;
   int64_t mtime_ns;
   uint8_t sha[FCT_SHA_LEN];
 } memo_t;
 
-typedef struct {
+typedef struct
+{
   const fct_agent_opts_t *o;
   const fct_log_t *log;
   const char *capture;
@@ -89,7 +90,7 @@ mono_ms (void)
 {
   struct timespec ts;
   clock_gettime (CLOCK_MONOTONIC, &ts);
-  return (int64_t) ts.tv_sec * 1000 + ts.tv_nsec / 1000000;
+  return (int64_t)ts.tv_sec * 1000 + ts.tv_nsec / 1000000;
 }
 
 /* --- digest memo --- */
@@ -201,12 +202,14 @@ digest (agent_t *A, const char *rel, fct_entry_t *e, fct_err_t *err)
   if (!S_ISREG (st.st_mode))
     return fct_err_set (err, FCT_EINVAL, "%s: not a regular file", path);
   if (strlen (rel) > FCT_PROTO_PATH_MAX || !fct_proto_valid_path (rel, strlen (rel)))
-    return fct_err_set (err, FCT_EINVAL, "%s: the name is not usable on the farm (letters, digits "
-                        "and ._:@+=- only, no leading dot); rename the file", path);
-  int64_t mtime = (int64_t) st.st_mtim.tv_sec * 1000000000 + st.st_mtim.tv_nsec;
+    return fct_err_set (err, FCT_EINVAL,
+                        "%s: the name is not usable on the farm (letters, digits "
+                        "and ._:@+=- only, no leading dot); rename the file",
+                        path);
+  int64_t mtime = (int64_t)st.st_mtim.tv_sec * 1000000000 + st.st_mtim.tv_nsec;
   memset (e, 0, sizeof *e);
   snprintf (e->name, sizeof e->name, "%s", rel);
-  e->size = (uint64_t) st.st_size;
+  e->size = (uint64_t)st.st_size;
   memo_t *m = memo_find (A, rel, e->size, mtime);
   if (m)
     {
@@ -217,7 +220,8 @@ digest (agent_t *A, const char *rel, fct_entry_t *e, fct_err_t *err)
   if (fct_sha256_file (path, e->sha, &size, err) != 0)
     return -1;
   if (size != e->size)
-    return fct_err_set (err, FCT_EIO, "%s: changed while being read; wait until it is written", path);
+    return fct_err_set (err, FCT_EIO, "%s: changed while being read; wait until it is written",
+                        path);
   A->st->bytes_hashed += size;
   if (memo_add (A, rel, e->size, mtime, e->sha, true) != 0)
     return fct_err_set (err, FCT_ENOMEM, "no memory for the digest memo");
@@ -245,8 +249,10 @@ load_capture (agent_t *A, fct_err_t *err)
   const char *id = NULL;
   int rc = fct_json_req_string (root, "id", path, &id, err);
   if (rc == 0 && !fct_proto_valid_id (id, strlen (id)))
-    rc = fct_err_set (err, FCT_EFORMAT, "%s: field \"id\" (\"%s\") must be 1-128 letters, digits "
-                      "or ._:@+=- starting with a letter or digit", path, id);
+    rc = fct_err_set (err, FCT_EFORMAT,
+                      "%s: field \"id\" (\"%s\") must be 1-128 letters, digits "
+                      "or ._:@+=- starting with a letter or digit",
+                      path, id);
   if (rc == 0)
     {
       snprintf (A->painting, sizeof A->painting, "%s", id);
@@ -304,8 +310,8 @@ declare (agent_t *A, fct_err_t *err)
   if (A->o->collection)
     snprintf (m.collection, sizeof m.collection, "%s", A->o->collection);
   snprintf (m.painting, sizeof m.painting, "%s", A->painting);
-  m.tiles_expected = (uint32_t) (A->tiles_expected > 100000 ? 0 : A->tiles_expected);
-  m.priority = (uint8_t) (A->o->priority >= 0 ? A->o->priority : 5);
+  m.tiles_expected = (uint32_t)(A->tiles_expected > 100000 ? 0 : A->tiles_expected);
+  m.priority = (uint8_t)(A->o->priority >= 0 ? A->o->priority : 5);
   m.json = A->painting_json;
   m.json_len = A->painting_json_len;
   if (fct_farmlink_request (A->link, &m, &r, err) != 0)
@@ -313,7 +319,7 @@ declare (agent_t *A, fct_err_t *err)
   int rc = 0;
   if (r.status / 100 != 2)
     rc = fct_err_set (err, FCT_EPROTO, "DECLARE %s: the coordinator answered %u: %s", A->painting,
-                      (unsigned) r.status, r.text);
+                      (unsigned)r.status, r.text);
   fct_msg_clear (&r);
   if (rc == 0)
     A->declared = true;
@@ -360,8 +366,10 @@ submit_tile (agent_t *A, const char *tile, fct_err_t *err)
   if (rc == 0)
     rc = add_images (A, dir, ents, &n, &count, err);
   if (rc == 0 && count != A->lights)
-    rc = fct_err_set (err, FCT_EFORMAT, "%s/%s: %zu images but dome.lp has %zu lights; the tile "
-                      "is incomplete", A->capture, dir, count, A->lights);
+    rc = fct_err_set (err, FCT_EFORMAT,
+                      "%s/%s: %zu images but dome.lp has %zu lights; the tile "
+                      "is incomplete",
+                      A->capture, dir, count, A->lights);
   memo_sync (A);
   if (rc != 0)
     goto out;
@@ -372,7 +380,7 @@ submit_tile (agent_t *A, const char *tile, fct_err_t *err)
     }
   for (size_t i = 0; i < n; i++)
     memcpy (shas[i], ents[i].sha, FCT_SHA_LEN);
-  if (fct_farmlink_have (A->link, (const uint8_t (*)[FCT_SHA_LEN]) shas, n, present, err) != 0)
+  if (fct_farmlink_have (A->link, (const uint8_t (*)[FCT_SHA_LEN])shas, n, present, err) != 0)
     {
       rc = -1;
       goto out;
@@ -425,7 +433,7 @@ submit_tile (agent_t *A, const char *tile, fct_err_t *err)
       rc = -1;
       goto out;
     }
-  fct_log (A->log, FCT_LOG_INFO, "SUBMIT job=%s status=%u files=%zu%s%s", job, (unsigned) r.status,
+  fct_log (A->log, FCT_LOG_INFO, "SUBMIT job=%s status=%u files=%zu%s%s", job, (unsigned)r.status,
            n, r.text[0] ? " note=" : "", r.text);
   if (r.status == 201)
     A->st->tiles_new++;
@@ -433,7 +441,7 @@ submit_tile (agent_t *A, const char *tile, fct_err_t *err)
     A->st->tiles_already++;
   else
     rc = fct_err_set (err, r.status == 409 ? FCT_EINVAL : FCT_EPROTO,
-                      "SUBMIT %s: the coordinator answered %u: %s", job, (unsigned) r.status,
+                      "SUBMIT %s: the coordinator answered %u: %s", job, (unsigned)r.status,
                       r.text);
   fct_msg_clear (&r);
 out:
@@ -541,17 +549,19 @@ fct_agent_import (const char *capture, const fct_agent_opts_t *o, fct_agent_stat
         }
     }
   fct_strv_free (&names, nt);
-  fct_log (A.log, FCT_LOG_INFO, "import %s: %zu tiles, %zu new, %zu already stored, %zu failed; "
-           "%zu blobs uploaded (%.1f MB), %zu already stored", capture, st->tiles_seen,
-           st->tiles_new, st->tiles_already, st->tiles_failed, st->blobs_uploaded,
-           st->bytes_uploaded / 1e6, st->blobs_present);
+  fct_log (A.log, FCT_LOG_INFO,
+           "import %s: %zu tiles, %zu new, %zu already stored, %zu failed; "
+           "%zu blobs uploaded (%.1f MB), %zu already stored",
+           capture, st->tiles_seen, st->tiles_new, st->tiles_already, st->tiles_failed,
+           st->blobs_uploaded, st->bytes_uploaded / 1e6, st->blobs_present);
   agent_close (&A);
   return rc;
 }
 
 /* --- watch --- */
 
-typedef struct {
+typedef struct
+{
   char name[FCT_PROTO_ID_MAX + 1];
   uint64_t sig_size;
   int64_t sig_mtime;
@@ -581,8 +591,8 @@ signature (const char *dir, size_t *count, uint64_t *size, int64_t *mtime)
       if (stat (path, &st) != 0)
         continue;
       (*count)++;
-      *size += (uint64_t) st.st_size;
-      int64_t m = (int64_t) st.st_mtim.tv_sec * 1000000000 + st.st_mtim.tv_nsec;
+      *size += (uint64_t)st.st_size;
+      int64_t m = (int64_t)st.st_mtim.tv_sec * 1000000000 + st.st_mtim.tv_nsec;
       if (m > *mtime)
         *mtime = m;
     }
@@ -606,8 +616,10 @@ fct_agent_watch (const char *capture, const fct_agent_opts_t *o, fct_agent_stats
   bool loaded = false;
   int64_t last_change = mono_ms ();
   int rc = 0;
-  fct_log (A.log, FCT_LOG_INFO, "watching %s (a tile is submitted once it has one image per "
-           "light, unchanged for %d ms)", capture, stable_ms);
+  fct_log (A.log, FCT_LOG_INFO,
+           "watching %s (a tile is submitted once it has one image per "
+           "light, unchanged for %d ms)",
+           capture, stable_ms);
   for (;;)
     {
       struct pollfd pfd = { o->stop_fd, POLLIN, 0 };
@@ -615,7 +627,7 @@ fct_agent_watch (const char *capture, const fct_agent_opts_t *o, fct_agent_stats
         break;
       if (o->stop_fd < 0)
         {
-          struct timespec ts = { poll_ms / 1000, (long) (poll_ms % 1000) * 1000000L };
+          struct timespec ts = { poll_ms / 1000, (long)(poll_ms % 1000) * 1000000L };
           nanosleep (&ts, NULL);
         }
       int64_t now = mono_ms ();

@@ -42,7 +42,8 @@
 
 #define MAX_RESTARTS 5
 
-struct fct_blobclient {
+struct fct_blobclient
+{
   void *sock;
   uint32_t chunk, window;
   int timeout_ms;
@@ -127,7 +128,7 @@ now_ms (void)
 {
   struct timespec ts;
   clock_gettime (CLOCK_MONOTONIC, &ts);
-  return (int64_t) ts.tv_sec * 1000 + ts.tv_nsec / 1000000;
+  return (int64_t)ts.tv_sec * 1000 + ts.tv_nsec / 1000000;
 }
 
 /* Sends m, waiting up to the timeout for the socket to take it (a DEALER
@@ -146,11 +147,12 @@ send_msg (fct_blobclient_t *bc, const fct_msg_t *m, fct_err_t *err)
         return fct_err_set (err, e2.code ? e2.code : FCT_EIO, "%s", e2.msg);
       int64_t left = deadline - now_ms ();
       if (left <= 0)
-        return fct_err_set (err, FCT_EIO, "coordinator not reachable: could not send %s within "
-                            "%d ms; check that it runs and the endpoint", fct_proto_cmd_name (m->cmd),
-                            bc->timeout_ms);
+        return fct_err_set (err, FCT_EIO,
+                            "coordinator not reachable: could not send %s within "
+                            "%d ms; check that it runs and the endpoint",
+                            fct_proto_cmd_name (m->cmd), bc->timeout_ms);
       zmq_pollitem_t it = { bc->sock, 0, ZMQ_POLLOUT, 0 };
-      zmq_poll (&it, 1, (long) (left < 100 ? left : 100));
+      zmq_poll (&it, 1, (long)(left < 100 ? left : 100));
     }
 }
 
@@ -165,10 +167,12 @@ recv_match (fct_blobclient_t *bc, fct_cmd_t want, uint64_t req, const uint8_t *s
     {
       int64_t left = deadline - now_ms ();
       if (left <= 0)
-        return fct_err_set (err, FCT_EIO, "coordinator silent for %d ms while waiting for %s; "
-                            "reconnect and retry", bc->timeout_ms, fct_proto_cmd_name (want));
+        return fct_err_set (err, FCT_EIO,
+                            "coordinator silent for %d ms while waiting for %s; "
+                            "reconnect and retry",
+                            bc->timeout_ms, fct_proto_cmd_name (want));
       zmq_pollitem_t it = { bc->sock, 0, ZMQ_POLLIN, 0 };
-      int rc = zmq_poll (&it, 1, (long) left);
+      int rc = zmq_poll (&it, 1, (long)left);
       if (rc < 0 && zmq_errno () == EINTR)
         continue;
       if (rc < 0)
@@ -205,8 +209,8 @@ recv_match (fct_blobclient_t *bc, fct_cmd_t want, uint64_t req, const uint8_t *s
 }
 
 int
-fct_blob_have (fct_blobclient_t *bc, const uint8_t (*shas)[FCT_SHA_LEN], size_t n,
-               uint8_t *present, fct_err_t *err)
+fct_blob_have (fct_blobclient_t *bc, const uint8_t (*shas)[FCT_SHA_LEN], size_t n, uint8_t *present,
+               fct_err_t *err)
 {
   if (n == 0 || n > FCT_PROTO_HASHES_MAX)
     return fct_err_set (err, FCT_EINVAL, "BLOB_HAVE of %zu blobs: must be 1..%d", n,
@@ -214,7 +218,7 @@ fct_blob_have (fct_blobclient_t *bc, const uint8_t (*shas)[FCT_SHA_LEN], size_t 
   fct_msg_t m;
   fct_msg_init (&m, FCT_CMD_BLOB_HAVE);
   m.req = bc->req++;
-  m.hashes = (uint8_t (*)[FCT_SHA_LEN]) shas;
+  m.hashes = (uint8_t (*)[FCT_SHA_LEN])shas;
   m.nhashes = n;
   uint64_t req = m.req;
   if (send_msg (bc, &m, err) != 0)
@@ -244,7 +248,8 @@ fct_blob_request (fct_blobclient_t *bc, fct_msg_t *request, fct_msg_t *reply, fc
 }
 
 /* Where upload bytes come from. */
-typedef struct {
+typedef struct
+{
   int fd;
   const uint8_t *mem;
   uint64_t size;
@@ -263,16 +268,17 @@ source_read (fct_blobclient_t *bc, const source_t *src, uint64_t off, uint32_t n
   size_t got = 0;
   while (got < n)
     {
-      ssize_t r = pread (src->fd, bc->buf + got, n - got, (off_t) (off + got));
+      ssize_t r = pread (src->fd, bc->buf + got, n - got, (off_t)(off + got));
       if (r < 0 && errno == EINTR)
         continue;
       if (r < 0)
         return fct_err_errno (err, errno, "%s: read at offset %" PRIu64, src->what, off + got);
       if (r == 0)
-        return fct_err_set (err, FCT_EIO, "%s: file shrank while being uploaded (at %" PRIu64
-                            " of %" PRIu64 " bytes); do not modify captures in place",
+        return fct_err_set (err, FCT_EIO,
+                            "%s: file shrank while being uploaded (at %" PRIu64 " of %" PRIu64
+                            " bytes); do not modify captures in place",
                             src->what, off + got, src->size);
-      got += (size_t) r;
+      got += (size_t)r;
     }
   *out = bc->buf;
   return 0;
@@ -324,15 +330,16 @@ put (fct_blobclient_t *bc, const source_t *src, const uint8_t sha[FCT_SHA_LEN], 
         window = chunk;
       fct_msg_clear (&m);
       if (sent > src->size)
-        return fct_err_set (err, FCT_EPROTO, "PUT_STATE offset %" PRIu64 " beyond the %" PRIu64
-                            "-byte blob %s", sent, src->size, hex);
+        return fct_err_set (err, FCT_EPROTO,
+                            "PUT_STATE offset %" PRIu64 " beyond the %" PRIu64 "-byte blob %s",
+                            sent, src->size, hex);
       bool restart = false;
       while (!restart)
         {
           while (sent < src->size && sent - acked < window)
             {
               uint64_t left = src->size - sent;
-              uint32_t n = left < chunk ? (uint32_t) left : chunk;
+              uint32_t n = left < chunk ? (uint32_t)left : chunk;
               if (sent - acked + n > window && sent > acked)
                 break;
               const uint8_t *bytes = NULL;
@@ -352,7 +359,7 @@ put (fct_blobclient_t *bc, const source_t *src, const uint8_t sha[FCT_SHA_LEN], 
           fct_msg_init (&m, FCT_CMD_NONE);
           if (recv_match (bc, FCT_CMD_PUT_ACK, req, sha, &m, err) != 0)
             return -1;
-          uint8_t status = (uint8_t) m.status;
+          uint8_t status = (uint8_t)m.status;
           uint64_t off = m.offset;
           char note[256];
           snprintf (note, sizeof note, "%.200s", m.text);
@@ -361,19 +368,20 @@ put (fct_blobclient_t *bc, const source_t *src, const uint8_t sha[FCT_SHA_LEN], 
             {
             case FCT_PUTACK_MORE:
               if (off > sent)
-                return fct_err_set (err, FCT_EPROTO, "PUT_ACK offset %" PRIu64 " beyond the %"
-                                    PRIu64 " bytes sent", off, sent);
+                return fct_err_set (err, FCT_EPROTO,
+                                    "PUT_ACK offset %" PRIu64 " beyond the %" PRIu64 " bytes sent",
+                                    off, sent);
               if (off > acked)
                 acked = off;
               break;
-            case FCT_PUTACK_STORED:
-              bc->st.uploads++;
-              return 0;
+            case FCT_PUTACK_STORED: bc->st.uploads++; return 0;
             case FCT_PUTACK_BAD_HASH:
               bc->st.bad_hash++;
               if (++bad_hashes > 1)
-                return fct_err_set (err, FCT_EIO, "%s: the bytes sent did not hash to %s twice; "
-                                    "the file changes while it is read", src->what, hex);
+                return fct_err_set (err, FCT_EIO,
+                                    "%s: the bytes sent did not hash to %s twice; "
+                                    "the file changes while it is read",
+                                    src->what, hex);
               restart = true;
               break;
             case FCT_PUTACK_RESYNC:
@@ -432,20 +440,21 @@ fct_blob_put_file (fct_blobclient_t *bc, const char *path, const uint8_t *sha,
       close (fd);
       return fct_err_set (err, FCT_EINVAL, "%s: not a regular file", path);
     }
-  if ((uint64_t) st.st_size > FCT_PROTO_BLOB_MAX)
+  if ((uint64_t)st.st_size > FCT_PROTO_BLOB_MAX)
     {
       close (fd);
       return fct_err_set (err, FCT_ERANGE, "%s: %lld bytes, more than the 64 GiB accepted", path,
-                          (long long) st.st_size);
+                          (long long)st.st_size);
     }
-  source_t src = { fd, NULL, (uint64_t) st.st_size, path };
+  source_t src = { fd, NULL, (uint64_t)st.st_size, path };
   int rc = put (bc, &src, sha, was_present, err);
   close (fd);
   return rc;
 }
 
 /* Where download bytes go. */
-typedef struct {
+typedef struct
+{
   int fd;
   uint8_t *mem;
   const char *what;
@@ -473,7 +482,7 @@ get (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_t size, const 
       while (asked < size && asked - got < bc->window && !(probing && asked > 0))
         {
           uint64_t left = size - asked;
-          uint32_t n = left < bc->chunk ? (uint32_t) left : bc->chunk;
+          uint32_t n = left < bc->chunk ? (uint32_t)left : bc->chunk;
           if (asked - got + n > bc->window && asked > got)
             break;
           fct_msg_t m;
@@ -503,24 +512,31 @@ get (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_t size, const 
       if (probing && m.status == FCT_CHUNK_OK && m.offset == 0 && m.data_len > 0
           && m.data_len < expect)
         {
-          bc->chunk = (uint32_t) m.data_len; /* the coordinator's chunk_max */
+          bc->chunk = (uint32_t)m.data_len; /* the coordinator's chunk_max */
           expect = m.data_len;
           asked = m.data_len;
         }
       probing = false;
       if (m.status == FCT_CHUNK_NOT_FOUND)
-        rc = fct_err_set (err, FCT_ENOENT, "blob %s is not in the coordinator's store; upload "
-                          "it again (resubmit the capture)", hex);
+        rc = fct_err_set (err, FCT_ENOENT,
+                          "blob %s is not in the coordinator's store; upload "
+                          "it again (resubmit the capture)",
+                          hex);
       else if (m.status != FCT_CHUNK_OK)
-        rc = fct_err_set (err, FCT_EIO, "blob %s: the coordinator answered CHUNK status %u at "
-                          "offset %" PRIu64, hex, (unsigned) m.status, m.offset);
+        rc = fct_err_set (err, FCT_EIO,
+                          "blob %s: the coordinator answered CHUNK status %u at "
+                          "offset %" PRIu64,
+                          hex, (unsigned)m.status, m.offset);
       else if (m.size != size)
-        rc = fct_err_set (err, FCT_EFORMAT, "blob %s: the store holds %" PRIu64 " bytes, the "
-                          "manifest says %" PRIu64, hex, m.size, size);
+        rc = fct_err_set (err, FCT_EFORMAT,
+                          "blob %s: the store holds %" PRIu64 " bytes, the "
+                          "manifest says %" PRIu64,
+                          hex, m.size, size);
       else if (m.offset != got || m.data_len != expect)
-        rc = fct_err_set (err, FCT_EPROTO, "blob %s: CHUNK at %" PRIu64 " of %zu bytes, "
-                          "expected %" PRIu64 " bytes at %" PRIu64, hex, m.offset, m.data_len,
-                          expect, got);
+        rc = fct_err_set (err, FCT_EPROTO,
+                          "blob %s: CHUNK at %" PRIu64 " of %zu bytes, "
+                          "expected %" PRIu64 " bytes at %" PRIu64,
+                          hex, m.offset, m.data_len, expect, got);
       else
         {
           if (sink->mem)
@@ -530,13 +546,13 @@ get (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_t size, const 
               size_t w = 0;
               while (w < m.data_len && rc == 0)
                 {
-                  ssize_t r = pwrite (sink->fd, m.data + w, m.data_len - w, (off_t) (got + w));
+                  ssize_t r = pwrite (sink->fd, m.data + w, m.data_len - w, (off_t)(got + w));
                   if (r < 0 && errno == EINTR)
                     continue;
                   if (r < 0)
                     rc = fct_err_errno (err, errno, "%s: write", sink->what);
                   else
-                    w += (size_t) r;
+                    w += (size_t)r;
                 }
             }
           if (rc == 0 && fct_sha256_update (h, m.data, m.data_len, err) != 0)
@@ -555,8 +571,8 @@ get (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_t size, const 
       bc->st.bad_hash++;
       char got_hex[2 * FCT_SHA_LEN + 1];
       fct_proto_hex (digest, got_hex);
-      rc = fct_err_set (err, FCT_EFORMAT, "blob %s: the bytes received hash to %s; discarded",
-                        hex, got_hex);
+      rc = fct_err_set (err, FCT_EFORMAT, "blob %s: the bytes received hash to %s; discarded", hex,
+                        got_hex);
     }
   if (rc == 0)
     bc->st.downloads++;
@@ -576,7 +592,7 @@ fct_blob_get_file (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_
                    const char *path, fct_err_t *err)
 {
   char part[FCT_PATH_MAX + 8];
-  if (snprintf (part, sizeof part, "%s.part", path) >= (int) sizeof part)
+  if (snprintf (part, sizeof part, "%s.part", path) >= (int)sizeof part)
     return fct_err_set (err, FCT_ERANGE, "%s: path too long", path);
   int fd = open (part, O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
   if (fd < 0)
@@ -597,7 +613,8 @@ fct_blob_get_file (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_
 
 /* --- the self-reconnecting link --- */
 
-struct fct_farmlink {
+struct fct_farmlink
+{
   void *ctx;
   char endpoint[512];
   bool curve;
@@ -623,7 +640,7 @@ fct_farmlink_new (const fct_farmlink_opts_t *o, fct_farmlink_t **out, fct_err_t 
   if (!l)
     return fct_err_set (err, FCT_ENOMEM, "no memory for a farm link");
   l->ctx = o->zmq_ctx;
-  if (snprintf (l->endpoint, sizeof l->endpoint, "%s", o->endpoint) >= (int) sizeof l->endpoint)
+  if (snprintf (l->endpoint, sizeof l->endpoint, "%s", o->endpoint) >= (int)sizeof l->endpoint)
     {
       free (l);
       return fct_err_set (err, FCT_ERANGE, "endpoint too long");
@@ -631,7 +648,7 @@ fct_farmlink_new (const fct_farmlink_opts_t *o, fct_farmlink_t **out, fct_err_t 
   if (o->keypair)
     {
       l->curve = true;
-      l->kp = *(const fct_curve_keypair_t *) o->keypair;
+      l->kp = *(const fct_curve_keypair_t *)o->keypair;
       snprintf (l->server_public, sizeof l->server_public, "%s",
                 o->server_public ? o->server_public : "");
     }
@@ -672,7 +689,8 @@ static int
 link_open (fct_farmlink_t *l, fct_err_t *err)
 {
   if (fct_curve_dealer (l->ctx, l->endpoint, l->curve ? &l->kp : NULL, l->server_public, &l->sock,
-                        err) != 0)
+                        err)
+      != 0)
     return -1;
   /* Request numbers keep growing across connections, so that nothing
    * meant for an earlier one could ever match. */
@@ -688,7 +706,8 @@ link_open (fct_farmlink_t *l, fct_err_t *err)
   return 0;
 }
 
-typedef struct {
+typedef struct
+{
   int kind; /* 0 request, 1 have, 2 put, 3 get */
   fct_msg_t *request, *reply;
   const uint8_t (*shas)[FCT_SHA_LEN];
@@ -813,13 +832,15 @@ fct_farmlink_destroy (fct_farmlink_t **lp)
 
 /* --- the cache --- */
 
-typedef struct {
+typedef struct
+{
   uint8_t sha[FCT_SHA_LEN];
   uint64_t size;
   int64_t used_ns; /* last use, CLOCK_REALTIME (matches the file's atime) */
 } centry_t;
 
-struct fct_blobcache {
+struct fct_blobcache
+{
   char dir[FCT_PATH_MAX];
   uint64_t max_bytes;
   pthread_mutex_t lock;
@@ -833,7 +854,7 @@ real_ns (void)
 {
   struct timespec ts;
   clock_gettime (CLOCK_REALTIME, &ts);
-  return (int64_t) ts.tv_sec * 1000000000 + ts.tv_nsec;
+  return (int64_t)ts.tv_sec * 1000000000 + ts.tv_nsec;
 }
 
 static centry_t *
@@ -922,8 +943,8 @@ fct_blobcache_open (const char *dir, uint64_t max_bytes, fct_blobcache_t **out, 
       struct stat st;
       if (stat (path, &st) != 0 || !S_ISREG (st.st_mode))
         continue;
-      int64_t used = (int64_t) st.st_atim.tv_sec * 1000000000 + st.st_atim.tv_nsec;
-      if (cadd (c, sha, (uint64_t) st.st_size, used, err) != 0)
+      int64_t used = (int64_t)st.st_atim.tv_sec * 1000000000 + st.st_atim.tv_nsec;
+      if (cadd (c, sha, (uint64_t)st.st_size, used, err) != 0)
         {
           closedir (d);
           fct_blobcache_destroy (&c);
@@ -941,7 +962,7 @@ fct_blobcache_path (const fct_blobcache_t *c, const uint8_t sha[FCT_SHA_LEN], ch
 {
   char hex[2 * FCT_SHA_LEN + 1];
   fct_proto_hex (sha, hex);
-  if (snprintf (out, cap, "%s/%s", c->dir, hex) >= (int) cap)
+  if (snprintf (out, cap, "%s/%s", c->dir, hex) >= (int)cap)
     return fct_err_set (err, FCT_ERANGE, "%s: cache path too long", c->dir);
   return 0;
 }
@@ -957,7 +978,7 @@ fct_blobcache_lookup (fct_blobcache_t *c, const uint8_t sha[FCT_SHA_LEN])
   if (e)
     {
       struct stat st;
-      if (stat (path, &st) == 0 && (uint64_t) st.st_size == e->size)
+      if (stat (path, &st) == 0 && (uint64_t)st.st_size == e->size)
         {
           struct timespec ts[2] = { { 0, UTIME_NOW }, { 0, UTIME_OMIT } };
           utimensat (AT_FDCWD, path, ts, 0);
@@ -1040,7 +1061,7 @@ copy_file (const char *src, const char *dst, fct_err_t *err)
       ssize_t off = 0;
       while (off < r)
         {
-          ssize_t w = write (outfd, buf + off, (size_t) (r - off));
+          ssize_t w = write (outfd, buf + off, (size_t)(r - off));
           if (w < 0 && errno == EINTR)
             continue;
           if (w < 0)
@@ -1065,8 +1086,7 @@ fct_blobcache_materialize (fct_blobcache_t *c, const uint8_t sha[FCT_SHA_LEN], c
 {
   char src[FCT_PATH_MAX], parent[FCT_PATH_MAX];
   if (fct_blobcache_path (c, sha, src, sizeof src, err) != 0
-      || fct_path_dirname (parent, sizeof parent, dest, err) != 0
-      || fct_mkdir_p (parent, err) != 0)
+      || fct_path_dirname (parent, sizeof parent, dest, err) != 0 || fct_mkdir_p (parent, err) != 0)
     return -1;
   unlink (dest);
   if (link (src, dest) == 0)

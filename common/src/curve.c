@@ -79,7 +79,7 @@ write_private (const char *path, const char *text, mode_t mode, bool overwrite, 
   if (!overwrite && access (path, F_OK) == 0)
     return fct_err_set (err, FCT_EINVAL, "%s: already exists; pass --force to replace it", path);
   char tmp[4200];
-  if (snprintf (tmp, sizeof tmp, "%s.tmp", path) >= (int) sizeof tmp)
+  if (snprintf (tmp, sizeof tmp, "%s.tmp", path) >= (int)sizeof tmp)
     return fct_err_set (err, FCT_ERANGE, "%s: path too long", path);
   unlink (tmp);
   int fd = open (tmp, O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, mode);
@@ -106,7 +106,7 @@ write_private (const char *path, const char *text, mode_t mode, bool overwrite, 
           unlink (tmp);
           return fct_err_errno (err, e, "%s: write", tmp);
         }
-      off += (size_t) n;
+      off += (size_t)n;
     }
   if (fsync (fd) != 0 || close (fd) != 0)
     {
@@ -130,21 +130,25 @@ fct_curve_keypair_save (const char *base, const fct_curve_keypair_t *kp, bool ov
   if (!fct_curve_key_valid (kp->public_z85) || !fct_curve_key_valid (kp->secret_z85))
     return fct_err_set (err, FCT_EINVAL, "%s: key pair is not valid Z85", base);
   char keypath[4200], pubpath[4200];
-  if (snprintf (keypath, sizeof keypath, "%s.key", base) >= (int) sizeof keypath
-      || snprintf (pubpath, sizeof pubpath, "%s.pub", base) >= (int) sizeof pubpath)
+  if (snprintf (keypath, sizeof keypath, "%s.key", base) >= (int)sizeof keypath
+      || snprintf (pubpath, sizeof pubpath, "%s.pub", base) >= (int)sizeof pubpath)
     return fct_err_set (err, FCT_ERANGE, "%s: path too long", base);
   if (!overwrite && (access (keypath, F_OK) == 0 || access (pubpath, F_OK) == 0))
-    return fct_err_set (err, FCT_EINVAL, "%s.key or %s.pub already exists; pass --force to "
-                        "replace them (peers that know the old key will be refused)", base, base);
+    return fct_err_set (err, FCT_EINVAL,
+                        "%s.key or %s.pub already exists; pass --force to "
+                        "replace them (peers that know the old key will be refused)",
+                        base, base);
   char text[512];
   snprintf (text, sizeof text,
             "# Facture CURVE secret key: keep private (mode 0600); never copy it to another host\n"
-            "public-key %s\nsecret-key %s\n", kp->public_z85, kp->secret_z85);
+            "public-key %s\nsecret-key %s\n",
+            kp->public_z85, kp->secret_z85);
   if (write_private (keypath, text, 0600, true, err) != 0)
     return -1;
   snprintf (text, sizeof text,
             "# Facture CURVE public key: add it to the coordinator's allow-list\n"
-            "public-key %s\n", kp->public_z85);
+            "public-key %s\n",
+            kp->public_z85);
   return write_private (pubpath, text, 0644, true, err);
 }
 
@@ -167,23 +171,23 @@ slurp (const char *path, size_t max, char **out, size_t *len, struct stat *st, f
       close (fd);
       return fct_err_set (err, FCT_EINVAL, "%s: not a regular file", path);
     }
-  if ((uint64_t) st->st_size > max)
+  if ((uint64_t)st->st_size > max)
     {
       close (fd);
       return fct_err_set (err, FCT_ERANGE, "%s: %lld bytes, more than the %zu accepted", path,
-                          (long long) st->st_size, max);
+                          (long long)st->st_size, max);
     }
-  char *buf = malloc ((size_t) st->st_size + 1);
+  char *buf = malloc ((size_t)st->st_size + 1);
   if (!buf)
     {
       close (fd);
       return fct_err_set (err, FCT_ENOMEM, "%s: no memory for %lld bytes", path,
-                          (long long) st->st_size);
+                          (long long)st->st_size);
     }
   size_t off = 0;
   for (;;)
     {
-      ssize_t n = read (fd, buf + off, (size_t) st->st_size - off);
+      ssize_t n = read (fd, buf + off, (size_t)st->st_size - off);
       if (n < 0 && errno == EINTR)
         continue;
       if (n < 0)
@@ -193,12 +197,12 @@ slurp (const char *path, size_t max, char **out, size_t *len, struct stat *st, f
           close (fd);
           return fct_err_errno (err, e, "%s: read", path);
         }
-      if (n == 0 || off + (size_t) n == (size_t) st->st_size)
+      if (n == 0 || off + (size_t)n == (size_t)st->st_size)
         {
-          off += (size_t) n;
+          off += (size_t)n;
           break;
         }
-      off += (size_t) n;
+      off += (size_t)n;
     }
   close (fd);
   buf[off] = '\0';
@@ -214,7 +218,7 @@ static int
 next_line (char **p, char *end, char **tok, int max)
 {
   char *s = *p;
-  char *nl = memchr (s, '\n', (size_t) (end - s));
+  char *nl = memchr (s, '\n', (size_t)(end - s));
   char *e = nl ? nl : end;
   *p = nl ? nl + 1 : end;
   *e = '\0';
@@ -256,14 +260,18 @@ fct_curve_keypair_load (const char *path, fct_curve_keypair_t *kp, fct_err_t *er
       if (n != 2 || (strcmp (tok[0], "public-key") != 0 && strcmp (tok[0], "secret-key") != 0))
         {
           free (text);
-          return fct_err_set (err, FCT_EFORMAT, "%s:%d: expected 'public-key <z85>' or "
-                              "'secret-key <z85>'; regenerate with facture keygen", path, line);
+          return fct_err_set (err, FCT_EFORMAT,
+                              "%s:%d: expected 'public-key <z85>' or "
+                              "'secret-key <z85>'; regenerate with facture keygen",
+                              path, line);
         }
       if (!fct_curve_key_valid (tok[1]))
         {
           free (text);
-          return fct_err_set (err, FCT_EFORMAT, "%s:%d: not a 40-character Z85 key; "
-                              "regenerate with facture keygen", path, line);
+          return fct_err_set (err, FCT_EFORMAT,
+                              "%s:%d: not a 40-character Z85 key; "
+                              "regenerate with facture keygen",
+                              path, line);
         }
       if (tok[0][0] == 'p')
         memcpy (kp->public_z85, tok[1], FCT_CURVE_Z85_LEN + 1);
@@ -279,9 +287,10 @@ fct_curve_keypair_load (const char *path, fct_curve_keypair_t *kp, fct_err_t *er
       if (st.st_mode & (S_IRWXG | S_IRWXO))
         {
           memset (kp, 0, sizeof *kp);
-          return fct_err_set (err, FCT_EINVAL, "%s: secret key readable by group or others "
-                              "(mode %03o); run chmod 600 %s", path,
-                              (unsigned) (st.st_mode & 0777), path);
+          return fct_err_set (err, FCT_EINVAL,
+                              "%s: secret key readable by group or others "
+                              "(mode %03o); run chmod 600 %s",
+                              path, (unsigned)(st.st_mode & 0777), path);
         }
       char derived[FCT_CURVE_Z85_LEN + 1];
       if (zmq_curve_public (derived, kp->secret_z85) != 0)
@@ -293,8 +302,10 @@ fct_curve_keypair_load (const char *path, fct_curve_keypair_t *kp, fct_err_t *er
       if (kp->public_z85[0] && strcmp (derived, kp->public_z85) != 0)
         {
           memset (kp, 0, sizeof *kp);
-          return fct_err_set (err, FCT_EFORMAT, "%s: public-key does not belong to secret-key; "
-                              "the file was edited: regenerate it", path);
+          return fct_err_set (err, FCT_EFORMAT,
+                              "%s: public-key does not belong to secret-key; "
+                              "the file was edited: regenerate it",
+                              path);
         }
       memcpy (kp->public_z85, derived, sizeof derived);
     }
@@ -340,12 +351,13 @@ fct_curve_setup_server (void *s, const fct_curve_keypair_t *server, fct_err_t *e
   if (!fct_curve_available ())
     return fct_err_set (err, FCT_EINTERNAL, "libzmq has no CURVE; cannot secure the bind");
   if (!fct_curve_key_valid (server->secret_z85))
-    return fct_err_set (err, FCT_EINVAL, "server secret key missing or invalid; load a .key "
+    return fct_err_set (err, FCT_EINVAL,
+                        "server secret key missing or invalid; load a .key "
                         "file made by facture keygen");
   int one = 1;
   if (sockopt (s, ZMQ_CURVE_SERVER, &one, sizeof one, "CURVE_SERVER", err)
-      || sockopt (s, ZMQ_CURVE_SECRETKEY, server->secret_z85, FCT_CURVE_Z85_LEN,
-                  "CURVE_SECRETKEY", err)
+      || sockopt (s, ZMQ_CURVE_SECRETKEY, server->secret_z85, FCT_CURVE_Z85_LEN, "CURVE_SECRETKEY",
+                  err)
       || sockopt (s, ZMQ_ZAP_DOMAIN, FCT_ZAP_DOMAIN, strlen (FCT_ZAP_DOMAIN), "ZAP_DOMAIN", err)
       || sockopt (s, ZMQ_ZAP_ENFORCE_DOMAIN, &one, sizeof one, "ZAP_ENFORCE_DOMAIN", err))
     return -1;
@@ -369,18 +381,20 @@ fct_curve_setup_client (void *s, const fct_curve_keypair_t *client, const char *
   if (!fct_curve_available ())
     return fct_err_set (err, FCT_EINTERNAL, "libzmq has no CURVE; cannot connect securely");
   if (!fct_curve_key_valid (client->public_z85) || !fct_curve_key_valid (client->secret_z85))
-    return fct_err_set (err, FCT_EINVAL, "our key pair is missing or invalid; pass --key "
+    return fct_err_set (err, FCT_EINVAL,
+                        "our key pair is missing or invalid; pass --key "
                         "FILE.key made by facture keygen");
   if (!fct_curve_key_valid (server_public))
-    return fct_err_set (err, FCT_EINVAL, "the coordinator's public key is missing or invalid; "
+    return fct_err_set (err, FCT_EINVAL,
+                        "the coordinator's public key is missing or invalid; "
                         "pass --server-key coordinator.pub");
-  return sockopt (s, ZMQ_CURVE_SERVERKEY, server_public, FCT_CURVE_Z85_LEN, "CURVE_SERVERKEY",
-                  err)
-         || sockopt (s, ZMQ_CURVE_PUBLICKEY, client->public_z85, FCT_CURVE_Z85_LEN,
-                     "CURVE_PUBLICKEY", err)
-         || sockopt (s, ZMQ_CURVE_SECRETKEY, client->secret_z85, FCT_CURVE_Z85_LEN,
-                     "CURVE_SECRETKEY", err)
-           ? -1 : 0;
+  return sockopt (s, ZMQ_CURVE_SERVERKEY, server_public, FCT_CURVE_Z85_LEN, "CURVE_SERVERKEY", err)
+                 || sockopt (s, ZMQ_CURVE_PUBLICKEY, client->public_z85, FCT_CURVE_Z85_LEN,
+                             "CURVE_PUBLICKEY", err)
+                 || sockopt (s, ZMQ_CURVE_SECRETKEY, client->secret_z85, FCT_CURVE_Z85_LEN,
+                             "CURVE_SECRETKEY", err)
+             ? -1
+             : 0;
 }
 
 int
@@ -389,8 +403,10 @@ fct_curve_dealer (void *ctx, const char *endpoint, const fct_curve_keypair_t *kp
 {
   *out = NULL;
   if (!kp && !fct_curve_endpoint_is_local (endpoint))
-    return fct_err_set (err, FCT_EINVAL, "%s is not on this machine: CURVE is required; pass "
-                        "--key FILE.key and --server-key coordinator.pub", endpoint);
+    return fct_err_set (err, FCT_EINVAL,
+                        "%s is not on this machine: CURVE is required; pass "
+                        "--key FILE.key and --server-key coordinator.pub",
+                        endpoint);
   void *s = zmq_socket (ctx, ZMQ_DEALER);
   if (!s)
     return fct_err_set (err, FCT_EINTERNAL, "zmq_socket: %s", zmq_strerror (zmq_errno ()));
@@ -419,8 +435,8 @@ fct_curve_dealer (void *ctx, const char *endpoint, const fct_curve_keypair_t *kp
 void
 fct_curve_msg_peer (void *msg, char *name, size_t name_cap, char *role, size_t role_cap)
 {
-  const char *u = msg ? zmq_msg_gets ((zmq_msg_t *) msg, "User-Id") : NULL;
-  const char *r = msg ? zmq_msg_gets ((zmq_msg_t *) msg, "X-Role") : NULL;
+  const char *u = msg ? zmq_msg_gets ((zmq_msg_t *)msg, "User-Id") : NULL;
+  const char *r = msg ? zmq_msg_gets ((zmq_msg_t *)msg, "X-Role") : NULL;
   if (name_cap)
     snprintf (name, name_cap, "%s", u ? u : "");
   if (role_cap)
@@ -584,7 +600,7 @@ fct_curve_allow_append (const char *path, const char *public_z85, const char *na
     return fct_err_errno (err, errno, "%s: cannot open for append", path);
   char line[256];
   int n = snprintf (line, sizeof line, "%s %s %s\n", public_z85, name, role);
-  ssize_t w = write (fd, line, (size_t) n);
+  ssize_t w = write (fd, line, (size_t)n);
   int e = errno;
   if (w != n || fsync (fd) != 0)
     {
@@ -597,7 +613,8 @@ fct_curve_allow_append (const char *path, const char *public_z85, const char *na
 
 /* --- the ZAP handler --- */
 
-struct fct_zap {
+struct fct_zap
+{
   void *ctx;
   void *rep;      /* inproc://zeromq.zap.01 */
   void *ctl_main; /* PAIR, the owner's end */
@@ -677,7 +694,7 @@ refresh_allow (fct_zap_t *z)
 static int
 send_part (void *s, const void *data, size_t n, bool more)
 {
-  return zmq_send (s, data, n, more ? ZMQ_SNDMORE : 0) == (int) n ? 0 : -1;
+  return zmq_send (s, data, n, more ? ZMQ_SNDMORE : 0) == (int)n ? 0 : -1;
 }
 
 static void
@@ -694,8 +711,8 @@ reply (fct_zap_t *z, const char *reqid, size_t reqid_len, const char *status, co
       mlen += 6;
       meta[mlen++] = 0;
       meta[mlen++] = 0;
-      meta[mlen++] = (uint8_t) (rl >> 8);
-      meta[mlen++] = (uint8_t) rl;
+      meta[mlen++] = (uint8_t)(rl >> 8);
+      meta[mlen++] = (uint8_t)rl;
       memcpy (meta + mlen, role, rl);
       mlen += rl;
     }
@@ -753,12 +770,11 @@ serve_one (fct_zap_t *z)
       if (nparts != 7 || plen[6] != 32)
         {
           atomic_fetch_add (&z->malformed, 1);
-          reply (z, reqid, reqid_len, "500", "CURVE credentials must be one 32-byte key", "",
-                 NULL);
+          reply (z, reqid, reqid_len, "500", "CURVE credentials must be one 32-byte key", "", NULL);
           return;
         }
       char z85[FCT_CURVE_Z85_LEN + 1];
-      zmq_z85_encode (z85, (const uint8_t *) part[6], 32);
+      zmq_z85_encode (z85, (const uint8_t *)part[6], 32);
       const fct_curve_peer_t *peer = fct_curve_allow_find (&z->allow, z85);
       if (peer)
         {
@@ -771,8 +787,10 @@ serve_one (fct_zap_t *z)
         {
           atomic_fetch_add (&z->refused, 1);
           note_refused (z, z85, address);
-          fct_log (z->log, FCT_LOG_WARN, "ZAP: refused unknown key %s from %s; add it to %s to "
-                   "admit it", z85, address, z->allow_path ? z->allow_path : "an allow-list");
+          fct_log (z->log, FCT_LOG_WARN,
+                   "ZAP: refused unknown key %s from %s; add it to %s to "
+                   "admit it",
+                   z85, address, z->allow_path ? z->allow_path : "an allow-list");
           reply (z, reqid, reqid_len, "400", "key not in the allow-list", "", NULL);
         }
       return;
@@ -853,7 +871,7 @@ fct_zap_new (void *ctx, const char *allow_path, bool allow_null, const fct_log_t
       z->allow_loaded = true;
     }
   char ctl[64];
-  snprintf (ctl, sizeof ctl, "inproc://fct-zap-ctl-%p", (void *) z);
+  snprintf (ctl, sizeof ctl, "inproc://fct-zap-ctl-%p", (void *)z);
   z->rep = zmq_socket (ctx, ZMQ_REP);
   z->ctl_thr = zmq_socket (ctx, ZMQ_PAIR);
   z->ctl_main = zmq_socket (ctx, ZMQ_PAIR);
@@ -865,8 +883,8 @@ fct_zap_new (void *ctx, const char *allow_path, bool allow_null, const fct_log_t
     }
   if (zmq_bind (z->rep, ZAP_ENDPOINT) != 0)
     {
-      fct_err_set (err, FCT_EINTERNAL, "ZAP: bind %s: %s (one handler per context)",
-                   ZAP_ENDPOINT, zmq_strerror (zmq_errno ()));
+      fct_err_set (err, FCT_EINTERNAL, "ZAP: bind %s: %s (one handler per context)", ZAP_ENDPOINT,
+                   zmq_strerror (zmq_errno ()));
       fct_zap_destroy (&z);
       return -1;
     }
@@ -891,7 +909,7 @@ fct_zap_new (void *ctx, const char *allow_path, bool allow_null, const fct_log_t
 void
 fct_zap_stats (const fct_zap_t *z, fct_zap_stats_t *s)
 {
-  fct_zap_t *m = (fct_zap_t *) z; /* atomics are read-only here */
+  fct_zap_t *m = (fct_zap_t *)z; /* atomics are read-only here */
   s->accepted = atomic_load (&m->accepted);
   s->refused = atomic_load (&m->refused);
   s->malformed = atomic_load (&m->malformed);
@@ -901,7 +919,7 @@ fct_zap_stats (const fct_zap_t *z, fct_zap_stats_t *s)
 size_t
 fct_zap_refused (const fct_zap_t *z, fct_zap_refused_t *out, size_t cap)
 {
-  fct_zap_t *m = (fct_zap_t *) z;
+  fct_zap_t *m = (fct_zap_t *)z;
   pthread_mutex_lock (&m->lock);
   size_t n = m->ring_len < cap ? m->ring_len : cap;
   for (size_t i = 0; i < n; i++)

@@ -39,8 +39,8 @@
 #include "facture/blobclient.h"
 #include "facture/curve.h"
 #include "facture/json.h"
-#include "facture/sha256.h"
 #include "facture/proto.h"
+#include "facture/sha256.h"
 #include "farm_common.h"
 
 /* Done count of a painting (STATUS scope painting), -1 on error. */
@@ -58,7 +58,7 @@ painting_done (fct_hc_t *hc, const char *painting)
   long done = -1;
   fct_json_t *root = NULL;
   if (r.status == 200 && fct_json_parse (r.json, r.json_len, NULL, "STATUS", &root, &err) == 0)
-    done = (long) fct_json_number (fct_json_get (fct_json_get (root, "jobs"), "done"), -1);
+    done = (long)fct_json_number (fct_json_get (fct_json_get (root, "jobs"), "done"), -1);
   fct_json_free (&root);
   fct_msg_clear (&r);
   return done;
@@ -81,7 +81,7 @@ submit_pipelined (const char *endpoint, const char *painting, long n)
         {
           fct_msg_t m;
           fct_msg_init (&m, FCT_CMD_SUBMIT);
-          m.req = (uint64_t) sent + 1;
+          m.req = (uint64_t)sent + 1;
           snprintf (m.job, sizeof m.job, "%s.j%06ld", painting, sent);
           snprintf (m.kind, sizeof m.kind, "noop");
           snprintf (m.painting, sizeof m.painting, "%s", painting);
@@ -116,7 +116,8 @@ bench_noop (fct_h_t *h, long jobs, const char *slots)
 {
   static const int counts[4] = { 1, 2, 4, 8 };
   printf ("(a) no-op jobs through one coordinator (%ld jobs per run, %s slots per worker; "
-          "target >= 2000/s)\n", jobs, slots);
+          "target >= 2000/s)\n",
+          jobs, slots);
   for (int c = 0; c < 4; c++)
     {
       int k = counts[c];
@@ -124,8 +125,12 @@ bench_noop (fct_h_t *h, long jobs, const char *slots)
       snprintf (state, sizeof state, "coord-a%d", k);
       int port = fct_h_free_port ();
       snprintf (farm_endpoint, sizeof farm_endpoint, "tcp://127.0.0.1:%d", port);
-      char *cargv[] = { (char *) fct_h_binpath (h, "facture-coordinator"), "--bind", farm_endpoint,
-                        "--state", (char *) fct_h_path (h, state), NULL };
+      char *cargv[] = { (char *)fct_h_binpath (h, "facture-coordinator"),
+                        "--bind",
+                        farm_endpoint,
+                        "--state",
+                        (char *)fct_h_path (h, state),
+                        NULL };
       fct_proc_t *coord = fct_h_spawn (h, state, cargv);
       fct_hc_t hc;
       char painting[32];
@@ -152,8 +157,8 @@ bench_noop (fct_h_t *h, long jobs, const char *slots)
         }
       int64_t t1 = fct_h_now_ms ();
       printf ("    %d worker(s): %7.0f jobs/s  (%ld jobs in %.2f s; submission %.0f/s)\n", k,
-              done * 1000.0 / (double) (t1 - t0), done, (t1 - t0) / 1000.0,
-              jobs * 1000.0 / (double) (s1 - s0 + 1));
+              done * 1000.0 / (double)(t1 - t0), done, (t1 - t0) / 1000.0,
+              jobs * 1000.0 / (double)(s1 - s0 + 1));
       fflush (stdout);
       fct_hc_close (&hc);
       for (int i = 0; i < k; i++)
@@ -171,8 +176,8 @@ raw_tcp_seconds (const unsigned char *buf, size_t n, const char *path)
   a.sin_family = AF_INET;
   a.sin_addr.s_addr = htonl (INADDR_LOOPBACK);
   socklen_t al = sizeof a;
-  if (ls < 0 || bind (ls, (struct sockaddr *) &a, sizeof a) || listen (ls, 1)
-      || getsockname (ls, (struct sockaddr *) &a, &al))
+  if (ls < 0 || bind (ls, (struct sockaddr *)&a, sizeof a) || listen (ls, 1)
+      || getsockname (ls, (struct sockaddr *)&a, &al))
     return -1;
   int64_t t0 = fct_h_now_ms ();
   pid_t pid = fork ();
@@ -183,14 +188,14 @@ raw_tcp_seconds (const unsigned char *buf, size_t n, const char *path)
       static unsigned char rb[1 << 20];
       ssize_t r;
       while ((r = read (c, rb, sizeof rb)) > 0)
-        if (write (fd, rb, (size_t) r) != r)
+        if (write (fd, rb, (size_t)r) != r)
           _exit (1);
       fsync (fd);
       close (fd);
       _exit (0);
     }
   int s = socket (AF_INET, SOCK_STREAM, 0);
-  if (connect (s, (struct sockaddr *) &a, sizeof a) != 0)
+  if (connect (s, (struct sockaddr *)&a, sizeof a) != 0)
     return -1;
   size_t off = 0;
   while (off < n)
@@ -198,7 +203,7 @@ raw_tcp_seconds (const unsigned char *buf, size_t n, const char *path)
       ssize_t w = write (s, buf + off, n - off > (1 << 20) ? (1 << 20) : n - off);
       if (w <= 0)
         return -1;
-      off += (size_t) w;
+      off += (size_t)w;
     }
   close (s);
   int st;
@@ -222,8 +227,12 @@ bench_blob (fct_h_t *h, size_t mb)
     }
   int port = fct_h_free_port ();
   snprintf (farm_endpoint, sizeof farm_endpoint, "tcp://127.0.0.1:%d", port);
-  char *cargv[] = { (char *) fct_h_binpath (h, "facture-coordinator"), "--bind", farm_endpoint,
-                    "--state", (char *) fct_h_path (h, "coord-b"), NULL };
+  char *cargv[] = { (char *)fct_h_binpath (h, "facture-coordinator"),
+                    "--bind",
+                    farm_endpoint,
+                    "--state",
+                    (char *)fct_h_path (h, "coord-b"),
+                    NULL };
   fct_proc_t *coord = fct_h_spawn (h, "coord-b", cargv);
   fct_h_sleep_ms (300);
   void *ctx = zmq_ctx_new (), *s = NULL;
@@ -249,8 +258,8 @@ bench_blob (fct_h_t *h, size_t mb)
   double raw2 = raw_tcp_seconds (buf, n, fct_h_path (h, "raw2.bin"));
   double rawbest = raw < raw2 ? raw : raw2;
   printf ("(b) %zu MB blob, 1 MiB chunks, 16 MiB credit (target >= 70 %% of raw TCP)\n", mb);
-  printf ("    raw TCP copy + fsync: %6.0f MB/s (best of 2: %.2f s, %.2f s)\n", mb / rawbest,
-          raw, raw2);
+  printf ("    raw TCP copy + fsync: %6.0f MB/s (best of 2: %.2f s, %.2f s)\n", mb / rawbest, raw,
+          raw2);
   printf ("    upload   (PUT, hash-verified, fsynced): %6.0f MB/s = %3.0f %% of raw\n", mb / up,
           100.0 * rawbest / up);
   printf ("    download (GET, hash-verified, fsynced): %6.0f MB/s = %3.0f %% of raw\n", mb / down,
@@ -270,14 +279,23 @@ painting_run (fct_h_t *h, const char *cap, int workers)
   snprintf (state, sizeof state, "coord-c%d", workers);
   int port = fct_h_free_port ();
   snprintf (farm_endpoint, sizeof farm_endpoint, "tcp://127.0.0.1:%d", port);
-  char *cargv[] = { (char *) fct_h_binpath (h, "facture-coordinator"), "--bind", farm_endpoint,
-                    "--state", (char *) fct_h_path (h, state), NULL };
+  char *cargv[] = { (char *)fct_h_binpath (h, "facture-coordinator"),
+                    "--bind",
+                    farm_endpoint,
+                    "--state",
+                    (char *)fct_h_path (h, state),
+                    NULL };
   fct_proc_t *coord = fct_h_spawn (h, state, cargv);
   char agent[32];
   snprintf (agent, sizeof agent, "agent-c%d", workers);
-  char *aargv[] = { (char *) fct_h_binpath (h, "facture-capture"), "import", (char *) cap,
-                    "--coordinator", farm_endpoint, "--state",
-                    (char *) fct_h_path (h, agent), NULL };
+  char *aargv[] = { (char *)fct_h_binpath (h, "facture-capture"),
+                    "import",
+                    (char *)cap,
+                    "--coordinator",
+                    farm_endpoint,
+                    "--state",
+                    (char *)fct_h_path (h, agent),
+                    NULL };
   if (fct_h_run (h, agent, aargv, 120000) != 0)
     fct_h_fail (h, "import failed");
   fct_hc_t hc;
@@ -309,9 +327,21 @@ bench_painting (fct_h_t *h)
 {
   static char cap[1024];
   snprintf (cap, sizeof cap, "%s", fct_h_path (h, "capture8"));
-  char *sargv[] = { (char *) fct_h_binpath (h, "facture"), "synth", cap, "--tiles", "4x2",
-                    "--tile-size", "640x427", "--lights", "45", "--seed", "5", "--quiet",
-                    "--no-painting-truth", "--no-ir", NULL };
+  char *sargv[] = { (char *)fct_h_binpath (h, "facture"),
+                    "synth",
+                    cap,
+                    "--tiles",
+                    "4x2",
+                    "--tile-size",
+                    "640x427",
+                    "--lights",
+                    "45",
+                    "--seed",
+                    "5",
+                    "--quiet",
+                    "--no-painting-truth",
+                    "--no-ir",
+                    NULL };
   if (fct_h_run (h, "synth", sargv, 600000) != 0)
     fct_h_fail (h, "facture synth failed");
   double one = painting_run (h, cap, 1), two = painting_run (h, cap, 2);
@@ -331,7 +361,7 @@ main (int argc, char **argv)
       if (!strcmp (argv[i], "--jobs"))
         jobs = atol (argv[i + 1]);
       else if (!strcmp (argv[i], "--mb"))
-        mb = (size_t) atol (argv[i + 1]);
+        mb = (size_t)atol (argv[i + 1]);
       else if (!strcmp (argv[i], "--slots"))
         slots = argv[i + 1];
       else if (!strcmp (argv[i], "--only"))

@@ -23,9 +23,23 @@ static const char *TILES[4] = { "r00_c00", "r00_c01", "r01_c00", "r01_c01" };
 static void
 synth (fct_h_t *h, const char *dir, const char *seed)
 {
-  char *argv[] = { (char *) fct_h_binpath (h, "facture"), "synth", (char *) dir, "--tiles", "2x2",
-                   "--tile-size", "160x120", "--lights", "24", "--seed", (char *) seed, "--quiet",
-                   "--no-painting-truth", "--no-ir", "--threads", "2", NULL };
+  char *argv[] = { (char *)fct_h_binpath (h, "facture"),
+                   "synth",
+                   (char *)dir,
+                   "--tiles",
+                   "2x2",
+                   "--tile-size",
+                   "160x120",
+                   "--lights",
+                   "24",
+                   "--seed",
+                   (char *)seed,
+                   "--quiet",
+                   "--no-painting-truth",
+                   "--no-ir",
+                   "--threads",
+                   "2",
+                   NULL };
   if (fct_h_run (h, "synth", argv, 60000) != 0)
     fct_h_fail (h, "facture synth failed");
 }
@@ -38,8 +52,9 @@ copy (fct_h_t *h, const char *from, const char *to)
   fct_err_t err;
   fct_err_clear (&err);
   char parent[2048];
-  if (fct_read_file (from, 1 << 26, &d, &n, &err) || fct_path_dirname (parent, sizeof parent, to, &err)
-      || fct_mkdir_p (parent, &err) || fct_write_file (to, d, n, &err))
+  if (fct_read_file (from, 1 << 26, &d, &n, &err)
+      || fct_path_dirname (parent, sizeof parent, to, &err) || fct_mkdir_p (parent, &err)
+      || fct_write_file (to, d, n, &err))
     fct_h_fail (h, "copy %s: %s", from, err.msg);
   free (d);
 }
@@ -64,8 +79,12 @@ main (void)
     fct_h_fail (&h, "client");
 
   /* 1. kill -9 mid-import, then again. */
-  char *aargv[] = { (char *) fct_h_binpath (&h, "facture-capture"), "import", cap,
-                    "--coordinator", farm_endpoint, NULL };
+  char *aargv[] = { (char *)fct_h_binpath (&h, "facture-capture"),
+                    "import",
+                    cap,
+                    "--coordinator",
+                    farm_endpoint,
+                    NULL };
   fct_proc_t *agent = fct_h_spawn (&h, "agent", aargv);
   int64_t until = fct_h_now_ms () + 20000;
   while (fct_h_log_count (agent, "SUBMIT job=") == 0 && fct_h_alive (agent)
@@ -91,9 +110,18 @@ main (void)
 
   /* 2. The hot folder. */
   fct_mkdir_p (hot, NULL);
-  char *wargv[] = { (char *) fct_h_binpath (&h, "facture-capture"), "watch", hot,
-                    "--coordinator", farm_endpoint, "--stable-ms", "400", "--poll-ms", "100",
-                    "--idle-exit-ms", "3000", NULL };
+  char *wargv[] = { (char *)fct_h_binpath (&h, "facture-capture"),
+                    "watch",
+                    hot,
+                    "--coordinator",
+                    farm_endpoint,
+                    "--stable-ms",
+                    "400",
+                    "--poll-ms",
+                    "100",
+                    "--idle-exit-ms",
+                    "3000",
+                    NULL };
   fct_proc_t *watch = fct_h_spawn (&h, "agent-watch", wargv);
   const char *shared[] = { "dome.lp", "dome.json", "truth/synth.json", "painting.json" };
   char a[2048], b[2048];

@@ -31,7 +31,7 @@ main (void)
   for (size_t i = 0; i < size; i++)
     {
       x ^= x << 13, x ^= x >> 7, x ^= x << 17;
-      data[i] = (unsigned char) x;
+      data[i] = (unsigned char)x;
     }
   const char *src = fct_h_path (&h, "blob.bin");
   FILE *f = fopen (src, "wb");
@@ -59,7 +59,7 @@ main (void)
   fct_blobclient_stats (bc, &st);
   if (present || st.bytes_sent != size || st.uploads != 1)
     fct_h_fail (&h, "first upload: present %d, %llu bytes sent", present,
-                (unsigned long long) st.bytes_sent);
+                (unsigned long long)st.bytes_sent);
 
   /* Again: present, nothing sent. */
   if (fct_blob_put_file (bc, src, sha, NULL, &present, &err) != 0 || !present)
@@ -73,8 +73,8 @@ main (void)
   memcpy (two[0], sha, FCT_SHA_LEN);
   memset (two[1], 0xab, FCT_SHA_LEN);
   uint8_t have[2] = { 9, 9 };
-  if (fct_blob_have (bc, (const uint8_t (*)[FCT_SHA_LEN]) two, 2, have, &err) != 0
-      || have[0] != 1 || have[1] != 0)
+  if (fct_blob_have (bc, (const uint8_t (*)[FCT_SHA_LEN])two, 2, have, &err) != 0 || have[0] != 1
+      || have[1] != 0)
     fct_h_fail (&h, "BLOB_HAVE: %d %d %s", have[0], have[1], err.msg);
 
   /* Download to memory and to a file; both byte-identical. */
@@ -103,9 +103,11 @@ main (void)
   if (fct_blob_get_mem (bc, sha, size - 1, back, &err) == 0 || err.code != FCT_EFORMAT)
     fct_h_fail (&h, "wrong size: expected a format error, got '%s'", err.msg);
   fct_blobclient_stats (bc, &st);
-  fprintf (stderr, "5 MiB in 64 KiB chunks: up %.0f MB/s, down %.0f MB/s; %llu stray replies "
-           "dropped\n", size / 1e3 / (double) (t1 - t0 + 1), size / 1e3 / (double) (t3 - t2 + 1),
-           (unsigned long long) st.dropped);
+  fprintf (stderr,
+           "5 MiB in 64 KiB chunks: up %.0f MB/s, down %.0f MB/s; %llu stray replies "
+           "dropped\n",
+           size / 1e3 / (double)(t1 - t0 + 1), size / 1e3 / (double)(t3 - t2 + 1),
+           (unsigned long long)st.dropped);
 
   fct_blobclient_destroy (&bc);
   zmq_close (sock);

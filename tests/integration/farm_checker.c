@@ -66,11 +66,12 @@ main (void)
   int fd = mkstemp (path);
   REQUIRE (fd >= 0);
   FILE *f = fdopen (fd, "w");
-  fprintf (f, "2026-12-13T07:00:00Z facture-capture INFO SUBMIT job=p.t1 status=201 tiles=1\n"
-              "2026-12-13T07:00:00Z facture-capture INFO SUBMIT job=p.t2 status=503\n"
-              "2026-12-13T07:00:01Z facture-worker INFO RESULT job=p.t1 attempt=1 outcome=stored\n"
-              "2026-12-13T07:00:01Z facture-worker INFO RESULT job=p.t1 attempt=2 outcome=duplicate\n"
-              "noise SUBMIT without fields\n");
+  fprintf (f,
+           "2026-12-13T07:00:00Z facture-capture INFO SUBMIT job=p.t1 status=201 tiles=1\n"
+           "2026-12-13T07:00:00Z facture-capture INFO SUBMIT job=p.t2 status=503\n"
+           "2026-12-13T07:00:01Z facture-worker INFO RESULT job=p.t1 attempt=1 outcome=stored\n"
+           "2026-12-13T07:00:01Z facture-worker INFO RESULT job=p.t1 attempt=2 outcome=duplicate\n"
+           "noise SUBMIT without fields\n");
   fclose (f);
   fct_ck_init (&ck);
   CHECK (fct_ck_scan_log (&ck, path) == 3);

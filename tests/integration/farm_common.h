@@ -24,7 +24,7 @@ farm_start_coordinator (fct_h_t *h, int port, const char *extra_set)
   snprintf (state, sizeof state, "%s", fct_h_path (h, "coord"));
   char *argv[32];
   int n = 0;
-  argv[n++] = (char *) fct_h_binpath (h, "facture-coordinator");
+  argv[n++] = (char *)fct_h_binpath (h, "facture-coordinator");
   argv[n++] = "--bind";
   argv[n++] = farm_endpoint;
   argv[n++] = "--state";
@@ -44,7 +44,7 @@ farm_start_coordinator (fct_h_t *h, int port, const char *extra_set)
   if (extra_set)
     {
       argv[n++] = "--set";
-      argv[n++] = (char *) extra_set;
+      argv[n++] = (char *)extra_set;
     }
   argv[n] = NULL;
   return fct_h_spawn (h, "coordinator", argv);
@@ -59,18 +59,25 @@ farm_start_worker (fct_h_t *h, const char *name, const char *slots, const char *
   char rel[128];
   snprintf (rel, sizeof rel, "work-%s", name);
   snprintf (w, 1024, "%s", fct_h_path (h, rel));
-  char *argv[] = { (char *) fct_h_binpath (h, "facture-worker"),
-                   "--coordinator", farm_endpoint,
-                   "--name", (char *) name,
-                   "--work", w,
-                   "--slots", (char *) slots,
-                   "--threads", (char *) threads,
-                   "--heartbeat-ms", FARM_HB_MS,
+  char *argv[] = { (char *)fct_h_binpath (h, "facture-worker"),
+                   "--coordinator",
+                   farm_endpoint,
+                   "--name",
+                   (char *)name,
+                   "--work",
+                   w,
+                   "--slots",
+                   (char *)slots,
+                   "--threads",
+                   (char *)threads,
+                   "--heartbeat-ms",
+                   FARM_HB_MS,
                    NULL };
   return fct_h_spawn (h, name, argv);
 }
 
-typedef struct {
+typedef struct
+{
   fct_hc_t *hc;
   const char *const *jobs;
   size_t n;

@@ -54,11 +54,13 @@ main (void)
   farm_submit_noops (&h, &hc, &ck, names, jobs, 0, N1, "cr", "{\"sleep_ms\": 300}");
   /* Mid-run: both workers in session and a few jobs stored, not all. */
   int64_t until = fct_h_now_ms () + 30000;
-  while (fct_h_now_ms () < until
-         && (fct_h_log_count (w1, "WELCOME") == 0 || fct_h_log_count (w2, "WELCOME") == 0
-             || fct_h_log_count (w1, "outcome=stored") + fct_h_log_count (w2, "outcome=stored") < 4))
+  while (
+      fct_h_now_ms () < until
+      && (fct_h_log_count (w1, "WELCOME") == 0 || fct_h_log_count (w2, "WELCOME") == 0
+          || fct_h_log_count (w1, "outcome=stored") + fct_h_log_count (w2, "outcome=stored") < 4))
     fct_h_sleep_ms (20);
-  size_t stored_before = fct_h_log_count (w1, "outcome=stored") + fct_h_log_count (w2, "outcome=stored");
+  size_t stored_before
+      = fct_h_log_count (w1, "outcome=stored") + fct_h_log_count (w2, "outcome=stored");
   if (stored_before < 4 || stored_before >= N1)
     fct_h_fail (&h, "could not catch the farm mid-run (%zu of %d stored)", stored_before, N1);
   fct_h_kill9 (coord);
@@ -70,7 +72,7 @@ main (void)
   fprintf (stderr, "coordinator restarted\n");
   void *ok = NULL;
   pthread_join (t, &ok);
-  (void) ok;
+  (void)ok;
   for (int i = N1; i < N1 + N2; i++)
     if (!jobs[i])
       fct_h_fail (&h, "the late submissions did not all go through");

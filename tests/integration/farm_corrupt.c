@@ -23,9 +23,23 @@ main (void)
     SKIP ("facture-capture not built");
   static char cap[1024], victim[1200];
   snprintf (cap, sizeof cap, "%s", fct_h_path (&h, "capture"));
-  char *sargv[] = { (char *) fct_h_binpath (&h, "facture"), "synth", cap, "--tiles", "2x2",
-                    "--tile-size", "160x120", "--lights", "24", "--seed", "4", "--quiet",
-                    "--no-painting-truth", "--no-ir", "--threads", "2", NULL };
+  char *sargv[] = { (char *)fct_h_binpath (&h, "facture"),
+                    "synth",
+                    cap,
+                    "--tiles",
+                    "2x2",
+                    "--tile-size",
+                    "160x120",
+                    "--lights",
+                    "24",
+                    "--seed",
+                    "4",
+                    "--quiet",
+                    "--no-painting-truth",
+                    "--no-ir",
+                    "--threads",
+                    "2",
+                    NULL };
   if (fct_h_run (&h, "synth", sargv, 60000) != 0)
     fct_h_fail (&h, "facture synth failed");
   snprintf (victim, sizeof victim, "%s/tiles/r00_c01/img_007.jpg", cap);
@@ -41,15 +55,19 @@ main (void)
   farm_start_coordinator (&h, fct_h_free_port (), NULL);
   farm_start_worker (&h, "worker-1", "1", "1");
   farm_start_worker (&h, "worker-2", "1", "1");
-  char *aargv[] = { (char *) fct_h_binpath (&h, "facture-capture"), "import", cap,
-                    "--coordinator", farm_endpoint, NULL };
+  char *aargv[] = { (char *)fct_h_binpath (&h, "facture-capture"),
+                    "import",
+                    cap,
+                    "--coordinator",
+                    farm_endpoint,
+                    NULL };
   if (fct_h_run (&h, "agent", aargv, 60000) != 0)
     fct_h_fail (&h, "facture-capture import failed");
   fct_hc_t hc;
   if (fct_hc_open (&hc, farm_endpoint, 10) != 0)
     fct_h_fail (&h, "client");
-  const char *jobs[4] = { "synth-4.r00_c00", "synth-4.r00_c01", "synth-4.r01_c00",
-                          "synth-4.r01_c01" };
+  const char *jobs[4]
+      = { "synth-4.r00_c00", "synth-4.r00_c01", "synth-4.r01_c00", "synth-4.r01_c01" };
   farm_wait_t wt = { &hc, jobs, 4, 0 };
   if (!fct_h_wait_until (farm_all_finished, &wt, 90000, 200))
     fct_h_fail (&h, "only %zu of 4 tiles finished", wt.finished);

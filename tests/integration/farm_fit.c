@@ -16,9 +16,9 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "check.h"
 #include "facture/fs.h"
 #include "facture/image.h"
-#include "check.h"
 #include "farm_common.h"
 
 static const char *TILES[4] = { "r00_c00", "r00_c01", "r01_c00", "r01_c01" };
@@ -64,7 +64,7 @@ same_products (const char *a, const char *b)
             }
           else if (ia.width != ib.width || ia.height != ib.height || ia.channels != ib.channels
                    || memcmp (ia.data, ib.data,
-                              sizeof (float) * (size_t) ia.width * ia.height * ia.channels))
+                              sizeof (float) * (size_t)ia.width * ia.height * ia.channels))
             {
               fprintf (stderr, "%s: pixels differ\n", pb);
               bad++;
@@ -76,8 +76,9 @@ same_products (const char *a, const char *b)
         {
           char *da = NULL, *db = NULL;
           size_t la = 0, lb = 0;
-          if (fct_read_file (pa, 1 << 28, &da, &la, &err) || fct_read_file (pb, 1 << 28, &db, &lb, &err)
-              || la != lb || memcmp (da, db, la) != 0)
+          if (fct_read_file (pa, 1 << 28, &da, &la, &err)
+              || fct_read_file (pb, 1 << 28, &db, &lb, &err) || la != lb
+              || memcmp (da, db, la) != 0)
             {
               fprintf (stderr, "%s: bytes differ\n", pb);
               bad++;
@@ -100,17 +101,35 @@ main (void)
     SKIP ("facture-capture not built");
   static char cap[1024];
   snprintf (cap, sizeof cap, "%s", fct_h_path (&h, "capture"));
-  char *sargv[] = { (char *) fct_h_binpath (&h, "facture"), "synth", cap, "--tiles", "2x2",
-                    "--tile-size", "160x120", "--lights", "24", "--seed", "3", "--quiet",
-                    "--no-painting-truth", "--no-ir", "--threads", "2", NULL };
+  char *sargv[] = { (char *)fct_h_binpath (&h, "facture"),
+                    "synth",
+                    cap,
+                    "--tiles",
+                    "2x2",
+                    "--tile-size",
+                    "160x120",
+                    "--lights",
+                    "24",
+                    "--seed",
+                    "3",
+                    "--quiet",
+                    "--no-painting-truth",
+                    "--no-ir",
+                    "--threads",
+                    "2",
+                    NULL };
   if (fct_h_run (&h, "synth", sargv, 60000) != 0)
     fct_h_fail (&h, "facture synth failed");
 
   farm_start_coordinator (&h, fct_h_free_port (), NULL);
   farm_start_worker (&h, "worker-1", "1", "1");
   farm_start_worker (&h, "worker-2", "1", "1");
-  char *aargv[] = { (char *) fct_h_binpath (&h, "facture-capture"), "import", cap,
-                    "--coordinator", farm_endpoint, NULL };
+  char *aargv[] = { (char *)fct_h_binpath (&h, "facture-capture"),
+                    "import",
+                    cap,
+                    "--coordinator",
+                    farm_endpoint,
+                    NULL };
   if (fct_h_run (&h, "agent", aargv, 60000) != 0)
     fct_h_fail (&h, "facture-capture import failed");
   fct_proc_t *agent = &h.procs[h.nprocs - 1];
@@ -143,7 +162,8 @@ main (void)
   /* Again: nothing new, nothing uploaded. */
   if (fct_h_run (&h, "agent", aargv, 60000) != 0)
     fct_h_fail (&h, "second import failed");
-  if (fct_h_log_count (agent, "status=208") != 4 || fct_h_log_count (agent, " 0 blobs uploaded") != 1)
+  if (fct_h_log_count (agent, "status=208") != 4
+      || fct_h_log_count (agent, " 0 blobs uploaded") != 1)
     fct_h_fail (&h, "the second import was not a no-op (208 x4, 0 blobs)");
 
   int bad = 0;
@@ -158,8 +178,16 @@ main (void)
       if (fct_hc_fetch (&hc, jobs[i], fd) <= 0)
         fct_h_fail (&h, "fetching %s", jobs[i]);
       snprintf (tile_dir, sizeof tile_dir, "%s/tiles/%s", cap, TILES[i]);
-      char *fargv[] = { (char *) fct_h_binpath (&h, "facture"), "fit", tile_dir, "--out", rd,
-                        "--threads", "1", "--log", "warn", NULL };
+      char *fargv[] = { (char *)fct_h_binpath (&h, "facture"),
+                        "fit",
+                        tile_dir,
+                        "--out",
+                        rd,
+                        "--threads",
+                        "1",
+                        "--log",
+                        "warn",
+                        NULL };
       if (fct_h_run (&h, "fit", fargv, 60000) != 0)
         fct_h_fail (&h, "facture fit %s failed", TILES[i]);
       if (same_products (rd, fd) != 0)
@@ -175,8 +203,16 @@ main (void)
   /* The embedded farm gives the same files. */
   static char out[1024];
   snprintf (out, sizeof out, "%s", fct_h_path (&h, "run"));
-  char *rargv[] = { (char *) fct_h_binpath (&h, "facture"), "run", cap, "--out", out,
-                    "--workers", "2", "--threads", "2", NULL };
+  char *rargv[] = { (char *)fct_h_binpath (&h, "facture"),
+                    "run",
+                    cap,
+                    "--out",
+                    out,
+                    "--workers",
+                    "2",
+                    "--threads",
+                    "2",
+                    NULL };
   if (fct_h_run (&h, "run", rargv, 90000) != 0)
     fct_h_fail (&h, "facture run failed");
   for (int i = 0; i < 4; i++)

@@ -70,7 +70,7 @@ main (void)
   if (!fct_ck_ok (&r) || r.done != NJOBS || r.held != 1)
     fct_h_fail (&h, "checker: done %zu held %zu", r.done, r.held);
   fct_hc_close (&hc);
-  (void) coord;
+  (void)coord;
   fct_h_cleanup (&h);
   fprintf (stderr, "PASS\n");
   return 0;

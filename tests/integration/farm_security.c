@@ -29,17 +29,17 @@ keygen (fct_h_t *h, const char *base, const char *allow, const char *name, const
 {
   char *argv[12];
   int n = 0;
-  argv[n++] = (char *) fct_h_binpath (h, "facture");
+  argv[n++] = (char *)fct_h_binpath (h, "facture");
   argv[n++] = "keygen";
-  argv[n++] = (char *) base;
+  argv[n++] = (char *)base;
   if (allow)
     {
       argv[n++] = "--allow";
-      argv[n++] = (char *) allow;
+      argv[n++] = (char *)allow;
       argv[n++] = "--name";
-      argv[n++] = (char *) name;
+      argv[n++] = (char *)name;
       argv[n++] = "--role";
-      argv[n++] = (char *) role;
+      argv[n++] = (char *)role;
     }
   argv[n] = NULL;
   if (fct_h_run (h, "keygen", argv, 10000) != 0)
@@ -52,7 +52,7 @@ main (void)
   fct_h_t h;
   fct_h_init (&h, "farm-security");
   static char coordk[1024], allow[1024], w1k[1024], testerk[1024], intrk[1024], coordpub[1100],
-    setk[1100], seta[1100];
+      setk[1100], seta[1100];
   snprintf (coordk, sizeof coordk, "%s", fct_h_path (&h, "coordinator"));
   snprintf (allow, sizeof allow, "%s", fct_h_path (&h, "allow.txt"));
   snprintf (w1k, sizeof w1k, "%s", fct_h_path (&h, "worker-1"));
@@ -68,26 +68,68 @@ main (void)
 
   int port = fct_h_free_port ();
   snprintf (farm_endpoint, sizeof farm_endpoint, "tcp://127.0.0.1:%d", port);
-  char *cargv[] = { (char *) fct_h_binpath (&h, "facture-coordinator"), "--bind", farm_endpoint,
-                    "--state", (char *) fct_h_path (&h, "coord"), "--set", "curve=on",
-                    "--set", setk, "--set", seta, "--set", "heartbeat_ms=200", NULL };
+  char *cargv[] = { (char *)fct_h_binpath (&h, "facture-coordinator"),
+                    "--bind",
+                    farm_endpoint,
+                    "--state",
+                    (char *)fct_h_path (&h, "coord"),
+                    "--set",
+                    "curve=on",
+                    "--set",
+                    setk,
+                    "--set",
+                    seta,
+                    "--set",
+                    "heartbeat_ms=200",
+                    NULL };
   fct_proc_t *coord = fct_h_spawn (&h, "coordinator", cargv);
 
   char w1key[1100], intkey[1100];
   snprintf (w1key, sizeof w1key, "%s.key", w1k);
   snprintf (intkey, sizeof intkey, "%s.key", intrk);
-  char *w1argv[] = { (char *) fct_h_binpath (&h, "facture-worker"), "--coordinator", farm_endpoint,
-                     "--key", w1key, "--server-key", coordpub, "--work",
-                     (char *) fct_h_path (&h, "work-w1"), "--heartbeat-ms", "200", NULL };
+  char *w1argv[] = { (char *)fct_h_binpath (&h, "facture-worker"),
+                     "--coordinator",
+                     farm_endpoint,
+                     "--key",
+                     w1key,
+                     "--server-key",
+                     coordpub,
+                     "--work",
+                     (char *)fct_h_path (&h, "work-w1"),
+                     "--heartbeat-ms",
+                     "200",
+                     NULL };
   fct_proc_t *w1 = fct_h_spawn (&h, "worker-1", w1argv);
-  char *iargv[] = { (char *) fct_h_binpath (&h, "facture-worker"), "--coordinator", farm_endpoint,
-                    "--key", intkey, "--server-key", coordpub, "--name", "worker-1", "--work",
-                    (char *) fct_h_path (&h, "work-intruder"), "--heartbeat-ms", "200", NULL };
+  char *iargv[] = { (char *)fct_h_binpath (&h, "facture-worker"),
+                    "--coordinator",
+                    farm_endpoint,
+                    "--key",
+                    intkey,
+                    "--server-key",
+                    coordpub,
+                    "--name",
+                    "worker-1",
+                    "--work",
+                    (char *)fct_h_path (&h, "work-intruder"),
+                    "--heartbeat-ms",
+                    "200",
+                    NULL };
   fct_proc_t *intr = fct_h_spawn (&h, "worker-intruder", iargv);
   /* Allowed key, false name: worker-1's key claiming to be "admin". */
-  char *fargv[] = { (char *) fct_h_binpath (&h, "facture-worker"), "--coordinator", farm_endpoint,
-                    "--key", w1key, "--server-key", coordpub, "--name", "admin", "--work",
-                    (char *) fct_h_path (&h, "work-false"), "--heartbeat-ms", "200", NULL };
+  char *fargv[] = { (char *)fct_h_binpath (&h, "facture-worker"),
+                    "--coordinator",
+                    farm_endpoint,
+                    "--key",
+                    w1key,
+                    "--server-key",
+                    coordpub,
+                    "--name",
+                    "admin",
+                    "--work",
+                    (char *)fct_h_path (&h, "work-false"),
+                    "--heartbeat-ms",
+                    "200",
+                    NULL };
   fct_proc_t *liar = fct_h_spawn (&h, "worker-false-name", fargv);
 
   char testkey[1100];
@@ -120,14 +162,15 @@ main (void)
   const unsigned char flags[8] = { 'F', 'C', 'T', 'P', 1, 0x42, 0, 1 };
   const unsigned char trunc_body[3] = { 0, 0, 0 }; /* STATUS needs 8 + ... bytes */
   int sent = 0;
-  zmq_send (raw, "garbage", 7, 0), sent++;                                      /* 1 frame */
-  zmq_send (raw, bad_sig, 8, ZMQ_SNDMORE), zmq_send (raw, "", 0, 0), sent++;    /* signature */
-  zmq_send (raw, bad_cmd, 8, ZMQ_SNDMORE), zmq_send (raw, "", 0, 0), sent++;    /* command */
-  zmq_send (raw, flags, 8, ZMQ_SNDMORE), zmq_send (raw, "", 0, 0), sent++;      /* flags */
-  zmq_send (raw, good_hdr, 8, ZMQ_SNDMORE), zmq_send (raw, trunc_body, 3, 0), sent++; /* truncated */
+  zmq_send (raw, "garbage", 7, 0), sent++;                                   /* 1 frame */
+  zmq_send (raw, bad_sig, 8, ZMQ_SNDMORE), zmq_send (raw, "", 0, 0), sent++; /* signature */
+  zmq_send (raw, bad_cmd, 8, ZMQ_SNDMORE), zmq_send (raw, "", 0, 0), sent++; /* command */
+  zmq_send (raw, flags, 8, ZMQ_SNDMORE), zmq_send (raw, "", 0, 0), sent++;   /* flags */
+  zmq_send (raw, good_hdr, 8, ZMQ_SNDMORE), zmq_send (raw, trunc_body, 3, 0),
+      sent++; /* truncated */
   zmq_send (raw, good_hdr, 8, ZMQ_SNDMORE), zmq_send (raw, "", 0, ZMQ_SNDMORE),
-    zmq_send (raw, "x", 1, ZMQ_SNDMORE), zmq_send (raw, "y", 1, 0), sent++;     /* 4 frames */
-  zmq_send (raw, bad_ver, 8, ZMQ_SNDMORE), zmq_send (raw, "", 0, 0), sent++;    /* version */
+      zmq_send (raw, "x", 1, ZMQ_SNDMORE), zmq_send (raw, "y", 1, 0), sent++; /* 4 frames */
+  zmq_send (raw, bad_ver, 8, ZMQ_SNDMORE), zmq_send (raw, "", 0, 0), sent++;  /* version */
   /* Oversized: 17 MiB in one frame; libzmq drops the connection. */
   size_t big = 17u << 20;
   char *huge = calloc (1, big);

@@ -36,7 +36,7 @@ main (void)
   fct_h_signal (w1, SIGTERM);
   int rc = fct_h_wait (w1, 2000);
   fprintf (stderr, "worker-1 exited with %d %lld ms after SIGTERM\n", rc,
-           (long long) (fct_h_now_ms () - t0));
+           (long long)(fct_h_now_ms () - t0));
   if (rc != 0)
     fct_h_fail (&h, "worker-1 did not exit 0 within 2 s of SIGTERM (status %d)", rc);
   if (fct_h_log_count (w1, "RELEASE job=st.n000") != 1)
@@ -52,17 +52,18 @@ main (void)
         }
       fct_h_sleep_ms (20);
     }
-  fprintf (stderr, "the job reached worker-2 %lld ms after SIGTERM\n", (long long) moved);
+  fprintf (stderr, "the job reached worker-2 %lld ms after SIGTERM\n", (long long)moved);
   /* Timing is only a sanity bound (5 s; sanitizer builds on a loaded
    * machine are slow): the proof that the hand-back moved the job is in
    * the counters below — a release, and no lease expiry, lost worker or
    * failure. */
   if (moved < 0 || moved > 5000)
-    fct_h_fail (&h, "the job took %lld ms to reach worker-2", (long long) moved);
+    fct_h_fail (&h, "the job took %lld ms to reach worker-2", (long long)moved);
   farm_wait_t wt = { &hc, jobs, 1, 0 };
   if (!fct_h_wait_until (farm_all_finished, &wt, 15000, 100))
     fct_h_fail (&h, "the job did not finish on worker-2");
-  long long failures = fct_hc_counter (&hc, "failures"), releases = fct_hc_counter (&hc, "releases"),
+  long long failures = fct_hc_counter (&hc, "failures"),
+            releases = fct_hc_counter (&hc, "releases"),
             expiries = fct_hc_counter (&hc, "lease_expiries"),
             lost = fct_hc_counter (&hc, "lost_workers");
   fprintf (stderr, "releases %lld, failures %lld, lease expiries %lld, lost workers %lld\n",

@@ -70,9 +70,9 @@ main (void)
    * sanitizer build does not fail it; that the loss was detected (and not
    * waited out) is asserted by the lost_workers counter below. */
   fprintf (stderr, "%s leased again %lld ms after the kill\n", victim,
-           (long long) (releasedat - killed));
+           (long long)(releasedat - killed));
   if (releasedat - killed > 5000)
-    fct_h_fail (&h, "re-lease took %lld ms (> 5000)", (long long) (releasedat - killed));
+    fct_h_fail (&h, "re-lease took %lld ms (> 5000)", (long long)(releasedat - killed));
 
   farm_wait_t wt = { &hc, jobs, N, 0 };
   if (!fct_h_wait_until (farm_all_finished, &wt, 20000, 100))

@@ -37,13 +37,13 @@ fct_h_now_ms (void)
 {
   struct timespec ts;
   clock_gettime (CLOCK_MONOTONIC, &ts);
-  return (int64_t) ts.tv_sec * 1000 + ts.tv_nsec / 1000000;
+  return (int64_t)ts.tv_sec * 1000 + ts.tv_nsec / 1000000;
 }
 
 void
 fct_h_sleep_ms (int ms)
 {
-  struct timespec ts = { ms / 1000, (long) (ms % 1000) * 1000000L };
+  struct timespec ts = { ms / 1000, (long)(ms % 1000) * 1000000L };
   while (nanosleep (&ts, &ts) != 0 && errno == EINTR)
     ;
 }
@@ -113,8 +113,8 @@ fct_h_free_port (void)
   a.sin_port = 0;
   socklen_t len = sizeof a;
   int port = -1;
-  if (bind (fd, (struct sockaddr *) &a, sizeof a) == 0
-      && getsockname (fd, (struct sockaddr *) &a, &len) == 0)
+  if (bind (fd, (struct sockaddr *)&a, sizeof a) == 0
+      && getsockname (fd, (struct sockaddr *)&a, &len) == 0)
     port = ntohs (a.sin_port);
   close (fd);
   return port;
@@ -150,12 +150,12 @@ fct_h_spawn (fct_h_t *h, const char *name, char *const argv[])
     fct_h_fail (h, "harness: %s: %s", p->log, strerror (errno));
   char line[2048];
   int n = snprintf (line, sizeof line, "=== harness: start");
-  for (size_t i = 0; argv[i] && n < (int) sizeof line - 2; i++)
-    n += snprintf (line + n, sizeof line - (size_t) n, " %s", argv[i]);
-  if (n > (int) sizeof line - 2)
-    n = (int) sizeof line - 2;
+  for (size_t i = 0; argv[i] && n < (int)sizeof line - 2; i++)
+    n += snprintf (line + n, sizeof line - (size_t)n, " %s", argv[i]);
+  if (n > (int)sizeof line - 2)
+    n = (int)sizeof line - 2;
   line[n++] = '\n';
-  if (write (fd, line, (size_t) n) < 0)
+  if (write (fd, line, (size_t)n) < 0)
     fct_h_fail (h, "harness: %s: %s", p->log, strerror (errno));
   fflush (NULL);
   pid_t pid = fork ();
@@ -314,7 +314,7 @@ fct_h_dump_logs (fct_h_t *h, size_t max_bytes)
         continue;
       fseek (f, 0, SEEK_END);
       long size = ftell (f);
-      long from = size > (long) max_bytes ? size - (long) max_bytes : 0;
+      long from = size > (long)max_bytes ? size - (long)max_bytes : 0;
       fseek (f, from, SEEK_SET);
       fprintf (stderr, "----- %s (last %ld bytes of %s) -----\n", h->procs[i].name, size - from,
                h->procs[i].log);
@@ -499,9 +499,10 @@ fct_ck_check (const fct_checker_t *ck, fct_ck_report_t *r)
       if (j->held)
         r->held++;
     }
-  fprintf (stderr, "checker: %zu jobs, %zu acknowledged, %zu done, %zu held; lost %zu, "
-           "unexpected %zu, duplicated %zu, recovered %zu\n", ck->n, r->acked, r->done, r->held,
-           r->lost, r->unexpected, r->duplicated, r->recovered);
+  fprintf (stderr,
+           "checker: %zu jobs, %zu acknowledged, %zu done, %zu held; lost %zu, "
+           "unexpected %zu, duplicated %zu, recovered %zu\n",
+           ck->n, r->acked, r->done, r->held, r->lost, r->unexpected, r->duplicated, r->recovered);
 }
 
 bool
@@ -653,7 +654,7 @@ fct_hc_job_state (fct_hc_t *hc, const char *job, char *state, size_t scap, char 
           if (rcap)
             snprintf (reason, rcap, "%s", fct_json_string (fct_json_get (j, "reason"), ""));
           if (attempt)
-            *attempt = (int) fct_json_number (fct_json_get (j, "attempt"), -1);
+            *attempt = (int)fct_json_number (fct_json_get (j, "attempt"), -1);
           fct_json_free (&root);
         }
     }
@@ -679,7 +680,7 @@ fct_hc_counter (fct_hc_t *hc, const char *name)
         {
           const fct_json_t *c = fct_json_get (fct_json_get (root, "counters"), name);
           if (fct_json_type (c) == FCT_JSON_NUMBER)
-            v = (long long) fct_json_number (c, -1);
+            v = (long long)fct_json_number (c, -1);
           fct_json_free (&root);
         }
     }
@@ -748,8 +749,9 @@ fct_hc_fetch (fct_hc_t *hc, const char *job, const char *dest_dir)
           snprintf (path, sizeof path, "%s/%s", dest_dir, name);
           if (fct_proto_unhex (fct_json_string (fct_json_get (o, "sha256"), ""), sha) != 0
               || fct_farmlink_get_file (hc->link, sha,
-                                        (uint64_t) fct_json_number (fct_json_get (o, "size"), 0),
-                                        path, &err) != 0)
+                                        (uint64_t)fct_json_number (fct_json_get (o, "size"), 0),
+                                        path, &err)
+                     != 0)
             {
               fprintf (stderr, "harness: fetch %s/%s: %s\n", job, name, err.msg);
               n = -1;

@@ -23,7 +23,8 @@
 
 #define FCT_H_MAX_PROCS 64
 
-typedef struct {
+typedef struct
+{
   char name[64];
   char log[512];
   pid_t pid;    /* 0 when not running */
@@ -31,13 +32,14 @@ typedef struct {
   int status;   /* wait status after exit */
 } fct_proc_t;
 
-typedef struct {
-  char dir[256];     /* the test's temporary folder */
-  char bin[512];     /* $FCT_BIN: built binaries */
-  char src[512];     /* $FCT_SRC: source root */
+typedef struct
+{
+  char dir[256]; /* the test's temporary folder */
+  char bin[512]; /* $FCT_BIN: built binaries */
+  char src[512]; /* $FCT_SRC: source root */
   fct_proc_t procs[FCT_H_MAX_PROCS];
   size_t nprocs;
-  bool keep;         /* FCT_KEEP=1: leave the folder for inspection */
+  bool keep; /* FCT_KEEP=1: leave the folder for inspection */
 } fct_h_t;
 
 /* Creates /tmp/fct-<tag>-XXXXXX, reads FCT_BIN / FCT_SRC (skipping the
@@ -90,7 +92,8 @@ void fct_h_dump_logs (fct_h_t *h, size_t max_bytes);
 void fct_h_cleanup (fct_h_t *h);
 
 /* Prints the message, the logs, cleans up and exits 1. */
-void fct_h_fail (fct_h_t *h, const char *fmt, ...) __attribute__ ((format (printf, 2, 3), noreturn));
+void fct_h_fail (fct_h_t *h, const char *fmt, ...)
+    __attribute__ ((format (printf, 2, 3), noreturn));
 
 int64_t fct_h_now_ms (void);
 void fct_h_sleep_ms (int ms);
@@ -99,21 +102,24 @@ void fct_h_sleep_ms (int ms);
 
 #define FCT_CK_MAX_JOBS 4096
 
-typedef struct {
+typedef struct
+{
   char job[129];
-  int submits;   /* SUBMITs sent */
-  int acks;      /* SUBMITs answered 201/208 (durable) */
-  int stored;    /* results stored (JOB_ACK stored seen by a worker) */
-  int done;      /* the coordinator reports the job done */
-  int held;      /* the coordinator reports the job held */
+  int submits; /* SUBMITs sent */
+  int acks;    /* SUBMITs answered 201/208 (durable) */
+  int stored;  /* results stored (JOB_ACK stored seen by a worker) */
+  int done;    /* the coordinator reports the job done */
+  int held;    /* the coordinator reports the job held */
 } fct_ck_job_t;
 
-typedef struct {
+typedef struct
+{
   fct_ck_job_t jobs[FCT_CK_MAX_JOBS];
   size_t n;
 } fct_checker_t;
 
-typedef struct {
+typedef struct
+{
   size_t acked;      /* jobs acknowledged to the producer */
   size_t lost;       /* acknowledged, never done nor held */
   size_t unexpected; /* stored or done without any submission */
@@ -147,7 +153,8 @@ bool fct_ck_ok (const fct_ck_report_t *r);
 
 /* --- a farm client for tests (STATUS, SUBMIT noop), over facture/blobclient.h --- */
 
-typedef struct {
+typedef struct
+{
   void *ctx;
   void *link; /* fct_farmlink_t * */
 } fct_hc_t;

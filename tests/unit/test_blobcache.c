@@ -89,19 +89,19 @@ main (void)
   tick ();
   CHECK (has (c, 4));
   tick ();
-  put_blob (c, 5, 1000, (const uint8_t (*)[FCT_SHA_LEN]) pins, 2);
+  put_blob (c, 5, 1000, (const uint8_t (*)[FCT_SHA_LEN])pins, 2);
   CHECK (!has (c, 1) && has (c, 3) && has (c, 4) && has (c, 5));
 
   /* Everything pinned: the cache goes over its limit rather than break a job. */
   uint8_t all[3][FCT_SHA_LEN] = { { 3 }, { 4 }, { 5 } };
-  put_blob (c, 6, 1000, (const uint8_t (*)[FCT_SHA_LEN]) all, 3);
+  put_blob (c, 6, 1000, (const uint8_t (*)[FCT_SHA_LEN])all, 3);
   fct_blobcache_stats (c, &st);
   CHECK (st.bytes == 4000 && st.blobs == 4);
   /* The next unpinned addition brings it back within the limit. */
   tick ();
   put_blob (c, 7, 500, NULL, 0);
   fct_blobcache_stats (c, &st);
-  CHECK_MSG (st.bytes <= 3000, "bytes %llu", (unsigned long long) st.bytes);
+  CHECK_MSG (st.bytes <= 3000, "bytes %llu", (unsigned long long)st.bytes);
 
   /* Materialised files are hard links: they survive eviction. */
   uint8_t s7[FCT_SHA_LEN] = { 7 };

@@ -156,7 +156,7 @@ main (void)
                 bads[i][1][0] ? a.public_z85 : "", bads[i][1]);
       fct_err_clear (&err);
       CHECK_MSG (fct_curve_allow_parse (text, strlen (text), "allow.txt", &list, &err) == -1
-                   && strstr (err.msg, bads[i][2]),
+                     && strstr (err.msg, bads[i][2]),
                  "case %zu: %s", i, err.msg);
     }
   snprintf (text, sizeof text, "notakey worker-a worker\n");
@@ -209,7 +209,7 @@ main (void)
   fct_zap_stats_t zs;
   fct_zap_stats (zap, &zs);
   CHECK_MSG (zs.refused >= 1 && zs.accepted == 1, "accepted %llu refused %llu",
-             (unsigned long long) zs.accepted, (unsigned long long) zs.refused);
+             (unsigned long long)zs.accepted, (unsigned long long)zs.refused);
   fct_zap_refused_t ref[4];
   size_t nref = fct_zap_refused (zap, ref, 4);
   CHECK (nref == 1 && strcmp (ref[0].public_z85, b.public_z85) == 0

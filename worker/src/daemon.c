@@ -38,15 +38,15 @@
 #define RESEND_MS 10000
 #define STOP_ACK_WAIT_MS 5000
 
-static const char *const OUTCOME[] = { "stored", "duplicate", "stale", "missing",
-                                       "requeued", "held", "invalid" };
+static const char *const OUTCOME[]
+    = { "stored", "duplicate", "stale", "missing", "requeued", "held", "invalid" };
 
 static int64_t
 now_ms (void)
 {
   struct timespec ts;
   clock_gettime (CLOCK_MONOTONIC, &ts);
-  return (int64_t) ts.tv_sec * 1000 + ts.tv_nsec / 1000000;
+  return (int64_t)ts.tv_sec * 1000 + ts.tv_nsec / 1000000;
 }
 
 void
@@ -64,7 +64,8 @@ fct_wd_dealer (fct_wd_t *wd, void **sock, fct_err_t *err)
                            sock, err);
 }
 
-typedef struct {
+typedef struct
+{
   fct_wd_t *wd;
   void *sock;
   bool session;
@@ -112,7 +113,7 @@ held_refs (loop_t *L, fct_ref_t *refs, size_t cap)
       snprintf (refs[n].job, sizeof refs[n].job, "%s", j->job);
       refs[n].attempt = j->attempt;
       unsigned p = atomic_load (&j->permille);
-      refs[n].permille = (uint16_t) (p > 1000 ? 1000 : p);
+      refs[n].permille = (uint16_t)(p > 1000 ? 1000 : p);
       n++;
     }
   return n;
@@ -125,8 +126,8 @@ send_ready (loop_t *L)
   fct_msg_t m;
   fct_msg_init (&m, FCT_CMD_READY);
   snprintf (m.worker, sizeof m.worker, "%s", wd->name);
-  m.slots = (uint16_t) wd->o.slots;
-  m.threads = (uint16_t) wd->o.threads;
+  m.slots = (uint16_t)wd->o.slots;
+  m.threads = (uint16_t)wd->o.threads;
   m.mem_mb = wd->o.mem_mb;
   m.heartbeat_ms = wd->o.heartbeat_ms;
   for (size_t i = 0; i < L->nkinds; i++)
@@ -337,8 +338,8 @@ on_job_done (loop_t *L, wjob_t *j)
   j->has_thread = false;
   if (j->aborted || j->released)
     {
-      fct_log (L->wd->log, FCT_LOG_INFO, "job %s attempt %" PRIu32 ": outcome dropped (%s)",
-               j->job, j->attempt, j->aborted ? "aborted" : "handed back");
+      fct_log (L->wd->log, FCT_LOG_INFO, "job %s attempt %" PRIu32 ": outcome dropped (%s)", j->job,
+               j->attempt, j->aborted ? "aborted" : "handed back");
       forget (L, j);
       return;
     }
@@ -411,14 +412,14 @@ on_message (loop_t *L, const fct_msg_t *m)
       atomic_store (&wd->chunk_max, m->chunk_max);
       atomic_store (&wd->window, m->window);
       L->backoff = BACKOFF_MIN_MS;
-      fct_log (wd->log, FCT_LOG_INFO, "WELCOME: session %016" PRIx64 ", heartbeat %" PRIu32
-               " ms x %u", m->session, m->heartbeat_ms, (unsigned) m->liveness);
+      fct_log (wd->log, FCT_LOG_INFO,
+               "WELCOME: session %016" PRIx64 ", heartbeat %" PRIu32 " ms x %u", m->session,
+               m->heartbeat_ms, (unsigned)m->liveness);
       for (wjob_t *j = L->jobs; j; j = j->next)
         if ((j->state == J_FINISHED || j->state == J_AWAIT_ACK) && !j->released && !j->aborted)
           send_outcome (L, j);
       break;
-    case FCT_CMD_HEARTBEAT:
-      break;
+    case FCT_CMD_HEARTBEAT: break;
     case FCT_CMD_DISCONNECT:
       fct_log (wd->log, FCT_LOG_WARN, "DISCONNECT from the coordinator: %s", m->text);
       if (strstr (m->text, "no session"))
@@ -432,18 +433,10 @@ on_message (loop_t *L, const fct_msg_t *m)
           L->last_recv = 0; /* reconnect with back-off */
         }
       break;
-    case FCT_CMD_JOB:
-      on_job (L, m);
-      break;
-    case FCT_CMD_JOB_ACK:
-      on_ack (L, m);
-      break;
-    case FCT_CMD_ABORT:
-      on_abort (L, m);
-      break;
-    default:
-      fct_log (wd->log, FCT_LOG_DEBUG, "ignored %s", fct_proto_cmd_name (m->cmd));
-      break;
+    case FCT_CMD_JOB: on_job (L, m); break;
+    case FCT_CMD_JOB_ACK: on_ack (L, m); break;
+    case FCT_CMD_ABORT: on_abort (L, m); break;
+    default: fct_log (wd->log, FCT_LOG_DEBUG, "ignored %s", fct_proto_cmd_name (m->cmd)); break;
     }
 }
 
@@ -491,7 +484,7 @@ drain_done_pipe (loop_t *L)
     {
       wjob_t *j;
       ssize_t r = read (L->wd->done_pipe[0], &j, sizeof j);
-      if (r != (ssize_t) sizeof j)
+      if (r != (ssize_t)sizeof j)
         break;
       on_job_done (L, j);
     }
@@ -514,14 +507,14 @@ poll_once (loop_t *L, long timeout_ms)
   int n = 0, isock = -1, ipipe, istop = -1;
   if (L->sock)
     {
-      it[n] = (zmq_pollitem_t) { L->sock, 0, ZMQ_POLLIN, 0 };
+      it[n] = (zmq_pollitem_t){ L->sock, 0, ZMQ_POLLIN, 0 };
       isock = n++;
     }
-  it[n] = (zmq_pollitem_t) { NULL, L->wd->done_pipe[0], ZMQ_POLLIN, 0 };
+  it[n] = (zmq_pollitem_t){ NULL, L->wd->done_pipe[0], ZMQ_POLLIN, 0 };
   ipipe = n++;
   if (L->wd->o.stop_fd >= 0)
     {
-      it[n] = (zmq_pollitem_t) { NULL, L->wd->o.stop_fd, ZMQ_POLLIN, 0 };
+      it[n] = (zmq_pollitem_t){ NULL, L->wd->o.stop_fd, ZMQ_POLLIN, 0 };
       istop = n++;
     }
   if (timeout_ms < 0)
@@ -567,7 +560,8 @@ setup (fct_wd_t *wd, const fct_daemon_opts_t *opts, fct_err_t *err)
   wd->log = opts->log;
   wd->done_pipe[0] = wd->done_pipe[1] = -1;
   if (!wd->o.endpoint || !wd->o.endpoint[0])
-    return fct_err_set (err, FCT_EINVAL, "no coordinator endpoint; pass --coordinator tcp://HOST:PORT");
+    return fct_err_set (err, FCT_EINVAL,
+                        "no coordinator endpoint; pass --coordinator tcp://HOST:PORT");
   if (wd->o.slots <= 0)
     wd->o.slots = 1;
   if (wd->o.slots > FCT_DAEMON_MAX_SLOTS)
@@ -593,7 +587,7 @@ setup (fct_wd_t *wd, const fct_daemon_opts_t *opts, fct_err_t *err)
             kb = 0;
           fclose (f);
         }
-      wd->o.mem_mb = (uint32_t) (kb / 1024);
+      wd->o.mem_mb = (uint32_t)(kb / 1024);
     }
   if (wd->o.key_path)
     {
@@ -610,8 +604,10 @@ setup (fct_wd_t *wd, const fct_daemon_opts_t *opts, fct_err_t *err)
       wd->curve = true;
     }
   if (!wd->curve && !fct_curve_endpoint_is_local (wd->o.endpoint))
-    return fct_err_set (err, FCT_EINVAL, "%s is not on this machine: CURVE is required; pass "
-                        "--key FILE.key and --server-key coordinator.pub", wd->o.endpoint);
+    return fct_err_set (err, FCT_EINVAL,
+                        "%s is not on this machine: CURVE is required; pass "
+                        "--key FILE.key and --server-key coordinator.pub",
+                        wd->o.endpoint);
   if (wd->o.name)
     snprintf (wd->name, sizeof wd->name, "%s", wd->o.name);
   else if (wd->o.key_path)
@@ -627,11 +623,13 @@ setup (fct_wd_t *wd, const fct_daemon_opts_t *opts, fct_err_t *err)
       char host[64] = "worker";
       gethostname (host, sizeof host - 1);
       host[sizeof host - 1] = '\0';
-      snprintf (wd->name, sizeof wd->name, "%s-%ld", host, (long) getpid ());
+      snprintf (wd->name, sizeof wd->name, "%s-%ld", host, (long)getpid ());
     }
   if (!fct_proto_valid_id (wd->name, strlen (wd->name)))
-    return fct_err_set (err, FCT_EINVAL, "worker name \"%s\": use letters, digits and ._:@+=- "
-                        "(pass --name)", wd->name);
+    return fct_err_set (err, FCT_EINVAL,
+                        "worker name \"%s\": use letters, digits and ._:@+=- "
+                        "(pass --name)",
+                        wd->name);
   if (wd->o.work_dir)
     snprintf (wd->work, sizeof wd->work, "%s", wd->o.work_dir);
   else
@@ -643,7 +641,8 @@ setup (fct_wd_t *wd, const fct_daemon_opts_t *opts, fct_err_t *err)
     return -1;
   if (fct_mkdir_p (wd->scratch_dir, err) != 0
       || fct_blobcache_open (wd->cache_dir, wd->o.cache_max ? wd->o.cache_max : (8ull << 30),
-                             &wd->cache, err) != 0)
+                             &wd->cache, err)
+             != 0)
     return -1;
   if (pipe (wd->done_pipe) != 0)
     return fct_err_errno (err, errno, "pipe");
@@ -673,7 +672,7 @@ parse_kinds (loop_t *L, const char *list, fct_err_t *err)
     {
       size_t n = strcspn (p, ",");
       if (n == 0 || n > FCT_PROTO_KIND_MAX || !fct_proto_valid_kind (p, n))
-        return fct_err_set (err, FCT_EINVAL, "--kinds: \"%.*s\" is not a job kind", (int) n, p);
+        return fct_err_set (err, FCT_EINVAL, "--kinds: \"%.*s\" is not a job kind", (int)n, p);
       if (L->nkinds == FCT_PROTO_KINDS_MAX)
         return fct_err_set (err, FCT_EINVAL, "--kinds: at most %d", FCT_PROTO_KINDS_MAX);
       memcpy (L->kinds[L->nkinds], p, n);
@@ -738,8 +737,8 @@ fct_daemon_run (const fct_daemon_opts_t *opts, fct_err_t *err)
   L->liveness = 3;
   L->backoff = BACKOFF_MIN_MS;
   fct_log (wd->log, FCT_LOG_INFO, "worker %s: %d slot(s), %d thread(s) per job, %s, cache %s",
-           wd->name, wd->o.slots, wd->threads_per_job, wd->curve ? "CURVE" : "loopback without CURVE",
-           wd->cache_dir);
+           wd->name, wd->o.slots, wd->threads_per_job,
+           wd->curve ? "CURVE" : "loopback without CURVE", wd->cache_dir);
   int rc = 0;
   while (!stop_done (L))
     {
@@ -762,12 +761,14 @@ fct_daemon_run (const fct_daemon_opts_t *opts, fct_err_t *err)
         next_hb = L->last_hb + L->hb_ms;
       if (L->ready_pending && next_hb > t + 20)
         next_hb = t + 20;
-      poll_once (L, (long) (next_hb - t > 0 ? next_hb - t : 0));
+      poll_once (L, (long)(next_hb - t > 0 ? next_hb - t : 0));
       t = now_ms ();
-      if (L->sock && t - L->last_recv > (int64_t) L->liveness * L->hb_ms)
+      if (L->sock && t - L->last_recv > (int64_t)L->liveness * L->hb_ms)
         {
-          fct_log (wd->log, FCT_LOG_WARN, "coordinator lost (no message for %.1f s); reconnecting "
-                   "in %.1f s", (double) (t - L->last_recv) / 1000.0, L->backoff / 1000.0);
+          fct_log (wd->log, FCT_LOG_WARN,
+                   "coordinator lost (no message for %.1f s); reconnecting "
+                   "in %.1f s",
+                   (double)(t - L->last_recv) / 1000.0, L->backoff / 1000.0);
           close_sock (L);
         }
       if (!L->sock)
@@ -780,16 +781,15 @@ fct_daemon_run (const fct_daemon_opts_t *opts, fct_err_t *err)
             }
           int64_t until = now_ms () + L->backoff;
           while (now_ms () < until && !(L->stopping && stop_done (L)))
-            poll_once (L, (long) (until - now_ms ()));
+            poll_once (L, (long)(until - now_ms ()));
           L->backoff = L->backoff * 2 > BACKOFF_MAX_MS ? BACKOFF_MAX_MS : L->backoff * 2;
           continue;
         }
       /* No heartbeat before WELCOME: it would overtake nothing but could
        * reach the coordinator before our READY is handled. */
-      if (L->session
-          && (t - L->last_send >= L->hb_ms || (L->jobs && t - L->last_hb >= L->hb_ms)))
+      if (L->session && (t - L->last_send >= L->hb_ms || (L->jobs && t - L->last_hb >= L->hb_ms)))
         send_heartbeat (L);
-      else if (!L->session && !L->ready_pending && t - L->last_send >= (int64_t) 2 * L->hb_ms)
+      else if (!L->session && !L->ready_pending && t - L->last_send >= (int64_t)2 * L->hb_ms)
         send_ready (L); /* READY unanswered (lost on a reconnecting pipe): again */
       if (L->session)
         for (wjob_t *j = L->jobs; j; j = j->next)

@@ -22,15 +22,17 @@
 #include "facture/fs.h"
 #include "facture/proto.h"
 
-typedef enum {
-  J_RUNNING,   /* its thread computes (or uploads) */
-  J_FINISHED,  /* outcome ready, not yet sent (no session) */
-  J_AWAIT_ACK  /* RESULT / FAIL sent, waiting for JOB_ACK */
+typedef enum
+{
+  J_RUNNING,  /* its thread computes (or uploads) */
+  J_FINISHED, /* outcome ready, not yet sent (no session) */
+  J_AWAIT_ACK /* RESULT / FAIL sent, waiting for JOB_ACK */
 } jstate_t;
 
 typedef struct fct_wd fct_wd_t;
 
-typedef struct wjob {
+typedef struct wjob
+{
   struct wjob *next;
   fct_wd_t *wd;
   /* the JOB, copied */
@@ -66,7 +68,8 @@ typedef struct wjob {
   double seconds;
 } wjob_t;
 
-struct fct_wd {
+struct fct_wd
+{
   fct_daemon_opts_t o;
   const fct_log_t *log;
   char name[FCT_PROTO_ID_MAX + 1];

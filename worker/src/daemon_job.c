@@ -62,13 +62,13 @@ now_s (void)
 {
   struct timespec ts;
   clock_gettime (CLOCK_MONOTONIC, &ts);
-  return (double) ts.tv_sec + ts.tv_nsec * 1e-9;
+  return (double)ts.tv_sec + ts.tv_nsec * 1e-9;
 }
 
 static void
 sleep_ms (int ms)
 {
-  struct timespec ts = { ms / 1000, (long) (ms % 1000) * 1000000L };
+  struct timespec ts = { ms / 1000, (long)(ms % 1000) * 1000000L };
   while (nanosleep (&ts, &ts) != 0 && errno == EINTR)
     ;
 }
@@ -143,14 +143,15 @@ fetch_inputs (wjob_t *j, fct_farmlink_t *link, fct_err_t *err)
               rc = fct_err_errno (err, errno, "%s: move into the blob cache", cpath);
               break;
             }
-          if (fct_blobcache_added (wd->cache, e->sha, e->size,
-                                   (const uint8_t (*)[FCT_SHA_LEN]) pins, j->ninputs, err) != 0)
+          if (fct_blobcache_added (wd->cache, e->sha, e->size, (const uint8_t (*)[FCT_SHA_LEN])pins,
+                                   j->ninputs, err)
+              != 0)
             {
               rc = -1;
               break;
             }
         }
-      if (snprintf (dest, sizeof dest, "%.3800s/in/%s", j->scratch, e->name) >= (int) sizeof dest)
+      if (snprintf (dest, sizeof dest, "%.3800s/in/%s", j->scratch, e->name) >= (int)sizeof dest)
         {
           rc = fct_err_set (err, FCT_ERANGE, "%s: scratch path too long", e->name);
           break;
@@ -160,7 +161,7 @@ fetch_inputs (wjob_t *j, fct_farmlink_t *link, fct_err_t *err)
           rc = -1;
           break;
         }
-      atomic_store (&j->permille, (unsigned) (300 * (i + 1) / j->ninputs));
+      atomic_store (&j->permille, (unsigned)(300 * (i + 1) / j->ninputs));
     }
   free (pins);
   return rc;
@@ -193,13 +194,13 @@ run_noop (wjob_t *j, fct_err_t *err)
   int rc = 0;
   if (!(ms >= 0 && ms <= 60000))
     rc = fct_err_set (err, FCT_EINVAL, "JOB.params: sleep_ms must be 0..60000");
-  for (int waited = 0; rc == 0 && waited < (int) ms; waited += 10)
+  for (int waited = 0; rc == 0 && waited < (int)ms; waited += 10)
     {
       if (atomic_load (&j->cancel))
         rc = fct_err_set (err, FCT_ECANCELED, "noop handed back");
       else
-        sleep_ms ((int) ms - waited < 10 ? (int) ms - waited : 10);
-      atomic_store (&j->permille, (unsigned) (300 + 600 * waited / (ms > 0 ? ms : 1)));
+        sleep_ms ((int)ms - waited < 10 ? (int)ms - waited : 10);
+      atomic_store (&j->permille, (unsigned)(300 + 600 * waited / (ms > 0 ? ms : 1)));
     }
   if (rc == 0 && fail)
     rc = fct_err_set (err, FCT_EINVAL, "%s", fail);
@@ -229,8 +230,7 @@ fit_options (wjob_t *j, fct_fit_opts_t *o, bool *rti, fct_err_t *err)
           else if (strcmp (s, "lsq") == 0)
             o->method = FCT_FIT_LSQ;
           else
-            rc = fct_err_set (err, FCT_EINVAL, "JOB.params.method: \"%s\" is not robust or lsq",
-                              s);
+            rc = fct_err_set (err, FCT_EINVAL, "JOB.params.method: \"%s\" is not robust or lsq", s);
         }
       else if (strcmp (k, "input") == 0 && t == FCT_JSON_STRING)
         {
@@ -242,16 +242,18 @@ fit_options (wjob_t *j, fct_fit_opts_t *o, bool *rti, fct_err_t *err)
           else if (strcmp (s, "linear") == 0)
             o->input = FCT_INPUT_LINEAR;
           else
-            rc = fct_err_set (err, FCT_EINVAL, "JOB.params.input: \"%s\" is not auto, srgb or "
-                              "linear", s);
+            rc = fct_err_set (err, FCT_EINVAL,
+                              "JOB.params.input: \"%s\" is not auto, srgb or "
+                              "linear",
+                              s);
         }
       else if (strcmp (k, "flatten") == 0 && t == FCT_JSON_NUMBER)
         {
           double n = fct_json_number (v, -1);
-          if (!(n >= 0 && n <= 4096 && n == (int) n))
+          if (!(n >= 0 && n <= 4096 && n == (int)n))
             rc = fct_err_set (err, FCT_EINVAL, "JOB.params.flatten: must be an integer 0..4096");
           else
-            o->flatten = (int) n;
+            o->flatten = (int)n;
         }
       else if (strcmp (k, "no_flat") == 0 && t == FCT_JSON_BOOL)
         o->no_flat = fct_json_bool (v, false);
@@ -284,8 +286,10 @@ fit_options (wjob_t *j, fct_fit_opts_t *o, bool *rti, fct_err_t *err)
             o->spec_black = d;
         }
       else
-        rc = fct_err_set (err, FCT_EINVAL, "JOB.params: member \"%s\" is unknown or of the wrong "
-                          "type (docs/fit.md lists the options)", k);
+        rc = fct_err_set (err, FCT_EINVAL,
+                          "JOB.params: member \"%s\" is unknown or of the wrong "
+                          "type (docs/fit.md lists the options)",
+                          k);
     }
   fct_json_free (&root);
   return rc;
@@ -299,8 +303,10 @@ run_fit (wjob_t *j, const char *out_dir, fct_err_t *err)
   char tile_dir[FCT_PATH_MAX];
   snprintf (tile_dir, sizeof tile_dir, "%.3800s/in/tiles/%s", j->scratch, j->tile);
   if (!fct_is_dir (tile_dir))
-    return fct_err_set (err, FCT_EINVAL, "fit_tile job %s lists no tiles/%s/ inputs; resubmit "
-                        "the capture", j->job, j->tile);
+    return fct_err_set (err, FCT_EINVAL,
+                        "fit_tile job %s lists no tiles/%s/ inputs; resubmit "
+                        "the capture",
+                        j->job, j->tile);
   fct_fit_opts_t o;
   fct_fit_opts_default (&o);
   bool rti = false;
@@ -346,11 +352,11 @@ upload_tree (wjob_t *j, fct_farmlink_t *link, const char *root, const char *rel,
         }
       char name[FCT_PROTO_PATH_MAX + 2];
       if (snprintf (name, sizeof name, "%s%s%s", rel, rel[0] ? "/" : "", files[i])
-            > FCT_PROTO_PATH_MAX
+              > FCT_PROTO_PATH_MAX
           || !fct_proto_valid_path (name, strlen (name)))
         {
-          rc = fct_err_set (err, FCT_EINVAL, "output %s%s%s: not a valid manifest name",
-                            rel, rel[0] ? "/" : "", files[i]);
+          rc = fct_err_set (err, FCT_EINVAL, "output %s%s%s: not a valid manifest name", rel,
+                            rel[0] ? "/" : "", files[i]);
           break;
         }
       if (j->noutputs == FCT_PROTO_MANIFEST_MAX)
@@ -420,9 +426,9 @@ make_report (wjob_t *j, const char *out_dir, fct_err_t *err)
       if (open && close && close > open)
         {
           inner = open + 1;
-          inner_len = (size_t) (close - inner);
-          while (inner_len && (inner[0] == ' ' || inner[0] == '\n' || inner[0] == '\t'
-                               || inner[0] == '\r'))
+          inner_len = (size_t)(close - inner);
+          while (inner_len
+                 && (inner[0] == ' ' || inner[0] == '\n' || inner[0] == '\t' || inner[0] == '\r'))
             inner++, inner_len--;
         }
       size_t cap = inner_len + 256;
@@ -433,8 +439,8 @@ make_report (wjob_t *j, const char *out_dir, fct_err_t *err)
           return fct_err_set (err, FCT_ENOMEM, "no memory for the report");
         }
       int n = snprintf (j->report, cap, "{\"kind\":\"%s\",\"seconds\":%.3f%s%.*s}", j->kind,
-                        j->seconds, inner_len ? "," : "", (int) inner_len, inner ? inner : "");
-      j->report_len = (size_t) n;
+                        j->seconds, inner_len ? "," : "", (int)inner_len, inner ? inner : "");
+      j->report_len = (size_t)n;
       free (text);
     }
   else
@@ -442,8 +448,8 @@ make_report (wjob_t *j, const char *out_dir, fct_err_t *err)
       j->report = malloc (128);
       if (!j->report)
         return fct_err_set (err, FCT_ENOMEM, "no memory for the report");
-      j->report_len = (size_t) snprintf (j->report, 128, "{\"kind\":\"%s\",\"seconds\":%.3f}",
-                                         j->kind, j->seconds);
+      j->report_len = (size_t)snprintf (j->report, 128, "{\"kind\":\"%s\",\"seconds\":%.3f}",
+                                        j->kind, j->seconds);
     }
   /* Check it is JSON at all: a malformed report.json would be refused. */
   fct_json_t *root = NULL;

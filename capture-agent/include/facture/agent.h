@@ -35,48 +35,51 @@
 #include "facture/log.h"
 
 #ifdef __cplusplus
-extern "C" {
+extern "C"
+{
 #endif
 
-typedef struct {
-  const char *endpoint;        /* coordinator, default tcp://127.0.0.1:5570 */
-  const char *key_path;        /* our CURVE .key (role agent), or NULL: loopback only */
-  const char *server_key_path; /* the coordinator's .pub, with key_path */
-  void *zmq_ctx;               /* NULL: a context of its own */
-  const fct_log_t *log;        /* NULL: stderr at info */
-  const char *collection;      /* may be NULL */
-  int priority;                /* 0..9; -1: 5 */
-  const char *params_json;     /* fit options for every tile (docs/fit.md); NULL: "{}" */
-  const char *state_dir;       /* NULL: CAPTURE/.facture-agent */
-  int timeout_ms;              /* per request try; 0: 5000 */
-  int tries;                   /* tries per request or transfer; 0: 12 (rides over a restart) */
-  /* watch */
-  int stable_ms;               /* 0: 2000 */
-  int poll_ms;                 /* 0: 500 */
-  int stop_fd;                 /* readable = stop; -1: never */
-  int idle_exit_ms;            /* watch returns after this long with every tile submitted and
-                                  nothing new; 0: never */
-} fct_agent_opts_t;
+  typedef struct
+  {
+    const char *endpoint;        /* coordinator, default tcp://127.0.0.1:5570 */
+    const char *key_path;        /* our CURVE .key (role agent), or NULL: loopback only */
+    const char *server_key_path; /* the coordinator's .pub, with key_path */
+    void *zmq_ctx;               /* NULL: a context of its own */
+    const fct_log_t *log;        /* NULL: stderr at info */
+    const char *collection;      /* may be NULL */
+    int priority;                /* 0..9; -1: 5 */
+    const char *params_json;     /* fit options for every tile (docs/fit.md); NULL: "{}" */
+    const char *state_dir;       /* NULL: CAPTURE/.facture-agent */
+    int timeout_ms;              /* per request try; 0: 5000 */
+    int tries;                   /* tries per request or transfer; 0: 12 (rides over a restart) */
+    /* watch */
+    int stable_ms;    /* 0: 2000 */
+    int poll_ms;      /* 0: 500 */
+    int stop_fd;      /* readable = stop; -1: never */
+    int idle_exit_ms; /* watch returns after this long with every tile submitted and
+                         nothing new; 0: never */
+  } fct_agent_opts_t;
 
-void fct_agent_opts_default (fct_agent_opts_t *opts);
+  void fct_agent_opts_default (fct_agent_opts_t *opts);
 
-typedef struct {
-  size_t tiles_seen, tiles_submitted, tiles_new, tiles_already, tiles_failed;
-  size_t blobs_uploaded, blobs_present;
-  uint64_t bytes_uploaded, bytes_hashed;
-} fct_agent_stats_t;
+  typedef struct
+  {
+    size_t tiles_seen, tiles_submitted, tiles_new, tiles_already, tiles_failed;
+    size_t blobs_uploaded, blobs_present;
+    uint64_t bytes_uploaded, bytes_hashed;
+  } fct_agent_stats_t;
 
-/* Submits every tile of the capture.  Returns 0 when every tile was
- * stored (201/208); -1 when any tile failed (the others are still
- * submitted; *err names the first failure and the stats count them) or
- * the capture itself is unusable (no painting.json, bad dome.lp). */
-int fct_agent_import (const char *capture, const fct_agent_opts_t *opts, fct_agent_stats_t *stats,
-                      fct_err_t *err);
+  /* Submits every tile of the capture.  Returns 0 when every tile was
+   * stored (201/208); -1 when any tile failed (the others are still
+   * submitted; *err names the first failure and the stats count them) or
+   * the capture itself is unusable (no painting.json, bad dome.lp). */
+  int fct_agent_import (const char *capture, const fct_agent_opts_t *opts, fct_agent_stats_t *stats,
+                        fct_err_t *err);
 
-/* Watches a capture folder being written and submits each tile once it
- * is complete and stable.  Returns 0 when stopped (stop_fd, idle_exit_ms). */
-int fct_agent_watch (const char *capture, const fct_agent_opts_t *opts, fct_agent_stats_t *stats,
-                     fct_err_t *err);
+  /* Watches a capture folder being written and submits each tile once it
+   * is complete and stable.  Returns 0 when stopped (stop_fd, idle_exit_ms). */
+  int fct_agent_watch (const char *capture, const fct_agent_opts_t *opts, fct_agent_stats_t *stats,
+                       fct_err_t *err);
 
 #ifdef __cplusplus
 }

@@ -39,149 +39,156 @@
 #include "facture/proto.h"
 
 #ifdef __cplusplus
-extern "C" {
+extern "C"
+{
 #endif
 
 #define FCT_BLOB_CHUNK_DEFAULT (1u << 20)   /* 1 MiB */
 #define FCT_BLOB_WINDOW_DEFAULT (16u << 20) /* 16 MiB */
 #define FCT_BLOB_TIMEOUT_DEFAULT 10000      /* ms of silence before giving up */
 
-typedef struct {
-  uint32_t chunk;     /* bytes per chunk; 0: FCT_BLOB_CHUNK_DEFAULT (capped by the peer's) */
-  uint32_t window;    /* credit in bytes; 0: FCT_BLOB_WINDOW_DEFAULT (capped by the peer's) */
-  int timeout_ms;     /* 0: FCT_BLOB_TIMEOUT_DEFAULT */
-  uint64_t first_req; /* first request number (0: 1); distinct clients on one socket must not overlap */
-} fct_blobclient_opts_t;
+  typedef struct
+  {
+    uint32_t chunk;     /* bytes per chunk; 0: FCT_BLOB_CHUNK_DEFAULT (capped by the peer's) */
+    uint32_t window;    /* credit in bytes; 0: FCT_BLOB_WINDOW_DEFAULT (capped by the peer's) */
+    int timeout_ms;     /* 0: FCT_BLOB_TIMEOUT_DEFAULT */
+    uint64_t first_req; /* first request number (0: 1); distinct clients on one socket must not
+                           overlap */
+  } fct_blobclient_opts_t;
 
-typedef struct {
-  uint64_t bytes_sent, bytes_received; /* blob payload only */
-  uint64_t uploads, uploads_present;   /* PUT_BEGIN answered send / present */
-  uint64_t downloads;
-  uint64_t resyncs, bad_hash;          /* PUT_ACK resync / bad_hash seen; downloads that failed their hash */
-  uint64_t dropped;                    /* messages that matched no request */
-} fct_blobclient_stats_t;
+  typedef struct
+  {
+    uint64_t bytes_sent, bytes_received; /* blob payload only */
+    uint64_t uploads, uploads_present;   /* PUT_BEGIN answered send / present */
+    uint64_t downloads;
+    uint64_t resyncs,
+        bad_hash;     /* PUT_ACK resync / bad_hash seen; downloads that failed their hash */
+    uint64_t dropped; /* messages that matched no request */
+  } fct_blobclient_stats_t;
 
-typedef struct fct_blobclient fct_blobclient_t;
+  typedef struct fct_blobclient fct_blobclient_t;
 
-/* sock: a connected DEALER, borrowed, valid until the client is destroyed
- * or fct_blobclient_set_socket replaces it.  opts may be NULL.  Caller owns
- * the result; free with fct_blobclient_destroy. */
-int fct_blobclient_new (void *sock, const fct_blobclient_opts_t *opts, fct_blobclient_t **bc,
-                        fct_err_t *err);
-/* After a reconnect: use this socket from now on (borrowed). */
-void fct_blobclient_set_socket (fct_blobclient_t *bc, void *sock);
-/* Caps chunk and window at what the coordinator announced (WELCOME). */
-void fct_blobclient_limit (fct_blobclient_t *bc, uint32_t chunk_max, uint32_t window);
-void fct_blobclient_stats (const fct_blobclient_t *bc, fct_blobclient_stats_t *stats);
-void fct_blobclient_destroy (fct_blobclient_t **bc_p);
-
-/* BLOB_HAVE: present[i] = 1 when blob i is stored (n <= FCT_PROTO_HASHES_MAX). */
-int fct_blob_have (fct_blobclient_t *bc, const uint8_t (*shas)[FCT_SHA_LEN], size_t n,
-                   uint8_t *present, fct_err_t *err);
-
-/* Uploads a file (sha: its digest, or NULL to compute it; *out_sha gets it
- * when not NULL).  Returns 0 when the blob is stored (sent now or already
- * present; *was_present says which, may be NULL).  A file that changes
- * while it is sent fails with FCT_EIO (bad_hash twice). */
-int fct_blob_put_file (fct_blobclient_t *bc, const char *path, const uint8_t *sha,
-                       uint8_t out_sha[FCT_SHA_LEN], bool *was_present, fct_err_t *err);
-
-/* Uploads len bytes from memory; as fct_blob_put_file. */
-int fct_blob_put_mem (fct_blobclient_t *bc, const void *data, size_t len, const uint8_t *sha,
-                      uint8_t out_sha[FCT_SHA_LEN], bool *was_present, fct_err_t *err);
-
-/* Downloads blob sha of `size` bytes (the manifest's) to path: written as
- * path.part, hash and size checked, then renamed.  FCT_ENOENT when the
- * store has no such blob; FCT_EFORMAT when the bytes did not hash to sha
- * (nothing is left at path). */
-int fct_blob_get_file (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_t size,
-                       const char *path, fct_err_t *err);
-
-/* Downloads into a caller buffer of exactly `size` bytes; hash checked. */
-int fct_blob_get_mem (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_t size,
-                      void *buf, fct_err_t *err);
-
-/* A request/reply on the same socket: sets request->req, sends it, and
- * waits for the REPLY with that req (docs/protocol.md §3, producer and
- * client requests).  *reply is filled (clear it with fct_msg_clear). */
-int fct_blob_request (fct_blobclient_t *bc, fct_msg_t *request, fct_msg_t *reply, fct_err_t *err);
-
-/* --- a link to the coordinator that reconnects by itself ---
- *
- * Lazy Pirate (docs/protocol.md §2): an operation that fails for want of
- * the coordinator (FCT_EIO: silence for timeout_ms, unreachable) closes
- * the DEALER, waits (0.25 s doubling to 4 s), opens a new one and tries
- * again, up to `tries` times; requests are idempotent, so resending is
- * safe.  Other errors (a refused upload, a missing blob, a hash mismatch,
- * a configuration error) are returned at once.  Used by the worker's job
- * threads, the capture agent and the client verbs.  One thread per link. */
-
-typedef struct fct_farmlink fct_farmlink_t;
-
-typedef struct {
-  void *zmq_ctx;               /* borrowed; must outlive the link */
-  const char *endpoint;        /* copied */
-  const void *keypair;         /* a const fct_curve_keypair_t * (copied), or NULL: no CURVE */
-  const char *server_public;   /* Z85 (copied); with keypair */
-  int timeout_ms;              /* silence per try; 0: 5000 */
-  int tries;                   /* 0: 8 */
-  const _Atomic int *cancel;   /* non-zero stops retrying (FCT_ECANCELED); may be NULL */
-  uint32_t chunk_max, window;  /* caps from WELCOME; 0: defaults */
-} fct_farmlink_opts_t;
-
-/* Connects lazily (at the first operation).  Caller owns the result; free
- * with fct_farmlink_destroy. */
-int fct_farmlink_new (const fct_farmlink_opts_t *opts, fct_farmlink_t **link, fct_err_t *err);
-int fct_farmlink_request (fct_farmlink_t *link, fct_msg_t *request, fct_msg_t *reply,
+  /* sock: a connected DEALER, borrowed, valid until the client is destroyed
+   * or fct_blobclient_set_socket replaces it.  opts may be NULL.  Caller owns
+   * the result; free with fct_blobclient_destroy. */
+  int fct_blobclient_new (void *sock, const fct_blobclient_opts_t *opts, fct_blobclient_t **bc,
                           fct_err_t *err);
-int fct_farmlink_have (fct_farmlink_t *link, const uint8_t (*shas)[FCT_SHA_LEN], size_t n,
-                       uint8_t *present, fct_err_t *err);
-int fct_farmlink_put_file (fct_farmlink_t *link, const char *path, const uint8_t sha[FCT_SHA_LEN],
-                           bool *was_present, fct_err_t *err);
-int fct_farmlink_get_file (fct_farmlink_t *link, const uint8_t sha[FCT_SHA_LEN], uint64_t size,
-                           const char *path, fct_err_t *err);
-/* Statistics summed over every connection the link opened. */
-void fct_farmlink_stats (const fct_farmlink_t *link, fct_blobclient_stats_t *stats);
-/* Connections (re)opened so far. */
-unsigned fct_farmlink_connects (const fct_farmlink_t *link);
-void fct_farmlink_destroy (fct_farmlink_t **link_p);
+  /* After a reconnect: use this socket from now on (borrowed). */
+  void fct_blobclient_set_socket (fct_blobclient_t *bc, void *sock);
+  /* Caps chunk and window at what the coordinator announced (WELCOME). */
+  void fct_blobclient_limit (fct_blobclient_t *bc, uint32_t chunk_max, uint32_t window);
+  void fct_blobclient_stats (const fct_blobclient_t *bc, fct_blobclient_stats_t *stats);
+  void fct_blobclient_destroy (fct_blobclient_t **bc_p);
 
-/* --- the worker's blob cache --- */
+  /* BLOB_HAVE: present[i] = 1 when blob i is stored (n <= FCT_PROTO_HASHES_MAX). */
+  int fct_blob_have (fct_blobclient_t *bc, const uint8_t (*shas)[FCT_SHA_LEN], size_t n,
+                     uint8_t *present, fct_err_t *err);
 
-typedef struct fct_blobcache fct_blobcache_t;
+  /* Uploads a file (sha: its digest, or NULL to compute it; *out_sha gets it
+   * when not NULL).  Returns 0 when the blob is stored (sent now or already
+   * present; *was_present says which, may be NULL).  A file that changes
+   * while it is sent fails with FCT_EIO (bad_hash twice). */
+  int fct_blob_put_file (fct_blobclient_t *bc, const char *path, const uint8_t *sha,
+                         uint8_t out_sha[FCT_SHA_LEN], bool *was_present, fct_err_t *err);
 
-/* Opens (creating) dir as a cache of at most max_bytes (0: no limit).
- * Leftover partial downloads are removed.  Caller owns the result; free
- * with fct_blobcache_destroy. */
-int fct_blobcache_open (const char *dir, uint64_t max_bytes, fct_blobcache_t **cache,
-                        fct_err_t *err);
+  /* Uploads len bytes from memory; as fct_blob_put_file. */
+  int fct_blob_put_mem (fct_blobclient_t *bc, const void *data, size_t len, const uint8_t *sha,
+                        uint8_t out_sha[FCT_SHA_LEN], bool *was_present, fct_err_t *err);
 
-/* The path a blob has (or will have) in the cache, into out[cap]. */
-int fct_blobcache_path (const fct_blobcache_t *cache, const uint8_t sha[FCT_SHA_LEN], char *out,
-                        size_t cap, fct_err_t *err);
+  /* Downloads blob sha of `size` bytes (the manifest's) to path: written as
+   * path.part, hash and size checked, then renamed.  FCT_ENOENT when the
+   * store has no such blob; FCT_EFORMAT when the bytes did not hash to sha
+   * (nothing is left at path). */
+  int fct_blob_get_file (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_t size,
+                         const char *path, fct_err_t *err);
 
-/* true when the blob is in the cache; marks it as just used. */
-bool fct_blobcache_lookup (fct_blobcache_t *cache, const uint8_t sha[FCT_SHA_LEN]);
+  /* Downloads into a caller buffer of exactly `size` bytes; hash checked. */
+  int fct_blob_get_mem (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_t size,
+                        void *buf, fct_err_t *err);
 
-/* Records a blob that was just written (verified) at its cache path, then
- * evicts least recently used blobs, never one of pins[0..npins), until the
- * cache is within its limit.  Returns 0; an eviction that cannot unlink
- * logs nothing and is retried at the next call. */
-int fct_blobcache_added (fct_blobcache_t *cache, const uint8_t sha[FCT_SHA_LEN], uint64_t size,
-                         const uint8_t (*pins)[FCT_SHA_LEN], size_t npins, fct_err_t *err);
+  /* A request/reply on the same socket: sets request->req, sends it, and
+   * waits for the REPLY with that req (docs/protocol.md §3, producer and
+   * client requests).  *reply is filled (clear it with fct_msg_clear). */
+  int fct_blob_request (fct_blobclient_t *bc, fct_msg_t *request, fct_msg_t *reply, fct_err_t *err);
 
-/* Makes dest (creating its parent directories) a hard link to the cached
- * blob, or a copy when linking is not possible (another file system).  The
- * job's scratch tree then survives eviction. */
-int fct_blobcache_materialize (fct_blobcache_t *cache, const uint8_t sha[FCT_SHA_LEN],
-                               const char *dest, fct_err_t *err);
+  /* --- a link to the coordinator that reconnects by itself ---
+   *
+   * Lazy Pirate (docs/protocol.md §2): an operation that fails for want of
+   * the coordinator (FCT_EIO: silence for timeout_ms, unreachable) closes
+   * the DEALER, waits (0.25 s doubling to 4 s), opens a new one and tries
+   * again, up to `tries` times; requests are idempotent, so resending is
+   * safe.  Other errors (a refused upload, a missing blob, a hash mismatch,
+   * a configuration error) are returned at once.  Used by the worker's job
+   * threads, the capture agent and the client verbs.  One thread per link. */
 
-typedef struct {
-  uint64_t bytes, blobs, hits, misses, evictions;
-} fct_blobcache_stats_t;
-void fct_blobcache_stats (fct_blobcache_t *cache, fct_blobcache_stats_t *stats);
+  typedef struct fct_farmlink fct_farmlink_t;
 
-void fct_blobcache_destroy (fct_blobcache_t **cache_p);
+  typedef struct
+  {
+    void *zmq_ctx;              /* borrowed; must outlive the link */
+    const char *endpoint;       /* copied */
+    const void *keypair;        /* a const fct_curve_keypair_t * (copied), or NULL: no CURVE */
+    const char *server_public;  /* Z85 (copied); with keypair */
+    int timeout_ms;             /* silence per try; 0: 5000 */
+    int tries;                  /* 0: 8 */
+    const _Atomic int *cancel;  /* non-zero stops retrying (FCT_ECANCELED); may be NULL */
+    uint32_t chunk_max, window; /* caps from WELCOME; 0: defaults */
+  } fct_farmlink_opts_t;
+
+  /* Connects lazily (at the first operation).  Caller owns the result; free
+   * with fct_farmlink_destroy. */
+  int fct_farmlink_new (const fct_farmlink_opts_t *opts, fct_farmlink_t **link, fct_err_t *err);
+  int fct_farmlink_request (fct_farmlink_t *link, fct_msg_t *request, fct_msg_t *reply,
+                            fct_err_t *err);
+  int fct_farmlink_have (fct_farmlink_t *link, const uint8_t (*shas)[FCT_SHA_LEN], size_t n,
+                         uint8_t *present, fct_err_t *err);
+  int fct_farmlink_put_file (fct_farmlink_t *link, const char *path, const uint8_t sha[FCT_SHA_LEN],
+                             bool *was_present, fct_err_t *err);
+  int fct_farmlink_get_file (fct_farmlink_t *link, const uint8_t sha[FCT_SHA_LEN], uint64_t size,
+                             const char *path, fct_err_t *err);
+  /* Statistics summed over every connection the link opened. */
+  void fct_farmlink_stats (const fct_farmlink_t *link, fct_blobclient_stats_t *stats);
+  /* Connections (re)opened so far. */
+  unsigned fct_farmlink_connects (const fct_farmlink_t *link);
+  void fct_farmlink_destroy (fct_farmlink_t **link_p);
+
+  /* --- the worker's blob cache --- */
+
+  typedef struct fct_blobcache fct_blobcache_t;
+
+  /* Opens (creating) dir as a cache of at most max_bytes (0: no limit).
+   * Leftover partial downloads are removed.  Caller owns the result; free
+   * with fct_blobcache_destroy. */
+  int fct_blobcache_open (const char *dir, uint64_t max_bytes, fct_blobcache_t **cache,
+                          fct_err_t *err);
+
+  /* The path a blob has (or will have) in the cache, into out[cap]. */
+  int fct_blobcache_path (const fct_blobcache_t *cache, const uint8_t sha[FCT_SHA_LEN], char *out,
+                          size_t cap, fct_err_t *err);
+
+  /* true when the blob is in the cache; marks it as just used. */
+  bool fct_blobcache_lookup (fct_blobcache_t *cache, const uint8_t sha[FCT_SHA_LEN]);
+
+  /* Records a blob that was just written (verified) at its cache path, then
+   * evicts least recently used blobs, never one of pins[0..npins), until the
+   * cache is within its limit.  Returns 0; an eviction that cannot unlink
+   * logs nothing and is retried at the next call. */
+  int fct_blobcache_added (fct_blobcache_t *cache, const uint8_t sha[FCT_SHA_LEN], uint64_t size,
+                           const uint8_t (*pins)[FCT_SHA_LEN], size_t npins, fct_err_t *err);
+
+  /* Makes dest (creating its parent directories) a hard link to the cached
+   * blob, or a copy when linking is not possible (another file system).  The
+   * job's scratch tree then survives eviction. */
+  int fct_blobcache_materialize (fct_blobcache_t *cache, const uint8_t sha[FCT_SHA_LEN],
+                                 const char *dest, fct_err_t *err);
+
+  typedef struct
+  {
+    uint64_t bytes, blobs, hits, misses, evictions;
+  } fct_blobcache_stats_t;
+  void fct_blobcache_stats (fct_blobcache_t *cache, fct_blobcache_stats_t *stats);
+
+  void fct_blobcache_destroy (fct_blobcache_t **cache_p);
 
 #ifdef __cplusplus
 }

@@ -38,38 +38,40 @@
 #include "facture/log.h"
 
 #ifdef __cplusplus
-extern "C" {
+extern "C"
+{
 #endif
 
 #define FCT_DAEMON_MAX_SLOTS 64
 
-typedef struct {
-  const char *endpoint;     /* coordinator ROUTER, e.g. tcp://127.0.0.1:5570 */
-  const char *name;         /* worker name (an id); NULL: the key file's base name, else host-pid */
-  int slots;                /* jobs at once, 1..FCT_DAEMON_MAX_SLOTS; 0: 1 */
-  int threads;              /* cores for computing, split between slots; 0: all */
-  uint32_t mem_mb;          /* announced memory; 0: from /proc/meminfo */
-  const char *work_dir;     /* cache/ and scratch/ live here; NULL: /tmp/facture-worker-<name> */
-  uint64_t cache_max;       /* blob cache limit in bytes; 0: 8 GiB */
-  const char *key_path;     /* our CURVE .key file, or NULL (loopback only) */
-  const char *server_key_path; /* the coordinator's .pub file (with key_path) */
-  uint32_t heartbeat_ms;    /* the interval we offer before WELCOME; 0: 1000 */
-  const char *kinds;        /* comma-separated job kinds; NULL: "fit_tile,noop" */
-  bool finish_on_stop;      /* on stop, finish running jobs instead of RELEASE */
-  int stop_fd;              /* readable = stop (signalfd, pipe); -1: never */
-  void *zmq_ctx;            /* NULL: a context of its own */
-  const fct_log_t *log;     /* NULL: stderr at info */
-  int max_jobs;             /* stop after this many jobs answered (tests, benches); 0: no limit */
-} fct_daemon_opts_t;
+  typedef struct
+  {
+    const char *endpoint; /* coordinator ROUTER, e.g. tcp://127.0.0.1:5570 */
+    const char *name;     /* worker name (an id); NULL: the key file's base name, else host-pid */
+    int slots;            /* jobs at once, 1..FCT_DAEMON_MAX_SLOTS; 0: 1 */
+    int threads;          /* cores for computing, split between slots; 0: all */
+    uint32_t mem_mb;      /* announced memory; 0: from /proc/meminfo */
+    const char *work_dir; /* cache/ and scratch/ live here; NULL: /tmp/facture-worker-<name> */
+    uint64_t cache_max;   /* blob cache limit in bytes; 0: 8 GiB */
+    const char *key_path; /* our CURVE .key file, or NULL (loopback only) */
+    const char *server_key_path; /* the coordinator's .pub file (with key_path) */
+    uint32_t heartbeat_ms;       /* the interval we offer before WELCOME; 0: 1000 */
+    const char *kinds;           /* comma-separated job kinds; NULL: "fit_tile,noop" */
+    bool finish_on_stop;         /* on stop, finish running jobs instead of RELEASE */
+    int stop_fd;                 /* readable = stop (signalfd, pipe); -1: never */
+    void *zmq_ctx;               /* NULL: a context of its own */
+    const fct_log_t *log;        /* NULL: stderr at info */
+    int max_jobs; /* stop after this many jobs answered (tests, benches); 0: no limit */
+  } fct_daemon_opts_t;
 
-/* Fills the defaults (stop_fd -1). */
-void fct_daemon_opts_default (fct_daemon_opts_t *opts);
+  /* Fills the defaults (stop_fd -1). */
+  void fct_daemon_opts_default (fct_daemon_opts_t *opts);
 
-/* Runs the worker until stop_fd becomes readable (or max_jobs are done).
- * Returns 0 after a clean stop; -1 with *err for a configuration error
- * (bad key file, bad endpoint, work folder not writable) — the coordinator
- * being unreachable is not an error, the worker keeps trying. */
-int fct_daemon_run (const fct_daemon_opts_t *opts, fct_err_t *err);
+  /* Runs the worker until stop_fd becomes readable (or max_jobs are done).
+   * Returns 0 after a clean stop; -1 with *err for a configuration error
+   * (bad key file, bad endpoint, work folder not writable) — the coordinator
+   * being unreachable is not an error, the worker keeps trying. */
+  int fct_daemon_run (const fct_daemon_opts_t *opts, fct_err_t *err);
 
 #ifdef __cplusplus
 }
