@@ -11,7 +11,7 @@ tiles=${FCT_DEMO_TILES:-2x2}
 size=${FCT_DEMO_TILE_SIZE:-640x427}
 
 ops/install-deps.sh
-cmake -S . -B build -G Ninja -DCMAKE_BUILD_TYPE=Release >/dev/null
+cmake -S . -B build -G Ninja >/dev/null
 cmake --build build -j "$(nproc)"
 bin=build/bin
 
