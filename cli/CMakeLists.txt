@@ -14,7 +14,7 @@ target_link_libraries(facture PRIVATE fct_coord fct_daemon fct_agent)
 # RTI verbs (rti): rti, relight, normals.
 target_sources(facture PRIVATE cmd_rti.c cmd_relight.c cmd_normals.c)
 # Farm client verbs (farm-core): submit, status, watch, cancel, retry, fetch.
-target_sources(facture PRIVATE cmd_submit.c cmd_status.c cmd_watch.c cmd_cancel.c cmd_retry.c
+target_sources(facture PRIVATE cmd_submit.c cmd_status.c cmd_watch.c cmd_cancel_retry.c
   cmd_fetch.c)
 target_link_libraries(facture PRIVATE fct_coord fct_agent)
 # The virtual painting (synth).
