@@ -65,6 +65,7 @@
 #include <array>
 #include <cerrno>
 #include <cmath>
+#include <cstdlib>
 #include <cstdint>
 #include <cstring>
 #include <memory>
@@ -636,7 +637,8 @@ writer_open (const char *path, int width, int height, int channels,
                             "FCT_PIX_F16 or FCT_PIX_F32",
                             path, tname);
       if (!compression)
-        compression = "zip";
+        compression = "piz"; /* lossless; 1.8x faster to write than zip on
+                                full-size float maps, 5 % larger (docs/image-io.md) */
       break;
     case fmt_kind::PNG:
       if (o.type != FCT_PIX_U8 && o.type != FCT_PIX_U16)
@@ -721,6 +723,8 @@ writer_open (const char *path, int width, int height, int channels,
     {
       spec.attribute ("Compression", compression);
     }
+  if (k == fmt_kind::PNG)
+    spec.attribute ("png:compressionLevel", compression ? atoi (compression) : 3);
   if (!w->out->open (w->tmp, spec))
     {
       std::string m = flatten (w->out->geterror ());

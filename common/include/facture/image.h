@@ -95,7 +95,8 @@ extern "C"
     fct_pixtype_t type;      /* stored type; integer types clamp to [0, 1] first */
     int quality;             /* JPEG quality 1-100; 0 means 92 */
     const char *compression; /* OpenImageIO compression name or NULL for the format's default
-                                ("zip" for EXR, "lzw" for TIFF) */
+                                ("piz" for EXR, "lzw" for TIFF); for PNG a zlib
+                                level "0".."9", default "3" */
   } fct_image_write_opts_t;
 
   /* Writes img to path; the format follows the extension (.exr .png .tif
