@@ -37,6 +37,8 @@
 #define BACKOFF_MAX_MS 32000
 #define RESEND_MS 10000
 #define STOP_ACK_WAIT_MS 5000
+/* Stack of a job thread; fit work runs in the pool threads (facture/pool.h). */
+#define FCT_WD_JOB_STACK ((size_t)1 << 20)
 
 static const char *const OUTCOME[]
     = { "stored", "duplicate", "stale", "missing", "requeued", "held", "invalid" };
@@ -238,7 +240,16 @@ start_thread (loop_t *L, wjob_t *j)
 {
   atomic_store (&j->cancel, 0);
   j->state = J_RUNNING;
-  int rc = pthread_create (&j->thr, NULL, fct_wd_job_main, j);
+  /* An explicit stack size keeps a slot's stack in glibc's stack cache
+   * (about 40 MiB): 32 default 8 MiB stacks overflow it, so every job paid
+   * an mmap + mprotect + munmap and the TLB shootdowns that go with them. */
+  pthread_attr_t attr;
+  int rc = pthread_attr_init (&attr);
+  if (rc == 0)
+    rc = pthread_attr_setstacksize (&attr, FCT_WD_JOB_STACK);
+  if (rc == 0)
+    rc = pthread_create (&j->thr, &attr, fct_wd_job_main, j);
+  pthread_attr_destroy (&attr);
   if (rc != 0)
     {
       fct_log (L->wd->log, FCT_LOG_ERROR, "job %s: cannot start a thread (%s)", j->job,
