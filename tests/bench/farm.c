@@ -14,8 +14,14 @@
  * (a) The jobs are submitted before the workers start (pipelined, 64
  * SUBMITs in flight so the coordinator's group commit is what limits the
  * submission, not round trips), then the clock runs from the workers'
- * start until STATUS reports every job done.  So it measures lease ->
- * RESULT -> durable commit -> JOB_ACK, the steady state of a farm.  Each
+ * start until STATUS reports every job done.  That clock includes each
+ * worker's process start (about 0.4 s of CPU, mostly the dynamic loader
+ * on the ~260 libraries OpenImageIO pulls in), which is why the figure
+ * falls with more workers on 2 cores.  A second set of runs starts the
+ * workers first, waits until STATUS lists them all, then submits and times
+ * from the first SUBMIT: lease -> RESULT -> durable commit -> JOB_ACK, the
+ * steady state of a farm (there submission, at 64 in flight, can itself be
+ * the limit, so that figure is a lower bound).  Each
  * worker takes --slots jobs at once (default 32): with one slot every job
  * costs a full round trip plus one fsync of the journal, so a worker is
  * bounded by 1 / fsync latency; with more slots the coordinator's group
@@ -62,6 +68,26 @@ painting_done (fct_hc_t *hc, const char *painting)
   fct_json_free (&root);
   fct_msg_clear (&r);
   return done;
+}
+
+/* Workers the coordinator lists (STATUS scope farm), -1 on error. */
+static long
+workers_connected (fct_hc_t *hc)
+{
+  fct_msg_t m, r;
+  fct_msg_init (&m, FCT_CMD_STATUS);
+  m.scope = FCT_SCOPE_FARM;
+  fct_err_t err;
+  fct_err_clear (&err);
+  if (fct_farmlink_request (hc->link, &m, &r, &err) != 0)
+    return -1;
+  long n = -1;
+  fct_json_t *root = NULL;
+  if (r.status == 200 && fct_json_parse (r.json, r.json_len, NULL, "STATUS", &root, &err) == 0)
+    n = (long)fct_json_len (fct_json_get (root, "workers"));
+  fct_json_free (&root);
+  fct_msg_clear (&r);
+  return n;
 }
 
 /* SUBMITs n noop jobs named <painting>.j<i>, 64 in flight. */
@@ -118,11 +144,19 @@ bench_noop (fct_h_t *h, long jobs, const char *slots)
   printf ("(a) no-op jobs through one coordinator (%ld jobs per run, %s slots per worker; "
           "target >= 2000/s)\n",
           jobs, slots);
-  for (int c = 0; c < 4; c++)
+  for (int run = 0; run < 8; run++)
     {
-      int k = counts[c];
+      int k = counts[run % 4];
+      /* Runs 0-3 as before: submit, then start the workers, so the clock
+       * includes each worker's process start (about 0.4 s of CPU: it loads
+       * some 260 shared libraries through OpenImageIO).  Runs 4-7: start
+       * the workers, wait until the coordinator lists all of them, then
+       * submit and time from the first SUBMIT: the steady state alone. */
+      bool warm = run >= 4;
+      if (run == 4)
+        printf ("    workers connected before the jobs are submitted (steady state):\n");
       char state[64];
-      snprintf (state, sizeof state, "coord-a%d", k);
+      snprintf (state, sizeof state, "coord-a%d%s", k, warm ? "w" : "");
       int port = fct_h_free_port ();
       snprintf (farm_endpoint, sizeof farm_endpoint, "tcp://127.0.0.1:%d", port);
       char *cargv[] = { (char *)fct_h_binpath (h, "facture-coordinator"),
@@ -134,20 +168,39 @@ bench_noop (fct_h_t *h, long jobs, const char *slots)
       fct_proc_t *coord = fct_h_spawn (h, state, cargv);
       fct_hc_t hc;
       char painting[32];
-      snprintf (painting, sizeof painting, "noop%d", k);
+      snprintf (painting, sizeof painting, "noop%d%s", k, warm ? "w" : "");
       if (fct_hc_open (&hc, farm_endpoint, 10) != 0 || fct_hc_declare (&hc, painting, 0) / 100 != 2)
         fct_h_fail (h, "coordinator did not answer");
-      int64_t s0 = fct_h_now_ms ();
+      fct_proc_t *ws[8];
+      int64_t t0 = 0, s0, s1;
+      if (warm)
+        {
+          for (int i = 0; i < k; i++)
+            {
+              char name[32];
+              snprintf (name, sizeof name, "worker-a%dw-%d", k, i);
+              ws[i] = farm_start_worker (h, name, slots, "1");
+            }
+          int64_t w0 = fct_h_now_ms ();
+          while (workers_connected (&hc) < k && fct_h_now_ms () - w0 < 60000)
+            fct_h_sleep_ms (20);
+          if (workers_connected (&hc) < k)
+            fct_h_fail (h, "%d workers did not connect within 60 s", k);
+          t0 = fct_h_now_ms ();
+        }
+      s0 = fct_h_now_ms ();
       if (submit_pipelined (farm_endpoint, painting, jobs) != 0)
         fct_h_fail (h, "submission failed");
-      int64_t s1 = fct_h_now_ms ();
-      fct_proc_t *ws[8];
-      int64_t t0 = fct_h_now_ms ();
-      for (int i = 0; i < k; i++)
+      s1 = fct_h_now_ms ();
+      if (!warm)
         {
-          char name[32];
-          snprintf (name, sizeof name, "worker-a%d-%d", k, i);
-          ws[i] = farm_start_worker (h, name, slots, "1");
+          t0 = fct_h_now_ms ();
+          for (int i = 0; i < k; i++)
+            {
+              char name[32];
+              snprintf (name, sizeof name, "worker-a%d-%d", k, i);
+              ws[i] = farm_start_worker (h, name, slots, "1");
+            }
         }
       long done = 0;
       while (done < jobs && fct_h_now_ms () - t0 < 300000)
