@@ -44,6 +44,6 @@ if [ "$type" = Asan ]; then
   export UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1
 fi
 if [ "$type" = Tsan ]; then
-  export TSAN_OPTIONS=halt_on_error=1
+  export TSAN_OPTIONS="halt_on_error=1 suppressions=$PWD/tests/tsan.supp"
 fi
 ctest "${args[@]}"

@@ -629,7 +629,11 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t n, const 
     }
 }
 
-#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__) && !defined(__SANITIZE_ADDRESS__)
+/* target_clones dispatches through an ifunc resolver, which the sanitizer
+ * runtimes cannot run before they are initialised (ASan and TSan crash at
+ * start-up): the sanitizer builds use the baseline code only. */
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)                     \
+    && !defined(__SANITIZE_ADDRESS__) && !defined(__SANITIZE_THREAD__)
 #define CLONES __attribute__ ((target_clones ("arch=x86-64-v3", "default")))
 #else
 #define CLONES
