@@ -1,4 +1,4 @@
-# The capture agent (farm-edge): job publishing from capture folders
+# The capture agent: job publishing from capture folders
 # (import, hot-folder watch) and the facture-capture binary.
 add_library(fct_agent STATIC src/agent.c)
 target_include_directories(fct_agent PUBLIC include)

@@ -7,13 +7,13 @@ add_executable(facture
 target_compile_definitions(facture PRIVATE FCT_VERSION="${PROJECT_VERSION}")
 target_link_libraries(facture PRIVATE fct_common)
 target_link_libraries(facture PRIVATE fct_worker)
-# facture run (farm-edge): the embedded farm — coordinator, worker threads
+# facture run: the embedded farm — coordinator, worker threads
 # and the import agent in one process.
 target_sources(facture PRIVATE cmd_run.c)
 target_link_libraries(facture PRIVATE fct_coord fct_daemon fct_agent)
 # RTI verbs (rti): rti, relight, normals.
 target_sources(facture PRIVATE cmd_rti.c cmd_relight.c cmd_normals.c)
-# Farm client verbs (farm-core): submit, status, watch, cancel, retry, fetch.
+# Farm client verbs: submit, status, watch, cancel, retry, fetch.
 target_sources(facture PRIVATE cmd_submit.c cmd_status.c cmd_watch.c cmd_cancel_retry.c
   cmd_fetch.c)
 target_link_libraries(facture PRIVATE fct_coord fct_agent)

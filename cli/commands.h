@@ -24,7 +24,7 @@ int fct_cmd_rti (int argc, char **argv);
 int fct_cmd_relight (int argc, char **argv);
 int fct_cmd_normals (int argc, char **argv);
 
-/* Farm client verbs (farm-core): cmd_{submit,status,watch,cancel,retry,fetch}.c */
+/* Farm client verbs: cmd_{submit,status,watch,cancel,retry,fetch}.c */
 int fct_cmd_submit (int argc, char **argv);
 int fct_cmd_status (int argc, char **argv);
 int fct_cmd_watch (int argc, char **argv);

@@ -18,17 +18,17 @@ target_link_libraries(fct_common PUBLIC Threads::Threads m)
 # OpenImageIO is reached only from src/image_oiio.cpp (the one C++ file).
 target_link_libraries(fct_common PRIVATE PkgConfig::OIIO)
 
-# Farm transport security (farm-edge): CURVE keys, allow-list, ZAP handler.
+# Farm transport security: CURVE keys, allow-list, ZAP handler.
 pkg_check_modules(ZMQ REQUIRED IMPORTED_TARGET libzmq)
 target_sources(fct_common PRIVATE src/curve.c)
 target_link_libraries(fct_common PUBLIC PkgConfig::ZMQ)
 
-# Farm protocol codec and SHA-256 (farm-core): docs/protocol.md.
+# Farm protocol codec and SHA-256: docs/protocol.md.
 pkg_check_modules(CRYPTO REQUIRED IMPORTED_TARGET libcrypto)
 target_sources(fct_common PRIVATE src/proto.c src/sha256.c)
 target_link_libraries(fct_common PUBLIC PkgConfig::CRYPTO)
 
-# Farm blob client and worker blob cache (farm-edge).
+# Farm blob client and worker blob cache.
 target_sources(fct_common PRIVATE src/blobclient.c)
 
 # RTI files (rti): PTM, HSH .rti, web RTI, relighting and normals from

@@ -1,4 +1,4 @@
-# The coordinator (farm-core): journal (SQLite), blob store, scheduler and
+# The coordinator: journal (SQLite), blob store, scheduler and
 # the ROUTER loop in libfct_coord; facture-coordinator is a thin main.
 pkg_check_modules(SQLITE REQUIRED IMPORTED_TARGET sqlite3)
 add_library(fct_coord STATIC

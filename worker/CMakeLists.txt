@@ -10,7 +10,7 @@ add_library(fct_worker STATIC
 target_include_directories(fct_worker PUBLIC include)
 target_link_libraries(fct_worker PUBLIC fct_common)
 
-# The worker daemon (farm-edge): socket loop + job threads, and the
+# The worker daemon: socket loop + job threads, and the
 # facture-worker binary (docs/farm.md).
 add_library(fct_daemon STATIC src/daemon.c src/daemon_job.c)
 target_include_directories(fct_daemon PUBLIC include)

@@ -1,4 +1,4 @@
-# Integration and fault tests of the farm (farm-edge): real processes on
+# Integration and fault tests of the farm: real processes on
 # loopback, driven by harness.{h,c}; each bounded in time.
 add_library(fct_harness STATIC harness.c)
 target_include_directories(fct_harness PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
@@ -32,7 +32,7 @@ fct_farm_test(worker_kill "integration;fault" 60)
 fct_farm_test(sigstop "integration;fault" 60)
 fct_farm_test(coord_restart "integration;fault" 90)
 
-# Coordinator tests (farm-core): coord_<name>.c -> test coord.<name>.
+# Coordinator tests: coord_<name>.c -> test coord.<name>.
 function(fct_coord_test name labels timeout)
   add_executable(coord_${name} coord_${name}.c)
   target_link_libraries(coord_${name} PRIVATE fct_harness ${ARGN})

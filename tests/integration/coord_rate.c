@@ -2,7 +2,7 @@
  * process moves, with 1, 2, 4 and 8 scripted workers that answer every JOB
  * at once (RESULT with no outputs), so the figure is the coordinator's own
  * capacity: journal commits, leases, results, sends.  The real worker's
- * figure is tests/bench/farm (farm-edge).
+ * figure is tests/bench/farm.
  *
  * For each worker count: N jobs are submitted (pipelined), the workers
  * connect, and the time from the first JOB to the last JOB_ACK is measured.
