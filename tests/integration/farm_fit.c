@@ -224,6 +224,28 @@ main (void)
       if (same_products (a, b) != 0)
         fct_h_fail (&h, "facture run: tile %s differs from facture fit", TILES[i]);
     }
+  /* The flat-field model is built once per worker and painting, not once
+   * per tile: with 4 tiles on 2 one-thread workers at least one tile must
+   * have read it from the worker's cache (at most one build per worker
+   * would leave two; one is asserted so that scheduling order cannot make
+   * the test flaky). */
+  int cached = 0;
+  for (int i = 0; i < 4; i++)
+    {
+      char rp[1200];
+      snprintf (rp, sizeof rp, "%s/tiles/%s/report.json", out, TILES[i]);
+      char *txt = NULL;
+      size_t len = 0;
+      fct_err_t err;
+      fct_err_clear (&err);
+      if (fct_read_file (rp, 1 << 24, &txt, &len, &err) != 0)
+        fct_h_fail (&h, "%s", err.msg);
+      cached += strstr (txt, "\"flat_from_cache\": true") != NULL;
+      free (txt);
+    }
+  fprintf (stderr, "facture run: %d of 4 tiles read the flat-field model from the cache\n", cached);
+  if (cached < 1)
+    fct_h_fail (&h, "facture run: every tile rebuilt the flat-field model");
   fct_h_cleanup (&h);
   fprintf (stderr, "PASS\n");
   return 0;

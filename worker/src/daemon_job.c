@@ -314,6 +314,14 @@ run_fit (wjob_t *j, const char *out_dir, fct_err_t *err)
     return -1;
   o.threads = j->wd->threads_per_job;
   o.log = j->wd->log;
+  /* The flat-field model is per capture, but each job has its own scratch
+   * folder: keep the model in the worker's work folder, per painting, so
+   * the 90 flats are decoded once per worker and not once per tile.  The
+   * inputs are hard links into the blob cache, so their sizes and mtimes
+   * (the model's key) are the same for every tile of a painting. */
+  char flat_cache[FCT_PATH_MAX];
+  snprintf (flat_cache, sizeof flat_cache, "%.3000s/flat-cache/%s.bin", j->wd->work, j->painting);
+  o.flat_cache = flat_cache;
   atomic_store (&j->permille, 300);
   /* The same sink `facture fit --rti` adds, so the products match. */
   fct_rti_fit_t *rfit = NULL;

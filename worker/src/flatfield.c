@@ -461,15 +461,26 @@ done:
 static int
 cache_save (const char *path, uint64_t key, const fct_flat_t *f, fct_err_t *err)
 {
+  /* A unique temporary name (mkstemp): jobs in threads of one worker
+   * process may save the same model at the same time. */
   char tmp[FCT_PATH_MAX];
-  if (snprintf (tmp, sizeof tmp, "%s.tmp%ld", path, (long) getpid ()) >= (int) sizeof tmp)
+  if (snprintf (tmp, sizeof tmp, "%s.tmpXXXXXX", path) >= (int) sizeof tmp)
     return fct_err_set (err, FCT_ERANGE, "%s: path too long", path);
   char dir[FCT_PATH_MAX];
   if (fct_path_dirname (dir, sizeof dir, path, err) != 0 || fct_mkdir_p (dir, err) != 0)
     return -1;
-  FILE *fp = fopen (tmp, "wb");
+  int fd = mkstemp (tmp);
+  FILE *fp = fd < 0 ? NULL : fdopen (fd, "wb");
   if (!fp)
-    return fct_err_errno (err, errno, "%s: cannot write the flat-field cache", tmp);
+    {
+      int e = errno;
+      if (fd >= 0)
+        {
+          close (fd);
+          unlink (tmp);
+        }
+      return fct_err_errno (err, e, "%s: cannot write the flat-field cache", tmp);
+    }
   cache_head_t hd;
   memset (&hd, 0, sizeof hd);
   memcpy (hd.magic, "FCTFLAT1", 8);
