@@ -150,6 +150,24 @@ typedef struct {
   uint8_t fail[CH];
 } acc_t;
 
+/* Adds sample (light l, luminance y) with weight w to pixel i's normal
+ * equations: A += w l l^T, r += w y l.  Inlined into the per-light loops
+ * over x, which stay vectorisable. */
+static inline void
+acc_add (acc_t *A, size_t i, float w, float lx, float ly, float lz, float y)
+{
+  A->a00[i] += w * (lx * lx);
+  A->a01[i] += w * (lx * ly);
+  A->a02[i] += w * (lx * lz);
+  A->a11[i] += w * (ly * ly);
+  A->a12[i] += w * (ly * lz);
+  A->a22[i] += w * (lz * lz);
+  float wy = w * y;
+  A->r0[i] += wy * lx;
+  A->r1[i] += wy * ly;
+  A->r2[i] += wy * lz;
+}
+
 #define ALWAYS_INLINE static inline __attribute__ ((always_inline))
 
 ALWAYS_INLINE void
@@ -314,16 +332,7 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t n, const 
             {
               float lx = pp ? dx[i] : fx, ly = pp ? dy[i] : fy, lz = pp ? dz[i] : fz;
               float w = robust ? ((u[i] && y[i] >= tlo[i] && y[i] <= thi[i]) ? 1.f : 0.f) : 1.f;
-              A.a00[i] += w * (lx * lx);
-              A.a01[i] += w * (lx * ly);
-              A.a02[i] += w * (lx * lz);
-              A.a11[i] += w * (ly * ly);
-              A.a12[i] += w * (ly * lz);
-              A.a22[i] += w * (lz * lz);
-              float wy = w * y[i];
-              A.r0[i] += wy * lx;
-              A.r1[i] += wy * ly;
-              A.r2[i] += wy * lz;
+              acc_add (&A, i, w, lx, ly, lz, y[i]);
             }
         }
       acc_solve (&A, n, true);
@@ -442,16 +451,7 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t n, const 
                 float t = ev * A.inv_cs[i];
                 t = 1.f - t * t; /* ev = FLT_MAX (gated out) gives -inf: weight 0 */
                 float w = t > 0.f ? t * t : 0.f;
-                A.a00[i] += w * (lx * lx);
-                A.a01[i] += w * (lx * ly);
-                A.a02[i] += w * (lx * lz);
-                A.a11[i] += w * (ly * ly);
-                A.a12[i] += w * (ly * lz);
-                A.a22[i] += w * (lz * lz);
-                float wy = w * y[i];
-                A.r0[i] += wy * lx;
-                A.r1[i] += wy * ly;
-                A.r2[i] += wy * lz;
+                acc_add (&A, i, w, lx, ly, lz, y[i]);
               }
           }
         acc_solve (&A, n, false);
