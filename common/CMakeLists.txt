@@ -43,3 +43,9 @@ target_link_libraries(fct_common PRIVATE PkgConfig::JPEG)
 # writer (facture/synth.h, docs/synth.md).
 target_sources(fct_common PRIVATE src/synth_surface.c src/synth_shadow.c src/synth_render.c
   src/synth_capture.c)
+
+# PNG maps are written by Facture's own streaming encoder on zlib
+# (src/png_write.c; docs/image-io.md has the measured reasons).
+find_package(ZLIB REQUIRED)
+target_sources(fct_common PRIVATE src/png_write.c)
+target_link_libraries(fct_common PRIVATE ZLIB::ZLIB)

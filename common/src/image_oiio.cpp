@@ -48,7 +48,10 @@
  *
  * Writing goes to "<path>.tmp" with the plugin chosen from <path>'s
  * extension, then fsync, rename, fsync of the directory: a reader never
- * sees a partial file under the final name.  Integer outputs are clamped to
+ * sees a partial file under the final name.  PNG is the exception to
+ * "through OIIO": it goes through our own streaming encoder on zlib
+ * (png_write.c), because libpng's adaptive filtering made a 16-bit map
+ * cost seconds of CPU for a few percent of size (docs/image-io.md).  Integer outputs are clamped to
  * [0, 1] and rounded to nearest here (NaN -> 0) so that the result does not
  * depend on OIIO's conversion rules.
  */
@@ -75,7 +78,9 @@
 #include <vector>
 
 #include "facture/alloc.h"
+#include "facture/color.h"
 #include "facture/fs.h"
+#include "png_write.h"
 
 namespace
 {
@@ -569,7 +574,65 @@ struct fct_image_writer
   size_t row_bytes = 0;            /* one row in the file's type */
   std::vector<unsigned char> band; /* tile rows of a tiled file, filled in order */
   OIIO::TypeDesc file_type;        /* the type stored, for write_tiles */
+  /* PNG goes through our own encoder (png_write.c), not OIIO: out stays
+   * empty, fd is the open tmp file. */
+  fct_pngw_t *png = nullptr;
+  int fd = -1;
+  std::vector<float> srgb; /* fct_image_writer_set_srgb's table, empty if not asked */
 };
+
+/* Linear -> sRGB for integer outputs, by a table on the float's bits:
+ * SRGB_BINS bins per power of two from 2^-SRGB_EXP0 to 1 hold the exact
+ * curve (fct_linear_to_srgb) at their lower edges, and a value is
+ * interpolated linearly between its bin's edges (the mantissa is linear
+ * within a binade).  The interpolation error is below 0.005 of a 16-bit
+ * code everywhere (curvature term f'' h^2 / 8 with h = v / SRGB_BINS, and
+ * the small slope change at the curve's knee at 0.0031308), so the stored
+ * code is the nearest one except for values within 0.005 of a half-code,
+ * which may round to the other neighbour.  Below 2^-21 every code is 0
+ * (65535 * 12.92 * 2^-21 = 0.40).  43 009 floats, ~2 ns a value instead
+ * of a pow. */
+constexpr int SRGB_EXP0 = 21;
+constexpr int SRGB_SHIFT = 12; /* 23 - 12 = 11 mantissa bits: 2048 bins a binade */
+
+static uint32_t
+f2u (float f)
+{
+  uint32_t u;
+  memcpy (&u, &f, sizeof u);
+  return u;
+}
+
+static float
+u2f (uint32_t u)
+{
+  float f;
+  memcpy (&f, &u, sizeof f);
+  return f;
+}
+
+static void
+srgb_build (std::vector<float> &t)
+{
+  const uint32_t base = f2u (std::ldexp (1.0f, -SRGB_EXP0)) >> SRGB_SHIFT;
+  const uint32_t top = f2u (1.0f) >> SRGB_SHIFT;
+  t.resize (top - base + 2);
+  for (uint32_t i = 0; i < t.size (); i++)
+    t[i] = fct_linear_to_srgb (std::min (1.0f, u2f ((base + i) << SRGB_SHIFT)));
+}
+
+/* v already in [0, 1]. */
+static inline float
+srgb_encode (const float *t, float v)
+{
+  const float lo = 1.0f / (float)(1 << SRGB_EXP0); /* 2^-21 */
+  if (v < lo)
+    return 0.0f;
+  const uint32_t b = f2u (v);
+  const uint32_t i = (b >> SRGB_SHIFT) - (f2u (lo) >> SRGB_SHIFT);
+  const float frac = (float)(b & ((1u << SRGB_SHIFT) - 1)) * (1.0f / (float)(1u << SRGB_SHIFT));
+  return t[i] + (t[i + 1] - t[i]) * frac;
+}
 
 enum class fmt_kind
 {
@@ -649,6 +712,11 @@ writer_open (const char *path, int width, int height, int channels,
       if (channels > 4)
         return fct_err_set (err, FCT_EINVAL, "%s: PNG holds 1 to 4 channels, not %d", path,
                             channels);
+      if (compression && !(compression[0] >= '0' && compression[0] <= '9' && !compression[1]))
+        return fct_err_set (err, FCT_EINVAL,
+                            "%s: PNG compression \"%s\": expected a zlib level \"0\".."
+                            "\"9\" (0: stored, fastest)",
+                            path, compression);
       break;
     case fmt_kind::TIFF:
       if (o.type == FCT_PIX_F16)
@@ -691,6 +759,25 @@ writer_open (const char *path, int width, int height, int channels,
   w->height = height;
   w->channels = channels;
   w->type = o.type;
+  w->row_bytes = (size_t)width * (size_t)channels * (o.type == FCT_PIX_U8 ? 1 : 2);
+
+  if (k == fmt_kind::PNG)
+    {
+      w->fd = open (w->tmp.c_str (), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+      if (w->fd < 0)
+        return fct_err_errno (err, errno, "%s: cannot create the image", w->tmp.c_str ());
+      int level = compression ? compression[0] - '0' : 3;
+      if (fct_pngw_open (w->fd, w->tmp.c_str (), width, height, channels,
+                         o.type == FCT_PIX_U8 ? 8 : 16, level, &w->png, err)
+          != 0)
+        {
+          close (w->fd);
+          unlink (w->tmp.c_str ());
+          return -1;
+        }
+      *writer = guard.release ();
+      return 0;
+    }
 
   w->out = OIIO::ImageOutput::create (w->path);
   if (!w->out)
@@ -723,8 +810,6 @@ writer_open (const char *path, int width, int height, int channels,
     {
       spec.attribute ("Compression", compression);
     }
-  if (k == fmt_kind::PNG)
-    spec.attribute ("png:compressionLevel", compression ? atoi (compression) : 3);
   if (!w->out->open (w->tmp, spec))
     {
       std::string m = flatten (w->out->geterror ());
@@ -792,12 +877,30 @@ write_rows (fct_image_writer_t *w, int y0, int y1, const float *rows, fct_err_t 
       const float *src = rows + (size_t)(y - y0) * row_vals;
       size_t n = (size_t)(ye - y) * row_vals;
       const void *data = src;
-      if (w->type == FCT_PIX_U8)
+      const float *tab = w->srgb.empty () ? nullptr : w->srgb.data ();
+      if (w->png && w->type == FCT_PIX_U16)
+        {
+          /* PNG samples are big-endian: swap while converting. */
+          w->scratch.resize (n * 2);
+          uint8_t *d = w->scratch.data ();
+          for (size_t i = 0; i < n; i++)
+            {
+              float f = clamp01 (src[i]);
+              unsigned v = (unsigned)lrintf ((tab ? srgb_encode (tab, f) : f) * 65535.0f);
+              d[2 * i] = (uint8_t)(v >> 8);
+              d[2 * i + 1] = (uint8_t)v;
+            }
+          data = d;
+        }
+      else if (w->type == FCT_PIX_U8)
         {
           w->scratch.resize (n);
           uint8_t *d = w->scratch.data ();
           for (size_t i = 0; i < n; i++)
-            d[i] = (uint8_t)lrintf (clamp01 (src[i]) * 255.0f);
+            {
+              float f = clamp01 (src[i]);
+              d[i] = (uint8_t)lrintf ((tab ? srgb_encode (tab, f) : f) * 255.0f);
+            }
           data = d;
         }
       else if (w->type == FCT_PIX_U16)
@@ -805,7 +908,10 @@ write_rows (fct_image_writer_t *w, int y0, int y1, const float *rows, fct_err_t 
           w->scratch.resize (n * 2);
           uint16_t *d = reinterpret_cast<uint16_t *> (w->scratch.data ());
           for (size_t i = 0; i < n; i++)
-            d[i] = (uint16_t)lrintf (clamp01 (src[i]) * 65535.0f);
+            {
+              float f = clamp01 (src[i]);
+              d[i] = (uint16_t)lrintf ((tab ? srgb_encode (tab, f) : f) * 65535.0f);
+            }
           data = d;
         }
       else if (w->type == FCT_PIX_F16)
@@ -824,6 +930,15 @@ write_rows (fct_image_writer_t *w, int y0, int y1, const float *rows, fct_err_t 
       /* data is in the file's type by now: say "native" (UNKNOWN) so that
        * OIIO converts nothing and stages nothing. */
       bool ok;
+      if (w->png)
+        {
+          if (fct_pngw_rows (w->png, static_cast<const unsigned char *> (data), ye - y, err) != 0)
+            {
+              w->failed = true;
+              return -1;
+            }
+          continue;
+        }
       if (w->tile)
         {
           /* Collect the band; write it when its last row is in.  OIIO 2.4's
@@ -852,6 +967,30 @@ write_rows (fct_image_writer_t *w, int y0, int y1, const float *rows, fct_err_t 
         }
     }
   w->next_y = y1;
+  return 0;
+}
+
+extern "C" int
+fct_image_writer_set_srgb (fct_image_writer_t *writer, fct_err_t *err)
+{
+  if (!writer)
+    return fct_err_set (err, FCT_EINVAL, "image_writer_set_srgb: NULL writer");
+  if (writer->type != FCT_PIX_U8 && writer->type != FCT_PIX_U16)
+    return fct_err_set (err, FCT_EINVAL,
+                        "%s: sRGB encoding is for 8- and 16-bit outputs; float files stay "
+                        "linear",
+                        writer->path.c_str ());
+  if (writer->next_y != 0)
+    return fct_err_set (err, FCT_EINVAL, "%s: sRGB encoding asked for after the first rows",
+                        writer->path.c_str ());
+  try
+    {
+      srgb_build (writer->srgb);
+    }
+  catch (const std::bad_alloc &)
+    {
+      return fct_err_set (err, FCT_ENOMEM, "%s: out of memory", writer->path.c_str ());
+    }
   return 0;
 }
 
@@ -900,14 +1039,33 @@ writer_close (fct_image_writer_t *w, fct_err_t *err)
                         "%s: closed after %d of %d rows; the image is incomplete and was not "
                         "written",
                         path, w->next_y, w->height);
-  bool ok = w->out->close ();
-  std::string m = ok ? std::string () : flatten (w->out->geterror ());
-  w->out.reset ();
-  if (!ok)
-    return fct_err_set (err, FCT_EIO, "%s: cannot finish the image (%s)", w->tmp.c_str (),
-                        m.c_str ());
-  if (fsync_path (w->tmp.c_str (), false) != 0)
-    return fct_err_errno (err, errno, "%s: fsync failed", w->tmp.c_str ());
+  if (w->png)
+    {
+      if (fct_pngw_finish (w->png, err) != 0)
+        return -1;
+      fct_pngw_destroy (&w->png);
+      int fd = w->fd;
+      w->fd = -1;
+      if (fsync (fd) != 0)
+        {
+          int e = errno;
+          close (fd);
+          return fct_err_errno (err, e, "%s: fsync failed", w->tmp.c_str ());
+        }
+      if (close (fd) != 0)
+        return fct_err_errno (err, errno, "%s: cannot finish the image", w->tmp.c_str ());
+    }
+  else
+    {
+      bool ok = w->out->close ();
+      std::string m = ok ? std::string () : flatten (w->out->geterror ());
+      w->out.reset ();
+      if (!ok)
+        return fct_err_set (err, FCT_EIO, "%s: cannot finish the image (%s)", w->tmp.c_str (),
+                            m.c_str ());
+      if (fsync_path (w->tmp.c_str (), false) != 0)
+        return fct_err_errno (err, errno, "%s: fsync failed", w->tmp.c_str ());
+    }
   if (rename (w->tmp.c_str (), path) != 0)
     return fct_err_errno (err, errno, "%s: cannot rename %s into place", path, w->tmp.c_str ());
   char dir[FCT_PATH_MAX];
@@ -956,6 +1114,9 @@ fct_image_writer_destroy (fct_image_writer_t **writer_p)
   catch (...)
     {
     }
+  fct_pngw_destroy (&w->png);
+  if (w->fd >= 0)
+    close (w->fd);
   if (!w->tmp.empty ())
     unlink (w->tmp.c_str ());
   delete w;

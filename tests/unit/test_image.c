@@ -3,7 +3,8 @@
  * Round trips for every written format and type, strip reads against whole
  * reads, channel mapping, bad files (missing, empty, wrong magic, truncated
  * JPEG and PNG, absurd header sizes, unsupported extension), the
- * tmp-then-rename contract, and a memory figure showing that strip reading
+ * tmp-then-rename contract, Facture's own PNG encoder read back by libpng,
+ * and a memory figure showing that strip reading
  * and writing of a large JPEG stream instead of holding the image.
  */
 #include <math.h>
@@ -17,6 +18,7 @@
 
 #include "check.h"
 #include "facture/alloc.h"
+#include "facture/color.h"
 #include "facture/fs.h"
 #include "facture/image.h"
 
@@ -928,6 +930,191 @@ test_tiled (void)
   fct_image_free (&img);
 }
 
+/* PNG through Facture's own encoder (common/src/png_write.c), read back by
+ * OpenImageIO's PNG reader (libpng, which checks every chunk's CRC and the
+ * zlib stream's Adler-32): exact codes for 8 and 16 bits, 1-4 channels,
+ * odd sizes, zlib levels 0 (stored), 1 and 9 (Up filter + deflate).  A
+ * 300 x 1200 RGBA 16-bit image spans several 1 MiB IDAT chunks and several
+ * deflate batches.  Level 0 must store (file at least the raw size), level
+ * 9 must compress a smooth image below half of it. */
+static void
+test_png_encoder (void)
+{
+  fct_err_t err;
+  fct_err_clear (&err);
+  const struct
+  {
+    int w, h;
+  } sizes[] = { { 1, 1 }, { 37, 23 }, { 300, 1200 } };
+  const char *levels[] = { "0", "1", "9" };
+  int files = 0;
+  for (size_t s = 0; s < sizeof sizes / sizeof sizes[0]; s++)
+    for (int ch = 1; ch <= 4; ch++)
+      for (int bits = 8; bits <= 16; bits += 8)
+        for (size_t l = 0; l < 3; l++)
+          {
+            int W = sizes[s].w, H = sizes[s].h;
+            if (W == 300 && (ch != 4 || bits != 16)) /* the big one once per level */
+              continue;
+            fct_image_t img = { 0 }, back = { 0 };
+            REQUIRE (fct_image_alloc (&img, W, H, ch, &err) == 0);
+            size_t n = (size_t)W * H * ch;
+            if (l == 2)
+              fill_smooth (&img);
+            else
+              for (size_t i = 0; i < n; i++)
+                img.data[i] = 1.2f * frand () - 0.1f; /* outside [0, 1] clamps */
+            char name[64], p[1024];
+            snprintf (name, sizeof name, "enc_%dx%d_%d_%d_%s.png", W, H, ch, bits, levels[l]);
+            path_in (p, sizeof p, name);
+            fct_image_write_opts_t o = { bits == 8 ? FCT_PIX_U8 : FCT_PIX_U16, 0, levels[l] };
+            if (fct_image_write (p, &img, &o, &err) != 0)
+              {
+                CHECK_MSG (0, "%s: %s", name, err.msg);
+                fct_image_free (&img);
+                continue;
+              }
+            const float q = bits == 8 ? 255.0f : 65535.0f;
+            if (fct_image_read (p, 0, &back, &err) != 0)
+              CHECK_MSG (0, "%s: read back: %s", name, err.msg);
+            else if (back.width != W || back.height != H || back.channels != ch)
+              CHECK_MSG (0, "%s: read back as %dx%dx%d", name, back.width, back.height,
+                         back.channels);
+            else
+              {
+                /* The reader hands grey + alpha over as grey in every
+                 * channel (image.h): there only channel 0 is compared, and
+                 * alpha is checked by the RGBA files. */
+                size_t bad = 0;
+                for (size_t i = 0; i < n; i++)
+                  {
+                    if (ch == 2 && i % 2 == 1)
+                      continue;
+                    float v = img.data[i] > 0.0f ? (img.data[i] < 1.0f ? img.data[i] : 1.0f) : 0.0f;
+                    if (back.data[i] != (float)lrintf (v * q) / q)
+                      bad++;
+                  }
+                CHECK_MSG (bad == 0, "%s: %zu of %zu samples differ", name, bad, n);
+              }
+            off_t raw = (off_t)n * (bits / 8);
+            if (l == 0)
+              CHECK_MSG (file_size (p) > raw, "%s: %lld bytes for %lld raw: not stored", name,
+                         (long long)file_size (p), (long long)raw);
+            /* Bounds from measured sizes on fill_smooth: 8-bit 0.2-0.3 of
+             * raw; 16-bit 0.6-0.85 on the small images (the low bytes of
+             * a sine are not smooth at this scale), so only the large one
+             * is held to 0.8. */
+            if (l == 2 && n >= (bits == 8 ? 1000u : 100000u))
+              CHECK_MSG (file_size (p) < (bits == 8 ? raw / 2 : raw * 4 / 5),
+                         "%s: %lld bytes for %lld raw: not deflated",
+                         name, (long long)file_size (p), (long long)raw);
+            files++;
+            fct_image_free (&img);
+            fct_image_free (&back);
+          }
+  CHECK (files == 2 * 4 * 2 * 3 + 3);
+  printf ("png encoder: %d files read back\n", files);
+
+  /* A level that is not one digit is refused before any file exists. */
+  fct_image_t s = { 0 };
+  REQUIRE (fct_image_alloc (&s, 8, 8, 3, &err) == 0);
+  char p[1024], tmp[1100];
+  path_in (p, sizeof p, "enc_bad_level.png");
+  const char *bad[] = { "fast", "10", "", "-1" };
+  for (size_t i = 0; i < sizeof bad / sizeof bad[0]; i++)
+    {
+      fct_image_write_opts_t o = { FCT_PIX_U16, 0, bad[i] };
+      fct_err_clear (&err);
+      CHECK_MSG (fct_image_write (p, &s, &o, &err) == -1 && err.code == FCT_EINVAL
+                     && strstr (err.msg, "zlib level") && !fct_is_file (p),
+                 "compression \"%s\": %s", bad[i], err.msg);
+    }
+  /* Abandoned after some rows: neither the file nor its tmp remain. */
+  snprintf (tmp, sizeof tmp, "%s.tmp", p);
+  fct_image_writer_t *w = NULL;
+  fct_image_write_opts_t o16 = { FCT_PIX_U16, 0, "0" };
+  REQUIRE (fct_image_writer_open (p, 8, 8, 3, &o16, &w, &err) == 0);
+  CHECK (fct_is_file (tmp));
+  CHECK (fct_image_writer_write_rows (w, 0, 4, s.data, &err) == 0);
+  fct_err_t e2;
+  fct_err_clear (&e2);
+  CHECK (fct_image_writer_close (&w, &e2) == -1 && e2.code == FCT_EINVAL && w == NULL);
+  CHECK (!fct_is_file (p) && !fct_is_file (tmp));
+  fct_image_free (&s);
+}
+
+/* fct_image_writer_set_srgb: linear values stored as sRGB codes through the
+ * writer's table, against the exact curve (fct_linear_to_srgb, rounded).
+ * Values: a ramp over [0, 1] dense near black (where the curve is steep),
+ * random values, the knee (0.0031308), and out-of-range / NaN values that
+ * clamp.  Tolerance: at most one code anywhere, and at most 0.2 % of the
+ * values one code off: the table's interpolation error is below 0.005 of a
+ * 16-bit code (image_oiio.cpp), so only values within 0.005 of a half-code
+ * can round the other way (1 % at the very most; measured far fewer). */
+static void
+test_srgb_writer (void)
+{
+  fct_err_t err;
+  fct_err_clear (&err);
+  const int W = 512, H = 64;
+  fct_image_t img = { 0 };
+  REQUIRE (fct_image_alloc (&img, W, H, 1, &err) == 0);
+  size_t n = (size_t)W * H;
+  for (size_t i = 0; i < n; i++)
+    {
+      float t = (float)i / (float)(n - 1);
+      img.data[i] = i % 2 ? frand () : t * t * t; /* t^3: dense near 0 */
+    }
+  const float special[] = { 0.0f, 1.0f, 0.0031308f, 0.0031307f, 1e-9f, 4.7e-7f, 6e-7f,
+                            -0.5f, 2.0f, NAN, 0.999999f, 0.5f };
+  for (size_t i = 0; i < sizeof special / sizeof special[0]; i++)
+    img.data[i * 7] = special[i];
+  for (int bits = 8; bits <= 16; bits += 8)
+    {
+      char p[1024];
+      path_in (p, sizeof p, bits == 8 ? "srgb8.png" : "srgb16.png");
+      fct_image_write_opts_t o = { bits == 8 ? FCT_PIX_U8 : FCT_PIX_U16, 0, "0" };
+      fct_image_writer_t *w = NULL;
+      REQUIRE (fct_image_writer_open (p, W, H, 1, &o, &w, &err) == 0);
+      REQUIRE (fct_image_writer_set_srgb (w, &err) == 0);
+      REQUIRE (fct_image_writer_write_rows (w, 0, H, img.data, &err) == 0);
+      fct_err_t e2;
+      fct_err_clear (&e2);
+      CHECK (fct_image_writer_set_srgb (w, &e2) == -1 && e2.code == FCT_EINVAL);
+      REQUIRE (fct_image_writer_close (&w, &err) == 0);
+      fct_image_t back = { 0 };
+      REQUIRE (fct_image_read (p, 1, &back, &err) == 0);
+      const float q = bits == 8 ? 255.0f : 65535.0f;
+      size_t off = 0;
+      long worst = 0;
+      for (size_t i = 0; i < n; i++)
+        {
+          float v = img.data[i];
+          v = v > 0.0f ? (v < 1.0f ? v : 1.0f) : 0.0f;
+          long want = lrintf (fct_linear_to_srgb (v) * q);
+          long got = lrintf (back.data[i] * q);
+          long d = labs (got - want);
+          worst = d > worst ? d : worst;
+          off += d != 0;
+        }
+      CHECK_MSG (worst <= 1, "%d-bit sRGB: a code %ld off", bits, worst);
+      CHECK_MSG (off * 500 <= n, "%d-bit sRGB: %zu of %zu codes off by one", bits, off, n);
+      CHECK (lrintf (back.data[0] * q) == 0 && lrintf (back.data[7] * q) == (long)q);
+      printf ("srgb %d-bit: %zu of %zu codes one off the exact curve\n", bits, off, n);
+      fct_image_free (&back);
+    }
+  /* Float outputs stay linear. */
+  char p[1024];
+  path_in (p, sizeof p, "srgb.exr");
+  fct_image_write_opts_t of = { FCT_PIX_F32, 0, NULL };
+  fct_image_writer_t *w = NULL;
+  REQUIRE (fct_image_writer_open (p, W, H, 1, &of, &w, &err) == 0);
+  fct_err_clear (&err);
+  CHECK (fct_image_writer_set_srgb (w, &err) == -1 && err.code == FCT_EINVAL);
+  fct_image_writer_destroy (&w);
+  fct_image_free (&img);
+}
+
 /* ------------------------------------------------------------ camera RAW */
 
 /* A minimal DNG written from the DNG 1.4 specification: one IFD with a
@@ -1096,8 +1283,11 @@ main (void)
                 { "round trips", test_round_trips },
                 { "strips", test_strips },
                 { "channels", test_channels },
+                { "u8 rows", test_u8_rows },
                 { "bad files", test_bad_files },
                 { "writer", test_writer },
+                { "png encoder", test_png_encoder },
+                { "srgb writer", test_srgb_writer },
                 { "raw", test_raw },
                 { "tiled", test_tiled } };
   for (size_t i = 0; i < sizeof parts / sizeof parts[0]; i++)

@@ -4,8 +4,10 @@
  * common/src/image_oiio.cpp (extern "C") and no C++ type crosses this header
  * (DESIGN.md 4).  Pixel values cross it as 32-bit floats: integer formats
  * are normalised to [0, 1] (8-bit 255 -> 1.0, 16-bit 65535 -> 1.0), float
- * formats pass through.  No colour conversion happens here: the caller
- * decides whether the values are sRGB or linear (facture/color.h).
+ * formats pass through.  No colour conversion happens on reading: the
+ * caller decides whether the values are sRGB or linear (facture/color.h);
+ * a writer encodes linear values to sRGB only when asked
+ * (fct_image_writer_set_srgb).
  *
  * Reading is by strips of rows, in increasing order, so that a stack of 90
  * full-size photographs never has to be held whole: a reader keeps one
@@ -120,6 +122,13 @@ extern "C"
   int fct_image_writer_open_tiled (const char *path, int width, int height, int channels,
                                    const fct_image_write_opts_t *opts, int tile,
                                    fct_image_writer_t **writer, fct_err_t *err);
+
+  /* For 8- and 16-bit outputs: the rows given are linear light, and are
+   * stored as sRGB codes (IEC 61966-2-1, after clamping to [0, 1]).  The
+   * curve is tabulated: each code is the nearest to the exact curve except
+   * for values within 0.005 of a 16-bit half-code, which may take the other
+   * neighbour.  Call before the first rows; FCT_EINVAL for float outputs. */
+  int fct_image_writer_set_srgb (fct_image_writer_t *writer, fct_err_t *err);
 
   /* Appends rows [y0, y1); y0 must equal the number of rows written so far. */
   int fct_image_writer_write_rows (fct_image_writer_t *writer, int y0, int y1, const float *rows,
