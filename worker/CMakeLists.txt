@@ -29,9 +29,9 @@ add_custom_command(OUTPUT ${FCT_VIEWER_C}
           -DOUT=${FCT_VIEWER_C} -DNAME=fct_rti_viewer_html -P ${CMAKE_CURRENT_SOURCE_DIR}/web/embed.cmake
   DEPENDS web/rti-viewer.html web/embed.cmake
   COMMENT "Embedding the RTI viewer page")
-target_sources(fct_worker PRIVATE src/rti_fit.c src/rti_out.c ${FCT_VIEWER_C})
+target_sources(fct_worker PRIVATE src/rti_fit.c src/rti_kernels.c src/rti_out.c ${FCT_VIEWER_C})
 # -O3: GCC vectorises the per-pixel products only there (see the fit's note).
-set_source_files_properties(src/rti_fit.c PROPERTIES COMPILE_OPTIONS "-O3;-fno-trapping-math;-fno-math-errno")
+set_source_files_properties(src/rti_fit.c src/rti_kernels.c PROPERTIES COMPILE_OPTIONS "-O3;-fno-trapping-math;-fno-math-errno")
 
 # The per-pixel kernels (fit): -O3 so GCC vectorises the loops over pixels
 # (at -O2 its cheap cost model vectorises none of them), and no errno /

@@ -14,7 +14,8 @@
  * both directions use it, so the mapping is written once.
  *
  * Memory: the writer holds one compressor per plane file (9 for HSH3, a
- * few hundred KB each) and one row; the reader the quantised RTI and a row.
+ * few hundred KB each) and one row per file (files can be fed from
+ * different threads); the reader the quantised RTI and a row.
  */
 #include <errno.h>
 #include <math.h>
@@ -231,16 +232,18 @@ typedef struct
   jerr_t je;
   FILE *f;
   bool started;
+  int next;     /* rows written */
+  uint8_t *row; /* one RGB row (each file its own, so files can be fed in parallel) */
   char path[FCT_PATH_MAX + 32], tmp[FCT_PATH_MAX + 40];
 } jout_t;
 
 struct fct_webrti_writer
 {
   fct_rti_t hdr;
-  int quality, next, nfiles;
+  int quality, nfiles;
   char dir[FCT_PATH_MAX];
   jout_t *files;
-  uint8_t *row;
+  int canon[FCT_RTI_MAX_PLANES]; /* canonical plane of web plane wp */
   fct_vec3_t *lights;
   size_t nlights;
 };
@@ -307,6 +310,8 @@ jout_abandon (jout_t *o)
   o->f = NULL;
   if (o->tmp[0])
     unlink (o->tmp);
+  free (o->row);
+  o->row = NULL;
 }
 
 int
@@ -338,14 +343,19 @@ fct_webrti_writer_open (const char *dir, const fct_rti_t *hdr, int quality,
   w->nfiles = hdr->nplanes / 3;
   snprintf (w->dir, sizeof w->dir, "%s", dir);
   w->files = calloc ((size_t)w->nfiles, sizeof *w->files);
-  w->row = fct_alloc_array ((size_t)hdr->width, 3, "web RTI row", err);
+  for (int p = 0; p < hdr->nplanes; p++)
+    w->canon[fct_webrti_plane_of (hdr->basis, p)] = p;
+  bool rows_ok = w->files != NULL;
+  for (int k = 0; rows_ok && k < w->nfiles; k++)
+    rows_ok = (w->files[k].row = fct_alloc_array ((size_t)hdr->width, 3, "web RTI row", err))
+              != NULL;
   if (nlights && lights)
     {
       w->lights = fct_alloc_array (nlights, sizeof *lights, "light list", err);
       if (w->lights)
         memcpy (w->lights, lights, nlights * sizeof *lights), w->nlights = nlights;
     }
-  if (!w->files || !w->row || (nlights && lights && !w->lights))
+  if (!rows_ok || (nlights && lights && !w->lights))
     {
       fct_err_set (err, FCT_ENOMEM, "%s: out of memory", dir);
       fct_webrti_writer_destroy (&w);
@@ -367,28 +377,47 @@ fct_webrti_writer_open (const char *dir, const fct_rti_t *hdr, int quality,
 }
 
 int
-fct_webrti_writer_rows (fct_webrti_writer_t *w, int y0, int rows, const uint8_t *px, fct_err_t *err)
+fct_webrti_writer_files (const fct_webrti_writer_t *w)
 {
-  if (y0 != w->next || rows < 0 || y0 + rows > w->hdr.height)
-    return fct_err_set (err, FCT_EINTERNAL, "%s: rows %d..%d written out of order (next %d)",
-                        w->dir, y0, y0 + rows, w->next);
+  return w->nfiles;
+}
+
+int
+fct_webrti_writer_file_rows (fct_webrti_writer_t *w, int k, int y0, int rows, const uint8_t *px,
+                             fct_err_t *err)
+{
+  if (k < 0 || k >= w->nfiles)
+    return fct_err_set (err, FCT_EINTERNAL, "%s: plane file %d of %d", w->dir, k, w->nfiles);
+  jout_t *o = &w->files[k];
+  if (y0 != o->next || rows < 0 || y0 + rows > w->hdr.height)
+    return fct_err_set (err, FCT_EINTERNAL,
+                        "%s: plane file %d: rows %d..%d written out of order (next %d)", w->dir, k,
+                        y0, y0 + rows, o->next);
   size_t W = (size_t)w->hdr.width, P = (size_t)w->hdr.nplanes;
-  int canon[FCT_RTI_MAX_PLANES]; /* canonical plane of web plane wp */
-  for (int p = 0; p < w->hdr.nplanes; p++)
-    canon[fct_webrti_plane_of (w->hdr.basis, p)] = p;
+  const size_t c0 = (size_t)w->canon[3 * k], c1 = (size_t)w->canon[3 * k + 1],
+               c2 = (size_t)w->canon[3 * k + 2];
   for (int r = 0; r < rows; r++)
     {
       const uint8_t *src = px + (size_t)r * W * P;
-      for (int k = 0; k < w->nfiles; k++)
+      for (size_t x = 0; x < W; x++)
         {
-          for (size_t x = 0; x < W; x++)
-            for (int c = 0; c < 3; c++)
-              w->row[x * 3 + (size_t)c] = src[x * P + (size_t)canon[3 * k + c]];
-          if (jout_row (&w->files[k], w->row, err) < 0)
-            return -1;
+          o->row[x * 3] = src[x * P + c0];
+          o->row[x * 3 + 1] = src[x * P + c1];
+          o->row[x * 3 + 2] = src[x * P + c2];
         }
+      if (jout_row (o, o->row, err) < 0)
+        return -1;
+      o->next++;
     }
-  w->next += rows;
+  return 0;
+}
+
+int
+fct_webrti_writer_rows (fct_webrti_writer_t *w, int y0, int rows, const uint8_t *px, fct_err_t *err)
+{
+  for (int k = 0; k < w->nfiles; k++)
+    if (fct_webrti_writer_file_rows (w, k, y0, rows, px, err) < 0)
+      return -1;
   return 0;
 }
 
@@ -457,13 +486,14 @@ fct_webrti_writer_close (fct_webrti_writer_t **w_p, fct_err_t *err)
   fct_webrti_writer_t *w = *w_p;
   if (!w)
     return fct_err_set (err, FCT_EINTERNAL, "web RTI writer closed twice");
-  if (w->next != w->hdr.height)
-    {
-      fct_err_set (err, FCT_EINTERNAL, "%s: only %d of %d rows were written", w->dir, w->next,
-                   w->hdr.height);
-      fct_webrti_writer_destroy (w_p);
-      return -1;
-    }
+  for (int k = 0; k < w->nfiles; k++)
+    if (w->files[k].next != w->hdr.height)
+      {
+        fct_err_set (err, FCT_EINTERNAL, "%s: plane file %d: only %d of %d rows were written",
+                     w->dir, k, w->files[k].next, w->hdr.height);
+        fct_webrti_writer_destroy (w_p);
+        return -1;
+      }
   for (int k = 0; k < w->nfiles; k++)
     if (jout_finish (&w->files[k], err) < 0)
       {
@@ -503,7 +533,6 @@ fct_webrti_writer_destroy (fct_webrti_writer_t **w_p)
     for (int k = 0; k < w->nfiles; k++)
       jout_abandon (&w->files[k]);
   free (w->files);
-  free (w->row);
   free (w->lights);
   free (w);
   *w_p = NULL;

@@ -166,7 +166,7 @@ free_run (fct_rti_fit_t *f)
 {
   free (f->dirs), f->dirs = NULL;
   free (f->A), f->A = NULL;
-  free (f->Av), f->Av = NULL;
+  free (f->A5), f->A5 = NULL;
   free (f->chunk), f->chunk = NULL;
   free (f->Lp_e), f->Lp_e = NULL;
   free (f->Lh_e), f->Lh_e = NULL;
@@ -176,6 +176,7 @@ free_run (fct_rti_fit_t *f)
     for (int t = 0; t < f->threads; t++)
       {
         free (f->scr[t].B);
+        free (f->scr[t].R);
         free (f->scr[t].wpix);
         free (f->scr[t].luma);
         free (f->scr[t].acc);
@@ -272,11 +273,11 @@ sink_begin (void *ctx, int width, int height, size_t lights, const fct_vec3_t *f
     return fct_err_set (err, FCT_EINVAL, "RTI fit: nothing to do (no HSH, no PTM, no --eval)");
   f->dirs = fct_alloc_array (lights, sizeof *f->dirs, "light directions", err);
   f->A = fct_alloc_array (lights, MAX_T * sizeof (float), "RTI light weights", err);
-  f->Av = aligned_alloc (16, lights * MAX_T * 4 * sizeof (float));
-  if (!f->dirs || !f->A)
+  f->Tpad = (f->Tall + 4) / 5 * 5; /* <= MAX_T */
+  f->A5 = fct_calloc_array (lights, (size_t)f->Tpad * sizeof (float), "RTI light weights", err);
+  if (!f->dirs || !f->A || !f->A5)
     return -1;
-  if (!f->Av)
-    return fct_err_set (err, FCT_ENOMEM, "RTI fit: out of memory for the light weights");
+  fct_rti_kernels_pick (f);
   memset (f->Mp, 0, sizeof f->Mp);
   memset (f->Mh, 0, sizeof f->Mh);
   for (size_t k = 0; k < lights; k++)
@@ -290,8 +291,7 @@ sink_begin (void *ctx, int width, int height, size_t lights, const fct_vec3_t *f
       for (int t = 0; t < f->Tall; t++)
         {
           f->A[k * (size_t)f->Tall + (size_t)t] = (float)w[t];
-          for (int q = 0; q < 4; q++)
-            f->Av[(k * (size_t)f->Tall + (size_t)t) * 4 + (size_t)q] = (float)w[t];
+          f->A5[k * (size_t)f->Tpad + (size_t)t] = (float)w[t];
         }
       if (f->need_ptm)
         for (int i = 0; i < PTM_T; i++)
@@ -386,7 +386,8 @@ ensure_scratch (fct_rti_fit_t *f, int threads, fct_err_t *err)
   if (f->scr)
     {
       for (int t = 0; t < f->threads; t++)
-        free (f->scr[t].B), free (f->scr[t].wpix), free (f->scr[t].luma), free (f->scr[t].acc);
+        free (f->scr[t].B), free (f->scr[t].R), free (f->scr[t].wpix), free (f->scr[t].luma),
+            free (f->scr[t].acc);
       free (f->scr);
       f->scr = NULL;
     }
@@ -397,12 +398,15 @@ ensure_scratch (fct_rti_fit_t *f, int threads, fct_err_t *err)
   for (int t = 0; t < threads; t++)
     {
       scratch_t *s = &f->scr[t];
-      s->B = fct_alloc_array (3 * MAX_T * TILE_X, sizeof (float), "RTI tile", err);
+      /* zero-filled: fast_tile reads every lane, also those a narrow tile
+       * leaves unwritten */
+      s->B = fct_calloc_array (3 * MAX_T * TILE_X, sizeof (float), "RTI tile", err);
+      s->R = fct_calloc_array (MAX_REC * TILE_X, sizeof (float), "RTI tile records", err);
       s->wpix = fct_alloc_array (f->K, MAX_T * sizeof (double), "RTI pixel weights", err);
-      if (!s->B || !s->wpix)
+      if (!s->B || !s->R || !s->wpix)
         return -1;
-      for (int i = 0; i < f->nout; i++)
-        fct_rti_quant_init (&s->quant[i], f->out_basis[i]);
+      for (int p = 0; p < MAX_REC; p++)
+        s->rlo[p] = INFINITY, s->rhi[p] = -INFINITY;
       if (f->E > 0)
         {
           s->luma = fct_alloc_array ((size_t)f->E * (FCT_RTI_BASES + 1) * BLOCK_ROWS,
@@ -562,106 +566,14 @@ eval_predict (const fct_rti_fit_t *f, fct_vec3_t l, const double *Bp, const doub
     }
 }
 
-/* B[t][x] = sum_k A[k][t] I_k[x] (times the mask) for the nx pixels of a
- * tile: the normal equations' right-hand sides, the bulk of the work.
- * Register-blocked: 4 pixels (one SSE vector) by all T terms in
- * registers, one pass over the K lights; the weights are pre-broadcast
- * (f->Av).  T is a compile-time constant in each instance so that the
- * accumulators stay in registers. */
-typedef float v4sf __attribute__ ((vector_size (16)));
-
-static inline __attribute__ ((always_inline)) void
-acc_kernel (const int T, const v4sf *restrict Av, const float *restrict A, size_t K,
-            const float *I0, size_t kstride, const uint8_t *u0, size_t ustride, size_t nx,
-            float *restrict B)
-{
-  size_t x = 0;
-  for (; x + 4 <= nx; x += 4)
-    {
-      v4sf acc[MAX_T];
-      for (int t = 0; t < T; t++)
-        acc[t] = (v4sf){ 0, 0, 0, 0 };
-      for (size_t k = 0; k < K; k++)
-        {
-          v4sf v;
-          const float *pk = I0 + k * kstride + x;
-          /* 90 rows far apart defeat the hardware prefetcher: ask for
-           * the next cache line of this light's row now */
-          __builtin_prefetch (pk + 16);
-          memcpy (&v, pk, sizeof v);
-          if (u0)
-            {
-              const uint8_t *u = u0 + k * ustride + x;
-              v4sf m = { u[0] ? 1.0f : 0.0f, u[1] ? 1.0f : 0.0f, u[2] ? 1.0f : 0.0f,
-                         u[3] ? 1.0f : 0.0f };
-              v *= m;
-            }
-          const v4sf *a = Av + k * (size_t)T;
-          for (int t = 0; t < T; t++)
-            acc[t] += a[t] * v;
-        }
-      for (int t = 0; t < T; t++)
-        memcpy (B + (size_t)t * TILE_X + x, &acc[t], sizeof acc[t]);
-    }
-  for (; x < nx; x++) /* the tail, one pixel at a time */
-    {
-      float acc[MAX_T] = { 0 };
-      for (size_t k = 0; k < K; k++)
-        {
-          float v = I0[k * kstride + x];
-          if (u0 && !u0[k * ustride + x])
-            continue;
-          for (int t = 0; t < T; t++)
-            acc[t] += A[k * (size_t)T + (size_t)t] * v;
-        }
-      for (int t = 0; t < T; t++)
-        B[(size_t)t * TILE_X + x] = acc[t];
-    }
-}
-
+/* The far-light, unmasked fit of a tile from B: the products with the
+ * shared inverses and the LRGB normalisation, over all TILE_X lanes
+ * (fixed trip counts, so that the compiler vectorises them; lanes past the
+ * tile's width hold stale but finite values and are never stored), into
+ * the records R [rec][TILE_X].  Same results as pixel_outputs up to float
+ * rounding (the inverses are float). */
 static void
-accumulate (const fct_rti_fit_t *f, const float *I0, size_t kstride, const uint8_t *u0,
-            size_t ustride, size_t nx, float *B)
-{
-  const v4sf *Av = (const v4sf *)f->Av;
-  switch (f->Tall)
-    {
-#define ACC_CASE(T)                                                                                \
-  case T:                                                                                          \
-    if (u0)                                                                                        \
-      acc_kernel (T, Av, f->A, f->K, I0, kstride, u0, ustride, nx, B);                             \
-    else                                                                                           \
-      acc_kernel (T, Av, f->A, f->K, I0, kstride, NULL, ustride, nx, B);                           \
-    break;
-      ACC_CASE (4)
-      ACC_CASE (6) ACC_CASE (9) ACC_CASE (10) ACC_CASE (15)
-#undef ACC_CASE
-          default : acc_kernel (f->Tall, Av, f->A, f->K, I0, kstride, u0, ustride, nx, B);
-    }
-}
-
-/* Stores one pixel's record (canonical planes of every output basis) as
- * half floats and adds what is stored to the running ranges. */
-static inline void
-store_rec (const fct_rti_fit_t *f, scratch_t *sc, float *rec, uint16_t *dst)
-{
-  for (int p = 0; p < f->rec; p++)
-    {
-      float v = rec[p];
-      v = v > HALF_CLAMP ? HALF_CLAMP : (v < -HALF_CLAMP ? -HALF_CLAMP : v);
-      dst[p] = f2h (v);
-      rec[p] = h2f (dst[p]); /* the ranges follow what is stored */
-    }
-  for (int o = 0; o < f->nout; o++)
-    fct_rti_quant_add (&sc->quant[o], rec + f->out_off[o], 1);
-}
-
-/* The far-light, unmasked fit of the nx pixels of a tile from B: the
- * products with the shared inverses, vectorised over the pixels, then the
- * per-pixel LRGB normalisation and the records.  Same results as
- * pixel_outputs up to float rounding (the inverses are float). */
-static void
-fast_tile (const fct_rti_fit_t *f, scratch_t *sc, const float *B, size_t nx, uint16_t *dst)
+fast_tile (const fct_rti_fit_t *f, const float *restrict B, float *restrict R)
 {
   float C[3][MAX_T][TILE_X], C2[3][4][TILE_X];
   const int Th = f->Th, oh = f->off_h;
@@ -673,12 +585,12 @@ fast_tile (const fct_rti_fit_t *f, scratch_t *sc, const float *B, size_t nx, uin
         for (int i = 0; i < PTM_T; i++)
           {
             float *o = C[c][i];
-            memset (o, 0, sizeof (float) * nx);
+            memset (o, 0, sizeof (float) * TILE_X);
             for (int j = 0; j < PTM_T; j++)
               {
                 float a = f->Pinv[i * PTM_T + j];
                 const float *b = Bc + (size_t)j * TILE_X;
-                for (size_t x = 0; x < nx; x++)
+                for (size_t x = 0; x < TILE_X; x++)
                   o[x] += a * b[x];
               }
           }
@@ -686,12 +598,12 @@ fast_tile (const fct_rti_fit_t *f, scratch_t *sc, const float *B, size_t nx, uin
         for (int i = 0; i < Th; i++)
           {
             float *o = C[c][oh + i];
-            memset (o, 0, sizeof (float) * nx);
+            memset (o, 0, sizeof (float) * TILE_X);
             for (int j = 0; j < Th; j++)
               {
                 float a = f->Hinv[i * Th + j];
                 const float *b = Bc + (size_t)(oh + j) * TILE_X;
-                for (size_t x = 0; x < nx; x++)
+                for (size_t x = 0; x < TILE_X; x++)
                   o[x] += a * b[x];
               }
           }
@@ -699,67 +611,75 @@ fast_tile (const fct_rti_fit_t *f, scratch_t *sc, const float *B, size_t nx, uin
         for (int i = 0; i < 4; i++)
           {
             float *o = C2[c][i];
-            memset (o, 0, sizeof (float) * nx);
+            memset (o, 0, sizeof (float) * TILE_X);
             for (int j = 0; j < 4; j++)
               {
                 float a = f->Hinv2[i * 4 + j];
                 const float *b = Bc + (size_t)(oh + j) * TILE_X;
-                for (size_t x = 0; x < nx; x++)
+                for (size_t x = 0; x < TILE_X; x++)
                   o[x] += a * b[x];
               }
           }
     }
-  float rec[MAX_OUT * 27 + 16];
-  for (size_t x = 0; x < nx; x++)
+  for (int o = 0; o < f->nout; o++)
     {
-      for (int o = 0; o < f->nout; o++)
+      float *r = R + (size_t)f->out_off[o] * TILE_X;
+      switch (f->out_basis[o])
         {
-          float *r = rec + f->out_off[o];
-          switch (f->out_basis[o])
-            {
-            case FCT_RTI_HSH3:
-              for (int c = 0; c < 3; c++)
-                for (int t = 0; t < 9; t++)
-                  r[c * 9 + t] = C[c][oh + t][x];
-              break;
-            case FCT_RTI_HSH2:
-              for (int c = 0; c < 3; c++)
-                for (int t = 0; t < 4; t++)
-                  r[c * 4 + t] = h2 ? C2[c][t][x] : C[c][oh + t][x];
-              break;
-            case FCT_RTI_PTM_RGB:
-              for (int c = 0; c < 3; c++)
-                for (int i = 0; i < PTM_T; i++)
-                  r[c * 6 + i] = C[c][i][x];
-              break;
-            case FCT_RTI_PTM_LRGB:
+        case FCT_RTI_HSH3:
+          for (int c = 0; c < 3; c++)
+            for (int t = 0; t < 9; t++)
+              memcpy (r + (size_t)(c * 9 + t) * TILE_X, C[c][oh + t], sizeof C[c][0]);
+          break;
+        case FCT_RTI_HSH2:
+          for (int c = 0; c < 3; c++)
+            for (int t = 0; t < 4; t++)
+              memcpy (r + (size_t)(c * 4 + t) * TILE_X, h2 ? C2[c][t] : C[c][oh + t],
+                      sizeof C[c][0]);
+          break;
+        case FCT_RTI_PTM_RGB:
+          for (int c = 0; c < 3; c++)
+            for (int i = 0; i < PTM_T; i++)
+              memcpy (r + (size_t)(c * 6 + i) * TILE_X, C[c][i], sizeof C[c][0]);
+          break;
+        case FCT_RTI_PTM_LRGB:
+          {
+            /* in double, as pixel_outputs: a = mean of the channel fits,
+             * rho_c = <a, B_c> / <a, mean B>, rescaled so max rho is 1 */
+            double den[TILE_X] = { 0 }, num[3][TILE_X] = { { 0 } }, m[TILE_X];
+            for (int i = 0; i < PTM_T; i++)
+              for (size_t x = 0; x < TILE_X; x++)
+                {
+                  double b0 = B[(size_t)i * TILE_X + x];
+                  double b1 = B[((size_t)MAX_T + (size_t)i) * TILE_X + x];
+                  double b2 = B[((size_t)2 * MAX_T + (size_t)i) * TILE_X + x];
+                  double a = ((double)C[0][i][x] + C[1][i][x] + C[2][i][x]) / 3;
+                  den[x] += a * ((b0 + b1 + b2) / 3);
+                  num[0][x] += a * b0, num[1][x] += a * b1, num[2][x] += a * b2;
+                }
+            for (size_t x = 0; x < TILE_X; x++)
               {
-                double a[PTM_T], den = 0, num[3] = { 0 }, m = 0, rho[3];
-                for (int i = 0; i < PTM_T; i++)
-                  {
-                    double by = ((double)B[(size_t)i * TILE_X + x]
-                                 + B[((size_t)MAX_T + (size_t)i) * TILE_X + x]
-                                 + B[((size_t)2 * MAX_T + (size_t)i) * TILE_X + x])
-                                / 3;
-                    a[i] = ((double)C[0][i][x] + C[1][i][x] + C[2][i][x]) / 3;
-                    den += a[i] * by;
-                    for (int c = 0; c < 3; c++)
-                      num[c] += a[i] * B[((size_t)c * MAX_T + (size_t)i) * TILE_X + x];
-                  }
+                double mx = 0;
                 for (int c = 0; c < 3; c++)
                   {
-                    rho[c] = den > 1e-30 && num[c] > 0 ? num[c] / den : 0;
-                    m = rho[c] > m ? rho[c] : m;
+                    double rho = den[x] > 1e-30 && num[c][x] > 0 ? num[c][x] / den[x] : 0;
+                    num[c][x] = rho;
+                    mx = rho > mx ? rho : mx;
                   }
-                for (int i = 0; i < PTM_T; i++)
-                  r[i] = m > 0 ? (float)(a[i] * m) : 0.0f;
-                for (int c = 0; c < 3; c++)
-                  r[6 + c] = m > 0 ? (float)(rho[c] / m) : 0.0f;
+                m[x] = mx;
               }
-              break;
-            }
+            for (int i = 0; i < PTM_T; i++)
+              for (size_t x = 0; x < TILE_X; x++)
+                {
+                  double a = ((double)C[0][i][x] + C[1][i][x] + C[2][i][x]) / 3;
+                  r[(size_t)i * TILE_X + x] = m[x] > 0 ? (float)(a * m[x]) : 0.0f;
+                }
+            for (int c = 0; c < 3; c++)
+              for (size_t x = 0; x < TILE_X; x++)
+                r[(size_t)(6 + c) * TILE_X + x] = m[x] > 0 ? (float)(num[c][x] / m[x]) : 0.0f;
+          }
+          break;
         }
-      store_rec (f, sc, rec, dst + x * (size_t)f->rec);
     }
 }
 
@@ -783,15 +703,16 @@ do_block (fct_rti_fit_t *f, int r0, int r1, int thread, fct_err_t *err)
           float *B = sc->B;
           if (!perpix)
             for (int c = 0; c < 3; c++)
-              accumulate (f, s->rgb + ((size_t)c * R + (size_t)r) * W + x0, 3 * R * W,
-                          mask ? s->used + (size_t)r * W + x0 : NULL, R * W, nx,
-                          B + (size_t)c * MAX_T * TILE_X);
+              f->acc (f, s->rgb + ((size_t)c * R + (size_t)r) * W + x0, 3 * R * W,
+                      mask ? s->used + (size_t)r * W + x0 : NULL, R * W, nx,
+                      B + (size_t)c * MAX_T * TILE_X);
           const bool fast = !perpix && !mask;
           if (fast && f->nout)
-            fast_tile (f, sc, B, nx, f->chunk + (crow * W + x0) * (size_t)f->rec);
-          if (fast && f->E == 0)
-            continue; /* nothing left per pixel */
-          for (size_t xi = 0; xi < nx; xi++)
+            fast_tile (f, B, sc->R);
+          /* per pixel: the masked and per-pixel fits, and the leave-one-out
+           * (nothing when fast without it) */
+          size_t npix = fast && f->E == 0 ? 0 : nx;
+          for (size_t xi = 0; xi < npix; xi++)
             {
               size_t x = x0 + xi;
               double Bp[3 * PTM_T] = { 0 }, Bh[3 * 9] = { 0 };
@@ -906,7 +827,8 @@ do_block (fct_rti_fit_t *f, int r0, int r1, int thread, fct_err_t *err)
               if (f->nout && !fast)
                 {
                   pixel_outputs (f, Bp, Bh, lp, lp_ok, lh, lh_ok, recbuf);
-                  store_rec (f, sc, recbuf, f->chunk + (crow * W + x) * (size_t)f->rec);
+                  for (int p = 0; p < f->rec; p++)
+                    sc->R[(size_t)p * TILE_X + xi] = recbuf[p];
                 }
               /* leave-one-out */
               for (int e = 0; e < f->E; e++)
@@ -982,6 +904,9 @@ do_block (fct_rti_fit_t *f, int r0, int r1, int thread, fct_err_t *err)
                     }
                 }
             }
+          if (f->nout)
+            f->store (sc->R, f->rec, nx, f->chunk + crow * W * (size_t)f->rec + x0 * (size_t)f->rec,
+                      sc->rlo, sc->rhi);
         }
     }
   /* SSIM on the block's 8 rows: windows of 8x8, stride 4 along x */
@@ -1019,6 +944,33 @@ do_block (fct_rti_fit_t *f, int r0, int r1, int thread, fct_err_t *err)
   return 0;
 }
 
+/* Writes rows [y, y + n) of the tile from the chunk buffer to the
+ * temporary file; called by each block's task, so that the copies into the
+ * page cache run on every thread, beside the other threads' fitting. */
+static int
+write_rows (fct_rti_fit_t *f, int y, int n, int thread, fct_err_t *err)
+{
+  double t0 = fct_rti_now ();
+  size_t row = (size_t)f->W * (size_t)f->rec * sizeof (uint16_t);
+  const char *p = (const char *)(f->chunk + (size_t)(y - f->chunk_r0) * (size_t)f->W * (size_t)f->rec);
+  size_t bytes = (size_t)n * row, done = 0;
+  off_t off = (off_t)((size_t)y * row);
+  while (done < bytes)
+    {
+      ssize_t w = pwrite (f->tfd, p + done, bytes - done, off + (off_t)done);
+      if (w < 0 && errno == EINTR)
+        continue;
+      if (w <= 0)
+        return fct_err_errno (err, w < 0 ? errno : ENOSPC,
+                              "%s: writing the RTI fit's temporary file "
+                              "failed (disk full? set TMPDIR)",
+                              f->tmp_dir);
+      done += (size_t)w;
+    }
+  f->scr[thread].t_temp_write += fct_rti_now () - t0;
+  return 0;
+}
+
 static int
 block_fn (void *ctx, size_t begin, size_t end, int thread, fct_err_t *err)
 {
@@ -1034,6 +986,8 @@ block_fn (void *ctx, size_t begin, size_t end, int thread, fct_err_t *err)
       if (r1 > limit)
         r1 = limit;
       if (do_block (f, r0, r1, thread, err) < 0)
+        return -1;
+      if (f->nout && write_rows (f, s->y0 + r0, r1 - r0, thread, err) < 0)
         return -1;
     }
   return 0;
@@ -1059,31 +1013,14 @@ sink_strip (void *ctx, const fct_strip_t *s, fct_pool_t *pool, fct_err_t *err)
       int n = s->rows - cr < CHUNK_ROWS ? s->rows - cr : CHUNK_ROWS;
       f->chunk_r0 = s->y0 + cr;
       size_t nblocks = (size_t)((n + BLOCK_ROWS - 1) / BLOCK_ROWS);
+      double ta = fct_rti_now ();
       int rc = pool ? fct_pool_for (pool, nblocks, 1, block_fn, f, err)
                     : block_fn (f, 0, nblocks, 0, err);
+      f->t_fit += fct_rti_now () - ta; /* the temporary file's writes included */
       if (rc < 0)
         return -1;
       if (f->nout)
-        {
-          size_t bytes = (size_t)n * (size_t)f->W * (size_t)f->rec * sizeof (uint16_t);
-          off_t off
-              = (off_t)((size_t)f->chunk_r0 * (size_t)f->W * (size_t)f->rec * sizeof (uint16_t));
-          const char *p = (const char *)f->chunk;
-          size_t done = 0;
-          while (done < bytes)
-            {
-              ssize_t w = pwrite (f->tfd, p + done, bytes - done, off + (off_t)done);
-              if (w < 0 && errno == EINTR)
-                continue;
-              if (w <= 0)
-                return fct_err_errno (err, errno,
-                                      "%s: writing the RTI fit's temporary file "
-                                      "failed (disk full? set TMPDIR)",
-                                      f->tmp_dir);
-              done += (size_t)w;
-            }
-          f->temp_bytes += bytes;
-        }
+        f->temp_bytes += (size_t)n * (size_t)f->W * (size_t)f->rec * sizeof (uint16_t);
     }
   f->rows_done += s->rows;
   f->s = NULL;
@@ -1129,6 +1066,9 @@ sink_end (void *ctx, const char *out_dir, fct_err_t *err)
                         f->H);
   if (f->E > 0 && f->scr)
     finish_eval (f);
+  f->t_temp_write = 0;
+  for (int t = 0; f->scr && t < f->threads; t++)
+    f->t_temp_write += f->scr[t].t_temp_write;
   int rc = f->nout > 0 ? fct_rti_fit_write (f, out_dir, err) : 0;
   if (f->tfd >= 0)
     close (f->tfd);

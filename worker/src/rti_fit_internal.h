@@ -5,8 +5,17 @@
  *
  * A temporary record per pixel holds the canonical planes (rtibasis.h) of
  * every output basis, concatenated in out_basis order, as IEEE half floats
- * (see rti_fit.c for the error bound); rows of W records, top first, at
- * offset y * W * rec * 2 in the anonymous file tfd.
+ * (see rti_fit.c for the error bound).  The file holds rows top first, row
+ * y at offset y * W * rec * 2 in the anonymous file tfd; inside a row the
+ * pixels go in tiles of TILE_X (the last one narrower), and a tile of nx
+ * pixels starting at x0 is stored plane-major at half offset x0 * rec of
+ * its row: plane p of pixel x0 + i at x0 * rec + p * nx + i.  Plane-major
+ * tiles let both passes convert 8 values per instruction.
+ *
+ * Kernels: the accumulation, the half-float store and the final
+ * quantisation have an AVX2 + FMA + F16C version (x86-64-v3, chosen at
+ * run time when the CPU has it) and a portable one; FCT_RTI_KERNEL=generic
+ * in the environment forces the portable ones (the tests compare both).
  */
 #ifndef FACTURE_RTI_FIT_INTERNAL_H
 #define FACTURE_RTI_FIT_INTERNAL_H
@@ -25,6 +34,7 @@
 #define PTM_T 6
 #define MAX_T 15 /* PTM 6 + HSH 9 */
 #define MAX_OUT 3
+#define MAX_REC 54 /* planes of a record: HSH3 27 + PTM-LRGB 9 + PTM-RGB 18 */
 #define HALF_CLAMP 65000.0f
 
 /* --- IEEE 754 binary16, round to nearest even --- */
@@ -98,11 +108,27 @@ typedef struct
 typedef struct
 {
   float *B;     /* [3][MAX_T][TILE_X] */
+  float *R;     /* [rec][TILE_X]: one tile's records, plane-major, before the store */
   double *wpix; /* per-pixel light weights [K][MAX_T] (per-pixel path) */
   float *luma;  /* [E][FCT_RTI_BASES + 1][BLOCK_ROWS][W] */
-  fct_rti_quant_t quant[MAX_OUT];
+  float rlo[MAX_REC], rhi[MAX_REC]; /* range of the stored values of each record plane */
   eval_acc_t *acc;
+  double t_temp_write; /* this thread's seconds in pwrite */
 } scratch_t;
+
+/* Stores the planes of one tile (R: [rec][TILE_X] floats, nx pixels) as
+ * halves into dst ([rec][nx]), clamped to +-HALF_CLAMP, and widens lo/hi
+ * ([rec]) to the stored values (non-finite ones skipped). */
+typedef void (*store_fn) (const float *R, int rec, size_t nx, uint16_t *dst, float *lo, float *hi);
+/* B[t][x] (t < Tpad, x < nx; B rows TILE_X apart) = sum_k A[k][t] I_k[x]
+ * (times the 0/1 mask u when u0 is not NULL). */
+typedef void (*acc_fn) (const struct fct_rti_fit *f, const float *I0, size_t kstride,
+                        const uint8_t *u0, size_t ustride, size_t nx, float *B);
+/* Quantised bytes of one plane of one tile: src nx halves, out[i * P]
+ * = the byte of value i with inv = 255 / scale, bias (fct_rti_quantise's
+ * arithmetic, rounding to nearest even, clamped to 0..255, NaN to 0). */
+typedef void (*quant_fn) (const uint16_t *src, size_t nx, float bias, float inv, uint8_t *out,
+                          size_t P);
 
 struct fct_rti_fit
 {
@@ -115,7 +141,12 @@ struct fct_rti_fit
   bool need_ptm, need_hsh;
   int Th, off_h, Tall;
   float *A;  /* [K][Tall] */
-  float *Av; /* [K][Tall][4]: A broadcast for the SIMD kernel (16-byte aligned) */
+  float *A5; /* [K][Tpad]: A with zero columns up to a multiple of 5 terms (AVX2 kernel) */
+  int Tpad;
+  bool simd; /* the AVX2 kernels are used */
+  acc_fn acc;
+  store_fn store;
+  quant_fn quant;
   double Mp[PTM_T * PTM_T], Mh[81], Lp[PTM_T * PTM_T], Lh[81];
   bool Lp_ok, Lh_ok;
   float Pinv[PTM_T * PTM_T], Hinv[81], Hinv2[16]; /* inverses (fast path), Hinv is Th x Th */
@@ -140,6 +171,11 @@ struct fct_rti_fit
   scratch_t *scr;
   /* report */
   double seconds;
+  /* seconds by stage: fitting the strips (wall, pool), writing the
+   * temporary file (summed over the threads); in end: reading it back
+   * (wall), quantising, the .rti/.ptm writers, the web RTI writers (JPEG
+   * encoding; these three summed over the threads), closing (wall) */
+  double t_fit, t_temp_write, t_temp_read, t_quant, t_files, t_web, t_close;
   char files[6][64];
   int nfiles;
   /* the strip being processed (valid during strip()) */
@@ -160,5 +196,8 @@ fct_rti_now (void)
  * in dir (f->o.out_dir first), then writes the viewer pages.  Each file is
  * written under a temporary name and renamed when complete. */
 int fct_rti_fit_write (fct_rti_fit_t *f, const char *out_dir, fct_err_t *err);
+
+/* Sets f->acc, f->store, f->quant and f->simd (rti_kernels.c). */
+void fct_rti_kernels_pick (fct_rti_fit_t *f);
 
 #endif

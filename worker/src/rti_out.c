@@ -20,6 +20,7 @@
 #include "facture/alloc.h"
 #include "facture/fs.h"
 #include "facture/hsh.h"
+#include "facture/pool.h"
 #include "facture/ptm.h"
 #include "facture/webrti.h"
 #include "rti_fit_internal.h"
@@ -34,6 +35,120 @@ out_name (const fct_rti_fit_t *f, fct_rti_basis_t b)
   return "tile.ptm";
 }
 
+/* One stream of output bytes: a file writer, or one plane file of a web RTI. */
+typedef struct
+{
+  int o;    /* output basis (index into f->out_basis) */
+  int kind; /* 0 .rti, 1 .ptm, 2 web plane file */
+  int k;    /* web: plane file */
+} stream_t;
+
+enum { MAX_STREAMS = MAX_OUT * 2 + 9 + 3 };
+
+typedef struct
+{
+  fct_rti_fit_t *f;
+  int y0, n; /* the chunk's rows */
+  uint8_t *bytes[MAX_OUT];
+  float inv[MAX_OUT][FCT_RTI_MAX_PLANES];
+  fct_hsh_writer_t *hw;
+  fct_ptm_writer_t *pw[2];
+  fct_webrti_writer_t *ww[2];
+  stream_t st[MAX_STREAMS];
+  int nst;
+  double t_quant, t_files, t_web; /* per stage, summed over the threads */
+  double t_th[64][3];
+} out_t;
+
+/* Rows [begin, end) of the chunk: halves to each output's bytes. */
+static int
+quant_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
+{
+  out_t *c = vctx;
+  fct_rti_fit_t *f = c->f;
+  double t0 = fct_rti_now ();
+  const size_t W = (size_t)f->W, rec = (size_t)f->rec;
+  for (size_t r = begin; r < end; r++)
+    {
+      const uint16_t *row = f->chunk + r * W * rec;
+      for (size_t x0 = 0; x0 < W; x0 += TILE_X)
+        {
+          size_t nx = W - x0 < TILE_X ? W - x0 : TILE_X;
+          const uint16_t *tile = row + x0 * rec;
+          for (int o = 0; o < f->nout; o++)
+            {
+              size_t P = (size_t)fct_rti_planes (f->out_basis[o]);
+              uint8_t *dst = c->bytes[o] + (r * W + x0) * P;
+              for (size_t q = 0; q < P; q++)
+                f->quant (tile + ((size_t)f->out_off[o] + q) * nx, nx, f->out_hdr[o].bias[q],
+                          c->inv[o][q], dst + q, P);
+            }
+        }
+    }
+  if (thread < 64)
+    c->t_th[thread][0] += fct_rti_now () - t0;
+  (void)err;
+  return 0;
+}
+
+/* Streams [begin, end): each writer (or web plane file) takes the chunk. */
+static int
+stream_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
+{
+  out_t *c = vctx;
+  for (size_t j = begin; j < end; j++)
+    {
+      const stream_t *s = &c->st[j];
+      double t0 = fct_rti_now ();
+      const uint8_t *px = c->bytes[s->o];
+      fct_rti_basis_t b = c->f->out_basis[s->o];
+      int rc;
+      if (s->kind == 0)
+        rc = fct_hsh_writer_rows (c->hw, c->y0, c->n, px, err);
+      else if (s->kind == 1)
+        rc = fct_ptm_writer_rows (c->pw[b == FCT_RTI_PTM_RGB], c->y0, c->n, px, err);
+      else
+        rc = fct_webrti_writer_file_rows (c->ww[b == FCT_RTI_PTM_LRGB], s->k, c->y0, c->n, px, err);
+      if (rc < 0)
+        return -1;
+      if (thread < 64)
+        c->t_th[thread][s->kind == 2 ? 2 : 1] += fct_rti_now () - t0;
+    }
+  return 0;
+}
+
+/* Closes (fsync, rename) the writers in parallel: item 0 the .rti, 1-2 the
+ * PTMs, 3-4 the web RTIs (their planes, info.json and viewer page). */
+typedef struct
+{
+  out_t *c;
+  const char *dir;
+} close_t;
+
+static int
+close_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
+{
+  close_t *cl = vctx;
+  out_t *c = cl->c;
+  for (size_t j = begin; j < end; j++)
+    {
+      if (j == 0 && c->hw && fct_hsh_writer_close (&c->hw, err) < 0)
+        return -1;
+      if ((j == 1 || j == 2) && c->pw[j - 1] && fct_ptm_writer_close (&c->pw[j - 1], err) < 0)
+        return -1;
+      if ((j == 3 || j == 4) && c->ww[j - 3])
+        {
+          char path[FCT_PATH_MAX + 64];
+          snprintf (path, sizeof path, "%s/%s", cl->dir, j == 4 ? "web-ptm" : "web-hsh");
+          if (fct_webrti_writer_close (&c->ww[j - 3], err) < 0
+              || fct_rti_write_viewer (path, err) < 0)
+            return -1;
+        }
+    }
+  (void)thread;
+  return 0;
+}
+
 int
 fct_rti_fit_write (fct_rti_fit_t *f, const char *out_dir, fct_err_t *err)
 {
@@ -42,63 +157,76 @@ fct_rti_fit_write (fct_rti_fit_t *f, const char *out_dir, fct_err_t *err)
     return fct_err_set (err, FCT_EINVAL, "RTI fit: no output folder");
   if (fct_mkdir_p (dir, err) < 0)
     return -1;
-  /* ranges */
+  /* ranges: the stored values' min/max of every thread */
   for (int o = 0; o < f->nout; o++)
     {
       fct_rti_quant_t q;
       fct_rti_quant_init (&q, f->out_basis[o]);
+      int P = fct_rti_planes (f->out_basis[o]);
       for (int t = 0; t < f->threads; t++)
-        fct_rti_quant_merge (&q, &f->scr[t].quant[o]);
+        {
+          fct_rti_quant_t qt;
+          fct_rti_quant_init (&qt, f->out_basis[o]);
+          for (int p = 0; p < P; p++)
+            if (f->scr[t].rlo[f->out_off[o] + p] <= f->scr[t].rhi[f->out_off[o] + p])
+              qt.lo[p] = f->scr[t].rlo[f->out_off[o] + p], qt.hi[p] = f->scr[t].rhi[f->out_off[o] + p];
+          fct_rti_quant_merge (&q, &qt);
+        }
       fct_rti_t *h = &f->out_hdr[o];
       memset (h, 0, sizeof *h);
       h->width = f->W, h->height = f->H;
       fct_rti_quant_finish (&q, h);
       h->transfer = FCT_RTI_TRANSFER_LINEAR; /* fitted on the linear stack */
     }
-  fct_hsh_writer_t *hw = NULL;
-  fct_ptm_writer_t *pw[2] = { NULL, NULL };
-  fct_webrti_writer_t *ww[2] = { NULL, NULL };
+  out_t *c = calloc (1, sizeof *c);
+  if (!c)
+    return fct_err_set (err, FCT_ENOMEM, "RTI fit: out of memory");
+  c->f = f;
+  fct_pool_t *pool = NULL;
   int rc = -1;
-  float *vals = NULL;
-  uint8_t *bytes[MAX_OUT] = { NULL, NULL, NULL };
   f->nfiles = 0;
+  if (fct_pool_new (f->threads, &pool, err) < 0)
+    goto fail;
   for (int o = 0; o < f->nout; o++)
     {
       fct_rti_basis_t b = f->out_basis[o];
+      const fct_rti_t *h = &f->out_hdr[o];
+      for (int p = 0; p < h->nplanes; p++) /* as fct_rti_quantise */
+        c->inv[o][p] = h->scale[p] != 0 ? 255.0f / h->scale[p] : 0.0f;
       char path[FCT_PATH_MAX + 64];
       snprintf (path, sizeof path, "%s/%s", dir, out_name (f, b));
-      bytes[o] = fct_alloc_array ((size_t)CHUNK_ROWS * (size_t)f->W, (size_t)fct_rti_planes (b),
-                                  "RTI output rows", err);
-      if (!bytes[o])
+      c->bytes[o] = fct_alloc_array ((size_t)CHUNK_ROWS * (size_t)f->W, (size_t)fct_rti_planes (b),
+                                     "RTI output rows", err);
+      if (!c->bytes[o])
         goto fail;
       if (b == FCT_RTI_HSH2 || b == FCT_RTI_HSH3)
         {
-          if (fct_hsh_writer_open (path, &f->out_hdr[o], &hw, err) < 0)
+          if (fct_hsh_writer_open (path, h, &c->hw, err) < 0)
             goto fail;
+          c->st[c->nst++] = (stream_t){ o, 0, 0 };
         }
-      else if (fct_ptm_writer_open (path, &f->out_hdr[o], &pw[b == FCT_RTI_PTM_RGB], err) < 0)
-        goto fail;
+      else
+        {
+          if (fct_ptm_writer_open (path, h, &c->pw[b == FCT_RTI_PTM_RGB], err) < 0)
+            goto fail;
+          c->st[c->nst++] = (stream_t){ o, 1, 0 };
+        }
       snprintf (f->files[f->nfiles++], sizeof f->files[0], "%s", out_name (f, b));
       if (f->o.web && b != FCT_RTI_PTM_RGB)
         {
           bool isw = b == FCT_RTI_PTM_LRGB;
           snprintf (path, sizeof path, "%s/%s", dir, isw ? "web-ptm" : "web-hsh");
-          if (fct_webrti_writer_open (path, &f->out_hdr[o], f->o.web_quality, f->dirs, f->K,
-                                      &ww[isw], err)
+          if (fct_webrti_writer_open (path, h, f->o.web_quality, f->dirs, f->K, &c->ww[isw], err)
               < 0)
             goto fail;
+          for (int k = 0; k < fct_webrti_writer_files (c->ww[isw]); k++)
+            c->st[c->nst++] = (stream_t){ o, 2, k };
           snprintf (f->files[f->nfiles++], sizeof f->files[0], "%s/", isw ? "web-ptm" : "web-hsh");
         }
     }
-  int maxp = 0; /* vals holds one basis at a time */
-  for (int o = 0; o < f->nout; o++)
-    maxp = fct_rti_planes (f->out_basis[o]) > maxp ? fct_rti_planes (f->out_basis[o]) : maxp;
-  vals = fct_alloc_array ((size_t)CHUNK_ROWS * (size_t)f->W, (size_t)maxp * sizeof (float),
-                          "RTI dequantised rows", err);
-  if (!vals)
-    goto fail;
   for (int y0 = 0; y0 < f->H; y0 += CHUNK_ROWS)
     {
+      double t0 = fct_rti_now ();
       int n = f->H - y0 < CHUNK_ROWS ? f->H - y0 : CHUNK_ROWS;
       size_t npx = (size_t)n * (size_t)f->W;
       size_t nbytes = npx * (size_t)f->rec * sizeof (uint16_t);
@@ -112,52 +240,36 @@ fct_rti_fit_write (fct_rti_fit_t *f, const char *out_dir, fct_err_t *err)
             continue;
           if (r <= 0)
             {
-              fct_err_errno (err, errno, "reading the RTI fit's temporary file failed");
+              fct_err_errno (err, r < 0 ? errno : EIO,
+                             "reading the RTI fit's temporary file failed");
               goto fail;
             }
           done += (size_t)r;
         }
-      for (int o = 0; o < f->nout; o++)
-        {
-          fct_rti_basis_t b = f->out_basis[o];
-          int P = fct_rti_planes (b);
-          for (size_t i = 0; i < npx; i++)
-            for (int q = 0; q < P; q++)
-              vals[i * (size_t)P + (size_t)q]
-                  = h2f (f->chunk[i * (size_t)f->rec + (size_t)(f->out_off[o] + q)]);
-          fct_rti_quantise (&f->out_hdr[o], vals, npx, bytes[o]);
-          int r2;
-          if (b == FCT_RTI_HSH2 || b == FCT_RTI_HSH3)
-            r2 = fct_hsh_writer_rows (hw, y0, n, bytes[o], err);
-          else
-            r2 = fct_ptm_writer_rows (pw[b == FCT_RTI_PTM_RGB], y0, n, bytes[o], err);
-          if (r2 == 0 && f->o.web && b != FCT_RTI_PTM_RGB)
-            r2 = fct_webrti_writer_rows (ww[b == FCT_RTI_PTM_LRGB], y0, n, bytes[o], err);
-          if (r2 < 0)
-            goto fail;
-        }
+      f->t_temp_read += fct_rti_now () - t0;
+      c->y0 = y0, c->n = n;
+      if (fct_pool_for (pool, (size_t)n, 1, quant_task, c, err) < 0
+          || fct_pool_for (pool, (size_t)c->nst, 1, stream_task, c, err) < 0)
+        goto fail;
     }
-  if (hw && fct_hsh_writer_close (&hw, err) < 0)
-    goto fail;
-  for (int i = 0; i < 2; i++)
-    if (pw[i] && fct_ptm_writer_close (&pw[i], err) < 0)
+  {
+    close_t cl = { c, dir };
+    double t0 = fct_rti_now ();
+    if (fct_pool_for (pool, 5, 1, close_task, &cl, err) < 0)
       goto fail;
-  for (int i = 0; i < 2; i++)
-    if (ww[i])
-      {
-        char path[FCT_PATH_MAX + 64];
-        snprintf (path, sizeof path, "%s/%s", dir, i ? "web-ptm" : "web-hsh");
-        if (fct_webrti_writer_close (&ww[i], err) < 0 || fct_rti_write_viewer (path, err) < 0)
-          goto fail;
-      }
+    f->t_close += fct_rti_now () - t0;
+  }
   rc = 0;
 fail:
-  fct_hsh_writer_destroy (&hw);
+  for (int t = 0; t < 64; t++)
+    f->t_quant += c->t_th[t][0], f->t_files += c->t_th[t][1], f->t_web += c->t_th[t][2];
+  fct_hsh_writer_destroy (&c->hw);
   for (int i = 0; i < 2; i++)
-    fct_ptm_writer_destroy (&pw[i]), fct_webrti_writer_destroy (&ww[i]);
+    fct_ptm_writer_destroy (&c->pw[i]), fct_webrti_writer_destroy (&c->ww[i]);
   for (int o = 0; o < MAX_OUT; o++)
-    free (bytes[o]);
-  free (vals);
+    free (c->bytes[o]);
+  free (c);
+  fct_pool_destroy (&pool);
   return rc;
 }
 
@@ -176,6 +288,16 @@ fct_rti_fit_report (const fct_rti_fit_t *f, fct_jw_t *w)
   fct_jw_key (w, "lights"), fct_jw_int (w, (long long)f->K);
   fct_jw_key (w, "seconds"), fct_jw_number (w, f->seconds);
   fct_jw_key (w, "temp_bytes"), fct_jw_int (w, (long long)f->temp_bytes);
+  fct_jw_key (w, "time_s");
+  fct_jw_object_begin (w);
+  fct_jw_key (w, "fit"), fct_jw_number (w, f->t_fit);
+  fct_jw_key (w, "temp_write"), fct_jw_number (w, f->t_temp_write);
+  fct_jw_key (w, "temp_read"), fct_jw_number (w, f->t_temp_read);
+  fct_jw_key (w, "quantise"), fct_jw_number (w, f->t_quant);
+  fct_jw_key (w, "rti_ptm_files"), fct_jw_number (w, f->t_files);
+  fct_jw_key (w, "web"), fct_jw_number (w, f->t_web);
+  fct_jw_key (w, "close"), fct_jw_number (w, f->t_close);
+  fct_jw_object_end (w);
   fct_jw_key (w, "quantisation");
   fct_jw_object_begin (w);
   for (int o = 0; o < f->nout; o++)

@@ -59,6 +59,13 @@ int fct_webrti_writer_open (const char *dir, const fct_rti_t *hdr, int quality,
 /* Canonical bytes of rows [y0, y0 + rows), top first, in order. */
 int fct_webrti_writer_rows (fct_webrti_writer_t *w, int y0, int rows, const uint8_t *px,
                             fct_err_t *err);
+/* The same for plane file k only (0 .. fct_webrti_writer_files - 1): the
+ * files are independent JPEG encoders, so different k may be fed from
+ * different threads at the same time (one thread per k at a time); each
+ * file takes its rows in order.  fct_webrti_writer_rows = every k. */
+int fct_webrti_writer_files (const fct_webrti_writer_t *w);
+int fct_webrti_writer_file_rows (fct_webrti_writer_t *w, int k, int y0, int rows,
+                                 const uint8_t *px, fct_err_t *err);
 int fct_webrti_writer_close (fct_webrti_writer_t **w_p, fct_err_t *err);
 /* Abandons: removes the planes written so far.  Accepts NULL. */
 void fct_webrti_writer_destroy (fct_webrti_writer_t **w_p);

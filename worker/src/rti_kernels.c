@@ -1,0 +1,304 @@
+/* rti_kernels.c: the three inner loops of the RTI fit (rti_fit_internal.h)
+ * in two versions, portable C and AVX2 + FMA + F16C (x86-64-v3), picked
+ * once per fit by fct_rti_kernels_pick from what the CPU reports.
+ *
+ *   accumulate  B = A' I over the K lights for the pixels of a tile: the
+ *               bulk of the fit (~4 000 multiply-adds per pixel for HSH3 +
+ *               PTM with 90 lights).  AVX2: 16 pixels (two vectors) by 5
+ *               terms in 10 accumulators, one pass over the lights per
+ *               group of 5 terms (the weights are padded with zero columns
+ *               to a multiple of 5, f->A5); the tile's samples (90 cache
+ *               lines per channel) stay in L1 between the passes.  The
+ *               portable version: 4 pixels by all terms (SSE width).
+ *   store       a tile's planes to half floats plus the running min/max of
+ *               what is stored.  F16C converts 8 values per instruction;
+ *               both versions round to nearest even, so they store the same
+ *               bits for the same input.
+ *   quantise    halves of one plane to the format's bytes with the same
+ *               float arithmetic as fct_rti_quantise (rtibasis.h):
+ *               (v - bias) * inv rounded to nearest even, clamped 0..255,
+ *               NaN to 0.  Both versions give the same bytes.
+ * The accumulations differ only by rounding (FMA, order of the sums): a
+ * few units in the last place of float, far below the half store's 2^-12.
+ *
+ * Why run-time dispatch and not target_clones: the sanitizer runtimes
+ * cannot run an ifunc resolver at start-up (see normals.c); a call through
+ * a pointer chosen after main has started works in every build.
+ */
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "rti_fit_internal.h"
+
+#if defined(__x86_64__) && defined(__GNUC__)
+#define RTI_X86 1
+#include <immintrin.h>
+#define AVX2 __attribute__ ((target ("avx2,fma,f16c")))
+#else
+#define RTI_X86 0
+#endif
+
+/* --- portable versions --- */
+
+typedef float v4sf __attribute__ ((vector_size (16)));
+
+static inline __attribute__ ((always_inline)) void
+acc_kernel (const int T, const float *restrict A, size_t K, const float *I0, size_t kstride,
+            const uint8_t *u0, size_t ustride, size_t nx, float *restrict B)
+{
+  size_t x = 0;
+  for (; x + 4 <= nx; x += 4)
+    {
+      v4sf acc[MAX_T];
+      for (int t = 0; t < T; t++)
+        acc[t] = (v4sf){ 0, 0, 0, 0 };
+      for (size_t k = 0; k < K; k++)
+        {
+          v4sf v;
+          const float *pk = I0 + k * kstride + x;
+          __builtin_prefetch (pk + 16);
+          memcpy (&v, pk, sizeof v);
+          if (u0)
+            {
+              const uint8_t *u = u0 + k * ustride + x;
+              v4sf m = { u[0] ? 1.0f : 0.0f, u[1] ? 1.0f : 0.0f, u[2] ? 1.0f : 0.0f,
+                         u[3] ? 1.0f : 0.0f };
+              v *= m;
+            }
+          const float *a = A + k * (size_t)T;
+          for (int t = 0; t < T; t++)
+            acc[t] += a[t] * v;
+        }
+      for (int t = 0; t < T; t++)
+        memcpy (B + (size_t)t * TILE_X + x, &acc[t], sizeof acc[t]);
+    }
+  for (; x < nx; x++) /* the tail, one pixel at a time */
+    {
+      float acc[MAX_T] = { 0 };
+      for (size_t k = 0; k < K; k++)
+        {
+          float v = I0[k * kstride + x];
+          if (u0 && !u0[k * ustride + x])
+            continue;
+          for (int t = 0; t < T; t++)
+            acc[t] += A[k * (size_t)T + (size_t)t] * v;
+        }
+      for (int t = 0; t < T; t++)
+        B[(size_t)t * TILE_X + x] = acc[t];
+    }
+}
+
+static void
+acc_generic (const fct_rti_fit_t *f, const float *I0, size_t kstride, const uint8_t *u0,
+             size_t ustride, size_t nx, float *B)
+{
+  switch (f->Tall)
+    {
+#define ACC_CASE(T)                                                                                \
+  case T:                                                                                          \
+    if (u0)                                                                                        \
+      acc_kernel (T, f->A, f->K, I0, kstride, u0, ustride, nx, B);                                 \
+    else                                                                                           \
+      acc_kernel (T, f->A, f->K, I0, kstride, NULL, ustride, nx, B);                               \
+    break;
+      ACC_CASE (4)
+      ACC_CASE (6)
+      ACC_CASE (9)
+      ACC_CASE (10)
+      ACC_CASE (15)
+#undef ACC_CASE
+    default:
+      acc_kernel (f->Tall, f->A, f->K, I0, kstride, u0, ustride, nx, B);
+    }
+}
+
+static inline float
+clamp_half (float v)
+{
+  return v > HALF_CLAMP ? HALF_CLAMP : (v < -HALF_CLAMP ? -HALF_CLAMP : v);
+}
+
+static void
+store_generic (const float *R, int rec, size_t nx, uint16_t *dst, float *lo, float *hi)
+{
+  for (int p = 0; p < rec; p++)
+    {
+      const float *r = R + (size_t)p * TILE_X;
+      uint16_t *d = dst + (size_t)p * nx;
+      float l = lo[p], h = hi[p];
+      for (size_t i = 0; i < nx; i++)
+        {
+          d[i] = f2h (clamp_half (r[i]));
+          float s = h2f (d[i]); /* the ranges follow what is stored */
+          l = s < l ? s : l;    /* NaN compares false: skipped */
+          h = s > h ? s : h;
+        }
+      lo[p] = l, hi[p] = h;
+    }
+}
+
+static inline uint8_t
+quant_byte (float v, float bias, float inv)
+{
+  float q = (v - bias) * inv;
+  return !(q > 0) ? 0 : (q >= 255 ? 255 : (uint8_t)lrintf (q));
+}
+
+static void
+quant_generic (const uint16_t *src, size_t nx, float bias, float inv, uint8_t *out, size_t P)
+{
+  for (size_t i = 0; i < nx; i++)
+    out[i * P] = quant_byte (h2f (src[i]), bias, inv);
+}
+
+/* --- AVX2 + FMA + F16C --- */
+
+#if RTI_X86
+
+/* 16 pixels x 5 terms (G = 5 term groups), see the file comment. */
+AVX2 static void
+acc_avx2 (const fct_rti_fit_t *f, const float *I0, size_t kstride, const uint8_t *u0,
+          size_t ustride, size_t nx, float *B)
+{
+  const size_t K = f->K, Tp = (size_t)f->Tpad;
+  const float *A5 = f->A5;
+  size_t x = 0;
+  for (; x + 16 <= nx; x += 16)
+    for (size_t t0 = 0; t0 < Tp; t0 += 5)
+      {
+        __m256 a0 = _mm256_setzero_ps (), a1 = a0, a2 = a0, a3 = a0, a4 = a0;
+        __m256 b0 = a0, b1 = a0, b2 = a0, b3 = a0, b4 = a0;
+        const float *pk = I0 + x;
+        const float *ak = A5 + t0;
+        const uint8_t *uk = u0 ? u0 + x : NULL;
+        for (size_t k = 0; k < K; k++, pk += kstride, ak += Tp)
+          {
+            if (t0 == 0)
+              _mm_prefetch ((const char *)(pk + 16), _MM_HINT_T0); /* the next tile's line */
+            __m256 v0 = _mm256_loadu_ps (pk), v1 = _mm256_loadu_ps (pk + 8);
+            if (uk)
+              {
+                __m128i u = _mm_loadu_si128 ((const __m128i *)uk);
+                __m256i m0 = _mm256_cmpgt_epi32 (_mm256_cvtepu8_epi32 (u), _mm256_setzero_si256 ());
+                __m256i m1 = _mm256_cmpgt_epi32 (_mm256_cvtepu8_epi32 (_mm_srli_si128 (u, 8)),
+                                                 _mm256_setzero_si256 ());
+                v0 = _mm256_and_ps (v0, _mm256_castsi256_ps (m0));
+                v1 = _mm256_and_ps (v1, _mm256_castsi256_ps (m1));
+                uk += ustride;
+              }
+            __m256 w;
+            w = _mm256_broadcast_ss (ak + 0);
+            a0 = _mm256_fmadd_ps (w, v0, a0), b0 = _mm256_fmadd_ps (w, v1, b0);
+            w = _mm256_broadcast_ss (ak + 1);
+            a1 = _mm256_fmadd_ps (w, v0, a1), b1 = _mm256_fmadd_ps (w, v1, b1);
+            w = _mm256_broadcast_ss (ak + 2);
+            a2 = _mm256_fmadd_ps (w, v0, a2), b2 = _mm256_fmadd_ps (w, v1, b2);
+            w = _mm256_broadcast_ss (ak + 3);
+            a3 = _mm256_fmadd_ps (w, v0, a3), b3 = _mm256_fmadd_ps (w, v1, b3);
+            w = _mm256_broadcast_ss (ak + 4);
+            a4 = _mm256_fmadd_ps (w, v0, a4), b4 = _mm256_fmadd_ps (w, v1, b4);
+          }
+        float *o = B + t0 * TILE_X + x;
+        _mm256_storeu_ps (o, a0), _mm256_storeu_ps (o + 8, b0);
+        _mm256_storeu_ps (o + TILE_X, a1), _mm256_storeu_ps (o + TILE_X + 8, b1);
+        _mm256_storeu_ps (o + 2 * TILE_X, a2), _mm256_storeu_ps (o + 2 * TILE_X + 8, b2);
+        _mm256_storeu_ps (o + 3 * TILE_X, a3), _mm256_storeu_ps (o + 3 * TILE_X + 8, b3);
+        _mm256_storeu_ps (o + 4 * TILE_X, a4), _mm256_storeu_ps (o + 4 * TILE_X + 8, b4);
+      }
+  for (; x < nx; x++) /* the tail, one pixel at a time */
+    {
+      float acc[15] = { 0 };
+      for (size_t k = 0; k < K; k++)
+        {
+          if (u0 && !u0[k * ustride + x])
+            continue;
+          float v = I0[k * kstride + x];
+          for (size_t t = 0; t < Tp; t++)
+            acc[t] += A5[k * Tp + t] * v;
+        }
+      for (size_t t = 0; t < Tp; t++)
+        B[t * TILE_X + x] = acc[t];
+    }
+}
+
+AVX2 static void
+store_avx2 (const float *R, int rec, size_t nx, uint16_t *dst, float *lo, float *hi)
+{
+  const __m256 cmax = _mm256_set1_ps (HALF_CLAMP), cmin = _mm256_set1_ps (-HALF_CLAMP);
+  for (int p = 0; p < rec; p++)
+    {
+      const float *r = R + (size_t)p * TILE_X;
+      uint16_t *d = dst + (size_t)p * nx;
+      /* min/max (a, b) return b when either is NaN: NaN passes the clamp
+       * (as in the portable clamp) and is skipped by the ranges */
+      __m256 l = _mm256_set1_ps (lo[p]), h = _mm256_set1_ps (hi[p]);
+      size_t i = 0;
+      for (; i + 8 <= nx; i += 8)
+        {
+          __m256 v = _mm256_max_ps (cmin, _mm256_min_ps (cmax, _mm256_loadu_ps (r + i)));
+          __m128i hv = _mm256_cvtps_ph (v, _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
+          _mm_storeu_si128 ((__m128i *)(d + i), hv);
+          __m256 s = _mm256_cvtph_ps (hv);
+          l = _mm256_min_ps (s, l);
+          h = _mm256_max_ps (s, h);
+        }
+      float lv[8], hv8[8];
+      _mm256_storeu_ps (lv, l), _mm256_storeu_ps (hv8, h);
+      float lm = lv[0], hm = hv8[0];
+      for (int j = 1; j < 8; j++)
+        lm = lv[j] < lm ? lv[j] : lm, hm = hv8[j] > hm ? hv8[j] : hm;
+      for (; i < nx; i++)
+        {
+          d[i] = f2h (clamp_half (r[i]));
+          float s = h2f (d[i]);
+          lm = s < lm ? s : lm;
+          hm = s > hm ? s : hm;
+        }
+      lo[p] = lm, hi[p] = hm;
+    }
+}
+
+AVX2 static void
+quant_avx2 (const uint16_t *src, size_t nx, float bias, float inv, uint8_t *out, size_t P)
+{
+  const __m256 vb = _mm256_set1_ps (bias), vi = _mm256_set1_ps (inv);
+  const __m256 zero = _mm256_setzero_ps (), top = _mm256_set1_ps (255.0f);
+  size_t i = 0;
+  for (; i + 8 <= nx; i += 8)
+    {
+      __m256 v = _mm256_cvtph_ps (_mm_loadu_si128 ((const __m128i *)(src + i)));
+      __m256 q = _mm256_mul_ps (_mm256_sub_ps (v, vb), vi);
+      q = _mm256_max_ps (q, zero); /* NaN -> 0 (max returns the second operand) */
+      q = _mm256_min_ps (q, top);
+      __m256i c = _mm256_cvtps_epi32 (q); /* rounds to nearest even, as lrintf */
+      int cc[8];
+      _mm256_storeu_si256 ((__m256i *)cc, c);
+      for (int j = 0; j < 8; j++)
+        out[(i + (size_t)j) * P] = (uint8_t)cc[j];
+    }
+  for (; i < nx; i++)
+    out[i * P] = quant_byte (h2f (src[i]), bias, inv);
+}
+
+#endif
+
+void
+fct_rti_kernels_pick (fct_rti_fit_t *f)
+{
+  const char *e = getenv ("FCT_RTI_KERNEL");
+  bool generic = e && !strcmp (e, "generic");
+  f->simd = false;
+  f->acc = acc_generic, f->store = store_generic, f->quant = quant_generic;
+#if RTI_X86
+  __builtin_cpu_init ();
+  if (!generic && __builtin_cpu_supports ("avx2") && __builtin_cpu_supports ("fma")
+      && __builtin_cpu_supports ("f16c"))
+    {
+      f->simd = true;
+      f->acc = acc_avx2, f->store = store_avx2, f->quant = quant_avx2;
+    }
+#else
+  (void)generic;
+#endif
+}
