@@ -13,3 +13,12 @@ target_link_libraries(fit_tile PRIVATE fct_common)
 add_dependencies(fit_tile facture)
 fct_add_test(NAME bench.fit_tile_smoke LABELS slow
   COMMAND fit_tile --size 160x107 TIMEOUT 120)
+
+# write_maps (write): the CPU of writing a fit's eleven maps with the last
+# session's settings (EXR PIZ, libpng level 3) against the fit's current
+# ones, side by side; a small smoke run under `slow` keeps it working.
+pkg_check_modules(PNG REQUIRED IMPORTED_TARGET libpng)
+add_executable(write_maps write_maps.c)
+target_link_libraries(write_maps PRIVATE fct_common PkgConfig::PNG m)
+fct_add_test(NAME bench.write_maps_smoke LABELS slow
+  COMMAND write_maps --size 200x150 TIMEOUT 60)

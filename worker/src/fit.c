@@ -13,7 +13,7 @@
  *   stack strip  K R W (3 floats + 1 float + 1 byte) = 17 K R W bytes
  *   directions   12 K R W bytes (per-pixel only)
  *   read buffers T (R + 2) W 12 bytes; fit scratch T K 1 KiB
- *   strip maps   14 floats R W; normal map 12 W H bytes
+ *   strip maps   17 floats R W; normal map 12 W H bytes
  * With K = 90, W = 4896, R = 64: 480 MB of strip and 190 MB of map.
  *
  * Light matching: images are the tile's image files in sorted order.  When
@@ -34,7 +34,6 @@
 #include <unistd.h>
 
 #include "facture/alloc.h"
-#include "facture/color.h"
 #include "facture/dome.h"
 #include "facture/flatfield.h"
 #include "facture/flatten.h"
@@ -106,7 +105,7 @@ typedef struct {
   size_t strip_bytes;
   float *rgb, *lum, *dirs;
   uint8_t *used;
-  float *s_norm, *s_alb, *s_med, *s_sres, *s_smax, *s_res, *enc, *enc_med, *enc_spec;
+  float *s_norm, *s_alb, *s_med, *s_sres, *s_smax, *s_res, *enc;
   float *normal_map;
   float **scratch;
   fct_ps_stats_t *stats; /* per thread */
@@ -437,8 +436,6 @@ setup_buffers (fit_t *F, fct_err_t *err)
       || !(F->s_med = fct_alloc_array (plane, 3 * sizeof (float), "strip maps", err))
       || !(F->s_res = fct_alloc_array (plane, 3 * sizeof (float), "strip maps", err))
       || !(F->enc = fct_alloc_array (plane, 3 * sizeof (float), "strip maps", err))
-      || !(F->enc_med = fct_alloc_array (plane, 3 * sizeof (float), "strip maps", err))
-      || !(F->enc_spec = fct_alloc_array (plane, sizeof (float), "strip maps", err))
       || !(F->s_sres = fct_alloc_array (plane, sizeof (float), "strip maps", err))
       || !(F->s_smax = fct_alloc_array (plane, sizeof (float), "strip maps", err)))
     return -1;
@@ -457,6 +454,31 @@ setup_buffers (fit_t *F, fct_err_t *err)
   return 0;
 }
 
+/* How each map is stored (docs/image-io.md has the measurements behind
+ * it).  PNG: 16-bit, stored without compression by Facture's encoder
+ * (level "0"): the maps' low bytes are noise, the best deflate leaves them
+ * at 85-88 % for 10-20x the CPU.  The sRGB maps are encoded by the
+ * writer's table.  EXR: the normals in float, albedo, specular and the
+ * residual in half (11-bit mantissa, 5e-4 relative: far below their
+ * noise), all without compression: PIZ saved 8 % on float normals and
+ * 25 % on the half maps for 15-45x the CPU of writing them raw. */
+static int
+open_map (fit_t *F, int i, fct_err_t *err)
+{
+  bool png = strstr (OUT_NAMES[i], ".png") != NULL;
+  fct_image_write_opts_t wo = { .type = png ? FCT_PIX_U16
+                                        : (i == O_NRAW || i == O_NORM_EXR) ? FCT_PIX_F32
+                                                                           : FCT_PIX_F16,
+                                .compression = png ? "0" : "none" };
+  if (fct_image_writer_open (F->tmp[i], F->W, F->H, OUT_CH[i], &wo, &F->wr[i], err) != 0)
+    return -1;
+  F->tmp_made[i] = true;
+  if ((i == O_ALB_PNG || i == O_MED_PNG || i == O_SPEC_PNG)
+      && fct_image_writer_set_srgb (F->wr[i], err) != 0)
+    return -1;
+  return 0;
+}
+
 static int
 open_writers (fit_t *F, fct_err_t *err)
 {
@@ -468,16 +490,8 @@ open_writers (fit_t *F, fct_err_t *err)
         return -1;
     }
   for (int i = 0; i < O_NORM_EXR; i++)
-    {
-      /* PNG: 16-bit.  EXR: the normals in float; albedo, specular and the
-       * residual in half (11-bit mantissa, 5e-4 relative: far below their
-       * noise) so that they compress in half the time. */
-      fct_image_write_opts_t wo = { .type = strstr (OUT_NAMES[i], ".png") ? FCT_PIX_U16
-                                            : i == O_NRAW ? FCT_PIX_F32 : FCT_PIX_F16 };
-      if (fct_image_writer_open (F->tmp[i], F->W, F->H, OUT_CH[i], &wo, &F->wr[i], err) != 0)
-        return -1;
-      F->tmp_made[i] = true;
-    }
+    if (open_map (F, i, err) != 0)
+      return -1;
   return 0;
 }
 
@@ -539,20 +553,8 @@ fit_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
   return 0;
 }
 
-static void
-encode_srgb (float *dst, const float *src, size_t n)
-{
-  for (size_t i = 0; i < n; i++)
-    {
-      float v = src[i];
-      v = v < 0.f ? 0.f : (v > 1.f ? 1.f : v);
-      dst[i] = v;
-    }
-  fct_linear_to_srgb_n (dst, n);
-}
-
-/* One streamed output of a strip: its writer, its source rows, whether it
- * is encoded to sRGB first (into its own buffer). */
+/* The streamed outputs of a strip (the sRGB maps are encoded by their
+ * writers, open_map). */
 typedef struct {
   fit_t *F;
   int y0, rows;
@@ -563,12 +565,10 @@ write_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
 {
   wctx_t *c = vctx;
   fit_t *F = c->F;
-  size_t n = (size_t) c->rows * F->W;
   int y1 = c->y0 + c->rows;
   for (size_t j = begin; j < end; j++)
     {
       const float *src = NULL;
-      float *enc = NULL;
       switch ((int) j)
         {
         case O_NRAW: src = F->s_norm; break;
@@ -577,15 +577,10 @@ write_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
         case O_SMAX_EXR: src = F->s_smax; break;
         case O_RES_EXR: src = F->s_res; break;
         case O_SMAX_PNG: src = F->s_smax; break; /* already a display value in [0, 1] */
-        case O_ALB_PNG: src = F->s_alb; enc = F->enc; break;
-        case O_MED_PNG: src = F->s_med; enc = F->enc_med; break;
-        case O_SPEC_PNG: src = F->s_sres; enc = F->enc_spec; break;
+        case O_ALB_PNG: src = F->s_alb; break;   /* linear; sRGB by the writer */
+        case O_MED_PNG: src = F->s_med; break;
+        case O_SPEC_PNG: src = F->s_sres; break;
         default: continue;
-        }
-      if (enc)
-        {
-          encode_srgb (enc, src, n * (size_t) OUT_CH[j]);
-          src = enc;
         }
       if (fct_image_writer_write_rows (F->wr[j], c->y0, y1, src, err) != 0)
         return -1;
@@ -677,13 +672,8 @@ write_normals (fit_t *F, fct_err_t *err)
     return -1;
   F->t_flatten = now () - t0;
   t0 = now ();
-  fct_image_write_opts_t fo = { .type = FCT_PIX_F32 }, po = { .type = FCT_PIX_U16 };
-  if (fct_image_writer_open (F->tmp[O_NORM_EXR], F->W, F->H, 3, &fo, &F->wr[O_NORM_EXR], err) != 0)
+  if (open_map (F, O_NORM_EXR, err) != 0 || open_map (F, O_NORM_PNG, err) != 0)
     return -1;
-  F->tmp_made[O_NORM_EXR] = true;
-  if (fct_image_writer_open (F->tmp[O_NORM_PNG], F->W, F->H, 3, &po, &F->wr[O_NORM_PNG], err) != 0)
-    return -1;
-  F->tmp_made[O_NORM_PNG] = true;
   if (fct_pool_for (F->pool, 2, 1, normal_task, F, err) != 0)
     return -1;
   for (int i = 0; i < O_COUNT; i++)
@@ -982,8 +972,6 @@ fit_free (fit_t *F)
   free (F->s_smax);
   free (F->s_res);
   free (F->enc);
-  free (F->enc_med);
-  free (F->enc_spec);
   free (F->normal_map);
   if (F->scratch)
     for (int t = 0; t < F->threads; t++)
