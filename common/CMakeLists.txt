@@ -2,21 +2,55 @@
 # JSON, file system, thread pool, dome geometry, the virtual painting.
 # Each module adds its sources in its own block.
 add_library(fct_common STATIC
-  src/err.c
   src/log.c
-  src/alloc.c
-  src/color.c
-  src/fs.c
   src/pool.c
-  src/image_oiio.cpp
+  src/image_load.c
   src/lp.c
   src/json.c
   src/dome.c
 )
 target_include_directories(fct_common PUBLIC include)
 target_link_libraries(fct_common PUBLIC Threads::Threads m)
-# OpenImageIO is reached only from src/image_oiio.cpp (the one C++ file).
-target_link_libraries(fct_common PRIVATE PkgConfig::OIIO)
+
+# Image I/O (docs/dependencies.md, "OpenImageIO out of start-up").
+# OpenImageIO is reached only from src/image_oiio.cpp, built as a module,
+# lib/facture/libfct_image_oiio.so (next to bin/ as ../lib/facture), that
+# src/image_load.c loads on the first image call: a process that never
+# reads or writes an image never loads OpenImageIO's ~260 libraries.
+# fct_common_core holds the stateless foundations that both the binaries
+# and the module link (their own copies in the module, made local by the
+# version script): position-independent for that reason.  Whatever the
+# adapter calls must be here (the module's link with -z defs says so); a
+# file with mutable state must never be (it would exist twice).
+add_library(fct_common_core STATIC src/err.c src/alloc.c src/fs.c src/color.c src/image_buf.c)
+set_target_properties(fct_common_core PROPERTIES POSITION_INDEPENDENT_CODE ON)
+target_compile_options(fct_common_core PRIVATE -fno-semantic-interposition)
+target_include_directories(fct_common_core PUBLIC include)
+target_link_libraries(fct_common_core PUBLIC m)
+target_link_libraries(fct_common PUBLIC fct_common_core)
+
+add_library(fct_image_oiio MODULE src/image_oiio.cpp src/image_entry.c)
+target_link_libraries(fct_image_oiio PRIVATE fct_common_core PkgConfig::OIIO)
+set(FCT_IMAGE_MAP ${CMAKE_CURRENT_SOURCE_DIR}/src/image_module.map)
+set_target_properties(fct_image_oiio PROPERTIES
+  LIBRARY_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/lib/facture
+  LINK_DEPENDS ${FCT_IMAGE_MAP})
+# One exported symbol; internal calls bound inside the module; no
+# DT_NEEDED for libraries it does not use; no undefined symbol left for
+# dlopen to find (except in the sanitizer builds, whose runtimes the
+# binaries bring).
+target_link_options(fct_image_oiio PRIVATE -Wl,--version-script=${FCT_IMAGE_MAP}
+  -Wl,-Bsymbolic -Wl,--as-needed $<$<CONFIG:Dev,Release>:-Wl,-z,defs>)
+set(CMAKE_MODULE_LINKER_FLAGS_ASAN "${FCT_SAN_ASAN}")
+set(CMAKE_MODULE_LINKER_FLAGS_TSAN "${FCT_SAN_TSAN}")
+install(TARGETS fct_image_oiio LIBRARY DESTINATION lib/facture)
+target_compile_definitions(fct_common PRIVATE
+  FCT_IMAGE_MODULE_INSTALLED="${CMAKE_INSTALL_PREFIX}/lib/facture/libfct_image_oiio.so")
+target_link_libraries(fct_common PRIVATE ${CMAKE_DL_LIBS})
+# Every binary that links fct_common gets the module built with it.
+add_library(fct_image_module INTERFACE)
+add_dependencies(fct_image_module fct_image_oiio)
+target_link_libraries(fct_common PUBLIC fct_image_module)
 
 # Farm transport security: CURVE keys, allow-list, ZAP handler.
 pkg_check_modules(ZMQ REQUIRED IMPORTED_TARGET libzmq)
@@ -46,6 +80,7 @@ target_sources(fct_common PRIVATE src/synth_surface.c src/synth_shadow.c src/syn
 
 # PNG maps are written by Facture's own streaming encoder on zlib
 # (src/png_write.c; docs/image-io.md has the measured reasons).
+# The encoder is the adapter's, so it lives in the image module.
 find_package(ZLIB REQUIRED)
-target_sources(fct_common PRIVATE src/png_write.c)
-target_link_libraries(fct_common PRIVATE ZLIB::ZLIB)
+target_sources(fct_image_oiio PRIVATE src/png_write.c)
+target_link_libraries(fct_image_oiio PRIVATE ZLIB::ZLIB)

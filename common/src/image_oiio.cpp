@@ -2,6 +2,9 @@
  * (facture/image.h).  The only C++ in libfacture-common; no C++ type or
  * exception crosses the extern "C" boundary: every entry point catches
  * std::bad_alloc (FCT_ENOMEM) and anything else (FCT_EINTERNAL).
+ * It is built as the module lib/facture/libfct_image_oiio.so, which
+ * image_load.c loads on the first image call (image_module.h), so that
+ * only processes that touch images pay for OpenImageIO's libraries.
  *
  * Reading streams.  A reader keeps one ImageInput open and asks it for
  * rows with read_scanlines in increasing y.  OIIO 2.4's JPEG reader decodes
@@ -491,43 +494,8 @@ fct_image_reader_destroy (fct_image_reader_t **reader_p)
 
 /* ---------------------------------------------------------- whole images */
 
-extern "C" int
-fct_image_alloc (fct_image_t *img, int width, int height, int channels, fct_err_t *err)
-{
-  if (!img)
-    return fct_err_set (err, FCT_EINVAL, "image_alloc: NULL image");
-  img->width = img->height = img->channels = 0;
-  img->data = NULL;
-  if (width <= 0 || height <= 0 || channels <= 0 || width > FCT_MAX_DIM || height > FCT_MAX_DIM
-      || channels > MAX_CHANNELS)
-    return fct_err_set (err, FCT_ERANGE,
-                        "image of %d x %d x %d: sides must be 1..%d, channels 1..%d", width, height,
-                        channels, FCT_MAX_DIM, MAX_CHANNELS);
-  size_t n;
-  if (!fct_size_mul3 ((size_t)width, (size_t)height, (size_t)channels, &n))
-    return fct_err_set (err, FCT_ENOMEM, "image of %d x %d x %d: size overflows", width, height,
-                        channels);
-  char what[96];
-  snprintf (what, sizeof what, "image of %d x %d x %d floats", width, height, channels);
-  float *d = (float *)fct_calloc_array (n, sizeof (float), what, err);
-  if (!d)
-    return -1;
-  img->width = width;
-  img->height = height;
-  img->channels = channels;
-  img->data = d;
-  return 0;
-}
-
-extern "C" void
-fct_image_free (fct_image_t *img)
-{
-  if (!img)
-    return;
-  free (img->data);
-  img->data = NULL;
-  img->width = img->height = img->channels = 0;
-}
+/* fct_image_alloc and fct_image_free are in image_buf.c (plain C, no
+ * OpenImageIO: linked into every binary and into this module). */
 
 extern "C" int
 fct_image_read (const char *path, int channels, fct_image_t *img, fct_err_t *err)

@@ -6,6 +6,9 @@
  * tmp-then-rename contract, Facture's own PNG encoder read back by libpng,
  * and a memory figure showing that strip reading
  * and writing of a large JPEG stream instead of holding the image.
+ * The loader (image_load.c): no OpenImageIO in the process before the first
+ * image call, and a module that is missing, foreign or broken gives the
+ * clear error on every call (in child processes, FCT_IMAGE_MODULE set).
  */
 #include <math.h>
 #include <stdint.h>
@@ -13,6 +16,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <sys/stat.h>
+#include <sys/wait.h>
 #include <time.h>
 #include <unistd.h>
 
@@ -688,6 +692,12 @@ test_streaming_memory (void)
   REQUIRE (strip);
   for (size_t i = 0; i < (size_t)W * 3 * S; i++)
     strip[i] = 0.5f;
+  /* The first image call loads the image module and OpenImageIO's
+   * libraries (~120 MB of RSS): load them before the baseline so that only
+   * the streaming is measured. */
+  fct_image_reader_t *warm = NULL;
+  CHECK (fct_image_reader_open (root, &warm, &err) == -1 && !warm);
+  fct_err_clear (&err);
   size_t base = fct_peak_rss_bytes ();
   fct_image_writer_t *w = NULL;
   fct_image_write_opts_t o = { FCT_PIX_U8, 85, NULL };
@@ -1268,9 +1278,167 @@ test_raw (void)
   fct_image_free (&b);
 }
 
-int
-main (void)
+/* ---------------------------------------------------------------- loader */
+
+/* Whether a mapping of the process names `lib` (a substring of its path);
+ * with `path`, copies that path out. */
+static bool
+mapped (const char *lib, char *path, size_t cap)
 {
+  FILE *f = fopen ("/proc/self/maps", "r");
+  REQUIRE (f);
+  char line[4096];
+  bool found = false;
+  while (!found && fgets (line, sizeof line, f))
+    {
+      char *at = strchr (line, '/');
+      if (at && strstr (at, lib))
+        {
+          found = true;
+          at[strcspn (at, "\n")] = '\0';
+          if (path)
+            snprintf (path, cap, "%s", at);
+        }
+    }
+  fclose (f);
+  return found;
+}
+
+/* Runs before any other image call: nothing of OpenImageIO is in the
+ * process, and the calls that need no decoder keep it so. */
+static void
+test_loader_lazy (void)
+{
+  CHECK (!mapped ("libOpenImageIO", NULL, 0));
+  CHECK (!mapped ("libfct_image_oiio", NULL, 0));
+  fct_err_t err;
+  fct_err_clear (&err);
+  fct_image_t img;
+  CHECK (fct_image_alloc (&img, 8, 4, 3, &err) == 0 && img.data && img.channels == 3);
+  fct_image_free (&img);
+  CHECK (!img.data);
+  fct_image_reader_t *r = NULL;
+  fct_image_writer_t *w = NULL;
+  fct_image_reader_destroy (&r);
+  fct_image_writer_destroy (&w);
+  fct_image_reader_destroy (NULL);
+  CHECK (fct_image_writer_close (&w, &err) == -1 && err.code == FCT_EINVAL);
+  CHECK (!mapped ("libOpenImageIO", NULL, 0));
+  CHECK (!mapped ("libfct_image_oiio", NULL, 0));
+}
+
+/* Runs after the other parts: the module and OpenImageIO are loaded now. */
+static void
+test_loader_loaded (void)
+{
+  CHECK (mapped ("libfct_image_oiio.so", NULL, 0));
+  CHECK (mapped ("libOpenImageIO", NULL, 0));
+}
+
+/* The child side (argv[1] "loader-child", FCT_IMAGE_MODULE set by the
+ * parent to something that is not a working module): every image call
+ * that needs the module fails with `code` and a message that names the
+ * module path and says what to do, the second time as the first; the
+ * calls that need no module still work. */
+static int
+loader_child (const char *code_name)
+{
+  const char *module = getenv ("FCT_IMAGE_MODULE");
+  REQUIRE (module && *module);
+  char img_path[1024];
+  snprintf (img_path, sizeof img_path, "%s/x.png", root);
+  for (int round = 0; round < 2; round++)
+    {
+      fct_err_t err;
+      fct_err_clear (&err);
+      fct_image_reader_t *r = (fct_image_reader_t *)&err; /* must be reset to NULL */
+      CHECK (fct_image_reader_open (img_path, &r, &err) == -1);
+      CHECK (!r);
+      CHECK_MSG (strcmp (fct_code_name (err.code), code_name) == 0, "code %s, expected %s: %s",
+                 fct_code_name (err.code), code_name, err.msg);
+      CHECK_MSG (strstr (err.msg, module) != NULL, "message does not name %s: %s", module,
+                 err.msg);
+      CHECK_MSG (strstr (err.msg, "FCT_IMAGE_MODULE") != NULL, "message says nothing to do: %s",
+                 err.msg);
+      fct_err_clear (&err);
+      fct_image_t img = { 3, 3, 3, (float *)&err };
+      CHECK (fct_image_read (img_path, 3, &img, &err) == -1 && !img.data && img.width == 0);
+      CHECK (strstr (err.msg, module) != NULL);
+      fct_err_clear (&err);
+      fct_image_t small;
+      REQUIRE (fct_image_alloc (&small, 4, 4, 1, &err) == 0);
+      CHECK (fct_image_write (img_path, &small, NULL, &err) == -1 && strstr (err.msg, module));
+      fct_err_clear (&err);
+      fct_image_writer_t *w = (fct_image_writer_t *)&err;
+      CHECK (fct_image_writer_open (img_path, 4, 4, 1, NULL, &w, &err) == -1 && !w);
+      CHECK (strstr (err.msg, module) != NULL);
+      fct_image_free (&small);
+      CHECK (access (img_path, F_OK) != 0); /* nothing written */
+    }
+  CHECK (!mapped ("libOpenImageIO", NULL, 0));
+  return fct_check_done ();
+}
+
+/* Runs this program again as loader_child with FCT_IMAGE_MODULE=module;
+ * returns the child's exit status (-1 if it did not exit). */
+static int
+run_loader_child (const char *module, const char *code_name)
+{
+  extern char **environ;
+  size_t n = 0;
+  while (environ[n])
+    n++;
+  char **envp = calloc (n + 2, sizeof *envp);
+  REQUIRE (envp);
+  char var[1200];
+  snprintf (var, sizeof var, "FCT_IMAGE_MODULE=%s", module);
+  size_t k = 0;
+  for (size_t i = 0; i < n; i++)
+    if (strncmp (environ[i], "FCT_IMAGE_MODULE=", 17) != 0)
+      envp[k++] = environ[i];
+  envp[k++] = var;
+  envp[k] = NULL;
+  char *argv[] = { "test_image", "loader-child", (char *)code_name, root, NULL };
+  pid_t pid = fork ();
+  REQUIRE (pid >= 0);
+  if (pid == 0)
+    {
+      execve ("/proc/self/exe", argv, envp);
+      _exit (127);
+    }
+  free (envp);
+  int st;
+  REQUIRE (waitpid (pid, &st, 0) == pid);
+  return WIFEXITED (st) ? WEXITSTATUS (st) : -1;
+}
+
+/* A missing module file, a shared library that is not a Facture module
+ * (libm, found in our own maps), and a file that is not a library at all. */
+static void
+test_loader_errors (void)
+{
+  char p[1024];
+  path_in (p, sizeof p, "no-such-module.so");
+  CHECK_MSG (run_loader_child (p, "not-found") == 0, "missing module");
+  char libm[1024];
+  if (mapped ("/libm.so", libm, sizeof libm) || mapped ("/libm-", libm, sizeof libm))
+    CHECK_MSG (run_loader_child (libm, "format") == 0, "foreign library %s", libm);
+  else
+    printf ("loader: libm not mapped by path, foreign-library case not run\n");
+  path_in (p, sizeof p, "not-a-library.so");
+  write_bytes (p, "not an ELF file\n", 16);
+  CHECK_MSG (run_loader_child (p, "io") == 0, "broken module");
+}
+
+int
+main (int argc, char **argv)
+{
+  if (argc == 4 && strcmp (argv[1], "loader-child") == 0)
+    {
+      snprintf (root, sizeof root, "%s", argv[3]);
+      return loader_child (argv[2]);
+    }
+  test_loader_lazy (); /* first: before any image call */
   const char *tmpdir = getenv ("TMPDIR");
   snprintf (root, sizeof root, "%s/fct_test_image_XXXXXX", tmpdir ? tmpdir : "/tmp");
   REQUIRE (mkdtemp (root));
@@ -1279,7 +1447,8 @@ main (void)
   {
     const char *name;
     void (*fn) (void);
-  } parts[] = { { "streaming", test_streaming_memory }, /* first: peak RSS still low */
+  } parts[] = { { "loader errors", test_loader_errors },
+                { "streaming", test_streaming_memory }, /* peak RSS still low */
                 { "round trips", test_round_trips },
                 { "strips", test_strips },
                 { "channels", test_channels },
@@ -1299,6 +1468,7 @@ main (void)
       printf ("%-12s %.2f s\n", parts[i].name,
               (double)(t1.tv_sec - t0.tv_sec) + 1e-9 * (double)(t1.tv_nsec - t0.tv_nsec));
     }
+  test_loader_loaded ();
   fct_err_t err;
   fct_err_clear (&err);
   CHECK (fct_rm_rf (root, &err) == 0);

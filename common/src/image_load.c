@@ -1,0 +1,278 @@
+/* image_load.c: the image front end (facture/image.h): loads the
+ * OpenImageIO adapter on first use and forwards every call to it.
+ *
+ * Why.  Debian's libOpenImageIO pulls in about 260 shared libraries
+ * (OpenVDB, FFmpeg, OpenCV, ...) whose loading, relocation and static
+ * constructors cost 0.4-0.7 s of CPU before main in every process that
+ * links it.  Most processes never touch an image: `facture --version`,
+ * `facture status`, the coordinator, a worker that has not yet been given a
+ * tile, every farm test that spawns them.  So the adapter (image_oiio.cpp)
+ * is built as a module, libfct_image_oiio.so, and only a process that reads
+ * or writes an image pays for it, once, on its first image call.
+ * docs/dependencies.md has the measured figures.
+ *
+ * Where the module is looked for, in order:
+ *   1. $FCT_IMAGE_MODULE if set and not empty (and then nowhere else): a
+ *      path to the module file, for tests and unusual installs;
+ *   2. <dir of /proc/self/exe>/../lib/facture/libfct_image_oiio.so: the
+ *      build tree (build/bin next to build/lib/facture) and any install
+ *      that keeps bin/ and lib/facture/ under one prefix;
+ *   3. FCT_IMAGE_MODULE_INSTALLED, the install path compiled in by CMake.
+ * A module that cannot be found, loaded or recognised gives an fct_err_t
+ * that names the path(s) and says what to do, on every call that needed it
+ * (the first failure is kept and reported again: the process does not try
+ * again on each call, and no call proceeds with half a module).
+ *
+ * State.  The only process-wide state is the result of the one load:
+ * `loaded` (the module's constant table) or `load_err`, written once inside
+ * pthread_once and read-only afterwards, so it is safe from any thread.
+ * The module is never unloaded (RTLD_NODELETE): readers, writers and
+ * OpenImageIO's own globals live in it until exit.
+ *
+ * fct_image_alloc and fct_image_free are in image_buf.c: no module needed.
+ * fct_image_reader_destroy, fct_image_writer_destroy on NULL handles return
+ * at once, so the cleanup path of a process that never opened an image does
+ * not load the module either.
+ *
+ * Cost per call once loaded: one pthread_once fast path (an acquire load)
+ * and one indirect call, nothing beside a strip decode.
+ */
+#include <dlfcn.h>
+#include <limits.h>
+#include <stdbool.h>
+#include <pthread.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <unistd.h>
+
+#include "facture/err.h"
+#include "facture/image.h"
+#include "image_module.h"
+
+#ifndef FCT_IMAGE_MODULE_INSTALLED
+#error "FCT_IMAGE_MODULE_INSTALLED (the installed module path) must be set by the build"
+#endif
+
+static pthread_once_t load_once = PTHREAD_ONCE_INIT;
+static const fct_image_ops_t *loaded; /* written once in load () */
+static fct_err_t load_err;            /* written once in load () when it fails */
+
+/* "<dir of the running binary>/../lib/facture/<module>" into out;
+ * false if /proc/self/exe cannot be read or the path does not fit. */
+static bool
+beside_exe (char *out, size_t cap)
+{
+  char exe[PATH_MAX];
+  ssize_t n = readlink ("/proc/self/exe", exe, sizeof exe - 1);
+  if (n <= 0 || (size_t)n >= sizeof exe - 1)
+    return false;
+  exe[n] = '\0';
+  char *slash = strrchr (exe, '/');
+  if (!slash)
+    return false;
+  *slash = '\0';
+  int w = snprintf (out, cap, "%s/../lib/facture/%s", exe, FCT_IMAGE_MODULE_FILE);
+  return w > 0 && (size_t)w < cap;
+}
+
+/* Opens `path` and checks that it is an image module of this build. */
+static const fct_image_ops_t *
+open_module (const char *path, fct_err_t *err)
+{
+  void *h = dlopen (path, RTLD_NOW | RTLD_LOCAL | RTLD_NODELETE);
+  if (!h)
+    {
+      const char *why = dlerror ();
+      fct_err_set (err, FCT_EIO,
+                   "image module %s: cannot be loaded (%s); reinstall Facture, or rebuild the "
+                   "target fct_image_oiio, or set FCT_IMAGE_MODULE to a working copy",
+                   path, why ? why : "unknown dlopen error");
+      return NULL;
+    }
+  const fct_image_ops_t *(*entry) (void);
+  /* POSIX's way from dlsym's void * to a function pointer. */
+  *(void **)&entry = dlsym (h, FCT_IMAGE_MODULE_ENTRY);
+  if (!entry)
+    {
+      fct_err_set (err, FCT_EFORMAT,
+                   "image module %s: not a Facture image module (no %s); point FCT_IMAGE_MODULE at "
+                   "lib/facture/%s",
+                   path, FCT_IMAGE_MODULE_ENTRY, FCT_IMAGE_MODULE_FILE);
+      return NULL;
+    }
+  const fct_image_ops_t *ops = entry ();
+  if (!ops || ops->abi != FCT_IMAGE_MODULE_ABI || ops->size != sizeof (fct_image_ops_t))
+    {
+      fct_err_set (err, FCT_EFORMAT,
+                   "image module %s: from another build of Facture (interface %d/%zu bytes, this "
+                   "binary expects %d/%zu); install the module built with this binary",
+                   path, ops ? ops->abi : -1, ops ? ops->size : (size_t)0, FCT_IMAGE_MODULE_ABI,
+                   sizeof (fct_image_ops_t));
+      return NULL;
+    }
+  return ops;
+}
+
+static void
+load (void)
+{
+  fct_err_clear (&load_err);
+  const char *env = getenv ("FCT_IMAGE_MODULE");
+  if (env && *env)
+    {
+      if (access (env, F_OK) != 0)
+        {
+          fct_err_set (&load_err, FCT_ENOENT,
+                       "image module %s (from FCT_IMAGE_MODULE): no such file; set "
+                       "FCT_IMAGE_MODULE to the path of %s, or unset it",
+                       env, FCT_IMAGE_MODULE_FILE);
+          return;
+        }
+      loaded = open_module (env, &load_err);
+      return;
+    }
+  char near[PATH_MAX + 64];
+  bool have_near = beside_exe (near, sizeof near);
+  if (have_near && access (near, F_OK) == 0)
+    {
+      loaded = open_module (near, &load_err);
+      return;
+    }
+  if (access (FCT_IMAGE_MODULE_INSTALLED, F_OK) == 0)
+    {
+      loaded = open_module (FCT_IMAGE_MODULE_INSTALLED, &load_err);
+      return;
+    }
+  fct_err_set (&load_err, FCT_ENOENT,
+               "image module %s not found (looked for %s and %s); build the target "
+               "fct_image_oiio, install Facture, or set FCT_IMAGE_MODULE to the module's path",
+               FCT_IMAGE_MODULE_FILE, have_near ? near : "<dir of this binary>/../lib/facture",
+               FCT_IMAGE_MODULE_INSTALLED);
+}
+
+/* The module's table, loading it on the first call; NULL with the load's
+ * message in err if it could not be loaded. */
+static const fct_image_ops_t *
+module (fct_err_t *err)
+{
+  pthread_once (&load_once, load);
+  if (!loaded)
+    fct_err_set (err, load_err.code, "%s", load_err.msg);
+  return loaded;
+}
+
+/* The table when a handle proves the module was loaded. */
+static const fct_image_ops_t *
+module_of_handle (void)
+{
+  pthread_once (&load_once, load);
+  return loaded;
+}
+
+int
+fct_image_reader_open (const char *path, fct_image_reader_t **reader, fct_err_t *err)
+{
+  if (reader)
+    *reader = NULL;
+  const fct_image_ops_t *m = module (err);
+  return m ? m->reader_open (path, reader, err) : -1;
+}
+
+const fct_image_info_t *
+fct_image_reader_info (const fct_image_reader_t *reader)
+{
+  const fct_image_ops_t *m = reader ? module_of_handle () : NULL;
+  return m ? m->reader_info (reader) : NULL;
+}
+
+int
+fct_image_reader_read_rows (fct_image_reader_t *reader, int y0, int y1, int channels, float *out,
+                            fct_err_t *err)
+{
+  const fct_image_ops_t *m = module (err);
+  return m ? m->reader_read_rows (reader, y0, y1, channels, out, err) : -1;
+}
+
+void
+fct_image_reader_destroy (fct_image_reader_t **reader_p)
+{
+  if (!reader_p || !*reader_p)
+    return;
+  const fct_image_ops_t *m = module_of_handle ();
+  if (m)
+    m->reader_destroy (reader_p);
+}
+
+int
+fct_image_read (const char *path, int channels, fct_image_t *img, fct_err_t *err)
+{
+  if (img)
+    *img = (fct_image_t){ 0 };
+  const fct_image_ops_t *m = module (err);
+  return m ? m->read (path, channels, img, err) : -1;
+}
+
+int
+fct_image_write (const char *path, const fct_image_t *img, const fct_image_write_opts_t *opts,
+                 fct_err_t *err)
+{
+  const fct_image_ops_t *m = module (err);
+  return m ? m->write (path, img, opts, err) : -1;
+}
+
+int
+fct_image_writer_open (const char *path, int width, int height, int channels,
+                       const fct_image_write_opts_t *opts, fct_image_writer_t **writer,
+                       fct_err_t *err)
+{
+  if (writer)
+    *writer = NULL;
+  const fct_image_ops_t *m = module (err);
+  return m ? m->writer_open (path, width, height, channels, opts, writer, err) : -1;
+}
+
+int
+fct_image_writer_open_tiled (const char *path, int width, int height, int channels,
+                             const fct_image_write_opts_t *opts, int tile,
+                             fct_image_writer_t **writer, fct_err_t *err)
+{
+  if (writer)
+    *writer = NULL;
+  const fct_image_ops_t *m = module (err);
+  return m ? m->writer_open_tiled (path, width, height, channels, opts, tile, writer, err) : -1;
+}
+
+int
+fct_image_writer_set_srgb (fct_image_writer_t *writer, fct_err_t *err)
+{
+  const fct_image_ops_t *m = module (err);
+  return m ? m->writer_set_srgb (writer, err) : -1;
+}
+
+int
+fct_image_writer_write_rows (fct_image_writer_t *writer, int y0, int y1, const float *rows,
+                             fct_err_t *err)
+{
+  const fct_image_ops_t *m = module (err);
+  return m ? m->writer_write_rows (writer, y0, y1, rows, err) : -1;
+}
+
+int
+fct_image_writer_close (fct_image_writer_t **writer_p, fct_err_t *err)
+{
+  if (!writer_p || !*writer_p)
+    return fct_err_set (err, FCT_EINVAL, "image_writer_close: NULL writer");
+  const fct_image_ops_t *m = module (err);
+  return m ? m->writer_close (writer_p, err) : -1;
+}
+
+void
+fct_image_writer_destroy (fct_image_writer_t **writer_p)
+{
+  if (!writer_p || !*writer_p)
+    return;
+  const fct_image_ops_t *m = module_of_handle ();
+  if (m)
+    m->writer_destroy (writer_p);
+}
