@@ -22,3 +22,11 @@ add_executable(write_maps write_maps.c)
 target_link_libraries(write_maps PRIVATE fct_common PkgConfig::PNG m)
 fct_add_test(NAME bench.write_maps_smoke LABELS slow
   COMMAND write_maps --size 200x150 TIMEOUT 60)
+
+# rti_speed (rti): the RTI sink's seconds of `facture rti` for a baseline
+# (--baseline FACTURE, or this build's portable kernels) against this
+# build, alternating, with a byte comparison of the files:
+#   rti_speed --capture /tmp/mid [--baseline build/bin/facture]
+add_executable(rti_speed rti_speed.c)
+target_link_libraries(rti_speed PRIVATE fct_common)
+add_dependencies(rti_speed facture)

@@ -978,6 +978,7 @@ block_fn (void *ctx, size_t begin, size_t end, int thread, fct_err_t *err)
   const fct_strip_t *s = f->s;
   int base = f->chunk_r0 - s->y0; /* chunk's first row within the strip */
   int limit = s->rows;
+  double c0 = fct_rti_cpu ();
   if (base + CHUNK_ROWS < limit)
     limit = base + CHUNK_ROWS;
   for (size_t b = begin; b < end; b++)
@@ -990,6 +991,7 @@ block_fn (void *ctx, size_t begin, size_t end, int thread, fct_err_t *err)
       if (f->nout && write_rows (f, s->y0 + r0, r1 - r0, thread, err) < 0)
         return -1;
     }
+  f->scr[thread].cpu_fit += fct_rti_cpu () - c0;
   return 0;
 }
 
@@ -1066,9 +1068,9 @@ sink_end (void *ctx, const char *out_dir, fct_err_t *err)
                         f->H);
   if (f->E > 0 && f->scr)
     finish_eval (f);
-  f->t_temp_write = 0;
+  f->t_temp_write = f->cpu_fit = 0;
   for (int t = 0; f->scr && t < f->threads; t++)
-    f->t_temp_write += f->scr[t].t_temp_write;
+    f->t_temp_write += f->scr[t].t_temp_write, f->cpu_fit += f->scr[t].cpu_fit;
   int rc = f->nout > 0 ? fct_rti_fit_write (f, out_dir, err) : 0;
   if (f->tfd >= 0)
     close (f->tfd);

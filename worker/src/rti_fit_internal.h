@@ -114,6 +114,7 @@ typedef struct
   float rlo[MAX_REC], rhi[MAX_REC]; /* range of the stored values of each record plane */
   eval_acc_t *acc;
   double t_temp_write; /* this thread's seconds in pwrite */
+  double cpu_fit;      /* this thread's CPU seconds in the strips' tasks */
 } scratch_t;
 
 /* Stores the planes of one tile (R: [rec][TILE_X] floats, nx pixels) as
@@ -176,6 +177,7 @@ struct fct_rti_fit
    * (wall), quantising, the .rti/.ptm writers, the web RTI writers (JPEG
    * encoding; these three summed over the threads), closing (wall) */
   double t_fit, t_temp_write, t_temp_read, t_quant, t_files, t_web, t_close;
+  double cpu_fit, cpu_end; /* CPU seconds over all threads: strips' tasks; end pass */
   char files[6][64];
   int nfiles;
   /* the strip being processed (valid during strip()) */
@@ -188,6 +190,16 @@ fct_rti_now (void)
 {
   struct timespec ts;
   clock_gettime (CLOCK_MONOTONIC, &ts);
+  return (double)ts.tv_sec + ts.tv_nsec * 1e-9;
+}
+
+/* CPU seconds of the calling thread (the stage figures in CPU time do not
+ * depend on what else the machine runs, unlike the wall times). */
+static inline double
+fct_rti_cpu (void)
+{
+  struct timespec ts;
+  clock_gettime (CLOCK_THREAD_CPUTIME_ID, &ts);
   return (double)ts.tv_sec + ts.tv_nsec * 1e-9;
 }
 

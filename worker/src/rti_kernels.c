@@ -175,7 +175,7 @@ acc_avx2 (const fct_rti_fit_t *f, const float *I0, size_t kstride, const uint8_t
         for (size_t k = 0; k < K; k++, pk += kstride, ak += Tp)
           {
             if (t0 == 0)
-              _mm_prefetch ((const char *)(pk + 16), _MM_HINT_T0); /* the next tile's line */
+              _mm_prefetch ((const char *)(pk + TILE_X), _MM_HINT_T0); /* the next tile */
             __m256 v0 = _mm256_loadu_ps (pk), v1 = _mm256_loadu_ps (pk + 8);
             if (uk)
               {

@@ -56,8 +56,7 @@ typedef struct
   fct_webrti_writer_t *ww[2];
   stream_t st[MAX_STREAMS];
   int nst;
-  double t_quant, t_files, t_web; /* per stage, summed over the threads */
-  double t_th[64][3];
+  double t_th[64][4]; /* per thread: quantise, files, web (wall); CPU of all tasks */
 } out_t;
 
 /* Rows [begin, end) of the chunk: halves to each output's bytes. */
@@ -66,7 +65,7 @@ quant_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
 {
   out_t *c = vctx;
   fct_rti_fit_t *f = c->f;
-  double t0 = fct_rti_now ();
+  double t0 = fct_rti_now (), c0 = fct_rti_cpu ();
   const size_t W = (size_t)f->W, rec = (size_t)f->rec;
   for (size_t r = begin; r < end; r++)
     {
@@ -86,7 +85,7 @@ quant_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
         }
     }
   if (thread < 64)
-    c->t_th[thread][0] += fct_rti_now () - t0;
+    c->t_th[thread][0] += fct_rti_now () - t0, c->t_th[thread][3] += fct_rti_cpu () - c0;
   (void)err;
   return 0;
 }
@@ -96,6 +95,7 @@ static int
 stream_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
 {
   out_t *c = vctx;
+  double c0 = fct_rti_cpu ();
   for (size_t j = begin; j < end; j++)
     {
       const stream_t *s = &c->st[j];
@@ -114,6 +114,8 @@ stream_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
       if (thread < 64)
         c->t_th[thread][s->kind == 2 ? 2 : 1] += fct_rti_now () - t0;
     }
+  if (thread < 64)
+    c->t_th[thread][3] += fct_rti_cpu () - c0;
   return 0;
 }
 
@@ -130,6 +132,7 @@ close_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
 {
   close_t *cl = vctx;
   out_t *c = cl->c;
+  double c0 = fct_rti_cpu ();
   for (size_t j = begin; j < end; j++)
     {
       if (j == 0 && c->hw && fct_hsh_writer_close (&c->hw, err) < 0)
@@ -145,7 +148,8 @@ close_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
             return -1;
         }
     }
-  (void)thread;
+  if (thread < 64)
+    c->t_th[thread][3] += fct_rti_cpu () - c0;
   return 0;
 }
 
@@ -226,7 +230,7 @@ fct_rti_fit_write (fct_rti_fit_t *f, const char *out_dir, fct_err_t *err)
     }
   for (int y0 = 0; y0 < f->H; y0 += CHUNK_ROWS)
     {
-      double t0 = fct_rti_now ();
+      double t0 = fct_rti_now (), c0 = fct_rti_cpu ();
       int n = f->H - y0 < CHUNK_ROWS ? f->H - y0 : CHUNK_ROWS;
       size_t npx = (size_t)n * (size_t)f->W;
       size_t nbytes = npx * (size_t)f->rec * sizeof (uint16_t);
@@ -247,6 +251,7 @@ fct_rti_fit_write (fct_rti_fit_t *f, const char *out_dir, fct_err_t *err)
           done += (size_t)r;
         }
       f->t_temp_read += fct_rti_now () - t0;
+      f->cpu_end += fct_rti_cpu () - c0;
       c->y0 = y0, c->n = n;
       if (fct_pool_for (pool, (size_t)n, 1, quant_task, c, err) < 0
           || fct_pool_for (pool, (size_t)c->nst, 1, stream_task, c, err) < 0)
@@ -262,7 +267,8 @@ fct_rti_fit_write (fct_rti_fit_t *f, const char *out_dir, fct_err_t *err)
   rc = 0;
 fail:
   for (int t = 0; t < 64; t++)
-    f->t_quant += c->t_th[t][0], f->t_files += c->t_th[t][1], f->t_web += c->t_th[t][2];
+    f->t_quant += c->t_th[t][0], f->t_files += c->t_th[t][1], f->t_web += c->t_th[t][2],
+        f->cpu_end += c->t_th[t][3];
   fct_hsh_writer_destroy (&c->hw);
   for (int i = 0; i < 2; i++)
     fct_ptm_writer_destroy (&c->pw[i]), fct_webrti_writer_destroy (&c->ww[i]);
@@ -297,6 +303,11 @@ fct_rti_fit_report (const fct_rti_fit_t *f, fct_jw_t *w)
   fct_jw_key (w, "rti_ptm_files"), fct_jw_number (w, f->t_files);
   fct_jw_key (w, "web"), fct_jw_number (w, f->t_web);
   fct_jw_key (w, "close"), fct_jw_number (w, f->t_close);
+  fct_jw_object_end (w);
+  fct_jw_key (w, "cpu_s");
+  fct_jw_object_begin (w);
+  fct_jw_key (w, "fit"), fct_jw_number (w, f->cpu_fit);
+  fct_jw_key (w, "end"), fct_jw_number (w, f->cpu_end);
   fct_jw_object_end (w);
   fct_jw_key (w, "quantisation");
   fct_jw_object_begin (w);

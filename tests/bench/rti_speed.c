@@ -1,0 +1,277 @@
+/* rti_speed.c: what the RTI products cost, two ways side by side in one run.
+ *
+ *   rti_speed --capture CAP [--baseline FACTURE] [--reps N] [--threads N] [--keep]
+ *
+ * Runs `facture rti CAP/tiles/r00_c00` (HSH3 .rti, PTM-LRGB .ptm, both web
+ * RTIs) alternately with two configurations, N times each (default 2):
+ *   A  the baseline: --baseline FACTURE (for instance the last session's
+ *      build/bin/facture), or else this build with FCT_RTI_KERNEL=generic
+ *      (the portable kernels);
+ *   B  this build (facture beside this program, or $FCT_BIN/facture).
+ * For each run it reads report.json's "rti" object: "seconds" is the time
+ * spent in the RTI sink (fitting, temporary file, quantisation, writers);
+ * with a build that reports them, the stage times and the CPU seconds of
+ * the sink's threads too.  It prints the medians, RATIO = A / B of the
+ * sink's wall seconds and, when both report CPU seconds, RATIO_CPU = A / B
+ * of those (less sensitive to other load on the machine; it does not count
+ * waiting for the disk), and checks that the two
+ * configurations wrote the same files: the bytes of tile.rti and tile.ptm
+ * (count of differing bytes, largest difference; FMA rounding may move a
+ * value across a code boundary, so a few one-code differences are
+ * expected, never more than one code) and the web RTIs' info.json.
+ * Whole-run wall times are printed too, but an older `facture rti` also
+ * fitted and wrote the maps, so only the sink's seconds compare.
+ * Exit status 0 when it ran and the files agree within one code, 1 otherwise.
+ */
+#include <errno.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/resource.h>
+#include <sys/wait.h>
+#include <time.h>
+#include <unistd.h>
+
+#include "facture/fs.h"
+#include "facture/json.h"
+
+#define MAX_REPS 9
+
+static double
+now (void)
+{
+  struct timespec ts;
+  clock_gettime (CLOCK_MONOTONIC, &ts);
+  return ts.tv_sec + ts.tv_nsec * 1e-9;
+}
+
+/* Runs argv (with FCT_RTI_KERNEL=generic when generic), waits; wall time. */
+static int
+run (char *const argv[], bool generic, double *secs)
+{
+  double t0 = now ();
+  pid_t pid = fork ();
+  if (pid < 0)
+    return -1;
+  if (pid == 0)
+    {
+      if (generic)
+        setenv ("FCT_RTI_KERNEL", "generic", 1);
+      else
+        unsetenv ("FCT_RTI_KERNEL");
+      execv (argv[0], argv);
+      fprintf (stderr, "rti_speed: cannot run %s: %s\n", argv[0], strerror (errno));
+      _exit (127);
+    }
+  int st = 0;
+  if (waitpid (pid, &st, 0) < 0)
+    return -1;
+  *secs = now () - t0;
+  return WIFEXITED (st) ? WEXITSTATUS (st) : -1;
+}
+
+static const char *const STAGES[] = { "fit", "temp_write", "temp_read", "quantise",
+                                      "rti_ptm_files", "web", "close", NULL };
+
+/* The sink's seconds from dir/report.json; prints the stages it has;
+ * *cpu the CPU seconds of its threads when the build reports them, else -1. */
+static double
+sink_seconds (const char *dir, const char *label, double *cpu)
+{
+  *cpu = -1;
+  char path[1200];
+  snprintf (path, sizeof path, "%s/report.json", dir);
+  fct_json_t *root = NULL;
+  fct_err_t err;
+  fct_err_clear (&err);
+  if (fct_json_read_file (path, &root, &err) != 0)
+    {
+      fprintf (stderr, "rti_speed: %s\n", err.msg);
+      return -1;
+    }
+  const fct_json_t *rti = fct_json_get (root, "rti");
+  double s = fct_json_number (fct_json_get (rti, "seconds"), -1);
+  const fct_json_t *ts = fct_json_get (rti, "time_s");
+  printf ("    %s: sink %.2f s", label, s);
+  if (ts)
+    for (int i = 0; STAGES[i]; i++)
+      printf (", %s %.2f", STAGES[i], fct_json_number (fct_json_get (ts, STAGES[i]), 0));
+  const fct_json_t *cs = fct_json_get (rti, "cpu_s");
+  if (cs)
+    {
+      double a = fct_json_number (fct_json_get (cs, "fit"), 0);
+      double b = fct_json_number (fct_json_get (cs, "end"), 0);
+      printf ("; CPU s: strips %.2f, end %.2f", a, b);
+      *cpu = a + b;
+    }
+  printf ("\n");
+  fct_json_free (&root);
+  return s;
+}
+
+static int
+cmp_double (const void *a, const void *b)
+{
+  double x = *(const double *)a, y = *(const double *)b;
+  return x < y ? -1 : x > y;
+}
+
+static double
+median (double *v, int n)
+{
+  qsort (v, (size_t)n, sizeof *v, cmp_double);
+  return n % 2 ? v[n / 2] : (v[n / 2 - 1] + v[n / 2]) / 2;
+}
+
+/* Byte comparison of dA/name and dB/name: 0 when the same size and every
+ * byte within one code. */
+static int
+compare (const char *da, const char *db, const char *name)
+{
+  char pa[1200], pb[1200];
+  snprintf (pa, sizeof pa, "%s/%s", da, name);
+  snprintf (pb, sizeof pb, "%s/%s", db, name);
+  char *a = NULL, *b = NULL;
+  size_t na = 0, nb = 0;
+  fct_err_t err;
+  fct_err_clear (&err);
+  if (fct_read_file (pa, (size_t)4 << 30, &a, &na, &err) != 0
+      || fct_read_file (pb, (size_t)4 << 30, &b, &nb, &err) != 0)
+    {
+      fprintf (stderr, "rti_speed: %s\n", err.msg);
+      free (a);
+      return -1;
+    }
+  int rc = 0;
+  if (na != nb)
+    {
+      printf ("  %s: sizes differ (%zu, %zu bytes)\n", name, na, nb);
+      rc = -1;
+    }
+  else
+    {
+      size_t diff = 0;
+      int worst = 0;
+      for (size_t i = 0; i < na; i++)
+        if (a[i] != b[i])
+          {
+            int d = abs ((int)(unsigned char)a[i] - (int)(unsigned char)b[i]);
+            diff++;
+            worst = d > worst ? d : worst;
+          }
+      printf ("  %s: %zu bytes, %zu differ (%.2g %%), largest difference %d\n", name, na, diff,
+              na ? 100.0 * (double)diff / (double)na : 0.0, worst);
+      /* text files (info.json) must be identical; binary ones within a code */
+      if (strstr (name, ".json") ? diff > 0 : worst > 1)
+        rc = -1;
+    }
+  free (a);
+  free (b);
+  return rc;
+}
+
+int
+main (int argc, char **argv)
+{
+  const char *cap = NULL, *baseline = NULL;
+  int reps = 2, threads = 0;
+  bool keep = false;
+  for (int i = 1; i < argc; i++)
+    {
+      if (!strcmp (argv[i], "--capture") && i + 1 < argc)
+        cap = argv[++i];
+      else if (!strcmp (argv[i], "--baseline") && i + 1 < argc)
+        baseline = argv[++i];
+      else if (!strcmp (argv[i], "--reps") && i + 1 < argc)
+        reps = atoi (argv[++i]);
+      else if (!strcmp (argv[i], "--threads") && i + 1 < argc)
+        threads = atoi (argv[++i]);
+      else if (!strcmp (argv[i], "--keep"))
+        keep = true;
+      else
+        {
+          fprintf (stderr, "usage: rti_speed --capture CAP [--baseline FACTURE] [--reps N] "
+                           "[--threads N] [--keep]\n");
+          return 2;
+        }
+    }
+  if (!cap || reps < 1 || reps > MAX_REPS || threads < 0 || threads > 1024)
+    {
+      fprintf (stderr, "rti_speed: --capture CAP is needed; --reps 1..%d\n", MAX_REPS);
+      return 2;
+    }
+  char facture[1100];
+  const char *bin = getenv ("FCT_BIN");
+  if (bin)
+    snprintf (facture, sizeof facture, "%s/facture", bin);
+  else
+    {
+      char self[1024];
+      ssize_t n = readlink ("/proc/self/exe", self, sizeof self - 1);
+      if (n <= 0)
+        return 1;
+      self[n] = '\0';
+      char *slash = strrchr (self, '/');
+      if (slash)
+        *slash = '\0';
+      snprintf (facture, sizeof facture, "%s/facture", self);
+    }
+  char dir[64] = "/tmp/fct-rti-speed-XXXXXX";
+  if (!mkdtemp (dir))
+    return 1;
+  char tile[1200], da[1100], db[1100], th[16];
+  snprintf (tile, sizeof tile, "%s/tiles/r00_c00", cap);
+  snprintf (da, sizeof da, "%s/a", dir);
+  snprintf (db, sizeof db, "%s/b", dir);
+  snprintf (th, sizeof th, "%d", threads);
+  char *argv_a[] = { (char *)(baseline ? baseline : facture), "rti", tile, "--out", da,
+                     "--threads", th, "--log", "warn", NULL };
+  char *argv_b[] = { facture, "rti", tile, "--out", db, "--threads", th, "--log", "warn", NULL };
+  setvbuf (stdout, NULL, _IOLBF, 0);
+  printf ("rti_speed: %s, A = %s, B = %s, %d runs each, alternating\n", tile,
+          baseline ? baseline : "this build, FCT_RTI_KERNEL=generic", facture, reps);
+  double sa[MAX_REPS], sb[MAX_REPS], wa[MAX_REPS], wb[MAX_REPS], ca[MAX_REPS], cb[MAX_REPS];
+  int status = 1;
+  for (int r = 0; r < reps; r++)
+    {
+      if (run (argv_a, baseline == NULL, &wa[r]) != 0 || (sa[r] = sink_seconds (da, "A", &ca[r])) < 0)
+        {
+          fprintf (stderr, "rti_speed: run A failed\n");
+          goto done;
+        }
+      if (run (argv_b, false, &wb[r]) != 0 || (sb[r] = sink_seconds (db, "B", &cb[r])) < 0)
+        {
+          fprintf (stderr, "rti_speed: run B failed\n");
+          goto done;
+        }
+      printf ("  run %d: A %.2f s wall, B %.2f s wall\n", r + 1, wa[r], wb[r]);
+    }
+  double ma = median (sa, reps), mb = median (sb, reps);
+  printf ("  median sink seconds: A %.2f, B %.2f; whole runs A %.2f, B %.2f s wall\n", ma, mb,
+          median (wa, reps), median (wb, reps));
+  printf ("RATIO rti sink A/B = %.2f (wall seconds: depends on what else runs)\n",
+          mb > 0 ? ma / mb : 0);
+  if (ca[0] >= 0 && cb[0] >= 0)
+    {
+      double xa = median (ca, reps), xb = median (cb, reps);
+      printf ("RATIO_CPU rti sink A/B = %.2f (CPU seconds of the sink's threads: %.2f, %.2f)\n",
+              xb > 0 ? xa / xb : 0, xa, xb);
+    }
+  int bad = 0;
+  bad |= compare (da, db, "tile.rti");
+  bad |= compare (da, db, "tile.ptm");
+  bad |= compare (da, db, "web-hsh/info.json");
+  bad |= compare (da, db, "web-ptm/info.json");
+  printf ("FILES %s\n", bad ? "DIFFER by more than one code" : "agree within one code");
+  status = bad ? 1 : 0;
+done:
+  {
+    fct_err_t err;
+    fct_err_clear (&err);
+    if (!keep)
+      fct_rm_rf (dir, &err);
+    else
+      printf ("kept %s\n", dir);
+  }
+  return status;
+}
