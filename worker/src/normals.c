@@ -23,7 +23,6 @@
 #include "facture/alloc.h"
 #include "facture/color.h"
 
-#define CH FCT_PS_CHUNK
 #define MEDIAN_STEPS 10
 #define TRIM_STEPS 8
 #ifndef MAD_STEPS
@@ -33,8 +32,13 @@
 #define SCALE_ITERS 4
 #endif
 
+typedef void (*row_fn_t) (const fct_ps_t *ps, const fct_ps_row_t *row, const fct_ps_out_t *out,
+                          fct_ps_stats_t *st, float *scratch);
+static row_fn_t pick_row_fn (void);
+
 struct fct_ps {
   size_t k;
+  row_fn_t row_fn; /* the kernel for this CPU's instruction set */
   fct_ps_params_t p;
   float *dir;  /* 3 * k: x, y, z of light j at 3j */
   float *pinv; /* 3 * k: row a of the pseudo-inverse at a * k */
@@ -106,6 +110,7 @@ fct_ps_new (size_t lights, const fct_vec3_t *dirs, const fct_ps_params_t *params
   if (!ps)
     return fct_err_set (err, FCT_ENOMEM, "photometric stereo tables: out of memory");
   ps->k = lights;
+  ps->row_fn = pick_row_fn ();
   ps->p = *params;
   ps->lin_black = fct_srgb_to_linear ((float) params->spec_black);
   ps->dir = fct_alloc_array (lights * 3, sizeof (float), "light directions", err);
@@ -140,537 +145,98 @@ fct_ps_destroy (fct_ps_t **ps_p)
   *ps_p = NULL;
 }
 
-/* Per-chunk working set, planar. */
-typedef struct {
-  float a00[CH], a01[CH], a02[CH], a11[CH], a12[CH], a22[CH];
-  float r0[CH], r1[CH], r2[CH];
-  float bx[CH], by[CH], bz[CH];
-  float inv_rho[CH], inv_cs[CH];
-  float sw[CH], swe2[CH];
-  uint8_t fail[CH];
-} acc_t;
 
-/* Adds sample (light l, luminance y) with weight w to pixel i's normal
- * equations: A += w l l^T, r += w y l.  Inlined into the per-light loops
- * over x, which stay vectorisable. */
-static inline void
-acc_add (acc_t *A, size_t i, float w, float lx, float ly, float lz, float y)
-{
-  A->a00[i] += w * (lx * lx);
-  A->a01[i] += w * (lx * ly);
-  A->a02[i] += w * (lx * lz);
-  A->a11[i] += w * (ly * ly);
-  A->a12[i] += w * (ly * lz);
-  A->a22[i] += w * (lz * lz);
-  float wy = w * y;
-  A->r0[i] += wy * lx;
-  A->r1[i] += wy * ly;
-  A->r2[i] += wy * lz;
-}
+/* ---------- the kernel, one block of B pixels at a time ----------
+ *
+ * The strip's planes are a multiple of 4 KiB apart (64 rows x 4896 pixels x
+ * 4 bytes), so the same x of every light maps to the same L1 set: a pass
+ * over a 256-pixel chunk of 90 light rows could not stay in L1 and every one
+ * of the ~80 passes went to L2 or beyond.  Now a block of B = 16 pixels is
+ * first copied (once, from the strip) into the caller's scratch, contiguous:
+ * 16 K floats of luminance, 16 K lane masks of `used`, 48 K floats of RGB
+ * (and 48 K of per-pixel directions), 16 K residuals — 35 KB for 90 far
+ * lights, inside L1 — and every pass then runs over the packed block with
+ * its per-pixel accumulators in vector registers (one 16-lane vector per
+ * pixel quantity: one zmm register in the x86-64-v4 clone, two ymm in v3).
+ */
+
+/* Every function taking or returning a vector is inlined into the clones,
+ * so no vector crosses a call and the ABI note does not apply. */
+#pragma GCC diagnostic ignored "-Wpsabi"
+
+#define B 16
+typedef float vf __attribute__ ((vector_size (B * sizeof (float))));
+typedef int32_t vi __attribute__ ((vector_size (B * sizeof (int32_t))));
+typedef uint8_t vu8 __attribute__ ((vector_size (B)));
 
 #define ALWAYS_INLINE static inline __attribute__ ((always_inline))
 
-ALWAYS_INLINE void
-acc_zero (acc_t *A, size_t n)
-{
-  for (size_t i = 0; i < n; i++)
-    {
-      A->a00[i] = A->a01[i] = A->a02[i] = A->a11[i] = A->a12[i] = A->a22[i] = 0.f;
-      A->r0[i] = A->r1[i] = A->r2[i] = 0.f;
-      A->sw[i] = A->swe2[i] = 0.f;
-    }
-}
+/* Normal equations of B pixels: A = sum w l l^T, r = sum w y l. */
+typedef struct {
+  vf a00, a01, a02, a11, a12, a22, r0, r1, r2;
+} nacc_t;
 
-/* Solves the 3x3 symmetric systems; initial: a singular pixel fails,
- * otherwise it keeps its previous b. */
-ALWAYS_INLINE void
-acc_solve (acc_t *A, size_t n, bool initial)
-{
-  for (size_t i = 0; i < n; i++)
-    {
-      float a00 = A->a00[i], a01 = A->a01[i], a02 = A->a02[i];
-      float a11 = A->a11[i], a12 = A->a12[i], a22 = A->a22[i];
-      float c00 = a11 * a22 - a12 * a12;
-      float c01 = a02 * a12 - a01 * a22;
-      float c02 = a01 * a12 - a02 * a11;
-      float c11 = a00 * a22 - a02 * a02;
-      float c12 = a01 * a02 - a00 * a12;
-      float c22 = a00 * a11 - a01 * a01;
-      float det = a00 * c00 + a01 * c01 + a02 * c02;
-      float tr = (a00 + a11 + a22) * (1.f / 3.f);
-      bool ok = det > 1e-6f * tr * tr * tr && tr > 0.f;
-      float inv = ok ? 1.f / det : 0.f;
-      float x = (c00 * A->r0[i] + c01 * A->r1[i] + c02 * A->r2[i]) * inv;
-      float y = (c01 * A->r0[i] + c11 * A->r1[i] + c12 * A->r2[i]) * inv;
-      float z = (c02 * A->r0[i] + c12 * A->r1[i] + c22 * A->r2[i]) * inv;
-      if (initial)
-        {
-          A->bx[i] = x;
-          A->by[i] = y;
-          A->bz[i] = z;
-          A->fail[i] = !ok;
-        }
-      else
-        {
-          A->bx[i] = ok ? x : A->bx[i];
-          A->by[i] = ok ? y : A->by[i];
-          A->bz[i] = ok ? z : A->bz[i];
-        }
-    }
-}
+/* The packed block in the scratch (64-byte aligned), K vectors each. */
+typedef struct {
+  vf *lum;  /* [k] */
+  vi *used; /* [k] lane mask: the sample is usable (in), kept (out) */
+  vf *rgb;  /* [c * K + k] */
+  vf *e;    /* [k] |residual| of the lit samples, FLT_MAX elsewhere */
+  vf *dir;  /* [3 * k + a], per-pixel directions only */
+} blk_t;
 
-/* Per-pixel luminance quantiles trim_low and 1 - trim_high over the K
- * samples, by TRIM_STEPS bisection steps on the counts (both at once). */
-ALWAYS_INLINE void
-trim_bounds (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t n, float *tlo,
-             float *thi)
-{
-  const size_t K = ps->k, S = row->stride;
-  float lo[CH], hi[CH], alo[CH], ahi[CH], clo[CH], chi[CH];
-  /* Targets: at least nlo samples <= the low bound, nhi <= the high one. */
-  const float nlo = (float) ceil (ps->p.trim_low * (double) K);
-  const float nhi = (float) floor ((1.0 - ps->p.trim_high) * (double) K);
-  for (size_t i = 0; i < n; i++)
-    {
-      lo[i] = FLT_MAX;
-      hi[i] = -FLT_MAX;
-    }
-  for (size_t k = 0; k < K; k++)
-    {
-      const float *v = row->lum + k * S + x0;
-      for (size_t i = 0; i < n; i++)
-        {
-          lo[i] = v[i] < lo[i] ? v[i] : lo[i];
-          hi[i] = v[i] > hi[i] ? v[i] : hi[i];
-        }
-    }
-  /* Brackets [alo, tlo] and [ahi, thi]; invariant count(v <= t) >= target. */
-  for (size_t i = 0; i < n; i++)
-    {
-      alo[i] = ahi[i] = lo[i];
-      tlo[i] = thi[i] = hi[i];
-    }
-  for (int step = 0; step < TRIM_STEPS; step++)
-    {
-      float mlo[CH], mhi[CH];
-      for (size_t i = 0; i < n; i++)
-        {
-          mlo[i] = 0.5f * (alo[i] + tlo[i]);
-          mhi[i] = 0.5f * (ahi[i] + thi[i]);
-          clo[i] = chi[i] = 0.f;
-        }
-      for (size_t k = 0; k < K; k++)
-        {
-          const float *v = row->lum + k * S + x0;
-          for (size_t i = 0; i < n; i++)
-            {
-              clo[i] += v[i] <= mlo[i] ? 1.f : 0.f;
-              chi[i] += v[i] <= mhi[i] ? 1.f : 0.f;
-            }
-        }
-      for (size_t i = 0; i < n; i++)
-        {
-          bool a = clo[i] >= nlo, b = chi[i] >= nhi;
-          tlo[i] = a ? mlo[i] : tlo[i];
-          alo[i] = a ? alo[i] : mlo[i];
-          thi[i] = b ? mhi[i] : thi[i];
-          ahi[i] = b ? ahi[i] : mhi[i];
-        }
-    }
-  /* Keep samples strictly above the low quantile's bracket bottom. */
-  for (size_t i = 0; i < n; i++)
-    tlo[i] = alo[i] > lo[i] ? alo[i] : lo[i];
-}
+/* Floats of the packed block: lum, used, e (K vectors each), rgb and dir
+ * (3 K each), plus the alignment slack. */
+#define BLOCK_FLOATS(K) ((size_t) (K) * 9 * B + B)
 
-ALWAYS_INLINE void
-kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t n, const fct_ps_out_t *out,
-        fct_ps_stats_t *st, float *ebuf, bool pp)
-{
-  acc_t A;
-  const size_t K = ps->k, S = row->stride;
-  const fct_ps_params_t *p = &ps->p;
-  const float cos_min = (float) p->cos_min;
-  const bool robust = p->method == FCT_FIT_ROBUST;
 
-  /* Pass 1: least squares.  LSQ method: b = P y over every light.
-   * Robust: over the unsaturated samples between the per-pixel trim_low and
-   * (1 - trim_high) quantiles of luminance (found by bisection), so that
-   * neither the shadows nor the highlights steer the starting point. */
-  if (!robust && !pp)
-    {
-      for (size_t i = 0; i < n; i++)
-        A.bx[i] = A.by[i] = A.bz[i] = 0.f;
-      for (size_t k = 0; k < K; k++)
-        {
-          const float *y = row->lum + k * S + x0;
-          float p0 = ps->pinv[k], p1 = ps->pinv[K + k], p2 = ps->pinv[2 * K + k];
-          for (size_t i = 0; i < n; i++)
-            {
-              A.bx[i] += p0 * y[i];
-              A.by[i] += p1 * y[i];
-              A.bz[i] += p2 * y[i];
-            }
-        }
-      for (size_t i = 0; i < n; i++)
-        A.fail[i] = 0;
-    }
-  else
-    {
-      float tlo[CH], thi[CH];
-      if (robust)
-        trim_bounds (ps, row, x0, n, tlo, thi);
-      acc_zero (&A, n);
-      for (size_t k = 0; k < K; k++)
-        {
-          const float *y = row->lum + k * S + x0;
-          const uint8_t *u = row->used + k * S + x0;
-          const float *dx = pp ? row->dirs + (k * 3 + 0) * S + x0 : NULL;
-          const float *dy = pp ? row->dirs + (k * 3 + 1) * S + x0 : NULL;
-          const float *dz = pp ? row->dirs + (k * 3 + 2) * S + x0 : NULL;
-          const float fx = ps->dir[3 * k], fy = ps->dir[3 * k + 1], fz = ps->dir[3 * k + 2];
-          for (size_t i = 0; i < n; i++)
-            {
-              float lx = pp ? dx[i] : fx, ly = pp ? dy[i] : fy, lz = pp ? dz[i] : fz;
-              float w = robust ? ((u[i] && y[i] >= tlo[i] && y[i] <= thi[i]) ? 1.f : 0.f) : 1.f;
-              acc_add (&A, i, w, lx, ly, lz, y[i]);
-            }
-        }
-      acc_solve (&A, n, true);
-    }
-
-  /* IRLS passes with Tukey's biweight on the lit, unsaturated samples.
-   * The first SCALE_ITERS passes re-estimate the scale: residuals of the
-   * previous b (kept in ebuf, gated-out samples set to FLT_MAX), then
-   * sigma = 1.4826 MAD of the gated residuals by bisection, then the
-   * weighted normal equations.  Later passes keep that scale and fuse the
-   * residual and the accumulation into one pass. */
-  if (robust)
-    for (int it = 0; it < p->irls_iters; it++)
-      {
-        const bool rescale = it < SCALE_ITERS;
-        float pbx[CH], pby[CH], pbz[CH];
-        for (size_t i = 0; i < n; i++)
-          {
-            float rho = sqrtf (A.bx[i] * A.bx[i] + A.by[i] * A.by[i] + A.bz[i] * A.bz[i]);
-            A.inv_rho[i] = rho > 0.f ? 1.f / rho : 0.f;
-            pbx[i] = A.bx[i];
-            pby[i] = A.by[i];
-            pbz[i] = A.bz[i];
-          }
-        if (rescale)
-          {
-            float ng[CH], emax[CH], se2[CH];
-            for (size_t i = 0; i < n; i++)
-              ng[i] = emax[i] = se2[i] = 0.f;
-            for (size_t k = 0; k < K; k++)
-              {
-                const float *y = row->lum + k * S + x0;
-                const uint8_t *u = row->used + k * S + x0;
-                const float *dx = pp ? row->dirs + (k * 3 + 0) * S + x0 : NULL;
-                const float *dy = pp ? row->dirs + (k * 3 + 1) * S + x0 : NULL;
-                const float *dz = pp ? row->dirs + (k * 3 + 2) * S + x0 : NULL;
-                const float fx = ps->dir[3 * k], fy = ps->dir[3 * k + 1], fz = ps->dir[3 * k + 2];
-                float *e = ebuf + k * CH;
-                for (size_t i = 0; i < n; i++)
-                  {
-                    float lx = pp ? dx[i] : fx, ly = pp ? dy[i] : fy, lz = pp ? dz[i] : fz;
-                    float d = pbx[i] * lx + pby[i] * ly + pbz[i] * lz;
-                    bool g = u[i] && d * A.inv_rho[i] > cos_min;
-                    float ev = y[i] - d;
-                    float ae = ev < 0.f ? -ev : ev;
-                    e[i] = g ? ev : FLT_MAX;
-                    ng[i] += g ? 1.f : 0.f;
-                    se2[i] += g ? ev * ev : 0.f;
-                    emax[i] = (g && ae > emax[i]) ? ae : emax[i];
-                  }
-              }
-            /* MAD by bisection on [0, hi]: count(|e| <= hi) >= ceil(ng/2)
-             * holds for hi = max |e| and, by Markov's inequality, for
-             * hi = sqrt(2) RMS; the smaller is the tighter bracket. */
-            float mlo[CH], mhi[CH], half[CH];
-            for (size_t i = 0; i < n; i++)
-              {
-                float rms2 = ng[i] > 0.f ? 1.415f * sqrtf (se2[i] / ng[i]) : 0.f;
-                mlo[i] = 0.f;
-                mhi[i] = rms2 < emax[i] ? rms2 : emax[i];
-                half[i] = ceilf (0.5f * ng[i]);
-              }
-            for (int step = 0; step < MAD_STEPS; step++)
-              {
-                float mid[CH], cnt[CH];
-                for (size_t i = 0; i < n; i++)
-                  {
-                    mid[i] = 0.5f * (mlo[i] + mhi[i]);
-                    cnt[i] = 0.f;
-                  }
-                for (size_t k = 0; k < K; k++)
-                  {
-                    const float *e = ebuf + k * CH;
-                    for (size_t i = 0; i < n; i++)
-                      cnt[i] += (e[i] <= mid[i] && e[i] >= -mid[i]) ? 1.f : 0.f;
-                  }
-                for (size_t i = 0; i < n; i++)
-                  {
-                    bool up = cnt[i] >= half[i];
-                    mhi[i] = up ? mid[i] : mhi[i];
-                    mlo[i] = up ? mlo[i] : mid[i];
-                  }
-              }
-            const float c = (float) p->tukey_c, fl = (float) p->sigma_floor;
-            const float rel = (float) p->sigma_rel;
-            for (size_t i = 0; i < n; i++)
-              {
-                float rho = A.inv_rho[i] > 0.f ? 1.f / A.inv_rho[i] : 0.f;
-                float sg = 1.4826f * mhi[i], smin = fl + rel * rho;
-                sg = sg > smin ? sg : smin;
-                A.inv_cs[i] = 1.f / (c * sg);
-              }
-          }
-        acc_zero (&A, n);
-        for (size_t k = 0; k < K; k++)
-          {
-            const float *y = row->lum + k * S + x0;
-            const uint8_t *u = row->used + k * S + x0;
-            const float *dx = pp ? row->dirs + (k * 3 + 0) * S + x0 : NULL;
-            const float *dy = pp ? row->dirs + (k * 3 + 1) * S + x0 : NULL;
-            const float *dz = pp ? row->dirs + (k * 3 + 2) * S + x0 : NULL;
-            const float fx = ps->dir[3 * k], fy = ps->dir[3 * k + 1], fz = ps->dir[3 * k + 2];
-            const float *e = ebuf + k * CH;
-            for (size_t i = 0; i < n; i++)
-              {
-                float lx = pp ? dx[i] : fx, ly = pp ? dy[i] : fy, lz = pp ? dz[i] : fz;
-                float ev;
-                if (rescale)
-                  ev = e[i];
-                else
-                  {
-                    float d = pbx[i] * lx + pby[i] * ly + pbz[i] * lz;
-                    bool g = u[i] && d * A.inv_rho[i] > cos_min;
-                    ev = g ? y[i] - d : FLT_MAX;
-                  }
-                float t = ev * A.inv_cs[i];
-                t = 1.f - t * t; /* ev = FLT_MAX (gated out) gives -inf: weight 0 */
-                float w = t > 0.f ? t * t : 0.f;
-                acc_add (&A, i, w, lx, ly, lz, y[i]);
-              }
-          }
-        acc_solve (&A, n, false);
-      }
-
-  /* Final pass: classify, keep, RGB albedo for the fixed normal, residual
-   * and specular products. */
-  float cs[CH], nsh[CH], nhl[CH], nsat[CH], nkeep[CH], se2[CH], spec[CH], ymax[CH];
-  float ss[CH], sr[CH], sg[CH], sb[CH];
-  for (size_t i = 0; i < n; i++)
-    {
-      float rho = sqrtf (A.bx[i] * A.bx[i] + A.by[i] * A.by[i] + A.bz[i] * A.bz[i]);
-      A.inv_rho[i] = rho > 0.f ? 1.f / rho : 0.f;
-      /* Without IRLS passes, the outlier test uses the floor scale. */
-      float sfl = (float) (p->tukey_c * (p->sigma_floor + p->sigma_rel * rho));
-      cs[i] = !robust ? FLT_MAX : (p->irls_iters > 0 ? 1.f / A.inv_cs[i] : sfl);
-      nsh[i] = nhl[i] = nsat[i] = nkeep[i] = se2[i] = spec[i] = 0.f;
-      ymax[i] = -FLT_MAX;
-      ss[i] = sr[i] = sg[i] = sb[i] = 0.f;
-    }
-  for (size_t k = 0; k < K; k++)
-    {
-      const float *y = row->lum + k * S + x0;
-      const float *R = row->rgb + (k * 3 + 0) * S + x0;
-      const float *G = row->rgb + (k * 3 + 1) * S + x0;
-      const float *B = row->rgb + (k * 3 + 2) * S + x0;
-      uint8_t *u = row->used + k * S + x0;
-      const float *dx = pp ? row->dirs + (k * 3 + 0) * S + x0 : NULL;
-      const float *dy = pp ? row->dirs + (k * 3 + 1) * S + x0 : NULL;
-      const float *dz = pp ? row->dirs + (k * 3 + 2) * S + x0 : NULL;
-      const float fx = ps->dir[3 * k], fy = ps->dir[3 * k + 1], fz = ps->dir[3 * k + 2];
-      for (size_t i = 0; i < n; i++)
-        {
-          float lx = pp ? dx[i] : fx, ly = pp ? dy[i] : fy, lz = pp ? dz[i] : fz;
-          float d = A.bx[i] * lx + A.by[i] * ly + A.bz[i] * lz;
-          float s = d * A.inv_rho[i];
-          float e = y[i] - d;
-          bool lit = s > cos_min;
-          bool sat = !u[i];
-          bool hl = sat || (lit && e > cs[i]);
-          bool sh = !sat && (!lit || e < -cs[i]);
-          bool keep = robust ? !(hl || sh) : true;
-          u[i] = keep;
-          nsh[i] += sh ? 1.f : 0.f;
-          nhl[i] += hl ? 1.f : 0.f;
-          nsat[i] += sat ? 1.f : 0.f;
-          float kf = keep ? 1.f : 0.f;
-          nkeep[i] += kf;
-          se2[i] += kf * e * e;
-          float er = lit ? e : 0.f;
-          spec[i] = er > spec[i] ? er : spec[i];
-          ymax[i] = y[i] > ymax[i] ? y[i] : ymax[i];
-          float ks = kf * s;
-          ss[i] += ks * s;
-          sr[i] += ks * R[i];
-          sg[i] += ks * G[i];
-          sb[i] += ks * B[i];
-        }
-    }
-
-  /* Per-pixel results and statistics. */
-  const float black = (float) p->spec_black;
-  for (size_t i = 0; i < n; i++)
-    {
-      bool failed = A.fail[i] || nkeep[i] < 3.f || !(A.inv_rho[i] > 0.f) || !(ss[i] > 0.f);
-      float inv_rho = A.inv_rho[i];
-      float nx = failed ? 0.f : A.bx[i] * inv_rho;
-      float ny = failed ? 0.f : A.by[i] * inv_rho;
-      float nz = failed ? 1.f : A.bz[i] * inv_rho;
-      float rms = nkeep[i] > 0.f ? sqrtf (se2[i] / nkeep[i]) : 0.f;
-      size_t x = x0 + i;
-      if (out->normal)
-        {
-          out->normal[3 * x] = nx;
-          out->normal[3 * x + 1] = ny;
-          out->normal[3 * x + 2] = nz;
-        }
-      if (out->albedo)
-        {
-          float inv = failed ? 0.f : 1.f / ss[i];
-          out->albedo[3 * x] = sr[i] * inv;
-          out->albedo[3 * x + 1] = sg[i] * inv;
-          out->albedo[3 * x + 2] = sb[i] * inv;
-        }
-      if (out->spec_res)
-        out->spec_res[x] = failed ? 0.f : spec[i];
-      if (out->spec_max)
-        {
-          float m = ymax[i] > 1.f ? 1.f : ymax[i];
-          float g = m > ps->lin_black ? (fct_linear_to_srgb (m) - black) / (1.f - black) : 0.f;
-          out->spec_max[x] = g < 0.f ? 0.f : (g > 1.f ? 1.f : g);
-        }
-      if (out->residual)
-        {
-          out->residual[3 * x] = rms;
-          out->residual[3 * x + 1] = nkeep[i] / (float) K;
-          out->residual[3 * x + 2] = nsh[i] / (float) K;
-        }
-      if (failed)
-        for (size_t k = 0; k < K; k++)
-          row->used[k * S + x0 + i] = 0;
-      st->pixels++;
-      st->samples += K;
-      st->shadow += (uint64_t) nsh[i];
-      st->highlight += (uint64_t) nhl[i];
-      st->saturated += (uint64_t) nsat[i];
-      if (failed)
-        st->failed++;
-      else
-        {
-          st->sum_rms += rms;
-          double b = rms / FCT_PS_HIST_STEP;
-          size_t bin = b < FCT_PS_HIST_BINS ? (size_t) b : FCT_PS_HIST_BINS;
-          st->hist[bin]++;
-        }
-    }
-
-  /* Median projection per channel: bisection on the count of samples <= m. */
-  if (out->median)
-    {
-      const size_t half = (K + 1) / 2;
-      for (int c = 0; c < 3; c++)
-        {
-          float lo[CH], hi[CH], cnt[CH], sum[CH];
-          for (size_t i = 0; i < n; i++)
-            {
-              lo[i] = FLT_MAX;
-              hi[i] = -FLT_MAX;
-              sum[i] = 0.f;
-            }
-          for (size_t k = 0; k < K; k++)
-            {
-              const float *v = row->rgb + (k * 3 + c) * S + x0;
-              for (size_t i = 0; i < n; i++)
-                {
-                  lo[i] = v[i] < lo[i] ? v[i] : lo[i];
-                  hi[i] = v[i] > hi[i] ? v[i] : hi[i];
-                  sum[i] += v[i];
-                }
-            }
-          /* For non-negative samples the median is at most twice the mean
-           * (Markov), a much tighter bracket than the maximum when a
-           * highlight is among them. */
-          for (size_t i = 0; i < n; i++)
-            {
-              float m2 = 2.f * sum[i] / (float) K;
-              hi[i] = (lo[i] >= 0.f && m2 < hi[i]) ? m2 : hi[i];
-              lo[i] = lo[i] >= 0.f ? 0.f : lo[i];
-            }
-          /* Invariant: count(v <= hi) >= half; lo moves up to just below the median. */
-          for (int step = 0; step < MEDIAN_STEPS; step++)
-            {
-              float mid[CH];
-              for (size_t i = 0; i < n; i++)
-                {
-                  mid[i] = 0.5f * (lo[i] + hi[i]);
-                  cnt[i] = 0.f;
-                }
-              for (size_t k = 0; k < K; k++)
-                {
-                  const float *v = row->rgb + (k * 3 + c) * S + x0;
-                  for (size_t i = 0; i < n; i++)
-                    cnt[i] += v[i] <= mid[i] ? 1.f : 0.f;
-                }
-              for (size_t i = 0; i < n; i++)
-                {
-                  bool up = cnt[i] >= (float) half;
-                  hi[i] = up ? mid[i] : hi[i];
-                  lo[i] = up ? lo[i] : mid[i];
-                }
-            }
-          for (size_t i = 0; i < n; i++)
-            out->median[3 * (x0 + i) + c] = hi[i];
-        }
-    }
-}
-
-/* target_clones dispatches through an ifunc resolver, which the sanitizer
- * runtimes cannot run before they are initialised (ASan and TSan crash at
- * start-up): the sanitizer builds use the baseline code only. */
-#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)                     \
-    && !defined(__SANITIZE_ADDRESS__) && !defined(__SANITIZE_THREAD__)
-#define CLONES __attribute__ ((target_clones ("arch=x86-64-v3", "default")))
-#else
-#define CLONES
+/* The kernel for each instruction set (see normals_kernel.h for why it is
+ * included rather than cloned): x86-64-v4 (AVX-512: the vector type is one
+ * zmm register), v3 (AVX2 + FMA: two ymm), baseline (SSE2: four xmm).  The
+ * ifunc resolver that target_clones needs cannot run under the sanitizer
+ * runtimes; this plain dispatch can, so sanitizer builds test the same code. */
+#define KNAME(n) n##_base
+#include "normals_kernel.h"
+#undef KNAME
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
+#define HAVE_ISA_LEVELS 1
+#pragma GCC push_options
+#pragma GCC target("arch=x86-64-v3")
+#define KNAME(n) n##_v3
+#include "normals_kernel.h"
+#undef KNAME
+#pragma GCC pop_options
+#pragma GCC push_options
+#pragma GCC target("arch=x86-64-v4")
+#define KNAME(n) n##_v4
+#include "normals_kernel.h"
+#undef KNAME
+#pragma GCC pop_options
 #endif
 
-CLONES static void
-kernel_far (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t n,
-            const fct_ps_out_t *out, fct_ps_stats_t *st, float *ebuf)
+static row_fn_t
+pick_row_fn (void)
 {
-  kernel (ps, row, x0, n, out, st, ebuf, false);
-}
-
-CLONES static void
-kernel_pp (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t n,
-           const fct_ps_out_t *out, fct_ps_stats_t *st, float *ebuf)
-{
-  kernel (ps, row, x0, n, out, st, ebuf, true);
+#ifdef HAVE_ISA_LEVELS
+  if (__builtin_cpu_supports ("x86-64-v4"))
+    return fit_row_v4;
+  if (__builtin_cpu_supports ("x86-64-v3"))
+    return fit_row_v3;
+#endif
+  return fit_row_base;
 }
 
 size_t
 fct_ps_scratch_floats (const fct_ps_t *ps)
 {
-  return ps->k * CH;
+  return BLOCK_FLOATS (ps->k);
 }
 
 void
 fct_ps_fit_row (const fct_ps_t *ps, const fct_ps_row_t *row, const fct_ps_out_t *out,
                 fct_ps_stats_t *stats, float *scratch)
 {
-  for (size_t x0 = 0; x0 < row->n; x0 += CH)
-    {
-      size_t n = row->n - x0 < CH ? row->n - x0 : CH;
-      if (row->dirs)
-        kernel_pp (ps, row, x0, n, out, stats, scratch);
-      else
-        kernel_far (ps, row, x0, n, out, stats, scratch);
-    }
+  ps->row_fn (ps, row, out, stats, scratch);
 }
 
 void

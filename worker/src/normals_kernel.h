@@ -1,0 +1,538 @@
+/* normals_kernel.h: the body of the photometric-stereo kernel, included by
+ * normals.c once per instruction set (private to normals.c; see there and
+ * normals.h for the method).
+ *
+ * Why a file included three times: GCC optimises an always_inline helper in
+ * the target it is defined for before inlining it, so helpers defined once
+ * for the baseline and inlined into an AVX-512 function arrive with their
+ * 16-lane vector comparisons already split into scalar code (GCC 12: 1 000+
+ * scalar compares in the hot loops).  Defined after `#pragma GCC target`,
+ * every helper is compiled for the instruction set of the kernel that
+ * inlines it.  Before including, normals.c defines KNAME (name) to give
+ * each copy its own names; the types (vf, vi, nacc_t, blk_t) are shared.
+ */
+#define vsel KNAME (vsel)
+#define vsplat KNAME (vsplat)
+#define visplat KNAME (visplat)
+#define nacc_zero KNAME (nacc_zero)
+#define nacc_add KNAME (nacc_add)
+#define nacc_solve KNAME (nacc_solve)
+#define inv_len KNAME (inv_len)
+#define pack KNAME (pack)
+#define light KNAME (light)
+#define trim_bounds KNAME (trim_bounds)
+#define kernel KNAME (kernel)
+#define fit_row KNAME (fit_row)
+
+/* Lane-wise a where m, else b (m: all ones or zero per lane). */
+ALWAYS_INLINE vf
+vsel (vi m, vf a, vf b)
+{
+  return (vf) (((vi) a & m) | ((vi) b & ~m));
+}
+
+ALWAYS_INLINE vf
+vsplat (float x)
+{
+  return (vf) {} + x;
+}
+
+ALWAYS_INLINE vi
+visplat (int32_t x)
+{
+  return (vi) {} + x;
+}
+
+
+ALWAYS_INLINE void
+nacc_zero (nacc_t *A)
+{
+  A->a00 = A->a01 = A->a02 = A->a11 = A->a12 = A->a22 = vsplat (0.f);
+  A->r0 = A->r1 = A->r2 = vsplat (0.f);
+}
+
+ALWAYS_INLINE void
+nacc_add (nacc_t *A, vf w, vf lx, vf ly, vf lz, vf y)
+{
+  A->a00 += w * (lx * lx);
+  A->a01 += w * (lx * ly);
+  A->a02 += w * (lx * lz);
+  A->a11 += w * (ly * ly);
+  A->a12 += w * (ly * lz);
+  A->a22 += w * (lz * lz);
+  vf wy = w * y;
+  A->r0 += wy * lx;
+  A->r1 += wy * ly;
+  A->r2 += wy * lz;
+}
+
+/* Solves the 3x3 symmetric systems by cofactors; initial: a singular pixel
+ * fails, otherwise it keeps its previous b. */
+ALWAYS_INLINE void
+nacc_solve (const nacc_t *A, vf *bx, vf *by, vf *bz, vi *fail, bool initial)
+{
+  vf a00 = A->a00, a01 = A->a01, a02 = A->a02, a11 = A->a11, a12 = A->a12, a22 = A->a22;
+  vf c00 = a11 * a22 - a12 * a12;
+  vf c01 = a02 * a12 - a01 * a22;
+  vf c02 = a01 * a12 - a02 * a11;
+  vf c11 = a00 * a22 - a02 * a02;
+  vf c12 = a01 * a02 - a00 * a12;
+  vf c22 = a00 * a11 - a01 * a01;
+  vf det = a00 * c00 + a01 * c01 + a02 * c02;
+  vf tr = (a00 + a11 + a22) * (1.f / 3.f);
+  vi ok = (det > 1e-6f * tr * tr * tr) & (tr > 0.f);
+  vf inv = vsel (ok, 1.f / vsel (ok, det, vsplat (1.f)), vsplat (0.f));
+  vf x = (c00 * A->r0 + c01 * A->r1 + c02 * A->r2) * inv;
+  vf y = (c01 * A->r0 + c11 * A->r1 + c12 * A->r2) * inv;
+  vf z = (c02 * A->r0 + c12 * A->r1 + c22 * A->r2) * inv;
+  if (initial)
+    {
+      *bx = x;
+      *by = y;
+      *bz = z;
+      *fail = ~ok;
+    }
+  else
+    {
+      *bx = vsel (ok, x, *bx);
+      *by = vsel (ok, y, *by);
+      *bz = vsel (ok, z, *bz);
+    }
+}
+
+/* 1 / |b| per lane, 0 where |b| = 0. */
+ALWAYS_INLINE vf
+inv_len (vf bx, vf by, vf bz)
+{
+  vf r2 = bx * bx + by * by + bz * bz, out;
+  for (int i = 0; i < B; i++)
+    {
+      float rho = sqrtf (r2[i]);
+      out[i] = rho > 0.f ? 1.f / rho : 0.f;
+    }
+  return out;
+}
+
+
+/* Copies pixels [x0, x0 + nb) of the row into the block; lanes past nb are
+ * zero with used = 0 (they are computed and thrown away). */
+ALWAYS_INLINE void
+pack (const fct_ps_row_t *row, size_t K, size_t x0, size_t nb, const blk_t *P, bool pp)
+{
+  const size_t S = row->stride;
+  if (nb == B)
+    {
+      for (size_t k = 0; k < K; k++)
+        {
+          memcpy (&P->lum[k], row->lum + k * S + x0, sizeof (vf));
+          for (size_t c = 0; c < 3; c++)
+            memcpy (&P->rgb[c * K + k], row->rgb + (k * 3 + c) * S + x0, sizeof (vf));
+          vu8 u;
+          memcpy (&u, row->used + k * S + x0, sizeof u);
+          P->used[k] = __builtin_convertvector (u, vi) != 0;
+          if (pp)
+            for (size_t a = 0; a < 3; a++)
+              memcpy (&P->dir[3 * k + a], row->dirs + (k * 3 + a) * S + x0, sizeof (vf));
+        }
+      return;
+    }
+  for (size_t k = 0; k < K; k++)
+    {
+      vf l = vsplat (0.f), c0 = l, c1 = l, c2 = l, d0 = l, d1 = l, d2 = vsplat (1.f);
+      vi u = visplat (0);
+      for (size_t i = 0; i < nb; i++)
+        {
+          l[i] = row->lum[k * S + x0 + i];
+          c0[i] = row->rgb[(k * 3 + 0) * S + x0 + i];
+          c1[i] = row->rgb[(k * 3 + 1) * S + x0 + i];
+          c2[i] = row->rgb[(k * 3 + 2) * S + x0 + i];
+          u[i] = row->used[k * S + x0 + i] ? -1 : 0;
+          if (pp)
+            {
+              d0[i] = row->dirs[(k * 3 + 0) * S + x0 + i];
+              d1[i] = row->dirs[(k * 3 + 1) * S + x0 + i];
+              d2[i] = row->dirs[(k * 3 + 2) * S + x0 + i];
+            }
+        }
+      P->lum[k] = l;
+      P->rgb[k] = c0;
+      P->rgb[K + k] = c1;
+      P->rgb[2 * K + k] = c2;
+      P->used[k] = u;
+      if (pp)
+        {
+          P->dir[3 * k] = d0;
+          P->dir[3 * k + 1] = d1;
+          P->dir[3 * k + 2] = d2;
+        }
+    }
+}
+
+/* Direction of light k for the block's lanes. */
+ALWAYS_INLINE void
+light (const fct_ps_t *ps, const blk_t *P, size_t k, bool pp, vf *lx, vf *ly, vf *lz)
+{
+  if (pp)
+    {
+      *lx = P->dir[3 * k];
+      *ly = P->dir[3 * k + 1];
+      *lz = P->dir[3 * k + 2];
+    }
+  else
+    {
+      *lx = vsplat (ps->dir[3 * k]);
+      *ly = vsplat (ps->dir[3 * k + 1]);
+      *lz = vsplat (ps->dir[3 * k + 2]);
+    }
+}
+
+/* Per-pixel luminance quantiles trim_low and 1 - trim_high over the K
+ * samples, by TRIM_STEPS bisection steps on the counts (both at once). */
+ALWAYS_INLINE void
+trim_bounds (const fct_ps_t *ps, const blk_t *P, vf *tlo_out, vf *thi_out)
+{
+  const size_t K = ps->k;
+  /* Targets: at least nlo samples <= the low bound, nhi <= the high one. */
+  const vi nlo = visplat ((int32_t) ceil (ps->p.trim_low * (double) K));
+  const vi nhi = visplat ((int32_t) floor ((1.0 - ps->p.trim_high) * (double) K));
+  vf lo = vsplat (FLT_MAX), hi = vsplat (-FLT_MAX);
+  for (size_t k = 0; k < K; k++)
+    {
+      vf v = P->lum[k];
+      lo = vsel (v < lo, v, lo);
+      hi = vsel (v > hi, v, hi);
+    }
+  /* Brackets [alo, tlo] and [ahi, thi]; invariant count(v <= t) >= target. */
+  vf alo = lo, ahi = lo, tlo = hi, thi = hi;
+  for (int step = 0; step < TRIM_STEPS; step++)
+    {
+      vf mlo = 0.5f * (alo + tlo), mhi = 0.5f * (ahi + thi);
+      vi clo = visplat (0), chi = visplat (0);
+      for (size_t k = 0; k < K; k++)
+        {
+          vf v = P->lum[k];
+          clo -= v <= mlo;
+          chi -= v <= mhi;
+        }
+      vi a = clo >= nlo, b = chi >= nhi;
+      tlo = vsel (a, mlo, tlo);
+      alo = vsel (a, alo, mlo);
+      thi = vsel (b, mhi, thi);
+      ahi = vsel (b, ahi, mhi);
+    }
+  /* Keep samples strictly above the low quantile's bracket bottom. */
+  *tlo_out = vsel (alo > lo, alo, lo);
+  *thi_out = thi;
+}
+
+ALWAYS_INLINE void
+kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t nb,
+        const fct_ps_out_t *out, fct_ps_stats_t *st, const blk_t *P, bool pp)
+{
+  const size_t K = ps->k, S = row->stride;
+  const fct_ps_params_t *p = &ps->p;
+  const float cos_min = (float) p->cos_min;
+  const bool robust = p->method == FCT_FIT_ROBUST;
+  nacc_t A;
+  vf bx, by, bz, inv_rho, inv_cs = vsplat (0.f);
+  vi fail;
+
+  pack (row, K, x0, nb, P, pp);
+
+  /* Pass 1: least squares.  LSQ method: b = P y over every light.
+   * Robust: over the unsaturated samples between the per-pixel trim_low and
+   * (1 - trim_high) quantiles of luminance (found by bisection), so that
+   * neither the shadows nor the highlights steer the starting point. */
+  if (!robust && !pp)
+    {
+      bx = by = bz = vsplat (0.f);
+      for (size_t k = 0; k < K; k++)
+        {
+          vf y = P->lum[k];
+          bx += ps->pinv[k] * y;
+          by += ps->pinv[K + k] * y;
+          bz += ps->pinv[2 * K + k] * y;
+        }
+      fail = visplat (0);
+    }
+  else
+    {
+      vf tlo = vsplat (0.f), thi = vsplat (0.f);
+      if (robust)
+        trim_bounds (ps, P, &tlo, &thi);
+      nacc_zero (&A);
+      for (size_t k = 0; k < K; k++)
+        {
+          vf lx, ly, lz, y = P->lum[k];
+          light (ps, P, k, pp, &lx, &ly, &lz);
+          vf w = vsplat (1.f);
+          if (robust)
+            w = vsel (P->used[k] & (y >= tlo) & (y <= thi), w, vsplat (0.f));
+          nacc_add (&A, w, lx, ly, lz, y);
+        }
+      nacc_solve (&A, &bx, &by, &bz, &fail, true);
+    }
+
+  /* IRLS passes with Tukey's biweight on the lit, unsaturated samples.
+   * The first SCALE_ITERS passes re-estimate the scale: residuals of the
+   * previous b (|e| kept in the block, gated-out samples set to FLT_MAX),
+   * then sigma = 1.4826 MAD of the gated residuals by bisection, then the
+   * weighted normal equations.  Later passes keep that scale and fuse the
+   * residual and the accumulation into one pass. */
+  if (robust)
+    for (int it = 0; it < p->irls_iters; it++)
+      {
+        const bool rescale = it < SCALE_ITERS;
+        const vf pbx = bx, pby = by, pbz = bz;
+        inv_rho = inv_len (bx, by, bz);
+        if (rescale)
+          {
+            vi ng = visplat (0);
+            vf emax = vsplat (0.f), se2 = vsplat (0.f);
+            for (size_t k = 0; k < K; k++)
+              {
+                vf lx, ly, lz, y = P->lum[k];
+                light (ps, P, k, pp, &lx, &ly, &lz);
+                vf d = pbx * lx + pby * ly + pbz * lz;
+                vi g = P->used[k] & (d * inv_rho > cos_min);
+                vf ev = y - d;
+                vf ae = vsel (ev < 0.f, -ev, ev);
+                P->e[k] = vsel (g, ae, vsplat (FLT_MAX));
+                ng -= g;
+                se2 += vsel (g, ev * ev, vsplat (0.f));
+                emax = vsel (g & (ae > emax), ae, emax);
+              }
+            /* MAD by bisection on [0, hi]: count(|e| <= hi) >= ceil(ng/2)
+             * holds for hi = max |e| and, by Markov's inequality, for
+             * hi = sqrt(2) RMS; the smaller is the tighter bracket. */
+            vf mlo = vsplat (0.f), mhi;
+            vi half = (ng + 1) >> 1;
+            for (int i = 0; i < B; i++)
+              {
+                float rms2 = ng[i] > 0 ? 1.415f * sqrtf (se2[i] / (float) ng[i]) : 0.f;
+                mhi[i] = rms2 < emax[i] ? rms2 : emax[i];
+              }
+            for (int step = 0; step < MAD_STEPS; step++)
+              {
+                vf mid = 0.5f * (mlo + mhi);
+                vi cnt = visplat (0);
+                for (size_t k = 0; k < K; k++)
+                  cnt -= P->e[k] <= mid;
+                vi up = cnt >= half;
+                mhi = vsel (up, mid, mhi);
+                mlo = vsel (up, mlo, mid);
+              }
+            const float c = (float) p->tukey_c, fl = (float) p->sigma_floor;
+            const float rel = (float) p->sigma_rel;
+            for (int i = 0; i < B; i++)
+              {
+                float rho = inv_rho[i] > 0.f ? 1.f / inv_rho[i] : 0.f;
+                float sg = 1.4826f * mhi[i], smin = fl + rel * rho;
+                sg = sg > smin ? sg : smin;
+                inv_cs[i] = 1.f / (c * sg);
+              }
+          }
+        nacc_zero (&A);
+        for (size_t k = 0; k < K; k++)
+          {
+            vf lx, ly, lz, y = P->lum[k];
+            light (ps, P, k, pp, &lx, &ly, &lz);
+            vf ev;
+            if (rescale)
+              ev = P->e[k];
+            else
+              {
+                vf d = pbx * lx + pby * ly + pbz * lz;
+                vi g = P->used[k] & (d * inv_rho > cos_min);
+                ev = vsel (g, y - d, vsplat (FLT_MAX));
+              }
+            vf t = ev * inv_cs;
+            t = 1.f - t * t; /* ev = FLT_MAX (gated out) gives -inf: weight 0 */
+            vf w = vsel (t > 0.f, t * t, vsplat (0.f));
+            nacc_add (&A, w, lx, ly, lz, y);
+          }
+        nacc_solve (&A, &bx, &by, &bz, &fail, false);
+      }
+
+  /* Final pass: classify, keep, RGB albedo for the fixed normal, residual
+   * and specular products. */
+  inv_rho = inv_len (bx, by, bz);
+  vf cs;
+  for (int i = 0; i < B; i++)
+    {
+      float rho = inv_rho[i] > 0.f ? 1.f / inv_rho[i] : 0.f;
+      /* Without IRLS passes, the outlier test uses the floor scale. */
+      float sfl = (float) (p->tukey_c * (p->sigma_floor + p->sigma_rel * rho));
+      cs[i] = !robust ? FLT_MAX : (p->irls_iters > 0 ? 1.f / inv_cs[i] : sfl);
+    }
+  const vf zero = vsplat (0.f);
+  vi nsh = visplat (0), nhl = nsh, nsat = nsh, nkeep = nsh;
+  vf se2 = zero, spec = zero, ymax = vsplat (-FLT_MAX), ss = zero, sr = zero, sg = zero,
+     sb = zero;
+  for (size_t k = 0; k < K; k++)
+    {
+      vf lx, ly, lz, y = P->lum[k];
+      light (ps, P, k, pp, &lx, &ly, &lz);
+      vf d = bx * lx + by * ly + bz * lz;
+      vf s = d * inv_rho;
+      vf e = y - d;
+      vi lit = s > cos_min;
+      vi sat = ~P->used[k];
+      vi hl = sat | (lit & (e > cs));
+      vi sh = ~sat & (~lit | (e < -cs));
+      vi keep = robust ? ~(hl | sh) : visplat (-1);
+      P->used[k] = keep;
+      nsh -= sh;
+      nhl -= hl;
+      nsat -= sat;
+      nkeep -= keep;
+      se2 += vsel (keep, e * e, zero);
+      vf er = vsel (lit, e, zero);
+      spec = vsel (er > spec, er, spec);
+      ymax = vsel (y > ymax, y, ymax);
+      vf ks = vsel (keep, s, zero);
+      ss += ks * s;
+      sr += ks * P->rgb[k];
+      sg += ks * P->rgb[K + k];
+      sb += ks * P->rgb[2 * K + k];
+    }
+
+  /* Per-pixel results and statistics. */
+  const float black = (float) p->spec_black;
+  vi failed_m = visplat (0);
+  for (size_t i = 0; i < nb; i++)
+    {
+      bool failed = fail[i] || nkeep[i] < 3 || !(inv_rho[i] > 0.f) || !(ss[i] > 0.f);
+      failed_m[i] = failed ? -1 : 0;
+      float ir = inv_rho[i];
+      float nx = failed ? 0.f : bx[i] * ir;
+      float ny = failed ? 0.f : by[i] * ir;
+      float nz = failed ? 1.f : bz[i] * ir;
+      float rms = nkeep[i] > 0 ? sqrtf (se2[i] / (float) nkeep[i]) : 0.f;
+      size_t x = x0 + i;
+      if (out->normal)
+        {
+          out->normal[3 * x] = nx;
+          out->normal[3 * x + 1] = ny;
+          out->normal[3 * x + 2] = nz;
+        }
+      if (out->albedo)
+        {
+          float inv = failed ? 0.f : 1.f / ss[i];
+          out->albedo[3 * x] = sr[i] * inv;
+          out->albedo[3 * x + 1] = sg[i] * inv;
+          out->albedo[3 * x + 2] = sb[i] * inv;
+        }
+      if (out->spec_res)
+        out->spec_res[x] = failed ? 0.f : spec[i];
+      if (out->spec_max)
+        {
+          float m = ymax[i] > 1.f ? 1.f : ymax[i];
+          float g = m > ps->lin_black ? (fct_linear_to_srgb (m) - black) / (1.f - black) : 0.f;
+          out->spec_max[x] = g < 0.f ? 0.f : (g > 1.f ? 1.f : g);
+        }
+      if (out->residual)
+        {
+          out->residual[3 * x] = rms;
+          out->residual[3 * x + 1] = (float) nkeep[i] / (float) K;
+          out->residual[3 * x + 2] = (float) nsh[i] / (float) K;
+        }
+      st->pixels++;
+      st->samples += K;
+      st->shadow += (uint64_t) nsh[i];
+      st->highlight += (uint64_t) nhl[i];
+      st->saturated += (uint64_t) nsat[i];
+      if (failed)
+        st->failed++;
+      else
+        {
+          st->sum_rms += rms;
+          double b = rms / FCT_PS_HIST_STEP;
+          size_t bin = b < FCT_PS_HIST_BINS ? (size_t) b : FCT_PS_HIST_BINS;
+          st->hist[bin]++;
+        }
+    }
+  /* The kept mask back into the row (a failed pixel keeps nothing). */
+  for (size_t k = 0; k < K; k++)
+    {
+      vi keep = P->used[k] & ~failed_m & 1;
+      uint8_t *u = row->used + k * S + x0;
+      if (nb == B)
+        {
+          vu8 b8 = __builtin_convertvector (keep, vu8);
+          memcpy (u, &b8, sizeof b8);
+        }
+      else
+        for (size_t i = 0; i < nb; i++)
+          u[i] = (uint8_t) keep[i];
+    }
+
+  /* Median projection per channel: bisection on the count of samples <= m. */
+  if (out->median)
+    {
+      const vi half = visplat ((int32_t) ((K + 1) / 2));
+      for (size_t c = 0; c < 3; c++)
+        {
+          const vf *v = P->rgb + c * K;
+          vf lo = vsplat (FLT_MAX), hi = vsplat (-FLT_MAX), sum = zero;
+          for (size_t k = 0; k < K; k++)
+            {
+              lo = vsel (v[k] < lo, v[k], lo);
+              hi = vsel (v[k] > hi, v[k], hi);
+              sum += v[k];
+            }
+          /* For non-negative samples the median is at most twice the mean
+           * (Markov), a much tighter bracket than the maximum when a
+           * highlight is among them. */
+          vf m2 = 2.f * sum / (float) K;
+          vi nonneg = lo >= 0.f;
+          hi = vsel (nonneg & (m2 < hi), m2, hi);
+          lo = vsel (nonneg, zero, lo);
+          /* Invariant: count(v <= hi) >= half; lo moves up to just below the median. */
+          for (int step = 0; step < MEDIAN_STEPS; step++)
+            {
+              vf mid = 0.5f * (lo + hi);
+              vi cnt = visplat (0);
+              for (size_t k = 0; k < K; k++)
+                cnt -= v[k] <= mid;
+              vi up = cnt >= half;
+              hi = vsel (up, mid, hi);
+              lo = vsel (up, lo, mid);
+            }
+          for (size_t i = 0; i < nb; i++)
+            out->median[3 * (x0 + i) + c] = hi[i];
+        }
+    }
+}
+
+/* The row in blocks of B pixels. */
+static void
+fit_row (const fct_ps_t *ps, const fct_ps_row_t *row, const fct_ps_out_t *out, fct_ps_stats_t *st,
+         float *scratch)
+{
+  const size_t K = ps->k;
+  float *base = (float *) (((uintptr_t) scratch + 63) & ~(uintptr_t) 63);
+  blk_t P = { (vf *) base, (vi *) (base + K * B), (vf *) (base + 2 * K * B),
+              (vf *) (base + 5 * K * B), (vf *) (base + 6 * K * B) };
+  for (size_t x0 = 0; x0 < row->n; x0 += B)
+    {
+      size_t nb = row->n - x0 < B ? row->n - x0 : B;
+      if (row->dirs)
+        kernel (ps, row, x0, nb, out, st, &P, true);
+      else
+        kernel (ps, row, x0, nb, out, st, &P, false);
+    }
+}
+
+#undef vsel
+#undef vsplat
+#undef visplat
+#undef nacc_zero
+#undef nacc_add
+#undef nacc_solve
+#undef inv_len
+#undef pack
+#undef light
+#undef trim_bounds
+#undef kernel
+#undef fit_row
