@@ -907,6 +907,10 @@ write_rows (fct_image_writer_t *w, int y0, int y1, const float *rows, fct_err_t 
             }
           continue;
         }
+      /* OIIO's messages lose the system's reason ("File output failed."):
+       * errno, when the failing write(2) left one, says it (disk full, file
+       * too large). */
+      errno = 0;
       if (w->tile)
         {
           /* Collect the band; write it when its last row is in.  OIIO 2.4's
@@ -928,7 +932,10 @@ write_rows (fct_image_writer_t *w, int y0, int y1, const float *rows, fct_err_t 
         ok = w->out->write_scanlines (y, ye, 0, OIIO::TypeDesc::UNKNOWN, data);
       if (!ok)
         {
+          int e = errno;
           std::string m = flatten (w->out->geterror ());
+          if (e != 0)
+            m += std::string ("; ") + strerror (e);
           w->failed = true;
           return fct_err_set (err, FCT_EIO, "%s: cannot write rows %d..%d (%s)", w->tmp.c_str (), y,
                               ye - 1, m.c_str ());

@@ -5,15 +5,19 @@
  *   [per-pixel only] light directions of every pixel to every LED (rows)
  *   stack read: decode + linearise + flat-field + luminance (images)
  *   photometric stereo (rows), normals copied into the tile's normal map
- *   strip sinks (RTI fitters), then the streamed map rows are written.
- * After the last strip: the flatten high-pass of the whole normal map,
- * normal.exr / normal.png, the sinks' end, renames, report.json.
+ *   strip sinks (RTI fitters), then the strip's maps are handed to the
+ *   writer thread, which writes them while the pool reads and fits the
+ *   next strip (the strip map buffers are double: one set is filled while
+ *   the other is written).
+ * After the last strip: the writer thread finishes and syncs the streamed
+ * maps while the pool runs the flatten high-pass of the whole normal map;
+ * then normal.exr / normal.png, the sinks' end, renames, report.json.
  *
  * Memory (K lights, W x H tile, R strip rows, T threads):
  *   stack strip  K R W (3 floats + 1 float + 1 byte) = 17 K R W bytes
  *   directions   12 K R W bytes (per-pixel only)
  *   read buffers T (R + 2) W 12 bytes; fit scratch T K 1 KiB
- *   strip maps   17 floats R W; normal map 12 W H bytes
+ *   strip maps   31 floats R W (14 of them twice); normal map 12 W H bytes
  * With K = 90, W = 4896, R = 64: 480 MB of strip and 190 MB of map.
  *
  * Light matching: images are the tile's image files in sorted order.  When
@@ -26,6 +30,7 @@
 
 #include <errno.h>
 #include <math.h>
+#include <pthread.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -111,8 +116,10 @@ typedef struct {
   fct_ps_stats_t *stats; /* per thread */
   uint64_t *kept;        /* per thread x K */
   fct_image_writer_t *wr[O_COUNT];
+  struct wthread *wt;     /* the writer thread of the streamed maps */
   bool sinks_begun;
   double t_flat, t_read, t_fit, t_sink, t_write, t_flatten, t_total;
+  double t_write_bg;      /* the writer thread's busy seconds */
   int flatten;
 } fit_t;
 
@@ -479,6 +486,8 @@ open_map (fit_t *F, int i, fct_err_t *err)
   return 0;
 }
 
+static int writer_start (fit_t *F, fct_err_t *err);
+
 static int
 open_writers (fit_t *F, fct_err_t *err)
 {
@@ -492,7 +501,7 @@ open_writers (fit_t *F, fct_err_t *err)
   for (int i = 0; i < O_NORM_EXR; i++)
     if (open_map (F, i, err) != 0)
       return -1;
-  return 0;
+  return writer_start (F, err);
 }
 
 /* ---------- per strip ---------- */
@@ -553,48 +562,226 @@ fit_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
   return 0;
 }
 
-/* The streamed outputs of a strip (the sRGB maps are encoded by their
- * writers, open_map). */
-typedef struct {
+/* ---------- the writer thread ----------
+ *
+ * The nine streamed maps are written by one thread of their own, so that
+ * their conversion, encoding and write(2) calls overlap the next strip's
+ * decoding and fitting instead of stopping the pool (and the fsync of the
+ * closes overlaps the flatten pass).  Hand-over: the strip's six map
+ * buffers go to the thread and the fit gets the spare set, which the
+ * thread has finished with (write_strip waits for it to be idle first).
+ * At most one job is pending; the main thread waits only when the writer
+ * is still busy with the previous strip, and that wait is what report.json
+ * calls time_s.write; the thread's own busy time is write_background.
+ * The thread touches only the streamed writers (F->wr[0 .. O_NORM_EXR)),
+ * and only between a hand-over and the next idle state. */
+
+enum { M_NORM, M_ALB, M_MED, M_SRES, M_SMAX, M_RES, M_COUNT };
+static const int M_CH[M_COUNT] = { 3, 3, 3, 1, 1, 3 };
+
+enum { W_IDLE, W_STRIP, W_CLOSE, W_QUIT };
+
+struct wthread {
   fit_t *F;
+  pthread_t th;
+  pthread_mutex_t mu;
+  pthread_cond_t cv;
+  int job;                 /* W_*: set by the main thread, W_IDLE by the writer */
   int y0, rows;
-} wctx_t;
+  float *set[M_COUNT];     /* the buffers of the strip being written */
+  float *spare[M_COUNT];   /* the other set, owned here, freed at the end */
+  int rc;                  /* 0, or -1 once a write failed (err says why) */
+  fct_err_t err;
+  double busy;
+};
 
 static int
-write_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
+write_streamed (fit_t *F, float *const *set, int y0, int rows, fct_err_t *err)
 {
-  wctx_t *c = vctx;
-  fit_t *F = c->F;
-  int y1 = c->y0 + c->rows;
-  for (size_t j = begin; j < end; j++)
+  for (int j = 0; j < O_NORM_EXR; j++)
     {
       const float *src = NULL;
-      switch ((int) j)
+      switch (j)
         {
-        case O_NRAW: src = F->s_norm; break;
-        case O_ALB_EXR: src = F->s_alb; break;
-        case O_SPEC_EXR: src = F->s_sres; break;
-        case O_SMAX_EXR: src = F->s_smax; break;
-        case O_RES_EXR: src = F->s_res; break;
-        case O_SMAX_PNG: src = F->s_smax; break; /* already a display value in [0, 1] */
-        case O_ALB_PNG: src = F->s_alb; break;   /* linear; sRGB by the writer */
-        case O_MED_PNG: src = F->s_med; break;
-        case O_SPEC_PNG: src = F->s_sres; break;
+        case O_NRAW: src = set[M_NORM]; break;
+        case O_ALB_EXR: src = set[M_ALB]; break;
+        case O_SPEC_EXR: src = set[M_SRES]; break;
+        case O_SMAX_EXR: src = set[M_SMAX]; break;
+        case O_RES_EXR: src = set[M_RES]; break;
+        case O_SMAX_PNG: src = set[M_SMAX]; break; /* already a display value in [0, 1] */
+        case O_ALB_PNG: src = set[M_ALB]; break;   /* linear; sRGB by the writer */
+        case O_MED_PNG: src = set[M_MED]; break;
+        case O_SPEC_PNG: src = set[M_SRES]; break;
         default: continue;
         }
-      if (fct_image_writer_write_rows (F->wr[j], c->y0, y1, src, err) != 0)
+      if (fct_image_writer_write_rows (F->wr[j], y0, y0 + rows, src, err) != 0)
         return -1;
     }
   return 0;
 }
 
-/* The streamed outputs are independent files: they are compressed in
- * parallel on the pool (one writer per task). */
+static void *
+writer_main (void *arg)
+{
+  struct wthread *t = arg;
+  pthread_mutex_lock (&t->mu);
+  for (;;)
+    {
+      while (t->job == W_IDLE)
+        pthread_cond_wait (&t->cv, &t->mu);
+      int job = t->job;
+      if (job == W_QUIT)
+        break;
+      pthread_mutex_unlock (&t->mu);
+      double t0 = now ();
+      fct_err_t e;
+      fct_err_clear (&e);
+      int rc = 0;
+      if (t->rc == 0 && job == W_STRIP)
+        rc = write_streamed (t->F, t->set, t->y0, t->rows, &e);
+      else if (t->rc == 0 && job == W_CLOSE)
+        for (int j = 0; j < O_NORM_EXR && rc == 0; j++)
+          rc = fct_image_writer_close (&t->F->wr[j], &e);
+      double busy = now () - t0;
+      pthread_mutex_lock (&t->mu);
+      t->busy += busy;
+      if (rc != 0 && t->rc == 0)
+        {
+          t->rc = -1;
+          t->err = e;
+        }
+      t->job = W_IDLE;
+      pthread_cond_broadcast (&t->cv);
+    }
+  pthread_mutex_unlock (&t->mu);
+  return NULL;
+}
+
+/* Waits until the writer is idle; -1 with its error if a write failed.
+ * Called with t->mu held. */
+static int
+wait_idle_locked (struct wthread *t, fct_err_t *err)
+{
+  while (t->job != W_IDLE)
+    pthread_cond_wait (&t->cv, &t->mu);
+  if (t->rc != 0)
+    {
+      if (err)
+        *err = t->err;
+      return -1;
+    }
+  return 0;
+}
+
+static int
+writer_start (fit_t *F, fct_err_t *err)
+{
+  struct wthread *t = calloc (1, sizeof *t);
+  if (!t)
+    return fct_err_set (err, FCT_ENOMEM, "out of memory");
+  t->F = F;
+  size_t plane = (size_t) F->R * F->W;
+  for (int m = 0; m < M_COUNT; m++)
+    if (!(t->spare[m] = fct_alloc_array (plane, M_CH[m] * sizeof (float), "strip maps", err)))
+      {
+        for (int k = 0; k < m; k++)
+          free (t->spare[k]);
+        free (t);
+        return -1;
+      }
+  pthread_mutex_init (&t->mu, NULL);
+  pthread_cond_init (&t->cv, NULL);
+  t->job = W_IDLE;
+  int rc = pthread_create (&t->th, NULL, writer_main, t);
+  if (rc != 0)
+    {
+      pthread_cond_destroy (&t->cv);
+      pthread_mutex_destroy (&t->mu);
+      for (int m = 0; m < M_COUNT; m++)
+        free (t->spare[m]);
+      free (t);
+      return fct_err_errno (err, rc, "cannot start the map writer thread");
+    }
+  F->wt = t;
+  return 0;
+}
+
+/* Stops the thread (after its current job) and frees the spare set.
+ * Accepts a fit without a writer thread. */
+static void
+writer_stop (fit_t *F)
+{
+  struct wthread *t = F->wt;
+  if (!t)
+    return;
+  pthread_mutex_lock (&t->mu);
+  while (t->job != W_IDLE)
+    pthread_cond_wait (&t->cv, &t->mu);
+  t->job = W_QUIT;
+  pthread_cond_broadcast (&t->cv);
+  pthread_mutex_unlock (&t->mu);
+  pthread_join (t->th, NULL);
+  pthread_cond_destroy (&t->cv);
+  pthread_mutex_destroy (&t->mu);
+  F->t_write_bg = t->busy;
+  for (int m = 0; m < M_COUNT; m++)
+    {
+      free (t->spare[m]);
+      free (t->set[m]); /* never the same buffer as F->s_* */
+    }
+  free (t);
+  F->wt = NULL;
+}
+
+static int
+writer_post (fit_t *F, int job, int y0, int rows, fct_err_t *err)
+{
+  struct wthread *t = F->wt;
+  pthread_mutex_lock (&t->mu);
+  if (wait_idle_locked (t, err) != 0)
+    {
+      pthread_mutex_unlock (&t->mu);
+      return -1;
+    }
+  if (job == W_STRIP)
+    {
+      float **cur[M_COUNT] = { &F->s_norm, &F->s_alb, &F->s_med, &F->s_sres, &F->s_smax,
+                               &F->s_res };
+      for (int m = 0; m < M_COUNT; m++)
+        {
+          /* The strip's buffers go to the writer; the fit gets the set
+           * the writer has just finished (or the spare, the first time). */
+          float *done = t->set[m] ? t->set[m] : t->spare[m];
+          if (!t->set[m])
+            t->spare[m] = NULL; /* now owned through F->s_* */
+          t->set[m] = *cur[m];
+          *cur[m] = done;
+        }
+      t->y0 = y0;
+      t->rows = rows;
+    }
+  t->job = job;
+  pthread_cond_broadcast (&t->cv);
+  pthread_mutex_unlock (&t->mu);
+  return 0;
+}
+
+static int
+writer_wait (fit_t *F, fct_err_t *err)
+{
+  struct wthread *t = F->wt;
+  pthread_mutex_lock (&t->mu);
+  int rc = wait_idle_locked (t, err);
+  pthread_mutex_unlock (&t->mu);
+  return rc;
+}
+
+/* Hands the strip's maps to the writer thread (waiting only if it is
+ * still writing the previous strip). */
 static int
 write_strip (fit_t *F, int y0, int rows, fct_err_t *err)
 {
-  wctx_t c = { .F = F, .y0 = y0, .rows = rows };
-  return fct_pool_for (F->pool, O_NORM_EXR, 1, write_task, &c, err);
+  return writer_post (F, W_STRIP, y0, rows, err);
 }
 
 static int
@@ -664,10 +851,17 @@ normal_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
   return 0;
 }
 
+/* The writer thread closes (and syncs) the streamed maps while the pool
+ * runs the flatten pass; then both normal maps are written in parallel and
+ * closed here, and the writer thread is stopped. */
 static int
 write_normals (fit_t *F, fct_err_t *err)
 {
   double t0 = now ();
+  if (writer_post (F, W_CLOSE, 0, 0, err) != 0)
+    return -1;
+  F->t_write += now () - t0;
+  t0 = now ();
   if (fct_flatten_normals (F->normal_map, F->W, F->H, F->flatten, F->pool, err) != 0)
     return -1;
   F->t_flatten = now () - t0;
@@ -676,9 +870,12 @@ write_normals (fit_t *F, fct_err_t *err)
     return -1;
   if (fct_pool_for (F->pool, 2, 1, normal_task, F, err) != 0)
     return -1;
-  for (int i = 0; i < O_COUNT; i++)
-    if (F->wr[i] && fct_image_writer_close (&F->wr[i], err) != 0)
+  for (int i = O_NORM_EXR; i < O_COUNT; i++)
+    if (fct_image_writer_close (&F->wr[i], err) != 0)
       return -1;
+  if (writer_wait (F, err) != 0)
+    return -1;
+  writer_stop (F);
   F->t_write += now () - t0;
   return 0;
 }
@@ -823,6 +1020,7 @@ write_report (fit_t *F, const fct_ps_stats_t *st, fct_err_t *err)
   jw_kv_num (&w, "sinks", F->t_sink);
   jw_kv_num (&w, "flatten", F->t_flatten);
   jw_kv_num (&w, "write", F->t_write);
+  jw_kv_num (&w, "write_background", F->t_write_bg);
   jw_kv_num (&w, "total", F->t_total);
   fct_jw_object_end (&w);
 
@@ -942,6 +1140,7 @@ fit_run (fit_t *F, fct_err_t *err)
 static void
 fit_free (fit_t *F)
 {
+  writer_stop (F); /* before the writers it uses are destroyed */
   for (int i = 0; i < O_COUNT; i++)
     {
       fct_image_writer_destroy (&F->wr[i]);
