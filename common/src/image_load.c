@@ -194,6 +194,14 @@ fct_image_reader_read_rows (fct_image_reader_t *reader, int y0, int y1, int chan
   return m ? m->reader_read_rows (reader, y0, y1, channels, out, err) : -1;
 }
 
+int
+fct_image_reader_read_rows_u8 (fct_image_reader_t *reader, int y0, int y1, int channels,
+                               unsigned char *out, fct_err_t *err)
+{
+  const fct_image_ops_t *m = module (err);
+  return m ? m->reader_read_rows_u8 (reader, y0, y1, channels, out, err) : -1;
+}
+
 void
 fct_image_reader_destroy (fct_image_reader_t **reader_p)
 {

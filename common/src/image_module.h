@@ -57,6 +57,8 @@ extern "C"
     int (*writer_close) (fct_image_writer_t **writer_p, fct_err_t *err);
     void (*writer_destroy) (fct_image_writer_t **writer_p);
     int (*writer_set_srgb) (fct_image_writer_t *writer, fct_err_t *err);
+    int (*reader_read_rows_u8) (fct_image_reader_t *reader, int y0, int y1, int channels,
+                                unsigned char *out, fct_err_t *err);
   } fct_image_ops_t;
 
   /* The module's one exported function (named FCT_IMAGE_MODULE_ENTRY).

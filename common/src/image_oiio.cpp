@@ -28,6 +28,9 @@
  * (float) k / 255.0f and a 16-bit code k / 65535.0f, so that
  * fct_srgb_to_linear_n recognises 8-bit codes and takes its exact table path.
  * Half and float data are asked of OIIO as float and pass through.
+ * fct_image_reader_read_rows_u8 hands 8-bit files over as their codes:
+ * with all the file's channels OIIO decodes straight into the caller's
+ * buffer (no scratch, no float step), which is how a JPEG stack is read.
  *
  * Truncated files: libjpeg treats a missing tail as a *warning* ("Premature
  * end of JPEG file") and fills the rest with grey; OIIO 2.4 records that
@@ -313,8 +316,11 @@ channel_plan (const fct_image_reader_t *r, int want, int *nread, bool *replicate
                       r->path.c_str (), want, have);
 }
 
+/* Rows [y0, y1) into out: floats (outf) or, for 8-bit files, the codes
+ * themselves (out8); exactly one of the two is non-NULL. */
 static int
-read_rows (fct_image_reader_t *r, int y0, int y1, int want, float *out, fct_err_t *err)
+read_rows (fct_image_reader_t *r, int y0, int y1, int want, float *outf, uint8_t *out8,
+           fct_err_t *err)
 {
   const char *path = r->path.c_str ();
   if (r->failed)
@@ -326,6 +332,9 @@ read_rows (fct_image_reader_t *r, int y0, int y1, int want, float *out, fct_err_
   if (y0 < 0 || y1 > r->info.height || y0 >= y1)
     return fct_err_set (err, FCT_EINVAL, "%s: rows [%d, %d) asked for, the image has %d", path, y0,
                         y1, r->info.height);
+  if (out8 && r->scratch_type != OIIO::TypeDesc::UINT8)
+    return fct_err_set (err, FCT_EINVAL, "%s: 8-bit rows asked for but the file holds %s values",
+                        path, pixtype_name (r->info.type));
   int nread = 0;
   bool replicate = false;
   if (channel_plan (r, want, &nread, &replicate, err) != 0)
@@ -341,17 +350,23 @@ read_rows (fct_image_reader_t *r, int y0, int y1, int want, float *out, fct_err_
    * Tiled files (TIFF, EXR) cannot be read by scanline at all ("Can not
    * read scanlines from a tiled image"): for them we read one band of tiles
    * (tile_height rows, the full width) with read_tiles and serve rows from
-   * it, so that each tile is decoded once when rows are asked in order. */
+   * it, so that each tile is decoded once when rows are asked in order.
+   *
+   * 8-bit codes asked for with all the file's channels, from a scanline
+   * file, need no conversion at all: OIIO decodes straight into out8 (the
+   * JPEG path of a stack, where any extra copy costs a measurable share of
+   * the decode itself). */
   const size_t w = (size_t)r->info.width;
   const size_t fch = (size_t)r->info.channels; /* channels read from the file */
   const size_t esize = r->scratch_type.size ();
   const size_t max_rows = r->tile_h > 0 ? (size_t)r->tile_h : (size_t)CHUNK_ROWS;
+  const bool direct8 = out8 && r->tile_h == 0 && (size_t)want == fch && !replicate;
   size_t chunk_vals, chunk_bytes;
   if (!fct_size_mul3 (w, fch, max_rows, &chunk_vals)
       || !fct_size_mul (chunk_vals, esize > 4 ? esize : 4, &chunk_bytes)
       || chunk_bytes > FCT_MAX_ALLOC)
     return fct_err_set (err, FCT_ENOMEM, "%s: row buffer of %zu rows too large", path, max_rows);
-  if (r->scratch.size () < chunk_vals * esize)
+  if (!direct8 && r->scratch.size () < chunk_vals * esize)
     r->scratch.resize (chunk_vals * esize);
   const bool direct_float = r->scratch_type == OIIO::TypeDesc::FLOAT;
   const bool u8 = r->scratch_type == OIIO::TypeDesc::UINT8;
@@ -363,6 +378,9 @@ read_rows (fct_image_reader_t *r, int y0, int y1, int want, float *out, fct_err_
    * staging. */
   const OIIO::TypeDesc ask = r->per_channel ? OIIO::TypeDesc::FLOAT : OIIO::TypeDesc::UNKNOWN;
   const size_t row_vals = w * fch;
+  /* Every file channel kept in order: the per-value loops below, not a
+   * per-pixel copy. */
+  const bool same = !replicate && (size_t)nread == fch && want == nread;
 
   int y = y0;
   while (y < y1)
@@ -397,8 +415,10 @@ read_rows (fct_image_reader_t *r, int y0, int y1, int want, float *out, fct_err_
         {
           ye = std::min (y1, y + CHUNK_ROWS);
           off_rows = 0;
+          void *into = direct8 ? (void *)(out8 + (size_t)(y - y0) * row_vals)
+                               : (void *)r->scratch.data ();
           ok = r->in->read_scanlines (0, 0, y + r->y_origin, ye + r->y_origin, 0, 0, (int)fch, ask,
-                                      r->scratch.data ());
+                                      into);
           if (ok && convert)
             ok = OIIO::convert_pixel_values (r->scratch_type, r->scratch.data (),
                                              OIIO::TypeDesc::FLOAT, r->fscratch.data (),
@@ -419,6 +439,11 @@ read_rows (fct_image_reader_t *r, int y0, int y1, int want, float *out, fct_err_
             *err = r->fail;
           return -1;
         }
+      if (direct8)
+        {
+          y = ye;
+          continue;
+        }
       /* Normalise, pick channels and scatter into out. */
       const size_t first = off_rows * row_vals;
       const float *fs = (direct_float ? reinterpret_cast<const float *> (r->scratch.data ())
@@ -426,8 +451,34 @@ read_rows (fct_image_reader_t *r, int y0, int y1, int want, float *out, fct_err_
                         + first;
       const uint8_t *s8 = r->scratch.data () + first;
       const uint16_t *s16 = reinterpret_cast<const uint16_t *> (r->scratch.data ()) + first;
-      size_t npix = (size_t)(ye - y) * w;
-      float *dst = out + (size_t)(y - y0) * w * (size_t)want;
+      const size_t npix = (size_t)(ye - y) * w;
+      if (out8)
+        {
+          uint8_t *dst = out8 + (size_t)(y - y0) * w * (size_t)want;
+          if (same)
+            memcpy (dst, s8, npix * fch);
+          else
+            for (size_t p = 0; p < npix; p++)
+              for (int c = 0; c < want; c++)
+                dst[p * (size_t)want + (size_t)c] = s8[p * fch + (size_t)(replicate ? 0 : c)];
+          y = ye;
+          continue;
+        }
+      float *dst = outf + (size_t)(y - y0) * w * (size_t)want;
+      if (same)
+        {
+          const size_t nv = npix * fch;
+          if (u8)
+            for (size_t i = 0; i < nv; i++)
+              dst[i] = U8_TO_FLOAT[s8[i]];
+          else if (u16)
+            for (size_t i = 0; i < nv; i++)
+              dst[i] = (float)s16[i] / 65535.0f;
+          else
+            memcpy (dst, fs, nv * sizeof (float));
+          y = ye;
+          continue;
+        }
       for (size_t p = 0; p < npix; p++)
         {
           float v[MAX_CHANNELS];
@@ -462,7 +513,28 @@ fct_image_reader_read_rows (fct_image_reader_t *reader, int y0, int y1, int chan
     return fct_err_set (err, FCT_EINVAL, "image_reader_read_rows: NULL argument");
   try
     {
-      return read_rows (reader, y0, y1, channels, out, err);
+      return read_rows (reader, y0, y1, channels, out, NULL, err);
+    }
+  catch (const std::bad_alloc &)
+    {
+      return fct_err_set (err, FCT_ENOMEM, "%s: out of memory reading rows", reader->path.c_str ());
+    }
+  catch (...)
+    {
+      return fct_err_set (err, FCT_EINTERNAL, "%s: unexpected error reading rows",
+                          reader->path.c_str ());
+    }
+}
+
+extern "C" int
+fct_image_reader_read_rows_u8 (fct_image_reader_t *reader, int y0, int y1, int channels,
+                               unsigned char *out, fct_err_t *err)
+{
+  if (!reader || !out)
+    return fct_err_set (err, FCT_EINVAL, "image_reader_read_rows_u8: NULL argument");
+  try
+    {
+      return read_rows (reader, y0, y1, channels, NULL, out, err);
     }
   catch (const std::bad_alloc &)
     {

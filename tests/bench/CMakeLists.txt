@@ -23,6 +23,12 @@ target_link_libraries(write_maps PRIVATE fct_common PkgConfig::PNG m)
 fct_add_test(NAME bench.write_maps_smoke LABELS slow
   COMMAND write_maps --size 200x150 TIMEOUT 60)
 
+# stack_read (read): the fit's read stage (fct_stack_read with flat-field,
+# luminance, saturation) against 8-bit decoding of the same JPEGs, side by
+# side: stack_read --capture /tmp/mid (a few seconds) or a full-size capture.
+add_executable(stack_read stack_read.c)
+target_link_libraries(stack_read PRIVATE fct_worker fct_common)
+
 # rti_speed (rti): the RTI sink's seconds of `facture rti` for a baseline
 # (--baseline FACTURE, or this build's portable kernels) against this
 # build, alternating, with a byte comparison of the files:

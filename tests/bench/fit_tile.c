@@ -7,8 +7,12 @@
  * Makes a one-tile virtual painting (default full size, 4896x3263, 90 JPEGs)
  * with `facture synth`, then in the same run, on the same cores:
  *   1. decode only: every JPEG of the tile read whole through the same
- *      image adapter (fct_image_reader_read_rows, 64-row strips, float RGB)
- *      in parallel over the images on a pool of all cores;
+ *      image adapter in 64-row strips, in parallel over the images on a
+ *      pool of all cores, as 8-bit RGB codes (fct_image_reader_read_rows_u8:
+ *      libjpeg writes straight into the buffer).  The fit reads its 8-bit
+ *      photographs the same way, so this is the fastest decode of the same
+ *      JPEGs through the same adapter; until the fit did, this leg read
+ *      float RGB (fct_image_reader_read_rows), a slower baseline;
  *   2. `facture fit` of the tile, twice: the first run builds the capture's
  *      flat-field model (decoding the 90 flats too) and caches it, the
  *      second reads the cache — the steady state of a capture's many tiles.
@@ -67,7 +71,8 @@ run (char *const argv[], double *secs, long *rss_kb)
 
 typedef struct {
   char **paths;
-  float **buf;
+  unsigned char **buf;
+  size_t cap; /* bytes per buffer */
   int rows;
 } dec_t;
 
@@ -81,10 +86,15 @@ decode_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
       if (fct_image_reader_open (d->paths[k], &r, err) != 0)
         return -1;
       const fct_image_info_t *info = fct_image_reader_info (r);
+      if ((size_t) info->width * d->rows * 3 > d->cap)
+        {
+          fct_image_reader_destroy (&r);
+          return fct_err_set (err, FCT_ERANGE, "%s: wider than the decode buffer", d->paths[k]);
+        }
       for (int y = 0; y < info->height; y += d->rows)
         {
           int y1 = y + d->rows < info->height ? y + d->rows : info->height;
-          if (fct_image_reader_read_rows (r, y, y1, 3, d->buf[thread], err) != 0)
+          if (fct_image_reader_read_rows_u8 (r, y, y1, 3, d->buf[thread], err) != 0)
             {
               fct_image_reader_destroy (&r);
               return -1;
@@ -219,7 +229,7 @@ main (int argc, char **argv)
     if (fct_pool_new (threads, &pool, &err) != 0)
       goto done;
     int nt = fct_pool_threads (pool);
-    dec_t d = { .rows = 64 };
+    dec_t d = { .rows = 64, .cap = (size_t) 64 * w * 3 };
     d.paths = calloc (count, sizeof *d.paths);
     d.buf = calloc ((size_t) nt, sizeof *d.buf);
     bool ok = d.paths && d.buf;
@@ -230,8 +240,8 @@ main (int argc, char **argv)
         ok = (d.paths[k] = strdup (p)) != NULL;
       }
     for (int t = 0; ok && t < nt; t++)
-      ok = (d.buf[t] = fct_alloc_array ((size_t) d.rows * w * 3, sizeof (float), "decode buffer",
-                                        &err)) != NULL;
+      ok = (d.buf[t] = fct_alloc_array ((size_t) d.rows * w * 3, 1, "decode buffer", &err))
+           != NULL;
     double t0 = now ();
     ok = ok && fct_pool_for (pool, count, 1, decode_task, &d, &err) == 0;
     t_dec = now () - t0;
@@ -248,7 +258,8 @@ main (int argc, char **argv)
         goto done;
       }
   }
-  printf ("  decode only (%zu JPEGs, same adapter, all cores): %.2f s\n", count, t_dec);
+  printf ("  decode only (%zu JPEGs, same adapter, 8-bit codes, all cores): %.2f s\n", count,
+          t_dec);
 
   /* 2. The fit, cold (builds and caches the flat model) and warm.  The
    * cache of an earlier run goes first, so that the first fit is cold. */

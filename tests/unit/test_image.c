@@ -378,6 +378,121 @@ test_strips (void)
   fct_image_free (&img);
 }
 
+/* 8-bit rows (fct_image_reader_read_rows_u8): the codes of every 8-bit
+ * format and channel layout equal the float rows times 255 exactly (the
+ * float rows are code / 255), in strips of any height; other types are
+ * refused; a truncated JPEG fails as the float rows do, and stays failed
+ * for both. */
+static void
+test_u8_rows (void)
+{
+  fct_err_t err;
+  fct_err_clear (&err);
+  const int W = 61, H = 83;
+  struct
+  {
+    const char *name;
+    int channels; /* of the file */
+    bool tiled;
+  } files[] = { { "u8.jpg", 3, false },  { "u8.png", 3, false },  { "u8g.png", 1, false },
+                { "u8a.png", 4, false }, { "u8s.tif", 3, false }, { "u8t.tif", 3, true } };
+  for (size_t k = 0; k < sizeof files / sizeof files[0]; k++)
+    {
+      char p[1024];
+      path_in (p, sizeof p, files[k].name);
+      fct_image_t img;
+      REQUIRE (fct_image_alloc (&img, W, H, files[k].channels, &err) == 0);
+      fill_smooth (&img);
+      img.data[0] = 1.0f; /* a saturated code */
+      fct_image_write_opts_t o = { FCT_PIX_U8, 90, NULL };
+      if (files[k].tiled)
+        {
+          fct_image_writer_t *w = NULL;
+          REQUIRE (fct_image_writer_open_tiled (p, W, H, 3, &o, 16, &w, &err) == 0);
+          REQUIRE (fct_image_writer_write_rows (w, 0, H, img.data, &err) == 0);
+          REQUIRE (fct_image_writer_close (&w, &err) == 0);
+        }
+      else
+        REQUIRE (fct_image_write (p, &img, &o, &err) == 0);
+      fct_image_free (&img);
+      for (int want = 1; want <= 4; want++)
+        {
+          if (want > files[k].channels && files[k].channels != 1)
+            continue;
+          fct_image_t whole = { 0 };
+          REQUIRE (fct_image_read (p, want, &whole, &err) == 0);
+          int heights[] = { 1, 7, 40, H };
+          for (int hi = 0; hi < 4; hi++)
+            {
+              fct_image_reader_t *r = NULL;
+              REQUIRE (fct_image_reader_open (p, &r, &err) == 0);
+              CHECK (fct_image_reader_info (r)->type == FCT_PIX_U8);
+              unsigned char *strip = malloc ((size_t)W * want * heights[hi]);
+              REQUIRE (strip);
+              size_t bad = 0;
+              for (int y = 0; y < H; y += heights[hi])
+                {
+                  int ye = y + heights[hi] < H ? y + heights[hi] : H;
+                  if (fct_image_reader_read_rows_u8 (r, y, ye, want, strip, &err) != 0)
+                    {
+                      fprintf (stderr, "%s\n", err.msg);
+                      bad++;
+                      break;
+                    }
+                  const float *f = whole.data + (size_t)y * W * want;
+                  for (size_t i = 0; i < (size_t)(ye - y) * W * want; i++)
+                    bad += (float)strip[i] / 255.0f != f[i];
+                }
+              CHECK_MSG (bad == 0, "%s: %d of %d channels in strips of %d: %zu codes differ",
+                         files[k].name, want, files[k].channels, heights[hi], bad);
+              free (strip);
+              fct_image_reader_destroy (&r);
+            }
+          fct_image_free (&whole);
+        }
+    }
+  /* Other types are refused, naming the file. */
+  char p[1024];
+  path_in (p, sizeof p, "u16.png");
+  fct_image_t img;
+  REQUIRE (fct_image_alloc (&img, W, H, 3, &err) == 0);
+  fill_smooth (&img);
+  fct_image_write_opts_t o16 = { FCT_PIX_U16, 0, NULL };
+  REQUIRE (fct_image_write (p, &img, &o16, &err) == 0);
+  fct_image_reader_t *r = NULL;
+  REQUIRE (fct_image_reader_open (p, &r, &err) == 0);
+  unsigned char *rows = malloc ((size_t)200 * 3 * 150);
+  REQUIRE (rows);
+  CHECK (fct_image_reader_read_rows_u8 (r, 0, 1, 3, rows, &err) == -1 && err.code == FCT_EINVAL
+         && strstr (err.msg, "u16.png"));
+  fct_image_reader_destroy (&r);
+  fct_image_free (&img);
+  /* Truncated JPEG: the 8-bit rows fail too, then both kinds stay failed. */
+  REQUIRE (fct_image_alloc (&img, 200, 150, 3, &err) == 0);
+  for (size_t i = 0; i < (size_t)200 * 150 * 3; i++)
+    img.data[i] = frand ();
+  path_in (p, sizeof p, "u8trunc.jpg");
+  fct_image_write_opts_t o8 = { FCT_PIX_U8, 90, NULL };
+  fct_err_clear (&err);
+  REQUIRE (fct_image_write (p, &img, &o8, &err) == 0);
+  truncate_file (p, 0.6);
+  REQUIRE (fct_image_reader_open (p, &r, &err) == 0);
+  int rc = 0;
+  for (int y = 0; y < 150 && rc == 0; y += 10)
+    rc = fct_image_reader_read_rows_u8 (r, y, y + 10, 3, rows, &err);
+  CHECK_MSG (rc == -1 && err.code == FCT_EFORMAT && strstr (err.msg, "u8trunc.jpg")
+                 && strstr (err.msg, "Premature end"),
+             "got: %s", err.msg);
+  fct_err_clear (&err);
+  CHECK (fct_image_reader_read_rows_u8 (r, 0, 10, 3, rows, &err) == -1 && err.code == FCT_EFORMAT);
+  fct_err_clear (&err);
+  float fl[200 * 3];
+  CHECK (fct_image_reader_read_rows (r, 0, 1, 3, fl, &err) == -1 && err.code == FCT_EFORMAT);
+  fct_image_reader_destroy (&r);
+  free (rows);
+  fct_image_free (&img);
+}
+
 static void
 test_channels (void)
 {

@@ -42,6 +42,7 @@ struct fct_flat {
   float *inv;    /* k * 3 * cells: mean / F */
   int *xi;       /* per pixel x: left cell */
   float *xt;     /* per pixel x: weight of the right cell */
+  int *xrun;     /* gw + 1: pixels [xrun[i], xrun[i + 1]) have xi == i */
 };
 
 static int
@@ -193,7 +194,8 @@ flat_alloc (int w, int h, size_t k, fct_flat_t **out, fct_err_t *err)
   f->inv = fct_alloc_array (k * 3 * cells, sizeof (float), "flat-field inverse", err);
   f->xi = fct_alloc_array ((size_t) w, sizeof (int), "flat-field index", err);
   f->xt = fct_alloc_array ((size_t) w, sizeof (float), "flat-field weights", err);
-  if (!f->mean || !f->grid || !f->inv || !f->xi || !f->xt)
+  f->xrun = fct_alloc_array ((size_t) f->gw + 1, sizeof (int), "flat-field runs", err);
+  if (!f->mean || !f->grid || !f->inv || !f->xi || !f->xt || !f->xrun)
     {
       fct_flat_destroy (&f);
       return -1;
@@ -209,6 +211,13 @@ flat_alloc (int w, int h, size_t k, fct_flat_t **out, fct_err_t *err)
         i0 = f->gw - 1, t = 0;
       f->xi[x] = i0;
       f->xt[x] = (float) t;
+    }
+  /* xi is non-decreasing in x: cell i's pixels are one run. */
+  for (int i = 0, x = 0; i <= f->gw; i++)
+    {
+      while (x < w && f->xi[x] < i)
+        x++;
+      f->xrun[i] = x;
     }
   *out = f;
   return 0;
@@ -297,6 +306,7 @@ fct_flat_destroy (fct_flat_t **f_p)
   free (f->inv);
   free (f->xi);
   free (f->xt);
+  free (f->xrun);
   free (f);
   *f_p = NULL;
 }
@@ -360,8 +370,13 @@ fct_flat_value (const fct_flat_t *f, size_t k, int c, double x, double y)
   return a * (1 - tv) + b * tv;
 }
 
-void
-fct_flat_inv_row (const fct_flat_t *f, size_t k, int c, int y, float *out)
+/* The row of mean / F, interpolated between cell centres, times gain.
+ * Per run of pixels between two centres the left value a and the step d
+ * are constants, so the inner loop is a plain vector loop (no gather of
+ * line[xi[x]]) and gives the same value a + d * xt[x] as a per-pixel
+ * lookup would.  With gain 1 the product is exact: fct_flat_inv_row. */
+static void
+gain_row (const fct_flat_t *f, size_t k, int c, int y, float gain, float *restrict out)
 {
   const float *g = f->inv + (k * 3 + c) * (size_t) f->gw * f->gh;
   int j0, j1;
@@ -371,11 +386,25 @@ fct_flat_inv_row (const fct_flat_t *f, size_t k, int c, int y, float *out)
   for (int i = 0; i < f->gw; i++)
     line[i] = g[(size_t) j0 * f->gw + i] * (1.f - tv) + g[(size_t) j1 * f->gw + i] * tv;
   line[f->gw] = line[f->gw - 1];
-  for (int x = 0; x < f->w; x++)
+  const float *restrict xt = f->xt;
+  for (int i = 0; i < f->gw; i++)
     {
-      int i = f->xi[x];
-      out[x] = line[i] + (line[i + 1] - line[i]) * f->xt[x];
+      const float a = line[i], d = line[i + 1] - line[i];
+      for (int x = f->xrun[i]; x < f->xrun[i + 1]; x++)
+        out[x] = (a + d * xt[x]) * gain;
     }
+}
+
+void
+fct_flat_inv_row (const fct_flat_t *f, size_t k, int c, int y, float *out)
+{
+  gain_row (f, k, c, y, 1.f, out);
+}
+
+void
+fct_flat_gain_row (const fct_flat_t *f, size_t k, int c, int y, float gain, float *out)
+{
+  gain_row (f, k, c, y, gain, out);
 }
 
 /* ---- cache ---- */

@@ -29,6 +29,8 @@ struct fct_stack {
   enc_t *enc;
   fct_pixtype_t *type;
   float lut8[256];  /* sRGB code -> linear */
+  float lin8[256];  /* linear 8-bit code -> code / 255 (as the adapter's floats) */
+  bool any_float;   /* some image goes through the adapter's float rows */
   float *lut16;     /* 65536, built when some 16-bit file is sRGB */
   /* per-thread buffers */
   int threads;
@@ -86,7 +88,10 @@ fct_stack_open (const char *dir, char *const *names, size_t n, fct_input_color_t
       return fct_err_set (err, FCT_ENOMEM, "stack: out of memory");
     }
   for (int i = 0; i < 256; i++)
-    s->lut8[i] = fct_srgb_to_linear (i / 255.f);
+    {
+      s->lut8[i] = fct_srgb_to_linear (i / 255.f);
+      s->lin8[i] = (float) i / 255.0f;
+    }
   bool need16 = false;
   for (size_t k = 0; k < n; k++)
     {
@@ -121,6 +126,8 @@ fct_stack_open (const char *dir, char *const *names, size_t n, fct_input_color_t
           goto fail;
         }
       s->type[k] = info->type;
+      if (info->type != FCT_PIX_U8)
+        s->any_float = true;
       if (info->is_raw)
         s->enc[k] = ENC_LINEAR;
       else if (input == FCT_INPUT_SRGB)
@@ -188,11 +195,6 @@ decode (const fct_stack_t *s, size_t k, float v)
 {
   if (s->enc[k] == ENC_LINEAR)
     return v;
-  if (s->type[k] == FCT_PIX_U8)
-    {
-      int i = (int) (v * 255.f + 0.5f);
-      return s->lut8[i < 0 ? 0 : (i > 255 ? 255 : i)];
-    }
   if (s->type[k] == FCT_PIX_U16)
     {
       int i = (int) (v * 65535.f + 0.5f);
@@ -201,91 +203,241 @@ decode (const fct_stack_t *s, size_t k, float v)
   return fct_srgb_to_linear (v);
 }
 
+/* target_clones dispatches through an ifunc resolver, which the sanitizer
+ * runtimes cannot run before they are initialised: the sanitizer builds
+ * use the baseline code only (as normals.c). */
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)                     \
+    && !defined(__SANITIZE_ADDRESS__) && !defined(__SANITIZE_THREAD__)
+#define CLONES __attribute__ ((target_clones ("arch=x86-64-v3", "default")))
+#else
+#define CLONES
+#endif
+
+/* One row of 8-bit RGB codes to planar linear, times the multiplier rows,
+ * with luminance and the saturation flag: every output of the row in one
+ * pass over the codes.  The same operations, in the same order, as the
+ * float path (code -> table value, times multiplier, then Y from the
+ * products), so the values are bit-identical to it. */
+CLONES static void
+row_u8_full (const uint8_t *restrict in, size_t w, const float *restrict lut,
+             const float *restrict mR, const float *restrict mG, const float *restrict mB,
+             float *restrict oR, float *restrict oG, float *restrict oB, float *restrict oL,
+             uint8_t *restrict un)
+{
+  for (size_t x = 0; x < w; x++)
+    {
+      const unsigned r = in[3 * x], g = in[3 * x + 1], b = in[3 * x + 2];
+      const float R = lut[r] * mR[x], G = lut[g] * mG[x], B = lut[b] * mB[x];
+      oR[x] = R;
+      oG[x] = G;
+      oB[x] = B;
+      oL[x] = 0.2126f * R + 0.7152f * G + 0.0722f * B;
+      un[x] = (uint8_t) ((r != 255) & (g != 255) & (b != 255));
+    }
+}
+
+/* The same without multipliers, luminance or flags (the flat-field set). */
+CLONES static void
+row_u8_rgb (const uint8_t *restrict in, size_t w, const float *restrict lut, float *restrict oR,
+            float *restrict oG, float *restrict oB)
+{
+  for (size_t x = 0; x < w; x++)
+    {
+      oR[x] = lut[in[3 * x]];
+      oG[x] = lut[in[3 * x + 1]];
+      oB[x] = lut[in[3 * x + 2]];
+    }
+}
+
+/* The multiplier rows of light k at image row y (strip row r): 3 x w
+ * floats, gain[k*3+c] / F_kc (flat), times lz / far_lz (dirs).  Returns
+ * false when there is nothing to multiply by. */
+static bool
+mult_rows (const fct_stack_t *s, const fct_stack_dest_t *d, size_t k, int y, int r, int rows,
+           float *mult)
+{
+  const size_t w = (size_t) s->w;
+  if (!d->flat && !d->gain && !d->dirs)
+    return false;
+  for (int ch = 0; ch < 3; ch++)
+    {
+      float *m = mult + (size_t) ch * w;
+      float g = d->gain ? d->gain[k * 3 + ch] : 1.f;
+      size_t fk = d->flat_of ? d->flat_of[k] : k;
+      if (d->dirs)
+        {
+          /* m = (1 / F) * ((g * lz) / far_lz), in that order. */
+          if (d->flat)
+            fct_flat_inv_row (d->flat, fk, ch, y, m);
+          else
+            for (size_t x = 0; x < w; x++)
+              m[x] = 1.f;
+          const float *lz = d->dirs + ((k * 3 + 2) * rows + r) * w;
+          float inv = 1.f / d->far_lz[k];
+          for (size_t x = 0; x < w; x++)
+            m[x] *= g * lz[x] * inv;
+        }
+      else if (d->flat)
+        fct_flat_gain_row (d->flat, fk, ch, y, g, m);
+      else
+        for (size_t x = 0; x < w; x++)
+          m[x] = g;
+    }
+  return true;
+}
+
+/* Rows of image k decoded at a time by the 8-bit path: a few rows of codes
+ * stay in the core's cache between the decoder and the conversion. */
+#define U8_CHUNK_ROWS 4
+
+static int
+read_image_u8 (fct_stack_t *s, size_t k, int y0, int rows, const fct_stack_dest_t *d, void *buf,
+               float *mult, fct_err_t *err)
+{
+  const size_t w = (size_t) s->w, plane = (size_t) rows * w;
+  const float *lut = s->enc[k] == ENC_SRGB ? s->lut8 : s->lin8;
+  uint8_t *codes = buf;
+  for (int c0 = 0; c0 < rows; c0 += U8_CHUNK_ROWS)
+    {
+      int n = rows - c0 < U8_CHUNK_ROWS ? rows - c0 : U8_CHUNK_ROWS;
+      if (fct_image_reader_read_rows_u8 (s->rd[k], y0 + c0, y0 + c0 + n, 3, codes, err) != 0)
+        return -1;
+      for (int i = 0; i < n; i++)
+        {
+          const int r = c0 + i;
+          const uint8_t *in = codes + (size_t) i * w * 3;
+          float *oR = d->rgb + (k * 3 + 0) * plane + (size_t) r * w;
+          float *oG = d->rgb + (k * 3 + 1) * plane + (size_t) r * w;
+          float *oB = d->rgb + (k * 3 + 2) * plane + (size_t) r * w;
+          float *oL = d->lum ? d->lum + k * plane + (size_t) r * w : NULL;
+          uint8_t *un = d->unsat ? d->unsat + k * plane + (size_t) r * w : NULL;
+          bool any_mult = mult_rows (s, d, k, y0 + r, r, rows, mult);
+          if (oL && un)
+            {
+              if (!any_mult)
+                for (size_t x = 0; x < 3 * w; x++)
+                  mult[x] = 1.f; /* exact: the products are the table values */
+              row_u8_full (in, w, lut, mult, mult + w, mult + 2 * w, oR, oG, oB, oL, un);
+              continue;
+            }
+          /* Fewer outputs asked for (the flat-field set asks for RGB only). */
+          row_u8_rgb (in, w, lut, oR, oG, oB);
+          if (any_mult)
+            for (size_t x = 0; x < w; x++)
+              {
+                oR[x] *= mult[x];
+                oG[x] *= mult[w + x];
+                oB[x] *= mult[2 * w + x];
+              }
+          if (un)
+            for (size_t x = 0; x < w; x++)
+              un[x] = in[3 * x] != 255 && in[3 * x + 1] != 255 && in[3 * x + 2] != 255;
+          if (oL)
+            for (size_t x = 0; x < w; x++)
+              oL[x] = 0.2126f * oR[x] + 0.7152f * oG[x] + 0.0722f * oB[x];
+        }
+    }
+  return 0;
+}
+
+/* 16-bit and float files: through the adapter's float rows. */
+static int
+read_image_float (fct_stack_t *s, size_t k, int y0, int rows, const fct_stack_dest_t *d,
+                  float *buf, float *mult, fct_err_t *err)
+{
+  const size_t w = (size_t) s->w, plane = (size_t) rows * w;
+  if (fct_image_reader_read_rows (s->rd[k], y0, y0 + rows, 3, buf, err) != 0)
+    return -1;
+  const bool integer = s->type[k] == FCT_PIX_U16;
+  for (int r = 0; r < rows; r++)
+    {
+      const float *in = buf + (size_t) r * w * 3;
+      bool any_mult = mult_rows (s, d, k, y0 + r, r, rows, mult);
+      float *oR = d->rgb + (k * 3 + 0) * plane + (size_t) r * w;
+      float *oG = d->rgb + (k * 3 + 1) * plane + (size_t) r * w;
+      float *oB = d->rgb + (k * 3 + 2) * plane + (size_t) r * w;
+      uint8_t *un = d->unsat ? d->unsat + k * plane + (size_t) r * w : NULL;
+      if (un)
+        for (size_t x = 0; x < w; x++)
+          {
+            bool sat = integer
+                       && (in[3 * x] >= FCT_STACK_SAT_LEVEL || in[3 * x + 1] >= FCT_STACK_SAT_LEVEL
+                           || in[3 * x + 2] >= FCT_STACK_SAT_LEVEL);
+            un[x] = !sat;
+          }
+      for (size_t x = 0; x < w; x++)
+        {
+          oR[x] = decode (s, k, in[3 * x]);
+          oG[x] = decode (s, k, in[3 * x + 1]);
+          oB[x] = decode (s, k, in[3 * x + 2]);
+        }
+      if (any_mult)
+        for (size_t x = 0; x < w; x++)
+          {
+            oR[x] *= mult[x];
+            oG[x] *= mult[w + x];
+            oB[x] *= mult[2 * w + x];
+          }
+      if (d->lum)
+        {
+          float *ol = d->lum + k * plane + (size_t) r * w;
+          for (size_t x = 0; x < w; x++)
+            ol[x] = 0.2126f * oR[x] + 0.7152f * oG[x] + 0.0722f * oB[x];
+        }
+    }
+  return 0;
+}
+
 static int
 read_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
 {
   read_ctx_t *c = vctx;
   fct_stack_t *s = c->s;
-  const fct_stack_dest_t *d = c->d;
-  const int w = s->w, rows = c->rows;
-  const size_t plane = (size_t) rows * w;
   float *buf = s->buf[thread];
-  float *mult = buf + (size_t) rows * w * 3; /* 3 rows of multipliers */
+  float *mult = buf + s->buf_floats - (size_t) s->w * 3; /* the last 3 rows */
   for (size_t k = begin; k < end; k++)
     {
-      if (fct_image_reader_read_rows (s->rd[k], c->y0, c->y0 + rows, 3, buf, err) != 0)
+      int rc = s->type[k] == FCT_PIX_U8
+                 ? read_image_u8 (s, k, c->y0, c->rows, c->d, buf, mult, err)
+                 : read_image_float (s, k, c->y0, c->rows, c->d, buf, mult, err);
+      if (rc != 0)
         return -1;
-      const bool integer = s->type[k] == FCT_PIX_U8 || s->type[k] == FCT_PIX_U16;
-      const bool lut8 = s->enc[k] == ENC_SRGB && s->type[k] == FCT_PIX_U8;
-      for (int r = 0; r < rows; r++)
-        {
-          const float *in = buf + (size_t) r * w * 3;
-          int y = c->y0 + r;
-          bool any_mult = d->flat || d->gain || d->dirs;
-          if (any_mult)
-            for (int ch = 0; ch < 3; ch++)
-              {
-                float *m = mult + (size_t) ch * w;
-                if (d->flat)
-                  fct_flat_inv_row (d->flat, d->flat_of ? d->flat_of[k] : k, ch, y, m);
-                else
-                  for (int x = 0; x < w; x++)
-                    m[x] = 1.f;
-                float g = d->gain ? d->gain[k * 3 + ch] : 1.f;
-                if (d->dirs)
-                  {
-                    const float *lz = d->dirs + ((k * 3 + 2) * rows + r) * (size_t) w;
-                    float inv = 1.f / d->far_lz[k];
-                    for (int x = 0; x < w; x++)
-                      m[x] *= g * lz[x] * inv;
-                  }
-                else
-                  for (int x = 0; x < w; x++)
-                    m[x] *= g;
-              }
-          float *oR = d->rgb + (k * 3 + 0) * plane + (size_t) r * w;
-          float *oG = d->rgb + (k * 3 + 1) * plane + (size_t) r * w;
-          float *oB = d->rgb + (k * 3 + 2) * plane + (size_t) r * w;
-          uint8_t *un = d->unsat ? d->unsat + k * plane + (size_t) r * w : NULL;
-          if (un)
-            for (int x = 0; x < w; x++)
-              {
-                bool sat = integer
-                           && (in[3 * x] >= FCT_STACK_SAT_LEVEL || in[3 * x + 1] >= FCT_STACK_SAT_LEVEL
-                               || in[3 * x + 2] >= FCT_STACK_SAT_LEVEL);
-                un[x] = !sat;
-              }
-          if (lut8)
-            for (int x = 0; x < w; x++)
-              {
-                int ir = (int) (in[3 * x] * 255.f + 0.5f), ig = (int) (in[3 * x + 1] * 255.f + 0.5f);
-                int ib = (int) (in[3 * x + 2] * 255.f + 0.5f);
-                oR[x] = s->lut8[ir & 255];
-                oG[x] = s->lut8[ig & 255];
-                oB[x] = s->lut8[ib & 255];
-              }
-          else
-            for (int x = 0; x < w; x++)
-              {
-                oR[x] = decode (s, k, in[3 * x]);
-                oG[x] = decode (s, k, in[3 * x + 1]);
-                oB[x] = decode (s, k, in[3 * x + 2]);
-              }
-          if (any_mult)
-            for (int x = 0; x < w; x++)
-              {
-                oR[x] *= mult[x];
-                oG[x] *= mult[w + x];
-                oB[x] *= mult[2 * (size_t) w + x];
-              }
-          if (d->lum)
-            {
-              float *ol = d->lum + k * plane + (size_t) r * w;
-              for (int x = 0; x < w; x++)
-                ol[x] = 0.2126f * oR[x] + 0.7152f * oG[x] + 0.0722f * oB[x];
-            }
-        }
     }
+  return 0;
+}
+
+/* Per-thread buffers for strips of `rows`: the decoded rows (a whole strip
+ * of floats when some image needs the float path, else U8_CHUNK_ROWS rows
+ * of codes) and, last, 3 multiplier rows. */
+static int
+ensure_buffers (fct_stack_t *s, int threads, int rows, fct_err_t *err)
+{
+  const size_t w = (size_t) s->w;
+  size_t dec;
+  if (s->any_float)
+    {
+      if (!fct_size_mul3 ((size_t) rows, w, 3, &dec))
+        return fct_err_set (err, FCT_ERANGE, "stack strip buffer size overflows");
+    }
+  else
+    dec = (U8_CHUNK_ROWS * w * 3 + sizeof (float) - 1) / sizeof (float);
+  size_t need = dec + w * 3;
+  if (s->buf && threads <= s->threads && need <= s->buf_floats)
+    return 0;
+  if (s->buf)
+    for (int t = 0; t < s->threads; t++)
+      free (s->buf[t]);
+  free (s->buf);
+  s->threads = 0;
+  s->buf_floats = 0;
+  s->buf = calloc ((size_t) threads, sizeof *s->buf);
+  if (!s->buf)
+    return fct_err_set (err, FCT_ENOMEM, "stack buffers: out of memory");
+  s->threads = threads;
+  for (int t = 0; t < threads; t++)
+    if (!(s->buf[t] = fct_alloc_array (need, sizeof (float), "stack strip buffer", err)))
+      return -1;
+  s->buf_floats = need;
   return 0;
 }
 
@@ -299,27 +451,8 @@ fct_stack_read (fct_stack_t *s, fct_pool_t *pool, int y0, int rows, const fct_st
   if (dest->dirs && !dest->far_lz)
     return fct_err_set (err, FCT_EINTERNAL, "stack_read: dirs without far_lz");
   int threads = pool ? fct_pool_threads (pool) : 1;
-  size_t need;
-  if (!fct_size_mul3 ((size_t) rows + 1, (size_t) s->w, 3, &need))
-    return fct_err_set (err, FCT_ERANGE, "stack strip buffer size overflows");
-  need += (size_t) s->w * 3;
-  if (!s->buf || threads > s->threads || need > s->buf_floats)
-    {
-      if (s->buf)
-        for (int t = 0; t < s->threads; t++)
-          free (s->buf[t]);
-      free (s->buf);
-      s->threads = 0;
-      s->buf_floats = 0;
-      s->buf = calloc ((size_t) threads, sizeof *s->buf);
-      if (!s->buf)
-        return fct_err_set (err, FCT_ENOMEM, "stack buffers: out of memory");
-      s->threads = threads;
-      for (int t = 0; t < threads; t++)
-        if (!(s->buf[t] = fct_alloc_array (need, sizeof (float), "stack strip buffer", err)))
-          return -1;
-      s->buf_floats = need;
-    }
+  if (ensure_buffers (s, threads, rows, err) != 0)
+    return -1;
   read_ctx_t c = { .s = s, .y0 = y0, .rows = rows, .d = dest };
   if (pool)
     return fct_pool_for (pool, s->n, 1, read_task, &c, err);

@@ -79,6 +79,15 @@ extern "C"
   int fct_image_reader_read_rows (fct_image_reader_t *reader, int y0, int y1, int channels,
                                   float *out, fct_err_t *err);
 
+  /* As fct_image_reader_read_rows for 8-bit files (info->type FCT_PIX_U8;
+   * any other type is FCT_EINVAL): the stored codes 0..255 themselves,
+   * `channels` bytes per pixel interleaved (out holds (y1 - y0) * width *
+   * channels bytes), the same channel mapping, order and failure rules.
+   * When `channels` is the file's channel count the decoder writes straight
+   * into out; this is the fast path of an 8-bit stack (no float step). */
+  int fct_image_reader_read_rows_u8 (fct_image_reader_t *reader, int y0, int y1, int channels,
+                                     unsigned char *out, fct_err_t *err);
+
   void fct_image_reader_destroy (fct_image_reader_t **reader_p);
 
   /* Reads a whole image with its own channel count (channels <= 0) or the

@@ -87,6 +87,11 @@ double fct_flat_value (const fct_flat_t *f, size_t k, int c, double x, double y)
  * flat normalised to its mean).  Thread-safe. */
 void fct_flat_inv_row (const fct_flat_t *f, size_t k, int c, int y, float *out);
 
+/* out[x] = (mean_kc / F_kc(x, y)) * gain: the inverse row times a constant,
+ * rounded exactly as fct_flat_inv_row followed by out[x] *= gain.  The
+ * stack's multiplier row (gain = R l_kz / mean).  Thread-safe. */
+void fct_flat_gain_row (const fct_flat_t *f, size_t k, int c, int y, float gain, float *out);
+
 #ifdef __cplusplus
 }
 #endif

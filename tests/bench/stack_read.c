@@ -1,0 +1,230 @@
+/* stack_read.c: the fit's read stage against bare decoding, side by side.
+ *
+ *   stack_read --capture CAP [--tile NAME] [--threads N] [--rows R] [--repeat N] [--float]
+ *
+ * On the photographs of CAP/tiles/NAME (default r00_c00) and on all cores,
+ * alternating the legs `repeat` times (default 2) so that a busy machine
+ * weighs on both alike:
+ *   decode  every JPEG read whole through the image adapter as 8-bit codes
+ *           (fct_image_reader_read_rows_u8, strips of R rows), in parallel
+ *           over the images: the fastest decode of those files that the
+ *           adapter offers, and what fit_tile's "decode only" leg does;
+ *   stack   what `facture fit` does in its read stage: fct_stack_read of
+ *           every strip of R rows (default 64, the fit's) into the planar
+ *           linear RGB, luminance and saturation planes, flat-fielded with
+ *           the model of CAP/flat and per-light gains;
+ *   float   (--float) the adapter's float rows instead of codes, the decode
+ *           leg of the earlier sessions, for comparison.
+ * It prints each leg's best wall time and its CPU time (user + system of
+ * this process), and the ratios stack / decode (the read stage's target is
+ * <= 1.1).  The flat model is built once before timing (a capture's tiles
+ * reuse it).  Exit 0 when it ran, 1 when something failed.
+ */
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/resource.h>
+#include <time.h>
+
+#include "facture/alloc.h"
+#include "facture/flatfield.h"
+#include "facture/fs.h"
+#include "facture/image.h"
+#include "facture/pool.h"
+#include "facture/stack.h"
+
+static double
+now (void)
+{
+  struct timespec ts;
+  clock_gettime (CLOCK_MONOTONIC, &ts);
+  return ts.tv_sec + ts.tv_nsec * 1e-9;
+}
+
+static double
+cpu_now (void)
+{
+  struct rusage ru;
+  getrusage (RUSAGE_SELF, &ru);
+  return ru.ru_utime.tv_sec + ru.ru_stime.tv_sec + 1e-6 * (ru.ru_utime.tv_usec + ru.ru_stime.tv_usec);
+}
+
+typedef struct {
+  char **paths;
+  void **buf; /* per thread: rows x width x 3 floats (or bytes) */
+  int rows;
+  bool as_float;
+} dec_t;
+
+static int
+decode_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
+{
+  dec_t *d = vctx;
+  for (size_t k = begin; k < end; k++)
+    {
+      fct_image_reader_t *r = NULL;
+      if (fct_image_reader_open (d->paths[k], &r, err) != 0)
+        return -1;
+      const fct_image_info_t *info = fct_image_reader_info (r);
+      for (int y = 0; y < info->height; y += d->rows)
+        {
+          int y1 = y + d->rows < info->height ? y + d->rows : info->height;
+          int rc = d->as_float ? fct_image_reader_read_rows (r, y, y1, 3, d->buf[thread], err)
+                               : fct_image_reader_read_rows_u8 (r, y, y1, 3, d->buf[thread], err);
+          if (rc != 0)
+            {
+              fct_image_reader_destroy (&r);
+              return -1;
+            }
+        }
+      fct_image_reader_destroy (&r);
+    }
+  return 0;
+}
+
+int
+main (int argc, char **argv)
+{
+  const char *cap = NULL, *tile_name = "r00_c00";
+  int threads = 0, rows = 64, repeat = 2;
+  bool with_float = false;
+  for (int i = 1; i < argc; i++)
+    {
+      if (!strcmp (argv[i], "--capture") && i + 1 < argc)
+        cap = argv[++i];
+      else if (!strcmp (argv[i], "--tile") && i + 1 < argc)
+        tile_name = argv[++i];
+      else if (!strcmp (argv[i], "--threads") && i + 1 < argc)
+        threads = atoi (argv[++i]);
+      else if (!strcmp (argv[i], "--rows") && i + 1 < argc)
+        rows = atoi (argv[++i]);
+      else if (!strcmp (argv[i], "--repeat") && i + 1 < argc)
+        repeat = atoi (argv[++i]);
+      else if (!strcmp (argv[i], "--float"))
+        with_float = true;
+      else
+        cap = NULL, i = argc;
+    }
+  if (!cap || rows < 1 || rows > 1024 || repeat < 1 || repeat > 20)
+    {
+      fprintf (stderr, "usage: stack_read --capture CAP [--tile NAME] [--threads N] [--rows 1..1024] "
+                       "[--repeat 1..20] [--float]\n");
+      return 2;
+    }
+  setvbuf (stdout, NULL, _IOLBF, 0);
+  fct_err_t err;
+  fct_err_clear (&err);
+  char tile[1100], flat_dir[1100];
+  snprintf (tile, sizeof tile, "%s/tiles/%s", cap, tile_name);
+  snprintf (flat_dir, sizeof flat_dir, "%s/flat", cap);
+  static const char *const exts[] = { "jpg", "jpeg", NULL };
+  char **names = NULL, **flat_names = NULL;
+  size_t n = 0, nflat = 0;
+  int status = 1;
+  fct_pool_t *pool = NULL;
+  fct_stack_t *st = NULL;
+  fct_flat_t *flat = NULL;
+  dec_t d = { .rows = rows };
+  float *rgb = NULL, *lum = NULL, *gain = NULL;
+  uint8_t *unsat = NULL;
+  if (fct_list_files (tile, exts, &names, &n, &err) != 0 || n == 0)
+    {
+      fprintf (stderr, "stack_read: %s: no JPEGs (%s)\n", tile, err.msg);
+      goto done;
+    }
+  if (fct_pool_new (threads, &pool, &err) != 0
+      || fct_stack_open (tile, names, n, FCT_INPUT_AUTO, &st, &err) != 0)
+    goto fail;
+  const int w = fct_stack_width (st), h = fct_stack_height (st);
+  const int nt = fct_pool_threads (pool);
+  if (fct_list_files (flat_dir, exts, &flat_names, &nflat, &err) != 0 || nflat != n)
+    {
+      fprintf (stderr, "stack_read: %s: expected %zu flat-field JPEGs (%s)\n", flat_dir, n, err.msg);
+      goto done;
+    }
+  bool cached = false;
+  if (fct_flat_load_or_build (flat_dir, flat_names, nflat, w, h, FCT_INPUT_AUTO, NULL, pool, NULL,
+                              &flat, &cached, &err)
+      != 0)
+    goto fail;
+  size_t plane = (size_t) rows * w;
+  rgb = fct_alloc_array (n * 3, plane * sizeof (float), "RGB planes", &err);
+  lum = rgb ? fct_alloc_array (n, plane * sizeof (float), "luminance planes", &err) : NULL;
+  unsat = lum ? fct_alloc_array (n, plane, "saturation planes", &err) : NULL;
+  gain = unsat ? fct_alloc_array (n * 3, sizeof (float), "gains", &err) : NULL;
+  d.paths = calloc (n, sizeof *d.paths);
+  d.buf = calloc ((size_t) nt, sizeof *d.buf);
+  if (!gain || !d.paths || !d.buf)
+    goto fail;
+  for (size_t k = 0; k < n * 3; k++)
+    gain[k] = (float) (0.99 * 0.7 / fct_flat_mean (flat, k / 3, (int) (k % 3)));
+  for (size_t k = 0; k < n; k++)
+    if (!(d.paths[k] = strdup (fct_stack_path (st, k))))
+      goto fail;
+  for (int t = 0; t < nt; t++)
+    if (!(d.buf[t] = fct_alloc_array (plane * 3, sizeof (float), "decode buffer", &err)))
+      goto fail;
+  fct_stack_destroy (&st);
+  printf ("stack_read: %s, %zu JPEGs of %dx%d, %d threads, strips of %d rows\n", tile, n, w, h, nt,
+          rows);
+
+  double best[3] = { 1e30, 1e30, 1e30 }, cpu[3] = { 1e30, 1e30, 1e30 };
+  for (int rep = 0; rep < repeat; rep++)
+    for (int leg = 0; leg < 3; leg++)
+      {
+        if (leg == 2 && !with_float)
+          continue;
+        double t0 = now (), c0 = cpu_now ();
+        if (leg == 1)
+          {
+            if (fct_stack_open (tile, names, n, FCT_INPUT_AUTO, &st, &err) != 0)
+              goto fail;
+            fct_stack_dest_t dest = { .rgb = rgb, .lum = lum, .unsat = unsat, .flat = flat,
+                                      .gain = gain };
+            for (int y0 = 0; y0 < h; y0 += rows)
+              if (fct_stack_read (st, pool, y0, h - y0 < rows ? h - y0 : rows, &dest, &err) != 0)
+                goto fail;
+            fct_stack_destroy (&st);
+          }
+        else
+          {
+            d.as_float = leg == 2;
+            if (fct_pool_for (pool, n, 1, decode_task, &d, &err) != 0)
+              goto fail;
+          }
+        double t = now () - t0, c = cpu_now () - c0;
+        static const char *const what[3] = { "decode (8-bit codes)", "stack read (fit's read stage)",
+                                             "decode (float rows)" };
+        printf ("  %-30s %7.2f s wall, %7.2f s CPU\n", what[leg], t, c);
+        if (t < best[leg])
+          best[leg] = t;
+        if (c < cpu[leg])
+          cpu[leg] = c;
+      }
+  printf ("READ_RATIO stack/decode = %.2f wall (best of %d), %.2f CPU (target <= 1.1)\n",
+          best[1] / best[0], repeat, cpu[1] / cpu[0]);
+  if (with_float)
+    printf ("  float decode / 8-bit decode = %.2f wall, %.2f CPU\n", best[2] / best[0],
+            cpu[2] / cpu[0]);
+  status = 0;
+  goto done;
+fail:
+  fprintf (stderr, "stack_read: %s\n", err.msg);
+done:
+  for (size_t k = 0; d.paths && k < n; k++)
+    free (d.paths[k]);
+  for (int t = 0; d.buf && pool && t < fct_pool_threads (pool); t++)
+    free (d.buf[t]);
+  free (d.paths);
+  free (d.buf);
+  free (rgb);
+  free (lum);
+  free (unsat);
+  free (gain);
+  fct_stack_destroy (&st);
+  fct_flat_destroy (&flat);
+  fct_pool_destroy (&pool);
+  fct_strv_free (&names, n);
+  fct_strv_free (&flat_names, nflat);
+  return status;
+}
