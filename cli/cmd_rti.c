@@ -3,10 +3,12 @@
  * with --eval, the leave-one-out relighting figures, into OUT/report.json.
  * It runs the tile fit (fct_fit_tile) with the RTI sink of
  * worker/include/facture/rti_fit.h, so the photographs are decoded,
- * linearised and flat-fielded exactly as for `facture fit`.  fit.h has no
- * switch to skip the maps, so they are written to a scratch folder inside
- * OUT and removed.  Also here: the RTI options shared with `facture fit`
- * (fct_cli_rti_option).  docs/rti.md is the user's page.
+ * linearised and flat-fielded exactly as for `facture fit`, with
+ * fct_fit_opts_t.no_maps: the normal fit runs (its shadow/highlight
+ * exclusions feed --rti-mask) but writes no map; its own report.json goes
+ * to a scratch folder inside OUT that is removed.  Also here: the RTI
+ * options shared with `facture fit` (fct_cli_rti_option).  docs/rti.md is
+ * the user's page.
  */
 #include <stdio.h>
 #include <stdlib.h>
@@ -133,7 +135,8 @@ fct_cmd_rti (int argc, char **argv)
   fct_rti_fit_opts_default (&ro);
   fct_fit_opts_t fo;
   fct_fit_opts_default (&fo);
-  fo.flatten = 0; /* the maps are scratch here: skip their low-frequency removal */
+  fo.flatten = 0;    /* no normal map is written: skip its low-frequency removal */
+  fo.no_maps = true; /* only the RTI products */
   fct_log_t log = { .stream = stderr, .level = FCT_LOG_WARN, .tag = "rti" };
   const char *tile = NULL, *out = NULL;
   bool eval = false, eval_only = false;
@@ -269,6 +272,13 @@ fct_cmd_rti (int argc, char **argv)
   int rc = fct_fit_tile (tile, scratch, &fo, &err);
   fct_err_t e2;
   fct_err_clear (&e2);
+  /* from the fit's own report: the maps it wrote (none), its time and peak memory */
+  fct_json_t *fit_rep = NULL;
+  char fit_path[FCT_PATH_MAX + 16];
+  snprintf (fit_path, sizeof fit_path, "%s/report.json", scratch);
+  if (rc == 0 && fct_json_read_file (fit_path, &fit_rep, &e2) != 0)
+    fit_rep = NULL;
+  fct_err_clear (&e2);
   if (fct_is_dir (scratch))
     fct_rm_rf (scratch, &e2);
   if (rc == 0)
@@ -277,6 +287,22 @@ fct_cmd_rti (int argc, char **argv)
       fct_jw_init (&w);
       fct_jw_object_begin (&w);
       fct_jw_key (&w, "tile"), fct_jw_string (&w, tile);
+      if (fit_rep)
+        {
+          fct_jw_key (&w, "fit");
+          fct_jw_object_begin (&w);
+          fct_jw_key (&w, "maps_written");
+          fct_jw_int (&w, (long long)fct_json_len (fct_json_get (fit_rep, "outputs")));
+          fct_jw_key (&w, "seconds");
+          fct_jw_number (&w, fct_json_number (
+                                 fct_json_get (fct_json_get (fit_rep, "time_s"), "total"), 0));
+          fct_jw_key (&w, "peak_rss_bytes");
+          fct_jw_number (&w, fct_json_number (fct_json_get (fct_json_get (fit_rep, "memory"),
+                                                            "peak_rss_bytes"),
+                                              0));
+          fct_jw_object_end (&w);
+          fct_json_free (&fit_rep);
+        }
       fct_rti_fit_report (fit, &w);
       fct_jw_object_end (&w);
       rc = fct_jw_write_file (&w, report, &err);

@@ -299,6 +299,112 @@ lp_light (const char *lp, int k, char *out, size_t cap)
   REQUIRE (out[0]);
 }
 
+/* Bytes of a and b: *ndiff differing bytes, *worst the largest difference;
+ * false when a file is missing or the sizes differ. */
+static bool
+bytes_compare (const char *a, const char *b, size_t *ndiff, int *worst, size_t *len)
+{
+  char *x = NULL, *y = NULL;
+  size_t nx = 0, ny = 0;
+  fct_err_t err;
+  fct_err_clear (&err);
+  bool ok = fct_read_file (a, (size_t)1 << 30, &x, &nx, &err) == 0
+            && fct_read_file (b, (size_t)1 << 30, &y, &ny, &err) == 0 && nx == ny;
+  *ndiff = 0, *worst = 0, *len = nx;
+  for (size_t i = 0; ok && i < nx; i++)
+    if (x[i] != y[i])
+      {
+        int d = abs ((int)(unsigned char)x[i] - (int)(unsigned char)y[i]);
+        (*ndiff)++;
+        *worst = d > *worst ? d : *worst;
+      }
+  free (x);
+  free (y);
+  return ok;
+}
+
+/* `facture rti` writes only the RTI products (fct_fit_opts_t.no_maps), the
+ * same bytes as `facture fit --rti`; and the portable kernels
+ * (FCT_RTI_KERNEL=generic) give the same files as the default (AVX2 where
+ * the CPU has it) within one code. */
+static void
+rti_only (const char *tile)
+{
+  char a[700], b[700], g[700], msg[4096], pa[900], pb[900];
+  snprintf (a, sizeof a, "%s/only-rti", tmp);
+  snprintf (b, sizeof b, "%s/only-fit", tmp);
+  snprintf (g, sizeof g, "%s/only-generic", tmp);
+  int rc = run (msg, sizeof msg, "%s rti %s --out %s", bin, tile, a);
+  CHECK_MSG (rc == 0, "facture rti: %s", msg);
+  rc = run (msg, sizeof msg, "%s fit %s --rti --out %s", bin, tile, b);
+  CHECK_MSG (rc == 0, "facture fit --rti: %s", msg);
+  rc = run (msg, sizeof msg, "FCT_RTI_KERNEL=generic %s rti %s --out %s", bin, tile, g);
+  CHECK_MSG (rc == 0, "FCT_RTI_KERNEL=generic facture rti: %s", msg);
+  if (rc != 0)
+    return;
+  /* no map, no leftover temporary or scratch folder in the rti output */
+  char **names = NULL;
+  size_t count = 0;
+  fct_err_t err;
+  fct_err_clear (&err);
+  REQUIRE (fct_list_files (a, NULL, &names, &count, &err) == 0);
+  for (size_t i = 0; i < count; i++)
+    CHECK_MSG (!strcmp (names[i], "tile.rti") || !strcmp (names[i], "tile.ptm")
+                   || !strcmp (names[i], "report.json"),
+               "facture rti wrote %s", names[i]);
+  fct_strv_free (&names, count);
+  /* the fit behind it wrote no map at all (not even to a scratch folder) */
+  snprintf (pa, sizeof pa, "%s/report.json", a);
+  fct_json_t *rep = NULL;
+  REQUIRE (fct_json_read_file (pa, &rep, &err) == 0);
+  const fct_json_t *fit = fct_json_get (rep, "fit");
+  CHECK_MSG (fit && fct_json_len (fct_json_get (rep, "fit")) > 0
+                 && fct_json_number (fct_json_get (fit, "maps_written"), -1) == 0,
+             "facture rti: report.json fit.maps_written is %g, expected 0",
+             fct_json_number (fct_json_get (fit, "maps_written"), -1));
+  fct_json_free (&rep);
+  const char *maps[] = { "normal.exr", "normal.png", "albedo.png", "specular.exr", NULL };
+  for (int i = 0; maps[i]; i++)
+    {
+      snprintf (pa, sizeof pa, "%s/%s", a, maps[i]);
+      snprintf (pb, sizeof pb, "%s/%s", b, maps[i]);
+      CHECK_MSG (!fct_is_file (pa), "facture rti wrote %s", maps[i]);
+      CHECK_MSG (fct_is_file (pb), "facture fit --rti did not write %s", maps[i]);
+    }
+  const char *files[] = { "tile.rti",           "tile.ptm",           "web-hsh/info.json",
+                          "web-hsh/plane_0.jpg", "web-hsh/plane_8.jpg", "web-hsh/index.html",
+                          "web-ptm/info.json",  "web-ptm/plane_0.jpg", "web-ptm/plane_2.jpg",
+                          NULL };
+  for (int i = 0; files[i]; i++)
+    {
+      size_t nd, len;
+      int worst;
+      snprintf (pa, sizeof pa, "%s/%s", a, files[i]);
+      snprintf (pb, sizeof pb, "%s/%s", b, files[i]);
+      /* the same sink on the same strips: identical bytes */
+      CHECK_MSG (bytes_compare (pa, pb, &nd, &worst, &len) && nd == 0,
+                 "%s: facture rti and facture fit --rti differ (%zu bytes)", files[i], nd);
+    }
+  for (int i = 0; i < 2; i++)
+    {
+      size_t nd, len;
+      int worst;
+      snprintf (pa, sizeof pa, "%s/%s", a, files[i]);
+      snprintf (pb, sizeof pb, "%s/%s", g, files[i]);
+      /* Tolerance: the kernels differ only by float rounding (FMA, order
+       * of the sums), ~1e-7 relative, which moves a coefficient across a
+       * code boundary now and then: at most one code, and rarely (measured
+       * 225 of 48 M .rti bytes and 16 of 16 M .ptm bytes on a 1632 x 1088
+       * capture, 0 here at 320 x 214); bound 1 in 1000 bytes.  The headers
+       * (scales, biases) hold the same ranges, so a changed header shows
+       * as far more. */
+      bool same = bytes_compare (pa, pb, &nd, &worst, &len);
+      CHECK_MSG (same && worst <= 1 && nd * 1000 <= len,
+                 "%s: portable and default kernels: %zu of %zu bytes differ, by up to %d",
+                 files[i], nd, len, worst);
+    }
+}
+
 static void
 virtual_painting (void)
 {
@@ -309,6 +415,7 @@ virtual_painting (void)
   REQUIRE (rc == 0);
   char tile[700];
   snprintf (tile, sizeof tile, "%s/tiles/r00_c00", cap);
+  rti_only (tile);
   /* 1. leave-one-out on the flat-fielded stack (the figures for the notes) */
   snprintf (out, sizeof out, "%s/vpo", tmp);
   rc = run (msg, sizeof msg, "%s rti %s --ptm both --eval --out %s > %s/veval.txt", bin, tile, out,

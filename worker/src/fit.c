@@ -816,7 +816,7 @@ run_strips (fit_t *F, fct_err_t *err)
         if (sinks[i].strip && sinks[i].strip (sinks[i].ctx, &st, F->pool, err) != 0)
           return -1;
       double t3 = now ();
-      if (write_strip (F, y0, rows, err) != 0)
+      if (!F->o->no_maps && write_strip (F, y0, rows, err) != 0)
         return -1;
       double t4 = now ();
       F->t_read += t1 - t0;
@@ -1033,7 +1033,7 @@ write_report (fit_t *F, const fct_ps_stats_t *st, fct_err_t *err)
 
   fct_jw_key (&w, "outputs");
   fct_jw_array_begin (&w);
-  for (int i = 0; i < O_COUNT; i++)
+  for (int i = 0; i < (F->o->no_maps ? 0 : O_COUNT); i++)
     fct_jw_string (&w, OUT_NAMES[i]);
   fct_jw_array_end (&w);
   fct_jw_object_end (&w);
@@ -1101,18 +1101,18 @@ fit_run (fit_t *F, fct_err_t *err)
         err->code = FCT_EFORMAT; /* the LP file's content, not a usage error */
       return -1;
     }
-  if (setup_buffers (F, err) != 0 || open_writers (F, err) != 0)
+  if (setup_buffers (F, err) != 0 || (!o->no_maps && open_writers (F, err) != 0))
     return -1;
   fct_log (F->log, FCT_LOG_INFO, "fit %s: %dx%d, %zu lights, %s, strips of %d rows, %d threads%s",
            F->tile, F->W, F->H, F->K, o->method == FCT_FIT_ROBUST ? "robust" : "lsq", F->R,
            F->threads, F->flat ? ", flat-fielded" : "");
-  if (run_strips (F, err) != 0 || write_normals (F, err) != 0)
+  if (run_strips (F, err) != 0 || (!o->no_maps && write_normals (F, err) != 0))
     return -1;
   fct_strip_sink_t *sinks = (fct_strip_sink_t *) o->sinks;
   for (size_t i = 0; i < o->nsinks; i++)
     if (sinks[i].end && sinks[i].end (sinks[i].ctx, F->out, err) != 0)
       return -1;
-  for (int i = 0; i < O_COUNT; i++)
+  for (int i = 0; i < (o->no_maps ? 0 : O_COUNT); i++)
     {
       char dst[FCT_PATH_MAX];
       if (fct_path_join (dst, sizeof dst, F->out, OUT_NAMES[i], err) != 0)

@@ -83,6 +83,9 @@ typedef struct {
                              capped at 64 rows: taller ones are not faster) */
   fct_strip_sink_t sinks[FCT_FIT_MAX_SINKS];
   size_t nsinks;
+  bool no_maps;           /* write none of the maps (normal, albedo, specular, residual):
+                             only report.json and the sinks' products (facture rti); the
+                             fit itself still runs (its exclusions feed the sinks) */
   const fct_log_t *log;
 } fct_fit_opts_t;
 
