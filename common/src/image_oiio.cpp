@@ -619,6 +619,7 @@ struct fct_image_writer
   fct_pngw_t *png = nullptr;
   int fd = -1;
   std::vector<float> srgb; /* fct_image_writer_set_srgb's table, empty if not asked */
+  bool f16c = false;       /* the CPU converts float to half itself */
 };
 
 /* Linear -> sRGB for integer outputs, by a table on the float's bits:
@@ -672,6 +673,65 @@ srgb_encode (const float *t, float v)
   const uint32_t i = (b >> SRGB_SHIFT) - (f2u (lo) >> SRGB_SHIFT);
   const float frac = (float)(b & ((1u << SRGB_SHIFT) - 1)) * (1.0f / (float)(1u << SRGB_SHIFT));
   return t[i] + (t[i + 1] - t[i]) * frac;
+}
+
+/* The nearest integer code of x in [0, 65535], ties to even: what lrintf
+ * gives in the default rounding mode, by adding and removing 1.5 * 2^23
+ * (the sum's ulp is 1), which the compiler can vectorise where it cannot
+ * vectorise lrintf.  Exact: x has at most 16 integer bits. */
+static inline unsigned
+code_of (float x)
+{
+  const float magic = 12582912.0f;
+  return (unsigned)((x + magic) - magic);
+}
+
+/* Float to half, rounding to nearest even: OpenEXR's (Imath's) rule, done
+ * 8 values at a time by the F16C instruction where the CPU has it (every
+ * x86-64 since 2012), else by OIIO's converter.  Returns false only if
+ * OIIO's converter fails. */
+#if defined(__x86_64__) && defined(__GNUC__)
+#include <immintrin.h>
+__attribute__ ((target ("avx,f16c"))) static void
+half_f16c (const float *src, uint16_t *dst, size_t n)
+{
+  size_t i = 0;
+  for (; i + 8 <= n; i += 8)
+    _mm_storeu_si128 (reinterpret_cast<__m128i *> (dst + i),
+                      _mm256_cvtps_ph (_mm256_loadu_ps (src + i), _MM_FROUND_TO_NEAREST_INT));
+  for (; i < n; i++)
+    dst[i] = (uint16_t)_mm_extract_epi16 (
+        _mm_cvtps_ph (_mm_set_ss (src[i]), _MM_FROUND_TO_NEAREST_INT), 0);
+}
+
+static bool
+have_f16c ()
+{
+  return __builtin_cpu_supports ("avx") && __builtin_cpu_supports ("f16c");
+}
+#else
+static void
+half_f16c (const float *, uint16_t *, size_t)
+{
+}
+
+static bool
+have_f16c ()
+{
+  return false;
+}
+#endif
+
+static bool
+to_half (bool f16c, const float *src, void *dst, size_t n)
+{
+  if (f16c)
+    {
+      half_f16c (src, static_cast<uint16_t *> (dst), n);
+      return true;
+    }
+  return OIIO::convert_pixel_values (OIIO::TypeDesc::FLOAT, src, OIIO::TypeDesc::HALF, dst,
+                                     (int)n);
 }
 
 enum class fmt_kind
@@ -800,6 +860,7 @@ writer_open (const char *path, int width, int height, int channels,
   w->channels = channels;
   w->type = o.type;
   w->row_bytes = (size_t)width * (size_t)channels * (o.type == FCT_PIX_U8 ? 1 : 2);
+  w->f16c = o.type == FCT_PIX_F16 && have_f16c ();
 
   if (k == fmt_kind::PNG)
     {
@@ -923,13 +984,20 @@ write_rows (fct_image_writer_t *w, int y0, int y1, const float *rows, fct_err_t 
           /* PNG samples are big-endian: swap while converting. */
           w->scratch.resize (n * 2);
           uint8_t *d = w->scratch.data ();
-          for (size_t i = 0; i < n; i++)
-            {
-              float f = clamp01 (src[i]);
-              unsigned v = (unsigned)lrintf ((tab ? srgb_encode (tab, f) : f) * 65535.0f);
-              d[2 * i] = (uint8_t)(v >> 8);
-              d[2 * i + 1] = (uint8_t)v;
-            }
+          if (tab)
+            for (size_t i = 0; i < n; i++)
+              {
+                unsigned v = code_of (srgb_encode (tab, clamp01 (src[i])) * 65535.0f);
+                d[2 * i] = (uint8_t)(v >> 8);
+                d[2 * i + 1] = (uint8_t)v;
+              }
+          else
+            for (size_t i = 0; i < n; i++) /* vectorised */
+              {
+                unsigned v = code_of (clamp01 (src[i]) * 65535.0f);
+                d[2 * i] = (uint8_t)(v >> 8);
+                d[2 * i + 1] = (uint8_t)v;
+              }
           data = d;
         }
       else if (w->type == FCT_PIX_U8)
@@ -939,7 +1007,7 @@ write_rows (fct_image_writer_t *w, int y0, int y1, const float *rows, fct_err_t 
           for (size_t i = 0; i < n; i++)
             {
               float f = clamp01 (src[i]);
-              d[i] = (uint8_t)lrintf ((tab ? srgb_encode (tab, f) : f) * 255.0f);
+              d[i] = (uint8_t)code_of ((tab ? srgb_encode (tab, f) : f) * 255.0f);
             }
           data = d;
         }
@@ -950,7 +1018,7 @@ write_rows (fct_image_writer_t *w, int y0, int y1, const float *rows, fct_err_t 
           for (size_t i = 0; i < n; i++)
             {
               float f = clamp01 (src[i]);
-              d[i] = (uint16_t)lrintf ((tab ? srgb_encode (tab, f) : f) * 65535.0f);
+              d[i] = (uint16_t)code_of ((tab ? srgb_encode (tab, f) : f) * 65535.0f);
             }
           data = d;
         }
@@ -959,8 +1027,7 @@ write_rows (fct_image_writer_t *w, int y0, int y1, const float *rows, fct_err_t 
           /* Convert here so that OIIO gets its native type and needs no
            * staging buffer of its own. */
           w->scratch.resize (n * 2);
-          if (!OIIO::convert_pixel_values (OIIO::TypeDesc::FLOAT, src, OIIO::TypeDesc::HALF,
-                                           w->scratch.data (), (int)n))
+          if (!to_half (w->f16c, src, w->scratch.data (), n))
             {
               w->failed = true;
               return fct_err_set (err, FCT_EINTERNAL, "%s: float to half conversion failed", path);

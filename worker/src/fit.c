@@ -120,6 +120,7 @@ typedef struct {
   bool sinks_begun;
   double t_flat, t_read, t_fit, t_sink, t_write, t_flatten, t_total;
   double t_write_bg;      /* the writer thread's busy seconds */
+  double t_write_bg_cpu;  /* and its CPU seconds */
   int flatten;
 } fit_t;
 
@@ -592,7 +593,8 @@ struct wthread {
   float *spare[M_COUNT];   /* the other set, owned here, freed at the end */
   int rc;                  /* 0, or -1 once a write failed (err says why) */
   fct_err_t err;
-  double busy;
+  double busy;             /* wall seconds spent on jobs */
+  double cpu;              /* the thread's CPU seconds (user + system) */
 };
 
 static int
@@ -653,6 +655,9 @@ writer_main (void *arg)
       t->job = W_IDLE;
       pthread_cond_broadcast (&t->cv);
     }
+  struct timespec ts;
+  if (clock_gettime (CLOCK_THREAD_CPUTIME_ID, &ts) == 0)
+    t->cpu = ts.tv_sec + ts.tv_nsec * 1e-9;
   pthread_mutex_unlock (&t->mu);
   return NULL;
 }
@@ -724,6 +729,7 @@ writer_stop (fit_t *F)
   pthread_cond_destroy (&t->cv);
   pthread_mutex_destroy (&t->mu);
   F->t_write_bg = t->busy;
+  F->t_write_bg_cpu = t->cpu;
   for (int m = 0; m < M_COUNT; m++)
     {
       free (t->spare[m]);
@@ -827,7 +833,8 @@ run_strips (fit_t *F, fct_err_t *err)
   return 0;
 }
 
-/* Task 0 writes normal.exr, task 1 normal.png (0.5 + 0.5 n), in parallel. */
+/* Task 0 writes normal.exr, task 1 normal.png (0.5 + 0.5 n), in parallel.
+ * Only task 1 uses F->enc. */
 static int
 normal_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
 {
@@ -848,6 +855,10 @@ normal_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
                                          err) != 0)
           return -1;
       }
+  /* Each task closes (and syncs) its own file: the two syncs overlap. */
+  for (size_t j = begin; j < end; j++)
+    if (fct_image_writer_close (&F->wr[j ? O_NORM_PNG : O_NORM_EXR], err) != 0)
+      return -1;
   return 0;
 }
 
@@ -870,9 +881,6 @@ write_normals (fit_t *F, fct_err_t *err)
     return -1;
   if (fct_pool_for (F->pool, 2, 1, normal_task, F, err) != 0)
     return -1;
-  for (int i = O_NORM_EXR; i < O_COUNT; i++)
-    if (fct_image_writer_close (&F->wr[i], err) != 0)
-      return -1;
   if (writer_wait (F, err) != 0)
     return -1;
   writer_stop (F);
@@ -1021,6 +1029,7 @@ write_report (fit_t *F, const fct_ps_stats_t *st, fct_err_t *err)
   jw_kv_num (&w, "flatten", F->t_flatten);
   jw_kv_num (&w, "write", F->t_write);
   jw_kv_num (&w, "write_background", F->t_write_bg);
+  jw_kv_num (&w, "write_background_cpu", F->t_write_bg_cpu);
   jw_kv_num (&w, "total", F->t_total);
   fct_jw_object_end (&w);
 
