@@ -1,7 +1,7 @@
 /* write_maps.c: the cost of writing a tile fit's eleven maps, before and
  * after the write pass of issue 2, side by side in one run.
  *
- *   write_maps [--maps FIT_OUT] [--size WxH] [--dir DIR] [--keep]
+ *   write_maps [--maps FIT_OUT] [--size WxH] [--dir DIR] [--keep] [--codecs]
  *
  * --maps takes the maps of an earlier `facture fit` (normal.exr,
  * albedo.exr, specular.exr, residual.exr; real, noisy data: what decides
@@ -20,6 +20,12 @@
  * cache; the fsync wait is not CPU and is shown as wall time) and the
  * bytes, then the totals and the ratio before / after.  Exit status 0 when
  * it ran (figures are reported, not judged), 1 when something failed.
+ *
+ * --codecs instead writes three representative maps (float normals, half
+ * albedo, 16-bit sRGB albedo PNG) with every lossless choice: EXR none,
+ * rle, zips, zip, piz; PNG through Facture's encoder at levels 0, 1, 3, 6,
+ * 9 and through libpng (adaptive filters) at 3: CPU seconds and size
+ * against the raw samples (docs/image-io.md's table).
  */
 #include <math.h>
 #include <png.h>
@@ -183,6 +189,50 @@ fail:
   return -1;
 }
 
+/* --codecs: every lossless choice for three representative maps. */
+static int
+run_codecs (const char *base, const fct_image_t *src, fct_err_t *err)
+{
+  static const map_t cases[] = {
+    { "normal.exr (float)", SRC_NORMAL, FCT_PIX_F32, false, NULL },
+    { "albedo.exr (half)", SRC_ALBEDO, FCT_PIX_F16, false, NULL },
+    { "albedo.png (16-bit)", SRC_ALBEDO, FCT_PIX_U16, true, NULL },
+  };
+  static const char *const exr[] = { "none", "rle", "zips", "zip", "piz" };
+  static const char *const png[] = { "0", "1", "3", "6", "9", "libpng-3" };
+  printf ("%-20s %-9s %8s %8s %7s\n", "map", "codec", "cpu s", "MB", "of raw");
+  for (size_t c = 0; c < sizeof cases / sizeof cases[0]; c++)
+    {
+      const fct_image_t *img = &src[cases[c].src];
+      bool is_png = cases[c].type == FCT_PIX_U16;
+      size_t n = is_png ? sizeof png / sizeof png[0] : sizeof exr / sizeof exr[0];
+      double raw = (double) img->width * img->height * img->channels
+                   * (cases[c].type == FCT_PIX_F32 ? 4 : 2);
+      for (size_t k = 0; k < n; k++)
+        {
+          const char *codec = is_png ? png[k] : exr[k];
+          char name[64], p[FCT_PATH_MAX];
+          snprintf (name, sizeof name, "codec-%zu-%zu.%s", c, k, is_png ? "png" : "exr");
+          if (fct_path_join (p, sizeof p, base, name, err) != 0)
+            return 1;
+          double c0 = cpu_now ();
+          int r = !strcmp (codec, "libpng-3") ? png_before (p, img, true)
+                                              : write_ours (p, img, &cases[c], codec, true, err);
+          double cpu = cpu_now () - c0;
+          if (r != 0)
+            {
+              fprintf (stderr, "write_maps: %s: %s\n", p, err->msg);
+              return 1;
+            }
+          long long b = file_bytes (p);
+          printf ("%-20s %-9s %8.3f %8.1f %6.1f%%\n", cases[c].name, codec, cpu, b / 1e6,
+                  100.0 * (double) b / raw);
+          unlink (p);
+        }
+    }
+  return 0;
+}
+
 static void
 make_maps (fct_image_t src[5], int W, int H, fct_err_t *err)
 {
@@ -219,7 +269,7 @@ main (int argc, char **argv)
 {
   const char *maps = NULL, *dir = NULL;
   int W = 1632, H = 1088;
-  bool keep = false;
+  bool keep = false, codecs = false;
   for (int i = 1; i < argc; i++)
     {
       if (!strcmp (argv[i], "--maps") && i + 1 < argc)
@@ -238,9 +288,12 @@ main (int argc, char **argv)
         }
       else if (!strcmp (argv[i], "--keep"))
         keep = true;
+      else if (!strcmp (argv[i], "--codecs"))
+        codecs = true;
       else
         {
-          fprintf (stderr, "usage: write_maps [--maps FIT_OUT] [--size WxH] [--dir DIR] [--keep]\n");
+          fprintf (stderr, "usage: write_maps [--maps FIT_OUT] [--size WxH] [--dir DIR] [--keep] "
+                           "[--codecs]\n");
           return 1;
         }
     }
@@ -295,6 +348,15 @@ main (int argc, char **argv)
     }
   printf ("write_maps: %d x %d, %s, one thread, one file at a time, in %s\n", W, H,
           maps ? maps : "made-up maps", base);
+  if (codecs)
+    {
+      int rc = run_codecs (base, src, &err);
+      for (int k = 0; k < 5; k++)
+        fct_image_free (&src[k]);
+      if (!keep && !dir)
+        fct_rm_rf (base, &err);
+      return rc;
+    }
   printf ("%-18s %8s %8s %9s | %8s %8s %9s | %6s\n", "map", "cpu s", "wall s", "MB", "cpu s",
           "wall s", "MB", "ratio");
   printf ("%-18s %27s | %27s |\n", "", "before (PIZ, libpng 3)", "after (as fit.c)");
