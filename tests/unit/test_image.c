@@ -1241,6 +1241,75 @@ test_srgb_writer (void)
   fct_image_free (&img);
 }
 
+/* Half-float EXR stores the nearest half, ties to even (OpenEXR's rule;
+ * the writer converts with F16C where the CPU has it): values across the
+ * whole half range and beyond, exact ties, subnormals, signed zeros,
+ * infinities and NaN, written uncompressed and read back, against a
+ * reference rounding done here in float arithmetic (exact: the scale is a
+ * power of two and nearbyintf rounds ties to even).  Bit-exact: no
+ * tolerance. */
+static float
+ref_half (float f)
+{
+  if (isnan (f) || isinf (f))
+    return f;
+  float a = fabsf (f);
+  if (a >= 65520.0f) /* half-way from 65504 to 65536 and beyond: infinity */
+    return copysignf (INFINITY, f);
+  int e;
+  (void)frexpf (a, &e); /* a in [2^(e-1), 2^e) */
+  float q = a >= 0x1p-14f ? ldexpf (1.0f, e - 11) : 0x1p-24f; /* 11 bits, or subnormal step */
+  return copysignf (nearbyintf (a / q) * q, f);
+}
+
+static void
+test_half_rounding (void)
+{
+  fct_err_t err;
+  fct_err_clear (&err);
+  const int W = 257, H = 8; /* a width that is not a multiple of 8: the tail path */
+  fct_image_t img = { 0 }, back = { 0 };
+  REQUIRE (fct_image_alloc (&img, W, H, 1, &err) == 0);
+  size_t n = (size_t)W * H, k = 0;
+  const float special[] = { 0.0f, -0.0f, 65504.0f, 65519.99f, 65520.0f, 1e6f, -1e6f,
+                            INFINITY, -INFINITY, 0x1p-14f, 0x1p-24f, 0x1p-25f, 0x1.8p-25f,
+                            0x1p-26f, 1.0f + 0x1p-11f, 1.0f + 0x3p-11f, 2048.5f, 2049.5f, 1e-30f };
+  for (size_t i = 0; i < sizeof special / sizeof special[0]; i++)
+    img.data[k++] = special[i];
+  for (; k < n; k++)
+    {
+      /* magnitudes 2^-30 .. 2^17, either sign; every third an exact tie */
+      float m = 1.0f + frand ();
+      int e = (int)(frand () * 48.0f) - 30;
+      float v = ldexpf (m, e);
+      if (k % 3 == 0 && fabsf (v) >= 0x1p-14f && fabsf (v) < 65504.0f)
+        {
+          int ee;
+          (void)frexpf (v, &ee);
+          float q = ldexpf (1.0f, ee - 11);
+          v = (floorf (v / q) + 0.5f) * q; /* half-way between two halves */
+        }
+      img.data[k] = k % 2 ? -v : v;
+    }
+  img.data[n - 1] = NAN;
+  char p[1024];
+  path_in (p, sizeof p, "half_rounding.exr");
+  fct_image_write_opts_t o = { FCT_PIX_F16, 0, "none" };
+  REQUIRE (fct_image_write (p, &img, &o, &err) == 0);
+  REQUIRE (fct_image_read (p, 1, &back, &err) == 0);
+  size_t bad = 0;
+  for (size_t i = 0; i < n; i++)
+    {
+      float want = ref_half (img.data[i]), got = back.data[i];
+      bool same = isnan (want) ? isnan (got) : (got == want && signbit (got) == signbit (want));
+      if (!same && bad++ < 5)
+        fprintf (stderr, "half of %a: got %a, want %a\n", img.data[i], got, want);
+    }
+  CHECK_MSG (bad == 0, "half EXR: %zu of %zu values not the nearest half (ties to even)", bad, n);
+  fct_image_free (&img);
+  fct_image_free (&back);
+}
+
 /* ------------------------------------------------------------ camera RAW */
 
 /* A minimal DNG written from the DNG 1.4 specification: one IFD with a
@@ -1611,6 +1680,7 @@ main (int argc, char **argv)
                 { "writer", test_writer },
                 { "png encoder", test_png_encoder },
                 { "srgb writer", test_srgb_writer },
+                { "half", test_half_rounding },
                 { "raw", test_raw },
                 { "tiled", test_tiled } };
   for (size_t i = 0; i < sizeof parts / sizeof parts[0]; i++)
