@@ -1,7 +1,9 @@
 /* rti_io.c: byte sources and tmp-then-rename sinks for the RTI formats
  * (see rti_io.h).  Reads are exact-length: a short read is the caller's
  * "truncated file" error, with the offset where the data ran out. */
+#define _GNU_SOURCE /* sync_file_range */
 #include <errno.h>
+#include <fcntl.h>
 #include <stdio.h>
 #include <string.h>
 #include <sys/stat.h>
@@ -127,6 +129,17 @@ fct_rtiio_out_write (fct_rtiio_out_t *out, long long off, const void *buf, size_
     return fct_err_errno (err, errno, "%s: seek to end failed", out->tmp);
   if (n && fwrite (buf, 1, n, out->f) != n)
     return fct_err_errno (err, errno, "%s: write failed (disk full?)", out->tmp);
+  out->unsynced += n;
+#ifdef SYNC_FILE_RANGE_WRITE
+  if (out->unsynced >= ((size_t)32 << 20))
+    {
+      /* start writing back (does not wait for it): a hint, errors show at close */
+      if (fflush (out->f) != 0)
+        return fct_err_errno (err, errno, "%s: write failed (disk full?)", out->tmp);
+      (void)sync_file_range (fileno (out->f), 0, 0, SYNC_FILE_RANGE_WRITE);
+      out->unsynced = 0;
+    }
+#endif
   return 0;
 }
 

@@ -50,12 +50,15 @@ int fct_rtiio_in_line (fct_rtiio_in_t *in, char *line, size_t cap, fct_err_t *er
 typedef struct
 {
   FILE *f;
+  size_t unsynced; /* bytes written since the last writeback was started */
   char path[FCT_RTIIO_PATH_MAX];
   char tmp[FCT_RTIIO_PATH_MAX + 8];
 } fct_rtiio_out_t;
 
 int fct_rtiio_out_open (fct_rtiio_out_t *out, const char *path, fct_err_t *err);
-/* Writes n bytes at byte offset off (off < 0: at the current end). */
+/* Writes n bytes at byte offset off (off < 0: at the current end).  Every
+ * 32 MB it starts the kernel's writeback of what is written (Linux), so
+ * that the fsync of close finds little left to do. */
 int fct_rtiio_out_write (fct_rtiio_out_t *out, long long off, const void *buf, size_t n,
                          fct_err_t *err);
 /* Flushes, fsyncs and renames the file into place. */

@@ -10,7 +10,9 @@
  * PTM-LRGB.  Every file goes through its
  * writer's tmp-then-rename, so a failure leaves nothing that looks complete.
  */
+#define _GNU_SOURCE /* fallocate */
 #include <errno.h>
+#include <fcntl.h>
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -250,6 +252,11 @@ fct_rti_fit_write (fct_rti_fit_t *f, const char *out_dir, fct_err_t *err)
             }
           done += (size_t)r;
         }
+#ifdef FALLOC_FL_PUNCH_HOLE
+      /* the chunk is consumed: give its pages back at once, so that the
+       * output files' page cache reuses them (fresh pages are expensive) */
+      (void)fallocate (f->tfd, FALLOC_FL_PUNCH_HOLE | FALLOC_FL_KEEP_SIZE, off, (off_t)nbytes);
+#endif
       f->t_temp_read += fct_rti_now () - t0;
       f->cpu_end += fct_rti_cpu () - c0;
       c->y0 = y0, c->n = n;
