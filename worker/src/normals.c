@@ -185,6 +185,12 @@ typedef struct {
   vf *dir;  /* [3 * k + a], per-pixel directions only */
 } blk_t;
 
+/* Per-pixel extremes and sums over the lights, gathered by the packing:
+ * luminance min and max (trimmed fit), RGB min, max and sum (median). */
+typedef struct {
+  vf ylo, yhi, clo[3], chi[3], csum[3];
+} pstat_t;
+
 /* Floats of the packed block: lum, used, e (K vectors each), rgb and dir
  * (3 K each), plus the alignment slack. */
 #define BLOCK_FLOATS(K) ((size_t) (K) * 9 * B + B)

@@ -18,11 +18,13 @@
 #define nacc_add KNAME (nacc_add)
 #define nacc_solve KNAME (nacc_solve)
 #define inv_len KNAME (inv_len)
+#define vsqrt KNAME (vsqrt)
 #define pack KNAME (pack)
 #define light KNAME (light)
 #define trim_bounds KNAME (trim_bounds)
 #define kernel KNAME (kernel)
 #define fit_row KNAME (fit_row)
+#define count_le KNAME (count_le)
 
 /* Lane-wise a where m, else b (m: all ones or zero per lane). */
 ALWAYS_INLINE vf
@@ -41,6 +43,23 @@ ALWAYS_INLINE vi
 visplat (int32_t x)
 {
   return (vi) {} + x;
+}
+
+/* Per lane, how many of the K vectors v[k] are <= t.  Two running counts
+ * (even and odd k) so that the adds do not wait on each other. */
+ALWAYS_INLINE vi
+count_le (const vf *v, size_t K, vf t)
+{
+  vi c0 = visplat (0), c1 = c0;
+  size_t k = 0;
+  for (; k + 2 <= K; k += 2)
+    {
+      c0 -= v[k] <= t;
+      c1 -= v[k + 1] <= t;
+    }
+  if (k < K)
+    c0 -= v[k] <= t;
+  return c0 + c1;
 }
 
 
@@ -100,70 +119,100 @@ nacc_solve (const nacc_t *A, vf *bx, vf *by, vf *bz, vi *fail, bool initial)
     }
 }
 
+/* Lane-wise square root. */
+ALWAYS_INLINE vf
+vsqrt (vf x)
+{
+  /* A loop over a plain array, which GCC turns into vsqrtps (the file is
+   * built with -fno-math-errno); a loop over vector lanes it leaves scalar. */
+  float a[B];
+  memcpy (a, &x, sizeof a);
+  for (int i = 0; i < B; i++)
+    a[i] = sqrtf (a[i]);
+  memcpy (&x, a, sizeof a);
+  return x;
+}
+
 /* 1 / |b| per lane, 0 where |b| = 0. */
 ALWAYS_INLINE vf
 inv_len (vf bx, vf by, vf bz)
 {
-  vf r2 = bx * bx + by * by + bz * bz, out;
-  for (int i = 0; i < B; i++)
-    {
-      float rho = sqrtf (r2[i]);
-      out[i] = rho > 0.f ? 1.f / rho : 0.f;
-    }
-  return out;
+  vf rho = vsqrt (bx * bx + by * by + bz * bz);
+  vi pos = rho > 0.f;
+  return vsel (pos, 1.f / vsel (pos, rho, vsplat (1.f)), vsplat (0.f));
 }
 
-
-/* Copies pixels [x0, x0 + nb) of the row into the block; lanes past nb are
- * zero with used = 0 (they are computed and thrown away). */
+/* Copies pixels [x0, x0 + nb) of the row into the block, and gathers the
+ * per-pixel extremes and sums that the trimmed fit and the median bracket
+ * need (the copy waits on memory, so these cost nothing here); lanes past
+ * nb are zero with used = 0 (they are computed and thrown away). */
 ALWAYS_INLINE void
-pack (const fct_ps_row_t *row, size_t K, size_t x0, size_t nb, const blk_t *P, bool pp)
+pack (const fct_ps_row_t *row, size_t K, size_t x0, size_t nb, const blk_t *P, bool pp,
+      pstat_t *st)
 {
   const size_t S = row->stride;
-  if (nb == B)
+  st->ylo = vsplat (FLT_MAX);
+  st->yhi = vsplat (-FLT_MAX);
+  for (size_t c = 0; c < 3; c++)
     {
-      for (size_t k = 0; k < K; k++)
+      st->clo[c] = vsplat (FLT_MAX);
+      st->chi[c] = vsplat (-FLT_MAX);
+      st->csum[c] = vsplat (0.f);
+    }
+  for (size_t k = 0; k < K; k++)
+    {
+      vf l = vsplat (0.f), v[3] = { l, l, l };
+      vi u = visplat (0);
+      if (nb == B)
         {
-          memcpy (&P->lum[k], row->lum + k * S + x0, sizeof (vf));
+          memcpy (&l, row->lum + k * S + x0, sizeof (vf));
           for (size_t c = 0; c < 3; c++)
-            memcpy (&P->rgb[c * K + k], row->rgb + (k * 3 + c) * S + x0, sizeof (vf));
-          vu8 u;
-          memcpy (&u, row->used + k * S + x0, sizeof u);
-          P->used[k] = __builtin_convertvector (u, vi) != 0;
+            memcpy (&v[c], row->rgb + (k * 3 + c) * S + x0, sizeof (vf));
+          /* A plain-array loop (vectorised to a zero-extension and a
+           * compare); __builtin_convertvector stayed scalar. */
+          uint8_t ub[B];
+          int32_t um[B];
+          memcpy (ub, row->used + k * S + x0, sizeof ub);
+          for (int i = 0; i < B; i++)
+            um[i] = ub[i] ? -1 : 0;
+          memcpy (&u, um, sizeof u);
           if (pp)
             for (size_t a = 0; a < 3; a++)
               memcpy (&P->dir[3 * k + a], row->dirs + (k * 3 + a) * S + x0, sizeof (vf));
         }
-      return;
-    }
-  for (size_t k = 0; k < K; k++)
-    {
-      vf l = vsplat (0.f), c0 = l, c1 = l, c2 = l, d0 = l, d1 = l, d2 = vsplat (1.f);
-      vi u = visplat (0);
-      for (size_t i = 0; i < nb; i++)
+      else
         {
-          l[i] = row->lum[k * S + x0 + i];
-          c0[i] = row->rgb[(k * 3 + 0) * S + x0 + i];
-          c1[i] = row->rgb[(k * 3 + 1) * S + x0 + i];
-          c2[i] = row->rgb[(k * 3 + 2) * S + x0 + i];
-          u[i] = row->used[k * S + x0 + i] ? -1 : 0;
+          vf d0 = l, d1 = l, d2 = vsplat (1.f);
+          for (size_t i = 0; i < nb; i++)
+            {
+              l[i] = row->lum[k * S + x0 + i];
+              for (size_t c = 0; c < 3; c++)
+                v[c][i] = row->rgb[(k * 3 + c) * S + x0 + i];
+              u[i] = row->used[k * S + x0 + i] ? -1 : 0;
+              if (pp)
+                {
+                  d0[i] = row->dirs[(k * 3 + 0) * S + x0 + i];
+                  d1[i] = row->dirs[(k * 3 + 1) * S + x0 + i];
+                  d2[i] = row->dirs[(k * 3 + 2) * S + x0 + i];
+                }
+            }
           if (pp)
             {
-              d0[i] = row->dirs[(k * 3 + 0) * S + x0 + i];
-              d1[i] = row->dirs[(k * 3 + 1) * S + x0 + i];
-              d2[i] = row->dirs[(k * 3 + 2) * S + x0 + i];
+              P->dir[3 * k] = d0;
+              P->dir[3 * k + 1] = d1;
+              P->dir[3 * k + 2] = d2;
             }
         }
       P->lum[k] = l;
-      P->rgb[k] = c0;
-      P->rgb[K + k] = c1;
-      P->rgb[2 * K + k] = c2;
       P->used[k] = u;
-      if (pp)
+      st->ylo = vsel (l < st->ylo, l, st->ylo);
+      st->yhi = vsel (l > st->yhi, l, st->yhi);
+      for (size_t c = 0; c < 3; c++)
         {
-          P->dir[3 * k] = d0;
-          P->dir[3 * k + 1] = d1;
-          P->dir[3 * k + 2] = d2;
+          P->rgb[c * K + k] = v[c];
+          st->clo[c] = vsel (v[c] < st->clo[c], v[c], st->clo[c]);
+          st->chi[c] = vsel (v[c] > st->chi[c], v[c], st->chi[c]);
+          st->csum[c] += v[c];
         }
     }
 }
@@ -189,19 +238,13 @@ light (const fct_ps_t *ps, const blk_t *P, size_t k, bool pp, vf *lx, vf *ly, vf
 /* Per-pixel luminance quantiles trim_low and 1 - trim_high over the K
  * samples, by TRIM_STEPS bisection steps on the counts (both at once). */
 ALWAYS_INLINE void
-trim_bounds (const fct_ps_t *ps, const blk_t *P, vf *tlo_out, vf *thi_out)
+trim_bounds (const fct_ps_t *ps, const blk_t *P, const pstat_t *pst, vf *tlo_out, vf *thi_out)
 {
   const size_t K = ps->k;
   /* Targets: at least nlo samples <= the low bound, nhi <= the high one. */
   const vi nlo = visplat ((int32_t) ceil (ps->p.trim_low * (double) K));
   const vi nhi = visplat ((int32_t) floor ((1.0 - ps->p.trim_high) * (double) K));
-  vf lo = vsplat (FLT_MAX), hi = vsplat (-FLT_MAX);
-  for (size_t k = 0; k < K; k++)
-    {
-      vf v = P->lum[k];
-      lo = vsel (v < lo, v, lo);
-      hi = vsel (v > hi, v, hi);
-    }
+  const vf lo = pst->ylo, hi = pst->yhi;
   /* Brackets [alo, tlo] and [ahi, thi]; invariant count(v <= t) >= target. */
   vf alo = lo, ahi = lo, tlo = hi, thi = hi;
   for (int step = 0; step < TRIM_STEPS; step++)
@@ -237,7 +280,8 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t nb,
   vf bx, by, bz, inv_rho, inv_cs = vsplat (0.f);
   vi fail;
 
-  pack (row, K, x0, nb, P, pp);
+  pstat_t pst;
+  pack (row, K, x0, nb, P, pp, &pst);
 
   /* Pass 1: least squares.  LSQ method: b = P y over every light.
    * Robust: over the unsaturated samples between the per-pixel trim_low and
@@ -259,7 +303,7 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t nb,
     {
       vf tlo = vsplat (0.f), thi = vsplat (0.f);
       if (robust)
-        trim_bounds (ps, P, &tlo, &thi);
+        trim_bounds (ps, P, &pst, &tlo, &thi);
       nacc_zero (&A);
       for (size_t k = 0; k < K; k++)
         {
@@ -305,32 +349,24 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t nb,
             /* MAD by bisection on [0, hi]: count(|e| <= hi) >= ceil(ng/2)
              * holds for hi = max |e| and, by Markov's inequality, for
              * hi = sqrt(2) RMS; the smaller is the tighter bracket. */
-            vf mlo = vsplat (0.f), mhi;
-            vi half = (ng + 1) >> 1;
-            for (int i = 0; i < B; i++)
-              {
-                float rms2 = ng[i] > 0 ? 1.415f * sqrtf (se2[i] / (float) ng[i]) : 0.f;
-                mhi[i] = rms2 < emax[i] ? rms2 : emax[i];
-              }
+            vi half = (ng + 1) >> 1, some = ng > 0;
+            vf ngf = vsel (some, __builtin_convertvector (ng, vf), vsplat (1.f));
+            vf rms2 = vsel (some, 1.415f * vsqrt (se2 / ngf), vsplat (0.f));
+            vf mlo = vsplat (0.f), mhi = vsel (rms2 < emax, rms2, emax);
             for (int step = 0; step < MAD_STEPS; step++)
               {
                 vf mid = 0.5f * (mlo + mhi);
-                vi cnt = visplat (0);
-                for (size_t k = 0; k < K; k++)
-                  cnt -= P->e[k] <= mid;
-                vi up = cnt >= half;
+                vi up = count_le (P->e, K, mid) >= half;
                 mhi = vsel (up, mid, mhi);
                 mlo = vsel (up, mlo, mid);
               }
             const float c = (float) p->tukey_c, fl = (float) p->sigma_floor;
             const float rel = (float) p->sigma_rel;
-            for (int i = 0; i < B; i++)
-              {
-                float rho = inv_rho[i] > 0.f ? 1.f / inv_rho[i] : 0.f;
-                float sg = 1.4826f * mhi[i], smin = fl + rel * rho;
-                sg = sg > smin ? sg : smin;
-                inv_cs[i] = 1.f / (c * sg);
-              }
+            vi pos = inv_rho > 0.f;
+            vf rho = vsel (pos, 1.f / vsel (pos, inv_rho, vsplat (1.f)), vsplat (0.f));
+            vf sg = 1.4826f * mhi, smin = fl + rel * rho;
+            sg = vsel (sg > smin, sg, smin);
+            inv_cs = 1.f / (c * sg);
           }
         nacc_zero (&A);
         for (size_t k = 0; k < K; k++)
@@ -467,41 +503,47 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t nb,
           u[i] = (uint8_t) keep[i];
     }
 
-  /* Median projection per channel: bisection on the count of samples <= m. */
+  /* Median projection per channel: bisection on the count of samples <= m,
+   * the three channels in the same pass over the lights. */
   if (out->median)
     {
       const vi half = visplat ((int32_t) ((K + 1) / 2));
+      const vf *v0 = P->rgb, *v1 = P->rgb + K, *v2 = P->rgb + 2 * K;
+      vf lo[3], hi[3];
       for (size_t c = 0; c < 3; c++)
         {
-          const vf *v = P->rgb + c * K;
-          vf lo = vsplat (FLT_MAX), hi = vsplat (-FLT_MAX), sum = zero;
-          for (size_t k = 0; k < K; k++)
-            {
-              lo = vsel (v[k] < lo, v[k], lo);
-              hi = vsel (v[k] > hi, v[k], hi);
-              sum += v[k];
-            }
+          vf l = pst.clo[c], h = pst.chi[c], sum = pst.csum[c];
           /* For non-negative samples the median is at most twice the mean
            * (Markov), a much tighter bracket than the maximum when a
            * highlight is among them. */
           vf m2 = 2.f * sum / (float) K;
-          vi nonneg = lo >= 0.f;
-          hi = vsel (nonneg & (m2 < hi), m2, hi);
-          lo = vsel (nonneg, zero, lo);
-          /* Invariant: count(v <= hi) >= half; lo moves up to just below the median. */
-          for (int step = 0; step < MEDIAN_STEPS; step++)
-            {
-              vf mid = 0.5f * (lo + hi);
-              vi cnt = visplat (0);
-              for (size_t k = 0; k < K; k++)
-                cnt -= v[k] <= mid;
-              vi up = cnt >= half;
-              hi = vsel (up, mid, hi);
-              lo = vsel (up, lo, mid);
-            }
-          for (size_t i = 0; i < nb; i++)
-            out->median[3 * (x0 + i) + c] = hi[i];
+          vi nonneg = l >= 0.f;
+          hi[c] = vsel (nonneg & (m2 < h), m2, h);
+          lo[c] = vsel (nonneg, zero, l);
         }
+      /* Invariant: count(v <= hi) >= half; lo moves up to just below the median. */
+      for (int step = 0; step < MEDIAN_STEPS; step++)
+        {
+          vf mid0 = 0.5f * (lo[0] + hi[0]), mid1 = 0.5f * (lo[1] + hi[1]);
+          vf mid2 = 0.5f * (lo[2] + hi[2]);
+          vi cnt0 = visplat (0), cnt1 = cnt0, cnt2 = cnt0;
+          for (size_t k = 0; k < K; k++)
+            {
+              cnt0 -= v0[k] <= mid0;
+              cnt1 -= v1[k] <= mid1;
+              cnt2 -= v2[k] <= mid2;
+            }
+          vi up0 = cnt0 >= half, up1 = cnt1 >= half, up2 = cnt2 >= half;
+          hi[0] = vsel (up0, mid0, hi[0]);
+          lo[0] = vsel (up0, lo[0], mid0);
+          hi[1] = vsel (up1, mid1, hi[1]);
+          lo[1] = vsel (up1, lo[1], mid1);
+          hi[2] = vsel (up2, mid2, hi[2]);
+          lo[2] = vsel (up2, lo[2], mid2);
+        }
+      for (size_t c = 0; c < 3; c++)
+        for (size_t i = 0; i < nb; i++)
+          out->median[3 * (x0 + i) + c] = hi[c][i];
     }
 }
 
@@ -531,8 +573,10 @@ fit_row (const fct_ps_t *ps, const fct_ps_row_t *row, const fct_ps_out_t *out, f
 #undef nacc_add
 #undef nacc_solve
 #undef inv_len
+#undef vsqrt
 #undef pack
 #undef light
 #undef trim_bounds
 #undef kernel
 #undef fit_row
+#undef count_le
