@@ -14,7 +14,11 @@
  *           linear RGB, luminance and saturation planes, flat-fielded with
  *           the model of CAP/flat and per-light gains;
  *   float   (--float) the adapter's float rows instead of codes, the decode
- *           leg of the earlier sessions, for comparison.
+ *           leg of the earlier sessions, for comparison;
+ *   strips  (--strips) 8-bit decode in the stack's order: every image open
+ *           at once, strip by strip, all images of a strip before the next
+ *           (what the stack does, without its conversion): the cost of
+ *           streaming 90 decoders instead of one at a time.
  * It prints each leg's best wall time and its CPU time (user + system of
  * this process), and the ratios stack / decode (the read stage's target is
  * <= 1.1).  The flat model is built once before timing (a capture's tiles
@@ -54,7 +58,20 @@ typedef struct {
   void **buf; /* per thread: rows x width x 3 floats (or bytes) */
   int rows;
   bool as_float;
+  fct_image_reader_t **rd; /* strips leg: all open */
+  int y0, h;
 } dec_t;
+
+static int
+strip_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
+{
+  dec_t *d = vctx;
+  int y1 = d->y0 + d->rows < d->h ? d->y0 + d->rows : d->h;
+  for (size_t k = begin; k < end; k++)
+    if (fct_image_reader_read_rows_u8 (d->rd[k], d->y0, y1, 3, d->buf[thread], err) != 0)
+      return -1;
+  return 0;
+}
 
 static int
 decode_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
@@ -87,7 +104,7 @@ main (int argc, char **argv)
 {
   const char *cap = NULL, *tile_name = "r00_c00";
   int threads = 0, rows = 64, repeat = 2;
-  bool with_float = false;
+  bool with_float = false, with_strips = false;
   for (int i = 1; i < argc; i++)
     {
       if (!strcmp (argv[i], "--capture") && i + 1 < argc)
@@ -102,13 +119,15 @@ main (int argc, char **argv)
         repeat = atoi (argv[++i]);
       else if (!strcmp (argv[i], "--float"))
         with_float = true;
+      else if (!strcmp (argv[i], "--strips"))
+        with_strips = true;
       else
         cap = NULL, i = argc;
     }
   if (!cap || rows < 1 || rows > 1024 || repeat < 1 || repeat > 20)
     {
       fprintf (stderr, "usage: stack_read --capture CAP [--tile NAME] [--threads N] [--rows 1..1024] "
-                       "[--repeat 1..20] [--float]\n");
+                       "[--repeat 1..20] [--float] [--strips]\n");
       return 2;
     }
   setvbuf (stdout, NULL, _IOLBF, 0);
@@ -168,11 +187,11 @@ main (int argc, char **argv)
   printf ("stack_read: %s, %zu JPEGs of %dx%d, %d threads, strips of %d rows\n", tile, n, w, h, nt,
           rows);
 
-  double best[3] = { 1e30, 1e30, 1e30 }, cpu[3] = { 1e30, 1e30, 1e30 };
+  double best[4] = { 1e30, 1e30, 1e30, 1e30 }, cpu[4] = { 1e30, 1e30, 1e30, 1e30 };
   for (int rep = 0; rep < repeat; rep++)
-    for (int leg = 0; leg < 3; leg++)
+    for (int leg = 0; leg < 4; leg++)
       {
-        if (leg == 2 && !with_float)
+        if ((leg == 2 && !with_float) || (leg == 3 && !with_strips))
           continue;
         double t0 = now (), c0 = cpu_now ();
         if (leg == 1)
@@ -186,6 +205,25 @@ main (int argc, char **argv)
                 goto fail;
             fct_stack_destroy (&st);
           }
+        else if (leg == 3)
+          {
+            d.rd = calloc (n, sizeof *d.rd);
+            int rc = d.rd ? 0 : -1;
+            for (size_t k = 0; rc == 0 && k < n; k++)
+              rc = fct_image_reader_open (d.paths[k], &d.rd[k], &err);
+            d.h = h;
+            for (int y0 = 0; rc == 0 && y0 < h; y0 += rows)
+              {
+                d.y0 = y0;
+                rc = fct_pool_for (pool, n, 1, strip_task, &d, &err);
+              }
+            for (size_t k = 0; d.rd && k < n; k++)
+              fct_image_reader_destroy (&d.rd[k]);
+            free (d.rd);
+            d.rd = NULL;
+            if (rc != 0)
+              goto fail;
+          }
         else
           {
             d.as_float = leg == 2;
@@ -193,8 +231,8 @@ main (int argc, char **argv)
               goto fail;
           }
         double t = now () - t0, c = cpu_now () - c0;
-        static const char *const what[3] = { "decode (8-bit codes)", "stack read (fit's read stage)",
-                                             "decode (float rows)" };
+        static const char *const what[4] = { "decode (8-bit codes)", "stack read (fit's read stage)",
+                                             "decode (float rows)", "decode (8-bit, by strips)" };
         printf ("  %-30s %7.2f s wall, %7.2f s CPU\n", what[leg], t, c);
         if (t < best[leg])
           best[leg] = t;
@@ -206,6 +244,10 @@ main (int argc, char **argv)
   if (with_float)
     printf ("  float decode / 8-bit decode = %.2f wall, %.2f CPU\n", best[2] / best[0],
             cpu[2] / cpu[0]);
+  if (with_strips)
+    printf ("  by strips / 8-bit decode = %.2f wall, %.2f CPU; stack / by strips = %.2f wall, "
+            "%.2f CPU\n",
+            best[3] / best[0], cpu[3] / cpu[0], best[1] / best[3], cpu[1] / cpu[3]);
   status = 0;
   goto done;
 fail:

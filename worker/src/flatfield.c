@@ -370,6 +370,26 @@ fct_flat_value (const fct_flat_t *f, size_t k, int c, double x, double y)
   return a * (1 - tv) + b * tv;
 }
 
+void
+fct_flat_line (const fct_flat_t *f, size_t k, int c, int y, float *line)
+{
+  const float *g = f->inv + (k * 3 + c) * (size_t) f->gw * f->gh;
+  int j0, j1;
+  float tv;
+  row_weights (f, y, &j0, &j1, &tv);
+  for (int i = 0; i < f->gw; i++)
+    line[i] = g[(size_t) j0 * f->gw + i] * (1.f - tv) + g[(size_t) j1 * f->gw + i] * tv;
+  line[f->gw] = line[f->gw - 1];
+}
+
+void
+fct_flat_xmap (const fct_flat_t *f, fct_flat_xmap_t *m)
+{
+  m->cells = f->gw;
+  m->run = f->xrun;
+  m->t = f->xt;
+}
+
 /* The row of mean / F, interpolated between cell centres, times gain.
  * Per run of pixels between two centres the left value a and the step d
  * are constants, so the inner loop is a plain vector loop (no gather of
@@ -378,14 +398,8 @@ fct_flat_value (const fct_flat_t *f, size_t k, int c, double x, double y)
 static void
 gain_row (const fct_flat_t *f, size_t k, int c, int y, float gain, float *restrict out)
 {
-  const float *g = f->inv + (k * 3 + c) * (size_t) f->gw * f->gh;
-  int j0, j1;
-  float tv;
-  row_weights (f, y, &j0, &j1, &tv);
   float line[FCT_FLAT_MAX_CELLS + 1];
-  for (int i = 0; i < f->gw; i++)
-    line[i] = g[(size_t) j0 * f->gw + i] * (1.f - tv) + g[(size_t) j1 * f->gw + i] * tv;
-  line[f->gw] = line[f->gw - 1];
+  fct_flat_line (f, k, c, y, line);
   const float *restrict xt = f->xt;
   for (int i = 0; i < f->gw; i++)
     {

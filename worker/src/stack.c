@@ -236,6 +236,43 @@ row_u8_full (const uint8_t *restrict in, size_t w, const float *restrict lut,
     }
 }
 
+/* The fit's case: row_u8_full with the flat-field multiplier computed in
+ * the same pass, per run of pixels between two cell centres (flatfield.h:
+ * m = (a + d t[x]) g, rounded as fct_flat_gain_row rounds it), so the
+ * multiplier rows are never stored and read back.  Scalar on purpose:
+ * measured on this project's machine (AMD EPYC, AVX-512), GCC's vector
+ * code for the 8-bit table lookups (emulated gathers) is no faster than
+ * the scalar loop, and the fused scalar loop takes ~55 % of the time of
+ * the two vector passes (multiplier rows, then row_u8_full). */
+__attribute__ ((optimize ("no-tree-vectorize"))) static void
+row_u8_flat (const uint8_t *restrict in, const float *restrict lut, const fct_flat_xmap_t *map,
+             const float *lR, const float *lG, const float *lB, const float *g,
+             float *restrict oR, float *restrict oG, float *restrict oB, float *restrict oL,
+             uint8_t *restrict un)
+{
+  const float *restrict xt = map->t;
+  const float gR = g[0], gG = g[1], gB = g[2];
+  for (int i = 0; i < map->cells; i++)
+    {
+      const float aR = lR[i], dR = lR[i + 1] - lR[i];
+      const float aG = lG[i], dG = lG[i + 1] - lG[i];
+      const float aB = lB[i], dB = lB[i + 1] - lB[i];
+      for (int x = map->run[i]; x < map->run[i + 1]; x++)
+        {
+          const float t = xt[x];
+          const unsigned r = in[3 * x], gc = in[3 * x + 1], b = in[3 * x + 2];
+          const float R = lut[r] * ((aR + dR * t) * gR);
+          const float G = lut[gc] * ((aG + dG * t) * gG);
+          const float B = lut[b] * ((aB + dB * t) * gB);
+          oR[x] = R;
+          oG[x] = G;
+          oB[x] = B;
+          oL[x] = 0.2126f * R + 0.7152f * G + 0.0722f * B;
+          un[x] = (uint8_t) ((r != 255) & (gc != 255) & (b != 255));
+        }
+    }
+}
+
 /* The same without multipliers, luminance or flags (the flat-field set). */
 CLONES static void
 row_u8_rgb (const uint8_t *restrict in, size_t w, const float *restrict lut, float *restrict oR,
@@ -297,6 +334,17 @@ read_image_u8 (fct_stack_t *s, size_t k, int y0, int rows, const fct_stack_dest_
   const size_t w = (size_t) s->w, plane = (size_t) rows * w;
   const float *lut = s->enc[k] == ENC_SRGB ? s->lut8 : s->lin8;
   uint8_t *codes = buf;
+  /* The fit's case, fused (row_u8_flat). */
+  const bool fused = d->flat && !d->dirs && d->lum && d->unsat;
+  fct_flat_xmap_t map = { 0 };
+  float g[3] = { 1.f, 1.f, 1.f };
+  if (fused)
+    {
+      fct_flat_xmap (d->flat, &map);
+      for (int ch = 0; ch < 3; ch++)
+        g[ch] = d->gain ? d->gain[k * 3 + ch] : 1.f;
+    }
+  const size_t fk = d->flat_of ? d->flat_of[k] : k;
   for (int c0 = 0; c0 < rows; c0 += U8_CHUNK_ROWS)
     {
       int n = rows - c0 < U8_CHUNK_ROWS ? rows - c0 : U8_CHUNK_ROWS;
@@ -311,6 +359,14 @@ read_image_u8 (fct_stack_t *s, size_t k, int y0, int rows, const fct_stack_dest_
           float *oB = d->rgb + (k * 3 + 2) * plane + (size_t) r * w;
           float *oL = d->lum ? d->lum + k * plane + (size_t) r * w : NULL;
           uint8_t *un = d->unsat ? d->unsat + k * plane + (size_t) r * w : NULL;
+          if (fused)
+            {
+              float lines[3][FCT_FLAT_MAX_CELLS + 1];
+              for (int ch = 0; ch < 3; ch++)
+                fct_flat_line (d->flat, fk, ch, y0 + r, lines[ch]);
+              row_u8_flat (in, lut, &map, lines[0], lines[1], lines[2], g, oR, oG, oB, oL, un);
+              continue;
+            }
           bool any_mult = mult_rows (s, d, k, y0 + r, r, rows, mult);
           if (oL && un)
             {

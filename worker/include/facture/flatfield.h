@@ -92,6 +92,22 @@ void fct_flat_inv_row (const fct_flat_t *f, size_t k, int c, int y, float *out);
  * stack's multiplier row (gain = R l_kz / mean).  Thread-safe. */
 void fct_flat_gain_row (const fct_flat_t *f, size_t k, int c, int y, float gain, float *out);
 
+/* The pieces of fct_flat_gain_row, for a caller that fuses the multiplier
+ * into its own pass over a row (the stack's 8-bit path): the inverse row
+ * is, for cell i < cells and pixels x in [run[i], run[i + 1]),
+ *   a + d * t[x]  with  a = line[i], d = line[i + 1] - line[i],
+ * and fct_flat_gain_row's value is that times the gain, in that order.
+ * fct_flat_line fills line[0 .. cells] (at most FCT_FLAT_MAX_CELLS + 1
+ * floats) for light k, channel c, row y.  The map is borrowed, valid
+ * until the model is destroyed.  Thread-safe. */
+typedef struct {
+  int cells;
+  const int *run;  /* cells + 1 */
+  const float *t;  /* width */
+} fct_flat_xmap_t;
+void fct_flat_xmap (const fct_flat_t *f, fct_flat_xmap_t *map);
+void fct_flat_line (const fct_flat_t *f, size_t k, int c, int y, float *line);
+
 #ifdef __cplusplus
 }
 #endif
