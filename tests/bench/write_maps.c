@@ -236,9 +236,9 @@ run_codecs (const char *base, const fct_image_t *src, fct_err_t *err)
 static void
 make_maps (fct_image_t src[5], int W, int H, fct_err_t *err)
 {
-  int ch[5] = { 3, 3, 3, 1, 3 };
+  int ch[5] = { 3, 0, 3, 1, 3 }; /* SRC_NORMAL_PNG is made from the normals in main */
   for (int k = 0; k < 5; k++)
-    if (fct_image_alloc (&src[k], W, H, ch[k], err) != 0)
+    if (ch[k] && fct_image_alloc (&src[k], W, H, ch[k], err) != 0)
       exit (1);
   uint32_t s = 1;
   for (int y = 0; y < H; y++)
