@@ -35,6 +35,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <strings.h>
+#include <sys/mman.h>
 #include <time.h>
 #include <unistd.h>
 
@@ -414,6 +415,39 @@ setup_dome (fit_t *F, fct_err_t *err)
   return 0;
 }
 
+/* The stack strip (rgb, lum, used, dirs): hundreds of MB written in full by
+ * every strip's read.  Aligned to 2 MiB and marked for transparent huge
+ * pages, so that its first touch takes one fault per 2 MiB instead of one
+ * per 4 KiB page (measured on this project's VM: 480 MB first touched in
+ * 1.9 s of CPU with 4 KiB pages, 0.9 s with huge pages), and so that the
+ * kernel's ~450 interleaved plane streams need far fewer TLB entries.
+ * Where huge pages are off or unavailable this is a plain aligned block.
+ * Caller owns the result; free with free(). */
+static void *
+strip_alloc (size_t n, size_t size, const char *what, fct_err_t *err)
+{
+  size_t bytes;
+  if (!fct_size_mul (n, size, &bytes) || bytes > FCT_MAX_ALLOC)
+    {
+      fct_err_set (err, FCT_ENOMEM, "%s: %zu x %zu bytes is beyond the allocation limit", what, n,
+                   size);
+      return NULL;
+    }
+  const size_t huge = (size_t) 2 << 20;
+  void *p = NULL;
+  if (bytes < huge)
+    return fct_alloc_array (n, size, what, err);
+  if (posix_memalign (&p, huge, bytes) != 0)
+    {
+      fct_err_set (err, FCT_ENOMEM, "%s: out of memory (%zu MB)", what, bytes >> 20);
+      return NULL;
+    }
+#ifdef MADV_HUGEPAGE
+  (void) madvise (p, bytes & ~(huge - 1), MADV_HUGEPAGE); /* advice only: failure is harmless */
+#endif
+  return p;
+}
+
 static int
 setup_buffers (fit_t *F, fct_err_t *err)
 {
@@ -432,12 +466,12 @@ setup_buffers (fit_t *F, fct_err_t *err)
   F->R = (int) rows;
   size_t plane = rows * W;
   F->strip_bytes = per_row * rows;
-  if (!(F->rgb = fct_alloc_array (K * 3, plane * sizeof (float), "stack strip (RGB)", err))
-      || !(F->lum = fct_alloc_array (K, plane * sizeof (float), "stack strip (luminance)", err))
-      || !(F->used = fct_alloc_array (K, plane, "stack strip (mask)", err)))
+  if (!(F->rgb = strip_alloc (K * 3, plane * sizeof (float), "stack strip (RGB)", err))
+      || !(F->lum = strip_alloc (K, plane * sizeof (float), "stack strip (luminance)", err))
+      || !(F->used = strip_alloc (K, plane, "stack strip (mask)", err)))
     return -1;
   if (F->o->per_pixel
-      && !(F->dirs = fct_alloc_array (K * 3, plane * sizeof (float), "light directions", err)))
+      && !(F->dirs = strip_alloc (K * 3, plane * sizeof (float), "light directions", err)))
     return -1;
   if (!(F->s_norm = fct_alloc_array (plane, 3 * sizeof (float), "strip maps", err))
       || !(F->s_alb = fct_alloc_array (plane, 3 * sizeof (float), "strip maps", err))
