@@ -416,7 +416,8 @@ setup_dome (fit_t *F, fct_err_t *err)
 }
 
 /* The stack strip (rgb, lum, used, dirs): hundreds of MB written in full by
- * every strip's read.  Aligned to 2 MiB and marked for transparent huge
+ * every strip's read (and the tile's normal map, 190 MB at full size,
+ * written once).  Aligned to 2 MiB and marked for transparent huge
  * pages, so that its first touch takes one fault per 2 MiB instead of one
  * per 4 KiB page (measured on this project's VM: 480 MB first touched in
  * 1.9 s of CPU with 4 KiB pages, 0.9 s with huge pages), and so that the
@@ -481,8 +482,8 @@ setup_buffers (fit_t *F, fct_err_t *err)
       || !(F->s_sres = fct_alloc_array (plane, sizeof (float), "strip maps", err))
       || !(F->s_smax = fct_alloc_array (plane, sizeof (float), "strip maps", err)))
     return -1;
-  if (!(F->normal_map = fct_alloc_array ((size_t) F->W * F->H, 3 * sizeof (float),
-                                         "normal map of the tile", err)))
+  if (!(F->normal_map = strip_alloc ((size_t) F->W * F->H, 3 * sizeof (float),
+                                     "normal map of the tile", err)))
     return -1;
   F->scratch = calloc ((size_t) F->threads, sizeof *F->scratch);
   F->stats = calloc ((size_t) F->threads, sizeof *F->stats);
