@@ -17,15 +17,25 @@
  * order), so the hash is computed as the bytes arrive and no re-read is
  * needed.  A reply out of order is a protocol error.
  *
- * Costs: one chunk buffer (chunk bytes) per client; the window bounds what
- * is queued in libzmq.  Typical: 1 MiB chunks, 16 MiB window.
+ * A download that fails for want of the coordinator keeps path.part; the
+ * next try hashes it again and asks only for the rest (GET names its
+ * offset; the coordinator keeps no per-download state).
+ *
+ * Costs, per byte (measured with perf in tests/bench/farm, docs/farm.md):
+ * an upload reads (pread or memcpy) into a pooled buffer that libzmq sends
+ * as it is; a download is received by libzmq into a malloc of the chunk
+ * (kept from page faults by fct_blob_tune_malloc), written to the file in
+ * 64 KiB pieces and hashed.  Memory: window / chunk + 2 pooled chunk
+ * buffers per client.  Typical: 1 MiB chunks, 16 MiB window.
  */
 #include "facture/blobclient.h"
 
+#include <assert.h>
 #include <dirent.h>
 #include <errno.h>
 #include <fcntl.h>
 #include <inttypes.h>
+#include <malloc.h>
 #include <pthread.h>
 #include <stdatomic.h>
 #include <stdio.h>
@@ -41,6 +51,132 @@
 #include "facture/sha256.h"
 
 #define MAX_RESTARTS 5
+/* window_max / chunk_min + 2 (256 MiB of 4 KiB chunks): a pointer each. */
+#define POOL_BUFS_MAX ((FCT_PROTO_WINDOW_MAX / FCT_PROTO_CHUNK_MIN) + 2u)
+
+/* --- the pool of chunk buffers lent to libzmq --- */
+
+struct fct_blobpool
+{
+  pthread_mutex_t lock;
+  size_t buf_bytes;
+  unsigned max, allocated, nfree;
+  unsigned refs; /* 1 for the owner until destroy, + 1 per buffer held by libzmq */
+  void **free_list, **all;
+};
+
+int
+fct_blobpool_new (size_t buf_bytes, unsigned max_bufs, fct_blobpool_t **out, fct_err_t *err)
+{
+  *out = NULL;
+  if (buf_bytes == 0 || buf_bytes > FCT_PROTO_CHUNK_MAX || max_bufs == 0
+      || max_bufs > POOL_BUFS_MAX)
+    return fct_err_set (err, FCT_EINVAL,
+                        "blob pool of %u buffers of %zu bytes: must be 1..%u of 1..%u bytes",
+                        max_bufs, buf_bytes, POOL_BUFS_MAX, FCT_PROTO_CHUNK_MAX);
+  fct_blobpool_t *p = calloc (1, sizeof *p);
+  if (p)
+    {
+      p->free_list = calloc (max_bufs, sizeof *p->free_list);
+      p->all = calloc (max_bufs, sizeof *p->all);
+    }
+  if (!p || !p->free_list || !p->all)
+    {
+      if (p)
+        {
+          free (p->free_list);
+          free (p->all);
+        }
+      free (p);
+      return fct_err_set (err, FCT_ENOMEM, "no memory for a blob buffer pool");
+    }
+  pthread_mutex_init (&p->lock, NULL);
+  p->buf_bytes = buf_bytes;
+  p->max = max_bufs;
+  p->refs = 1;
+  *out = p;
+  return 0;
+}
+
+static void
+pool_free_all (fct_blobpool_t *p)
+{
+  for (unsigned i = 0; i < p->allocated; i++)
+    free (p->all[i]);
+  free (p->all);
+  free (p->free_list);
+  pthread_mutex_destroy (&p->lock);
+  free (p);
+}
+
+void *
+fct_blobpool_take (fct_blobpool_t *p)
+{
+  void *b = NULL;
+  pthread_mutex_lock (&p->lock);
+  if (p->nfree)
+    b = p->free_list[--p->nfree];
+  else if (p->allocated < p->max && (b = malloc (p->buf_bytes)))
+    p->all[p->allocated++] = b;
+  pthread_mutex_unlock (&p->lock);
+  return b;
+}
+
+void
+fct_blobpool_give (fct_blobpool_t *p, void *buf)
+{
+  pthread_mutex_lock (&p->lock);
+  assert (p->nfree < p->allocated);
+  p->free_list[p->nfree++] = buf;
+  pthread_mutex_unlock (&p->lock);
+}
+
+/* libzmq's free callback (its I/O thread, or ours when a send fails). */
+static void
+pool_release (void *data, void *hint)
+{
+  fct_blobpool_t *p = hint;
+  pthread_mutex_lock (&p->lock);
+  assert (p->nfree < p->allocated && p->refs >= 1);
+  p->free_list[p->nfree++] = data;
+  bool last = --p->refs == 0;
+  pthread_mutex_unlock (&p->lock);
+  if (last)
+    pool_free_all (p);
+}
+
+int
+fct_blobpool_send (fct_blobpool_t *p, void *sock, const fct_peer_t *peer, const fct_msg_t *m,
+                   int zmq_flags, fct_err_t *err)
+{
+  pthread_mutex_lock (&p->lock);
+  p->refs++;
+  pthread_mutex_unlock (&p->lock);
+  return fct_proto_send_zc (sock, peer, m, zmq_flags, pool_release, p, err);
+}
+
+unsigned
+fct_blobpool_allocated (fct_blobpool_t *p)
+{
+  pthread_mutex_lock (&p->lock);
+  unsigned n = p->allocated;
+  pthread_mutex_unlock (&p->lock);
+  return n;
+}
+
+void
+fct_blobpool_destroy (fct_blobpool_t **pp)
+{
+  if (!pp || !*pp)
+    return;
+  fct_blobpool_t *p = *pp;
+  *pp = NULL;
+  pthread_mutex_lock (&p->lock);
+  bool last = --p->refs == 0;
+  pthread_mutex_unlock (&p->lock);
+  if (last)
+    pool_free_all (p);
+}
 
 struct fct_blobclient
 {
@@ -49,15 +185,23 @@ struct fct_blobclient
   int timeout_ms;
   uint64_t req;
   fct_blobclient_stats_t st;
-  uint8_t *buf; /* one chunk */
-  uint32_t buf_cap;
+  fct_blobpool_t *pool; /* window / chunk + 2 chunk buffers, sent without a copy */
+  uint8_t *buf;         /* one chunk, only when the pool runs dry (allocated then) */
 };
+
+void
+fct_blob_tune_malloc (void)
+{
+  mallopt (M_MMAP_THRESHOLD, (int)(FCT_PROTO_CHUNK_MAX + (64u << 10)));
+  mallopt (M_TRIM_THRESHOLD, (int)(2 * FCT_BLOB_WINDOW_DEFAULT));
+}
 
 int
 fct_blobclient_new (void *sock, const fct_blobclient_opts_t *opts, fct_blobclient_t **out,
                     fct_err_t *err)
 {
   *out = NULL;
+  fct_blob_tune_malloc ();
   fct_blobclient_t *bc = calloc (1, sizeof *bc);
   if (!bc)
     return fct_err_set (err, FCT_ENOMEM, "no memory for the blob client");
@@ -79,12 +223,12 @@ fct_blobclient_new (void *sock, const fct_blobclient_opts_t *opts, fct_blobclien
       return fct_err_set (err, FCT_EINVAL, "blob window %" PRIu32 " bytes: must be chunk..%u",
                           window, FCT_PROTO_WINDOW_MAX);
     }
-  bc->buf_cap = bc->chunk;
-  bc->buf = malloc (bc->buf_cap);
-  if (!bc->buf)
+  /* The window's worth of chunks, plus two: libzmq may still hold the
+   * last chunk written when the acknowledgement that frees credit comes. */
+  if (fct_blobpool_new (bc->chunk, bc->window / bc->chunk + 2, &bc->pool, err) != 0)
     {
       free (bc);
-      return fct_err_set (err, FCT_ENOMEM, "no memory for a %" PRIu32 "-byte chunk", chunk);
+      return -1;
     }
   *out = bc;
   return 0;
@@ -119,6 +263,7 @@ fct_blobclient_destroy (fct_blobclient_t **bc_p)
   if (!bc_p || !*bc_p)
     return;
   free ((*bc_p)->buf);
+  fct_blobpool_destroy (&(*bc_p)->pool);
   free (*bc_p);
   *bc_p = NULL;
 }
@@ -256,19 +401,19 @@ typedef struct
   const char *what; /* for messages */
 } source_t;
 
+/* Copies n bytes at off of the source into dst. */
 static int
-source_read (fct_blobclient_t *bc, const source_t *src, uint64_t off, uint32_t n,
-             const uint8_t **out, fct_err_t *err)
+source_read (const source_t *src, uint64_t off, uint32_t n, uint8_t *dst, fct_err_t *err)
 {
   if (src->mem)
     {
-      *out = src->mem + off;
+      memcpy (dst, src->mem + off, n);
       return 0;
     }
   size_t got = 0;
   while (got < n)
     {
-      ssize_t r = pread (src->fd, bc->buf + got, n - got, (off_t)(off + got));
+      ssize_t r = pread (src->fd, dst + got, n - got, (off_t)(off + got));
       if (r < 0 && errno == EINTR)
         continue;
       if (r < 0)
@@ -280,8 +425,59 @@ source_read (fct_blobclient_t *bc, const source_t *src, uint64_t off, uint32_t n
                             src->what, off + got, src->size);
       got += (size_t)r;
     }
-  *out = bc->buf;
   return 0;
+}
+
+/* Sends PUT_CHUNK *m with the n source bytes at off: read straight into a
+ * pooled buffer that libzmq sends without a copy; when the pool is dry
+ * (libzmq still holds them all), through the copying send.  Waits for the
+ * socket like send_msg. */
+static int
+send_chunk (fct_blobclient_t *bc, fct_msg_t *m, const source_t *src, uint64_t off, uint32_t n,
+            fct_err_t *err)
+{
+  int64_t deadline = now_ms () + bc->timeout_ms;
+  for (;;)
+    {
+      uint8_t *pb = fct_blobpool_take (bc->pool);
+      if (!pb)
+        {
+          if (src->mem)
+            m->data = src->mem + off;
+          else
+            {
+              if (!bc->buf && !(bc->buf = malloc (bc->chunk)))
+                return fct_err_set (err, FCT_ENOMEM, "no memory for a %" PRIu32 "-byte chunk",
+                                    bc->chunk);
+              if (source_read (src, off, n, bc->buf, err) != 0)
+                return -1;
+              m->data = bc->buf;
+            }
+          m->data_len = n;
+          return send_msg (bc, m, err);
+        }
+      if (source_read (src, off, n, pb, err) != 0)
+        {
+          fct_blobpool_give (bc->pool, pb);
+          return -1;
+        }
+      m->data = pb;
+      m->data_len = n;
+      fct_err_t e2;
+      fct_err_clear (&e2);
+      if (fct_blobpool_send (bc->pool, bc->sock, NULL, m, ZMQ_DONTWAIT, &e2) == 0)
+        return 0;
+      if (zmq_errno () != EAGAIN)
+        return fct_err_set (err, e2.code ? e2.code : FCT_EIO, "%s", e2.msg);
+      int64_t left = deadline - now_ms ();
+      if (left <= 0)
+        return fct_err_set (err, FCT_EIO,
+                            "coordinator not reachable: could not send PUT_CHUNK within "
+                            "%d ms; check that it runs and the endpoint",
+                            bc->timeout_ms);
+      zmq_pollitem_t it = { bc->sock, 0, ZMQ_POLLOUT, 0 };
+      zmq_poll (&it, 1, (long)(left < 100 ? left : 100));
+    }
 }
 
 static int
@@ -342,16 +538,11 @@ put (fct_blobclient_t *bc, const source_t *src, const uint8_t sha[FCT_SHA_LEN], 
               uint32_t n = left < chunk ? (uint32_t)left : chunk;
               if (sent - acked + n > window && sent > acked)
                 break;
-              const uint8_t *bytes = NULL;
-              if (source_read (bc, src, sent, n, &bytes, err) != 0)
-                return -1;
               fct_msg_init (&m, FCT_CMD_PUT_CHUNK);
               m.req = req;
               memcpy (m.sha, sha, FCT_SHA_LEN);
               m.offset = sent;
-              m.data = bytes;
-              m.data_len = n;
-              if (send_msg (bc, &m, err) != 0)
+              if (send_chunk (bc, &m, src, sent, n, err) != 0)
                 return -1;
               sent += n;
               bc->st.bytes_sent += n;
@@ -462,16 +653,11 @@ typedef struct
 
 static int
 get (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_t size, const sink_t *sink,
-     fct_err_t *err)
+     uint64_t start, fct_sha256_t *h, fct_err_t *err)
 {
   char hex[2 * FCT_SHA_LEN + 1];
   fct_proto_hex (sha, hex);
-  if (size > FCT_PROTO_BLOB_MAX)
-    return fct_err_set (err, FCT_ERANGE, "blob %s: size %" PRIu64 " beyond 64 GiB", hex, size);
-  fct_sha256_t *h = NULL;
-  if (fct_sha256_new (&h, err) != 0)
-    return -1;
-  uint64_t req = bc->req++, asked = 0, got = 0;
+  uint64_t req = bc->req++, asked = start, got = start;
   int rc = 0;
   /* The first GET goes alone: a coordinator whose chunk_max is below ours
    * answers it short (docs/protocol.md, Changes 07:55), and every later
@@ -479,7 +665,7 @@ get (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_t size, const 
   bool probing = true;
   while (got < size && rc == 0)
     {
-      while (asked < size && asked - got < bc->window && !(probing && asked > 0))
+      while (asked < size && asked - got < bc->window && !(probing && asked > start))
         {
           uint64_t left = size - asked;
           uint32_t n = left < bc->chunk ? (uint32_t)left : bc->chunk;
@@ -509,12 +695,12 @@ get (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_t size, const 
         }
       uint64_t left = size - got;
       uint64_t expect = left < bc->chunk ? left : bc->chunk;
-      if (probing && m.status == FCT_CHUNK_OK && m.offset == 0 && m.data_len > 0
+      if (probing && m.status == FCT_CHUNK_OK && m.offset == start && m.data_len > 0
           && m.data_len < expect)
         {
           bc->chunk = (uint32_t)m.data_len; /* the coordinator's chunk_max */
           expect = m.data_len;
-          asked = m.data_len;
+          asked = start + m.data_len;
         }
       probing = false;
       if (m.status == FCT_CHUNK_NOT_FOUND)
@@ -544,9 +730,12 @@ get (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_t size, const 
           else
             {
               size_t w = 0;
+              const uint8_t *src = m.data;
               while (w < m.data_len && rc == 0)
                 {
-                  ssize_t r = pwrite (sink->fd, m.data + w, m.data_len - w, (off_t)(got + w));
+                  size_t piece = m.data_len - w < FCT_BLOB_WRITE_PIECE ? m.data_len - w
+                                                                       : FCT_BLOB_WRITE_PIECE;
+                  ssize_t r = pwrite (sink->fd, src + w, piece, (off_t)(got + w));
                   if (r < 0 && errno == EINTR)
                     continue;
                   if (r < 0)
@@ -565,7 +754,6 @@ get (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_t size, const 
   uint8_t digest[FCT_SHA_LEN];
   if (rc == 0 && fct_sha256_final (h, digest, err) != 0)
     rc = -1;
-  fct_sha256_destroy (&h);
   if (rc == 0 && memcmp (digest, sha, FCT_SHA_LEN) != 0)
     {
       bc->st.bad_hash++;
@@ -583,8 +771,42 @@ int
 fct_blob_get_mem (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_t size, void *buf,
                   fct_err_t *err)
 {
+  if (size > FCT_PROTO_BLOB_MAX)
+    return fct_err_set (err, FCT_ERANGE, "blob: size %" PRIu64 " beyond 64 GiB", size);
+  fct_sha256_t *h = NULL;
+  if (fct_sha256_new (&h, err) != 0)
+    return -1;
   sink_t sink = { -1, buf, "memory" };
-  return get (bc, sha, size, &sink, err);
+  int rc = get (bc, sha, size, &sink, 0, h, err);
+  fct_sha256_destroy (&h);
+  return rc;
+}
+
+/* Hashes the `have` bytes an interrupted download left in fd into h. */
+static int
+rehash_part (fct_blobclient_t *bc, int fd, uint64_t have, fct_sha256_t *h, const char *what,
+             fct_err_t *err)
+{
+  uint8_t *b = fct_blobpool_take (bc->pool);
+  if (!b)
+    return fct_err_set (err, FCT_ENOMEM, "%s: no buffer to re-read the partial download", what);
+  size_t cap = bc->chunk;
+  int rc = 0;
+  for (uint64_t off = 0; off < have && rc == 0;)
+    {
+      size_t want = have - off < cap ? (size_t)(have - off) : cap;
+      ssize_t r = pread (fd, b, want, (off_t)off);
+      if (r < 0 && errno == EINTR)
+        continue;
+      if (r <= 0)
+        rc = fct_err_errno (err, r < 0 ? errno : EIO, "%s: re-read of the partial download", what);
+      else if (fct_sha256_update (h, b, (size_t)r, err) != 0)
+        rc = -1;
+      else
+        off += (uint64_t)r;
+    }
+  fct_blobpool_give (bc->pool, b);
+  return rc;
 }
 
 int
@@ -594,11 +816,51 @@ fct_blob_get_file (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_
   char part[FCT_PATH_MAX + 8];
   if (snprintf (part, sizeof part, "%s.part", path) >= (int)sizeof part)
     return fct_err_set (err, FCT_ERANGE, "%s: path too long", path);
-  int fd = open (part, O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+  if (size > FCT_PROTO_BLOB_MAX)
+    return fct_err_set (err, FCT_ERANGE, "%s: size %" PRIu64 " beyond 64 GiB", path, size);
+  int fd = open (part, O_RDWR | O_CREAT | O_CLOEXEC, 0644);
   if (fd < 0)
     return fct_err_errno (err, errno, "%s: cannot create", part);
+  /* Resume: what an interrupted try left in path.part came in order from
+   * the store (each CHUNK's offset checked), so the download continues at
+   * its end, after hashing it again; the digest of the whole blob is still
+   * what decides.  A part longer than the blob is garbage: start over. */
+  fct_sha256_t *h = NULL;
+  struct stat st;
+  uint64_t have = 0;
+  int rc = fct_sha256_new (&h, err);
+  if (rc == 0 && fstat (fd, &st) != 0)
+    rc = fct_err_errno (err, errno, "%s: stat", part);
+  if (rc == 0)
+    have = (uint64_t)st.st_size;
+  if (rc == 0 && have > size)
+    {
+      have = 0;
+      if (ftruncate (fd, 0) != 0)
+        rc = fct_err_errno (err, errno, "%s: truncate", part);
+    }
+  if (rc == 0 && have > 0)
+    {
+      rc = rehash_part (bc, fd, have, h, part, err);
+      if (rc == 0)
+        bc->st.resumed_bytes += have;
+    }
   sink_t sink = { fd, NULL, part };
-  int rc = get (bc, sha, size, &sink, err);
+  if (rc == 0)
+    rc = get (bc, sha, size, &sink, have, h, err);
+  if (rc != 0 && have > 0 && err && err->code == FCT_EFORMAT)
+    {
+      /* The part was not a prefix of this blob (left by another download
+       * to the same path): once more from 0. */
+      fct_sha256_destroy (&h);
+      fct_err_clear (err);
+      rc = fct_sha256_new (&h, err);
+      if (rc == 0 && ftruncate (fd, 0) != 0)
+        rc = fct_err_errno (err, errno, "%s: truncate", part);
+      if (rc == 0)
+        rc = get (bc, sha, size, &sink, 0, h, err);
+    }
+  fct_sha256_destroy (&h);
   /* fsync before rename: a blob in place is trusted by its name alone. */
   if (rc == 0 && fsync (fd) != 0)
     rc = fct_err_errno (err, errno, "%s: fsync", part);
@@ -606,7 +868,9 @@ fct_blob_get_file (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_
     rc = fct_err_errno (err, errno, "%s: close", part);
   if (rc == 0 && rename (part, path) != 0)
     rc = fct_err_errno (err, errno, "%s: rename into place", path);
-  if (rc != 0)
+  /* Kept only when the connection failed (the retry resumes from it); a
+   * hash mismatch or any other failure starts the next try from 0. */
+  if (rc != 0 && err && err->code != FCT_EIO)
     unlink (part);
   return rc;
 }
@@ -677,6 +941,7 @@ link_close (fct_farmlink_t *l)
       l->past.resyncs += s.resyncs;
       l->past.bad_hash += s.bad_hash;
       l->past.dropped += s.dropped;
+      l->past.resumed_bytes += s.resumed_bytes;
       l->next_req = l->bc->req;
     }
   fct_blobclient_destroy (&l->bc);
@@ -811,6 +1076,7 @@ fct_farmlink_stats (const fct_farmlink_t *l, fct_blobclient_stats_t *s)
       s->resyncs += c.resyncs;
       s->bad_hash += c.bad_hash;
       s->dropped += c.dropped;
+      s->resumed_bytes += c.resumed_bytes;
     }
 }
 

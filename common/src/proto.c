@@ -1282,6 +1282,58 @@ fct_proto_send (void *sock, const fct_peer_t *peer, const fct_msg_t *m, int zmq_
 }
 
 int
+fct_proto_send_zc (void *sock, const fct_peer_t *peer, const fct_msg_t *m, int zmq_flags,
+                   void (*data_free) (void *data, void *hint), void *hint, fct_err_t *err)
+{
+  void *data = (void *)m->data;
+  const cspec_t *s = spec_of (m->cmd);
+  if (!s || !s->data || !m->data_len)
+    {
+      data_free (data, hint);
+      return fct_err_set (err, FCT_EINVAL, "send: zero-copy needs a message with a data frame");
+    }
+  uint8_t header[FCT_PROTO_HEADER_LEN];
+  fct_buf_t body = { 0 };
+  int rc = fct_proto_encode (m, header, &body, err);
+  int more = ZMQ_SNDMORE | zmq_flags;
+  if (rc == 0
+      && ((peer && zmq_send (sock, peer->id, peer->len, more) < 0)
+          || zmq_send (sock, header, FCT_PROTO_HEADER_LEN, more) < 0
+          || zmq_send (sock, body.buf ? (const void *)body.buf : (const void *)header, body.len,
+                       more)
+                 < 0))
+    rc = -1;
+  int e = errno;
+  fct_buf_free (&body);
+  if (rc != 0)
+    {
+      data_free (data, hint);
+      if (err && !err->code)
+        fct_err_set (err, FCT_EIO, "send %s: %s", s->name, zmq_strerror (e));
+      errno = e;
+      return -1;
+    }
+  zmq_msg_t dm;
+  if (zmq_msg_init_data (&dm, data, m->data_len, data_free, hint) != 0)
+    {
+      e = errno;
+      data_free (data, hint);
+      fct_err_set (err, FCT_ENOMEM, "send %s: %s", s->name, zmq_strerror (e));
+      errno = e;
+      return -1;
+    }
+  if (zmq_msg_send (&dm, sock, zmq_flags) < 0)
+    {
+      e = errno;
+      zmq_msg_close (&dm); /* calls data_free */
+      fct_err_set (err, FCT_EIO, "send %s: %s", s->name, zmq_strerror (e));
+      errno = e;
+      return -1;
+    }
+  return 0;
+}
+
+int
 fct_proto_recv (void *sock, fct_peer_t *peer, fct_msg_t *m, int zmq_flags,
                 fct_proto_reason_t *reason, fct_err_t *err)
 {

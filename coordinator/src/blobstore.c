@@ -10,7 +10,13 @@
  * with pwrite at the session's offset; one out of order gets RESYNC (the
  * uploader sends PUT_BEGIN again and resumes where the file ends).  Resume
  * re-hashes the bytes already in the .part file, which costs one sequential
- * read of at most the blob size.
+ * read of at most the blob size.  Chunks go to the file in 64 KiB writes
+ * (FCT_BLOB_WRITE_PIECE: 1 MiB writes cost 10-20x more here, measured).
+ *
+ * Reads keep the descriptor of the blob last read (a download is a run of
+ * GETs of one blob; visible blobs never change), and lend GET replies
+ * buffers from a pool that libzmq sends without a copy
+ * (fct_blobstore_read_pool).
  */
 #include "facture/blobstore.h"
 
@@ -24,11 +30,15 @@
 #include <time.h>
 #include <unistd.h>
 
+#include "facture/blobclient.h"
 #include "facture/fs.h"
 #include "facture/sha256.h"
 
 #define IDLE_TAKEOVER_MS 60000
 #define COPY_CHUNK (1u << 20)
+/* GET replies in flight without a copy: 64 MiB of buffers (four downloads
+ * with the default 16 MiB window); beyond that replies are copied. */
+#define READ_POOL_BYTES (64u << 20)
 
 typedef struct
 {
@@ -50,6 +60,13 @@ struct fct_blobstore
   upload_t *up;
   fct_blobstore_stats_t st;
   uint64_t tmp_seq;
+  /* The blob last read: a download is a run of GETs of one blob, and a
+   * visible blob never changes (nothing rewrites or removes objects/), so
+   * its descriptor is kept instead of an open + fstat + close per chunk. */
+  int read_fd;
+  uint8_t read_sha[FCT_SHA_LEN];
+  uint64_t read_size;
+  fct_blobpool_t *read_pool;
 };
 
 static int64_t
@@ -65,12 +82,14 @@ fct_blobstore_open (const char *root, uint32_t max_uploads, uint64_t reserve, fc
                     fct_err_t *err)
 {
   *bsp = NULL;
+  fct_blob_tune_malloc (); /* chunks are received at line rate: facture/blobclient.h */
   if (strlen (root) >= FCT_PATH_MAX - 256)
     return fct_err_set (err, FCT_ERANGE, "%s: blob store path too long", root);
   fct_blobstore_t *bs = calloc (1, sizeof *bs);
   if (!bs)
     return fct_err_set (err, FCT_ENOMEM, "no memory for the blob store");
   snprintf (bs->root, sizeof bs->root, "%s", root);
+  bs->read_fd = -1;
   bs->max_uploads = max_uploads ? max_uploads : 64;
   bs->reserve = reserve ? reserve : (256ull << 20);
   bs->up = calloc (bs->max_uploads, sizeof *bs->up);
@@ -114,6 +133,9 @@ fct_blobstore_close (fct_blobstore_t **bsp)
   fct_blobstore_t *bs = *bsp;
   for (uint32_t i = 0; i < bs->max_uploads; i++)
     session_close (&bs->up[i]);
+  if (bs->read_fd >= 0)
+    close (bs->read_fd);
+  fct_blobpool_destroy (&bs->read_pool);
   free (bs->up);
   free (bs);
   *bsp = NULL;
@@ -384,7 +406,8 @@ fct_blobstore_put_chunk (fct_blobstore_t *bs, const void *owner, size_t owner_le
   size_t done = 0;
   while (done < len)
     {
-      ssize_t n = pwrite (u->fd, data + done, len - done, (off_t)(offset + done));
+      size_t piece = len - done < FCT_BLOB_WRITE_PIECE ? len - done : FCT_BLOB_WRITE_PIECE;
+      ssize_t n = pwrite (u->fd, data + done, piece, (off_t)(offset + done));
       if (n < 0 && errno == EINTR)
         continue;
       if (n <= 0)
@@ -458,29 +481,37 @@ fct_blobstore_read (fct_blobstore_t *bs, const uint8_t sha[FCT_SHA_LEN], uint64_
 {
   *got = 0;
   *size = 0;
-  char path[FCT_PATH_MAX];
-  if (fct_blobstore_path (bs, sha, path, sizeof path, NULL))
+  if (bs->read_fd < 0 || memcmp (bs->read_sha, sha, FCT_SHA_LEN) != 0)
     {
-      *status = FCT_CHUNK_IO;
-      return;
+      char path[FCT_PATH_MAX];
+      if (fct_blobstore_path (bs, sha, path, sizeof path, NULL))
+        {
+          *status = FCT_CHUNK_IO;
+          return;
+        }
+      int fd = open (path, O_RDONLY | O_CLOEXEC);
+      if (fd < 0)
+        {
+          *status = errno == ENOENT ? FCT_CHUNK_NOT_FOUND : FCT_CHUNK_IO;
+          return;
+        }
+      struct stat st;
+      if (fstat (fd, &st) != 0)
+        {
+          close (fd);
+          *status = FCT_CHUNK_IO;
+          return;
+        }
+      if (bs->read_fd >= 0)
+        close (bs->read_fd);
+      bs->read_fd = fd;
+      memcpy (bs->read_sha, sha, FCT_SHA_LEN);
+      bs->read_size = (uint64_t)st.st_size;
     }
-  int fd = open (path, O_RDONLY | O_CLOEXEC);
-  if (fd < 0)
-    {
-      *status = errno == ENOENT ? FCT_CHUNK_NOT_FOUND : FCT_CHUNK_IO;
-      return;
-    }
-  struct stat st;
-  if (fstat (fd, &st) != 0)
-    {
-      close (fd);
-      *status = FCT_CHUNK_IO;
-      return;
-    }
-  *size = (uint64_t)st.st_size;
+  int fd = bs->read_fd;
+  *size = bs->read_size;
   if (offset > *size)
     {
-      close (fd);
       *status = FCT_CHUNK_RANGE;
       return;
     }
@@ -496,9 +527,10 @@ fct_blobstore_read (fct_blobstore_t *bs, const uint8_t sha[FCT_SHA_LEN], uint64_
         break;
       done += (size_t)n;
     }
-  close (fd);
   if (done != len)
     {
+      close (bs->read_fd); /* reopened at the next GET */
+      bs->read_fd = -1;
       *status = FCT_CHUNK_IO;
       return;
     }
@@ -549,8 +581,13 @@ store_stream (fct_blobstore_t *bs, int fd_in, const void *data, size_t len, cons
       if (n == 0)
         break;
       fct_sha256_update (ctx, p, (size_t)n, NULL);
-      if (write (fd, p, (size_t)n) != n)
-        rc = fct_err_errno (err, errno, "%s: write failed", tmp);
+      for (ssize_t w = 0; !rc && w < n; w += FCT_BLOB_WRITE_PIECE)
+        {
+          size_t piece
+              = (size_t)(n - w) < FCT_BLOB_WRITE_PIECE ? (size_t)(n - w) : FCT_BLOB_WRITE_PIECE;
+          if (write (fd, p + w, piece) != (ssize_t)piece)
+            rc = fct_err_errno (err, errno, "%s: write failed", tmp);
+        }
     }
   if (!rc && fsync (fd) != 0)
     rc = fct_err_errno (err, errno, "%s: fsync failed", tmp);
@@ -589,6 +626,18 @@ fct_blobstore_put_bytes (fct_blobstore_t *bs, const void *data, size_t len,
                          uint8_t sha[FCT_SHA_LEN], fct_err_t *err)
 {
   return store_stream (bs, -1, data, len, "buffer", sha, err);
+}
+
+fct_blobpool_t *
+fct_blobstore_read_pool (fct_blobstore_t *bs, size_t chunk_max)
+{
+  if (!bs->read_pool && chunk_max >= FCT_PROTO_CHUNK_MIN && chunk_max <= FCT_PROTO_CHUNK_MAX)
+    {
+      unsigned n = (unsigned)(READ_POOL_BYTES / chunk_max);
+      if (fct_blobpool_new (chunk_max, n ? n : 1, &bs->read_pool, NULL) != 0)
+        bs->read_pool = NULL;
+    }
+  return bs->read_pool;
 }
 
 void

@@ -3,8 +3,10 @@
  * transaction.  A handler checks the sender's role and session, applies the
  * change to the journal (whose SQL checks state, attempt and holder), and
  * queues its answer in the outbox, which coord.c sends only after the
- * commit.  A handler returns -1 only for our own failures (journal I/O):
- * the whole batch is then rolled back and nothing of it acknowledged.
+ * commit.  Blob replies, which depend on no journal change, are sent at
+ * once (see blob_reply).  A handler returns -1 only for our own failures
+ * (journal I/O): the whole batch is then rolled back and nothing of it
+ * acknowledged.
  */
 #include "coord_priv.h"
 
@@ -13,6 +15,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <zmq.h>
 
 static const char *const KINDS[] = { "fit_tile", "noop", "mosaic", "depth",  "register",
                                      "fuse",     "mesh", "export", "render", "technical" };
@@ -284,6 +287,54 @@ on_release (fct_coord_t *c, session_t *s, const fct_msg_t *m, fct_err_t *err)
   return 0;
 }
 
+/* Blob replies depend on no journal change (a stored blob is durable by
+ * its own fsyncs before PUT_ACK says so), so they need not wait for the
+ * batch's commit: sent at once, the uploader's credit and the downloader's
+ * next chunk come back while the rest of the batch is handled, instead of
+ * the whole window going out in one burst after it.  Unless an earlier
+ * reply to the same peer is still in the outbox: then through the outbox,
+ * which keeps a peer's replies in order. */
+static bool
+outbox_holds (const fct_coord_t *c, const fct_peer_t *p)
+{
+  for (size_t i = 0; i < c->nout; i++)
+    if (c->out[i].w.has_peer && c->out[i].w.peer.len == p->len
+        && memcmp (c->out[i].w.peer.id, p->id, p->len) == 0)
+      return true;
+  return false;
+}
+
+static void
+count_send (fct_coord_t *c, const fct_peer_t *p, int rc)
+{
+  if (rc == 0)
+    {
+      c->n.messages_out++;
+      return;
+    }
+  int why = errno;
+  if (why == EAGAIN)
+    c->n.send_eagain++;
+  else
+    c->n.send_fail++;
+  session_t *gone = why == EHOSTUNREACH ? co_by_peer (c, p) : NULL;
+  if (gone)
+    gone->gone = true;
+}
+
+static void
+blob_reply (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *r)
+{
+  if (outbox_holds (c, p))
+    {
+      co_enqueue (c, p, r);
+      return;
+    }
+  fct_err_t e;
+  fct_err_clear (&e);
+  count_send (c, p, fct_proto_send (c->sock, p, r, ZMQ_DONTWAIT, &e));
+}
+
 static void
 on_blob (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m)
 {
@@ -302,7 +353,7 @@ on_blob (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m)
         r.req = m->req;
         r.present = present;
         r.npresent = m->nhashes;
-        co_enqueue (c, p, &r);
+        blob_reply (c, p, &r);
         return;
       }
     case FCT_CMD_PUT_BEGIN:
@@ -320,7 +371,7 @@ on_blob (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m)
         r.window = status == FCT_PUT_SEND ? c->cfg.window : 0;
         r.chunk_max = status == FCT_PUT_SEND ? c->cfg.chunk_max : 0;
         snprintf (r.text, sizeof r.text, "%s", note);
-        co_enqueue (c, p, &r);
+        blob_reply (c, p, &r);
         return;
       }
     case FCT_CMD_PUT_CHUNK:
@@ -349,7 +400,7 @@ on_blob (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m)
         r.status = (uint16_t)status;
         r.offset = next;
         snprintf (r.text, sizeof r.text, "%s", note);
-        co_enqueue (c, p, &r);
+        blob_reply (c, p, &r);
         return;
       }
     case FCT_CMD_GET:
@@ -358,17 +409,40 @@ on_blob (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m)
         uint64_t size = 0;
         int status;
         size_t len = m->length < c->cfg.chunk_max ? m->length : c->cfg.chunk_max;
-        fct_blobstore_read (c->blobs, m->sha, m->offset, len, c->chunk_buf, &got, &size, &status);
+        /* The chunk is read into a pooled buffer that libzmq sends as it
+         * is (no copy into the outbox, none into a zmq message); the
+         * copying path remains for a full pool or a peer with replies in
+         * the outbox. */
+        bool direct = !outbox_holds (c, p);
+        fct_blobpool_t *pool = direct ? fct_blobstore_read_pool (c->blobs, c->cfg.chunk_max) : NULL;
+        uint8_t *pb = pool ? fct_blobpool_take (pool) : NULL;
+        fct_blobstore_read (c->blobs, m->sha, m->offset, len, pb ? pb : c->chunk_buf, &got, &size,
+                            &status);
         fct_msg_init (&r, FCT_CMD_CHUNK);
         r.req = m->req;
         memcpy (r.sha, m->sha, FCT_SHA_LEN);
         r.status = (uint16_t)status;
         r.offset = m->offset;
         r.size = size;
-        r.data = c->chunk_buf;
+        r.data = pb ? pb : c->chunk_buf;
         r.data_len = status == FCT_CHUNK_OK ? got : 0;
         c->n.blob_bytes_out += r.data_len;
-        co_enqueue (c, p, &r);
+        if (pb && r.data_len)
+          {
+            fct_err_t e;
+            fct_err_clear (&e);
+            count_send (c, p, fct_blobpool_send (pool, c->sock, p, &r, ZMQ_DONTWAIT, &e));
+            return;
+          }
+        if (pb)
+          {
+            fct_blobpool_give (pool, pb);
+            r.data = NULL;
+          }
+        if (direct)
+          blob_reply (c, p, &r);
+        else
+          co_enqueue (c, p, &r);
         return;
       }
     default: return;

@@ -7,7 +7,9 @@
  *   (c) an 8-tile virtual painting with one single-threaded worker against
  *       two (target >= 1.8x on 2 cores).
  * Not a ctest test: run it by hand, on an otherwise idle machine:
- *   FCT_BIN=build/bin build/bin/bench_farm [--jobs N] [--slots S] [--mb M] [--only a|b|c]
+ *   FCT_BIN=build/bin build/bin/bench_farm [--jobs N] [--slots S] [--mb M] [--rounds R]
+ *                                          [--only a|b|c]
+ * (--only b: the blob legs alone, R rounds of them, default 5.)
  * It prints each figure and its target; the exit status is 0 whatever the
  * figures (they depend on the machine).
  *
@@ -27,7 +29,10 @@
  * bounded by 1 / fsync latency; with more slots the coordinator's group
  * commit stores many results per fsync.
  * (b) Both sides write what they receive to a file and fsync it: the blob
- * store must (a stored blob is durable), so the raw copy does too.
+ * store must (a stored blob is durable), so the raw copy does too.  Rounds
+ * of raw copy, upload and download, interleaved; the figure is the median
+ * of the per-round ratios, with their range (the cores are shared, so a
+ * single pair of runs can be off by 2x either way).
  * (c) Inputs are uploaded before the clock starts; the clock runs from the
  * workers' start to the last tile done, blob fetches included.
  */
@@ -240,9 +245,17 @@ raw_tcp_seconds (const unsigned char *buf, size_t n, const char *path)
       int fd = open (path, O_WRONLY | O_CREAT | O_TRUNC, 0644);
       static unsigned char rb[1 << 20];
       ssize_t r;
+      /* Written in the pieces the blob code uses (FCT_BLOB_WRITE_PIECE),
+       * so the raw copy has the same advantage in this VM: the faster
+       * baseline. */
       while ((r = read (c, rb, sizeof rb)) > 0)
-        if (write (fd, rb, (size_t)r) != r)
-          _exit (1);
+        for (ssize_t w = 0; w < r; w += (ssize_t)FCT_BLOB_WRITE_PIECE)
+          {
+            size_t piece
+                = (size_t)(r - w) < FCT_BLOB_WRITE_PIECE ? (size_t)(r - w) : FCT_BLOB_WRITE_PIECE;
+            if (write (fd, rb + w, piece) != (ssize_t)piece)
+              _exit (1);
+          }
       fsync (fd);
       close (fd);
       _exit (0);
@@ -265,8 +278,25 @@ raw_tcp_seconds (const unsigned char *buf, size_t n, const char *path)
   return (fct_h_now_ms () - t0) / 1000.0;
 }
 
+/* Prints a phase boundary on CLOCK_MONOTONIC (what `perf record -k
+ * CLOCK_MONOTONIC` stamps samples with), so that a profile can be cut to
+ * one leg with `perf report --time A,B`; only with FCT_BENCH_TRACE set. */
 static void
-bench_blob (fct_h_t *h, size_t mb)
+trace (const char *what)
+{
+  if (getenv ("FCT_BENCH_TRACE"))
+    fprintf (stderr, "trace %.3f %s\n", fct_h_now_ms () / 1000.0, what);
+}
+
+static int
+by_value (const void *a, const void *b)
+{
+  double x = *(const double *)a, y = *(const double *)b;
+  return x < y ? -1 : x > y;
+}
+
+static void
+bench_blob (fct_h_t *h, size_t mb, int rounds)
 {
   size_t n = mb << 20;
   unsigned char *buf = malloc (n);
@@ -296,27 +326,63 @@ bench_blob (fct_h_t *h, size_t mb)
   if (fct_curve_dealer (ctx, farm_endpoint, NULL, NULL, &s, &err) != 0
       || fct_blobclient_new (s, &bo, &bc, &err) != 0)
     fct_h_fail (h, "%s", err.msg);
-  /* The digest is the uploader's job anyway (it names the blob): not timed. */
-  uint8_t sha[FCT_SHA_LEN];
-  fct_sha256 (buf, n, sha, &err);
-  double raw = raw_tcp_seconds (buf, n, fct_h_path (h, "raw.bin"));
-  int64_t t0 = fct_h_now_ms ();
-  if (fct_blob_put_mem (bc, buf, n, sha, NULL, NULL, &err) != 0)
-    fct_h_fail (h, "upload: %s", err.msg);
-  double up = (fct_h_now_ms () - t0) / 1000.0;
-  t0 = fct_h_now_ms ();
-  if (fct_blob_get_file (bc, sha, n, fct_h_path (h, "down.bin"), &err) != 0)
-    fct_h_fail (h, "download: %s", err.msg);
-  double down = (fct_h_now_ms () - t0) / 1000.0;
-  double raw2 = raw_tcp_seconds (buf, n, fct_h_path (h, "raw2.bin"));
-  double rawbest = raw < raw2 ? raw : raw2;
-  printf ("(b) %zu MB blob, 1 MiB chunks, 16 MiB credit (target >= 70 %% of raw TCP)\n", mb);
-  printf ("    raw TCP copy + fsync: %6.0f MB/s (best of 2: %.2f s, %.2f s)\n", mb / rawbest, raw,
-          raw2);
-  printf ("    upload   (PUT, hash-verified, fsynced): %6.0f MB/s = %3.0f %% of raw\n", mb / up,
-          100.0 * rawbest / up);
-  printf ("    download (GET, hash-verified, fsynced): %6.0f MB/s = %3.0f %% of raw\n", mb / down,
-          100.0 * rawbest / down);
+  /* Each round: a raw TCP copy, the upload of a blob not yet stored (its
+   * first byte is the round's number, so its digest differs), the download
+   * of that blob.  Rounds interleave the three legs, so a change of the
+   * machine's load between them (2 shared cores) hits all three alike; the
+   * ratios are per round, each blob leg against its own round's raw copy.
+   * Every leg writes a new file that stays until the end, so each one
+   * writes into page cache the kernel has to take from free memory.  (When
+   * the files were deleted after each round, the raw copy and the upload
+   * reused the pages just freed and the download alone took cold ones: in
+   * this VM, whose balloon hands free memory back to the host, its pwrite
+   * cost 10-20x more CPU per byte than theirs, in perf, for the same
+   * code.) */
+  double raw[16], up[16], down[16], rup[16], rdown[16];
+  if (rounds > 16)
+    rounds = 16;
+  printf ("(b) %zu MB blob, 1 MiB chunks, 16 MiB credit, %d rounds (target >= 70 %% of raw TCP)\n",
+          mb, rounds);
+  for (int r = 0; r < rounds; r++)
+    {
+      buf[0] = (unsigned char)r;
+      /* The digest is the uploader's job anyway (it names the blob): not timed. */
+      uint8_t sha[FCT_SHA_LEN];
+      fct_sha256 (buf, n, sha, &err);
+      char rawp[32], downp[32];
+      snprintf (rawp, sizeof rawp, "raw%d.bin", r);
+      snprintf (downp, sizeof downp, "down%d.bin", r);
+      trace ("raw");
+      raw[r] = raw_tcp_seconds (buf, n, fct_h_path (h, rawp));
+      trace ("upload");
+      int64_t t0 = fct_h_now_ms ();
+      bool present = false;
+      if (fct_blob_put_mem (bc, buf, n, sha, NULL, &present, &err) != 0)
+        fct_h_fail (h, "upload: %s", err.msg);
+      if (present)
+        fct_h_fail (h, "upload: the blob of round %d was already stored", r);
+      up[r] = (fct_h_now_ms () - t0) / 1000.0;
+      trace ("download");
+      t0 = fct_h_now_ms ();
+      if (fct_blob_get_file (bc, sha, n, fct_h_path (h, downp), &err) != 0)
+        fct_h_fail (h, "download: %s", err.msg);
+      down[r] = (fct_h_now_ms () - t0) / 1000.0;
+      trace ("end");
+      rup[r] = 100.0 * raw[r] / up[r];
+      rdown[r] = 100.0 * raw[r] / down[r];
+      printf ("    round %d: raw TCP copy + fsync %6.0f MB/s; upload %6.0f MB/s = %3.0f %%; "
+              "download %6.0f MB/s = %3.0f %%\n",
+              r + 1, mb / raw[r], mb / up[r], rup[r], mb / down[r], rdown[r]);
+      fflush (stdout);
+    }
+  qsort (rup, (size_t)rounds, sizeof *rup, by_value);
+  qsort (rdown, (size_t)rounds, sizeof *rdown, by_value);
+  printf (
+      "    upload   (PUT, hash-verified, fsynced): median %3.0f %% of raw (range %.0f-%.0f %%)\n",
+      rup[rounds / 2], rup[0], rup[rounds - 1]);
+  printf (
+      "    download (GET, hash-verified, fsynced): median %3.0f %% of raw (range %.0f-%.0f %%)\n",
+      rdown[rounds / 2], rdown[0], rdown[rounds - 1]);
   fflush (stdout);
   fct_blobclient_destroy (&bc);
   zmq_close (s);
@@ -409,6 +475,7 @@ main (int argc, char **argv)
   long jobs = 2000;
   size_t mb = 256;
   const char *only = NULL, *slots = "32";
+  int rounds = 5;
   for (int i = 1; i + 1 < argc; i += 2)
     {
       if (!strcmp (argv[i], "--jobs"))
@@ -419,13 +486,15 @@ main (int argc, char **argv)
         slots = argv[i + 1];
       else if (!strcmp (argv[i], "--only"))
         only = argv[i + 1];
+      else if (!strcmp (argv[i], "--rounds"))
+        rounds = atoi (argv[i + 1]);
     }
   fct_h_t h;
   fct_h_init (&h, "bench-farm");
   if (!only || strchr (only, 'a'))
     bench_noop (&h, jobs > 0 ? jobs : 2000, slots);
   if (!only || strchr (only, 'b'))
-    bench_blob (&h, mb > 0 ? mb : 256);
+    bench_blob (&h, mb > 0 ? mb : 256, rounds > 0 ? rounds : 5);
   if (!only || strchr (only, 'c'))
     bench_painting (&h);
   fct_h_cleanup (&h);

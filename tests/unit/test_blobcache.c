@@ -2,14 +2,21 @@
  * limit evicts the least recently used blob, a lookup refreshes a blob,
  * pinned blobs are never evicted, a reopened cache finds its blobs (by
  * their access times) and drops partial downloads, and materialised files
- * survive eviction.  The transfer half of blobclient.h is tested against
- * the real coordinator in tests/integration/farm_blobs.c. */
+ * survive eviction.  The pool of chunk buffers lent to libzmq: at most
+ * max buffers, a sent buffer arrives intact (over inproc) and comes back
+ * to the pool once libzmq is done with it, a failed send gives it back at
+ * once, and a pool destroyed while libzmq still holds a buffer is freed by
+ * the last release (ASan build: no leak, no use after free).  The transfer
+ * half of blobclient.h is tested against the real coordinator in
+ * tests/integration/farm_blobs.c. */
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 #include <sys/stat.h>
 #include <time.h>
 #include <unistd.h>
+
+#include <zmq.h>
 
 #include "check.h"
 #include "facture/blobclient.h"
@@ -49,6 +56,84 @@ tick (void)
   nanosleep (&ts, NULL);
 }
 
+static void
+test_pool (void)
+{
+  fct_blobpool_t *pool = NULL;
+  CHECK (fct_blobpool_new (0, 4, &pool, &err) != 0 && pool == NULL);
+  REQUIRE (fct_blobpool_new (8192, 3, &pool, &err) == 0);
+  void *b[4];
+  for (int i = 0; i < 3; i++)
+    REQUIRE ((b[i] = fct_blobpool_take (pool)));
+  CHECK (fct_blobpool_take (pool) == NULL); /* all lent */
+  CHECK (fct_blobpool_allocated (pool) == 3);
+  fct_blobpool_give (pool, b[2]);
+  CHECK ((b[3] = fct_blobpool_take (pool)) == b[2]); /* kept, not allocated again */
+  fct_blobpool_give (pool, b[3]);
+  fct_blobpool_give (pool, b[1]);
+
+  void *ctx = zmq_ctx_new ();
+  void *a = zmq_socket (ctx, ZMQ_PAIR), *z = zmq_socket (ctx, ZMQ_PAIR);
+  REQUIRE (zmq_bind (a, "inproc://pool") == 0 && zmq_connect (z, "inproc://pool") == 0);
+  int zero = 0;
+  zmq_setsockopt (a, ZMQ_LINGER, &zero, sizeof zero);
+  zmq_setsockopt (z, ZMQ_LINGER, &zero, sizeof zero);
+  memset (b[0], 0x5a, 8192);
+  fct_msg_t m;
+  fct_msg_init (&m, FCT_CMD_PUT_CHUNK);
+  m.req = 7;
+  m.sha[0] = 1;
+  m.offset = 0;
+  m.data = b[0];
+  m.data_len = 8192;
+  REQUIRE (fct_blobpool_send (pool, a, NULL, &m, 0, &err) == 0);
+  fct_msg_t r;
+  fct_proto_reason_t why;
+  REQUIRE (fct_proto_recv (z, NULL, &r, 0, &why, &err) == 0);
+  CHECK (r.cmd == FCT_CMD_PUT_CHUNK && r.req == 7 && r.data_len == 8192);
+  bool same = r.data_len == 8192;
+  for (size_t i = 0; same && i < r.data_len; i++)
+    same = r.data[i] == 0x5a;
+  CHECK (same);
+  fct_msg_clear (&r); /* inproc passes the message itself: this releases it */
+  int back = 0;
+  for (int i = 0; i < 3; i++)
+    if ((b[i] = fct_blobpool_take (pool)))
+      back++;
+  CHECK (back == 3); /* the sent buffer came back */
+  for (int i = 0; i < 3; i++)
+    if (b[i])
+      fct_blobpool_give (pool, b[i]);
+  CHECK (fct_blobpool_allocated (pool) == 3);
+
+  /* A failed send (not a message with a data frame) gives the buffer back. */
+  fct_msg_init (&m, FCT_CMD_GET);
+  m.data = fct_blobpool_take (pool);
+  m.data_len = 10;
+  CHECK (fct_blobpool_send (pool, a, NULL, &m, ZMQ_DONTWAIT, &err) != 0);
+  back = 0;
+  for (int i = 0; i < 3; i++)
+    if ((b[i] = fct_blobpool_take (pool)))
+      back++;
+  CHECK (back == 3);
+  for (int i = 0; i < 3; i++)
+    if (b[i])
+      fct_blobpool_give (pool, b[i]);
+
+  /* Destroyed while libzmq holds a buffer (sent, never received): the
+   * release at socket close frees the pool. */
+  fct_msg_init (&m, FCT_CMD_PUT_CHUNK);
+  m.data = fct_blobpool_take (pool);
+  m.data_len = 100;
+  REQUIRE (m.data);
+  REQUIRE (fct_blobpool_send (pool, a, NULL, &m, 0, &err) == 0);
+  fct_blobpool_destroy (&pool);
+  CHECK (pool == NULL);
+  zmq_close (z);
+  zmq_close (a);
+  zmq_ctx_term (ctx);
+}
+
 int
 main (void)
 {
@@ -57,6 +142,7 @@ main (void)
   char cdir[256];
   snprintf (cdir, sizeof cdir, "%s/cache", dir);
   fct_err_clear (&err);
+  test_pool ();
 
   fct_blobcache_t *c = NULL;
   REQUIRE (fct_blobcache_open (cdir, 3000, &c, &err) == 0);

@@ -169,6 +169,29 @@ main (void)
   REQUIRE (fct_blobstore_put_bytes (bs, "hello", 5, s4, &err) == 0);
   fct_blobstore_read (bs, s4, 0, 100, buf, &n, &size, &status);
   CHECK (status == FCT_CHUNK_OK && n == 5 && !memcmp (buf, "hello", 5));
+  /* The store keeps the last blob read open: switching blobs back and
+   * forth reads each one's bytes and size, never the other's. */
+  for (int k = 0; k < 3; k++)
+    {
+      fct_blobstore_read (bs, sha, 100, 1000, buf, &n, &size, &status);
+      CHECK (status == FCT_CHUNK_OK && n == 1000 && size == SIZE
+             && !memcmp (buf, data + 100, 1000));
+      fct_blobstore_read (bs, s4, 1, 100, buf, &n, &size, &status);
+      CHECK (status == FCT_CHUNK_OK && n == 4 && size == 5 && !memcmp (buf, "ello", 4));
+    }
+  fct_blobstore_read (bs, other, 0, 10, buf, &n, &size, &status);
+  CHECK (status == FCT_CHUNK_NOT_FOUND);
+  /* The GET pool: one per store, buffers of the first chunk_max asked. */
+  fct_blobpool_t *rp = fct_blobstore_read_pool (bs, CHUNK);
+  CHECK (rp && fct_blobstore_read_pool (bs, 2 * CHUNK) == rp);
+  void *pb = rp ? fct_blobpool_take (rp) : NULL;
+  CHECK (pb != NULL);
+  if (pb)
+    {
+      fct_blobstore_read (bs, sha, 0, CHUNK, pb, &n, &size, &status);
+      CHECK (status == FCT_CHUNK_OK && n == CHUNK && !memcmp (pb, data, CHUNK));
+      fct_blobpool_give (rp, pb);
+    }
 
   fct_blobstore_stats_t st;
   fct_blobstore_stats (bs, &st);

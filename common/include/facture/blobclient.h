@@ -9,9 +9,11 @@
  * connection, high-water marks are never reached, and memory is the window
  * plus one chunk.  Uploads resume from the offset PUT_BEGIN returns (a
  * partial upload from an earlier connection); downloads keep no state on
- * the coordinator, so a retry just asks again.  A download is written to a
- * temporary file, hashed as it arrives, and renamed into place only when
- * the SHA-256 and size match; a mismatch discards it.
+ * the coordinator, so a retry asks for the rest: a download is written to
+ * path.part, hashed as it arrives, and renamed into place only when the
+ * SHA-256 and size match (a mismatch discards it); a try cut off by the
+ * connection leaves path.part, and the next try re-hashes it and continues
+ * from its end.
  *
  * The client borrows a DEALER socket connected to the coordinator and uses
  * it from one thread.  Replies are matched by `req` and blob; anything else
@@ -46,6 +48,12 @@ extern "C"
 #define FCT_BLOB_CHUNK_DEFAULT (1u << 20)   /* 1 MiB */
 #define FCT_BLOB_WINDOW_DEFAULT (16u << 20) /* 16 MiB */
 #define FCT_BLOB_TIMEOUT_DEFAULT 10000      /* ms of silence before giving up */
+/* Blob bytes go to files in write(2)s of at most this: a 1 MiB write makes
+ * the kernel (6.x, ext4 large folios) allocate one high-order folio, which
+ * in a VM whose balloon reports free memory to the host comes from
+ * unbacked memory: the copy into it cost 10-20x more CPU per byte than
+ * 64 KiB writes, measured with perf in tests/bench/farm (docs/farm.md). */
+#define FCT_BLOB_WRITE_PIECE ((size_t)64 << 10)
 
   typedef struct
   {
@@ -64,7 +72,50 @@ extern "C"
     uint64_t resyncs,
         bad_hash;     /* PUT_ACK resync / bad_hash seen; downloads that failed their hash */
     uint64_t dropped; /* messages that matched no request */
+    uint64_t
+        resumed_bytes; /* downloads: bytes an earlier try left in path.part, not fetched again */
   } fct_blobclient_stats_t;
+
+  /* --- chunk buffers lent to libzmq ---
+   *
+   * A chunk sent with zmq_send is copied into a fresh allocation per
+   * message; at 1 MiB that is a page fault per 4 KiB every time glibc hands
+   * the memory back to the kernel and takes it again (measured: the largest
+   * cost of the transfer, docs/farm.md).  A pool keeps at most max_bufs
+   * buffers of buf_bytes, allocated on first use and kept, that are sent
+   * without a copy and come back when libzmq's I/O thread has written them.
+   * Thread rules: take/give/send/destroy from the owner's thread; buffers
+   * return from libzmq's thread (a mutex).  Destroying the pool while
+   * libzmq still holds buffers is allowed: the last one back frees it. */
+  typedef struct fct_blobpool fct_blobpool_t;
+
+  /* Caller owns the result; free with fct_blobpool_destroy. */
+  int fct_blobpool_new (size_t buf_bytes, unsigned max_bufs, fct_blobpool_t **pool, fct_err_t *err);
+  /* A buffer of buf_bytes, or NULL when all max_bufs are lent out (or no
+   * memory): then copy instead.  Borrowed until given back or sent. */
+  void *fct_blobpool_take (fct_blobpool_t *pool);
+  void fct_blobpool_give (fct_blobpool_t *pool, void *buf);
+  /* Sends *m whose m->data (m->data_len > 0) is a buffer taken from pool,
+   * without copying it; takes ownership of the buffer, which goes back to
+   * the pool when libzmq is done with it, also when the send fails.
+   * Returns and sets errno like fct_proto_send. */
+  int fct_blobpool_send (fct_blobpool_t *pool, void *sock, const fct_peer_t *peer,
+                         const fct_msg_t *m, int zmq_flags, fct_err_t *err);
+  /* Buffers allocated so far (at most max_bufs). */
+  unsigned fct_blobpool_allocated (fct_blobpool_t *pool);
+  void fct_blobpool_destroy (fct_blobpool_t **pool_p);
+
+  /* Process-wide: makes glibc keep the memory of freed chunk messages
+   * instead of handing it back to the kernel at every free.  libzmq
+   * receives each chunk into a fresh malloc of its size (no way around it
+   * in its stable API); with glibc's defaults a window's worth of them is
+   * trimmed away and faulted in again, a page fault per 4 KiB received
+   * (measured: the largest cost left in the receiving I/O thread,
+   * docs/farm.md).  Sets M_MMAP_THRESHOLD just above the largest chunk
+   * and M_TRIM_THRESHOLD to two default windows (32 MiB), which also turns
+   * off glibc's moving thresholds.  Called by fct_blobclient_new and
+   * fct_blobstore_open; calling it again is harmless. */
+  void fct_blob_tune_malloc (void);
 
   typedef struct fct_blobclient fct_blobclient_t;
 
@@ -98,7 +149,10 @@ extern "C"
   /* Downloads blob sha of `size` bytes (the manifest's) to path: written as
    * path.part, hash and size checked, then renamed.  FCT_ENOENT when the
    * store has no such blob; FCT_EFORMAT when the bytes did not hash to sha
-   * (nothing is left at path). */
+   * (nothing is left at path).  Resumable: a path.part left by a try that
+   * failed for want of the coordinator (FCT_EIO; any other failure deletes
+   * it) is hashed again and the download continues from its end, so a
+   * retry after a reconnect fetches only the rest (stats.resumed_bytes). */
   int fct_blob_get_file (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_t size,
                          const char *path, fct_err_t *err);
 

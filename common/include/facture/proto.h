@@ -279,6 +279,15 @@ extern "C"
   int fct_proto_send (void *sock, const fct_peer_t *peer, const fct_msg_t *m, int zmq_flags,
                       fct_err_t *err);
 
+  /* As fct_proto_send, but the data frame (m->data, m->data_len > 0) goes to
+   * libzmq without a copy (zmq_msg_init_data): takes ownership of m->data,
+   * which must stay valid until data_free (m->data, hint) is called.  That
+   * happens exactly once: from libzmq's I/O thread once the frame is written
+   * or dropped, or before this returns when the send fails.  For the blob
+   * transfer's pooled chunk buffers (facture/blobclient.h). */
+  int fct_proto_send_zc (void *sock, const fct_peer_t *peer, const fct_msg_t *m, int zmq_flags,
+                         void (*data_free) (void *data, void *hint), void *hint, fct_err_t *err);
+
   /* Receives one whole message from a ZeroMQ socket into *m (output only, as
    * for fct_proto_decode: clear a message before reusing it).
    * peer: filled with the routing id when sock is a ROUTER, NULL for a DEALER.

@@ -12,7 +12,8 @@
  * Uploads in progress are keyed by (owner, blob): the owner is the peer's
  * routing id, so chunks must come on the connection that began the upload.
  * At most max_uploads run at once; an upload idle for 60 s may be taken
- * over by another owner.  Reads are stateless (pread by offset).
+ * over by another owner.  Reads are stateless for the peer (pread by
+ * offset); the store keeps the last blob read open.
  *
  * Threads: a store belongs to one thread.
  */
@@ -23,6 +24,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
+#include "facture/blobclient.h"
 #include "facture/err.h"
 #include "facture/proto.h"
 
@@ -73,6 +75,13 @@ extern "C"
    * _NOT_FOUND, _RANGE or _IO; *got the bytes read; *size the blob's size. */
   void fct_blobstore_read (fct_blobstore_t *bs, const uint8_t sha[FCT_SHA_LEN], uint64_t offset,
                            size_t len, uint8_t *buf, size_t *got, uint64_t *size, int *status);
+
+  /* Buffers of chunk_max bytes for GET replies sent without a copy
+   * (fct_blobpool_take, fct_blobstore_read into it, fct_blobpool_send):
+   * created at the first call (later calls return the same pool, whatever
+   * chunk_max), at most 64 MiB of them.  Borrowed, valid until
+   * fct_blobstore_close; NULL when there is no memory (copy then). */
+  fct_blobpool_t *fct_blobstore_read_pool (fct_blobstore_t *bs, size_t chunk_max);
 
   /* Stores a local file or buffer (tests, embedded use): hashed, copied to a
    * temporary file, fsynced, renamed.  *sha receives the name. */
