@@ -42,6 +42,7 @@ struct fct_ps {
   fct_ps_params_t p;
   float *dir;  /* 3 * k: x, y, z of light j at 3j */
   float *pinv; /* 3 * k: row a of the pseudo-inverse at a * k */
+  float *lt;   /* 9 * k: lx, ly, lz, lxx, lxy, lxz, lyy, lyz, lzz of light j at 9j */
   float lin_black; /* spec_black decoded to linear: below it spec_max is 0 */
 };
 
@@ -115,7 +116,8 @@ fct_ps_new (size_t lights, const fct_vec3_t *dirs, const fct_ps_params_t *params
   ps->lin_black = fct_srgb_to_linear ((float) params->spec_black);
   ps->dir = fct_alloc_array (lights * 3, sizeof (float), "light directions", err);
   ps->pinv = fct_alloc_array (lights * 3, sizeof (float), "pseudo-inverse", err);
-  if (!ps->dir || !ps->pinv)
+  ps->lt = fct_alloc_array (lights * 9, sizeof (float), "light products", err);
+  if (!ps->dir || !ps->pinv || !ps->lt)
     {
       fct_ps_destroy (&ps);
       return -1;
@@ -129,6 +131,10 @@ fct_ps_new (size_t lights, const fct_vec3_t *dirs, const fct_ps_params_t *params
           ps->pinv[a * lights + j]
             = (float) ((c[a][0] * v[0] + c[a][1] * v[1] + c[a][2] * v[2]) / det);
         }
+      float *t = ps->lt + 9 * j, lx = ps->dir[3 * j], ly = ps->dir[3 * j + 1], lz = ps->dir[3 * j + 2];
+      t[0] = lx, t[1] = ly, t[2] = lz;
+      t[3] = lx * lx, t[4] = lx * ly, t[5] = lx * lz;
+      t[6] = ly * ly, t[7] = ly * lz, t[8] = lz * lz;
     }
   *ps_out = ps;
   return 0;
@@ -141,6 +147,7 @@ fct_ps_destroy (fct_ps_t **ps_p)
     return;
   free ((*ps_p)->dir);
   free ((*ps_p)->pinv);
+  free ((*ps_p)->lt);
   free (*ps_p);
   *ps_p = NULL;
 }

@@ -16,6 +16,7 @@
 #define visplat KNAME (visplat)
 #define nacc_zero KNAME (nacc_zero)
 #define nacc_add KNAME (nacc_add)
+#define nacc_add_far KNAME (nacc_add_far)
 #define nacc_solve KNAME (nacc_solve)
 #define inv_len KNAME (inv_len)
 #define vsqrt KNAME (vsqrt)
@@ -36,7 +37,9 @@ vsel (vi m, vf a, vf b)
 ALWAYS_INLINE vf
 vsplat (float x)
 {
-  return (vf) {} + x;
+  /* Not (vf) {} + x: that is an addition GCC must keep (-0 + 0 is +0). */
+  _Static_assert (B == 16, "vsplat spells out 16 lanes");
+  return (vf) { x, x, x, x, x, x, x, x, x, x, x, x, x, x, x, x };
 }
 
 ALWAYS_INLINE vi
@@ -83,6 +86,24 @@ nacc_add (nacc_t *A, vf w, vf lx, vf ly, vf lz, vf y)
   A->r0 += wy * lx;
   A->r1 += wy * ly;
   A->r2 += wy * lz;
+}
+
+/* The same for a far light, whose products lx lx, lx ly, ... come from the
+ * table of fct_ps_new (t: lx, ly, lz, lxx, lxy, lxz, lyy, lyz, lzz; the
+ * same float products, so the same sums). */
+ALWAYS_INLINE void
+nacc_add_far (nacc_t *A, vf w, const float *t, vf y)
+{
+  A->a00 += w * t[3];
+  A->a01 += w * t[4];
+  A->a02 += w * t[5];
+  A->a11 += w * t[6];
+  A->a12 += w * t[7];
+  A->a22 += w * t[8];
+  vf wy = w * y;
+  A->r0 += wy * t[0];
+  A->r1 += wy * t[1];
+  A->r2 += wy * t[2];
 }
 
 /* Solves the 3x3 symmetric systems by cofactors; initial: a singular pixel
@@ -312,7 +333,10 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t nb,
           vf w = vsplat (1.f);
           if (robust)
             w = vsel (P->used[k] & (y >= tlo) & (y <= thi), w, vsplat (0.f));
-          nacc_add (&A, w, lx, ly, lz, y);
+          if (pp)
+            nacc_add (&A, w, lx, ly, lz, y);
+          else
+            nacc_add_far (&A, w, ps->lt + 9 * k, y);
         }
       nacc_solve (&A, &bx, &by, &bz, &fail, true);
     }
@@ -385,7 +409,10 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t nb,
             vf t = ev * inv_cs;
             t = 1.f - t * t; /* ev = FLT_MAX (gated out) gives -inf: weight 0 */
             vf w = vsel (t > 0.f, t * t, vsplat (0.f));
-            nacc_add (&A, w, lx, ly, lz, y);
+            if (pp)
+              nacc_add (&A, w, lx, ly, lz, y);
+            else
+              nacc_add_far (&A, w, ps->lt + 9 * k, y);
           }
         nacc_solve (&A, &bx, &by, &bz, &fail, false);
       }
@@ -571,6 +598,7 @@ fit_row (const fct_ps_t *ps, const fct_ps_row_t *row, const fct_ps_out_t *out, f
 #undef visplat
 #undef nacc_zero
 #undef nacc_add
+#undef nacc_add_far
 #undef nacc_solve
 #undef inv_len
 #undef vsqrt
