@@ -37,6 +37,7 @@
  * multiply-adds per pixel, 65 G for a full 4896 x 3263 tile; the temporary
  * file is 36 x 2 bytes per pixel, written and read once.
  */
+#define _GNU_SOURCE /* O_DIRECT */
 #include <errno.h>
 #include <fcntl.h>
 #include <float.h>
@@ -168,6 +169,7 @@ free_run (fct_rti_fit_t *f)
   free (f->A), f->A = NULL;
   free (f->A5), f->A5 = NULL;
   free (f->chunk), f->chunk = NULL;
+  free (f->chunk2), f->chunk2 = NULL;
   free (f->Lp_e), f->Lp_e = NULL;
   free (f->Lh_e), f->Lh_e = NULL;
   free (f->Lp_e_ok), f->Lp_e_ok = NULL;
@@ -368,10 +370,23 @@ sink_begin (void *ctx, int width, int height, size_t lights, const fct_vec3_t *f
                               "(set TMPDIR to a disk with room)",
                               tmpl);
       unlink (tmpl); /* anonymous: gone with the process, even after a crash */
-      f->chunk = fct_alloc_array ((size_t)CHUNK_ROWS * (size_t)width,
-                                  (size_t)f->rec * sizeof (uint16_t), "RTI chunk buffer", err);
-      if (!f->chunk)
-        return -1;
+      /* FCT_RTI_TEMP=direct: O_DIRECT where the file system takes it (the
+       * records go to the disk and back without page cache, whose fresh
+       * pages are expensive on VMs).  Not the default: on the team's shared
+       * disk the synchronous writes waited 1.5 s per 129 MB (/tmp/mid)
+       * for no CPU saved (0.56 vs 0.52 CPU-s); docs/rti.md */
+      const char *tm = getenv ("FCT_RTI_TEMP");
+      int fl = fcntl (f->tfd, F_GETFL);
+      f->direct = tm && !strcmp (tm, "direct") && fl >= 0
+                  && fcntl (f->tfd, F_SETFL, fl | O_DIRECT) == 0;
+      size_t row = (size_t)width * (size_t)f->rec * sizeof (uint16_t);
+      row = (row + TEMP_ALIGN - 1) / TEMP_ALIGN * TEMP_ALIGN;
+      f->rstride = row / sizeof (uint16_t);
+      f->chunk = aligned_alloc (TEMP_ALIGN, (size_t)CHUNK_ROWS * row);
+      f->chunk2 = aligned_alloc (TEMP_ALIGN, (size_t)CHUNK_ROWS * row);
+      if (!f->chunk || !f->chunk2)
+        return fct_err_set (err, FCT_ENOMEM, "RTI fit: out of memory for the chunk buffers (%zu MB)",
+                            2 * (size_t)CHUNK_ROWS * row >> 20);
     }
   f->temp_bytes = 0;
   f->seconds += fct_rti_now () - t0;
@@ -905,7 +920,7 @@ do_block (fct_rti_fit_t *f, int r0, int r1, int thread, fct_err_t *err)
                 }
             }
           if (f->nout)
-            f->store (sc->R, f->rec, nx, f->chunk + crow * W * (size_t)f->rec + x0 * (size_t)f->rec,
+            f->store (sc->R, f->rec, nx, f->chunk + crow * f->rstride + x0 * (size_t)f->rec,
                       sc->rlo, sc->rhi);
         }
     }
@@ -951,8 +966,8 @@ static int
 write_rows (fct_rti_fit_t *f, int y, int n, int thread, fct_err_t *err)
 {
   double t0 = fct_rti_now ();
-  size_t row = (size_t)f->W * (size_t)f->rec * sizeof (uint16_t);
-  const char *p = (const char *)(f->chunk + (size_t)(y - f->chunk_r0) * (size_t)f->W * (size_t)f->rec);
+  size_t row = f->rstride * sizeof (uint16_t); /* a multiple of TEMP_ALIGN */
+  const char *p = (const char *)(f->chunk + (size_t)(y - f->chunk_r0) * f->rstride);
   size_t bytes = (size_t)n * row, done = 0;
   off_t off = (off_t)((size_t)y * row);
   while (done < bytes)
@@ -1022,7 +1037,7 @@ sink_strip (void *ctx, const fct_strip_t *s, fct_pool_t *pool, fct_err_t *err)
       if (rc < 0)
         return -1;
       if (f->nout)
-        f->temp_bytes += (size_t)n * (size_t)f->W * (size_t)f->rec * sizeof (uint16_t);
+        f->temp_bytes += (size_t)n * f->rstride * sizeof (uint16_t);
     }
   f->rows_done += s->rows;
   f->s = NULL;

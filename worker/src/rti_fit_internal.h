@@ -6,7 +6,9 @@
  * A temporary record per pixel holds the canonical planes (rtibasis.h) of
  * every output basis, concatenated in out_basis order, as IEEE half floats
  * (see rti_fit.c for the error bound).  The file holds rows top first, row
- * y at offset y * W * rec * 2 in the anonymous file tfd; inside a row the
+ * y at byte offset y * rstride * 2 in the anonymous file tfd (rstride: W *
+ * rec halves rounded up to TEMP_ALIGN bytes, so that every row starts
+ * aligned for O_DIRECT); inside a row the
  * pixels go in tiles of TILE_X (the last one narrower), and a tile of nx
  * pixels starting at x0 is stored plane-major at half offset x0 * rec of
  * its row: plane p of pixel x0 + i at x0 * rec + p * nx + i.  Plane-major
@@ -36,6 +38,7 @@
 #define MAX_OUT 3
 #define MAX_REC 54 /* planes of a record: HSH3 27 + PTM-LRGB 9 + PTM-RGB 18 */
 #define HALF_CLAMP 65000.0f
+#define TEMP_ALIGN 4096 /* O_DIRECT: buffers, offsets and lengths in these units */
 
 /* --- IEEE 754 binary16, round to nearest even --- */
 
@@ -158,7 +161,11 @@ struct fct_rti_fit
   fct_rti_t out_hdr[MAX_OUT]; /* scale/bias after end */
   int tfd;
   size_t temp_bytes;
-  uint16_t *chunk; /* [CHUNK_ROWS][W][rec] */
+  uint16_t *chunk;   /* [CHUNK_ROWS][rstride] halves, TEMP_ALIGN-aligned */
+  uint16_t *chunk2;  /* the end pass's second buffer (the next chunk is read meanwhile) */
+  size_t rstride;    /* halves from one row's records to the next, in memory and in
+                        the file: W * rec rounded up to TEMP_ALIGN bytes */
+  bool direct;       /* the temporary file is written and read with O_DIRECT */
   int rows_done;
   /* eval */
   int E;

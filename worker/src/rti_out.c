@@ -58,8 +58,40 @@ typedef struct
   fct_webrti_writer_t *ww[2];
   stream_t st[MAX_STREAMS];
   int nst;
+  uint16_t *cur, *next; /* the chunk being written; the one being read */
   double t_th[64][4]; /* per thread: quantise, files, web (wall); CPU of all tasks */
 } out_t;
+
+/* Reads the temporary rows [y0, y0 + CHUNK_ROWS) (fewer at the bottom)
+ * into buf, then gives their disk blocks / pages back (the outputs' page
+ * cache reuses them).  y0 >= H: nothing. */
+static int
+read_chunk (fct_rti_fit_t *f, int y0, uint16_t *buf, fct_err_t *err)
+{
+  if (y0 >= f->H)
+    return 0;
+  double t0 = fct_rti_now ();
+  int n = f->H - y0 < CHUNK_ROWS ? f->H - y0 : CHUNK_ROWS;
+  size_t nbytes = (size_t)n * f->rstride * sizeof (uint16_t); /* a multiple of TEMP_ALIGN */
+  off_t off = (off_t)((size_t)y0 * f->rstride * sizeof (uint16_t));
+  size_t done = 0;
+  char *p = (char *)buf;
+  while (done < nbytes)
+    {
+      ssize_t r = pread (f->tfd, p + done, nbytes - done, off + (off_t)done);
+      if (r < 0 && errno == EINTR)
+        continue;
+      if (r <= 0)
+        return fct_err_errno (err, r < 0 ? errno : EIO,
+                              "%s: reading the RTI fit's temporary file failed", f->tmp_dir);
+      done += (size_t)r;
+    }
+#ifdef FALLOC_FL_PUNCH_HOLE
+  (void)fallocate (f->tfd, FALLOC_FL_PUNCH_HOLE | FALLOC_FL_KEEP_SIZE, off, (off_t)nbytes);
+#endif
+  f->t_temp_read += fct_rti_now () - t0; /* one reader at a time: no race */
+  return 0;
+}
 
 /* Rows [begin, end) of the chunk: halves to each output's bytes. */
 static int
@@ -71,7 +103,7 @@ quant_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
   const size_t W = (size_t)f->W, rec = (size_t)f->rec;
   for (size_t r = begin; r < end; r++)
     {
-      const uint16_t *row = f->chunk + r * W * rec;
+      const uint16_t *row = c->cur + r * f->rstride;
       for (size_t x0 = 0; x0 < W; x0 += TILE_X)
         {
           size_t nx = W - x0 < TILE_X ? W - x0 : TILE_X;
@@ -92,15 +124,22 @@ quant_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
   return 0;
 }
 
-/* Streams [begin, end): each writer (or web plane file) takes the chunk. */
+/* Items [begin, end): item 0 reads the next chunk into the other buffer,
+ * item j >= 1 feeds the chunk to stream j - 1 (a writer or web plane file). */
 static int
 stream_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
 {
   out_t *c = vctx;
   double c0 = fct_rti_cpu ();
-  for (size_t j = begin; j < end; j++)
+  for (size_t jj = begin; jj < end; jj++)
     {
-      const stream_t *s = &c->st[j];
+      if (jj == 0) /* the next chunk, into the other buffer */
+        {
+          if (read_chunk (c->f, c->y0 + CHUNK_ROWS, c->next, err) < 0)
+            return -1;
+          continue;
+        }
+      const stream_t *s = &c->st[jj - 1];
       double t0 = fct_rti_now ();
       const uint8_t *px = c->bytes[s->o];
       fct_rti_basis_t b = c->f->out_basis[s->o];
@@ -230,39 +269,19 @@ fct_rti_fit_write (fct_rti_fit_t *f, const char *out_dir, fct_err_t *err)
           snprintf (f->files[f->nfiles++], sizeof f->files[0], "%s/", isw ? "web-ptm" : "web-hsh");
         }
     }
+  /* chunk i is quantised from one buffer while chunk i + 1 is read into
+   * the other by the first task of chunk i's stream loop */
+  c->cur = f->chunk, c->next = f->chunk2;
+  if (read_chunk (f, 0, c->cur, err) < 0)
+    goto fail;
   for (int y0 = 0; y0 < f->H; y0 += CHUNK_ROWS)
     {
-      double t0 = fct_rti_now (), c0 = fct_rti_cpu ();
-      int n = f->H - y0 < CHUNK_ROWS ? f->H - y0 : CHUNK_ROWS;
-      size_t npx = (size_t)n * (size_t)f->W;
-      size_t nbytes = npx * (size_t)f->rec * sizeof (uint16_t);
-      off_t off = (off_t)((size_t)y0 * (size_t)f->W * (size_t)f->rec * sizeof (uint16_t));
-      size_t done = 0;
-      char *p = (char *)f->chunk;
-      while (done < nbytes)
-        {
-          ssize_t r = pread (f->tfd, p + done, nbytes - done, off + (off_t)done);
-          if (r < 0 && errno == EINTR)
-            continue;
-          if (r <= 0)
-            {
-              fct_err_errno (err, r < 0 ? errno : EIO,
-                             "reading the RTI fit's temporary file failed");
-              goto fail;
-            }
-          done += (size_t)r;
-        }
-#ifdef FALLOC_FL_PUNCH_HOLE
-      /* the chunk is consumed: give its pages back at once, so that the
-       * output files' page cache reuses them (fresh pages are expensive) */
-      (void)fallocate (f->tfd, FALLOC_FL_PUNCH_HOLE | FALLOC_FL_KEEP_SIZE, off, (off_t)nbytes);
-#endif
-      f->t_temp_read += fct_rti_now () - t0;
-      f->cpu_end += fct_rti_cpu () - c0;
-      c->y0 = y0, c->n = n;
-      if (fct_pool_for (pool, (size_t)n, 1, quant_task, c, err) < 0
-          || fct_pool_for (pool, (size_t)c->nst, 1, stream_task, c, err) < 0)
+      c->y0 = y0, c->n = f->H - y0 < CHUNK_ROWS ? f->H - y0 : CHUNK_ROWS;
+      if (fct_pool_for (pool, (size_t)c->n, 1, quant_task, c, err) < 0
+          || fct_pool_for (pool, (size_t)c->nst + 1, 1, stream_task, c, err) < 0)
         goto fail;
+      uint16_t *t = c->cur;
+      c->cur = c->next, c->next = t;
     }
   {
     close_t cl = { c, dir };
