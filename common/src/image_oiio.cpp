@@ -620,7 +620,28 @@ struct fct_image_writer
   int fd = -1;
   std::vector<float> srgb; /* fct_image_writer_set_srgb's table, empty if not asked */
   bool f16c = false;       /* the CPU converts float to half itself */
+  int sync_fd = -1;        /* a read-only fd on tmp for kick_writeback (OIIO formats) */
+  size_t unsynced = 0;     /* bytes written since the last kick */
 };
+
+/* Starts the kernel's write-back of what has been written so far, every
+ * SYNC_EVERY bytes, so that the fsync at close finds little left to do: a
+ * tile fit's maps are about 1 GB, below the kernel's dirty-page
+ * thresholds, and would otherwise all go to the disk at the closes, on the
+ * fit's critical path.  SYNC_FILE_RANGE_WRITE only queues the pages; best
+ * effort: the fsync at close is what reports errors. */
+constexpr size_t SYNC_EVERY = (size_t)16 << 20;
+
+static void
+kick_writeback (fct_image_writer *w, size_t bytes)
+{
+  w->unsynced += bytes;
+  int fd = w->png ? w->fd : w->sync_fd;
+  if (fd < 0 || w->unsynced < SYNC_EVERY)
+    return;
+  w->unsynced = 0;
+  (void)sync_file_range (fd, 0, 0, SYNC_FILE_RANGE_WRITE);
+}
 
 /* Linear -> sRGB for integer outputs, by a table on the float's bits:
  * SRGB_BINS bins per power of two from 2^-SRGB_EXP0 to 1 hold the exact
@@ -918,6 +939,7 @@ writer_open (const char *path, int width, int height, int channels,
       return fct_err_set (err, FCT_EIO, "%s: cannot create the image (%s)", w->tmp.c_str (),
                           m.c_str ());
     }
+  w->sync_fd = open (w->tmp.c_str (), O_RDONLY | O_CLOEXEC); /* -1: no early write-back */
   *writer = guard.release ();
   return 0;
 }
@@ -1044,6 +1066,7 @@ write_rows (fct_image_writer_t *w, int y0, int y1, const float *rows, fct_err_t 
               w->failed = true;
               return -1;
             }
+          kick_writeback (w, (size_t)(ye - y) * w->row_bytes);
           continue;
         }
       /* OIIO's messages lose the system's reason ("File output failed."):
@@ -1079,6 +1102,7 @@ write_rows (fct_image_writer_t *w, int y0, int y1, const float *rows, fct_err_t 
           return fct_err_set (err, FCT_EIO, "%s: cannot write rows %d..%d (%s)", w->tmp.c_str (), y,
                               ye - 1, m.c_str ());
         }
+      kick_writeback (w, (size_t)(ye - y) * w->row_bytes);
     }
   w->next_y = y1;
   return 0;
@@ -1231,6 +1255,8 @@ fct_image_writer_destroy (fct_image_writer_t **writer_p)
   fct_pngw_destroy (&w->png);
   if (w->fd >= 0)
     close (w->fd);
+  if (w->sync_fd >= 0)
+    close (w->sync_fd);
   if (!w->tmp.empty ())
     unlink (w->tmp.c_str ());
   delete w;

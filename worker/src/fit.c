@@ -122,6 +122,8 @@ typedef struct {
   double t_flat, t_read, t_fit, t_sink, t_write, t_flatten, t_total;
   double t_write_bg;      /* the writer thread's busy seconds */
   double t_write_bg_cpu;  /* and its CPU seconds */
+  double t_write_normals; /* normal.exr + normal.png, after the flattening */
+  double t_write_last;    /* then the wait for the writer thread's closes */
   int flatten;
 } fit_t;
 
@@ -916,10 +918,14 @@ write_normals (fit_t *F, fct_err_t *err)
     return -1;
   if (fct_pool_for (F->pool, 2, 1, normal_task, F, err) != 0)
     return -1;
+  double t1 = now ();
   if (writer_wait (F, err) != 0)
     return -1;
   writer_stop (F);
-  F->t_write += now () - t0;
+  double t2 = now ();
+  F->t_write_normals = t1 - t0;
+  F->t_write_last = t2 - t1;
+  F->t_write += t2 - t0;
   return 0;
 }
 
@@ -1065,6 +1071,8 @@ write_report (fit_t *F, const fct_ps_stats_t *st, fct_err_t *err)
   jw_kv_num (&w, "write", F->t_write);
   jw_kv_num (&w, "write_background", F->t_write_bg);
   jw_kv_num (&w, "write_background_cpu", F->t_write_bg_cpu);
+  jw_kv_num (&w, "write_normals", F->t_write_normals);
+  jw_kv_num (&w, "write_last_closes", F->t_write_last);
   jw_kv_num (&w, "total", F->t_total);
   fct_jw_object_end (&w);
 
