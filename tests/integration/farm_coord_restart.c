@@ -10,10 +10,15 @@
  * twice (the workers' JOB_ACK "stored" lines, and the journal's first
  * result wins), and both workers must have reconnected by themselves
  * (a second WELCOME in each log).  The checker does the accounting.
+ * While the coordinator is down a worker must wait, not spin: each uses
+ * under 80 ms of CPU in the 1.5 s outage (a worker whose loop polled
+ * with a zero timeout used 170 ms on a loaded machine, a waiting one
+ * 10 ms: the bound sits between them).
  * Bounded: 60 s. */
 #include <pthread.h>
 #include <stdio.h>
 #include <string.h>
+#include <unistd.h>
 
 #include "farm_common.h"
 
@@ -24,6 +29,25 @@ static fct_h_t h;
 static fct_checker_t ck;
 static char names[N1 + N2][64];
 static const char *jobs[N1 + N2];
+
+/* CPU seconds (user + system) of a running process, from /proc; -1 if unknown. */
+static double
+cpu_s (const fct_proc_t *p)
+{
+  char path[64], buf[1024];
+  snprintf (path, sizeof path, "/proc/%d/stat", (int)p->pid);
+  FILE *f = fopen (path, "r");
+  if (!f)
+    return -1;
+  size_t n = fread (buf, 1, sizeof buf - 1, f);
+  fclose (f);
+  buf[n] = 0;
+  const char *q = strrchr (buf, ')'); /* the command name may hold spaces */
+  unsigned long ut = 0, st = 0;
+  if (!q || sscanf (q + 2, "%*c %*d %*d %*d %*d %*d %*u %*u %*u %*u %*u %lu %lu", &ut, &st) != 2)
+    return -1;
+  return (double)(ut + st) / (double)sysconf (_SC_CLK_TCK);
+}
 
 /* Submits the second batch from a thread while the coordinator is down. */
 static void *
@@ -65,9 +89,21 @@ main (void)
     fct_h_fail (&h, "could not catch the farm mid-run (%zu of %d stored)", stored_before, N1);
   fct_h_kill9 (coord);
   fprintf (stderr, "coordinator killed with %zu of %d jobs stored\n", stored_before, N1);
+  double cpu0[2] = { cpu_s (w1), cpu_s (w2) };
   pthread_t t;
   pthread_create (&t, NULL, late_submitter, NULL);
   fct_h_sleep_ms (1500);
+  double cpu1[2] = { cpu_s (w1), cpu_s (w2) };
+  for (int i = 0; i < 2; i++)
+    {
+      fprintf (stderr, "worker-%d: %.3f s of CPU while the coordinator was down\n", i + 1,
+               cpu1[i] - cpu0[i]);
+      if (cpu0[i] < 0 || cpu1[i] < 0)
+        fct_h_fail (&h, "cannot read worker-%d's CPU time from /proc", i + 1);
+      if (cpu1[i] - cpu0[i] > 0.080)
+        fct_h_fail (&h, "worker-%d used %.3f s of CPU in a 1.5 s outage: it spins", i + 1,
+                    cpu1[i] - cpu0[i]);
+    }
   coord = farm_start_coordinator (&h, port, NULL);
   fprintf (stderr, "coordinator restarted\n");
   void *ok = NULL;

@@ -36,6 +36,7 @@
 #define BACKOFF_MIN_MS 1000
 #define BACKOFF_MAX_MS 32000
 #define RESEND_MS 10000
+#define SEND_RETRY_MS 20 /* after a send refused for want of a pipe */
 #define STOP_ACK_WAIT_MS 5000
 /* Stack of a job thread; fit work runs in the pool threads (facture/pool.h). */
 #define FCT_WD_JOB_STACK ((size_t)1 << 20)
@@ -74,6 +75,7 @@ typedef struct
   uint32_t hb_ms;
   int liveness;
   int64_t last_recv, last_send, last_hb;
+  int64_t retry_at; /* no send attempt before this (a refused send waits) */
   int backoff;
   wjob_t *jobs;
   int answered;
@@ -98,6 +100,7 @@ send_msg (loop_t *L, const fct_msg_t *m)
     {
       if (zmq_errno () != EAGAIN)
         fct_log (L->wd->log, FCT_LOG_WARN, "send %s: %s", fct_proto_cmd_name (m->cmd), err.msg);
+      L->retry_at = now_ms () + SEND_RETRY_MS;
       return false;
     }
   L->last_send = now_ms ();
@@ -772,6 +775,11 @@ fct_daemon_run (const fct_daemon_opts_t *opts, fct_err_t *err)
         next_hb = L->last_hb + L->hb_ms;
       if (L->ready_pending && next_hb > t + 20)
         next_hb = t + 20;
+      /* A send refused for want of a pipe is tried again in 20 ms, not at
+       * once: last_send then stays old and next_hb long past, and this loop
+       * spun at a zero poll timeout while the coordinator was away. */
+      if (next_hb < L->retry_at)
+        next_hb = L->retry_at;
       poll_once (L, (long)(next_hb - t > 0 ? next_hb - t : 0));
       t = now_ms ();
       if (L->sock && t - L->last_recv > (int64_t)L->liveness * L->hb_ms)
