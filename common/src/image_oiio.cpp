@@ -57,7 +57,13 @@
  * sees a partial file under the final name.  PNG is the exception to
  * "through OIIO": it goes through our own streaming encoder on zlib
  * (png_write.c), because libpng's adaptive filtering made a 16-bit map
- * cost seconds of CPU for a few percent of size (docs/image-io.md).  Integer outputs are clamped to
+ * cost seconds of CPU for a few percent of size (docs/image-io.md).
+ * Conversions before a write are ours and cheap: integer codes by a
+ * vectorisable round-to-even, sRGB by a table (fct_image_writer_set_srgb),
+ * half floats by F16C when the CPU has it (else OIIO's converter; the same
+ * nearest-even rule).  Every 16 MiB written, the kernel is asked to start
+ * writing the file back (kick_writeback), so that the fsync at close does
+ * not meet a whole tile's maps at once.  Integer outputs are clamped to
  * [0, 1] and rounded to nearest here (NaN -> 0) so that the result does not
  * depend on OIIO's conversion rules.
  */
