@@ -22,7 +22,8 @@
  * It prints each leg's best wall time and its CPU time (user + system of
  * this process), and the ratios stack / decode (the read stage's target is
  * <= 1.1).  The flat model is built once before timing (a capture's tiles
- * reuse it).  Exit 0 when it ran, 1 when something failed.
+ * reuse it) and the output planes are touched once before timing (the
+ * fit's strip buffers are reused from strip to strip).  Exit 0 when it ran, 1 when something failed.
  */
 #include <stdio.h>
 #include <stdlib.h>
@@ -175,6 +176,12 @@ main (int argc, char **argv)
   d.buf = calloc ((size_t) nt, sizeof *d.buf);
   if (!gain || !d.paths || !d.buf)
     goto fail;
+  /* First touch before timing: the fit pays it once, for its first strip
+   * (in huge pages, fit.c), not per strip; on this project's VM a fresh
+   * 480 MB costs ~2 s of CPU in page faults, which would swamp the legs. */
+  memset (rgb, 0, n * 3 * plane * sizeof (float));
+  memset (lum, 0, n * plane * sizeof (float));
+  memset (unsat, 0, n * plane);
   for (size_t k = 0; k < n * 3; k++)
     gain[k] = (float) (0.99 * 0.7 / fct_flat_mean (flat, k / 3, (int) (k % 3)));
   for (size_t k = 0; k < n; k++)
