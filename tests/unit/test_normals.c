@@ -265,12 +265,132 @@ test_exact_when_all_lit (void)
     }
 }
 
+
+/* The kernel's versions (baseline, AVX2, AVX-512) compute the same float
+ * operations in the same order: every product, the kept mask and the
+ * statistics must be identical (no tolerance), for far and per-pixel
+ * lights, on rows whose length is not a multiple of the 16-pixel block.
+ * A version this CPU lacks is skipped (fct_ps_new refuses it). */
+static void
+test_isa_identical (void)
+{
+  static row_t r;
+  static uint8_t used0[K * W];
+  const size_t n = W - 5; /* 91 pixels: five full blocks and a partial one */
+  float ref[6][3 * W], got[6][3 * W];
+  static uint8_t uref[K * W];
+  for (int pp = 0; pp < 2; pp++)
+    for (int y = 10; y < H; y += 17)
+      {
+        make_row (&r, y, SHADOWS | HIGHLIGHTS, lights);
+        memcpy (used0, r.used, sizeof used0);
+        fct_ps_stats_t sref;
+        int ran = 0;
+        for (int isa = FCT_PS_ISA_BASE; isa <= FCT_PS_ISA_V4; isa++)
+          {
+            fct_ps_params_t p;
+            fct_ps_params_default (&p);
+            p.isa = (fct_ps_isa_t) isa;
+            fct_ps_t *ps = NULL;
+            fct_err_t err;
+            fct_err_clear (&err);
+            if (fct_ps_new (K, lights, &p, &ps, &err) != 0)
+              {
+                CHECK (err.code == FCT_EINVAL && isa != FCT_PS_ISA_BASE);
+                continue;
+              }
+            float(*o)[3 * W] = isa == FCT_PS_ISA_BASE ? ref : got;
+            for (int j = 0; j < 6; j++)
+              for (int i = 0; i < 3 * W; i++)
+                o[j][i] = -7.f; /* past n must stay untouched */
+            memcpy (r.used, used0, sizeof used0);
+            fct_ps_stats_t st;
+            memset (&st, 0, sizeof st);
+            fct_ps_row_t in = { .n = n, .stride = W, .lum = r.lum, .rgb = r.rgb,
+                                .dirs = pp ? r.dirs : NULL, .used = r.used };
+            fct_ps_out_t out = { .normal = o[0], .albedo = o[1], .median = o[2],
+                                 .spec_res = o[3], .spec_max = o[4], .residual = o[5] };
+            fct_ps_fit_row (ps, &in, &out, &st, scratch);
+            fct_ps_destroy (&ps);
+            ran++;
+            if (isa == FCT_PS_ISA_BASE)
+              {
+                sref = st;
+                memcpy (uref, r.used, sizeof uref);
+                CHECK (o[0][3 * n] == -7.f && o[3][n] == -7.f);
+                continue;
+              }
+            CHECK_MSG (memcmp (ref, got, sizeof ref) == 0, "isa %d, row %d, per-pixel %d: maps differ",
+                       isa, y, pp);
+            CHECK_MSG (memcmp (uref, r.used, sizeof uref) == 0, "isa %d: kept masks differ", isa);
+            CHECK (st.pixels == sref.pixels && st.shadow == sref.shadow
+                   && st.highlight == sref.highlight && st.failed == sref.failed
+                   && st.sum_rms == sref.sum_rms
+                   && memcmp (st.hist, sref.hist, sizeof st.hist) == 0);
+          }
+        CHECK (ran >= 1);
+      }
+}
+
+static int
+cmp_float (const void *a, const void *b)
+{
+  float x = *(const float *) a, y = *(const float *) b;
+  return x < y ? -1 : x > y;
+}
+
+/* The median projection against a sort: the lower median m* (the 45th of
+ * 90 samples) <= median <= m* + mean / 512 per channel, the documented
+ * precision (10 bisection steps on [0, 2 mean]); 1e-6 of slack for the
+ * float rounding of the mean. */
+static void
+test_median (void)
+{
+  static row_t r;
+  fct_ps_params_t p;
+  fct_ps_params_default (&p);
+  fct_ps_t *ps = NULL;
+  fct_err_t err;
+  fct_err_clear (&err);
+  REQUIRE (fct_ps_new (K, lights, &p, &ps, &err) == 0);
+  double worst = 0;
+  for (int y = 0; y < H; y += 9)
+    {
+      make_row (&r, y, SHADOWS | HIGHLIGHTS, lights);
+      float med[3 * W];
+      fct_ps_stats_t st;
+      memset (&st, 0, sizeof st);
+      fct_ps_row_t in = { .n = W, .stride = W, .lum = r.lum, .rgb = r.rgb, .used = r.used };
+      fct_ps_out_t out = { .median = med };
+      fct_ps_fit_row (ps, &in, &out, &st, scratch);
+      for (int x = 0; x < W; x++)
+        for (int c = 0; c < 3; c++)
+          {
+            float v[K];
+            double mean = 0;
+            for (int k = 0; k < K; k++)
+              mean += v[k] = r.rgb[(k * 3 + c) * W + x];
+            mean /= K;
+            qsort (v, K, sizeof *v, cmp_float);
+            double exact = v[(K + 1) / 2 - 1], m = med[3 * x + c];
+            CHECK_MSG (m >= exact - 1e-6 && m <= exact + mean / 512 + 1e-6,
+                       "x %d c %d: median %g, sorted %g, mean %g", x, c, m, exact, mean);
+            double e = mean > 0 ? (m - exact) / mean : 0;
+            worst = e > worst ? e : worst;
+          }
+    }
+  fprintf (stderr, "median: worst (median - sorted) / mean %.2e (bound %.2e)\n", worst, 1.0 / 512);
+  fct_ps_destroy (&ps);
+}
+
 int
 main (void)
 {
   make_lights ();
   test_errors ();
   test_exact_when_all_lit ();
+  test_isa_identical ();
+  test_median ();
 
   /* Clean sphere with attached shadows: the robust fit gates the unlit
    * samples and is exact up to the gate's edge.  Bound: mean 0.05 deg,

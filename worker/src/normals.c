@@ -1,13 +1,21 @@
 /* normals.c: the per-pixel photometric-stereo kernel (see normals.h for the
- * method and its references).
+ * method and its references; the kernel's body is normals_kernel.h,
+ * included here once per instruction set).
  *
- * Cost model: for K lights the robust fit makes 1 + irls_iters + 1 passes
- * over the K luminance samples of a pixel (about 20 flops each), the median
- * 3 x 12 cheap passes; everything else is per pixel.  Every pass is a loop
- * over lights outside a loop over up to FCT_PS_CHUNK pixels, with the
- * chunk's accumulators in planar arrays, so the inner loops have unit stride
- * and no data-dependent branches: the compiler turns them into AVX2 code
- * (the hot function is cloned for x86-64-v3 and baseline, chosen at load).
+ * Cost model: for K lights the robust fit makes, over the K samples of a
+ * 16-pixel block, 1 copy pass (which also gathers the extremes and sums the
+ * trim and the median brackets need), TRIM_STEPS count passes, 1 least-
+ * squares pass, irls_iters x (1 residual pass + MAD_STEPS count passes + 1
+ * weighted pass), 1 final pass and MEDIAN_STEPS count passes for the three
+ * channels together: 61 passes for the defaults (the old kernel made 84:
+ * it ran the median's for each channel), each 2-20 vector instructions per
+ * light.  The block (16 x K x 9 floats) stays in L1, the
+ * accumulators in registers.  Measured with one thread on a synthetic
+ * 64 x 1632 strip (90 lights, AVX-512 version, machine loaded): 5.5-6.5 ns
+ * per sample, against 18-25 ns for the chunked kernel it replaced (256
+ * pixels per pass, whose 90 light rows, 4 KiB-aliased, fell out of L1 on
+ * every pass); about a third of it is the copy out of the strip, which comes
+ * from memory.
  *
  * Invariants: the kernel never reads outside [x0, x0 + n) of each light row;
  * it writes `used` only for those samples; a pixel whose 3x3 normal matrix is
@@ -34,7 +42,7 @@
 
 typedef void (*row_fn_t) (const fct_ps_t *ps, const fct_ps_row_t *row, const fct_ps_out_t *out,
                           fct_ps_stats_t *st, float *scratch);
-static row_fn_t pick_row_fn (void);
+static row_fn_t pick_row_fn (fct_ps_isa_t isa);
 
 struct fct_ps {
   size_t k;
@@ -58,6 +66,7 @@ fct_ps_params_default (fct_ps_params_t *p)
   p->sigma_floor = 0.002;
   p->sigma_rel = 0.01;
   p->spec_black = 0.8;
+  p->isa = FCT_PS_ISA_AUTO;
 }
 
 int
@@ -76,6 +85,11 @@ fct_ps_new (size_t lights, const fct_vec3_t *dirs, const fct_ps_params_t *params
     return fct_err_set (err, FCT_EINVAL, "photometric stereo: parameter out of range "
                         "(irls_iters 0..50, tukey_c > 0, sigma_floor > 0, cos_min in [0,1), "
                         "spec_black in [0,1))");
+  row_fn_t row_fn = pick_row_fn (params->isa);
+  if (!row_fn)
+    return fct_err_set (err, FCT_EINVAL, "photometric stereo: the requested instruction set "
+                        "(isa %d) is not available on this CPU or in this build; use "
+                        "FCT_PS_ISA_AUTO", (int) params->isa);
   double m[3][3] = { { 0 } };
   for (size_t j = 0; j < lights; j++)
     {
@@ -111,7 +125,7 @@ fct_ps_new (size_t lights, const fct_vec3_t *dirs, const fct_ps_params_t *params
   if (!ps)
     return fct_err_set (err, FCT_ENOMEM, "photometric stereo tables: out of memory");
   ps->k = lights;
-  ps->row_fn = pick_row_fn ();
+  ps->row_fn = row_fn;
   ps->p = *params;
   ps->lin_black = fct_srgb_to_linear ((float) params->spec_black);
   ps->dir = fct_alloc_array (lights * 3, sizeof (float), "light directions", err);
@@ -227,14 +241,19 @@ typedef struct {
 #pragma GCC pop_options
 #endif
 
+/* The kernel for isa, NULL when this CPU (or this build) lacks it. */
 static row_fn_t
-pick_row_fn (void)
+pick_row_fn (fct_ps_isa_t isa)
 {
 #ifdef HAVE_ISA_LEVELS
-  if (__builtin_cpu_supports ("x86-64-v4"))
-    return fit_row_v4;
-  if (__builtin_cpu_supports ("x86-64-v3"))
-    return fit_row_v3;
+  bool v4 = __builtin_cpu_supports ("x86-64-v4"), v3 = __builtin_cpu_supports ("x86-64-v3");
+  if (isa == FCT_PS_ISA_V4 || (isa == FCT_PS_ISA_AUTO && v4))
+    return v4 ? fit_row_v4 : NULL;
+  if (isa == FCT_PS_ISA_V3 || (isa == FCT_PS_ISA_AUTO && v3))
+    return v3 ? fit_row_v3 : NULL;
+#else
+  if (isa == FCT_PS_ISA_V4 || isa == FCT_PS_ISA_V3)
+    return NULL;
 #endif
   return fit_row_base;
 }

@@ -41,10 +41,19 @@
  * estimate of specular is the largest positive residual e = y - b.l over
  * the lit samples: what the Lambertian fit cannot explain.
  *
- * Layout: everything is planar with x innermost so the loops over pixels
- * vectorise (the kernel is built for AVX2+FMA and for baseline x86-64, picked
- * at run time).  A row is processed in chunks of FCT_PS_CHUNK pixels so the
- * chunk's accumulators stay in L1 and its 90 light rows in L2.
+ * Layout: the strip is planar with x innermost.  The kernel copies 16
+ * pixels x K lights at a time into the caller's scratch, contiguous (35 KB
+ * for 90 far lights: inside L1), and runs every pass over that block with
+ * 16-lane vectors, one per pixel quantity (AVX-512, AVX2 + FMA and baseline
+ * x86-64 versions, picked once per fct_ps_t by the CPU's features).  All
+ * three compute the same float operations in the same order, so their
+ * results are identical (the unit test checks it).
+ *
+ * Cost (K = 90, measured): about 80 passes over the block's samples, each
+ * a few instructions per 16 samples; the copy from the strip (16 bytes of
+ * RGB and Y plus a flag per sample, from memory: the strip is ~480 MB) is
+ * about a third of the time, and the MAD and median bisections with the
+ * IRLS accumulations most of the rest.  See normals.c for the figures.
  *
  * Thread rules: a fct_ps_t is immutable after fct_ps_new and may be shared
  * by any number of threads; each call of fct_ps_fit_row uses only its
@@ -65,10 +74,20 @@
 extern "C" {
 #endif
 
+/* Upper bound of fct_ps_scratch_floats in units of lights (a caller may
+ * size the scratch as lights x FCT_PS_CHUNK floats without asking). */
 #define FCT_PS_CHUNK 256
 /* Residual histogram: bins of FCT_PS_HIST_STEP in linear luminance. */
 #define FCT_PS_HIST_BINS 2048
 #define FCT_PS_HIST_STEP 1e-4
+
+/* Which version of the kernel runs (they give identical results). */
+typedef enum {
+  FCT_PS_ISA_AUTO = 0, /* the widest this CPU has (default) */
+  FCT_PS_ISA_BASE,     /* baseline x86-64 (SSE2), or portable C elsewhere */
+  FCT_PS_ISA_V3,       /* x86-64-v3: AVX2 + FMA */
+  FCT_PS_ISA_V4        /* x86-64-v4: AVX-512 */
+} fct_ps_isa_t;
 
 typedef struct {
   fct_fit_method_t method;
@@ -81,6 +100,7 @@ typedef struct {
   double sigma_floor;    /* absolute scale floor (linear); default 0.002 */
   double sigma_rel;      /* scale floor relative to rho; default 0.01 */
   double spec_black;     /* black point B of the published specular; default 0.8 */
+  fct_ps_isa_t isa;      /* default FCT_PS_ISA_AUTO; the others are for tests and benchmarks */
 } fct_ps_params_t;
 
 void fct_ps_params_default (fct_ps_params_t *p);
@@ -90,7 +110,8 @@ typedef struct fct_ps fct_ps_t;
 /* Precomputes the per-light tables for `lights` far-light unit directions
  * (copies its input).  Fails with FCT_EINVAL when lights < 3, when a
  * direction is not finite or not unit, or when the directions do not span
- * 3-D (then no pseudo-inverse exists).  Caller owns *ps; free with
+ * 3-D (then no pseudo-inverse exists), and when params->isa names a kernel
+ * this CPU cannot run.  Caller owns *ps; free with
  * fct_ps_destroy. */
 int fct_ps_new (size_t lights, const fct_vec3_t *dirs, const fct_ps_params_t *params,
                 fct_ps_t **ps, fct_err_t *err);
@@ -129,7 +150,8 @@ typedef struct {
   uint64_t hist[FCT_PS_HIST_BINS + 1];   /* per-pixel RMS residual; last bin: beyond */
 } fct_ps_stats_t;
 
-/* Floats of scratch that fct_ps_fit_row needs (lights x FCT_PS_CHUNK). */
+/* Floats of scratch that fct_ps_fit_row needs: 9 x 16 x lights + 16 (the
+ * packed block and its 64-byte alignment), at most lights x FCT_PS_CHUNK. */
 size_t fct_ps_scratch_floats (const fct_ps_t *ps);
 
 /* Fits one row.  scratch: fct_ps_scratch_floats floats owned by the calling
