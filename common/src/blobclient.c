@@ -189,11 +189,20 @@ struct fct_blobclient
   uint8_t *buf;         /* one chunk, only when the pool runs dry (allocated then) */
 };
 
-void
-fct_blob_tune_malloc (void)
+static void
+tune_malloc_once (void)
 {
   mallopt (M_MMAP_THRESHOLD, (int)(FCT_PROTO_CHUNK_MAX + (64u << 10)));
   mallopt (M_TRIM_THRESHOLD, (int)(2 * FCT_BLOB_WINDOW_DEFAULT));
+}
+
+void
+fct_blob_tune_malloc (void)
+{
+  /* Once per process: job threads open links concurrently, and mallopt
+   * writes glibc's parameters without a lock other threads' mallocs take. */
+  static pthread_once_t once = PTHREAD_ONCE_INIT;
+  pthread_once (&once, tune_malloc_once);
 }
 
 int

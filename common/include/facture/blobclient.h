@@ -114,7 +114,8 @@ extern "C"
    * docs/farm.md).  Sets M_MMAP_THRESHOLD just above the largest chunk
    * and M_TRIM_THRESHOLD to two default windows (32 MiB), which also turns
    * off glibc's moving thresholds.  Called by fct_blobclient_new and
-   * fct_blobstore_open; calling it again is harmless. */
+   * fct_blobstore_open; it acts once per process (pthread_once), so
+   * calling it again, from any thread, is harmless. */
   void fct_blob_tune_malloc (void);
 
   typedef struct fct_blobclient fct_blobclient_t;
