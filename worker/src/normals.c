@@ -177,66 +177,51 @@ fct_ps_destroy (fct_ps_t **ps_p)
  * 16 K floats of luminance, 16 K lane masks of `used`, 48 K floats of RGB
  * (and 48 K of per-pixel directions), 16 K residuals — 35 KB for 90 far
  * lights, inside L1 — and every pass then runs over the packed block with
- * its per-pixel accumulators in vector registers (one 16-lane vector per
- * pixel quantity: one zmm register in the x86-64-v4 clone, two ymm in v3).
+ * its per-pixel accumulators in vector registers (one B-lane vector per
+ * pixel quantity, B the lanes of one register: 16 floats in zmm for
+ * x86-64-v4, 8 in ymm for v3, 4 in xmm for the baseline; with vectors wider
+ * than the registers, GCC 12 split the masked comparisons into scalar code
+ * and the AVX2 version ran 5x slower than the old kernel).
  */
 
 /* Every function taking or returning a vector is inlined into the clones,
  * so no vector crosses a call and the ABI note does not apply. */
 #pragma GCC diagnostic ignored "-Wpsabi"
 
-#define B 16
-typedef float vf __attribute__ ((vector_size (B * sizeof (float))));
-typedef int32_t vi __attribute__ ((vector_size (B * sizeof (int32_t))));
-typedef uint8_t vu8 __attribute__ ((vector_size (B)));
-
 #define ALWAYS_INLINE static inline __attribute__ ((always_inline))
 
-/* Normal equations of B pixels: A = sum w l l^T, r = sum w y l. */
-typedef struct {
-  vf a00, a01, a02, a11, a12, a22, r0, r1, r2;
-} nacc_t;
-
-/* The packed block in the scratch (64-byte aligned), K vectors each. */
-typedef struct {
-  vf *lum;  /* [k] */
-  vi *used; /* [k] lane mask: the sample is usable (in), kept (out) */
-  vf *rgb;  /* [c * K + k] */
-  vf *e;    /* [k] |residual| of the lit samples, FLT_MAX elsewhere */
-  vf *dir;  /* [3 * k + a], per-pixel directions only */
-} blk_t;
-
-/* Per-pixel extremes and sums over the lights, gathered by the packing:
- * luminance min and max (trimmed fit), RGB min, max and sum (median). */
-typedef struct {
-  vf ylo, yhi, clo[3], chi[3], csum[3];
-} pstat_t;
-
 /* Floats of the packed block: lum, used, e (K vectors each), rgb and dir
- * (3 K each), plus the alignment slack. */
-#define BLOCK_FLOATS(K) ((size_t) (K) * 9 * B + B)
+ * (3 K each), plus the alignment slack, for the widest block (B_MAX). */
+#define B_MAX 16
+#define BLOCK_FLOATS(K) ((size_t) (K) * 9 * B_MAX + B_MAX)
 
 
 /* The kernel for each instruction set (see normals_kernel.h for why it is
- * included rather than cloned): x86-64-v4 (AVX-512: the vector type is one
- * zmm register), v3 (AVX2 + FMA: two ymm), baseline (SSE2: four xmm).  The
+ * included rather than cloned): x86-64-v4 (AVX-512, 16-pixel blocks), v3
+ * (AVX2 + FMA, 8 pixels), baseline (SSE2, 4 pixels).  The
  * ifunc resolver that target_clones needs cannot run under the sanitizer
  * runtimes; this plain dispatch can, so sanitizer builds test the same code. */
 #define KNAME(n) n##_base
+#define B 4
 #include "normals_kernel.h"
+#undef B
 #undef KNAME
 #if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
 #define HAVE_ISA_LEVELS 1
 #pragma GCC push_options
 #pragma GCC target("arch=x86-64-v3")
 #define KNAME(n) n##_v3
+#define B 8
 #include "normals_kernel.h"
+#undef B
 #undef KNAME
 #pragma GCC pop_options
 #pragma GCC push_options
 #pragma GCC target("arch=x86-64-v4")
 #define KNAME(n) n##_v4
+#define B 16
 #include "normals_kernel.h"
+#undef B
 #undef KNAME
 #pragma GCC pop_options
 #endif

@@ -9,8 +9,14 @@
  * scalar compares in the hot loops).  Defined after `#pragma GCC target`,
  * every helper is compiled for the instruction set of the kernel that
  * inlines it.  Before including, normals.c defines KNAME (name) to give
- * each copy its own names; the types (vf, vi, nacc_t, blk_t) are shared.
+ * each copy its own names, and B, the lanes of one vector register.
  */
+#define vf KNAME (vf)
+#define vi KNAME (vi)
+#define vu8 KNAME (vu8)
+#define nacc_t KNAME (nacc_t)
+#define blk_t KNAME (blk_t)
+#define pstat_t KNAME (pstat_t)
 #define vsel KNAME (vsel)
 #define vsplat KNAME (vsplat)
 #define visplat KNAME (visplat)
@@ -27,6 +33,31 @@
 #define fit_row KNAME (fit_row)
 #define count_le KNAME (count_le)
 
+
+typedef float vf __attribute__ ((vector_size (B * sizeof (float))));
+typedef int32_t vi __attribute__ ((vector_size (B * sizeof (int32_t))));
+typedef uint8_t vu8 __attribute__ ((vector_size (B)));
+
+/* Normal equations of B pixels: A = sum w l l^T, r = sum w y l. */
+typedef struct {
+  vf a00, a01, a02, a11, a12, a22, r0, r1, r2;
+} nacc_t;
+
+/* The packed block in the scratch (64-byte aligned), K vectors each. */
+typedef struct {
+  vf *lum;  /* [k] */
+  vi *used; /* [k] lane mask: the sample is usable (in), kept (out) */
+  vf *rgb;  /* [c * K + k] */
+  vf *e;    /* [k] |residual| of the lit samples, FLT_MAX elsewhere */
+  vf *dir;  /* [3 * k + a], per-pixel directions only */
+} blk_t;
+
+/* Per-pixel extremes and sums over the lights, gathered by the packing:
+ * luminance min and max (trimmed fit), RGB min, max and sum (median). */
+typedef struct {
+  vf ylo, yhi, clo[3], chi[3], csum[3];
+} pstat_t;
+
 /* Lane-wise a where m, else b (m: all ones or zero per lane). */
 ALWAYS_INLINE vf
 vsel (vi m, vf a, vf b)
@@ -38,8 +69,15 @@ ALWAYS_INLINE vf
 vsplat (float x)
 {
   /* Not (vf) {} + x: that is an addition GCC must keep (-0 + 0 is +0). */
-  _Static_assert (B == 16, "vsplat spells out 16 lanes");
+#if B == 16
   return (vf) { x, x, x, x, x, x, x, x, x, x, x, x, x, x, x, x };
+#elif B == 8
+  return (vf) { x, x, x, x, x, x, x, x };
+#elif B == 4
+  return (vf) { x, x, x, x };
+#else
+#error "vsplat: B must be 4, 8 or 16"
+#endif
 }
 
 ALWAYS_INLINE vi
@@ -608,3 +646,9 @@ fit_row (const fct_ps_t *ps, const fct_ps_row_t *row, const fct_ps_out_t *out, f
 #undef kernel
 #undef fit_row
 #undef count_le
+#undef vf
+#undef vi
+#undef vu8
+#undef nacc_t
+#undef blk_t
+#undef pstat_t
