@@ -36,3 +36,11 @@ target_link_libraries(stack_read PRIVATE fct_worker fct_common)
 add_executable(rti_speed rti_speed.c)
 target_link_libraries(rti_speed PRIVATE fct_common)
 add_dependencies(rti_speed facture)
+
+# ps_kernel (kernel): the photometric-stereo kernel's versions (baseline,
+# AVX2, AVX-512) side by side on a synthetic strip, against a read floor;
+# checks that their outputs are identical.  A tiny smoke run under `slow`.
+add_executable(ps_kernel ps_kernel.c)
+target_link_libraries(ps_kernel PRIVATE fct_worker fct_common m)
+fct_add_test(NAME bench.ps_kernel_smoke LABELS slow
+  COMMAND ps_kernel --rows 3 --width 101 --repeat 1 TIMEOUT 60)
