@@ -91,6 +91,7 @@
 
 #include "facture/alloc.h"
 #include "facture/color.h"
+#include "facture/cpu.h"
 #include "facture/fs.h"
 #include "png_write.h"
 
@@ -734,7 +735,7 @@ half_f16c (const float *src, uint16_t *dst, size_t n)
 static bool
 have_f16c ()
 {
-  return __builtin_cpu_supports ("avx") && __builtin_cpu_supports ("f16c");
+  return fct_cpu_has_f16c ();
 }
 #else
 static void

@@ -29,6 +29,7 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "facture/cpu.h"
 #include "rti_fit_internal.h"
 
 #if defined(__x86_64__) && defined(__GNUC__)
@@ -293,7 +294,7 @@ fct_rti_kernels_pick (fct_rti_fit_t *f)
 #if RTI_X86
   __builtin_cpu_init ();
   if (!generic && __builtin_cpu_supports ("avx2") && __builtin_cpu_supports ("fma")
-      && __builtin_cpu_supports ("f16c"))
+      && fct_cpu_has_f16c ())
     {
       f->simd = true;
       f->acc = acc_avx2, f->store = store_avx2, f->quant = quant_avx2;
