@@ -737,22 +737,8 @@ get (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_t size, const 
           if (sink->mem)
             memcpy (sink->mem + got, m.data, m.data_len);
           else
-            {
-              size_t w = 0;
-              const uint8_t *src = m.data;
-              while (w < m.data_len && rc == 0)
-                {
-                  size_t piece = m.data_len - w < FCT_BLOB_WRITE_PIECE ? m.data_len - w
-                                                                       : FCT_BLOB_WRITE_PIECE;
-                  ssize_t r = pwrite (sink->fd, src + w, piece, (off_t)(got + w));
-                  if (r < 0 && errno == EINTR)
-                    continue;
-                  if (r < 0)
-                    rc = fct_err_errno (err, errno, "%s: write", sink->what);
-                  else
-                    w += (size_t)r;
-                }
-            }
+            rc = fct_write_full (sink->fd, m.data, m.data_len, (long long)got,
+                                 FCT_BLOB_WRITE_PIECE, sink->what, err);
           if (rc == 0 && fct_sha256_update (h, m.data, m.data_len, err) != 0)
             rc = -1;
           got += m.data_len;

@@ -461,3 +461,25 @@ fct_write_file (const char *path, const void *data, size_t len, fct_err_t *err)
   fsync_parent (path);
   return 0;
 }
+
+int
+fct_write_full (int fd, const void *p, size_t n, long long off, size_t piece, const char *what,
+                fct_err_t *err)
+{
+  const unsigned char *b = p;
+  size_t done = 0;
+  while (done < n)
+    {
+      size_t len = n - done;
+      if (piece > 0 && len > piece)
+        len = piece;
+      ssize_t w = off < 0 ? write (fd, b + done, len)
+                          : pwrite (fd, b + done, len, (off_t)(off + (long long)done));
+      if (w < 0 && errno == EINTR)
+        continue;
+      if (w <= 0)
+        return fct_err_errno (err, w < 0 ? errno : ENOSPC, "%s: write failed", what);
+      done += (size_t)w;
+    }
+  return 0;
+}

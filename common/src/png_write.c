@@ -38,6 +38,7 @@
 #include <zlib.h>
 
 #include "facture/alloc.h"
+#include "facture/fs.h"
 
 #define IDAT_MAX ((size_t) 1 << 20) /* bytes of zlib data per IDAT chunk */
 #define BATCH_BYTES ((size_t) 1 << 20) /* filtered rows handed to deflate at once */
@@ -71,18 +72,10 @@ put32 (unsigned char *p, uint32_t v)
 static int
 write_all (fct_pngw_t *e, const unsigned char *p, size_t n, fct_err_t *err)
 {
-  while (n > 0)
+  if (fct_write_full (e->fd, p, n, -1, 0, e->name, err) != 0)
     {
-      ssize_t k = write (e->fd, p, n);
-      if (k < 0 && errno == EINTR)
-        continue;
-      if (k <= 0)
-        {
-          e->failed = true;
-          return fct_err_errno (err, k < 0 ? errno : EIO, "%s: cannot write the PNG", e->name);
-        }
-      p += k;
-      n -= (size_t) k;
+      e->failed = true;
+      return -1;
     }
   return 0;
 }

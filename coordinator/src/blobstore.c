@@ -581,13 +581,7 @@ store_stream (fct_blobstore_t *bs, int fd_in, const void *data, size_t len, cons
       if (n == 0)
         break;
       fct_sha256_update (ctx, p, (size_t)n, NULL);
-      for (ssize_t w = 0; !rc && w < n; w += FCT_BLOB_WRITE_PIECE)
-        {
-          size_t piece
-              = (size_t)(n - w) < FCT_BLOB_WRITE_PIECE ? (size_t)(n - w) : FCT_BLOB_WRITE_PIECE;
-          if (write (fd, p + w, piece) != (ssize_t)piece)
-            rc = fct_err_errno (err, errno, "%s: write failed", tmp);
-        }
+      rc = fct_write_full (fd, p, (size_t)n, -1, FCT_BLOB_WRITE_PIECE, tmp, err);
     }
   if (!rc && fsync (fd) != 0)
     rc = fct_err_errno (err, errno, "%s: fsync failed", tmp);

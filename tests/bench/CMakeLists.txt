@@ -14,8 +14,8 @@ add_dependencies(fit_tile facture)
 fct_add_test(NAME bench.fit_tile_smoke LABELS slow
   COMMAND fit_tile --size 160x107 TIMEOUT 120)
 
-# write_maps (write): the CPU of writing a fit's eleven maps with the last
-# session's settings (EXR PIZ, libpng level 3) against the fit's current
+# write_maps: the CPU of writing a fit's eleven maps with the settings of
+# ff0a18c (EXR PIZ, libpng level 3) against the fit's current
 # ones, side by side; a small smoke run under `slow` keeps it working.
 pkg_check_modules(PNG REQUIRED IMPORTED_TARGET libpng)
 add_executable(write_maps write_maps.c)
@@ -23,13 +23,13 @@ target_link_libraries(write_maps PRIVATE fct_common PkgConfig::PNG m)
 fct_add_test(NAME bench.write_maps_smoke LABELS slow
   COMMAND write_maps --size 200x150 TIMEOUT 60)
 
-# stack_read (read): the fit's read stage (fct_stack_read with flat-field,
+# stack_read: the fit's read stage (fct_stack_read with flat-field,
 # luminance, saturation) against 8-bit decoding of the same JPEGs, side by
 # side: stack_read --capture /tmp/mid (a few seconds) or a full-size capture.
 add_executable(stack_read stack_read.c)
 target_link_libraries(stack_read PRIVATE fct_worker fct_common)
 
-# rti_speed (rti): the RTI sink's seconds of `facture rti` for a baseline
+# rti_speed: the RTI sink's seconds of `facture rti` for a baseline
 # (--baseline FACTURE, or this build's portable kernels) against this
 # build, alternating, with a byte comparison of the files:
 #   rti_speed --capture /tmp/mid [--baseline build/bin/facture]
@@ -37,7 +37,7 @@ add_executable(rti_speed rti_speed.c)
 target_link_libraries(rti_speed PRIVATE fct_common)
 add_dependencies(rti_speed facture)
 
-# ps_kernel (kernel): the photometric-stereo kernel's versions (baseline,
+# ps_kernel: the photometric-stereo kernel's versions (baseline,
 # AVX2, AVX-512) side by side on a synthetic strip, against a read floor;
 # checks that their outputs are identical.  A tiny smoke run under `slow`.
 add_executable(ps_kernel ps_kernel.c)

@@ -8,7 +8,7 @@
  *       two (target >= 1.8x on 2 cores).
  * Not a ctest test: run it by hand, on an otherwise idle machine:
  *   FCT_BIN=build/bin build/bin/bench_farm [--jobs N] [--slots S] [--mb M] [--rounds R]
- *                                          [--only a|b|c]
+ *                                          [--tile-size WxH] [--lights K] [--only a|b|c]
  * (--only b: the blob legs alone, R rounds of them, default 5.)
  * It prints each figure and its target; the exit status is 0 whatever the
  * figures (they depend on the machine).
@@ -17,9 +17,8 @@
  * SUBMITs in flight so the coordinator's group commit is what limits the
  * submission, not round trips), then the clock runs from the workers'
  * start until STATUS reports every job done.  That clock includes each
- * worker's process start (about 0.4 s of CPU, mostly the dynamic loader
- * on the ~260 libraries OpenImageIO pulls in), which is why the figure
- * falls with more workers on 2 cores.  A second set of runs starts the
+ * worker's process start (about 15 ms of CPU since OpenImageIO is loaded
+ * on the first image call, not at start: 0.4 s before).  A second set of runs starts the
  * workers first, waits until STATUS lists them all, then submits and times
  * from the first SUBMIT: lease -> RESULT -> durable commit -> JOB_ACK, the
  * steady state of a farm (there submission, at 64 in flight, can itself be
@@ -34,7 +33,13 @@
  * of the per-round ratios, with their range (the cores are shared, so a
  * single pair of runs can be off by 2x either way).
  * (c) Inputs are uploaded before the clock starts; the clock runs from the
- * workers' start to the last tile done, blob fetches included.
+ * workers' start to the last tile done, blob fetches included.  Tiles of
+ * 1224x816 x 90 lights by default (--tile-size, --lights): a sixteenth of
+ * a full tile's area.  Each worker pays a fixed ~1.2 s on its first tile
+ * (loading OpenImageIO, building the painting's flat-field model from the
+ * 90 flats), so tiles much smaller than that measure this fixed cost, not
+ * the farm's scaling: 640x427 x 45 gave 1.2x once the fit took 0.26 s a
+ * tile.
  */
 #include <arpa/inet.h>
 #include <fcntl.h>
@@ -442,7 +447,7 @@ painting_run (fct_h_t *h, const char *cap, int workers)
 }
 
 static void
-bench_painting (fct_h_t *h)
+bench_painting (fct_h_t *h, const char *size, const char *lights)
 {
   static char cap[1024];
   snprintf (cap, sizeof cap, "%s", fct_h_path (h, "capture8"));
@@ -452,9 +457,9 @@ bench_painting (fct_h_t *h)
                     "--tiles",
                     "4x2",
                     "--tile-size",
-                    "640x427",
+                    (char *)size,
                     "--lights",
-                    "45",
+                    (char *)lights,
                     "--seed",
                     "5",
                     "--quiet",
@@ -464,7 +469,7 @@ bench_painting (fct_h_t *h)
   if (fct_h_run (h, "synth", sargv, 600000) != 0)
     fct_h_fail (h, "facture synth failed");
   double one = painting_run (h, cap, 1), two = painting_run (h, cap, 2);
-  printf ("(c) 8 tiles of 640x427 x 45 lights, single-threaded workers (target >= 1.8x)\n");
+  printf ("(c) 8 tiles of %s x %s lights, single-threaded workers (target >= 1.8x)\n", size, lights);
   printf ("    1 worker: %.2f s   2 workers: %.2f s   speed-up %.2fx\n", one, two, one / two);
   fflush (stdout);
 }
@@ -474,7 +479,7 @@ main (int argc, char **argv)
 {
   long jobs = 2000;
   size_t mb = 256;
-  const char *only = NULL, *slots = "32";
+  const char *only = NULL, *slots = "32", *tile_size = "1224x816", *lights = "90";
   int rounds = 5;
   for (int i = 1; i + 1 < argc; i += 2)
     {
@@ -488,6 +493,10 @@ main (int argc, char **argv)
         only = argv[i + 1];
       else if (!strcmp (argv[i], "--rounds"))
         rounds = atoi (argv[i + 1]);
+      else if (!strcmp (argv[i], "--tile-size"))
+        tile_size = argv[i + 1];
+      else if (!strcmp (argv[i], "--lights"))
+        lights = argv[i + 1];
     }
   fct_h_t h;
   fct_h_init (&h, "bench-farm");
@@ -496,7 +505,7 @@ main (int argc, char **argv)
   if (!only || strchr (only, 'b'))
     bench_blob (&h, mb > 0 ? mb : 256, rounds > 0 ? rounds : 5);
   if (!only || strchr (only, 'c'))
-    bench_painting (&h);
+    bench_painting (&h, tile_size, lights);
   fct_h_cleanup (&h);
   return 0;
 }

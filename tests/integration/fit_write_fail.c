@@ -91,13 +91,14 @@ main (void)
   CHECK_MSG (strstr (log, "normal_raw.exr") || strstr (log, "albedo") || strstr (log, "residual")
                  || strstr (log, "specular"),
              "limited fit: the message names no map:\n%s", log);
-  CHECK_MSG (strstr (log, "File too large") || strstr (log, "EFBIG") || strstr (log, "too large"),
+  CHECK_MSG (strstr (log, "File too large") || strstr (log, "EFBIG"),
              "limited fit: the message does not say why:\n%s", log);
   snprintf (rp, sizeof rp, "%s/report.json", out);
   CHECK_MSG (!fit_exists (rp), "limited fit: report.json left in %s", out);
-  static const char *const maps[] = { "normal.exr", "normal.png", "normal_raw.exr",
-                                      "albedo.exr", "albedo.png", "specular.exr",
-                                      "residual.exr" };
+  static const char *const maps[]
+      = { "normal.exr",   "normal.png",       "normal_raw.exr",   "albedo.exr",
+          "albedo.png",   "albedo_median.png", "specular.exr",     "specular.png",
+          "specular_max.exr", "specular_max.png", "residual.exr" };
   for (size_t i = 0; i < sizeof maps / sizeof maps[0]; i++)
     {
       char p[1200];

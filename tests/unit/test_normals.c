@@ -329,6 +329,12 @@ test_isa_identical (void)
                    && memcmp (st.hist, sref.hist, sizeof st.hist) == 0);
           }
         CHECK (ran >= 1);
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
+        /* GCC builds compile the AVX2 version: on such a CPU at least two
+         * versions must have run, or nothing was compared. */
+        if (__builtin_cpu_supports ("avx2") && __builtin_cpu_supports ("fma"))
+          CHECK_MSG (ran >= 2, "only %d kernel version(s) ran: nothing compared", ran);
+#endif
       }
 }
 

@@ -3,13 +3,13 @@
  * included here once per instruction set).
  *
  * Cost model: for K lights the robust fit makes, over the K samples of a
- * 16-pixel block, 1 copy pass (which also gathers the extremes and sums the
+ * block of pixels (one vector register wide: 16, 8 or 4), 1 copy pass (which also gathers the extremes and sums the
  * trim and the median brackets need), TRIM_STEPS count passes, 1 least-
  * squares pass, irls_iters x (1 residual pass + MAD_STEPS count passes + 1
  * weighted pass), 1 final pass and MEDIAN_STEPS count passes for the three
  * channels together: 61 passes for the defaults (the old kernel made 84:
  * it ran the median's for each channel), each 2-20 vector instructions per
- * light.  The block (16 x K x 9 floats) stays in L1, the
+ * light.  The block (width x K x 9 floats) stays in L1, the
  * accumulators in registers.  Measured with one thread on a synthetic
  * 64 x 1632 strip (90 lights, AVX-512 version, machine loaded): 5.5-6.5 ns
  * per sample, against 18-25 ns for the chunked kernel it replaced (256

@@ -372,7 +372,7 @@ sink_begin (void *ctx, int width, int height, size_t lights, const fct_vec3_t *f
       unlink (tmpl); /* anonymous: gone with the process, even after a crash */
       /* FCT_RTI_TEMP=direct: O_DIRECT where the file system takes it (the
        * records go to the disk and back without page cache, whose fresh
-       * pages are expensive on VMs).  Not the default: on the team's shared
+       * pages are expensive on VMs).  Not the default: on a shared
        * disk the synchronous writes waited 1.5 s per 129 MB (/tmp/mid)
        * for no CPU saved (0.56 vs 0.52 CPU-s); docs/rti.md */
       const char *tm = getenv ("FCT_RTI_TEMP");

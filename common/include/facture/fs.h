@@ -49,6 +49,13 @@ extern "C"
   /* Writes len bytes to path through "path.tmp" + fsync + rename. */
   int fct_write_file (const char *path, const void *data, size_t len, fct_err_t *err);
 
+  /* Writes all n bytes of p to fd: at offset off (pwrite), or at the file
+   * position when off < 0; in calls of at most piece bytes (0: no limit),
+   * going on after short writes and EINTR.  A call that writes nothing is
+   * ENOSPC.  The message names `what` (the file). */
+  int fct_write_full (int fd, const void *p, size_t n, long long off, size_t piece,
+                      const char *what, fct_err_t *err);
+
 #ifdef __cplusplus
 }
 #endif
