@@ -31,24 +31,17 @@
 #include <time.h>
 #include <unistd.h>
 
+#include "bench.h"
 #include "facture/alloc.h"
 #include "facture/fs.h"
 #include "facture/image.h"
 #include "facture/pool.h"
 
-static double
-now (void)
-{
-  struct timespec ts;
-  clock_gettime (CLOCK_MONOTONIC, &ts);
-  return ts.tv_sec + ts.tv_nsec * 1e-9;
-}
-
 /* Runs argv, waits; *secs wall time, *rss_kb peak RSS of the child. */
 static int
 run (char *const argv[], double *secs, long *rss_kb)
 {
-  double t0 = now ();
+  double t0 = fct_bench_clock (CLOCK_MONOTONIC);
   pid_t pid = fork ();
   if (pid < 0)
     return -1;
@@ -63,7 +56,7 @@ run (char *const argv[], double *secs, long *rss_kb)
   memset (&ru, 0, sizeof ru);
   if (wait4 (pid, &st, 0, &ru) < 0)
     return -1;
-  *secs = now () - t0;
+  *secs = fct_bench_clock (CLOCK_MONOTONIC) - t0;
   if (rss_kb)
     *rss_kb = ru.ru_maxrss;
   return WIFEXITED (st) ? WEXITSTATUS (st) : -1;
@@ -158,23 +151,9 @@ main (int argc, char **argv)
       fprintf (stderr, "fit_tile: --size %dx%d is outside 16..20000\n", w, h);
       return 2;
     }
-  const char *bin = getenv ("FCT_BIN");
   char facture[1100];
-  if (bin)
-    snprintf (facture, sizeof facture, "%s/facture", bin);
-  else
-    {
-      /* Beside this program (build/bin). */
-      char self[1024];
-      ssize_t n = readlink ("/proc/self/exe", self, sizeof self - 1);
-      if (n <= 0)
-        return 1;
-      self[n] = '\0';
-      char *slash = strrchr (self, '/');
-      if (slash)
-        *slash = '\0';
-      snprintf (facture, sizeof facture, "%s/facture", self);
-    }
+  if (fct_bench_sibling (facture, sizeof facture, "facture") != 0)
+    return 1;
   if (!dir[0])
     {
       snprintf (dir, sizeof dir, "/tmp/fct-bench-XXXXXX");
@@ -242,9 +221,9 @@ main (int argc, char **argv)
     for (int t = 0; ok && t < nt; t++)
       ok = (d.buf[t] = fct_alloc_array ((size_t) d.rows * w * 3, 1, "decode buffer", &err))
            != NULL;
-    double t0 = now ();
+    double t0 = fct_bench_clock (CLOCK_MONOTONIC);
     ok = ok && fct_pool_for (pool, count, 1, decode_task, &d, &err) == 0;
-    t_dec = now () - t0;
+    t_dec = fct_bench_clock (CLOCK_MONOTONIC) - t0;
     for (size_t k = 0; d.paths && k < count; k++)
       free (d.paths[k]);
     for (int t = 0; d.buf && t < nt; t++)

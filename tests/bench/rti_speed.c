@@ -32,24 +32,17 @@
 #include <time.h>
 #include <unistd.h>
 
+#include "bench.h"
 #include "facture/fs.h"
 #include "facture/json.h"
 
 #define MAX_REPS 9
 
-static double
-now (void)
-{
-  struct timespec ts;
-  clock_gettime (CLOCK_MONOTONIC, &ts);
-  return ts.tv_sec + ts.tv_nsec * 1e-9;
-}
-
 /* Runs argv (with FCT_RTI_KERNEL=generic when generic), waits; wall time. */
 static int
 run (char *const argv[], bool generic, double *secs)
 {
-  double t0 = now ();
+  double t0 = fct_bench_clock (CLOCK_MONOTONIC);
   pid_t pid = fork ();
   if (pid < 0)
     return -1;
@@ -66,7 +59,7 @@ run (char *const argv[], bool generic, double *secs)
   int st = 0;
   if (waitpid (pid, &st, 0) < 0)
     return -1;
-  *secs = now () - t0;
+  *secs = fct_bench_clock (CLOCK_MONOTONIC) - t0;
   return WIFEXITED (st) ? WEXITSTATUS (st) : -1;
 }
 
@@ -201,21 +194,8 @@ main (int argc, char **argv)
       return 2;
     }
   char facture[1100];
-  const char *bin = getenv ("FCT_BIN");
-  if (bin)
-    snprintf (facture, sizeof facture, "%s/facture", bin);
-  else
-    {
-      char self[1024];
-      ssize_t n = readlink ("/proc/self/exe", self, sizeof self - 1);
-      if (n <= 0)
-        return 1;
-      self[n] = '\0';
-      char *slash = strrchr (self, '/');
-      if (slash)
-        *slash = '\0';
-      snprintf (facture, sizeof facture, "%s/facture", self);
-    }
+  if (fct_bench_sibling (facture, sizeof facture, "facture") != 0)
+    return 1;
   char dir[64] = "/tmp/fct-rti-speed-XXXXXX";
   if (!mkdtemp (dir))
     return 1;

@@ -31,20 +31,13 @@
 #include <sys/resource.h>
 #include <time.h>
 
+#include "bench.h"
 #include "facture/alloc.h"
 #include "facture/flatfield.h"
 #include "facture/fs.h"
 #include "facture/image.h"
 #include "facture/pool.h"
 #include "facture/stack.h"
-
-static double
-now (void)
-{
-  struct timespec ts;
-  clock_gettime (CLOCK_MONOTONIC, &ts);
-  return ts.tv_sec + ts.tv_nsec * 1e-9;
-}
 
 static double
 cpu_now (void)
@@ -200,7 +193,7 @@ main (int argc, char **argv)
       {
         if ((leg == 2 && !with_float) || (leg == 3 && !with_strips))
           continue;
-        double t0 = now (), c0 = cpu_now ();
+        double t0 = fct_bench_clock (CLOCK_MONOTONIC), c0 = cpu_now ();
         if (leg == 1)
           {
             if (fct_stack_open (tile, names, n, FCT_INPUT_AUTO, &st, &err) != 0)
@@ -237,7 +230,7 @@ main (int argc, char **argv)
             if (fct_pool_for (pool, n, 1, decode_task, &d, &err) != 0)
               goto fail;
           }
-        double t = now () - t0, c = cpu_now () - c0;
+        double t = fct_bench_clock (CLOCK_MONOTONIC) - t0, c = cpu_now () - c0;
         static const char *const what[4] = { "decode (8-bit codes)", "stack read (fit's read stage)",
                                              "decode (float rows)", "decode (8-bit, by strips)" };
         printf ("  %-30s %7.2f s wall, %7.2f s CPU\n", what[leg], t, c);

@@ -36,6 +36,7 @@
 #include <time.h>
 #include <unistd.h>
 
+#include "bench.h"
 #include "facture/alloc.h"
 #include "facture/color.h"
 #include "facture/fs.h"
@@ -69,22 +70,6 @@ static const map_t MAPS[] = {
 };
 #define NMAPS (sizeof MAPS / sizeof MAPS[0])
 #define STRIP 64 /* rows per write call, as the fit's strips */
-
-static double
-cpu_now (void)
-{
-  struct timespec ts;
-  clock_gettime (CLOCK_THREAD_CPUTIME_ID, &ts);
-  return ts.tv_sec + ts.tv_nsec * 1e-9;
-}
-
-static double
-wall_now (void)
-{
-  struct timespec ts;
-  clock_gettime (CLOCK_MONOTONIC, &ts);
-  return ts.tv_sec + ts.tv_nsec * 1e-9;
-}
 
 static long long
 file_bytes (const char *path)
@@ -215,10 +200,10 @@ run_codecs (const char *base, const fct_image_t *src, fct_err_t *err)
           snprintf (name, sizeof name, "codec-%zu-%zu.%s", c, k, is_png ? "png" : "exr");
           if (fct_path_join (p, sizeof p, base, name, err) != 0)
             return 1;
-          double c0 = cpu_now ();
+          double c0 = fct_bench_clock (CLOCK_THREAD_CPUTIME_ID);
           int r = !strcmp (codec, "libpng-3") ? png_before (p, img, true)
                                               : write_ours (p, img, &cases[c], codec, true, err);
-          double cpu = cpu_now () - c0;
+          double cpu = fct_bench_clock (CLOCK_THREAD_CPUTIME_ID) - c0;
           if (r != 0)
             {
               fprintf (stderr, "write_maps: %s: %s\n", p, err->msg);
@@ -375,14 +360,14 @@ main (int argc, char **argv)
             return 1;
           const fct_image_t *img = &src[MAPS[m].src];
           bool png = strstr (MAPS[m].name, ".png") != NULL;
-          double c0 = cpu_now (), w0 = wall_now ();
+          double c0 = fct_bench_clock (CLOCK_THREAD_CPUTIME_ID), w0 = fct_bench_clock (CLOCK_MONOTONIC);
           int r;
           if (run == 0 && png)
             r = png_before (p, img, MAPS[m].srgb);
           else
             r = write_ours (p, img, &MAPS[m], run ? MAPS[m].after : "piz", run == 1, &err);
-          c[run] = cpu_now () - c0;
-          w[run] = wall_now () - w0;
+          c[run] = fct_bench_clock (CLOCK_THREAD_CPUTIME_ID) - c0;
+          w[run] = fct_bench_clock (CLOCK_MONOTONIC) - w0;
           b[run] = file_bytes (p);
           if (r != 0)
             {
