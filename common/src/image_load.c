@@ -26,8 +26,9 @@
  * State.  The only process-wide state is the result of the one load:
  * `loaded` (the module's constant table) or `load_err`, written once inside
  * pthread_once and read-only afterwards, so it is safe from any thread.
- * The module is never unloaded (RTLD_NODELETE): readers, writers and
- * OpenImageIO's own globals live in it until exit.
+ * A module that passes the checks is never unloaded (no dlclose): readers,
+ * writers and OpenImageIO's own globals live in it until exit; one that
+ * fails them is closed again, so a foreign library does not stay mapped.
  *
  * fct_image_alloc and fct_image_free are in image_buf.c: no module needed.
  * fct_image_reader_destroy, fct_image_writer_destroy on NULL handles return
@@ -80,7 +81,9 @@ beside_exe (char *out, size_t cap)
 static const fct_image_ops_t *
 open_module (const char *path, fct_err_t *err)
 {
-  void *h = dlopen (path, RTLD_NOW | RTLD_LOCAL | RTLD_NODELETE);
+  /* Kept open for the life of the process when it passes the checks below
+   * (never dlclosed), closed again when it does not. */
+  void *h = dlopen (path, RTLD_NOW | RTLD_LOCAL);
   if (!h)
     {
       const char *why = dlerror ();
@@ -99,6 +102,7 @@ open_module (const char *path, fct_err_t *err)
                    "image module %s: not a Facture image module (no %s); point FCT_IMAGE_MODULE at "
                    "lib/facture/%s",
                    path, FCT_IMAGE_MODULE_ENTRY, FCT_IMAGE_MODULE_FILE);
+      dlclose (h);
       return NULL;
     }
   const fct_image_ops_t *ops = entry ();
@@ -109,6 +113,7 @@ open_module (const char *path, fct_err_t *err)
                    "binary expects %d/%zu); install the module built with this binary",
                    path, ops ? ops->abi : -1, ops ? ops->size : (size_t)0, FCT_IMAGE_MODULE_ABI,
                    sizeof (fct_image_ops_t));
+      dlclose (h);
       return NULL;
     }
   return ops;
