@@ -808,6 +808,14 @@ int
 fct_blob_get_file (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_t size,
                    const char *path, fct_err_t *err)
 {
+  /* The restart and the clean-up below decide on the error's code, so
+   * one is kept even when the caller passes none. */
+  fct_err_t local;
+  if (!err)
+    {
+      fct_err_clear (&local);
+      err = &local;
+    }
   char part[FCT_PATH_MAX + 8];
   if (snprintf (part, sizeof part, "%s.part", path) >= (int)sizeof part)
     return fct_err_set (err, FCT_ERANGE, "%s: path too long", path);
@@ -843,7 +851,7 @@ fct_blob_get_file (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_
   sink_t sink = { fd, NULL, part };
   if (rc == 0)
     rc = get (bc, sha, size, &sink, have, h, err);
-  if (rc != 0 && have > 0 && err && err->code == FCT_EFORMAT)
+  if (rc != 0 && have > 0 && err->code == FCT_EFORMAT)
     {
       /* The part was not a prefix of this blob (left by another download
        * to the same path): once more from 0. */
@@ -865,7 +873,7 @@ fct_blob_get_file (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_
     rc = fct_err_errno (err, errno, "%s: rename into place", path);
   /* Kept only when the connection failed (the retry resumes from it); a
    * hash mismatch or any other failure starts the next try from 0. */
-  if (rc != 0 && err && err->code != FCT_EIO)
+  if (rc != 0 && err->code != FCT_EIO)
     unlink (part);
   return rc;
 }
