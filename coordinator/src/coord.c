@@ -399,21 +399,10 @@ flush (fct_coord_t *c, fct_err_t *err)
       out_t *o = &c->out[i];
       fct_err_t e;
       fct_err_clear (&e);
-      if (fct_proto_send_wire (c->sock, &o->w, ZMQ_DONTWAIT, &e) == 0)
-        c->n.messages_out++;
-      else
+      int sent = fct_proto_send_wire (c->sock, &o->w, ZMQ_DONTWAIT, &e);
+      co_count_send (c, o->w.has_peer ? &o->w.peer : NULL, sent);
+      if (sent != 0)
         {
-          int why = errno;
-          if (why == EAGAIN)
-            c->n.send_eagain++;
-          else
-            c->n.send_fail++;
-          if (why == EHOSTUNREACH && o->w.has_peer)
-            {
-              session_t *gone = co_by_peer (c, &o->w.peer);
-              if (gone)
-                gone->gone = true;
-            }
           if (o->is_job)
             {
               /* The worker never got it: hand the job back at once. */

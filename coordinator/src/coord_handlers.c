@@ -304,8 +304,8 @@ outbox_holds (const fct_coord_t *c, const fct_peer_t *p)
   return false;
 }
 
-static void
-count_send (fct_coord_t *c, const fct_peer_t *p, int rc)
+void
+co_count_send (fct_coord_t *c, const fct_peer_t *p, int rc)
 {
   if (rc == 0)
     {
@@ -317,9 +317,10 @@ count_send (fct_coord_t *c, const fct_peer_t *p, int rc)
     c->n.send_eagain++;
   else
     c->n.send_fail++;
-  session_t *gone = why == EHOSTUNREACH ? co_by_peer (c, p) : NULL;
+  session_t *gone = why == EHOSTUNREACH && p ? co_by_peer (c, p) : NULL;
   if (gone)
     gone->gone = true;
+  errno = why;
 }
 
 static void
@@ -332,7 +333,7 @@ blob_reply (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *r)
     }
   fct_err_t e;
   fct_err_clear (&e);
-  count_send (c, p, fct_proto_send (c->sock, p, r, ZMQ_DONTWAIT, &e));
+  co_count_send (c, p, fct_proto_send (c->sock, p, r, ZMQ_DONTWAIT, &e));
 }
 
 static void
@@ -431,7 +432,7 @@ on_blob (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m)
           {
             fct_err_t e;
             fct_err_clear (&e);
-            count_send (c, p, fct_blobpool_send (pool, c->sock, p, &r, ZMQ_DONTWAIT, &e));
+            co_count_send (c, p, fct_blobpool_send (pool, c->sock, p, &r, ZMQ_DONTWAIT, &e));
             return;
           }
         if (pb)

@@ -74,6 +74,10 @@ void co_job_ack (fct_coord_t *c, const fct_peer_t *peer, const char *job, uint32
 void co_abort_job (fct_coord_t *c, const fct_peer_t *peer, const char *job, uint32_t attempt,
                    const char *why);
 session_t *co_by_peer (fct_coord_t *c, const fct_peer_t *p);
+/* Counts a send's outcome rc (0 or -1 with errno): messages_out, or
+ * send_eagain / send_fail, and marks p's session gone on EHOSTUNREACH
+ * (p may be NULL).  Leaves errno as it found it. */
+void co_count_send (fct_coord_t *c, const fct_peer_t *p, int rc);
 session_t *co_by_name (fct_coord_t *c, const char *name);
 session_t *co_new_session (fct_coord_t *c);
 void co_drop_session (fct_coord_t *c, session_t *s);
