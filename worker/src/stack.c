@@ -203,9 +203,15 @@ decode (const fct_stack_t *s, size_t k, float v)
   return fct_srgb_to_linear (v);
 }
 
+/* Rec. 709 luminance of linear RGB (stack.h); one expression, so every
+ * path rounds it alike (unit.stack compares them without tolerance).  A
+ * macro, not an inline function: GCC compiles inline helpers of a
+ * target_clones function for the baseline (see docs/fit.md). */
+#define LUMA(r, g, b) (0.2126f * (r) + 0.7152f * (g) + 0.0722f * (b))
+
 /* target_clones dispatches through an ifunc resolver, which the sanitizer
  * runtimes cannot run before they are initialised: the sanitizer builds
- * use the baseline code only (as normals.c). */
+ * use the baseline code only. */
 #if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)                     \
     && !defined(__SANITIZE_ADDRESS__) && !defined(__SANITIZE_THREAD__)
 #define CLONES __attribute__ ((target_clones ("arch=x86-64-v3", "default")))
@@ -231,7 +237,7 @@ row_u8_full (const uint8_t *restrict in, size_t w, const float *restrict lut,
       oR[x] = R;
       oG[x] = G;
       oB[x] = B;
-      oL[x] = 0.2126f * R + 0.7152f * G + 0.0722f * B;
+      oL[x] = LUMA (R, G, B);
       un[x] = (uint8_t) ((r != 255) & (g != 255) & (b != 255));
     }
 }
@@ -267,7 +273,7 @@ row_u8_flat (const uint8_t *restrict in, const float *restrict lut, const fct_fl
           oR[x] = R;
           oG[x] = G;
           oB[x] = B;
-          oL[x] = 0.2126f * R + 0.7152f * G + 0.0722f * B;
+          oL[x] = LUMA (R, G, B);
           un[x] = (uint8_t) ((r != 255) & (gc != 255) & (b != 255));
         }
     }
@@ -390,7 +396,7 @@ read_image_u8 (fct_stack_t *s, size_t k, int y0, int rows, const fct_stack_dest_
               un[x] = in[3 * x] != 255 && in[3 * x + 1] != 255 && in[3 * x + 2] != 255;
           if (oL)
             for (size_t x = 0; x < w; x++)
-              oL[x] = 0.2126f * oR[x] + 0.7152f * oG[x] + 0.0722f * oB[x];
+              oL[x] = LUMA (oR[x], oG[x], oB[x]);
         }
     }
   return 0;
@@ -438,7 +444,7 @@ read_image_float (fct_stack_t *s, size_t k, int y0, int rows, const fct_stack_de
         {
           float *ol = d->lum + k * plane + (size_t) r * w;
           for (size_t x = 0; x < w; x++)
-            ol[x] = 0.2126f * oR[x] + 0.7152f * oG[x] + 0.0722f * oB[x];
+            ol[x] = LUMA (oR[x], oG[x], oB[x]);
         }
     }
   return 0;
