@@ -253,7 +253,7 @@ fct_cmd_submit (int argc, char **argv)
   if (rc)
     {
       fprintf (stderr, "facture submit: %s\n", err.msg);
-      return err.code == FCT_EIO                                 ? FCT_EXIT_UNREACHABLE
+      return err.code == FCT_ECONN                               ? FCT_EXIT_UNREACHABLE
              : err.code == FCT_ENOENT || err.code == FCT_EFORMAT ? FCT_EXIT_REFUSED
                                                                  : fct_client_exit_for_error (&err);
     }

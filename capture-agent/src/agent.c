@@ -544,7 +544,7 @@ fct_agent_import (const char *capture, const fct_agent_opts_t *o, fct_agent_stat
               rc = -1;
             }
           /* Without the coordinator no other tile can go either. */
-          if (e.code == FCT_EIO)
+          if (e.code == FCT_ECONN)
             break;
         }
     }
@@ -704,7 +704,10 @@ fct_agent_watch (const char *capture, const fct_agent_opts_t *o, fct_agent_stats
                 {
                   fct_log (A.log, FCT_LOG_ERROR, "tile %s: %s; will retry", t->name, e.msg);
                   t->stable_since = now; /* retry after another stable period */
-                  if (e.code != FCT_EIO)
+                  /* Retried: the coordinator away, or a file or store that
+                   * could not be read or written (it may be mid-copy, a
+                   * disk may be freed); anything else stays as it is. */
+                  if (e.code != FCT_ECONN && e.code != FCT_EIO)
                     {
                       st->tiles_failed++;
                       t->submitted = true; /* not retryable as it stands */

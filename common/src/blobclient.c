@@ -298,10 +298,10 @@ send_msg (fct_blobclient_t *bc, const fct_msg_t *m, fct_err_t *err)
       if (fct_proto_send (bc->sock, NULL, m, ZMQ_DONTWAIT, &e2) == 0)
         return 0;
       if (zmq_errno () != EAGAIN)
-        return fct_err_set (err, e2.code ? e2.code : FCT_EIO, "%s", e2.msg);
+        return fct_err_set (err, FCT_ECONN, "%s", e2.msg);
       int64_t left = deadline - now_ms ();
       if (left <= 0)
-        return fct_err_set (err, FCT_EIO,
+        return fct_err_set (err, FCT_ECONN,
                             "coordinator not reachable: could not send %s within "
                             "%d ms; check that it runs and the endpoint",
                             fct_proto_cmd_name (m->cmd), bc->timeout_ms);
@@ -311,7 +311,7 @@ send_msg (fct_blobclient_t *bc, const fct_msg_t *m, fct_err_t *err)
 }
 
 /* Waits for a `want` message with this req (and blob, when sha is given).
- * Drops and counts anything else.  Silence for the timeout is FCT_EIO. */
+ * Drops and counts anything else.  Silence for the timeout is FCT_ECONN. */
 static int
 recv_match (fct_blobclient_t *bc, fct_cmd_t want, uint64_t req, const uint8_t *sha, fct_msg_t *m,
             fct_err_t *err)
@@ -321,7 +321,7 @@ recv_match (fct_blobclient_t *bc, fct_cmd_t want, uint64_t req, const uint8_t *s
     {
       int64_t left = deadline - now_ms ();
       if (left <= 0)
-        return fct_err_set (err, FCT_EIO,
+        return fct_err_set (err, FCT_ECONN,
                             "coordinator silent for %d ms while waiting for %s; "
                             "reconnect and retry",
                             bc->timeout_ms, fct_proto_cmd_name (want));
@@ -330,7 +330,7 @@ recv_match (fct_blobclient_t *bc, fct_cmd_t want, uint64_t req, const uint8_t *s
       if (rc < 0 && zmq_errno () == EINTR)
         continue;
       if (rc < 0)
-        return fct_err_set (err, FCT_EIO, "zmq_poll: %s", zmq_strerror (zmq_errno ()));
+        return fct_err_set (err, FCT_ECONN, "zmq_poll: %s", zmq_strerror (zmq_errno ()));
       if (rc == 0)
         continue;
       fct_err_t e2;
@@ -346,12 +346,12 @@ recv_match (fct_blobclient_t *bc, fct_cmd_t want, uint64_t req, const uint8_t *s
               bc->st.dropped++;
               continue;
             }
-          return fct_err_set (err, FCT_EIO, "%s", e2.msg);
+          return fct_err_set (err, FCT_ECONN, "%s", e2.msg);
         }
       deadline = now_ms () + bc->timeout_ms; /* any message shows the peer alive */
       if (m->cmd == FCT_CMD_DISCONNECT)
         {
-          fct_err_set (err, FCT_EIO, "coordinator disconnected us: %s", m->text);
+          fct_err_set (err, FCT_ECONN, "coordinator disconnected us: %s", m->text);
           fct_msg_clear (m);
           return -1;
         }
@@ -477,10 +477,10 @@ send_chunk (fct_blobclient_t *bc, fct_msg_t *m, const source_t *src, uint64_t of
       if (fct_blobpool_send (bc->pool, bc->sock, NULL, m, ZMQ_DONTWAIT, &e2) == 0)
         return 0;
       if (zmq_errno () != EAGAIN)
-        return fct_err_set (err, e2.code ? e2.code : FCT_EIO, "%s", e2.msg);
+        return fct_err_set (err, FCT_ECONN, "%s", e2.msg);
       int64_t left = deadline - now_ms ();
       if (left <= 0)
-        return fct_err_set (err, FCT_EIO,
+        return fct_err_set (err, FCT_ECONN,
                             "coordinator not reachable: could not send PUT_CHUNK within "
                             "%d ms; check that it runs and the endpoint",
                             bc->timeout_ms);
@@ -594,7 +594,7 @@ put (fct_blobclient_t *bc, const source_t *src, const uint8_t sha[FCT_SHA_LEN], 
             }
         }
       if (++restarts > MAX_RESTARTS)
-        return fct_err_set (err, FCT_EIO, "%s: upload of %s restarted %d times; giving up",
+        return fct_err_set (err, FCT_ECONN, "%s: upload of %s restarted %d times; giving up",
                             src->what, hex, MAX_RESTARTS);
     }
 }
@@ -873,7 +873,7 @@ fct_blob_get_file (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_
     rc = fct_err_errno (err, errno, "%s: rename into place", path);
   /* Kept only when the connection failed (the retry resumes from it); a
    * hash mismatch or any other failure starts the next try from 0. */
-  if (rc != 0 && err->code != FCT_EIO)
+  if (rc != 0 && err->code != FCT_ECONN)
     unlink (part);
   return rc;
 }
@@ -1016,7 +1016,7 @@ link_run (fct_farmlink_t *l, link_op_t *op, fct_err_t *err)
         }
       if (rc == 0)
         return 0;
-      if (e.code != FCT_EIO)
+      if (e.code != FCT_ECONN)
         break;
       link_close (l);
       if (k + 1 == l->tries)

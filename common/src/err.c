@@ -96,6 +96,7 @@ fct_code_name (fct_code_t code)
     case FCT_EPROTO: return "protocol";
     case FCT_ECANCELED: return "canceled";
     case FCT_EINTERNAL: return "internal";
+    case FCT_ECONN: return "connection";
     }
   return "unknown";
 }
@@ -109,7 +110,8 @@ fct_code_exit_status (fct_code_t code)
     case FCT_EINVAL: return 2;
     case FCT_ENOENT:
     case FCT_EFORMAT: return 3;
-    case FCT_EIO: return 4;
+    case FCT_EIO:
+    case FCT_ECONN: return 4;
     case FCT_ERANGE:
     case FCT_ENOMEM: return 5;
     case FCT_EPROTO: return 6;

@@ -10,7 +10,11 @@
  * real reconnect: the coordinator is frozen (SIGSTOP) while a farm link
  * downloads, the link times out, reconnects after SIGCONT and fetches only
  * what its first connection had not written (bytes received over both
- * connections = the blob's size, exactly).
+ * connections = the blob's size, exactly).  A full disk is not a lost
+ * connection: a farm link whose download cannot be written (RLIMIT_FSIZE
+ * below the blob's size, the same EFBIG/ENOSPC path as a full file system)
+ * fails at once on its first connection with FCT_EIO naming the part
+ * file, and deletes the part instead of keeping it for a resume.
  * The worker's blob cache is exercised end to end in farm.fit. */
 #include <pthread.h>
 #include <signal.h>
@@ -18,6 +22,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/resource.h>
 #include <sys/stat.h>
 #include <unistd.h>
 #include <zmq.h>
@@ -133,6 +138,53 @@ reconnect_resume (fct_h_t *h, fct_proc_t *coord, void *ctx, const uint8_t *sha, 
                 (unsigned long long)st.bytes_received, (unsigned long long)st.resumed_bytes,
                 (unsigned long long)size);
   return 1;
+}
+
+/* A download through a farm link of 8 tries into a file limited to 1 MiB. */
+static void
+full_disk (fct_h_t *h, void *ctx, const uint8_t *sha, uint64_t size, const char *path)
+{
+  fct_farmlink_opts_t lo = { .zmq_ctx = ctx,
+                             .endpoint = farm_endpoint,
+                             .timeout_ms = 2000,
+                             .tries = 8,
+                             .chunk_max = 64u << 10,
+                             .window = 256u << 10 };
+  fct_farmlink_t *link = NULL;
+  fct_err_t err;
+  fct_err_clear (&err);
+  if (fct_farmlink_new (&lo, &link, &err) != 0)
+    fct_h_fail (h, "%s", err.msg);
+  struct rlimit old, lim;
+  if (getrlimit (RLIMIT_FSIZE, &old) != 0)
+    fct_h_fail (h, "getrlimit");
+  lim = old;
+  lim.rlim_cur = 1u << 20;
+  signal (SIGXFSZ, SIG_IGN); /* write() then fails with EFBIG instead */
+  if (setrlimit (RLIMIT_FSIZE, &lim) != 0)
+    fct_h_fail (h, "setrlimit");
+  int64_t t0 = fct_h_now_ms ();
+  int rc = fct_farmlink_get_file (link, sha, size, path, &err);
+  int64_t ms = fct_h_now_ms () - t0;
+  if (setrlimit (RLIMIT_FSIZE, &old) != 0)
+    fct_h_fail (h, "setrlimit back");
+  signal (SIGXFSZ, SIG_DFL);
+  unsigned connects = fct_farmlink_connects (link);
+  fct_farmlink_destroy (&link);
+  char part[4200];
+  snprintf (part, sizeof part, "%s.part", path);
+  fprintf (stderr, "full disk: rc %d, code %s, %u connection(s), %lld ms: %s\n", rc,
+           fct_code_name (err.code), connects, (long long)ms, err.msg);
+  if (rc == 0 || err.code != FCT_EIO)
+    fct_h_fail (h, "download onto a full disk: expected an I/O error, got %s", fct_code_name (err.code));
+  if (!strstr (err.msg, ".part"))
+    fct_h_fail (h, "the full-disk error does not name the file: %s", err.msg);
+  /* One connection: a local write failure is not retried as a reconnect
+   * (8 tries with back-off would take > 10 s). */
+  if (connects != 1)
+    fct_h_fail (h, "a full disk was retried over %u connections", connects);
+  if (file_size (part) >= 0 || file_size (path) >= 0)
+    fct_h_fail (h, "a failed download left %s behind", file_size (part) >= 0 ? part : path);
 }
 
 int
@@ -292,6 +344,8 @@ main (void)
     seen = reconnect_resume (&h, coord, ctx, bigsha, big, fct_h_path (&h, "big.bin"), windows[k]);
   if (!seen)
     fct_h_fail (&h, "three downloads all ended before the coordinator could be frozen");
+
+  full_disk (&h, ctx, sha, size, fct_h_path (&h, "full.bin"));
 
   fct_blobclient_destroy (&bc);
   zmq_close (sock);

@@ -49,6 +49,11 @@ main (void)
   CHECK (fct_code_exit_status (FCT_OK) == 0);
   CHECK (fct_code_exit_status (FCT_EINVAL) == 2);
   CHECK (fct_code_exit_status (FCT_EFORMAT) == 3);
+  /* A lost peer has its own name (the FAIL code a worker sends), and the
+   * daemons' documented exit status 4 ("coordinator unreachable"). */
+  CHECK (strcmp (fct_code_name (FCT_ECONN), "connection") == 0);
+  CHECK (fct_code_exit_status (FCT_ECONN) == 4);
+  CHECK (fct_code_exit_status (FCT_ECANCELED) == 7);
 
   fct_log_level_t lv;
   CHECK (fct_log_level_parse ("debug", &lv) == 0 && lv == FCT_LOG_DEBUG);

@@ -18,7 +18,7 @@
  * The client borrows a DEALER socket connected to the coordinator and uses
  * it from one thread.  Replies are matched by `req` and blob; anything else
  * that arrives meanwhile (a stale reply from an earlier timeout) is dropped
- * and counted.  Silence longer than timeout_ms fails with FCT_EIO, after
+ * and counted.  Silence longer than timeout_ms fails with FCT_ECONN, after
  * which the caller should close the socket, open a new one and try again
  * (Lazy Pirate, docs/protocol.md §2).
  *
@@ -151,8 +151,8 @@ extern "C"
    * path.part, hash and size checked, then renamed.  FCT_ENOENT when the
    * store has no such blob; FCT_EFORMAT when the bytes did not hash to sha
    * (nothing is left at path).  Resumable: a path.part left by a try that
-   * failed for want of the coordinator (FCT_EIO; any other failure deletes
-   * it) is hashed again and the download continues from its end, so a
+   * failed for want of the coordinator (FCT_ECONN; any other failure,
+   * a full disk included, deletes it) is hashed again and the download continues from its end, so a
    * retry after a reconnect fetches only the rest (stats.resumed_bytes). */
   int fct_blob_get_file (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_t size,
                          const char *path, fct_err_t *err);
@@ -169,11 +169,12 @@ extern "C"
   /* --- a link to the coordinator that reconnects by itself ---
    *
    * Lazy Pirate (docs/protocol.md §2): an operation that fails for want of
-   * the coordinator (FCT_EIO: silence for timeout_ms, unreachable) closes
+   * the coordinator (FCT_ECONN: silence for timeout_ms, unreachable) closes
    * the DEALER, waits (0.25 s doubling to 4 s), opens a new one and tries
    * again, up to `tries` times; requests are idempotent, so resending is
    * safe.  Other errors (a refused upload, a missing blob, a hash mismatch,
-   * a configuration error) are returned at once.  Used by the worker's job
+   * a local file that cannot be read or written, a full disk, a
+   * configuration error) are returned at once.  Used by the worker's job
    * threads, the capture agent and the client verbs.  One thread per link. */
 
   typedef struct fct_farmlink fct_farmlink_t;

@@ -29,7 +29,8 @@ typedef enum {
   FCT_ENOMEM,    /* an allocation failed or would exceed its cap */
   FCT_EPROTO,    /* a peer broke the protocol */
   FCT_ECANCELED, /* the caller asked to stop */
-  FCT_EINTERNAL  /* our own bug */
+  FCT_EINTERNAL, /* our own bug */
+  FCT_ECONN      /* a peer could not be reached, or the connection to it was lost */
 } fct_code_t;
 
 #define FCT_ERR_MSG_MAX 1024
@@ -60,7 +61,8 @@ void fct_err_prefix (fct_err_t *err, const char *fmt, ...)
 const char *fct_code_name (fct_code_t code);
 
 /* Process exit status for a code, for CLIs: 0 ok, 2 usage, 3 input/format,
- * 4 I/O, 5 out of memory or range, 6 protocol, 70 internal. */
+ * 4 I/O or a peer unreachable, 5 out of memory or range, 6 protocol, 7 canceled,
+ * 70 internal. */
 int fct_code_exit_status (fct_code_t code);
 
 #ifdef __cplusplus
