@@ -67,6 +67,7 @@ struct fct_blobstore
   uint8_t read_sha[FCT_SHA_LEN];
   uint64_t read_size;
   fct_blobpool_t *read_pool;
+  size_t read_chunk; /* the read pool's buffer size */
 };
 
 static int64_t
@@ -630,8 +631,11 @@ fct_blobstore_read_pool (fct_blobstore_t *bs, size_t chunk_max)
       unsigned n = (unsigned)(READ_POOL_BYTES / chunk_max);
       if (fct_blobpool_new (chunk_max, n ? n : 1, &bs->read_pool, NULL) != 0)
         bs->read_pool = NULL;
+      else
+        bs->read_chunk = chunk_max;
     }
-  return bs->read_pool;
+  /* Its buffers must hold what the caller will read into them. */
+  return chunk_max <= bs->read_chunk ? bs->read_pool : NULL;
 }
 
 void

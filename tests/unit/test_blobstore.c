@@ -181,9 +181,11 @@ main (void)
     }
   fct_blobstore_read (bs, other, 0, 10, buf, &n, &size, &status);
   CHECK (status == FCT_CHUNK_NOT_FOUND);
-  /* The GET pool: one per store, buffers of the first chunk_max asked. */
+  /* The GET pool: one per store, buffers of the first chunk_max asked;
+   * a caller that would read more into them gets none (and copies). */
   fct_blobpool_t *rp = fct_blobstore_read_pool (bs, CHUNK);
-  CHECK (rp && fct_blobstore_read_pool (bs, 2 * CHUNK) == rp);
+  CHECK (rp && fct_blobstore_read_pool (bs, CHUNK / 2) == rp);
+  CHECK (fct_blobstore_read_pool (bs, 2 * CHUNK) == NULL);
   void *pb = rp ? fct_blobpool_take (rp) : NULL;
   CHECK (pb != NULL);
   if (pb)

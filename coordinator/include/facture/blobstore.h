@@ -78,9 +78,10 @@ extern "C"
 
   /* Buffers of chunk_max bytes for GET replies sent without a copy
    * (fct_blobpool_take, fct_blobstore_read into it, fct_blobpool_send):
-   * created at the first call (later calls return the same pool, whatever
-   * chunk_max), at most 64 MiB of them.  Borrowed, valid until
-   * fct_blobstore_close; NULL when there is no memory (copy then). */
+   * created at the first call, at most 64 MiB of them; later calls return
+   * the same pool when its buffers hold chunk_max bytes, NULL when they are
+   * smaller.  Borrowed, valid until fct_blobstore_close; NULL when there is
+   * no memory or chunk_max is out of range (copy then). */
   fct_blobpool_t *fct_blobstore_read_pool (fct_blobstore_t *bs, size_t chunk_max);
 
   /* Stores a local file or buffer (tests, embedded use): hashed, copied to a
