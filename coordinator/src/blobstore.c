@@ -11,7 +11,9 @@
  * uploader sends PUT_BEGIN again and resumes where the file ends).  Resume
  * re-hashes the bytes already in the .part file, which costs one sequential
  * read of at most the blob size.  Chunks go to the file in 64 KiB writes
- * (FCT_BLOB_WRITE_PIECE: 1 MiB writes cost 10-20x more here, measured).
+ * (FCT_BLOB_WRITE_PIECE: on this project's VM a 1 MiB write into the page
+ * cache costs far more CPU per byte; the profile is in docs/farm.md, and
+ * bench_farm (b) measures the transfer against a raw copy written the same way).
  *
  * Reads keep the descriptor of the blob last read (a download is a run of
  * GETs of one blob; visible blobs never change), and lend GET replies
