@@ -15,7 +15,7 @@ target_link_libraries(facture PRIVATE fct_coord fct_daemon fct_agent)
 target_sources(facture PRIVATE cmd_rti.c cmd_relight.c cmd_normals.c)
 # Farm client verbs: submit, status, watch, cancel, retry, fetch.
 target_sources(facture PRIVATE cmd_submit.c cmd_status.c cmd_watch.c cmd_cancel_retry.c
-  cmd_fetch.c)
+  cmd_fetch.c client_args.c)
 target_link_libraries(facture PRIVATE fct_coord fct_agent)
 # The virtual painting (synth).
 target_sources(facture PRIVATE cmd_synth.c)

@@ -55,15 +55,12 @@ run_target_verb (const target_verb_t *v, int argc, char **argv)
   fct_err_clear (&err);
   for (int i = 1; i < argc;)
     {
-      int r = fct_client_option (argc, argv, &i, &co, &err);
+      int r = fct_cli_client_arg (argc, argv, &i, &co, v->verb);
       if (r < 0)
-        {
-          fprintf (stderr, "facture %s: %s\n", v->verb, err.msg);
-          return FCT_EXIT_USAGE;
-        }
-      if (r)
+        return FCT_EXIT_USAGE;
+      if (r == FCT_CLI_CONN)
         continue;
-      if (!strcmp (argv[i], "--help") || !strcmp (argv[i], "-h"))
+      if (r == FCT_CLI_HELP)
         {
           help (v, stdout);
           return 0;

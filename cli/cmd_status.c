@@ -84,20 +84,17 @@ fct_cmd_status (int argc, char **argv)
   fct_err_clear (&err);
   for (int i = 1; i < argc;)
     {
-      int r = fct_client_option (argc, argv, &i, &co, &err);
+      int r = fct_cli_client_arg (argc, argv, &i, &co, "status");
       if (r < 0)
-        {
-          fprintf (stderr, "facture status: %s\n", err.msg);
-          return FCT_EXIT_USAGE;
-        }
-      if (r)
+        return FCT_EXIT_USAGE;
+      if (r == FCT_CLI_CONN)
         continue;
-      if (!strcmp (argv[i], "--help") || !strcmp (argv[i], "-h"))
+      if (r == FCT_CLI_HELP)
         {
           help (stdout);
           return 0;
         }
-      else if (!strcmp (argv[i], "--jobs"))
+      if (!strcmp (argv[i], "--jobs"))
         {
           m.flags |= FCT_STATUS_JOBS;
           i++;

@@ -93,21 +93,18 @@ fct_cmd_watch (int argc, char **argv)
   fct_err_clear (&err);
   for (int i = 1; i < argc;)
     {
-      int r = fct_client_option (argc, argv, &i, &co, &err);
+      int r = fct_cli_client_arg (argc, argv, &i, &co, "watch");
       if (r < 0)
-        {
-          fprintf (stderr, "facture watch: %s\n", err.msg);
-          return FCT_EXIT_USAGE;
-        }
-      if (r)
+        return FCT_EXIT_USAGE;
+      if (r == FCT_CLI_CONN)
         continue;
-      const char *a = argv[i];
-      if (!strcmp (a, "--help") || !strcmp (a, "-h"))
+      if (r == FCT_CLI_HELP)
         {
           help (stdout);
           return 0;
         }
-      else if (!strcmp (a, "--once"))
+      const char *a = argv[i];
+      if (!strcmp (a, "--once"))
         {
           once = true;
           i++;

@@ -4,6 +4,7 @@
 #ifndef FACTURE_CLI_COMMANDS_H
 #define FACTURE_CLI_COMMANDS_H
 
+#include "facture/client.h"
 #include "facture/rti_fit.h"
 
 typedef struct {
@@ -31,6 +32,14 @@ int fct_cmd_watch (int argc, char **argv);
 int fct_cmd_cancel (int argc, char **argv);
 int fct_cmd_retry (int argc, char **argv);
 int fct_cmd_fetch (int argc, char **argv);
+
+/* The arguments every farm client verb shares (client_args.c): returns
+ * FCT_CLI_CONN when argv[*i] was a connection option (fct_client_option
+ * applied it to *co and moved *i past it), FCT_CLI_HELP for --help or -h
+ * (*i unchanged), 0 when it is the verb's own, and -1 after
+ * "facture VERB: <what is wrong>" on stderr for a missing or bad value. */
+enum { FCT_CLI_CONN = 1, FCT_CLI_HELP = 2 };
+int fct_cli_client_arg (int argc, char **argv, int *i, fct_client_opts_t *co, const char *verb);
 
 /* The RTI options shared by `facture rti` and `facture fit` (cmd_rti.c):
  * if argv[*i] is one, applies it to *o (advancing *i past its value) and
