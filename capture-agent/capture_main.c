@@ -9,6 +9,7 @@
 #include <sys/signalfd.h>
 #include <unistd.h>
 
+#include "facture/args.h"
 #include "facture/agent.h"
 
 static void
@@ -37,14 +38,11 @@ usage (FILE *out)
 static int
 num (const char *opt, const char *v, long lo, long hi, int *out)
 {
-  char *end;
-  long n = strtol (v, &end, 10);
-  if (*v == '\0' || *end != '\0' || n < lo || n > hi)
+  if (fct_arg_int (v, (int)lo, (int)hi, out) != 0)
     {
       fprintf (stderr, "facture-capture: %s %s: expected an integer %ld..%ld\n", opt, v, lo, hi);
       return -1;
     }
-  *out = (int)n;
   return 0;
 }
 

@@ -6,6 +6,7 @@
 #include <string.h>
 
 #include "commands.h"
+#include "facture/args.h"
 #include "facture/err.h"
 #include "facture/fit.h"
 #include "facture/log.h"
@@ -42,15 +43,12 @@ usage (FILE *out)
 static int
 parse_int (const char *opt, const char *v, long lo, long hi, long *out)
 {
-  char *end = NULL;
-  long x = v ? strtol (v, &end, 10) : 0;
-  if (!v || !*v || *end || x < lo || x > hi)
+  if (fct_arg_long (v, lo, hi, out) != 0)
     {
       fprintf (stderr, "facture fit: %s needs an integer in %ld..%ld (got '%s')\n", opt, lo, hi,
                v ? v : "");
       return -1;
     }
-  *out = x;
   return 0;
 }
 

@@ -16,6 +16,7 @@
 #include <unistd.h>
 
 #include "commands.h"
+#include "facture/args.h"
 #include "facture/fit.h"
 #include "facture/fs.h"
 #include "facture/json.h"
@@ -89,14 +90,13 @@ fct_cli_rti_option (int argc, char **argv, int *i, fct_rti_fit_opts_t *o)
     }
   else if (!strcmp (a, "--web-quality"))
     {
-      char *end;
-      long q = strtol (v, &end, 10);
-      if (*end || q < 1 || q > 100)
+      int q;
+      if (fct_arg_int (v, 1, 100, &q) != 0)
         {
           fprintf (stderr, "facture: --web-quality is 1..100 (got '%s')\n", v);
           return -1;
         }
-      o->web_quality = (int)q;
+      o->web_quality = q;
     }
   else
     o->tmp_dir = v;
@@ -191,9 +191,8 @@ fct_cmd_rti (int argc, char **argv)
       else if (!strcmp (a, "--threads") || !strcmp (a, "--strip-rows") || !strcmp (a, "--mem-limit")
                || !strcmp (a, "--eval-lights"))
         {
-          char *end;
-          long n = strtol (argv[++i], &end, 10);
-          if (*end || n < 0 || n > 1 << 20)
+          long n;
+          if (fct_arg_long (argv[++i], 0, 1 << 20, &n) != 0)
             {
               fprintf (stderr, "facture rti: %s needs a non-negative integer (got '%s')\n", a, v);
               return 2;

@@ -29,6 +29,7 @@
 #include <zmq.h>
 
 #include "commands.h"
+#include "facture/args.h"
 #include "facture/agent.h"
 #include "facture/blobclient.h"
 #include "facture/coord.h"
@@ -203,19 +204,16 @@ fct_cmd_run (int argc, char **argv)
           return 2;
         }
       i++;
-      char *end = NULL;
-      long n = strtol (v, &end, 10);
-      bool isnum = *v && !*end;
       if (!strcmp (a, "--out"))
         out = v;
       else if (!strcmp (a, "--params"))
         params = v;
-      else if (!strcmp (a, "--workers") && isnum && n >= 1 && n <= RUN_MAX_WORKERS)
-        nworkers = (int)n;
-      else if (!strcmp (a, "--threads") && isnum && n >= 1 && n <= 4096)
-        threads = (int)n;
-      else if (!strcmp (a, "--timeout") && isnum && n >= 1)
-        timeout_s = n;
+      else if (!strcmp (a, "--workers") && fct_arg_int (v, 1, RUN_MAX_WORKERS, &nworkers) == 0)
+        ;
+      else if (!strcmp (a, "--threads") && fct_arg_int (v, 1, 4096, &threads) == 0)
+        ;
+      else if (!strcmp (a, "--timeout") && fct_arg_long (v, 1, 366L * 86400, &timeout_s) == 0)
+        ;
       else if (!strcmp (a, "--log") && fct_log_level_parse (v, &log.level) == 0)
         ;
       else

@@ -11,6 +11,7 @@
 #include <string.h>
 
 #include "commands.h"
+#include "facture/args.h"
 #include "facture/agent.h"
 #include "facture/client.h"
 #include "facture/json.h"
@@ -29,17 +30,6 @@ help (FILE *out)
       "  --prefix ID        no-op job ids are ID.000000, ID.000001, ... (default "
       "P.noop)\n" FCT_CLIENT_OPTIONS_HELP
       "Exit: 0 all stored, 3 refused, 7 no answer, 9 conflict (docs/coordinator.md).\n");
-}
-
-static int
-parse_int (const char *s, long lo, long hi, long *out)
-{
-  char *end;
-  long v = strtol (s, &end, 10);
-  if (!*s || *end || v < lo || v > hi)
-    return -1;
-  *out = v;
-  return 0;
 }
 
 static int
@@ -88,7 +78,7 @@ submit_noop (fct_client_opts_t *co, long n, const char *painting, const char *co
   for (long k = 0; k < n && rc == FCT_EXIT_OK; k++)
     {
       fct_msg_init (&m, FCT_CMD_SUBMIT);
-      snprintf (m.job, sizeof m.job, "%.112s.%06ld", prefix, k);
+      snprintf (m.job, sizeof m.job, "%.112s.%06u", prefix, (unsigned)k); /* k < 10^7 */
       snprintf (m.kind, sizeof m.kind, "noop");
       snprintf (m.collection, sizeof m.collection, "%s", collection ? collection : "");
       snprintf (m.painting, sizeof m.painting, "%s", painting);
@@ -176,11 +166,11 @@ fct_cmd_submit (int argc, char **argv)
       else if (!strcmp (a, "--prefix"))
         prefix = v;
       else if (!strcmp (a, "--priority"))
-        bad = parse_int (v, 0, 9, &priority) != 0;
+        bad = fct_arg_long (v, 0, 9, &priority) != 0;
       else if (!strcmp (a, "--noop"))
-        bad = parse_int (v, 1, 10000000, &noop) != 0;
+        bad = fct_arg_long (v, 1, 10000000, &noop) != 0;
       else if (!strcmp (a, "--sleep-ms"))
-        bad = parse_int (v, 0, 60000, &sleep_ms) != 0;
+        bad = fct_arg_long (v, 0, 60000, &sleep_ms) != 0;
       else
         {
           fprintf (stderr, "facture submit: unknown option %s\n", a);

@@ -10,6 +10,7 @@
 #include <string.h>
 
 #include "commands.h"
+#include "facture/args.h"
 #include "facture/err.h"
 #include "facture/log.h"
 #include "facture/synth.h"
@@ -65,18 +66,6 @@ usage_error (const char *fmt, ...)
 }
 
 static int
-parse_int (const char *s, long lo, long hi, int *out)
-{
-  char *end;
-  errno = 0;
-  long v = strtol (s, &end, 10);
-  if (errno || end == s || *end || v < lo || v > hi)
-    return -1;
-  *out = (int) v;
-  return 0;
-}
-
-static int
 parse_double (const char *s, double *out)
 {
   char *end;
@@ -99,7 +88,7 @@ parse_pair (const char *s, int *a, int *b)
   if (!x)
     return -1;
   *x = '\0';
-  return parse_int (buf, 1, 1000000, a) < 0 || parse_int (x + 1, 1, 1000000, b) < 0 ? -1 : 0;
+  return fct_arg_int (buf, 1, 1000000, a) < 0 || fct_arg_int (x + 1, 1, 1000000, b) < 0 ? -1 : 0;
 }
 
 int
@@ -149,7 +138,7 @@ fct_cmd_synth (int argc, char **argv)
       else if (strcmp (a, "--tile-size") == 0)
         bad = parse_pair (v, &p.tile_w, &p.tile_h);
       else if (strcmp (a, "--lights") == 0)
-        bad = parse_int (v, 1, 100000, &p.lights);
+        bad = fct_arg_int (v, 1, 100000, &p.lights);
       else if (strcmp (a, "--seed") == 0)
         {
           char *end;
@@ -170,9 +159,9 @@ fct_cmd_synth (int argc, char **argv)
             return usage_error ("--format: '%s' is not jpeg, tiff16 or png16", v);
         }
       else if (strcmp (a, "--quality") == 0)
-        bad = parse_int (v, 1, 100, &p.quality);
+        bad = fct_arg_int (v, 1, 100, &p.quality);
       else if (strcmp (a, "--threads") == 0)
-        bad = parse_int (v, 0, 1024, &p.threads);
+        bad = fct_arg_int (v, 0, 1024, &p.threads);
       else if (parse_double (v, &d) < 0)
         bad = 1;
       else if (strcmp (a, "--dpi") == 0)

@@ -13,6 +13,7 @@
 #include <unistd.h>
 
 #include "commands.h"
+#include "facture/args.h"
 #include "facture/client.h"
 #include "facture/json.h"
 
@@ -111,9 +112,7 @@ fct_cmd_watch (int argc, char **argv)
         }
       else if (!strcmp (a, "--interval") && i + 1 < argc)
         {
-          char *end;
-          interval = strtol (argv[i + 1], &end, 10);
-          if (*end || interval < 50 || interval > 60000)
+          if (fct_arg_long (argv[i + 1], 50, 60000, &interval) != 0)
             {
               fprintf (stderr, "facture watch: --interval %s: expected 50..60000 ms\n",
                        argv[i + 1]);

@@ -22,7 +22,8 @@ target_link_libraries(fct_common PUBLIC Threads::Threads m)
 # version script): position-independent for that reason.  Whatever the
 # adapter calls must be here (the module's link with -z defs says so); a
 # file with mutable state must never be (it would exist twice).
-add_library(fct_common_core STATIC src/err.c src/alloc.c src/fs.c src/color.c src/image_buf.c)
+add_library(fct_common_core STATIC src/err.c src/alloc.c src/fs.c src/color.c src/image_buf.c
+  src/args.c)
 set_target_properties(fct_common_core PROPERTIES POSITION_INDEPENDENT_CODE ON)
 target_compile_options(fct_common_core PRIVATE -fno-semantic-interposition)
 target_include_directories(fct_common_core PUBLIC include)

@@ -8,6 +8,7 @@
 #include <sys/signalfd.h>
 #include <unistd.h>
 
+#include "facture/args.h"
 #include "facture/daemon.h"
 
 static void
@@ -33,14 +34,11 @@ usage (FILE *out)
 static int
 num (const char *opt, const char *v, long lo, long hi, long *out)
 {
-  char *end;
-  long n = strtol (v, &end, 10);
-  if (*v == '\0' || *end != '\0' || n < lo || n > hi)
+  if (fct_arg_long (v, lo, hi, out) != 0)
     {
       fprintf (stderr, "facture-worker: %s %s: expected an integer %ld..%ld\n", opt, v, lo, hi);
       return -1;
     }
-  *out = n;
   return 0;
 }
 

@@ -5,6 +5,7 @@
  * chooses the endpoint and keys, builds targets, parses REPLY bodies with
  * facture/json.h and maps results to exit codes.
  */
+#include "facture/args.h"
 #include "facture/client.h"
 
 #include <stdio.h>
@@ -126,9 +127,8 @@ fct_client_option (int argc, char **argv, int *i, fct_client_opts_t *o, fct_err_
     o->server_key_path = v;
   else
     {
-      char *end;
-      long t = strtol (v, &end, 10);
-      if (*end || t < 10 || t > 600000)
+      long t;
+      if (fct_arg_long (v, 10, 600000, &t) != 0)
         return fct_err_set (err, FCT_EINVAL, "--timeout %s: expected milliseconds in 10..600000",
                             v);
       o->timeout_ms = (int)t;

@@ -1,5 +1,6 @@
 # One line per module: fct_unit_test(<module> <libraries>).
 fct_unit_test(err fct_common)
+fct_unit_test(args fct_common)
 fct_unit_test(alloc fct_common)
 fct_unit_test(color fct_common)
 fct_unit_test(fs fct_common)
