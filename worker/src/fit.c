@@ -120,6 +120,7 @@ typedef struct {
   struct wthread *wt;     /* the writer thread of the streamed maps */
   bool sinks_begun;
   double t_flat, t_read, t_fit, t_sink, t_write, t_flatten, t_total;
+  double t_sink_begin, t_sink_end; /* the sinks' begin and end callbacks (RTI: set-up; solve, quantise, write) */
   double t_write_bg;      /* the writer thread's busy seconds */
   double t_write_bg_cpu;  /* and its CPU seconds */
   double t_write_normals; /* normal.exr + normal.png, after the flattening */
@@ -282,6 +283,39 @@ json_number_at (const char *path, const char *key, double fallback)
   return v;
 }
 
+/* The capture's painting.json "white_reflectance": 1 and *white when it
+ * is there, 0 when the file or the member is absent, -1 when the file is
+ * not JSON or the value is not a reflectance. */
+static int
+painting_white (const fit_t *F, double *white, fct_err_t *err)
+{
+  char pj[FCT_PATH_MAX];
+  if (fct_path_join (pj, sizeof pj, F->capture, "painting.json", err) != 0)
+    return -1;
+  if (!fct_is_file (pj))
+    return 0;
+  fct_json_t *root = NULL;
+  if (fct_json_read_file (pj, &root, err) != 0)
+    return -1;
+  const fct_json_t *v = fct_json_get (root, "white_reflectance");
+  int rc = 0;
+  if (v)
+    {
+      double r = fct_json_number (v, -1);
+      if (!(r > 0 && r <= 1))
+        rc = fct_err_set (err, FCT_EFORMAT, "%s: \"white_reflectance\" must be the white "
+                          "target's reflectance, a number in (0, 1] (as on its calibration "
+                          "sheet), or be left out", pj);
+      else
+        {
+          *white = r;
+          rc = 1;
+        }
+    }
+  fct_json_free (&root);
+  return rc;
+}
+
 static int
 setup_flat (fit_t *F, fct_err_t *err)
 {
@@ -348,15 +382,21 @@ setup_flat (fit_t *F, fct_err_t *err)
         return -1;
       F->flat = F->flat_own;
     }
-  /* White reflectance: option, then the synthetic truth, then 0.99. */
+  /* White reflectance: option, then the capture's painting.json, then the
+   * synthetic truth, then 0.99. */
   char synth[FCT_PATH_MAX];
   F->white = 0.99;
   F->white_from = "default";
+  int in_painting = 0;
   if (o->white > 0)
     {
       F->white = o->white;
       F->white_from = "option";
     }
+  else if ((in_painting = painting_white (F, &F->white, err)) < 0)
+    return -1;
+  else if (in_painting)
+    F->white_from = "painting.json";
   else if (fct_path_join (synth, sizeof synth, F->capture, "truth/synth.json", err) == 0)
     {
       double v = json_number_at (synth, "white_reflectance", 0);
@@ -831,9 +871,11 @@ static int
 run_strips (fit_t *F, fct_err_t *err)
 {
   fct_strip_sink_t *sinks = (fct_strip_sink_t *) F->o->sinks;
+  double tb = now ();
   for (size_t i = 0; i < F->o->nsinks; i++)
     if (sinks[i].begin && sinks[i].begin (sinks[i].ctx, F->W, F->H, F->K, F->far, err) != 0)
       return -1;
+  F->t_sink_begin = now () - tb;
   F->sinks_begun = true;
   for (int y0 = 0; y0 < F->H; y0 += F->R)
     {
@@ -1067,6 +1109,8 @@ write_report (fit_t *F, const fct_ps_stats_t *st, fct_err_t *err)
   jw_kv_num (&w, "read_decode", F->t_read);
   jw_kv_num (&w, "fit", F->t_fit);
   jw_kv_num (&w, "sinks", F->t_sink);
+  jw_kv_num (&w, "sinks_begin", F->t_sink_begin);
+  jw_kv_num (&w, "sinks_end", F->t_sink_end);
   jw_kv_num (&w, "flatten", F->t_flatten);
   jw_kv_num (&w, "write", F->t_write);
   jw_kv_num (&w, "write_background", F->t_write_bg);
@@ -1088,6 +1132,11 @@ write_report (fit_t *F, const fct_ps_stats_t *st, fct_err_t *err)
   for (int i = 0; i < (F->o->no_maps ? 0 : O_COUNT); i++)
     fct_jw_string (&w, OUT_NAMES[i]);
   fct_jw_array_end (&w);
+  /* the sinks' own members (RTI: files, stage times, CPU seconds) */
+  const fct_strip_sink_t *sinks = F->o->sinks;
+  for (size_t i = 0; i < F->o->nsinks; i++)
+    if (sinks[i].report)
+      sinks[i].report (sinks[i].ctx, &w);
   fct_jw_object_end (&w);
 
   char path[FCT_PATH_MAX];
@@ -1161,9 +1210,11 @@ fit_run (fit_t *F, fct_err_t *err)
   if (run_strips (F, err) != 0 || (!o->no_maps && write_normals (F, err) != 0))
     return -1;
   fct_strip_sink_t *sinks = (fct_strip_sink_t *) o->sinks;
+  double te = now ();
   for (size_t i = 0; i < o->nsinks; i++)
     if (sinks[i].end && sinks[i].end (sinks[i].ctx, F->out, err) != 0)
       return -1;
+  F->t_sink_end = now () - te;
   for (int i = 0; i < (o->no_maps ? 0 : O_COUNT); i++)
     {
       char dst[FCT_PATH_MAX];

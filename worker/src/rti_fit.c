@@ -1094,10 +1094,16 @@ sink_end (void *ctx, const char *out_dir, fct_err_t *err)
   return rc;
 }
 
+static void
+sink_report (void *ctx, fct_jw_t *w)
+{
+  fct_rti_fit_report (ctx, w);
+}
+
 fct_strip_sink_t
 fct_rti_fit_sink (fct_rti_fit_t *fit)
 {
-  fct_strip_sink_t s = { fit, sink_begin, sink_strip, sink_end };
+  fct_strip_sink_t s = { fit, sink_begin, sink_strip, sink_end, sink_report };
   return s;
 }
 

@@ -16,6 +16,7 @@
 #include <stdint.h>
 
 #include "facture/err.h"
+#include "facture/json.h"
 #include "facture/log.h"
 #include "facture/pool.h"
 #include "facture/vec.h"
@@ -48,13 +49,16 @@ typedef struct {
 
 /* A consumer of strips.  begin is called once before the first strip, strip
  * once per strip in increasing y (it may use the pool), end once after the
- * last (out_dir is where products go).  Any callback may fail with -1. */
+ * last (out_dir is where products go).  Any callback may fail with -1.
+ * report (may be NULL) appends the sink's own members to the top-level
+ * object of the fit's report.json, after end. */
 typedef struct {
   void *ctx;
   int (*begin) (void *ctx, int width, int height, size_t lights,
                 const fct_vec3_t *far_dirs, fct_err_t *err);
   int (*strip) (void *ctx, const fct_strip_t *strip, fct_pool_t *pool, fct_err_t *err);
   int (*end) (void *ctx, const char *out_dir, fct_err_t *err);
+  void (*report) (void *ctx, fct_jw_t *w);
 } fct_strip_sink_t;
 
 #define FCT_FIT_MAX_SINKS 8
