@@ -573,6 +573,9 @@ write_painting_json (const char *path, const fct_synth_params_t *p,
   fct_jw_array_end (&w);
   jw_num (&w, "dpi", p->dpi);
   jw_num (&w, "scanner_dpi", p->scanner_dpi);
+  /* The flat-field target's reflectance, as a technician records it from
+   * the target's calibration sheet; facture fit calibrates albedo by it. */
+  jw_num (&w, "white_reflectance", p->white_reflectance);
   fct_jw_key (&w, "tile_grid");
   fct_jw_object_begin (&w);
   jw_num (&w, "rows", p->tiles_y);

@@ -5,11 +5,14 @@
  * one way at a time.  Each case must exit non-zero, print a message that
  * names the file and the problem, and leave no report.json and no
  * temporary file in OUT.  The first failing case reuses the good run's
- * OUT, so it also checks that an old report.json is removed.
+ * OUT, so it also checks that an old report.json is removed.  The last
+ * case is the capture's painting.json white_reflectance, good and bad.
  */
 #include "fit_common.h"
 
 #include <math.h>
+
+#include "facture/json.h"
 
 #define TW 32
 #define TH 24
@@ -220,6 +223,54 @@ main (void)
     CHECK (!fit_exists (fit_path (&e, "out10/report.json")));
     expect_fail (&e, "missing --flat folder", t, fit_path (&e, "out10b"), "--flat /nonexistent/flat",
                  "/nonexistent/flat", "not found");
+  }
+  /* 11. painting.json's white_reflectance: used when it is a reflectance
+   * (report.json says where the value came from), an error naming the
+   * file and the member when it is not, and an error when the file is not
+   * JSON. */
+  {
+    const char *t = make_capture (&e, 11);
+    char flat[1100];
+    snprintf (flat, sizeof flat, "%s", fit_path (&e, "cap11/flat"));
+    fct_err_t err;
+    fct_err_clear (&err);
+    REQUIRE (fct_mkdir_p (flat, &err) == 0);
+    for (int k = 0; k < NL; k++)
+      {
+        char p[1200];
+        snprintf (p, sizeof p, "%s/img_%03d.jpg", flat, k + 1);
+        write_image (p, TW, TH, k);
+      }
+    const char *pj = fit_path (&e, "cap11/painting.json");
+    FILE *fp = fopen (pj, "w");
+    REQUIRE (fp);
+    fputs ("{\"id\": \"p\", \"white_reflectance\": 0.5}\n", fp);
+    fclose (fp);
+    rc = fit_run (&e, "fit '%s' --out '%s' --threads 2", t, fit_path (&e, "out11"));
+    CHECK_MSG (rc == 0, "white from painting.json: exit %d\n%s", rc, fit_log (&e));
+    fct_json_t *rep = NULL;
+    if (rc == 0 && fct_json_read_file (fit_path (&e, "out11/report.json"), &rep, &err) == 0)
+      {
+        const fct_json_t *in = fct_json_get (rep, "inputs");
+        CHECK (fct_json_number (fct_json_get (in, "white_reflectance"), 0) == 0.5);
+        CHECK (strcmp (fct_json_string (fct_json_get (in, "white_reflectance_from"), ""),
+                       "painting.json") == 0);
+        fct_json_free (&rep);
+      }
+    else
+      CHECK_MSG (false, "out11/report.json: %s", err.msg);
+    fp = fopen (pj, "w");
+    REQUIRE (fp);
+    fputs ("{\"id\": \"p\", \"white_reflectance\": 1.5}\n", fp);
+    fclose (fp);
+    expect_fail (&e, "white_reflectance 1.5", t, fit_path (&e, "out11b"), "", "painting.json",
+                 "white_reflectance");
+    fp = fopen (pj, "w");
+    REQUIRE (fp);
+    fputs ("{\"id\": \"p\", \"white_reflectance\": }\n", fp);
+    fclose (fp);
+    expect_fail (&e, "painting.json not JSON", t, fit_path (&e, "out11c"), "", "painting.json",
+                 NULL);
   }
   fprintf (stderr, "%d failure cases checked\n", ncase);
   fit_env_done (&e);
