@@ -24,6 +24,9 @@
 #include "facture/normals.h"
 
 #include <float.h>
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
+#include <immintrin.h>
+#endif
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
@@ -31,10 +34,17 @@
 #include "facture/alloc.h"
 #include "facture/color.h"
 
+#ifndef MEDIAN_STEPS
 #define MEDIAN_STEPS 10
+#endif
+#ifndef TRIM_STEPS
 #define TRIM_STEPS 8
+#endif
 #ifndef MAD_STEPS
 #define MAD_STEPS 8
+#endif
+#ifndef IRLS_TOL
+#define IRLS_TOL 0.f
 #endif
 #ifndef SCALE_ITERS
 #define SCALE_ITERS 4
@@ -265,6 +275,8 @@ fct_ps_stats_add (fct_ps_stats_t *a, const fct_ps_stats_t *b)
   a->highlight += b->highlight;
   a->saturated += b->saturated;
   a->failed += b->failed;
+  a->irls_passes += b->irls_passes;
+  a->irls_early += b->irls_early;
   a->sum_rms += b->sum_rms;
   for (size_t i = 0; i <= FCT_PS_HIST_BINS; i++)
     a->hist[i] += b->hist[i];

@@ -19,6 +19,9 @@
 #define pstat_t KNAME (pstat_t)
 #define vsel KNAME (vsel)
 #define vsplat KNAME (vsplat)
+#define vmin KNAME (vmin)
+#define vmax KNAME (vmax)
+#define pack_put KNAME (pack_put)
 #define visplat KNAME (visplat)
 #define nacc_zero KNAME (nacc_zero)
 #define nacc_add KNAME (nacc_add)
@@ -32,6 +35,7 @@
 #define kernel KNAME (kernel)
 #define fit_row KNAME (fit_row)
 #define count_le KNAME (count_le)
+#define cnt_le KNAME (cnt_le)
 
 
 typedef float vf __attribute__ ((vector_size (B * sizeof (float))));
@@ -65,6 +69,37 @@ vsel (vi m, vf a, vf b)
   return (vf) (((vi) a & m) | ((vi) b & ~m));
 }
 
+/* a < b ? a : b and a > b ? a : b per lane: the definition of the x86
+ * min and max instructions, so one instruction each, where GCC made a
+ * compare and a two-instruction blend of the vsel form (same results). */
+ALWAYS_INLINE vf
+vmin (vf a, vf b)
+{
+#if B == 16 && defined(__AVX512F__)
+  return (vf) _mm512_min_ps ((__m512) a, (__m512) b);
+#elif B == 8 && defined(__AVX__)
+  return (vf) _mm256_min_ps ((__m256) a, (__m256) b);
+#elif B == 4 && defined(__SSE__)
+  return (vf) _mm_min_ps ((__m128) a, (__m128) b);
+#else
+  return vsel (a < b, a, b);
+#endif
+}
+
+ALWAYS_INLINE vf
+vmax (vf a, vf b)
+{
+#if B == 16 && defined(__AVX512F__)
+  return (vf) _mm512_max_ps ((__m512) a, (__m512) b);
+#elif B == 8 && defined(__AVX__)
+  return (vf) _mm256_max_ps ((__m256) a, (__m256) b);
+#elif B == 4 && defined(__SSE__)
+  return (vf) _mm_max_ps ((__m128) a, (__m128) b);
+#else
+  return vsel (a > b, a, b);
+#endif
+}
+
 ALWAYS_INLINE vf
 vsplat (float x)
 {
@@ -86,6 +121,22 @@ visplat (int32_t x)
   return (vi) {} + x;
 }
 
+/* c + 1 in the lanes where v <= t.  GCC turns the generic form, for
+ * AVX-512, into a compare to a mask register, a zero-masked move of -1 and
+ * a subtraction; the masked add is one instruction less of the three in
+ * the count loops (trim, MAD and median bisections), which are about half
+ * of the kernel's instructions.  Integer counts: the same in every version. */
+ALWAYS_INLINE vi
+cnt_le (vi c, vf v, vf t)
+{
+#if B == 16 && defined(__AVX512F__)
+  const __mmask16 m = _mm512_cmp_ps_mask ((__m512) v, (__m512) t, _CMP_LE_OQ);
+  return (vi) _mm512_mask_add_epi32 ((__m512i) c, m, (__m512i) c, _mm512_set1_epi32 (1));
+#else
+  return c - (v <= t);
+#endif
+}
+
 /* Per lane, how many of the K vectors v[k] are <= t.  Two running counts
  * (even and odd k) so that the adds do not wait on each other. */
 ALWAYS_INLINE vi
@@ -95,11 +146,11 @@ count_le (const vf *v, size_t K, vf t)
   size_t k = 0;
   for (; k + 2 <= K; k += 2)
     {
-      c0 -= v[k] <= t;
-      c1 -= v[k + 1] <= t;
+      c0 = cnt_le (c0, v[k], t);
+      c1 = cnt_le (c1, v[k + 1], t);
     }
   if (k < K)
-    c0 -= v[k] <= t;
+    c0 = cnt_le (c0, v[k], t);
   return c0 + c1;
 }
 
@@ -201,6 +252,24 @@ inv_len (vf bx, vf by, vf bz)
   return vsel (pos, 1.f / vsel (pos, rho, vsplat (1.f)), vsplat (0.f));
 }
 
+/* Stores light k's vectors in the block and folds them into the extremes
+ * and sums. */
+ALWAYS_INLINE void
+pack_put (const blk_t *P, size_t K, size_t k, vf l, const vf *v, vi u, pstat_t *st)
+{
+  P->lum[k] = l;
+  P->used[k] = u;
+  st->ylo = vmin (l, st->ylo);
+  st->yhi = vmax (l, st->yhi);
+  for (size_t c = 0; c < 3; c++)
+    {
+      P->rgb[c * K + k] = v[c];
+      st->clo[c] = vmin (v[c], st->clo[c]);
+      st->chi[c] = vmax (v[c], st->chi[c]);
+      st->csum[c] += v[c];
+    }
+}
+
 /* Copies pixels [x0, x0 + nb) of the row into the block, and gathers the
  * per-pixel extremes and sums that the trimmed fit and the median bracket
  * need (the copy waits on memory, so these cost nothing here); lanes past
@@ -218,62 +287,57 @@ pack (const fct_ps_row_t *row, size_t K, size_t x0, size_t nb, const blk_t *P, b
       st->chi[c] = vsplat (-FLT_MAX);
       st->csum[c] = vsplat (0.f);
     }
-  for (size_t k = 0; k < K; k++)
-    {
-      vf l = vsplat (0.f), v[3] = { l, l, l };
-      vi u = visplat (0);
-      if (nb == B)
-        {
-          memcpy (&l, row->lum + k * S + x0, sizeof (vf));
-          for (size_t c = 0; c < 3; c++)
-            memcpy (&v[c], row->rgb + (k * 3 + c) * S + x0, sizeof (vf));
-          /* A plain-array loop (vectorised to a zero-extension and a
-           * compare); __builtin_convertvector stayed scalar. */
-          uint8_t ub[B];
-          int32_t um[B];
-          memcpy (ub, row->used + k * S + x0, sizeof ub);
-          for (int i = 0; i < B; i++)
-            um[i] = ub[i] ? -1 : 0;
-          memcpy (&u, um, sizeof u);
-          if (pp)
-            for (size_t a = 0; a < 3; a++)
-              memcpy (&P->dir[3 * k + a], row->dirs + (k * 3 + a) * S + x0, sizeof (vf));
-        }
-      else
-        {
-          vf d0 = l, d1 = l, d2 = vsplat (1.f);
-          for (size_t i = 0; i < nb; i++)
-            {
-              l[i] = row->lum[k * S + x0 + i];
-              for (size_t c = 0; c < 3; c++)
-                v[c][i] = row->rgb[(k * 3 + c) * S + x0 + i];
-              u[i] = row->used[k * S + x0 + i] ? -1 : 0;
-              if (pp)
-                {
-                  d0[i] = row->dirs[(k * 3 + 0) * S + x0 + i];
-                  d1[i] = row->dirs[(k * 3 + 1) * S + x0 + i];
-                  d2[i] = row->dirs[(k * 3 + 2) * S + x0 + i];
-                }
-            }
-          if (pp)
-            {
-              P->dir[3 * k] = d0;
-              P->dir[3 * k + 1] = d1;
-              P->dir[3 * k + 2] = d2;
-            }
-        }
-      P->lum[k] = l;
-      P->used[k] = u;
-      st->ylo = vsel (l < st->ylo, l, st->ylo);
-      st->yhi = vsel (l > st->yhi, l, st->yhi);
-      for (size_t c = 0; c < 3; c++)
-        {
-          P->rgb[c * K + k] = v[c];
-          st->clo[c] = vsel (v[c] < st->clo[c], v[c], st->clo[c]);
-          st->chi[c] = vsel (v[c] > st->chi[c], v[c], st->chi[c]);
-          st->csum[c] += v[c];
-        }
-    }
+  if (nb == B)
+    /* Full blocks in a loop of their own: with the partial block's lane
+     * stores in the same loop body, GCC kept l and v in memory (a store and
+     * a reload per vector). */
+    for (size_t k = 0; k < K; k++)
+      {
+        vf l, v[3];
+        vi u;
+        memcpy (&l, row->lum + k * S + x0, sizeof (vf));
+        for (size_t c = 0; c < 3; c++)
+          memcpy (&v[c], row->rgb + (k * 3 + c) * S + x0, sizeof (vf));
+        /* A plain-array loop (vectorised to a zero-extension and a
+         * compare); __builtin_convertvector stayed scalar. */
+        uint8_t ub[B];
+        int32_t um[B];
+        memcpy (ub, row->used + k * S + x0, sizeof ub);
+        for (int i = 0; i < B; i++)
+          um[i] = ub[i] ? -1 : 0;
+        memcpy (&u, um, sizeof u);
+        if (pp)
+          for (size_t a = 0; a < 3; a++)
+            memcpy (&P->dir[3 * k + a], row->dirs + (k * 3 + a) * S + x0, sizeof (vf));
+        pack_put (P, K, k, l, v, u, st);
+      }
+  else
+    for (size_t k = 0; k < K; k++)
+      {
+        vf l = vsplat (0.f), v[3] = { l, l, l };
+        vi u = visplat (0);
+        vf d0 = l, d1 = l, d2 = vsplat (1.f);
+        for (size_t i = 0; i < nb; i++)
+          {
+            l[i] = row->lum[k * S + x0 + i];
+            for (size_t c = 0; c < 3; c++)
+              v[c][i] = row->rgb[(k * 3 + c) * S + x0 + i];
+            u[i] = row->used[k * S + x0 + i] ? -1 : 0;
+            if (pp)
+              {
+                d0[i] = row->dirs[(k * 3 + 0) * S + x0 + i];
+                d1[i] = row->dirs[(k * 3 + 1) * S + x0 + i];
+                d2[i] = row->dirs[(k * 3 + 2) * S + x0 + i];
+              }
+          }
+        if (pp)
+          {
+            P->dir[3 * k] = d0;
+            P->dir[3 * k + 1] = d1;
+            P->dir[3 * k + 2] = d2;
+          }
+        pack_put (P, K, k, l, v, u, st);
+      }
 }
 
 /* Direction of light k for the block's lanes. */
@@ -313,8 +377,8 @@ trim_bounds (const fct_ps_t *ps, const blk_t *P, const pstat_t *pst, vf *tlo_out
       for (size_t k = 0; k < K; k++)
         {
           vf v = P->lum[k];
-          clo -= v <= mlo;
-          chi -= v <= mhi;
+          clo = cnt_le (clo, v, mlo);
+          chi = cnt_le (chi, v, mhi);
         }
       vi a = clo >= nlo, b = chi >= nhi;
       tlo = vsel (a, mlo, tlo);
@@ -385,6 +449,7 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t nb,
    * then sigma = 1.4826 MAD of the gated residuals by bisection, then the
    * weighted normal equations.  Later passes keep that scale and fuse the
    * residual and the accumulation into one pass. */
+  vi active = visplat (-1);
   if (robust)
     for (int it = 0; it < p->irls_iters; it++)
       {
@@ -402,11 +467,13 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t nb,
                 vf d = pbx * lx + pby * ly + pbz * lz;
                 vi g = P->used[k] & (d * inv_rho > cos_min);
                 vf ev = y - d;
-                vf ae = vsel (ev < 0.f, -ev, ev);
+                /* |ev| by the sign bit (-0 stays +0 here, which no later
+                 * comparison or product tells apart). */
+                vf ae = (vf) ((vi) ev & visplat (INT32_MAX));
                 P->e[k] = vsel (g, ae, vsplat (FLT_MAX));
                 ng -= g;
                 se2 += vsel (g, ev * ev, vsplat (0.f));
-                emax = vsel (g & (ae > emax), ae, emax);
+                emax = vmax (vsel (g, ae, vsplat (0.f)), emax);
               }
             /* MAD by bisection on [0, hi]: count(|e| <= hi) >= ceil(ng/2)
              * holds for hi = max |e| and, by Markov's inequality, for
@@ -414,7 +481,7 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t nb,
             vi half = (ng + 1) >> 1, some = ng > 0;
             vf ngf = vsel (some, __builtin_convertvector (ng, vf), vsplat (1.f));
             vf rms2 = vsel (some, 1.415f * vsqrt (se2 / ngf), vsplat (0.f));
-            vf mlo = vsplat (0.f), mhi = vsel (rms2 < emax, rms2, emax);
+            vf mlo = vsplat (0.f), mhi = vmin (rms2, emax);
             for (int step = 0; step < MAD_STEPS; step++)
               {
                 vf mid = 0.5f * (mlo + mhi);
@@ -427,8 +494,8 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t nb,
             vi pos = inv_rho > 0.f;
             vf rho = vsel (pos, 1.f / vsel (pos, inv_rho, vsplat (1.f)), vsplat (0.f));
             vf sg = 1.4826f * mhi, smin = fl + rel * rho;
-            sg = vsel (sg > smin, sg, smin);
-            inv_cs = 1.f / (c * sg);
+            sg = vmax (sg, smin);
+            inv_cs = vsel (active, 1.f / (c * sg), inv_cs);
           }
         nacc_zero (&A);
         for (size_t k = 0; k < K; k++)
@@ -453,7 +520,34 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t nb,
               nacc_add_far (&A, w, ps->lt + 9 * k, y);
           }
         nacc_solve (&A, &bx, &by, &bz, &fail, false);
+        bx = vsel (active, bx, pbx);
+        by = vsel (active, by, pby);
+        bz = vsel (active, bz, pbz);
+        /* Convergence: a lane whose b moved by at most IRLS_TOL of its
+         * length is frozen (b and scale kept): the later passes would start
+         * from almost the same b, scale and weights and end there too.  Per
+         * lane, so a pixel's result does not depend on its neighbours (the
+         * kernel versions, 4, 8 or 16 lanes wide, agree); the block stops
+         * when every lane is frozen. */
+        if (it + 1 < p->irls_iters)
+          {
+            vf dx = bx - pbx, dy = by - pby, dz = bz - pbz;
+            vf d2 = dx * dx + dy * dy + dz * dz, b2 = bx * bx + by * by + bz * bz;
+            active &= d2 > (IRLS_TOL * IRLS_TOL) * b2;
+            int32_t any = 0;
+            for (int i = 0; i < B; i++)
+              any |= active[i];
+            if (!any)
+              {
+                st->irls_passes += (uint64_t) (it + 1);
+                st->irls_early++;
+                goto irls_done;
+              }
+          }
       }
+  if (robust)
+    st->irls_passes += (uint64_t) p->irls_iters;
+irls_done:
 
   /* Final pass: classify, keep, RGB albedo for the fixed normal, residual
    * and specular products. */
@@ -489,8 +583,8 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t nb,
       nkeep -= keep;
       se2 += vsel (keep, e * e, zero);
       vf er = vsel (lit, e, zero);
-      spec = vsel (er > spec, er, spec);
-      ymax = vsel (y > ymax, y, ymax);
+      spec = vmax (er, spec);
+      ymax = vmax (y, ymax);
       vf ks = vsel (keep, s, zero);
       ss += ks * s;
       sr += ks * P->rgb[k];
@@ -594,9 +688,9 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t nb,
           vi cnt0 = visplat (0), cnt1 = cnt0, cnt2 = cnt0;
           for (size_t k = 0; k < K; k++)
             {
-              cnt0 -= v0[k] <= mid0;
-              cnt1 -= v1[k] <= mid1;
-              cnt2 -= v2[k] <= mid2;
+              cnt0 = cnt_le (cnt0, v0[k], mid0);
+              cnt1 = cnt_le (cnt1, v1[k], mid1);
+              cnt2 = cnt_le (cnt2, v2[k], mid2);
             }
           vi up0 = cnt0 >= half, up1 = cnt1 >= half, up2 = cnt2 >= half;
           hi[0] = vsel (up0, mid0, hi[0]);
@@ -633,6 +727,9 @@ fit_row (const fct_ps_t *ps, const fct_ps_row_t *row, const fct_ps_out_t *out, f
 
 #undef vsel
 #undef vsplat
+#undef vmin
+#undef vmax
+#undef pack_put
 #undef visplat
 #undef nacc_zero
 #undef nacc_add
@@ -646,6 +743,7 @@ fit_row (const fct_ps_t *ps, const fct_ps_row_t *row, const fct_ps_out_t *out, f
 #undef kernel
 #undef fit_row
 #undef count_le
+#undef cnt_le
 #undef vf
 #undef vi
 #undef vu8
