@@ -73,6 +73,9 @@ target_sources(fct_common PRIVATE src/rti_io.c src/rti_basis.c src/rti_ptm.c src
 # The web RTI planes are written 4:4:4 through libjpeg itself (rti_web.c says why).
 pkg_check_modules(JPEG REQUIRED IMPORTED_TARGET libjpeg)
 target_link_libraries(fct_common PRIVATE PkgConfig::JPEG)
+# Reduced-resolution JPEG reads (DCT scaling) for the flat-field model, on
+# the same libjpeg and without the image module (image_jpeg.c says why).
+target_sources(fct_common PRIVATE src/image_jpeg.c)
 
 # The virtual painting (synth): surface model, cast shadows, renderer, capture
 # writer (facture/synth.h, docs/synth.md).

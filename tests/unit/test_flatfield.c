@@ -5,6 +5,21 @@
  * different field without noise.  The model must follow the smooth field,
  * ignore the noise and the speck, keep the exact means, and its inverse row
  * must be mean / F.
+ *
+ * JPEG flats read at reduced resolution (flatfield.h, "Reduced reads"):
+ * three synthetic 2501 x 1601 flats (neither side a multiple of 8; cells of
+ * 16 px, so the automatic reduction is 1/4) with strong vignetting, a
+ * saturated hot spot and a dim light; the models from 1/4 and 1/8 reads
+ * must agree with the full-resolution model, per pixel, in the per-light
+ * multiplier 1 / F that the fit applies.  The cache: a second load is a
+ * hit, and a version-1 file (full-resolution reads) with the same key is
+ * not taken for a model built from reduced reads.
+ *
+ * With FCT_FLAT_COMPARE=<folder of JPEG flats> (for instance
+ * /tmp/full/flat) it also builds that set both ways and prints the same
+ * figures (a measurement for docs/fit.md; under the bench lock, it decodes
+ * every flat at full size); FCT_FLAT_DEBUG=1 prints the worst pixel of
+ * each light and channel.
  */
 #include <math.h>
 #include <stdint.h>
@@ -12,7 +27,11 @@
 #include <string.h>
 
 #include "check.h"
+#include "facture/color.h"
 #include "facture/flatfield.h"
+#include "facture/fs.h"
+#include "facture/image.h"
+#include "facture/pool.h"
 
 #define W 320
 #define H 200
@@ -32,6 +51,233 @@ noise (void)
 {
   rng = rng * 1664525u + 1013904223u;
   return ((rng >> 8) / 16777216.0) * 2 - 1;
+}
+
+/* Relative difference of the per-light multiplier 1 / F (mean / F over the
+ * mean) of model a against model b, every pixel, light and channel: max
+ * and mean; and the worst relative difference of the means. */
+static void
+compare_models (const fct_flat_t *a, const fct_flat_t *b, double *max, double *mean,
+                double *mean_max)
+{
+  int w = fct_flat_width (b), h = fct_flat_height (b);
+  float *ra = malloc ((size_t) w * sizeof *ra), *rb = malloc ((size_t) w * sizeof *rb);
+  REQUIRE (ra && rb);
+  double m = 0, s = 0, mm = 0;
+  size_t n = 0;
+  for (size_t k = 0; k < fct_flat_lights (b); k++)
+    for (int c = 0; c < 3; c++)
+      {
+        double ma = fct_flat_mean (a, k, c), mb = fct_flat_mean (b, k, c);
+        double km = 0;
+        int kx = 0, ky = 0;
+        mm = fmax (mm, fabs (ma / mb - 1));
+        for (int y = 0; y < h; y++)
+          {
+            fct_flat_inv_row (a, k, c, y, ra);
+            fct_flat_inv_row (b, k, c, y, rb);
+            for (int x = 0; x < w; x++)
+              {
+                double e = fabs ((ra[x] / ma) / (rb[x] / mb) - 1);
+                if (e > km)
+                  km = e, kx = x, ky = y;
+                m = fmax (m, e);
+                s += e;
+                n++;
+              }
+          }
+        if (getenv ("FCT_FLAT_DEBUG"))
+          fprintf (stderr, "  light %zu channel %d (mean %.4f): max %.5f at (%d, %d)\n", k, c, mb,
+                   km, kx, ky);
+      }
+  free (ra);
+  free (rb);
+  *max = m;
+  *mean = s / (double) n;
+  *mean_max = mm;
+}
+
+#define JW 2501
+#define JH 1601
+#define JK 3
+
+/* Linear white image of light k at (x, y), before clipping to 1. */
+static double
+jfield (int k, double x, double y)
+{
+  double dx = (x - 0.42 * JW) / JW, dy = (y - 0.55 * JH) / JW;
+  double r2 = dx * dx + dy * dy;
+  if (k == 0) /* cos^4-like vignetting times a near LED: 0.85 down to ~0.2 */
+    return 0.85 / pow (1 + 2.5 * r2, 2);
+  if (k == 1) /* a hot spot that saturates (> 1) over a disc of ~150 px */
+    return 0.35 + 0.9 * exp (-r2 / 0.02);
+  return 0.04 / (1 + 1.5 * r2); /* dim: codes ~40-55, where rounding weighs most */
+}
+
+static void
+test_jpeg_flats (const char *root)
+{
+  fct_err_t err;
+  fct_err_clear (&err);
+  char *names[JK];
+  char path[1024];
+  fct_image_t img;
+  REQUIRE (fct_image_alloc (&img, JW, JH, 3, &err) == 0);
+  for (int k = 0; k < JK; k++)
+    {
+      names[k] = malloc (32);
+      REQUIRE (names[k]);
+      snprintf (names[k], 32, "white_%02d.jpg", k + 1);
+      for (int y = 0; y < JH; y++)
+        for (int x = 0; x < JW; x++)
+          for (int c = 0; c < 3; c++)
+            {
+              double v = jfield (k, x, y) * (1 - 0.08 * c) * (1 + 0.02 * noise ());
+              img.data[((size_t) y * JW + x) * 3 + c] = fct_linear_to_srgb ((float) fmin (v, 1.0));
+            }
+      snprintf (path, sizeof path, "%s/%s", root, names[k]);
+      fct_image_write_opts_t o = { FCT_PIX_U8, 92, NULL };
+      REQUIRE (fct_image_write (path, &img, &o, &err) == 0);
+    }
+  fct_image_free (&img);
+  CHECK (fct_flat_jpeg_reduction (JW, JH) == 4);
+  CHECK (fct_flat_jpeg_reduction (4896, 3263) == 4); /* f = 31: 7.75 px a cell */
+  CHECK (fct_flat_jpeg_reduction (1632, 1088) == 2); /* f = 11: 5.5 px */
+  CHECK (fct_flat_jpeg_reduction (480, 320) == 1);   /* f = 3 */
+  fct_pool_t *pool = NULL;
+  REQUIRE (fct_pool_new (2, &pool, &err) == 0);
+  fct_flat_t *full = NULL, *red = NULL, *red8 = NULL;
+  int used = 0;
+  REQUIRE (fct_flat_build (root, names, JK, JW, JH, FCT_INPUT_AUTO, 1, pool, &full, &used, &err)
+           == 0);
+  CHECK (used == 1);
+  REQUIRE (fct_flat_build (root, names, JK, JW, JH, FCT_INPUT_AUTO, 0, pool, &red, &used, &err)
+           == 0);
+  CHECK (used == 4);
+  REQUIRE (fct_flat_build (root, names, JK, JW, JH, FCT_INPUT_AUTO, 8, pool, &red8, &used, &err)
+           == 0);
+  CHECK (used == 8);
+  double mx, mean, mm, mx8, mean8, mm8;
+  compare_models (red, full, &mx, &mean, &mm);
+  compare_models (red8, full, &mx8, &mean8, &mm8);
+  fprintf (stderr,
+           "synthetic JPEG flats %dx%d: multiplier 1/F, 1/4 reads vs full: max %.5f mean %.6f "
+           "(means %.6f); 1/8: max %.5f mean %.6f (means %.6f)\n",
+           JW, JH, mx, mean, mm, mx8, mean8, mm8);
+  /* Tolerances.  Sources of difference: the rounding of each reduced
+   * pixel to a code (up to 0.5 code, 2.5 % of a code-50 value in linear
+   * light; the DCT has already averaged the noise away, so neighbouring
+   * reduced pixels round the same way and the error does not average out
+   * over a cell), the JPEG padding at the right and bottom edges (the last
+   * reduced row here stands for 1 real row; test_image measures up to 7
+   * codes in the edge MCUs), the reduced IDCT's departure from a block
+   * mean (<= 2.5 codes inside), and the order of averaging (codes averaged
+   * per block, then linearised: Jensen's bias of the sRGB curve over the
+   * +-2 % noise, ~1e-4).  Measured: 1/4 reads max 0.70 % (the bottom row of
+   * the dim light), mean 0.043 %, means 0.027 %; 1/8 reads max 2.3 % (same
+   * place), mean 0.098 %, means 0.073 %; the bright lights stay under
+   * 0.3 % (1/4) and 0.5 % (1/8).  Limits: 1/4 mean 0.1 %, max 1 %; 1/8
+   * mean 0.2 %, max 3 %; means 0.1 %.  For scale: the model itself is
+   * within 1.3 % of the true field (above) and fit.synth's albedo error is
+   * 7 %. */
+  CHECK_MSG (mean < 1e-3 && mx < 1e-2, "1/4: max %.5f mean %.6f", mx, mean);
+  CHECK_MSG (mean8 < 2e-3 && mx8 < 3e-2, "1/8: max %.5f mean %.6f", mx8, mean8);
+  CHECK_MSG (mm < 1e-3 && mm8 < 1e-3, "means: %.6f %.6f", mm, mm8);
+  fct_flat_destroy (&red8);
+
+  /* Cache: a miss, a hit with the same grids, then a version-1 file. */
+  char cache[1100];
+  snprintf (cache, sizeof cache, "%s/cache/flat.bin", root);
+  fct_flat_t *c1 = NULL, *c2 = NULL, *c3 = NULL;
+  bool hit = true;
+  REQUIRE (fct_flat_load_or_build (root, names, JK, JW, JH, FCT_INPUT_AUTO, cache, pool, NULL,
+                                   &c1, &hit, &err)
+           == 0);
+  CHECK (!hit);
+  REQUIRE (fct_flat_load_or_build (root, names, JK, JW, JH, FCT_INPUT_AUTO, cache, pool, NULL,
+                                   &c2, &hit, &err)
+           == 0);
+  CHECK (hit);
+  compare_models (c2, red, &mx, &mean, &mm);
+  CHECK_MSG (mx == 0 && mm == 0, "cached model differs: %g %g", mx, mm); /* the same floats */
+  FILE *fp = fopen (cache, "r+b");
+  REQUIRE (fp);
+  REQUIRE (fwrite ("FCTFLAT1", 1, 8, fp) == 8);
+  fclose (fp);
+  REQUIRE (fct_flat_load_or_build (root, names, JK, JW, JH, FCT_INPUT_AUTO, cache, pool, NULL,
+                                   &c3, &hit, &err)
+           == 0);
+  CHECK_MSG (!hit, "a version-1 cache file was taken");
+  char magic[8] = { 0 };
+  fp = fopen (cache, "rb");
+  REQUIRE (fp);
+  REQUIRE (fread (magic, 1, 8, fp) == 8);
+  fclose (fp);
+  CHECK (memcmp (magic, "FCTFLAT2", 8) == 0); /* rewritten */
+
+  /* A flat of another size is an error naming it (reduced path). */
+  fct_image_t small;
+  REQUIRE (fct_image_alloc (&small, 1200, 800, 3, &err) == 0);
+  for (size_t i = 0; i < (size_t) 1200 * 800 * 3; i++)
+    small.data[i] = 0.7f;
+  snprintf (path, sizeof path, "%s/%s", root, names[1]);
+  fct_image_write_opts_t o = { FCT_PIX_U8, 92, NULL };
+  REQUIRE (fct_image_write (path, &small, &o, &err) == 0);
+  fct_image_free (&small);
+  fct_flat_t *bad = NULL;
+  fct_err_clear (&err);
+  CHECK (fct_flat_build (root, names, JK, JW, JH, FCT_INPUT_AUTO, 0, pool, &bad, &used, &err)
+         == -1);
+  CHECK_MSG (err.code == FCT_EFORMAT && strstr (err.msg, "white_02.jpg")
+                 && strstr (err.msg, "1200x800"),
+             "%s", err.msg);
+  CHECK (bad == NULL);
+  fct_flat_destroy (&c1);
+  fct_flat_destroy (&c2);
+  fct_flat_destroy (&c3);
+  fct_flat_destroy (&full);
+  fct_flat_destroy (&red);
+  fct_pool_destroy (&pool);
+  for (int k = 0; k < JK; k++)
+    free (names[k]);
+}
+
+/* FCT_FLAT_COMPARE: a real flat set, full resolution against automatic. */
+static void
+compare_real (const char *dir)
+{
+  fct_err_t err;
+  fct_err_clear (&err);
+  static const char *const exts[] = { "jpg", "jpeg", NULL };
+  char **names = NULL;
+  size_t n = 0;
+  REQUIRE (fct_list_files (dir, exts, &names, &n, &err) == 0 && n > 0);
+  char path[1024];
+  snprintf (path, sizeof path, "%s/%s", dir, names[0]);
+  fct_image_reader_t *r = NULL;
+  REQUIRE (fct_image_reader_open (path, &r, &err) == 0);
+  int w = fct_image_reader_info (r)->width, h = fct_image_reader_info (r)->height;
+  fct_image_reader_destroy (&r);
+  fct_pool_t *pool = NULL;
+  REQUIRE (fct_pool_new (2, &pool, &err) == 0);
+  fct_flat_t *full = NULL, *red = NULL;
+  int used = 0;
+  REQUIRE (fct_flat_build (dir, names, n, w, h, FCT_INPUT_AUTO, 1, pool, &full, NULL, &err) == 0);
+  REQUIRE (fct_flat_build (dir, names, n, w, h, FCT_INPUT_AUTO, 0, pool, &red, &used, &err) == 0);
+  double mx, mean, mm;
+  compare_models (red, full, &mx, &mean, &mm);
+  fprintf (stderr,
+           "%s: %zu flats %dx%d read at 1/%d: multiplier 1/F vs full resolution: max %.5f mean "
+           "%.6f (means %.6f)\n",
+           dir, n, w, h, used, mx, mean, mm);
+  /* The synthetic set's limits for 1/4 (see test_jpeg_flats); measured
+   * on /tmp/full (1/4): max 0.36 %, mean 0.025 %, means 0.023 %; on
+   * /tmp/mid (1/2): max 0.24 %, mean 0.016 %, means 0.005 %. */
+  CHECK (mean < 1e-3 && mx < 1e-2 && mm < 1e-3);
+  fct_flat_destroy (&full);
+  fct_flat_destroy (&red);
+  fct_pool_destroy (&pool);
+  fct_strv_free (&names, n);
 }
 
 int
@@ -126,5 +372,16 @@ main (void)
   fct_err_clear (&err);
   CHECK (fct_flat_builder_new (100000, 10, 2, &b, &err) == -1 && err.code == FCT_ERANGE);
   free (strip);
+
+  const char *tmpdir = getenv ("TMPDIR");
+  char root[512];
+  snprintf (root, sizeof root, "%s/fct_test_flat_XXXXXX", tmpdir ? tmpdir : "/tmp");
+  REQUIRE (mkdtemp (root));
+  test_jpeg_flats (root);
+  fct_err_clear (&err);
+  CHECK (fct_rm_rf (root, &err) == 0);
+  const char *real = getenv ("FCT_FLAT_COMPARE");
+  if (real && *real)
+    compare_real (real);
   return fct_check_done ();
 }

@@ -1652,6 +1652,138 @@ test_loader_errors (void)
   CHECK_MSG (run_loader_child (p, "io") == 0, "broken module");
 }
 
+/* fct_image_read_jpeg_scaled and fct_image_is_jpeg (image_jpeg.c): an odd
+ * size (neither side a multiple of 8), every reduction against the full
+ * decode of the adapter, and the bad files. */
+static void
+test_jpeg_scaled (void)
+{
+  fct_err_t err;
+  fct_err_clear (&err);
+  const int W = 203, H = 117;
+  fct_image_t img;
+  REQUIRE (fct_image_alloc (&img, W, H, 3, &err) == 0);
+  fill_smooth (&img);
+  char p[1024];
+  path_in (p, sizeof p, "scaled.jpg");
+  fct_image_write_opts_t o = { FCT_PIX_U8, 95, NULL };
+  REQUIRE (fct_image_write (p, &img, &o, &err) == 0);
+  fct_image_free (&img);
+  fct_image_t ref;
+  REQUIRE (fct_image_read (p, 3, &ref, &err) == 0);
+  bool jpeg = false;
+  CHECK (fct_image_is_jpeg (p, &jpeg, &err) == 0 && jpeg);
+  for (int s = 1; s <= 8; s *= 2)
+    {
+      unsigned char *r = NULL;
+      int rw = 0, rh = 0;
+      fct_image_info_t info;
+      REQUIRE (fct_image_read_jpeg_scaled (p, s, &r, &rw, &rh, &info, &err) == 0);
+      CHECK (info.width == W && info.height == H && info.type == FCT_PIX_U8
+             && strcmp (info.format, "jpeg") == 0);
+      CHECK_MSG (rw == (W + s - 1) / s && rh == (H + s - 1) / s, "1/%d: %dx%d", s, rw, rh);
+      /* Each reduced pixel against the mean of the full decode over its
+       * block (clipped at the right and bottom edges). */
+      double worst = 0, worst_edge = 0, sum = 0;
+      size_t cnt = 0;
+      for (int j = 0; j < rh; j++)
+        for (int i = 0; i < rw; i++)
+          for (int c = 0; c < 3; c++)
+            {
+              double m = 0;
+              int np = 0;
+              for (int y = j * s; y < (j + 1) * s && y < H; y++)
+                for (int x = i * s; x < (i + 1) * s && x < W; x++, np++)
+                  m += ref.data[((size_t)y * W + x) * 3 + c];
+              double d = fabs (r[((size_t)j * rw + i) * 3 + c] - m / np * 255);
+              /* The last MCU column and row (16 px in 4:2:0) are padded by
+               * the encoder beyond the image: a reduced pixel there also
+               * averages the padding. */
+              if ((i + 1) * s <= W / 16 * 16 && (j + 1) * s <= H / 16 * 16)
+                worst = fmax (worst, d);
+              else
+                worst_edge = fmax (worst_edge, d);
+              sum += d;
+              cnt++;
+            }
+      printf ("jpeg 1/%d: reduced pixel - block mean of the full decode: max %.2f (edge MCUs "
+              "%.2f) mean %.3f codes\n",
+              s, worst, worst_edge, sum / (double)cnt);
+      if (s == 1)
+        /* The same libjpeg with the same settings as the adapter's full
+         * decode: the same codes (1e-6: float normalisation only). */
+        CHECK_MSG (worst < 1e-3, "1/1 differs from the full decode by %.3f codes", worst);
+      else
+        /* A reduced IDCT is a block mean only up to the block's higher
+         * frequencies and the chroma (4:2:0) reconstruction; this field
+         * swings 0.1-0.9 with periods of ~90-125 px, rounding adds 0.5.
+         * Measured: mean 0.49-0.72, interior max 1.8-2.5, edge MCUs
+         * 4.0-7.2 codes.  Limits: mean 1, interior 4, edge 10 codes (a
+         * decode that mixed up blocks or rows would be off by tens). */
+        CHECK_MSG (sum / (double)cnt < 1.0 && worst < 4.0 && worst_edge < 10.0,
+                   "1/%d: max %.2f edge %.2f mean %.3f", s, worst, worst_edge, sum / (double)cnt);
+      free (r);
+    }
+  fct_image_free (&ref);
+
+  unsigned char *r = NULL;
+  int rw, rh;
+  /* Reductions other than 1, 2, 4, 8. */
+  fct_err_clear (&err);
+  CHECK (fct_image_read_jpeg_scaled (p, 3, &r, &rw, &rh, NULL, &err) == -1 && err.code == FCT_EINVAL
+         && strstr (err.msg, "scaled.jpg") && !r);
+  /* Truncated: an error naming the file, no image. */
+  char q[1024];
+  path_in (q, sizeof q, "scaled-cut.jpg");
+  {
+    FILE *a = fopen (p, "rb"), *b = fopen (q, "wb");
+    REQUIRE (a && b);
+    char buf[4096];
+    size_t n;
+    while ((n = fread (buf, 1, sizeof buf, a)) > 0)
+      fwrite (buf, 1, n, b);
+    fclose (a);
+    fclose (b);
+  }
+  truncate_file (q, 0.5);
+  for (int s = 1; s <= 8; s *= 2)
+    {
+      fct_err_clear (&err);
+      CHECK_MSG (fct_image_read_jpeg_scaled (q, s, &r, &rw, &rh, NULL, &err) == -1 && err.code == FCT_EFORMAT
+                     && strstr (err.msg, "scaled-cut.jpg") && strstr (err.msg, "truncated")
+                     && !r,
+                 "1/%d truncated: %s", s, err.msg);
+    }
+  printf ("truncated JPEG: %s\n", err.msg);
+  /* Header only (cut inside the header). */
+  truncate_file (q, 0.02);
+  fct_err_clear (&err);
+  CHECK (fct_image_read_jpeg_scaled (q, 4, &r, &rw, &rh, NULL, &err) == -1 && err.code == FCT_EFORMAT
+         && strstr (err.msg, "scaled-cut.jpg") && !r);
+  /* Not a JPEG: a PNG, a 2-byte file, a missing file. */
+  fct_image_t png;
+  REQUIRE (fct_image_alloc (&png, 16, 8, 3, &err) == 0);
+  fill_smooth (&png);
+  path_in (q, sizeof q, "scaled.png");
+  REQUIRE (fct_image_write (q, &png, &o, &err) == 0);
+  fct_image_free (&png);
+  fct_err_clear (&err);
+  CHECK (fct_image_is_jpeg (q, &jpeg, &err) == 0 && !jpeg);
+  CHECK (fct_image_read_jpeg_scaled (q, 2, &r, &rw, &rh, NULL, &err) == -1 && err.code == FCT_EFORMAT
+         && strstr (err.msg, "scaled.png") && strstr (err.msg, "not a JPEG") && !r);
+  path_in (q, sizeof q, "short.jpg");
+  write_bytes (q, "\xff\xd8", 2);
+  fct_err_clear (&err);
+  CHECK (fct_image_is_jpeg (q, &jpeg, &err) == 0 && !jpeg);
+  path_in (q, sizeof q, "missing.jpg");
+  fct_err_clear (&err);
+  CHECK (fct_image_is_jpeg (q, &jpeg, &err) == -1 && err.code == FCT_ENOENT
+         && strstr (err.msg, "missing.jpg"));
+  fct_err_clear (&err);
+  CHECK (fct_image_read_jpeg_scaled (q, 2, &r, &rw, &rh, NULL, &err) == -1 && err.code == FCT_ENOENT
+         && strstr (err.msg, "missing.jpg") && !r);
+}
+
 int
 main (int argc, char **argv)
 {
@@ -1682,7 +1814,8 @@ main (int argc, char **argv)
                 { "srgb writer", test_srgb_writer },
                 { "half", test_half_rounding },
                 { "raw", test_raw },
-                { "tiled", test_tiled } };
+                { "tiled", test_tiled },
+                { "jpeg scaled", test_jpeg_scaled } };
   for (size_t i = 0; i < sizeof parts / sizeof parts[0]; i++)
     {
       struct timespec t0, t1;

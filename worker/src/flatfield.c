@@ -6,12 +6,23 @@
  * means, applies a 3x3 median then a normalised Gaussian (sigma 1 cell,
  * radius 3), stores the smoothed value F and its inverse.
  *
+ * Reduced reads (flatfield.h): a reduced pixel of side s covers full-size
+ * columns [p s, min ((p + 1) s, w)); its value goes to every cell that range
+ * meets, times the overlap, and likewise for rows, so each cell's sum is
+ * the full-size sum of a field that is constant over each s x s block, and
+ * the counts (cnt) stay the full-size pixel counts.  The whole image is
+ * decoded at once (1/4 of 4896 x 3263: 1224 x 816 x 3 floats, 12 MB per
+ * thread) and fed to the builder in planar strips of 16 reduced rows.
+ * Decoding and summing run one flat per pool thread.
+ *
  * Cache file (native byte order, this machine's floats):
- *   "FCTFLAT1" | u64 key | i32 width height f gw gh | u64 lights |
+ *   "FCTFLAT2" | u64 key | i32 width height f gw gh reduction | u64 lights |
  *   f64 means[lights*3] | f32 grid[lights*3*gw*gh]
- * The key is FNV-1a 64 over the format version, the tile size and, per
- * flat file, its name, size and mtime (s, ns).  A file with another key or
- * a wrong length is ignored and rewritten.
+ * The key is FNV-1a 64 over the format version ("fctflat-v2"), the tile
+ * size, the reduction the flats were read at and, per flat file, its name,
+ * size and mtime (s, ns).  A file with another magic (a version-1 cache
+ * built from full-resolution reads is "FCTFLAT1"), another key or a wrong
+ * length is ignored and rewritten.
  */
 #include "facture/flatfield.h"
 
@@ -24,7 +35,9 @@
 #include <unistd.h>
 
 #include "facture/alloc.h"
+#include "facture/color.h"
 #include "facture/fs.h"
+#include "facture/image.h"
 #include "facture/stack.h"
 
 struct fct_flat_builder {
@@ -121,11 +134,77 @@ fct_flat_builder_add (fct_flat_builder_t *b, size_t k, int y0, int rows, const f
     }
 }
 
-static int
-cmp_float (const void *a, const void *b)
+void
+fct_flat_builder_add_reduced (fct_flat_builder_t *b, size_t k, int scale, int y0, int rows,
+                              const float *rgb, size_t chan_stride)
 {
-  float x = *(const float *) a, y = *(const float *) b;
-  return x < y ? -1 : x > y;
+  if (scale == 1)
+    {
+      fct_flat_builder_add (b, k, y0, rows, rgb, chan_stride);
+      return;
+    }
+  size_t cells = (size_t) b->gw * b->gh;
+  int sw = (b->w + scale - 1) / scale, f = b->f;
+  double acc[3][FCT_FLAT_MAX_CELLS];
+  for (int r = 0; r < rows; r++)
+    {
+      /* One reduced row: per cell column, the sum of value x the number of
+       * full-size columns each reduced pixel shares with it.  Pixels and
+       * cells are walked together (no division); a pixel meets one cell,
+       * or more where a cell border crosses it. */
+      memset (acc, 0, sizeof acc);
+      const float *row0 = rgb + (size_t) r * sw, *row1 = row0 + chan_stride,
+                  *row2 = row1 + chan_stride;
+      int c = 0, e = f;
+      for (int p = 0; p < sw; p++)
+        {
+          int a = p * scale, z = a + scale < b->w ? a + scale : b->w;
+          while (a < z)
+            {
+              int t = z < e ? z : e;
+              double n = t - a;
+              acc[0][c] += row0[p] * n;
+              acc[1][c] += row1[p] * n;
+              acc[2][c] += row2[p] * n;
+              a = t;
+              if (a == e)
+                c++, e += f;
+            }
+        }
+      /* Then spread over the cell rows its full-size rows meet. */
+      int ya = (y0 + r) * scale, ye = ya + scale < b->h ? ya + scale : b->h;
+      while (ya < ye)
+        {
+          int j = ya / f;
+          int yn = (j + 1) * f < ye ? (j + 1) * f : ye;
+          for (int ch = 0; ch < 3; ch++)
+            {
+              double *gr = b->sum + (k * 3 + ch) * cells + (size_t) j * b->gw;
+              for (int i = 0; i < b->gw; i++)
+                gr[i] += acc[ch][i] * (yn - ya);
+            }
+          ya = yn;
+        }
+    }
+}
+
+/* Sorts m <= 9 floats ascending (insertion: for 9 values several times
+ * cheaper than qsort's calls through a comparator; it ran 4.5 M times per
+ * model of 90 lights). */
+static inline void
+sort9 (float *v, int m)
+{
+  for (int i = 1; i < m; i++)
+    {
+      float x = v[i];
+      int j = i - 1;
+      while (j >= 0 && v[j] > x)
+        {
+          v[j + 1] = v[j];
+          j--;
+        }
+      v[j + 1] = x;
+    }
 }
 
 /* 3x3 median (window clipped at the border), then normalised Gaussian. */
@@ -144,7 +223,7 @@ smooth (float *g, float *tmp, int gw, int gh)
               if (a >= 0 && a < gw && b >= 0 && b < gh)
                 v[m++] = g[(size_t) b * gw + a];
             }
-        qsort (v, (size_t) m, sizeof *v, cmp_float);
+        sort9 (v, m);
         tmp[(size_t) j * gw + i] = (m % 2) ? v[m / 2] : 0.5f * (v[m / 2 - 1] + v[m / 2]);
       }
   static const double kern[7] = { 0.011109, 0.135335, 0.606531, 1.0, 0.606531, 0.135335, 0.011109 };
@@ -440,7 +519,7 @@ flat_key (const char *dir, char *const *names, size_t n, int w, int h, uint64_t 
           fct_err_t *err)
 {
   uint64_t k = 14695981039346656037ULL;
-  const char ver[] = "fctflat-v1";
+  const char ver[] = "fctflat-v2";
   k = fnv (k, ver, sizeof ver);
   k = fnv (k, &w, sizeof w);
   k = fnv (k, &h, sizeof h);
@@ -464,12 +543,12 @@ flat_key (const char *dir, char *const *names, size_t n, int w, int h, uint64_t 
 typedef struct {
   char magic[8];
   uint64_t key;
-  int32_t w, h, f, gw, gh, pad;
+  int32_t w, h, f, gw, gh, reduce;
   uint64_t lights;
 } cache_head_t;
 
 static int
-cache_load (const char *path, uint64_t key, int w, int h, size_t n, fct_flat_t **out)
+cache_load (const char *path, uint64_t key, int w, int h, size_t n, int reduce, fct_flat_t **out)
 {
   FILE *fp = fopen (path, "rb");
   if (!fp)
@@ -479,8 +558,8 @@ cache_load (const char *path, uint64_t key, int w, int h, size_t n, fct_flat_t *
   fct_err_t e;
   fct_err_clear (&e);
   int rc = -1;
-  if (fread (&hd, sizeof hd, 1, fp) != 1 || memcmp (hd.magic, "FCTFLAT1", 8) != 0 || hd.key != key
-      || hd.w != w || hd.h != h || hd.lights != n)
+  if (fread (&hd, sizeof hd, 1, fp) != 1 || memcmp (hd.magic, "FCTFLAT2", 8) != 0 || hd.key != key
+      || hd.w != w || hd.h != h || hd.lights != n || hd.reduce != reduce)
     goto done;
   if (flat_alloc (w, h, n, &f, &e) != 0)
     goto done;
@@ -502,7 +581,7 @@ done:
 }
 
 static int
-cache_save (const char *path, uint64_t key, const fct_flat_t *f, fct_err_t *err)
+cache_save (const char *path, uint64_t key, const fct_flat_t *f, int reduce, fct_err_t *err)
 {
   /* A unique temporary name (mkstemp): jobs in threads of one worker
    * process may save the same model at the same time. */
@@ -526,7 +605,8 @@ cache_save (const char *path, uint64_t key, const fct_flat_t *f, fct_err_t *err)
     }
   cache_head_t hd;
   memset (&hd, 0, sizeof hd);
-  memcpy (hd.magic, "FCTFLAT1", 8);
+  memcpy (hd.magic, "FCTFLAT2", 8);
+  hd.reduce = reduce;
   hd.key = key;
   hd.w = f->w;
   hd.h = f->h;
@@ -564,22 +644,11 @@ add_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
   return 0;
 }
 
-int
-fct_flat_load_or_build (const char *dir, char *const *names, size_t n, int width, int height,
-                        fct_input_color_t input, const char *cache_path, fct_pool_t *pool,
-                        const fct_log_t *log, fct_flat_t **flat, bool *from_cache,
-                        fct_err_t *err)
+/* Full resolution through the stack (any format). */
+static int
+build_full (const char *dir, char *const *names, size_t n, int width, int height,
+            fct_input_color_t input, fct_pool_t *pool, fct_flat_t **flat, fct_err_t *err)
 {
-  *flat = NULL;
-  *from_cache = false;
-  uint64_t key = 0;
-  if (flat_key (dir, names, n, width, height, &key, err) != 0)
-    return -1;
-  if (cache_path && cache_load (cache_path, key, width, height, n, flat) == 0)
-    {
-      *from_cache = true;
-      return 0;
-    }
   fct_stack_t *st = NULL;
   fct_flat_builder_t *b = NULL;
   float *rgb = NULL;
@@ -618,17 +687,189 @@ fct_flat_load_or_build (const char *dir, char *const *names, size_t n, int width
     }
   if (fct_flat_builder_finish (&b, flat, err) != 0)
     goto done;
-  if (cache_path)
-    {
-      fct_err_t ce;
-      fct_err_clear (&ce);
-      if (cache_save (cache_path, key, *flat, &ce) != 0)
-        fct_log (log, FCT_LOG_WARN, "flat-field cache not written (%s); the next tile decodes the flats again", ce.msg);
-    }
   rc = 0;
 done:
   free (rgb);
   fct_flat_builder_destroy (&b);
   fct_stack_destroy (&st);
   return rc;
+}
+
+typedef struct {
+  fct_flat_builder_t *b;
+  const char *dir;
+  char *const *names;
+  int w, h, scale;
+  bool linear; /* FCT_INPUT_LINEAR: codes / 255 as they are; else sRGB */
+} red_ctx_t;
+
+/* Flats [begin, end): decoded at 1/scale, linearised, added. */
+static int
+red_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
+{
+  (void) thread;
+  const red_ctx_t *c = vctx;
+  int s = c->scale, sw = (c->w + s - 1) / s, sh = (c->h + s - 1) / s;
+  /* The codes' linear values: the stack's own table (stack.c: sRGB for an
+   * 8-bit file unless the input is declared linear). */
+  float lut[256];
+  for (int i = 0; i < 256; i++)
+    lut[i] = c->linear ? (float) i / 255.0f : fct_srgb_to_linear (i / 255.f);
+  const int rows = 16;
+  float *strip = fct_alloc_array ((size_t) 3 * rows, (size_t) sw * sizeof (float),
+                                  "flat-field reduced strip", err);
+  if (!strip)
+    return -1;
+  int rc = 0;
+  for (size_t k = begin; k < end && rc == 0; k++)
+    {
+      char path[FCT_PATH_MAX];
+      unsigned char *img = NULL;
+      int iw = 0, ih = 0;
+      fct_image_info_t info;
+      if (fct_path_join (path, sizeof path, c->dir, c->names[k], err) != 0
+          || fct_image_read_jpeg_scaled (path, s, &img, &iw, &ih, &info, err) != 0)
+        {
+          rc = -1;
+          break;
+        }
+      if (info.width != c->w || info.height != c->h)
+        rc = fct_err_set (err, FCT_EFORMAT,
+                          "%s: flat-field image is %dx%d but the tile's photographs are %dx%d; "
+                          "use the flat set of this camera set-up or --no-flat",
+                          path, info.width, info.height, c->w, c->h);
+      else if (iw != sw || ih != sh)
+        rc = fct_err_set (err, FCT_EINTERNAL, "%s: libjpeg decoded 1/%d as %dx%d, expected %dx%d",
+                          path, s, iw, ih, sw, sh);
+      for (int y0 = 0; rc == 0 && y0 < sh; y0 += rows)
+        {
+          int r = sh - y0 < rows ? sh - y0 : rows;
+          size_t plane = (size_t) r * sw;
+          const unsigned char *src = img + (size_t) y0 * sw * 3;
+          for (size_t i = 0; i < plane; i++)
+            {
+              strip[i] = lut[src[i * 3]];
+              strip[plane + i] = lut[src[i * 3 + 1]];
+              strip[2 * plane + i] = lut[src[i * 3 + 2]];
+            }
+          fct_flat_builder_add_reduced (c->b, k, s, y0, r, strip, plane);
+        }
+      free (img);
+    }
+  free (strip);
+  return rc;
+}
+
+int
+fct_flat_jpeg_reduction (int width, int height)
+{
+  int f = grid_factor (width, height);
+  for (int s = 8; s > 1; s /= 2)
+    if (f >= 4 * s)
+      return s;
+  return 1;
+}
+
+/* The reduction to use: `reduce` if forced (checking the flats are JPEG
+ * when it is > 1), else the JPEG reduction when every flat is a JPEG. */
+static int
+choose_reduction (const char *dir, char *const *names, size_t n, int width, int height,
+                  int reduce, int *used, fct_err_t *err)
+{
+  if (reduce != 0 && reduce != 1 && reduce != 2 && reduce != 4 && reduce != 8)
+    return fct_err_set (err, FCT_EINVAL, "flat-field: reduction 1/%d (use 0, 1, 2, 4 or 8)",
+                        reduce);
+  *used = 1;
+  if (reduce == 1)
+    return 0;
+  int want = reduce ? reduce : fct_flat_jpeg_reduction (width, height);
+  if (want == 1)
+    return 0;
+  for (size_t i = 0; i < n; i++)
+    {
+      char path[FCT_PATH_MAX];
+      bool jpeg = false;
+      if (fct_path_join (path, sizeof path, dir, names[i], err) != 0
+          || fct_image_is_jpeg (path, &jpeg, err) != 0)
+        return -1;
+      if (!jpeg)
+        {
+          if (reduce)
+            return fct_err_set (err, FCT_EINVAL,
+                                "%s: not a JPEG; only JPEG flats can be read at 1/%d", path,
+                                reduce);
+          return 0;
+        }
+    }
+  *used = want;
+  return 0;
+}
+
+static int
+build_with (const char *dir, char *const *names, size_t n, int width, int height,
+            fct_input_color_t input, int scale, fct_pool_t *pool, fct_flat_t **flat,
+            fct_err_t *err)
+{
+  if (scale == 1)
+    return build_full (dir, names, n, width, height, input, pool, flat, err);
+  if (n < 1 || n > FCT_STACK_MAX_IMAGES)
+    return fct_err_set (err, FCT_ERANGE, "flat-field: %zu images (1..%d)", n,
+                        FCT_STACK_MAX_IMAGES);
+  fct_flat_builder_t *b = NULL;
+  if (fct_flat_builder_new (width, height, n, &b, err) != 0)
+    return -1;
+  red_ctx_t rc = { .b = b, .dir = dir, .names = names, .w = width, .h = height, .scale = scale,
+                   .linear = input == FCT_INPUT_LINEAR };
+  if ((pool ? fct_pool_for (pool, n, 1, red_task, &rc, err) : red_task (&rc, 0, n, 0, err)) != 0)
+    {
+      fct_flat_builder_destroy (&b);
+      return -1;
+    }
+  return fct_flat_builder_finish (&b, flat, err);
+}
+
+int
+fct_flat_build (const char *dir, char *const *names, size_t n, int width, int height,
+                fct_input_color_t input, int reduce, fct_pool_t *pool, fct_flat_t **flat,
+                int *used, fct_err_t *err)
+{
+  *flat = NULL;
+  int s = 1;
+  if (choose_reduction (dir, names, n, width, height, reduce, &s, err) != 0)
+    return -1;
+  if (used)
+    *used = s;
+  return build_with (dir, names, n, width, height, input, s, pool, flat, err);
+}
+
+int
+fct_flat_load_or_build (const char *dir, char *const *names, size_t n, int width, int height,
+                        fct_input_color_t input, const char *cache_path, fct_pool_t *pool,
+                        const fct_log_t *log, fct_flat_t **flat, bool *from_cache,
+                        fct_err_t *err)
+{
+  *flat = NULL;
+  *from_cache = false;
+  uint64_t key = 0;
+  int s = 1;
+  if (flat_key (dir, names, n, width, height, &key, err) != 0
+      || choose_reduction (dir, names, n, width, height, 0, &s, err) != 0)
+    return -1;
+  key = fnv (key, &s, sizeof s);
+  if (cache_path && cache_load (cache_path, key, width, height, n, s, flat) == 0)
+    {
+      *from_cache = true;
+      return 0;
+    }
+  if (build_with (dir, names, n, width, height, input, s, pool, flat, err) != 0)
+    return -1;
+  fct_log (log, FCT_LOG_DEBUG, "flat-field model built from %zu flats read at 1/%d", n, s);
+  if (cache_path)
+    {
+      fct_err_t ce;
+      fct_err_clear (&ce);
+      if (cache_save (cache_path, key, *flat, s, &ce) != 0)
+        fct_log (log, FCT_LOG_WARN, "flat-field cache not written (%s); the next tile decodes the flats again", ce.msg);
+    }
+  return 0;
 }

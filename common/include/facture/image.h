@@ -15,6 +15,10 @@
  * Formats: JPEG, PNG (8/16), TIFF (8/16/32-bit float), OpenEXR, and camera
  * RAW where OpenImageIO's LibRaw plugin reads it (RAW is decoded linear).
  *
+ * One exception to "one adapter": fct_image_read_jpeg_scaled (below) reads
+ * JPEG at reduced resolution through libjpeg itself, which OpenImageIO's
+ * reader does not offer.
+ *
  * Thread rules: a reader or writer is used by one thread at a time; distinct
  * readers may be used from distinct threads at once.
  */
@@ -94,6 +98,38 @@ extern "C"
    * given one (mapping as above).  For small images and tests.
    * Caller owns img->data; free with fct_image_free. */
   int fct_image_read (const char *path, int channels, fct_image_t *img, fct_err_t *err);
+
+  /* Reduced-resolution JPEG reads (common/src/image_jpeg.c, on libjpeg
+   * directly: no image module is loaded for them).  For consumers that only
+   * want block means of an image, such as the flat-field model: libjpeg's
+   * DCT scaling decodes each 8x8 block from its lowest coefficients only,
+   * several times cheaper than a full decode and never holding the
+   * full-size image.
+   *
+   * fct_image_is_jpeg sets *is_jpeg to whether `path` starts with a JPEG
+   * SOI marker (FF D8 FF); fails (FCT_ENOENT, FCT_EIO) naming the file when
+   * it cannot be opened or read.  A file shorter than 3 bytes is not a JPEG. */
+  int fct_image_is_jpeg (const char *path, bool *is_jpeg, fct_err_t *err);
+
+  /* Decodes the JPEG `path` at 1/scale of each side (scale 1, 2, 4 or 8;
+   * anything else is FCT_EINVAL) into *rgb: the stored 8-bit codes
+   * themselves (as fct_image_reader_read_rows_u8 gives them, no colour
+   * conversion), 3 per pixel interleaved (a grey file is replicated), rows
+   * top first, *width x *height pixels with *width = ceil(W / scale),
+   * *height = ceil(H / scale) (libjpeg's rounding).  Reduced pixel (i, j)
+   * approximates the mean of the stored, gamma-encoded codes over the
+   * full-size pixels [i scale, (i + 1) scale) x [j scale, (j + 1) scale),
+   * clipped to the image (the last column and row cover what is left, and
+   * also average the encoder's padding beyond it), rounded to a code.
+   * *info (may be NULL) gets the file's full-size header as
+   * fct_image_reader_info gives it (type FCT_PIX_U8, format "jpeg").
+   * Fails naming the file: FCT_ENOENT (missing), FCT_EFORMAT (not a JPEG,
+   * truncated or corrupt, CMYK: any libjpeg warning is an error),
+   * FCT_ERANGE (sides beyond FCT_MAX_DIM), FCT_ENOMEM; *rgb is then NULL.
+   * Thread rules: distinct calls may run in distinct threads at once.
+   * Caller owns *rgb; free with free (). */
+  int fct_image_read_jpeg_scaled (const char *path, int scale, unsigned char **rgb, int *width,
+                                  int *height, fct_image_info_t *info, fct_err_t *err);
 
   /* Allocates a zeroed width x height x channels image (bounded, checked).
    * Caller owns img->data; free with fct_image_free. */

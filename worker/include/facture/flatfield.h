@@ -21,9 +21,22 @@
  * interpolation between cell centres (constant beyond the outer centres).
  * Memory: lights x 3 x cells floats (90 lights: 18 MB at full size).
  *
+ * Reduced reads: only the block means reach the grid, so JPEG flats are
+ * decoded at 1/s of each side by libjpeg's DCT scaling
+ * (fct_image_read_jpeg_scaled), s the largest of 8, 4, 2 that leaves a cell
+ * >= 4 reduced pixels wide (full size, f = 31: s = 4; 1632 x 1088, f = 11:
+ * s = 2; f < 8: full resolution).  A reduced pixel is the mean of the
+ * gamma-encoded codes of its s x s block, linearised after averaging, and
+ * counts in each cell it overlaps with the area of the overlap, so cells
+ * and means are those of the full-size average up to that order of
+ * operations (docs/fit.md, "Flat-field model", has the measured difference).
+ * Flats in other formats (PNG, TIFF, EXR, RAW) are read at full resolution
+ * through the stack, as before.
+ *
  * Cache: fct_flat_load_or_build keeps the grids in a small binary file
- * keyed by the flat files' names, sizes and mtimes and the tile size, so
- * fitting the many tiles of a capture decodes the 90 flats once.
+ * keyed by the format version, the reduction, the flat files' names, sizes
+ * and mtimes and the tile size, so fitting the many tiles of a capture
+ * decodes the 90 flats once.
  */
 #ifndef FACTURE_FLATFIELD_H
 #define FACTURE_FLATFIELD_H
@@ -55,6 +68,14 @@ int fct_flat_builder_new (int width, int height, size_t lights, fct_flat_builder
  * Distinct k may be added from distinct threads at once. */
 void fct_flat_builder_add (fct_flat_builder_t *b, size_t k, int y0, int rows, const float *rgb,
                            size_t chan_stride);
+/* As fct_flat_builder_add for light k's image reduced by 1/scale (scale >= 1):
+ * rows [y0, y0 + rows) of the reduced image, ceil(width / scale) pixels
+ * wide, planar as above; reduced pixel (i, j) stands for the full-size
+ * pixels [i scale, (i + 1) scale) x [j scale, (j + 1) scale) clipped to the
+ * image, and adds its value times the area it shares with each cell.
+ * scale 1 is fct_flat_builder_add.  Same thread rules. */
+void fct_flat_builder_add_reduced (fct_flat_builder_t *b, size_t k, int scale, int y0, int rows,
+                                   const float *rgb, size_t chan_stride);
 /* Smooths the grids into a model.  Fails (FCT_EFORMAT) when a light's white
  * image has a zero or non-finite mean channel (an unlit or black flat).
  * Takes ownership of *b and sets it to NULL.  Caller owns *flat; free with
@@ -72,6 +93,19 @@ int fct_flat_load_or_build (const char *dir, char *const *names, size_t n, int w
                             fct_input_color_t input, const char *cache_path, fct_pool_t *pool,
                             const fct_log_t *log, fct_flat_t **flat, bool *from_cache,
                             fct_err_t *err);
+
+/* The reduction fct_flat_load_or_build uses for JPEG flats of a width x
+ * height tile (1, 2, 4 or 8; see above).  Other formats always use 1. */
+int fct_flat_jpeg_reduction (int width, int height);
+
+/* Builds the model of dir/names[0..n) without any cache, decoding the flats
+ * at 1/reduce: reduce 0 chooses as fct_flat_load_or_build does, 1 forces
+ * full resolution, 2, 4 or 8 force that reduction (FCT_EINVAL if a flat is
+ * not a JPEG).  *used (may be NULL) gets the reduction used.  Errors as
+ * fct_flat_load_or_build.  Caller owns *flat; free with fct_flat_destroy. */
+int fct_flat_build (const char *dir, char *const *names, size_t n, int width, int height,
+                    fct_input_color_t input, int reduce, fct_pool_t *pool, fct_flat_t **flat,
+                    int *used, fct_err_t *err);
 
 void fct_flat_destroy (fct_flat_t **flat_p);
 
