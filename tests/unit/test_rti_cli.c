@@ -403,6 +403,40 @@ rti_only (const char *tile)
                  "%s: portable and default kernels: %zu of %zu bytes differ, by up to %d",
                  files[i], nd, len, worst);
     }
+  /* The AVX-512 accumulation (default where the CPU has it) against the
+   * AVX2 one: the same multiply-adds in the same order per lane, so the
+   * same bytes (no tolerance).  On a CPU without AVX-512 both runs use
+   * AVX2 and the report says so. */
+  char v[700];
+  snprintf (v, sizeof v, "%s/only-avx2", tmp);
+  rc = run (msg, sizeof msg, "FCT_RTI_KERNEL=avx2 %s rti %s --out %s", bin, tile, v);
+  CHECK_MSG (rc == 0, "FCT_RTI_KERNEL=avx2 facture rti: %s", msg);
+  if (rc != 0)
+    return;
+  char kd[64] = "", kv[64] = "";
+  const char *dirs[2] = { a, v };
+  char *kinds[2] = { kd, kv };
+  for (int d = 0; d < 2; d++)
+    {
+      snprintf (pa, sizeof pa, "%s/report.json", dirs[d]);
+      REQUIRE (fct_json_read_file (pa, &rep, &err) == 0);
+      const char *k = fct_json_string (fct_json_get (fct_json_get (rep, "rti"), "kernel"), NULL);
+      snprintf (kinds[d], 64, "%s", k ? k : "?");
+      fct_json_free (&rep);
+    }
+  printf ("RTI accumulation: default %s, FCT_RTI_KERNEL=avx2 %s\n", kd, kv);
+  CHECK_MSG (!strcmp (kv, "avx2") || !strcmp (kv, "generic"),
+             "FCT_RTI_KERNEL=avx2 ran the %s accumulation", kv);
+  for (int i = 0; i < 2; i++)
+    {
+      size_t nd, len;
+      int worst;
+      snprintf (pa, sizeof pa, "%s/%s", a, files[i]);
+      snprintf (pb, sizeof pb, "%s/%s", v, files[i]);
+      CHECK_MSG (bytes_compare (pa, pb, &nd, &worst, &len) && nd == 0,
+                 "%s: %s and avx2 accumulations differ in %zu of %zu bytes (by up to %d)",
+                 files[i], kd, nd, len, worst);
+    }
 }
 
 static void

@@ -148,6 +148,7 @@ struct fct_rti_fit
   float *A5; /* [K][Tpad]: A with zero columns up to a multiple of 5 terms (AVX2 kernel) */
   int Tpad;
   bool simd; /* the AVX2 kernels are used */
+  const char *kernel; /* "generic", "avx2" or "avx512" (the accumulation's version) */
   acc_fn acc;
   store_fn store;
   quant_fn quant;
@@ -216,7 +217,8 @@ fct_rti_cpu (void)
  * written under a temporary name and renamed when complete. */
 int fct_rti_fit_write (fct_rti_fit_t *f, const char *out_dir, fct_err_t *err);
 
-/* Sets f->acc, f->store, f->quant and f->simd (rti_kernels.c). */
+/* Sets f->acc, f->store, f->quant, f->simd and f->kernel (rti_kernels.c);
+ * FCT_RTI_KERNEL=generic or avx2 in the environment caps the choice. */
 void fct_rti_kernels_pick (fct_rti_fit_t *f);
 
 #endif

@@ -8,7 +8,9 @@
  *               terms in 10 accumulators, one pass over the lights per
  *               group of 5 terms (the weights are padded with zero columns
  *               to a multiple of 5, f->A5); the tile's samples (90 cache
- *               lines per channel) stay in L1 between the passes.  The
+ *               lines per channel) stay in L1 between the passes.
+ *               AVX-512 (where the CPU has F, BW and VL): 16 pixels by all
+ *               terms in one pass, the same bits as AVX2.  The
  *               portable version: 4 pixels by all terms (SSE width).
  *   store       a tile's planes to half floats plus the running min/max of
  *               what is stored.  F16C converts 8 values per instruction;
@@ -36,6 +38,7 @@
 #define RTI_X86 1
 #include <immintrin.h>
 #define AVX2 __attribute__ ((target ("avx2,fma,f16c")))
+#define AVX512 __attribute__ ((target ("avx512f,avx512bw,avx512vl,avx2,fma,f16c")))
 #else
 #define RTI_X86 0
 #endif
@@ -282,14 +285,78 @@ quant_avx2 (const uint16_t *src, size_t nx, float bias, float inv, uint8_t *out,
     out[i * P] = quant_byte (h2f (src[i]), bias, inv);
 }
 
+/* AVX-512: 16 pixels (one register) by all T terms in T accumulators, one
+ * pass over the lights per 16 pixels: one load of the samples and T
+ * multiply-adds with the weight as a broadcast memory operand per light,
+ * against two loads, five broadcasts and ten multiply-adds per light and
+ * group of five terms (three passes for HSH3 + PTM) in acc_avx2.  A
+ * narrow tile's last lanes and the masked samples are zeros of a masked
+ * load, so the per-lane sums are those of acc_avx2 (the same multiply-adds
+ * in the same order: the same bits).  Measured on this machine's AMD EPYC
+ * (full 512-bit datapath), a strip of 64 x 4896 pixels x 90 lights x 3
+ * channels, standalone: 32-48 against 17-19 G multiply-adds per second
+ * from memory (docs/rti.md). */
+static inline __attribute__ ((always_inline)) AVX512 void
+acc512_kernel (const int T, const float *restrict A, size_t K, const float *I0, size_t kstride,
+               const uint8_t *u0, size_t ustride, size_t nx, float *restrict B)
+{
+  for (size_t x = 0; x < nx; x += 16)
+    {
+      const __mmask16 lanes = nx - x >= 16 ? (__mmask16)0xffff : (__mmask16)((1u << (nx - x)) - 1);
+      __m512 c[MAX_T];
+      for (int t = 0; t < T; t++)
+        c[t] = _mm512_setzero_ps ();
+      const float *pk = I0 + x, *ak = A;
+      const uint8_t *uk = u0 ? u0 + x : NULL;
+      for (size_t k = 0; k < K; k++, pk += kstride, ak += T)
+        {
+          _mm_prefetch ((const char *)(pk + TILE_X), _MM_HINT_T0); /* the next tile */
+          __mmask16 m = lanes;
+          if (uk)
+            {
+              __m128i u = _mm_maskz_loadu_epi8 (lanes, uk);
+              m = _mm_mask_test_epi8_mask (lanes, u, u);
+              uk += ustride;
+            }
+          __m512 v = _mm512_maskz_loadu_ps (m, pk);
+          for (int t = 0; t < T; t++)
+            c[t] = _mm512_fmadd_ps (_mm512_set1_ps (ak[t]), v, c[t]);
+        }
+      for (int t = 0; t < T; t++)
+        _mm512_storeu_ps (B + (size_t)t * TILE_X + x, c[t]);
+    }
+}
+
+AVX512 static void
+acc_avx512 (const fct_rti_fit_t *f, const float *I0, size_t kstride, const uint8_t *u0,
+            size_t ustride, size_t nx, float *B)
+{
+  switch (f->Tall)
+    {
+#define ACC512_CASE(T)                                                                             \
+  case T:                                                                                          \
+    acc512_kernel (T, f->A, f->K, I0, kstride, u0, ustride, nx, B);                                \
+    break;
+      ACC512_CASE (4)
+      ACC512_CASE (6)
+      ACC512_CASE (9)
+      ACC512_CASE (10)
+      ACC512_CASE (15)
+#undef ACC512_CASE
+    default:
+      acc512_kernel (f->Tall, f->A, f->K, I0, kstride, u0, ustride, nx, B);
+    }
+}
+
 #endif
 
 void
 fct_rti_kernels_pick (fct_rti_fit_t *f)
 {
   const char *e = getenv ("FCT_RTI_KERNEL");
-  bool generic = e && !strcmp (e, "generic");
+  bool generic = e && !strcmp (e, "generic"), avx2_only = e && !strcmp (e, "avx2");
   f->simd = false;
+  f->kernel = "generic";
   f->acc = acc_generic, f->store = store_generic, f->quant = quant_generic;
 #if RTI_X86
   __builtin_cpu_init ();
@@ -298,8 +365,12 @@ fct_rti_kernels_pick (fct_rti_fit_t *f)
     {
       f->simd = true;
       f->acc = acc_avx2, f->store = store_avx2, f->quant = quant_avx2;
+      f->kernel = "avx2";
+      if (!avx2_only && __builtin_cpu_supports ("avx512f") && __builtin_cpu_supports ("avx512bw")
+          && __builtin_cpu_supports ("avx512vl"))
+        f->acc = acc_avx512, f->kernel = "avx512";
     }
 #else
-  (void)generic;
+  (void)generic, (void)avx2_only;
 #endif
 }

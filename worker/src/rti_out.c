@@ -318,6 +318,7 @@ fct_rti_fit_report (const fct_rti_fit_t *f, fct_jw_t *w)
   fct_jw_key (w, "space"), fct_jw_string (w, "linear");
   fct_jw_key (w, "mask"), fct_jw_bool (w, f->o.use_mask);
   fct_jw_key (w, "lights"), fct_jw_int (w, (long long)f->K);
+  fct_jw_key (w, "kernel"), fct_jw_string (w, f->kernel ? f->kernel : "none");
   fct_jw_key (w, "seconds"), fct_jw_number (w, f->seconds);
   fct_jw_key (w, "temp_bytes"), fct_jw_int (w, (long long)f->temp_bytes);
   fct_jw_key (w, "time_s");
