@@ -546,6 +546,64 @@ test_per_pixel (const float *stack, fct_pool_t *pool)
   free (dirs);
 }
 
+/* A pool wider than the end pass's old fixed table of 64 threads: the
+ * same bytes as with the shared 2-thread pool (the pool size changes only
+ * which thread fits which rows), and the end pass's CPU time is counted
+ * (rti.cpu_s.end > 0 in the report). */
+static void
+test_many_threads (const float *stack, fct_pool_t *pool2)
+{
+  fct_pool_t *wide = NULL;
+  fct_err_t err;
+  fct_err_clear (&err);
+  REQUIRE (fct_pool_new (72, &wide, &err) == 0);
+  fct_rti_t got[2][2];
+  double cpu_end = -1;
+  for (int m = 0; m < 2; m++)
+    {
+      char out[512];
+      snprintf (out, sizeof out, "%s/threads%d", tmpdir, m);
+      fct_rti_fit_opts_t o;
+      fct_rti_fit_opts_default (&o);
+      fct_rti_fit_t *fit;
+      REQUIRE (fct_rti_fit_new (&o, &fit, &err) == 0);
+      int rc = run_sink (fit, stack, NULL, NULL, 20, m ? wide : pool2, out, &err);
+      CHECK_MSG (rc == 0, "RTI fit on a pool of %d threads: %s", m ? 72 : 2, err.msg);
+      if (m == 1 && rc == 0)
+        {
+          fct_jw_t j;
+          fct_jw_init (&j);
+          fct_jw_object_begin (&j);
+          fct_rti_fit_report (fit, &j);
+          fct_jw_object_end (&j);
+          fct_json_t *root = NULL;
+          REQUIRE (!j.failed && fct_json_parse (j.buf, j.len, NULL, "rti report", &root, &err) == 0);
+          cpu_end = fct_json_number (
+              fct_json_get (fct_json_get (fct_json_get (root, "rti"), "cpu_s"), "end"), -1);
+          fct_json_free (&root);
+          fct_jw_free (&j);
+        }
+      fct_rti_fit_destroy (&fit);
+      REQUIRE (rc == 0);
+      char p[600];
+      snprintf (p, sizeof p, "%s/tile.rti", out);
+      REQUIRE (fct_hsh_read (p, &got[m][0], &err) == 0);
+      snprintf (p, sizeof p, "%s/tile.ptm", out);
+      REQUIRE (fct_ptm_read (p, &got[m][1], &err) == 0);
+    }
+  CHECK_MSG (cpu_end > 0, "72 threads: rti.cpu_s.end is %g, expected > 0", cpu_end);
+  for (int f = 0; f < 2; f++)
+    {
+      size_t n = (size_t)W * H * (size_t)got[0][f].nplanes, nd = 0;
+      for (size_t i = 0; i < n; i++)
+        nd += got[0][f].data[i] != got[1][f].data[i];
+      CHECK_MSG (nd == 0, "%s: 72 threads vs 2: %zu of %zu bytes differ", f ? "tile.ptm" : "tile.rti",
+                 nd, n);
+      fct_rti_free (&got[0][f]), fct_rti_free (&got[1][f]);
+    }
+  fct_pool_destroy (&wide);
+}
+
 static void
 test_eval (const float *stack, fct_pool_t *pool)
 {
@@ -657,6 +715,7 @@ main (void)
   test_fit_files (stack, pool);
   test_mask (stack, pool);
   test_per_pixel (stack, pool);
+  test_many_threads (stack, pool);
   test_eval (stack, pool);
   test_misuse (stack);
   fct_pool_destroy (&pool);

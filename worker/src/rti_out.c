@@ -59,8 +59,23 @@ typedef struct
   stream_t st[MAX_STREAMS];
   int nst;
   uint16_t *cur, *next; /* the chunk being written; the one being read */
-  double t_th[64][4]; /* per thread: quantise, files, web (wall); CPU of all tasks */
+  double (*t_th)[4]; /* [nth] per thread: quantise, files, web (wall); CPU of all tasks */
+  int nth;           /* the end pass's pool threads (= f->threads) */
 } out_t;
+
+/* The calling task's row of t_th; NULL (and err set) for a thread index
+ * outside the pool, which would be our bug, reported rather than dropped. */
+static double *
+thread_times (out_t *c, int thread, fct_err_t *err)
+{
+  if (thread < 0 || thread >= c->nth)
+    {
+      fct_err_set (err, FCT_EINTERNAL, "RTI end pass: task on thread %d of a pool of %d", thread,
+                   c->nth);
+      return NULL;
+    }
+  return c->t_th[thread];
+}
 
 /* Reads the temporary rows [y0, y0 + CHUNK_ROWS) (fewer at the bottom)
  * into buf, then gives their disk blocks / pages back (the outputs' page
@@ -100,6 +115,9 @@ quant_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
   out_t *c = vctx;
   fct_rti_fit_t *f = c->f;
   double t0 = fct_rti_now (), c0 = fct_rti_cpu ();
+  double *tt = thread_times (c, thread, err);
+  if (!tt)
+    return -1;
   const size_t W = (size_t)f->W, rec = (size_t)f->rec;
   for (size_t r = begin; r < end; r++)
     {
@@ -118,9 +136,7 @@ quant_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
             }
         }
     }
-  if (thread < 64)
-    c->t_th[thread][0] += fct_rti_now () - t0, c->t_th[thread][3] += fct_rti_cpu () - c0;
-  (void)err;
+  tt[0] += fct_rti_now () - t0, tt[3] += fct_rti_cpu () - c0;
   return 0;
 }
 
@@ -131,6 +147,9 @@ stream_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
 {
   out_t *c = vctx;
   double c0 = fct_rti_cpu ();
+  double *tt = thread_times (c, thread, err);
+  if (!tt)
+    return -1;
   for (size_t jj = begin; jj < end; jj++)
     {
       if (jj == 0) /* the next chunk, into the other buffer */
@@ -152,11 +171,9 @@ stream_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
         rc = fct_webrti_writer_file_rows (c->ww[b == FCT_RTI_PTM_LRGB], s->k, c->y0, c->n, px, err);
       if (rc < 0)
         return -1;
-      if (thread < 64)
-        c->t_th[thread][s->kind == 2 ? 2 : 1] += fct_rti_now () - t0;
+      tt[s->kind == 2 ? 2 : 1] += fct_rti_now () - t0;
     }
-  if (thread < 64)
-    c->t_th[thread][3] += fct_rti_cpu () - c0;
+  tt[3] += fct_rti_cpu () - c0;
   return 0;
 }
 
@@ -174,6 +191,9 @@ close_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
   close_t *cl = vctx;
   out_t *c = cl->c;
   double c0 = fct_rti_cpu ();
+  double *tt = thread_times (c, thread, err);
+  if (!tt)
+    return -1;
   for (size_t j = begin; j < end; j++)
     {
       if (j == 0 && c->hw && fct_hsh_writer_close (&c->hw, err) < 0)
@@ -189,8 +209,7 @@ close_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
             return -1;
         }
     }
-  if (thread < 64)
-    c->t_th[thread][3] += fct_rti_cpu () - c0;
+  tt[3] += fct_rti_cpu () - c0;
   return 0;
 }
 
@@ -231,6 +250,10 @@ fct_rti_fit_write (fct_rti_fit_t *f, const char *out_dir, fct_err_t *err)
   int rc = -1;
   f->nfiles = 0;
   if (fct_pool_new (f->threads, &pool, err) < 0)
+    goto fail;
+  c->nth = fct_pool_threads (pool);
+  c->t_th = fct_calloc_array ((size_t)c->nth, sizeof *c->t_th, "RTI end-pass timers", err);
+  if (!c->t_th)
     goto fail;
   for (int o = 0; o < f->nout; o++)
     {
@@ -292,9 +315,10 @@ fct_rti_fit_write (fct_rti_fit_t *f, const char *out_dir, fct_err_t *err)
   }
   rc = 0;
 fail:
-  for (int t = 0; t < 64; t++)
+  for (int t = 0; c->t_th && t < c->nth; t++)
     f->t_quant += c->t_th[t][0], f->t_files += c->t_th[t][1], f->t_web += c->t_th[t][2],
         f->cpu_end += c->t_th[t][3];
+  free (c->t_th);
   fct_hsh_writer_destroy (&c->hw);
   for (int i = 0; i < 2; i++)
     fct_ptm_writer_destroy (&c->pw[i]), fct_webrti_writer_destroy (&c->ww[i]);
