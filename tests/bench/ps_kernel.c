@@ -232,9 +232,7 @@ main (int argc, char **argv)
               bw * 1e9 / samples, bc * 1e9 / samples, bc / fc);
       if (isa != FCT_PS_ISA_BASE)
         printf (", baseline / this %.2f, outputs %s", base_c / bc, same ? "identical" : "DIFFER");
-      printf (" (failed %llu; IRLS passes %llu, blocks converged early %llu)\n",
-              (unsigned long long) st->failed, (unsigned long long) st->irls_passes,
-              (unsigned long long) st->irls_early);
+      printf (" (failed %llu)\n", (unsigned long long) st->failed);
       if (!same)
         status = 1;
       free (scratch);

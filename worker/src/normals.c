@@ -43,9 +43,6 @@
 #ifndef MAD_STEPS
 #define MAD_STEPS 8
 #endif
-#ifndef IRLS_TOL
-#define IRLS_TOL 0.f
-#endif
 #ifndef SCALE_ITERS
 #define SCALE_ITERS 4
 #endif
@@ -275,8 +272,6 @@ fct_ps_stats_add (fct_ps_stats_t *a, const fct_ps_stats_t *b)
   a->highlight += b->highlight;
   a->saturated += b->saturated;
   a->failed += b->failed;
-  a->irls_passes += b->irls_passes;
-  a->irls_early += b->irls_early;
   a->sum_rms += b->sum_rms;
   for (size_t i = 0; i <= FCT_PS_HIST_BINS; i++)
     a->hist[i] += b->hist[i];

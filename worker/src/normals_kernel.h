@@ -449,7 +449,6 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t nb,
    * then sigma = 1.4826 MAD of the gated residuals by bisection, then the
    * weighted normal equations.  Later passes keep that scale and fuse the
    * residual and the accumulation into one pass. */
-  vi active = visplat (-1);
   if (robust)
     for (int it = 0; it < p->irls_iters; it++)
       {
@@ -495,7 +494,7 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t nb,
             vf rho = vsel (pos, 1.f / vsel (pos, inv_rho, vsplat (1.f)), vsplat (0.f));
             vf sg = 1.4826f * mhi, smin = fl + rel * rho;
             sg = vmax (sg, smin);
-            inv_cs = vsel (active, 1.f / (c * sg), inv_cs);
+            inv_cs = 1.f / (c * sg);
           }
         nacc_zero (&A);
         for (size_t k = 0; k < K; k++)
@@ -520,34 +519,7 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t nb,
               nacc_add_far (&A, w, ps->lt + 9 * k, y);
           }
         nacc_solve (&A, &bx, &by, &bz, &fail, false);
-        bx = vsel (active, bx, pbx);
-        by = vsel (active, by, pby);
-        bz = vsel (active, bz, pbz);
-        /* Convergence: a lane whose b moved by at most IRLS_TOL of its
-         * length is frozen (b and scale kept): the later passes would start
-         * from almost the same b, scale and weights and end there too.  Per
-         * lane, so a pixel's result does not depend on its neighbours (the
-         * kernel versions, 4, 8 or 16 lanes wide, agree); the block stops
-         * when every lane is frozen. */
-        if (it + 1 < p->irls_iters)
-          {
-            vf dx = bx - pbx, dy = by - pby, dz = bz - pbz;
-            vf d2 = dx * dx + dy * dy + dz * dz, b2 = bx * bx + by * by + bz * bz;
-            active &= d2 > (IRLS_TOL * IRLS_TOL) * b2;
-            int32_t any = 0;
-            for (int i = 0; i < B; i++)
-              any |= active[i];
-            if (!any)
-              {
-                st->irls_passes += (uint64_t) (it + 1);
-                st->irls_early++;
-                goto irls_done;
-              }
-          }
       }
-  if (robust)
-    st->irls_passes += (uint64_t) p->irls_iters;
-irls_done:
 
   /* Final pass: classify, keep, RGB albedo for the fixed normal, residual
    * and specular products. */

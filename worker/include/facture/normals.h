@@ -146,8 +146,6 @@ typedef struct {
   uint64_t pixels, samples;
   uint64_t shadow, highlight, saturated; /* samples */
   uint64_t failed;                       /* pixels with < 3 kept samples or singular */
-  uint64_t irls_passes, irls_early;      /* IRLS passes run over blocks; blocks that
-                                            converged before irls_iters passes */
   double sum_rms;
   uint64_t hist[FCT_PS_HIST_BINS + 1];   /* per-pixel RMS residual; last bin: beyond */
 } fct_ps_stats_t;
