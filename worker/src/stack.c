@@ -10,6 +10,10 @@
  */
 #include "facture/stack.h"
 
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
+#include <immintrin.h>
+#define HAVE_ROW_V4 1
+#endif
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
@@ -32,6 +36,9 @@ struct fct_stack {
   float lin8[256];  /* linear 8-bit code -> code / 255 (as the adapter's floats) */
   bool any_float;   /* some image goes through the adapter's float rows */
   float *lut16;     /* 65536, built when some 16-bit file is sRGB */
+  bool v4;          /* the CPU runs row_u8_flat_v4 */
+  int32_t *cell;    /* w: the flat model's cell of pixel x (fused v4 path) */
+  bool cell_ok;     /* cell is filled and no 16 aligned pixels span > 16 cells */
   /* per-thread buffers */
   int threads;
   size_t buf_floats;
@@ -60,6 +67,7 @@ fct_stack_destroy (fct_stack_t **s_p)
   free (s->enc);
   free (s->type);
   free (s->lut16);
+  free (s->cell);
   free (s);
   *s_p = NULL;
 }
@@ -92,6 +100,9 @@ fct_stack_open (const char *dir, char *const *names, size_t n, fct_input_color_t
       s->lut8[i] = fct_srgb_to_linear (i / 255.f);
       s->lin8[i] = (float) i / 255.0f;
     }
+#ifdef HAVE_ROW_V4
+  s->v4 = __builtin_cpu_supports ("x86-64-v4");
+#endif
   bool need16 = false;
   for (size_t k = 0; k < n; k++)
     {
@@ -254,7 +265,7 @@ __attribute__ ((optimize ("no-tree-vectorize"))) static void
 row_u8_flat (const uint8_t *restrict in, const float *restrict lut, const fct_flat_xmap_t *map,
              const float *lR, const float *lG, const float *lB, const float *g,
              float *restrict oR, float *restrict oG, float *restrict oB, float *restrict oL,
-             uint8_t *restrict un)
+             uint8_t *restrict un, int x_from)
 {
   const float *restrict xt = map->t;
   const float gR = g[0], gG = g[1], gB = g[2];
@@ -263,7 +274,7 @@ row_u8_flat (const uint8_t *restrict in, const float *restrict lut, const fct_fl
       const float aR = lR[i], dR = lR[i + 1] - lR[i];
       const float aG = lG[i], dG = lG[i + 1] - lG[i];
       const float aB = lB[i], dB = lB[i + 1] - lB[i];
-      for (int x = map->run[i]; x < map->run[i + 1]; x++)
+      for (int x = map->run[i] > x_from ? map->run[i] : x_from; x < map->run[i + 1]; x++)
         {
           const float t = xt[x];
           const unsigned r = in[3 * x], gc = in[3 * x + 1], b = in[3 * x + 2];
@@ -278,6 +289,77 @@ row_u8_flat (const uint8_t *restrict in, const float *restrict lut, const fct_fl
         }
     }
 }
+
+#ifdef HAVE_ROW_V4
+/* row_u8_flat for AVX-512 (x86-64-v4), 16 pixels at a time, with the same
+ * float operations in the same order (unit.stack compares the fused path
+ * with its reference without tolerance).  Per vector: the 48 code bytes
+ * zero-extended to 32 bits and split into R, G and B by two two-source
+ * permutes each; the three table values by gathers (the 1 KiB table is
+ * in L1); each lane's cell a and step d by a permute of the 16 cells from
+ * the vector's first one (cell[x] - cell[x0] < 16: the caller checks), so
+ * a vector may straddle cell boundaries; the flags by integer compares.
+ * The scalar loop made ~25 instructions per pixel; this makes ~50 per 16.
+ * line[c] must hold 16 readable floats past the last cell + 1 (the
+ * caller pads them).  Pixels from x = n16 on go through the scalar loop. */
+__attribute__ ((target ("arch=x86-64-v4"))) static void
+row_u8_flat_v4 (const uint8_t *restrict in, size_t n16, const float *restrict lut,
+                const int32_t *restrict cell, const float *restrict xt,
+                const float *const line[3], const float *g, float *restrict oR,
+                float *restrict oG, float *restrict oB, float *restrict oL,
+                uint8_t *restrict un)
+{
+  /* Lanes 3j + c of the 48 interleaved codes (as 32-bit values in three
+   * registers): first from registers 0 and 1, then the rest from 2. */
+  const __m512i p1[3] = {
+    _mm512_setr_epi32 (0, 3, 6, 9, 12, 15, 18, 21, 24, 27, 30, 0, 0, 0, 0, 0),
+    _mm512_setr_epi32 (1, 4, 7, 10, 13, 16, 19, 22, 25, 28, 31, 0, 0, 0, 0, 0),
+    _mm512_setr_epi32 (2, 5, 8, 11, 14, 17, 20, 23, 26, 29, 0, 0, 0, 0, 0, 0)
+  };
+  const __m512i p2[3] = {
+    _mm512_setr_epi32 (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 17, 20, 23, 26, 29),
+    _mm512_setr_epi32 (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 18, 21, 24, 27, 30),
+    _mm512_setr_epi32 (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 16, 19, 22, 25, 28, 31)
+  };
+  const __m512i full = _mm512_set1_epi32 (255);
+  const __m512 gR = _mm512_set1_ps (g[0]), gG = _mm512_set1_ps (g[1]), gB = _mm512_set1_ps (g[2]);
+  const __m512 cR = _mm512_set1_ps (0.2126f), cG = _mm512_set1_ps (0.7152f);
+  const __m512 cB = _mm512_set1_ps (0.0722f);
+  const __m128i one8 = _mm_set1_epi8 (1);
+  float *const out[3] = { oR, oG, oB };
+  const __m512 gc[3] = { gR, gG, gB };
+  for (size_t x = 0; x < n16; x += 16)
+    {
+      const uint8_t *q = in + 3 * x;
+      __m512i w0 = _mm512_cvtepu8_epi32 (_mm_loadu_si128 ((const __m128i *) q));
+      __m512i w1 = _mm512_cvtepu8_epi32 (_mm_loadu_si128 ((const __m128i *) (q + 16)));
+      __m512i w2 = _mm512_cvtepu8_epi32 (_mm_loadu_si128 ((const __m128i *) (q + 32)));
+      const int32_t c0 = cell[x];
+      const __m512i j = _mm512_sub_epi32 (_mm512_loadu_si512 (cell + x), _mm512_set1_epi32 (c0));
+      const __m512 t = _mm512_loadu_ps (xt + x);
+      __m512 v[3];
+      __mmask16 sat = 0;
+      for (int c = 0; c < 3; c++)
+        {
+          __m512i code = _mm512_permutex2var_epi32 (w0, p1[c], w1);
+          code = _mm512_permutex2var_epi32 (code, p2[c], w2);
+          sat |= _mm512_cmpeq_epi32_mask (code, full);
+          const __m512 l0 = _mm512_loadu_ps (line[c] + c0);
+          const __m512 l1 = _mm512_loadu_ps (line[c] + c0 + 1);
+          const __m512 a = _mm512_permutexvar_ps (j, l0);
+          const __m512 d = _mm512_permutexvar_ps (j, _mm512_sub_ps (l1, l0));
+          /* lut[code] * ((a + d * t) * g), as the scalar loop. */
+          const __m512 m = _mm512_mul_ps (_mm512_add_ps (a, _mm512_mul_ps (d, t)), gc[c]);
+          v[c] = _mm512_mul_ps (_mm512_i32gather_ps (code, lut, 4), m);
+          _mm512_storeu_ps (out[c] + x, v[c]);
+        }
+      const __m512 Y = _mm512_add_ps (_mm512_add_ps (_mm512_mul_ps (cR, v[0]), _mm512_mul_ps (cG, v[1])),
+                                      _mm512_mul_ps (cB, v[2]));
+      _mm512_storeu_ps (oL + x, Y);
+      _mm_storeu_si128 ((__m128i *) (un + x), _mm_maskz_mov_epi8 ((__mmask16) ~sat, one8));
+    }
+}
+#endif
 
 /* The same without multipliers, luminance or flags (the flat-field set). */
 CLONES static void
@@ -367,10 +449,25 @@ read_image_u8 (fct_stack_t *s, size_t k, int y0, int rows, const fct_stack_dest_
           uint8_t *un = d->unsat ? d->unsat + k * plane + (size_t) r * w : NULL;
           if (fused)
             {
-              float lines[3][FCT_FLAT_MAX_CELLS + 1];
+              /* 16 floats of padding: the vector path loads 16 cells
+               * from a vector's first one (and the next 16). */
+              float lines[3][FCT_FLAT_MAX_CELLS + 1 + 16];
+              int x_from = 0;
               for (int ch = 0; ch < 3; ch++)
                 fct_flat_line (d->flat, fk, ch, y0 + r, lines[ch]);
-              row_u8_flat (in, lut, &map, lines[0], lines[1], lines[2], g, oR, oG, oB, oL, un);
+#ifdef HAVE_ROW_V4
+              if (s->cell_ok)
+                {
+                  for (int ch = 0; ch < 3; ch++)
+                    memset (lines[ch] + map.cells + 1, 0, 16 * sizeof (float));
+                  const float *lp[3] = { lines[0], lines[1], lines[2] };
+                  x_from = (int) (w & ~(size_t) 15);
+                  row_u8_flat_v4 (in, (size_t) x_from, lut, s->cell, map.t, lp, g, oR, oG, oB,
+                                  oL, un);
+                }
+#endif
+              row_u8_flat (in, lut, &map, lines[0], lines[1], lines[2], g, oR, oG, oB, oL, un,
+                           x_from);
               continue;
             }
           bool any_mult = mult_rows (s, d, k, y0 + r, r, rows, mult);
@@ -503,6 +600,34 @@ ensure_buffers (fct_stack_t *s, int threads, int rows, fct_err_t *err)
   return 0;
 }
 
+/* The vector path's per-pixel cell index of the flat model (the fused
+ * 8-bit case on an AVX-512 CPU): cell[x] = i for x in [run[i], run[i+1]).
+ * cell_ok is false (the scalar loop runs) when some aligned 16 pixels span
+ * more than 16 cells, which the vector's one permute cannot reach. */
+static int
+ensure_cells (fct_stack_t *s, const fct_stack_dest_t *d, fct_err_t *err)
+{
+  s->cell_ok = false;
+  if (!s->v4 || !d->flat || d->dirs || !d->lum || !d->unsat)
+    return 0;
+  const size_t w = (size_t) s->w;
+  if (!s->cell && !(s->cell = fct_alloc_array (w, sizeof (int32_t), "flat cell map", err)))
+    return -1;
+  fct_flat_xmap_t map;
+  fct_flat_xmap (d->flat, &map);
+  if (map.cells < 1 || map.cells > FCT_FLAT_MAX_CELLS || map.run[0] != 0
+      || map.run[map.cells] != s->w)
+    return 0; /* not the layout the vector path assumes: the scalar loop */
+  for (int i = 0; i < map.cells; i++)
+    for (int x = map.run[i]; x < map.run[i + 1]; x++)
+      s->cell[x] = i;
+  for (size_t x0 = 0; x0 + 16 <= w; x0 += 16)
+    if (s->cell[x0 + 15] - s->cell[x0] > 15)
+      return 0;
+  s->cell_ok = true;
+  return 0;
+}
+
 int
 fct_stack_read (fct_stack_t *s, fct_pool_t *pool, int y0, int rows, const fct_stack_dest_t *dest,
                 fct_err_t *err)
@@ -514,6 +639,8 @@ fct_stack_read (fct_stack_t *s, fct_pool_t *pool, int y0, int rows, const fct_st
     return fct_err_set (err, FCT_EINTERNAL, "stack_read: dirs without far_lz");
   int threads = pool ? fct_pool_threads (pool) : 1;
   if (ensure_buffers (s, threads, rows, err) != 0)
+    return -1;
+  if (ensure_cells (s, dest, err) != 0)
     return -1;
   read_ctx_t c = { .s = s, .y0 = y0, .rows = rows, .d = dest };
   if (pool)
