@@ -25,6 +25,7 @@
 #include <stdint.h>
 #include <stdlib.h>
 #include <string.h>
+#include <time.h>
 
 #include "check.h"
 #include "facture/color.h"
@@ -262,14 +263,20 @@ compare_real (const char *dir)
   REQUIRE (fct_pool_new (2, &pool, &err) == 0);
   fct_flat_t *full = NULL, *red = NULL;
   int used = 0;
+  struct timespec t0, t1, t2;
+  clock_gettime (CLOCK_MONOTONIC, &t0);
   REQUIRE (fct_flat_build (dir, names, n, w, h, FCT_INPUT_AUTO, 1, pool, &full, NULL, &err) == 0);
+  clock_gettime (CLOCK_MONOTONIC, &t1);
   REQUIRE (fct_flat_build (dir, names, n, w, h, FCT_INPUT_AUTO, 0, pool, &red, &used, &err) == 0);
+  clock_gettime (CLOCK_MONOTONIC, &t2);
+  double tf = (double) (t1.tv_sec - t0.tv_sec) + 1e-9 * (double) (t1.tv_nsec - t0.tv_nsec);
+  double tr = (double) (t2.tv_sec - t1.tv_sec) + 1e-9 * (double) (t2.tv_nsec - t1.tv_nsec);
   double mx, mean, mm;
   compare_models (red, full, &mx, &mean, &mm);
   fprintf (stderr,
            "%s: %zu flats %dx%d read at 1/%d: multiplier 1/F vs full resolution: max %.5f mean "
-           "%.6f (means %.6f)\n",
-           dir, n, w, h, used, mx, mean, mm);
+           "%.6f (means %.6f); build %.2f s full, %.2f s reduced (2 threads, side by side)\n",
+           dir, n, w, h, used, mx, mean, mm, tf, tr);
   /* The synthetic set's limits for 1/4 (see test_jpeg_flats); measured
    * on /tmp/full (1/4): max 0.36 %, mean 0.025 %, means 0.023 %; on
    * /tmp/mid (1/2): max 0.24 %, mean 0.016 %, means 0.005 %. */

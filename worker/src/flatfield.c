@@ -188,9 +188,9 @@ fct_flat_builder_add_reduced (fct_flat_builder_t *b, size_t k, int scale, int y0
     }
 }
 
-/* Sorts m <= 9 floats ascending (insertion: for 9 values several times
- * cheaper than qsort's calls through a comparator; it ran 4.5 M times per
- * model of 90 lights). */
+/* Sorts m <= 9 floats ascending, for the clipped windows of the border
+ * cells (insertion: for so few values cheaper than qsort's calls through
+ * a comparator). */
 static inline void
 sort9 (float *v, int m)
 {
@@ -207,6 +207,45 @@ sort9 (float *v, int m)
     }
 }
 
+static inline float
+fmin2 (float a, float b)
+{
+  return a < b ? a : b;
+}
+
+static inline float
+fmax2 (float a, float b)
+{
+  return a < b ? b : a;
+}
+
+static inline float
+med3 (float a, float b, float c)
+{
+  return fmax2 (fmin2 (a, b), fmin2 (fmax2 (a, b), c));
+}
+
+/* The median of a full 3x3 window whose rows start at r0, r1, r2, without
+ * a sort: with each row's min, median and max, the window's median is the
+ * median of (the largest row min, the median of the row medians, the
+ * smallest row max) (Paeth, Graphics Gems, "median finding on a 3x3
+ * grid").  Branch-free; the same value as sorting the nine. */
+static inline float
+med9 (const float *r0, const float *r1, const float *r2)
+{
+  const float *r[3] = { r0, r1, r2 };
+  float lo[3], md[3], hi[3];
+  for (int k = 0; k < 3; k++)
+    {
+      float a = r[k][0], b = r[k][1], c = r[k][2];
+      lo[k] = fmin2 (a, fmin2 (b, c));
+      hi[k] = fmax2 (a, fmax2 (b, c));
+      md[k] = med3 (a, b, c);
+    }
+  return med3 (fmax2 (lo[0], fmax2 (lo[1], lo[2])), med3 (md[0], md[1], md[2]),
+               fmin2 (hi[0], fmin2 (hi[1], hi[2])));
+}
+
 /* 3x3 median (window clipped at the border), then normalised Gaussian. */
 static void
 smooth (float *g, float *tmp, int gw, int gh)
@@ -214,6 +253,12 @@ smooth (float *g, float *tmp, int gw, int gh)
   for (int j = 0; j < gh; j++)
     for (int i = 0; i < gw; i++)
       {
+        if (i > 0 && i < gw - 1 && j > 0 && j < gh - 1)
+          {
+            const float *c = g + (size_t) j * gw + i - 1;
+            tmp[(size_t) j * gw + i] = med9 (c - gw, c, c + gw);
+            continue;
+          }
         float v[9];
         int m = 0;
         for (int dj = -1; dj <= 1; dj++)
