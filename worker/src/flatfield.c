@@ -225,25 +225,31 @@ med3 (float a, float b, float c)
   return fmax2 (fmin2 (a, b), fmin2 (fmax2 (a, b), c));
 }
 
-/* The median of a full 3x3 window whose rows start at r0, r1, r2, without
- * a sort: with each row's min, median and max, the window's median is the
- * median of (the largest row min, the median of the row medians, the
- * smallest row max) (Paeth, Graphics Gems, "median finding on a 3x3
- * grid").  Branch-free; the same value as sorting the nine. */
-static inline float
-med9 (const float *r0, const float *r1, const float *r2)
+/* Medians of the full 3x3 windows centred on cells 1 .. n of a row, the
+ * rows above, at and below it being a, b, c (n + 2 cells each), into
+ * out[0 .. n).  Without a sort: with each window row's min, median and
+ * max, the window's median is the median of (the largest row min, the
+ * median of the row medians, the smallest row max) (Paeth, Graphics Gems,
+ * "median finding on a 3x3 grid"), the same value as sorting the nine.
+ * Branch-free, so the loop runs in vector lanes across cells (minps /
+ * maxps; -O2 alone leaves it scalar, hence the attribute).  Flat values
+ * are finite, so lanes and the scalar ternaries agree. */
+__attribute__ ((optimize ("tree-vectorize"))) static void
+med9_row (const float *restrict a, const float *restrict b, const float *restrict c,
+          float *restrict out, int n)
 {
-  const float *r[3] = { r0, r1, r2 };
-  float lo[3], md[3], hi[3];
-  for (int k = 0; k < 3; k++)
+  for (int i = 0; i < n; i++)
     {
-      float a = r[k][0], b = r[k][1], c = r[k][2];
-      lo[k] = fmin2 (a, fmin2 (b, c));
-      hi[k] = fmax2 (a, fmax2 (b, c));
-      md[k] = med3 (a, b, c);
+      float a0 = a[i], a1 = a[i + 1], a2 = a[i + 2];
+      float b0 = b[i], b1 = b[i + 1], b2 = b[i + 2];
+      float c0 = c[i], c1 = c[i + 1], c2 = c[i + 2];
+      float lo = fmax2 (fmin2 (a0, fmin2 (a1, a2)),
+                        fmax2 (fmin2 (b0, fmin2 (b1, b2)), fmin2 (c0, fmin2 (c1, c2))));
+      float hi = fmin2 (fmax2 (a0, fmax2 (a1, a2)),
+                        fmin2 (fmax2 (b0, fmax2 (b1, b2)), fmax2 (c0, fmax2 (c1, c2))));
+      float md = med3 (med3 (a0, a1, a2), med3 (b0, b1, b2), med3 (c0, c1, c2));
+      out[i] = med3 (lo, md, hi);
     }
-  return med3 (fmax2 (lo[0], fmax2 (lo[1], lo[2])), med3 (md[0], md[1], md[2]),
-               fmin2 (hi[0], fmin2 (hi[1], hi[2])));
 }
 
 /* 3x3 median (window clipped at the border), then normalised Gaussian. */
@@ -253,10 +259,12 @@ smooth (float *g, float *tmp, int gw, int gh)
   for (int j = 0; j < gh; j++)
     for (int i = 0; i < gw; i++)
       {
-        if (i > 0 && i < gw - 1 && j > 0 && j < gh - 1)
+        if (i == 1 && j > 0 && j < gh - 1 && gw > 2)
           {
-            const float *c = g + (size_t) j * gw + i - 1;
-            tmp[(size_t) j * gw + i] = med9 (c - gw, c, c + gw);
+            /* The full windows of this row at once. */
+            const float *r = g + (size_t) j * gw;
+            med9_row (r - gw, r, r + gw, tmp + (size_t) j * gw + 1, gw - 2);
+            i = gw - 2;
             continue;
           }
         float v[9];
