@@ -604,6 +604,61 @@ test_many_threads (const float *stack, fct_pool_t *pool2)
   fct_pool_destroy (&wide);
 }
 
+/* The temporary records in memory (a memfd, the default when they fit a
+ * quarter of the available memory) and in a file (opts.tmp_dir given, as
+ * --rti-tmp does): report.json's rti.temp_in says which, and the bytes
+ * written are the same (the same halves go through either). */
+static void
+test_temp_kinds (const float *stack, fct_pool_t *pool)
+{
+  fct_err_t err;
+  fct_err_clear (&err);
+  fct_rti_t got[2][2];
+  char kind[2][16] = { "", "" };
+  for (int m = 0; m < 2; m++)
+    {
+      char out[512];
+      snprintf (out, sizeof out, "%s/temp%d", tmpdir, m);
+      fct_rti_fit_opts_t o;
+      fct_rti_fit_opts_default (&o);
+      o.web = false;
+      o.tmp_dir = m ? tmpdir : NULL;
+      fct_rti_fit_t *fit;
+      REQUIRE (fct_rti_fit_new (&o, &fit, &err) == 0);
+      int rc = run_sink (fit, stack, NULL, NULL, 20, pool, out, &err);
+      CHECK_MSG (rc == 0, "RTI fit, temporary in %s: %s", m ? "a file" : "memory", err.msg);
+      fct_jw_t j;
+      fct_jw_init (&j);
+      fct_jw_object_begin (&j);
+      fct_rti_fit_report (fit, &j);
+      fct_jw_object_end (&j);
+      fct_json_t *root = NULL;
+      REQUIRE (!j.failed && fct_json_parse (j.buf, j.len, NULL, "rti report", &root, &err) == 0);
+      snprintf (kind[m], sizeof kind[m], "%s",
+                fct_json_string (fct_json_get (fct_json_get (root, "rti"), "temp_in"), "?"));
+      fct_json_free (&root);
+      fct_jw_free (&j);
+      fct_rti_fit_destroy (&fit);
+      REQUIRE (rc == 0);
+      char p[600];
+      snprintf (p, sizeof p, "%s/tile.rti", out);
+      REQUIRE (fct_hsh_read (p, &got[m][0], &err) == 0);
+      snprintf (p, sizeof p, "%s/tile.ptm", out);
+      REQUIRE (fct_ptm_read (p, &got[m][1], &err) == 0);
+    }
+  CHECK_MSG (!strcmp (kind[0], "memory"), "default temporary in %s, expected memory", kind[0]);
+  CHECK_MSG (!strcmp (kind[1], "file"), "temporary with tmp_dir in %s, expected file", kind[1]);
+  for (int f = 0; f < 2; f++)
+    {
+      size_t n = (size_t)W * H * (size_t)got[0][f].nplanes, nd = 0;
+      for (size_t i = 0; i < n; i++)
+        nd += got[0][f].data[i] != got[1][f].data[i];
+      CHECK_MSG (nd == 0, "%s: temporary in memory vs file: %zu of %zu bytes differ",
+                 f ? "tile.ptm" : "tile.rti", nd, n);
+      fct_rti_free (&got[0][f]), fct_rti_free (&got[1][f]);
+    }
+}
+
 static void
 test_eval (const float *stack, fct_pool_t *pool)
 {
@@ -716,6 +771,7 @@ main (void)
   test_mask (stack, pool);
   test_per_pixel (stack, pool);
   test_many_threads (stack, pool);
+  test_temp_kinds (stack, pool);
   test_eval (stack, pool);
   test_misuse (stack);
   fct_pool_destroy (&pool);

@@ -37,7 +37,7 @@
  * multiply-adds per pixel, 65 G for a full 4896 x 3263 tile; the temporary
  * file is 36 x 2 bytes per pixel, written and read once.
  */
-#define _GNU_SOURCE /* O_DIRECT */
+#define _GNU_SOURCE /* O_DIRECT, memfd_create */
 #include <errno.h>
 #include <fcntl.h>
 #include <float.h>
@@ -46,6 +46,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/mman.h>
 #include <time.h>
 #include <unistd.h>
 
@@ -140,6 +141,7 @@ fct_rti_fit_new (const fct_rti_fit_opts_t *opts, fct_rti_fit_t **fit_p, fct_err_
   f->tfd = -1;
   if (opts->out_dir)
     snprintf (f->out_dir, sizeof f->out_dir, "%s", opts->out_dir);
+  f->tmp_given = opts->tmp_dir != NULL;
   const char *t = opts->tmp_dir ? opts->tmp_dir : getenv ("TMPDIR");
   snprintf (f->tmp_dir, sizeof f->tmp_dir, "%s", t && *t ? t : "/tmp");
   f->o.out_dir = f->out_dir[0] ? f->out_dir : NULL;
@@ -247,6 +249,68 @@ choose_eval (fct_rti_fit_t *f)
         break;
       f->eval_idx[f->E++] = (int)bk;
     }
+}
+
+/* MemAvailable of /proc/meminfo in bytes; 0 when unknown. */
+static size_t
+mem_available (void)
+{
+  FILE *fp = fopen ("/proc/meminfo", "r");
+  if (!fp)
+    return 0;
+  char line[256];
+  unsigned long long kb = 0;
+  while (fgets (line, sizeof line, fp))
+    if (sscanf (line, "MemAvailable: %llu kB", &kb) == 1)
+      break;
+  fclose (fp);
+  return kb > SIZE_MAX / 1024 ? SIZE_MAX : (size_t)kb * 1024;
+}
+
+/* The temporary records' file (bytes: its final size).  In memory (an
+ * anonymous memfd, shmem pages) when it takes at most a quarter of the
+ * available memory and neither --rti-tmp nor FCT_RTI_TEMP=file|direct
+ * asks for a disk: the same RAM as the page cache of a file would hold
+ * meanwhile, without the file system's write path (ext4 here: 1.15 GB
+ * written in 1.3-2.2 s of CPU against 0.22 s into a memfd, measured
+ * side by side) and without write-back of data that is read once and
+ * dropped.  Otherwise an unlinked file in tmp_dir. */
+static int
+open_temp (fct_rti_fit_t *f, size_t bytes, fct_err_t *err)
+{
+  const char *tm = getenv ("FCT_RTI_TEMP");
+  bool want_file = f->tmp_given || (tm && (!strcmp (tm, "file") || !strcmp (tm, "direct")));
+  f->temp_in_memory = false, f->direct = false;
+  if (!want_file)
+    {
+      size_t avail = mem_available ();
+      if (avail > 0 && bytes <= avail / 4)
+        {
+          f->tfd = memfd_create ("facture-rti", MFD_CLOEXEC);
+          f->temp_in_memory = f->tfd >= 0; /* else (no memfd here): the file */
+        }
+    }
+  if (f->tfd < 0)
+    {
+      char tmpl[FCT_PATH_MAX + 32];
+      snprintf (tmpl, sizeof tmpl, "%s/facture-rti-XXXXXX", f->tmp_dir);
+      f->tfd = mkstemp (tmpl);
+      if (f->tfd < 0)
+        return fct_err_errno (err, errno,
+                              "%s: cannot create the RTI fit's temporary file "
+                              "(set TMPDIR to a disk with room)",
+                              tmpl);
+      unlink (tmpl); /* anonymous: gone with the process, even after a crash */
+      /* FCT_RTI_TEMP=direct: O_DIRECT where the file system takes it (the
+       * records go to the disk and back without page cache, whose fresh
+       * pages are expensive on VMs).  Not the default: on a shared
+       * disk the synchronous writes waited 1.5 s per 129 MB (/tmp/mid)
+       * for no CPU saved (0.56 vs 0.52 CPU-s); docs/rti.md */
+      int fl = fcntl (f->tfd, F_GETFL);
+      f->direct = tm && !strcmp (tm, "direct") && fl >= 0
+                  && fcntl (f->tfd, F_SETFL, fl | O_DIRECT) == 0;
+    }
+  return 0;
 }
 
 static int
@@ -361,26 +425,10 @@ sink_begin (void *ctx, int width, int height, size_t lights, const fct_vec3_t *f
     }
   if (f->nout > 0)
     {
-      char tmpl[FCT_PATH_MAX + 32];
-      snprintf (tmpl, sizeof tmpl, "%s/facture-rti-XXXXXX", f->tmp_dir);
-      f->tfd = mkstemp (tmpl);
-      if (f->tfd < 0)
-        return fct_err_errno (err, errno,
-                              "%s: cannot create the RTI fit's temporary file "
-                              "(set TMPDIR to a disk with room)",
-                              tmpl);
-      unlink (tmpl); /* anonymous: gone with the process, even after a crash */
-      /* FCT_RTI_TEMP=direct: O_DIRECT where the file system takes it (the
-       * records go to the disk and back without page cache, whose fresh
-       * pages are expensive on VMs).  Not the default: on a shared
-       * disk the synchronous writes waited 1.5 s per 129 MB (/tmp/mid)
-       * for no CPU saved (0.56 vs 0.52 CPU-s); docs/rti.md */
-      const char *tm = getenv ("FCT_RTI_TEMP");
-      int fl = fcntl (f->tfd, F_GETFL);
-      f->direct = tm && !strcmp (tm, "direct") && fl >= 0
-                  && fcntl (f->tfd, F_SETFL, fl | O_DIRECT) == 0;
       size_t row = (size_t)width * (size_t)f->rec * sizeof (uint16_t);
       row = (row + TEMP_ALIGN - 1) / TEMP_ALIGN * TEMP_ALIGN;
+      if (open_temp (f, (size_t)height * row, err) < 0)
+        return -1;
       f->rstride = row / sizeof (uint16_t);
       f->chunk = aligned_alloc (TEMP_ALIGN, (size_t)CHUNK_ROWS * row);
       f->chunk2 = aligned_alloc (TEMP_ALIGN, (size_t)CHUNK_ROWS * row);

@@ -167,6 +167,8 @@ struct fct_rti_fit
   size_t rstride;    /* halves from one row's records to the next, in memory and in
                         the file: W * rec rounded up to TEMP_ALIGN bytes */
   bool direct;       /* the temporary file is written and read with O_DIRECT */
+  bool temp_in_memory; /* the temporary file is a memfd (shmem), not a file in tmp_dir */
+  bool tmp_given;      /* opts.tmp_dir was set (--rti-tmp): the temporary goes there */
   int rows_done;
   /* eval */
   int E;

@@ -345,6 +345,7 @@ fct_rti_fit_report (const fct_rti_fit_t *f, fct_jw_t *w)
   fct_jw_key (w, "kernel"), fct_jw_string (w, f->kernel ? f->kernel : "none");
   fct_jw_key (w, "seconds"), fct_jw_number (w, f->seconds);
   fct_jw_key (w, "temp_bytes"), fct_jw_int (w, (long long)f->temp_bytes);
+  fct_jw_key (w, "temp_in"), fct_jw_string (w, f->temp_in_memory ? "memory" : "file");
   fct_jw_key (w, "time_s");
   fct_jw_object_begin (w);
   fct_jw_key (w, "fit"), fct_jw_number (w, f->t_fit);
