@@ -140,6 +140,19 @@ exec (fct_journal_t *j, const char *sql, fct_err_t *err)
   return 0;
 }
 
+/* Steps a statement that gives at most one row: 1 on a row (the caller
+ * reads its columns, then resets it), 0 when there is none, -1 on an
+ * error (both reset; *err says what). */
+static int
+step_row (fct_journal_t *j, sqlite3_stmt *s, fct_err_t *err, const char *what)
+{
+  int rc = sqlite3_step (s);
+  if (rc == SQLITE_ROW)
+    return 1;
+  sqlite3_reset (s);
+  return rc == SQLITE_DONE ? 0 : fct_jerr (j, err, what);
+}
+
 /* Runs a statement that returns no rows. */
 static int
 step_done (fct_journal_t *j, sqlite3_stmt *s, fct_err_t *err, const char *what)
@@ -366,8 +379,10 @@ ensure_painting (fct_journal_t *j, const char *collection, const char *painting,
   if (!s)
     return -1;
   bind_text (s, 1, painting);
-  int rc = sqlite3_step (s);
-  if (rc == SQLITE_ROW)
+  int rc = step_row (j, s, err, "read painting");
+  if (rc < 0)
+    return -1;
+  if (rc)
     {
       char have[FCT_PROTO_ID_MAX + 1];
       copy_col (s, 0, have, sizeof have);
@@ -392,9 +407,6 @@ ensure_painting (fct_journal_t *j, const char *collection, const char *painting,
         }
       return 0;
     }
-  sqlite3_reset (s);
-  if (rc != SQLITE_DONE)
-    return fct_jerr (j, err, "read painting");
   s = fct_jq (j, Q_PAINT_INS,
               "INSERT INTO paintings (id, collection, created_ms) VALUES (?1, nullif (?2, ''), ?3)",
               err);
@@ -442,8 +454,10 @@ fct_journal_submit (fct_journal_t *j, const fct_msg_t *m, int64_t now_ms, int *s
   if (!s)
     return -1;
   bind_text (s, 1, m->job);
-  int rc = sqlite3_step (s);
-  if (rc == SQLITE_ROW)
+  int rc = step_row (j, s, err, "look up job");
+  if (rc < 0)
+    return -1;
+  if (rc)
     {
       bool same = sqlite3_column_bytes (s, 0) == FCT_SHA_LEN
                   && memcmp (sqlite3_column_blob (s, 0), digest, FCT_SHA_LEN) == 0;
@@ -455,9 +469,6 @@ fct_journal_submit (fct_journal_t *j, const fct_msg_t *m, int64_t now_ms, int *s
                 m->job);
       return 0;
     }
-  sqlite3_reset (s);
-  if (rc != SQLITE_DONE)
-    return fct_jerr (j, err, "look up job");
   bool conflict;
   int priority = 5;
   if (ensure_painting (j, m->collection, m->painting, now_ms, &conflict, note, cap, &priority, err))
@@ -591,17 +602,9 @@ fct_journal_lease (fct_journal_t *j, const char kinds[][FCT_PROTO_KIND_MAX + 1],
     return -1;
   sqlite3_bind_int64 (s, 1, now_ms);
   sqlite3_bind_text (s, 2, list, (int)len, SQLITE_TRANSIENT);
-  int rc = sqlite3_step (s);
-  if (rc == SQLITE_DONE)
-    {
-      sqlite3_reset (s);
-      return 0;
-    }
-  if (rc != SQLITE_ROW)
-    {
-      sqlite3_reset (s);
-      return fct_jerr (j, err, "pick a job");
-    }
+  int rc = step_row (j, s, err, "pick a job");
+  if (rc <= 0)
+    return rc;
   fct_msg_t *m = &job->msg;
   fct_msg_init (m, FCT_CMD_JOB);
   sqlite3_int64 seq = sqlite3_column_int64 (s, 0);
@@ -811,17 +814,13 @@ fct_journal_fail (fct_journal_t *j, const char *job, uint32_t attempt, const cha
   bind_text (s, 1, job);
   sqlite3_bind_int64 (s, 2, attempt);
   bind_text (s, 3, worker ? worker : "");
-  int rc = sqlite3_step (s);
-  if (rc == SQLITE_DONE)
+  int rc = step_row (j, s, err, "read job for failure");
+  if (rc < 0)
+    return -1;
+  if (rc == 0)
     {
-      sqlite3_reset (s);
       *outcome = FCT_OUTCOME_STALE;
       return 0;
-    }
-  if (rc != SQLITE_ROW)
-    {
-      sqlite3_reset (s);
-      return fct_jerr (j, err, "read job for failure");
     }
   uint32_t failures = (uint32_t)sqlite3_column_int64 (s, 0) + 1;
   uint32_t max_attempts = (uint32_t)sqlite3_column_int64 (s, 1);
