@@ -973,9 +973,9 @@ scope_where (int scope)
     }
 }
 
-static int
-scope_exists (fct_journal_t *j, int scope, const char *id, const char *tile, bool *exists,
-              fct_err_t *err)
+int
+fct_jscope_exists (fct_journal_t *j, int scope, const char *id, const char *tile, bool *exists,
+                   fct_err_t *err)
 {
   const char *where = scope_where (scope);
   if (!where)
@@ -1031,7 +1031,7 @@ fct_journal_cancel (fct_journal_t *j, int scope, const char *id, const char *til
   *aborted = NULL;
   *naborted = 0;
   bool exists;
-  if (scope_exists (j, scope, id, tile, &exists, err))
+  if (fct_jscope_exists (j, scope, id, tile, &exists, err))
     return -1;
   if (!exists)
     {
@@ -1092,7 +1092,7 @@ fct_journal_retry (fct_journal_t *j, int scope, const char *id, const char *tile
 {
   *changed = 0;
   bool exists;
-  if (scope_exists (j, scope, id, tile, &exists, err))
+  if (fct_jscope_exists (j, scope, id, tile, &exists, err))
     return -1;
   if (!exists)
     {

@@ -26,4 +26,10 @@ sqlite3_stmt *fct_jq (fct_journal_t *j, int slot, const char *sql, fct_err_t *er
 /* Message for the last SQLite error of j. */
 int fct_jerr (fct_journal_t *j, fct_err_t *err, const char *what);
 
+/* *exists: whether the target of a scope (FCT_SCOPE_*: a collection, a
+ * painting, a tile with jobs, a job; the farm always) is in the journal.
+ * -1 with *err on a SQLite error, which is never taken for "absent". */
+int fct_jscope_exists (fct_journal_t *j, int scope, const char *id, const char *tile, bool *exists,
+                       fct_err_t *err);
+
 #endif

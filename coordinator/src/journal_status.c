@@ -307,12 +307,9 @@ fct_journal_status (fct_journal_t *j, int scope, const char *id, const char *til
       return 0;
     case FCT_SCOPE_COLLECTION:
       {
-        sqlite3_stmt *s = prep (j, "SELECT 1 FROM collections WHERE id = ?1", err);
-        if (!s)
+        bool found;
+        if (fct_jscope_exists (j, scope, id, tile, &found, err))
           return -1;
-        sqlite3_bind_text (s, 1, id, -1, SQLITE_TRANSIENT);
-        bool found = sqlite3_step (s) == SQLITE_ROW;
-        sqlite3_finalize (s);
         if (!found)
           {
             *status = 404;
@@ -330,12 +327,9 @@ fct_journal_status (fct_journal_t *j, int scope, const char *id, const char *til
       }
     case FCT_SCOPE_PAINTING:
       {
-        sqlite3_stmt *s = prep (j, "SELECT 1 FROM paintings WHERE id = ?1", err);
-        if (!s)
+        bool found;
+        if (fct_jscope_exists (j, scope, id, tile, &found, err))
           return -1;
-        sqlite3_bind_text (s, 1, id, -1, SQLITE_TRANSIENT);
-        bool found = sqlite3_step (s) == SQLITE_ROW;
-        sqlite3_finalize (s);
         if (!found)
           {
             *status = 404;
@@ -350,13 +344,9 @@ fct_journal_status (fct_journal_t *j, int scope, const char *id, const char *til
       }
     case FCT_SCOPE_TILE:
       {
-        sqlite3_stmt *s = prep (j, "SELECT 1 FROM jobs WHERE painting = ?1 AND tile = ?2", err);
-        if (!s)
+        bool found;
+        if (fct_jscope_exists (j, scope, id, tile, &found, err))
           return -1;
-        sqlite3_bind_text (s, 1, id, -1, SQLITE_TRANSIENT);
-        sqlite3_bind_text (s, 2, tile, -1, SQLITE_TRANSIENT);
-        bool found = sqlite3_step (s) == SQLITE_ROW;
-        sqlite3_finalize (s);
         if (!found)
           {
             *status = 404;
