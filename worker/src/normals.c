@@ -17,6 +17,25 @@
  * every pass); about a third of it is the copy out of the strip, which comes
  * from memory.
  *
+ * Where the AVX-512 version's time goes after 03a868e (perf annotate, by
+ * loop, ps_kernel's strip; 5.2-5.3 ns per sample on one thread, a read
+ * floor of 1.4): the copy 26-28 % (about the read floor: the strip's bytes
+ * from memory; software prefetch 16-128 pixels ahead, in the copy or spread
+ * over the first pass, changed nothing measurable), the weighted IRLS
+ * accumulations 15 %, the count loops 28 % (MAD 13, median 10, trim 5; now
+ * 2 instructions per sample and step: compare to a mask, masked add), the
+ * residual passes 7-9 %, the final pass 5 %, the first fit 4 %, writing
+ * `used` back 4-5 %.  So the rest is arithmetic over the passes the method
+ * asks for.  What cuts passes also changes results, measured on
+ * fit.synth's robust + flat fit (mean / p95 normal error, now 1.240 /
+ * 2.972 deg): SCALE_ITERS 3 1.294 / 3.127, 2 1.392 / 3.445 (unit.normals'
+ * glossy sphere fails its p95 bound); MAD_STEPS 6 1.277 / 3.051;
+ * TRIM_STEPS 6 1.277 / 3.042 — every one a loss, so none was taken; and an
+ * exit when b converges (all 16 lanes within 1e-3 of |b|) stops 0.3 % of
+ * the IRLS passes on /tmp/mid.  MEDIAN_STEPS 9 would save ~1 % (and halve
+ * the median's stated precision).  FMA would save ~8 % of the
+ * instructions in v3/v4 but make them differ from the baseline version.
+ *
  * Invariants: the kernel never reads outside [x0, x0 + n) of each light row;
  * it writes `used` only for those samples; a pixel whose 3x3 normal matrix is
  * singular keeps its previous estimate (initial fit: the pixel fails).

@@ -6,7 +6,9 @@
  * row is touched once while it is in cache.  Conversion of 8-bit and 16-bit
  * values goes through 256 / 65536-entry tables built at open (the adapter
  * hands integer files over as code / full-scale floats, so the index is
- * exact); float files use the formula.
+ * exact); float files use the formula.  The fit's 8-bit case (flat-field
+ * multiplier, Y and flag fused into the same pass) has an AVX-512 version,
+ * chosen at open by the CPU's features; both give the same floats.
  */
 #include "facture/stack.h"
 
@@ -256,20 +258,23 @@ row_u8_full (const uint8_t *restrict in, size_t w, const float *restrict lut,
 /* The fit's case: row_u8_full with the flat-field multiplier computed in
  * the same pass, per run of pixels between two cell centres (flatfield.h:
  * m = (a + d t[x]) g, rounded as fct_flat_gain_row rounds it), so the
- * multiplier rows are never stored and read back.  Scalar on purpose:
- * measured on this project's machine (AMD EPYC, AVX-512), GCC's vector
- * code for the 8-bit table lookups (emulated gathers) is no faster than
- * the scalar loop, and the fused scalar loop takes ~55 % of the time of
- * the two vector passes (multiplier rows, then row_u8_full). */
+ * multiplier rows are never stored and read back.  Pixels from x_from on,
+ * cells from i_from on (the cell of x_from).  Scalar on purpose: GCC's
+ * vector code for the 8-bit table lookups (emulated gathers) is no faster
+ * than this loop, which takes ~55 % of the time of the two vector passes
+ * (multiplier rows, then row_u8_full).  On AVX-512 CPUs the hand-written
+ * row_u8_flat_v4 below does the first w - w mod 16 pixels (stack_read's
+ * conversion CPU above the bare decode -26 %, 260e538) and this loop the
+ * rest. */
 __attribute__ ((optimize ("no-tree-vectorize"))) static void
 row_u8_flat (const uint8_t *restrict in, const float *restrict lut, const fct_flat_xmap_t *map,
              const float *lR, const float *lG, const float *lB, const float *g,
              float *restrict oR, float *restrict oG, float *restrict oB, float *restrict oL,
-             uint8_t *restrict un, int x_from)
+             uint8_t *restrict un, int x_from, int i_from)
 {
   const float *restrict xt = map->t;
   const float gR = g[0], gG = g[1], gB = g[2];
-  for (int i = 0; i < map->cells; i++)
+  for (int i = i_from; i < map->cells; i++)
     {
       const float aR = lR[i], dR = lR[i + 1] - lR[i];
       const float aG = lG[i], dG = lG[i + 1] - lG[i];
@@ -299,7 +304,7 @@ row_u8_flat (const uint8_t *restrict in, const float *restrict lut, const fct_fl
  * in L1); each lane's cell a and step d by a permute of the 16 cells from
  * the vector's first one (cell[x] - cell[x0] < 16: the caller checks), so
  * a vector may straddle cell boundaries; the flags by integer compares.
- * The scalar loop made ~25 instructions per pixel; this makes ~50 per 16.
+ * The scalar loop makes ~25 instructions per pixel; this ~95 per 16.
  * line[c] must hold 16 readable floats past the last cell + 1 (the
  * caller pads them).  Pixels from x = n16 on go through the scalar loop. */
 __attribute__ ((target ("arch=x86-64-v4"))) static void
@@ -452,7 +457,7 @@ read_image_u8 (fct_stack_t *s, size_t k, int y0, int rows, const fct_stack_dest_
               /* 16 floats of padding: the vector path loads 16 cells
                * from a vector's first one (and the next 16). */
               float lines[3][FCT_FLAT_MAX_CELLS + 1 + 16];
-              int x_from = 0;
+              int x_from = 0, i_from = 0;
               for (int ch = 0; ch < 3; ch++)
                 fct_flat_line (d->flat, fk, ch, y0 + r, lines[ch]);
 #ifdef HAVE_ROW_V4
@@ -464,10 +469,13 @@ read_image_u8 (fct_stack_t *s, size_t k, int y0, int rows, const fct_stack_dest_
                   x_from = (int) (w & ~(size_t) 15);
                   row_u8_flat_v4 (in, (size_t) x_from, lut, s->cell, map.t, lp, g, oR, oG, oB,
                                   oL, un);
+                  if ((size_t) x_from == w)
+                    continue;
+                  i_from = s->cell[x_from]; /* the tail's first cell */
                 }
 #endif
               row_u8_flat (in, lut, &map, lines[0], lines[1], lines[2], g, oR, oG, oB, oL, un,
-                           x_from);
+                           x_from, i_from);
               continue;
             }
           bool any_mult = mult_rows (s, d, k, y0 + r, r, rows, mult);

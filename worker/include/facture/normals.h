@@ -49,11 +49,15 @@
  * three compute the same float operations in the same order, so their
  * results are identical (the unit test checks it).
  *
- * Cost (K = 90, measured): about 80 passes over the block's samples, each
- * a few instructions per 16 samples; the copy from the strip (16 bytes of
- * RGB and Y plus a flag per sample, from memory: the strip is ~480 MB) is
- * about a third of the time, and the MAD and median bisections with the
- * IRLS accumulations most of the rest.  See normals.c for the figures.
+ * Cost (K = 90, measured): 61 passes over the block's samples, each a few
+ * instructions per 16 samples (about 5.3 ns per sample on one AVX-512
+ * core); the copy from the strip (16 bytes of RGB and Y plus a flag per
+ * sample, from memory: the strip is ~480 MB) is about a quarter of the
+ * time, the count loops of the MAD, median and trim bisections another
+ * quarter, the IRLS accumulations most of the rest.  See normals.c for the
+ * figures and for the cuts that were measured and not taken because they
+ * change results.  The versions' outputs are bit-identical to a7d0728's
+ * kernel (03a868e, 422cfe5 changed instructions, not results).
  *
  * Thread rules: a fct_ps_t is immutable after fct_ps_new and may be shared
  * by any number of threads; each call of fct_ps_fit_row uses only its
