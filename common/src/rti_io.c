@@ -127,8 +127,20 @@ fct_rtiio_out_write (fct_rtiio_out_t *out, long long off, const void *buf, size_
     return fct_err_errno (err, errno, "%s: seek to %lld failed", out->tmp, off);
   if (off < 0 && fseeko (out->f, 0, SEEK_END) < 0)
     return fct_err_errno (err, errno, "%s: seek to end failed", out->tmp);
-  if (n && fwrite (buf, 1, n, out->f) != n)
-    return fct_err_errno (err, errno, "%s: write failed (disk full?)", out->tmp);
+  /* In pieces of at most FCT_RTIIO_PIECE bytes: the page cache's folio for
+   * a fresh range follows the size of the write that creates it, and on
+   * this VM the large (2 MB) folios of multi-megabyte writes cost ten
+   * times more to allocate than small ones (600 MB into ext4: 1.17 s of
+   * CPU in 2 MB writes, 0.09-0.12 s in 64-256 KB ones, 0.50 s in 4 KB
+   * ones; docs/rti.md) */
+  const char *p = buf;
+  for (size_t done = 0; done < n;)
+    {
+      size_t k = n - done < FCT_RTIIO_PIECE ? n - done : FCT_RTIIO_PIECE;
+      if (fwrite (p + done, 1, k, out->f) != k)
+        return fct_err_errno (err, errno, "%s: write failed (disk full?)", out->tmp);
+      done += k;
+    }
   out->unsynced += n;
 #ifdef SYNC_FILE_RANGE_WRITE
   if (out->unsynced >= ((size_t)32 << 20))

@@ -21,6 +21,9 @@
 #define FCT_RTIIO_PATH_MAX 4096
 /* Longest header line accepted by the RTI readers. */
 #define FCT_RTIIO_LINE_MAX 512
+/* Largest write(2) the sinks make (see fct_rtiio_out_write); a multiple of
+ * 4 KiB, so that pieces also suit O_DIRECT. */
+#define FCT_RTIIO_PIECE ((size_t)256 << 10)
 
 typedef struct
 {

@@ -22,7 +22,20 @@
  * Whole-run wall times are printed too, but an older `facture rti` also
  * fitted and wrote the maps, so only the sink's seconds compare.
  * Exit status 0 when it ran and the files agree within one code, 1 otherwise.
+ *
+ *   rti_speed --io MB [--dir DIR]
+ *
+ * measures instead, side by side in one run, the CPU seconds of writing MB
+ * megabytes as the RTI fit's temporary file and output files are written
+ * (pwrite of 2 MiB blocks, then pread + punch of each block): into a file
+ * in DIR (default $TMPDIR, then /tmp) in 2 MiB writes, the same in
+ * 256 KiB pieces (what the writers do now), and into a memfd (where the
+ * temporary records go now when they fit); each configuration three times,
+ * alternating, medians and RATIO_IO lines printed.
  */
+#define _GNU_SOURCE /* memfd_create, fallocate */
+#include <fcntl.h>
+#include <sys/mman.h>
 #include <errno.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -37,6 +50,94 @@
 #include "facture/json.h"
 
 #define MAX_REPS 9
+
+/* One --io configuration: 0 file in 2 MiB writes, 1 file in 256 KiB
+ * pieces, 2 memfd in 256 KiB pieces.  *wcpu, *rcpu: CPU seconds of the
+ * writes and of the read-back with hole punching. */
+static int
+io_once (int kind, const char *dir, size_t bytes, char *buf, double *wcpu, double *rcpu)
+{
+  const size_t block = (size_t)2 << 20, piece = kind == 0 ? block : (size_t)256 << 10;
+  int fd;
+  if (kind == 2)
+    fd = memfd_create ("rti-speed", MFD_CLOEXEC);
+  else
+    {
+      char t[1200];
+      snprintf (t, sizeof t, "%s/rti-speed-XXXXXX", dir);
+      fd = mkstemp (t);
+      if (fd >= 0)
+        unlink (t);
+    }
+  if (fd < 0)
+    {
+      fprintf (stderr, "rti_speed --io: cannot create a file in %s: %s\n", dir, strerror (errno));
+      return -1;
+    }
+  double c0 = fct_bench_clock (CLOCK_PROCESS_CPUTIME_ID);
+  for (size_t off = 0; off < bytes; off += block)
+    for (size_t d = 0; d < block; d += piece)
+      if (pwrite (fd, buf + d, piece, (off_t)(off + d)) != (ssize_t)piece)
+        {
+          fprintf (stderr, "rti_speed --io: write failed: %s\n", strerror (errno));
+          close (fd);
+          return -1;
+        }
+  double c1 = fct_bench_clock (CLOCK_PROCESS_CPUTIME_ID);
+  for (size_t off = 0; off < bytes; off += block)
+    {
+      if (pread (fd, buf, block, (off_t)off) != (ssize_t)block)
+        {
+          fprintf (stderr, "rti_speed --io: read failed: %s\n", strerror (errno));
+          close (fd);
+          return -1;
+        }
+      (void)fallocate (fd, FALLOC_FL_PUNCH_HOLE | FALLOC_FL_KEEP_SIZE, (off_t)off, (off_t)block);
+    }
+  double c2 = fct_bench_clock (CLOCK_PROCESS_CPUTIME_ID);
+  close (fd);
+  *wcpu = c1 - c0, *rcpu = c2 - c1;
+  return 0;
+}
+
+static double median (double *v, int n);
+
+static int
+io_bench (long mb, const char *dir)
+{
+  size_t bytes = (size_t)mb << 20;
+  bytes = (bytes + ((size_t)2 << 20) - 1) / ((size_t)2 << 20) * ((size_t)2 << 20);
+  char *buf = malloc ((size_t)2 << 20);
+  if (!buf)
+    return 1;
+  memset (buf, 0x5a, (size_t)2 << 20);
+  static const char *const NAME[3] = { "file, 2 MiB writes", "file, 256 KiB pieces",
+                                       "memfd, 256 KiB pieces" };
+  double w[3][3], r[3][3];
+  printf ("rti_speed --io: %zu MiB, file in %s, 3 runs of each, alternating\n", bytes >> 20, dir);
+  for (int rep = 0; rep < 3; rep++)
+    for (int k = 0; k < 3; k++)
+      {
+        if (io_once (k, dir, bytes, buf, &w[k][rep], &r[k][rep]) < 0)
+          {
+            free (buf);
+            return 1;
+          }
+        printf ("  run %d %-22s write %.3f CPU-s, read + punch %.3f CPU-s\n", rep + 1, NAME[k],
+                w[k][rep], r[k][rep]);
+        sleep (1); /* let the freed pages settle between configurations */
+      }
+  double mw[3], mr[3];
+  for (int k = 0; k < 3; k++)
+    mw[k] = median (w[k], 3), mr[k] = median (r[k], 3);
+  printf ("  medians: write %.3f / %.3f / %.3f CPU-s, read + punch %.3f / %.3f / %.3f\n", mw[0],
+          mw[1], mw[2], mr[0], mr[1], mr[2]);
+  printf ("RATIO_IO write, file 2 MiB / file 256 KiB pieces = %.2f\n", mw[1] > 0 ? mw[0] / mw[1] : 0);
+  printf ("RATIO_IO write + read, file 2 MiB / memfd = %.2f\n",
+          mw[2] + mr[2] > 0 ? (mw[0] + mr[0]) / (mw[2] + mr[2]) : 0);
+  free (buf);
+  return 0;
+}
 
 /* Runs argv (with FCT_RTI_KERNEL=generic when generic), waits; wall time. */
 static int
@@ -166,7 +267,8 @@ compare (const char *da, const char *db, const char *name)
 int
 main (int argc, char **argv)
 {
-  const char *cap = NULL, *baseline = NULL;
+  const char *cap = NULL, *baseline = NULL, *iodir = NULL;
+  long io_mb = 0;
   int reps = 2, threads = 0;
   bool keep = false;
   for (int i = 1; i < argc; i++)
@@ -181,12 +283,26 @@ main (int argc, char **argv)
         threads = atoi (argv[++i]);
       else if (!strcmp (argv[i], "--keep"))
         keep = true;
+      else if (!strcmp (argv[i], "--io") && i + 1 < argc)
+        io_mb = atol (argv[++i]);
+      else if (!strcmp (argv[i], "--dir") && i + 1 < argc)
+        iodir = argv[++i];
       else
         {
           fprintf (stderr, "usage: rti_speed --capture CAP [--baseline FACTURE] [--reps N] "
-                           "[--threads N] [--keep]\n");
+                           "[--threads N] [--keep]\n       rti_speed --io MB [--dir DIR]\n");
           return 2;
         }
+    }
+  if (io_mb < 0 || io_mb > 16384)
+    {
+      fprintf (stderr, "rti_speed: --io MB must be 1..16384\n");
+      return 2;
+    }
+  if (io_mb > 0)
+    {
+      const char *t = getenv ("TMPDIR");
+      return io_bench (io_mb, iodir ? iodir : (t && *t ? t : "/tmp"));
     }
   if (!cap || reps < 1 || reps > MAX_REPS || threads < 0 || threads > 1024)
     {

@@ -1020,7 +1020,10 @@ write_rows (fct_rti_fit_t *f, int y, int n, int thread, fct_err_t *err)
   off_t off = (off_t)((size_t)y * row);
   while (done < bytes)
     {
-      ssize_t w = pwrite (f->tfd, p + done, bytes - done, off + (off_t)done);
+      /* pieces of at most 256 KiB: small page-cache folios (see
+       * fct_rtiio_out_write) when the temporary is a file */
+      size_t k = bytes - done < ((size_t)256 << 10) ? bytes - done : ((size_t)256 << 10);
+      ssize_t w = pwrite (f->tfd, p + done, k, off + (off_t)done);
       if (w < 0 && errno == EINTR)
         continue;
       if (w <= 0)
