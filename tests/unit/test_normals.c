@@ -266,6 +266,99 @@ test_exact_when_all_lit (void)
 }
 
 
+/* A pixel that cannot be fitted keeps nothing: every one of its `used`
+ * flags is cleared, whichever way it failed and wherever it sits (inside a
+ * full block or in the partial one), its normal is (0,0,1), and the other
+ * pixels' flags and normals are those of the same row without the failed
+ * pixels (pixels are independent).  Failures: all samples 0 (b = 0), all
+ * samples saturated (no sample for the first fit), and a pixel that fits
+ * but keeps 2 samples (4 usable lights of the 55-degree tier, one at half
+ * its value: the final pass keeps fewer than 3) — the one failure whose
+ * flags the final pass would otherwise leave set.  Every version. */
+static void
+test_failed_keep_nothing (void)
+{
+  static row_t r, r0;
+  static uint8_t uref[K * W];
+  const size_t n = W - 5; /* a partial last block */
+  const size_t dead[] = { 3, 17, 40, n - 1 }, satd[] = { 21, n - 3 }, few = 50;
+  float nref[3 * W], nout[3 * W];
+  make_row (&r0, 30, SHADOWS | HIGHLIGHTS, lights);
+  for (int isa = FCT_PS_ISA_BASE; isa <= FCT_PS_ISA_V4; isa++)
+    {
+      fct_ps_params_t p;
+      fct_ps_params_default (&p);
+      p.isa = (fct_ps_isa_t) isa;
+      fct_ps_t *ps = NULL;
+      fct_err_t err;
+      fct_err_clear (&err);
+      if (fct_ps_new (K, lights, &p, &ps, &err) != 0)
+        continue;
+      /* Reference: the intact row. */
+      r = r0;
+      fct_ps_stats_t st;
+      memset (&st, 0, sizeof st);
+      fct_ps_row_t in = { .n = n, .stride = W, .lum = r.lum, .rgb = r.rgb, .used = r.used };
+      fct_ps_out_t out = { .normal = nref };
+      fct_ps_fit_row (ps, &in, &out, &st, scratch);
+      CHECK (st.failed == 0);
+      memcpy (uref, r.used, sizeof uref);
+      /* The same row with the failing pixels. */
+      r = r0;
+      for (size_t k = 0; k < K; k++)
+        {
+          for (size_t i = 0; i < sizeof dead / sizeof dead[0]; i++)
+            {
+              r.lum[k * W + dead[i]] = 0.f;
+              for (int c = 0; c < 3; c++)
+                r.rgb[(k * 3 + c) * W + dead[i]] = 0.f;
+            }
+          for (size_t i = 0; i < sizeof satd / sizeof satd[0]; i++)
+            r.used[k * W + satd[i]] = 0;
+          const double nx = 0.2, ny = 0.1, nz = sqrt (1 - nx * nx - ny * ny);
+          double sh = nx * lights[k].x + ny * lights[k].y + nz * lights[k].z;
+          sh = sh > 0 ? sh : 0;
+          if (k == 45)
+            sh *= 0.5;
+          r.lum[k * W + few] = (float) (0.5 * sh);
+          for (int c = 0; c < 3; c++)
+            r.rgb[(k * 3 + c) * W + few] = (float) (0.5 * sh);
+          r.used[k * W + few] = k == 45 || k == 47 || k == 49 || k == 51;
+        }
+      memset (&st, 0, sizeof st);
+      out.normal = nout;
+      fct_ps_fit_row (ps, &in, &out, &st, scratch);
+      fct_ps_destroy (&ps);
+      CHECK_MSG (st.failed == 7, "isa %d: %llu pixels failed, expected 7", isa,
+                 (unsigned long long) st.failed);
+      for (size_t x = 0; x < n; x++)
+        {
+          bool bad = x == few;
+          for (size_t i = 0; i < sizeof dead / sizeof dead[0]; i++)
+            bad = bad || x == dead[i];
+          for (size_t i = 0; i < sizeof satd / sizeof satd[0]; i++)
+            bad = bad || x == satd[i];
+          size_t kept = 0, same = 0;
+          for (size_t k = 0; k < K; k++)
+            {
+              kept += r.used[k * W + x];
+              same += r.used[k * W + x] == uref[k * W + x];
+            }
+          if (bad)
+            {
+              CHECK_MSG (kept == 0, "isa %d, failed pixel %zu keeps %zu samples", isa, x, kept);
+              CHECK (nout[3 * x] == 0.f && nout[3 * x + 1] == 0.f && nout[3 * x + 2] == 1.f);
+            }
+          else
+            {
+              CHECK_MSG (same == K, "isa %d, pixel %zu: %zu flags differ from the intact row", isa,
+                         x, K - same);
+              CHECK (memcmp (nout + 3 * x, nref + 3 * x, 3 * sizeof (float)) == 0);
+            }
+        }
+    }
+}
+
 /* The kernel's versions (baseline, AVX2, AVX-512) compute the same float
  * operations in the same order: every product, the kept mask and the
  * statistics must be identical (no tolerance), for far and per-pixel
@@ -396,6 +489,7 @@ main (void)
   test_errors ();
   test_exact_when_all_lit ();
   test_isa_identical ();
+  test_failed_keep_nothing ();
   test_median ();
 
   /* Clean sphere with attached shadows: the robust fit gates the unlit

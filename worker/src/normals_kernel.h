@@ -548,7 +548,14 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t nb,
       vi hl = sat | (lit & (e > cs));
       vi sh = ~sat & (~lit | (e < -cs));
       vi keep = robust ? ~(hl | sh) : visplat (-1);
-      P->used[k] = keep;
+      if (nb == B)
+        {
+          /* Straight into the row (failed pixels are cleared below). */
+          vu8 b8 = __builtin_convertvector (keep & 1, vu8);
+          memcpy (row->used + k * S + x0, &b8, sizeof b8);
+        }
+      else
+        P->used[k] = keep;
       nsh -= sh;
       nhl -= hl;
       nsat -= sat;
@@ -619,20 +626,21 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t nb,
           st->hist[bin]++;
         }
     }
-  /* The kept mask back into the row (a failed pixel keeps nothing). */
-  for (size_t k = 0; k < K; k++)
-    {
-      vi keep = P->used[k] & ~failed_m & 1;
-      uint8_t *u = row->used + k * S + x0;
-      if (nb == B)
-        {
-          vu8 b8 = __builtin_convertvector (keep, vu8);
-          memcpy (u, &b8, sizeof b8);
-        }
-      else
+  /* A failed pixel keeps nothing: its flags cleared in the row (full
+   * blocks wrote theirs in the final pass; a partial block writes here). */
+  int32_t any_failed = 0;
+  for (int i = 0; i < B; i++)
+    any_failed |= failed_m[i];
+  if (nb < B || any_failed)
+    for (size_t k = 0; k < K; k++)
+      {
+        uint8_t *u = row->used + k * S + x0;
         for (size_t i = 0; i < nb; i++)
-          u[i] = (uint8_t) keep[i];
-    }
+          if (failed_m[i])
+            u[i] = 0;
+          else if (nb < B)
+            u[i] = (uint8_t) (P->used[k][i] & 1);
+      }
 
   /* Median projection per channel: bisection on the count of samples <= m,
    * the three channels in the same pass over the lights. */
