@@ -604,10 +604,11 @@ test_many_threads (const float *stack, fct_pool_t *pool2)
   fct_pool_destroy (&wide);
 }
 
-/* The temporary records in memory (a memfd, the default when they fit a
- * quarter of the available memory) and in a file (opts.tmp_dir given, as
- * --rti-tmp does): report.json's rti.temp_in says which, and the bytes
- * written are the same (the same halves go through either). */
+/* The temporary records in memory (a memfd: FCT_RTI_TEMP=memory, when
+ * they fit a quarter of the available memory) and in a file (the default;
+ * opts.tmp_dir given, as --rti-tmp does): report.json's rti.temp_in says
+ * which, and the bytes written are the same (the same halves go through
+ * either). */
 static void
 test_temp_kinds (const float *stack, fct_pool_t *pool)
 {
@@ -623,9 +624,14 @@ test_temp_kinds (const float *stack, fct_pool_t *pool)
       fct_rti_fit_opts_default (&o);
       o.web = false;
       o.tmp_dir = m ? tmpdir : NULL;
+      if (m == 0)
+        setenv ("FCT_RTI_TEMP", "memory", 1);
+      else
+        unsetenv ("FCT_RTI_TEMP");
       fct_rti_fit_t *fit;
       REQUIRE (fct_rti_fit_new (&o, &fit, &err) == 0);
       int rc = run_sink (fit, stack, NULL, NULL, 20, pool, out, &err);
+      unsetenv ("FCT_RTI_TEMP");
       CHECK_MSG (rc == 0, "RTI fit, temporary in %s: %s", m ? "a file" : "memory", err.msg);
       fct_jw_t j;
       fct_jw_init (&j);
@@ -646,7 +652,7 @@ test_temp_kinds (const float *stack, fct_pool_t *pool)
       snprintf (p, sizeof p, "%s/tile.ptm", out);
       REQUIRE (fct_ptm_read (p, &got[m][1], &err) == 0);
     }
-  CHECK_MSG (!strcmp (kind[0], "memory"), "default temporary in %s, expected memory", kind[0]);
+  CHECK_MSG (!strcmp (kind[0], "memory"), "FCT_RTI_TEMP=memory: temporary in %s", kind[0]);
   CHECK_MSG (!strcmp (kind[1], "file"), "temporary with tmp_dir in %s, expected file", kind[1]);
   for (int f = 0; f < 2; f++)
     {

@@ -267,19 +267,20 @@ mem_available (void)
   return kb > SIZE_MAX / 1024 ? SIZE_MAX : (size_t)kb * 1024;
 }
 
-/* The temporary records' file (bytes: its final size).  In memory (an
- * anonymous memfd, shmem pages) when it takes at most a quarter of the
- * available memory and neither --rti-tmp nor FCT_RTI_TEMP=file|direct
- * asks for a disk: the same RAM as the page cache of a file would hold
- * meanwhile, without the file system's write path (ext4 here: 1.15 GB
- * written in 1.3-2.2 s of CPU against 0.22 s into a memfd, measured
- * side by side) and without write-back of data that is read once and
- * dropped.  Otherwise an unlinked file in tmp_dir. */
+/* The temporary records' file (bytes: its final size): an unlinked file
+ * in tmp_dir, or, with FCT_RTI_TEMP=memory and when it takes at most a
+ * quarter of the available memory (and no --rti-tmp), an anonymous memfd
+ * (shmem pages, never written to a disk, but not evictable either).  Not
+ * the default: written in 256 KiB pieces (write_rows), a file costs less
+ * CPU than a memfd (rti_speed --io 600: 0.10 vs 0.13 CPU-s to write,
+ * 0.06 vs 0.10 to read back and punch), and the dear case that made the
+ * memfd look good, 1.3-2.2 s of CPU per 1.15 GB, was the file written in
+ * multi-megabyte writes (2 MB page-cache folios), docs/rti.md. */
 static int
 open_temp (fct_rti_fit_t *f, size_t bytes, fct_err_t *err)
 {
   const char *tm = getenv ("FCT_RTI_TEMP");
-  bool want_file = f->tmp_given || (tm && (!strcmp (tm, "file") || !strcmp (tm, "direct")));
+  bool want_file = f->tmp_given || !tm || strcmp (tm, "memory") != 0;
   f->temp_in_memory = false, f->direct = false;
   if (!want_file)
     {

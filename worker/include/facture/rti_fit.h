@@ -27,10 +27,9 @@
  * Resident memory is a few chunk buffers (64 rows x width x planes): 23 MB
  * while fitting, under 70 MB in the final pass, for a full tile with HSH3 +
  * PTM-LRGB (measured: +14 MB peak RSS at 1224 x 816); the temporary file is
- * width x height x 2 bytes x planes (1.15 GB for that case): a memfd (in
- * memory, not in RSS) when that is at most a quarter of MemAvailable and
- * opts.tmp_dir is not given, else an unlinked file in tmp_dir
- * (FCT_RTI_TEMP=file forces the file).
+ * width x height x 2 bytes x planes (1.15 GB for that case), an unlinked
+ * file in tmp_dir (FCT_RTI_TEMP=memory: a memfd instead, when that is at
+ * most a quarter of MemAvailable and opts.tmp_dir is not given).
  *
  * Leave-one-out (eval_lights > 0): for a spread of held-out lights i
  * (farthest-point sampling on the light directions), every basis
@@ -72,8 +71,7 @@ typedef struct
   bool use_mask;       /* fit only the samples the normal fit kept (strip->used) */
   int eval_lights;     /* > 0: leave-one-out over this many held-out lights */
   const char *out_dir; /* NULL: the out_dir the fit engine passes to end() */
-  const char *tmp_dir; /* the temporary file goes here; NULL: in memory when it fits
-                          (see above), else $TMPDIR, then /tmp */
+  const char *tmp_dir; /* NULL: $TMPDIR, then /tmp */
 } fct_rti_fit_opts_t;
 
 /* HSH order 3, PTM-LRGB, web RTIs, no mask, no leave-one-out. */
