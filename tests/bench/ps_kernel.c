@@ -12,7 +12,8 @@
  * the same bytes (Y, RGB, flag) in the kernel's block order, the memory
  * traffic the kernel cannot avoid.  Prints ns per sample (wall and thread
  * CPU), the ratios to the baseline and to the read floor, and whether the
- * versions' outputs are identical (they must be).
+ * versions' outputs (the six products and the kept flags) are identical
+ * (they must be).
  * Exit status 0 when it ran and the outputs agree, 1 otherwise.
  */
 #include <math.h>
@@ -184,6 +185,9 @@ main (int argc, char **argv)
     }
   double base_c = 0;
   int status = 0;
+  uint8_t *uref = malloc (K * s.S);
+  if (!uref)
+    return 1;
   for (int isa = FCT_PS_ISA_BASE; isa <= FCT_PS_ISA_V4; isa++)
     {
       fct_ps_params_t p;
@@ -223,11 +227,17 @@ main (int argc, char **argv)
           bc = c < bc ? c : bc;
         }
       if (isa == FCT_PS_ISA_BASE)
-        base_c = bc;
+        {
+          base_c = bc;
+          memcpy (uref, s.used, K * s.S);
+        }
       bool same = true;
       if (isa != FCT_PS_ISA_BASE)
-        for (int j = 0; j < NPROD; j++)
-          same = same && memcmp (ref[j], got[j], s.S * width[j] * sizeof (float)) == 0;
+        {
+          for (int j = 0; j < NPROD; j++)
+            same = same && memcmp (ref[j], got[j], s.S * width[j] * sizeof (float)) == 0;
+          same = same && memcmp (uref, s.used, K * s.S) == 0; /* the kept flags too */
+        }
       printf ("  %-19s %6.2f ns/sample wall, %6.2f CPU; RATIO CPU to read floor %.2f", names[isa],
               bw * 1e9 / samples, bc * 1e9 / samples, bc / fc);
       if (isa != FCT_PS_ISA_BASE)
@@ -244,6 +254,7 @@ main (int argc, char **argv)
       free (ref[j]);
       free (got[j]);
     }
+  free (uref);
   free (s.lum);
   free (s.rgb);
   free (s.used0);
