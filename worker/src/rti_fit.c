@@ -641,7 +641,12 @@ fast_tile (const fct_rti_fit_t *f, const float *restrict B, float *restrict R)
 {
   float C[3][MAX_T][TILE_X], C2[3][4][TILE_X];
   const int Th = f->Th, oh = f->off_h;
-  const bool h2 = f->need_hsh && Th == 9; /* HSH2 from the HSH3 system's leading block */
+  /* HSH2 from the HSH3 system's leading block, when HSH2 is written while
+   * the HSH3 system is fitted (for the leave-one-out); not at all else */
+  bool h2 = false;
+  for (int o = 0; o < f->nout; o++)
+    h2 |= f->out_basis[o] == FCT_RTI_HSH2;
+  h2 = h2 && f->need_hsh && Th == 9;
   for (int c = 0; c < 3; c++)
     {
       const float *Bc = B + (size_t)c * MAX_T * TILE_X;

@@ -16,8 +16,11 @@
  *
  * Kernels: the accumulation, the half-float store and the final
  * quantisation have an AVX2 + FMA + F16C version (x86-64-v3, chosen at
- * run time when the CPU has it) and a portable one; FCT_RTI_KERNEL=generic
- * in the environment forces the portable ones (the tests compare both).
+ * run time when the CPU has it) and a portable one, and the accumulation
+ * an AVX-512 one (F, BW, VL; the same bits as AVX2); FCT_RTI_KERNEL=avx2
+ * or generic in the environment caps the choice (the tests compare them).
+ * The temporary file is written in pieces of at most 256 KiB (small page
+ * cache folios, see rti_io.c); FCT_RTI_TEMP=memory makes it a memfd.
  */
 #ifndef FACTURE_RTI_FIT_INTERNAL_H
 #define FACTURE_RTI_FIT_INTERNAL_H
