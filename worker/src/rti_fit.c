@@ -462,7 +462,7 @@ ensure_scratch (fct_rti_fit_t *f, int threads, fct_err_t *err)
   for (int t = 0; t < threads; t++)
     {
       scratch_t *s = &f->scr[t];
-      /* zero-filled: fast_tile reads every lane, also those a narrow tile
+      /* zero-filled: the tile solve (f->solve) reads every lane, also those a narrow tile
        * leaves unwritten */
       s->B = fct_calloc_array (3 * MAX_T * TILE_X, sizeof (float), "RTI tile", err);
       s->R = fct_calloc_array (MAX_REC * TILE_X, sizeof (float), "RTI tile records", err);
@@ -630,128 +630,6 @@ eval_predict (const fct_rti_fit_t *f, fct_vec3_t l, const double *Bp, const doub
     }
 }
 
-/* The far-light, unmasked fit of a tile from B: the products with the
- * shared inverses and the LRGB normalisation, over all TILE_X lanes
- * (fixed trip counts, so that the compiler vectorises them; lanes past the
- * tile's width hold stale but finite values and are never stored), into
- * the records R [rec][TILE_X].  Same results as pixel_outputs up to float
- * rounding (the inverses are float). */
-static void
-fast_tile (const fct_rti_fit_t *f, const float *restrict B, float *restrict R)
-{
-  float C[3][MAX_T][TILE_X], C2[3][4][TILE_X];
-  const int Th = f->Th, oh = f->off_h;
-  /* HSH2 from the HSH3 system's leading block, when HSH2 is written while
-   * the HSH3 system is fitted (for the leave-one-out); not at all else */
-  bool h2 = false;
-  for (int o = 0; o < f->nout; o++)
-    h2 |= f->out_basis[o] == FCT_RTI_HSH2;
-  h2 = h2 && f->need_hsh && Th == 9;
-  for (int c = 0; c < 3; c++)
-    {
-      const float *Bc = B + (size_t)c * MAX_T * TILE_X;
-      if (f->need_ptm)
-        for (int i = 0; i < PTM_T; i++)
-          {
-            float *o = C[c][i];
-            memset (o, 0, sizeof (float) * TILE_X);
-            for (int j = 0; j < PTM_T; j++)
-              {
-                float a = f->Pinv[i * PTM_T + j];
-                const float *b = Bc + (size_t)j * TILE_X;
-                for (size_t x = 0; x < TILE_X; x++)
-                  o[x] += a * b[x];
-              }
-          }
-      if (f->need_hsh)
-        for (int i = 0; i < Th; i++)
-          {
-            float *o = C[c][oh + i];
-            memset (o, 0, sizeof (float) * TILE_X);
-            for (int j = 0; j < Th; j++)
-              {
-                float a = f->Hinv[i * Th + j];
-                const float *b = Bc + (size_t)(oh + j) * TILE_X;
-                for (size_t x = 0; x < TILE_X; x++)
-                  o[x] += a * b[x];
-              }
-          }
-      if (h2)
-        for (int i = 0; i < 4; i++)
-          {
-            float *o = C2[c][i];
-            memset (o, 0, sizeof (float) * TILE_X);
-            for (int j = 0; j < 4; j++)
-              {
-                float a = f->Hinv2[i * 4 + j];
-                const float *b = Bc + (size_t)(oh + j) * TILE_X;
-                for (size_t x = 0; x < TILE_X; x++)
-                  o[x] += a * b[x];
-              }
-          }
-    }
-  for (int o = 0; o < f->nout; o++)
-    {
-      float *r = R + (size_t)f->out_off[o] * TILE_X;
-      switch (f->out_basis[o])
-        {
-        case FCT_RTI_HSH3:
-          for (int c = 0; c < 3; c++)
-            for (int t = 0; t < 9; t++)
-              memcpy (r + (size_t)(c * 9 + t) * TILE_X, C[c][oh + t], sizeof C[c][0]);
-          break;
-        case FCT_RTI_HSH2:
-          for (int c = 0; c < 3; c++)
-            for (int t = 0; t < 4; t++)
-              memcpy (r + (size_t)(c * 4 + t) * TILE_X, h2 ? C2[c][t] : C[c][oh + t],
-                      sizeof C[c][0]);
-          break;
-        case FCT_RTI_PTM_RGB:
-          for (int c = 0; c < 3; c++)
-            for (int i = 0; i < PTM_T; i++)
-              memcpy (r + (size_t)(c * 6 + i) * TILE_X, C[c][i], sizeof C[c][0]);
-          break;
-        case FCT_RTI_PTM_LRGB:
-          {
-            /* in double, as pixel_outputs: a = mean of the channel fits,
-             * rho_c = <a, B_c> / <a, mean B>, rescaled so max rho is 1 */
-            double den[TILE_X] = { 0 }, num[3][TILE_X] = { { 0 } }, m[TILE_X];
-            for (int i = 0; i < PTM_T; i++)
-              for (size_t x = 0; x < TILE_X; x++)
-                {
-                  double b0 = B[(size_t)i * TILE_X + x];
-                  double b1 = B[((size_t)MAX_T + (size_t)i) * TILE_X + x];
-                  double b2 = B[((size_t)2 * MAX_T + (size_t)i) * TILE_X + x];
-                  double a = ((double)C[0][i][x] + C[1][i][x] + C[2][i][x]) / 3;
-                  den[x] += a * ((b0 + b1 + b2) / 3);
-                  num[0][x] += a * b0, num[1][x] += a * b1, num[2][x] += a * b2;
-                }
-            for (size_t x = 0; x < TILE_X; x++)
-              {
-                double mx = 0;
-                for (int c = 0; c < 3; c++)
-                  {
-                    double rho = den[x] > 1e-30 && num[c][x] > 0 ? num[c][x] / den[x] : 0;
-                    num[c][x] = rho;
-                    mx = rho > mx ? rho : mx;
-                  }
-                m[x] = mx;
-              }
-            for (int i = 0; i < PTM_T; i++)
-              for (size_t x = 0; x < TILE_X; x++)
-                {
-                  double a = ((double)C[0][i][x] + C[1][i][x] + C[2][i][x]) / 3;
-                  r[(size_t)i * TILE_X + x] = m[x] > 0 ? (float)(a * m[x]) : 0.0f;
-                }
-            for (int c = 0; c < 3; c++)
-              for (size_t x = 0; x < TILE_X; x++)
-                r[(size_t)(6 + c) * TILE_X + x] = m[x] > 0 ? (float)(num[c][x] / m[x]) : 0.0f;
-          }
-          break;
-        }
-    }
-}
-
 /* Rows [r0, r1) of the current strip (one block). */
 static int
 do_block (fct_rti_fit_t *f, int r0, int r1, int thread, fct_err_t *err)
@@ -777,7 +655,7 @@ do_block (fct_rti_fit_t *f, int r0, int r1, int thread, fct_err_t *err)
                       B + (size_t)c * MAX_T * TILE_X);
           const bool fast = !perpix && !mask;
           if (fast && f->nout)
-            fast_tile (f, B, sc->R);
+            f->solve (f, B, sc->R);
           /* per pixel: the masked and per-pixel fits, and the leave-one-out
            * (nothing when fast without it) */
           size_t npix = fast && f->E == 0 ? 0 : nx;

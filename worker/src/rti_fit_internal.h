@@ -134,6 +134,9 @@ typedef void (*acc_fn) (const struct fct_rti_fit *f, const float *I0, size_t kst
 /* Quantised bytes of one plane of one tile: src nx halves, out[i * P]
  * = the byte of value i with inv = 255 / scale, bias (fct_rti_quantise's
  * arithmetic, rounding to nearest even, clamped to 0..255, NaN to 0). */
+/* The far-light, unmasked solve of one tile: B [3][MAX_T][TILE_X] to the
+ * records R [rec][TILE_X] (rti_kernels.c). */
+typedef void (*solve_fn) (const struct fct_rti_fit *f, const float *B, float *R);
 typedef void (*quant_fn) (const uint16_t *src, size_t nx, float bias, float inv, uint8_t *out,
                           size_t P);
 
@@ -155,6 +158,7 @@ struct fct_rti_fit
   acc_fn acc;
   store_fn store;
   quant_fn quant;
+  solve_fn solve;
   double Mp[PTM_T * PTM_T], Mh[81], Lp[PTM_T * PTM_T], Lh[81];
   bool Lp_ok, Lh_ok;
   float Pinv[PTM_T * PTM_T], Hinv[81], Hinv2[16]; /* inverses (fast path), Hinv is Th x Th */
@@ -222,7 +226,7 @@ fct_rti_cpu (void)
  * written under a temporary name and renamed when complete. */
 int fct_rti_fit_write (fct_rti_fit_t *f, const char *out_dir, fct_err_t *err);
 
-/* Sets f->acc, f->store, f->quant, f->simd and f->kernel (rti_kernels.c);
+/* Sets f->acc, f->store, f->quant, f->solve, f->simd and f->kernel (rti_kernels.c);
  * FCT_RTI_KERNEL=generic or avx2 in the environment caps the choice. */
 void fct_rti_kernels_pick (fct_rti_fit_t *f);
 
