@@ -30,7 +30,11 @@
  * writers and OpenImageIO's own globals live in it until exit; one that
  * fails them is closed again, so a foreign library does not stay mapped.
  *
- * fct_image_alloc and fct_image_free are in image_buf.c: no module needed.
+ * fct_image_preload runs the same load at a time of the caller's choosing
+ * (the worker starts it in a thread while a job's inputs are fetched).
+ *
+ * fct_image_alloc and fct_image_free are in image_buf.c: no module needed;
+ * nor do the reduced JPEG reads of image_jpeg.c, which use libjpeg.
  * fct_image_reader_destroy, fct_image_writer_destroy on NULL handles return
  * at once, so the cleanup path of a process that never opened an image does
  * not load the module either.
@@ -173,6 +177,12 @@ module_of_handle (void)
 {
   pthread_once (&load_once, load);
   return loaded;
+}
+
+int
+fct_image_preload (fct_err_t *err)
+{
+  return module (err) ? 0 : -1;
 }
 
 int

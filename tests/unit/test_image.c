@@ -1555,6 +1555,9 @@ test_loader_loaded (void)
 {
   CHECK (mapped ("libfct_image_oiio.so", NULL, 0));
   CHECK (mapped ("libOpenImageIO", NULL, 0));
+  fct_err_t err;
+  fct_err_clear (&err);
+  CHECK (fct_image_preload (&err) == 0); /* loaded already: at once */
 }
 
 /* The child side (argv[1] "loader-child", FCT_IMAGE_MODULE set by the
@@ -1596,8 +1599,26 @@ loader_child (const char *code_name)
       CHECK (strstr (err.msg, module) != NULL);
       fct_image_free (&small);
       CHECK (access (img_path, F_OK) != 0); /* nothing written */
+      fct_err_clear (&err);
+      CHECK (fct_image_preload (&err) == -1 && strstr (err.msg, module));
+    }
+  /* The reduced JPEG reads need no module (test_jpeg_scaled leaves a
+   * JPEG in root before it runs a child). */
+  char jpg[1024];
+  snprintf (jpg, sizeof jpg, "%s/scaled.jpg", root);
+  if (access (jpg, F_OK) == 0)
+    {
+      fct_err_t err;
+      fct_err_clear (&err);
+      unsigned char *rgb = NULL;
+      int w = 0, h = 0;
+      CHECK_MSG (fct_image_read_jpeg_scaled (jpg, 4, &rgb, &w, &h, NULL, &err) == 0 && rgb
+                     && w == 51 && h == 30,
+                 "reduced read without the module: %s", err.msg);
+      free (rgb);
     }
   CHECK (!mapped ("libOpenImageIO", NULL, 0));
+  CHECK (!mapped ("libfct_image_oiio", NULL, 0));
   return fct_check_done ();
 }
 
@@ -1782,6 +1803,10 @@ test_jpeg_scaled (void)
   fct_err_clear (&err);
   CHECK (fct_image_read_jpeg_scaled (q, 2, &r, &rw, &rh, NULL, &err) == -1 && err.code == FCT_ENOENT
          && strstr (err.msg, "missing.jpg") && !r);
+  /* In a process whose module is missing, the reduced read still works
+   * and maps no OpenImageIO (loader_child checks it on scaled.jpg). */
+  path_in (q, sizeof q, "no-such-module.so");
+  CHECK_MSG (run_loader_child (q, "not-found") == 0, "reduced read without the module");
 }
 
 int

@@ -29,6 +29,7 @@
 
 #include "daemon_internal.h"
 #include "facture/fit.h"
+#include "facture/image.h"
 #include "facture/json.h"
 #include "facture/rti_fit.h"
 #include "facture/sha256.h"
@@ -472,6 +473,21 @@ make_report (wjob_t *j, const char *out_dir, fct_err_t *err)
   return 0;
 }
 
+/* The image module loads here, in a thread of its own started at the
+ * beginning of a fit job, while the inputs are fetched: OpenImageIO's ~260
+ * libraries cost ~0.4 s of CPU on a worker's first image job, time the job
+ * otherwise spends waiting for blobs.  A load that fails leaves its message
+ * with the loader, and the fit's first image call reports it. */
+static void *
+preload_main (void *arg)
+{
+  (void)arg;
+  fct_err_t e;
+  fct_err_clear (&e);
+  (void)fct_image_preload (&e);
+  return NULL;
+}
+
 /* Rewrites "<scratch>/in/" out of a message, in place. */
 static void
 relative_message (wjob_t *j, char *msg)
@@ -501,13 +517,18 @@ run (wjob_t *j, fct_err_t *err)
       /* A noop without inputs touches no file (the bench measures the
        * protocol, not mkdir). */
       bool files = j->ninputs > 0 || strcmp (j->kind, "noop") != 0;
+      pthread_t pre;
+      bool preloading = strcmp (j->kind, "fit_tile") == 0
+                        && pthread_create (&pre, NULL, preload_main, NULL) == 0;
       if ((files && fct_mkdir_p (out_dir, err) != 0) || fetch_inputs (j, link, err) != 0)
         rc = -1;
-      else if (strcmp (j->kind, "fit_tile") == 0)
+      if (preloading)
+        pthread_join (pre, NULL);
+      if (rc == 0 && strcmp (j->kind, "fit_tile") == 0)
         rc = run_fit (j, out_dir, err);
-      else if (strcmp (j->kind, "noop") == 0)
+      else if (rc == 0 && strcmp (j->kind, "noop") == 0)
         rc = run_noop (j, err);
-      else
+      else if (rc == 0)
         rc = fct_err_set (err, FCT_EINVAL, "job kind %s is not run by this worker", j->kind);
       j->seconds = now_s () - t0;
     }

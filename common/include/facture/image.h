@@ -99,6 +99,14 @@ extern "C"
    * Caller owns img->data; free with fct_image_free. */
   int fct_image_read (const char *path, int channels, fct_image_t *img, fct_err_t *err);
 
+  /* Loads the image module now (image_load.c) instead of on the first
+   * image call, so that a caller can pay its ~0.4 s of CPU at a moment of
+   * its choosing, e.g. in a thread while it waits for its inputs to
+   * arrive.  Returns 0, or -1 with the loader's message (the same one every
+   * later image call gives).  Thread-safe; calls after the first return at
+   * once; an image call made while another thread loads waits for it. */
+  int fct_image_preload (fct_err_t *err);
+
   /* Reduced-resolution JPEG reads (common/src/image_jpeg.c, on libjpeg
    * directly: no image module is loaded for them).  For consumers that only
    * want block means of an image, such as the flat-field model: libjpeg's
