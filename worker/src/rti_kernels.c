@@ -1,6 +1,7 @@
-/* rti_kernels.c: the three inner loops of the RTI fit (rti_fit_internal.h)
- * in two versions, portable C and AVX2 + FMA + F16C (x86-64-v3), picked
- * once per fit by fct_rti_kernels_pick from what the CPU reports.
+/* rti_kernels.c: the four inner loops of the RTI fit (rti_fit_internal.h)
+ * in portable C and AVX2 + FMA + F16C (x86-64-v3) versions, and AVX-512
+ * ones for the accumulation and the solve, picked once per fit by
+ * fct_rti_kernels_pick from what the CPU reports.
  *
  *   accumulate  B = A' I over the K lights for the pixels of a tile: the
  *               bulk of the fit (~4 000 multiply-adds per pixel for HSH3 +
@@ -12,6 +13,9 @@
  *               AVX-512 (where the CPU has F, BW and VL): 16 pixels by all
  *               terms in one pass, the same bits as AVX2.  The
  *               portable version: 4 pixels by all terms (SSE width).
+ *   solve       a tile's coefficients from B with the shared inverses (and
+ *               LRGB's normalisation): one body compiled three times (see
+ *               solve_body); AVX2 and AVX-512 give the same bits.
  *   store       a tile's planes to half floats plus the running min/max of
  *               what is stored.  F16C converts 8 values per instruction;
  *               both versions round to nearest even, so they store the same
