@@ -35,11 +35,16 @@
  * (c) Inputs are uploaded before the clock starts; the clock runs from the
  * workers' start to the last tile done, blob fetches included.  Tiles of
  * 1224x816 x 90 lights by default (--tile-size, --lights): a sixteenth of
- * a full tile's area.  Each worker pays a fixed ~1.2 s on its first tile
+ * a full tile's area.  Each worker pays a fixed cost on its first tile
  * (loading OpenImageIO, building the painting's flat-field model from the
- * 90 flats), so tiles much smaller than that measure this fixed cost, not
- * the farm's scaling: 640x427 x 45 gave 1.2x once the fit took 0.26 s a
- * tile.
+ * 90 flats): ~1.2 s until the flats were read at reduced resolution, then
+ * ~0.7 s (first tile 2.16 s, next ones 1.38-1.55 s, one worker, 13 Dec),
+ * so tiles much smaller than that measure this fixed cost, not the farm's
+ * scaling: 640x427 x 45 gave 1.2x once the fit took 0.26 s a tile.  The
+ * ratio also measures the machine's other load, which takes its share of
+ * the two-worker run but only the idle core of the one-worker run
+ * (docs/farm.md has a run where the fit stage alone took 1.8x longer per
+ * tile with two workers): run it on an idle machine.
  */
 #include <arpa/inet.h>
 #include <fcntl.h>
