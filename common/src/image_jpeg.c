@@ -131,8 +131,9 @@ decode (struct jpeg_decompress_struct *ci, jerr_t *je, const char *path, int sca
       size_t y = ci->output_scanline;
       JSAMPROW r = *rgb + y * (size_t)w * 3;
       if (jpeg_read_scanlines (ci, &r, 1) != 1)
-        return fct_err_set (err, FCT_EFORMAT, "%s: truncated JPEG (row %zu of %u); re-copy the file",
-                            path, y * (size_t)scale, ci->image_height);
+        return fct_err_set (err, FCT_EFORMAT,
+                            "%s: truncated JPEG (row %zu of %u); re-copy the file", path,
+                            y * (size_t)scale, ci->image_height);
     }
   jpeg_finish_decompress (ci);
   *width = w;
@@ -147,8 +148,7 @@ fct_image_read_jpeg_scaled (const char *path, int scale, unsigned char **rgb, in
   *rgb = NULL;
   *width = *height = 0;
   if (scale != 1 && scale != 2 && scale != 4 && scale != 8)
-    return fct_err_set (err, FCT_EINVAL, "%s: JPEG reduction 1/%d (use 1, 2, 4 or 8)", path,
-                        scale);
+    return fct_err_set (err, FCT_EINVAL, "%s: JPEG reduction 1/%d (use 1, 2, 4 or 8)", path, scale);
   bool is_jpeg = false;
   if (fct_image_is_jpeg (path, &is_jpeg, err) != 0)
     return -1;
