@@ -704,10 +704,10 @@ fct_agent_watch (const char *capture, const fct_agent_opts_t *o, fct_agent_stats
                 {
                   fct_log (A.log, FCT_LOG_ERROR, "tile %s: %s; will retry", t->name, e.msg);
                   t->stable_since = now; /* retry after another stable period */
-                  /* Retried: the coordinator away, or a file or store that
-                   * could not be read or written (it may be mid-copy, a
-                   * disk may be freed); anything else stays as it is. */
-                  if (e.code != FCT_ECONN && e.code != FCT_EIO)
+                  /* Retried: the coordinator away or busy, or a file or
+                   * store that could not be read or written (it may be
+                   * mid-copy, a disk may be freed); anything else stays. */
+                  if (e.code != FCT_ECONN && e.code != FCT_EIO && e.code != FCT_EBUSY)
                     {
                       st->tiles_failed++;
                       t->submitted = true; /* not retryable as it stands */

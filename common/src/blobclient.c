@@ -520,8 +520,11 @@ put (fct_blobclient_t *bc, const source_t *src, const uint8_t sha[FCT_SHA_LEN], 
         }
       if (m.status != FCT_PUT_SEND)
         {
-          fct_err_set (err, FCT_EIO, "%s: the coordinator refused the upload: %s", src->what,
-                       m.text);
+          /* busy passes (the farm link tries again after a while); a
+           * refusal stands. */
+          fct_err_set (err, m.status == FCT_PUT_BUSY ? FCT_EBUSY : FCT_EIO,
+                       "%s: the coordinator %s the upload: %s", src->what,
+                       m.status == FCT_PUT_BUSY ? "cannot take" : "refused", m.text);
           fct_msg_clear (&m);
           return -1;
         }
@@ -1016,7 +1019,7 @@ link_run (fct_farmlink_t *l, link_op_t *op, fct_err_t *err)
         }
       if (rc == 0)
         return 0;
-      if (e.code != FCT_ECONN)
+      if (e.code != FCT_ECONN && e.code != FCT_EBUSY)
         break;
       link_close (l);
       if (k + 1 == l->tries)

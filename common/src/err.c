@@ -97,6 +97,7 @@ fct_code_name (fct_code_t code)
     case FCT_ECANCELED: return "canceled";
     case FCT_EINTERNAL: return "internal";
     case FCT_ECONN: return "connection";
+    case FCT_EBUSY: return "busy";
     }
   return "unknown";
 }
@@ -111,7 +112,8 @@ fct_code_exit_status (fct_code_t code)
     case FCT_ENOENT:
     case FCT_EFORMAT: return 3;
     case FCT_EIO:
-    case FCT_ECONN: return 4;
+    case FCT_ECONN:
+    case FCT_EBUSY: return 4;
     case FCT_ERANGE:
     case FCT_ENOMEM: return 5;
     case FCT_EPROTO: return 6;

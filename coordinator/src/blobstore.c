@@ -271,6 +271,7 @@ fct_blobstore_put_begin (fct_blobstore_t *bs, const void *owner, size_t owner_le
       if (now - other->last_ms < IDLE_TAKEOVER_MS)
         {
           bs->st.refused++;
+          *status = FCT_PUT_BUSY;
           snprintf (note, cap, "this blob is being uploaded by another connection; retry later");
           return 0;
         }
@@ -310,6 +311,7 @@ fct_blobstore_put_begin (fct_blobstore_t *bs, const void *owner, size_t owner_le
       else
         {
           bs->st.refused++;
+          *status = FCT_PUT_BUSY;
           snprintf (note, cap, "%u uploads in progress (the limit); retry later", bs->max_uploads);
           return 0;
         }

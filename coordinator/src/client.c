@@ -265,6 +265,7 @@ fct_client_exit_for_error (const fct_err_t *err)
     {
     case FCT_ECONN: return FCT_EXIT_UNREACHABLE;
     case FCT_EIO: return FCT_EXIT_IO;
+    case FCT_EBUSY: return FCT_EXIT_REFUSED;
     case FCT_EPROTO: return FCT_EXIT_PROTO;
     case FCT_EINVAL: return FCT_EXIT_USAGE;
     case FCT_ENOENT: return FCT_EXIT_NOT_FOUND;

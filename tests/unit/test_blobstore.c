@@ -82,7 +82,7 @@ main (void)
   REQUIRE (
       fct_blobstore_put_begin (bs, "peerB", 5, sha, SIZE, &status, &offset, note, sizeof note, &err)
       == 0);
-  CHECK (status == FCT_PUT_REFUSED && strstr (note, "another connection"));
+  CHECK (status == FCT_PUT_BUSY && strstr (note, "another connection"));
   /* Out of order: resync, then resume from the partial file. */
   fct_blobstore_put_chunk (bs, "peerA", 5, sha, 5, data + 5, 10, &status, &next, note, sizeof note);
   CHECK (status == FCT_PUTACK_RESYNC && next == 2 * CHUNK);
@@ -145,7 +145,7 @@ main (void)
   REQUIRE (
       fct_blobstore_put_begin (bs, "peerD", 5, s3, 100, &status, &offset, note, sizeof note, &err)
       == 0);
-  CHECK (status == FCT_PUT_REFUSED && strstr (note, "uploads in progress"));
+  CHECK (status == FCT_PUT_BUSY && strstr (note, "uploads in progress"));
   fct_blobstore_drop_owner (bs, "peerC", 5);
   REQUIRE (
       fct_blobstore_put_begin (bs, "peerD", 5, s3, 100, &status, &offset, note, sizeof note, &err)

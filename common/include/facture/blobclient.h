@@ -172,7 +172,9 @@ extern "C"
    * the coordinator (FCT_ECONN: silence for timeout_ms, unreachable) closes
    * the DEALER, waits (0.25 s doubling to 4 s), opens a new one and tries
    * again, up to `tries` times; requests are idempotent, so resending is
-   * safe.  Other errors (a refused upload, a missing blob, a hash mismatch,
+   * safe.  A coordinator busy with the blob (FCT_EBUSY: another
+   * connection uploads it, or its upload slots are full) is tried again
+   * the same way.  Other errors (a refused upload, a missing blob, a hash mismatch,
    * a local file that cannot be read or written, a full disk, a
    * configuration error) are returned at once.  Used by the worker's job
    * threads, the capture agent and the client verbs.  One thread per link. */

@@ -30,7 +30,8 @@ typedef enum {
   FCT_EPROTO,    /* a peer broke the protocol */
   FCT_ECANCELED, /* the caller asked to stop */
   FCT_EINTERNAL, /* our own bug */
-  FCT_ECONN      /* a peer could not be reached, or the connection to it was lost */
+  FCT_ECONN,     /* a peer could not be reached, or the connection to it was lost */
+  FCT_EBUSY      /* a peer cannot take the request now (another upload of it, no free slot) */
 } fct_code_t;
 
 #define FCT_ERR_MSG_MAX 1024
@@ -61,7 +62,7 @@ void fct_err_prefix (fct_err_t *err, const char *fmt, ...)
 const char *fct_code_name (fct_code_t code);
 
 /* Process exit status for a code, for CLIs: 0 ok, 2 usage, 3 input/format,
- * 4 I/O or a peer unreachable, 5 out of memory or range, 6 protocol, 7 canceled,
+ * 4 I/O or a peer unreachable or busy, 5 out of memory or range, 6 protocol, 7 canceled,
  * 70 internal. */
 int fct_code_exit_status (fct_code_t code);
 

@@ -103,7 +103,8 @@ extern "C"
   {
     FCT_PUT_SEND = 0,
     FCT_PUT_PRESENT = 1,
-    FCT_PUT_REFUSED = 2
+    FCT_PUT_REFUSED = 2,
+    FCT_PUT_BUSY = 3 /* another connection uploads this blob, or every slot is taken: try again */
   };
   /* PUT_ACK.status */
   enum
