@@ -69,7 +69,7 @@ target_sources(fct_common PRIVATE src/blobclient.c)
 # RTI files (rti): PTM, HSH .rti, web RTI, relighting and normals from
 # coefficients (reference/rti-formats.md).
 target_sources(fct_common PRIVATE src/rti_io.c src/rti_basis.c src/rti_ptm.c src/rti_hsh.c
-  src/rti_web.c src/rti_file.c)
+  src/rti_web.c src/rti_file.c src/jpeg_err.c)
 # The web RTI planes are written 4:4:4 through libjpeg itself (rti_web.c says why).
 pkg_check_modules(JPEG REQUIRED IMPORTED_TARGET libjpeg)
 target_link_libraries(fct_common PRIVATE PkgConfig::JPEG)

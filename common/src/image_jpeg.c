@@ -41,6 +41,7 @@
 
 #include "facture/alloc.h"
 #include "facture/image.h"
+#include "jpeg_err.h"
 
 int
 fct_image_is_jpeg (const char *path, bool *is_jpeg, fct_err_t *err)
@@ -60,36 +61,13 @@ fct_image_is_jpeg (const char *path, bool *is_jpeg, fct_err_t *err)
   return rc;
 }
 
-typedef struct
-{
-  struct jpeg_error_mgr pub;
-  jmp_buf jb;
-  char msg[JMSG_LENGTH_MAX];
-} jerr_t;
-
-static void
-on_error (j_common_ptr c)
-{
-  jerr_t *e = (jerr_t *)c->err;
-  (*c->err->format_message) (c, e->msg);
-  longjmp (e->jb, 1);
-}
-
-/* Level -1 is a warning (corrupt data, premature end): an error here.
- * Levels >= 0 are trace messages: ignored. */
-static void
-on_message (j_common_ptr c, int level)
-{
-  if (level < 0)
-    on_error (c);
-}
 
 /* The part that may longjmp back to its own setjmp.  After a jump it only
  * reads its parameters, which it never assigns, so no local needs to be
  * volatile; what it allocated is reached through rgb, and the caller frees
  * it. */
 static int
-decode (struct jpeg_decompress_struct *ci, jerr_t *je, const char *path, int scale,
+decode (struct jpeg_decompress_struct *ci, fct_jpeg_err_t *je, const char *path, int scale,
         unsigned char **rgb, int *width, int *height, fct_image_info_t *info, fct_err_t *err)
 {
   if (setjmp (je->jb))
@@ -158,11 +136,8 @@ fct_image_read_jpeg_scaled (const char *path, int scale, unsigned char **rgb, in
   if (!fp)
     return fct_err_errno (err, errno, "%s: cannot open the image", path);
   struct jpeg_decompress_struct ci;
-  jerr_t je;
-  ci.err = jpeg_std_error (&je.pub);
-  je.pub.error_exit = on_error;
-  je.pub.emit_message = on_message;
-  je.msg[0] = 0;
+  fct_jpeg_err_t je;
+  fct_jpeg_err_init (&je, &ci.err);
   jpeg_create_decompress (&ci);
   jpeg_stdio_src (&ci, fp);
   int rc = decode (&ci, &je, path, scale, rgb, width, height, info, err);

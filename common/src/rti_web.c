@@ -31,6 +31,7 @@
 #include "facture/fs.h"
 #include "facture/json.h"
 #include "facture/webrti.h"
+#include "jpeg_err.h"
 
 /* Web coefficient j of a PTM has light weight (1, u, v, u², uv, v²)[j];
  * it is PTM coefficient PTM_ORDER[j] (reference 2.1, "relight order"). */
@@ -193,43 +194,11 @@ done:
 
 /* --- libjpeg plumbing --- */
 
-typedef struct
-{
-  struct jpeg_error_mgr pub;
-  jmp_buf jb;
-  char msg[JMSG_LENGTH_MAX];
-} jerr_t;
-
-static void
-jerr_exit (j_common_ptr c)
-{
-  jerr_t *e = (jerr_t *)c->err;
-  (*c->err->format_message) (c, e->msg);
-  longjmp (e->jb, 1);
-}
-
-/* Warnings (level -1) are errors: a truncated JPEG is only a warning to
- * libjpeg.  Trace messages (level >= 0) are ignored. */
-static void
-jerr_emit (j_common_ptr c, int level)
-{
-  if (level < 0)
-    jerr_exit (c);
-}
-
-static void
-jerr_init (jerr_t *e, struct jpeg_error_mgr **slot)
-{
-  *slot = jpeg_std_error (&e->pub);
-  e->pub.error_exit = jerr_exit;
-  e->pub.emit_message = jerr_emit;
-  e->msg[0] = 0;
-}
 
 typedef struct
 {
   struct jpeg_compress_struct ci;
-  jerr_t je;
+  fct_jpeg_err_t je;
   FILE *f;
   bool started;
   int next;     /* rows written */
@@ -255,7 +224,7 @@ jout_start (jout_t *o, int width, int height, int quality, fct_err_t *err)
   if (!o->f)
     return fct_err_errno (err, errno, "%s: cannot create", o->tmp);
   o->ci.err = NULL;
-  jerr_init (&o->je, &o->ci.err);
+  fct_jpeg_err_init (&o->je, &o->ci.err);
   if (setjmp (o->je.jb))
     return fct_err_set (err, FCT_EIO, "%s: JPEG encoder: %s", o->tmp, o->je.msg);
   jpeg_create_compress (&o->ci);
@@ -558,7 +527,7 @@ fct_webrti_write (const char *dir, const fct_rti_t *rti, int quality, const fct_
 typedef struct
 {
   struct jpeg_decompress_struct di;
-  jerr_t je;
+  fct_jpeg_err_t je;
   FILE *f;
   uint8_t *row;
 } jin_t;
@@ -581,7 +550,7 @@ read_plane (const char *path, int k, fct_rti_t *rti, const int *canon, fct_err_t
   in->row = fct_alloc_array ((size_t)rti->width, 3, "web RTI row", err);
   if (!in->row)
     goto out;
-  jerr_init (&in->je, &in->di.err);
+  fct_jpeg_err_init (&in->je, &in->di.err);
   if (setjmp (in->je.jb))
     {
       fct_err_set (err, FCT_EFORMAT, "%s: bad JPEG: %s; re-copy the web RTI folder", path,

@@ -38,8 +38,8 @@ endfunction()
 if(FCT_FUZZ_RTI_STANDALONE OR (FCT_FUZZ AND CMAKE_C_COMPILER_ID MATCHES "Clang"))
   fct_rti_fuzzer(fuzz_ptm 1 ${FCT_FUZZ_RTI_SRC}/rti_ptm.c)
   fct_rti_fuzzer(fuzz_hsh 2 ${FCT_FUZZ_RTI_SRC}/rti_hsh.c)
-  fct_rti_fuzzer(fuzz_webrti 3 ${FCT_FUZZ_RTI_SRC}/rti_web.c ${FCT_FUZZ_RTI_SRC}/json.c
-                 ${FCT_FUZZ_RTI_SRC}/fs.c)
+  fct_rti_fuzzer(fuzz_webrti 3 ${FCT_FUZZ_RTI_SRC}/rti_web.c ${FCT_FUZZ_RTI_SRC}/jpeg_err.c
+                 ${FCT_FUZZ_RTI_SRC}/json.c ${FCT_FUZZ_RTI_SRC}/fs.c)
   target_link_libraries(fuzz_webrti PRIVATE jpeg)
   if(FCT_FUZZ_RTI_STANDALONE)
     return()
