@@ -62,42 +62,6 @@ run (char *const argv[], double *secs, long *rss_kb)
   return WIFEXITED (st) ? WEXITSTATUS (st) : -1;
 }
 
-typedef struct {
-  char **paths;
-  unsigned char **buf;
-  size_t cap; /* bytes per buffer */
-  int rows;
-} dec_t;
-
-static int
-decode_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
-{
-  dec_t *d = vctx;
-  for (size_t k = begin; k < end; k++)
-    {
-      fct_image_reader_t *r = NULL;
-      if (fct_image_reader_open (d->paths[k], &r, err) != 0)
-        return -1;
-      const fct_image_info_t *info = fct_image_reader_info (r);
-      if ((size_t) info->width * d->rows * 3 > d->cap)
-        {
-          fct_image_reader_destroy (&r);
-          return fct_err_set (err, FCT_ERANGE, "%s: wider than the decode buffer", d->paths[k]);
-        }
-      for (int y = 0; y < info->height; y += d->rows)
-        {
-          int y1 = y + d->rows < info->height ? y + d->rows : info->height;
-          if (fct_image_reader_read_rows_u8 (r, y, y1, 3, d->buf[thread], err) != 0)
-            {
-              fct_image_reader_destroy (&r);
-              return -1;
-            }
-        }
-      fct_image_reader_destroy (&r);
-    }
-  return 0;
-}
-
 static void
 print_stage_times (const char *report)
 {
@@ -208,7 +172,7 @@ main (int argc, char **argv)
     if (fct_pool_new (threads, &pool, &err) != 0)
       goto done;
     int nt = fct_pool_threads (pool);
-    dec_t d = { .rows = 64, .cap = (size_t) 64 * w * 3 };
+    fct_bench_decode_t d = { .rows = 64, .cap = (size_t) 64 * w * 3 };
     d.paths = calloc (count, sizeof *d.paths);
     d.buf = calloc ((size_t) nt, sizeof *d.buf);
     bool ok = d.paths && d.buf;
@@ -222,7 +186,7 @@ main (int argc, char **argv)
       ok = (d.buf[t] = fct_alloc_array ((size_t) d.rows * w * 3, 1, "decode buffer", &err))
            != NULL;
     double t0 = fct_bench_clock (CLOCK_MONOTONIC);
-    ok = ok && fct_pool_for (pool, count, 1, decode_task, &d, &err) == 0;
+    ok = ok && fct_pool_for (pool, count, 1, fct_bench_decode_task, &d, &err) == 0;
     t_dec = fct_bench_clock (CLOCK_MONOTONIC) - t0;
     for (size_t k = 0; d.paths && k < count; k++)
       free (d.paths[k]);

@@ -48,10 +48,7 @@ cpu_now (void)
 }
 
 typedef struct {
-  char **paths;
-  void **buf; /* per thread: rows x width x 3 floats (or bytes) */
-  int rows;
-  bool as_float;
+  fct_bench_decode_t leg;  /* the whole-image legs; buf per thread: rows x width x 3 floats */
   fct_image_reader_t **rd; /* strips leg: all open */
   int y0, h;
 } dec_t;
@@ -60,36 +57,10 @@ static int
 strip_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
 {
   dec_t *d = vctx;
-  int y1 = d->y0 + d->rows < d->h ? d->y0 + d->rows : d->h;
+  int y1 = d->y0 + d->leg.rows < d->h ? d->y0 + d->leg.rows : d->h;
   for (size_t k = begin; k < end; k++)
-    if (fct_image_reader_read_rows_u8 (d->rd[k], d->y0, y1, 3, d->buf[thread], err) != 0)
+    if (fct_image_reader_read_rows_u8 (d->rd[k], d->y0, y1, 3, d->leg.buf[thread], err) != 0)
       return -1;
-  return 0;
-}
-
-static int
-decode_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
-{
-  dec_t *d = vctx;
-  for (size_t k = begin; k < end; k++)
-    {
-      fct_image_reader_t *r = NULL;
-      if (fct_image_reader_open (d->paths[k], &r, err) != 0)
-        return -1;
-      const fct_image_info_t *info = fct_image_reader_info (r);
-      for (int y = 0; y < info->height; y += d->rows)
-        {
-          int y1 = y + d->rows < info->height ? y + d->rows : info->height;
-          int rc = d->as_float ? fct_image_reader_read_rows (r, y, y1, 3, d->buf[thread], err)
-                               : fct_image_reader_read_rows_u8 (r, y, y1, 3, d->buf[thread], err);
-          if (rc != 0)
-            {
-              fct_image_reader_destroy (&r);
-              return -1;
-            }
-        }
-      fct_image_reader_destroy (&r);
-    }
   return 0;
 }
 
@@ -137,7 +108,7 @@ main (int argc, char **argv)
   fct_pool_t *pool = NULL;
   fct_stack_t *st = NULL;
   fct_flat_t *flat = NULL;
-  dec_t d = { .rows = rows };
+  dec_t d = { .leg = { .rows = rows } };
   float *rgb = NULL, *lum = NULL, *gain = NULL;
   uint8_t *unsat = NULL;
   if (fct_list_files (tile, exts, &names, &n, &err) != 0 || n == 0)
@@ -165,9 +136,9 @@ main (int argc, char **argv)
   lum = rgb ? fct_alloc_array (n, plane * sizeof (float), "luminance planes", &err) : NULL;
   unsat = lum ? fct_alloc_array (n, plane, "saturation planes", &err) : NULL;
   gain = unsat ? fct_alloc_array (n * 3, sizeof (float), "gains", &err) : NULL;
-  d.paths = calloc (n, sizeof *d.paths);
-  d.buf = calloc ((size_t) nt, sizeof *d.buf);
-  if (!gain || !d.paths || !d.buf)
+  d.leg.paths = calloc (n, sizeof *d.leg.paths);
+  d.leg.buf = calloc ((size_t) nt, sizeof *d.leg.buf);
+  if (!gain || !d.leg.paths || !d.leg.buf)
     goto fail;
   /* First touch before timing: the fit pays it once, for its first strip
    * (in huge pages, fit.c), not per strip; on this project's VM a fresh
@@ -178,10 +149,11 @@ main (int argc, char **argv)
   for (size_t k = 0; k < n * 3; k++)
     gain[k] = (float) (0.99 * 0.7 / fct_flat_mean (flat, k / 3, (int) (k % 3)));
   for (size_t k = 0; k < n; k++)
-    if (!(d.paths[k] = strdup (fct_stack_path (st, k))))
+    if (!(d.leg.paths[k] = strdup (fct_stack_path (st, k))))
       goto fail;
+  d.leg.cap = plane * 3 * sizeof (float);
   for (int t = 0; t < nt; t++)
-    if (!(d.buf[t] = fct_alloc_array (plane * 3, sizeof (float), "decode buffer", &err)))
+    if (!(d.leg.buf[t] = fct_alloc_array (plane * 3, sizeof (float), "decode buffer", &err)))
       goto fail;
   fct_stack_destroy (&st);
   printf ("stack_read: %s, %zu JPEGs of %dx%d, %d threads, strips of %d rows\n", tile, n, w, h, nt,
@@ -210,7 +182,7 @@ main (int argc, char **argv)
             d.rd = calloc (n, sizeof *d.rd);
             int rc = d.rd ? 0 : -1;
             for (size_t k = 0; rc == 0 && k < n; k++)
-              rc = fct_image_reader_open (d.paths[k], &d.rd[k], &err);
+              rc = fct_image_reader_open (d.leg.paths[k], &d.rd[k], &err);
             d.h = h;
             for (int y0 = 0; rc == 0 && y0 < h; y0 += rows)
               {
@@ -226,8 +198,8 @@ main (int argc, char **argv)
           }
         else
           {
-            d.as_float = leg == 2;
-            if (fct_pool_for (pool, n, 1, decode_task, &d, &err) != 0)
+            d.leg.as_float = leg == 2;
+            if (fct_pool_for (pool, n, 1, fct_bench_decode_task, &d.leg, &err) != 0)
               goto fail;
           }
         double t = fct_bench_clock (CLOCK_MONOTONIC) - t0, c = cpu_now () - c0;
@@ -253,12 +225,12 @@ main (int argc, char **argv)
 fail:
   fprintf (stderr, "stack_read: %s\n", err.msg);
 done:
-  for (size_t k = 0; d.paths && k < n; k++)
-    free (d.paths[k]);
-  for (int t = 0; d.buf && pool && t < fct_pool_threads (pool); t++)
-    free (d.buf[t]);
-  free (d.paths);
-  free (d.buf);
+  for (size_t k = 0; d.leg.paths && k < n; k++)
+    free (d.leg.paths[k]);
+  for (int t = 0; d.leg.buf && pool && t < fct_pool_threads (pool); t++)
+    free (d.leg.buf[t]);
+  free (d.leg.paths);
+  free (d.leg.buf);
   free (rgb);
   free (lum);
   free (unsat);
