@@ -30,6 +30,7 @@ fct_image_module_ops (void)
     .writer_close = fct_image_writer_close,
     .writer_destroy = fct_image_writer_destroy,
     .writer_set_srgb = fct_image_writer_set_srgb,
+    .writer_set_scratch = fct_image_writer_set_scratch,
     .reader_read_rows_u8 = fct_image_reader_read_rows_u8,
   };
   return &ops;

@@ -274,6 +274,13 @@ fct_image_writer_set_srgb (fct_image_writer_t *writer, fct_err_t *err)
 }
 
 int
+fct_image_writer_set_scratch (fct_image_writer_t *writer, fct_err_t *err)
+{
+  const fct_image_ops_t *m = module (err);
+  return m ? m->writer_set_scratch (writer, err) : -1;
+}
+
+int
 fct_image_writer_write_rows (fct_image_writer_t *writer, int y0, int y1, const float *rows,
                              fct_err_t *err)
 {

@@ -26,7 +26,7 @@ extern "C"
 {
 #endif
 
-#define FCT_IMAGE_MODULE_ABI 1
+#define FCT_IMAGE_MODULE_ABI 2 /* 2: writer_set_scratch */
 #define FCT_IMAGE_MODULE_ENTRY "fct_image_module_ops"
 #define FCT_IMAGE_MODULE_FILE "libfct_image_oiio.so"
 
@@ -57,6 +57,7 @@ extern "C"
     int (*writer_close) (fct_image_writer_t **writer_p, fct_err_t *err);
     void (*writer_destroy) (fct_image_writer_t **writer_p);
     int (*writer_set_srgb) (fct_image_writer_t *writer, fct_err_t *err);
+    int (*writer_set_scratch) (fct_image_writer_t *writer, fct_err_t *err);
     int (*reader_read_rows_u8) (fct_image_reader_t *reader, int y0, int y1, int channels,
                                 unsigned char *out, fct_err_t *err);
   } fct_image_ops_t;

@@ -628,6 +628,7 @@ struct fct_image_writer
   std::vector<float> srgb; /* fct_image_writer_set_srgb's table, empty if not asked */
   bool f16c = false;       /* the CPU converts float to half itself */
   int sync_fd = -1;        /* a read-only fd on tmp for kick_writeback (OIIO formats) */
+  bool no_sync = false;    /* fct_image_writer_set_scratch: no write-back, no fsync */
   size_t unsynced = 0;     /* bytes written since the last kick */
 };
 
@@ -644,7 +645,7 @@ kick_writeback (fct_image_writer *w, size_t bytes)
 {
   w->unsynced += bytes;
   int fd = w->png ? w->fd : w->sync_fd;
-  if (fd < 0 || w->unsynced < SYNC_EVERY)
+  if (fd < 0 || w->no_sync || w->unsynced < SYNC_EVERY)
     return;
   w->unsynced = 0;
   (void)sync_file_range (fd, 0, 0, SYNC_FILE_RANGE_WRITE);
@@ -1116,6 +1117,18 @@ write_rows (fct_image_writer_t *w, int y0, int y1, const float *rows, fct_err_t 
 }
 
 extern "C" int
+fct_image_writer_set_scratch (fct_image_writer_t *writer, fct_err_t *err)
+{
+  if (!writer)
+    return fct_err_set (err, FCT_EINVAL, "image_writer_set_scratch: NULL writer");
+  if (writer->next_y != 0)
+    return fct_err_set (err, FCT_EINVAL, "%s: scratch asked for after the first rows",
+                        writer->path.c_str ());
+  writer->no_sync = true;
+  return 0;
+}
+
+extern "C" int
 fct_image_writer_set_srgb (fct_image_writer_t *writer, fct_err_t *err)
 {
   if (!writer)
@@ -1191,7 +1204,7 @@ writer_close (fct_image_writer_t *w, fct_err_t *err)
       fct_pngw_destroy (&w->png);
       int fd = w->fd;
       w->fd = -1;
-      if (fsync (fd) != 0)
+      if (!w->no_sync && fsync (fd) != 0)
         {
           int e = errno;
           close (fd);
@@ -1208,13 +1221,13 @@ writer_close (fct_image_writer_t *w, fct_err_t *err)
       if (!ok)
         return fct_err_set (err, FCT_EIO, "%s: cannot finish the image (%s)", w->tmp.c_str (),
                             m.c_str ());
-      if (fsync_path (w->tmp.c_str (), false) != 0)
+      if (!w->no_sync && fsync_path (w->tmp.c_str (), false) != 0)
         return fct_err_errno (err, errno, "%s: fsync failed", w->tmp.c_str ());
     }
   if (rename (w->tmp.c_str (), path) != 0)
     return fct_err_errno (err, errno, "%s: cannot rename %s into place", path, w->tmp.c_str ());
   char dir[FCT_PATH_MAX];
-  if (fct_path_dirname (dir, sizeof dir, path, NULL) == 0)
+  if (!w->no_sync && fct_path_dirname (dir, sizeof dir, path, NULL) == 0)
     (void)fsync_path (dir, true); /* best effort */
   w->tmp.clear ();                /* nothing left to remove */
   return 0;

@@ -1262,6 +1262,58 @@ ref_half (float f)
   return copysignf (nearbyintf (a / q) * q, f);
 }
 
+/* fct_image_writer_set_scratch: the same bytes as a durable write (only
+ * the fsyncs go), renamed into place with no .tmp left, and refused after
+ * the first rows.  That the fsyncs really go is what bench_farm (c)
+ * measures (docs/farm.md); a test here could only count system calls. */
+static void
+test_scratch_writer (void)
+{
+  fct_err_t err;
+  fct_err_clear (&err);
+  const int W = 96, H = 40;
+  fct_image_t img = { 0 };
+  REQUIRE (fct_image_alloc (&img, W, H, 3, &err) == 0);
+  for (size_t i = 0; i < (size_t)W * H * 3; i++)
+    img.data[i] = frand ();
+  const char *names[2] = { "scratch.exr", "scratch.png" };
+  for (int f = 0; f < 2; f++)
+    {
+      fct_image_write_opts_t o = { f ? FCT_PIX_U16 : FCT_PIX_F16, 0, f ? "0" : "none" };
+      char *bytes[2] = { NULL, NULL };
+      size_t len[2] = { 0, 0 };
+      for (int scratch = 0; scratch < 2; scratch++)
+        {
+          char p[1024], tmp[1100];
+          path_in (p, sizeof p, names[f]);
+          snprintf (tmp, sizeof tmp, "%s.tmp", p);
+          fct_image_writer_t *w = NULL;
+          REQUIRE (fct_image_writer_open (p, W, H, 3, &o, &w, &err) == 0);
+          if (scratch)
+            REQUIRE (fct_image_writer_set_scratch (w, &err) == 0);
+          REQUIRE (fct_image_writer_write_rows (w, 0, H / 2, img.data, &err) == 0);
+          fct_err_t e2;
+          fct_err_clear (&e2);
+          CHECK (fct_image_writer_set_scratch (w, &e2) == -1 && e2.code == FCT_EINVAL
+                 && strstr (e2.msg, names[f]));
+          REQUIRE (fct_image_writer_write_rows (w, H / 2, H, img.data + (size_t)W * 3 * (H / 2),
+                                                &err)
+                   == 0);
+          REQUIRE (fct_image_writer_close (&w, &err) == 0);
+          CHECK (access (tmp, F_OK) != 0);
+          REQUIRE (fct_read_file (p, 1 << 24, &bytes[scratch], &len[scratch], &err) == 0);
+        }
+      CHECK_MSG (len[0] == len[1] && len[0] > 0 && !memcmp (bytes[0], bytes[1], len[0]),
+                 "%s: the scratch write differs from the durable one", names[f]);
+      free (bytes[0]);
+      free (bytes[1]);
+    }
+  fct_err_t e3;
+  fct_err_clear (&e3);
+  CHECK (fct_image_writer_set_scratch (NULL, &e3) == -1 && e3.code == FCT_EINVAL);
+  fct_image_free (&img);
+}
+
 static void
 test_half_rounding (void)
 {
@@ -1837,6 +1889,7 @@ main (int argc, char **argv)
                 { "writer", test_writer },
                 { "png encoder", test_png_encoder },
                 { "srgb writer", test_srgb_writer },
+                { "scratch writer", test_scratch_writer },
                 { "half", test_half_rounding },
                 { "raw", test_raw },
                 { "tiled", test_tiled },

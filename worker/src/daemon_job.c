@@ -323,6 +323,10 @@ run_fit (wjob_t *j, const char *out_dir, fct_err_t *err)
   char flat_cache[FCT_PATH_MAX];
   snprintf (flat_cache, sizeof flat_cache, "%.3000s/flat-cache/%s.bin", j->wd->work, j->painting);
   o.flat_cache = flat_cache;
+  /* The outputs are uploaded, fsynced by the blob store before it answers
+   * stored, and the scratch folder is removed: an fsync here would only
+   * wait for a disk write of a copy nobody keeps. */
+  o.scratch_outputs = true;
   atomic_store (&j->permille, 300);
   /* The same sink `facture fit --rti` adds, so the products match. */
   fct_rti_fit_t *rfit = NULL;

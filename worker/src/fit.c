@@ -558,6 +558,8 @@ open_map (fit_t *F, int i, fct_err_t *err)
   if (fct_image_writer_open (F->tmp[i], F->W, F->H, OUT_CH[i], &wo, &F->wr[i], err) != 0)
     return -1;
   F->tmp_made[i] = true;
+  if (F->o->scratch_outputs && fct_image_writer_set_scratch (F->wr[i], err) != 0)
+    return -1;
   if ((i == O_ALB_PNG || i == O_MED_PNG || i == O_SPEC_PNG)
       && fct_image_writer_set_srgb (F->wr[i], err) != 0)
     return -1;

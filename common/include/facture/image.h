@@ -183,6 +183,13 @@ extern "C"
    * neighbour.  Call before the first rows; FCT_EINVAL for float outputs. */
   int fct_image_writer_set_srgb (fct_image_writer_t *writer, fct_err_t *err);
 
+  /* The file is a working copy that someone else makes durable (a worker's
+   * outputs: uploaded to the coordinator's blob store, which fsyncs them,
+   * then deleted): no early write-back and no fsync of the file or its
+   * folder at close.  It is still written to path.tmp and renamed.  Call
+   * before the first rows; FCT_EINVAL after them. */
+  int fct_image_writer_set_scratch (fct_image_writer_t *writer, fct_err_t *err);
+
   /* Appends rows [y0, y1); y0 must equal the number of rows written so far. */
   int fct_image_writer_write_rows (fct_image_writer_t *writer, int y0, int y1, const float *rows,
                                    fct_err_t *err);

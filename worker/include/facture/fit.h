@@ -90,6 +90,10 @@ typedef struct {
   bool no_maps;           /* write none of the maps (normal, albedo, specular, residual):
                              only report.json and the sinks' products (facture rti); the
                              fit itself still runs (its exclusions feed the sinks) */
+  bool scratch_outputs;   /* the maps are a working copy that the caller makes durable
+                             elsewhere (the worker daemon uploads them to the coordinator's
+                             blob store, which fsyncs, then deletes them): written without
+                             fsync (fct_image_writer_set_scratch) */
   const fct_log_t *log;
 } fct_fit_opts_t;
 
