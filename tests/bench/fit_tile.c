@@ -1,6 +1,6 @@
 /* fit_tile.c: the tile-fit benchmark of issue 2.
  *
- *   fit_tile [--size WxH] [--threads N] [--dir DIR] [--keep] [--capture CAP]
+ *   fit_tile [--size WxH] [--threads N] [--dir DIR] [--keep] [--capture CAP] [--rounds R]
  *
  * --capture CAP uses an existing capture folder (its tiles/r00_c00 and
  * flat/) instead of making one; --size is then ignored.
@@ -15,7 +15,13 @@
  *      float RGB (fct_image_reader_read_rows), a slower baseline;
  *   2. `facture fit` of the tile, twice: the first run builds the capture's
  *      flat-field model (decoding the 90 flats too) and caches it, the
- *      second reads the cache — the steady state of a capture's many tiles.
+ *      second reads the cache — the steady state of a capture's many tiles;
+ *   3. the same warm fit with `--rti --no-web` (HSH3 .rti + PTM-LRGB: what
+ *      issue 3 measures, RTI_ADDS, target <= 25 %) and with `--rti` (the
+ *      web RTIs too: RTI_WEB_ADDS).
+ * The decode leg and the warm runs are repeated --rounds times (default
+ * 3; the fits interleaved: fit, --rti --no-web, --rti, fit, ...) and each
+ * figure is the best of its rounds, printed with the worst.
  * It prints the wall times, the ratios fit / decode (the issue's target is
  * <= 1.5 for the steady state) and the fit's peak RSS (target <= 2 GiB),
  * measured by wait4 on the fit process, and the fit's own stage times.
@@ -89,7 +95,7 @@ print_stage_times (const char *report)
 int
 main (int argc, char **argv)
 {
-  int w = 4896, h = 3263, threads = 0;
+  int w = 4896, h = 3263, threads = 0, rounds = 3;
   bool keep = false;
   char dir[1024] = "", given[1024] = "";
   for (int i = 1; i < argc; i++)
@@ -104,15 +110,23 @@ main (int argc, char **argv)
         keep = true;
       else if (!strcmp (argv[i], "--capture") && i + 1 < argc)
         snprintf (given, sizeof given, "%s", argv[++i]);
+      else if (!strcmp (argv[i], "--rounds") && i + 1 < argc)
+        rounds = atoi (argv[++i]);
       else
         {
-          fprintf (stderr, "usage: fit_tile [--size WxH] [--threads N] [--dir DIR] [--keep]\n");
+          fprintf (stderr, "usage: fit_tile [--size WxH] [--threads N] [--dir DIR] [--keep] "
+                           "[--capture CAP] [--rounds R]\n");
           return 2;
         }
     }
   if (w < 16 || h < 16 || w > 20000 || h > 20000)
     {
       fprintf (stderr, "fit_tile: --size %dx%d is outside 16..20000\n", w, h);
+      return 2;
+    }
+  if (rounds < 1 || rounds > 20)
+    {
+      fprintf (stderr, "fit_tile: --rounds %d is outside 1..20\n", rounds);
       return 2;
     }
   char facture[1100];
@@ -185,9 +199,14 @@ main (int argc, char **argv)
     for (int t = 0; ok && t < nt; t++)
       ok = (d.buf[t] = fct_alloc_array ((size_t) d.rows * w * 3, 1, "decode buffer", &err))
            != NULL;
-    double t0 = fct_bench_clock (CLOCK_MONOTONIC);
-    ok = ok && fct_pool_for (pool, count, 1, fct_bench_decode_task, &d, &err) == 0;
-    t_dec = fct_bench_clock (CLOCK_MONOTONIC) - t0;
+    t_dec = 1e30;
+    for (int r = 0; ok && r < rounds; r++)
+      {
+        double t0 = fct_bench_clock (CLOCK_MONOTONIC);
+        ok = fct_pool_for (pool, count, 1, fct_bench_decode_task, &d, &err) == 0;
+        double t = fct_bench_clock (CLOCK_MONOTONIC) - t0;
+        t_dec = t < t_dec ? t : t_dec;
+      }
     for (size_t k = 0; d.paths && k < count; k++)
       free (d.paths[k]);
     for (int t = 0; d.buf && t < nt; t++)
@@ -201,8 +220,8 @@ main (int argc, char **argv)
         goto done;
       }
   }
-  printf ("  decode only (%zu JPEGs, same adapter, 8-bit codes, all cores): %.2f s\n", count,
-          t_dec);
+  printf ("  decode only (%zu JPEGs, same adapter, 8-bit codes, all cores): %.2f s (best of %d)\n",
+          count, t_dec, rounds);
 
   /* 2. The fit, cold (builds and caches the flat model) and warm.  The
    * cache of an earlier run goes first, so that the first fit is cold. */
@@ -213,41 +232,61 @@ main (int argc, char **argv)
       fct_rm_rf (cache, &err);
     fct_err_clear (&err);
   }
+  /* Then rounds of the warm fit and the two RTI runs, interleaved, each
+   * figure the best of its rounds (this VM's speed wanders by 10-30 %
+   * between runs a minute apart; the best is the least disturbed):
+   *   fit --rti --no-web: HSH3 .rti + PTM-LRGB, what issue 3 measures
+   *     ("what fitting HSH3 + PTM adds", RTI_ADDS, <= 25 %);
+   *   fit --rti: the web RTIs too, the command's default (RTI_WEB_ADDS). */
   char *fit1[] = { facture, "fit", tile, "--out", out1, "--threads", th, "--log", "warn", NULL };
-  char *fit2[] = { facture, "fit", tile, "--out", out2, "--threads", th, "--log", "warn", NULL };
-  if (run (fit1, &t_fit1, &rss1) != 0 || run (fit2, &t_fit2, &rss2) != 0)
+  if (run (fit1, &t_fit1, &rss1) != 0)
     {
       fprintf (stderr, "fit_tile: facture fit failed\n");
       goto done;
     }
   printf ("  fit, flat model built and cached: %.2f s, peak RSS %.0f MiB\n", t_fit1, rss1 / 1024.0);
-  printf ("  fit, flat model from the cache:   %.2f s, peak RSS %.0f MiB\n", t_fit2, rss2 / 1024.0);
+  static const char *const what[3] = { "fit, flat model from the cache",
+                                       "fit --rti --no-web (HSH3 .rti + PTM-LRGB)",
+                                       "fit --rti (HSH3 .rti + PTM-LRGB + web RTIs)" };
+  double best[3] = { 1e30, 1e30, 1e30 }, worst[3] = { 0, 0, 0 };
+  for (int r = 0; r < rounds; r++)
+    for (int leg = 0; leg < 3; leg++)
+      {
+        char *argv3[] = { facture, "fit", tile,  "--out", out2,  "--threads", th, "--log", "warn",
+                          leg ? "--rti" : NULL, leg == 1 ? "--no-web" : NULL, NULL };
+        double t = 0;
+        long rss = 0;
+        if (run (argv3, &t, &rss) != 0)
+          {
+            fprintf (stderr, "fit_tile: %s failed\n", what[leg]);
+            goto done;
+          }
+        if (leg == 0 && t < best[0])
+          {
+            /* the stage times of the best warm fit */
+            char from[1200], to[1200];
+            snprintf (from, sizeof from, "%s/report.json", out2);
+            snprintf (to, sizeof to, "%s/report-best.json", dir);
+            (void)rename (from, to);
+          }
+        best[leg] = t < best[leg] ? t : best[leg];
+        worst[leg] = t > worst[leg] ? t : worst[leg];
+        rss2 = rss > rss2 ? rss : rss2;
+      }
+  t_fit2 = best[0];
+  for (int leg = 0; leg < 3; leg++)
+    printf ("  %-44s %.2f s (best of %d; worst %.2f s)\n", what[leg], best[leg], rounds,
+            worst[leg]);
   char rep[1200];
-  snprintf (rep, sizeof rep, "%s/report.json", out2);
+  snprintf (rep, sizeof rep, "%s/report-best.json", dir);
   print_stage_times (rep);
   printf ("RATIO fit/decode = %.2f (steady state, target <= 1.5); first tile of a capture %.2f\n",
           t_fit2 / t_dec, t_fit1 / t_dec);
-  /* 3. (rti) The same warm fit with the RTI files too (HSH3 .rti, PTM-LRGB,
-   * both web RTIs), in the same run: what they add (issue 3: <= 25 %). */
-  {
-    char out3[1100];
-    snprintf (out3, sizeof out3, "%s/fit3", dir);
-    char *fit3[] = { facture, "fit", tile, "--out", out3, "--threads", th, "--log", "warn", "--rti",
-                     NULL };
-    double t_fit3 = 0;
-    long rss3 = 0;
-    if (run (fit3, &t_fit3, &rss3) != 0)
-      {
-        fprintf (stderr, "fit_tile: facture fit --rti failed\n");
-        goto done;
-      }
-    printf ("  fit --rti (+ HSH3 .rti, PTM-LRGB, web RTIs): %.2f s, peak RSS %.0f MiB\n", t_fit3,
-            rss3 / 1024.0);
-    printf ("RTI_ADDS = %.0f %% of the fit time (fit --rti / fit - 1, target <= 25 %%)\n",
-            100 * (t_fit3 / t_fit2 - 1));
-    if (rss3 > rss2)
-      rss2 = rss3;
-  }
+  printf ("RTI_ADDS = %.0f %% of the fit time (HSH3 + PTM: fit --rti --no-web / fit - 1, target "
+          "<= 25 %%)\n",
+          100 * (best[1] / t_fit2 - 1));
+  printf ("RTI_WEB_ADDS = %.0f %% (with the web RTIs as well: fit --rti / fit - 1)\n",
+          100 * (best[2] / t_fit2 - 1));
   printf ("PEAK_RSS = %.0f MiB (target <= 2048)\n", (rss1 > rss2 ? rss1 : rss2) / 1024.0);
   status = 0;
 done:
