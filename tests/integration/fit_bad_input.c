@@ -81,6 +81,21 @@ make_capture (fit_env_t *e, int i)
   return tile;
 }
 
+/* A flat-field folder of n white images named img_NNN.jpg. */
+static void
+write_flats (const char *dir, int n)
+{
+  fct_err_t err;
+  fct_err_clear (&err);
+  REQUIRE (fct_mkdir_p (dir, &err) == 0);
+  for (int k = 0; k < n; k++)
+    {
+      char p[1200];
+      snprintf (p, sizeof p, "%s/img_%03d.jpg", dir, k + 1);
+      write_image (p, TW, TH, k % NL);
+    }
+}
+
 static int ncase;
 
 /* Runs the fit of tile into out and checks the failure. */
@@ -205,17 +220,7 @@ main (void)
   /* 10. A flat set with the wrong number of images, and a missing --flat. */
   {
     const char *t = make_capture (&e, 10);
-    char flat[1100];
-    snprintf (flat, sizeof flat, "%s", fit_path (&e, "cap10/flat"));
-    fct_err_t err;
-    fct_err_clear (&err);
-    REQUIRE (fct_mkdir_p (flat, &err) == 0);
-    for (int k = 0; k < NL - 1; k++)
-      {
-        char p[1200];
-        snprintf (p, sizeof p, "%s/flat_%03d.jpg", flat, k + 1);
-        write_image (p, TW, TH, k);
-      }
+    write_flats (fit_path (&e, "cap10/flat"), NL - 1);
     ncase++;
     rc = fit_run (&e, "fit '%s' --out '%s'", t, fit_path (&e, "out10"));
     CHECK_MSG (rc > 0 && strstr (fit_log (&e), "5 flat-field images for 6"), "flat count: %d\n%s",
@@ -230,17 +235,9 @@ main (void)
    * JSON. */
   {
     const char *t = make_capture (&e, 11);
-    char flat[1100];
-    snprintf (flat, sizeof flat, "%s", fit_path (&e, "cap11/flat"));
+    write_flats (fit_path (&e, "cap11/flat"), NL);
     fct_err_t err;
     fct_err_clear (&err);
-    REQUIRE (fct_mkdir_p (flat, &err) == 0);
-    for (int k = 0; k < NL; k++)
-      {
-        char p[1200];
-        snprintf (p, sizeof p, "%s/img_%03d.jpg", flat, k + 1);
-        write_image (p, TW, TH, k);
-      }
     const char *pj = fit_path (&e, "cap11/painting.json");
     FILE *fp = fopen (pj, "w");
     REQUIRE (fp);

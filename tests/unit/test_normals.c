@@ -275,6 +275,25 @@ test_exact_when_all_lit (void)
  * but keeps 2 samples (4 usable lights of the 55-degree tier, one at half
  * its value: the final pass keeps fewer than 3) — the one failure whose
  * flags the final pass would otherwise leave set.  Every version. */
+/* The kernel for one instruction set with the default parameters: false
+ * (and *ps NULL) when this CPU lacks it, which only a version above the
+ * baseline may do. */
+static bool
+ps_for_isa (int isa, fct_ps_t **ps)
+{
+  fct_ps_params_t p;
+  fct_ps_params_default (&p);
+  p.isa = (fct_ps_isa_t) isa;
+  fct_err_t err;
+  fct_err_clear (&err);
+  *ps = NULL;
+  if (fct_ps_new (K, lights, &p, ps, &err) == 0)
+    return true;
+  CHECK_MSG (err.code == FCT_EINVAL && isa != FCT_PS_ISA_BASE, "kernel version %d: %s", isa,
+             err.msg);
+  return false;
+}
+
 static void
 test_failed_keep_nothing (void)
 {
@@ -286,13 +305,8 @@ test_failed_keep_nothing (void)
   make_row (&r0, 30, SHADOWS | HIGHLIGHTS, lights);
   for (int isa = FCT_PS_ISA_BASE; isa <= FCT_PS_ISA_V4; isa++)
     {
-      fct_ps_params_t p;
-      fct_ps_params_default (&p);
-      p.isa = (fct_ps_isa_t) isa;
       fct_ps_t *ps = NULL;
-      fct_err_t err;
-      fct_err_clear (&err);
-      if (fct_ps_new (K, lights, &p, &ps, &err) != 0)
+      if (!ps_for_isa (isa, &ps))
         continue;
       /* Reference: the intact row. */
       r = r0;
@@ -381,17 +395,9 @@ test_isa_identical (void)
         int ran = 0;
         for (int isa = FCT_PS_ISA_BASE; isa <= FCT_PS_ISA_V4; isa++)
           {
-            fct_ps_params_t p;
-            fct_ps_params_default (&p);
-            p.isa = (fct_ps_isa_t) isa;
             fct_ps_t *ps = NULL;
-            fct_err_t err;
-            fct_err_clear (&err);
-            if (fct_ps_new (K, lights, &p, &ps, &err) != 0)
-              {
-                CHECK (err.code == FCT_EINVAL && isa != FCT_PS_ISA_BASE);
-                continue;
-              }
+            if (!ps_for_isa (isa, &ps))
+              continue;
             float(*o)[3 * W] = isa == FCT_PS_ISA_BASE ? ref : got;
             for (int j = 0; j < 6; j++)
               for (int i = 0; i < 3 * W; i++)

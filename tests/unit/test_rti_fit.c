@@ -99,6 +99,50 @@ cut (const float *full, size_t per_k, int y0, int rows, float *out)
               W * sizeof (float));
 }
 
+/* The sink's report members, parsed (the caller frees *root). */
+static void
+report_json (const fct_rti_fit_t *fit, fct_json_t **root)
+{
+  fct_err_t err;
+  fct_err_clear (&err);
+  fct_jw_t j;
+  fct_jw_init (&j);
+  fct_jw_object_begin (&j);
+  fct_rti_fit_report (fit, &j);
+  fct_jw_object_end (&j);
+  REQUIRE (!j.failed && fct_json_parse (j.buf, j.len, NULL, "rti report", root, &err) == 0);
+  fct_jw_free (&j);
+}
+
+/* out/tile.rti into got[0], out/tile.ptm into got[1]. */
+static void
+read_outputs (const char *out, fct_rti_t got[2])
+{
+  fct_err_t err;
+  fct_err_clear (&err);
+  char p[600];
+  snprintf (p, sizeof p, "%s/tile.rti", out);
+  REQUIRE (fct_hsh_read (p, &got[0], &err) == 0);
+  snprintf (p, sizeof p, "%s/tile.ptm", out);
+  REQUIRE (fct_ptm_read (p, &got[1], &err) == 0);
+}
+
+/* Checks that two runs wrote the same bytes (a and b: tile.rti, tile.ptm)
+ * and frees them. */
+static void
+check_same_outputs (fct_rti_t a[2], fct_rti_t b[2], const char *what)
+{
+  for (int f = 0; f < 2; f++)
+    {
+      size_t n = (size_t)W * H * (size_t)a[f].nplanes, nd = 0;
+      for (size_t i = 0; i < n; i++)
+        nd += a[f].data[i] != b[f].data[i];
+      CHECK_MSG (nd == 0, "%s: %s: %zu of %zu bytes differ", f ? "tile.ptm" : "tile.rti", what,
+                 nd, n);
+      fct_rti_free (&a[f]), fct_rti_free (&b[f]);
+    }
+}
+
 /* Runs the sink over the stack in strips of `strip` rows. */
 static int
 run_sink (fct_rti_fit_t *fit, const float *stack, const uint8_t *used, const float *dirs, int strip,
@@ -528,11 +572,7 @@ test_per_pixel (const float *stack, fct_pool_t *pool)
       REQUIRE (fct_rti_fit_new (&o, &fit, &err) == 0);
       REQUIRE (run_sink (fit, stack, NULL, m ? dirs : NULL, 20, pool, out, &err) == 0);
       fct_rti_fit_destroy (&fit);
-      char p[600];
-      snprintf (p, sizeof p, "%s/tile.rti", out);
-      REQUIRE (fct_hsh_read (p, &got[m][0], &err) == 0);
-      snprintf (p, sizeof p, "%s/tile.ptm", out);
-      REQUIRE (fct_ptm_read (p, &got[m][1], &err) == 0);
+      read_outputs (out, got[m]);
     }
   for (int f = 0; f < 2; f++)
     {
@@ -571,36 +611,18 @@ test_many_threads (const float *stack, fct_pool_t *pool2)
       CHECK_MSG (rc == 0, "RTI fit on a pool of %d threads: %s", m ? 72 : 2, err.msg);
       if (m == 1 && rc == 0)
         {
-          fct_jw_t j;
-          fct_jw_init (&j);
-          fct_jw_object_begin (&j);
-          fct_rti_fit_report (fit, &j);
-          fct_jw_object_end (&j);
           fct_json_t *root = NULL;
-          REQUIRE (!j.failed && fct_json_parse (j.buf, j.len, NULL, "rti report", &root, &err) == 0);
+          report_json (fit, &root);
           cpu_end = fct_json_number (
               fct_json_get (fct_json_get (fct_json_get (root, "rti"), "cpu_s"), "end"), -1);
           fct_json_free (&root);
-          fct_jw_free (&j);
         }
       fct_rti_fit_destroy (&fit);
       REQUIRE (rc == 0);
-      char p[600];
-      snprintf (p, sizeof p, "%s/tile.rti", out);
-      REQUIRE (fct_hsh_read (p, &got[m][0], &err) == 0);
-      snprintf (p, sizeof p, "%s/tile.ptm", out);
-      REQUIRE (fct_ptm_read (p, &got[m][1], &err) == 0);
+      read_outputs (out, got[m]);
     }
   CHECK_MSG (cpu_end > 0, "72 threads: rti.cpu_s.end is %g, expected > 0", cpu_end);
-  for (int f = 0; f < 2; f++)
-    {
-      size_t n = (size_t)W * H * (size_t)got[0][f].nplanes, nd = 0;
-      for (size_t i = 0; i < n; i++)
-        nd += got[0][f].data[i] != got[1][f].data[i];
-      CHECK_MSG (nd == 0, "%s: 72 threads vs 2: %zu of %zu bytes differ", f ? "tile.ptm" : "tile.rti",
-                 nd, n);
-      fct_rti_free (&got[0][f]), fct_rti_free (&got[1][f]);
-    }
+  check_same_outputs (got[0], got[1], "72 threads vs 2");
   fct_pool_destroy (&wide);
 }
 
@@ -633,36 +655,18 @@ test_temp_kinds (const float *stack, fct_pool_t *pool)
       int rc = run_sink (fit, stack, NULL, NULL, 20, pool, out, &err);
       unsetenv ("FCT_RTI_TEMP");
       CHECK_MSG (rc == 0, "RTI fit, temporary in %s: %s", m ? "a file" : "memory", err.msg);
-      fct_jw_t j;
-      fct_jw_init (&j);
-      fct_jw_object_begin (&j);
-      fct_rti_fit_report (fit, &j);
-      fct_jw_object_end (&j);
       fct_json_t *root = NULL;
-      REQUIRE (!j.failed && fct_json_parse (j.buf, j.len, NULL, "rti report", &root, &err) == 0);
+      report_json (fit, &root);
       snprintf (kind[m], sizeof kind[m], "%s",
                 fct_json_string (fct_json_get (fct_json_get (root, "rti"), "temp_in"), "?"));
       fct_json_free (&root);
-      fct_jw_free (&j);
       fct_rti_fit_destroy (&fit);
       REQUIRE (rc == 0);
-      char p[600];
-      snprintf (p, sizeof p, "%s/tile.rti", out);
-      REQUIRE (fct_hsh_read (p, &got[m][0], &err) == 0);
-      snprintf (p, sizeof p, "%s/tile.ptm", out);
-      REQUIRE (fct_ptm_read (p, &got[m][1], &err) == 0);
+      read_outputs (out, got[m]);
     }
   CHECK_MSG (!strcmp (kind[0], "memory"), "FCT_RTI_TEMP=memory: temporary in %s", kind[0]);
   CHECK_MSG (!strcmp (kind[1], "file"), "temporary with tmp_dir in %s, expected file", kind[1]);
-  for (int f = 0; f < 2; f++)
-    {
-      size_t n = (size_t)W * H * (size_t)got[0][f].nplanes, nd = 0;
-      for (size_t i = 0; i < n; i++)
-        nd += got[0][f].data[i] != got[1][f].data[i];
-      CHECK_MSG (nd == 0, "%s: temporary in memory vs file: %zu of %zu bytes differ",
-                 f ? "tile.ptm" : "tile.rti", nd, n);
-      fct_rti_free (&got[0][f]), fct_rti_free (&got[1][f]);
-    }
+  check_same_outputs (got[0], got[1], "temporary in memory vs file");
 }
 
 static void
