@@ -137,8 +137,8 @@ check_same_outputs (fct_rti_t a[2], fct_rti_t b[2], const char *what)
       size_t n = (size_t)W * H * (size_t)a[f].nplanes, nd = 0;
       for (size_t i = 0; i < n; i++)
         nd += a[f].data[i] != b[f].data[i];
-      CHECK_MSG (nd == 0, "%s: %s: %zu of %zu bytes differ", f ? "tile.ptm" : "tile.rti", what,
-                 nd, n);
+      CHECK_MSG (nd == 0, "%s: %s: %zu of %zu bytes differ", f ? "tile.ptm" : "tile.rti", what, nd,
+                 n);
       fct_rti_free (&a[f]), fct_rti_free (&b[f]);
     }
 }
