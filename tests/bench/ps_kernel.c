@@ -5,15 +5,20 @@
  * Builds a synthetic strip laid out as `facture fit` lays it out (R rows of
  * W pixels, 90 far lights of the default dome's pattern, planes R x W floats
  * apart: R = 64 and W = 1632 are /tmp/mid's strip), a Lambertian surface
- * with cast shadows, a Blinn-Phong highlight that saturates, and noise.
+ * with cast shadows, a Blinn-Phong highlight that saturates, and noise,
+ * stored as 8-bit sRGB codes with a flat-field multiplier at the
+ * resolution of 32-pixel cells: in both of the strip's forms (fit.h), the
+ * compact one (the codes, 3 bytes per sample) and the planar floats made
+ * from it by fct_strip_rgb (RGB, Y, flag: 17 bytes per sample).
  * Then, in the same process on one thread, best of N: every version of the
  * kernel this CPU runs (fct_ps_params_t.isa: baseline, AVX2, AVX-512) over
- * the whole strip with all six products, and a read floor: one pass summing
- * the same bytes (Y, RGB, flag) in the kernel's block order, the memory
- * traffic the kernel cannot avoid.  Prints ns per sample (wall and thread
- * CPU), the ratios to the baseline and to the read floor, and whether the
- * versions' outputs (the six products and the kept flags) are identical
- * (they must be).
+ * the whole strip with all six products, from each form, and a read floor
+ * for each: one pass summing the same bytes in the kernel's block order,
+ * the memory traffic the kernel cannot avoid.  Prints ns per sample (wall
+ * and thread CPU), the ratios to the baseline, to the read floor and
+ * RATIO_FORM = float form / compact form of the same version, and whether
+ * the outputs (the six products and the kept flags) of every version and
+ * form are identical to the baseline's from floats (they must be).
  * Exit status 0 when it ran and the outputs agree, 1 otherwise.
  */
 #include <math.h>
@@ -22,6 +27,8 @@
 #include <string.h>
 #include <time.h>
 
+#include "facture/color.h"
+#include "facture/fit.h"
 #include "facture/normals.h"
 
 #define K 90
@@ -43,11 +50,18 @@ noise (uint64_t *s)
   return (double) (*s >> 11) / 9007199254740992.0 - 0.5;
 }
 
+#define CELL_PX 32 /* pixels per cell of the synthetic flat-field model */
+
 typedef struct {
   size_t R, W, S;
   float *lum, *rgb;
   uint8_t *used0, *used;
   fct_vec3_t L[K];
+  /* the compact form */
+  uint8_t *codes;
+  float *line, gain[K * 3], lut[256], *t;
+  int32_t *cell;
+  fct_strip_codes_t cx;
 } strip_t;
 
 static int
@@ -65,8 +79,32 @@ make_strip (strip_t *s)
   s->rgb = malloc (3 * K * s->S * sizeof (float));
   s->used0 = malloc (K * s->S);
   s->used = malloc (K * s->S);
-  if (!s->lum || !s->rgb || !s->used0 || !s->used)
+  const size_t cells = (s->W + CELL_PX - 1) / CELL_PX, ls = cells + 17;
+  s->codes = malloc (K * s->S * 3);
+  s->line = calloc (K * 3 * s->R * ls, sizeof (float));
+  s->t = malloc (s->W * sizeof (float));
+  s->cell = malloc (s->W * sizeof (int32_t));
+  if (!s->lum || !s->rgb || !s->used0 || !s->used || !s->codes || !s->line || !s->t || !s->cell)
     return -1;
+  for (int i = 0; i < 256; i++)
+    s->lut[i] = fct_srgb_to_linear (i / 255.f);
+  for (size_t x = 0; x < s->W; x++)
+    {
+      s->cell[x] = (int32_t) (x / CELL_PX);
+      s->t[x] = ((float) (x % CELL_PX) + 0.5f) / CELL_PX;
+    }
+  for (int k = 0; k < K; k++)
+    for (int c = 0; c < 3; c++)
+      {
+        s->gain[k * 3 + c] = 1.f + 0.002f * (float) (k + c);
+        for (size_t y = 0; y < s->R; y++)
+          for (size_t i = 0; i <= cells; i++)
+            s->line[((k * 3 + c) * s->R + y) * ls + i]
+              = (float) (1.0 + 0.08 * sin (0.3 * (double) i + k + c + 0.01 * (double) y));
+      }
+  s->cx = (fct_strip_codes_t){ .codes = s->codes, .lut = s->lut, .gain = s->gain,
+                               .line = s->line, .line_stride = ls, .cells = (int) cells,
+                               .cell = s->cell, .t = s->t, .vec16 = true };
   uint64_t seed = 1;
   for (size_t y = 0; y < s->R; y++)
     for (size_t x = 0; x < s->W; x++)
@@ -85,22 +123,55 @@ make_strip (strip_t *s)
             double hx = l.x, hy = l.y, hz = l.z + 1, hl = sqrt (hx * hx + hy * hy + hz * hz);
             double nh = (nx * hx + ny * hy + nz * hz) / hl;
             double sp = nh > 0 && sh > 0 ? 0.6 * pow (nh, 200) : 0;
-            int sat = 0;
-            float c3[3];
             for (int c = 0; c < 3; c++)
               {
                 double v = a[c] * sh + sp + 0.003 * noise (&seed);
-                v = v < 0 ? 0 : v;
-                if (v >= 1)
-                  v = 1, sat = 1;
-                c3[c] = (float) v;
-                s->rgb[(k * 3 + c) * s->S + at] = c3[c];
+                v = v < 0 ? 0 : (v > 1 ? 1 : v);
+                s->codes[(k * s->S + at) * 3 + c]
+                  = (uint8_t) lrint (255.0 * fct_linear_to_srgb ((float) v));
               }
-            s->lum[k * s->S + at] = 0.2126f * c3[0] + 0.7152f * c3[1] + 0.0722f * c3[2];
-            s->used0[k * s->S + at] = !sat;
+          }
+      }
+  /* The planar floats from the codes, as the stack's float path makes them. */
+  fct_strip_t st = { .width = (int) s->W, .height = (int) s->R, .y0 = 0, .rows = (int) s->R,
+                     .lights = K, .codes = &s->cx };
+  for (size_t k = 0; k < K; k++)
+    for (size_t y = 0; y < s->R; y++)
+      {
+        size_t off = y * s->W;
+        float *r = s->rgb + (k * 3) * s->S + off, *g = r + s->S, *b = g + s->S;
+        fct_strip_rgb (&st, k, (int) y, 0, s->W, r, g, b);
+        const uint8_t *q = s->codes + (k * s->S + off) * 3;
+        for (size_t x = 0; x < s->W; x++)
+          {
+            s->lum[k * s->S + off + x] = 0.2126f * r[x] + 0.7152f * g[x] + 0.0722f * b[x];
+            s->used0[k * s->S + off + x] = q[3 * x] != 255 && q[3 * x + 1] != 255 && q[3 * x + 2] != 255;
           }
       }
   return 0;
+}
+
+/* The read floor of the compact form: the codes in the kernel's order. */
+static double
+read_floor_codes (const strip_t *s)
+{
+  double total = 0;
+  for (size_t y = 0; y < s->R; y++)
+    for (size_t x0 = 0; x0 < s->W; x0 += 16)
+      {
+        size_t nb = s->W - x0 < 16 ? s->W - x0 : 16;
+        uint32_t acc[48] = { 0 };
+        size_t off = y * s->W + x0;
+        for (size_t k = 0; k < K; k++)
+          {
+            const uint8_t *q = s->codes + (k * s->S + off) * 3;
+            for (size_t i = 0; i < 3 * nb; i++)
+              acc[i] += q[i];
+          }
+        for (size_t i = 0; i < 3 * nb; i++)
+          total += acc[i];
+      }
+  return total;
 }
 
 /* One pass over the strip's bytes in the kernel's order (16-pixel blocks,
@@ -161,17 +232,21 @@ main (int argc, char **argv)
   const double samples = (double) s.S * K;
   printf ("ps_kernel: %zu x %zu strip, %d lights, one thread, best of %d\n", s.R, s.W, K, repeat);
 
-  double fw = 1e30, fc = 1e30, sink = 0;
+  double fw[2] = { 1e30, 1e30 }, fcs[2] = { 1e30, 1e30 }, sink = 0;
   for (int r = 0; r < repeat; r++)
-    {
-      double w0 = clock_s (CLOCK_MONOTONIC), c0 = clock_s (CLOCK_THREAD_CPUTIME_ID);
-      sink += read_floor (&s);
-      double w = clock_s (CLOCK_MONOTONIC) - w0, c = clock_s (CLOCK_THREAD_CPUTIME_ID) - c0;
-      fw = w < fw ? w : fw;
-      fc = c < fc ? c : fc;
-    }
-  printf ("  read floor        %6.2f ns/sample wall, %6.2f CPU (checksum %.6g)\n",
-          fw * 1e9 / samples, fc * 1e9 / samples, sink);
+    for (int form = 0; form < 2; form++)
+      {
+        double w0 = clock_s (CLOCK_MONOTONIC), c0 = clock_s (CLOCK_THREAD_CPUTIME_ID);
+        sink += form ? read_floor_codes (&s) : read_floor (&s);
+        double w = clock_s (CLOCK_MONOTONIC) - w0, c = clock_s (CLOCK_THREAD_CPUTIME_ID) - c0;
+        fw[form] = w < fw[form] ? w : fw[form];
+        fcs[form] = c < fcs[form] ? c : fcs[form];
+      }
+  static const char *forms[] = { "floats", "codes" };
+  for (int form = 0; form < 2; form++)
+    printf ("  read floor, %-6s %6.2f ns/sample wall, %6.2f CPU\n", forms[form],
+            fw[form] * 1e9 / samples, fcs[form] * 1e9 / samples);
+  printf ("  (checksum %.6g)\n", sink);
 
   static const char *names[] = { "", "baseline (SSE2)", "x86-64-v3 (AVX2)", "x86-64-v4 (AVX-512)" };
   float *ref[NPROD] = { NULL }, *got[NPROD];
@@ -205,46 +280,69 @@ main (int argc, char **argv)
       fct_ps_stats_t *st = calloc (1, sizeof *st);
       if (!scratch || !st)
         return 1;
-      float **o = isa == FCT_PS_ISA_BASE ? ref : got;
-      double bw = 1e30, bc = 1e30;
+      double bw[2] = { 1e30, 1e30 }, bc[2] = { 1e30, 1e30 };
+      bool same[2] = { true, true };
+      uint64_t failed[2] = { 0, 0 };
       for (int r = 0; r < repeat; r++)
-        {
-          memcpy (s.used, s.used0, K * s.S);
-          memset (st, 0, sizeof *st);
-          double w0 = clock_s (CLOCK_MONOTONIC), c0 = clock_s (CLOCK_THREAD_CPUTIME_ID);
-          for (size_t y = 0; y < s.R; y++)
-            {
-              size_t off = y * s.W;
-              fct_ps_row_t row = { .n = s.W, .stride = s.S, .lum = s.lum + off,
-                                   .rgb = s.rgb + off, .used = s.used + off };
-              fct_ps_out_t out = { .normal = o[0] + 3 * off, .albedo = o[1] + 3 * off,
-                                   .median = o[2] + 3 * off, .spec_res = o[3] + off,
-                                   .spec_max = o[4] + off, .residual = o[5] + 3 * off };
-              fct_ps_fit_row (ps, &row, &out, st, scratch);
-            }
-          double w = clock_s (CLOCK_MONOTONIC) - w0, c = clock_s (CLOCK_THREAD_CPUTIME_ID) - c0;
-          bw = w < bw ? w : bw;
-          bc = c < bc ? c : bc;
-        }
+        for (int form = 0; form < 2; form++)
+          {
+            /* the baseline's float run is the reference of every other */
+            const bool is_ref = isa == FCT_PS_ISA_BASE && form == 0;
+            float **o = is_ref ? ref : got;
+            memcpy (s.used, s.used0, K * s.S);
+            memset (st, 0, sizeof *st);
+            double w0 = clock_s (CLOCK_MONOTONIC), c0 = clock_s (CLOCK_THREAD_CPUTIME_ID);
+            for (size_t y = 0; y < s.R; y++)
+              {
+                size_t off = y * s.W;
+                fct_ps_row_t row = { .n = s.W, .stride = s.S, .used = s.used + off };
+                if (form)
+                  {
+                    row.codes = s.codes + 3 * off;
+                    row.cx = &s.cx;
+                    row.line = s.line + y * s.cx.line_stride;
+                    row.line_kstride = s.R * s.cx.line_stride;
+                  }
+                else
+                  {
+                    row.lum = s.lum + off;
+                    row.rgb = s.rgb + off;
+                  }
+                fct_ps_out_t out = { .normal = o[0] + 3 * off, .albedo = o[1] + 3 * off,
+                                     .median = o[2] + 3 * off, .spec_res = o[3] + off,
+                                     .spec_max = o[4] + off, .residual = o[5] + 3 * off };
+                fct_ps_fit_row (ps, &row, &out, st, scratch);
+              }
+            double w = clock_s (CLOCK_MONOTONIC) - w0, c = clock_s (CLOCK_THREAD_CPUTIME_ID) - c0;
+            bw[form] = w < bw[form] ? w : bw[form];
+            bc[form] = c < bc[form] ? c : bc[form];
+            failed[form] = st->failed;
+            if (is_ref)
+              memcpy (uref, s.used, K * s.S);
+            else
+              {
+                for (int j = 0; j < NPROD; j++)
+                  same[form] = same[form]
+                               && memcmp (ref[j], got[j], s.S * width[j] * sizeof (float)) == 0;
+                same[form] = same[form] && memcmp (uref, s.used, K * s.S) == 0; /* kept flags */
+              }
+          }
       if (isa == FCT_PS_ISA_BASE)
+        base_c = bc[0];
+      for (int form = 0; form < 2; form++)
         {
-          base_c = bc;
-          memcpy (uref, s.used, K * s.S);
+          printf ("  %-19s %-6s %6.2f ns/sample wall, %6.2f CPU; CPU / read floor %.2f", names[isa],
+                  forms[form], bw[form] * 1e9 / samples, bc[form] * 1e9 / samples,
+                  bc[form] / fcs[form]);
+          if (isa != FCT_PS_ISA_BASE || form)
+            printf (", baseline floats / this %.2f, outputs %s", base_c / bc[form],
+                    same[form] ? "identical" : "DIFFER");
+          printf (" (failed %llu)\n", (unsigned long long) failed[form]);
+          if (!same[form])
+            status = 1;
         }
-      bool same = true;
-      if (isa != FCT_PS_ISA_BASE)
-        {
-          for (int j = 0; j < NPROD; j++)
-            same = same && memcmp (ref[j], got[j], s.S * width[j] * sizeof (float)) == 0;
-          same = same && memcmp (uref, s.used, K * s.S) == 0; /* the kept flags too */
-        }
-      printf ("  %-19s %6.2f ns/sample wall, %6.2f CPU; RATIO CPU to read floor %.2f", names[isa],
-              bw * 1e9 / samples, bc * 1e9 / samples, bc / fc);
-      if (isa != FCT_PS_ISA_BASE)
-        printf (", baseline / this %.2f, outputs %s", base_c / bc, same ? "identical" : "DIFFER");
-      printf (" (failed %llu)\n", (unsigned long long) st->failed);
-      if (!same)
-        status = 1;
+      printf ("  %-19s RATIO_FORM CPU floats / codes = %.3f, wall %.3f\n", names[isa], bc[0] / bc[1],
+              bw[0] / bw[1]);
       free (scratch);
       free (st);
       fct_ps_destroy (&ps);
@@ -259,5 +357,9 @@ main (int argc, char **argv)
   free (s.rgb);
   free (s.used0);
   free (s.used);
+  free (s.codes);
+  free (s.line);
+  free (s.t);
+  free (s.cell);
   return status;
 }

@@ -166,7 +166,7 @@ run_sink (fct_rti_fit_t *fit, const float *stack, const uint8_t *used, const flo
           for (int r = 0; r < rows; r++)
             memcpy (uu + ((size_t)k * (size_t)rows + (size_t)r) * W,
                     used + ((size_t)k * H + (size_t)(y0 + r)) * W, W);
-      fct_strip_t st = { W, H, y0, rows, K, rgb, lights, dd, uu };
+      fct_strip_t st = { W, H, y0, rows, K, rgb, lights, dd, uu, NULL };
       rc = s.strip (s.ctx, &st, pool, err);
     }
   if (rc == 0)
@@ -754,7 +754,7 @@ test_misuse (const float *stack)
   REQUIRE (s.begin (s.ctx, W, H, K, lights, &err) == 0);
   float *rgb = malloc (sizeof (float) * K * 3 * 8 * W);
   cut (stack, K * 3, 8, 8, rgb);
-  fct_strip_t st = { W, H, 8, 8, K, rgb, lights, NULL, NULL }; /* skips rows 0..7 */
+  fct_strip_t st = { W, H, 8, 8, K, rgb, lights, NULL, NULL, NULL }; /* skips rows 0..7 */
   fct_err_clear (&err);
   CHECK (s.strip (s.ctx, &st, NULL, &err) < 0 && strstr (err.msg, "order"));
   fct_err_clear (&err);

@@ -14,11 +14,15 @@
  * then normal.exr / normal.png, the sinks' end, renames, report.json.
  *
  * Memory (K lights, W x H tile, R strip rows, T threads):
- *   stack strip  K R W (3 floats + 1 float + 1 byte) = 17 K R W bytes
+ *   stack strip  8-bit photographs, far lights (the compact form, fit.h):
+ *                K R W (3 code bytes + 1 kept flag) = 4 K R W bytes, plus
+ *                the flat lines 12 K R (cells + 17) bytes (< 3 MB);
+ *                else K R W (3 floats + 1 float + 1 byte) = 17 K R W bytes
  *   directions   12 K R W bytes (per-pixel only)
  *   read buffers T (R + 2) W 12 bytes; fit scratch T K 1 KiB
  *   strip maps   31 floats R W (14 of them twice); normal map 12 W H bytes
- * With K = 90, W = 4896, R = 64: 480 MB of strip and 190 MB of map.
+ * With K = 90, W = 4896, R = 64: 113 MB of compact strip (480 MB in
+ * floats) and 190 MB of map.
  *
  * Light matching: images are the tile's image files in sorted order.  When
  * the LP names (basenames) are exactly the image names, each image takes
@@ -111,6 +115,10 @@ typedef struct {
   size_t strip_bytes;
   float *rgb, *lum, *dirs;
   uint8_t *used;
+  bool compact;         /* the strip in the compact form (fit.h): codes + line, no rgb / lum */
+  uint8_t *codes;       /* K R W 3 */
+  float *line;          /* fct_stack_line_floats */
+  fct_strip_codes_t cx; /* the current strip's description (fct_stack_read fills it) */
   float *s_norm, *s_alb, *s_med, *s_sres, *s_smax, *s_res, *enc;
   float *normal_map;
   float **scratch;
@@ -495,7 +503,13 @@ static int
 setup_buffers (fit_t *F, fct_err_t *err)
 {
   size_t K = F->K, W = (size_t) F->W;
-  size_t per_row = K * W * (12 + 4 + 1) + (F->o->per_pixel ? K * W * 12 : 0);
+  /* The compact form for 8-bit photographs under far lights: 3 bytes of
+   * codes and the kept flag per sample, and the flat model's lines (K x 3
+   * lines of at most FCT_FLAT_MAX_CELLS + 17 floats per row) instead of
+   * 17 bytes of RGB, Y and flag. */
+  F->compact = !F->o->per_pixel && fct_stack_compact (F->stack, F->flat);
+  size_t per_row = F->compact ? K * W * (3 + 1) + fct_stack_line_floats (F->stack, F->flat, 1) * 4
+                              : K * W * (12 + 4 + 1) + (F->o->per_pixel ? K * W * 12 : 0);
   size_t limit = F->o->mem_limit ? F->o->mem_limit : ((size_t) 1 << 30);
   size_t rows = limit / per_row;
   if (rows < 1)
@@ -509,9 +523,17 @@ setup_buffers (fit_t *F, fct_err_t *err)
   F->R = (int) rows;
   size_t plane = rows * W;
   F->strip_bytes = per_row * rows;
-  if (!(F->rgb = strip_alloc (K * 3, plane * sizeof (float), "stack strip (RGB)", err))
-      || !(F->lum = strip_alloc (K, plane * sizeof (float), "stack strip (luminance)", err))
-      || !(F->used = strip_alloc (K, plane, "stack strip (mask)", err)))
+  if (F->compact)
+    {
+      size_t lines = fct_stack_line_floats (F->stack, F->flat, (int) rows);
+      if (!lines || !(F->codes = strip_alloc (K * 3, plane, "stack strip (codes)", err))
+          || !(F->line = strip_alloc (lines, sizeof (float), "stack strip (flat lines)", err)))
+        return lines ? -1 : fct_err_set (err, FCT_ENOMEM, "stack strip (flat lines): size overflows");
+    }
+  else if (!(F->rgb = strip_alloc (K * 3, plane * sizeof (float), "stack strip (RGB)", err))
+           || !(F->lum = strip_alloc (K, plane * sizeof (float), "stack strip (luminance)", err)))
+    return -1;
+  if (!(F->used = strip_alloc (K, plane, "stack strip (mask)", err)))
     return -1;
   if (F->o->per_pixel
       && !(F->dirs = strip_alloc (K * 3, plane * sizeof (float), "light directions", err)))
@@ -623,8 +645,20 @@ fit_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
   for (size_t r = begin; r < end; r++)
     {
       size_t off = r * W;
-      fct_ps_row_t row = { .n = W, .stride = plane, .lum = F->lum + off, .rgb = F->rgb + off,
-                           .dirs = F->dirs ? F->dirs + off : NULL, .used = F->used + off };
+      fct_ps_row_t row = { .n = W, .stride = plane, .used = F->used + off };
+      if (F->compact)
+        {
+          row.codes = F->codes + 3 * off;
+          row.cx = &F->cx;
+          row.line = F->cx.line + r * F->cx.line_stride;
+          row.line_kstride = (size_t) c->rows * F->cx.line_stride;
+        }
+      else
+        {
+          row.lum = F->lum + off;
+          row.rgb = F->rgb + off;
+          row.dirs = F->dirs ? F->dirs + off : NULL;
+        }
       fct_ps_out_t out = { .normal = F->s_norm + 3 * off, .albedo = F->s_alb + 3 * off,
                            .median = F->s_med + 3 * off, .spec_res = F->s_sres + off,
                            .spec_max = F->s_smax + off, .residual = F->s_res + 3 * off };
@@ -886,9 +920,21 @@ run_strips (fit_t *F, fct_err_t *err)
       double t0 = now ();
       if (F->dirs && fct_pool_for (F->pool, (size_t) rows, 1, dirs_task, &c, err) != 0)
         return -1;
-      fct_stack_dest_t d = { .rgb = F->rgb, .lum = F->lum, .unsat = F->used, .flat = F->flat,
-                             .gain = F->flat ? F->gain : NULL, .dirs = F->flat ? F->dirs : NULL,
+      fct_stack_dest_t d = { .flat = F->flat, .gain = F->flat ? F->gain : NULL,
                              .far_lz = F->far_lz, .flat_of = F->img_of };
+      if (F->compact)
+        {
+          d.codes = F->codes;
+          d.line = F->line;
+          d.compact = &F->cx;
+        }
+      else
+        {
+          d.rgb = F->rgb;
+          d.lum = F->lum;
+          d.unsat = F->used;
+          d.dirs = F->flat ? F->dirs : NULL;
+        }
       if (fct_stack_read (F->stack, F->pool, y0, rows, &d, err) != 0)
         return -1;
       double t1 = now ();
@@ -898,7 +944,8 @@ run_strips (fit_t *F, fct_err_t *err)
               (size_t) rows * F->W * 3 * sizeof (float));
       double t2 = now ();
       fct_strip_t st = { .width = F->W, .height = F->H, .y0 = y0, .rows = rows, .lights = F->K,
-                         .rgb = F->rgb, .far_dirs = F->far, .dirs = F->dirs, .used = F->used };
+                         .rgb = F->rgb, .far_dirs = F->far, .dirs = F->dirs, .used = F->used,
+                         .codes = F->compact ? &F->cx : NULL };
       for (size_t i = 0; i < F->o->nsinks; i++)
         if (sinks[i].strip && sinks[i].strip (sinks[i].ctx, &st, F->pool, err) != 0)
           return -1;
@@ -1027,6 +1074,7 @@ write_report (fit_t *F, const fct_ps_stats_t *st, fct_err_t *err)
                           : F->o->input == FCT_INPUT_LINEAR ? "linear" : "auto");
   jw_kv_int (&w, "threads", F->threads);
   jw_kv_int (&w, "strip_rows", F->R);
+  jw_kv_str (&w, "strip_form", F->compact ? "codes8" : "float");
   fct_jw_object_end (&w);
   fct_jw_key (&w, "inputs");
   fct_jw_object_begin (&w);
@@ -1269,6 +1317,8 @@ fit_free (fit_t *F)
   free (F->lum);
   free (F->dirs);
   free (F->used);
+  free (F->codes);
+  free (F->line);
   free (F->s_norm);
   free (F->s_alb);
   free (F->s_med);

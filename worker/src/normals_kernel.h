@@ -30,6 +30,8 @@
 #define inv_len KNAME (inv_len)
 #define vsqrt KNAME (vsqrt)
 #define pack KNAME (pack)
+#define pack_codes KNAME (pack_codes)
+#define pstat_init KNAME (pstat_init)
 #define light KNAME (light)
 #define trim_bounds KNAME (trim_bounds)
 #define kernel KNAME (kernel)
@@ -270,6 +272,118 @@ pack_put (const blk_t *P, size_t K, size_t k, vf l, const vf *v, vi u, pstat_t *
     }
 }
 
+ALWAYS_INLINE void
+pstat_init (pstat_t *st)
+{
+  st->ylo = vsplat (FLT_MAX);
+  st->yhi = vsplat (-FLT_MAX);
+  for (size_t c = 0; c < 3; c++)
+    {
+      st->clo[c] = vsplat (FLT_MAX);
+      st->chi[c] = vsplat (-FLT_MAX);
+      st->csum[c] = vsplat (0.f);
+    }
+}
+
+/* pack for a row of the compact form (fit.h, fct_strip_codes_t): light k's
+ * 3 B code bytes become, in registers, the planar form's values
+ * lut[code] * ((a + d t) g), its luminance (the same sum, left to right)
+ * and its lane mask (no code 255), bit for bit what stack.c would have
+ * written to the strip; then as pack.  So the block is built from 3 bytes
+ * per sample of the strip instead of 17.  AVX-512 with vec16 (the fit's
+ * case): the 48 bytes split into R, G and B by two two-source permutes
+ * each, the table values by gathers (the 1 KiB table stays in L1), the
+ * lanes' cells and steps by a permute of the 16 cells from the block's
+ * first one (as stack.c's row_u8_flat_v4); elsewhere, and for a partial
+ * block, a loop over the lanes (lanes past nb: zero, used 0). */
+ALWAYS_INLINE void
+pack_codes (const fct_ps_row_t *row, size_t K, size_t x0, size_t nb, const blk_t *P, pstat_t *st)
+{
+  const fct_strip_codes_t *cx = row->cx;
+  const size_t S = row->stride, LK = row->line_kstride;
+  pstat_init (st);
+#if B == 16 && defined(__AVX512F__)
+  if (nb == B && cx->vec16)
+    {
+      const __m512i p1[3] = {
+        _mm512_setr_epi32 (0, 3, 6, 9, 12, 15, 18, 21, 24, 27, 30, 0, 0, 0, 0, 0),
+        _mm512_setr_epi32 (1, 4, 7, 10, 13, 16, 19, 22, 25, 28, 31, 0, 0, 0, 0, 0),
+        _mm512_setr_epi32 (2, 5, 8, 11, 14, 17, 20, 23, 26, 29, 0, 0, 0, 0, 0, 0)
+      };
+      const __m512i p2[3] = {
+        _mm512_setr_epi32 (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 17, 20, 23, 26, 29),
+        _mm512_setr_epi32 (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 18, 21, 24, 27, 30),
+        _mm512_setr_epi32 (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 16, 19, 22, 25, 28, 31)
+      };
+      const __m512i c255 = _mm512_set1_epi32 (255), ones = _mm512_set1_epi32 (-1);
+      const int32_t c0 = cx->cell[x0];
+      const __m512i j = _mm512_sub_epi32 (_mm512_loadu_si512 (cx->cell + x0), _mm512_set1_epi32 (c0));
+      const __m512 t = _mm512_loadu_ps (cx->t + x0);
+      for (size_t k = 0; k < K; k++)
+        {
+          const uint8_t *q = row->codes + 3 * (k * S + x0);
+          const __m512i w0 = _mm512_cvtepu8_epi32 (_mm_loadu_si128 ((const __m128i *) q));
+          const __m512i w1 = _mm512_cvtepu8_epi32 (_mm_loadu_si128 ((const __m128i *) (q + 16)));
+          const __m512i w2 = _mm512_cvtepu8_epi32 (_mm_loadu_si128 ((const __m128i *) (q + 32)));
+          __mmask16 sat = 0;
+          vf v[3];
+          for (size_t c = 0; c < 3; c++)
+            {
+              __m512i code = _mm512_permutex2var_epi32 (w0, p1[c], w1);
+              code = _mm512_permutex2var_epi32 (code, p2[c], w2);
+              sat |= _mm512_cmpeq_epi32_mask (code, c255);
+              const float *L = row->line + (k * 3 + c) * LK + c0;
+              const __m512 l0 = _mm512_loadu_ps (L), l1 = _mm512_loadu_ps (L + 1);
+              const __m512 a = _mm512_permutexvar_ps (j, l0);
+              const __m512 d = _mm512_permutexvar_ps (j, _mm512_sub_ps (l1, l0));
+              const __m512 m = _mm512_mul_ps (_mm512_add_ps (a, _mm512_mul_ps (d, t)),
+                                              _mm512_set1_ps (cx->gain[k * 3 + c]));
+              v[c] = (vf) _mm512_mul_ps (_mm512_i32gather_ps (code, cx->lut, 4), m);
+            }
+          const vi u = (vi) _mm512_maskz_mov_epi32 ((__mmask16) ~sat, ones);
+          const vf l = 0.2126f * v[0] + 0.7152f * v[1] + 0.0722f * v[2];
+          pack_put (P, K, k, l, v, u, st);
+        }
+      return;
+    }
+#endif
+  for (size_t k = 0; k < K; k++)
+    {
+      const uint8_t *q = row->codes + 3 * (k * S + x0);
+      float a[3][B];
+      int32_t um[B];
+      for (size_t i = 0; i < B; i++)
+        {
+          if (i >= nb)
+            {
+              a[0][i] = a[1][i] = a[2][i] = 0.f;
+              um[i] = 0;
+              continue;
+            }
+          const size_t x = x0 + i;
+          const int32_t ci = cx->cell[x];
+          const float t = cx->t[x];
+          bool sat = false;
+          for (size_t c = 0; c < 3; c++)
+            {
+              const float *L = row->line + (k * 3 + c) * LK;
+              const unsigned code = q[3 * i + c];
+              const float l0 = L[ci], d = L[ci + 1] - L[ci];
+              a[c][i] = cx->lut[code] * ((l0 + d * t) * cx->gain[k * 3 + c]);
+              sat |= code == 255;
+            }
+          um[i] = sat ? 0 : -1;
+        }
+      vf v[3];
+      vi u;
+      for (size_t c = 0; c < 3; c++)
+        memcpy (&v[c], a[c], sizeof (vf));
+      memcpy (&u, um, sizeof u);
+      const vf l = 0.2126f * v[0] + 0.7152f * v[1] + 0.0722f * v[2];
+      pack_put (P, K, k, l, v, u, st);
+    }
+}
+
 /* Copies pixels [x0, x0 + nb) of the row into the block, and gathers the
  * per-pixel extremes and sums that the trimmed fit and the median bracket
  * need (the copy waits on memory, so these cost nothing here); lanes past
@@ -279,14 +393,7 @@ pack (const fct_ps_row_t *row, size_t K, size_t x0, size_t nb, const blk_t *P, b
       pstat_t *st)
 {
   const size_t S = row->stride;
-  st->ylo = vsplat (FLT_MAX);
-  st->yhi = vsplat (-FLT_MAX);
-  for (size_t c = 0; c < 3; c++)
-    {
-      st->clo[c] = vsplat (FLT_MAX);
-      st->chi[c] = vsplat (-FLT_MAX);
-      st->csum[c] = vsplat (0.f);
-    }
+  pstat_init (st);
   if (nb == B)
     /* Full blocks in a loop of their own: with the partial block's lane
      * stores in the same loop body, GCC kept l and v in memory (a store and
@@ -404,7 +511,10 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t nb,
   vi fail;
 
   pstat_t pst;
-  pack (row, K, x0, nb, P, pp, &pst);
+  if (row->codes)
+    pack_codes (row, K, x0, nb, P, &pst);
+  else
+    pack (row, K, x0, nb, P, pp, &pst);
 
   /* Pass 1: least squares.  LSQ method: b = P y over every light.
    * Robust: over the unsaturated samples between the per-pixel trim_low and
@@ -718,6 +828,8 @@ fit_row (const fct_ps_t *ps, const fct_ps_row_t *row, const fct_ps_out_t *out, f
 #undef inv_len
 #undef vsqrt
 #undef pack
+#undef pack_codes
+#undef pstat_init
 #undef light
 #undef trim_bounds
 #undef kernel

@@ -182,6 +182,7 @@ free_run (fct_rti_fit_t *f)
         free (f->scr[t].B);
         free (f->scr[t].R);
         free (f->scr[t].wpix);
+        free (f->scr[t].I);
         free (f->scr[t].luma);
         free (f->scr[t].acc);
       }
@@ -451,7 +452,7 @@ ensure_scratch (fct_rti_fit_t *f, int threads, fct_err_t *err)
     {
       for (int t = 0; t < f->threads; t++)
         free (f->scr[t].B), free (f->scr[t].R), free (f->scr[t].wpix), free (f->scr[t].luma),
-            free (f->scr[t].acc);
+            free (f->scr[t].acc), free (f->scr[t].I);
       free (f->scr);
       f->scr = NULL;
     }
@@ -467,7 +468,8 @@ ensure_scratch (fct_rti_fit_t *f, int threads, fct_err_t *err)
       s->B = fct_calloc_array (3 * MAX_T * TILE_X, sizeof (float), "RTI tile", err);
       s->R = fct_calloc_array (MAX_REC * TILE_X, sizeof (float), "RTI tile records", err);
       s->wpix = fct_alloc_array (f->K, MAX_T * sizeof (double), "RTI pixel weights", err);
-      if (!s->B || !s->R || !s->wpix)
+      s->I = fct_alloc_array (f->K * 3, TILE_X * sizeof (float), "RTI tile samples", err);
+      if (!s->B || !s->R || !s->wpix || !s->I)
         return -1;
       for (int p = 0; p < MAX_REC; p++)
         s->rlo[p] = INFINITY, s->rhi[p] = -INFINITY;
@@ -648,11 +650,25 @@ do_block (fct_rti_fit_t *f, int r0, int r1, int thread, fct_err_t *err)
         {
           size_t nx = W - x0 < TILE_X ? W - x0 : TILE_X;
           float *B = sc->B;
+          /* The tile's samples: sample (k, c) of pixel x0 + xi at I[c * cs + k * ks + xi],
+           * in the strip itself (planar floats) or, from a compact strip,
+           * converted into the thread's tile block (fct_strip_rgb: the same floats) */
+          const float *I;
+          size_t ks, cs;
+          if (s->codes)
+            {
+              float *blk = sc->I;
+              for (size_t k = 0; k < K; k++)
+                fct_strip_rgb (s, k, r, x0, nx, blk + k * TILE_X, blk + (K + k) * TILE_X,
+                               blk + (2 * K + k) * TILE_X);
+              I = blk, ks = TILE_X, cs = K * TILE_X;
+            }
+          else
+            I = s->rgb + (size_t)r * W + x0, ks = 3 * R * W, cs = R * W;
           if (!perpix)
             for (int c = 0; c < 3; c++)
-              f->acc (f, s->rgb + ((size_t)c * R + (size_t)r) * W + x0, 3 * R * W,
-                      mask ? s->used + (size_t)r * W + x0 : NULL, R * W, nx,
-                      B + (size_t)c * MAX_T * TILE_X);
+              f->acc (f, I + (size_t)c * cs, ks, mask ? s->used + (size_t)r * W + x0 : NULL,
+                      R * W, nx, B + (size_t)c * MAX_T * TILE_X);
           const bool fast = !perpix && !mask;
           if (fast && f->nout)
             f->solve (f, B, sc->R);
@@ -694,11 +710,11 @@ do_block (fct_rti_fit_t *f, int r0, int r1, int thread, fct_err_t *err)
                               const float *ak = f->A + k * (size_t)Tall;
                               for (int c = 0; c < 3; c++)
                                 {
-                                  double I = s->rgb[((k * 3 + (size_t)c) * R + (size_t)r) * W + x];
+                                  double Ik = I[(size_t)c * cs + k * ks + xi];
                                   for (int t = 0; t < PTM_T && f->need_ptm; t++)
-                                    Bp[c * PTM_T + t] += ak[t] * I;
+                                    Bp[c * PTM_T + t] += ak[t] * Ik;
                                   for (int t = 0; t < Th && f->need_hsh; t++)
-                                    Bh[c * 9 + t] += ak[oh + t] * I;
+                                    Bh[c * 9 + t] += ak[oh + t] * Ik;
                                 }
                             }
                         }
@@ -744,11 +760,11 @@ do_block (fct_rti_fit_t *f, int r0, int r1, int thread, fct_err_t *err)
                           kept++;
                           for (int c = 0; c < 3; c++)
                             {
-                              double I = s->rgb[((k * 3 + (size_t)c) * R + (size_t)r) * W + x];
+                              double Ik = I[(size_t)c * cs + k * ks + xi];
                               for (int t = 0; t < PTM_T && f->need_ptm; t++)
-                                Bp[c * PTM_T + t] += w[t] * I;
+                                Bp[c * PTM_T + t] += w[t] * Ik;
                               for (int t = 0; t < Th && f->need_hsh; t++)
-                                Bh[c * 9 + t] += w[oh + t] * I;
+                                Bh[c * 9 + t] += w[oh + t] * Ik;
                             }
                           for (int i = 0; i < PTM_T && f->need_ptm; i++)
                             for (int j = 0; j < PTM_T; j++)
@@ -802,7 +818,7 @@ do_block (fct_rti_fit_t *f, int r0, int r1, int thread, fct_err_t *err)
                     }
                   double Ii[3], Bpe[3 * PTM_T], Bhe[27];
                   for (int c = 0; c < 3; c++)
-                    Ii[c] = s->rgb[((i * 3 + (size_t)c) * R + (size_t)r) * W + x];
+                    Ii[c] = I[(size_t)c * cs + i * ks + xi];
                   memcpy (Bpe, Bp, sizeof Bpe), memcpy (Bhe, Bh, sizeof Bhe);
                   const double *lpe = f->Lp_e[e], *lhe = f->Lh_e[e];
                   bool lpe_ok = f->Lp_e_ok[e], lhe_ok = f->Lh_e_ok[e];

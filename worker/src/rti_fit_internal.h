@@ -116,6 +116,7 @@ typedef struct
   float *B;     /* [3][MAX_T][TILE_X] */
   float *R;     /* [rec][TILE_X]: one tile's records, plane-major, before the store */
   double *wpix; /* per-pixel light weights [K][MAX_T] (per-pixel path) */
+  float *I;     /* [3][K][TILE_X]: one tile's samples converted from a compact strip (fit.h) */
   float *luma;  /* [E][FCT_RTI_BASES + 1][BLOCK_ROWS][W] */
   float rlo[MAX_REC], rhi[MAX_REC]; /* range of the stored values of each record plane */
   eval_acc_t *acc;

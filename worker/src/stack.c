@@ -39,8 +39,11 @@ struct fct_stack {
   bool any_float;   /* some image goes through the adapter's float rows */
   float *lut16;     /* 65536, built when some 16-bit file is sRGB */
   bool v4;          /* the CPU runs row_u8_flat_v4 */
-  int32_t *cell;    /* w: the flat model's cell of pixel x (fused v4 path) */
+  int32_t *cell;    /* w: the flat model's cell of pixel x (fused v4 path, compact form) */
   bool cell_ok;     /* cell is filled and no 16 aligned pixels span > 16 cells */
+  bool all_u8;      /* every image is 8-bit with the encoding enc[0] (compact form) */
+  float *tzero;     /* w zeros: the compact form's t without a flat model */
+  float *ones;      /* n x 3 ones: its gain without one */
   /* per-thread buffers */
   int threads;
   size_t buf_floats;
@@ -70,6 +73,8 @@ fct_stack_destroy (fct_stack_t **s_p)
   free (s->type);
   free (s->lut16);
   free (s->cell);
+  free (s->tzero);
+  free (s->ones);
   free (s);
   *s_p = NULL;
 }
@@ -152,6 +157,9 @@ fct_stack_open (const char *dir, char *const *names, size_t n, fct_input_color_t
       if (s->enc[k] == ENC_SRGB && info->type == FCT_PIX_U16)
         need16 = true;
     }
+  s->all_u8 = true;
+  for (size_t k = 0; k < n; k++)
+    s->all_u8 = s->all_u8 && s->type[k] == FCT_PIX_U8 && s->enc[k] == s->enc[0];
   if (need16)
     {
       s->lut16 = fct_alloc_array (65536, sizeof (float), "16-bit sRGB table", err);
@@ -197,10 +205,53 @@ fct_stack_encoding (const fct_stack_t *s, size_t k)
   return k < s->n && s->enc[k] == ENC_SRGB ? "srgb" : "linear";
 }
 
+/* The flat model's cells cover [0, w) in order: the layout that the fused
+ * path and the compact form assume. */
+static bool
+flat_layout_ok (const fct_stack_t *s, const fct_flat_t *flat, fct_flat_xmap_t *map)
+{
+  fct_flat_xmap (flat, map);
+  if (map->cells < 1 || map->cells > FCT_FLAT_MAX_CELLS || map->run[0] != 0
+      || map->run[map->cells] != s->w)
+    return false;
+  for (int i = 0; i < map->cells; i++)
+    if (map->run[i + 1] < map->run[i])
+      return false;
+  return true;
+}
+
+bool
+fct_stack_compact (const fct_stack_t *s, const fct_flat_t *flat)
+{
+  fct_flat_xmap_t map;
+  return s->all_u8 && (!flat || flat_layout_ok (s, flat, &map));
+}
+
+/* Floats per line of the compact form: the cells' values, one more, and 16
+ * zeros for a vector load from the last cell. */
+static size_t
+line_stride (const fct_flat_t *flat)
+{
+  fct_flat_xmap_t map = { .cells = 1 };
+  if (flat)
+    fct_flat_xmap (flat, &map);
+  return (size_t) map.cells + 17;
+}
+
+size_t
+fct_stack_line_floats (const fct_stack_t *s, const fct_flat_t *flat, int rows)
+{
+  size_t n;
+  if (rows < 1 || !fct_size_mul3 (s->n * 3, (size_t) rows, line_stride (flat), &n))
+    return 0;
+  return n;
+}
+
 typedef struct {
   fct_stack_t *s;
   int y0, rows;
   const fct_stack_dest_t *d;
+  size_t ls; /* compact form: floats per line */
 } read_ctx_t;
 
 static inline float
@@ -307,12 +358,11 @@ row_u8_flat (const uint8_t *restrict in, const float *restrict lut, const fct_fl
  * The scalar loop makes ~25 instructions per pixel; this ~95 per 16.
  * line[c] must hold 16 readable floats past the last cell + 1 (the
  * caller pads them).  Pixels from x = n16 on go through the scalar loop. */
-__attribute__ ((target ("arch=x86-64-v4"))) static void
-row_u8_flat_v4 (const uint8_t *restrict in, size_t n16, const float *restrict lut,
-                const int32_t *restrict cell, const float *restrict xt,
-                const float *const line[3], const float *g, float *restrict oR,
-                float *restrict oG, float *restrict oB, float *restrict oL,
-                uint8_t *restrict un)
+__attribute__ ((target ("arch=x86-64-v4"), always_inline)) static inline void
+flat_v4_body (const uint8_t *restrict in, size_t n16, const float *restrict lut,
+              const int32_t *restrict cell, const float *restrict xt, const float *const line[3],
+              const float *g, float *restrict oR, float *restrict oG, float *restrict oB,
+              float *restrict oL, uint8_t *restrict un, const bool full)
 {
   /* Lanes 3j + c of the 48 interleaved codes (as 32-bit values in three
    * registers): first from registers 0 and 1, then the rest from 2. */
@@ -326,7 +376,7 @@ row_u8_flat_v4 (const uint8_t *restrict in, size_t n16, const float *restrict lu
     _mm512_setr_epi32 (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 18, 21, 24, 27, 30),
     _mm512_setr_epi32 (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 16, 19, 22, 25, 28, 31)
   };
-  const __m512i full = _mm512_set1_epi32 (255);
+  const __m512i c255 = _mm512_set1_epi32 (255);
   const __m512 gR = _mm512_set1_ps (g[0]), gG = _mm512_set1_ps (g[1]), gB = _mm512_set1_ps (g[2]);
   const __m512 cR = _mm512_set1_ps (0.2126f), cG = _mm512_set1_ps (0.7152f);
   const __m512 cB = _mm512_set1_ps (0.0722f);
@@ -348,7 +398,7 @@ row_u8_flat_v4 (const uint8_t *restrict in, size_t n16, const float *restrict lu
         {
           __m512i code = _mm512_permutex2var_epi32 (w0, p1[c], w1);
           code = _mm512_permutex2var_epi32 (code, p2[c], w2);
-          sat |= _mm512_cmpeq_epi32_mask (code, full);
+          sat |= _mm512_cmpeq_epi32_mask (code, c255);
           const __m512 l0 = _mm512_loadu_ps (line[c] + c0);
           const __m512 l1 = _mm512_loadu_ps (line[c] + c0 + 1);
           const __m512 a = _mm512_permutexvar_ps (j, l0);
@@ -358,13 +408,81 @@ row_u8_flat_v4 (const uint8_t *restrict in, size_t n16, const float *restrict lu
           v[c] = _mm512_mul_ps (_mm512_i32gather_ps (code, lut, 4), m);
           _mm512_storeu_ps (out[c] + x, v[c]);
         }
+      if (!full)
+        continue;
       const __m512 Y = _mm512_add_ps (_mm512_add_ps (_mm512_mul_ps (cR, v[0]), _mm512_mul_ps (cG, v[1])),
                                       _mm512_mul_ps (cB, v[2]));
       _mm512_storeu_ps (oL + x, Y);
       _mm_storeu_si128 ((__m128i *) (un + x), _mm_maskz_mov_epi8 ((__mmask16) ~sat, one8));
     }
 }
+
+__attribute__ ((target ("arch=x86-64-v4"))) static void
+row_u8_flat_v4 (const uint8_t *restrict in, size_t n16, const float *restrict lut,
+                const int32_t *restrict cell, const float *restrict xt,
+                const float *const line[3], const float *g, float *restrict oR,
+                float *restrict oG, float *restrict oB, float *restrict oL,
+                uint8_t *restrict un)
+{
+  flat_v4_body (in, n16, lut, cell, xt, line, g, oR, oG, oB, oL, un, true);
+}
+
+/* The values only (fct_strip_rgb's conversion of the compact form). */
+__attribute__ ((target ("arch=x86-64-v4"))) static void
+row_codes_v4 (const uint8_t *restrict in, size_t n16, const float *restrict lut,
+              const int32_t *restrict cell, const float *restrict xt, const float *const line[3],
+              const float *g, float *restrict oR, float *restrict oG, float *restrict oB)
+{
+  flat_v4_body (in, n16, lut, cell, xt, line, g, oR, oG, oB, NULL, NULL, false);
+}
 #endif
+
+void
+fct_strip_rgb (const fct_strip_t *s, size_t k, int r, size_t x0, size_t n, float *R, float *G,
+               float *B)
+{
+  const size_t W = (size_t) s->width, rows = (size_t) s->rows;
+  float *const out[3] = { R, G, B };
+  if (!s->codes)
+    {
+      for (size_t c = 0; c < 3; c++)
+        memcpy (out[c], s->rgb + ((k * 3 + c) * rows + (size_t) r) * W + x0, n * sizeof (float));
+      return;
+    }
+  const fct_strip_codes_t *cx = s->codes;
+  const uint8_t *in = cx->codes + (k * rows + (size_t) r) * W * 3;
+  const float *L[3];
+  float g[3];
+  for (size_t c = 0; c < 3; c++)
+    {
+      L[c] = cx->line + ((k * 3 + c) * rows + (size_t) r) * cx->line_stride;
+      g[c] = cx->gain[k * 3 + c];
+    }
+  /* The next n pixels' codes of this light: a consumer going along a row
+   * reads one stream per light (90), more than the hardware prefetchers
+   * follow. */
+  for (size_t o = 0; o < 3 * n; o += 64)
+    __builtin_prefetch (in + 3 * (x0 + n) + o);
+  size_t done = 0;
+#ifdef HAVE_ROW_V4
+  if (cx->vec16 && x0 % 16 == 0 && n >= 16 && __builtin_cpu_supports ("x86-64-v4"))
+    {
+      done = n & ~(size_t) 15;
+      row_codes_v4 (in + 3 * x0, done, cx->lut, cx->cell + x0, cx->t + x0, L, g, R, G, B);
+    }
+#endif
+  for (size_t i = done; i < n; i++)
+    {
+      const size_t x = x0 + i;
+      const int32_t ci = cx->cell[x];
+      const float t = cx->t[x];
+      for (size_t c = 0; c < 3; c++)
+        {
+          const float a = L[c][ci], d = L[c][ci + 1] - L[c][ci];
+          out[c][i] = cx->lut[in[3 * x + c]] * ((a + d * t) * g[c]);
+        }
+    }
+}
 
 /* The same without multipliers, luminance or flags (the flat-field set). */
 CLONES static void
@@ -507,6 +625,31 @@ read_image_u8 (fct_stack_t *s, size_t k, int y0, int rows, const fct_stack_dest_
   return 0;
 }
 
+/* The compact form (stack.h): the decoder writes image k's rows straight
+ * into the strip; then the flat model's lines of those rows. */
+static int
+read_image_codes (fct_stack_t *s, size_t k, int y0, int rows, const fct_stack_dest_t *d,
+                  size_t ls, fct_err_t *err)
+{
+  const size_t w = (size_t) s->w;
+  if (fct_image_reader_read_rows_u8 (s->rd[k], y0, y0 + rows, 3,
+                                     d->codes + k * (size_t) rows * w * 3, err) != 0)
+    return -1;
+  const size_t fk = d->flat_of ? d->flat_of[k] : k;
+  const size_t cells = ls - 17;
+  for (int c = 0; c < 3; c++)
+    for (int r = 0; r < rows; r++)
+      {
+        float *L = d->line + ((k * 3 + (size_t) c) * (size_t) rows + (size_t) r) * ls;
+        if (d->flat)
+          fct_flat_line (d->flat, fk, c, y0 + r, L);
+        else
+          L[0] = L[1] = 1.f;
+        memset (L + cells + 1, 0, 16 * sizeof (float));
+      }
+  return 0;
+}
+
 /* 16-bit and float files: through the adapter's float rows. */
 static int
 read_image_float (fct_stack_t *s, size_t k, int y0, int rows, const fct_stack_dest_t *d,
@@ -564,7 +707,8 @@ read_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
   float *mult = buf + s->buf_floats - (size_t) s->w * 3; /* the last 3 rows */
   for (size_t k = begin; k < end; k++)
     {
-      int rc = s->type[k] == FCT_PIX_U8
+      int rc = c->d->codes ? read_image_codes (s, k, c->y0, c->rows, c->d, c->ls, err)
+               : s->type[k] == FCT_PIX_U8
                  ? read_image_u8 (s, k, c->y0, c->rows, c->d, buf, mult, err)
                  : read_image_float (s, k, c->y0, c->rows, c->d, buf, mult, err);
       if (rc != 0)
@@ -608,23 +752,32 @@ ensure_buffers (fct_stack_t *s, int threads, int rows, fct_err_t *err)
   return 0;
 }
 
-/* The vector path's per-pixel cell index of the flat model (the fused
- * 8-bit case on an AVX-512 CPU): cell[x] = i for x in [run[i], run[i+1]).
- * cell_ok is false (the scalar loop runs) when some aligned 16 pixels span
- * more than 16 cells, which the vector's one permute cannot reach. */
+/* The per-pixel cell index of the flat model, for the fused 8-bit case on
+ * an AVX-512 CPU and for the compact form: cell[x] = i for x in [run[i],
+ * run[i+1]) (all 0 without a model, whose t is then s->tzero).  cell_ok is
+ * false when some aligned 16 pixels span more than 16 cells, which one
+ * vector permute cannot reach (then the scalar loops run). */
 static int
 ensure_cells (fct_stack_t *s, const fct_stack_dest_t *d, fct_err_t *err)
 {
   s->cell_ok = false;
-  if (!s->v4 || !d->flat || d->dirs || !d->lum || !d->unsat)
+  const bool fused = s->v4 && d->flat && !d->dirs && d->lum && d->unsat;
+  if (!fused && !d->codes)
     return 0;
   const size_t w = (size_t) s->w;
   if (!s->cell && !(s->cell = fct_alloc_array (w, sizeof (int32_t), "flat cell map", err)))
     return -1;
+  if (!d->flat)
+    {
+      if (!s->tzero && !(s->tzero = fct_alloc_array (w, sizeof (float), "stack cell map", err)))
+        return -1;
+      memset (s->tzero, 0, w * sizeof (float));
+      memset (s->cell, 0, w * sizeof (int32_t));
+      s->cell_ok = true;
+      return 0;
+    }
   fct_flat_xmap_t map;
-  fct_flat_xmap (d->flat, &map);
-  if (map.cells < 1 || map.cells > FCT_FLAT_MAX_CELLS || map.run[0] != 0
-      || map.run[map.cells] != s->w)
+  if (!flat_layout_ok (s, d->flat, &map))
     return 0; /* not the layout the vector path assumes: the scalar loop */
   for (int i = 0; i < map.cells; i++)
     for (int x = map.run[i]; x < map.run[i + 1]; x++)
@@ -633,6 +786,37 @@ ensure_cells (fct_stack_t *s, const fct_stack_dest_t *d, fct_err_t *err)
     if (s->cell[x0 + 15] - s->cell[x0] > 15)
       return 0;
   s->cell_ok = true;
+  return 0;
+}
+
+/* Checks a compact read and describes it in *d->compact. */
+static int
+setup_compact (fct_stack_t *s, const fct_stack_dest_t *d, size_t *ls, fct_err_t *err)
+{
+  if (!d->line || !d->compact || d->dirs || !fct_stack_compact (s, d->flat))
+    return fct_err_set (err, FCT_EINTERNAL,
+                        "stack_read: the compact form needs line and compact, far lights, "
+                        "8-bit images of one encoding and a flat model covering the width");
+  if (!d->gain && !s->ones)
+    {
+      if (!(s->ones = fct_alloc_array (s->n * 3, sizeof (float), "stack gains", err)))
+        return -1;
+      for (size_t i = 0; i < s->n * 3; i++)
+        s->ones[i] = 1.f;
+    }
+  *ls = line_stride (d->flat);
+  fct_flat_xmap_t map = { .cells = 1 };
+  if (d->flat)
+    fct_flat_xmap (d->flat, &map);
+  *d->compact = (fct_strip_codes_t){ .codes = d->codes,
+                                     .lut = s->enc[0] == ENC_SRGB ? s->lut8 : s->lin8,
+                                     .gain = d->gain ? d->gain : s->ones,
+                                     .line = d->line,
+                                     .line_stride = *ls,
+                                     .cells = map.cells,
+                                     .cell = s->cell,
+                                     .t = d->flat ? map.t : s->tzero,
+                                     .vec16 = s->cell_ok };
   return 0;
 }
 
@@ -650,7 +834,10 @@ fct_stack_read (fct_stack_t *s, fct_pool_t *pool, int y0, int rows, const fct_st
     return -1;
   if (ensure_cells (s, dest, err) != 0)
     return -1;
-  read_ctx_t c = { .s = s, .y0 = y0, .rows = rows, .d = dest };
+  size_t ls = 0;
+  if (dest->codes && setup_compact (s, dest, &ls, err) != 0)
+    return -1;
+  read_ctx_t c = { .s = s, .y0 = y0, .rows = rows, .d = dest, .ls = ls };
   if (pool)
     return fct_pool_for (pool, s->n, 1, read_task, &c, err);
   return read_task (&c, 0, s->n, 0, err);

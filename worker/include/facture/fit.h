@@ -28,9 +28,47 @@ extern "C" {
 typedef enum { FCT_INPUT_AUTO, FCT_INPUT_SRGB, FCT_INPUT_LINEAR } fct_input_color_t;
 typedef enum { FCT_FIT_ROBUST, FCT_FIT_LSQ } fct_fit_method_t;
 
+/* The compact form of a strip of 8-bit photographs (JPEG, PNG8): the
+ * decoder's codes as they came out of it, and what turns a code into the
+ * linear, flat-fielded float of the planar form, so that a consumer
+ * converts the pixels it is about to use, in a block that stays in its
+ * cache, instead of reading 12-17 bytes per sample back from memory (3 bytes
+ * per sample here; see stack.h for the figures).  For light k, channel c,
+ * strip row r, pixel x (i = cell[x], L = line + ((k * 3 + c) * rows + r) *
+ * line_stride):
+ *   code   codes[((k * rows + r) * width + x) * 3 + c]   (RGB interleaved,
+ *          each image's rows contiguous: what the decoder writes)
+ *   value  lut[code] * ((L[i] + (L[i + 1] - L[i]) * t[x]) * gain[k * 3 + c])
+ *          in that order of float operations (the flat-field multiplier of
+ *          flatfield.h, fct_flat_gain_row's rounding), which is the planar
+ *          form's rgb value bit for bit;
+ *   Y      0.2126 R + 0.7152 G + 0.0722 B of the three values, summed left
+ *          to right (the planar form's luminance);
+ *   saturated: a code of 255 in any channel (what FCT_STACK_SAT_LEVEL
+ *          gives for 8-bit).
+ * Without a flat-field model: one cell, L = {1, 1}, t = 0, gain 1.  L holds
+ * 16 zero floats after L[cells], so a 16-lane load from any cell is
+ * readable.  vec16: every 16 pixels from a multiple of 16 lie in at most 16
+ * consecutive cells (a 16-lane vector reaches its cells with one permute).
+ * Borrowed, as the strip. */
+typedef struct {
+  const uint8_t *codes;
+  const float *lut;    /* 256 */
+  const float *gain;   /* lights x 3 */
+  const float *line;   /* lights x 3 x rows lines of line_stride floats */
+  size_t line_stride;  /* >= cells + 1 + 16 */
+  int cells;
+  const int32_t *cell; /* width */
+  const float *t;      /* width */
+  bool vec16;
+} fct_strip_codes_t;
+
 /* One strip of the linear, flat-fielded stack, as handed to sinks.
  * Planar layout, rows of `width` floats:
  *   rgb[((k * 3 + c) * rows + r) * width + x]     light k, channel c
+ * or, for 8-bit photographs under far lights (the JPEG case), rgb is NULL
+ * and `codes` gives the compact form above; fct_strip_rgb gives either as
+ * floats.
  * dirs (NULL when the fit uses far lights; then use far_dirs[k]):
  *   dirs[((k * 3 + a) * rows + r) * width + x]    axis a of the unit direction
  * used (NULL: every sample usable): 1 where sample (k, r, x) was kept by the
@@ -45,7 +83,16 @@ typedef struct {
   const fct_vec3_t *far_dirs;
   const float *dirs;
   const uint8_t *used;
+  const fct_strip_codes_t *codes; /* NULL: rgb holds the floats */
 } fct_strip_t;
+
+/* The planar floats of light k, strip row r, pixels [x0, x0 + n) into R, G
+ * and B (n floats each), from either form of the strip (the compact one
+ * converted as its comment says, with AVX-512 where the CPU has it; the
+ * same floats either way).  The caller keeps x0 + n <= width.  Thread-safe
+ * (worker/src/stack.c). */
+void fct_strip_rgb (const fct_strip_t *s, size_t k, int r, size_t x0, size_t n, float *R,
+                    float *G, float *B);
 
 /* A consumer of strips.  begin is called once before the first strip, strip
  * once per strip in increasing y (it may use the pool), end once after the

@@ -127,11 +127,23 @@ void fct_ps_destroy (fct_ps_t **ps_p);
  *   dirs[(k * 3 + a) * stride + x] (NULL: the far directions of fct_ps_new),
  *   used[k * stride + x]: in, 1 where the sample is not saturated; out, 1
  *   where the final fit kept it (LSQ: every sample).
+ * Or, from a strip in the compact form (fit.h, fct_strip_codes_t; far
+ * lights only: dirs NULL), codes is set and lum, rgb are not read: the
+ * row is pixels [0, n) of one strip row, light k's codes at codes[3 * (k *
+ * stride + x) + c], its channel c line at line + (k * 3 + c) * line_kstride
+ * (the strip's line of this row: line_kstride = rows x line_stride), the
+ * table, gains, cells and t from cx; used is then an output only
+ * (saturation comes from the codes).  The kernel converts the codes as the
+ * strip's comment says, so both forms give the same results.
  * Borrowed for the call. */
 typedef struct {
   size_t n, stride;
   const float *lum, *rgb, *dirs;
   uint8_t *used;
+  const uint8_t *codes;
+  const float *line;
+  size_t line_kstride;
+  const fct_strip_codes_t *cx;
 } fct_ps_row_t;
 
 /* Outputs for the n pixels of the row, interleaved as the map files are.

@@ -22,6 +22,20 @@
  *   unsat[(k * rows + r) * width + x].
  * Memory: per pool thread one interleaved strip of one image
  * (rows x width x 3 floats), plus what the caller gives as output.
+ *
+ * The compact form (dest->codes; fit.h, fct_strip_codes_t): when every
+ * image is 8-bit with one encoding and the directions are far lights
+ * (fct_stack_compact), the read leaves each image's decoded codes where the
+ * decoder wrote them, straight into the caller's strip (3 bytes per
+ * sample), and adds only the flat-field model's lines at its cell
+ * resolution (lights x 3 x rows lines of cells + 17 floats); the
+ * conversion to linear, the multiplier, Y and the saturation flag move into
+ * the consumers' block copies (normals_kernel.h pack, the RTI fit's tiles,
+ * fct_strip_rgb), which compute the planar form's floats bit for bit.  Why:
+ * the planar form is 17 bytes per sample (RGB, Y, flag) — 480 MB per strip
+ * of 64 x 4896 pixels x 90 lights, 24.5 GB per full tile written to memory
+ * and read back by the kernel and the RTI sink, while the compact one is
+ * 85 MB per strip; the read pass becomes the bare decode.
  */
 #ifndef FACTURE_STACK_H
 #define FACTURE_STACK_H
@@ -69,7 +83,26 @@ typedef struct {
   const float *gain;       /* NULL: 1; else count x 3 multipliers */
   const float *dirs;       /* NULL; else strip directions (fit.h layout): lz / far_lz */
   const float *far_lz;     /* with dirs: count values */
+  /* The compact form instead of rgb, lum and unsat (those are then not
+   * written, and dirs must be NULL): fct_stack_compact must have said yes
+   * for this flat.  codes: count x rows x width x 3 bytes; line:
+   * fct_stack_line_floats floats; *compact is filled to describe the
+   * strip (pointers into codes, line, gain and the stack, valid until the
+   * next read or the stack's destruction). */
+  uint8_t *codes;
+  float *line;
+  fct_strip_codes_t *compact;
 } fct_stack_dest_t;
+
+/* Whether fct_stack_read can give the compact form with this flat-field
+ * model (NULL: none) and far lights: every image 8-bit, all with the same
+ * encoding, and the model's cells the layout the form assumes (they cover
+ * the width in order). */
+bool fct_stack_compact (const fct_stack_t *s, const fct_flat_t *flat);
+
+/* Floats of dest->line for strips of `rows` rows with this model: count x 3
+ * x rows x (cells + 17), 0 when the product overflows. */
+size_t fct_stack_line_floats (const fct_stack_t *s, const fct_flat_t *flat, int rows);
 
 /* Reads rows [y0, y0 + rows) of every image into *dest.  Returns 0, or -1
  * with the failing file's message. */
