@@ -9,7 +9,11 @@
  * Not a ctest test: run it by hand, on an otherwise idle machine:
  *   FCT_BIN=build/bin build/bin/bench_farm [--jobs N] [--slots S] [--mb M] [--rounds R]
  *                                          [--tile-size WxH] [--lights K] [--only a|b|c]
- * (--only b: the blob legs alone, R rounds of them, default 5.)
+ *                                          [--capture DIR]
+ * (--only b: the blob legs alone, R rounds of them, default 5.  --capture:
+ * (c) on that capture instead of making one; it must be what
+ * `facture synth DIR --tiles 4x2 --seed 5` writes, with the size and
+ * lights of the other options.)
  * It prints each figure and its target; the exit status is 0 whatever the
  * figures (they depend on the machine).
  *
@@ -401,6 +405,36 @@ bench_blob (fct_h_t *h, size_t mb, int rounds)
   free (buf);
 }
 
+/* CPU seconds (user + system) a running process has used so far and its
+ * minor page faults, from /proc/PID/stat (fields 10, 14 and 15); cpu -1
+ * when unreadable. */
+typedef struct
+{
+  double cpu;
+  unsigned long faults;
+} proc_use_t;
+
+static proc_use_t
+proc_use (pid_t pid)
+{
+  proc_use_t u = { -1, 0 };
+  char path[64], buf[1024];
+  snprintf (path, sizeof path, "/proc/%d/stat", (int)pid);
+  FILE *f = fopen (path, "r");
+  if (!f)
+    return u;
+  size_t n = fread (buf, 1, sizeof buf - 1, f);
+  fclose (f);
+  buf[n] = 0;
+  const char *p = strrchr (buf, ')'); /* the name may hold spaces */
+  unsigned long flt = 0, ut = 0, st = 0;
+  if (p
+      && sscanf (p + 2, "%*c %*d %*d %*d %*d %*d %*u %lu %*u %*u %*u %lu %lu", &flt, &ut, &st)
+             == 3)
+    u = (proc_use_t){ (double)(ut + st) / (double)sysconf (_SC_CLK_TCK), flt };
+  return u;
+}
+
 static double
 painting_run (fct_h_t *h, const char *cap, int workers)
 {
@@ -429,6 +463,8 @@ painting_run (fct_h_t *h, const char *cap, int workers)
     fct_h_fail (h, "import failed");
   fct_hc_t hc;
   fct_hc_open (&hc, farm_endpoint, 10);
+  proc_use_t coord0 = proc_use (coord->pid);
+  trace (workers == 1 ? "painting 1 worker" : "painting 2 workers");
   int64_t t0 = fct_h_now_ms ();
   fct_proc_t *ws[2];
   for (int i = 0; i < workers; i++)
@@ -444,7 +480,20 @@ painting_run (fct_h_t *h, const char *cap, int workers)
       done = painting_done (&hc, "synth-5");
     }
   double s = (fct_h_now_ms () - t0) / 1000.0;
+  trace ("painting end");
   fct_hc_close (&hc);
+  /* Where the CPU went while the clock ran: what the two-worker run has
+   * to share between its two cores. */
+  proc_use_t cu = proc_use (coord->pid);
+  printf ("    %d worker%s: %.2f s; CPU s (minor page faults): coordinator %.2f (%lu)", workers,
+          workers > 1 ? "s" : "", s, cu.cpu - coord0.cpu, cu.faults - coord0.faults);
+  for (int i = 0; i < workers; i++)
+    {
+      proc_use_t wu = proc_use (ws[i]->pid);
+      printf (", worker %d %.2f (%lu)", i + 1, wu.cpu, wu.faults);
+    }
+  printf ("\n");
+  fflush (stdout);
   for (int i = 0; i < workers; i++)
     fct_h_kill9 (ws[i]);
   fct_h_kill9 (coord);
@@ -452,10 +501,10 @@ painting_run (fct_h_t *h, const char *cap, int workers)
 }
 
 static void
-bench_painting (fct_h_t *h, const char *size, const char *lights)
+bench_painting (fct_h_t *h, const char *size, const char *lights, const char *reuse)
 {
   static char cap[1024];
-  snprintf (cap, sizeof cap, "%s", fct_h_path (h, "capture8"));
+  snprintf (cap, sizeof cap, "%s", reuse ? reuse : fct_h_path (h, "capture8"));
   char *sargv[] = { (char *)fct_h_binpath (h, "facture"),
                     "synth",
                     cap,
@@ -471,7 +520,7 @@ bench_painting (fct_h_t *h, const char *size, const char *lights)
                     "--no-painting-truth",
                     "--no-ir",
                     NULL };
-  if (fct_h_run (h, "synth", sargv, 600000) != 0)
+  if (!reuse && fct_h_run (h, "synth", sargv, 600000) != 0)
     fct_h_fail (h, "facture synth failed");
   double one = painting_run (h, cap, 1), two = painting_run (h, cap, 2);
   printf ("(c) 8 tiles of %s x %s lights, single-threaded workers (target >= 1.8x)\n", size, lights);
@@ -485,6 +534,7 @@ main (int argc, char **argv)
   long jobs = 2000;
   size_t mb = 256;
   const char *only = NULL, *slots = "32", *tile_size = "1224x816", *lights = "90";
+  const char *capture = NULL;
   int rounds = 5;
   for (int i = 1; i + 1 < argc; i += 2)
     {
@@ -502,6 +552,8 @@ main (int argc, char **argv)
         tile_size = argv[i + 1];
       else if (!strcmp (argv[i], "--lights"))
         lights = argv[i + 1];
+      else if (!strcmp (argv[i], "--capture"))
+        capture = argv[i + 1];
     }
   fct_h_t h;
   fct_h_init (&h, "bench-farm");
@@ -510,7 +562,7 @@ main (int argc, char **argv)
   if (!only || strchr (only, 'b'))
     bench_blob (&h, mb > 0 ? mb : 256, rounds > 0 ? rounds : 5);
   if (!only || strchr (only, 'c'))
-    bench_painting (&h, tile_size, lights);
+    bench_painting (&h, tile_size, lights, capture);
   fct_h_cleanup (&h);
   return 0;
 }

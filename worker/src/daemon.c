@@ -21,7 +21,9 @@
 #include <errno.h>
 #include <fcntl.h>
 #include <inttypes.h>
+#include <malloc.h>
 #include <poll.h>
+#include <pthread.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -31,6 +33,7 @@
 #include <zmq.h>
 
 #include "daemon_internal.h"
+#include "facture/blobclient.h"
 #include "facture/pool.h"
 
 #define BACKOFF_MIN_MS 1000
@@ -728,9 +731,32 @@ teardown (fct_wd_t *wd, loop_t *L)
   wd->ctx = NULL;
 }
 
+/* A worker runs job after job of the same sizes, so it keeps the memory of
+ * one job for the next: glibc's malloc would map each large buffer (a
+ * fit's strips, its maps) afresh and unmap it at free, and every page of
+ * a fresh mapping is faulted in and zeroed again.  On the VMs this was
+ * measured on a fault costs about 12 us (0.34 GB/s; tests/bench/farm
+ * prints the faults), which was a tenth of a 1224x816 fit's CPU time.
+ * With mmap off and no trimming, freed blocks stay in the heap and are
+ * handed out again: bench_farm (c), one worker, 8 tiles, run side by side
+ * under GLIBC_TUNABLES: worker CPU 13.63 / 12.06 s and 103 k / 89 k
+ * faults, against 11.53 / 11.46 s and 56 k / 52 k.  The worker's resident
+ * size stays at its largest job's peak, which its memory slots already
+ * budget.  Once per process (`facture run` runs several workers in one),
+ * after the blob client's own tuning so that it cannot undo this. */
+static void
+keep_memory_once (void)
+{
+  fct_blob_tune_malloc ();
+  mallopt (M_MMAP_MAX, 0);
+  mallopt (M_TRIM_THRESHOLD, INT32_MAX);
+}
+
 int
 fct_daemon_run (const fct_daemon_opts_t *opts, fct_err_t *err)
 {
+  static pthread_once_t keep_memory = PTHREAD_ONCE_INIT;
+  pthread_once (&keep_memory, keep_memory_once);
   fct_wd_t *wd = calloc (1, sizeof *wd);
   loop_t *L = calloc (1, sizeof *L);
   if (!wd || !L)
