@@ -11,7 +11,8 @@
  * compact one (the codes, 3 bytes per sample) and the planar floats made
  * from it by fct_strip_rgb (RGB, Y, flag: 17 bytes per sample).
  * Then, in the same process on one thread, best of N: every version of the
- * kernel this CPU runs (fct_ps_params_t.isa: baseline, AVX2, AVX-512) over
+ * kernel this CPU runs (fct_ps_params_t.isa: baseline, AVX2, AVX-512 with
+ * VBMI where the CPU has it, AVX-512 without: gathers for the codes) over
  * the whole strip with all six products, from each form, and a read floor
  * for each: one pass summing the same bytes in the kernel's block order,
  * the memory traffic the kernel cannot avoid.  Prints ns per sample (wall
@@ -248,7 +249,8 @@ main (int argc, char **argv)
             fw[form] * 1e9 / samples, fcs[form] * 1e9 / samples);
   printf ("  (checksum %.6g)\n", sink);
 
-  static const char *names[] = { "", "baseline (SSE2)", "x86-64-v3 (AVX2)", "x86-64-v4 (AVX-512)" };
+  static const char *names[] = { "", "baseline (SSE2)", "x86-64-v3 (AVX2)", "x86-64-v4 (AVX-512)",
+                                 "v4 without VBMI" };
   float *ref[NPROD] = { NULL }, *got[NPROD];
   const int width[NPROD] = { 3, 3, 3, 1, 1, 3 };
   for (int j = 0; j < NPROD; j++)
@@ -263,7 +265,7 @@ main (int argc, char **argv)
   uint8_t *uref = malloc (K * s.S);
   if (!uref)
     return 1;
-  for (int isa = FCT_PS_ISA_BASE; isa <= FCT_PS_ISA_V4; isa++)
+  for (int isa = FCT_PS_ISA_BASE; isa <= FCT_PS_ISA_V4_GATHER; isa++)
     {
       fct_ps_params_t p;
       fct_ps_params_default (&p);

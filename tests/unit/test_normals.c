@@ -6,6 +6,13 @@
  * darkened to 10 %) and a specular lobe (Blinn-Phong, exponent 200, strength
  * 0.6, clipped at 1 and flagged as saturated there).  Truth is known
  * exactly, so the tests compare angles and albedo against it.
+ *
+ * The compact strip (fit.h, fct_strip_codes_t): the scene's rows as 8-bit
+ * sRGB codes with a flat-field multiplier per 24-pixel cell and gains; the
+ * kernel must fit exactly what it fits from the planar floats of the same
+ * strip (fct_strip_rgb, Y from them, flag "no code 255"), every version,
+ * on rows of 96 pixels, of 91 (a partial block) and of 11 (narrower than a
+ * block), with the vector path's permute (vec16) and without it.
  */
 #include <math.h>
 #include <stdint.h>
@@ -13,6 +20,7 @@
 #include <string.h>
 
 #include "check.h"
+#include "facture/color.h"
 #include "facture/normals.h"
 
 #define W 96
@@ -437,6 +445,96 @@ test_isa_identical (void)
       }
 }
 
+/* The compact form against the planar one, as the file's opening says. */
+static void
+test_compact_form (void)
+{
+  enum { CELL = 24, CELLS = (W + CELL - 1) / CELL, LS = CELLS + 17 };
+  static row_t r;
+  static uint8_t codes[K * W * 3], used0[K * W], uf[K * W], uc[K * W];
+  static float line[K * 3 * LS], rgb[K * 3 * W], lum[K * W];
+  float lut[256], gain[K * 3], t[W];
+  int32_t cell[W];
+  for (int i = 0; i < 256; i++)
+    lut[i] = fct_srgb_to_linear (i / 255.f);
+  for (int x = 0; x < W; x++)
+    {
+      cell[x] = x / CELL;
+      t[x] = ((float) (x % CELL) + 0.5f) / CELL;
+    }
+  for (int k = 0; k < K; k++)
+    for (int c = 0; c < 3; c++)
+      {
+        gain[k * 3 + c] = 0.9f + 0.002f * (float) (k + c);
+        for (int i = 0; i < LS; i++)
+          line[(k * 3 + c) * LS + i] = i <= CELLS ? 1.f + 0.1f * sinf (0.7f * i + k + c) : 0.f;
+      }
+  for (int vec16 = 0; vec16 < 2; vec16++)
+    for (int y = 5; y < H; y += 19)
+      {
+        make_row (&r, y, SHADOWS | HIGHLIGHTS, lights);
+        for (int k = 0; k < K; k++)
+          for (int x = 0; x < W; x++)
+            for (int c = 0; c < 3; c++)
+              {
+                float v = r.rgb[(k * 3 + c) * W + x];
+                codes[((size_t) k * W + x) * 3 + c]
+                  = (uint8_t) lrintf (255.f * fct_linear_to_srgb (v < 0 ? 0 : (v > 1 ? 1 : v)));
+              }
+        /* a strip of one row: rows = 1, so the line of (k, c) is line + (k * 3 + c) * LS */
+        fct_strip_codes_t cx = { .codes = codes, .lut = lut, .gain = gain, .line = line,
+                                 .line_stride = LS, .cells = CELLS, .cell = cell, .t = t,
+                                 .vec16 = vec16 };
+        fct_strip_t st = { .width = W, .height = 1, .y0 = 0, .rows = 1, .lights = K, .codes = &cx };
+        for (int k = 0; k < K; k++)
+          {
+            float *R = rgb + (k * 3) * W, *G = R + W, *B = G + W;
+            fct_strip_rgb (&st, (size_t) k, 0, 0, W, R, G, B);
+            for (int x = 0; x < W; x++)
+              {
+                const uint8_t *q = codes + ((size_t) k * W + x) * 3;
+                lum[k * W + x] = 0.2126f * R[x] + 0.7152f * G[x] + 0.0722f * B[x];
+                used0[k * W + x] = q[0] != 255 && q[1] != 255 && q[2] != 255;
+              }
+          }
+        size_t sat = 0;
+        for (size_t i = 0; i < sizeof used0; i++)
+          sat += !used0[i];
+        CHECK (sat > 0); /* the highlight saturates: the flags are tested */
+        const size_t lens[] = { W, W - 5, 11 };
+        for (int li = 0; li < 3; li++)
+          for (int isa = FCT_PS_ISA_BASE; isa <= FCT_PS_ISA_V4_GATHER; isa++)
+            {
+              fct_ps_t *ps = NULL;
+              if (!ps_for_isa (isa, &ps))
+                continue;
+              const size_t n = lens[li];
+              float of[6][3 * W], oc[6][3 * W];
+              fct_ps_stats_t sf, sc;
+              memset (&sf, 0, sizeof sf);
+              memset (&sc, 0, sizeof sc);
+              memset (of, 0, sizeof of);
+              memset (oc, 0, sizeof oc);
+              memcpy (uf, used0, sizeof uf);
+              memcpy (uc, used0, sizeof uc);
+              fct_ps_row_t rf = { .n = n, .stride = W, .lum = lum, .rgb = rgb, .used = uf };
+              fct_ps_row_t rc = { .n = n, .stride = W, .used = uc, .codes = codes, .line = line,
+                                  .line_kstride = LS, .cx = &cx };
+              fct_ps_out_t of_ = { of[0], of[1], of[2], of[3], of[4], of[5] };
+              fct_ps_out_t oc_ = { oc[0], oc[1], oc[2], oc[3], oc[4], oc[5] };
+              fct_ps_fit_row (ps, &rf, &of_, &sf, scratch);
+              fct_ps_fit_row (ps, &rc, &oc_, &sc, scratch);
+              fct_ps_destroy (&ps);
+              CHECK_MSG (memcmp (of, oc, sizeof of) == 0 && memcmp (uf, uc, sizeof uf) == 0,
+                         "compact form, isa %d, row %d, %zu pixels, vec16 %d: outputs differ", isa,
+                         y, n, vec16);
+              CHECK (sf.shadow == sc.shadow && sf.highlight == sc.highlight
+                     && sf.saturated == sc.saturated && sf.failed == sc.failed
+                     && sf.sum_rms == sc.sum_rms && memcmp (sf.hist, sc.hist, sizeof sf.hist) == 0);
+            }
+      }
+}
+
 static int
 cmp_float (const void *a, const void *b)
 {
@@ -495,6 +593,7 @@ main (void)
   test_errors ();
   test_exact_when_all_lit ();
   test_isa_identical ();
+  test_compact_form ();
   test_failed_keep_nothing ();
   test_median ();
 

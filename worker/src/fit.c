@@ -16,12 +16,13 @@
  * Memory (K lights, W x H tile, R strip rows, T threads):
  *   stack strip  8-bit photographs, far lights (the compact form, fit.h):
  *                K R W (3 code bytes + 1 kept flag) = 4 K R W bytes, plus
- *                the flat lines 12 K R (cells + 17) bytes (< 3 MB);
+ *                the flat lines 12 K R (cells + 17) bytes (12 MB at full
+ *                size, 158 cells);
  *                else K R W (3 floats + 1 float + 1 byte) = 17 K R W bytes
  *   directions   12 K R W bytes (per-pixel only)
  *   read buffers T (R + 2) W 12 bytes; fit scratch T K 1 KiB
  *   strip maps   31 floats R W (14 of them twice); normal map 12 W H bytes
- * With K = 90, W = 4896, R = 64: 113 MB of compact strip (480 MB in
+ * With K = 90, W = 4896, R = 64: 125 MB of compact strip (480 MB in
  * floats) and 190 MB of map.
  *
  * Light matching: images are the tile's image files in sorted order.  When
@@ -506,7 +507,7 @@ setup_buffers (fit_t *F, fct_err_t *err)
   /* The compact form for 8-bit photographs under far lights: 3 bytes of
    * codes and the kept flag per sample, and the flat model's lines (K x 3
    * lines of at most FCT_FLAT_MAX_CELLS + 17 floats per row) instead of
-   * 17 bytes of RGB, Y and flag. */
+   * 17 bytes of RGB, Y and flag: 125 MB against 480 MB at full size. */
   F->compact = !F->o->per_pixel && fct_stack_compact (F->stack, F->flat);
   size_t per_row = F->compact ? K * W * (3 + 1) + fct_stack_line_floats (F->stack, F->flat, 1) * 4
                               : K * W * (12 + 4 + 1) + (F->o->per_pixel ? K * W * 12 : 0);

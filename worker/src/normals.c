@@ -36,6 +36,16 @@
  * the median's stated precision).  FMA would save ~8 % of the
  * instructions in v3/v4 but make them differ from the baseline version.
  *
+ * The compact strip (fit.h; pack_codes in normals_kernel.h): the block is
+ * built from the codes, the conversion in registers, so the copy reads 3
+ * bytes per sample instead of 17.  ps_kernel, 64 x 1632 x 90, one thread,
+ * best of 3 (13 Dec 2026): AVX-512 from floats 5.14 ns per sample, from
+ * codes 4.39 with VBMI (RATIO_FORM 1.17), 5.18 with gathers (0.996: the
+ * reason for the VBMI copy _v4b); AVX2 8.71 / 11.65 and baseline 16.75 /
+ * 19.26 (their lanes are converted by a scalar loop: slower, but no CPU
+ * this project runs on picks them).  Every version and form gives the same
+ * outputs (unit.normals, ps_kernel).
+ *
  * Invariants: the kernel never reads outside [x0, x0 + n) of each light row;
  * it writes `used` only for those samples; a pixel whose 3x3 normal matrix is
  * singular keeps its previous estimate (initial fit: the pixel fails).
@@ -52,6 +62,8 @@
 
 #include "facture/alloc.h"
 #include "facture/color.h"
+
+#include "codes_vbmi.h"
 
 #ifndef MEDIAN_STEPS
 #define MEDIAN_STEPS 10
@@ -250,6 +262,16 @@ fct_ps_destroy (fct_ps_t **ps_p)
 #undef B
 #undef KNAME
 #pragma GCC pop_options
+/* v4 with VBMI: the same kernel; only the compact strip's table lookups
+ * differ (byte permutes for gathers, codes_vbmi.h), not the results. */
+#pragma GCC push_options
+#pragma GCC target("arch=x86-64-v4,avx512vbmi")
+#define KNAME(n) n##_v4b
+#define B 16
+#include "normals_kernel.h"
+#undef B
+#undef KNAME
+#pragma GCC pop_options
 #endif
 
 /* The kernel for isa, NULL when this CPU (or this build) lacks it. */
@@ -258,12 +280,15 @@ pick_row_fn (fct_ps_isa_t isa)
 {
 #ifdef HAVE_ISA_LEVELS
   bool v4 = __builtin_cpu_supports ("x86-64-v4"), v3 = __builtin_cpu_supports ("x86-64-v3");
-  if (isa == FCT_PS_ISA_V4 || (isa == FCT_PS_ISA_AUTO && v4))
+  bool vbmi = v4 && __builtin_cpu_supports ("avx512vbmi");
+  if (isa == FCT_PS_ISA_V4_GATHER)
     return v4 ? fit_row_v4 : NULL;
+  if (isa == FCT_PS_ISA_V4 || (isa == FCT_PS_ISA_AUTO && v4))
+    return v4 ? (vbmi ? fit_row_v4b : fit_row_v4) : NULL;
   if (isa == FCT_PS_ISA_V3 || (isa == FCT_PS_ISA_AUTO && v3))
     return v3 ? fit_row_v3 : NULL;
 #else
-  if (isa == FCT_PS_ISA_V4 || isa == FCT_PS_ISA_V3)
+  if (isa == FCT_PS_ISA_V4 || isa == FCT_PS_ISA_V3 || isa == FCT_PS_ISA_V4_GATHER)
     return NULL;
 #endif
   return fit_row_base;

@@ -297,7 +297,8 @@ pstat_init (pstat_t *st)
  * first one (as stack.c's row_u8_flat_v4); elsewhere, and for a partial
  * block, a loop over the lanes (lanes past nb: zero, used 0). */
 ALWAYS_INLINE void
-pack_codes (const fct_ps_row_t *row, size_t K, size_t x0, size_t nb, const blk_t *P, pstat_t *st)
+pack_codes (const fct_ps_row_t *row, size_t K, size_t x0, size_t nb, const blk_t *P, pstat_t *st,
+            const void *tabs)
 {
   const fct_strip_codes_t *cx = row->cx;
   const size_t S = row->stride, LK = row->line_kstride;
@@ -322,23 +323,38 @@ pack_codes (const fct_ps_row_t *row, size_t K, size_t x0, size_t nb, const blk_t
       for (size_t k = 0; k < K; k++)
         {
           const uint8_t *q = row->codes + 3 * (k * S + x0);
+          /* Four blocks ahead: each light's codes are a stream of their own. */
+          __builtin_prefetch (q + 4 * 48);
+#if defined(__AVX512VBMI__)
+          /* The table values by byte permutes (codes_vbmi.h). */
+          __m512 tv[3];
+          const __mmask16 sat = fct_codes_vbmi_lut ((const fct_codes_vbmi_t *) tabs, q, tv);
+          (void) p1, (void) p2, (void) c255;
+#else
           const __m512i w0 = _mm512_cvtepu8_epi32 (_mm_loadu_si128 ((const __m128i *) q));
           const __m512i w1 = _mm512_cvtepu8_epi32 (_mm_loadu_si128 ((const __m128i *) (q + 16)));
           const __m512i w2 = _mm512_cvtepu8_epi32 (_mm_loadu_si128 ((const __m128i *) (q + 32)));
           __mmask16 sat = 0;
+          (void) tabs;
+#endif
           vf v[3];
           for (size_t c = 0; c < 3; c++)
             {
+#if defined(__AVX512VBMI__)
+              const __m512 lv = tv[c];
+#else
               __m512i code = _mm512_permutex2var_epi32 (w0, p1[c], w1);
               code = _mm512_permutex2var_epi32 (code, p2[c], w2);
               sat |= _mm512_cmpeq_epi32_mask (code, c255);
+              const __m512 lv = _mm512_i32gather_ps (code, cx->lut, 4);
+#endif
               const float *L = row->line + (k * 3 + c) * LK + c0;
               const __m512 l0 = _mm512_loadu_ps (L), l1 = _mm512_loadu_ps (L + 1);
               const __m512 a = _mm512_permutexvar_ps (j, l0);
               const __m512 d = _mm512_permutexvar_ps (j, _mm512_sub_ps (l1, l0));
               const __m512 m = _mm512_mul_ps (_mm512_add_ps (a, _mm512_mul_ps (d, t)),
                                               _mm512_set1_ps (cx->gain[k * 3 + c]));
-              v[c] = (vf) _mm512_mul_ps (_mm512_i32gather_ps (code, cx->lut, 4), m);
+              v[c] = (vf) _mm512_mul_ps (lv, m);
             }
           const vi u = (vi) _mm512_maskz_mov_epi32 ((__mmask16) ~sat, ones);
           const vf l = 0.2126f * v[0] + 0.7152f * v[1] + 0.0722f * v[2];
@@ -347,6 +363,7 @@ pack_codes (const fct_ps_row_t *row, size_t K, size_t x0, size_t nb, const blk_t
       return;
     }
 #endif
+  (void) tabs;
   for (size_t k = 0; k < K; k++)
     {
       const uint8_t *q = row->codes + 3 * (k * S + x0);
@@ -500,7 +517,7 @@ trim_bounds (const fct_ps_t *ps, const blk_t *P, const pstat_t *pst, vf *tlo_out
 
 ALWAYS_INLINE void
 kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t nb,
-        const fct_ps_out_t *out, fct_ps_stats_t *st, const blk_t *P, bool pp)
+        const fct_ps_out_t *out, fct_ps_stats_t *st, const blk_t *P, bool pp, const void *tabs)
 {
   const size_t K = ps->k, S = row->stride;
   const fct_ps_params_t *p = &ps->p;
@@ -512,7 +529,7 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t nb,
 
   pstat_t pst;
   if (row->codes)
-    pack_codes (row, K, x0, nb, P, &pst);
+    pack_codes (row, K, x0, nb, P, &pst, tabs);
   else
     pack (row, K, x0, nb, P, pp, &pst);
 
@@ -805,13 +822,23 @@ fit_row (const fct_ps_t *ps, const fct_ps_row_t *row, const fct_ps_out_t *out, f
   float *base = (float *) (((uintptr_t) scratch + 63) & ~(uintptr_t) 63);
   blk_t P = { (vf *) base, (vi *) (base + K * B), (vf *) (base + 2 * K * B),
               (vf *) (base + 5 * K * B), (vf *) (base + 6 * K * B) };
+#if B == 16 && defined(__AVX512VBMI__)
+  /* The byte-plane tables of the row's code table (1.4 KiB, built per row:
+   * next to nothing beside the row's fit). */
+  fct_codes_vbmi_t T;
+  if (row->codes)
+    fct_codes_vbmi_init (&T, row->cx->lut);
+  const void *tabs = &T;
+#else
+  const void *tabs = NULL;
+#endif
   for (size_t x0 = 0; x0 < row->n; x0 += B)
     {
       size_t nb = row->n - x0 < B ? row->n - x0 : B;
       if (row->dirs)
-        kernel (ps, row, x0, nb, out, st, &P, true);
+        kernel (ps, row, x0, nb, out, st, &P, true, tabs);
       else
-        kernel (ps, row, x0, nb, out, st, &P, false);
+        kernel (ps, row, x0, nb, out, st, &P, false, tabs);
     }
 }
 

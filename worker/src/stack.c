@@ -9,6 +9,18 @@
  * exact); float files use the formula.  The fit's 8-bit case (flat-field
  * multiplier, Y and flag fused into the same pass) has an AVX-512 version,
  * chosen at open by the CPU's features; both give the same floats.
+ *
+ * The compact form (stack.h; what the fit uses for 8-bit photographs under
+ * far lights): task k has the decoder write image k's rows straight into
+ * the caller's strip and adds the flat model's lines of those rows, nothing
+ * else; fct_strip_rgb converts such a strip's samples for a consumer (the
+ * RTI fit's 64-pixel tiles) with the same float operations as the fused
+ * pass, the table values by VBMI byte permutes (codes_vbmi.h) or AVX-512
+ * gathers or a scalar loop.  Cost, /tmp/full (90 x 4896 x 3263 JPEGs, 2
+ * cores): the read stage went from ~2.2 s above the bare decode to ~0.5 s
+ * above it (3.6 against 3.1 s; the rest is the flat lines, the strips'
+ * first-touch faults and the pool's waits), and the 480 MB float strip to
+ * 113 MB (peak RSS 885 -> 540 MB); see docs/fit.md for the figures.
  */
 #include "facture/stack.h"
 
@@ -24,6 +36,8 @@
 #include "facture/color.h"
 #include "facture/fs.h"
 #include "facture/image.h"
+
+#include "codes_vbmi.h"
 
 typedef enum { ENC_LINEAR, ENC_SRGB } enc_t;
 
@@ -44,6 +58,7 @@ struct fct_stack {
   bool all_u8;      /* every image is 8-bit with the encoding enc[0] (compact form) */
   float *tzero;     /* w zeros: the compact form's t without a flat model */
   float *ones;      /* n x 3 ones: its gain without one */
+  void *vbmi;       /* fct_codes_vbmi_t of the compact form's table, where the CPU has VBMI */
   /* per-thread buffers */
   int threads;
   size_t buf_floats;
@@ -75,6 +90,7 @@ fct_stack_destroy (fct_stack_t **s_p)
   free (s->cell);
   free (s->tzero);
   free (s->ones);
+  free (s->vbmi);
   free (s);
   *s_p = NULL;
 }
@@ -427,6 +443,37 @@ row_u8_flat_v4 (const uint8_t *restrict in, size_t n16, const float *restrict lu
   flat_v4_body (in, n16, lut, cell, xt, line, g, oR, oG, oB, oL, un, true);
 }
 
+#ifdef FCT_HAVE_CODES_VBMI
+/* The values only (fct_strip_rgb's conversion of the compact form), the
+ * table values by byte permutes (codes_vbmi.h) where the CPU has VBMI: the
+ * same floats as row_codes_v4, whose gathers were most of its time. */
+__attribute__ ((target (FCT_VBMI_TARGET))) static void
+row_codes_vbmi (const fct_codes_vbmi_t *T, const uint8_t *restrict in, size_t n16,
+                const int32_t *restrict cell, const float *restrict xt, const float *const line[3],
+                const float *g, float *restrict oR, float *restrict oG, float *restrict oB)
+{
+  float *const out[3] = { oR, oG, oB };
+  for (size_t x = 0; x < n16; x += 16)
+    {
+      __m512 lv[3];
+      (void) fct_codes_vbmi_lut (T, in + 3 * x, lv);
+      const int32_t c0 = cell[x];
+      const __m512i j = _mm512_sub_epi32 (_mm512_loadu_si512 (cell + x), _mm512_set1_epi32 (c0));
+      const __m512 t = _mm512_loadu_ps (xt + x);
+      for (int c = 0; c < 3; c++)
+        {
+          const __m512 l0 = _mm512_loadu_ps (line[c] + c0);
+          const __m512 l1 = _mm512_loadu_ps (line[c] + c0 + 1);
+          const __m512 a = _mm512_permutexvar_ps (j, l0);
+          const __m512 d = _mm512_permutexvar_ps (j, _mm512_sub_ps (l1, l0));
+          const __m512 m = _mm512_mul_ps (_mm512_add_ps (a, _mm512_mul_ps (d, t)),
+                                          _mm512_set1_ps (g[c]));
+          _mm512_storeu_ps (out[c] + x, _mm512_mul_ps (lv[c], m));
+        }
+    }
+}
+#endif
+
 /* The values only (fct_strip_rgb's conversion of the compact form). */
 __attribute__ ((target ("arch=x86-64-v4"))) static void
 row_codes_v4 (const uint8_t *restrict in, size_t n16, const float *restrict lut,
@@ -458,12 +505,22 @@ fct_strip_rgb (const fct_strip_t *s, size_t k, int r, size_t x0, size_t n, float
       L[c] = cx->line + ((k * 3 + c) * rows + (size_t) r) * cx->line_stride;
       g[c] = cx->gain[k * 3 + c];
     }
-  /* The next n pixels' codes of this light: a consumer going along a row
-   * reads one stream per light (90), more than the hardware prefetchers
-   * follow. */
+  /* This light's codes two calls ahead (pixels x0 + 2n on, for a consumer
+   * going along a row in pieces of n): it reads one stream per light (90),
+   * more than the hardware prefetchers follow.  rti_speed /tmp/mid, sink
+   * CPU against the float strip: no prefetch 0.83, one piece ahead 0.90,
+   * two 1.05, four 0.94 (one run each, noisy). */
   for (size_t o = 0; o < 3 * n; o += 64)
-    __builtin_prefetch (in + 3 * (x0 + n) + o);
+    __builtin_prefetch (in + 3 * (x0 + 2 * n) + o);
   size_t done = 0;
+#ifdef FCT_HAVE_CODES_VBMI
+  if (cx->vec16 && x0 % 16 == 0 && n >= 16 && cx->priv)
+    {
+      done = n & ~(size_t) 15;
+      row_codes_vbmi (cx->priv, in + 3 * x0, done, cx->cell + x0, cx->t + x0, L, g, R, G, B);
+    }
+  else
+#endif
 #ifdef HAVE_ROW_V4
   if (cx->vec16 && x0 % 16 == 0 && n >= 16 && __builtin_cpu_supports ("x86-64-v4"))
     {
@@ -804,19 +861,32 @@ setup_compact (fct_stack_t *s, const fct_stack_dest_t *d, size_t *ls, fct_err_t 
       for (size_t i = 0; i < s->n * 3; i++)
         s->ones[i] = 1.f;
     }
+  const float *lut = s->enc[0] == ENC_SRGB ? s->lut8 : s->lin8;
+#ifdef FCT_HAVE_CODES_VBMI
+  if (!s->vbmi && s->v4 && __builtin_cpu_supports ("avx512vbmi"))
+    {
+      if (posix_memalign (&s->vbmi, 64, sizeof (fct_codes_vbmi_t)) != 0)
+        {
+          s->vbmi = NULL;
+          return fct_err_set (err, FCT_ENOMEM, "stack tables: out of memory");
+        }
+      fct_codes_vbmi_init (s->vbmi, lut);
+    }
+#endif
   *ls = line_stride (d->flat);
   fct_flat_xmap_t map = { .cells = 1 };
   if (d->flat)
     fct_flat_xmap (d->flat, &map);
   *d->compact = (fct_strip_codes_t){ .codes = d->codes,
-                                     .lut = s->enc[0] == ENC_SRGB ? s->lut8 : s->lin8,
+                                     .lut = lut,
                                      .gain = d->gain ? d->gain : s->ones,
                                      .line = d->line,
                                      .line_stride = *ls,
                                      .cells = map.cells,
                                      .cell = s->cell,
                                      .t = d->flat ? map.t : s->tzero,
-                                     .vec16 = s->cell_ok };
+                                     .vec16 = s->cell_ok,
+                                     .priv = s->vbmi };
   return 0;
 }
 

@@ -61,6 +61,7 @@ typedef struct {
   const int32_t *cell; /* width */
   const float *t;      /* width */
   bool vec16;
+  const void *priv;    /* the reader's tables for its vector conversion (stack.c), or NULL */
 } fct_strip_codes_t;
 
 /* One strip of the linear, flat-fielded stack, as handed to sinks.

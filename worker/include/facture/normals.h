@@ -51,10 +51,14 @@
  *
  * Cost (K = 90, measured): 61 passes over the block's samples, each a few
  * instructions per 16 samples (about 5.3 ns per sample on one AVX-512
- * core); the copy from the strip (16 bytes of RGB and Y plus a flag per
- * sample, from memory: the strip is ~480 MB) is about a quarter of the
- * time, the count loops of the MAD, median and trim bisections another
- * quarter, the IRLS accumulations most of the rest.  See normals.c for the
+ * core from the float strip); the copy from the strip (16 bytes of RGB and
+ * Y plus a flag per sample, from memory: the strip is ~480 MB) is about a
+ * quarter of the time, the count loops of the MAD, median and trim
+ * bisections another quarter, the IRLS accumulations most of the rest.
+ * From the compact strip (3 code bytes per sample, converted in the copy:
+ * the 8-bit case) ps_kernel measures 4.39 against 5.14 ns per sample with
+ * VBMI's byte permutes for the table, 5.18 with gathers (AVX-512 without
+ * VBMI: no gain, the gathers cost what the memory traffic did).  See normals.c for the
  * figures and for the cuts that were measured and not taken because they
  * change results.  The versions' outputs are bit-identical to a7d0728's
  * kernel (03a868e, 422cfe5 changed instructions, not results).
@@ -90,7 +94,9 @@ typedef enum {
   FCT_PS_ISA_AUTO = 0, /* the widest this CPU has (default) */
   FCT_PS_ISA_BASE,     /* baseline x86-64 (SSE2), or portable C elsewhere */
   FCT_PS_ISA_V3,       /* x86-64-v3: AVX2 + FMA */
-  FCT_PS_ISA_V4        /* x86-64-v4: AVX-512 */
+  FCT_PS_ISA_V4,       /* x86-64-v4: AVX-512; with VBMI where the CPU has it (the compact
+                          strip's table lookups by byte permutes instead of gathers) */
+  FCT_PS_ISA_V4_GATHER /* x86-64-v4 without VBMI (gathers), for tests and benchmarks */
 } fct_ps_isa_t;
 
 typedef struct {

@@ -35,7 +35,8 @@
  * the planar form is 17 bytes per sample (RGB, Y, flag) — 480 MB per strip
  * of 64 x 4896 pixels x 90 lights, 24.5 GB per full tile written to memory
  * and read back by the kernel and the RTI sink, while the compact one is
- * 85 MB per strip; the read pass becomes the bare decode.
+ * 85 MB of codes (+ 12 MB of lines) per strip; the read pass becomes the
+ * bare decode.
  */
 #ifndef FACTURE_STACK_H
 #define FACTURE_STACK_H
