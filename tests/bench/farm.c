@@ -58,6 +58,7 @@
 #include <string.h>
 #include <sys/socket.h>
 #include <sys/wait.h>
+#include <time.h>
 #include <unistd.h>
 #include <zmq.h>
 
@@ -405,6 +406,63 @@ bench_blob (fct_h_t *h, size_t mb, int rounds)
   free (buf);
 }
 
+/* Where one tile's time went, from STATUS scope job: the lease and done
+ * events' times (wall-clock ms) and the RESULT report's "seconds" (inputs
+ * fetched + fit) and time_s.total (the fit).  0 on success. */
+typedef struct
+{
+  char worker[64];
+  double start, fetch, fit, upload; /* start: s after t0_ms */
+} tile_time_t;
+
+static int
+tile_time (fct_hc_t *hc, const char *job, int64_t t0_ms, tile_time_t *t)
+{
+  fct_msg_t m, r;
+  fct_msg_init (&m, FCT_CMD_STATUS);
+  m.scope = FCT_SCOPE_JOB;
+  snprintf (m.id, sizeof m.id, "%s", job);
+  fct_err_t err;
+  fct_err_clear (&err);
+  if (fct_farmlink_request (hc->link, &m, &r, &err) != 0)
+    return -1;
+  int rc = -1;
+  fct_json_t *root = NULL, *rep = NULL;
+  if (r.status == 200 && fct_json_parse (r.json, r.json_len, NULL, "STATUS", &root, &err) == 0)
+    {
+      const fct_json_t *j = fct_json_get (root, "job"), *ev = fct_json_get (j, "events");
+      const char *report = fct_json_string (fct_json_get (j, "report"), NULL);
+      double leased = -1, done = -1;
+      for (size_t i = 0; i < fct_json_len (ev); i++)
+        {
+          const fct_json_t *e = fct_json_at (ev, i);
+          const char *what = fct_json_string (fct_json_get (e, "what"), "");
+          double at = fct_json_number (fct_json_get (e, "t"), -1);
+          if (!strcmp (what, "leased"))
+            leased = at;
+          else if (!strcmp (what, "done"))
+            done = at;
+        }
+      if (report && leased >= 0 && done >= leased
+          && fct_json_parse (report, strlen (report), NULL, "report", &rep, &err) == 0)
+        {
+          double secs = fct_json_number (fct_json_get (rep, "seconds"), -1);
+          double fit = fct_json_number (fct_json_get (fct_json_get (rep, "time_s"), "total"), -1);
+          snprintf (t->worker, sizeof t->worker, "%s",
+                    fct_json_string (fct_json_get (j, "result_worker"), "?"));
+          t->start = (leased - (double)t0_ms) / 1000.0;
+          t->fetch = secs - fit;
+          t->fit = fit;
+          t->upload = (done - leased) / 1000.0 - secs;
+          rc = secs >= 0 && fit >= 0 ? 0 : -1;
+        }
+    }
+  fct_json_free (&rep);
+  fct_json_free (&root);
+  fct_msg_clear (&r);
+  return rc;
+}
+
 /* CPU seconds (user + system) a running process has used so far and its
  * minor page faults, from /proc/PID/stat (fields 10, 14 and 15); cpu -1
  * when unreadable. */
@@ -466,6 +524,9 @@ painting_run (fct_h_t *h, const char *cap, int workers)
   proc_use_t coord0 = proc_use (coord->pid);
   trace (workers == 1 ? "painting 1 worker" : "painting 2 workers");
   int64_t t0 = fct_h_now_ms ();
+  struct timespec wall; /* the journal's event times are wall-clock ms */
+  clock_gettime (CLOCK_REALTIME, &wall);
+  int64_t t0_wall = (int64_t)wall.tv_sec * 1000 + wall.tv_nsec / 1000000;
   fct_proc_t *ws[2];
   for (int i = 0; i < workers; i++)
     {
@@ -481,6 +542,34 @@ painting_run (fct_h_t *h, const char *cap, int workers)
     }
   double s = (fct_h_now_ms () - t0) / 1000.0;
   trace ("painting end");
+  /* Each tile, in lease order: the first tile of each worker carries the
+   * worker's fixed costs (flats fetched, flat model built, image library
+   * loaded), paid once per worker in both runs. */
+  if (done == 8)
+    {
+      tile_time_t tt[8];
+      int n = 0;
+      for (int r = 0; r < 2; r++)
+        for (int c = 0; c < 4; c++)
+          {
+            char job[64];
+            snprintf (job, sizeof job, "synth-5.r%02d_c%02d", r, c);
+            if (tile_time (&hc, job, t0_wall, &tt[n]) == 0)
+              n++;
+          }
+      for (int a = 0; a < n; a++) /* by start: 8 entries */
+        for (int b = a + 1; b < n; b++)
+          if (tt[b].start < tt[a].start)
+            {
+              tile_time_t x = tt[a];
+              tt[a] = tt[b];
+              tt[b] = x;
+            }
+      for (int i = 0; i < n; i++)
+        printf ("      tile %d %-14s leased at %5.2f s: fetch %.2f, fit %.2f, upload + result "
+                "%.2f s\n",
+                i + 1, tt[i].worker, tt[i].start, tt[i].fetch, tt[i].fit, tt[i].upload);
+    }
   fct_hc_close (&hc);
   /* Where the CPU went while the clock ran: what the two-worker run has
    * to share between its two cores. */
