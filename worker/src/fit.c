@@ -665,11 +665,22 @@ fit_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
                            .spec_max = F->s_smax + off, .residual = F->s_res + 3 * off };
       fct_ps_fit_row (F->ps, &row, &out, &F->stats[thread], F->scratch[thread]);
       uint64_t *kept = F->kept + (size_t) thread * F->K;
+      /* The kept flags are 0 or 1: 8 at a time, a word's byte sum is
+       * (w * 0x0101010101010101) >> 56 (at most 8, no carry between
+       * bytes); this file is built at -O2, where the byte loop stayed
+       * scalar (2 % of a /tmp/mid fit's samples). */
       for (size_t k = 0; k < F->K; k++)
         {
           const uint8_t *u = F->used + k * plane + off;
           uint64_t s = 0;
-          for (size_t x = 0; x < W; x++)
+          size_t x = 0;
+          for (; x + 8 <= W; x += 8)
+            {
+              uint64_t w;
+              memcpy (&w, u + x, sizeof w);
+              s += (w * 0x0101010101010101ull) >> 56;
+            }
+          for (; x < W; x++)
             s += u[x];
           kept[k] += s;
         }

@@ -323,7 +323,9 @@ pack_codes (const fct_ps_row_t *row, size_t K, size_t x0, size_t nb, const blk_t
       for (size_t k = 0; k < K; k++)
         {
           const uint8_t *q = row->codes + 3 * (k * S + x0);
-          /* Four blocks ahead: each light's codes are a stream of their own. */
+          /* Four blocks ahead: each light's codes are a stream of their own
+           * (ps_kernel RATIO_FORM without it 1.01; 2 to 8 blocks ahead
+           * 1.17-1.20). */
           __builtin_prefetch (q + 4 * 48);
 #if defined(__AVX512VBMI__)
           /* The table values by byte permutes (codes_vbmi.h). */

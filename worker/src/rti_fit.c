@@ -468,7 +468,8 @@ ensure_scratch (fct_rti_fit_t *f, int threads, fct_err_t *err)
       s->B = fct_calloc_array (3 * MAX_T * TILE_X, sizeof (float), "RTI tile", err);
       s->R = fct_calloc_array (MAX_REC * TILE_X, sizeof (float), "RTI tile records", err);
       s->wpix = fct_alloc_array (f->K, MAX_T * sizeof (double), "RTI pixel weights", err);
-      s->I = fct_alloc_array (f->K * 3, TILE_X * sizeof (float), "RTI tile samples", err);
+      s->I = fct_alloc_array (f->K * 3, CONV_TILES * TILE_X * sizeof (float), "RTI tile samples",
+                              err);
       if (!s->B || !s->R || !s->wpix || !s->I)
         return -1;
       for (int p = 0; p < MAX_REC; p++)
@@ -657,11 +658,18 @@ do_block (fct_rti_fit_t *f, int r0, int r1, int thread, fct_err_t *err)
           size_t ks, cs;
           if (s->codes)
             {
+              /* converted CONV_TILES tiles at a time: each light's codes are
+               * then read in runs of 768 bytes, not 192 */
               float *blk = sc->I;
-              for (size_t k = 0; k < K; k++)
-                fct_strip_rgb (s, k, r, x0, nx, blk + k * TILE_X, blk + (K + k) * TILE_X,
-                               blk + (2 * K + k) * TILE_X);
-              I = blk, ks = TILE_X, cs = K * TILE_X;
+              const size_t cw = CONV_TILES * TILE_X;
+              if (x0 % cw == 0)
+                {
+                  size_t nc = W - x0 < cw ? W - x0 : cw;
+                  for (size_t k = 0; k < K; k++)
+                    fct_strip_rgb (s, k, r, x0, nc, blk + k * cw, blk + (K + k) * cw,
+                                   blk + (2 * K + k) * cw);
+                }
+              I = blk + x0 % cw, ks = cw, cs = K * cw;
             }
           else
             I = s->rgb + (size_t)r * W + x0, ks = 3 * R * W, cs = R * W;

@@ -34,6 +34,7 @@
 #include "facture/rti_fit.h"
 
 #define TILE_X 64
+#define CONV_TILES 4 /* tiles of a compact strip converted at a time (rti_fit.c do_block) */
 #define BLOCK_ROWS 8
 #define CHUNK_ROWS 64
 #define PTM_T 6
@@ -116,7 +117,8 @@ typedef struct
   float *B;     /* [3][MAX_T][TILE_X] */
   float *R;     /* [rec][TILE_X]: one tile's records, plane-major, before the store */
   double *wpix; /* per-pixel light weights [K][MAX_T] (per-pixel path) */
-  float *I;     /* [3][K][TILE_X]: one tile's samples converted from a compact strip (fit.h) */
+  float *I;     /* [3][K][CONV_TILES * TILE_X]: the samples of CONV_TILES tiles converted from
+                   a compact strip (fit.h) */
   float *luma;  /* [E][FCT_RTI_BASES + 1][BLOCK_ROWS][W] */
   float rlo[MAX_REC], rhi[MAX_REC]; /* range of the stored values of each record plane */
   eval_acc_t *acc;

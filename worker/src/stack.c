@@ -512,6 +512,10 @@ fct_strip_rgb (const fct_strip_t *s, size_t k, int r, size_t x0, size_t n, float
    * two 1.05, four 0.94 (one run each, noisy). */
   for (size_t o = 0; o < 3 * n; o += 64)
     __builtin_prefetch (in + 3 * (x0 + 2 * n) + o);
+  /* and its lines there (one cache line holds 16 cells, ~500 pixels) */
+  const size_t xa = x0 + 2 * n < W ? x0 + 2 * n : W - 1;
+  for (size_t c = 0; c < 3; c++)
+    __builtin_prefetch (L[c] + cx->cell[xa]);
   size_t done = 0;
 #ifdef FCT_HAVE_CODES_VBMI
   if (cx->vec16 && x0 % 16 == 0 && n >= 16 && cx->priv)
