@@ -9,10 +9,14 @@
  *           (fct_image_reader_read_rows_u8, strips of R rows), in parallel
  *           over the images: the fastest decode of those files that the
  *           adapter offers, and what fit_tile's "decode only" leg does;
- *   stack   what `facture fit` does in its read stage: fct_stack_read of
- *           every strip of R rows (default 64, the fit's) into the planar
- *           linear RGB, luminance and saturation planes, flat-fielded with
- *           the model of CAP/flat and per-light gains;
+ *   compact what `facture fit` does in its read stage for 8-bit photographs:
+ *           fct_stack_read of every strip of R rows (default 64, the
+ *           fit's) in the compact form (fit.h: the decoder's codes straight
+ *           into the strip, plus the lines of the model of CAP/flat);
+ *   stack   the float form of the same read: the planar linear RGB,
+ *           luminance and saturation planes, flat-fielded with the model
+ *           and per-light gains (the fit's read stage before the compact
+ *           form, and still its read of 16-bit, float and RAW files);
  *   float   (--float) the adapter's float rows instead of codes, the decode
  *           leg of the earlier sessions, for comparison;
  *   strips  (--strips) 8-bit decode in the stack's order: every image open
@@ -20,8 +24,8 @@
  *           (what the stack does, without its conversion): the cost of
  *           streaming 90 decoders instead of one at a time.
  * It prints each leg's best wall time and its CPU time (user + system of
- * this process), and the ratios stack / decode (the read stage's target is
- * <= 1.1).  The flat model is built once before timing (a capture's tiles
+ * this process), and the ratios compact / decode and stack / decode (the
+ * read stage's target is <= 1.1).  The flat model is built once before timing (a capture's tiles
  * reuse it) and the output planes are touched once before timing (the
  * fit's strip buffers are reused from strip to strip).  Exit 0 when it ran, 1 when something failed.
  */
@@ -109,8 +113,8 @@ main (int argc, char **argv)
   fct_stack_t *st = NULL;
   fct_flat_t *flat = NULL;
   dec_t d = { .leg = { .rows = rows } };
-  float *rgb = NULL, *lum = NULL, *gain = NULL;
-  uint8_t *unsat = NULL;
+  float *rgb = NULL, *lum = NULL, *gain = NULL, *line = NULL;
+  uint8_t *unsat = NULL, *codes = NULL;
   if (fct_list_files (tile, exts, &names, &n, &err) != 0 || n == 0)
     {
       fprintf (stderr, "stack_read: %s: no JPEGs (%s)\n", tile, err.msg);
@@ -136,9 +140,12 @@ main (int argc, char **argv)
   lum = rgb ? fct_alloc_array (n, plane * sizeof (float), "luminance planes", &err) : NULL;
   unsat = lum ? fct_alloc_array (n, plane, "saturation planes", &err) : NULL;
   gain = unsat ? fct_alloc_array (n * 3, sizeof (float), "gains", &err) : NULL;
+  size_t nline = fct_stack_line_floats (st, flat, rows);
+  codes = gain ? fct_alloc_array (n * 3, plane, "code planes", &err) : NULL;
+  line = codes && nline ? fct_alloc_array (nline, sizeof (float), "flat lines", &err) : NULL;
   d.leg.paths = calloc (n, sizeof *d.leg.paths);
   d.leg.buf = calloc ((size_t) nt, sizeof *d.leg.buf);
-  if (!gain || !d.leg.paths || !d.leg.buf)
+  if (!gain || !codes || !line || !d.leg.paths || !d.leg.buf)
     goto fail;
   /* First touch before timing: the fit pays it once, for its first strip
    * (in huge pages, fit.c), not per strip; on this project's VM a fresh
@@ -146,6 +153,8 @@ main (int argc, char **argv)
   memset (rgb, 0, n * 3 * plane * sizeof (float));
   memset (lum, 0, n * plane * sizeof (float));
   memset (unsat, 0, n * plane);
+  memset (codes, 0, n * 3 * plane);
+  memset (line, 0, nline * sizeof (float));
   for (size_t k = 0; k < n * 3; k++)
     gain[k] = (float) (0.99 * 0.7 / fct_flat_mean (flat, k / 3, (int) (k % 3)));
   for (size_t k = 0; k < n; k++)
@@ -159,19 +168,31 @@ main (int argc, char **argv)
   printf ("stack_read: %s, %zu JPEGs of %dx%d, %d threads, strips of %d rows\n", tile, n, w, h, nt,
           rows);
 
-  double best[4] = { 1e30, 1e30, 1e30, 1e30 }, cpu[4] = { 1e30, 1e30, 1e30, 1e30 };
+  double best[5] = { 1e30, 1e30, 1e30, 1e30, 1e30 }, cpu[5] = { 1e30, 1e30, 1e30, 1e30, 1e30 };
   for (int rep = 0; rep < repeat; rep++)
-    for (int leg = 0; leg < 4; leg++)
+    for (int leg = 0; leg < 5; leg++)
       {
         if ((leg == 2 && !with_float) || (leg == 3 && !with_strips))
           continue;
         double t0 = fct_bench_clock (CLOCK_MONOTONIC), c0 = cpu_now ();
-        if (leg == 1)
+        if (leg == 1 || leg == 4)
           {
             if (fct_stack_open (tile, names, n, FCT_INPUT_AUTO, &st, &err) != 0)
               goto fail;
+            fct_strip_codes_t cx;
             fct_stack_dest_t dest = { .rgb = rgb, .lum = lum, .unsat = unsat, .flat = flat,
                                       .gain = gain };
+            if (leg == 4)
+              {
+                if (!fct_stack_compact (st, flat))
+                  {
+                    fprintf (stderr, "stack_read: %s: not a stack of 8-bit files of one "
+                                     "encoding (no compact form)\n", tile);
+                    goto done;
+                  }
+                dest = (fct_stack_dest_t){ .flat = flat, .gain = gain, .codes = codes,
+                                           .line = line, .compact = &cx };
+              }
             for (int y0 = 0; y0 < h; y0 += rows)
               if (fct_stack_read (st, pool, y0, h - y0 < rows ? h - y0 : rows, &dest, &err) != 0)
                 goto fail;
@@ -203,16 +224,19 @@ main (int argc, char **argv)
               goto fail;
           }
         double t = fct_bench_clock (CLOCK_MONOTONIC) - t0, c = cpu_now () - c0;
-        static const char *const what[4] = { "decode (8-bit codes)", "stack read (fit's read stage)",
-                                             "decode (float rows)", "decode (8-bit, by strips)" };
+        static const char *const what[5] = { "decode (8-bit codes)", "stack read, float form",
+                                             "decode (float rows)", "decode (8-bit, by strips)",
+                                             "stack read, compact (the fit's)" };
         printf ("  %-30s %7.2f s wall, %7.2f s CPU\n", what[leg], t, c);
         if (t < best[leg])
           best[leg] = t;
         if (c < cpu[leg])
           cpu[leg] = c;
       }
-  printf ("READ_RATIO stack/decode = %.2f wall (best of %d), %.2f CPU (target <= 1.1)\n",
-          best[1] / best[0], repeat, cpu[1] / cpu[0]);
+  printf ("READ_RATIO compact/decode = %.2f wall (best of %d), %.2f CPU (target <= 1.1)\n",
+          best[4] / best[0], repeat, cpu[4] / cpu[0]);
+  printf ("  float form / decode = %.2f wall, %.2f CPU; float form / compact = %.2f wall, %.2f CPU\n",
+          best[1] / best[0], cpu[1] / cpu[0], best[1] / best[4], cpu[1] / cpu[4]);
   if (with_float)
     printf ("  float decode / 8-bit decode = %.2f wall, %.2f CPU\n", best[2] / best[0],
             cpu[2] / cpu[0]);
@@ -235,6 +259,8 @@ done:
   free (lum);
   free (unsat);
   free (gain);
+  free (codes);
+  free (line);
   fct_stack_destroy (&st);
   fct_flat_destroy (&flat);
   fct_pool_destroy (&pool);
