@@ -100,7 +100,7 @@ make_strip (strip_t *s)
         s->gain[k * 3 + c] = 1.f + 0.002f * (float) (k + c);
         for (size_t y = 0; y < s->R; y++)
           for (size_t i = 0; i <= cells; i++)
-            s->line[((k * 3 + c) * s->R + y) * ls + i]
+            s->line[((y * K + k) * 3 + c) * ls + i]
               = (float) (1.0 + 0.08 * sin (0.3 * (double) i + k + c + 0.01 * (double) y));
       }
   s->cx = (fct_strip_codes_t){ .codes = s->codes, .lut = s->lut, .gain = s->gain,
@@ -302,8 +302,8 @@ main (int argc, char **argv)
                   {
                     row.codes = s.codes + 3 * off;
                     row.cx = &s.cx;
-                    row.line = s.line + y * s.cx.line_stride;
-                    row.line_kstride = s.R * s.cx.line_stride;
+                    row.line = s.line + y * K * 3 * s.cx.line_stride;
+                    row.line_kstride = s.cx.line_stride;
                   }
                 else
                   {

@@ -325,8 +325,8 @@ kernel_both (const fct_vec3_t *L, size_t w, size_t rows, int r, const float *rgb
             {
               row.codes = cx->codes + 3 * off;
               row.cx = cx;
-              row.line = cx->line + (size_t) r * cx->line_stride;
-              row.line_kstride = rows * cx->line_stride;
+              row.line = cx->line + (size_t) r * KC * 3 * cx->line_stride;
+              row.line_kstride = cx->line_stride;
             }
           else
             {
@@ -433,7 +433,7 @@ test_compact (fct_pool_t *pool)
                           {
                             const float g = gn ? gn[k * 3 + c] : 1.f;
                             fct_flat_gain_row (fl, flat_of[k], c, y0 + rr, g, m);
-                            const float *Ln = cx.line + ((k * 3 + c) * (size_t) r + rr) * cx.line_stride;
+                            const float *Ln = cx.line + (((size_t) rr * KC + k) * 3 + c) * cx.line_stride;
                             for (int x = 0; x < w; x++)
                               {
                                 int ci = cx.cell[x];

@@ -651,8 +651,8 @@ fit_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
         {
           row.codes = F->codes + 3 * off;
           row.cx = &F->cx;
-          row.line = F->cx.line + r * F->cx.line_stride;
-          row.line_kstride = (size_t) c->rows * F->cx.line_stride;
+          row.line = F->cx.line + r * F->K * 3 * F->cx.line_stride;
+          row.line_kstride = F->cx.line_stride;
         }
       else
         {

@@ -502,7 +502,7 @@ fct_strip_rgb (const fct_strip_t *s, size_t k, int r, size_t x0, size_t n, float
   float g[3];
   for (size_t c = 0; c < 3; c++)
     {
-      L[c] = cx->line + ((k * 3 + c) * rows + (size_t) r) * cx->line_stride;
+      L[c] = cx->line + (((size_t) r * s->lights + k) * 3 + c) * cx->line_stride;
       g[c] = cx->gain[k * 3 + c];
     }
   /* This light's codes two calls ahead (pixels x0 + 2n on, for a consumer
@@ -701,7 +701,7 @@ read_image_codes (fct_stack_t *s, size_t k, int y0, int rows, const fct_stack_de
   for (int c = 0; c < 3; c++)
     for (int r = 0; r < rows; r++)
       {
-        float *L = d->line + ((k * 3 + (size_t) c) * (size_t) rows + (size_t) r) * ls;
+        float *L = d->line + (((size_t) r * s->n + k) * 3 + (size_t) c) * ls;
         if (d->flat)
           fct_flat_line (d->flat, fk, c, y0 + r, L);
         else

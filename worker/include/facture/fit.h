@@ -34,8 +34,8 @@ typedef enum { FCT_FIT_ROBUST, FCT_FIT_LSQ } fct_fit_method_t;
  * converts the pixels it is about to use, in a block that stays in its
  * cache, instead of reading 12-17 bytes per sample back from memory (3 bytes
  * per sample here; see stack.h for the figures).  For light k, channel c,
- * strip row r, pixel x (i = cell[x], L = line + ((k * 3 + c) * rows + r) *
- * line_stride):
+ * strip row r, pixel x (i = cell[x], L = line + ((r * lights + k) * 3 + c) *
+ * line_stride: a row's lines together):
  *   code   codes[((k * rows + r) * width + x) * 3 + c]   (RGB interleaved,
  *          each image's rows contiguous: what the decoder writes)
  *   value  lut[code] * ((L[i] + (L[i + 1] - L[i]) * t[x]) * gain[k * 3 + c])
@@ -55,7 +55,7 @@ typedef struct {
   const uint8_t *codes;
   const float *lut;    /* 256 */
   const float *gain;   /* lights x 3 */
-  const float *line;   /* lights x 3 x rows lines of line_stride floats */
+  const float *line;   /* rows x lights x 3 lines of line_stride floats */
   size_t line_stride;  /* >= cells + 1 + 16 */
   int cells;
   const int32_t *cell; /* width */

@@ -137,7 +137,7 @@ void fct_ps_destroy (fct_ps_t **ps_p);
  * lights only: dirs NULL), codes is set and lum, rgb are not read: the
  * row is pixels [0, n) of one strip row, light k's codes at codes[3 * (k *
  * stride + x) + c], its channel c line at line + (k * 3 + c) * line_kstride
- * (the strip's line of this row: line_kstride = rows x line_stride), the
+ * (the strip's lines of this row: line_kstride = line_stride), the
  * table, gains, cells and t from cx; used is then an output only
  * (saturation comes from the codes).  The kernel converts the codes as the
  * strip's comment says, so both forms give the same results.

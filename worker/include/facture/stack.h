@@ -28,7 +28,7 @@
  * (fct_stack_compact), the read leaves each image's decoded codes where the
  * decoder wrote them, straight into the caller's strip (3 bytes per
  * sample), and adds only the flat-field model's lines at its cell
- * resolution (lights x 3 x rows lines of cells + 17 floats); the
+ * resolution (rows x lights x 3 lines of cells + 17 floats); the
  * conversion to linear, the multiplier, Y and the saturation flag move into
  * the consumers' block copies (normals_kernel.h pack, the RTI fit's tiles,
  * fct_strip_rgb), which compute the planar form's floats bit for bit.  Why:
