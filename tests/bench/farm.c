@@ -337,7 +337,8 @@ bench_blob (fct_h_t *h, size_t mb, int rounds)
   fct_err_t err;
   fct_err_clear (&err);
   fct_blobclient_t *bc = NULL;
-  fct_blobclient_opts_t bo = { 0, 0, 30000, 1 }; /* 1 MiB chunks, 16 MiB window */
+  /* 1 MiB chunks, 16 MiB window */
+  fct_blobclient_opts_t bo = { .timeout_ms = 30000, .first_req = 1 };
   if (fct_curve_dealer (ctx, farm_endpoint, NULL, NULL, &s, &err) != 0
       || fct_blobclient_new (s, &bo, &bc, &err) != 0)
     fct_h_fail (h, "%s", err.msg);
@@ -487,8 +488,7 @@ proc_use (pid_t pid)
   const char *p = strrchr (buf, ')'); /* the name may hold spaces */
   unsigned long flt = 0, ut = 0, st = 0;
   if (p
-      && sscanf (p + 2, "%*c %*d %*d %*d %*d %*d %*u %lu %*u %*u %*u %lu %lu", &flt, &ut, &st)
-             == 3)
+      && sscanf (p + 2, "%*c %*d %*d %*d %*d %*d %*u %lu %*u %*u %*u %lu %lu", &flt, &ut, &st) == 3)
     u = (proc_use_t){ (double)(ut + st) / (double)sysconf (_SC_CLK_TCK), flt };
   return u;
 }
@@ -612,7 +612,8 @@ bench_painting (fct_h_t *h, const char *size, const char *lights, const char *re
   if (!reuse && fct_h_run (h, "synth", sargv, 600000) != 0)
     fct_h_fail (h, "facture synth failed");
   double one = painting_run (h, cap, 1), two = painting_run (h, cap, 2);
-  printf ("(c) 8 tiles of %s x %s lights, single-threaded workers (target >= 1.8x)\n", size, lights);
+  printf ("(c) 8 tiles of %s x %s lights, single-threaded workers (target >= 1.8x)\n", size,
+          lights);
   printf ("    1 worker: %.2f s   2 workers: %.2f s   speed-up %.2fx\n", one, two, one / two);
   fflush (stdout);
 }

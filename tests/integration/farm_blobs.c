@@ -176,7 +176,8 @@ full_disk (fct_h_t *h, void *ctx, const uint8_t *sha, uint64_t size, const char 
   fprintf (stderr, "full disk: rc %d, code %s, %u connection(s), %lld ms: %s\n", rc,
            fct_code_name (err.code), connects, (long long)ms, err.msg);
   if (rc == 0 || err.code != FCT_EIO)
-    fct_h_fail (h, "download onto a full disk: expected an I/O error, got %s", fct_code_name (err.code));
+    fct_h_fail (h, "download onto a full disk: expected an I/O error, got %s",
+                fct_code_name (err.code));
   if (!strstr (err.msg, ".part"))
     fct_h_fail (h, "the full-disk error does not name the file: %s", err.msg);
   /* One connection: a local write failure is not retried as a reconnect
@@ -213,7 +214,8 @@ main (void)
   fct_err_clear (&err);
   if (fct_curve_dealer (ctx, farm_endpoint, NULL, NULL, &sock, &err) != 0)
     fct_h_fail (&h, "%s", err.msg);
-  fct_blobclient_opts_t bo = { 64u << 10, 256u << 10, 5000, 1 };
+  fct_blobclient_opts_t bo
+      = { .chunk = 64u << 10, .window = 256u << 10, .timeout_ms = 5000, .first_req = 1 };
   fct_blobclient_t *bc = NULL;
   if (fct_blobclient_new (sock, &bo, &bc, &err) != 0)
     fct_h_fail (&h, "%s", err.msg);
