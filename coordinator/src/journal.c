@@ -127,6 +127,48 @@ fct_jq (fct_journal_t *j, int slot, const char *sql, fct_err_t *err)
   return s;
 }
 
+sqlite3_stmt *
+fct_jq_text (fct_journal_t *j, const char *sql, fct_err_t *err)
+{
+  int slot = -1;
+  for (int i = 0; i < JQ_DYN_MAX; i++)
+    if (j->dyn_sql[i] && strcmp (j->dyn_sql[i], sql) == 0)
+      {
+        sqlite3_reset (j->dyn[i]);
+        sqlite3_clear_bindings (j->dyn[i]);
+        return j->dyn[i];
+      }
+    else if (!j->dyn_sql[i] && slot < 0)
+      slot = i;
+  sqlite3_stmt *s = NULL;
+  char *copy = slot >= 0 ? strdup (sql) : NULL;
+  if (sqlite3_prepare_v3 (j->db, sql, -1, copy ? SQLITE_PREPARE_PERSISTENT : 0, &s, NULL)
+      != SQLITE_OK)
+    {
+      free (copy);
+      fct_jerr (j, err, "prepare status");
+      return NULL;
+    }
+  if (copy)
+    {
+      j->dyn[slot] = s;
+      j->dyn_sql[slot] = copy;
+    }
+  return s;
+}
+
+void
+fct_jq_release (fct_journal_t *j, sqlite3_stmt *s)
+{
+  for (int i = 0; i < JQ_DYN_MAX; i++)
+    if (j->dyn[i] == s)
+      {
+        sqlite3_reset (s);
+        return;
+      }
+  sqlite3_finalize (s);
+}
+
 static int
 exec (fct_journal_t *j, const char *sql, fct_err_t *err)
 {
@@ -283,6 +325,11 @@ fct_journal_close (fct_journal_t **jp)
     fct_journal_rollback (j);
   for (int i = 0; i < JQ_MAX; i++)
     sqlite3_finalize (j->st[i]);
+  for (int i = 0; i < JQ_DYN_MAX; i++)
+    {
+      sqlite3_finalize (j->dyn[i]);
+      free (j->dyn_sql[i]);
+    }
   sqlite3_close (j->db);
   free (j);
   *jp = NULL;

@@ -9,6 +9,7 @@
 
 /* Statements are prepared once (SQLITE_PREPARE_PERSISTENT) and reused. */
 #define JQ_MAX 64
+#define JQ_DYN_MAX 48
 
 struct fct_journal
 {
@@ -18,11 +19,23 @@ struct fct_journal
   uint64_t rng;
   bool in_txn;
   sqlite3_stmt *st[JQ_MAX];
+  /* STATUS builds its SQL from the scope, so its statements are cached by
+   * their text: a `facture watch` or dashboard asks every second, and
+   * preparing the same few statements again was 60 % of a STATUS. */
+  sqlite3_stmt *dyn[JQ_DYN_MAX];
+  char *dyn_sql[JQ_DYN_MAX];
 };
 
 /* The cached statement for sql (a string literal; its index is slot),
  * reset with bindings cleared.  NULL with *err set on failure. */
 sqlite3_stmt *fct_jq (fct_journal_t *j, int slot, const char *sql, fct_err_t *err);
+/* The statement for sql (any text), reset with bindings cleared: the
+ * cached one when this text was prepared before, else prepared now and
+ * cached while there is room (JQ_DYN_MAX).  Give it back with
+ * fct_jq_release, never sqlite3_finalize.  NULL with *err set on failure. */
+sqlite3_stmt *fct_jq_text (fct_journal_t *j, const char *sql, fct_err_t *err);
+/* Resets a statement of fct_jq_text (finalizes it if it was not cached). */
+void fct_jq_release (fct_journal_t *j, sqlite3_stmt *s);
 /* Message for the last SQLite error of j. */
 int fct_jerr (fct_journal_t *j, fct_err_t *err, const char *what);
 

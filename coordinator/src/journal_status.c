@@ -34,13 +34,7 @@ col_int (fct_jw_t *w, const char *key, sqlite3_stmt *s, int col)
 static sqlite3_stmt *
 prep (fct_journal_t *j, const char *sql, fct_err_t *err)
 {
-  sqlite3_stmt *s = NULL;
-  if (sqlite3_prepare_v2 (j->db, sql, -1, &s, NULL) != SQLITE_OK)
-    {
-      fct_jerr (j, err, "prepare status");
-      return NULL;
-    }
-  return s;
+  return fct_jq_text (j, sql, err);
 }
 
 /* "jobs": {"queued": n, ...} over a WHERE clause with ?1/?2. */
@@ -67,7 +61,7 @@ counts (fct_journal_t *j, fct_jw_t *w, const char *where, const char *id, const 
         if (st && !strcmp (st, NAMES[k]))
           n[k] = sqlite3_column_int64 (s, 1);
     }
-  sqlite3_finalize (s);
+  fct_jq_release (j, s);
   if (rc != SQLITE_DONE)
     return fct_jerr (j, err, "count jobs");
   fct_jw_key (w, "jobs");
@@ -130,7 +124,7 @@ paintings (fct_journal_t *j, fct_jw_t *w, const char *where, const char *id, fct
       fct_jw_object_end (w);
     }
   bool truncated = rc == SQLITE_ROW;
-  sqlite3_finalize (s);
+  fct_jq_release (j, s);
   if (rc != SQLITE_DONE && rc != SQLITE_ROW)
     return fct_jerr (j, err, "list paintings");
   fct_jw_array_end (w);
@@ -168,7 +162,7 @@ files (fct_journal_t *j, fct_jw_t *w, const char *key, const char *job, int role
       fct_jw_string (w, hex);
       fct_jw_object_end (w);
     }
-  sqlite3_finalize (s);
+  fct_jq_release (j, s);
   fct_jw_array_end (w);
   if (rc != SQLITE_DONE)
     return fct_jerr (j, err, "list files");
@@ -223,7 +217,7 @@ job_object (fct_journal_t *j, fct_jw_t *w, sqlite3_stmt *s, int64_t now, bool de
           col_int (w, "result_attempt", r, 1);
           col_string (w, "result_worker", r, 2);
         }
-      sqlite3_finalize (r);
+      fct_jq_release (j, r);
       sqlite3_stmt *e = prep (j,
                               "SELECT t_ms, what, attempt, worker, text FROM (SELECT * FROM events "
                               "WHERE job = ?1 ORDER BY seq DESC LIMIT ?2) ORDER BY seq",
@@ -244,7 +238,7 @@ job_object (fct_journal_t *j, fct_jw_t *w, sqlite3_stmt *s, int64_t now, bool de
           col_string (w, "text", e, 4);
           fct_jw_object_end (w);
         }
-      sqlite3_finalize (e);
+      fct_jq_release (j, e);
       fct_jw_array_end (w);
     }
   fct_jw_object_end (w);
@@ -275,12 +269,12 @@ job_list (fct_journal_t *j, fct_jw_t *w, const char *where, const char *id, cons
       count++;
       if (job_object (j, w, s, now, detail, err))
         {
-          sqlite3_finalize (s);
+          fct_jq_release (j, s);
           return -1;
         }
     }
   bool truncated = rc == SQLITE_ROW;
-  sqlite3_finalize (s);
+  fct_jq_release (j, s);
   fct_jw_array_end (w);
   if (rc != SQLITE_DONE && rc != SQLITE_ROW)
     return fct_jerr (j, err, "list jobs");
@@ -367,7 +361,7 @@ fct_journal_status (fct_journal_t *j, int scope, const char *id, const char *til
         int rc = sqlite3_step (s);
         if (rc != SQLITE_ROW)
           {
-            sqlite3_finalize (s);
+            fct_jq_release (j, s);
             if (rc != SQLITE_DONE)
               return fct_jerr (j, err, "read job");
             *status = 404;
@@ -375,7 +369,7 @@ fct_journal_status (fct_journal_t *j, int scope, const char *id, const char *til
           }
         fct_jw_key (w, "job");
         rc = job_object (j, w, s, now_ms, true, err);
-        sqlite3_finalize (s);
+        fct_jq_release (j, s);
         return rc;
       }
     default:
