@@ -69,24 +69,36 @@
 #include "facture/sha256.h"
 #include "farm_common.h"
 
-/* Done count of a painting (STATUS scope painting), -1 on error. */
-static long
-painting_done (fct_hc_t *hc, const char *painting)
+/* STATUS of one scope, its body parsed into *root (caller frees); -1 when
+ * the request fails or the answer is not 200 with a JSON body. */
+static int
+status_json (fct_hc_t *hc, int scope, const char *id, fct_json_t **root)
 {
+  *root = NULL;
   fct_msg_t m, r;
   fct_msg_init (&m, FCT_CMD_STATUS);
-  m.scope = FCT_SCOPE_PAINTING;
-  snprintf (m.id, sizeof m.id, "%s", painting);
+  m.scope = (uint8_t)scope;
+  snprintf (m.id, sizeof m.id, "%s", id ? id : "");
   fct_err_t err;
   fct_err_clear (&err);
   if (fct_farmlink_request (hc->link, &m, &r, &err) != 0)
     return -1;
-  long done = -1;
+  int rc = r.status == 200 && fct_json_parse (r.json, r.json_len, NULL, "STATUS", root, &err) == 0
+               ? 0
+               : -1;
+  fct_msg_clear (&r);
+  return rc;
+}
+
+/* Done count of a painting (STATUS scope painting), -1 on error. */
+static long
+painting_done (fct_hc_t *hc, const char *painting)
+{
   fct_json_t *root = NULL;
-  if (r.status == 200 && fct_json_parse (r.json, r.json_len, NULL, "STATUS", &root, &err) == 0)
+  long done = -1;
+  if (status_json (hc, FCT_SCOPE_PAINTING, painting, &root) == 0)
     done = (long)fct_json_number (fct_json_get (fct_json_get (root, "jobs"), "done"), -1);
   fct_json_free (&root);
-  fct_msg_clear (&r);
   return done;
 }
 
@@ -94,19 +106,11 @@ painting_done (fct_hc_t *hc, const char *painting)
 static long
 workers_connected (fct_hc_t *hc)
 {
-  fct_msg_t m, r;
-  fct_msg_init (&m, FCT_CMD_STATUS);
-  m.scope = FCT_SCOPE_FARM;
-  fct_err_t err;
-  fct_err_clear (&err);
-  if (fct_farmlink_request (hc->link, &m, &r, &err) != 0)
-    return -1;
-  long n = -1;
   fct_json_t *root = NULL;
-  if (r.status == 200 && fct_json_parse (r.json, r.json_len, NULL, "STATUS", &root, &err) == 0)
+  long n = -1;
+  if (status_json (hc, FCT_SCOPE_FARM, NULL, &root) == 0)
     n = (long)fct_json_len (fct_json_get (root, "workers"));
   fct_json_free (&root);
-  fct_msg_clear (&r);
   return n;
 }
 
@@ -419,17 +423,11 @@ typedef struct
 static int
 tile_time (fct_hc_t *hc, const char *job, int64_t t0_ms, tile_time_t *t)
 {
-  fct_msg_t m, r;
-  fct_msg_init (&m, FCT_CMD_STATUS);
-  m.scope = FCT_SCOPE_JOB;
-  snprintf (m.id, sizeof m.id, "%s", job);
+  fct_json_t *root = NULL, *rep = NULL;
   fct_err_t err;
   fct_err_clear (&err);
-  if (fct_farmlink_request (hc->link, &m, &r, &err) != 0)
-    return -1;
   int rc = -1;
-  fct_json_t *root = NULL, *rep = NULL;
-  if (r.status == 200 && fct_json_parse (r.json, r.json_len, NULL, "STATUS", &root, &err) == 0)
+  if (status_json (hc, FCT_SCOPE_JOB, job, &root) == 0)
     {
       const fct_json_t *j = fct_json_get (root, "job"), *ev = fct_json_get (j, "events");
       const char *report = fct_json_string (fct_json_get (j, "report"), NULL);
@@ -460,7 +458,6 @@ tile_time (fct_hc_t *hc, const char *job, int64_t t0_ms, tile_time_t *t)
     }
   fct_json_free (&rep);
   fct_json_free (&root);
-  fct_msg_clear (&r);
   return rc;
 }
 
