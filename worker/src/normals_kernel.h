@@ -291,11 +291,14 @@ pstat_init (pstat_t *st)
  * and its lane mask (no code 255), bit for bit what stack.c would have
  * written to the strip; then as pack.  So the block is built from 3 bytes
  * per sample of the strip instead of 17.  AVX-512 with vec16 (the fit's
- * case): the 48 bytes split into R, G and B by two two-source permutes
- * each, the table values by gathers (the 1 KiB table stays in L1), the
- * lanes' cells and steps by a permute of the 16 cells from the block's
- * first one (as stack.c's row_u8_flat_v4); elsewhere, and for a partial
- * block, a loop over the lanes (lanes past nb: zero, used 0). */
+ * case): in the VBMI copy (_v4b) the table values and the flags of the
+ * 48 bytes by byte permutes (codes_vbmi.h; tabs: its tables, built per
+ * row by fit_row), in the plain AVX-512 one the bytes split into R, G and B
+ * by two two-source permutes each and the table values by gathers (the
+ * 1 KiB table stays in L1); in both the lanes' cells and steps by a
+ * permute of the 16 cells from the block's first one (as stack.c's
+ * row_u8_flat_v4).  Elsewhere, and for a partial block, a loop over the
+ * lanes (lanes past nb: zero, used 0). */
 ALWAYS_INLINE void
 pack_codes (const fct_ps_row_t *row, size_t K, size_t x0, size_t nb, const blk_t *P, pstat_t *st,
             const void *tabs)
