@@ -28,6 +28,7 @@ usage (FILE *out)
                 "  --kinds LIST        job kinds, comma-separated (default fit_tile,noop)\n"
                 "  --finish-on-term    on SIGTERM finish running jobs (default: hand them back)\n"
                 "  --max-jobs N        exit after N jobs are answered (benches)\n"
+                "  --nice N            added to the computing threads' nice value, 0..19 (default 10)\n"
                 "  --log-level L       error, warn, info (default) or debug\n");
 }
 
@@ -126,6 +127,12 @@ main (int argc, char **argv)
           if (num (a, v, 1, 1L << 30, &n))
             return 2;
           o.max_jobs = (int)n;
+        }
+      else if (strcmp (a, "--nice") == 0)
+        {
+          if (num (a, v, 0, 19, &n))
+            return 2;
+          o.nice = (int)n;
         }
       else
         {

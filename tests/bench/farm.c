@@ -9,11 +9,11 @@
  * Not a ctest test: run it by hand, on an otherwise idle machine:
  *   FCT_BIN=build/bin build/bin/bench_farm [--jobs N] [--slots S] [--mb M] [--rounds R]
  *                                          [--tile-size WxH] [--lights K] [--only a|b|c]
- *                                          [--capture DIR]
+ *                                          [--capture DIR] [--worker-nice N]
  * (--only b: the blob legs alone, R rounds of them, default 5.  --capture:
  * (c) on that capture instead of making one; it must be what
  * `facture synth DIR --tiles 4x2 --seed 5` writes, with the size and
- * lights of the other options.)
+ * lights of the other options.  --worker-nice: the workers' --nice.)
  * It prints each figure and its target; the exit status is 0 whatever the
  * figures (they depend on the machine).
  *
@@ -641,6 +641,8 @@ main (int argc, char **argv)
         lights = argv[i + 1];
       else if (!strcmp (argv[i], "--capture"))
         capture = argv[i + 1];
+      else if (!strcmp (argv[i], "--worker-nice"))
+        farm_worker_nice = argv[i + 1];
     }
   fct_h_t h;
   fct_h_init (&h, "bench-farm");

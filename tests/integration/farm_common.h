@@ -15,6 +15,9 @@
 #define FARM_HB_MS "200"
 
 static char farm_endpoint[128];
+/* NULL: workers at their default --nice; else the value farm_start_worker
+ * passes (bench_farm --worker-nice). */
+static const char *farm_worker_nice;
 
 static inline fct_proc_t *
 farm_start_coordinator (fct_h_t *h, int port, const char *extra_set)
@@ -72,6 +75,8 @@ farm_start_worker (fct_h_t *h, const char *name, const char *slots, const char *
                    (char *)threads,
                    "--heartbeat-ms",
                    FARM_HB_MS,
+                   farm_worker_nice ? "--nice" : NULL,
+                   (char *)farm_worker_nice,
                    NULL };
   return fct_h_spawn (h, name, argv);
 }

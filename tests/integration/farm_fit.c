@@ -11,10 +11,18 @@
  * import must submit nothing new (every SUBMIT 208) and upload no blob,
  * and the first must have uploaded each distinct file exactly once.
  * Then `facture run` on the same capture must give the same files again.
+ * While the workers compute, their threads are sampled from /proc: a fit
+ * must run 10 above the test's nice (the default `--nice`) while each
+ * worker's main thread, its socket loop, stays at the test's.
  * Bounded: 120 s (synth and four fits on a shared 2-core machine). */
+#include <dirent.h>
+#include <pthread.h>
+#include <stdatomic.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/resource.h>
+#include <unistd.h>
 
 #include "check.h"
 #include "facture/fs.h"
@@ -22,6 +30,67 @@
 #include "farm_common.h"
 
 static const char *TILES[4] = { "r00_c00", "r00_c01", "r01_c00", "r01_c01" };
+
+/* The nice value of thread tid of process pid (field 19 of its stat), or
+ * -100 when it cannot be read (the thread has ended). */
+static int
+thread_nice (int pid, const char *tid)
+{
+  char path[128], buf[1024];
+  snprintf (path, sizeof path, "/proc/%d/task/%s/stat", pid, tid);
+  FILE *f = fopen (path, "r");
+  if (!f)
+    return -100;
+  size_t n = fread (buf, 1, sizeof buf - 1, f);
+  fclose (f);
+  buf[n] = 0;
+  const char *p = strrchr (buf, ')');
+  int nice = -100;
+  if (!p
+      || sscanf (p + 2, "%*c %*d %*d %*d %*d %*d %*u %*u %*u %*u %*u %*u %*u %*d %*d %*d %d", &nice)
+             != 1)
+    return -100;
+  return nice;
+}
+
+typedef struct
+{
+  int pid[2];
+  atomic_int stop;
+  int max_nice, main_nice; /* the largest seen in any thread; the main threads' largest */
+} nice_watch_t;
+
+/* Samples every thread of both workers each millisecond until stop. */
+static void *
+watch_nice (void *arg)
+{
+  nice_watch_t *w = arg;
+  w->max_nice = w->main_nice = -100;
+  while (!atomic_load (&w->stop))
+    {
+      for (int i = 0; i < 2; i++)
+        {
+          char dir[64];
+          snprintf (dir, sizeof dir, "/proc/%d/task", w->pid[i]);
+          DIR *d = opendir (dir);
+          if (!d)
+            continue;
+          struct dirent *e;
+          while ((e = readdir (d)))
+            if (e->d_name[0] != '.')
+              {
+                int v = thread_nice (w->pid[i], e->d_name);
+                if (v > w->max_nice)
+                  w->max_nice = v;
+                if (atoi (e->d_name) == w->pid[i] && v > w->main_nice)
+                  w->main_nice = v;
+              }
+          closedir (d);
+        }
+      usleep (1000);
+    }
+  return NULL;
+}
 
 /* 0 when dir b holds the same products as dir a; prints what differs. */
 static int
@@ -122,8 +191,14 @@ main (void)
     fct_h_fail (&h, "facture synth failed");
 
   farm_start_coordinator (&h, fct_h_free_port (), NULL);
-  farm_start_worker (&h, "worker-1", "1", "1");
-  farm_start_worker (&h, "worker-2", "1", "1");
+  fct_proc_t *w1 = farm_start_worker (&h, "worker-1", "1", "1");
+  fct_proc_t *w2 = farm_start_worker (&h, "worker-2", "1", "1");
+  static nice_watch_t nw;
+  nw.pid[0] = (int)w1->pid;
+  nw.pid[1] = (int)w2->pid;
+  pthread_t nwt;
+  if (pthread_create (&nwt, NULL, watch_nice, &nw) != 0)
+    fct_h_fail (&h, "cannot start the thread that samples the workers' nice values");
   char *aargv[] = { (char *)fct_h_binpath (&h, "facture-capture"),
                     "import",
                     cap,
@@ -147,6 +222,14 @@ main (void)
   farm_wait_t wt = { &hc, jobs, 4, 0 };
   if (!fct_h_wait_until (farm_all_finished, &wt, 60000, 200))
     fct_h_fail (&h, "only %zu of 4 tiles finished", wt.finished);
+  atomic_store (&nw.stop, 1);
+  pthread_join (nwt, NULL);
+  /* Exact: the workers start at this test's nice, and the default --nice
+   * adds 10 (capped at 19) to their fits' threads. */
+  int base = getpriority (PRIO_PROCESS, 0), want = base + 10 > 19 ? 19 : base + 10;
+  if (nw.max_nice != want || nw.main_nice != base)
+    fct_h_fail (&h, "workers' threads: highest nice %d (want %d), main threads' %d (want %d)",
+                nw.max_nice, want, nw.main_nice, base);
   static fct_checker_t ck;
   fct_ck_init (&ck);
   farm_collect (&h, &hc, &ck, jobs, 4);

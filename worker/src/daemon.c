@@ -41,8 +41,6 @@
 #define RESEND_MS 10000
 #define SEND_RETRY_MS 20 /* after a send refused for want of a pipe */
 #define STOP_ACK_WAIT_MS 5000
-/* Stack of a job thread; fit work runs in the pool threads (facture/pool.h). */
-#define FCT_WD_JOB_STACK ((size_t)1 << 20)
 
 static const char *const OUTCOME[]
     = { "stored", "duplicate", "stale", "missing", "requeued", "held", "invalid" };
@@ -61,6 +59,7 @@ fct_daemon_opts_default (fct_daemon_opts_t *o)
   memset (o, 0, sizeof *o);
   o->endpoint = "tcp://127.0.0.1:5570";
   o->stop_fd = -1;
+  o->nice = FCT_DAEMON_NICE;
 }
 
 int

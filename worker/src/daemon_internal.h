@@ -22,6 +22,10 @@
 #include "facture/fs.h"
 #include "facture/proto.h"
 
+/* Stack of a job thread and of its fit thread; fit work runs in the pool
+ * threads (facture/pool.h). */
+#define FCT_WD_JOB_STACK ((size_t)1 << 20)
+
 typedef enum
 {
   J_RUNNING,  /* its thread computes (or uploads) */

@@ -19,10 +19,13 @@
  * the same as `facture fit` would have said on the capture.
  */
 #include <errno.h>
+#include <pthread.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/resource.h>
 #include <sys/stat.h>
+#include <sys/syscall.h>
 #include <time.h>
 #include <unistd.h>
 #include <zmq.h>
@@ -296,6 +299,62 @@ fit_options (wjob_t *j, fct_fit_opts_t *o, bool *rti, fct_err_t *err)
   return rc;
 }
 
+/* The fit in a thread of its own whose nice value is raised by `nice`
+ * first: on Linux the nice value belongs to a thread, and the threads it
+ * creates (the fit's pool, its map writer) inherit it, while the job
+ * thread that fetched the inputs and uploads the results, the socket loop
+ * and libzmq's I/O thread keep theirs.  So on a machine whose cores are
+ * all computing, a heartbeat, a transfer, a coordinator on the same
+ * machine or the lab PC's user is served before the fit. */
+typedef struct
+{
+  const char *tile_dir, *out_dir;
+  const fct_fit_opts_t *o;
+  int nice, rc;
+  fct_err_t err;
+} fit_thread_t;
+
+static void *
+fit_thread (void *arg)
+{
+  fit_thread_t *t = arg;
+  if (t->nice > 0)
+    {
+      id_t tid = (id_t)syscall (SYS_gettid);
+      errno = 0;
+      int cur = getpriority (PRIO_PROCESS, tid);
+      if (cur != -1 || errno == 0)
+        (void)setpriority (PRIO_PROCESS, tid, cur + t->nice > 19 ? 19 : cur + t->nice);
+    }
+  t->rc = fct_fit_tile (t->tile_dir, t->out_dir, t->o, &t->err);
+  return NULL;
+}
+
+/* fct_fit_tile at the worker's nice (in this thread when none is asked or
+ * no thread can be made). */
+static int
+fit_niced (wjob_t *j, const char *tile_dir, const char *out_dir, const fct_fit_opts_t *o,
+           fct_err_t *err)
+{
+  fit_thread_t t = { .tile_dir = tile_dir, .out_dir = out_dir, .o = o, .nice = j->wd->o.nice };
+  fct_err_clear (&t.err);
+  pthread_attr_t attr;
+  pthread_t th;
+  bool started = false;
+  if (t.nice > 0 && pthread_attr_init (&attr) == 0)
+    {
+      pthread_attr_setstacksize (&attr, FCT_WD_JOB_STACK);
+      started = pthread_create (&th, &attr, fit_thread, &t) == 0;
+      pthread_attr_destroy (&attr);
+    }
+  if (!started)
+    return fct_fit_tile (tile_dir, out_dir, o, err);
+  pthread_join (th, NULL);
+  if (t.rc != 0 && err)
+    *err = t.err;
+  return t.rc;
+}
+
 static int
 run_fit (wjob_t *j, const char *out_dir, fct_err_t *err)
 {
@@ -338,7 +397,7 @@ run_fit (wjob_t *j, const char *out_dir, fct_err_t *err)
         return -1;
       o.sinks[o.nsinks++] = fct_rti_fit_sink (rfit);
     }
-  int rc = fct_fit_tile (tile_dir, out_dir, &o, err);
+  int rc = fit_niced (j, tile_dir, out_dir, &o, err);
   fct_rti_fit_destroy (&rfit);
   return rc;
 }

@@ -62,9 +62,17 @@ extern "C"
     void *zmq_ctx;               /* NULL: a context of its own */
     const fct_log_t *log;        /* NULL: stderr at info */
     int max_jobs; /* stop after this many jobs answered (tests, benches); 0: no limit */
+    int nice;     /* added to the nice value of the threads that compute (0..19):
+                     the socket loop, transfers and other processes on the machine come
+                     first; default FCT_DAEMON_NICE */
   } fct_daemon_opts_t;
 
-  /* Fills the defaults (stop_fd -1). */
+/* Default of fct_daemon_opts_t.nice: a lab PC's user, the worker's own
+ * heartbeats and transfers, and a coordinator on the same machine are
+ * served before a fit. */
+#define FCT_DAEMON_NICE 10
+
+  /* Fills the defaults (stop_fd -1, nice FCT_DAEMON_NICE). */
   void fct_daemon_opts_default (fct_daemon_opts_t *opts);
 
   /* Runs the worker until stop_fd becomes readable (or max_jobs are done).
