@@ -1032,6 +1032,29 @@ write_normals (fit_t *F, fct_err_t *err)
   return 0;
 }
 
+/* The sinks' end callbacks, in order, timed into F->t_sink_end; the first
+ * failure stops them (rc, err). */
+typedef struct
+{
+  fit_t *F;
+  int rc;
+  fct_err_t err;
+} sink_end_t;
+
+static void *
+sink_end_main (void *arg)
+{
+  sink_end_t *se = arg;
+  fit_t *F = se->F;
+  fct_strip_sink_t *sinks = (fct_strip_sink_t *) F->o->sinks;
+  double te = now ();
+  for (size_t i = 0; i < F->o->nsinks && se->rc == 0; i++)
+    if (sinks[i].end && sinks[i].end (sinks[i].ctx, F->out, &se->err) != 0)
+      se->rc = -1;
+  F->t_sink_end = now () - te;
+  return NULL;
+}
+
 /* ---------- report ---------- */
 
 static void
@@ -1269,14 +1292,29 @@ fit_run (fit_t *F, fct_err_t *err)
   fct_log (F->log, FCT_LOG_INFO, "fit %s: %dx%d, %zu lights, %s, strips of %d rows, %d threads%s",
            F->tile, F->W, F->H, F->K, o->method == FCT_FIT_ROBUST ? "robust" : "lsq", F->R,
            F->threads, F->flat ? ", flat-fielded" : "");
-  if (run_strips (F, err) != 0 || (!o->no_maps && write_normals (F, err) != 0))
+  if (run_strips (F, err) != 0)
     return -1;
-  fct_strip_sink_t *sinks = (fct_strip_sink_t *) o->sinks;
-  double te = now ();
-  for (size_t i = 0; i < o->nsinks; i++)
-    if (sinks[i].end && sinks[i].end (sinks[i].ctx, F->out, err) != 0)
+  /* The sinks' end (RTI: read back, quantise and write the files, with a
+   * pool of its own) runs in a thread of its own while the normal maps are
+   * flattened and written: neither needs the other, and each waits on its
+   * own writes part of the time. */
+  sink_end_t se = { .F = F };
+  fct_err_clear (&se.err);
+  pthread_t set;
+  bool se_thread = o->nsinks > 0 && pthread_create (&set, NULL, sink_end_main, &se) == 0;
+  int wrc = !o->no_maps ? write_normals (F, err) : 0;
+  if (se_thread)
+    pthread_join (set, NULL);
+  else if (wrc == 0)
+    sink_end_main (&se);
+  if (wrc != 0)
+    return -1;
+  if (se.rc != 0)
+    {
+      if (err)
+        *err = se.err;
       return -1;
-  F->t_sink_end = now () - te;
+    }
   for (int i = 0; i < (o->no_maps ? 0 : O_COUNT); i++)
     {
       char dst[FCT_PATH_MAX];
