@@ -462,8 +462,7 @@ tile_time (fct_hc_t *hc, const char *job, int64_t t0_ms, tile_time_t *t)
 }
 
 /* CPU seconds (user + system) a running process has used so far and its
- * minor page faults, from /proc/PID/stat (fields 10, 14 and 15); cpu -1
- * when unreadable. */
+ * minor page faults (fct_h_read_stat); cpu -1 when unreadable. */
 typedef struct
 {
   double cpu;
@@ -473,21 +472,12 @@ typedef struct
 static proc_use_t
 proc_use (pid_t pid)
 {
-  proc_use_t u = { -1, 0 };
-  char path[64], buf[1024];
+  char path[64];
   snprintf (path, sizeof path, "/proc/%d/stat", (int)pid);
-  FILE *f = fopen (path, "r");
-  if (!f)
-    return u;
-  size_t n = fread (buf, 1, sizeof buf - 1, f);
-  fclose (f);
-  buf[n] = 0;
-  const char *p = strrchr (buf, ')'); /* the name may hold spaces */
-  unsigned long flt = 0, ut = 0, st = 0;
-  if (p
-      && sscanf (p + 2, "%*c %*d %*d %*d %*d %*d %*u %lu %*u %*u %*u %lu %lu", &flt, &ut, &st) == 3)
-    u = (proc_use_t){ (double)(ut + st) / (double)sysconf (_SC_CLK_TCK), flt };
-  return u;
+  fct_h_stat_t st;
+  if (fct_h_read_stat (path, &st) != 0)
+    return (proc_use_t){ -1, 0 };
+  return (proc_use_t){ st.cpu_s, st.minflt };
 }
 
 static double

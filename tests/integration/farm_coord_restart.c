@@ -34,19 +34,10 @@ static const char *jobs[N1 + N2];
 static double
 cpu_s (const fct_proc_t *p)
 {
-  char path[64], buf[1024];
+  char path[64];
   snprintf (path, sizeof path, "/proc/%d/stat", (int)p->pid);
-  FILE *f = fopen (path, "r");
-  if (!f)
-    return -1;
-  size_t n = fread (buf, 1, sizeof buf - 1, f);
-  fclose (f);
-  buf[n] = 0;
-  const char *q = strrchr (buf, ')'); /* the command name may hold spaces */
-  unsigned long ut = 0, st = 0;
-  if (!q || sscanf (q + 2, "%*c %*d %*d %*d %*d %*d %*u %*u %*u %*u %*u %lu %lu", &ut, &st) != 2)
-    return -1;
-  return (double)(ut + st) / (double)sysconf (_SC_CLK_TCK);
+  fct_h_stat_t st;
+  return fct_h_read_stat (path, &st) == 0 ? st.cpu_s : -1;
 }
 
 /* Submits the second batch from a thread while the coordinator is down. */

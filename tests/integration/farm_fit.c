@@ -31,26 +31,15 @@
 
 static const char *TILES[4] = { "r00_c00", "r00_c01", "r01_c00", "r01_c01" };
 
-/* The nice value of thread tid of process pid (field 19 of its stat), or
- * -100 when it cannot be read (the thread has ended). */
+/* The nice value of thread tid of process pid, or -100 when it cannot be
+ * read (the thread has ended). */
 static int
 thread_nice (int pid, const char *tid)
 {
-  char path[128], buf[1024];
-  snprintf (path, sizeof path, "/proc/%d/task/%s/stat", pid, tid);
-  FILE *f = fopen (path, "r");
-  if (!f)
-    return -100;
-  size_t n = fread (buf, 1, sizeof buf - 1, f);
-  fclose (f);
-  buf[n] = 0;
-  const char *p = strrchr (buf, ')');
-  int nice = -100;
-  if (!p
-      || sscanf (p + 2, "%*c %*d %*d %*d %*d %*d %*u %*u %*u %*u %*u %*u %*u %*d %*d %*d %d", &nice)
-             != 1)
-    return -100;
-  return nice;
+  char path[384];
+  snprintf (path, sizeof path, "/proc/%d/task/%.256s/stat", pid, tid);
+  fct_h_stat_t st;
+  return fct_h_read_stat (path, &st) == 0 ? st.nice : -100;
 }
 
 typedef struct

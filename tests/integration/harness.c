@@ -101,6 +101,32 @@ fct_h_have_bin (fct_h_t *h, const char *name)
 }
 
 int
+fct_h_read_stat (const char *path, fct_h_stat_t *st)
+{
+  char buf[1024];
+  FILE *f = fopen (path, "r");
+  if (!f)
+    return -1;
+  size_t n = fread (buf, 1, sizeof buf - 1, f);
+  fclose (f);
+  buf[n] = 0;
+  /* Fields 10 (minflt), 14-15 (utime, stime in clock ticks) and 19 (nice),
+   * counted after the command name, which may hold spaces. */
+  const char *p = strrchr (buf, ')');
+  unsigned long flt, ut, stime;
+  int nice;
+  if (!p
+      || sscanf (p + 2, "%*c %*d %*d %*d %*d %*d %*u %lu %*u %*u %*u %lu %lu %*d %*d %*d %d", &flt,
+                 &ut, &stime, &nice)
+             != 4)
+    return -1;
+  st->minflt = flt;
+  st->cpu_s = (double)(ut + stime) / (double)sysconf (_SC_CLK_TCK);
+  st->nice = nice;
+  return 0;
+}
+
+int
 fct_h_free_port (void)
 {
   int fd = socket (AF_INET, SOCK_STREAM, 0);

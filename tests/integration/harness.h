@@ -57,6 +57,17 @@ bool fct_h_have_bin (fct_h_t *h, const char *name);
  * read back, closed). */
 int fct_h_free_port (void);
 
+/* What /proc/PID/stat (or /proc/PID/task/TID/stat) says of a process or
+ * thread: minor page faults, CPU seconds (user + system), nice value. */
+typedef struct
+{
+  unsigned long minflt;
+  double cpu_s;
+  int nice;
+} fct_h_stat_t;
+/* 0, or -1 when the file cannot be read (the process or thread has ended). */
+int fct_h_read_stat (const char *path, fct_h_stat_t *st);
+
 /* Starts argv (argv[0] a path) as process `name` with its output in the
  * log; NULL-terminated argv.  Returns the process (borrowed from h). */
 fct_proc_t *fct_h_spawn (fct_h_t *h, const char *name, char *const argv[]);
