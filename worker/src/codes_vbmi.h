@@ -32,6 +32,24 @@
 #if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
 #include <immintrin.h>
 #define FCT_HAVE_CODES_VBMI 1
+
+/* The compact strip's 48 interleaved codes of 16 pixels (RGB), widened to
+ * 32-bit lanes in three AVX-512 registers w0, w1, w2: channel c's 16 lanes
+ * (pixel p = lane p) are permutex2var (permutex2var (w0, CODES_DEINT1[c],
+ * w1), CODES_DEINT2[c], w2) — lanes 3p + c, first from registers 0 and 1,
+ * then the rest from 2.  Shared by the read pass (stack.c) and the
+ * kernel's block copy (normals_kernel.h); load with _mm512_loadu_si512. */
+static const int32_t CODES_DEINT1[3][16] = {
+  { 0, 3, 6, 9, 12, 15, 18, 21, 24, 27, 30, 0, 0, 0, 0, 0 },
+  { 1, 4, 7, 10, 13, 16, 19, 22, 25, 28, 31, 0, 0, 0, 0, 0 },
+  { 2, 5, 8, 11, 14, 17, 20, 23, 26, 29, 0, 0, 0, 0, 0, 0 },
+};
+static const int32_t CODES_DEINT2[3][16] = {
+  { 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 17, 20, 23, 26, 29 },
+  { 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 18, 21, 24, 27, 30 },
+  { 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 16, 19, 22, 25, 28, 31 },
+};
+
 #define FCT_VBMI_TARGET "arch=x86-64-v4,avx512vbmi"
 
 typedef struct {

@@ -309,16 +309,12 @@ pack_codes (const fct_ps_row_t *row, size_t K, size_t x0, size_t nb, const blk_t
 #if B == 16 && defined(__AVX512F__)
   if (nb == B && cx->vec16)
     {
-      const __m512i p1[3] = {
-        _mm512_setr_epi32 (0, 3, 6, 9, 12, 15, 18, 21, 24, 27, 30, 0, 0, 0, 0, 0),
-        _mm512_setr_epi32 (1, 4, 7, 10, 13, 16, 19, 22, 25, 28, 31, 0, 0, 0, 0, 0),
-        _mm512_setr_epi32 (2, 5, 8, 11, 14, 17, 20, 23, 26, 29, 0, 0, 0, 0, 0, 0)
-      };
-      const __m512i p2[3] = {
-        _mm512_setr_epi32 (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 17, 20, 23, 26, 29),
-        _mm512_setr_epi32 (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 18, 21, 24, 27, 30),
-        _mm512_setr_epi32 (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 16, 19, 22, 25, 28, 31)
-      };
+      const __m512i p1[3] = { _mm512_loadu_si512 (CODES_DEINT1[0]),
+                              _mm512_loadu_si512 (CODES_DEINT1[1]),
+                              _mm512_loadu_si512 (CODES_DEINT1[2]) };
+      const __m512i p2[3] = { _mm512_loadu_si512 (CODES_DEINT2[0]),
+                              _mm512_loadu_si512 (CODES_DEINT2[1]),
+                              _mm512_loadu_si512 (CODES_DEINT2[2]) };
       const __m512i c255 = _mm512_set1_epi32 (255), ones = _mm512_set1_epi32 (-1);
       const int32_t c0 = cx->cell[x0];
       const __m512i j = _mm512_sub_epi32 (_mm512_loadu_si512 (cx->cell + x0), _mm512_set1_epi32 (c0));

@@ -380,18 +380,11 @@ flat_v4_body (const uint8_t *restrict in, size_t n16, const float *restrict lut,
               const float *g, float *restrict oR, float *restrict oG, float *restrict oB,
               float *restrict oL, uint8_t *restrict un, const bool full)
 {
-  /* Lanes 3j + c of the 48 interleaved codes (as 32-bit values in three
-   * registers): first from registers 0 and 1, then the rest from 2. */
-  const __m512i p1[3] = {
-    _mm512_setr_epi32 (0, 3, 6, 9, 12, 15, 18, 21, 24, 27, 30, 0, 0, 0, 0, 0),
-    _mm512_setr_epi32 (1, 4, 7, 10, 13, 16, 19, 22, 25, 28, 31, 0, 0, 0, 0, 0),
-    _mm512_setr_epi32 (2, 5, 8, 11, 14, 17, 20, 23, 26, 29, 0, 0, 0, 0, 0, 0)
-  };
-  const __m512i p2[3] = {
-    _mm512_setr_epi32 (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 17, 20, 23, 26, 29),
-    _mm512_setr_epi32 (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 18, 21, 24, 27, 30),
-    _mm512_setr_epi32 (0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 16, 19, 22, 25, 28, 31)
-  };
+  /* Lanes 3j + c of the 48 interleaved codes (codes_vbmi.h). */
+  const __m512i p1[3] = { _mm512_loadu_si512 (CODES_DEINT1[0]), _mm512_loadu_si512 (CODES_DEINT1[1]),
+                          _mm512_loadu_si512 (CODES_DEINT1[2]) };
+  const __m512i p2[3] = { _mm512_loadu_si512 (CODES_DEINT2[0]), _mm512_loadu_si512 (CODES_DEINT2[1]),
+                          _mm512_loadu_si512 (CODES_DEINT2[2]) };
   const __m512i c255 = _mm512_set1_epi32 (255);
   const __m512 gR = _mm512_set1_ps (g[0]), gG = _mm512_set1_ps (g[1]), gB = _mm512_set1_ps (g[2]);
   const __m512 cR = _mm512_set1_ps (0.2126f), cG = _mm512_set1_ps (0.7152f);
