@@ -31,12 +31,6 @@ col_int (fct_jw_t *w, const char *key, sqlite3_stmt *s, int col)
   fct_jw_int (w, sqlite3_column_int64 (s, col));
 }
 
-static sqlite3_stmt *
-prep (fct_journal_t *j, const char *sql, fct_err_t *err)
-{
-  return fct_jq_text (j, sql, err);
-}
-
 /* "jobs": {"queued": n, ...} over a WHERE clause with ?1/?2. */
 static int
 counts (fct_journal_t *j, fct_jw_t *w, const char *where, const char *id, const char *tile,
@@ -44,7 +38,7 @@ counts (fct_journal_t *j, fct_jw_t *w, const char *where, const char *id, const 
 {
   char sql[512];
   snprintf (sql, sizeof sql, "SELECT state, count (*) FROM jobs WHERE %s GROUP BY state", where);
-  sqlite3_stmt *s = prep (j, sql, err);
+  sqlite3_stmt *s = fct_jq_text (j, sql, err);
   if (!s)
     return -1;
   if (sqlite3_bind_parameter_count (s) >= 1)
@@ -94,7 +88,7 @@ paintings (fct_journal_t *j, fct_jw_t *w, const char *where, const char *id, fct
             " AND kind = 'fit_tile') "
             "FROM paintings p WHERE %s ORDER BY p.priority DESC, p.id LIMIT %d",
             where, FCT_JOURNAL_LIST_MAX + 1);
-  sqlite3_stmt *s = prep (j, sql, err);
+  sqlite3_stmt *s = fct_jq_text (j, sql, err);
   if (!s)
     return -1;
   if (sqlite3_bind_parameter_count (s) >= 1)
@@ -139,10 +133,10 @@ paintings (fct_journal_t *j, fct_jw_t *w, const char *where, const char *id, fct
 static int
 files (fct_journal_t *j, fct_jw_t *w, const char *key, const char *job, int role, fct_err_t *err)
 {
-  sqlite3_stmt *s = prep (j,
-                          "SELECT name, size, sha FROM files WHERE job = ?1 AND role = ?2 "
-                          "ORDER BY name",
-                          err);
+  sqlite3_stmt *s = fct_jq_text (j,
+                                 "SELECT name, size, sha FROM files WHERE job = ?1 AND role = ?2 "
+                                 "ORDER BY name",
+                                 err);
   if (!s)
     return -1;
   sqlite3_bind_text (s, 1, job, -1, SQLITE_TRANSIENT);
@@ -207,7 +201,8 @@ job_object (fct_journal_t *j, fct_jw_t *w, sqlite3_stmt *s, int64_t now, bool de
       snprintf (id, sizeof id, "%s", (const char *)sqlite3_column_text (s, 0));
       if (files (j, w, "inputs", id, 0, err) || files (j, w, "outputs", id, 1, err))
         return -1;
-      sqlite3_stmt *r = prep (j, "SELECT report, attempt, worker FROM results WHERE job = ?1", err);
+      sqlite3_stmt *r
+          = fct_jq_text (j, "SELECT report, attempt, worker FROM results WHERE job = ?1", err);
       if (!r)
         return -1;
       sqlite3_bind_text (r, 1, id, -1, SQLITE_TRANSIENT);
@@ -218,10 +213,11 @@ job_object (fct_journal_t *j, fct_jw_t *w, sqlite3_stmt *s, int64_t now, bool de
           col_string (w, "result_worker", r, 2);
         }
       fct_jq_release (j, r);
-      sqlite3_stmt *e = prep (j,
-                              "SELECT t_ms, what, attempt, worker, text FROM (SELECT * FROM events "
-                              "WHERE job = ?1 ORDER BY seq DESC LIMIT ?2) ORDER BY seq",
-                              err);
+      sqlite3_stmt *e
+          = fct_jq_text (j,
+                         "SELECT t_ms, what, attempt, worker, text FROM (SELECT * FROM events "
+                         "WHERE job = ?1 ORDER BY seq DESC LIMIT ?2) ORDER BY seq",
+                         err);
       if (!e)
         return -1;
       sqlite3_bind_text (e, 1, id, -1, SQLITE_TRANSIENT);
@@ -254,7 +250,7 @@ job_list (fct_journal_t *j, fct_jw_t *w, const char *where, const char *id, cons
             "SELECT " JOB_COLS " FROM jobs j JOIN paintings p ON p.id = j.painting WHERE %s "
             "ORDER BY j.seq LIMIT %d",
             where, FCT_JOURNAL_LIST_MAX + 1);
-  sqlite3_stmt *s = prep (j, sql, err);
+  sqlite3_stmt *s = fct_jq_text (j, sql, err);
   if (!s)
     return -1;
   if (sqlite3_bind_parameter_count (s) >= 1)
@@ -351,10 +347,10 @@ fct_journal_status (fct_journal_t *j, int scope, const char *id, const char *til
     case FCT_SCOPE_JOB:
       {
         sqlite3_stmt *s
-            = prep (j,
-                    "SELECT " JOB_COLS " FROM jobs j JOIN paintings p ON p.id = j.painting "
-                    "WHERE j.id = ?1",
-                    err);
+            = fct_jq_text (j,
+                           "SELECT " JOB_COLS " FROM jobs j JOIN paintings p ON p.id = j.painting "
+                           "WHERE j.id = ?1",
+                           err);
         if (!s)
           return -1;
         sqlite3_bind_text (s, 1, id, -1, SQLITE_TRANSIENT);
