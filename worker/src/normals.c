@@ -295,6 +295,18 @@ pick_row_fn (fct_ps_isa_t isa)
 }
 
 size_t
+fct_ps_lanes (const fct_ps_t *ps)
+{
+#ifdef HAVE_ISA_LEVELS
+  if (ps->row_fn == fit_row_v4 || ps->row_fn == fit_row_v4b)
+    return 16;
+  if (ps->row_fn == fit_row_v3)
+    return 8;
+#endif
+  return 4;
+}
+
+size_t
 fct_ps_scratch_floats (const fct_ps_t *ps)
 {
   return BLOCK_FLOATS (ps->k);

@@ -533,6 +533,8 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t nb,
     pack_codes (row, K, x0, nb, P, &pst, tabs);
   else
     pack (row, K, x0, nb, P, pp, &pst);
+  if (row->block) /* the block's consumer (normals.h), while the block is in L1 */
+    row->block (row->block_ctx, x0, nb, B, (const float *) P->rgb);
 
   /* Pass 1: least squares.  LSQ method: b = P y over every light.
    * Robust: over the unsaturated samples between the per-pixel trim_low and

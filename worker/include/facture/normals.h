@@ -150,6 +150,16 @@ typedef struct {
   const float *line;
   size_t line_kstride;
   const fct_strip_codes_t *cx;
+  /* Optional (NULL: none): a consumer of the kernel's packed blocks (the
+   * RTI fit, so that the samples are converted and read once for both).
+   * Called for every block of the row, in increasing x0 from 0 by `lanes`
+   * (the kernel's vector width: 16, 8 or 4), right after the block is
+   * packed and before its fit, with its linear RGB: light k, channel c,
+   * pixel x0 + i at rgb[(c * K + k) * lanes + i] (i < nb; lanes past nb
+   * are 0), the planar form's floats bit for bit (fct_strip_rgb's).
+   * rgb is borrowed for the call. */
+  void (*block) (void *block_ctx, size_t x0, size_t nb, size_t lanes, const float *rgb);
+  void *block_ctx;
 } fct_ps_row_t;
 
 /* Outputs for the n pixels of the row, interleaved as the map files are.
@@ -175,6 +185,10 @@ typedef struct {
 /* Floats of scratch that fct_ps_fit_row needs: 9 x 16 x lights + 16 (the
  * packed block and its 64-byte alignment), at most lights x FCT_PS_CHUNK. */
 size_t fct_ps_scratch_floats (const fct_ps_t *ps);
+
+/* The lanes of the kernel's blocks (16, 8 or 4: its vector width; the
+ * `lanes` that fct_ps_row_t.block receives). */
+size_t fct_ps_lanes (const fct_ps_t *ps);
 
 /* Fits one row.  scratch: fct_ps_scratch_floats floats owned by the calling
  * thread.  Never fails: a pixel that cannot be fitted gets the normal
