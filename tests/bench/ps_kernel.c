@@ -21,12 +21,29 @@
  * the outputs (the six products and the kept flags) of every version and
  * form are identical to the baseline's from floats (they must be).
  * Exit status 0 when it ran and the outputs agree, 1 otherwise.
+ *
+ *   ps_kernel --only base|v3|v4|v4g [--dump FILE] ...
+ * runs one version (its float form is then the reference of its codes
+ * form), prints a line `NS <version> <form> <CPU ns per sample>` per form
+ * and with --dump writes the codes form's normals (R x W x 3 floats).
+ *
+ *   ps_kernel --against OTHER [--only V] [--rounds N] ...
+ * is the side-by-side comparison of two builds of the kernel (OTHER: the
+ * ps_kernel of another build, which has --only and --dump): N rounds
+ * (default 3) alternate OTHER and this program, each a fresh process with
+ * --only V (default v4: VBMI where the CPU has it) on the same strip, and it
+ * prints each round's CPU ns per sample from codes, the best of each, RATIO
+ * = OTHER / this (above 1: this build is faster), and how far this build's
+ * normals are from OTHER's (max and mean angle, degrees).  Exit 0 when
+ * both ran and each build's versions agreed.
  */
 #include <math.h>
+#include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 #include <time.h>
+#include <unistd.h>
 
 #include "facture/color.h"
 #include "facture/fit.h"
@@ -201,11 +218,110 @@ read_floor (const strip_t *s)
   return total;
 }
 
+static const char *const ISA_ARG[] = { "", "base", "v3", "v4", "v4g" };
+
+/* One run of prog --only isa on the strip: its codes form's CPU ns per
+ * sample into *ns and its normals into dump.  Returns 0, or -1 when it
+ * failed or printed no figure. */
+static int
+run_child (const char *prog, const char *isa, size_t R, size_t W, int repeat, const char *dump,
+           double *ns)
+{
+  char cmd[4096];
+  int n = snprintf (cmd, sizeof cmd, "'%s' --only %s --rows %zu --width %zu --repeat %d --dump '%s'",
+                    prog, isa, R, W, repeat, dump);
+  if (n < 0 || (size_t) n >= sizeof cmd || strchr (prog, '\'') || strchr (dump, '\''))
+    return -1;
+  FILE *f = popen (cmd, "r");
+  if (!f)
+    return -1;
+  char line[512], want[64];
+  snprintf (want, sizeof want, "NS %s codes ", isa);
+  *ns = -1;
+  while (fgets (line, sizeof line, f))
+    if (!strncmp (line, want, strlen (want)))
+      *ns = atof (line + strlen (want));
+  int rc = pclose (f);
+  return rc == 0 && *ns > 0 ? 0 : -1;
+}
+
+/* Reads n floats of path into a. */
+static int
+read_dump (const char *path, float *a, size_t n)
+{
+  FILE *f = fopen (path, "rb");
+  if (!f)
+    return -1;
+  size_t got = fread (a, sizeof (float), n, f);
+  fclose (f);
+  return got == n ? 0 : -1;
+}
+
+/* --against: OTHER and this build alternating, rounds times. */
+static int
+against (const char *other, const char *isa, size_t R, size_t W, int repeat, int rounds)
+{
+  char self[1024];
+  ssize_t len = readlink ("/proc/self/exe", self, sizeof self - 1);
+  if (len <= 0)
+    return 1;
+  self[len] = '\0';
+  char da[256], db[256];
+  snprintf (da, sizeof da, "/tmp/ps_kernel-%d-other.bin", (int) getpid ());
+  snprintf (db, sizeof db, "/tmp/ps_kernel-%d-this.bin", (int) getpid ());
+  printf ("ps_kernel --against %s: %zu x %zu strip, version %s from codes, %d rounds of best of "
+          "%d\n", other, R, W, isa, rounds, repeat);
+  double best_o = 1e30, best_t = 1e30;
+  for (int r = 0; r < rounds; r++)
+    {
+      double o, t;
+      if (run_child (other, isa, R, W, repeat, da, &o) != 0
+          || run_child (self, isa, R, W, repeat, db, &t) != 0)
+        {
+          fprintf (stderr, "ps_kernel: a run failed (does %s have --only and --dump, and "
+                   "did each build's outputs agree?)\n", other);
+          return 1;
+        }
+      printf ("  round %d: other %.3f, this %.3f ns/sample CPU, other / this %.3f\n", r + 1, o, t,
+              o / t);
+      best_o = o < best_o ? o : best_o;
+      best_t = t < best_t ? t : best_t;
+    }
+  const size_t n = R * W * 3;
+  float *a = malloc (n * sizeof (float)), *b = malloc (n * sizeof (float));
+  if (!a || !b || read_dump (da, a, n) != 0 || read_dump (db, b, n) != 0)
+    return 1;
+  double amax = 0, asum = 0;
+  size_t differ = 0;
+  for (size_t i = 0; i < R * W; i++)
+    {
+      differ += memcmp (a + 3 * i, b + 3 * i, 3 * sizeof (float)) != 0;
+      /* The angle between the unit normals from their chord (acos of the
+       * dot product loses the small angles). */
+      double ch = 0;
+      for (int c = 0; c < 3; c++)
+        ch += ((double) a[3 * i + c] - b[3 * i + c]) * ((double) a[3 * i + c] - b[3 * i + c]);
+      double ang = 2 * asin (fmin (sqrt (ch) / 2, 1.0)) * 180 / M_PI;
+      amax = ang > amax ? ang : amax;
+      asum += ang;
+    }
+  printf ("  best: other %.3f, this %.3f ns/sample CPU: RATIO other / this = %.3f\n", best_o, best_t,
+          best_o / best_t);
+  printf ("  normals: %zu of %zu pixels differ; angle to other's max %.4f, mean %.6f deg\n", differ,
+          R * W, amax, asum / (double) (R * W));
+  remove (da);
+  remove (db);
+  free (a);
+  free (b);
+  return 0;
+}
+
 int
 main (int argc, char **argv)
 {
   strip_t s = { .R = 64, .W = 1632 };
-  int repeat = 3;
+  int repeat = 3, only = 0, rounds = 3;
+  const char *dump = NULL, *other = NULL, *only_arg = "v4";
   for (int i = 1; i < argc; i++)
     {
       if (!strcmp (argv[i], "--rows") && i + 1 < argc)
@@ -214,17 +330,39 @@ main (int argc, char **argv)
         s.W = (size_t) atol (argv[++i]);
       else if (!strcmp (argv[i], "--repeat") && i + 1 < argc)
         repeat = atoi (argv[++i]);
+      else if (!strcmp (argv[i], "--rounds") && i + 1 < argc)
+        rounds = atoi (argv[++i]);
+      else if (!strcmp (argv[i], "--dump") && i + 1 < argc)
+        dump = argv[++i];
+      else if (!strcmp (argv[i], "--against") && i + 1 < argc)
+        other = argv[++i];
+      else if (!strcmp (argv[i], "--only") && i + 1 < argc)
+        {
+          only_arg = argv[++i];
+          for (int v = FCT_PS_ISA_BASE; v <= FCT_PS_ISA_V4_GATHER; v++)
+            if (!strcmp (only_arg, ISA_ARG[v]))
+              only = v;
+          if (!only)
+            {
+              fprintf (stderr, "ps_kernel: --only base, v3, v4 or v4g\n");
+              return 1;
+            }
+        }
       else
         {
-          fprintf (stderr, "usage: ps_kernel [--rows R] [--width W] [--repeat N]\n");
+          fprintf (stderr, "usage: ps_kernel [--rows R] [--width W] [--repeat N] "
+                   "[--only base|v3|v4|v4g] [--dump FILE] [--against OTHER [--rounds N]]\n");
           return 1;
         }
     }
-  if (s.R < 1 || s.R > 256 || s.W < 1 || s.W > 8192 || repeat < 1 || repeat > 20)
+  if (s.R < 1 || s.R > 256 || s.W < 1 || s.W > 8192 || repeat < 1 || repeat > 20 || rounds < 1
+      || rounds > 20)
     {
-      fprintf (stderr, "ps_kernel: --rows 1..256, --width 1..8192, --repeat 1..20\n");
+      fprintf (stderr, "ps_kernel: --rows 1..256, --width 1..8192, --repeat 1..20, --rounds 1..20\n");
       return 1;
     }
+  if (other)
+    return against (other, only_arg, s.R, s.W, repeat, rounds);
   if (make_strip (&s) != 0)
     {
       fprintf (stderr, "ps_kernel: out of memory for the strip\n");
@@ -265,7 +403,8 @@ main (int argc, char **argv)
   uint8_t *uref = malloc (K * s.S);
   if (!uref)
     return 1;
-  for (int isa = FCT_PS_ISA_BASE; isa <= FCT_PS_ISA_V4_GATHER; isa++)
+  const int first = only ? only : FCT_PS_ISA_BASE, last = only ? only : FCT_PS_ISA_V4_GATHER;
+  for (int isa = first; isa <= last; isa++)
     {
       fct_ps_params_t p;
       fct_ps_params_default (&p);
@@ -276,6 +415,8 @@ main (int argc, char **argv)
       if (fct_ps_new (K, s.L, &p, &ps, &err) != 0)
         {
           printf ("  %-19s not available on this CPU\n", names[isa]);
+          if (only)
+            return 1;
           continue;
         }
       float *scratch = malloc (fct_ps_scratch_floats (ps) * sizeof (float));
@@ -288,8 +429,9 @@ main (int argc, char **argv)
       for (int r = 0; r < repeat; r++)
         for (int form = 0; form < 2; form++)
           {
-            /* the baseline's float run is the reference of every other */
-            const bool is_ref = isa == FCT_PS_ISA_BASE && form == 0;
+            /* the baseline's float run is the reference of every other
+             * (with --only, the version's own float run) */
+            const bool is_ref = isa == first && form == 0;
             float **o = is_ref ? ref : got;
             memcpy (s.used, s.used0, K * s.S);
             memset (st, 0, sizeof *st);
@@ -336,15 +478,28 @@ main (int argc, char **argv)
           printf ("  %-19s %-6s %6.2f ns/sample wall, %6.2f CPU; CPU / read floor %.2f", names[isa],
                   forms[form], bw[form] * 1e9 / samples, bc[form] * 1e9 / samples,
                   bc[form] / fcs[form]);
-          if (isa != FCT_PS_ISA_BASE || form)
-            printf (", baseline floats / this %.2f, outputs %s", base_c / bc[form],
-                    same[form] ? "identical" : "DIFFER");
+          if (isa != first || form)
+            {
+              if (base_c > 0)
+                printf (", baseline floats / this %.2f", base_c / bc[form]);
+              printf (", outputs %s", same[form] ? "identical" : "DIFFER");
+            }
           printf (" (failed %llu)\n", (unsigned long long) failed[form]);
           if (!same[form])
             status = 1;
         }
       printf ("  %-19s RATIO_FORM CPU floats / codes = %.3f, wall %.3f\n", names[isa], bc[0] / bc[1],
               bw[0] / bw[1]);
+      if (only)
+        {
+          printf ("NS %s floats %.4f\nNS %s codes %.4f\n", ISA_ARG[isa], bc[0] * 1e9 / samples,
+                  ISA_ARG[isa], bc[1] * 1e9 / samples);
+          FILE *f = dump ? fopen (dump, "wb") : NULL;
+          if (dump && (!f || fwrite (got[0], sizeof (float), 3 * s.S, f) != 3 * s.S))
+            status = 1;
+          if (f && fclose (f) != 0)
+            status = 1;
+        }
       free (scratch);
       free (st);
       fct_ps_destroy (&ps);
