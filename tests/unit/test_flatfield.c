@@ -216,6 +216,90 @@ test_jpeg_flats (const char *root)
   fclose (fp);
   CHECK (memcmp (magic, "FCTFLAT2", 8) == 0); /* rewritten */
 
+  /* The model file the capture agent ships: the same floats back, the
+   * reduction kept, and every damaged file refused naming it. */
+  char model[1100];
+  snprintf (model, sizeof model, "%s/cache/model.bin", root);
+  REQUIRE (fct_flat_save (red, model, &err) == 0);
+  fct_flat_t *m1 = NULL;
+  REQUIRE (fct_flat_load (model, &m1, &err) == 0);
+  compare_models (m1, red, &mx, &mean, &mm);
+  CHECK_MSG (mx == 0 && mm == 0, "model file differs: %g %g", mx, mm); /* the same floats */
+  CHECK (fct_flat_width (m1) == JW && fct_flat_height (m1) == JH && fct_flat_lights (m1) == JK);
+  /* Saved again it is the same bytes (the reduction read back, not reset). */
+  char model2[1100];
+  snprintf (model2, sizeof model2, "%s/cache/model2.bin", root);
+  REQUIRE (fct_flat_save (m1, model2, &err) == 0);
+  char *b1 = NULL, *b2 = NULL;
+  size_t l1 = 0, l2 = 0;
+  REQUIRE (fct_read_file (model, 1 << 26, &b1, &l1, &err) == 0);
+  REQUIRE (fct_read_file (model2, 1 << 26, &b2, &l2, &err) == 0);
+  CHECK (l1 == l2 && memcmp (b1, b2, l1) == 0);
+  fct_flat_destroy (&m1);
+  /* Damage: truncated, one byte too many, a grid of another tile size, a
+   * NaN cell, a black light, another magic. */
+  struct
+  {
+    const char *what;
+    size_t at, at2; /* bytes to change (0: none) */
+    uint8_t v, v2;  /* their new values */
+    long len;       /* new length (-1: keep) */
+    const char *msg;
+  } cases[] = {
+    { "truncated", 0, 0, 0, 0, (long) l1 - 5, "truncated" },
+    { "too long", 0, 0, 0, 0, (long) l1 + 1, "too long" },
+    { "grid", 24, 0, 0x7f, 0, -1, "grid" },                    /* f (i32 at 24) */
+    { "nan", l1 - 1, l1 - 2, 0x7f, 0xff, -1, "non-finite" },  /* the last cell: NaN */
+    { "magic", 7, 0, '9', 0, -1, "not a flat-field model" },
+    { "lights", 41, 0, 0xff, 0, -1, "out of range" },          /* u64 lights at 40: > 65000 */
+  };
+  for (size_t i = 0; i < sizeof cases / sizeof cases[0]; i++)
+    {
+      char bad_path[1100];
+      snprintf (bad_path, sizeof bad_path, "%s/cache/bad-%s.bin", root, cases[i].what);
+      char *b = malloc (l1 + 1);
+      REQUIRE (b);
+      memcpy (b, b1, l1);
+      b[l1] = 0;
+      if (cases[i].at)
+        b[cases[i].at] = (char) cases[i].v;
+      if (cases[i].at2)
+        b[cases[i].at2] = (char) cases[i].v2;
+      size_t len = cases[i].len >= 0 ? (size_t) cases[i].len : l1;
+      FILE *bf = fopen (bad_path, "wb");
+      REQUIRE (bf && fwrite (b, 1, len, bf) == len);
+      fclose (bf);
+      free (b);
+      fct_flat_t *mb = NULL;
+      fct_err_clear (&err);
+      CHECK_MSG (fct_flat_load (bad_path, &mb, &err) == -1 && mb == NULL, "%s taken",
+                 cases[i].what);
+      CHECK_MSG (err.code == FCT_EFORMAT && strstr (err.msg, bad_path)
+                     && strstr (err.msg, cases[i].msg),
+                 "%s: %s", cases[i].what, err.msg);
+    }
+  /* A black light: every mean of light 1 zero (means start at byte 48). */
+  {
+    char bad_path[1100];
+    snprintf (bad_path, sizeof bad_path, "%s/cache/bad-black.bin", root);
+    char *b = malloc (l1);
+    REQUIRE (b);
+    memcpy (b, b1, l1);
+    memset (b + 48, 0, 3 * sizeof (double));
+    FILE *bf = fopen (bad_path, "wb");
+    REQUIRE (bf && fwrite (b, 1, l1, bf) == l1);
+    fclose (bf);
+    free (b);
+    fct_flat_t *mb = NULL;
+    CHECK (fct_flat_load (bad_path, &mb, &err) == -1 && mb == NULL);
+    CHECK_MSG (strstr (err.msg, bad_path) && strstr (err.msg, "black"), "%s", err.msg);
+  }
+  fct_err_clear (&err);
+  fct_flat_t *none = NULL;
+  CHECK (fct_flat_load ("/nonexistent/model.bin", &none, &err) == -1 && err.code == FCT_ENOENT);
+  free (b1);
+  free (b2);
+
   /* A flat of another size is an error naming it (reduced path). */
   fct_image_t small;
   REQUIRE (fct_image_alloc (&small, 1200, 800, 3, &err) == 0);

@@ -15,7 +15,8 @@
  * thread) and fed to the builder in planar strips of 16 reduced rows.
  * Decoding and summing run one flat per pool thread.
  *
- * Cache file (native byte order, this machine's floats):
+ * Model file, the cache's and the one the capture agent ships to workers
+ * (fct_flat_save / fct_flat_load), little-endian IEEE-754:
  *   "FCTFLAT2" | u64 key | i32 width height f gw gh reduction | u64 lights |
  *   f64 means[lights*3] | f32 grid[lights*3*gw*gh]
  * The key is FNV-1a 64 over the format version ("fctflat-v2"), the tile
@@ -49,6 +50,7 @@ struct fct_flat_builder {
 
 struct fct_flat {
   int w, h, f, gw, gh;
+  int reduce;    /* the flats were read at 1/reduce (1: full size) */
   size_t k;
   double *mean;  /* k * 3 */
   float *grid;   /* k * 3 * cells: smoothed F */
@@ -318,6 +320,7 @@ flat_alloc (int w, int h, size_t k, fct_flat_t **out, fct_err_t *err)
   f->h = h;
   f->k = k;
   f->f = grid_factor (w, h);
+  f->reduce = 1;
   f->gw = (w + f->f - 1) / f->f;
   f->gh = (h + f->f - 1) / f->f;
   size_t cells = (size_t) f->gw * f->gh;
@@ -600,42 +603,111 @@ typedef struct {
   uint64_t lights;
 } cache_head_t;
 
+/* Reads a model file.  want (NULL: any model) names the key, size, light
+ * count and reduction a cache must have; a file that does not match is
+ * FCT_EINVAL (rebuild it), one that is damaged FCT_EFORMAT.  Every field is
+ * checked against what flat_alloc derives from the tile size, the length
+ * is exact and the grid finite, so a file from elsewhere (a shipped model)
+ * cannot index out of its arrays. */
 static int
-cache_load (const char *path, uint64_t key, int w, int h, size_t n, int reduce, fct_flat_t **out)
+model_read (const char *path, const cache_head_t *want, fct_flat_t **out, int *reduce,
+            fct_err_t *err)
 {
+  *out = NULL;
+#if defined(__BYTE_ORDER__) && __BYTE_ORDER__ != __ORDER_LITTLE_ENDIAN__
+  (void) want;
+  (void) reduce;
+  return fct_err_set (err, FCT_EFORMAT, "%s: flat-field model files are little-endian; this "
+                      "build cannot read them", path);
+#else
   FILE *fp = fopen (path, "rb");
   if (!fp)
-    return -1;
+    return fct_err_errno (err, errno, "%s: cannot read the flat-field model", path);
   cache_head_t hd;
   fct_flat_t *f = NULL;
-  fct_err_t e;
-  fct_err_clear (&e);
   int rc = -1;
-  if (fread (&hd, sizeof hd, 1, fp) != 1 || memcmp (hd.magic, "FCTFLAT2", 8) != 0 || hd.key != key
-      || hd.w != w || hd.h != h || hd.lights != n || hd.reduce != reduce)
-    goto done;
-  if (flat_alloc (w, h, n, &f, &e) != 0)
+  if (fread (&hd, sizeof hd, 1, fp) != 1 || memcmp (hd.magic, "FCTFLAT2", 8) != 0)
+    {
+      fct_err_set (err, FCT_EFORMAT, "%s: not a flat-field model (no FCTFLAT2 header)", path);
+      goto done;
+    }
+  if (want && (hd.key != want->key || hd.w != want->w || hd.h != want->h
+               || hd.lights != want->lights || hd.reduce != want->reduce))
+    {
+      fct_err_set (err, FCT_EINVAL, "%s: a model of other flats or another tile size", path);
+      goto done;
+    }
+  if (hd.w < 1 || hd.w > FCT_MAX_DIM || hd.h < 1 || hd.h > FCT_MAX_DIM || hd.lights < 1
+      || hd.lights > FCT_STACK_MAX_IMAGES
+      || (hd.reduce != 1 && hd.reduce != 2 && hd.reduce != 4 && hd.reduce != 8))
+    {
+      fct_err_set (err, FCT_EFORMAT, "%s: flat-field model header out of range (%dx%d, %llu "
+                   "lights, reduction %d)", path, hd.w, hd.h, (unsigned long long) hd.lights,
+                   hd.reduce);
+      goto done;
+    }
+  size_t n = (size_t) hd.lights;
+  if (flat_alloc (hd.w, hd.h, n, &f, err) != 0)
     goto done;
   if (hd.f != f->f || hd.gw != f->gw || hd.gh != f->gh)
-    goto done;
+    {
+      fct_err_set (err, FCT_EFORMAT, "%s: flat-field model grid %dx%d of %d px does not belong "
+                   "to a %dx%d tile (%dx%d of %d)", path, hd.gw, hd.gh, hd.f, hd.w, hd.h, f->gw,
+                   f->gh, f->f);
+      goto done;
+    }
   size_t cells = (size_t) f->gw * f->gh;
   if (fread (f->mean, sizeof (double), n * 3, fp) != n * 3
       || fread (f->grid, sizeof (float), n * 3 * cells, fp) != n * 3 * cells || fgetc (fp) != EOF)
-    goto done;
-  if (flat_finish_inverse (f, &e) != 0)
-    goto done;
+    {
+      fct_err_set (err, FCT_EFORMAT, "%s: flat-field model truncated or too long (%zu lights "
+                   "of %zu cells expected)", path, n, cells);
+      goto done;
+    }
+  for (size_t i = 0; i < n * 3 * cells; i++)
+    if (!isfinite (f->grid[i]))
+      {
+        fct_err_set (err, FCT_EFORMAT, "%s: flat-field model has a non-finite cell (light %zu)",
+                     path, i / (3 * cells) + 1);
+        goto done;
+      }
+  if (flat_finish_inverse (f, err) != 0)
+    {
+      fct_err_prefix (err, "%s", path);
+      goto done;
+    }
   *out = f;
   f = NULL;
+  if (reduce)
+    *reduce = hd.reduce;
   rc = 0;
 done:
   fct_flat_destroy (&f);
   fclose (fp);
   return rc;
+#endif
 }
 
 static int
-cache_save (const char *path, uint64_t key, const fct_flat_t *f, int reduce, fct_err_t *err)
+cache_load (const char *path, uint64_t key, int w, int h, size_t n, int reduce, fct_flat_t **out)
 {
+  cache_head_t want = { .key = key, .w = w, .h = h, .lights = n, .reduce = reduce };
+  fct_err_t e;
+  fct_err_clear (&e);
+  return model_read (path, &want, out, NULL, &e);
+}
+
+/* Writes the model (tmp + rename, so a reader never sees half a file). */
+static int
+model_write (const char *path, uint64_t key, const fct_flat_t *f, int reduce, fct_err_t *err)
+{
+#if defined(__BYTE_ORDER__) && __BYTE_ORDER__ != __ORDER_LITTLE_ENDIAN__
+  (void) key;
+  (void) f;
+  (void) reduce;
+  return fct_err_set (err, FCT_EFORMAT, "%s: flat-field model files are little-endian; this "
+                      "build cannot write them", path);
+#else
   /* A unique temporary name (mkstemp): jobs in threads of one worker
    * process may save the same model at the same time. */
   char tmp[FCT_PATH_MAX];
@@ -654,7 +726,7 @@ cache_save (const char *path, uint64_t key, const fct_flat_t *f, int reduce, fct
           close (fd);
           unlink (tmp);
         }
-      return fct_err_errno (err, e, "%s: cannot write the flat-field cache", tmp);
+      return fct_err_errno (err, e, "%s: cannot write the flat-field model", tmp);
     }
   cache_head_t hd;
   memset (&hd, 0, sizeof hd);
@@ -676,8 +748,25 @@ cache_save (const char *path, uint64_t key, const fct_flat_t *f, int reduce, fct
     {
       int e = errno;
       unlink (tmp);
-      return fct_err_errno (err, e, "%s: cannot write the flat-field cache", path);
+      return fct_err_errno (err, e, "%s: cannot write the flat-field model", path);
     }
+  return 0;
+#endif
+}
+
+int
+fct_flat_save (const fct_flat_t *f, const char *path, fct_err_t *err)
+{
+  return model_write (path, 0, f, f->reduce, err);
+}
+
+int
+fct_flat_load (const char *path, fct_flat_t **flat, fct_err_t *err)
+{
+  int reduce = 1;
+  if (model_read (path, NULL, flat, &reduce, err) != 0)
+    return -1;
+  (*flat)->reduce = reduce;
   return 0;
 }
 
@@ -859,12 +948,10 @@ choose_reduction (const char *dir, char *const *names, size_t n, int width, int 
 }
 
 static int
-build_with (const char *dir, char *const *names, size_t n, int width, int height,
-            fct_input_color_t input, int scale, fct_pool_t *pool, fct_flat_t **flat,
-            fct_err_t *err)
+build_reduced (const char *dir, char *const *names, size_t n, int width, int height,
+               fct_input_color_t input, int scale, fct_pool_t *pool, fct_flat_t **flat,
+               fct_err_t *err)
 {
-  if (scale == 1)
-    return build_full (dir, names, n, width, height, input, pool, flat, err);
   if (n < 1 || n > FCT_STACK_MAX_IMAGES)
     return fct_err_set (err, FCT_ERANGE, "flat-field: %zu images (1..%d)", n,
                         FCT_STACK_MAX_IMAGES);
@@ -879,6 +966,19 @@ build_with (const char *dir, char *const *names, size_t n, int width, int height
       return -1;
     }
   return fct_flat_builder_finish (&b, flat, err);
+}
+
+static int
+build_with (const char *dir, char *const *names, size_t n, int width, int height,
+            fct_input_color_t input, int scale, fct_pool_t *pool, fct_flat_t **flat,
+            fct_err_t *err)
+{
+  if (scale == 1)
+    return build_full (dir, names, n, width, height, input, pool, flat, err);
+  if (build_reduced (dir, names, n, width, height, input, scale, pool, flat, err) != 0)
+    return -1;
+  (*flat)->reduce = scale;
+  return 0;
 }
 
 int
@@ -911,6 +1011,7 @@ fct_flat_load_or_build (const char *dir, char *const *names, size_t n, int width
   key = fnv (key, &s, sizeof s);
   if (cache_path && cache_load (cache_path, key, width, height, n, s, flat) == 0)
     {
+      (*flat)->reduce = s;
       *from_cache = true;
       return 0;
     }
@@ -921,7 +1022,7 @@ fct_flat_load_or_build (const char *dir, char *const *names, size_t n, int width
     {
       fct_err_t ce;
       fct_err_clear (&ce);
-      if (cache_save (cache_path, key, *flat, s, &ce) != 0)
+      if (model_write (cache_path, key, *flat, s, &ce) != 0)
         fct_log (log, FCT_LOG_WARN, "flat-field cache not written (%s); the next tile decodes the flats again", ce.msg);
     }
   return 0;

@@ -107,6 +107,17 @@ int fct_flat_build (const char *dir, char *const *names, size_t n, int width, in
                     fct_input_color_t input, int reduce, fct_pool_t *pool, fct_flat_t **flat,
                     int *used, fct_err_t *err);
 
+/* Writes the model to path (the cache's file format, flatfield.c; tmp +
+ * rename).  The capture agent builds a capture's model once and ships this
+ * file to the workers instead of the flats (docs/farm.md). */
+int fct_flat_save (const fct_flat_t *flat, const char *path, fct_err_t *err);
+
+/* Reads a model written by fct_flat_save (or a cache file) of any tile
+ * size.  Every field is checked (sizes, the grid against the tile size,
+ * the exact length, finite cells, every light lit); errors name the file.
+ * Caller owns *flat; free with fct_flat_destroy. */
+int fct_flat_load (const char *path, fct_flat_t **flat, fct_err_t *err);
+
 void fct_flat_destroy (fct_flat_t **flat_p);
 
 size_t fct_flat_lights (const fct_flat_t *f);
