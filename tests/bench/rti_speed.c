@@ -1,6 +1,6 @@
 /* rti_speed.c: what the RTI products cost, two ways side by side in one run.
  *
- *   rti_speed --capture CAP [--baseline FACTURE] [--reps N] [--threads N] [--keep]
+ *   rti_speed --capture CAP [--baseline FACTURE] [--reps N] [--threads N] [--no-web] [--keep]
  *
  * Runs `facture rti CAP/tiles/r00_c00` (HSH3 .rti, PTM-LRGB .ptm, both web
  * RTIs) alternately with two configurations, N times each (default 2):
@@ -19,8 +19,12 @@
  * (count of differing bytes, largest difference; FMA rounding may move a
  * value across a code boundary, so a few one-code differences are
  * expected, never more than one code) and the web RTIs' info.json.
- * Whole-run wall times are printed too, but an older `facture rti` also
- * fitted and wrote the maps, so only the sink's seconds compare.
+ * Whole-run wall and CPU seconds (wait4) are printed too, and RATIO_RUN:
+ * since `facture rti` writes no maps, both builds do the same normal fit,
+ * and the whole runs compare the RTI work wherever it runs (since the
+ * accumulation reads the normal fit's blocks, inside the fit's tasks,
+ * where the sink's own seconds are the hook's time stamps).  --no-web:
+ * without the web RTIs (what issue 3's RTI_ADDS measures).
  * Exit status 0 when it ran and the files agree within one code, 1 otherwise.
  *
  *   rti_speed --io MB [--dir DIR]
@@ -139,9 +143,10 @@ io_bench (long mb, const char *dir)
   return 0;
 }
 
-/* Runs argv (with FCT_RTI_KERNEL=generic when generic), waits; wall time. */
+/* Runs argv (with FCT_RTI_KERNEL=generic when generic), waits; wall time,
+ * and *cpu the child's user + system CPU seconds (wait4). */
 static int
-run (char *const argv[], bool generic, double *secs)
+run (char *const argv[], bool generic, double *secs, double *cpu)
 {
   double t0 = fct_bench_clock (CLOCK_MONOTONIC);
   pid_t pid = fork ();
@@ -158,13 +163,17 @@ run (char *const argv[], bool generic, double *secs)
       _exit (127);
     }
   int st = 0;
-  if (waitpid (pid, &st, 0) < 0)
+  struct rusage ru;
+  memset (&ru, 0, sizeof ru);
+  if (wait4 (pid, &st, 0, &ru) < 0)
     return -1;
   *secs = fct_bench_clock (CLOCK_MONOTONIC) - t0;
+  *cpu = (double)ru.ru_utime.tv_sec + ru.ru_utime.tv_usec * 1e-6 + (double)ru.ru_stime.tv_sec
+         + ru.ru_stime.tv_usec * 1e-6;
   return WIFEXITED (st) ? WEXITSTATUS (st) : -1;
 }
 
-static const char *const STAGES[] = { "fit", "temp_write", "temp_read", "quantise",
+static const char *const STAGES[] = { "fit", "blocks", "temp_write", "temp_read", "quantise",
                                       "rti_ptm_files", "web", "close", NULL };
 
 /* The sink's seconds from dir/report.json; prints the stages it has;
@@ -270,7 +279,7 @@ main (int argc, char **argv)
   const char *cap = NULL, *baseline = NULL, *iodir = NULL;
   long io_mb = 0;
   int reps = 2, threads = 0;
-  bool keep = false;
+  bool keep = false, no_web = false;
   for (int i = 1; i < argc; i++)
     {
       if (!strcmp (argv[i], "--capture") && i + 1 < argc)
@@ -283,6 +292,8 @@ main (int argc, char **argv)
         threads = atoi (argv[++i]);
       else if (!strcmp (argv[i], "--keep"))
         keep = true;
+      else if (!strcmp (argv[i], "--no-web"))
+        no_web = true;
       else if (!strcmp (argv[i], "--io") && i + 1 < argc)
         io_mb = atol (argv[++i]);
       else if (!strcmp (argv[i], "--dir") && i + 1 < argc)
@@ -290,7 +301,7 @@ main (int argc, char **argv)
       else
         {
           fprintf (stderr, "usage: rti_speed --capture CAP [--baseline FACTURE] [--reps N] "
-                           "[--threads N] [--keep]\n       rti_speed --io MB [--dir DIR]\n");
+                           "[--threads N] [--no-web] [--keep]\n       rti_speed --io MB [--dir DIR]\n");
           return 2;
         }
     }
@@ -321,26 +332,29 @@ main (int argc, char **argv)
   snprintf (db, sizeof db, "%s/b", dir);
   snprintf (th, sizeof th, "%d", threads);
   char *argv_a[] = { (char *)(baseline ? baseline : facture), "rti", tile, "--out", da,
-                     "--threads", th, "--log", "warn", NULL };
-  char *argv_b[] = { facture, "rti", tile, "--out", db, "--threads", th, "--log", "warn", NULL };
+                     "--threads", th, "--log", "warn", no_web ? "--no-web" : NULL, NULL };
+  char *argv_b[] = { facture, "rti", tile, "--out", db, "--threads", th, "--log", "warn",
+                     no_web ? "--no-web" : NULL, NULL };
   setvbuf (stdout, NULL, _IOLBF, 0);
   printf ("rti_speed: %s, A = %s, B = %s, %d runs each, alternating\n", tile,
           baseline ? baseline : "this build, FCT_RTI_KERNEL=generic", facture, reps);
   double sa[MAX_REPS], sb[MAX_REPS], wa[MAX_REPS], wb[MAX_REPS], ca[MAX_REPS], cb[MAX_REPS];
+  double ua[MAX_REPS], ub[MAX_REPS];
   int status = 1;
   for (int r = 0; r < reps; r++)
     {
-      if (run (argv_a, baseline == NULL, &wa[r]) != 0 || (sa[r] = sink_seconds (da, "A", &ca[r])) < 0)
+      if (run (argv_a, baseline == NULL, &wa[r], &ua[r]) != 0 || (sa[r] = sink_seconds (da, "A", &ca[r])) < 0)
         {
           fprintf (stderr, "rti_speed: run A failed\n");
           goto done;
         }
-      if (run (argv_b, false, &wb[r]) != 0 || (sb[r] = sink_seconds (db, "B", &cb[r])) < 0)
+      if (run (argv_b, false, &wb[r], &ub[r]) != 0 || (sb[r] = sink_seconds (db, "B", &cb[r])) < 0)
         {
           fprintf (stderr, "rti_speed: run B failed\n");
           goto done;
         }
-      printf ("  run %d: A %.2f s wall, B %.2f s wall\n", r + 1, wa[r], wb[r]);
+      printf ("  run %d: A %.2f s wall / %.2f CPU-s, B %.2f s wall / %.2f CPU-s\n", r + 1, wa[r],
+              ua[r], wb[r], ub[r]);
     }
   double ma = median (sa, reps), mb = median (sb, reps);
   printf ("  median sink seconds: A %.2f, B %.2f; whole runs A %.2f, B %.2f s wall\n", ma, mb,
@@ -353,11 +367,25 @@ main (int argc, char **argv)
       printf ("RATIO_CPU rti sink A/B = %.2f (CPU seconds of the sink's threads: %.2f, %.2f)\n",
               xb > 0 ? xa / xb : 0, xa, xb);
     }
+  /* Whole runs: `facture rti` of both builds does the same normal fit
+   * (no maps) beside the RTI work, so the difference of whole runs is what
+   * the RTI work costs in each, also where one does it inside the normal
+   * fit's tasks (the kernel's blocks), which the sink's own seconds
+   * cannot show side by side. */
+  {
+    double xa = median (ua, reps), xb = median (ub, reps);
+    double ya = median (wa, reps), yb = median (wb, reps);
+    printf ("RATIO_RUN facture rti A/B = %.2f wall (%.2f, %.2f s), %.2f CPU (%.2f, %.2f CPU-s)\n",
+            yb > 0 ? ya / yb : 0, ya, yb, xb > 0 ? xa / xb : 0, xa, xb);
+  }
   int bad = 0;
   bad |= compare (da, db, "tile.rti");
   bad |= compare (da, db, "tile.ptm");
-  bad |= compare (da, db, "web-hsh/info.json");
-  bad |= compare (da, db, "web-ptm/info.json");
+  if (!no_web)
+    {
+      bad |= compare (da, db, "web-hsh/info.json");
+      bad |= compare (da, db, "web-ptm/info.json");
+    }
   printf ("FILES %s\n", bad ? "DIFFER by more than one code" : "agree within one code");
   status = bad ? 1 : 0;
 done:

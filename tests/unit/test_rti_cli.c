@@ -437,6 +437,44 @@ rti_only (const char *tile)
                  "%s: %s and avx2 accumulations differ in %zu of %zu bytes (by up to %d)",
                  files[i], kd, nd, len, worst);
     }
+  /* The accumulation from the normal fit's packed blocks (the default
+   * where the kernel's blocks are 16 pixels wide: AVX-512) against the
+   * strip path (FCT_RTI_BLOCKS=0): the same floats, the same per-lane
+   * multiply-adds, so the same bytes (no tolerance); the report says how
+   * many strips came from blocks (all of them, or none on a CPU whose
+   * kernel has narrower blocks: then both runs took the strip path). */
+  char sp[700];
+  snprintf (sp, sizeof sp, "%s/only-strips", tmp);
+  rc = run (msg, sizeof msg, "FCT_RTI_BLOCKS=0 %s rti %s --out %s", bin, tile, sp);
+  CHECK_MSG (rc == 0, "FCT_RTI_BLOCKS=0 facture rti: %s", msg);
+  if (rc != 0)
+    return;
+  double nblk[2] = { -1, -1 };
+  const char *bd[2] = { a, sp };
+  for (int d = 0; d < 2; d++)
+    {
+      snprintf (pa, sizeof pa, "%s/report.json", bd[d]);
+      REQUIRE (fct_json_read_file (pa, &rep, &err) == 0);
+      nblk[d] = fct_json_number (
+          fct_json_get (fct_json_get (rep, "rti"), "strips_from_blocks"), -1);
+      fct_json_free (&rep);
+    }
+  printf ("RTI strips from the kernel's blocks: default %g, FCT_RTI_BLOCKS=0 %g\n", nblk[0],
+          nblk[1]);
+  CHECK_MSG (nblk[1] == 0, "FCT_RTI_BLOCKS=0: %g strips from blocks", nblk[1]);
+  CHECK_MSG (nblk[0] >= 0, "report.json has no rti.strips_from_blocks");
+  if (!strcmp (kd, "avx512"))
+    CHECK_MSG (nblk[0] > 0, "AVX-512 CPU: no strip was fitted from the kernel's blocks");
+  for (int i = 0; i < 2; i++)
+    {
+      size_t nd, len;
+      int worst;
+      snprintf (pa, sizeof pa, "%s/%s", a, files[i]);
+      snprintf (pb, sizeof pb, "%s/%s", sp, files[i]);
+      CHECK_MSG (bytes_compare (pa, pb, &nd, &worst, &len) && nd == 0,
+                 "%s: blocks and strips differ in %zu of %zu bytes (by up to %d)", files[i], nd,
+                 len, worst);
+    }
 }
 
 static void

@@ -15,6 +15,8 @@
  *  - the shadow/highlight mask helps when samples are corrupted;
  *  - per-pixel light directions equal to the far ones give the same files;
  *  - leave-one-out PSNR equals a brute-force refit done here;
+ *  - fitted from the normal fit's blocks (fit.h block hook), the same
+ *    bytes as from the strips;
  *  - misuse and bad parameters are refused with a message.
  */
 #include <math.h>
@@ -134,9 +136,17 @@ check_same_outputs (fct_rti_t a[2], fct_rti_t b[2], const char *what)
 {
   for (int f = 0; f < 2; f++)
     {
-      size_t n = (size_t)W * H * (size_t)a[f].nplanes, nd = 0;
+      CHECK_MSG (a[f].width == b[f].width && a[f].height == b[f].height
+                     && a[f].nplanes == b[f].nplanes,
+                 "%s: %s: %dx%d x %d against %dx%d x %d", f ? "tile.ptm" : "tile.rti", what,
+                 a[f].width, a[f].height, a[f].nplanes, b[f].width, b[f].height, b[f].nplanes);
+      size_t n = (size_t)a[f].width * (size_t)a[f].height * (size_t)a[f].nplanes, nd = 0;
+      if (a[f].width != b[f].width || a[f].height != b[f].height || a[f].nplanes != b[f].nplanes)
+        n = 0, nd = 1;
       for (size_t i = 0; i < n; i++)
         nd += a[f].data[i] != b[f].data[i];
+      for (int p = 0; p < a[f].nplanes && n > 0; p++) /* the headers' ranges too */
+        nd += a[f].scale[p] != b[f].scale[p] || a[f].bias[p] != b[f].bias[p];
       CHECK_MSG (nd == 0, "%s: %s: %zu of %zu bytes differ", f ? "tile.ptm" : "tile.rti", what, nd,
                  n);
       fct_rti_free (&a[f]), fct_rti_free (&b[f]);
@@ -733,6 +743,146 @@ test_eval (const float *stack, fct_pool_t *pool)
   fct_rti_fit_destroy (&fit);
 }
 
+/* The kernel's blocks (fit.h blocks_begin / block), driven as fit.c
+ * drives them: before each strip, blocks_begin; then every row's blocks of
+ * 16 pixels ([c][k][16] floats, lanes past the width zero) from the pool's
+ * threads, a row's blocks in order from one thread; then strip().  The
+ * files must be those of the strip path, byte for byte (the same floats
+ * through per-lane accumulations), at a width of 64 (whole tiles) and of
+ * 57 (a last block of 9 pixels, a narrow tile); the report counts the
+ * strips fitted from blocks.  blocks_begin declines (0) what the block
+ * path does not do: other lane counts, the mask, the leave-one-out. */
+typedef struct
+{
+  const fct_strip_sink_t *s;
+  const float *rgb;
+  int w, rows;
+} blk_job_t;
+
+static int
+blk_task (void *ctx, size_t begin, size_t end, int thread, fct_err_t *err)
+{
+  const blk_job_t *j = ctx;
+  float blk[3 * K * 16];
+  for (size_t r = begin; r < end; r++)
+    for (int x0 = 0; x0 < j->w; x0 += 16)
+      {
+        int nb = j->w - x0 < 16 ? j->w - x0 : 16;
+        for (int c = 0; c < 3; c++)
+          for (int k = 0; k < K; k++)
+            for (int i = 0; i < 16; i++)
+              blk[((size_t)c * K + (size_t)k) * 16 + (size_t)i]
+                  = i < nb ? j->rgb[(((size_t)k * 3 + (size_t)c) * (size_t)j->rows + r) * (size_t)j->w
+                                    + (size_t)(x0 + i)]
+                           : 0.0f;
+        j->s->block (j->s->ctx, thread, (int)r, (size_t)x0, (size_t)nb, 16, blk);
+      }
+  (void)err;
+  return 0;
+}
+
+/* The sink over columns [0, w) of the stack, strips of `strip` rows, from
+ * blocks or from the strips. */
+static int
+run_sink_w (fct_rti_fit_t *fit, const float *stack, int w, int strip, bool blocks, fct_pool_t *pool,
+            const char *out, fct_err_t *err)
+{
+  fct_strip_sink_t s = fct_rti_fit_sink (fit);
+  if (s.begin (s.ctx, w, H, K, lights, err) < 0)
+    return -1;
+  float *rgb = malloc (sizeof (float) * K * 3 * (size_t)strip * (size_t)w);
+  REQUIRE (rgb);
+  int rc = 0;
+  for (int y0 = 0; y0 < H && rc == 0; y0 += strip)
+    {
+      int rows = H - y0 < strip ? H - y0 : strip;
+      for (size_t k = 0; k < (size_t)K * 3; k++)
+        for (int r = 0; r < rows; r++)
+          memcpy (rgb + (k * (size_t)rows + (size_t)r) * (size_t)w,
+                  stack + (k * H + (size_t)(y0 + r)) * W, (size_t)w * sizeof (float));
+      fct_strip_t st = { w, H, y0, rows, K, rgb, lights, NULL, NULL, NULL };
+      if (blocks)
+        {
+          int take = s.blocks_begin (s.ctx, &st, fct_pool_threads (pool), 16, err);
+          CHECK_MSG (take == 1, "blocks_begin of rows %d..%d returned %d (%s)", y0, y0 + rows, take,
+                     err->msg);
+          if (take < 0)
+            {
+              rc = -1;
+              break;
+            }
+          blk_job_t j = { &s, rgb, w, rows };
+          if (take == 1)
+            rc = fct_pool_for (pool, (size_t)rows, 1, blk_task, &j, err);
+        }
+      if (rc == 0)
+        rc = s.strip (s.ctx, &st, pool, err);
+    }
+  if (rc == 0)
+    rc = s.end (s.ctx, out, err);
+  free (rgb);
+  return rc;
+}
+
+static void
+test_blocks (const float *stack, fct_pool_t *pool)
+{
+  fct_err_t err;
+  fct_err_clear (&err);
+  const int widths[2] = { 64, 57 };
+  for (int wi = 0; wi < 2; wi++)
+    {
+      fct_rti_t got[2][2];
+      int from_blocks[2] = { -1, -1 };
+      for (int m = 0; m < 2; m++)
+        {
+          char out[512];
+          snprintf (out, sizeof out, "%s/blocks%d_%d", tmpdir, widths[wi], m);
+          fct_rti_fit_opts_t o;
+          fct_rti_fit_opts_default (&o);
+          o.web = false;
+          o.ptm_rgb = wi == 1; /* the third output: PTM-RGB beside LRGB */
+          fct_rti_fit_t *fit;
+          REQUIRE (fct_rti_fit_new (&o, &fit, &err) == 0);
+          int rc = run_sink_w (fit, stack, widths[wi], 20, m == 1, pool, out, &err);
+          CHECK_MSG (rc == 0, "RTI fit from %s, width %d: %s", m ? "blocks" : "strips",
+                     widths[wi], err.msg);
+          fct_json_t *root = NULL;
+          report_json (fit, &root);
+          from_blocks[m] = (int)fct_json_number (
+              fct_json_get (fct_json_get (root, "rti"), "strips_from_blocks"), -1);
+          fct_json_free (&root);
+          fct_rti_fit_destroy (&fit);
+          REQUIRE (rc == 0);
+          read_outputs (out, got[m]);
+        }
+      /* H = 48 in strips of 20: 3 strips */
+      CHECK_MSG (from_blocks[0] == 0 && from_blocks[1] == 3,
+                 "strips_from_blocks: %d without blocks, %d with (expected 0 and 3)",
+                 from_blocks[0], from_blocks[1]);
+      char what[64];
+      snprintf (what, sizeof what, "blocks vs strips, width %d", widths[wi]);
+      check_same_outputs (got[0], got[1], what);
+    }
+  /* what the block path declines */
+  for (int m = 0; m < 3; m++)
+    {
+      fct_rti_fit_opts_t o;
+      fct_rti_fit_opts_default (&o);
+      o.use_mask = m == 1;
+      o.eval_lights = m == 2 ? 4 : 0;
+      fct_rti_fit_t *fit;
+      REQUIRE (fct_rti_fit_new (&o, &fit, &err) == 0);
+      fct_strip_sink_t s = fct_rti_fit_sink (fit);
+      REQUIRE (s.begin (s.ctx, W, H, K, lights, &err) == 0);
+      fct_strip_t st = { W, H, 0, 16, K, stack, lights, NULL, NULL, NULL };
+      int take = s.blocks_begin (s.ctx, &st, 2, m == 0 ? 8 : 16, &err);
+      CHECK_MSG (take == 0, "blocks_begin took the blocks (%d) with %s", take,
+                 m == 0 ? "8 lanes" : m == 1 ? "the mask" : "the leave-one-out");
+      fct_rti_fit_destroy (&fit);
+    }
+}
+
 static void
 test_misuse (const float *stack)
 {
@@ -782,6 +932,7 @@ main (void)
   test_per_pixel (stack, pool);
   test_many_threads (stack, pool);
   test_temp_kinds (stack, pool);
+  test_blocks (stack, pool);
   test_eval (stack, pool);
   test_misuse (stack);
   fct_pool_destroy (&pool);

@@ -128,6 +128,9 @@ typedef struct {
   fct_image_writer_t *wr[O_COUNT];
   struct wthread *wt;     /* the writer thread of the streamed maps */
   bool sinks_begun;
+  size_t blk_sink[FCT_FIT_MAX_SINKS]; /* the sinks that take this strip's blocks (fit.h) */
+  size_t nblk;
+  size_t lanes;                       /* the kernel's block width (fct_ps_lanes) */
   double t_flat, t_read, t_fit, t_sink, t_write, t_flatten, t_total;
   double t_sink_begin, t_sink_end; /* the sinks' begin and end callbacks (RTI: set-up; solve, quantise, write) */
   double t_write_bg;      /* the writer thread's busy seconds */
@@ -637,6 +640,24 @@ dirs_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
   return 0;
 }
 
+/* The kernel's blocks of one row to the sinks that take them (fit.h). */
+typedef struct {
+  fit_t *F;
+  int thread, r;
+} blk_ctx_t;
+
+static void
+block_cb (void *vctx, size_t x0, size_t nb, size_t lanes, const float *rgb)
+{
+  const blk_ctx_t *b = vctx;
+  const fct_strip_sink_t *sinks = b->F->o->sinks;
+  for (size_t i = 0; i < b->F->nblk; i++)
+    {
+      const fct_strip_sink_t *s = &sinks[b->F->blk_sink[i]];
+      s->block (s->ctx, b->thread, b->r, x0, nb, lanes, rgb);
+    }
+}
+
 static int
 fit_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
 {
@@ -646,7 +667,9 @@ fit_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
   for (size_t r = begin; r < end; r++)
     {
       size_t off = r * W;
-      fct_ps_row_t row = { .n = W, .stride = plane, .used = F->used + off };
+      blk_ctx_t bc = { F, thread, (int) r };
+      fct_ps_row_t row = { .n = W, .stride = plane, .used = F->used + off,
+                           .block = F->nblk ? block_cb : NULL, .block_ctx = &bc };
       if (F->compact)
         {
           row.codes = F->codes + 3 * off;
@@ -950,14 +973,29 @@ run_strips (fit_t *F, fct_err_t *err)
       if (fct_stack_read (F->stack, F->pool, y0, rows, &d, err) != 0)
         return -1;
       double t1 = now ();
-      if (fct_pool_for (F->pool, (size_t) rows, 1, fit_task, &c, err) != 0)
+      fct_strip_t st = { .width = F->W, .height = F->H, .y0 = y0, .rows = rows, .lights = F->K,
+                         .rgb = F->rgb, .far_dirs = F->far, .dirs = F->dirs, .used = F->used,
+                         .codes = F->compact ? &F->cx : NULL };
+      /* the sinks that take the kernel's blocks of this strip (their work
+       * then runs inside the fit's tasks, and counts in its time) */
+      F->nblk = 0;
+      for (size_t i = 0; i < F->o->nsinks; i++)
+        if (sinks[i].blocks_begin && sinks[i].block)
+          {
+            int take = sinks[i].blocks_begin (sinks[i].ctx, &st, fct_pool_threads (F->pool),
+                                              F->lanes, err);
+            if (take < 0)
+              return -1;
+            if (take)
+              F->blk_sink[F->nblk++] = i;
+          }
+      int frc = fct_pool_for (F->pool, (size_t) rows, 1, fit_task, &c, err);
+      F->nblk = 0;
+      if (frc != 0)
         return -1;
       memcpy (F->normal_map + (size_t) y0 * F->W * 3, F->s_norm,
               (size_t) rows * F->W * 3 * sizeof (float));
       double t2 = now ();
-      fct_strip_t st = { .width = F->W, .height = F->H, .y0 = y0, .rows = rows, .lights = F->K,
-                         .rgb = F->rgb, .far_dirs = F->far, .dirs = F->dirs, .used = F->used,
-                         .codes = F->compact ? &F->cx : NULL };
       for (size_t i = 0; i < F->o->nsinks; i++)
         if (sinks[i].strip && sinks[i].strip (sinks[i].ctx, &st, F->pool, err) != 0)
           return -1;
@@ -1287,6 +1325,7 @@ fit_run (fit_t *F, fct_err_t *err)
         err->code = FCT_EFORMAT; /* the LP file's content, not a usage error */
       return -1;
     }
+  F->lanes = fct_ps_lanes (F->ps);
   if (setup_buffers (F, err) != 0 || (!o->no_maps && open_writers (F, err) != 0))
     return -1;
   fct_log (F->log, FCT_LOG_INFO, "fit %s: %dx%d, %zu lights, %s, strips of %d rows, %d threads%s",

@@ -323,6 +323,10 @@ sink_begin (void *ctx, int width, int height, size_t lights, const fct_vec3_t *f
   double t0 = fct_rti_now ();
   free_run (f);
   f->rows_done = 0;
+  const char *be = getenv ("FCT_RTI_BLOCKS");
+  f->blocks_off = be && (!strcmp (be, "0") || !strcmp (be, "off"));
+  f->blk_active = false, f->blk_strips = 0, f->t_blocks = 0;
+  f->tick0 = fct_rti_ticks (), f->tick0_s = fct_rti_now ();
   if (width < 1 || height < 1 || (size_t)width * (size_t)height > FCT_RTI_MAX_PIXELS)
     return fct_err_set (err, FCT_ERANGE, "RTI fit: tile of %dx%d pixels is outside the limits",
                         width, height);
@@ -970,16 +974,99 @@ block_fn (void *ctx, size_t begin, size_t end, int thread, fct_err_t *err)
 }
 
 static int
-sink_strip (void *ctx, const fct_strip_t *s, fct_pool_t *pool, fct_err_t *err)
+check_strip (const fct_rti_fit_t *f, const fct_strip_t *s, fct_err_t *err)
 {
-  fct_rti_fit_t *f = ctx;
-  double t0 = fct_rti_now ();
   if (s->width != f->W || s->height != f->H || s->lights != f->K || s->y0 != f->rows_done
       || s->rows < 1 || s->y0 + s->rows > f->H)
     return fct_err_set (err, FCT_EINTERNAL,
                         "RTI fit: strip rows %d..%d of %dx%d out of order "
                         "(expected row %d of %dx%d)",
                         s->y0, s->y0 + s->rows, s->width, s->height, f->rows_done, f->W, f->H);
+  return 0;
+}
+
+/* --- the kernel's blocks (fit.h: blocks_begin, block) ---
+ *
+ * In the common case (far lights, no mask, no leave-one-out, the kernel's
+ * 16-pixel blocks) the accumulation reads the normal fit's packed block
+ * right after the kernel built it, while it is in L1: the codes are then
+ * converted once for both fits, and the strip is not read a second time
+ * (it was: 17 GB of samples per full tile from memory, or the codes again
+ * plus their conversion).  The block's floats are the planar form's, the
+ * accumulations are per lane (a 16-pixel group goes through the same
+ * multiply-adds as inside a 64-pixel tile), so the records, and the
+ * files, are those of the strip path (FCT_RTI_BLOCKS=0 keeps that path:
+ * the tests compare the two).  A thread's blocks of a row arrive in
+ * order; each fills 16 lanes of the thread's tile of right-hand sides,
+ * and the fourth (or the row's last) solves and stores the tile into the
+ * strip's chunk; the row's last also writes the row to the temporary
+ * file, while its records are in cache. */
+static int
+sink_blocks_begin (void *ctx, const fct_strip_t *s, int threads, size_t lanes, fct_err_t *err)
+{
+  fct_rti_fit_t *f = ctx;
+  f->blk_active = false;
+  if (f->blocks_off || lanes != 16 || f->nout == 0 || f->E > 0 || f->o.use_mask || s->dirs
+      || s->rows > CHUNK_ROWS || threads < 1)
+    return 0;
+  if (check_strip (f, s, err) < 0 || ensure_scratch (f, threads, err) < 0)
+    return -1;
+  for (int t = 0; t < f->threads; t++)
+    f->scr[t].blk_failed = false;
+  f->chunk_r0 = s->y0;
+  f->blk_active = true;
+  return 1;
+}
+
+static void
+sink_block (void *ctx, int thread, int r, size_t x0, size_t nb, size_t lanes, const float *rgb)
+{
+  fct_rti_fit_t *f = ctx;
+  scratch_t *sc = &f->scr[thread];
+  uint64_t t0 = fct_rti_ticks ();
+  const size_t K = f->K, W = (size_t)f->W, xo = x0 % TILE_X;
+  for (int c = 0; c < 3; c++)
+    f->acc (f, rgb + (size_t)c * K * lanes, lanes, NULL, 0, nb,
+            sc->B + (size_t)c * MAX_T * TILE_X + xo);
+  if (xo + nb == TILE_X || x0 + nb == W)
+    {
+      size_t tx = x0 - xo, nx = xo + nb;
+      f->solve (f, sc->B, sc->R);
+      f->store (sc->R, f->rec, nx, f->chunk + (size_t)r * f->rstride + tx * (size_t)f->rec,
+                sc->rlo, sc->rhi);
+      if (x0 + nb == W && !sc->blk_failed
+          && write_rows (f, f->chunk_r0 + r, 1, thread, &sc->blk_err) < 0)
+        sc->blk_failed = true;
+    }
+  sc->blk_ticks += fct_rti_ticks () - t0;
+}
+
+static int
+sink_strip (void *ctx, const fct_strip_t *s, fct_pool_t *pool, fct_err_t *err)
+{
+  fct_rti_fit_t *f = ctx;
+  double t0 = fct_rti_now ();
+  if (check_strip (f, s, err) < 0)
+    return -1;
+  if (f->blk_active)
+    {
+      /* fitted and written from the kernel's blocks (sink_block) */
+      f->blk_active = false;
+      if (s->y0 != f->chunk_r0)
+        return fct_err_set (err, FCT_EINTERNAL, "RTI fit: strip at row %d, blocks of row %d",
+                            s->y0, f->chunk_r0);
+      for (int t = 0; t < f->threads; t++)
+        if (f->scr[t].blk_failed)
+          {
+            *err = f->scr[t].blk_err;
+            return -1;
+          }
+      f->temp_bytes += (size_t)s->rows * f->rstride * sizeof (uint16_t);
+      f->rows_done += s->rows;
+      f->blk_strips++;
+      f->seconds += fct_rti_now () - t0;
+      return 0;
+    }
   int threads = pool ? fct_pool_threads (pool) : 1;
   if (ensure_scratch (f, threads, err) < 0)
     return -1;
@@ -1043,8 +1130,16 @@ sink_end (void *ctx, const char *out_dir, fct_err_t *err)
   if (f->E > 0 && f->scr)
     finish_eval (f);
   f->t_temp_write = f->cpu_fit = 0;
+  uint64_t ticks = 0;
   for (int t = 0; f->scr && t < f->threads; t++)
-    f->t_temp_write += f->scr[t].t_temp_write, f->cpu_fit += f->scr[t].cpu_fit;
+    f->t_temp_write += f->scr[t].t_temp_write, f->cpu_fit += f->scr[t].cpu_fit,
+        ticks += f->scr[t].blk_ticks;
+  /* the block hook's time: its ticks at the rate they ran since begin */
+  double el = fct_rti_now () - f->tick0_s;
+  uint64_t tk = fct_rti_ticks () - f->tick0;
+  f->t_blocks = tk > 0 && el > 0 ? (double)ticks * (el / (double)tk) : 0;
+  f->cpu_fit += f->t_blocks; /* running threads: their time is CPU time */
+  f->seconds += f->t_blocks;
   int rc = f->nout > 0 ? fct_rti_fit_write (f, out_dir, err) : 0;
   if (f->tfd >= 0)
     close (f->tfd);
@@ -1062,7 +1157,8 @@ sink_report (void *ctx, fct_jw_t *w)
 fct_strip_sink_t
 fct_rti_fit_sink (fct_rti_fit_t *fit)
 {
-  fct_strip_sink_t s = { fit, sink_begin, sink_strip, sink_end, sink_report };
+  fct_strip_sink_t s = { fit,         sink_begin,        sink_strip, sink_end,
+                         sink_report, sink_blocks_begin, sink_block };
   return s;
 }
 

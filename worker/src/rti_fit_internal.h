@@ -124,6 +124,9 @@ typedef struct
   eval_acc_t *acc;
   double t_temp_write; /* this thread's seconds in pwrite */
   double cpu_fit;      /* this thread's CPU seconds in the strips' tasks */
+  uint64_t blk_ticks;  /* this thread's time in the block hook (fct_rti_ticks units) */
+  bool blk_failed;     /* a block's temporary write failed: blk_err, for strip() */
+  fct_err_t blk_err;
 } scratch_t;
 
 /* Stores the planes of one tile (R: [rec][TILE_X] floats, nx pixels) as
@@ -203,7 +206,35 @@ struct fct_rti_fit
   /* the strip being processed (valid during strip()) */
   const fct_strip_t *s;
   int chunk_r0;
+  /* the kernel's blocks (fit.h blocks_begin / block; rti_fit.c) */
+  bool blocks_off;     /* FCT_RTI_BLOCKS=0: never take them (the strip path, for tests) */
+  bool blk_active;     /* the current strip's blocks were taken */
+  int blk_strips;      /* strips fitted from the kernel's blocks */
+  uint64_t tick0;      /* fct_rti_ticks () and fct_rti_now () at begin, to convert ticks */
+  double tick0_s;
+  double t_blocks;     /* seconds in the block hook, summed over the threads (after end) */
 };
+
+/* A cheap time stamp for the block hook (called twice per 16 pixels): the
+ * time-stamp counter on x86-64 (a few ns; converted to seconds against
+ * CLOCK_MONOTONIC over the whole fit), nanoseconds of CLOCK_MONOTONIC
+ * elsewhere. */
+#if defined(__x86_64__) && defined(__GNUC__)
+#include <x86intrin.h>
+static inline uint64_t
+fct_rti_ticks (void)
+{
+  return __rdtsc ();
+}
+#else
+static inline uint64_t
+fct_rti_ticks (void)
+{
+  struct timespec ts;
+  clock_gettime (CLOCK_MONOTONIC, &ts);
+  return (uint64_t)ts.tv_sec * 1000000000u + (uint64_t)ts.tv_nsec;
+}
+#endif
 
 static inline double
 fct_rti_now (void)

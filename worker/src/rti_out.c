@@ -343,12 +343,15 @@ fct_rti_fit_report (const fct_rti_fit_t *f, fct_jw_t *w)
   fct_jw_key (w, "mask"), fct_jw_bool (w, f->o.use_mask);
   fct_jw_key (w, "lights"), fct_jw_int (w, (long long)f->K);
   fct_jw_key (w, "kernel"), fct_jw_string (w, f->kernel ? f->kernel : "none");
+  /* strips accumulated from the normal fit's packed blocks (rti_fit.c), of all */
+  fct_jw_key (w, "strips_from_blocks"), fct_jw_int (w, f->blk_strips);
   fct_jw_key (w, "seconds"), fct_jw_number (w, f->seconds);
   fct_jw_key (w, "temp_bytes"), fct_jw_int (w, (long long)f->temp_bytes);
   fct_jw_key (w, "temp_in"), fct_jw_string (w, f->temp_in_memory ? "memory" : "file");
   fct_jw_key (w, "time_s");
   fct_jw_object_begin (w);
   fct_jw_key (w, "fit"), fct_jw_number (w, f->t_fit);
+  fct_jw_key (w, "blocks"), fct_jw_number (w, f->t_blocks); /* thread-summed, inside the fit's tasks */
   fct_jw_key (w, "temp_write"), fct_jw_number (w, f->t_temp_write);
   fct_jw_key (w, "temp_read"), fct_jw_number (w, f->t_temp_read);
   fct_jw_key (w, "quantise"), fct_jw_number (w, f->t_quant);

@@ -107,6 +107,23 @@ typedef struct {
   int (*strip) (void *ctx, const fct_strip_t *strip, fct_pool_t *pool, fct_err_t *err);
   int (*end) (void *ctx, const char *out_dir, fct_err_t *err);
   void (*report) (void *ctx, fct_jw_t *w);
+  /* Optional (NULL: the sink reads its samples in strip() only): the
+   * normal fit's packed blocks (normals.h, fct_ps_row_t.block), for a sink
+   * that would otherwise convert and read the same samples again.  Before
+   * each strip's normal fit, blocks_begin says whether the sink takes that
+   * strip's blocks (1), not (0), or fails (-1).  Its strip describes the
+   * strip about to be fitted (geometry, lights, far_dirs, dirs, codes; the
+   * samples are not read yet); threads is the pool's, lanes the kernel's
+   * block width.  Then block is called from the pool's threads (thread <
+   * threads) for every block of every strip row r (0 <= r < rows), the
+   * blocks of a row in increasing x0 from one thread, with rgb[(c * lights
+   * + k) * lanes + i] the planar floats of pixel x0 + i (i < nb); strip()
+   * follows as usual.  block cannot fail: a sink keeps its error for
+   * strip() to return. */
+  int (*blocks_begin) (void *ctx, const fct_strip_t *strip, int threads, size_t lanes,
+                       fct_err_t *err);
+  void (*block) (void *ctx, int thread, int r, size_t x0, size_t nb, size_t lanes,
+                 const float *rgb);
 } fct_strip_sink_t;
 
 #define FCT_FIT_MAX_SINKS 8
