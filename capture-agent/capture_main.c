@@ -25,7 +25,10 @@ usage (FILE *out)
       "  --collection ID     collection of the painting\n"
       "  --priority N        painting priority 0..9 (default 5)\n"
       "  --params JSON       fit options for every tile (docs/fit.md), e.g. '{\"flatten\":20}'\n"
-      "  --state DIR         digest memo (default CAPTURE_DIR/.facture-agent)\n"
+      "  --state DIR         digest memo and flat-field models (default\n"
+      "                      CAPTURE_DIR/.facture-agent)\n"
+      "  --no-flat-model     send the flats with every tile instead of the flat-field\n"
+      "                      model built once here (each worker then builds it)\n"
       "  --timeout-ms N      silence before a request is resent (default 5000)\n"
       "  --stable-ms N       watch: a tile must be unchanged this long (default 2000)\n"
       "  --poll-ms N         watch: scan interval (default 500)\n"
@@ -75,6 +78,11 @@ main (int argc, char **argv)
               return 2;
             }
           dir = a;
+          continue;
+        }
+      if (strcmp (a, "--no-flat-model") == 0)
+        {
+          o.no_flat_model = true;
           continue;
         }
       if (!v)

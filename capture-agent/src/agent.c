@@ -31,14 +31,18 @@
 
 #include "facture/blobclient.h"
 #include "facture/curve.h"
+#include "facture/flatfield.h"
 #include "facture/fs.h"
+#include "facture/image.h"
 #include "facture/json.h"
 #include "facture/lp.h"
+#include "facture/pool.h"
 #include "facture/proto.h"
 #include "facture/sha256.h"
 
 #define AGENT_MEMO_MAX 200000
 #define AGENT_TILES_MAX 100000
+#define AGENT_MODELS_MAX 8 /* flat-field models (tile sizes) per capture */
 
 static const char *const IMAGE_EXTS[] = { "jpg", "jpeg", "tif", "tiff", "png", "exr", "cr2", "cr3",
                                           "nef", "arw",  "dng", "orf",  "raf", "rw2", NULL };
@@ -59,6 +63,16 @@ typedef struct
   int64_t mtime_ns;
   uint8_t sha[FCT_SHA_LEN];
 } memo_t;
+
+/* A flat-field model of the capture for one tile size: built (or found
+ * in the state folder) once, then listed in every tile of that size. */
+typedef struct
+{
+  uint8_t key[FCT_SHA_LEN];
+  bool ok;                  /* false: it could not be made; the flats are listed */
+  char path[FCT_PATH_MAX];  /* STATE_DIR/flat-models/<key>.bin */
+  fct_entry_t entry;        /* FCT_FLAT_MODEL_NAME, its size and digest */
+} model_t;
 
 typedef struct
 {
@@ -83,6 +97,11 @@ typedef struct
   size_t nmemo, cap_memo;
   FILE *memo_out;
   char state_dir[FCT_PATH_MAX];
+  /* flat-field models */
+  model_t models[AGENT_MODELS_MAX];
+  size_t nmodels;
+  fct_input_color_t input; /* the params' "input" */
+  bool no_flat;            /* the params' "no_flat" */
 } agent_t;
 
 static int64_t
@@ -302,6 +321,146 @@ add_images (agent_t *A, const char *dir, fct_entry_t *ents, size_t *n, size_t *c
   return rc;
 }
 
+/* --- the flat-field model (facture/agent.h) --- */
+
+/* The params' "input" and "no_flat", which decide the model as they decide
+ * the fit; params the coordinator or worker would refuse are theirs to
+ * report, so a parse error here leaves the defaults. */
+static void
+read_params (agent_t *A)
+{
+  A->input = FCT_INPUT_AUTO;
+  A->no_flat = false;
+  const char *js = A->o->params_json;
+  if (!js)
+    return;
+  fct_json_t *root = NULL;
+  fct_err_t e;
+  fct_err_clear (&e);
+  if (fct_json_parse (js, strlen (js), NULL, "params", &root, &e) != 0)
+    return;
+  const char *in = fct_json_string (fct_json_get (root, "input"), "auto");
+  A->input = strcmp (in, "srgb") == 0     ? FCT_INPUT_SRGB
+             : strcmp (in, "linear") == 0 ? FCT_INPUT_LINEAR
+                                          : FCT_INPUT_AUTO;
+  A->no_flat = fct_json_bool (fct_json_get (root, "no_flat"), false);
+  fct_json_free (&root);
+}
+
+/* Makes (or finds in the state folder) the model of the flats
+ * ents[0..n) for tiles of the size of `first` (a photograph of the tile);
+ * *out is the model, ok or not. */
+static int
+flat_model (agent_t *A, const char *first, const fct_entry_t *ents, size_t n, model_t **out,
+            fct_err_t *err)
+{
+  *out = NULL;
+  fct_image_reader_t *rd = NULL;
+  char path[FCT_PATH_MAX];
+  if (fct_path_join (path, sizeof path, A->capture, first, err) != 0
+      || fct_image_reader_open (path, &rd, err) != 0)
+    return -1;
+  const fct_image_info_t *info = fct_image_reader_info (rd);
+  int32_t wh[3] = { info->width, info->height, (int32_t)A->input };
+  fct_image_reader_destroy (&rd);
+  fct_sha256_t *h = NULL;
+  if (fct_sha256_new (&h, err) != 0)
+    return -1;
+  const char tag[] = "facture flat-field model 1";
+  int hr = fct_sha256_update (h, tag, sizeof tag, err) | fct_sha256_update (h, wh, sizeof wh, err);
+  for (size_t i = 0; i < n; i++)
+    hr |= fct_sha256_update (h, ents[i].name, strlen (ents[i].name) + 1, err)
+          | fct_sha256_update (h, ents[i].sha, FCT_SHA_LEN, err);
+  uint8_t key[FCT_SHA_LEN];
+  hr |= fct_sha256_final (h, key, err);
+  fct_sha256_destroy (&h);
+  if (hr != 0)
+    return -1;
+  for (size_t i = 0; i < A->nmodels; i++)
+    if (memcmp (A->models[i].key, key, FCT_SHA_LEN) == 0)
+      {
+        *out = &A->models[i];
+        return 0;
+      }
+  if (A->nmodels == AGENT_MODELS_MAX)
+    return fct_err_set (err, FCT_ERANGE, "more than %d tile sizes in one capture",
+                        AGENT_MODELS_MAX);
+  model_t *m = &A->models[A->nmodels++];
+  memset (m, 0, sizeof *m);
+  memcpy (m->key, key, FCT_SHA_LEN);
+  *out = m;
+  char hex[2 * FCT_SHA_LEN + 1];
+  fct_proto_hex (key, hex);
+  snprintf (m->path, sizeof m->path, "%.3900s/flat-models/%s.bin", A->state_dir, hex);
+  snprintf (m->entry.name, sizeof m->entry.name, "%s", FCT_FLAT_MODEL_NAME);
+  /* Found: a model file of these flats made by an earlier run (it is
+   * checked as a worker would check it). */
+  fct_flat_t *flat = NULL;
+  fct_err_t e;
+  fct_err_clear (&e);
+  bool built = false;
+  double t0 = (double)mono_ms ();
+  int rc = fct_is_file (m->path) ? fct_flat_load (m->path, &flat, &e) : -1;
+  if (rc == 0
+      && (fct_flat_width (flat) != wh[0] || fct_flat_height (flat) != wh[1]
+          || fct_flat_lights (flat) != n))
+    {
+      rc = -1;
+      fct_flat_destroy (&flat);
+    }
+  if (rc != 0)
+    {
+      char dir[FCT_PATH_MAX];
+      char **names = calloc (n, sizeof *names);
+      fct_pool_t *pool = NULL;
+      rc = names && fct_path_join (dir, sizeof dir, A->capture, "flat", &e) == 0
+                   && fct_pool_new (0, &pool, &e) == 0
+               ? 0
+               : -1;
+      if (!names)
+        fct_err_set (&e, FCT_ENOMEM, "no memory for the flats' names");
+      for (size_t i = 0; i < n && rc == 0; i++)
+        names[i] = (char *)ents[i].name + strlen ("flat/");
+      if (rc == 0)
+        rc = fct_flat_build (dir, names, n, wh[0], wh[1], A->input, 0, pool, &flat, NULL, &e);
+      if (rc == 0)
+        rc = fct_flat_save (flat, m->path, &e);
+      fct_pool_destroy (&pool);
+      free (names);
+      built = true;
+    }
+  fct_flat_destroy (&flat);
+  if (rc == 0)
+    rc = fct_sha256_file (m->path, m->entry.sha, &m->entry.size, &e);
+  m->ok = rc == 0;
+  if (m->ok)
+    fct_log (A->log, FCT_LOG_INFO,
+             "flat-field model of %zu flats for %dx%d tiles %s in %.2f s: %s (%.1f MB), sent "
+             "instead of the flats",
+             n, wh[0], wh[1], built ? "built" : "found", (mono_ms () - t0) / 1000.0, m->path,
+             m->entry.size / 1e6);
+  else
+    fct_log (A->log, FCT_LOG_WARN,
+             "flat-field model not made (%s); the jobs list the %zu flats and each worker "
+             "builds the model itself",
+             e.msg, n);
+  return 0;
+}
+
+/* The file behind a manifest entry: CAPTURE/name, or the model file. */
+static int
+entry_path (agent_t *A, const fct_entry_t *e, char *path, size_t cap, fct_err_t *err)
+{
+  if (strcmp (e->name, FCT_FLAT_MODEL_NAME) == 0)
+    for (size_t i = 0; i < A->nmodels; i++)
+      if (A->models[i].ok && memcmp (A->models[i].entry.sha, e->sha, FCT_SHA_LEN) == 0)
+        {
+          snprintf (path, cap, "%s", A->models[i].path);
+          return 0;
+        }
+  return fct_path_join (path, cap, A->capture, e->name, err);
+}
+
 static int
 declare (agent_t *A, fct_err_t *err)
 {
@@ -359,9 +518,10 @@ submit_tile (agent_t *A, const char *tile, fct_err_t *err)
         rc = digest (A, shared[i], &ents[n++], err);
     }
   char flat[FCT_PATH_MAX];
+  size_t f0 = n, nflat = 0;
   if (rc == 0 && fct_path_join (flat, sizeof flat, A->capture, "flat", err) == 0
       && fct_is_dir (flat))
-    rc = add_images (A, "flat", ents, &n, &count, err);
+    rc = add_images (A, "flat", ents, &n, &nflat, err);
   snprintf (dir, sizeof dir, "tiles/%s", tile);
   if (rc == 0)
     rc = add_images (A, dir, ents, &n, &count, err);
@@ -371,6 +531,16 @@ submit_tile (agent_t *A, const char *tile, fct_err_t *err)
                       "is incomplete",
                       A->capture, dir, count, A->lights);
   memo_sync (A);
+  /* One model file instead of the flats (facture/agent.h). */
+  model_t *model = NULL;
+  if (rc == 0 && nflat == A->lights && nflat > 0 && !A->no_flat && !A->o->no_flat_model)
+    rc = flat_model (A, ents[f0 + nflat].name, ents + f0, nflat, &model, err);
+  if (rc == 0 && model && model->ok)
+    {
+      ents[f0] = model->entry;
+      memmove (ents + f0 + 1, ents + f0 + nflat, (n - f0 - nflat) * sizeof *ents);
+      n -= nflat - 1;
+    }
   if (rc != 0)
     goto out;
   if (!A->declared && declare (A, err) != 0)
@@ -398,7 +568,7 @@ submit_tile (agent_t *A, const char *tile, fct_err_t *err)
         }
       char path[FCT_PATH_MAX];
       bool was = false;
-      if (fct_path_join (path, sizeof path, A->capture, ents[i].name, err) != 0
+      if (entry_path (A, &ents[i], path, sizeof path, err) != 0
           || fct_farmlink_put_file (A->link, path, ents[i].sha, &was, err) != 0)
         {
           rc = -1;
@@ -490,6 +660,7 @@ agent_open (agent_t *A, const char *capture, const fct_agent_opts_t *o, fct_agen
   if (fct_farmlink_new (&lo, &A->link, err) != 0)
     return -1;
   memo_open (A);
+  read_params (A);
   return 0;
 }
 

@@ -228,15 +228,19 @@ main (void)
     fct_h_fail (&h, "checker: %zu of 4 done", r.done);
 
   /* Each distinct file uploaded once: 4 shared (painting.json, dome.lp,
-   * dome.json, truth/synth.json) + 24 flats + 4 x 24 photographs. */
-  if (fct_h_log_count (agent, "124 blobs uploaded") != 1)
-    fct_h_fail (&h, "the first import did not upload exactly 124 blobs");
-  /* Again: nothing new, nothing uploaded. */
+   * dome.json, truth/synth.json) + the flat-field model the agent built
+   * once from the 24 flats (sent in their place) + 4 x 24 photographs. */
+  if (fct_h_log_count (agent, "101 blobs uploaded") != 1
+      || fct_h_log_count (agent, "flat-field model of 24 flats for 160x120 tiles built") != 1)
+    fct_h_fail (&h, "the first import did not build one flat-field model and upload exactly "
+                    "101 blobs");
+  /* Again: nothing new, nothing uploaded, the model found in the state. */
   if (fct_h_run (&h, "agent", aargv, 60000) != 0)
     fct_h_fail (&h, "second import failed");
   if (fct_h_log_count (agent, "status=208") != 4
-      || fct_h_log_count (agent, " 0 blobs uploaded") != 1)
-    fct_h_fail (&h, "the second import was not a no-op (208 x4, 0 blobs)");
+      || fct_h_log_count (agent, " 0 blobs uploaded") != 1
+      || fct_h_log_count (agent, "flat-field model of 24 flats for 160x120 tiles found") != 1)
+    fct_h_fail (&h, "the second import was not a no-op (208 x4, 0 blobs, the model found)");
 
   int bad = 0;
   for (int i = 0; i < 4; i++)
@@ -296,12 +300,9 @@ main (void)
       if (same_products (a, b) != 0)
         fct_h_fail (&h, "facture run: tile %s differs from facture fit", TILES[i]);
     }
-  /* The flat-field model is built once per worker and painting, not once
-   * per tile: with 4 tiles on 2 one-thread workers at least one tile must
-   * have read it from the worker's cache (at most one build per worker
-   * would leave two; one is asserted so that scheduling order cannot make
-   * the test flaky). */
-  int cached = 0;
+  /* The flat-field model is built once for the capture by the import
+   * step and shipped: every tile's fit was given it, none read the flats. */
+  int given = 0;
   for (int i = 0; i < 4; i++)
     {
       char rp[1200];
@@ -312,12 +313,13 @@ main (void)
       fct_err_clear (&err);
       if (fct_read_file (rp, 1 << 24, &txt, &len, &err) != 0)
         fct_h_fail (&h, "%s", err.msg);
-      cached += strstr (txt, "\"flat_from_cache\": true") != NULL;
+      given += strstr (txt, "\"flat_dir\": \"(given by the caller)\"") != NULL
+               && strstr (txt, "\"albedo_calibrated\": true") != NULL;
       free (txt);
     }
-  fprintf (stderr, "facture run: %d of 4 tiles read the flat-field model from the cache\n", cached);
-  if (cached < 1)
-    fct_h_fail (&h, "facture run: every tile rebuilt the flat-field model");
+  fprintf (stderr, "facture run: %d of 4 tiles were given the capture's flat-field model\n", given);
+  if (given != 4)
+    fct_h_fail (&h, "facture run: %d of 4 tiles were given the flat-field model", given);
   fct_h_cleanup (&h);
   fprintf (stderr, "PASS\n");
   return 0;

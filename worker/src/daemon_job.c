@@ -32,6 +32,7 @@
 
 #include "daemon_internal.h"
 #include "facture/fit.h"
+#include "facture/flatfield.h"
 #include "facture/image.h"
 #include "facture/json.h"
 #include "facture/rti_fit.h"
@@ -382,6 +383,17 @@ run_fit (wjob_t *j, const char *out_dir, fct_err_t *err)
   char flat_cache[FCT_PATH_MAX];
   snprintf (flat_cache, sizeof flat_cache, "%.3000s/flat-cache/%s.bin", j->wd->work, j->painting);
   o.flat_cache = flat_cache;
+  /* A capture agent ships the model it built once for the capture in
+   * place of the flats (facture/agent.h): then nothing is decoded here. */
+  char model_path[FCT_PATH_MAX];
+  snprintf (model_path, sizeof model_path, "%.3800s/in/%s", j->scratch, FCT_FLAT_MODEL_NAME);
+  fct_flat_t *model = NULL;
+  if (!o.no_flat && fct_is_file (model_path))
+    {
+      if (fct_flat_load (model_path, &model, err) != 0)
+        return -1;
+      o.flat_model = model;
+    }
   /* The outputs are uploaded, fsynced by the blob store before it answers
    * stored, and the scratch folder is removed: an fsync here would only
    * wait for a disk write of a copy nobody keeps. */
@@ -394,11 +406,15 @@ run_fit (wjob_t *j, const char *out_dir, fct_err_t *err)
       fct_rti_fit_opts_t ro;
       fct_rti_fit_opts_default (&ro);
       if (fct_rti_fit_new (&ro, &rfit, err) != 0)
-        return -1;
+        {
+          fct_flat_destroy (&model);
+          return -1;
+        }
       o.sinks[o.nsinks++] = fct_rti_fit_sink (rfit);
     }
   int rc = fit_niced (j, tile_dir, out_dir, &o, err);
   fct_rti_fit_destroy (&rfit);
+  fct_flat_destroy (&model);
   return rc;
 }
 

@@ -4,7 +4,8 @@
  * A capture folder (DESIGN.md 2) becomes one fit_tile job per tile:
  *   job id     "<painting>.<tile>"  (the painting id from painting.json)
  *   inputs     painting.json, dome.lp, dome.json and truth/synth.json when
- *              present, flat/<file> (the flat-field set), tiles/<tile>/<file>
+ *              present, flat-model.bin (the flat-field model, below) or
+ *              flat/<file> (the flat-field set), tiles/<tile>/<file>
  * with each file's size and SHA-256 (docs/protocol.md §7).  Before the
  * SUBMIT, BLOB_HAVE asks which blobs the coordinator lacks and only those
  * are uploaded, so shared files (dome.lp, the flat set) go up once per
@@ -17,6 +18,16 @@
  * are remembered in STATE_DIR/digests (path, size, mtime -> SHA-256) so a
  * resumed import does not re-read 720 MB per tile.  Running import again on
  * the same folder submits nothing new (every tile answers 208).
+ *
+ * The flat-field model: when flat/ holds one image per light, the agent
+ * builds the capture's flat-field model once (fct_flat_build, all cores,
+ * the tile size of the tile's first photograph and the "input" of the
+ * params), keeps it in STATE_DIR/flat-models/<key>.bin (key: SHA-256 of
+ * the flats' names and digests, the tile size and the input colour) and
+ * lists that file as flat-model.bin instead of the flats, so no worker
+ * fetches 90 flats or decodes them.  Should the build fail (a damaged
+ * flat, a flat of another size), it logs why and lists the flats, so the
+ * jobs fail on the workers with the decoder's message as they always did.
  *
  * A tile is complete when it holds as many images as dome.lp has lines;
  * watch also waits until the tile's files have not changed (size, mtime)
@@ -52,6 +63,9 @@ extern "C"
     const char *state_dir;       /* NULL: CAPTURE/.facture-agent */
     int timeout_ms;              /* per request try; 0: 5000 */
     int tries;                   /* tries per request or transfer; 0: 12 (rides over a restart) */
+    bool no_flat_model;          /* list the flats in every job instead of the flat-field
+                                    model built once here (docs/farm.md, "The flat-field
+                                    model") */
     /* watch */
     int stable_ms;    /* 0: 2000 */
     int poll_ms;      /* 0: 500 */

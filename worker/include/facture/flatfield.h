@@ -56,6 +56,11 @@ extern "C" {
 
 #define FCT_FLAT_MAX_CELLS 160
 
+/* The manifest name under which the capture agent ships a capture's model
+ * (fct_flat_save) to the workers in place of the flats (docs/protocol.md
+ * §7): SCRATCH/in/flat-model.bin. */
+#define FCT_FLAT_MODEL_NAME "flat-model.bin"
+
 typedef struct fct_flat fct_flat_t;
 typedef struct fct_flat_builder fct_flat_builder_t;
 
