@@ -10,6 +10,7 @@
  *   FCT_BIN=build/bin build/bin/bench_farm [--jobs N] [--slots S] [--mb M] [--rounds R]
  *                                          [--tile-size WxH] [--lights K] [--only a|b|c]
  *                                          [--capture DIR] [--worker-nice N]
+ *                                          [--painting-rounds N] [--compare-flats]
  * (--only b: the blob legs alone, R rounds of them, default 5.  --capture:
  * (c) on that capture instead of making one; it must be what
  * `facture synth DIR --tiles 4x2 --seed 5` writes, with the size and
@@ -39,12 +40,16 @@
  * (c) Inputs are uploaded before the clock starts; the clock runs from the
  * workers' start to the last tile done, blob fetches included.  Tiles of
  * 1224x816 x 90 lights by default (--tile-size, --lights): a sixteenth of
- * a full tile's area.  Each worker pays a fixed cost on its first tile
- * (loading OpenImageIO, building the painting's flat-field model from the
- * 90 flats): ~1.2 s until the flats were read at reduced resolution, then
- * ~0.7 s (first tile 2.16 s, next ones 1.38-1.55 s, one worker, 13 Dec),
- * so tiles much smaller than that measure this fixed cost, not the farm's
- * scaling: 640x427 x 45 gave 1.2x once the fit took 0.26 s a tile.  The
+ * a full tile's area.  The import ships the flat-field model the agent
+ * built once (facture/agent.h) instead of the 90 flats; with
+ * --compare-flats each round also runs the painting imported with
+ * --no-flat-model, where each worker fetches the flats and builds the
+ * model on its first tile (~1.2 s a worker, paid in parallel by both
+ * workers of the two-worker run).  --painting-rounds N (default 2)
+ * alternates the runs N times and reports the best of each, since the
+ * machine's speed wanders between runs minutes apart.  Tiles much
+ * smaller than the default measure fixed costs, not the farm's scaling:
+ * 640x427 x 45 gave 1.2x once the fit took 0.26 s a tile.  The
  * ratio also measures the machine's other load, which takes its share of
  * the two-worker run but only the idle core of the one-worker run
  * (docs/farm.md has a run where the fit stage alone took 1.8x longer per
@@ -481,10 +486,10 @@ proc_use (pid_t pid)
 }
 
 static double
-painting_run (fct_h_t *h, const char *cap, int workers)
+painting_run (fct_h_t *h, const char *cap, int workers, int round, bool flats)
 {
   char state[64];
-  snprintf (state, sizeof state, "coord-c%d", workers);
+  snprintf (state, sizeof state, "coord-c%d-%d%s", workers, round, flats ? "-flats" : "");
   int port = fct_h_free_port ();
   snprintf (farm_endpoint, sizeof farm_endpoint, "tcp://127.0.0.1:%d", port);
   char *cargv[] = { (char *)fct_h_binpath (h, "facture-coordinator"),
@@ -494,8 +499,8 @@ painting_run (fct_h_t *h, const char *cap, int workers)
                     (char *)fct_h_path (h, state),
                     NULL };
   fct_proc_t *coord = fct_h_spawn (h, state, cargv);
-  char agent[32];
-  snprintf (agent, sizeof agent, "agent-c%d", workers);
+  char agent[48];
+  snprintf (agent, sizeof agent, "agent-c%d-%d%s", workers, round, flats ? "-flats" : "");
   char *aargv[] = { (char *)fct_h_binpath (h, "facture-capture"),
                     "import",
                     (char *)cap,
@@ -503,6 +508,7 @@ painting_run (fct_h_t *h, const char *cap, int workers)
                     farm_endpoint,
                     "--state",
                     (char *)fct_h_path (h, agent),
+                    flats ? "--no-flat-model" : NULL,
                     NULL };
   if (fct_h_run (h, agent, aargv, 120000) != 0)
     fct_h_fail (h, "import failed");
@@ -510,6 +516,8 @@ painting_run (fct_h_t *h, const char *cap, int workers)
   fct_hc_open (&hc, farm_endpoint, 10);
   proc_use_t coord0 = proc_use (coord->pid);
   trace (workers == 1 ? "painting 1 worker" : "painting 2 workers");
+  printf ("    round %d, %d worker%s%s:\n", round + 1, workers, workers > 1 ? "s" : "",
+          flats ? ", flats listed (--no-flat-model)" : "");
   int64_t t0 = fct_h_now_ms ();
   struct timespec wall; /* the journal's event times are wall-clock ms */
   clock_gettime (CLOCK_REALTIME, &wall);
@@ -518,7 +526,7 @@ painting_run (fct_h_t *h, const char *cap, int workers)
   for (int i = 0; i < workers; i++)
     {
       char name[32];
-      snprintf (name, sizeof name, "worker-c%d-%d", workers, i);
+      snprintf (name, sizeof name, "worker-c%d-%d-r%d%s", workers, i, round, flats ? "f" : "");
       ws[i] = farm_start_worker (h, name, "1", "1");
     }
   long done = 0;
@@ -577,7 +585,8 @@ painting_run (fct_h_t *h, const char *cap, int workers)
 }
 
 static void
-bench_painting (fct_h_t *h, const char *size, const char *lights, const char *reuse)
+bench_painting (fct_h_t *h, const char *size, const char *lights, const char *reuse, int rounds,
+                bool compare_flats)
 {
   static char cap[1024];
   snprintf (cap, sizeof cap, "%s", reuse ? reuse : fct_h_path (h, "capture8"));
@@ -598,10 +607,26 @@ bench_painting (fct_h_t *h, const char *size, const char *lights, const char *re
                     NULL };
   if (!reuse && fct_h_run (h, "synth", sargv, 600000) != 0)
     fct_h_fail (h, "facture synth failed");
-  double one = painting_run (h, cap, 1), two = painting_run (h, cap, 2);
-  printf ("(c) 8 tiles of %s x %s lights, single-threaded workers (target >= 1.8x)\n", size,
-          lights);
-  printf ("    1 worker: %.2f s   2 workers: %.2f s   speed-up %.2fx\n", one, two, one / two);
+  /* Best of each, the legs alternating: 1, 2 (then the same with the
+   * flats listed) per round. */
+  double best[2][2] = { { -1, -1 }, { -1, -1 } }; /* [flats][workers - 1] */
+  for (int r = 0; r < rounds; r++)
+    for (int f = 0; f < (compare_flats ? 2 : 1); f++)
+      for (int w = 1; w <= 2; w++)
+        {
+          double t = painting_run (h, cap, w, r, f == 1);
+          if (t > 0 && (best[f][w - 1] < 0 || t < best[f][w - 1]))
+            best[f][w - 1] = t;
+        }
+  printf ("(c) 8 tiles of %s x %s lights, single-threaded workers, best of %d (target >= 1.8x)\n",
+          size, lights, rounds);
+  printf ("    1 worker: %.2f s   2 workers: %.2f s   speed-up %.2fx\n", best[0][0], best[0][1],
+          best[0][0] / best[0][1]);
+  if (compare_flats)
+    printf ("    flats listed (--no-flat-model): 1 worker: %.2f s   2 workers: %.2f s   speed-up "
+            "%.2fx; model shipped / flats listed: 1 worker %.2f, 2 workers %.2f\n",
+            best[1][0], best[1][1], best[1][0] / best[1][1], best[0][0] / best[1][0],
+            best[0][1] / best[1][1]);
   fflush (stdout);
 }
 
@@ -612,9 +637,17 @@ main (int argc, char **argv)
   size_t mb = 256;
   const char *only = NULL, *slots = "32", *tile_size = "1224x816", *lights = "90";
   const char *capture = NULL;
-  int rounds = 5;
-  for (int i = 1; i + 1 < argc; i += 2)
+  int rounds = 5, painting_rounds = 2;
+  bool compare_flats = false;
+  for (int i = 1; i < argc; i++)
     {
+      if (!strcmp (argv[i], "--compare-flats"))
+        {
+          compare_flats = true;
+          continue;
+        }
+      if (i + 1 == argc)
+        break;
       if (!strcmp (argv[i], "--jobs"))
         jobs = atol (argv[i + 1]);
       else if (!strcmp (argv[i], "--mb"))
@@ -633,6 +666,9 @@ main (int argc, char **argv)
         capture = argv[i + 1];
       else if (!strcmp (argv[i], "--worker-nice"))
         farm_worker_nice = argv[i + 1];
+      else if (!strcmp (argv[i], "--painting-rounds"))
+        painting_rounds = atoi (argv[i + 1]);
+      i++;
     }
   fct_h_t h;
   fct_h_init (&h, "bench-farm");
@@ -641,7 +677,9 @@ main (int argc, char **argv)
   if (!only || strchr (only, 'b'))
     bench_blob (&h, mb > 0 ? mb : 256, rounds > 0 ? rounds : 5);
   if (!only || strchr (only, 'c'))
-    bench_painting (&h, tile_size, lights, capture);
+    bench_painting (&h, tile_size, lights, capture,
+                    painting_rounds < 1 ? 1 : (painting_rounds > 8 ? 8 : painting_rounds),
+                    compare_flats);
   fct_h_cleanup (&h);
   return 0;
 }
