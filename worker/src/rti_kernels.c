@@ -61,17 +61,25 @@
  * vectorises it for each (the portable build is SSE2: 4 floats, 2 doubles
  * a vector).  The AVX2 and AVX-512 versions do the same operations per
  * lane (elementwise loops, no reductions across lanes, FMA in both). */
-static inline __attribute__ ((always_inline)) void
-solve_body (const fct_rti_fit_t *f, const float *restrict B, float *restrict R)
+/* HSH2 from the HSH3 system's leading block, when HSH2 is written while
+ * the HSH3 system is fitted (for the leave-one-out); not at all else */
+static inline bool
+solve_h2 (const fct_rti_fit_t *f)
 {
-  float C[3][MAX_T][TILE_X], C2[3][4][TILE_X];
-  const int Th = f->Th, oh = f->off_h;
-  /* HSH2 from the HSH3 system's leading block, when HSH2 is written while
-   * the HSH3 system is fitted (for the leave-one-out); not at all else */
   bool h2 = false;
   for (int o = 0; o < f->nout; o++)
     h2 |= f->out_basis[o] == FCT_RTI_HSH2;
-  h2 = h2 && f->need_hsh && Th == 9;
+  return h2 && f->need_hsh && f->Th == 9;
+}
+
+/* The products with the inverses: C[c][t] = sum_j inv[t][j] B[c][j] per
+ * lane, each product rounded and then added, j in increasing order, from
+ * 0 (the order every version keeps: the same bits). */
+static inline __attribute__ ((always_inline)) void
+solve_products (const fct_rti_fit_t *f, const float *restrict B, float C[3][MAX_T][TILE_X],
+                float C2[3][4][TILE_X], bool h2)
+{
+  const int Th = f->Th, oh = f->off_h;
   for (int c = 0; c < 3; c++)
     {
       const float *Bc = B + (size_t)c * MAX_T * TILE_X;
@@ -115,6 +123,14 @@ solve_body (const fct_rti_fit_t *f, const float *restrict B, float *restrict R)
               }
           }
     }
+}
+
+/* The records from the products (and B, for LRGB's albedo). */
+static inline __attribute__ ((always_inline)) void
+solve_outputs (const fct_rti_fit_t *f, const float *restrict B, float C[3][MAX_T][TILE_X],
+               float C2[3][4][TILE_X], bool h2, float *restrict R)
+{
+  const int oh = f->off_h;
   for (int o = 0; o < f->nout; o++)
     {
       float *r = R + (size_t)f->out_off[o] * TILE_X;
@@ -175,6 +191,15 @@ solve_body (const fct_rti_fit_t *f, const float *restrict B, float *restrict R)
           break;
         }
     }
+}
+
+static inline __attribute__ ((always_inline)) void
+solve_body (const fct_rti_fit_t *f, const float *restrict B, float *restrict R)
+{
+  float C[3][MAX_T][TILE_X], C2[3][4][TILE_X];
+  const bool h2 = solve_h2 (f);
+  solve_products (f, B, C, C2, h2);
+  solve_outputs (f, B, C, C2, h2, R);
 }
 
 static void
@@ -256,6 +281,16 @@ acc_generic (const fct_rti_fit_t *f, const float *I0, size_t kstride, const uint
     }
 }
 
+/* A range end of 0 as +0: which signed zero a minimum keeps depends on
+ * the order the lanes are folded in, which differs between the versions;
+ * the quantised bytes do not depend on it, the header's printed bias
+ * would. */
+static inline float
+range_zero (float v)
+{
+  return v == 0 ? 0.0f : v;
+}
+
 static inline float
 clamp_half (float v)
 {
@@ -277,7 +312,7 @@ store_generic (const float *R, int rec, size_t nx, uint16_t *dst, float *lo, flo
           l = s < l ? s : l;    /* NaN compares false: skipped */
           h = s > h ? s : h;
         }
-      lo[p] = l, hi[p] = h;
+      lo[p] = range_zero (l), hi[p] = range_zero (h);
     }
 }
 
@@ -398,7 +433,7 @@ store_avx2 (const float *R, int rec, size_t nx, uint16_t *dst, float *lo, float 
           lm = s < lm ? s : lm;
           hm = s > hm ? s : hm;
         }
-      lo[p] = lm, hi[p] = hm;
+      lo[p] = range_zero (lm), hi[p] = range_zero (hm);
     }
 }
 
@@ -493,10 +528,82 @@ solve_avx2 (const fct_rti_fit_t *f, const float *B, float *R)
   solve_body (f, B, R);
 }
 
+/* The products of solve_products for PTM (6 terms) and HSH order 3 (9)
+ * with the 15 right-hand sides of 16 lanes in registers (the loops of
+ * solve_products load and store each output once per term): each product
+ * rounded, then added, from 0, in the same order, so the same bits (no
+ * FMA, as solve_products compiles without contraction, -std=c17). */
+static inline __attribute__ ((always_inline)) AVX512 void
+products512_ptm_hsh3 (const fct_rti_fit_t *f, const float *restrict B, float C[3][MAX_T][TILE_X])
+{
+  for (int c = 0; c < 3; c++)
+    {
+      const float *Bc = B + (size_t)c * MAX_T * TILE_X;
+      for (size_t x = 0; x < TILE_X; x += 16)
+        {
+          __m512 b[PTM_T + 9];
+          for (int j = 0; j < PTM_T + 9; j++)
+            b[j] = _mm512_loadu_ps (Bc + (size_t)j * TILE_X + x);
+          for (int i = 0; i < PTM_T; i++)
+            {
+              __m512 o = _mm512_setzero_ps ();
+              for (int j = 0; j < PTM_T; j++)
+                o = _mm512_add_ps (o, _mm512_mul_ps (_mm512_set1_ps (f->Pinv[i * PTM_T + j]), b[j]));
+              _mm512_storeu_ps (C[c][i] + x, o);
+            }
+          for (int i = 0; i < 9; i++)
+            {
+              __m512 o = _mm512_setzero_ps ();
+              for (int j = 0; j < 9; j++)
+                o = _mm512_add_ps (o, _mm512_mul_ps (_mm512_set1_ps (f->Hinv[i * 9 + j]),
+                                                     b[PTM_T + j]));
+              _mm512_storeu_ps (C[c][PTM_T + i] + x, o);
+            }
+        }
+    }
+}
+
 AVX512 static void
 solve_avx512 (const fct_rti_fit_t *f, const float *B, float *R)
 {
-  solve_body (f, B, R);
+  float C[3][MAX_T][TILE_X], C2[3][4][TILE_X];
+  const bool h2 = solve_h2 (f);
+  if (f->need_ptm && f->need_hsh && f->Th == 9 && f->off_h == PTM_T && !h2)
+    products512_ptm_hsh3 (f, B, C); /* HSH3 + PTM: the default products */
+  else
+    solve_products (f, B, C, C2, h2);
+  solve_outputs (f, B, C, C2, h2, R);
+}
+
+/* store_avx2 with 16 lanes (the same conversion and clamps; the ranges
+ * fold only the tile's lanes and end as the portable order would: see
+ * range_zero). */
+AVX512 static void
+store_avx512 (const float *R, int rec, size_t nx, uint16_t *dst, float *lo, float *hi)
+{
+  const __m512 cmax = _mm512_set1_ps (HALF_CLAMP), cmin = _mm512_set1_ps (-HALF_CLAMP);
+  for (int p = 0; p < rec; p++)
+    {
+      const float *r = R + (size_t)p * TILE_X;
+      uint16_t *d = dst + (size_t)p * nx;
+      __m512 l = _mm512_set1_ps (lo[p]), h = _mm512_set1_ps (hi[p]);
+      for (size_t i = 0; i < nx; i += 16)
+        {
+          const __mmask16 m = nx - i >= 16 ? (__mmask16)0xffff : (__mmask16)((1u << (nx - i)) - 1);
+          __m512 v = _mm512_max_ps (cmin, _mm512_min_ps (cmax, _mm512_maskz_loadu_ps (m, r + i)));
+          __m256i hv = _mm512_cvtps_ph (v, _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
+          _mm256_mask_storeu_epi16 (d + i, m, hv);
+          __m512 sv = _mm512_cvtph_ps (hv);
+          l = _mm512_mask_min_ps (l, m, sv, l); /* NaN: the second operand, skipped */
+          h = _mm512_mask_max_ps (h, m, sv, h);
+        }
+      float lv[16], hv16[16];
+      _mm512_storeu_ps (lv, l), _mm512_storeu_ps (hv16, h);
+      float lm = lv[0], hm = hv16[0];
+      for (int j = 1; j < 16; j++)
+        lm = lv[j] < lm ? lv[j] : lm, hm = hv16[j] > hm ? hv16[j] : hm;
+      lo[p] = range_zero (lm), hi[p] = range_zero (hm);
+    }
 }
 
 #endif
@@ -521,7 +628,8 @@ fct_rti_kernels_pick (fct_rti_fit_t *f)
       f->kernel = "avx2";
       if (!avx2_only && __builtin_cpu_supports ("avx512f") && __builtin_cpu_supports ("avx512bw")
           && __builtin_cpu_supports ("avx512vl"))
-        f->acc = acc_avx512, f->solve = solve_avx512, f->kernel = "avx512";
+        f->acc = acc_avx512, f->solve = solve_avx512, f->store = store_avx512,
+        f->kernel = "avx512";
     }
 #else
   (void)generic, (void)avx2_only;
