@@ -4,12 +4,15 @@
  *
  * Cost model: for K lights the robust fit makes, over the K samples of a
  * block of pixels (one vector register wide: 16, 8 or 4), 1 copy pass (which also gathers the extremes and sums the
- * trim and the median brackets need), TRIM_STEPS count passes, 1 least-
- * squares pass, irls_iters x (1 residual pass + MAD_STEPS count passes + 1
- * weighted pass), 1 final pass and MEDIAN_STEPS count passes for the three
- * channels together: 61 passes for the defaults (the old kernel made 84:
- * it ran the median's for each channel), each 2-20 vector instructions per
- * light.  The block (width x K x 9 floats) stays in L1, the
+ * trim and the median brackets need), the trim's selection, 1 least-
+ * squares pass, irls_iters x (1 residual pass + the MAD's selection + 1
+ * weighted pass), 1 final pass and the median's selection for the three
+ * channels together, each pass 2-20 vector instructions per light.  A
+ * selection (normals_kernel.h, qselect) is one pass storing 8-bit codes
+ * of the values in the bracket and 8 bisection steps counting codes, 4
+ * lights per vector (the median: then MEDIAN_STEPS - 8 float steps);
+ * before 13 Dec 2026 evening each of the 8 steps counted the floats, 61
+ * passes for the defaults.  The block (width x K x 9 floats) stays in L1, the
  * accumulators in registers.  Measured with one thread on a synthetic
  * 64 x 1632 strip (90 lights, AVX-512 version, machine loaded): 5.5-6.5 ns
  * per sample, against 18-25 ns for the chunked kernel it replaced (256
@@ -65,14 +68,12 @@
 
 #include "codes_vbmi.h"
 
+/* The median's bisection steps: 8 on codes, the rest in floats (>= 8). */
 #ifndef MEDIAN_STEPS
 #define MEDIAN_STEPS 10
 #endif
-#ifndef TRIM_STEPS
-#define TRIM_STEPS 8
-#endif
-#ifndef MAD_STEPS
-#define MAD_STEPS 8
+#if MEDIAN_STEPS < 8
+#error "MEDIAN_STEPS: at least the 8 steps of the codes"
 #endif
 #ifndef SCALE_ITERS
 #define SCALE_ITERS 4
@@ -229,9 +230,10 @@ fct_ps_destroy (fct_ps_t **ps_p)
 #define ALWAYS_INLINE static inline __attribute__ ((always_inline))
 
 /* Floats of the packed block: lum, used, e (K vectors each), rgb and dir
- * (3 K each), plus the alignment slack, for the widest block (B_MAX). */
+ * (3 K each), the selections' three code arrays ((K + 3) / 4 groups of 4 B
+ * bytes each), plus the alignment slack, for the widest block (B_MAX). */
 #define B_MAX 16
-#define BLOCK_FLOATS(K) ((size_t) (K) * 9 * B_MAX + B_MAX)
+#define BLOCK_FLOATS(K) ((size_t) (K) * 9 * B_MAX + 3 * (((size_t) (K) + 3) / 4) * B_MAX + B_MAX)
 
 
 /* The kernel for each instruction set (see normals_kernel.h for why it is

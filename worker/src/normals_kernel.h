@@ -36,13 +36,21 @@
 #define trim_bounds KNAME (trim_bounds)
 #define kernel KNAME (kernel)
 #define fit_row KNAME (fit_row)
-#define count_le KNAME (count_le)
 #define cnt_le KNAME (cnt_le)
+#define vq8 KNAME (vq8)
+#define vseli KNAME (vseli)
+#define qput KNAME (qput)
+#define qpad KNAME (qpad)
+#define qcount KNAME (qcount)
+#define qselect KNAME (qselect)
+#define grid KNAME (grid)
 
 
 typedef float vf __attribute__ ((vector_size (B * sizeof (float))));
 typedef int32_t vi __attribute__ ((vector_size (B * sizeof (int32_t))));
 typedef uint8_t vu8 __attribute__ ((vector_size (B)));
+/* 8-bit codes of 4 lights x B lanes (one register): the selections' counts. */
+typedef int8_t vq8 __attribute__ ((vector_size (4 * B)));
 
 /* Normal equations of B pixels: A = sum w l l^T, r = sum w y l. */
 typedef struct {
@@ -56,6 +64,8 @@ typedef struct {
   vf *rgb;  /* [c * K + k] */
   vf *e;    /* [k] |residual| of the lit samples, FLT_MAX elsewhere */
   vf *dir;  /* [3 * k + a], per-pixel directions only */
+  uint8_t *q[3]; /* [k * B + lane]: 8-bit codes of a selection's values (qput), K padded
+                    to a multiple of 4 with codes that count nowhere */
 } blk_t;
 
 /* Per-pixel extremes and sums over the lights, gathered by the packing:
@@ -139,23 +149,157 @@ cnt_le (vi c, vf v, vf t)
 #endif
 }
 
-/* Per lane, how many of the K vectors v[k] are <= t.  Two running counts
- * (even and odd k) so that the adds do not wait on each other. */
+/* ---------- selections (quantiles) on 8-bit codes ----------
+ *
+ * The trim quantiles, the MAD and the median are bisections on the count
+ * of samples below a threshold.  A float bisection step costs a compare
+ * and an add per sample.  Here a selection quantises its values once, to
+ * the 256 cells of its bracket [lo, hi] (code = floor((v - lo) 256 / (hi -
+ * lo)), at most 255), and then each step counts codes below a cell
+ * boundary: 4 lights of B lanes in one byte vector, so one compare and
+ * one add for 4 samples.  8 steps find the cell of the quantile on the
+ * same 256-cell grid of the same bracket as 8 float steps did, so the
+ * precision is the same (the results are not bit-identical to the float
+ * bisection's: its midpoints were rounded floats, a sample next to a
+ * boundary may fall on the other side).  Every version stores and counts
+ * the same codes, so the versions agree exactly. */
+
+/* Lane-wise a where m, else b, for integers. */
 ALWAYS_INLINE vi
-count_le (const vf *v, size_t K, vf t)
+vseli (vi m, vi a, vi b)
 {
-  vi c0 = visplat (0), c1 = c0;
-  size_t k = 0;
-  for (; k + 2 <= K; k += 2)
-    {
-      c0 = cnt_le (c0, v[k], t);
-      c1 = cnt_le (c1, v[k + 1], t);
-    }
-  if (k < K)
-    c0 = cnt_le (c0, v[k], t);
-  return c0 + c1;
+  return (a & m) | (b & ~m);
 }
 
+/* Stores the code of x = (v - lo) * 256 / (hi - lo) >= 0 (or NaN) for
+ * the B lanes at q: trunc(x), 255 for x >= 255 or NaN.  AVX-512: a
+ * truncating conversion (x >= 2^31 and NaN give 0x80000000) and an
+ * unsigned saturating narrowing; elsewhere min(x, 255) first, the same
+ * codes. */
+ALWAYS_INLINE void
+qput (vf x, uint8_t *q)
+{
+#if B == 16 && defined(__AVX512F__)
+  _mm_store_si128 ((__m128i *) q, _mm512_cvtusepi32_epi8 (_mm512_cvttps_epi32 ((__m512) x)));
+#else
+  vi c = __builtin_convertvector (vmin (x, vsplat (255.f)), vi);
+  vu8 b = __builtin_convertvector (c, vu8);
+  /* The generic count is a signed byte compare: codes stored - 128. */
+  b ^= (vu8) {} + 0x80;
+  memcpy (q, &b, sizeof b);
+#endif
+}
+
+/* Pads lights [K, 4 ceil(K / 4)) of q with codes that no count includes. */
+ALWAYS_INLINE void
+qpad (uint8_t *q, size_t K)
+{
+#if B == 16 && defined(__AVX512F__)
+  const uint8_t never = 255;
+#else
+  const uint8_t never = 255 ^ 0x80;
+#endif
+  for (size_t k = K; k % 4; k++)
+    memset (q + k * B, never, B);
+}
+
+/* For n (1 to 3) code arrays q[j]: per lane, how many of the K codes are
+ * below t[j] (t in [0, 255]), into c[j].  Byte counters for up to 255
+ * groups of 4 lights, then summed into the 32-bit counts. */
+ALWAYS_INLINE void
+qcount (uint8_t *const *q, const vi *t, vi *c, int n, size_t K)
+{
+  const size_t G = (K + 3) / 4;
+  for (int j = 0; j < n; j++)
+    c[j] = visplat (0);
+#if B == 16 && defined(__AVX512BW__)
+  __m512i tq[3];
+  const __m512i one = _mm512_set1_epi8 (1);
+  for (int j = 0; j < n; j++)
+    tq[j] = _mm512_broadcast_i32x4 (_mm512_cvtepi32_epi8 ((__m512i) t[j]));
+  for (size_t g0 = 0; g0 < G; g0 += 255)
+    {
+      const size_t g1 = G - g0 < 255 ? G : g0 + 255;
+      __m512i a[3] = { _mm512_setzero_si512 (), _mm512_setzero_si512 (), _mm512_setzero_si512 () };
+      for (size_t g = g0; g < g1; g++)
+        for (int j = 0; j < n; j++)
+          {
+            const __m512i v = _mm512_load_si512 ((const __m512i *) (q[j] + 64 * g));
+            a[j] = _mm512_mask_add_epi8 (a[j], _mm512_cmplt_epu8_mask (v, tq[j]), a[j], one);
+          }
+      for (int j = 0; j < n; j++)
+        {
+          __m512i s = _mm512_add_epi32 (_mm512_cvtepu8_epi32 (_mm512_castsi512_si128 (a[j])),
+                                        _mm512_cvtepu8_epi32 (_mm512_extracti32x4_epi32 (a[j], 1)));
+          s = _mm512_add_epi32 (s, _mm512_cvtepu8_epi32 (_mm512_extracti32x4_epi32 (a[j], 2)));
+          s = _mm512_add_epi32 (s, _mm512_cvtepu8_epi32 (_mm512_extracti32x4_epi32 (a[j], 3)));
+          c[j] += (vi) s;
+        }
+    }
+#else
+  vq8 tq[3];
+  for (int j = 0; j < n; j++)
+    {
+      vu8 t8 = __builtin_convertvector (t[j], vu8) ^ ((vu8) {} + 0x80);
+      uint8_t rep[4 * B];
+      for (int p = 0; p < 4; p++)
+        memcpy (rep + p * B, &t8, B);
+      memcpy (&tq[j], rep, sizeof rep);
+    }
+  for (size_t g0 = 0; g0 < G; g0 += 255)
+    {
+      const size_t g1 = G - g0 < 255 ? G : g0 + 255;
+      vq8 a[3] = { { 0 }, { 0 }, { 0 } };
+      for (size_t g = g0; g < g1; g++)
+        for (int j = 0; j < n; j++)
+          {
+            vq8 v;
+            memcpy (&v, q[j] + 4 * B * g, sizeof v);
+            a[j] -= (vq8) (tq[j] > v);
+          }
+      for (int j = 0; j < n; j++)
+        {
+          uint8_t cnt[4 * B];
+          memcpy (cnt, &a[j], sizeof cnt);
+          for (int p = 0; p < 4; p++)
+            {
+              vu8 part;
+              memcpy (&part, cnt + p * B, B);
+              c[j] += __builtin_convertvector (part, vi);
+            }
+        }
+    }
+#endif
+}
+
+/* For each of n code arrays q[j]: the smallest cell boundary m in [1, 256]
+ * with count(code < m) >= target[j] (256 when none below 256 reaches it),
+ * by 8 bisection steps. */
+ALWAYS_INLINE void
+qselect (uint8_t *const *q, const vi *target, vi *m, int n, size_t K)
+{
+  vi lo[3] = { visplat (0), visplat (0), visplat (0) };
+  for (int h = 128; h >= 1; h >>= 1)
+    {
+      vi mid[3], c[3];
+      for (int j = 0; j < n; j++)
+        mid[j] = lo[j] + h;
+      qcount (q, mid, c, n, K);
+      for (int j = 0; j < n; j++)
+        lo[j] = vseli (c[j] >= target[j], lo[j], mid[j]);
+    }
+  for (int j = 0; j < n; j++)
+    m[j] = lo[j] + 1;
+}
+
+/* Point m of the grid of `cells` cells on [lo, hi]: lo + m (hi - lo) /
+ * cells, and hi itself for m = cells. */
+ALWAYS_INLINE vf
+grid (vf lo, vf hi, vi m, float cells)
+{
+  vf at = lo + (hi - lo) * (1.f / cells) * __builtin_convertvector (m, vf);
+  return vsel (m >= (int32_t) cells, hi, at);
+}
 
 ALWAYS_INLINE void
 nacc_zero (nacc_t *A)
@@ -484,36 +628,27 @@ light (const fct_ps_t *ps, const blk_t *P, size_t k, bool pp, vf *lx, vf *ly, vf
 }
 
 /* Per-pixel luminance quantiles trim_low and 1 - trim_high over the K
- * samples, by TRIM_STEPS bisection steps on the counts (both at once). */
+ * samples: both selections on the same codes of the bracket [min, max]. */
 ALWAYS_INLINE void
 trim_bounds (const fct_ps_t *ps, const blk_t *P, const pstat_t *pst, vf *tlo_out, vf *thi_out)
 {
   const size_t K = ps->k;
-  /* Targets: at least nlo samples <= the low bound, nhi <= the high one. */
-  const vi nlo = visplat ((int32_t) ceil (ps->p.trim_low * (double) K));
-  const vi nhi = visplat ((int32_t) floor ((1.0 - ps->p.trim_high) * (double) K));
-  const vf lo = pst->ylo, hi = pst->yhi;
-  /* Brackets [alo, tlo] and [ahi, thi]; invariant count(v <= t) >= target. */
-  vf alo = lo, ahi = lo, tlo = hi, thi = hi;
-  for (int step = 0; step < TRIM_STEPS; step++)
-    {
-      vf mlo = 0.5f * (alo + tlo), mhi = 0.5f * (ahi + thi);
-      vi clo = visplat (0), chi = visplat (0);
-      for (size_t k = 0; k < K; k++)
-        {
-          vf v = P->lum[k];
-          clo = cnt_le (clo, v, mlo);
-          chi = cnt_le (chi, v, mhi);
-        }
-      vi a = clo >= nlo, b = chi >= nhi;
-      tlo = vsel (a, mlo, tlo);
-      alo = vsel (a, alo, mlo);
-      thi = vsel (b, mhi, thi);
-      ahi = vsel (b, ahi, mhi);
-    }
-  /* Keep samples strictly above the low quantile's bracket bottom. */
-  *tlo_out = vsel (alo > lo, alo, lo);
-  *thi_out = thi;
+  /* Targets: at least nlo samples below the low bound, nhi below the high one. */
+  const vi nt[2] = { visplat ((int32_t) ceil (ps->p.trim_low * (double) K)),
+                     visplat ((int32_t) floor ((1.0 - ps->p.trim_high) * (double) K)) };
+  const vf lo = pst->ylo, hi = pst->yhi, span = hi - lo;
+  const vi pos = span > 0.f;
+  const vf s = vsel (pos, 256.f / vsel (pos, span, vsplat (1.f)), vsplat (0.f));
+  for (size_t k = 0; k < K; k++)
+    qput ((P->lum[k] - lo) * s, P->q[0] + k * B);
+  qpad (P->q[0], K);
+  uint8_t *const q[2] = { P->q[0], P->q[0] };
+  vi m[2];
+  qselect (q, nt, m, 2, K);
+  /* Keep the samples from the bottom of the low quantile's cell to the
+   * top of the high one's. */
+  *tlo_out = grid (lo, hi, m[0] - 1, 256.f);
+  *thi_out = grid (lo, hi, m[1], 256.f);
 }
 
 ALWAYS_INLINE void
@@ -610,14 +745,17 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t nb,
             vi half = (ng + 1) >> 1, some = ng > 0;
             vf ngf = vsel (some, __builtin_convertvector (ng, vf), vsplat (1.f));
             vf rms2 = vsel (some, 1.415f * vsqrt (se2 / ngf), vsplat (0.f));
-            vf mlo = vsplat (0.f), mhi = vmin (rms2, emax);
-            for (int step = 0; step < MAD_STEPS; step++)
-              {
-                vf mid = 0.5f * (mlo + mhi);
-                vi up = count_le (P->e, K, mid) >= half;
-                mhi = vsel (up, mid, mhi);
-                mlo = vsel (up, mlo, mid);
-              }
+            const vf top = vmin (rms2, emax);
+            const vi tpos = top > 0.f;
+            const vf ts = vsel (tpos, 256.f / vsel (tpos, top, vsplat (1.f)), vsplat (0.f));
+            /* Gated-out samples (FLT_MAX) get code 255, counted nowhere
+             * (with ts = 0, top = 0 and the result is 0 whatever the count). */
+            for (size_t k = 0; k < K; k++)
+              qput (P->e[k] * ts, P->q[0] + k * B);
+            qpad (P->q[0], K);
+            vi m;
+            qselect (P->q, &half, &m, 1, K);
+            const vf mhi = grid (vsplat (0.f), top, m, 256.f);
             const float c = (float) p->tukey_c, fl = (float) p->sigma_floor;
             const float rel = (float) p->sigma_rel;
             vi pos = inv_rho > 0.f;
@@ -772,12 +910,16 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t nb,
             u[i] = (uint8_t) (P->used[k][i] & 1);
       }
 
-  /* Median projection per channel: bisection on the count of samples <= m,
-   * the three channels in the same pass over the lights. */
+  /* Median projection per channel, the three channels together: the cell
+   * of the median among 256 of the bracket on codes (qselect), then
+   * MEDIAN_STEPS - 8 float bisection steps inside it, on the grid of
+   * 2^MEDIAN_STEPS cells of the bracket (the precision of MEDIAN_STEPS
+   * float steps). */
   if (out->median)
     {
       const vi half = visplat ((int32_t) ((K + 1) / 2));
-      const vf *v0 = P->rgb, *v1 = P->rgb + K, *v2 = P->rgb + 2 * K;
+      const vi hv[3] = { half, half, half };
+      const vf *v[3] = { P->rgb, P->rgb + K, P->rgb + 2 * K };
       vf lo[3], hi[3];
       for (size_t c = 0; c < 3; c++)
         {
@@ -789,30 +931,49 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t nb,
           vi nonneg = l >= 0.f;
           hi[c] = vsel (nonneg & (m2 < h), m2, h);
           lo[c] = vsel (nonneg, zero, l);
-        }
-      /* Invariant: count(v <= hi) >= half; lo moves up to just below the median. */
-      for (int step = 0; step < MEDIAN_STEPS; step++)
-        {
-          vf mid0 = 0.5f * (lo[0] + hi[0]), mid1 = 0.5f * (lo[1] + hi[1]);
-          vf mid2 = 0.5f * (lo[2] + hi[2]);
-          vi cnt0 = visplat (0), cnt1 = cnt0, cnt2 = cnt0;
+          const vf span = hi[c] - lo[c];
+          const vi pos = span > 0.f;
+          const vf s = vsel (pos, 256.f / vsel (pos, span, vsplat (1.f)), vsplat (0.f));
           for (size_t k = 0; k < K; k++)
+            qput ((v[c][k] - lo[c]) * s, P->q[c] + k * B);
+          qpad (P->q[c], K);
+        }
+      vi m[3];
+      qselect (P->q, hv, m, 3, K);
+      /* On the fine grid: the count reaches half at mhi, not at mlo. */
+      const int fine = 1 << (MEDIAN_STEPS - 8);
+      const float cells = (float) (256 * fine);
+      vi mlo[3], mhi[3];
+      for (size_t c = 0; c < 3; c++)
+        {
+          mhi[c] = m[c] * fine;
+          mlo[c] = mhi[c] - fine;
+        }
+      for (int h = fine / 2; h >= 1; h >>= 1)
+        {
+          vi mid[3], cnt[3] = { visplat (0), visplat (0), visplat (0) };
+          vf t[3];
+          for (size_t c = 0; c < 3; c++)
             {
-              cnt0 = cnt_le (cnt0, v0[k], mid0);
-              cnt1 = cnt_le (cnt1, v1[k], mid1);
-              cnt2 = cnt_le (cnt2, v2[k], mid2);
+              mid[c] = mlo[c] + h;
+              t[c] = grid (lo[c], hi[c], mid[c], cells);
             }
-          vi up0 = cnt0 >= half, up1 = cnt1 >= half, up2 = cnt2 >= half;
-          hi[0] = vsel (up0, mid0, hi[0]);
-          lo[0] = vsel (up0, lo[0], mid0);
-          hi[1] = vsel (up1, mid1, hi[1]);
-          lo[1] = vsel (up1, lo[1], mid1);
-          hi[2] = vsel (up2, mid2, hi[2]);
-          lo[2] = vsel (up2, lo[2], mid2);
+          for (size_t k = 0; k < K; k++)
+            for (size_t c = 0; c < 3; c++)
+              cnt[c] = cnt_le (cnt[c], v[c][k], t[c]);
+          for (size_t c = 0; c < 3; c++)
+            {
+              vi up = cnt[c] >= half;
+              mhi[c] = vseli (up, mid[c], mhi[c]);
+              mlo[c] = vseli (up, mlo[c], mid[c]);
+            }
         }
       for (size_t c = 0; c < 3; c++)
-        for (size_t i = 0; i < nb; i++)
-          out->median[3 * (x0 + i) + c] = hi[c][i];
+        {
+          const vf med = grid (lo[c], hi[c], mhi[c], cells);
+          for (size_t i = 0; i < nb; i++)
+            out->median[3 * (x0 + i) + c] = med[i];
+        }
     }
 }
 
@@ -824,7 +985,12 @@ fit_row (const fct_ps_t *ps, const fct_ps_row_t *row, const fct_ps_out_t *out, f
   const size_t K = ps->k;
   float *base = (float *) (((uintptr_t) scratch + 63) & ~(uintptr_t) 63);
   blk_t P = { (vf *) base, (vi *) (base + K * B), (vf *) (base + 2 * K * B),
-              (vf *) (base + 5 * K * B), (vf *) (base + 6 * K * B) };
+              (vf *) (base + 5 * K * B), (vf *) (base + 6 * K * B), { NULL } };
+  /* The code arrays after the 9 K vectors: (K + 3) / 4 groups of 4 B bytes
+   * (B floats) each. */
+  const size_t G = (K + 3) / 4;
+  for (int j = 0; j < 3; j++)
+    P.q[j] = (uint8_t *) (base + 9 * K * B + (size_t) j * G * B);
 #if B == 16 && defined(__AVX512VBMI__)
   /* The byte-plane tables of the row's code table (1.4 KiB, built per row:
    * next to nothing beside the row's fit). */
@@ -864,8 +1030,14 @@ fit_row (const fct_ps_t *ps, const fct_ps_row_t *row, const fct_ps_out_t *out, f
 #undef trim_bounds
 #undef kernel
 #undef fit_row
-#undef count_le
 #undef cnt_le
+#undef vq8
+#undef vseli
+#undef qput
+#undef qpad
+#undef qcount
+#undef qselect
+#undef grid
 #undef vf
 #undef vi
 #undef vu8

@@ -22,7 +22,8 @@
  *    luminance quantiles.  Every IRLS pass (up to 4; later ones keep the
  *    4th scale) re-estimates the scale robustly, sigma = 1.4826 MAD of the
  *    gated residuals (the median absolute residual, consistent for
- *    Gaussian noise; 8 bisection steps on [0, sqrt(2) RMS]), never below
+ *    Gaussian noise; 8 bisection steps on [0, sqrt(2) RMS], counting 8-bit
+ *    codes of the residuals on that bracket's 256 cells), never below
  *    sigma_floor + sigma_rel * rho.  Re-estimating each pass is what lets
  *    the fit shed shadows and highlights: freezing the scale after two
  *    passes tripled the error of the unit test's glossy sphere.
@@ -35,7 +36,9 @@
  * Published-workflow products from the same strip: the median projection
  * (per-channel median over the lights, as Fiji's Z-project; found by 10
  * bisection steps on [0, min(max, 2 mean)] — the median of non-negative
- * samples is at most twice their mean — so exact to mean / 512) and the thresholded maximum projection for specular
+ * samples is at most twice their mean — so exact to mean / 512; the first
+ * 8 steps count 8-bit codes of the samples on that bracket's 256 cells, the
+ * last 2 the floats) and the thresholded maximum projection for specular
  * (greyscale, raised black point, maximum: spec = clamp((g - B) / (1 - B)),
  * g = sRGB-encoded maximum luminance over the lights).  The residual
  * estimate of specular is the largest positive residual e = y - b.l over
@@ -182,8 +185,9 @@ typedef struct {
   uint64_t hist[FCT_PS_HIST_BINS + 1];   /* per-pixel RMS residual; last bin: beyond */
 } fct_ps_stats_t;
 
-/* Floats of scratch that fct_ps_fit_row needs: 9 x 16 x lights + 16 (the
- * packed block and its 64-byte alignment), at most lights x FCT_PS_CHUNK. */
+/* Floats of scratch that fct_ps_fit_row needs: 9 x 16 x lights + 48 x
+ * ceil(lights / 4) + 16 (the packed block, the selections' codes and the
+ * 64-byte alignment), at most lights x FCT_PS_CHUNK. */
 size_t fct_ps_scratch_floats (const fct_ps_t *ps);
 
 /* The lanes of the kernel's blocks (16, 8 or 4: its vector width; the
