@@ -25,7 +25,8 @@
  *   ps_kernel --only base|v3|v4|v4g [--dump FILE] ...
  * runs one version (its float form is then the reference of its codes
  * form), prints a line `NS <version> <form> <CPU ns per sample>` per form
- * and with --dump writes the codes form's normals (R x W x 3 floats).
+ * and with --dump writes the codes form's normals (R x W x 3 floats);
+ * --codes-only skips the float form (for profiles; nothing is compared).
  *
  *   ps_kernel --against OTHER [--only V] [--rounds N] ...
  * is the side-by-side comparison of two builds of the kernel (OTHER: the
@@ -320,7 +321,7 @@ int
 main (int argc, char **argv)
 {
   strip_t s = { .R = 64, .W = 1632 };
-  int repeat = 3, only = 0, rounds = 3;
+  int repeat = 3, only = 0, rounds = 3, codes_only = 0;
   const char *dump = NULL, *other = NULL, *only_arg = "v4";
   for (int i = 1; i < argc; i++)
     {
@@ -332,6 +333,8 @@ main (int argc, char **argv)
         repeat = atoi (argv[++i]);
       else if (!strcmp (argv[i], "--rounds") && i + 1 < argc)
         rounds = atoi (argv[++i]);
+      else if (!strcmp (argv[i], "--codes-only"))
+        codes_only = 1;
       else if (!strcmp (argv[i], "--dump") && i + 1 < argc)
         dump = argv[++i];
       else if (!strcmp (argv[i], "--against") && i + 1 < argc)
@@ -351,7 +354,7 @@ main (int argc, char **argv)
       else
         {
           fprintf (stderr, "usage: ps_kernel [--rows R] [--width W] [--repeat N] "
-                   "[--only base|v3|v4|v4g] [--dump FILE] [--against OTHER [--rounds N]]\n");
+                   "[--only base|v3|v4|v4g [--codes-only]] [--dump FILE] [--against OTHER [--rounds N]]\n");
           return 1;
         }
     }
@@ -359,6 +362,11 @@ main (int argc, char **argv)
       || rounds > 20)
     {
       fprintf (stderr, "ps_kernel: --rows 1..256, --width 1..8192, --repeat 1..20, --rounds 1..20\n");
+      return 1;
+    }
+  if (codes_only && !only)
+    {
+      fprintf (stderr, "ps_kernel: --codes-only goes with --only\n");
       return 1;
     }
   if (other)
@@ -427,7 +435,7 @@ main (int argc, char **argv)
       bool same[2] = { true, true };
       uint64_t failed[2] = { 0, 0 };
       for (int r = 0; r < repeat; r++)
-        for (int form = 0; form < 2; form++)
+        for (int form = codes_only; form < 2; form++)
           {
             /* the baseline's float run is the reference of every other
              * (with --only, the version's own float run) */
@@ -463,7 +471,7 @@ main (int argc, char **argv)
             failed[form] = st->failed;
             if (is_ref)
               memcpy (uref, s.used, K * s.S);
-            else
+            else if (!codes_only)
               {
                 for (int j = 0; j < NPROD; j++)
                   same[form] = same[form]
@@ -473,7 +481,7 @@ main (int argc, char **argv)
           }
       if (isa == FCT_PS_ISA_BASE)
         base_c = bc[0];
-      for (int form = 0; form < 2; form++)
+      for (int form = codes_only; form < 2; form++)
         {
           printf ("  %-19s %-6s %6.2f ns/sample wall, %6.2f CPU; CPU / read floor %.2f", names[isa],
                   forms[form], bw[form] * 1e9 / samples, bc[form] * 1e9 / samples,
@@ -482,18 +490,21 @@ main (int argc, char **argv)
             {
               if (base_c > 0)
                 printf (", baseline floats / this %.2f", base_c / bc[form]);
-              printf (", outputs %s", same[form] ? "identical" : "DIFFER");
+              printf (", outputs %s",
+                      codes_only ? "not compared" : same[form] ? "identical" : "DIFFER");
             }
           printf (" (failed %llu)\n", (unsigned long long) failed[form]);
           if (!same[form])
             status = 1;
         }
-      printf ("  %-19s RATIO_FORM CPU floats / codes = %.3f, wall %.3f\n", names[isa], bc[0] / bc[1],
-              bw[0] / bw[1]);
+      if (!codes_only)
+        printf ("  %-19s RATIO_FORM CPU floats / codes = %.3f, wall %.3f\n", names[isa],
+                bc[0] / bc[1], bw[0] / bw[1]);
       if (only)
         {
-          printf ("NS %s floats %.4f\nNS %s codes %.4f\n", ISA_ARG[isa], bc[0] * 1e9 / samples,
-                  ISA_ARG[isa], bc[1] * 1e9 / samples);
+          if (!codes_only)
+            printf ("NS %s floats %.4f\n", ISA_ARG[isa], bc[0] * 1e9 / samples);
+          printf ("NS %s codes %.4f\n", ISA_ARG[isa], bc[1] * 1e9 / samples);
           FILE *f = dump ? fopen (dump, "wb") : NULL;
           if (dump && (!f || fwrite (got[0], sizeof (float), 3 * s.S, f) != 3 * s.S))
             status = 1;
