@@ -15,6 +15,17 @@
  * cache costs far more CPU per byte; the profile is in docs/farm.md, and
  * bench_farm (b) measures the transfer against a raw copy written the same way).
  *
+ * The sync thread (fct_blobstore_sync_start, the coordinator's mode): the
+ * last chunk of an upload is hashed and checked on the caller's thread;
+ * the fsync, the rename and the directory's fsync — milliseconds of disk
+ * wait per blob — run on the store's thread, so the coordinator serves the
+ * other peers meanwhile.  The session stays in the table (owner, blob,
+ * descriptor) until fct_blobstore_synced hands its outcome back, and while
+ * it syncs only that thread touches its descriptor: PUT_BEGIN of the blob
+ * answers BUSY, a chunk RESYNC, eviction and drop_owner leave it alone.
+ * The queue holds indices into the table (at most max_uploads), behind one
+ * mutex; an eventfd is readable while outcomes wait.
+ *
  * Reads keep the descriptor of the blob last read (a download is a run of
  * GETs of one blob; visible blobs never change), and lend GET replies
  * buffers from a pool that libzmq sends without a copy
@@ -24,9 +35,11 @@
 
 #include <errno.h>
 #include <fcntl.h>
+#include <pthread.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/eventfd.h>
 #include <sys/stat.h>
 #include <sys/statvfs.h>
 #include <time.h>
@@ -36,7 +49,7 @@
 #include "facture/fs.h"
 #include "facture/sha256.h"
 
-#define IDLE_TAKEOVER_MS 60000
+#define IDLE_TAKEOVER_MS 15000
 #define COPY_CHUNK (1u << 20)
 /* GET replies in flight without a copy: 64 MiB of buffers (four downloads
  * with the default 16 MiB window); beyond that replies are copied. */
@@ -52,6 +65,12 @@ typedef struct
   int fd;
   fct_sha256_t *ctx;
   int64_t last_ms;
+  /* sync thread */
+  bool syncing;   /* handed to the sync thread: only it touches fd */
+  bool synced;    /* its outcome waits for fct_blobstore_synced */
+  uint64_t tag;
+  int sync_status;
+  char sync_note[160];
 } upload_t;
 
 struct fct_blobstore
@@ -70,6 +89,15 @@ struct fct_blobstore
   uint64_t read_size;
   fct_blobpool_t *read_pool;
   size_t read_chunk; /* the read pool's buffer size */
+  /* sync thread (NULL queue: synchronous) */
+  uint32_t *queue; /* indices into up[], a ring of max_uploads */
+  size_t qhead, qlen;
+  bool stop, thread_up;
+  pthread_t th;
+  pthread_mutex_t mu;
+  pthread_cond_t cv;      /* work for the thread */
+  pthread_cond_t done_cv; /* an upload synced */
+  int evfd;
 };
 
 static int64_t
@@ -93,6 +121,7 @@ fct_blobstore_open (const char *root, uint32_t max_uploads, uint64_t reserve, fc
     return fct_err_set (err, FCT_ENOMEM, "no memory for the blob store");
   snprintf (bs->root, sizeof bs->root, "%s", root);
   bs->read_fd = -1;
+  bs->evfd = -1;
   bs->max_uploads = max_uploads ? max_uploads : 64;
   bs->reserve = reserve ? reserve : (256ull << 20);
   bs->up = calloc (bs->max_uploads, sizeof *bs->up);
@@ -134,6 +163,22 @@ fct_blobstore_close (fct_blobstore_t **bsp)
   if (!bsp || !*bsp)
     return;
   fct_blobstore_t *bs = *bsp;
+  if (bs->thread_up)
+    {
+      /* Finishes what it was given (durable), then stops; outcomes not
+       * yet collected are dropped with their sessions. */
+      pthread_mutex_lock (&bs->mu);
+      bs->stop = true;
+      pthread_cond_signal (&bs->cv);
+      pthread_mutex_unlock (&bs->mu);
+      pthread_join (bs->th, NULL);
+      pthread_mutex_destroy (&bs->mu);
+      pthread_cond_destroy (&bs->cv);
+      pthread_cond_destroy (&bs->done_cv);
+    }
+  if (bs->evfd >= 0)
+    close (bs->evfd);
+  free (bs->queue);
   for (uint32_t i = 0; i < bs->max_uploads; i++)
     session_close (&bs->up[i]);
   if (bs->read_fd >= 0)
@@ -164,13 +209,40 @@ part_path (const fct_blobstore_t *bs, const uint8_t sha[FCT_SHA_LEN], char *out,
   snprintf (out, cap, "%s/tmp/%s.part", bs->root, hex);
 }
 
+/* Waits until no upload of this blob is on the sync thread, so that a
+ * message that follows a blob's last chunk on its connection (a RESULT or
+ * SUBMIT sent without waiting for the PUT_ACK) sees it stored, as it did
+ * when the store synced in line.  Rare: uploaders wait for the PUT_ACK. */
+static void
+wait_synced (fct_blobstore_t *bs, const uint8_t sha[FCT_SHA_LEN])
+{
+  if (!bs->thread_up)
+    return;
+  pthread_mutex_lock (&bs->mu);
+  for (uint32_t i = 0; i < bs->max_uploads; i++)
+    {
+      upload_t *u = &bs->up[i];
+      if (u->used && u->syncing && memcmp (u->sha, sha, FCT_SHA_LEN) == 0)
+        while (!u->synced)
+          pthread_cond_wait (&bs->done_cv, &bs->mu);
+    }
+  pthread_mutex_unlock (&bs->mu);
+}
+
 bool
 fct_blobstore_has (fct_blobstore_t *bs, const uint8_t sha[FCT_SHA_LEN], uint64_t *size)
 {
   char path[FCT_PATH_MAX];
   struct stat st;
-  if (fct_blobstore_path (bs, sha, path, sizeof path, NULL) || stat (path, &st) != 0
-      || !S_ISREG (st.st_mode))
+  if (fct_blobstore_path (bs, sha, path, sizeof path, NULL))
+    return false;
+  if (stat (path, &st) != 0)
+    {
+      wait_synced (bs, sha);
+      if (stat (path, &st) != 0)
+        return false;
+    }
+  if (!S_ISREG (st.st_mode))
     return false;
   if (size)
     *size = (uint64_t)st.st_size;
@@ -188,9 +260,11 @@ fsync_dir (const char *path)
   return rc;
 }
 
-/* Moves a verified temporary file into objects/ durably. */
+/* Moves a verified, synced temporary file into objects/ durably.  Reads
+ * only the root: the sync thread calls it too. */
 static int
-publish (fct_blobstore_t *bs, const char *tmp, const uint8_t sha[FCT_SHA_LEN], fct_err_t *err)
+publish_file (const fct_blobstore_t *bs, const char *tmp, const uint8_t sha[FCT_SHA_LEN],
+              fct_err_t *err)
 {
   char hex[2 * FCT_SHA_LEN + 1], dir[FCT_PATH_MAX - 128], path[FCT_PATH_MAX];
   fct_proto_hex (sha, hex);
@@ -202,8 +276,149 @@ publish (fct_blobstore_t *bs, const char *tmp, const uint8_t sha[FCT_SHA_LEN], f
     return fct_err_errno (err, errno, "%s: cannot move blob into place", path);
   if (fsync_dir (dir) != 0)
     return fct_err_errno (err, errno, "%s: cannot fsync the blob directory", dir);
+  return 0;
+}
+
+static int
+publish (fct_blobstore_t *bs, const char *tmp, const uint8_t sha[FCT_SHA_LEN], fct_err_t *err)
+{
+  if (publish_file (bs, tmp, sha, err))
+    return -1;
   bs->st.stored++;
   return 0;
+}
+
+static void *
+sync_main (void *arg)
+{
+  fct_blobstore_t *bs = arg;
+  pthread_mutex_lock (&bs->mu);
+  for (;;)
+    {
+      while (bs->qlen == 0 && !bs->stop)
+        pthread_cond_wait (&bs->cv, &bs->mu);
+      if (bs->qlen == 0)
+        break; /* stopping, nothing left */
+      upload_t *u = &bs->up[bs->queue[bs->qhead]];
+      bs->qhead = (bs->qhead + 1) % bs->max_uploads;
+      bs->qlen--;
+      pthread_mutex_unlock (&bs->mu);
+      /* u->fd, u->sha are this thread's until synced is set. */
+      char part[FCT_PATH_MAX];
+      part_path (bs, u->sha, part, sizeof part);
+      fct_err_t e;
+      fct_err_clear (&e);
+      int status = FCT_PUTACK_STORED;
+      if (fsync (u->fd) != 0)
+        fct_err_errno (&e, errno, "cannot fsync the upload");
+      else
+        publish_file (bs, part, u->sha, &e);
+      if (e.code != FCT_OK)
+        status = FCT_PUTACK_IO;
+      pthread_mutex_lock (&bs->mu);
+      u->sync_status = status;
+      snprintf (u->sync_note, sizeof u->sync_note, "%.150s", status == FCT_PUTACK_IO ? e.msg : "");
+      u->synced = true;
+      pthread_cond_broadcast (&bs->done_cv);
+      uint64_t one = 1;
+      if (write (bs->evfd, &one, sizeof one) < 0)
+        {
+          /* Only a full counter (2^64 - 2 wakes) fails; the flag stays set. */
+        }
+    }
+  pthread_mutex_unlock (&bs->mu);
+  return NULL;
+}
+
+int
+fct_blobstore_sync_start (fct_blobstore_t *bs, int *fd, fct_err_t *err)
+{
+  *fd = -1;
+  if (bs->thread_up)
+    {
+      *fd = bs->evfd;
+      return 0;
+    }
+  bs->queue = calloc (bs->max_uploads, sizeof *bs->queue);
+  bs->evfd = eventfd (0, EFD_NONBLOCK | EFD_CLOEXEC);
+  if (!bs->queue || bs->evfd < 0)
+    {
+      int e = errno;
+      free (bs->queue);
+      bs->queue = NULL;
+      if (bs->evfd >= 0)
+        close (bs->evfd);
+      bs->evfd = -1;
+      return fct_err_errno (err, e, "blob store: cannot start the sync thread");
+    }
+  pthread_mutex_init (&bs->mu, NULL);
+  pthread_cond_init (&bs->cv, NULL);
+  pthread_cond_init (&bs->done_cv, NULL);
+  int rc = pthread_create (&bs->th, NULL, sync_main, bs);
+  if (rc != 0)
+    {
+      pthread_mutex_destroy (&bs->mu);
+      pthread_cond_destroy (&bs->cv);
+      pthread_cond_destroy (&bs->done_cv);
+      free (bs->queue);
+      bs->queue = NULL;
+      close (bs->evfd);
+      bs->evfd = -1;
+      return fct_err_errno (err, rc, "blob store: cannot start the sync thread");
+    }
+  bs->thread_up = true;
+  *fd = bs->evfd;
+  return 0;
+}
+
+size_t
+fct_blobstore_synced (fct_blobstore_t *bs, fct_blob_synced_t *out, size_t cap)
+{
+  if (!bs->thread_up)
+    return 0;
+  uint64_t v;
+  if (read (bs->evfd, &v, sizeof v) < 0)
+    {
+      /* EAGAIN: nothing signalled since the last call; the flags decide. */
+    }
+  size_t n = 0;
+  pthread_mutex_lock (&bs->mu);
+  for (uint32_t i = 0; i < bs->max_uploads && n < cap; i++)
+    {
+      upload_t *u = &bs->up[i];
+      if (!u->used || !u->synced)
+        continue;
+      fct_blob_synced_t *o = &out[n++];
+      memcpy (o->owner, u->owner, u->owner_len);
+      o->owner_len = u->owner_len;
+      memcpy (o->sha, u->sha, FCT_SHA_LEN);
+      o->size = u->size;
+      o->tag = u->tag;
+      o->status = u->sync_status;
+      snprintf (o->note, sizeof o->note, "%s", u->sync_note);
+      if (u->sync_status == FCT_PUTACK_STORED)
+        bs->st.stored++;
+      session_close (u);
+    }
+  bool more = false;
+  for (uint32_t i = 0; i < bs->max_uploads && !more; i++)
+    more = bs->up[i].used && bs->up[i].synced;
+  pthread_mutex_unlock (&bs->mu);
+  if (more)
+    {
+      uint64_t one = 1; /* the caller's cap was reached: poll again */
+      if (write (bs->evfd, &one, sizeof one) < 0)
+        {
+        }
+    }
+  return n;
+}
+
+/* A session the sync thread has (or whose outcome waits): hands off. */
+static bool
+syncing (const upload_t *u)
+{
+  return u->used && u->syncing;
 }
 
 static upload_t *
@@ -266,6 +481,13 @@ fct_blobstore_put_begin (fct_blobstore_t *bs, const void *owner, size_t owner_le
     }
   upload_t *other = NULL, *u = find (bs, owner, owner_len, sha, &other);
   int64_t now = mono_ms ();
+  if ((u && syncing (u)) || (!u && other && syncing (other)))
+    {
+      bs->st.refused++;
+      *status = FCT_PUT_BUSY;
+      snprintf (note, cap, "this blob is complete and being made durable; retry in a moment");
+      return 0;
+    }
   if (!u && other)
     {
       if (now - other->last_ms < IDLE_TAKEOVER_MS)
@@ -301,7 +523,7 @@ fct_blobstore_put_begin (fct_blobstore_t *bs, const void *owner, size_t owner_le
       /* Evict the longest-idle session if it is idle long enough. */
       upload_t *old = NULL;
       for (uint32_t i = 0; i < bs->max_uploads; i++)
-        if (!old || bs->up[i].last_ms < old->last_ms)
+        if (!syncing (&bs->up[i]) && (!old || bs->up[i].last_ms < old->last_ms))
           old = &bs->up[i];
       if (old && now - old->last_ms >= IDLE_TAKEOVER_MS)
         {
@@ -387,7 +609,8 @@ fct_blobstore_put_begin (fct_blobstore_t *bs, const void *owner, size_t owner_le
 int
 fct_blobstore_put_chunk (fct_blobstore_t *bs, const void *owner, size_t owner_len,
                          const uint8_t sha[FCT_SHA_LEN], uint64_t offset, const uint8_t *data,
-                         size_t len, int *status, uint64_t *next, char *note, size_t cap)
+                         size_t len, uint64_t tag, int *status, uint64_t *next, char *note,
+                         size_t cap)
 {
   note[0] = 0;
   upload_t *u = find (bs, owner, owner_len, sha, NULL);
@@ -396,6 +619,13 @@ fct_blobstore_put_chunk (fct_blobstore_t *bs, const void *owner, size_t owner_le
       *status = FCT_PUTACK_RESYNC;
       *next = 0;
       snprintf (note, cap, "no upload of this blob in progress on this connection; send PUT_BEGIN");
+      return 0;
+    }
+  if (syncing (u))
+    {
+      *status = FCT_PUTACK_RESYNC;
+      *next = u->size;
+      snprintf (note, cap, "the blob is complete and being made durable; send PUT_BEGIN");
       return 0;
     }
   *next = u->offset;
@@ -434,13 +664,33 @@ fct_blobstore_put_chunk (fct_blobstore_t *bs, const void *owner, size_t owner_le
       *status = FCT_PUTACK_MORE;
       return 0;
     }
-  /* Complete: durable, verified, then visible. */
+  /* Complete: verified, durable, then visible (the last two on the sync
+   * thread when there is one). */
   uint8_t got[FCT_SHA_LEN];
   char part[FCT_PATH_MAX];
   part_path (bs, sha, part, sizeof part);
   fct_err_t e;
   fct_err_clear (&e);
-  if (fsync (u->fd) != 0 || fct_sha256_final (u->ctx, got, &e))
+  if (fct_sha256_final (u->ctx, got, &e))
+    {
+      *status = FCT_PUTACK_IO;
+      snprintf (note, cap, "cannot hash the upload: %s", e.msg);
+      session_close (u);
+      return -1;
+    }
+  if (memcmp (got, sha, FCT_SHA_LEN) == 0 && bs->thread_up)
+    {
+      u->syncing = true;
+      u->tag = tag;
+      pthread_mutex_lock (&bs->mu);
+      bs->queue[(bs->qhead + bs->qlen) % bs->max_uploads] = (uint32_t)(u - bs->up);
+      bs->qlen++;
+      pthread_cond_signal (&bs->cv);
+      pthread_mutex_unlock (&bs->mu);
+      *status = FCT_PUTACK_SYNCING;
+      return 0;
+    }
+  if (memcmp (got, sha, FCT_SHA_LEN) == 0 && fsync (u->fd) != 0)
     {
       *status = FCT_PUTACK_IO;
       snprintf (note, cap, "cannot fsync the upload: %s", strerror (errno));
@@ -475,7 +725,8 @@ fct_blobstore_drop_owner (fct_blobstore_t *bs, const void *owner, size_t owner_l
   for (uint32_t i = 0; i < bs->max_uploads; i++)
     {
       upload_t *u = &bs->up[i];
-      if (u->used && u->owner_len == owner_len && memcmp (u->owner, owner, owner_len) == 0)
+      if (u->used && !u->syncing && u->owner_len == owner_len
+          && memcmp (u->owner, owner, owner_len) == 0)
         session_close (u);
     }
 }

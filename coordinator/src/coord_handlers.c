@@ -336,6 +336,32 @@ blob_reply (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *r)
   co_count_send (c, p, fct_proto_send (c->sock, p, r, ZMQ_DONTWAIT, &e));
 }
 
+void
+co_blob_synced (fct_coord_t *c)
+{
+  fct_blob_synced_t done[16];
+  size_t n = fct_blobstore_synced (c->blobs, done, sizeof done / sizeof done[0]);
+  for (size_t i = 0; i < n; i++)
+    {
+      fct_peer_t p;
+      memset (&p, 0, sizeof p);
+      memcpy (p.id, done[i].owner, done[i].owner_len);
+      p.len = done[i].owner_len;
+      if (done[i].status == FCT_PUTACK_STORED)
+        c->n.blobs_stored++;
+      else
+        fct_log (&c->log, FCT_LOG_ERROR, "blob store: %s", done[i].note);
+      fct_msg_t r;
+      fct_msg_init (&r, FCT_CMD_PUT_ACK);
+      r.req = done[i].tag;
+      memcpy (r.sha, done[i].sha, FCT_SHA_LEN);
+      r.status = (uint16_t)done[i].status;
+      r.offset = done[i].status == FCT_PUTACK_STORED ? done[i].size : 0;
+      snprintf (r.text, sizeof r.text, "%s", done[i].note);
+      blob_reply (c, &p, &r);
+    }
+}
+
 static void
 on_blob (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m)
 {
@@ -388,9 +414,11 @@ on_blob (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m)
             fct_blobstore_drop_owner (c->blobs, p->id, p->len);
           }
         else if (fct_blobstore_put_chunk (c->blobs, p->id, p->len, m->sha, m->offset, m->data,
-                                          m->data_len, &status, &next, note, sizeof note))
+                                          m->data_len, m->req, &status, &next, note, sizeof note))
           fct_log (&c->log, FCT_LOG_ERROR, "blob store: %s", note);
         c->n.blob_bytes_in += status == FCT_PUTACK_RESYNC ? 0 : m->data_len;
+        if (status == FCT_PUTACK_SYNCING)
+          return; /* answered by co_blob_synced once durable */
         if (status == FCT_PUTACK_STORED)
           c->n.blobs_stored++;
         if (status == FCT_PUTACK_BAD_HASH)

@@ -53,6 +53,7 @@ struct fct_coord
   uint64_t session_id;
   fct_journal_t *journal;
   fct_blobstore_t *blobs;
+  int blob_sync_fd; /* readable: uploads made durable wait for their PUT_ACK */
   session_t *sess;
   size_t nsess;
   out_t *out;
@@ -77,6 +78,9 @@ session_t *co_by_peer (fct_coord_t *c, const fct_peer_t *p);
 /* Counts a send's outcome rc (0 or -1 with errno): messages_out, or
  * send_eagain / send_fail, and marks p's session gone on EHOSTUNREACH
  * (p may be NULL).  Leaves errno as it found it. */
+/* Sends the PUT_ACKs of the uploads the blob store's sync thread has
+ * finished (coord_handlers.c). */
+void co_blob_synced (fct_coord_t *c);
 void co_count_send (fct_coord_t *c, const fct_peer_t *p, int rc);
 session_t *co_by_name (fct_coord_t *c, const char *name);
 session_t *co_new_session (fct_coord_t *c);

@@ -6,9 +6,11 @@
  * an out-of-order chunk asks for a resync; an interrupted upload resumes
  * from the partial file and still verifies; a second connection cannot
  * interleave an upload of the same blob; the upload limit refuses; reads
- * are exact, bounded and report range and absence; size-0 blobs work.
+ * are exact, bounded and report range and absence; size-0 blobs work; and
+ * with the sync thread the same outcomes arrive through its descriptor.
  * All checks are exact byte comparisons.
  */
+#include <poll.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -46,7 +48,7 @@ upload (fct_blobstore_t *bs, const char *owner, const uint8_t sha[32], const uin
   for (size_t off = from; off < to; off += CHUNK)
     {
       size_t len = to - off < CHUNK ? to - off : CHUNK;
-      fct_blobstore_put_chunk (bs, owner, strlen (owner), sha, off, data + off, len, &status, next,
+      fct_blobstore_put_chunk (bs, owner, strlen (owner), sha, off, data + off, len, 0, &status, next,
                                note, sizeof note);
       if (status != FCT_PUTACK_MORE)
         break;
@@ -84,7 +86,7 @@ main (void)
       == 0);
   CHECK (status == FCT_PUT_BUSY && strstr (note, "another connection"));
   /* Out of order: resync, then resume from the partial file. */
-  fct_blobstore_put_chunk (bs, "peerA", 5, sha, 5, data + 5, 10, &status, &next, note, sizeof note);
+  fct_blobstore_put_chunk (bs, "peerA", 5, sha, 5, data + 5, 10, 0, &status, &next, note, sizeof note);
   CHECK (status == FCT_PUTACK_RESYNC && next == 2 * CHUNK);
   REQUIRE (
       fct_blobstore_put_begin (bs, "peerA", 5, sha, SIZE, &status, &offset, note, sizeof note, &err)
@@ -135,7 +137,7 @@ main (void)
   CHECK (status == FCT_PUT_SEND && offset == 0);
 
   /* A chunk without a session, and the upload limit (2). */
-  fct_blobstore_put_chunk (bs, "peerZ", 5, sha, 0, data, 10, &status, &next, note, sizeof note);
+  fct_blobstore_put_chunk (bs, "peerZ", 5, sha, 0, data, 10, 0, &status, &next, note, sizeof note);
   CHECK (status == FCT_PUTACK_RESYNC);
   uint8_t s2[32] = { 2 }, s3[32] = { 3 };
   REQUIRE (
@@ -200,6 +202,69 @@ main (void)
   CHECK (st.stored == 3 && st.bad_hash == 1 && st.resumed == 1);
   fct_blobstore_close (&bs);
   CHECK (bs == NULL);
+
+  /* The sync thread: the last chunk answers SYNCING, the descriptor turns
+   * readable, the outcome carries owner, tag and size, and the blob is
+   * then visible and whole; a bad hash is still answered at once; PUT_BEGIN
+   * of a blob already synced is PRESENT.  Closing with an upload handed
+   * over finishes it (durable) before the thread stops. */
+  REQUIRE (fct_blobstore_open (root, 4, 1, &bs, &err) == 0);
+  int sfd = -1, sfd2 = -2;
+  REQUIRE (fct_blobstore_sync_start (bs, &sfd, &err) == 0 && sfd >= 0);
+  REQUIRE (fct_blobstore_sync_start (bs, &sfd2, &err) == 0 && sfd2 == sfd); /* idempotent */
+  uint8_t *d4 = pattern (SIZE, 4), sha4[32];
+  REQUIRE (fct_sha256 (d4, SIZE, sha4, &err) == 0);
+  REQUIRE (fct_blobstore_put_begin (bs, "peerS", 5, sha4, SIZE, &status, &offset, note,
+                                    sizeof note, &err)
+           == 0);
+  CHECK (status == FCT_PUT_SEND && offset == 0);
+  int last = -1;
+  for (size_t off = 0; off < SIZE; off += CHUNK)
+    {
+      size_t len = SIZE - off < CHUNK ? SIZE - off : CHUNK;
+      fct_blobstore_put_chunk (bs, "peerS", 5, sha4, off, d4 + off, len, 4242, &last, &next, note,
+                               sizeof note);
+    }
+  CHECK (last == FCT_PUTACK_SYNCING);
+  struct pollfd pfd = { sfd, POLLIN, 0 };
+  CHECK (poll (&pfd, 1, 10000) == 1); /* bounded: one fsync of 3 MB */
+  fct_blob_synced_t out[4];
+  size_t nsync = fct_blobstore_synced (bs, out, 4);
+  CHECK (nsync == 1);
+  if (nsync == 1)
+    CHECK (out[0].status == FCT_PUTACK_STORED && out[0].tag == 4242 && out[0].size == SIZE
+           && out[0].owner_len == 5 && !memcmp (out[0].owner, "peerS", 5)
+           && !memcmp (out[0].sha, sha4, 32));
+  CHECK (fct_blobstore_has (bs, sha4, &size) && size == SIZE);
+  fct_blobstore_read (bs, sha4, SIZE - 100, 100, buf, &n, &size, &status);
+  CHECK (status == FCT_CHUNK_OK && n == 100 && !memcmp (buf, d4 + SIZE - 100, 100));
+  CHECK (fct_blobstore_synced (bs, out, 4) == 0); /* nothing more */
+  REQUIRE (fct_blobstore_put_begin (bs, "peerT", 5, sha4, SIZE, &status, &offset, note,
+                                    sizeof note, &err)
+           == 0);
+  CHECK (status == FCT_PUT_PRESENT);
+  /* Wrong bytes under the sync thread: BAD_HASH at once, nothing queued. */
+  uint8_t sha5[32];
+  memcpy (sha5, sha4, 32);
+  sha5[0] ^= 1;
+  REQUIRE (fct_blobstore_put_begin (bs, "peerS", 5, sha5, SIZE, &status, &offset, note,
+                                    sizeof note, &err)
+           == 0);
+  CHECK (upload (bs, "peerS", sha5, d4, 0, SIZE, &next) == FCT_PUTACK_BAD_HASH);
+  CHECK (!fct_blobstore_has (bs, sha5, NULL));
+  /* Handed over, then closed at once: the thread finishes it first. */
+  uint8_t *d6 = pattern (SIZE, 6), sha6[32];
+  REQUIRE (fct_sha256 (d6, SIZE, sha6, &err) == 0);
+  REQUIRE (fct_blobstore_put_begin (bs, "peerS", 5, sha6, SIZE, &status, &offset, note,
+                                    sizeof note, &err)
+           == 0);
+  CHECK (upload (bs, "peerS", sha6, d6, 0, SIZE, &next) == FCT_PUTACK_SYNCING);
+  fct_blobstore_close (&bs);
+  REQUIRE (fct_blobstore_open (root, 4, 1, &bs, &err) == 0);
+  CHECK (fct_blobstore_has (bs, sha6, &size) && size == SIZE);
+  fct_blobstore_close (&bs);
+  free (d4);
+  free (d6);
   free (buf);
   free (data);
   free (bad);

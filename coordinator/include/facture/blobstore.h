@@ -11,11 +11,14 @@
  *
  * Uploads in progress are keyed by (owner, blob): the owner is the peer's
  * routing id, so chunks must come on the connection that began the upload.
- * At most max_uploads run at once; an upload idle for 60 s may be taken
+ * At most max_uploads run at once; an upload idle for 15 s may be taken
  * over by another owner.  Reads are stateless for the peer (pread by
  * offset); the store keeps the last blob read open.
  *
- * Threads: a store belongs to one thread.
+ * Threads: a store belongs to one thread, apart from its sync thread
+ * (fct_blobstore_sync_start), which makes completed uploads durable and
+ * visible (fsync, rename, fsync of the directory) while the owner thread
+ * goes on serving; it touches only the uploads handed to it.
  */
 #ifndef FACTURE_BLOBSTORE_H
 #define FACTURE_BLOBSTORE_H
@@ -61,11 +64,39 @@ extern "C"
                                uint64_t *offset, char *note, size_t note_cap, fct_err_t *err);
 
   /* PUT_CHUNK: *status FCT_PUTACK_MORE, _STORED, _BAD_HASH, _RESYNC or _IO;
-   * *next is the next offset expected (or where to resume). */
+   * *next is the next offset expected (or where to resume).  With the sync
+   * thread running, the last chunk of a blob that hashes right gives
+   * FCT_PUTACK_SYNCING instead of _STORED: answer nothing yet, the outcome
+   * comes from fct_blobstore_synced with this tag (the request id). */
   int fct_blobstore_put_chunk (fct_blobstore_t *bs, const void *owner, size_t owner_len,
                                const uint8_t sha[FCT_SHA_LEN], uint64_t offset, const uint8_t *data,
-                               size_t len, int *status, uint64_t *next, char *note,
+                               size_t len, uint64_t tag, int *status, uint64_t *next, char *note,
                                size_t note_cap);
+
+/* Internal status of fct_blobstore_put_chunk, never on the wire (above). */
+#define FCT_PUTACK_SYNCING 100
+
+  /* Starts the sync thread (the coordinator does; tests may not).  *fd gets
+   * a descriptor to poll: readable while outcomes wait for
+   * fct_blobstore_synced.  Idempotent. */
+  int fct_blobstore_sync_start (fct_blobstore_t *bs, int *fd, fct_err_t *err);
+
+  /* The outcome of an upload the sync thread finished: send it as the
+   * PUT_ACK of the request `tag` to `owner`, offset `size`. */
+  typedef struct
+  {
+    uint8_t owner[FCT_PROTO_PEER_MAX];
+    size_t owner_len;
+    uint8_t sha[FCT_SHA_LEN];
+    uint64_t size;
+    uint64_t tag;
+    int status;     /* FCT_PUTACK_STORED or FCT_PUTACK_IO */
+    char note[160]; /* why, for _IO */
+  } fct_blob_synced_t;
+
+  /* Up to cap finished outcomes (their sessions then end); the descriptor
+   * stays readable while more wait.  0 without the sync thread. */
+  size_t fct_blobstore_synced (fct_blobstore_t *bs, fct_blob_synced_t *out, size_t cap);
 
   /* Forgets the uploads of an owner (a lost peer); their partial files stay
    * for a resume. */
