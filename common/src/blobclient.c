@@ -42,6 +42,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <sys/stat.h>
+#include <sys/syscall.h>
 #include <time.h>
 #include <unistd.h>
 #include <zmq.h>
@@ -187,6 +188,7 @@ struct fct_blobclient
   fct_blobclient_stats_t st;
   fct_blobpool_t *pool; /* window / chunk + 2 chunk buffers, sent without a copy */
   uint8_t *buf;         /* one chunk, only when the pool runs dry (allocated then) */
+  bool no_fsync;
 };
 
 static void
@@ -219,6 +221,7 @@ fct_blobclient_new (void *sock, const fct_blobclient_opts_t *opts, fct_blobclien
   bc->window = opts && opts->window ? opts->window : FCT_BLOB_WINDOW_DEFAULT;
   bc->timeout_ms = opts && opts->timeout_ms > 0 ? opts->timeout_ms : FCT_BLOB_TIMEOUT_DEFAULT;
   bc->req = opts && opts->first_req ? opts->first_req : 1;
+  bc->no_fsync = opts && opts->no_fsync;
   uint32_t chunk = bc->chunk, window = bc->window;
   if (chunk < FCT_PROTO_CHUNK_MIN || chunk > FCT_PROTO_CHUNK_MAX)
     {
@@ -867,8 +870,9 @@ fct_blob_get_file (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_
         rc = get (bc, sha, size, &sink, 0, h, err);
     }
   fct_sha256_destroy (&h);
-  /* fsync before rename: a blob in place is trusted by its name alone. */
-  if (rc == 0 && fsync (fd) != 0)
+  /* fsync before rename: a blob in place is trusted by its name alone
+   * (a cache's files instead are checked after a machine crash). */
+  if (rc == 0 && !bc->no_fsync && fsync (fd) != 0)
     rc = fct_err_errno (err, errno, "%s: fsync", part);
   if (close (fd) != 0 && rc == 0)
     rc = fct_err_errno (err, errno, "%s: close", part);
@@ -898,6 +902,7 @@ struct fct_farmlink
   fct_blobclient_stats_t past; /* of closed connections */
   unsigned connects;
   uint64_t next_req;
+  bool no_fsync;
 };
 
 int
@@ -927,6 +932,7 @@ fct_farmlink_new (const fct_farmlink_opts_t *o, fct_farmlink_t **out, fct_err_t 
   l->cancel = o->cancel;
   l->chunk_max = o->chunk_max;
   l->window = o->window;
+  l->no_fsync = o->no_fsync;
   l->next_req = 1;
   *out = l;
   return 0;
@@ -965,7 +971,7 @@ link_open (fct_farmlink_t *l, fct_err_t *err)
     return -1;
   /* Request numbers keep growing across connections, so that nothing
    * meant for an earlier one could ever match. */
-  fct_blobclient_opts_t bo = { 0, 0, l->timeout_ms, l->next_req };
+  fct_blobclient_opts_t bo = { 0, 0, l->timeout_ms, l->next_req, l->no_fsync };
   if (fct_blobclient_new (l->sock, &bo, &l->bc, err) != 0)
     {
       zmq_close (l->sock);
@@ -1177,6 +1183,64 @@ cremove (fct_blobcache_t *c, centry_t *e)
   c->st.blobs = c->n;
 }
 
+/* This boot of the machine (a machine crash changes it, a process's does
+ * not). */
+static void
+boot_id (char out[64])
+{
+  out[0] = 0;
+  FILE *f = fopen ("/proc/sys/kernel/random/boot_id", "r");
+  if (!f)
+    return;
+  if (!fgets (out, 64, f))
+    out[0] = 0;
+  fclose (f);
+  out[strcspn (out, "\n")] = 0;
+}
+
+/* fct_blobcache_open's marker: rehash after a machine crash, then mark
+ * the cache as open on this boot (durably: the marker must survive the
+ * crash it is there for). */
+static int
+check_unsynced (fct_blobcache_t *c, fct_err_t *err)
+{
+  char mark[FCT_PATH_MAX], boot[64], prev[64] = "";
+  snprintf (mark, sizeof mark, "%.4000s/.unsynced", c->dir);
+  boot_id (boot);
+  FILE *f = fopen (mark, "r");
+  bool crashed = false;
+  if (f)
+    {
+      if (!fgets (prev, sizeof prev, f))
+        prev[0] = 0;
+      fclose (f);
+      prev[strcspn (prev, "\n")] = 0;
+      crashed = !boot[0] || strcmp (prev, boot) != 0;
+    }
+  for (size_t i = 0; crashed && i < c->n;)
+    {
+      char path[FCT_PATH_MAX];
+      uint8_t got[FCT_SHA_LEN];
+      uint64_t size = 0;
+      fct_blobcache_path (c, c->e[i].sha, path, sizeof path, NULL);
+      fct_err_t e;
+      fct_err_clear (&e);
+      c->st.rehashed++;
+      if (fct_sha256_file (path, got, &size, &e) == 0 && size == c->e[i].size
+          && memcmp (got, c->e[i].sha, FCT_SHA_LEN) == 0)
+        {
+          i++;
+          continue;
+        }
+      c->st.damaged++;
+      unlink (path);
+      cremove (c, &c->e[i]); /* moves the last entry here: same i again */
+    }
+  if (f && !crashed)
+    return 0;
+  return fct_write_file (mark, boot, strlen (boot), err);
+}
+
 int
 fct_blobcache_open (const char *dir, uint64_t max_bytes, fct_blobcache_t **out, fct_err_t *err)
 {
@@ -1224,6 +1288,11 @@ fct_blobcache_open (const char *dir, uint64_t max_bytes, fct_blobcache_t **out, 
         }
     }
   closedir (d);
+  if (check_unsynced (c, err) != 0)
+    {
+      fct_blobcache_destroy (&c);
+      return -1;
+    }
   *out = c;
   return 0;
 }
@@ -1382,6 +1451,18 @@ fct_blobcache_destroy (fct_blobcache_t **cp)
   if (!cp || !*cp)
     return;
   fct_blobcache_t *c = *cp;
+  /* Everything written is on disk: the next open need not check. */
+  int dfd = open (c->dir, O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+  if (dfd >= 0)
+    {
+      if (syscall (SYS_syncfs, dfd) == 0)
+        {
+          char mark[FCT_PATH_MAX];
+          snprintf (mark, sizeof mark, "%.4000s/.unsynced", c->dir);
+          unlink (mark);
+        }
+      close (dfd);
+    }
   pthread_mutex_destroy (&c->lock);
   free (c->e);
   free (c);

@@ -8,7 +8,9 @@
  * once, and a pool destroyed while libzmq still holds a buffer is freed by
  * the last release (ASan build: no leak, no use after free).  The transfer
  * half of blobclient.h is tested against the real coordinator in
- * tests/integration/farm_blobs.c. */
+ * tests/integration/farm_blobs.c.  The crash check: blobs hashed again,
+ * and a damaged one deleted, only after the machine (not the process)
+ * went down with the cache open. */
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -20,6 +22,8 @@
 
 #include "check.h"
 #include "facture/blobclient.h"
+#include "facture/proto.h"
+#include "facture/sha256.h"
 
 static fct_err_t err;
 
@@ -54,6 +58,77 @@ tick (void)
 {
   struct timespec ts = { 0, 20 * 1000 * 1000 };
   nanosleep (&ts, NULL);
+}
+
+/* A real blob (named by its SHA-256) of n bytes of `fill`. */
+static void
+put_real (fct_blobcache_t *c, char fill, size_t n, uint8_t sha[FCT_SHA_LEN])
+{
+  char *d = malloc (n);
+  REQUIRE (d);
+  memset (d, fill, n);
+  REQUIRE (fct_sha256 (d, n, sha, &err) == 0);
+  char path[4096];
+  REQUIRE (fct_blobcache_path (c, sha, path, sizeof path, &err) == 0);
+  FILE *f = fopen (path, "wb");
+  REQUIRE (f && fwrite (d, 1, n, f) == n);
+  fclose (f);
+  free (d);
+  REQUIRE (fct_blobcache_added (c, sha, n, NULL, 0, &err) == 0);
+}
+
+static void
+write_text (const char *path, const char *text)
+{
+  FILE *f = fopen (path, "w");
+  REQUIRE (f);
+  fputs (text, f);
+  fclose (f);
+}
+
+/* The crash check: the marker is there while the cache is open and gone
+ * after a clean close (no rehash on the next open); a marker from another
+ * boot (the machine went down with the cache open) makes the next open
+ * hash every blob and delete the one whose bytes no longer match. */
+static void
+test_crash (const char *dir)
+{
+  char cdir[300], mark[400];
+  snprintf (cdir, sizeof cdir, "%s/crash", dir);
+  snprintf (mark, sizeof mark, "%s/.unsynced", cdir);
+  fct_blobcache_t *c = NULL;
+  REQUIRE (fct_blobcache_open (cdir, 0, &c, &err) == 0);
+  CHECK (access (mark, F_OK) == 0);
+  uint8_t a[FCT_SHA_LEN], b[FCT_SHA_LEN];
+  put_real (c, 'a', 5000, a);
+  put_real (c, 'b', 7000, b);
+  fct_blobcache_destroy (&c);
+  CHECK (access (mark, F_OK) != 0); /* synced, so no check next time */
+  REQUIRE (fct_blobcache_open (cdir, 0, &c, &err) == 0);
+  fct_blobcache_stats_t st;
+  fct_blobcache_stats (c, &st);
+  CHECK (st.rehashed == 0 && st.damaged == 0 && st.blobs == 2);
+  fct_blobcache_destroy (&c);
+  /* The machine went down: the marker names another boot, and b lost a
+   * byte's worth of its contents (same size). */
+  write_text (mark, "another-boot");
+  char pb[4096];
+  snprintf (pb, sizeof pb, "%s/", cdir);
+  char hex[2 * FCT_SHA_LEN + 1];
+  fct_proto_hex (b, hex);
+  strncat (pb, hex, sizeof pb - strlen (pb) - 1);
+  FILE *f = fopen (pb, "r+b");
+  REQUIRE (f);
+  fseek (f, 1234, SEEK_SET);
+  fputc ('x', f);
+  fclose (f);
+  REQUIRE (fct_blobcache_open (cdir, 0, &c, &err) == 0);
+  fct_blobcache_stats (c, &st);
+  CHECK_MSG (st.rehashed == 2 && st.damaged == 1 && st.blobs == 1, "rehashed %llu damaged %llu",
+             (unsigned long long)st.rehashed, (unsigned long long)st.damaged);
+  CHECK (fct_blobcache_lookup (c, a) && !fct_blobcache_lookup (c, b));
+  CHECK (access (pb, F_OK) != 0); /* deleted */
+  fct_blobcache_destroy (&c);
 }
 
 static void
@@ -143,6 +218,7 @@ main (void)
   snprintf (cdir, sizeof cdir, "%s/cache", dir);
   fct_err_clear (&err);
   test_pool ();
+  test_crash (dir);
 
   fct_blobcache_t *c = NULL;
   REQUIRE (fct_blobcache_open (cdir, 3000, &c, &err) == 0);

@@ -94,6 +94,7 @@ open_link (wjob_t *j, fct_farmlink_t **link, fct_err_t *err)
   lo.cancel = &j->cancel;
   lo.chunk_max = atomic_load (&wd->chunk_max);
   lo.window = atomic_load (&wd->window);
+  lo.no_fsync = true; /* into the blob cache, which checks itself after a crash */
   return fct_farmlink_new (&lo, link, err);
 }
 

@@ -62,6 +62,8 @@ extern "C"
     int timeout_ms;     /* 0: FCT_BLOB_TIMEOUT_DEFAULT */
     uint64_t first_req; /* first request number (0: 1); distinct clients on one socket must not
                            overlap */
+    bool no_fsync;      /* downloads are not fsynced before their rename: for files that go
+                           to a fct_blobcache, which re-hashes them after a machine crash */
   } fct_blobclient_opts_t;
 
   typedef struct
@@ -191,6 +193,7 @@ extern "C"
     int tries;                  /* 0: 8 */
     const _Atomic int *cancel;  /* non-zero stops retrying (FCT_ECANCELED); may be NULL */
     uint32_t chunk_max, window; /* caps from WELCOME; 0: defaults */
+    bool no_fsync;              /* as fct_blobclient_opts_t.no_fsync */
   } fct_farmlink_opts_t;
 
   /* Connects lazily (at the first operation).  Caller owns the result; free
@@ -215,8 +218,15 @@ extern "C"
   typedef struct fct_blobcache fct_blobcache_t;
 
   /* Opens (creating) dir as a cache of at most max_bytes (0: no limit).
-   * Leftover partial downloads are removed.  Caller owns the result; free
-   * with fct_blobcache_destroy. */
+   * Leftover partial downloads are removed.  The cache's files may be
+   * written without fsync (fct_blobclient_opts_t.no_fsync): a marker file
+   * DIR/.unsynced holds the boot id of the machine that opened the cache
+   * and is removed after a syncfs by fct_blobcache_destroy, so when the
+   * machine went down with the cache open (the marker names another boot)
+   * every blob is hashed again and one that does not match its name is
+   * deleted (logged in the stats as `rehashed` / `damaged`).  A process
+   * that died on a running machine leaves the page cache whole: nothing
+   * to check.  Caller owns the result; free with fct_blobcache_destroy. */
   int fct_blobcache_open (const char *dir, uint64_t max_bytes, fct_blobcache_t **cache,
                           fct_err_t *err);
 
@@ -243,6 +253,7 @@ extern "C"
   typedef struct
   {
     uint64_t bytes, blobs, hits, misses, evictions;
+    uint64_t rehashed, damaged; /* at open, after a machine crash (fct_blobcache_open) */
   } fct_blobcache_stats_t;
   void fct_blobcache_stats (fct_blobcache_t *cache, fct_blobcache_stats_t *stats);
 
