@@ -19,6 +19,20 @@
 #include "check.h"
 #include "farm_common.h"
 
+/* Cuts a file to a third of its bytes (a copy interrupted at the dome). */
+static void
+truncate_third (fct_h_t *h, const char *path)
+{
+  FILE *f = fopen (path, "rb");
+  if (!f)
+    fct_h_fail (h, "%s missing (synth naming changed?)", path);
+  fseek (f, 0, SEEK_END);
+  long size = ftell (f);
+  fclose (f);
+  if (size < 100 || truncate (path, size / 3) != 0)
+    fct_h_fail (h, "cannot truncate %s", path);
+}
+
 int
 main (void)
 {
@@ -48,14 +62,7 @@ main (void)
   if (fct_h_run (&h, "synth", sargv, 60000) != 0)
     fct_h_fail (&h, "facture synth failed");
   snprintf (victim, sizeof victim, "%s/tiles/r00_c01/img_007.jpg", cap);
-  FILE *f = fopen (victim, "rb");
-  if (!f)
-    fct_h_fail (&h, "%s missing (synth naming changed?)", victim);
-  fseek (f, 0, SEEK_END);
-  long size = ftell (f);
-  fclose (f);
-  if (size < 100 || truncate (victim, size / 3) != 0)
-    fct_h_fail (&h, "cannot truncate %s", victim);
+  truncate_third (&h, victim);
 
   farm_start_coordinator (&h, fct_h_free_port (), NULL);
   farm_start_worker (&h, "worker-1", "1", "1");
@@ -111,14 +118,7 @@ main (void)
   if (fct_h_run (&h, "synth", sargv, 60000) != 0)
     fct_h_fail (&h, "facture synth failed");
   snprintf (flat, sizeof flat, "%s/flat/img_005.jpg", cap2);
-  f = fopen (flat, "rb");
-  if (!f)
-    fct_h_fail (&h, "%s missing (synth naming changed?)", flat);
-  fseek (f, 0, SEEK_END);
-  size = ftell (f);
-  fclose (f);
-  if (size < 100 || truncate (flat, size / 3) != 0)
-    fct_h_fail (&h, "cannot truncate %s", flat);
+  truncate_third (&h, flat);
   aargv[2] = cap2;
   fct_proc_t *agent2 = fct_h_spawn (&h, "agent2", aargv);
   if (fct_h_wait (agent2, 60000) != 0)

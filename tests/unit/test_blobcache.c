@@ -22,6 +22,7 @@
 
 #include "check.h"
 #include "facture/blobclient.h"
+#include "facture/fs.h"
 #include "facture/proto.h"
 #include "facture/sha256.h"
 
@@ -77,15 +78,6 @@ put_real (fct_blobcache_t *c, char fill, size_t n, uint8_t sha[FCT_SHA_LEN])
   REQUIRE (fct_blobcache_added (c, sha, n, NULL, 0, &err) == 0);
 }
 
-static void
-write_text (const char *path, const char *text)
-{
-  FILE *f = fopen (path, "w");
-  REQUIRE (f);
-  fputs (text, f);
-  fclose (f);
-}
-
 /* The crash check: the marker is there while the cache is open and gone
  * after a clean close (no rehash on the next open); a marker from another
  * boot (the machine went down with the cache open) makes the next open
@@ -111,7 +103,7 @@ test_crash (const char *dir)
   fct_blobcache_destroy (&c);
   /* The machine went down: the marker names another boot, and b lost a
    * byte's worth of its contents (same size). */
-  write_text (mark, "another-boot");
+  REQUIRE (fct_write_file (mark, "another-boot", 12, &err) == 0);
   char pb[4096];
   snprintf (pb, sizeof pb, "%s/", cdir);
   char hex[2 * FCT_SHA_LEN + 1];
