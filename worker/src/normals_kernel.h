@@ -183,10 +183,22 @@ qput (vf x, uint8_t *q)
   _mm_store_si128 ((__m128i *) q, _mm512_cvtusepi32_epi8 (_mm512_cvttps_epi32 ((__m512) x)));
 #else
   vi c = __builtin_convertvector (vmin (x, vsplat (255.f)), vi);
+  /* The count below is a signed byte compare: codes stored - 128. */
+#if B == 8 && defined(__AVX2__)
+  const __m128i w = _mm_packus_epi32 (_mm256_castsi256_si128 ((__m256i) c),
+                                      _mm256_extracti128_si256 ((__m256i) c, 1));
+  const __m128i b = _mm_xor_si128 (_mm_packus_epi16 (w, w), _mm_set1_epi8 ((char) 0x80));
+  _mm_storel_epi64 ((__m128i *) q, b);
+#elif B == 4 && defined(__SSE2__)
+  const __m128i w = _mm_packs_epi32 ((__m128i) c, (__m128i) c);
+  const __m128i b = _mm_xor_si128 (_mm_packus_epi16 (w, w), _mm_set1_epi8 ((char) 0x80));
+  const int32_t b4 = _mm_cvtsi128_si32 (b);
+  memcpy (q, &b4, sizeof b4);
+#else
   vu8 b = __builtin_convertvector (c, vu8);
-  /* The generic count is a signed byte compare: codes stored - 128. */
   b ^= (vu8) {} + 0x80;
   memcpy (q, &b, sizeof b);
+#endif
 #endif
 }
 
@@ -214,19 +226,49 @@ qcount (uint8_t *const *q, const vi *t, vi *c, int n, size_t K)
     c[j] = visplat (0);
 #if B == 16 && defined(__AVX512BW__)
   __m512i tq[3];
-  const __m512i one = _mm512_set1_epi8 (1);
+  const __m512i mone = _mm512_set1_epi8 (-1);
   for (int j = 0; j < n; j++)
     tq[j] = _mm512_broadcast_i32x4 (_mm512_cvtepi32_epi8 ((__m512i) t[j]));
   for (size_t g0 = 0; g0 < G; g0 += 255)
     {
       const size_t g1 = G - g0 < 255 ? G : g0 + 255;
-      __m512i a[3] = { _mm512_setzero_si512 (), _mm512_setzero_si512 (), _mm512_setzero_si512 () };
-      for (size_t g = g0; g < g1; g++)
-        for (int j = 0; j < n; j++)
-          {
-            const __m512i v = _mm512_load_si512 ((const __m512i *) (q[j] + 64 * g));
-            a[j] = _mm512_mask_add_epi8 (a[j], _mm512_cmplt_epu8_mask (v, tq[j]), a[j], one);
-          }
+      /* Two counters per array (even and odd groups), so that the adds
+       * do not wait on each other; the masked add in place by hand: GCC 12
+       * copied the counter around _mm512_mask_add_epi8 (two moves on the
+       * loop's dependency chain), and kept counters in arrays in memory. */
+      const __m512i z = _mm512_setzero_si512 ();
+      __m512i a0 = z, a1 = z, a2 = z, b0 = z, b1 = z, b2 = z;
+#define QADD(acc, m) __asm__ ("vpsubb %2, %0, %0%{%1%}" : "+v"(acc) : "Yk"(m), "v"(mone))
+#define QCMP(j, g) _mm512_cmplt_epu8_mask (_mm512_load_si512 ((const __m512i *) (q[j] + 64 * (g))), tq[j])
+      size_t g = g0;
+      for (; g + 2 <= g1; g += 2)
+        {
+          QADD (a0, QCMP (0, g));
+          QADD (b0, QCMP (0, g + 1));
+          if (n > 1)
+            {
+              QADD (a1, QCMP (1, g));
+              QADD (b1, QCMP (1, g + 1));
+            }
+          if (n > 2)
+            {
+              QADD (a2, QCMP (2, g));
+              QADD (b2, QCMP (2, g + 1));
+            }
+        }
+      if (g < g1)
+        {
+          QADD (a0, QCMP (0, g));
+          if (n > 1)
+            QADD (a1, QCMP (1, g));
+          if (n > 2)
+            QADD (a2, QCMP (2, g));
+        }
+#undef QADD
+#undef QCMP
+      /* Each <= 255: a chunk has at most 255 groups. */
+      const __m512i a[3] = { _mm512_add_epi8 (a0, b0), _mm512_add_epi8 (a1, b1),
+                             _mm512_add_epi8 (a2, b2) };
       for (int j = 0; j < n; j++)
         {
           __m512i s = _mm512_add_epi32 (_mm512_cvtepu8_epi32 (_mm512_castsi512_si128 (a[j])),
@@ -237,14 +279,26 @@ qcount (uint8_t *const *q, const vi *t, vi *c, int n, size_t K)
         }
     }
 #else
+  /* Thresholds: t - 128 as bytes, repeated for the 4 lights of a group. */
   vq8 tq[3];
   for (int j = 0; j < n; j++)
     {
+#if B == 8 && defined(__AVX2__)
+      const __m256i ti = (__m256i) t[j];
+      const __m128i w = _mm_packus_epi32 (_mm256_castsi256_si128 (ti), _mm256_extracti128_si256 (ti, 1));
+      const __m128i b = _mm_xor_si128 (_mm_packus_epi16 (w, w), _mm_set1_epi8 ((char) 0x80));
+      tq[j] = (vq8) _mm256_broadcastq_epi64 (b);
+#elif B == 4 && defined(__SSE2__)
+      const __m128i w = _mm_packs_epi32 ((__m128i) t[j], (__m128i) t[j]);
+      const __m128i b = _mm_xor_si128 (_mm_packus_epi16 (w, w), _mm_set1_epi8 ((char) 0x80));
+      tq[j] = (vq8) _mm_shuffle_epi32 (b, 0);
+#else
       vu8 t8 = __builtin_convertvector (t[j], vu8) ^ ((vu8) {} + 0x80);
       uint8_t rep[4 * B];
       for (int p = 0; p < 4; p++)
         memcpy (rep + p * B, &t8, B);
       memcpy (&tq[j], rep, sizeof rep);
+#endif
     }
   for (size_t g0 = 0; g0 < G; g0 += 255)
     {
@@ -257,8 +311,22 @@ qcount (uint8_t *const *q, const vi *t, vi *c, int n, size_t K)
             memcpy (&v, q[j] + 4 * B * g, sizeof v);
             a[j] -= (vq8) (tq[j] > v);
           }
+      /* The 4 groups' byte counts summed per lane, in 16 bits. */
       for (int j = 0; j < n; j++)
         {
+#if B == 8 && defined(__AVX2__)
+          const __m256i w = _mm256_add_epi16 (
+            _mm256_cvtepu8_epi16 (_mm256_castsi256_si128 ((__m256i) a[j])),
+            _mm256_cvtepu8_epi16 (_mm256_extracti128_si256 ((__m256i) a[j], 1)));
+          const __m128i h = _mm_add_epi16 (_mm256_castsi256_si128 (w), _mm256_extracti128_si256 (w, 1));
+          c[j] += (vi) _mm256_cvtepu16_epi32 (h);
+#elif B == 4 && defined(__SSE2__)
+          const __m128i z = _mm_setzero_si128 ();
+          __m128i w = _mm_add_epi16 (_mm_unpacklo_epi8 ((__m128i) a[j], z),
+                                     _mm_unpackhi_epi8 ((__m128i) a[j], z));
+          w = _mm_add_epi16 (w, _mm_unpackhi_epi64 (w, w));
+          c[j] += (vi) _mm_unpacklo_epi16 (w, z);
+#else
           uint8_t cnt[4 * B];
           memcpy (cnt, &a[j], sizeof cnt);
           for (int p = 0; p < 4; p++)
@@ -267,6 +335,7 @@ qcount (uint8_t *const *q, const vi *t, vi *c, int n, size_t K)
               memcpy (&part, cnt + p * B, B);
               c[j] += __builtin_convertvector (part, vi);
             }
+#endif
         }
     }
 #endif
@@ -720,6 +789,11 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t nb,
         const bool rescale = it < SCALE_ITERS;
         const vf pbx = bx, pby = by, pbz = bz;
         inv_rho = inv_len (bx, by, bz);
+        /* rho = |b| (0 where b = 0) and the gate n.l > cos_min as
+         * b.l > cos_min rho: no product per sample. */
+        const vi rpos = inv_rho > 0.f;
+        const vf rho = vsel (rpos, 1.f / vsel (rpos, inv_rho, vsplat (1.f)), vsplat (0.f));
+        const vf gate = cos_min * rho;
         if (rescale)
           {
             vi ng = visplat (0);
@@ -729,7 +803,7 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t nb,
                 vf lx, ly, lz, y = P->lum[k];
                 light (ps, P, k, pp, &lx, &ly, &lz);
                 vf d = pbx * lx + pby * ly + pbz * lz;
-                vi g = P->used[k] & (d * inv_rho > cos_min);
+                vi g = P->used[k] & (d > gate);
                 vf ev = y - d;
                 /* |ev| by the sign bit (-0 stays +0 here, which no later
                  * comparison or product tells apart). */
@@ -758,8 +832,6 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t nb,
             const vf mhi = grid (vsplat (0.f), top, m, 256.f);
             const float c = (float) p->tukey_c, fl = (float) p->sigma_floor;
             const float rel = (float) p->sigma_rel;
-            vi pos = inv_rho > 0.f;
-            vf rho = vsel (pos, 1.f / vsel (pos, inv_rho, vsplat (1.f)), vsplat (0.f));
             vf sg = 1.4826f * mhi, smin = fl + rel * rho;
             sg = vmax (sg, smin);
             inv_cs = 1.f / (c * sg);
@@ -775,7 +847,7 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t nb,
             else
               {
                 vf d = pbx * lx + pby * ly + pbz * lz;
-                vi g = P->used[k] & (d * inv_rho > cos_min);
+                vi g = P->used[k] & (d > gate);
                 ev = vsel (g, y - d, vsplat (FLT_MAX));
               }
             vf t = ev * inv_cs;
