@@ -4,8 +4,8 @@
  * writers of tile.rti, tile.ptm / tile-rgb.ptm and the web RTIs; the
  * report; the embedded viewer page.
  *
- * Memory: one chunk of CHUNK_ROWS rows of records (shared with the fitting
- * side's buffer, 23 MB), the floats of one basis (34 MB) and the bytes of
+ * Memory: two chunks of END_ROWS rows of records (in the fitting side's
+ * buffers of CHUNK_ROWS rows, 23 MB each), the floats of one basis (34 MB) and the bytes of
  * each (11 MB): under 70 MB for a full 4896-pixel-wide tile with HSH3 +
  * PTM-LRGB.  Every file goes through its
  * writer's tmp-then-rename, so a failure leaves nothing that looks complete.
@@ -77,7 +77,19 @@ thread_times (out_t *c, int thread, fct_err_t *err)
   return c->t_th[thread];
 }
 
-/* Reads the temporary rows [y0, y0 + CHUNK_ROWS) (fewer at the bottom)
+/* Rows of records read back and quantised at a time (<= CHUNK_ROWS, the
+ * buffers' size): 8 rows are 2.8 MB at full width with HSH3 + PTM-LRGB, so
+ * that the chunk read into one buffer (and the other being read) stay in
+ * the cache for the quantisation, where 64 rows (23 MB) went to memory
+ * and back.  rti_speed --capture /tmp/mid --no-web, 5 alternating pairs
+ * against 64 rows: end-pass CPU 0.14-0.17 -> 0.09-0.11 s (temp_read
+ * 0.05-0.11 -> 0.03, quantise 0.05-0.08 -> 0.02-0.03 s). */
+#ifndef END_ROWS
+#define END_ROWS 8
+#endif
+_Static_assert (END_ROWS <= CHUNK_ROWS, "the end pass reads into the chunk buffers");
+
+/* Reads the temporary rows [y0, y0 + END_ROWS) (fewer at the bottom)
  * into buf, then gives their disk blocks / pages back (the outputs' page
  * cache reuses them).  y0 >= H: nothing. */
 static int
@@ -86,7 +98,7 @@ read_chunk (fct_rti_fit_t *f, int y0, uint16_t *buf, fct_err_t *err)
   if (y0 >= f->H)
     return 0;
   double t0 = fct_rti_now ();
-  int n = f->H - y0 < CHUNK_ROWS ? f->H - y0 : CHUNK_ROWS;
+  int n = f->H - y0 < END_ROWS ? f->H - y0 : END_ROWS;
   size_t nbytes = (size_t)n * f->rstride * sizeof (uint16_t); /* a multiple of TEMP_ALIGN */
   off_t off = (off_t)((size_t)y0 * f->rstride * sizeof (uint16_t));
   size_t done = 0;
@@ -154,7 +166,7 @@ stream_task (void *vctx, size_t begin, size_t end, int thread, fct_err_t *err)
     {
       if (jj == 0) /* the next chunk, into the other buffer */
         {
-          if (read_chunk (c->f, c->y0 + CHUNK_ROWS, c->next, err) < 0)
+          if (read_chunk (c->f, c->y0 + END_ROWS, c->next, err) < 0)
             return -1;
           continue;
         }
@@ -297,9 +309,9 @@ fct_rti_fit_write (fct_rti_fit_t *f, const char *out_dir, fct_err_t *err)
   c->cur = f->chunk, c->next = f->chunk2;
   if (read_chunk (f, 0, c->cur, err) < 0)
     goto fail;
-  for (int y0 = 0; y0 < f->H; y0 += CHUNK_ROWS)
+  for (int y0 = 0; y0 < f->H; y0 += END_ROWS)
     {
-      c->y0 = y0, c->n = f->H - y0 < CHUNK_ROWS ? f->H - y0 : CHUNK_ROWS;
+      c->y0 = y0, c->n = f->H - y0 < END_ROWS ? f->H - y0 : END_ROWS;
       if (fct_pool_for (pool, (size_t)c->n, 1, quant_task, c, err) < 0
           || fct_pool_for (pool, (size_t)c->nst + 1, 1, stream_task, c, err) < 0)
         goto fail;
