@@ -223,6 +223,18 @@ fct_ps_destroy (fct_ps_t **ps_p)
  * and the AVX2 version ran 5x slower than the old kernel).
  */
 
+/* store3's permutes (AVX-512): output vector j of a, b, c interleaved is
+ * permutex2var (permutex2var (a, [j][0], b), [j][1], c) — element e = 16 j
+ * + t is lane e / 3 of a, b or c for e % 3 = 0, 1, 2. */
+static const int32_t INTERLEAVE3[3][2][16] __attribute__ ((unused)) = {
+  { { 0, 16, 0, 1, 17, 0, 2, 18, 0, 3, 19, 0, 4, 20, 0, 5 },
+    { 0, 1, 16, 3, 4, 17, 6, 7, 18, 9, 10, 19, 12, 13, 20, 15 } },
+  { { 21, 0, 6, 22, 0, 7, 23, 0, 8, 24, 0, 9, 25, 0, 10, 26 },
+    { 0, 21, 2, 3, 22, 5, 6, 23, 8, 9, 24, 11, 12, 25, 14, 15 } },
+  { { 0, 11, 27, 0, 12, 28, 0, 13, 29, 0, 14, 30, 0, 15, 31, 0 },
+    { 26, 1, 2, 27, 4, 5, 28, 7, 8, 29, 10, 11, 30, 13, 14, 31 } },
+};
+
 /* Every function taking or returning a vector is inlined into the clones,
  * so no vector crosses a call and the ABI note does not apply. */
 #pragma GCC diagnostic ignored "-Wpsabi"

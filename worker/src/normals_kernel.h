@@ -44,6 +44,7 @@
 #define qcount KNAME (qcount)
 #define qselect KNAME (qselect)
 #define grid KNAME (grid)
+#define store3 KNAME (store3)
 
 
 typedef float vf __attribute__ ((vector_size (B * sizeof (float))));
@@ -368,6 +369,33 @@ grid (vf lo, vf hi, vi m, float cells)
 {
   vf at = lo + (hi - lo) * (1.f / cells) * __builtin_convertvector (m, vf);
   return vsel (m >= (int32_t) cells, hi, at);
+}
+
+/* dst[3 i + c] = the i-th lane of a, b, c (c = 0, 1, 2) for lanes i < n:
+ * a map's interleaved pixels.  AVX-512, full block: two permutes (normals.c,
+ * INTERLEAVE3) and a store per 16 floats instead of 48 lane stores. */
+ALWAYS_INLINE void
+store3 (float *dst, vf a, vf b, vf c, size_t n)
+{
+#if B == 16 && defined(__AVX512F__)
+  if (n == B)
+    {
+      for (int j = 0; j < 3; j++)
+        {
+          __m512 t = _mm512_permutex2var_ps ((__m512) a, _mm512_loadu_si512 (INTERLEAVE3[j][0]),
+                                             (__m512) b);
+          t = _mm512_permutex2var_ps (t, _mm512_loadu_si512 (INTERLEAVE3[j][1]), (__m512) c);
+          _mm512_storeu_ps (dst + 16 * j, t);
+        }
+      return;
+    }
+#endif
+  for (size_t i = 0; i < n; i++)
+    {
+      dst[3 * i] = a[i];
+      dst[3 * i + 1] = b[i];
+      dst[3 * i + 2] = c[i];
+    }
 }
 
 ALWAYS_INLINE void
@@ -911,45 +939,40 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t nb,
       sb += ks * P->rgb[2 * K + k];
     }
 
-  /* Per-pixel results and statistics. */
+  /* Per-pixel results, lane-wise: the same IEEE operations per lane as a
+   * pixel at a time (division and square root are exactly rounded either
+   * way), so the same values; the maps' pixels interleaved by store3.  Then
+   * the statistics (in lane order: sum_rms is a double sum) and the
+   * published specular (a double pow per pixel) one pixel at a time. */
   const float black = (float) p->spec_black;
-  vi failed_m = visplat (0);
+  const vi failed_m = fail | (nkeep < 3) | ~(inv_rho > 0.f) | ~(ss > 0.f);
+  const vi kpos = nkeep > 0;
+  const vf nkf = __builtin_convertvector (nkeep, vf);
+  const vf rms = vsel (kpos, vsqrt (se2 / vsel (kpos, nkf, vsplat (1.f))), zero);
+  if (out->normal)
+    store3 (out->normal + 3 * x0, vsel (failed_m, zero, bx * inv_rho),
+            vsel (failed_m, zero, by * inv_rho), vsel (failed_m, vsplat (1.f), bz * inv_rho), nb);
+  if (out->albedo)
+    {
+      const vf inv = vsel (failed_m, zero, 1.f / vsel (failed_m, vsplat (1.f), ss));
+      store3 (out->albedo + 3 * x0, sr * inv, sg * inv, sb * inv, nb);
+    }
+  if (out->residual)
+    store3 (out->residual + 3 * x0, rms, nkf / (float) K,
+            __builtin_convertvector (nsh, vf) / (float) K, nb);
+  if (out->spec_res)
+    {
+      const vf sp = vsel (failed_m, zero, spec);
+      memcpy (out->spec_res + x0, &sp, nb * sizeof (float));
+    }
   for (size_t i = 0; i < nb; i++)
     {
-      bool failed = fail[i] || nkeep[i] < 3 || !(inv_rho[i] > 0.f) || !(ss[i] > 0.f);
-      failed_m[i] = failed ? -1 : 0;
-      float ir = inv_rho[i];
-      float nx = failed ? 0.f : bx[i] * ir;
-      float ny = failed ? 0.f : by[i] * ir;
-      float nz = failed ? 1.f : bz[i] * ir;
-      float rms = nkeep[i] > 0 ? sqrtf (se2[i] / (float) nkeep[i]) : 0.f;
-      size_t x = x0 + i;
-      if (out->normal)
-        {
-          out->normal[3 * x] = nx;
-          out->normal[3 * x + 1] = ny;
-          out->normal[3 * x + 2] = nz;
-        }
-      if (out->albedo)
-        {
-          float inv = failed ? 0.f : 1.f / ss[i];
-          out->albedo[3 * x] = sr[i] * inv;
-          out->albedo[3 * x + 1] = sg[i] * inv;
-          out->albedo[3 * x + 2] = sb[i] * inv;
-        }
-      if (out->spec_res)
-        out->spec_res[x] = failed ? 0.f : spec[i];
+      const bool failed = failed_m[i] != 0;
       if (out->spec_max)
         {
           float m = ymax[i] > 1.f ? 1.f : ymax[i];
           float g = m > ps->lin_black ? (fct_linear_to_srgb (m) - black) / (1.f - black) : 0.f;
-          out->spec_max[x] = g < 0.f ? 0.f : (g > 1.f ? 1.f : g);
-        }
-      if (out->residual)
-        {
-          out->residual[3 * x] = rms;
-          out->residual[3 * x + 1] = (float) nkeep[i] / (float) K;
-          out->residual[3 * x + 2] = (float) nsh[i] / (float) K;
+          out->spec_max[x0 + i] = g < 0.f ? 0.f : (g > 1.f ? 1.f : g);
         }
       st->pixels++;
       st->samples += K;
@@ -960,9 +983,9 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t nb,
         st->failed++;
       else
         {
-          st->sum_rms += rms;
-          double b = rms / FCT_PS_HIST_STEP;
-          size_t bin = b < FCT_PS_HIST_BINS ? (size_t) b : FCT_PS_HIST_BINS;
+          st->sum_rms += rms[i];
+          double hb = rms[i] / FCT_PS_HIST_STEP;
+          size_t bin = hb < FCT_PS_HIST_BINS ? (size_t) hb : FCT_PS_HIST_BINS;
           st->hist[bin]++;
         }
     }
@@ -1110,6 +1133,7 @@ fit_row (const fct_ps_t *ps, const fct_ps_row_t *row, const fct_ps_out_t *out, f
 #undef qcount
 #undef qselect
 #undef grid
+#undef store3
 #undef vf
 #undef vi
 #undef vu8
