@@ -26,6 +26,7 @@
 #define nacc_zero KNAME (nacc_zero)
 #define nacc_add KNAME (nacc_add)
 #define nacc_add_far KNAME (nacc_add_far)
+#define nacc_add_far_in KNAME (nacc_add_far_in)
 #define nacc_solve KNAME (nacc_solve)
 #define inv_len KNAME (inv_len)
 #define vsqrt KNAME (vsqrt)
@@ -438,6 +439,39 @@ nacc_add_far (nacc_t *A, vf w, const float *t, vf y)
   A->r2 += wy * t[2];
 }
 
+/* nacc_add_far with the weight 1 in the lanes of m, 0 elsewhere: the
+ * lanes of m add the products, the others keep their sums (the values of
+ * w * t + a for w = 1 and 0: 1 * t is t, and a sum that starts at +0 stays
+ * as it was when 0 * t = -0 is added), in one masked add per product. */
+ALWAYS_INLINE void
+nacc_add_far_in (nacc_t *A, vi m, const float *t, vf y)
+{
+#if B == 16 && defined(__AVX512DQ__)
+  const __mmask16 k = _mm512_movepi32_mask ((__m512i) m);
+#define MADD(acc, v) acc = (vf) _mm512_mask_add_ps ((__m512) acc, k, (__m512) acc, (__m512) (v))
+  MADD (A->a00, vsplat (t[3]));
+  MADD (A->a01, vsplat (t[4]));
+  MADD (A->a02, vsplat (t[5]));
+  MADD (A->a11, vsplat (t[6]));
+  MADD (A->a12, vsplat (t[7]));
+  MADD (A->a22, vsplat (t[8]));
+  MADD (A->r0, y * t[0]);
+  MADD (A->r1, y * t[1]);
+  MADD (A->r2, y * t[2]);
+#undef MADD
+  return;
+#endif
+  A->a00 = vsel (m, A->a00 + t[3], A->a00);
+  A->a01 = vsel (m, A->a01 + t[4], A->a01);
+  A->a02 = vsel (m, A->a02 + t[5], A->a02);
+  A->a11 = vsel (m, A->a11 + t[6], A->a11);
+  A->a12 = vsel (m, A->a12 + t[7], A->a12);
+  A->a22 = vsel (m, A->a22 + t[8], A->a22);
+  A->r0 = vsel (m, A->r0 + y * t[0], A->r0);
+  A->r1 = vsel (m, A->r1 + y * t[1], A->r1);
+  A->r2 = vsel (m, A->r2 + y * t[2], A->r2);
+}
+
 /* Solves the 3x3 symmetric systems by cofactors; initial: a singular pixel
  * fails, otherwise it keeps its previous b. */
 ALWAYS_INLINE void
@@ -794,13 +828,11 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t nb,
         {
           vf lx, ly, lz, y = P->lum[k];
           light (ps, P, k, pp, &lx, &ly, &lz);
-          vf w = vsplat (1.f);
-          if (robust)
-            w = vsel (P->used[k] & (y >= tlo) & (y <= thi), w, vsplat (0.f));
+          const vi in = robust ? P->used[k] & (y >= tlo) & (y <= thi) : visplat (-1);
           if (pp)
-            nacc_add (&A, w, lx, ly, lz, y);
+            nacc_add (&A, vsel (in, vsplat (1.f), vsplat (0.f)), lx, ly, lz, y);
           else
-            nacc_add_far (&A, w, ps->lt + 9 * k, y);
+            nacc_add_far_in (&A, in, ps->lt + 9 * k, y);
         }
       nacc_solve (&A, &bx, &by, &bz, &fail, true);
     }
@@ -1115,6 +1147,7 @@ fit_row (const fct_ps_t *ps, const fct_ps_row_t *row, const fct_ps_out_t *out, f
 #undef nacc_zero
 #undef nacc_add
 #undef nacc_add_far
+#undef nacc_add_far_in
 #undef nacc_solve
 #undef inv_len
 #undef vsqrt
