@@ -586,10 +586,123 @@ test_median (void)
   fct_ps_destroy (&ps);
 }
 
+/* Many lights: the selections count in bytes per group of 4 lights, and
+ * the AVX-512 version counts whole selections in bytes only up to 255
+ * lights; beyond, the counts are summed in 32 bits, by chunks of 255 groups
+ * past 1020 lights.  For 300 and 1100 lights on a spiral over the
+ * hemisphere, a row of 37 pixels (two full blocks of 16 and a partial one)
+ * of a tilted Lambertian surface with a cast shadow over a quarter of the
+ * lights and a saturated highlight: every version gives the same maps and
+ * flags as the baseline (no tolerance), the normals are the truth within
+ * 0.05 deg (the shadowed and highlighted samples are rejected; the noise-
+ * free fit is exact up to float rounding, ~1e-4 deg, and the gate's edge),
+ * and the median is the sorted one within mean / 512. */
+static void
+test_many_lights (void)
+{
+  enum { NW = 37 };
+  static const size_t counts[2] = { 300, 1100 };
+  for (int t = 0; t < 2; t++)
+    {
+      const size_t nk = counts[t];
+      fct_vec3_t *L = malloc (nk * sizeof *L);
+      float *lum = malloc (nk * NW * sizeof (float)), *rgb = malloc (3 * nk * NW * sizeof (float));
+      uint8_t *used = malloc (nk * NW), *used0 = malloc (nk * NW), *uref = malloc (nk * NW);
+      float *scr = malloc (nk * FCT_PS_CHUNK * sizeof (float)), *sorted = malloc (nk * sizeof (float));
+      REQUIRE (L && lum && rgb && used && used0 && uref && scr && sorted);
+      for (size_t k = 0; k < nk; k++)
+        {
+          /* elevations 10-85 deg, golden-angle azimuths */
+          double el = (10 + 75 * (k + 0.5) / nk) * M_PI / 180, az = 2.399963 * k;
+          L[k] = fct_vec3 (cos (el) * cos (az), cos (el) * sin (az), sin (el));
+        }
+      for (size_t x = 0; x < NW; x++)
+        {
+          double nx = 0.3 * sin (0.2 * x), ny = 0.2 * cos (0.3 * x), nz = sqrt (1 - nx * nx - ny * ny);
+          double a[3] = { 0.3 + 0.01 * x, 0.5, 0.4 };
+          for (size_t k = 0; k < nk; k++)
+            {
+              double s = nx * L[k].x + ny * L[k].y + nz * L[k].z;
+              s = s > 0 ? s : 0;
+              if (k % 4 == 1 && x % 3 == 0)
+                s *= 0.2; /* cast shadow */
+              const bool hl = k % 17 == 5 && x % 2 == 0; /* saturated highlight */
+              float v[3];
+              for (int c = 0; c < 3; c++)
+                {
+                  v[c] = hl ? 1.f : (float) (a[c] * s);
+                  rgb[(k * 3 + c) * NW + x] = v[c];
+                }
+              lum[k * NW + x] = 0.2126f * v[0] + 0.7152f * v[1] + 0.0722f * v[2];
+              used0[k * NW + x] = !hl;
+            }
+        }
+      float ref[6][3 * NW], got[6][3 * NW];
+      for (int isa = FCT_PS_ISA_BASE; isa <= FCT_PS_ISA_V4; isa++)
+        {
+          fct_ps_params_t p;
+          fct_ps_params_default (&p);
+          p.isa = (fct_ps_isa_t) isa;
+          fct_ps_t *ps = NULL;
+          fct_err_t err;
+          fct_err_clear (&err);
+          if (fct_ps_new (nk, L, &p, &ps, &err) != 0)
+            {
+              CHECK_MSG (isa != FCT_PS_ISA_BASE, "%zu lights: %s", nk, err.msg);
+              continue;
+            }
+          float(*o)[3 * NW] = isa == FCT_PS_ISA_BASE ? ref : got;
+          memcpy (used, used0, nk * NW);
+          fct_ps_stats_t st;
+          memset (&st, 0, sizeof st);
+          fct_ps_row_t in = { .n = NW, .stride = NW, .lum = lum, .rgb = rgb, .used = used };
+          fct_ps_out_t out = { .normal = o[0], .albedo = o[1], .median = o[2],
+                               .spec_res = o[3], .spec_max = o[4], .residual = o[5] };
+          fct_ps_fit_row (ps, &in, &out, &st, scr);
+          fct_ps_destroy (&ps);
+          CHECK_MSG (st.failed == 0, "%zu lights, isa %d: %llu pixels failed", nk, isa,
+                     (unsigned long long) st.failed);
+          if (isa == FCT_PS_ISA_BASE)
+            {
+              memcpy (uref, used, nk * NW);
+              for (size_t x = 0; x < NW; x++)
+                {
+                  double nx = 0.3 * sin (0.2 * x), ny = 0.2 * cos (0.3 * x);
+                  double nz = sqrt (1 - nx * nx - ny * ny);
+                  double dot = nx * o[0][3 * x] + ny * o[0][3 * x + 1] + nz * o[0][3 * x + 2];
+                  double ang = acos (dot > 1 ? 1 : dot) * 180 / M_PI;
+                  CHECK_MSG (ang < 0.05, "%zu lights, pixel %zu: normal %.4f deg off", nk, x, ang);
+                  for (int c = 0; c < 3; c++)
+                    {
+                      double mean = 0;
+                      for (size_t k = 0; k < nk; k++)
+                        {
+                          sorted[k] = rgb[(k * 3 + c) * NW + x];
+                          mean += sorted[k];
+                        }
+                      mean /= (double) nk;
+                      qsort (sorted, nk, sizeof (float), cmp_float);
+                      const double exact = sorted[(nk + 1) / 2 - 1], m = o[2][3 * x + c];
+                      CHECK_MSG (m >= exact - 1e-6 && m <= exact + mean / 512 + 1e-6,
+                                 "%zu lights, x %zu c %d: median %g, sorted %g", nk, x, c, m, exact);
+                    }
+                }
+              continue;
+            }
+          CHECK_MSG (memcmp (ref, got, sizeof ref) == 0, "%zu lights, isa %d: maps differ", nk, isa);
+          CHECK_MSG (memcmp (uref, used, nk * NW) == 0, "%zu lights, isa %d: kept flags differ", nk,
+                     isa);
+        }
+      free (L), free (lum), free (rgb), free (used), free (used0), free (uref), free (scr);
+      free (sorted);
+    }
+}
+
 int
 main (void)
 {
   make_lights ();
+  test_many_lights ();
   test_errors ();
   test_exact_when_all_lit ();
   test_isa_identical ();

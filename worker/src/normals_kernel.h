@@ -349,6 +349,84 @@ qcount (uint8_t *const *q, const vi *t, vi *c, int n, size_t K)
 ALWAYS_INLINE void
 qselect (uint8_t *const *q, const vi *target, vi *m, int n, size_t K)
 {
+#if B == 16 && defined(__AVX512BW__)
+  /* With K <= 255 a lane's count fits a byte: the whole bisection in
+   * bytes, the cell bounds lo kept in all 4 groups of a register, so that a
+   * step is the count, two shuffles and adds (the groups' sum, in every
+   * group), a compare and a blend — no widening of the counts and no
+   * broadcast of the thresholds, which were most of a step's latency (the
+   * 8 steps wait on each other).  The same counts, so the same results as
+   * the general path below. */
+  if (K <= 255)
+    {
+      const size_t G = (K + 3) / 4;
+      const __m512i z = _mm512_setzero_si512 (), mone = _mm512_set1_epi8 (-1);
+      __m512i l0 = z, l1 = z, l2 = z;
+      const __m512i t0 = _mm512_broadcast_i32x4 (_mm512_cvtepi32_epi8 ((__m512i) target[0]));
+      const __m512i t1 = n > 1 ? _mm512_broadcast_i32x4 (_mm512_cvtepi32_epi8 ((__m512i) target[1])) : z;
+      const __m512i t2 = n > 2 ? _mm512_broadcast_i32x4 (_mm512_cvtepi32_epi8 ((__m512i) target[2])) : z;
+#define QADD(acc, msk) __asm__ ("vpsubb %2, %0, %0%{%1%}" : "+v"(acc) : "Yk"(msk), "v"(mone))
+#define QCMP(j, g, mid) \
+  _mm512_cmplt_epu8_mask (_mm512_load_si512 ((const __m512i *) (q[j] + 64 * (g))), mid)
+#define QSUM(c) \
+  (c = _mm512_add_epi8 (c, _mm512_shuffle_i64x2 (c, c, 0x4e)), \
+   _mm512_add_epi8 (c, _mm512_shuffle_i64x2 (c, c, 0xb1)))
+      for (int h = 128; h >= 1; h >>= 1)
+        {
+          const __m512i hv = _mm512_set1_epi8 ((char) h);
+          const __m512i m0 = _mm512_add_epi8 (l0, hv), m1 = _mm512_add_epi8 (l1, hv),
+                        m2 = _mm512_add_epi8 (l2, hv);
+          __m512i a0 = z, a1 = z, a2 = z, b0 = z, b1 = z, b2 = z;
+          size_t g = 0;
+          for (; g + 2 <= G; g += 2)
+            {
+              QADD (a0, QCMP (0, g, m0));
+              QADD (b0, QCMP (0, g + 1, m0));
+              if (n > 1)
+                {
+                  QADD (a1, QCMP (1, g, m1));
+                  QADD (b1, QCMP (1, g + 1, m1));
+                }
+              if (n > 2)
+                {
+                  QADD (a2, QCMP (2, g, m2));
+                  QADD (b2, QCMP (2, g + 1, m2));
+                }
+            }
+          if (g < G)
+            {
+              QADD (a0, QCMP (0, g, m0));
+              if (n > 1)
+                QADD (a1, QCMP (1, g, m1));
+              if (n > 2)
+                QADD (a2, QCMP (2, g, m2));
+            }
+          /* lo stays where the count reaches the target, else moves to mid. */
+          a0 = _mm512_add_epi8 (a0, b0);
+          l0 = _mm512_mask_blend_epi8 (_mm512_cmpge_epu8_mask (QSUM (a0), t0), m0, l0);
+          if (n > 1)
+            {
+              a1 = _mm512_add_epi8 (a1, b1);
+              l1 = _mm512_mask_blend_epi8 (_mm512_cmpge_epu8_mask (QSUM (a1), t1), m1, l1);
+            }
+          if (n > 2)
+            {
+              a2 = _mm512_add_epi8 (a2, b2);
+              l2 = _mm512_mask_blend_epi8 (_mm512_cmpge_epu8_mask (QSUM (a2), t2), m2, l2);
+            }
+        }
+#undef QADD
+#undef QCMP
+#undef QSUM
+      const __m512i one = _mm512_set1_epi32 (1);
+      m[0] = (vi) _mm512_add_epi32 (_mm512_cvtepu8_epi32 (_mm512_castsi512_si128 (l0)), one);
+      if (n > 1)
+        m[1] = (vi) _mm512_add_epi32 (_mm512_cvtepu8_epi32 (_mm512_castsi512_si128 (l1)), one);
+      if (n > 2)
+        m[2] = (vi) _mm512_add_epi32 (_mm512_cvtepu8_epi32 (_mm512_castsi512_si128 (l2)), one);
+      return;
+    }
+#endif
   vi lo[3] = { visplat (0), visplat (0), visplat (0) };
   for (int h = 128; h >= 1; h >>= 1)
     {
