@@ -185,6 +185,7 @@ free_run (fct_rti_fit_t *f)
         free (f->scr[t].I);
         free (f->scr[t].luma);
         free (f->scr[t].acc);
+        free (f->scr[t].blk_row);
       }
   free (f->scr), f->scr = NULL;
   f->threads = 0;
@@ -456,7 +457,7 @@ ensure_scratch (fct_rti_fit_t *f, int threads, fct_err_t *err)
     {
       for (int t = 0; t < f->threads; t++)
         free (f->scr[t].B), free (f->scr[t].R), free (f->scr[t].wpix), free (f->scr[t].luma),
-            free (f->scr[t].acc), free (f->scr[t].I);
+            free (f->scr[t].acc), free (f->scr[t].I), free (f->scr[t].blk_row);
       free (f->scr);
       f->scr = NULL;
     }
@@ -476,6 +477,9 @@ ensure_scratch (fct_rti_fit_t *f, int threads, fct_err_t *err)
                               err);
       if (!s->B || !s->R || !s->wpix || !s->I)
         return -1;
+      if (f->nout > 0 && f->rstride > 0
+          && !(s->blk_row = aligned_alloc (64, (f->rstride * sizeof (uint16_t) + 63) / 64 * 64)))
+        return fct_err_set (err, FCT_ENOMEM, "RTI fit: out of memory for a row of records");
       for (int p = 0; p < MAX_REC; p++)
         s->rlo[p] = INFINITY, s->rhi[p] = -INFINITY;
       if (f->E > 0)
@@ -923,11 +927,11 @@ do_block (fct_rti_fit_t *f, int r0, int r1, int thread, fct_err_t *err)
  * temporary file; called by each block's task, so that the copies into the
  * page cache run on every thread, beside the other threads' fitting. */
 static int
-write_rows (fct_rti_fit_t *f, int y, int n, int thread, fct_err_t *err)
+write_rows_from (fct_rti_fit_t *f, int y, int n, const uint16_t *src, int thread, fct_err_t *err)
 {
   double t0 = fct_rti_now ();
   size_t row = f->rstride * sizeof (uint16_t); /* a multiple of TEMP_ALIGN */
-  const char *p = (const char *)(f->chunk + (size_t)(y - f->chunk_r0) * f->rstride);
+  const char *p = (const char *)src;
   size_t bytes = (size_t)n * row, done = 0;
   off_t off = (off_t)((size_t)y * row);
   while (done < bytes)
@@ -947,6 +951,13 @@ write_rows (fct_rti_fit_t *f, int y, int n, int thread, fct_err_t *err)
     }
   f->scr[thread].t_temp_write += fct_rti_now () - t0;
   return 0;
+}
+
+static int
+write_rows (fct_rti_fit_t *f, int y, int n, int thread, fct_err_t *err)
+{
+  return write_rows_from (f, y, n, f->chunk + (size_t)(y - f->chunk_r0) * f->rstride, thread,
+                          err);
 }
 
 static int
@@ -999,8 +1010,9 @@ check_strip (const fct_rti_fit_t *f, const fct_strip_t *s, fct_err_t *err)
  * the tests compare the two).  A thread's blocks of a row arrive in
  * order; each fills 16 lanes of the thread's tile of right-hand sides,
  * and the fourth (or the row's last) solves and stores the tile into the
- * strip's chunk; the row's last also writes the row to the temporary
- * file, while its records are in cache. */
+ * thread's row of records (352 KB at full width: it stays in L2, where the
+ * strip's 23 MB chunk, fresh memory, did not); the row's last also writes
+ * the row to the temporary file, while its records are in cache. */
 static int
 sink_blocks_begin (void *ctx, const fct_strip_t *s, int threads, size_t lanes, fct_err_t *err)
 {
@@ -1032,10 +1044,9 @@ sink_block (void *ctx, int thread, int r, size_t x0, size_t nb, size_t lanes, co
     {
       size_t tx = x0 - xo, nx = xo + nb;
       f->solve (f, sc->B, sc->R);
-      f->store (sc->R, f->rec, nx, f->chunk + (size_t)r * f->rstride + tx * (size_t)f->rec,
-                sc->rlo, sc->rhi);
+      f->store (sc->R, f->rec, nx, sc->blk_row + tx * (size_t)f->rec, sc->rlo, sc->rhi);
       if (x0 + nb == W && !sc->blk_failed
-          && write_rows (f, f->chunk_r0 + r, 1, thread, &sc->blk_err) < 0)
+          && write_rows_from (f, f->chunk_r0 + r, 1, sc->blk_row, thread, &sc->blk_err) < 0)
         sc->blk_failed = true;
     }
   sc->blk_ticks += fct_rti_ticks () - t0;

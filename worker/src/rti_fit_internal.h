@@ -125,6 +125,8 @@ typedef struct
   double t_temp_write; /* this thread's seconds in pwrite */
   double cpu_fit;      /* this thread's CPU seconds in the strips' tasks */
   uint64_t blk_ticks;  /* this thread's time in the block hook (fct_rti_ticks units) */
+  uint16_t *blk_row;   /* the block hook's row of records (rstride halves), written to the
+                          temporary file when the row is complete */
   bool blk_failed;     /* a block's temporary write failed: blk_err, for strip() */
   fct_err_t blk_err;
 } scratch_t;
