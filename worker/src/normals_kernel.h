@@ -39,6 +39,7 @@
 #define fit_row KNAME (fit_row)
 #define cnt_le KNAME (cnt_le)
 #define vq8 KNAME (vq8)
+#define vq8u KNAME (vq8u)
 #define vseli KNAME (vseli)
 #define qput KNAME (qput)
 #define qpad KNAME (qpad)
@@ -53,6 +54,7 @@ typedef int32_t vi __attribute__ ((vector_size (B * sizeof (int32_t))));
 typedef uint8_t vu8 __attribute__ ((vector_size (B)));
 /* 8-bit codes of 4 lights x B lanes (one register): the selections' counts. */
 typedef int8_t vq8 __attribute__ ((vector_size (4 * B)));
+typedef uint8_t vq8u __attribute__ ((vector_size (4 * B)));
 
 /* Normal equations of B pixels: A = sum w l l^T, r = sum w y l. */
 typedef struct {
@@ -305,13 +307,14 @@ qcount (uint8_t *const *q, const vi *t, vi *c, int n, size_t K)
   for (size_t g0 = 0; g0 < G; g0 += 255)
     {
       const size_t g1 = G - g0 < 255 ? G : g0 + 255;
-      vq8 a[3] = { { 0 }, { 0 }, { 0 } };
+      /* Unsigned counters: a count past 127 wraps as it should. */
+      vq8u a[3] = { { 0 }, { 0 }, { 0 } };
       for (size_t g = g0; g < g1; g++)
         for (int j = 0; j < n; j++)
           {
             vq8 v;
             memcpy (&v, q[j] + 4 * B * g, sizeof v);
-            a[j] -= (vq8) (tq[j] > v);
+            a[j] -= (vq8u) (tq[j] > v);
           }
       /* The 4 groups' byte counts summed per lane, in 16 bits. */
       for (int j = 0; j < n; j++)
@@ -1238,6 +1241,7 @@ fit_row (const fct_ps_t *ps, const fct_ps_row_t *row, const fct_ps_out_t *out, f
 #undef fit_row
 #undef cnt_le
 #undef vq8
+#undef vq8u
 #undef vseli
 #undef qput
 #undef qpad
