@@ -429,6 +429,81 @@ qselect (uint8_t *const *q, const vi *target, vi *m, int n, size_t K)
         m[2] = (vi) _mm512_add_epi32 (_mm512_cvtepu8_epi32 (_mm512_castsi512_si128 (l2)), one);
       return;
     }
+#elif B == 8 && defined(__AVX2__)
+  /* The same in bytes for AVX2 (codes stored - 128, so a signed compare;
+   * the groups' sum by a swap of the 128-bit halves and of the 64-bit
+   * halves, an unsigned >= by max and equal). */
+  if (K <= 255)
+    {
+      const size_t G = (K + 3) / 4;
+      const __m256i z = _mm256_setzero_si256 (), bias = _mm256_set1_epi8 ((char) 0x80);
+      __m256i l0 = z, l1 = z, l2 = z, tg[3] = { z, z, z };
+      for (int j = 0; j < n; j++)
+        {
+          const __m256i ti = (__m256i) target[j];
+          const __m128i w = _mm_packus_epi32 (_mm256_castsi256_si128 (ti), _mm256_extracti128_si256 (ti, 1));
+          tg[j] = _mm256_broadcastq_epi64 (_mm_packus_epi16 (w, w));
+        }
+#define QCNT(acc, j, g, mb) \
+  acc = _mm256_sub_epi8 (acc, _mm256_cmpgt_epi8 (mb, _mm256_load_si256 ((const __m256i *) (q[j] + 32 * (g)))))
+#define QSTEP(l, a, b, mid, t) \
+  do \
+    { \
+      __m256i c_ = _mm256_add_epi8 (a, b); \
+      c_ = _mm256_add_epi8 (c_, _mm256_permute4x64_epi64 (c_, 0x4e)); \
+      c_ = _mm256_add_epi8 (c_, _mm256_shuffle_epi32 (c_, 0x4e)); \
+      const __m256i ge_ = _mm256_cmpeq_epi8 (_mm256_max_epu8 (c_, t), c_); \
+      l = _mm256_blendv_epi8 (mid, l, ge_); \
+    } \
+  while (0)
+      for (int h = 128; h >= 1; h >>= 1)
+        {
+          const __m256i hv = _mm256_set1_epi8 ((char) h);
+          const __m256i m0 = _mm256_add_epi8 (l0, hv), m1 = _mm256_add_epi8 (l1, hv),
+                        m2 = _mm256_add_epi8 (l2, hv);
+          const __m256i b0 = _mm256_xor_si256 (m0, bias), b1 = _mm256_xor_si256 (m1, bias),
+                        b2 = _mm256_xor_si256 (m2, bias);
+          __m256i a0 = z, a1 = z, a2 = z, c0 = z, c1 = z, c2 = z;
+          size_t g = 0;
+          for (; g + 2 <= G; g += 2)
+            {
+              QCNT (a0, 0, g, b0);
+              QCNT (c0, 0, g + 1, b0);
+              if (n > 1)
+                {
+                  QCNT (a1, 1, g, b1);
+                  QCNT (c1, 1, g + 1, b1);
+                }
+              if (n > 2)
+                {
+                  QCNT (a2, 2, g, b2);
+                  QCNT (c2, 2, g + 1, b2);
+                }
+            }
+          if (g < G)
+            {
+              QCNT (a0, 0, g, b0);
+              if (n > 1)
+                QCNT (a1, 1, g, b1);
+              if (n > 2)
+                QCNT (a2, 2, g, b2);
+            }
+          QSTEP (l0, a0, c0, m0, tg[0]);
+          if (n > 1)
+            QSTEP (l1, a1, c1, m1, tg[1]);
+          if (n > 2)
+            QSTEP (l2, a2, c2, m2, tg[2]);
+        }
+#undef QCNT
+#undef QSTEP
+      const __m256i one = _mm256_set1_epi32 (1);
+      m[0] = (vi) _mm256_add_epi32 (_mm256_cvtepu8_epi32 (_mm256_castsi256_si128 (l0)), one);
+      if (n > 1)
+        m[1] = (vi) _mm256_add_epi32 (_mm256_cvtepu8_epi32 (_mm256_castsi256_si128 (l1)), one);
+      if (n > 2)
+        m[2] = (vi) _mm256_add_epi32 (_mm256_cvtepu8_epi32 (_mm256_castsi256_si128 (l2)), one);
+      return;
+    }
 #endif
   vi lo[3] = { visplat (0), visplat (0), visplat (0) };
   for (int h = 128; h >= 1; h >>= 1)
