@@ -39,6 +39,24 @@
  * the median's stated precision).  FMA would save ~8 % of the
  * instructions in v3/v4 but make them differ from the baseline version.
  *
+ * 13 Dec 2026, evening (468bbc7 .. 5e872b5): the selections on 8-bit
+ * codes, their count loop without GCC's copies and, up to 255 lights, in
+ * bytes; the gate as b.l > cos_min |b|; the trimmed fit's 0/1 weights as
+ * masked adds; the per-pixel results lane-wise.  ps_kernel --against
+ * 682790f, v4 VBMI from codes: 4.47 -> 4.14 ns per sample (1.079) before
+ * the byte bisection, which added 1.038.  The profile's "count loops 28 %"
+ * overstated what counting costs: knocking the MAD's selection out
+ * entirely saved 0.8 ns per sample, of which 0.7 the bisection steps
+ * (latency: 8 steps wait on each other) and 0.2 the codes' pass; the
+ * per-pixel section was 8 % (3.5 % the published specular's double pow).
+ * The arithmetic passes are multiply-bound (the weighted pass: 13
+ * products and 10 sums per light).  FMA in every pass (residuals,
+ * weighted and first fits, final pass) measured 1.08-1.10 on v4 and 1.04
+ * on v3 in an in-process A/B, but the versions must agree and the
+ * baseline has no FMA: fmaf per lane made it 9x slower (19 -> 176 ns per
+ * sample here, where glibc's fmaf is the instruction; worse on the CPUs
+ * that really run it), so it was not taken.
+ *
  * The compact strip (fit.h; pack_codes in normals_kernel.h): the block is
  * built from the codes, the conversion in registers, so the copy reads 3
  * bytes per sample instead of 17.  ps_kernel, 64 x 1632 x 90, one thread,

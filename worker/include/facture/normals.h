@@ -52,12 +52,14 @@
  * three compute the same float operations in the same order, so their
  * results are identical (the unit test checks it).
  *
- * Cost (K = 90, measured): 61 passes over the block's samples, each a few
- * instructions per 16 samples (about 5.3 ns per sample on one AVX-512
- * core from the float strip); the copy from the strip (16 bytes of RGB and
- * Y plus a flag per sample, from memory: the strip is ~480 MB) is about a
- * quarter of the time, the count loops of the MAD, median and trim
- * bisections another quarter, the IRLS accumulations most of the rest.
+ * Cost (K = 90, measured): the passes over the block's samples, each a
+ * few instructions per 16 samples; the quantile selections (trim, MAD,
+ * median) count 8-bit codes of their values, 64 per compare (about 4.1 ns
+ * per sample on one AVX-512 core from the compact strip, 13 Dec 2026
+ * evening; see normals.c).  The copy from the strip was about a quarter
+ * of the time in the last profile, the MAD's four selections a fifth
+ * before their count loop was reworked (knocked out: 0.8 of 4.2 ns), the
+ * IRLS accumulations and the residual passes most of the rest.
  * From the compact strip (3 code bytes per sample, converted in the copy:
  * the 8-bit case) ps_kernel measures 4.39 against 5.14 ns per sample with
  * VBMI's byte permutes for the table, 5.18 with gathers (AVX-512 without
