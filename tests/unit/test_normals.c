@@ -698,11 +698,62 @@ test_many_lights (void)
     }
 }
 
+/* The published specular's sRGB encoding is computed lane-wise in float
+ * (normals_kernel.h, srgb_enc): on pixels whose brightest sample sweeps
+ * 0.5 .. 1.1 (linear; default black point 0.8 sRGB = 0.604 linear), every
+ * version's spec_max is clamp((fct_linear_to_srgb (min (y, 1)) - 0.8) /
+ * 0.2) within 2e-6 (the encoding within 4e-7 of the double pow, divided
+ * by 1 - 0.8), 0 below the black point, 1 from y = 1. */
+static void
+test_spec_max (void)
+{
+  enum { NW = 200 };
+  static float lum[K * NW], rgb[3 * K * NW], smax[NW];
+  static uint8_t used[K * NW];
+  for (int x = 0; x < NW; x++)
+    {
+      const float y = 0.5f + 0.6f * (float) x / (NW - 1);
+      for (int k = 0; k < K; k++)
+        {
+          /* the brightest sample y, the others below it */
+          const float v = k == 7 ? y : y * (0.2f + 0.7f * (float) k / K);
+          lum[k * NW + x] = v;
+          for (int c = 0; c < 3; c++)
+            rgb[(k * 3 + c) * NW + x] = v;
+          used[k * NW + x] = 1;
+        }
+    }
+  double worst = 0;
+  for (int isa = FCT_PS_ISA_BASE; isa <= FCT_PS_ISA_V4; isa++)
+    {
+      fct_ps_t *ps = NULL;
+      if (!ps_for_isa (isa, &ps))
+        continue;
+      fct_ps_stats_t st;
+      memset (&st, 0, sizeof st);
+      fct_ps_row_t in = { .n = NW, .stride = NW, .lum = lum, .rgb = rgb, .used = used };
+      fct_ps_out_t out = { .spec_max = smax };
+      fct_ps_fit_row (ps, &in, &out, &st, scratch);
+      fct_ps_destroy (&ps);
+      for (int x = 0; x < NW; x++)
+        {
+          const float y = lum[7 * NW + x], m = y > 1.f ? 1.f : y;
+          double g = (fct_linear_to_srgb (m) - 0.8) / 0.2;
+          g = m > fct_srgb_to_linear (0.8f) ? (g < 0 ? 0 : (g > 1 ? 1 : g)) : 0;
+          const double d = fabs (smax[x] - g);
+          worst = d > worst ? d : worst;
+          CHECK_MSG (d <= 2e-6, "isa %d, y %.6f: spec_max %.8f, expected %.8f", isa, y, smax[x], g);
+        }
+    }
+  fprintf (stderr, "spec_max: worst difference to the double pow %.2e (bound 2e-6)\n", worst);
+}
+
 int
 main (void)
 {
   make_lights ();
   test_many_lights ();
+  test_spec_max ();
   test_errors ();
   test_exact_when_all_lit ();
   test_isa_identical ();

@@ -47,6 +47,7 @@
 #define qselect KNAME (qselect)
 #define grid KNAME (grid)
 #define store3 KNAME (store3)
+#define srgb_enc KNAME (srgb_enc)
 
 
 typedef float vf __attribute__ ((vector_size (B * sizeof (float))));
@@ -553,6 +554,36 @@ store3 (float *dst, vf a, vf b, vf c, size_t n)
       dst[3 * i + 1] = b[i];
       dst[3 * i + 2] = c[i];
     }
+}
+
+/* The sRGB encoding of linear m in [0, 1] lane-wise, for the published
+ * specular: 12.92 m up to 0.0031308, else 1.055 m^(1 / 2.4) - 0.055, the
+ * power as 2^(log2 m / 2.4): log2 m = e + ln f / ln 2 with f in [1/sqrt 2,
+ * sqrt 2) and ln f = 2 atanh u, u = (f - 1) / (f + 1) (|u| < 0.172: the
+ * odd series to u^9 is exact to 1e-9), then 2^r for |r| <= 1/2 by the
+ * Taylor series to degree 7 (4e-9) and 2^n into the exponent.  Float
+ * arithmetic, within 4e-7 of fct_linear_to_srgb's double pow (unit.normals);
+ * the same operations in every version. */
+ALWAYS_INLINE vf
+srgb_enc (vf m)
+{
+  const vi bits = (vi) m;
+  vi e = ((bits >> 23) & 0xff) - 127;
+  vf f = (vf) ((bits & 0x007fffff) | 0x3f800000);
+  const vi big = f > 1.41421356f;
+  f = vsel (big, f * 0.5f, f);
+  e -= big;
+  const vf u = (f - 1.f) / (f + 1.f), u2 = u * u;
+  const vf lnf
+    = 2.f * u * (1.f + u2 * (1.f / 3.f + u2 * (1.f / 5.f + u2 * (1.f / 7.f + u2 * (1.f / 9.f)))));
+  const vf y = (__builtin_convertvector (e, vf) + lnf * 1.44269504f) * (1.f / 2.4f);
+  /* y in [-2.1, 0] here: n = y - 1/2 truncated toward zero, r in (-1/2, 1/2]. */
+  const vi n = __builtin_convertvector (y - 0.5f, vi);
+  const vf t = (y - __builtin_convertvector (n, vf)) * 0.693147181f;
+  const vf p = 1.f + t * (1.f + t * (0.5f + t * (1.f / 6.f + t * (1.f / 24.f + t * (1.f / 120.f
+                + t * (1.f / 720.f + t * (1.f / 5040.f)))))));
+  const vf pw = (vf) ((vi) p + (n << 23));
+  return vsel (m <= 0.0031308f, 12.92f * m, 1.055f * pw - 0.055f);
 }
 
 ALWAYS_INLINE void
@@ -1153,15 +1184,18 @@ kernel (const fct_ps_t *ps, const fct_ps_row_t *row, size_t x0, size_t nb,
       const vf sp = vsel (failed_m, zero, spec);
       memcpy (out->spec_res + x0, &sp, nb * sizeof (float));
     }
+  if (out->spec_max)
+    {
+      /* NaN or below the black point: 0 */
+      const vf m = vsel (ymax > 1.f, vsplat (1.f), ymax);
+      const vi on = m > ps->lin_black;
+      vf g = (srgb_enc (vsel (on, m, vsplat (1.f))) - black) / (1.f - black);
+      g = vsel (on, vmin (vmax (g, zero), vsplat (1.f)), zero);
+      memcpy (out->spec_max + x0, &g, nb * sizeof (float));
+    }
   for (size_t i = 0; i < nb; i++)
     {
       const bool failed = failed_m[i] != 0;
-      if (out->spec_max)
-        {
-          float m = ymax[i] > 1.f ? 1.f : ymax[i];
-          float g = m > ps->lin_black ? (fct_linear_to_srgb (m) - black) / (1.f - black) : 0.f;
-          out->spec_max[x0 + i] = g < 0.f ? 0.f : (g > 1.f ? 1.f : g);
-        }
       st->pixels++;
       st->samples += K;
       st->shadow += (uint64_t) nsh[i];
@@ -1324,6 +1358,7 @@ fit_row (const fct_ps_t *ps, const fct_ps_row_t *row, const fct_ps_out_t *out, f
 #undef qselect
 #undef grid
 #undef store3
+#undef srgb_enc
 #undef vf
 #undef vi
 #undef vu8
