@@ -39,12 +39,13 @@
  * the median's stated precision).  FMA would save ~8 % of the
  * instructions in v3/v4 but make them differ from the baseline version.
  *
- * 13 Dec 2026, evening (468bbc7 .. 5e872b5): the selections on 8-bit
+ * 13 Dec 2026, evening (468bbc7 .. e9e8988): the selections on 8-bit
  * codes, their count loop without GCC's copies and, up to 255 lights, in
  * bytes; the gate as b.l > cos_min |b|; the trimmed fit's 0/1 weights as
- * masked adds; the per-pixel results lane-wise.  ps_kernel --against
- * 682790f, v4 VBMI from codes: 4.47 -> 4.14 ns per sample (1.079) before
- * the byte bisection, which added 1.038.  The profile's "count loops 28 %"
+ * masked adds; the per-pixel results lane-wise, the published specular's
+ * sRGB encoding in float.  ps_kernel --against 682790f, v4 VBMI from
+ * codes: 4.58 -> 3.91 ns per sample (1.173; in-process A/B 1.175, v3
+ * 1.011, baseline 0.990).  The profile's "count loops 28 %"
  * overstated what counting costs: knocking the MAD's selection out
  * entirely saved 0.8 ns per sample, of which 0.7 the bisection steps
  * (latency: 8 steps wait on each other) and 0.2 the codes' pass; the
