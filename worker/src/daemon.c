@@ -34,6 +34,7 @@
 
 #include "daemon_internal.h"
 #include "facture/blobclient.h"
+#include "facture/flatfield.h"
 #include "facture/pool.h"
 
 #define BACKOFF_MIN_MS 1000
@@ -575,6 +576,7 @@ setup (fct_wd_t *wd, const fct_daemon_opts_t *opts, fct_err_t *err)
   wd->o = *opts;
   wd->log = opts->log;
   wd->done_pipe[0] = wd->done_pipe[1] = -1;
+  pthread_mutex_init (&wd->model_mu, NULL);
   if (!wd->o.endpoint || !wd->o.endpoint[0])
     return fct_err_set (err, FCT_EINVAL,
                         "no coordinator endpoint; pass --coordinator tcp://HOST:PORT");
@@ -725,6 +727,8 @@ teardown (fct_wd_t *wd, loop_t *L)
   if (wd->done_pipe[1] >= 0)
     close (wd->done_pipe[1]);
   fct_blobcache_destroy (&wd->cache);
+  fct_flat_destroy (&wd->model);
+  pthread_mutex_destroy (&wd->model_mu);
   if (wd->own_ctx && wd->ctx)
     zmq_ctx_term (wd->ctx);
   wd->ctx = NULL;

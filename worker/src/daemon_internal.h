@@ -89,6 +89,13 @@ struct fct_wd
   _Atomic uint32_t chunk_max, window; /* from WELCOME */
   int threads_per_job;
   int done_pipe[2]; /* job threads write their wjob_t * to [1] when done */
+  /* The flat-field model last loaded (a painting's tiles ship the same
+   * flat-model.bin): kept, read-only, for the next job that names the
+   * same blob, instead of a 17 MB read and its inverse per tile. */
+  pthread_mutex_t model_mu;
+  uint8_t model_sha[FCT_SHA_LEN];
+  struct fct_flat *model;
+  int model_users;
 };
 
 /* A DEALER to the coordinator with our keys (job threads use their own). */

@@ -357,6 +357,61 @@ fit_niced (wjob_t *j, const char *tile_dir, const char *out_dir, const fct_fit_o
   return t.rc;
 }
 
+/* The job's flat-model.bin, if it lists one: the worker's kept model when
+ * it is the same blob, else loaded from the scratch copy (and kept when no
+ * other job holds the kept one).  *model NULL: no model among the inputs. */
+static int
+model_acquire (wjob_t *j, fct_flat_t **model, fct_err_t *err)
+{
+  *model = NULL;
+  const fct_entry_t *e = NULL;
+  for (size_t i = 0; i < j->ninputs && !e; i++)
+    if (strcmp (j->inputs[i].name, FCT_FLAT_MODEL_NAME) == 0)
+      e = &j->inputs[i];
+  if (!e)
+    return 0;
+  fct_wd_t *wd = j->wd;
+  pthread_mutex_lock (&wd->model_mu);
+  if (wd->model && memcmp (wd->model_sha, e->sha, FCT_SHA_LEN) == 0)
+    {
+      wd->model_users++;
+      *model = wd->model;
+    }
+  pthread_mutex_unlock (&wd->model_mu);
+  if (*model)
+    return 0;
+  char path[FCT_PATH_MAX];
+  snprintf (path, sizeof path, "%.3800s/in/%s", j->scratch, FCT_FLAT_MODEL_NAME);
+  fct_flat_t *m = NULL;
+  if (fct_flat_load (path, &m, err) != 0)
+    return -1;
+  pthread_mutex_lock (&wd->model_mu);
+  if (wd->model_users == 0)
+    {
+      fct_flat_destroy (&wd->model);
+      wd->model = m;
+      memcpy (wd->model_sha, e->sha, FCT_SHA_LEN);
+      wd->model_users = 1;
+    }
+  pthread_mutex_unlock (&wd->model_mu);
+  *model = m; /* kept, or this job's own when another job holds the kept one */
+  return 0;
+}
+
+static void
+model_release (fct_wd_t *wd, fct_flat_t *model)
+{
+  if (!model)
+    return;
+  pthread_mutex_lock (&wd->model_mu);
+  bool kept = model == wd->model;
+  if (kept)
+    wd->model_users--;
+  pthread_mutex_unlock (&wd->model_mu);
+  if (!kept)
+    fct_flat_destroy (&model);
+}
+
 static int
 run_fit (wjob_t *j, const char *out_dir, fct_err_t *err)
 {
@@ -386,15 +441,10 @@ run_fit (wjob_t *j, const char *out_dir, fct_err_t *err)
   o.flat_cache = flat_cache;
   /* A capture agent ships the model it built once for the capture in
    * place of the flats (facture/agent.h): then nothing is decoded here. */
-  char model_path[FCT_PATH_MAX];
-  snprintf (model_path, sizeof model_path, "%.3800s/in/%s", j->scratch, FCT_FLAT_MODEL_NAME);
   fct_flat_t *model = NULL;
-  if (!o.no_flat && fct_is_file (model_path))
-    {
-      if (fct_flat_load (model_path, &model, err) != 0)
-        return -1;
-      o.flat_model = model;
-    }
+  if (!o.no_flat && model_acquire (j, &model, err) != 0)
+    return -1;
+  o.flat_model = model;
   /* The outputs are uploaded, fsynced by the blob store before it answers
    * stored, and the scratch folder is removed: an fsync here would only
    * wait for a disk write of a copy nobody keeps. */
@@ -408,14 +458,14 @@ run_fit (wjob_t *j, const char *out_dir, fct_err_t *err)
       fct_rti_fit_opts_default (&ro);
       if (fct_rti_fit_new (&ro, &rfit, err) != 0)
         {
-          fct_flat_destroy (&model);
+          model_release (j->wd, model);
           return -1;
         }
       o.sinks[o.nsinks++] = fct_rti_fit_sink (rfit);
     }
   int rc = fit_niced (j, tile_dir, out_dir, &o, err);
   fct_rti_fit_destroy (&rfit);
-  fct_flat_destroy (&model);
+  model_release (j->wd, model);
   return rc;
 }
 
