@@ -65,6 +65,11 @@ fail_fn (void *ctx, size_t b, size_t e, int thread, fct_err_t *err)
   if (f->fail_at >= b && f->fail_at < e)
     return fct_err_set (err, FCT_EFORMAT, "item %zu is bad", f->fail_at);
   atomic_fetch_add (&f->calls_after, 1);
+  /* Each good item takes a little while (and yields the core), so that a
+   * failing thread descheduled on a loaded machine cannot be overtaken by
+   * the whole loop: without this, the others ran the 100000 trivial items
+   * in the few ms it waited (once, under ASan in CI). */
+  spin (20);
   return 0;
 }
 
