@@ -25,8 +25,8 @@ usage (FILE *out)
            "  --per-pixel         per-pixel light directions from the dome geometry\n"
            "  --dome FILE         dome.json (default: beside the LP file)\n"
            "  --dpi D             capture DPI (default: painting.json)\n"
-           "  --input linear|srgb colour of 16-bit and float images (default linear;\n"
-           "                      8-bit files are sRGB, RAW is linear)\n"
+           "  --input linear|srgb colour of 16-bit and float images (default auto:\n"
+           "                      linear; 8-bit files are sRGB, RAW is linear)\n"
            "  --method robust|lsq photometric stereo (default robust)\n"
            "  --flatten N         low-frequency removal strength, 0 = off (default 30;\n"
            "                      sigma = 4096/N px, see docs/fit.md)\n"
@@ -141,13 +141,9 @@ fct_cmd_fit (int argc, char **argv)
       else if (!strcmp (a, "--input"))
         {
           i++;
-          if (!strcmp (v, "linear"))
-            o.input = FCT_INPUT_LINEAR;
-          else if (!strcmp (v, "srgb"))
-            o.input = FCT_INPUT_SRGB;
-          else
+          if (fct_input_color_parse (v, &o.input) != 0)
             {
-              fprintf (stderr, "facture fit: --input is linear or srgb (got '%s')\n", v);
+              fprintf (stderr, "facture fit: --input is linear, srgb or auto (got '%s')\n", v);
               return 2;
             }
         }

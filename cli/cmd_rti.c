@@ -178,13 +178,9 @@ fct_cmd_rti (int argc, char **argv)
       else if (!strcmp (a, "--input"))
         {
           i++;
-          if (!strcmp (v, "linear"))
-            fo.input = FCT_INPUT_LINEAR;
-          else if (!strcmp (v, "srgb"))
-            fo.input = FCT_INPUT_SRGB;
-          else
+          if (fct_input_color_parse (v, &fo.input) != 0)
             {
-              fprintf (stderr, "facture rti: --input is linear or srgb (got '%s')\n", v);
+              fprintf (stderr, "facture rti: --input is linear, srgb or auto (got '%s')\n", v);
               return 2;
             }
         }

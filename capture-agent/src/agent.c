@@ -339,10 +339,8 @@ read_params (agent_t *A)
   fct_err_clear (&e);
   if (fct_json_parse (js, strlen (js), NULL, "params", &root, &e) != 0)
     return;
-  const char *in = fct_json_string (fct_json_get (root, "input"), "auto");
-  A->input = strcmp (in, "srgb") == 0     ? FCT_INPUT_SRGB
-             : strcmp (in, "linear") == 0 ? FCT_INPUT_LINEAR
-                                          : FCT_INPUT_AUTO;
+  (void)fct_input_color_parse (fct_json_string (fct_json_get (root, "input"), "auto"),
+                               &A->input);
   A->no_flat = fct_json_bool (fct_json_get (root, "no_flat"), false);
   fct_json_free (&root);
 }

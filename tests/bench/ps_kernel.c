@@ -414,13 +414,10 @@ main (int argc, char **argv)
   const int first = only ? only : FCT_PS_ISA_BASE, last = only ? only : FCT_PS_ISA_V4_GATHER;
   for (int isa = first; isa <= last; isa++)
     {
-      fct_ps_params_t p;
-      fct_ps_params_default (&p);
-      p.isa = (fct_ps_isa_t) isa;
       fct_ps_t *ps = NULL;
       fct_err_t err;
       fct_err_clear (&err);
-      if (fct_ps_new (K, s.L, &p, &ps, &err) != 0)
+      if (fct_ps_new_isa (K, s.L, (fct_ps_isa_t) isa, &ps, &err) != 0)
         {
           printf ("  %-19s not available on this CPU\n", names[isa]);
           if (only)

@@ -289,13 +289,10 @@ test_exact_when_all_lit (void)
 static bool
 ps_for_isa (int isa, fct_ps_t **ps)
 {
-  fct_ps_params_t p;
-  fct_ps_params_default (&p);
-  p.isa = (fct_ps_isa_t) isa;
   fct_err_t err;
   fct_err_clear (&err);
   *ps = NULL;
-  if (fct_ps_new (K, lights, &p, ps, &err) == 0)
+  if (fct_ps_new_isa (K, lights, (fct_ps_isa_t) isa, ps, &err) == 0)
     return true;
   CHECK_MSG (err.code == FCT_EINVAL && isa != FCT_PS_ISA_BASE, "kernel version %d: %s", isa,
              err.msg);
@@ -640,13 +637,10 @@ test_many_lights (void)
       float ref[6][3 * NW], got[6][3 * NW];
       for (int isa = FCT_PS_ISA_BASE; isa <= FCT_PS_ISA_V4; isa++)
         {
-          fct_ps_params_t p;
-          fct_ps_params_default (&p);
-          p.isa = (fct_ps_isa_t) isa;
           fct_ps_t *ps = NULL;
           fct_err_t err;
           fct_err_clear (&err);
-          if (fct_ps_new (nk, L, &p, &ps, &err) != 0)
+          if (fct_ps_new_isa (nk, L, (fct_ps_isa_t) isa, &ps, &err) != 0)
             {
               CHECK_MSG (isa != FCT_PS_ISA_BASE, "%zu lights: %s", nk, err.msg);
               continue;

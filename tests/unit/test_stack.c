@@ -300,13 +300,10 @@ kernel_both (const fct_vec3_t *L, size_t w, size_t rows, int r, const float *rgb
     }
   for (int isa = FCT_PS_ISA_BASE; isa <= FCT_PS_ISA_V4_GATHER; isa++)
     {
-      fct_ps_params_t p;
-      fct_ps_params_default (&p);
-      p.isa = (fct_ps_isa_t) isa;
       fct_ps_t *ps = NULL;
       fct_err_t err;
       fct_err_clear (&err);
-      if (fct_ps_new (KC, L, &p, &ps, &err) != 0)
+      if (fct_ps_new_isa (KC, L, (fct_ps_isa_t) isa, &ps, &err) != 0)
         {
           CHECK_MSG (isa != FCT_PS_ISA_BASE, "fct_ps_new: %s", err.msg);
           continue; /* this CPU lacks the version */

@@ -241,13 +241,7 @@ fit_options (wjob_t *j, fct_fit_opts_t *o, bool *rti, fct_err_t *err)
       else if (strcmp (k, "input") == 0 && t == FCT_JSON_STRING)
         {
           const char *s = fct_json_string (v, "");
-          if (strcmp (s, "auto") == 0)
-            o->input = FCT_INPUT_AUTO;
-          else if (strcmp (s, "srgb") == 0)
-            o->input = FCT_INPUT_SRGB;
-          else if (strcmp (s, "linear") == 0)
-            o->input = FCT_INPUT_LINEAR;
-          else
+          if (fct_input_color_parse (s, &o->input) != 0)
             rc = fct_err_set (err, FCT_EINVAL,
                               "JOB.params.input: \"%s\" is not auto, srgb or "
                               "linear",

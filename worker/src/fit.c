@@ -61,6 +61,23 @@ static const char *const IMAGE_EXTS[]
   = { "jpg", "jpeg", "png", "tif", "tiff", "exr", "cr2", "cr3", "nef", "arw", "dng", "raf",
       "orf", "rw2", "pef", "srw", NULL };
 
+int
+fct_input_color_parse (const char *name, fct_input_color_t *out)
+{
+  static const struct
+  {
+    const char *name;
+    fct_input_color_t v;
+  } names[] = { { "auto", FCT_INPUT_AUTO }, { "srgb", FCT_INPUT_SRGB }, { "linear", FCT_INPUT_LINEAR } };
+  for (size_t i = 0; name && i < sizeof names / sizeof names[0]; i++)
+    if (strcmp (name, names[i].name) == 0)
+      {
+        *out = names[i].v;
+        return 0;
+      }
+  return -1;
+}
+
 void
 fct_fit_opts_default (fct_fit_opts_t *o)
 {

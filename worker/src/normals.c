@@ -212,6 +212,16 @@ fct_ps_new (size_t lights, const fct_vec3_t *dirs, const fct_ps_params_t *params
   return 0;
 }
 
+int
+fct_ps_new_isa (size_t lights, const fct_vec3_t *dirs, fct_ps_isa_t isa, fct_ps_t **ps,
+                fct_err_t *err)
+{
+  fct_ps_params_t p;
+  fct_ps_params_default (&p);
+  p.isa = isa;
+  return fct_ps_new (lights, dirs, &p, ps, err);
+}
+
 void
 fct_ps_destroy (fct_ps_t **ps_p)
 {

@@ -166,6 +166,10 @@ typedef struct {
  * everything else 0/NULL). */
 void fct_fit_opts_default (fct_fit_opts_t *opts);
 
+/* "auto", "srgb" or "linear" (the --input option and the job params'
+ * "input") into *out; -1 for any other name (*out unchanged). */
+int fct_input_color_parse (const char *name, fct_input_color_t *out);
+
 /* Fits the tile in tile_dir and writes the products and report.json into
  * out_dir (created if needed).  An old out_dir/report.json is removed
  * first; products are written under temporary names (".tmp-<name>") and

@@ -131,6 +131,11 @@ typedef struct fct_ps fct_ps_t;
 int fct_ps_new (size_t lights, const fct_vec3_t *dirs, const fct_ps_params_t *params,
                 fct_ps_t **ps, fct_err_t *err);
 
+/* fct_ps_new with the default parameters and kernel version isa (what the
+ * tests and benches that compare the versions build). */
+int fct_ps_new_isa (size_t lights, const fct_vec3_t *dirs, fct_ps_isa_t isa, fct_ps_t **ps,
+                    fct_err_t *err);
+
 void fct_ps_destroy (fct_ps_t **ps_p);
 
 /* One row of n pixels of a planar strip.  For light k and pixel x:
