@@ -18,9 +18,14 @@
  *      second reads the cache — the steady state of a capture's many tiles;
  *   3. the same warm fit with `--rti --no-web` (HSH3 .rti + PTM-LRGB: what
  *      issue 3 measures, RTI_ADDS, target <= 25 %) and with `--rti` (the
- *      web RTIs too: RTI_WEB_ADDS).
+ *      web RTIs too: RTI_WEB_ADDS);
+ *   4. the floor under the ratio: the same warm fit with `--method lsq`
+ *      (plain least squares, the cheapest photometric stereo there is, every
+ *      map still written: RATIO_LSQ), and the best warm fit's wall time less
+ *      its kernel stage (time_s.fit of its report: what the ratio would be
+ *      if the photometric-stereo kernel cost nothing, RATIO_NO_KERNEL).
  * The decode leg and the warm runs are repeated --rounds times (default
- * 3; the fits interleaved: fit, --rti --no-web, --rti, fit, ...) and each
+ * 3; the fits interleaved: fit, --rti --no-web, --rti, --method lsq, fit, ...) and each
  * figure is the best of its rounds, printed with the worst.
  * It prints the wall times, the ratios fit / decode (the issue's target is
  * <= 1.5 for the steady state) and the fit's peak RSS (target <= 2 GiB),
@@ -41,6 +46,7 @@
 #include "facture/alloc.h"
 #include "facture/fs.h"
 #include "facture/image.h"
+#include "facture/json.h"
 #include "facture/pool.h"
 
 /* Runs argv, waits; *secs wall time, *rss_kb peak RSS of the child. */
@@ -90,6 +96,24 @@ print_stage_times (const char *report)
       printf ("  fit memory: %.*s\n", (int) (e ? e - m + 1 : 200), m);
     }
   free (text);
+}
+
+/* One stage time (seconds) of a fit's report.json; -1 when absent. */
+static double
+stage_time (const char *report, const char *stage)
+{
+  char *text = NULL;
+  size_t len = 0;
+  fct_json_t *root = NULL;
+  fct_err_t err;
+  fct_err_clear (&err);
+  double v = -1;
+  if (fct_read_file (report, 1 << 24, &text, &len, &err) == 0
+      && fct_json_parse (text, len, NULL, report, &root, &err) == 0)
+    v = fct_json_number (fct_json_get (fct_json_get (root, "time_s"), stage), -1);
+  fct_json_free (&root);
+  free (text);
+  return v;
 }
 
 int
@@ -245,15 +269,21 @@ main (int argc, char **argv)
       goto done;
     }
   printf ("  fit, flat model built and cached: %.2f s, peak RSS %.0f MiB\n", t_fit1, rss1 / 1024.0);
-  static const char *const what[3] = { "fit, flat model from the cache",
-                                       "fit --rti --no-web (HSH3 .rti + PTM-LRGB)",
-                                       "fit --rti (HSH3 .rti + PTM-LRGB + web RTIs)" };
-  double best[3] = { 1e30, 1e30, 1e30 }, worst[3] = { 0, 0, 0 };
+  enum { LEGS = 4 };
+  static const char *const what[LEGS] = { "fit, flat model from the cache",
+                                          "fit --rti --no-web (HSH3 .rti + PTM-LRGB)",
+                                          "fit --rti (HSH3 .rti + PTM-LRGB + web RTIs)",
+                                          "fit --method lsq (plain least squares)" };
+  static const char *const extra[LEGS][3] = { { NULL },
+                                              { "--rti", "--no-web", NULL },
+                                              { "--rti", NULL },
+                                              { "--method", "lsq", NULL } };
+  double best[LEGS] = { 1e30, 1e30, 1e30, 1e30 }, worst[LEGS] = { 0 };
   for (int r = 0; r < rounds; r++)
-    for (int leg = 0; leg < 3; leg++)
+    for (int leg = 0; leg < LEGS; leg++)
       {
-        char *argv3[] = { facture, "fit", tile,  "--out", out2,  "--threads", th, "--log", "warn",
-                          leg ? "--rti" : NULL, leg == 1 ? "--no-web" : NULL, NULL };
+        char *argv3[] = { facture, "fit", tile, "--out", out2, "--threads", th, "--log", "warn",
+                          (char *)extra[leg][0], (char *)extra[leg][1], NULL };
         double t = 0;
         long rss = 0;
         if (run (argv3, &t, &rss) != 0)
@@ -274,14 +304,22 @@ main (int argc, char **argv)
         rss2 = rss > rss2 ? rss : rss2;
       }
   t_fit2 = best[0];
-  for (int leg = 0; leg < 3; leg++)
+  for (int leg = 0; leg < LEGS; leg++)
     printf ("  %-44s %.2f s (best of %d; worst %.2f s)\n", what[leg], best[leg], rounds,
             worst[leg]);
   char rep[1200];
   snprintf (rep, sizeof rep, "%s/report-best.json", dir);
   print_stage_times (rep);
+  double kernel = stage_time (rep, "fit"), read = stage_time (rep, "read_decode");
   printf ("RATIO fit/decode = %.2f (steady state, target <= 1.5); first tile of a capture %.2f\n",
           t_fit2 / t_dec, t_fit1 / t_dec);
+  printf ("RATIO_LSQ = %.2f (fit --method lsq / decode: the cheapest photometric stereo, every map "
+          "written)\n",
+          best[3] / t_dec);
+  if (kernel >= 0 && read >= 0)
+    printf ("RATIO_NO_KERNEL = %.2f (the best fit less its kernel stage of %.2f s, / decode); read "
+            "stage / decode = %.2f\n",
+            (t_fit2 - kernel) / t_dec, kernel, read / t_dec);
   printf ("RTI_ADDS = %.0f %% of the fit time (HSH3 + PTM: fit --rti --no-web / fit - 1, target "
           "<= 25 %%)\n",
           100 * (best[1] / t_fit2 - 1));
