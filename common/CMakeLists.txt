@@ -23,6 +23,7 @@ target_link_libraries(fct_common PUBLIC Threads::Threads m)
 # adapter calls must be here (the module's link with -z defs says so); a
 # file with mutable state must never be (it would exist twice).
 add_library(fct_common_core STATIC src/err.c src/alloc.c src/fs.c src/color.c src/image_buf.c
+  src/image_conv.c
   src/args.c)
 set_target_properties(fct_common_core PROPERTIES POSITION_INDEPENDENT_CODE ON)
 target_compile_options(fct_common_core PRIVATE -fno-semantic-interposition)
@@ -84,7 +85,18 @@ target_sources(fct_common PRIVATE src/synth_surface.c src/synth_shadow.c src/syn
 
 # PNG maps are written by Facture's own streaming encoder on zlib
 # (src/png_write.c; docs/image-io.md has the measured reasons).
-# The encoder is the adapter's, so it lives in the image module.
+# Both backends use it: the module (for FCT_IMAGE_NATIVE=0) and
+# Facture's own (below); it is stateless, so two copies are only code.
 find_package(ZLIB REQUIRED)
 target_sources(fct_image_oiio PRIVATE src/png_write.c)
 target_link_libraries(fct_image_oiio PRIVATE ZLIB::ZLIB)
+
+# Facture's own image backend (src/image_native.c says why): JPEG reads on
+# libjpeg, PNG maps on png_write.c and uncompressed scanline EXR maps on
+# OpenEXR's C library, OpenEXRCore (zlib its only dependency), so that a
+# tile fit of JPEG photographs never loads the OpenImageIO module.
+pkg_check_modules(OPENEXR REQUIRED IMPORTED_TARGET OpenEXR)
+find_library(FCT_OPENEXR_CORE NAMES OpenEXRCore-3_1 OpenEXRCore REQUIRED)
+target_sources(fct_common PRIVATE src/image_native.c src/png_write.c)
+target_include_directories(fct_common PRIVATE ${OPENEXR_INCLUDE_DIRS})
+target_link_libraries(fct_common PRIVATE ${FCT_OPENEXR_CORE} ZLIB::ZLIB)

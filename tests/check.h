@@ -40,6 +40,17 @@ static int fct_check_failures_;
     }                                                                          \
   } while (0)
 
+/* REQUIRE with a message (printf arguments), e.g. the error's text. */
+#define REQUIRE_MSG(cond, ...)                                                 \
+  do {                                                                         \
+    if (!(cond)) {                                                             \
+      fprintf (stderr, "%s:%d: REQUIRE failed: %s: ", __FILE__, __LINE__, #cond); \
+      fprintf (stderr, __VA_ARGS__);                                           \
+      fputc ('\n', stderr);                                                    \
+      exit (1);                                                                \
+    }                                                                          \
+  } while (0)
+
 #define CHECK_NEAR(a, b, tol)                                                  \
   do {                                                                         \
     double a_ = (a), b_ = (b), t_ = (tol);                                     \

@@ -2,8 +2,7 @@
  * (libfct_image_oiio.so), the table of the adapter's entry points that the
  * front end (image_load.c) calls through.  image_module.h has the contract.
  *
- * Inside the module the adapter keeps its public names (fct_image_read
- * calls fct_image_reader_open directly); the version script
+ * Inside the module the adapter keeps its public names; the version script
  * (image_module.map) makes them and the module's own copies of err.c,
  * alloc.c, fs.c and image_buf.c local, and -Bsymbolic binds them inside
  * the module, so they neither clash with nor interpose on the binary's.
@@ -22,8 +21,6 @@ fct_image_module_ops (void)
     .reader_info = fct_image_reader_info,
     .reader_read_rows = fct_image_reader_read_rows,
     .reader_destroy = fct_image_reader_destroy,
-    .read = fct_image_read,
-    .write = fct_image_write,
     .writer_open = fct_image_writer_open,
     .writer_open_tiled = fct_image_writer_open_tiled,
     .writer_write_rows = fct_image_writer_write_rows,

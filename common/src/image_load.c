@@ -54,6 +54,7 @@
 #include "facture/err.h"
 #include "facture/image.h"
 #include "image_module.h"
+#include "image_native.h"
 
 #ifndef FCT_IMAGE_MODULE_INSTALLED
 #error "FCT_IMAGE_MODULE_INSTALLED (the installed module path) must be set by the build"
@@ -171,50 +172,79 @@ module (fct_err_t *err)
   return loaded;
 }
 
-/* The table when a handle proves the module was loaded. */
-static const fct_image_ops_t *
-module_of_handle (void)
-{
-  pthread_once (&load_once, load);
-  return loaded;
-}
-
 int
 fct_image_preload (fct_err_t *err)
 {
   return module (err) ? 0 : -1;
 }
 
+/* The front end's handles: the backend that opened the file (image_native.c
+ * or the module) and that backend's own handle, whose struct only the
+ * backend knows (it travels as the image.h pointer type, cast back by the
+ * backend). */
+struct fct_image_reader
+{
+  const fct_image_ops_t *ops;
+  void *h;
+};
+
+struct fct_image_writer
+{
+  const fct_image_ops_t *ops;
+  void *h;
+};
+
+#define BACKEND_READER(r) ((fct_image_reader_t *)(r)->h)
+#define BACKEND_WRITER(w) ((fct_image_writer_t *)(w)->h)
+
 int
 fct_image_reader_open (const char *path, fct_image_reader_t **reader, fct_err_t *err)
 {
   if (reader)
     *reader = NULL;
-  const fct_image_ops_t *m = module (err);
-  return m ? m->reader_open (path, reader, err) : -1;
+  if (!path || !reader)
+    return fct_err_set (err, FCT_EINVAL, "image_reader_open: NULL argument");
+  fct_image_reader_t *r = calloc (1, sizeof *r);
+  if (!r)
+    return fct_err_set (err, FCT_ENOMEM, "%s: out of memory opening the image", path);
+  const fct_image_ops_t *ops = fct_image_native_ops ();
+  fct_image_reader_t *h = NULL;
+  int rc = ops->reader_open (path, &h, err);
+  if (rc == FCT_NATIVE_NOT_MINE)
+    rc = (ops = module (err)) ? ops->reader_open (path, &h, err) : -1;
+  if (rc != 0)
+    {
+      free (r);
+      return -1;
+    }
+  r->ops = ops;
+  r->h = h;
+  *reader = r;
+  return 0;
 }
 
 const fct_image_info_t *
 fct_image_reader_info (const fct_image_reader_t *reader)
 {
-  const fct_image_ops_t *m = reader ? module_of_handle () : NULL;
-  return m ? m->reader_info (reader) : NULL;
+  return reader ? reader->ops->reader_info (BACKEND_READER (reader)) : NULL;
 }
 
 int
 fct_image_reader_read_rows (fct_image_reader_t *reader, int y0, int y1, int channels, float *out,
                             fct_err_t *err)
 {
-  const fct_image_ops_t *m = module (err);
-  return m ? m->reader_read_rows (reader, y0, y1, channels, out, err) : -1;
+  if (!reader)
+    return fct_err_set (err, FCT_EINVAL, "image_reader_read_rows: NULL argument");
+  return reader->ops->reader_read_rows (BACKEND_READER (reader), y0, y1, channels, out, err);
 }
 
 int
 fct_image_reader_read_rows_u8 (fct_image_reader_t *reader, int y0, int y1, int channels,
                                unsigned char *out, fct_err_t *err)
 {
-  const fct_image_ops_t *m = module (err);
-  return m ? m->reader_read_rows_u8 (reader, y0, y1, channels, out, err) : -1;
+  if (!reader)
+    return fct_err_set (err, FCT_EINVAL, "image_reader_read_rows_u8: NULL argument");
+  return reader->ops->reader_read_rows_u8 (BACKEND_READER (reader), y0, y1, channels, out, err);
 }
 
 void
@@ -222,37 +252,40 @@ fct_image_reader_destroy (fct_image_reader_t **reader_p)
 {
   if (!reader_p || !*reader_p)
     return;
-  const fct_image_ops_t *m = module_of_handle ();
-  if (m)
-    m->reader_destroy (reader_p);
+  fct_image_reader_t *r = *reader_p;
+  fct_image_reader_t *h = BACKEND_READER (r);
+  r->ops->reader_destroy (&h);
+  free (r);
+  *reader_p = NULL;
 }
 
 int
 fct_image_read (const char *path, int channels, fct_image_t *img, fct_err_t *err)
 {
-  if (img)
-    *img = (fct_image_t){ 0 };
-  const fct_image_ops_t *m = module (err);
-  return m ? m->read (path, channels, img, err) : -1;
-}
-
-int
-fct_image_write (const char *path, const fct_image_t *img, const fct_image_write_opts_t *opts,
-                 fct_err_t *err)
-{
-  const fct_image_ops_t *m = module (err);
-  return m ? m->write (path, img, opts, err) : -1;
-}
-
-int
-fct_image_writer_open (const char *path, int width, int height, int channels,
-                       const fct_image_write_opts_t *opts, fct_image_writer_t **writer,
-                       fct_err_t *err)
-{
-  if (writer)
-    *writer = NULL;
-  const fct_image_ops_t *m = module (err);
-  return m ? m->writer_open (path, width, height, channels, opts, writer, err) : -1;
+  if (!img)
+    return fct_err_set (err, FCT_EINVAL, "image_read: NULL image");
+  *img = (fct_image_t){ 0 };
+  fct_image_reader_t *r = NULL;
+  if (fct_image_reader_open (path, &r, err) != 0)
+    return -1;
+  const fct_image_info_t *info = fct_image_reader_info (r);
+  int want = channels > 0 ? channels : info->channels;
+  fct_image_t tmp;
+  if (fct_image_alloc (&tmp, info->width, info->height, want, err) != 0)
+    {
+      fct_err_prefix (err, "%s", path);
+      fct_image_reader_destroy (&r);
+      return -1;
+    }
+  int rc = fct_image_reader_read_rows (r, 0, info->height, want, tmp.data, err);
+  fct_image_reader_destroy (&r);
+  if (rc != 0)
+    {
+      fct_image_free (&tmp);
+      return -1;
+    }
+  *img = tmp;
+  return 0;
 }
 
 int
@@ -262,30 +295,60 @@ fct_image_writer_open_tiled (const char *path, int width, int height, int channe
 {
   if (writer)
     *writer = NULL;
-  const fct_image_ops_t *m = module (err);
-  return m ? m->writer_open_tiled (path, width, height, channels, opts, tile, writer, err) : -1;
+  if (!path || !writer)
+    return fct_err_set (err, FCT_EINVAL, "image_writer_open: NULL argument");
+  fct_image_writer_t *w = calloc (1, sizeof *w);
+  if (!w)
+    return fct_err_set (err, FCT_ENOMEM, "%s: out of memory opening the image", path);
+  const fct_image_ops_t *ops = fct_image_native_ops ();
+  fct_image_writer_t *h = NULL;
+  int rc = ops->writer_open_tiled (path, width, height, channels, opts, tile, &h, err);
+  if (rc == FCT_NATIVE_NOT_MINE)
+    rc = (ops = module (err))
+             ? ops->writer_open_tiled (path, width, height, channels, opts, tile, &h, err)
+             : -1;
+  if (rc != 0)
+    {
+      free (w);
+      return -1;
+    }
+  w->ops = ops;
+  w->h = h;
+  *writer = w;
+  return 0;
+}
+
+int
+fct_image_writer_open (const char *path, int width, int height, int channels,
+                       const fct_image_write_opts_t *opts, fct_image_writer_t **writer,
+                       fct_err_t *err)
+{
+  return fct_image_writer_open_tiled (path, width, height, channels, opts, 0, writer, err);
 }
 
 int
 fct_image_writer_set_srgb (fct_image_writer_t *writer, fct_err_t *err)
 {
-  const fct_image_ops_t *m = module (err);
-  return m ? m->writer_set_srgb (writer, err) : -1;
+  if (!writer)
+    return fct_err_set (err, FCT_EINVAL, "image_writer_set_srgb: NULL writer");
+  return writer->ops->writer_set_srgb (BACKEND_WRITER (writer), err);
 }
 
 int
 fct_image_writer_set_scratch (fct_image_writer_t *writer, fct_err_t *err)
 {
-  const fct_image_ops_t *m = module (err);
-  return m ? m->writer_set_scratch (writer, err) : -1;
+  if (!writer)
+    return fct_err_set (err, FCT_EINVAL, "image_writer_set_scratch: NULL writer");
+  return writer->ops->writer_set_scratch (BACKEND_WRITER (writer), err);
 }
 
 int
 fct_image_writer_write_rows (fct_image_writer_t *writer, int y0, int y1, const float *rows,
                              fct_err_t *err)
 {
-  const fct_image_ops_t *m = module (err);
-  return m ? m->writer_write_rows (writer, y0, y1, rows, err) : -1;
+  if (!writer)
+    return fct_err_set (err, FCT_EINVAL, "image_writer_write_rows: NULL argument");
+  return writer->ops->writer_write_rows (BACKEND_WRITER (writer), y0, y1, rows, err);
 }
 
 int
@@ -293,8 +356,12 @@ fct_image_writer_close (fct_image_writer_t **writer_p, fct_err_t *err)
 {
   if (!writer_p || !*writer_p)
     return fct_err_set (err, FCT_EINVAL, "image_writer_close: NULL writer");
-  const fct_image_ops_t *m = module (err);
-  return m ? m->writer_close (writer_p, err) : -1;
+  fct_image_writer_t *w = *writer_p;
+  fct_image_writer_t *h = BACKEND_WRITER (w);
+  int rc = w->ops->writer_close (&h, err); /* frees h whatever happens */
+  free (w);
+  *writer_p = NULL;
+  return rc;
 }
 
 void
@@ -302,7 +369,26 @@ fct_image_writer_destroy (fct_image_writer_t **writer_p)
 {
   if (!writer_p || !*writer_p)
     return;
-  const fct_image_ops_t *m = module_of_handle ();
-  if (m)
-    m->writer_destroy (writer_p);
+  fct_image_writer_t *w = *writer_p;
+  fct_image_writer_t *h = BACKEND_WRITER (w);
+  w->ops->writer_destroy (&h);
+  free (w);
+  *writer_p = NULL;
+}
+
+int
+fct_image_write (const char *path, const fct_image_t *img, const fct_image_write_opts_t *opts,
+                 fct_err_t *err)
+{
+  if (!path || !img || !img->data)
+    return fct_err_set (err, FCT_EINVAL, "image_write: NULL argument");
+  fct_image_writer_t *w = NULL;
+  if (fct_image_writer_open (path, img->width, img->height, img->channels, opts, &w, err) != 0)
+    return -1;
+  if (fct_image_writer_write_rows (w, 0, img->height, img->data, err) != 0)
+    {
+      fct_image_writer_destroy (&w);
+      return -1;
+    }
+  return fct_image_writer_close (&w, err);
 }

@@ -26,7 +26,7 @@ extern "C"
 {
 #endif
 
-#define FCT_IMAGE_MODULE_ABI 2 /* 2: writer_set_scratch */
+#define FCT_IMAGE_MODULE_ABI 3 /* 2: writer_set_scratch; 3: no read/write (the front end composes them) */
 #define FCT_IMAGE_MODULE_ENTRY "fct_image_module_ops"
 #define FCT_IMAGE_MODULE_FILE "libfct_image_oiio.so"
 
@@ -43,9 +43,6 @@ extern "C"
     int (*reader_read_rows) (fct_image_reader_t *reader, int y0, int y1, int channels, float *out,
                              fct_err_t *err);
     void (*reader_destroy) (fct_image_reader_t **reader_p);
-    int (*read) (const char *path, int channels, fct_image_t *img, fct_err_t *err);
-    int (*write) (const char *path, const fct_image_t *img, const fct_image_write_opts_t *opts,
-                  fct_err_t *err);
     int (*writer_open) (const char *path, int width, int height, int channels,
                         const fct_image_write_opts_t *opts, fct_image_writer_t **writer,
                         fct_err_t *err);

@@ -93,6 +93,7 @@
 #include "facture/color.h"
 #include "facture/cpu.h"
 #include "facture/fs.h"
+#include "image_conv.h"
 #include "png_write.h"
 
 namespace
@@ -571,40 +572,9 @@ fct_image_reader_destroy (fct_image_reader_t **reader_p)
   *reader_p = NULL;
 }
 
-/* ---------------------------------------------------------- whole images */
-
-/* fct_image_alloc and fct_image_free are in image_buf.c (plain C, no
- * OpenImageIO: linked into every binary and into this module). */
-
-extern "C" int
-fct_image_read (const char *path, int channels, fct_image_t *img, fct_err_t *err)
-{
-  if (!img)
-    return fct_err_set (err, FCT_EINVAL, "image_read: NULL image");
-  img->width = img->height = img->channels = 0;
-  img->data = NULL;
-  fct_image_reader_t *r = NULL;
-  if (fct_image_reader_open (path, &r, err) != 0)
-    return -1;
-  const fct_image_info_t *info = fct_image_reader_info (r);
-  int want = channels > 0 ? channels : info->channels;
-  fct_image_t tmp;
-  if (fct_image_alloc (&tmp, info->width, info->height, want, err) != 0)
-    {
-      fct_err_prefix (err, "%s", path);
-      fct_image_reader_destroy (&r);
-      return -1;
-    }
-  int rc = fct_image_reader_read_rows (r, 0, info->height, want, tmp.data, err);
-  fct_image_reader_destroy (&r);
-  if (rc != 0)
-    {
-      fct_image_free (&tmp);
-      return -1;
-    }
-  *img = tmp;
-  return 0;
-}
+/* Whole-image reads and writes are composed by the front end
+ * (image_load.c) from the streaming calls, for either backend.
+ * fct_image_alloc and fct_image_free are in image_buf.c. */
 
 /* ---------------------------------------------------------------- writer */
 
@@ -651,117 +621,9 @@ kick_writeback (fct_image_writer *w, size_t bytes)
   (void)sync_file_range (fd, 0, 0, SYNC_FILE_RANGE_WRITE);
 }
 
-/* Linear -> sRGB for integer outputs, by a table on the float's bits:
- * SRGB_BINS bins per power of two from 2^-SRGB_EXP0 to 1 hold the exact
- * curve (fct_linear_to_srgb) at their lower edges, and a value is
- * interpolated linearly between its bin's edges (the mantissa is linear
- * within a binade).  The interpolation error is below 0.005 of a 16-bit
- * code everywhere (curvature term f'' h^2 / 8 with h = v / SRGB_BINS, and
- * the small slope change at the curve's knee at 0.0031308), so the stored
- * code is the nearest one except for values within 0.005 of a half-code,
- * which may round to the other neighbour.  Below 2^-21 every code is 0
- * (65535 * 12.92 * 2^-21 = 0.40).  43 009 floats, ~2 ns a value instead
- * of a pow. */
-constexpr int SRGB_EXP0 = 21;
-constexpr int SRGB_SHIFT = 12; /* 23 - 12 = 11 mantissa bits: 2048 bins a binade */
-
-static uint32_t
-f2u (float f)
-{
-  uint32_t u;
-  memcpy (&u, &f, sizeof u);
-  return u;
-}
-
-static float
-u2f (uint32_t u)
-{
-  float f;
-  memcpy (&f, &u, sizeof f);
-  return f;
-}
-
-static void
-srgb_build (std::vector<float> &t)
-{
-  const uint32_t base = f2u (std::ldexp (1.0f, -SRGB_EXP0)) >> SRGB_SHIFT;
-  const uint32_t top = f2u (1.0f) >> SRGB_SHIFT;
-  t.resize (top - base + 2);
-  for (uint32_t i = 0; i < t.size (); i++)
-    t[i] = fct_linear_to_srgb (std::min (1.0f, u2f ((base + i) << SRGB_SHIFT)));
-}
-
-/* v already in [0, 1]. */
-static inline float
-srgb_encode (const float *t, float v)
-{
-  const float lo = 1.0f / (float)(1 << SRGB_EXP0); /* 2^-21 */
-  if (v < lo)
-    return 0.0f;
-  const uint32_t b = f2u (v);
-  const uint32_t i = (b >> SRGB_SHIFT) - (f2u (lo) >> SRGB_SHIFT);
-  const float frac = (float)(b & ((1u << SRGB_SHIFT) - 1)) * (1.0f / (float)(1u << SRGB_SHIFT));
-  return t[i] + (t[i + 1] - t[i]) * frac;
-}
-
-/* The nearest integer code of x in [0, 65535], ties to even: what lrintf
- * gives in the default rounding mode, by adding and removing 1.5 * 2^23
- * (the sum's ulp is 1), which the compiler can vectorise where it cannot
- * vectorise lrintf.  Exact: x has at most 16 integer bits. */
-static inline unsigned
-code_of (float x)
-{
-  const float magic = 12582912.0f;
-  return (unsigned)((x + magic) - magic);
-}
-
-/* Float to half, rounding to nearest even: OpenEXR's (Imath's) rule, done
- * 8 values at a time by the F16C instruction where the CPU has it (every
- * x86-64 since 2012), else by OIIO's converter.  Returns false only if
- * OIIO's converter fails. */
-#if defined(__x86_64__) && defined(__GNUC__)
-#include <immintrin.h>
-__attribute__ ((target ("avx,f16c"))) static void
-half_f16c (const float *src, uint16_t *dst, size_t n)
-{
-  size_t i = 0;
-  for (; i + 8 <= n; i += 8)
-    _mm_storeu_si128 (reinterpret_cast<__m128i *> (dst + i),
-                      _mm256_cvtps_ph (_mm256_loadu_ps (src + i), _MM_FROUND_TO_NEAREST_INT));
-  for (; i < n; i++)
-    dst[i] = (uint16_t)_mm_extract_epi16 (
-        _mm_cvtps_ph (_mm_set_ss (src[i]), _MM_FROUND_TO_NEAREST_INT), 0);
-}
-
-static bool
-have_f16c ()
-{
-  return fct_cpu_has_f16c ();
-}
-#else
-static void
-half_f16c (const float *, uint16_t *, size_t)
-{
-}
-
-static bool
-have_f16c ()
-{
-  return false;
-}
-#endif
-
-static bool
-to_half (bool f16c, const float *src, void *dst, size_t n)
-{
-  if (f16c)
-    {
-      half_f16c (src, static_cast<uint16_t *> (dst), n);
-      return true;
-    }
-  return OIIO::convert_pixel_values (OIIO::TypeDesc::FLOAT, src, OIIO::TypeDesc::HALF, dst,
-                                     (int)n);
-}
+/* The value conversions (sRGB table, codes, halves) are image_conv.c's,
+ * shared with Facture's own writers (image_native.c): the same map comes
+ * out with the same codes whichever writes it. */
 
 enum class fmt_kind
 {
@@ -889,7 +751,7 @@ writer_open (const char *path, int width, int height, int channels,
   w->channels = channels;
   w->type = o.type;
   w->row_bytes = (size_t)width * (size_t)channels * (o.type == FCT_PIX_U8 ? 1 : 2);
-  w->f16c = o.type == FCT_PIX_F16 && have_f16c ();
+  w->f16c = o.type == FCT_PIX_F16 && fct_conv_have_f16c ();
 
   if (k == fmt_kind::PNG)
     {
@@ -982,12 +844,6 @@ fct_image_writer_open (const char *path, int width, int height, int channels,
   return fct_image_writer_open_tiled (path, width, height, channels, opts, 0, writer, err);
 }
 
-static inline float
-clamp01 (float v)
-{
-  return v > 0.0f ? (v < 1.0f ? v : 1.0f) : 0.0f; /* NaN -> 0 */
-}
-
 static int
 write_rows (fct_image_writer_t *w, int y0, int y1, const float *rows, fct_err_t *err)
 {
@@ -1017,14 +873,14 @@ write_rows (fct_image_writer_t *w, int y0, int y1, const float *rows, fct_err_t 
           if (tab)
             for (size_t i = 0; i < n; i++)
               {
-                unsigned v = code_of (srgb_encode (tab, clamp01 (src[i])) * 65535.0f);
+                unsigned v = fct_conv_code (fct_conv_srgb (tab, fct_conv_clamp01 (src[i])) * 65535.0f);
                 d[2 * i] = (uint8_t)(v >> 8);
                 d[2 * i + 1] = (uint8_t)v;
               }
           else
             for (size_t i = 0; i < n; i++) /* vectorised */
               {
-                unsigned v = code_of (clamp01 (src[i]) * 65535.0f);
+                unsigned v = fct_conv_code (fct_conv_clamp01 (src[i]) * 65535.0f);
                 d[2 * i] = (uint8_t)(v >> 8);
                 d[2 * i + 1] = (uint8_t)v;
               }
@@ -1036,8 +892,8 @@ write_rows (fct_image_writer_t *w, int y0, int y1, const float *rows, fct_err_t 
           uint8_t *d = w->scratch.data ();
           for (size_t i = 0; i < n; i++)
             {
-              float f = clamp01 (src[i]);
-              d[i] = (uint8_t)code_of ((tab ? srgb_encode (tab, f) : f) * 255.0f);
+              float f = fct_conv_clamp01 (src[i]);
+              d[i] = (uint8_t)fct_conv_code ((tab ? fct_conv_srgb (tab, f) : f) * 255.0f);
             }
           data = d;
         }
@@ -1047,8 +903,8 @@ write_rows (fct_image_writer_t *w, int y0, int y1, const float *rows, fct_err_t 
           uint16_t *d = reinterpret_cast<uint16_t *> (w->scratch.data ());
           for (size_t i = 0; i < n; i++)
             {
-              float f = clamp01 (src[i]);
-              d[i] = (uint16_t)code_of ((tab ? srgb_encode (tab, f) : f) * 65535.0f);
+              float f = fct_conv_clamp01 (src[i]);
+              d[i] = (uint16_t)fct_conv_code ((tab ? fct_conv_srgb (tab, f) : f) * 65535.0f);
             }
           data = d;
         }
@@ -1057,11 +913,7 @@ write_rows (fct_image_writer_t *w, int y0, int y1, const float *rows, fct_err_t 
           /* Convert here so that OIIO gets its native type and needs no
            * staging buffer of its own. */
           w->scratch.resize (n * 2);
-          if (!to_half (w->f16c, src, w->scratch.data (), n))
-            {
-              w->failed = true;
-              return fct_err_set (err, FCT_EINTERNAL, "%s: float to half conversion failed", path);
-            }
+          fct_conv_half (w->f16c, src, reinterpret_cast<uint16_t *> (w->scratch.data ()), n);
           data = w->scratch.data ();
         }
       /* data is in the file's type by now: say "native" (UNKNOWN) so that
@@ -1141,14 +993,23 @@ fct_image_writer_set_srgb (fct_image_writer_t *writer, fct_err_t *err)
   if (writer->next_y != 0)
     return fct_err_set (err, FCT_EINVAL, "%s: sRGB encoding asked for after the first rows",
                         writer->path.c_str ());
+  float *t = NULL;
+  size_t n = 0;
+  if (fct_conv_srgb_table (&t, &n, err) != 0)
+    {
+      fct_err_prefix (err, "%s", writer->path.c_str ());
+      return -1;
+    }
   try
     {
-      srgb_build (writer->srgb);
+      writer->srgb.assign (t, t + n);
     }
   catch (const std::bad_alloc &)
     {
+      free (t);
       return fct_err_set (err, FCT_ENOMEM, "%s: out of memory", writer->path.c_str ());
     }
+  free (t);
   return 0;
 }
 
@@ -1281,21 +1142,4 @@ fct_image_writer_destroy (fct_image_writer_t **writer_p)
     unlink (w->tmp.c_str ());
   delete w;
   *writer_p = NULL;
-}
-
-extern "C" int
-fct_image_write (const char *path, const fct_image_t *img, const fct_image_write_opts_t *opts,
-                 fct_err_t *err)
-{
-  if (!path || !img || !img->data)
-    return fct_err_set (err, FCT_EINVAL, "image_write: NULL argument");
-  fct_image_writer_t *w = NULL;
-  if (fct_image_writer_open (path, img->width, img->height, img->channels, opts, &w, err) != 0)
-    return -1;
-  if (fct_image_writer_write_rows (w, 0, img->height, img->data, err) != 0)
-    {
-      fct_image_writer_destroy (&w);
-      return -1;
-    }
-  return fct_image_writer_close (&w, err);
 }

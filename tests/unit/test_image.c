@@ -26,8 +26,31 @@
 #include "facture/color.h"
 #include "facture/fs.h"
 #include "facture/image.h"
+#include "../../common/src/image_conv.h" /* the backends' conversions, private */
 
 static char root[512];
+
+#if defined(__SANITIZE_ADDRESS__)
+/* OpenImageIO 2.4's PNG reader, on a truncated or corrupt PNG, formats the
+ * error into a std::string in its libpng read callback and then lets libpng
+ * longjmp out past that string's destructor: 31 bytes per failed read,
+ * which the bad-file tests cause on purpose.  The suppression names that
+ * callback, so the stack of every allocation is unwound in full (the fast
+ * unwinder stops in libstdc++) in this test; ASAN_OPTIONS in the
+ * environment still sets everything else. */
+const char *__asan_default_options (void);
+const char *__lsan_default_suppressions (void);
+const char *
+__asan_default_options (void)
+{
+  return "fast_unwind_on_malloc=0";
+}
+const char *
+__lsan_default_suppressions (void)
+{
+  return "leak:OpenImageIO_v2_4::PNGInput::PngReadCallback\n";
+}
+#endif
 
 static void
 path_in (char *out, size_t cap, const char *name)
@@ -808,11 +831,10 @@ test_streaming_memory (void)
   REQUIRE (strip);
   for (size_t i = 0; i < (size_t)W * 3 * S; i++)
     strip[i] = 0.5f;
-  /* The first image call loads the image module and OpenImageIO's
-   * libraries (~120 MB of RSS): load them before the baseline so that only
-   * the streaming is measured. */
-  fct_image_reader_t *warm = NULL;
-  CHECK (fct_image_reader_open (root, &warm, &err) == -1 && !warm);
+  /* JPEG writing goes through the image module, whose first use loads
+   * OpenImageIO's libraries (~120 MB of RSS): load them before the
+   * baseline so that only the streaming is measured. */
+  CHECK (fct_image_preload (&err) == 0);
   fct_err_clear (&err);
   size_t base = fct_peak_rss_bytes ();
   fct_image_writer_t *w = NULL;
@@ -1362,6 +1384,197 @@ test_half_rounding (void)
   fct_image_free (&back);
 }
 
+/* ------------------------------------------------------ the own backend */
+
+/* All rows of path as 8-bit codes (want channels) by one backend:
+ * FCT_IMAGE_NATIVE=0 sends every call to the module.  Caller frees. */
+static unsigned char *
+codes_of (const char *path, int want, bool module, int *w, int *h, fct_image_info_t *info)
+{
+  fct_err_t err;
+  fct_err_clear (&err);
+  if (module)
+    setenv ("FCT_IMAGE_NATIVE", "0", 1);
+  fct_image_reader_t *r = NULL;
+  REQUIRE_MSG (fct_image_reader_open (path, &r, &err) == 0, "%s", err.msg);
+  unsetenv ("FCT_IMAGE_NATIVE");
+  *info = *fct_image_reader_info (r);
+  *w = info->width;
+  *h = info->height;
+  unsigned char *c = malloc ((size_t)*w * *h * want);
+  REQUIRE (c);
+  for (int y = 0; y < *h; y += 13) /* strips of 13 rows */
+    {
+      int ye = y + 13 < *h ? y + 13 : *h;
+      REQUIRE_MSG (fct_image_reader_read_rows_u8 (r, y, ye, want, c + (size_t)y * *w * want, &err)
+                       == 0,
+                   "%s", err.msg);
+    }
+  fct_image_reader_destroy (&r);
+  return c;
+}
+
+static bool
+same_files (const char *a, const char *b)
+{
+  fct_err_t err;
+  fct_err_clear (&err);
+  char *x = NULL, *y = NULL;
+  size_t nx = 0, ny = 0;
+  REQUIRE (fct_read_file (a, 1 << 26, &x, &nx, &err) == 0);
+  REQUIRE (fct_read_file (b, 1 << 26, &y, &ny, &err) == 0);
+  bool same = nx == ny && memcmp (x, y, nx) == 0;
+  free (x);
+  free (y);
+  return same;
+}
+
+/* Facture's own backend (image_native.c) against the module on the same
+ * files, the module's answers the reference: JPEG decoded to the same
+ * codes (colour and grey, all channel counts, strips, a restart), PNG maps
+ * byte for byte, uncompressed EXR maps to the same values, and the scalar
+ * half conversion equal to F16C's (or to the reference rounding). */
+static void
+test_native_backend (void)
+{
+  fct_err_t err;
+  fct_err_clear (&err);
+  const int W = 301, H = 203; /* odd sizes: partial MCUs and 8-value tails */
+  const struct
+  {
+    const char *name;
+    int channels;
+  } jp[] = { { "nat_rgb.jpg", 3 }, { "nat_grey.jpg", 1 } };
+  for (size_t k = 0; k < 2; k++)
+    {
+      char p[1024];
+      path_in (p, sizeof p, jp[k].name);
+      fct_image_t img;
+      REQUIRE (fct_image_alloc (&img, W, H, jp[k].channels, &err) == 0);
+      fill_smooth (&img);
+      for (size_t i = 0; i < (size_t)W * H * jp[k].channels; i++)
+        img.data[i] = fct_conv_clamp01 (img.data[i] + 0.2f * (frand () - 0.5f)); /* texture */
+      fct_image_write_opts_t o = { FCT_PIX_U8, 90, NULL };
+      REQUIRE (fct_image_write (p, &img, &o, &err) == 0);
+      fct_image_free (&img);
+      for (int want = 1; want <= 3; want++)
+        {
+          int w1, h1, w2, h2;
+          fct_image_info_t i1, i2;
+          unsigned char *a = codes_of (p, want, true, &w1, &h1, &i1);
+          unsigned char *b = codes_of (p, want, false, &w2, &h2, &i2);
+          CHECK (w1 == w2 && h1 == h2 && i1.channels == i2.channels && i1.type == i2.type
+                 && !strcmp (i1.format, i2.format) && i1.is_raw == i2.is_raw);
+          CHECK_MSG (w1 == w2 && h1 == h2 && memcmp (a, b, (size_t)w1 * h1 * want) == 0,
+                     "%s, %d channels: the own reader's codes differ from the module's",
+                     jp[k].name, want);
+          /* A restart (rows already passed) and a skip. */
+          fct_image_reader_t *r = NULL;
+          REQUIRE (fct_image_reader_open (p, &r, &err) == 0);
+          unsigned char row[301 * 3 * 10];
+          const int starts[] = { 100, 0, 150, 20 };
+          for (int s = 0; s < 4; s++)
+            {
+              REQUIRE (fct_image_reader_read_rows_u8 (r, starts[s], starts[s] + 10, want, row, &err)
+                       == 0);
+              CHECK_MSG (memcmp (row, a + (size_t)starts[s] * W * want, (size_t)W * want * 10) == 0,
+                         "%s: rows from %d after a restart or skip", jp[k].name, starts[s]);
+            }
+          fct_image_reader_destroy (&r);
+          free (a);
+          free (b);
+        }
+    }
+
+  /* Maps written by each backend. */
+  const int MW = 67, MH = 41;
+  for (int ch = 1; ch <= 4; ch++)
+    {
+      if (ch == 2)
+        continue; /* two-channel EXR goes to the module */
+      fct_image_t img;
+      REQUIRE (fct_image_alloc (&img, MW, MH, ch, &err) == 0);
+      for (size_t i = 0; i < (size_t)MW * MH * ch; i++)
+        img.data[i] = 1.2f * frand () - 0.1f; /* beyond [0, 1] both ways */
+      img.data[0] = NAN;
+      for (int t = 0; t < 4; t++)
+        {
+          static const char *const ext[4] = { "png", "png", "exr", "exr" };
+          static const fct_pixtype_t ty[4] = { FCT_PIX_U8, FCT_PIX_U16, FCT_PIX_F16, FCT_PIX_F32 };
+          for (int srgb = 0; srgb <= (t < 2); srgb++)
+            {
+              char pa[1024], pb[1024], na[64], nb[64];
+              snprintf (na, sizeof na, "nat_%d_%d_%d.%s", ch, t, srgb, ext[t]);
+              snprintf (nb, sizeof nb, "mod_%d_%d_%d.%s", ch, t, srgb, ext[t]);
+              path_in (pa, sizeof pa, na);
+              path_in (pb, sizeof pb, nb);
+              for (int m = 0; m < 2; m++)
+                {
+                  if (m)
+                    setenv ("FCT_IMAGE_NATIVE", "0", 1);
+                  fct_image_write_opts_t o = { ty[t], 0, t < 2 ? "0" : "none" };
+                  fct_image_writer_t *w = NULL;
+                  REQUIRE_MSG (fct_image_writer_open (m ? pb : pa, MW, MH, ch, &o, &w, &err) == 0,
+                               "%s", err.msg);
+                  if (srgb)
+                    REQUIRE (fct_image_writer_set_srgb (w, &err) == 0);
+                  REQUIRE (fct_image_writer_write_rows (w, 0, 17, img.data, &err) == 0);
+                  REQUIRE (fct_image_writer_write_rows (w, 17, MH, img.data + (size_t)17 * MW * ch,
+                                                        &err)
+                           == 0);
+                  REQUIRE_MSG (fct_image_writer_close (&w, &err) == 0, "%s", err.msg);
+                  unsetenv ("FCT_IMAGE_NATIVE");
+                }
+              if (t < 2)
+                CHECK_MSG (same_files (pa, pb), "%s: not the module's bytes", na);
+              else
+                {
+                  fct_image_t a = { 0 }, b = { 0 };
+                  REQUIRE_MSG (fct_image_read (pa, ch, &a, &err) == 0, "%s", err.msg);
+                  REQUIRE (fct_image_read (pb, ch, &b, &err) == 0);
+                  size_t bad = 0;
+                  for (size_t i = 0; i < (size_t)MW * MH * ch; i++)
+                    bad += !(a.data[i] == b.data[i] || (isnan (a.data[i]) && isnan (b.data[i])));
+                  CHECK_MSG (bad == 0, "%s: %zu values differ from the module's file", na, bad);
+                  fct_image_reader_t *r = NULL;
+                  REQUIRE (fct_image_reader_open (pa, &r, &err) == 0);
+                  CHECK (fct_image_reader_info (r)->type == ty[t]
+                         && fct_image_reader_info (r)->channels == ch);
+                  fct_image_reader_destroy (&r);
+                  fct_image_free (&a);
+                  fct_image_free (&b);
+                }
+            }
+        }
+      fct_image_free (&img);
+    }
+
+  /* The scalar half conversion against F16C (or the reference) over a
+   * sweep of float bit patterns, every sign, exponent and NaN included. */
+  bool f16c = fct_conv_have_f16c ();
+  size_t bad = 0, n = 0;
+  for (uint64_t u = 0; u <= 0xffffffffu; u += 251)
+    {
+      uint32_t bits = (uint32_t)u;
+      float f;
+      memcpy (&f, &bits, sizeof f);
+      uint16_t s = fct_conv_half1 (f), v;
+      if (f16c)
+        fct_conv_half (true, &f, &v, 1);
+      else
+        {
+          float want = ref_half (f);
+          uint16_t vv;
+          fct_conv_half (false, &want, &vv, 1); /* exact: want is a half */
+          v = isnan (f) ? s : vv;
+        }
+      bad += s != v;
+      n++;
+    }
+  CHECK_MSG (bad == 0, "scalar half conversion: %zu of %zu differ from %s", bad, n,
+             f16c ? "F16C" : "the reference");
+}
+
 /* ------------------------------------------------------------ camera RAW */
 
 /* A minimal DNG written from the DNG 1.4 specification: one IFD with a
@@ -1564,19 +1777,22 @@ test_loader_lazy (void)
   CHECK (!mapped ("libfct_image_oiio", NULL, 0));
 }
 
-/* The first image calls of the process come from four threads at once:
- * the module is loaded once and every thread finds it loaded (the TSan
- * build checks how the load is published), each getting the adapter's own
- * answer for a missing file, not a loader error. */
+/* The first module calls of the process come from four threads at once,
+ * reading a PNG (which Facture's own backend writes but only the module
+ * reads): the module is loaded once and every thread finds it loaded (the
+ * TSan build checks how the load is published), each reading the file
+ * right.  Writing the PNG loads nothing. */
 static void *
-open_missing (void *arg)
+read_png (void *arg)
 {
   fct_err_t *err = arg;
   char p[1024];
-  path_in (p, sizeof p, "missing.png");
-  fct_image_reader_t *r = NULL;
-  if (fct_image_reader_open (p, &r, err) == 0)
-    fct_image_reader_destroy (&r);
+  path_in (p, sizeof p, "first.png");
+  fct_image_t img = { 0 };
+  if (fct_image_read (p, 1, &img, err) == 0
+      && !(img.width == 16 && img.height == 8 && img.data[0] == 1.0f && img.data[127] == 0.0f))
+    fct_err_set (err, FCT_EINTERNAL, "%s read wrong", p);
+  fct_image_free (&img);
   return NULL;
 }
 
@@ -1584,19 +1800,28 @@ static void
 test_loader_threads (void)
 {
   CHECK (!mapped ("libfct_image_oiio", NULL, 0));
+  char p[1024];
+  path_in (p, sizeof p, "first.png");
+  fct_err_t err;
+  fct_err_clear (&err);
+  fct_image_t img;
+  REQUIRE (fct_image_alloc (&img, 16, 8, 1, &err) == 0);
+  img.data[0] = 1.0f;
+  fct_image_write_opts_t o = { FCT_PIX_U8, 0, NULL };
+  REQUIRE_MSG (fct_image_write (p, &img, &o, &err) == 0, "%s", err.msg);
+  fct_image_free (&img);
+  CHECK (!mapped ("libfct_image_oiio", NULL, 0));
   pthread_t t[4];
   fct_err_t errs[4];
   for (int i = 0; i < 4; i++)
     {
       fct_err_clear (&errs[i]);
-      REQUIRE (pthread_create (&t[i], NULL, open_missing, &errs[i]) == 0);
+      REQUIRE (pthread_create (&t[i], NULL, read_png, &errs[i]) == 0);
     }
   for (int i = 0; i < 4; i++)
     {
       REQUIRE (pthread_join (t[i], NULL) == 0);
-      CHECK_MSG (errs[i].code == FCT_ENOENT && strstr (errs[i].msg, "missing.png")
-                     && !strstr (errs[i].msg, "image module"),
-                 "thread %d: %s", i, errs[i].msg);
+      CHECK_MSG (errs[i].code == FCT_OK, "thread %d: %s", i, errs[i].msg);
     }
   CHECK (mapped ("libfct_image_oiio.so", NULL, 0));
 }
@@ -1622,14 +1847,19 @@ loader_child (const char *code_name)
 {
   const char *module = getenv ("FCT_IMAGE_MODULE");
   REQUIRE (module && *module);
-  char img_path[1024];
-  snprintf (img_path, sizeof img_path, "%s/x.png", root);
+  /* What only the module reads and writes: a file that is not a JPEG
+   * (Facture's own reader takes JPEG), a TIFF to write. */
+  char in_path[1024], img_path[1024];
+  snprintf (in_path, sizeof in_path, "%s/x-in.tif", root);
+  snprintf (img_path, sizeof img_path, "%s/x.tif", root);
+  FILE *f = fopen (in_path, "w");
+  REQUIRE (f && fputs ("II*\n", f) >= 0 && fclose (f) == 0);
   for (int round = 0; round < 2; round++)
     {
       fct_err_t err;
       fct_err_clear (&err);
       fct_image_reader_t *r = (fct_image_reader_t *)&err; /* must be reset to NULL */
-      CHECK (fct_image_reader_open (img_path, &r, &err) == -1);
+      CHECK (fct_image_reader_open (in_path, &r, &err) == -1);
       CHECK (!r);
       CHECK_MSG (strcmp (fct_code_name (err.code), code_name) == 0, "code %s, expected %s: %s",
                  fct_code_name (err.code), code_name, err.msg);
@@ -1639,7 +1869,7 @@ loader_child (const char *code_name)
                  err.msg);
       fct_err_clear (&err);
       fct_image_t img = { 3, 3, 3, (float *)&err };
-      CHECK (fct_image_read (img_path, 3, &img, &err) == -1 && !img.data && img.width == 0);
+      CHECK (fct_image_read (in_path, 3, &img, &err) == -1 && !img.data && img.width == 0);
       CHECK (strstr (err.msg, module) != NULL);
       fct_err_clear (&err);
       fct_image_t small;
@@ -1654,8 +1884,9 @@ loader_child (const char *code_name)
       fct_err_clear (&err);
       CHECK (fct_image_preload (&err) == -1 && strstr (err.msg, module));
     }
-  /* The reduced JPEG reads need no module (test_jpeg_scaled leaves a
-   * JPEG in root before it runs a child). */
+  /* The reduced JPEG reads and Facture's own backend need no module
+   * (test_jpeg_scaled leaves a JPEG in root before it runs a child): JPEG
+   * reading, PNG and uncompressed EXR writing. */
   char jpg[1024];
   snprintf (jpg, sizeof jpg, "%s/scaled.jpg", root);
   if (access (jpg, F_OK) == 0)
@@ -1668,6 +1899,18 @@ loader_child (const char *code_name)
                      && w == 51 && h == 30,
                  "reduced read without the module: %s", err.msg);
       free (rgb);
+      fct_image_t img = { 0 };
+      CHECK_MSG (fct_image_read (jpg, 3, &img, &err) == 0 && img.width == 203 && img.height == 117,
+                 "JPEG read without the module: %s", err.msg);
+      char png[1100], exr[1100];
+      snprintf (png, sizeof png, "%s/native.png", root);
+      snprintf (exr, sizeof exr, "%s/native.exr", root);
+      fct_image_write_opts_t op = { FCT_PIX_U16, 0, "0" }, oe = { FCT_PIX_F16, 0, "none" };
+      CHECK_MSG (img.data && fct_image_write (png, &img, &op, &err) == 0 && fct_is_file (png),
+                 "PNG written without the module: %s", err.msg);
+      CHECK_MSG (img.data && fct_image_write (exr, &img, &oe, &err) == 0 && fct_is_file (exr),
+                 "EXR written without the module: %s", err.msg);
+      fct_image_free (&img);
     }
   CHECK (!mapped ("libOpenImageIO", NULL, 0));
   CHECK (!mapped ("libfct_image_oiio", NULL, 0));
@@ -1891,6 +2134,7 @@ main (int argc, char **argv)
                 { "srgb writer", test_srgb_writer },
                 { "scratch writer", test_scratch_writer },
                 { "half", test_half_rounding },
+                { "own backend", test_native_backend },
                 { "raw", test_raw },
                 { "tiled", test_tiled },
                 { "jpeg scaled", test_jpeg_scaled } };

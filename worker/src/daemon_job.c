@@ -23,6 +23,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <strings.h>
 #include <sys/resource.h>
 #include <sys/stat.h>
 #include <sys/syscall.h>
@@ -598,10 +599,13 @@ make_report (wjob_t *j, const char *out_dir, fct_err_t *err)
 }
 
 /* The image module loads here, in a thread of its own started at the
- * beginning of a fit job, while the inputs are fetched: OpenImageIO's ~260
- * libraries cost ~0.4 s of CPU on a worker's first image job, time the job
- * otherwise spends waiting for blobs.  A load that fails leaves its message
- * with the loader, and the fit's first image call reports it. */
+ * beginning of a fit job whose inputs the module must read, while they are
+ * fetched: OpenImageIO's ~260 libraries cost ~0.46 s of CPU on a worker's
+ * first such job, time the job otherwise spends waiting for blobs.  A
+ * capture of JPEG photographs needs no module at all (Facture's own
+ * backend reads JPEG and writes the maps: image_native.c), so then nothing
+ * is loaded.  A load that fails leaves its message with the loader, and
+ * the fit's first image call reports it. */
 static void *
 preload_main (void *arg)
 {
@@ -610,6 +614,27 @@ preload_main (void *arg)
   fct_err_clear (&e);
   (void)fct_image_preload (&e);
   return NULL;
+}
+
+/* Whether an input of the job is an image that only the module reads:
+ * anything but JPEG and the files that are no images (LP, JSON, the flat
+ * model). */
+static bool
+needs_module (const wjob_t *j)
+{
+  static const char *const own[] = { "jpg", "jpeg", "lp", "json", "bin", "txt", NULL };
+  for (size_t i = 0; i < j->ninputs; i++)
+    {
+      const char *base = strrchr (j->inputs[i].name, '/');
+      base = base ? base + 1 : j->inputs[i].name;
+      const char *dot = strrchr (base, '.');
+      bool known = false;
+      for (int k = 0; dot && own[k] && !known; k++)
+        known = strcasecmp (dot + 1, own[k]) == 0;
+      if (!known)
+        return true;
+    }
+  return false;
 }
 
 /* Rewrites "<scratch>/in/" out of a message, in place. */
@@ -642,7 +667,7 @@ run (wjob_t *j, fct_err_t *err)
        * protocol, not mkdir). */
       bool files = j->ninputs > 0 || strcmp (j->kind, "noop") != 0;
       pthread_t pre;
-      bool preloading = strcmp (j->kind, "fit_tile") == 0
+      bool preloading = strcmp (j->kind, "fit_tile") == 0 && needs_module (j)
                         && pthread_create (&pre, NULL, preload_main, NULL) == 0;
       if ((files && fct_mkdir_p (out_dir, err) != 0) || fetch_inputs (j, link, err) != 0)
         rc = -1;
