@@ -4,7 +4,7 @@
 # bench_farm (farm): jobs/s, blob throughput against raw TCP, scaling.
 # (Restored by fit after an accidental overwrite: check it is as you had it.)
 add_executable(bench_farm farm.c)
-target_link_libraries(bench_farm PRIVATE fct_harness fct_common)
+target_link_libraries(bench_farm PRIVATE fct_harness fct_worker fct_common)
 
 # fit_tile (fit): full-size tile fit against decode-only of the same JPEGs;
 # a tiny smoke run under the `slow` label keeps it working.

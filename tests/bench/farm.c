@@ -53,11 +53,20 @@
  * ratio also measures the machine's other load, which takes its share of
  * the two-worker run but only the idle core of the one-worker run
  * (docs/farm.md has a run where the fit stage alone took 1.8x longer per
- * tile with two workers): run it on an idle machine.
+ * tile with two workers): run it on an idle machine.  Each round then
+ * runs the control: the same 8 fits without the farm, in this process as
+ * a warm worker runs them (fct_fit_tile, one thread, the flat model read
+ * once), one at a time and two at a time.  Its
+ * speed-up is what this machine gives the same work on its two cores at
+ * that time (this VM's two cores each run at half speed now and then,
+ * minutes at a time, as the host's other load comes and goes; a pinned
+ * busy loop shows it), and the farm's speed-up is printed as a share of
+ * it: what the farm loses to its own work.
  */
 #include <arpa/inet.h>
 #include <fcntl.h>
 #include <netinet/in.h>
+#include <pthread.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -69,6 +78,8 @@
 
 #include "facture/blobclient.h"
 #include "facture/curve.h"
+#include "facture/fit.h"
+#include "facture/flatfield.h"
 #include "facture/json.h"
 #include "facture/proto.h"
 #include "facture/sha256.h"
@@ -584,6 +595,78 @@ painting_run (fct_h_t *h, const char *cap, int workers, int round, bool flats)
   return done == 8 ? s : -1;
 }
 
+/* The control of (c): the same 8 fits without the farm, in this process,
+ * as a warm worker runs them (the capture's flat model read once
+ * beforehand; fct_fit_tile with one thread, the maps
+ * written as a worker writes them, scratch_outputs), by `streams` threads
+ * at a time, each fitting its tiles one after the other.  One thread
+ * against two is what this machine gives the fits themselves on its two
+ * cores at that moment, with nothing fetched, uploaded or coordinated. */
+typedef struct
+{
+  fct_h_t *h;
+  const char *cap;
+  const fct_flat_t *model;
+  int first, step, failed;
+} control_t;
+
+static void *
+control_main (void *arg)
+{
+  control_t *c = arg;
+  for (int i = c->first; i < 8 && !c->failed; i += c->step)
+    {
+      char tile[1200], out[64];
+      snprintf (tile, sizeof tile, "%s/tiles/r%02d_c%02d", c->cap, i / 4, i % 4);
+      snprintf (out, sizeof out, "control-%d-%d", c->step, i);
+      fct_fit_opts_t o;
+      fct_fit_opts_default (&o);
+      static const fct_log_t quiet = { NULL, FCT_LOG_WARN, "control" };
+      o.threads = 1;
+      o.log = &quiet;
+      o.flat_model = c->model;
+      o.scratch_outputs = true;
+      fct_err_t err;
+      fct_err_clear (&err);
+      if (fct_fit_tile (tile, fct_h_path (c->h, out), &o, &err) != 0)
+        {
+          fprintf (stderr, "bench_farm: control fit of %s: %s\n", tile, err.msg);
+          c->failed = 1;
+        }
+    }
+  return NULL;
+}
+
+static double
+control_run (fct_h_t *h, const char *cap, const fct_flat_t *model, int streams)
+{
+  control_t c[2];
+  pthread_t th[2];
+  int started = 0;
+  double t0 = fct_h_now_ms ();
+  for (int s = 0; s < streams; s++)
+    {
+      c[s] = (control_t){ .h = h, .cap = cap, .model = model, .first = s, .step = streams };
+      pthread_attr_t attr;
+      pthread_attr_init (&attr);
+      pthread_attr_setstacksize (&attr, (size_t)8 << 20);
+      if (pthread_create (&th[s], &attr, control_main, &c[s]) == 0)
+        started++;
+      pthread_attr_destroy (&attr);
+    }
+  int failed = started != streams;
+  for (int s = 0; s < started; s++)
+    {
+      pthread_join (th[s], NULL);
+      failed |= c[s].failed;
+    }
+  double secs = (fct_h_now_ms () - t0) / 1000.0;
+  printf ("    control, %d fit%s at a time in one process (no farm): %.2f s\n", streams,
+          streams > 1 ? "s" : "", secs);
+  fflush (stdout);
+  return failed ? -1 : secs;
+}
+
 static void
 bench_painting (fct_h_t *h, const char *size, const char *lights, const char *reuse, int rounds,
                 bool compare_flats)
@@ -607,21 +690,58 @@ bench_painting (fct_h_t *h, const char *size, const char *lights, const char *re
                     NULL };
   if (!reuse && fct_h_run (h, "synth", sargv, 600000) != 0)
     fct_h_fail (h, "facture synth failed");
+  /* The control's flat model: built by a first fit outside the clock
+   * (the capture's cache), read once. */
+  fct_flat_t *model = NULL;
+  {
+    char first[1200], cache[1200];
+    snprintf (first, sizeof first, "%s/tiles/r00_c00", cap);
+    char *argv[] = { (char *)fct_h_binpath (h, "facture"),
+                     "fit",
+                     first,
+                     "--out",
+                     (char *)fct_h_path (h, "control-first"),
+                     "--threads",
+                     "1",
+                     "--log",
+                     "warn",
+                     NULL };
+    if (fct_h_run (h, "control-first", argv, 120000) != 0)
+      fct_h_fail (h, "the control's first fit failed");
+    snprintf (cache, sizeof cache, "%s/.facture-cache/flat-%s.bin", cap, size);
+    fct_err_t err;
+    fct_err_clear (&err);
+    if (fct_flat_load (cache, &model, &err) != 0)
+      fct_h_fail (h, "control: %s", err.msg);
+  }
   /* Best of each, the legs alternating: 1, 2 (then the same with the
-   * flats listed) per round. */
+   * flats listed), then the control's 1 and 2, per round. */
   double best[2][2] = { { -1, -1 }, { -1, -1 } }; /* [flats][workers - 1] */
+  double ctl[2] = { -1, -1 };
   for (int r = 0; r < rounds; r++)
-    for (int f = 0; f < (compare_flats ? 2 : 1); f++)
+    {
+      for (int f = 0; f < (compare_flats ? 2 : 1); f++)
+        for (int w = 1; w <= 2; w++)
+          {
+            double t = painting_run (h, cap, w, r, f == 1);
+            if (t > 0 && (best[f][w - 1] < 0 || t < best[f][w - 1]))
+              best[f][w - 1] = t;
+          }
       for (int w = 1; w <= 2; w++)
         {
-          double t = painting_run (h, cap, w, r, f == 1);
-          if (t > 0 && (best[f][w - 1] < 0 || t < best[f][w - 1]))
-            best[f][w - 1] = t;
+          double t = control_run (h, cap, model, w);
+          if (t > 0 && (ctl[w - 1] < 0 || t < ctl[w - 1]))
+            ctl[w - 1] = t;
         }
+    }
   printf ("(c) 8 tiles of %s x %s lights, single-threaded workers, best of %d (target >= 1.8x)\n",
           size, lights, rounds);
   printf ("    1 worker: %.2f s   2 workers: %.2f s   speed-up %.2fx\n", best[0][0], best[0][1],
           best[0][0] / best[0][1]);
+  printf ("    control, the same fits without the farm: 1 at a time %.2f s, 2 at a time %.2f s: "
+          "the machine's own speed-up %.2fx; the farm's is %.0f %% of it\n",
+          ctl[0], ctl[1], ctl[0] / ctl[1], 100 * (best[0][0] / best[0][1]) / (ctl[0] / ctl[1]));
+  fct_flat_destroy (&model);
   if (compare_flats)
     printf ("    flats listed (--no-flat-model): 1 worker: %.2f s   2 workers: %.2f s   speed-up "
             "%.2fx; model shipped / flats listed: 1 worker %.2f, 2 workers %.2f\n",
