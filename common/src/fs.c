@@ -396,18 +396,25 @@ fct_read_file (const char *path, size_t max, char **data, size_t *len, fct_err_t
   return 0;
 }
 
-static void
-fsync_parent (const char *path)
+int
+fct_fsync_path (const char *path, bool dir)
+{
+  int fd = open (path, O_RDONLY | O_CLOEXEC | (dir ? O_DIRECTORY : 0));
+  if (fd < 0)
+    return -1;
+  int rc = fsync (fd);
+  int e = errno;
+  close (fd);
+  errno = e;
+  return rc;
+}
+
+void
+fct_fsync_parent (const char *path)
 {
   char dir[FCT_PATH_MAX];
-  if (fct_path_dirname (dir, sizeof dir, path, NULL) != 0)
-    return;
-  int dfd = open (dir, O_RDONLY | O_DIRECTORY | O_CLOEXEC);
-  if (dfd >= 0)
-    {
-      (void)fsync (dfd); /* best effort: some file systems refuse */
-      close (dfd);
-    }
+  if (fct_path_dirname (dir, sizeof dir, path, NULL) == 0)
+    (void)fct_fsync_path (dir, true); /* best effort: some file systems refuse */
 }
 
 int
@@ -458,7 +465,7 @@ fct_write_file (const char *path, const void *data, size_t len, fct_err_t *err)
       unlink (tmp);
       return fct_err_errno (err, e, "%s: cannot rename %s into place", path, tmp);
     }
-  fsync_parent (path);
+  fct_fsync_parent (path);
   return 0;
 }
 

@@ -1,10 +1,12 @@
-/* image_conv.c: the writers' value conversions (image_conv.h says what
+/* image_conv.c: what the two image backends share (image_conv.h says what
  * and why).  Stateless: it is in fct_common_core, of which the binaries
  * and the image module each have a copy. */
 #include "image_conv.h"
 
+#include <errno.h>
 #include <math.h>
 #include <stdlib.h>
+#include <sys/stat.h>
 
 #include "facture/color.h"
 #include "facture/cpu.h"
@@ -23,6 +25,19 @@ u2f (uint32_t u)
   float f;
   memcpy (&f, &u, sizeof f);
   return f;
+}
+
+int
+fct_conv_check_image_file (const char *path, fct_err_t *err)
+{
+  struct stat st;
+  if (stat (path, &st) != 0)
+    return fct_err_errno (err, errno, "%s: cannot open image", path);
+  if (!S_ISREG (st.st_mode))
+    return fct_err_set (err, FCT_EINVAL, "%s: not a regular file, expected an image", path);
+  if (st.st_size == 0)
+    return fct_err_set (err, FCT_EFORMAT, "%s: empty file, expected an image; re-copy it", path);
+  return 0;
 }
 
 int

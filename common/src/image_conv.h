@@ -1,4 +1,4 @@
-/* image_conv.h: the value conversions of the image writers, shared by the
+/* image_conv.h: what the two image backends share: the writers. value conversions, shared by the
  * OpenImageIO adapter (image_oiio.cpp) and Facture's own writers
  * (image_native.c), so that a map comes out with the same codes whichever
  * of the two writes it.  Private to libfacture-common; the code is in
@@ -17,6 +17,8 @@
  * is the nearest one except for values within 0.005 of a half-code, which
  * may round to the other neighbour.  Below 2^-21 every code is 0 (65535 *
  * 12.92 * 2^-21 = 0.40).  43 009 floats, ~2 ns a value instead of a pow.
+ *
+ * And the checks both backends' readers make before the format is known.
  *
  * Half floats: rounding to nearest even, OpenEXR's (Imath's) rule, by the
  * F16C instruction 8 values at a time where the CPU has it (every x86-64
@@ -85,6 +87,11 @@ extern "C"
                        * (1.0f / (float)(1u << FCT_CONV_SRGB_SHIFT));
     return t[i] + (t[i + 1] - t[i]) * frac;
   }
+
+  /* The checks of both backends' readers before the format is known:
+   * the file exists (FCT_ENOENT...), is a regular file (FCT_EINVAL) and is
+   * not empty (FCT_EFORMAT), with messages naming it. */
+  int fct_conv_check_image_file (const char *path, fct_err_t *err);
 
 #ifdef __cplusplus
 }

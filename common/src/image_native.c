@@ -143,14 +143,8 @@ reader_open (const char *path, fct_image_reader_t **reader, fct_err_t *err)
   *reader = NULL;
   if (!native_enabled ())
     return FCT_NATIVE_NOT_MINE;
-  /* The module's checks and messages, before the format is known. */
-  struct stat st;
-  if (stat (path, &st) != 0)
-    return fct_err_errno (err, errno, "%s: cannot open image", path);
-  if (!S_ISREG (st.st_mode))
-    return fct_err_set (err, FCT_EINVAL, "%s: not a regular file, expected an image", path);
-  if (st.st_size == 0)
-    return fct_err_set (err, FCT_EFORMAT, "%s: empty file, expected an image; re-copy it", path);
+  if (fct_conv_check_image_file (path, err) != 0)
+    return -1;
   bool jpeg = false;
   if (fct_image_is_jpeg (path, &jpeg, err) != 0)
     return -1;
@@ -389,7 +383,8 @@ typedef struct
   unsigned char *obuf; /* EXR output buffer: olen bytes for file offset ooff */
   size_t olen;
   uint64_t ooff;
-  int werr;       /* errno of a failed write, 0 if none */
+  bool werr;       /* a write failed: wfail says why */
+  fct_err_t wfail;
   char emsg[256]; /* OpenEXRCore's last message */
 } nwriter_t;
 
@@ -403,21 +398,16 @@ kick_writeback (nwriter_t *w, size_t bytes)
   (void)sync_file_range (w->fd, 0, 0, SYNC_FILE_RANGE_WRITE);
 }
 
+/* Writes n bytes at off; a failure is kept in w->wfail (w->werr set). */
 static int
-pwrite_all (int fd, const void *buf, size_t n, uint64_t off)
+out_write (nwriter_t *w, const void *buf, size_t n, uint64_t off)
 {
-  const unsigned char *p = buf;
-  while (n > 0)
+  if (fct_write_full (w->fd, buf, n, (long long)off, 0, w->tmp, &w->wfail) != 0)
     {
-      ssize_t k = pwrite (fd, p, n, (off_t)off);
-      if (k < 0 && errno == EINTR)
-        continue;
-      if (k <= 0)
-        return k < 0 ? errno : EIO;
-      p += k;
-      n -= (size_t)k;
-      off += (uint64_t)k;
+      w->werr = true;
+      return -1;
     }
+  kick_writeback (w, n);
   return 0;
 }
 
@@ -426,12 +416,10 @@ obuf_flush (nwriter_t *w)
 {
   if (w->olen == 0)
     return 0;
-  int e = pwrite_all (w->fd, w->obuf, w->olen, w->ooff);
-  if (e == 0)
-    kick_writeback (w, w->olen);
+  int rc = out_write (w, w->obuf, w->olen, w->ooff);
   w->ooff += w->olen;
   w->olen = 0;
-  return e;
+  return rc;
 }
 
 /* OpenEXRCore's output: appended to the buffer while it runs on, else
@@ -452,11 +440,11 @@ exr_out (exr_const_context_t ctx, void *user, const void *buf, uint64_t sz, uint
       w->olen += (size_t)sz;
       return (int64_t)sz;
     }
-  if ((w->werr = obuf_flush (w)) != 0)
+  if (obuf_flush (w) != 0)
     return -1;
   if (sz >= OBUF_BYTES)
     {
-      if ((w->werr = pwrite_all (w->fd, buf, (size_t)sz, off)) != 0)
+      if (out_write (w, buf, (size_t)sz, off) != 0)
         return -1;
       w->ooff = off + sz;
       return (int64_t)sz;
@@ -480,8 +468,12 @@ static int
 exr_fail (nwriter_t *w, exr_result_t rc, const char *what, fct_err_t *err)
 {
   w->failed = true;
-  if (w->werr)
-    return fct_err_errno (err, w->werr, "%s: cannot write the image (%s)", w->tmp, what);
+  if (w->werr) /* the system's reason, naming the file */
+    {
+      if (err)
+        *err = w->wfail;
+      return -1;
+    }
   return fct_err_set (err, FCT_EIO, "%s: cannot write the image (%s: %s)", w->tmp, what,
                       w->emsg[0] ? w->emsg : exr_get_default_error_message (rc));
 }
@@ -774,22 +766,6 @@ writer_destroy (fct_image_writer_t **writer_p)
 }
 
 static int
-fsync_dir_of (const char *path)
-{
-  char dir[FCT_PATH_MAX];
-  fct_err_t e;
-  fct_err_clear (&e);
-  if (fct_path_dirname (dir, sizeof dir, path, &e) != 0)
-    return -1;
-  int fd = open (dir, O_RDONLY | O_CLOEXEC | O_DIRECTORY);
-  if (fd < 0)
-    return -1;
-  int rc = fsync (fd);
-  close (fd);
-  return rc;
-}
-
-static int
 writer_finish (nwriter_t *w, fct_err_t *err)
 {
   if (w->failed)
@@ -811,7 +787,7 @@ writer_finish (nwriter_t *w, fct_err_t *err)
       w->exr = NULL;
       if (rc != EXR_ERR_SUCCESS || w->werr)
         return exr_fail (w, rc, "chunk table", err);
-      if ((w->werr = obuf_flush (w)) != 0)
+      if (obuf_flush (w) != 0)
         return exr_fail (w, EXR_ERR_WRITE_IO, "flush", err);
     }
   int fd = w->fd;
@@ -828,7 +804,7 @@ writer_finish (nwriter_t *w, fct_err_t *err)
     return fct_err_errno (err, errno, "%s: cannot rename %s into place", w->path, w->tmp);
   w->tmp_made = false;
   if (!w->no_sync)
-    (void)fsync_dir_of (w->path); /* best effort */
+    fct_fsync_parent (w->path);
   return 0;
 }
 

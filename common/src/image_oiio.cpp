@@ -206,13 +206,8 @@ static int
 reader_open (const char *path, fct_image_reader_t **reader, fct_err_t *err)
 {
   setup ();
-  struct stat st;
-  if (stat (path, &st) != 0)
-    return fct_err_errno (err, errno, "%s: cannot open image", path);
-  if (!S_ISREG (st.st_mode))
-    return fct_err_set (err, FCT_EINVAL, "%s: not a regular file, expected an image", path);
-  if (st.st_size == 0)
-    return fct_err_set (err, FCT_EFORMAT, "%s: empty file, expected an image; re-copy it", path);
+  if (fct_conv_check_image_file (path, err) != 0)
+    return -1;
 
   OIIO::ImageSpec config;
   config.attribute ("oiio:UnassociatedAlpha", 1);
@@ -1037,17 +1032,6 @@ fct_image_writer_write_rows (fct_image_writer_t *writer, int y0, int y1, const f
 }
 
 static int
-fsync_path (const char *path, bool dir)
-{
-  int fd = open (path, O_RDONLY | O_CLOEXEC | (dir ? O_DIRECTORY : 0));
-  if (fd < 0)
-    return -1;
-  int rc = fsync (fd);
-  close (fd);
-  return rc;
-}
-
-static int
 writer_close (fct_image_writer_t *w, fct_err_t *err)
 {
   const char *path = w->path.c_str ();
@@ -1082,14 +1066,13 @@ writer_close (fct_image_writer_t *w, fct_err_t *err)
       if (!ok)
         return fct_err_set (err, FCT_EIO, "%s: cannot finish the image (%s)", w->tmp.c_str (),
                             m.c_str ());
-      if (!w->no_sync && fsync_path (w->tmp.c_str (), false) != 0)
+      if (!w->no_sync && fct_fsync_path (w->tmp.c_str (), false) != 0)
         return fct_err_errno (err, errno, "%s: fsync failed", w->tmp.c_str ());
     }
   if (rename (w->tmp.c_str (), path) != 0)
     return fct_err_errno (err, errno, "%s: cannot rename %s into place", path, w->tmp.c_str ());
-  char dir[FCT_PATH_MAX];
-  if (!w->no_sync && fct_path_dirname (dir, sizeof dir, path, NULL) == 0)
-    (void)fsync_path (dir, true); /* best effort */
+  if (!w->no_sync)
+    fct_fsync_parent (path);
   w->tmp.clear ();                /* nothing left to remove */
   return 0;
 }

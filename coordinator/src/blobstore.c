@@ -249,17 +249,6 @@ fct_blobstore_has (fct_blobstore_t *bs, const uint8_t sha[FCT_SHA_LEN], uint64_t
   return true;
 }
 
-static int
-fsync_dir (const char *path)
-{
-  int fd = open (path, O_RDONLY | O_DIRECTORY | O_CLOEXEC);
-  if (fd < 0)
-    return -1;
-  int rc = fsync (fd);
-  close (fd);
-  return rc;
-}
-
 /* Moves a verified, synced temporary file into objects/ durably.  Reads
  * only the root: the sync thread calls it too. */
 static int
@@ -274,7 +263,7 @@ publish_file (const fct_blobstore_t *bs, const char *tmp, const uint8_t sha[FCT_
   snprintf (path, sizeof path, "%s/%s", dir, hex);
   if (rename (tmp, path) != 0)
     return fct_err_errno (err, errno, "%s: cannot move blob into place", path);
-  if (fsync_dir (dir) != 0)
+  if (fct_fsync_path (dir, true) != 0)
     return fct_err_errno (err, errno, "%s: cannot fsync the blob directory", dir);
   return 0;
 }

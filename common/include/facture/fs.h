@@ -49,6 +49,14 @@ extern "C"
   /* Writes len bytes to path through "path.tmp" + fsync + rename. */
   int fct_write_file (const char *path, const void *data, size_t len, fct_err_t *err);
 
+  /* fsync of a file, or (dir true) of a folder, by its path: 0, or -1
+   * with errno set; callers decide whether that is an error. */
+  int fct_fsync_path (const char *path, bool dir);
+
+  /* Best-effort fsync of the folder that holds path (after a rename into
+   * it; some file systems refuse a folder's fsync). */
+  void fct_fsync_parent (const char *path);
+
   /* Writes all n bytes of p to fd: at offset off (pwrite), or at the file
    * position when off < 0; in calls of at most piece bytes (0: no limit),
    * going on after short writes and EINTR.  A call that writes nothing is
