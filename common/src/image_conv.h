@@ -1,7 +1,7 @@
-/* image_conv.h: what the two image backends share: the writers. value conversions, shared by the
- * OpenImageIO adapter (image_oiio.cpp) and Facture's own writers
- * (image_native.c), so that a map comes out with the same codes whichever
- * of the two writes it.  Private to libfacture-common; the code is in
+/* image_conv.h: what the two image backends share, the OpenImageIO
+ * adapter (image_oiio.cpp) and Facture's own (image_native.c): the
+ * writers' value conversions, so that a map comes out with the same codes
+ * whichever of the two writes it.  Private to libfacture-common; the code is in
  * image_conv.c (fct_common_core: stateless, linked into the binaries and
  * into the image module alike).
  *
