@@ -10,7 +10,7 @@ PACKAGES=(
   libzmq3-dev libsqlite3-dev sqlite3 libmicrohttpd-dev
   libopenmesh-dev libfftw3-dev libssl-dev
   clang libclang-rt-14-dev
-  libjpeg-dev libjpeg62-turbo-dev zlib1g-dev libpng-dev chromium
+  libjpeg-dev libjpeg62-turbo-dev libjpeg-turbo-progs zlib1g-dev libpng-dev chromium
 )
 
 missing=()

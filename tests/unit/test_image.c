@@ -1486,6 +1486,47 @@ test_native_backend (void)
         }
     }
 
+  /* The JPEG variants cameras and tools write, made from nat_rgb.jpg by
+   * libjpeg-turbo's own tools (libjpeg-turbo-progs; skipped, saying so,
+   * without them): progressive, restart markers, grey, a crop that ends
+   * inside an MCU, 4:4:4 and 4:2:2 sampling, arithmetic coding. */
+  if (system ("command -v jpegtran >/dev/null && command -v cjpeg >/dev/null && command -v "
+              "djpeg >/dev/null")
+      != 0)
+    printf ("own backend: JPEG variants skipped (no jpegtran/cjpeg/djpeg: install "
+            "libjpeg-turbo-progs)\n");
+  else
+    {
+      /* name, the command before the source, the command after it */
+      static const char *const variant[][3] = {
+        { "nat_prog.jpg", "jpegtran -progressive", "" },
+        { "nat_rst.jpg", "jpegtran -restart 2", "" },
+        { "nat_gray.jpg", "jpegtran -grayscale", "" },
+        { "nat_crop.jpg", "jpegtran -crop 133x71+5+7", "" },
+        { "nat_444.jpg", "djpeg -ppm", "| cjpeg -sample 1x1 -quality 95" },
+        { "nat_422.jpg", "djpeg -ppm", "| cjpeg -sample 2x1" },
+        { "nat_arith.jpg", "djpeg -ppm", "| cjpeg -arithmetic" },
+      };
+      char src[1024];
+      path_in (src, sizeof src, "nat_rgb.jpg");
+      for (size_t v = 0; v < sizeof variant / sizeof variant[0]; v++)
+        {
+          char p[1024], cmd[3000];
+          path_in (p, sizeof p, variant[v][0]);
+          snprintf (cmd, sizeof cmd, "%s '%s' %s > '%s'", variant[v][1], src, variant[v][2], p);
+          REQUIRE_MSG (system (cmd) == 0, "%s", cmd);
+          int w1, h1, w2, h2;
+          fct_image_info_t i1, i2;
+          unsigned char *a = codes_of (p, 1, true, &w1, &h1, &i1);
+          unsigned char *b = codes_of (p, 1, false, &w2, &h2, &i2);
+          CHECK_MSG (w1 == w2 && h1 == h2 && i1.channels == i2.channels
+                         && memcmp (a, b, (size_t)w1 * h1) == 0,
+                     "%s: the own reader differs from the module", variant[v][0]);
+          free (a);
+          free (b);
+        }
+    }
+
   /* Maps written by each backend. */
   const int MW = 67, MH = 41;
   for (int ch = 1; ch <= 4; ch++)
