@@ -17,7 +17,9 @@ usage (FILE *out)
   fprintf (out, "usage: facture-worker [options]\n"
                 "  --coordinator EP    coordinator endpoint (default tcp://127.0.0.1:5570)\n"
                 "  --name NAME         worker name (default: the key's base name, else host-pid)\n"
-                "  --slots N           jobs at once (default 1)\n"
+                "  --slots N           jobs computed at once (default 1)\n"
+                "  --prefetch N        jobs taken beyond the slots, to fetch and upload while\n"
+                "                      the slots compute (default 0; 1 hides the transfers)\n"
                 "  --threads N         cores to compute with, split between slots (default: all)\n"
                 "  --mem-mb N          memory to announce (default: MemTotal)\n"
                 "  --work DIR          cache/ and scratch/ (default /tmp/facture-worker-NAME)\n"
@@ -97,6 +99,12 @@ main (int argc, char **argv)
           if (num (a, v, 1, FCT_DAEMON_MAX_SLOTS, &n))
             return 2;
           o.slots = (int)n;
+        }
+      else if (strcmp (a, "--prefetch") == 0)
+        {
+          if (num (a, v, 0, FCT_DAEMON_MAX_SLOTS, &n))
+            return 2;
+          o.prefetch = (int)n;
         }
       else if (strcmp (a, "--threads") == 0)
         {

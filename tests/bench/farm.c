@@ -11,10 +11,12 @@
  *                                          [--tile-size WxH] [--lights K] [--only a|b|c]
  *                                          [--capture DIR] [--worker-nice N]
  *                                          [--painting-rounds N] [--compare-flats]
+ *                                          [--compare-prefetch] [--prefetch N]
  * (--only b: the blob legs alone, R rounds of them, default 5.  --capture:
  * (c) on that capture instead of making one; it must be what
  * `facture synth DIR --tiles 4x2 --seed 5` writes, with the size and
- * lights of the other options.  --worker-nice: the workers' --nice.)
+ * lights of the other options.  --worker-nice, --prefetch: the workers'
+ * --nice and --prefetch.)
  * It prints each figure and its target; the exit status is 0 whatever the
  * figures (they depend on the machine).
  *
@@ -45,7 +47,9 @@
  * --compare-flats each round also runs the painting imported with
  * --no-flat-model, where each worker fetches the flats and builds the
  * model on its first tile (~1.2 s a worker, paid in parallel by both
- * workers of the two-worker run).  --painting-rounds N (default 2)
+ * workers of the two-worker run); with --compare-prefetch, with workers
+ * that take a second job while they compute (--prefetch 1: its inputs
+ * fetched, the last one's outputs uploaded meanwhile).  --painting-rounds N (default 2)
  * alternates the runs N times and reports the best of each, since the
  * machine's speed wanders between runs minutes apart.  Tiles much
  * smaller than the default measure fixed costs, not the farm's scaling:
@@ -496,11 +500,18 @@ proc_use (pid_t pid)
   return (proc_use_t){ st.cpu_s, st.minflt };
 }
 
+/* The painting run's variant: the default, the flats listed instead of
+ * the model (--compare-flats), workers with --prefetch 1
+ * (--compare-prefetch). */
+enum { V_DEFAULT, V_FLATS, V_PREFETCH, V_COUNT };
+static const char *const V_TAG[V_COUNT] = { "", "-flats", "-prefetch" };
+
 static double
-painting_run (fct_h_t *h, const char *cap, int workers, int round, bool flats)
+painting_run (fct_h_t *h, const char *cap, int workers, int round, int variant)
 {
+  bool flats = variant == V_FLATS;
   char state[64];
-  snprintf (state, sizeof state, "coord-c%d-%d%s", workers, round, flats ? "-flats" : "");
+  snprintf (state, sizeof state, "coord-c%d-%d%s", workers, round, V_TAG[variant]);
   int port = fct_h_free_port ();
   snprintf (farm_endpoint, sizeof farm_endpoint, "tcp://127.0.0.1:%d", port);
   char *cargv[] = { (char *)fct_h_binpath (h, "facture-coordinator"),
@@ -511,7 +522,7 @@ painting_run (fct_h_t *h, const char *cap, int workers, int round, bool flats)
                     NULL };
   fct_proc_t *coord = fct_h_spawn (h, state, cargv);
   char agent[48];
-  snprintf (agent, sizeof agent, "agent-c%d-%d%s", workers, round, flats ? "-flats" : "");
+  snprintf (agent, sizeof agent, "agent-c%d-%d%s", workers, round, V_TAG[variant]);
   char *aargv[] = { (char *)fct_h_binpath (h, "facture-capture"),
                     "import",
                     (char *)cap,
@@ -528,7 +539,9 @@ painting_run (fct_h_t *h, const char *cap, int workers, int round, bool flats)
   proc_use_t coord0 = proc_use (coord->pid);
   trace (workers == 1 ? "painting 1 worker" : "painting 2 workers");
   printf ("    round %d, %d worker%s%s:\n", round + 1, workers, workers > 1 ? "s" : "",
-          flats ? ", flats listed (--no-flat-model)" : "");
+          flats                       ? ", flats listed (--no-flat-model)"
+          : variant == V_PREFETCH     ? ", workers with --prefetch 1"
+                                      : "");
   int64_t t0 = fct_h_now_ms ();
   struct timespec wall; /* the journal's event times are wall-clock ms */
   clock_gettime (CLOCK_REALTIME, &wall);
@@ -537,8 +550,12 @@ painting_run (fct_h_t *h, const char *cap, int workers, int round, bool flats)
   for (int i = 0; i < workers; i++)
     {
       char name[32];
-      snprintf (name, sizeof name, "worker-c%d-%d-r%d%s", workers, i, round, flats ? "f" : "");
+      snprintf (name, sizeof name, "worker-c%d-%d-r%d%s", workers, i, round, V_TAG[variant]);
+      const char *keep = farm_worker_prefetch;
+      if (variant == V_PREFETCH)
+        farm_worker_prefetch = "1";
       ws[i] = farm_start_worker (h, name, "1", "1");
+      farm_worker_prefetch = keep;
     }
   long done = 0;
   while (done < 8 && fct_h_now_ms () - t0 < 600000)
@@ -669,7 +686,7 @@ control_run (fct_h_t *h, const char *cap, const fct_flat_t *model, int streams)
 
 static void
 bench_painting (fct_h_t *h, const char *size, const char *lights, const char *reuse, int rounds,
-                bool compare_flats)
+                bool compare_flats, bool compare_prefetch)
 {
   static char cap[1024];
   snprintf (cap, sizeof cap, "%s", reuse ? reuse : fct_h_path (h, "capture8"));
@@ -716,16 +733,18 @@ bench_painting (fct_h_t *h, const char *size, const char *lights, const char *re
   }
   /* Best of each, the legs alternating: 1, 2 (then the same with the
    * flats listed), then the control's 1 and 2, per round. */
-  double best[2][2] = { { -1, -1 }, { -1, -1 } }; /* [flats][workers - 1] */
+  double best[V_COUNT][2] = { { -1, -1 }, { -1, -1 }, { -1, -1 } }; /* [variant][workers - 1] */
   double ctl[2] = { -1, -1 };
   for (int r = 0; r < rounds; r++)
     {
-      for (int f = 0; f < (compare_flats ? 2 : 1); f++)
+      for (int v = 0; v < V_COUNT; v++)
         for (int w = 1; w <= 2; w++)
           {
-            double t = painting_run (h, cap, w, r, f == 1);
-            if (t > 0 && (best[f][w - 1] < 0 || t < best[f][w - 1]))
-              best[f][w - 1] = t;
+            if ((v == V_FLATS && !compare_flats) || (v == V_PREFETCH && !compare_prefetch))
+              continue;
+            double t = painting_run (h, cap, w, r, v);
+            if (t > 0 && (best[v][w - 1] < 0 || t < best[v][w - 1]))
+              best[v][w - 1] = t;
           }
       for (int w = 1; w <= 2; w++)
         {
@@ -734,8 +753,10 @@ bench_painting (fct_h_t *h, const char *size, const char *lights, const char *re
             ctl[w - 1] = t;
         }
     }
-  printf ("(c) 8 tiles of %s x %s lights, single-threaded workers, best of %d (target >= 1.8x)\n",
-          size, lights, rounds);
+  printf ("(c) 8 tiles of %s x %s lights, single-threaded workers%s%s, best of %d (target >= "
+          "1.8x)\n",
+          size, lights, farm_worker_prefetch ? ", --prefetch " : "",
+          farm_worker_prefetch ? farm_worker_prefetch : "", rounds);
   printf ("    1 worker: %.2f s   2 workers: %.2f s   speed-up %.2fx\n", best[0][0], best[0][1],
           best[0][0] / best[0][1]);
   printf ("    control, the same fits without the farm: 1 at a time %.2f s, 2 at a time %.2f s: "
@@ -747,6 +768,11 @@ bench_painting (fct_h_t *h, const char *size, const char *lights, const char *re
             "%.2fx; model shipped / flats listed: 1 worker %.2f, 2 workers %.2f\n",
             best[1][0], best[1][1], best[1][0] / best[1][1], best[0][0] / best[1][0],
             best[0][1] / best[1][1]);
+  if (compare_prefetch)
+    printf ("    workers with --prefetch 1: 1 worker: %.2f s   2 workers: %.2f s   speed-up %.2fx; "
+            "default / prefetch: 1 worker %.2f, 2 workers %.2f\n",
+            best[2][0], best[2][1], best[2][0] / best[2][1], best[0][0] / best[2][0],
+            best[0][1] / best[2][1]);
   fflush (stdout);
 }
 
@@ -758,12 +784,17 @@ main (int argc, char **argv)
   const char *only = NULL, *slots = "32", *tile_size = "1224x816", *lights = "90";
   const char *capture = NULL;
   int rounds = 5, painting_rounds = 2;
-  bool compare_flats = false;
+  bool compare_flats = false, compare_prefetch = false;
   for (int i = 1; i < argc; i++)
     {
       if (!strcmp (argv[i], "--compare-flats"))
         {
           compare_flats = true;
+          continue;
+        }
+      if (!strcmp (argv[i], "--compare-prefetch"))
+        {
+          compare_prefetch = true;
           continue;
         }
       if (i + 1 == argc)
@@ -786,6 +817,8 @@ main (int argc, char **argv)
         capture = argv[i + 1];
       else if (!strcmp (argv[i], "--worker-nice"))
         farm_worker_nice = argv[i + 1];
+      else if (!strcmp (argv[i], "--prefetch"))
+        farm_worker_prefetch = argv[i + 1];
       else if (!strcmp (argv[i], "--painting-rounds"))
         painting_rounds = atoi (argv[i + 1]);
       i++;
@@ -799,7 +832,7 @@ main (int argc, char **argv)
   if (!only || strchr (only, 'c'))
     bench_painting (&h, tile_size, lights, capture,
                     painting_rounds < 1 ? 1 : (painting_rounds > 8 ? 8 : painting_rounds),
-                    compare_flats);
+                    compare_flats, compare_prefetch);
   fct_h_cleanup (&h);
   return 0;
 }

@@ -18,6 +18,8 @@ static char farm_endpoint[128];
 /* NULL: workers at their default --nice; else the value farm_start_worker
  * passes (bench_farm --worker-nice). */
 static const char *farm_worker_nice;
+/* --prefetch for the workers farm_start_worker starts (NULL: the default). */
+static const char *farm_worker_prefetch;
 
 static inline fct_proc_t *
 farm_start_coordinator (fct_h_t *h, int port, const char *extra_set)
@@ -62,22 +64,31 @@ farm_start_worker (fct_h_t *h, const char *name, const char *slots, const char *
   char rel[128];
   snprintf (rel, sizeof rel, "work-%s", name);
   snprintf (w, 1024, "%s", fct_h_path (h, rel));
-  char *argv[] = { (char *)fct_h_binpath (h, "facture-worker"),
-                   "--coordinator",
-                   farm_endpoint,
-                   "--name",
-                   (char *)name,
-                   "--work",
-                   w,
-                   "--slots",
-                   (char *)slots,
-                   "--threads",
-                   (char *)threads,
-                   "--heartbeat-ms",
-                   FARM_HB_MS,
-                   farm_worker_nice ? "--nice" : NULL,
-                   (char *)farm_worker_nice,
-                   NULL };
+  char *argv[20] = { (char *)fct_h_binpath (h, "facture-worker"),
+                     "--coordinator",
+                     farm_endpoint,
+                     "--name",
+                     (char *)name,
+                     "--work",
+                     w,
+                     "--slots",
+                     (char *)slots,
+                     "--threads",
+                     (char *)threads,
+                     "--heartbeat-ms",
+                     FARM_HB_MS };
+  int n = 13;
+  if (farm_worker_nice)
+    {
+      argv[n++] = "--nice";
+      argv[n++] = (char *)farm_worker_nice;
+    }
+  if (farm_worker_prefetch)
+    {
+      argv[n++] = "--prefetch";
+      argv[n++] = (char *)farm_worker_prefetch;
+    }
+  argv[n] = NULL;
   return fct_h_spawn (h, name, argv);
 }
 

@@ -2,7 +2,8 @@
  * `facture run`, against `facture fit` alone.
  *
  * `facture synth` makes a small capture (2x2 tiles of 160x120, 24 lights);
- * a coordinator, two workers and `facture-capture import` process it;
+ * a coordinator, two workers (the second with --prefetch 1: it takes a
+ * second job while it computes one) and `facture-capture import` process it;
  * every tile must be done and its outputs, fetched back through the blob
  * protocol, must be the very files `facture fit` writes on the capture:
  * the same names, PNGs byte for byte, EXR pixels bit for bit (tolerance 0:
@@ -181,7 +182,9 @@ main (void)
 
   farm_start_coordinator (&h, fct_h_free_port (), NULL);
   fct_proc_t *w1 = farm_start_worker (&h, "worker-1", "1", "1");
+  farm_worker_prefetch = "1"; /* worker-2 takes a second job while it computes */
   fct_proc_t *w2 = farm_start_worker (&h, "worker-2", "1", "1");
+  farm_worker_prefetch = NULL;
   static nice_watch_t nw;
   nw.pid[0] = (int)w1->pid;
   nw.pid[1] = (int)w2->pid;
@@ -226,6 +229,12 @@ main (void)
   fct_ck_check (&ck, &r);
   if (!fct_ck_ok (&r) || r.done != 4)
     fct_h_fail (&h, "checker: %zu of 4 done", r.done);
+  if (fct_h_log_count (w2, "+ 1 prefetched") != 1)
+    fct_h_fail (&h, "worker-2 did not start with --prefetch 1");
+  /* Whether worker-2 held a job waiting while it computed another depends
+   * on the order of the leases; the results below must not. */
+  printf ("worker-2 (--prefetch 1): a job waited for its compute slot %zu time(s)\n",
+          fct_h_log_count (w2, "waiting for a compute slot"));
 
   /* Each distinct file uploaded once: 4 shared (painting.json, dome.lp,
    * dome.json, truth/synth.json) + the flat-field model the agent built

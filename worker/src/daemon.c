@@ -134,7 +134,7 @@ send_ready (loop_t *L)
   fct_msg_t m;
   fct_msg_init (&m, FCT_CMD_READY);
   snprintf (m.worker, sizeof m.worker, "%s", wd->name);
-  m.slots = (uint16_t)wd->o.slots;
+  m.slots = (uint16_t)(wd->o.slots + wd->o.prefetch); /* the jobs we take */
   m.threads = (uint16_t)wd->o.threads;
   m.mem_mb = wd->o.mem_mb;
   m.heartbeat_ms = wd->o.heartbeat_ms;
@@ -296,7 +296,7 @@ on_job (loop_t *L, const fct_msg_t *m)
       send_release (L, m->job, m->attempt, "worker stopping");
       return;
     }
-  if (running (L, false) >= wd->o.slots)
+  if (running (L, false) >= wd->o.slots + wd->o.prefetch)
     {
       send_release (L, m->job, m->attempt, "no free slot");
       return;
@@ -577,6 +577,8 @@ setup (fct_wd_t *wd, const fct_daemon_opts_t *opts, fct_err_t *err)
   wd->log = opts->log;
   wd->done_pipe[0] = wd->done_pipe[1] = -1;
   pthread_mutex_init (&wd->model_mu, NULL);
+  pthread_mutex_init (&wd->compute_mu, NULL);
+  pthread_cond_init (&wd->compute_cv, NULL);
   if (!wd->o.endpoint || !wd->o.endpoint[0])
     return fct_err_set (err, FCT_EINVAL,
                         "no coordinator endpoint; pass --coordinator tcp://HOST:PORT");
@@ -585,6 +587,10 @@ setup (fct_wd_t *wd, const fct_daemon_opts_t *opts, fct_err_t *err)
   if (wd->o.slots > FCT_DAEMON_MAX_SLOTS)
     return fct_err_set (err, FCT_EINVAL, "--slots %d: at most %d", wd->o.slots,
                         FCT_DAEMON_MAX_SLOTS);
+  if (wd->o.prefetch < 0 || wd->o.prefetch > FCT_DAEMON_MAX_SLOTS)
+    return fct_err_set (err, FCT_EINVAL, "--prefetch %d: must be 0..%d", wd->o.prefetch,
+                        FCT_DAEMON_MAX_SLOTS);
+  wd->compute_free = wd->o.slots;
   if (wd->o.threads <= 0)
     wd->o.threads = fct_cpu_count ();
   if (wd->o.threads > 4096)
@@ -729,6 +735,8 @@ teardown (fct_wd_t *wd, loop_t *L)
   fct_blobcache_destroy (&wd->cache);
   fct_flat_destroy (&wd->model);
   pthread_mutex_destroy (&wd->model_mu);
+  pthread_cond_destroy (&wd->compute_cv);
+  pthread_mutex_destroy (&wd->compute_mu);
   if (wd->own_ctx && wd->ctx)
     zmq_ctx_term (wd->ctx);
   wd->ctx = NULL;
@@ -779,8 +787,9 @@ fct_daemon_run (const fct_daemon_opts_t *opts, fct_err_t *err)
   L->hb_ms = wd->o.heartbeat_ms;
   L->liveness = 3;
   L->backoff = BACKOFF_MIN_MS;
-  fct_log (wd->log, FCT_LOG_INFO, "worker %s: %d slot(s), %d thread(s) per job, %s, cache %s",
-           wd->name, wd->o.slots, wd->threads_per_job,
+  fct_log (wd->log, FCT_LOG_INFO,
+           "worker %s: %d slot(s) + %d prefetched, %d thread(s) per job, %s, cache %s", wd->name,
+           wd->o.slots, wd->o.prefetch, wd->threads_per_job,
            wd->curve ? "CURVE" : "loopback without CURVE", wd->cache_dir);
   int rc = 0;
   while (!stop_done (L))

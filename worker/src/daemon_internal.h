@@ -96,6 +96,11 @@ struct fct_wd
   uint8_t model_sha[FCT_SHA_LEN];
   struct fct_flat *model;
   int model_users;
+  /* The compute slots (o.slots of them): a job takes one for its fit, so
+   * that up to o.prefetch more jobs fetch and upload meanwhile. */
+  pthread_mutex_t compute_mu;
+  pthread_cond_t compute_cv;
+  int compute_free;
 };
 
 /* A DEALER to the coordinator with our keys (job threads use their own). */

@@ -327,6 +327,44 @@ fit_thread (void *arg)
   return NULL;
 }
 
+/* Takes one of the worker's compute slots, waiting while the others'
+ * fits hold them all (a prefetched job has its inputs by then); a job
+ * handed back or aborted meanwhile stops waiting (FCT_ECANCELED). */
+static int
+compute_acquire (wjob_t *j, fct_err_t *err)
+{
+  fct_wd_t *wd = j->wd;
+  pthread_mutex_lock (&wd->compute_mu);
+  if (wd->compute_free == 0)
+    fct_log (wd->log, FCT_LOG_INFO, "job %s: inputs fetched, waiting for a compute slot", j->job);
+  while (wd->compute_free == 0 && !atomic_load (&j->cancel))
+    {
+      struct timespec ts;
+      clock_gettime (CLOCK_REALTIME, &ts);
+      ts.tv_nsec += 100 * 1000000L; /* the cancel flag is polled every 0.1 s */
+      if (ts.tv_nsec >= 1000000000L)
+        {
+          ts.tv_sec++;
+          ts.tv_nsec -= 1000000000L;
+        }
+      (void)pthread_cond_timedwait (&wd->compute_cv, &wd->compute_mu, &ts);
+    }
+  bool got = wd->compute_free > 0 && !atomic_load (&j->cancel);
+  if (got)
+    wd->compute_free--;
+  pthread_mutex_unlock (&wd->compute_mu);
+  return got ? 0 : fct_err_set (err, FCT_ECANCELED, "job handed back while waiting for a slot");
+}
+
+static void
+compute_release (fct_wd_t *wd)
+{
+  pthread_mutex_lock (&wd->compute_mu);
+  wd->compute_free++;
+  pthread_cond_signal (&wd->compute_cv);
+  pthread_mutex_unlock (&wd->compute_mu);
+}
+
 /* fct_fit_tile at the worker's nice (in this thread when none is asked or
  * no thread can be made). */
 static int
@@ -458,7 +496,12 @@ run_fit (wjob_t *j, const char *out_dir, fct_err_t *err)
         }
       o.sinks[o.nsinks++] = fct_rti_fit_sink (rfit);
     }
-  int rc = fit_niced (j, tile_dir, out_dir, &o, err);
+  int rc = compute_acquire (j, err);
+  if (rc == 0)
+    {
+      rc = fit_niced (j, tile_dir, out_dir, &o, err);
+      compute_release (j->wd);
+    }
   fct_rti_fit_destroy (&rfit);
   model_release (j->wd, model);
   return rc;

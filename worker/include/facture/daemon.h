@@ -48,7 +48,10 @@ extern "C"
   {
     const char *endpoint; /* coordinator ROUTER, e.g. tcp://127.0.0.1:5570 */
     const char *name;     /* worker name (an id); NULL: the key file's base name, else host-pid */
-    int slots;            /* jobs at once, 1..FCT_DAEMON_MAX_SLOTS; 0: 1 */
+    int slots;            /* jobs computed at once, 1..FCT_DAEMON_MAX_SLOTS; 0: 1 */
+    int prefetch;         /* jobs taken beyond the slots, 0..FCT_DAEMON_MAX_SLOTS: their
+                             inputs are fetched (and the last one's outputs uploaded)
+                             while the slots compute; 0: none */
     int threads;          /* cores for computing, split between slots; 0: all */
     uint32_t mem_mb;      /* announced memory; 0: from /proc/meminfo */
     const char *work_dir; /* cache/ and scratch/ live here; NULL: /tmp/facture-worker-<name> */
