@@ -1,5 +1,8 @@
-/* image_load.c: the image front end (facture/image.h): loads the
- * OpenImageIO adapter on first use and forwards every call to it.
+/* image_load.c: the image front end (facture/image.h): offers each open
+ * to Facture's own backend first (image_native.c: JPEG reading, PNG and
+ * uncompressed EXR writing) and otherwise to the OpenImageIO adapter,
+ * which it loads on first use; every later call on a handle goes to the
+ * backend that opened it.
  *
  * Why.  Debian's libOpenImageIO pulls in about 260 shared libraries
  * (OpenVDB, FFmpeg, OpenCV, ...) whose loading, relocation and static

@@ -1,4 +1,8 @@
-/* image.h: image files, through one adapter over OpenImageIO.
+/* image.h: image files, through one adapter over OpenImageIO, with
+ * Facture's own backend in front of it for what a tile fit of JPEG
+ * photographs needs (JPEG reading on libjpeg, PNG and uncompressed
+ * scanline EXR writing: common/src/image_native.c, which gives the same
+ * codes and values; FCT_IMAGE_NATIVE=0 turns it off).
  *
  * OpenImageIO is a C++ library; it is reached only through
  * common/src/image_oiio.cpp (extern "C") and no C++ type crosses this header
