@@ -17,6 +17,7 @@
 
 #include "commands.h"
 #include "facture/color.h"
+#include "facture/fs.h"
 #include "facture/image.h"
 #include "facture/rtibasis.h"
 #include "facture/rtifile.h"
@@ -26,13 +27,6 @@ fail (const char *verb, const fct_err_t *err)
 {
   fprintf (stderr, "facture %s: %s\n", verb, err->msg);
   return fct_code_exit_status (err->code);
-}
-
-static const char *
-ext_of (const char *path)
-{
-  const char *d = strrchr (path, '.');
-  return d ? d + 1 : "";
 }
 
 static int
@@ -152,7 +146,7 @@ fct_cmd_relight (int argc, char **argv)
                light);
       return 2;
     }
-  const char *ext = ext_of (out);
+  const char *ext = fct_path_ext (out);
   bool exr = !strcasecmp (ext, "exr");
   if (!exr && strcasecmp (ext, "png") && strcasecmp (ext, "jpg") && strcasecmp (ext, "jpeg")
       && strcasecmp (ext, "tif") && strcasecmp (ext, "tiff"))

@@ -216,16 +216,21 @@ cmp_str (const void *a, const void *b)
   return strcmp (*(char *const *)a, *(char *const *)b);
 }
 
-static bool
-ext_matches (const char *name, const char *const *exts)
+const char *
+fct_path_ext (const char *path)
 {
-  if (!exts)
-    return true;
-  const char *dot = strrchr (name, '.');
-  if (!dot || dot == name)
-    return false;
-  for (size_t i = 0; exts[i]; i++)
-    if (strcasecmp (dot + 1, exts[i]) == 0)
+  const char *slash = strrchr (path, '/');
+  const char *base = slash ? slash + 1 : path;
+  const char *dot = strrchr (base, '.');
+  return dot && dot != base ? dot + 1 : "";
+}
+
+bool
+fct_path_ext_in (const char *path, const char *const *exts)
+{
+  const char *e = fct_path_ext (path);
+  for (size_t i = 0; *e && exts[i]; i++)
+    if (strcasecmp (e, exts[i]) == 0)
       return true;
   return false;
 }
@@ -257,7 +262,7 @@ list (const char *dir, bool want_dirs, const char *const *exts, char ***names, s
           rc = -1;
           break;
         }
-      bool keep = want_dirs ? fct_is_dir (full) : (fct_is_file (full) && ext_matches (nm, exts));
+      bool keep = want_dirs ? fct_is_dir (full) : (fct_is_file (full) && (!exts || fct_path_ext_in (nm, exts)));
       if (!keep)
         continue;
       if (n == cap)

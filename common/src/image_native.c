@@ -77,15 +77,6 @@ native_enabled (void)
   return !(e && e[0] == '0' && !e[1]);
 }
 
-static const char *
-ext_of (const char *path)
-{
-  const char *slash = strrchr (path, '/');
-  const char *base = slash ? slash + 1 : path;
-  const char *dot = strrchr (base, '.');
-  return dot && dot != base ? dot + 1 : "";
-}
-
 /* ---------------------------------------------------------------- reader */
 
 typedef struct
@@ -145,11 +136,6 @@ reader_open (const char *path, fct_image_reader_t **reader, fct_err_t *err)
     return FCT_NATIVE_NOT_MINE;
   if (fct_conv_check_image_file (path, err) != 0)
     return -1;
-  bool jpeg = false;
-  if (fct_image_is_jpeg (path, &jpeg, err) != 0)
-    return -1;
-  if (!jpeg)
-    return FCT_NATIVE_NOT_MINE;
   if (strlen (path) >= FCT_PATH_MAX)
     return fct_err_set (err, FCT_ERANGE, "%.64s...: path too long", path);
   nreader_t *r = calloc (1, sizeof *r);
@@ -162,7 +148,13 @@ reader_open (const char *path, fct_image_reader_t **reader, fct_err_t *err)
       free (r);
       return fct_err_errno (err, errno, "%s: cannot open image", path);
     }
-  int rc = jpeg_begin (r, err);
+  /* JPEG's SOI marker and the next marker's first byte: anything else is
+   * the module's. */
+  unsigned char m[3];
+  int rc = fread (m, 1, sizeof m, r->fp) == sizeof m && m[0] == 0xFF && m[1] == 0xD8
+                   && m[2] == 0xFF
+               ? jpeg_begin (r, err)
+               : FCT_NATIVE_NOT_MINE;
   if (rc == 0
       && (r->ci.output_width > FCT_MAX_DIM || r->ci.output_height > FCT_MAX_DIM
           || r->ci.output_width < 1 || r->ci.output_height < 1))
@@ -483,7 +475,7 @@ exr_fail (nwriter_t *w, exr_result_t rc, const char *what, fct_err_t *err)
 static bool
 mine (const char *path, int channels, const fct_image_write_opts_t *o, int tile, wkind_t *kind)
 {
-  const char *e = ext_of (path);
+  const char *e = fct_path_ext (path);
   if (tile != 0 || !native_enabled ())
     return false;
   if (!strcasecmp (e, "png"))

@@ -144,15 +144,6 @@ flatten (std::string s)
   return s;
 }
 
-const char *
-ext_of (const char *path)
-{
-  const char *slash = strrchr (path, '/');
-  const char *base = slash ? slash + 1 : path;
-  const char *dot = strrchr (base, '.');
-  return dot && dot != base ? dot + 1 : "";
-}
-
 fct_pixtype_t
 pixtype_of (OIIO::TypeDesc t)
 {
@@ -632,7 +623,7 @@ enum class fmt_kind
 static fmt_kind
 kind_of (const char *path)
 {
-  const char *e = ext_of (path);
+  const char *e = fct_path_ext (path);
   if (!strcasecmp (e, "exr"))
     return fmt_kind::EXR;
   if (!strcasecmp (e, "png"))
@@ -658,7 +649,7 @@ writer_open (const char *path, int width, int height, int channels,
     return fct_err_set (err, FCT_EINVAL,
                         "%s: cannot tell the image format from the extension \".%s\"; use .exr, "
                         ".png, .tif, .tiff, .jpg or .jpeg",
-                        path, ext_of (path));
+                        path, fct_path_ext (path));
   if (width <= 0 || height <= 0 || width > FCT_MAX_DIM || height > FCT_MAX_DIM)
     return fct_err_set (err, FCT_ERANGE, "%s: cannot write %d x %d pixels (sides 1..%d)", path,
                         width, height, FCT_MAX_DIM);

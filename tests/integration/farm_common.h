@@ -64,20 +64,21 @@ farm_start_worker (fct_h_t *h, const char *name, const char *slots, const char *
   char rel[128];
   snprintf (rel, sizeof rel, "work-%s", name);
   snprintf (w, 1024, "%s", fct_h_path (h, rel));
-  char *argv[20] = { (char *)fct_h_binpath (h, "facture-worker"),
-                     "--coordinator",
-                     farm_endpoint,
-                     "--name",
-                     (char *)name,
-                     "--work",
-                     w,
-                     "--slots",
-                     (char *)slots,
-                     "--threads",
-                     (char *)threads,
-                     "--heartbeat-ms",
-                     FARM_HB_MS };
-  int n = 13;
+  char *argv[20];
+  int n = 0;
+  argv[n++] = (char *)fct_h_binpath (h, "facture-worker");
+  argv[n++] = "--coordinator";
+  argv[n++] = farm_endpoint;
+  argv[n++] = "--name";
+  argv[n++] = (char *)name;
+  argv[n++] = "--work";
+  argv[n++] = w;
+  argv[n++] = "--slots";
+  argv[n++] = (char *)slots;
+  argv[n++] = "--threads";
+  argv[n++] = (char *)threads;
+  argv[n++] = "--heartbeat-ms";
+  argv[n++] = FARM_HB_MS;
   if (farm_worker_nice)
     {
       argv[n++] = "--nice";

@@ -51,6 +51,16 @@ main (void)
   CHECK (fct_path_dirname (out, sizeof out, "/", &err) == 0 && !strcmp (out, "/"));
   CHECK (err.code == FCT_OK);
 
+  /* extensions: of the last component only, a leading dot is none */
+  CHECK (!strcmp (fct_path_ext ("a/b/img_001.JPG"), "JPG"));
+  CHECK (!strcmp (fct_path_ext ("tile.tar.gz"), "gz"));
+  CHECK (!strcmp (fct_path_ext ("dir.v2/noext"), ""));
+  CHECK (!strcmp (fct_path_ext ("a/.hidden"), ""));
+  CHECK (!strcmp (fct_path_ext ("trailing."), ""));
+  static const char *const imgs[] = { "jpg", "jpeg", NULL };
+  CHECK (fct_path_ext_in ("tiles/r00_c00/img_001.JPG", imgs));
+  CHECK (!fct_path_ext_in ("flat-model.bin", imgs) && !fct_path_ext_in ("x.jpg/readme", imgs));
+
   /* A scratch tree. */
   const char *tmpdir = getenv ("TMPDIR");
   char root[512];

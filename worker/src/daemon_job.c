@@ -23,7 +23,6 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-#include <strings.h>
 #include <sys/resource.h>
 #include <sys/stat.h>
 #include <sys/syscall.h>
@@ -33,6 +32,7 @@
 
 #include "daemon_internal.h"
 #include "facture/fit.h"
+#include "facture/fs.h"
 #include "facture/flatfield.h"
 #include "facture/image.h"
 #include "facture/json.h"
@@ -667,16 +667,8 @@ needs_module (const wjob_t *j)
 {
   static const char *const own[] = { "jpg", "jpeg", "lp", "json", "bin", "txt", NULL };
   for (size_t i = 0; i < j->ninputs; i++)
-    {
-      const char *base = strrchr (j->inputs[i].name, '/');
-      base = base ? base + 1 : j->inputs[i].name;
-      const char *dot = strrchr (base, '.');
-      bool known = false;
-      for (int k = 0; dot && own[k] && !known; k++)
-        known = strcasecmp (dot + 1, own[k]) == 0;
-      if (!known)
-        return true;
-    }
+    if (!fct_path_ext_in (j->inputs[i].name, own))
+      return true;
   return false;
 }
 

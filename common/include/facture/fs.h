@@ -49,6 +49,14 @@ extern "C"
   /* Writes len bytes to path through "path.tmp" + fsync + rename. */
   int fct_write_file (const char *path, const void *data, size_t len, fct_err_t *err);
 
+  /* The extension of path's last component: what follows its last '.',
+   * or "" when it has none (or only a leading one, as in ".hidden").
+   * Borrowed from path. */
+  const char *fct_path_ext (const char *path);
+  /* Whether that extension is one of exts (NULL-terminated; case is
+   * ignored). */
+  bool fct_path_ext_in (const char *path, const char *const *exts);
+
   /* fsync of a file, or (dir true) of a folder, by its path: 0, or -1
    * with errno set; callers decide whether that is an error. */
   int fct_fsync_path (const char *path, bool dir);
