@@ -319,6 +319,52 @@ timers (fct_coord_t *c, fct_err_t *err)
   return 0;
 }
 
+/* After dispatch: a worker with nothing to do (every session with a free
+ * slot found no job of its kinds) while another holds two or more jobs —
+ * one taken ahead of its compute slots (--prefetch) may not have started.
+ * The busiest such worker is asked (RECALL) for its newest lease of a kind
+ * the idle one runs, once per lease; a job not yet computing comes back
+ * with RELEASE and is leased to the idle worker, the least busy first. */
+static int
+recall (fct_coord_t *c, fct_err_t *err)
+{
+  for (size_t i = 0; i < c->nsess; i++)
+    {
+      session_t *idle = &c->sess[i];
+      if (!idle->used || idle->gone || idle->busy != 0 || idle->slots == 0)
+        continue;
+      session_t *v = NULL;
+      for (size_t k = 0; k < c->nsess; k++)
+        {
+          session_t *s = &c->sess[k];
+          if (s != idle && s->used && !s->gone && s->busy >= 2 && (!v || s->busy > v->busy))
+            v = s;
+        }
+      if (!v)
+        return 0;
+      fct_journal_lease_t l;
+      bool found;
+      if (fct_journal_newest_lease (c->journal, v->name,
+                                    (const char (*)[FCT_PROTO_KIND_MAX + 1])idle->kinds,
+                                    idle->nkinds, &l, &found, err))
+        return -1;
+      if (!found || (!strcmp (l.job, v->recalled) && l.attempt == v->recalled_attempt))
+        continue;
+      fct_msg_t m;
+      fct_msg_init (&m, FCT_CMD_RECALL);
+      snprintf (m.job, sizeof m.job, "%s", l.job);
+      m.attempt = l.attempt;
+      snprintf (m.text, sizeof m.text, "worker %.200s is idle", idle->name);
+      co_enqueue (c, &v->peer, &m);
+      snprintf (v->recalled, sizeof v->recalled, "%s", l.job);
+      v->recalled_attempt = l.attempt;
+      c->n.recalls++;
+      fct_log (&c->log, FCT_LOG_INFO, "recall %s attempt %u from %s for idle %s", l.job, l.attempt,
+               v->name, idle->name);
+    }
+  return 0;
+}
+
 static int
 dispatch (fct_coord_t *c, fct_err_t *err)
 {
@@ -333,8 +379,11 @@ dispatch (fct_coord_t *c, fct_err_t *err)
       for (size_t i = 0; i < c->nsess; i++)
         {
           session_t *s = &c->sess[i];
+          /* the least busy first (an idle worker before one with a
+           * slot left), then the one given work longest ago */
           if (s->used && !s->skip && !s->gone && s->busy < s->slots
-              && (!best || s->given_work < best->given_work))
+              && (!best || s->busy < best->busy
+                  || (s->busy == best->busy && s->given_work < best->given_work)))
             best = s;
         }
       if (!best)
@@ -366,6 +415,8 @@ dispatch (fct_coord_t *c, fct_err_t *err)
       best->given_work = c->mono;
       best->last_sent = c->mono;
     }
+  if (recall (c, err))
+    return -1;
   int64_t when;
   if (fct_journal_next_ready (c->journal, &when, err))
     return -1;

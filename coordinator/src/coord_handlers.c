@@ -527,6 +527,7 @@ write_counters (fct_coord_t *c, fct_jw_t *w)
     { "canceled", n->canceled },
     { "retried", n->retried },
     { "aborts", n->aborts },
+    { "recalls", n->recalls },
     { "blob_bytes_in", n->blob_bytes_in },
     { "blob_bytes_out", n->blob_bytes_out },
     { "blobs_stored", n->blobs_stored },

@@ -32,6 +32,9 @@ typedef struct
   int64_t last_recv, last_sent, given_work; /* monotonic ms */
   bool skip;                                /* no job of its kinds this round */
   bool gone; /* a send found its connection gone: no more JOBs until it is lost or reconnects */
+  /* the last RECALL sent to it: not asked again while it is its newest lease */
+  char recalled[FCT_PROTO_ID_MAX + 1];
+  uint32_t recalled_attempt;
 } session_t;
 
 typedef struct

@@ -89,6 +89,7 @@ enum
   Q_RELEASE,
   Q_EXPIRED,
   Q_LEASED_BY,
+  Q_NEWEST_LEASE,
   Q_NEXT_READY,
   Q_COUNTS,
   Q_RECOVER,
@@ -623,6 +624,18 @@ fct_journal_job_clear (fct_journal_job_t *job)
   memset (job, 0, sizeof *job);
 }
 
+/* ",kind1,kind2," so that instr() matches whole names; its length. */
+#define KINDS_LIST_MAX (FCT_PROTO_KINDS_MAX * (FCT_PROTO_KIND_MAX + 1) + 2)
+static size_t
+kinds_list (const char kinds[][FCT_PROTO_KIND_MAX + 1], size_t nkinds, char list[KINDS_LIST_MAX])
+{
+  size_t len = 0;
+  list[len++] = ',';
+  for (size_t i = 0; i < nkinds; i++)
+    len += (size_t)snprintf (list + len, KINDS_LIST_MAX - len, "%s,", kinds[i]);
+  return len;
+}
+
 int
 fct_journal_lease (fct_journal_t *j, const char kinds[][FCT_PROTO_KIND_MAX + 1], size_t nkinds,
                    const char *worker, int64_t now_ms, fct_journal_job_t *job, bool *found,
@@ -630,12 +643,8 @@ fct_journal_lease (fct_journal_t *j, const char kinds[][FCT_PROTO_KIND_MAX + 1],
 {
   *found = false;
   memset (job, 0, sizeof *job);
-  /* ",kind1,kind2," so that instr() matches whole names. */
-  char list[FCT_PROTO_KINDS_MAX * (FCT_PROTO_KIND_MAX + 1) + 2];
-  size_t len = 0;
-  list[len++] = ',';
-  for (size_t i = 0; i < nkinds; i++)
-    len += (size_t)snprintf (list + len, sizeof list - len, "%s,", kinds[i]);
+  char list[KINDS_LIST_MAX];
+  size_t len = kinds_list (kinds, nkinds, list);
   sqlite3_stmt *s = fct_jq (j, Q_LEASE_PICK,
                             "SELECT j.seq, j.id, j.kind, coalesce (p.collection, ''), j.painting, "
                             "j.tile, j.params, j.attempt, j.priority "
@@ -1001,6 +1010,35 @@ fct_journal_leased_by (fct_journal_t *j, const char *worker, fct_journal_lease_t
     return -1;
   bind_text (s, 1, worker);
   return collect_leases (j, s, out, n, err);
+}
+
+int
+fct_journal_newest_lease (fct_journal_t *j, const char *worker,
+                          const char kinds[][FCT_PROTO_KIND_MAX + 1], size_t nkinds,
+                          fct_journal_lease_t *out, bool *found, fct_err_t *err)
+{
+  *found = false;
+  memset (out, 0, sizeof *out);
+  char list[KINDS_LIST_MAX];
+  size_t len = kinds_list (kinds, nkinds, list);
+  sqlite3_stmt *s = fct_jq (j, Q_NEWEST_LEASE,
+                            "SELECT id, attempt, worker FROM jobs WHERE worker = ?1 "
+                            "AND state = 'leased' AND instr (?2, ',' || kind || ',') > 0 "
+                            "ORDER BY leased_ms DESC, seq DESC LIMIT 1",
+                            err);
+  if (!s)
+    return -1;
+  bind_text (s, 1, worker);
+  sqlite3_bind_text (s, 2, list, (int)len, SQLITE_TRANSIENT);
+  int rc = step_row (j, s, err, "find the newest lease");
+  if (rc <= 0)
+    return rc;
+  copy_col (s, 0, out->job, sizeof out->job);
+  out->attempt = (uint32_t)sqlite3_column_int64 (s, 1);
+  copy_col (s, 2, out->worker, sizeof out->worker);
+  sqlite3_reset (s);
+  *found = true;
+  return 0;
 }
 
 /* The WHERE clause of a scope (?1 id, ?2 tile), and whether it matches

@@ -74,6 +74,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/resource.h>
 #include <sys/socket.h>
 #include <sys/wait.h>
 #include <time.h>
@@ -264,9 +265,44 @@ bench_noop (fct_h_t *h, long jobs, const char *slots)
     }
 }
 
-/* A raw TCP copy of buf to a child that writes it to path and fsyncs. */
+/* CPU seconds (user + system) a running process has used so far and its
+ * minor page faults (fct_h_read_stat); cpu -1 when unreadable. */
+typedef struct
+{
+  double cpu;
+  unsigned long faults;
+} proc_use_t;
+
+static proc_use_t
+proc_use (pid_t pid)
+{
+  char path[64];
+  snprintf (path, sizeof path, "/proc/%d/stat", (int)pid);
+  fct_h_stat_t st;
+  if (fct_h_read_stat (path, &st) != 0)
+    return (proc_use_t){ -1, 0 };
+  return (proc_use_t){ st.cpu_s, st.minflt };
+}
+
 static double
-raw_tcp_seconds (const unsigned char *buf, size_t n, const char *path)
+tv_s (struct timeval t)
+{
+  return (double)t.tv_sec + t.tv_usec / 1e6;
+}
+
+/* This process's CPU seconds (user + system, every thread). */
+static double
+self_cpu (void)
+{
+  struct rusage ru;
+  getrusage (RUSAGE_SELF, &ru);
+  return tv_s (ru.ru_utime) + tv_s (ru.ru_stime);
+}
+
+/* A raw TCP copy of buf to a child that writes it to path and fsyncs;
+ * *child_cpu: the CPU seconds the child used. */
+static double
+raw_tcp_seconds (const unsigned char *buf, size_t n, const char *path, double *child_cpu)
 {
   int ls = socket (AF_INET, SOCK_STREAM, 0);
   struct sockaddr_in a = { 0 };
@@ -312,7 +348,9 @@ raw_tcp_seconds (const unsigned char *buf, size_t n, const char *path)
     }
   close (s);
   int st;
-  waitpid (pid, &st, 0);
+  struct rusage ru;
+  wait4 (pid, &st, 0, &ru);
+  *child_cpu = tv_s (ru.ru_utime) + tv_s (ru.ru_stime);
   close (ls);
   return (fct_h_now_ms () - t0) / 1000.0;
 }
@@ -379,6 +417,10 @@ bench_blob (fct_h_t *h, size_t mb, int rounds)
    * cost 10-20x more CPU per byte than theirs, in perf, for the same
    * code.) */
   double raw[16], up[16], down[16], rup[16], rdown[16];
+  /* CPU seconds per leg, summed over the rounds: [raw, upload, download]
+   * x [this process (the sender, or the downloader), the other end (the
+   * raw copy's child, or the coordinator)] */
+  double cpu[3][2] = { { 0 } };
   if (rounds > 16)
     rounds = 16;
   printf ("(b) %zu MB blob, 1 MiB chunks, 16 MiB credit, %d rounds (target >= 70 %% of raw TCP)\n",
@@ -393,8 +435,12 @@ bench_blob (fct_h_t *h, size_t mb, int rounds)
       snprintf (rawp, sizeof rawp, "raw%d.bin", r);
       snprintf (downp, sizeof downp, "down%d.bin", r);
       trace ("raw");
-      raw[r] = raw_tcp_seconds (buf, n, fct_h_path (h, rawp));
+      double c0 = self_cpu (), child = 0;
+      raw[r] = raw_tcp_seconds (buf, n, fct_h_path (h, rawp), &child);
+      double c1 = self_cpu ();
+      cpu[0][0] += c1 - c0, cpu[0][1] += child;
       trace ("upload");
+      proc_use_t k0 = proc_use (coord->pid);
       int64_t t0 = fct_h_now_ms ();
       bool present = false;
       if (fct_blob_put_mem (bc, buf, n, sha, NULL, &present, &err) != 0)
@@ -402,11 +448,16 @@ bench_blob (fct_h_t *h, size_t mb, int rounds)
       if (present)
         fct_h_fail (h, "upload: the blob of round %d was already stored", r);
       up[r] = (fct_h_now_ms () - t0) / 1000.0;
+      double c2 = self_cpu ();
+      proc_use_t k1 = proc_use (coord->pid);
+      cpu[1][0] += c2 - c1, cpu[1][1] += k1.cpu - k0.cpu;
       trace ("download");
       t0 = fct_h_now_ms ();
       if (fct_blob_get_file (bc, sha, n, fct_h_path (h, downp), &err) != 0)
         fct_h_fail (h, "download: %s", err.msg);
       down[r] = (fct_h_now_ms () - t0) / 1000.0;
+      proc_use_t k2 = proc_use (coord->pid);
+      cpu[2][0] += self_cpu () - c2, cpu[2][1] += k2.cpu - k1.cpu;
       trace ("end");
       rup[r] = 100.0 * raw[r] / up[r];
       rdown[r] = 100.0 * raw[r] / down[r];
@@ -423,6 +474,14 @@ bench_blob (fct_h_t *h, size_t mb, int rounds)
   printf (
       "    download (GET, hash-verified, fsynced): median %3.0f %% of raw (range %.0f-%.0f %%)\n",
       rdown[rounds / 2], rdown[0], rdown[rounds - 1]);
+  /* CPU per MB moved, the CPU a farm spends beside its jobs: it competes
+   * with the fits wherever the coordinator and workers share cores. */
+  const double per = 1000.0 / ((double)mb * rounds);
+  printf ("    CPU ms per MB (this end + other end): raw %.2f + %.2f = %.2f; upload %.2f + "
+          "%.2f (coordinator) = %.2f; download %.2f + %.2f (coordinator) = %.2f\n",
+          cpu[0][0] * per, cpu[0][1] * per, (cpu[0][0] + cpu[0][1]) * per, cpu[1][0] * per,
+          cpu[1][1] * per, (cpu[1][0] + cpu[1][1]) * per, cpu[2][0] * per, cpu[2][1] * per,
+          (cpu[2][0] + cpu[2][1]) * per);
   fflush (stdout);
   fct_blobclient_destroy (&bc);
   zmq_close (s);
@@ -481,24 +540,6 @@ tile_time (fct_hc_t *hc, const char *job, int64_t t0_ms, tile_time_t *t)
   return rc;
 }
 
-/* CPU seconds (user + system) a running process has used so far and its
- * minor page faults (fct_h_read_stat); cpu -1 when unreadable. */
-typedef struct
-{
-  double cpu;
-  unsigned long faults;
-} proc_use_t;
-
-static proc_use_t
-proc_use (pid_t pid)
-{
-  char path[64];
-  snprintf (path, sizeof path, "/proc/%d/stat", (int)pid);
-  fct_h_stat_t st;
-  if (fct_h_read_stat (path, &st) != 0)
-    return (proc_use_t){ -1, 0 };
-  return (proc_use_t){ st.cpu_s, st.minflt };
-}
 
 /* The painting run's variant: the default, the flats listed instead of
  * the model (--compare-flats), workers with --prefetch 1

@@ -245,6 +245,8 @@ static int
 start_thread (loop_t *L, wjob_t *j)
 {
   atomic_store (&j->cancel, 0);
+  if (!j->upload_only)
+    j->computing = false; /* no thread of it runs yet */
   j->state = J_RUNNING;
   /* An explicit stack size keeps a slot's stack in glibc's stack cache
    * (about 40 MiB): 32 default 8 MiB stacks overflow it, so every job paid
@@ -407,6 +409,39 @@ on_abort (loop_t *L, const fct_msg_t *m)
     forget (L, j);
 }
 
+/* RECALL: the coordinator has an idle worker and no queued job for it.  A
+ * job that has not taken a compute slot (its inputs still coming, or
+ * waiting for a slot) is handed back with RELEASE; one that computes or
+ * has computed stays.  The test and the cancel are one step under
+ * compute_mu, so compute_acquire either took the slot before (the job
+ * stays) or sees the cancel (it never starts). */
+static void
+on_recall (loop_t *L, const fct_msg_t *m)
+{
+  wjob_t *j = find_job (L, m->job, m->attempt);
+  if (!j || j->state != J_RUNNING || j->released || j->aborted || j->upload_only)
+    {
+      fct_log (L->wd->log, FCT_LOG_DEBUG, "RECALL job=%s attempt=%" PRIu32 ": not held", m->job,
+               m->attempt);
+      return;
+    }
+  fct_wd_t *wd = L->wd;
+  pthread_mutex_lock (&wd->compute_mu);
+  bool give = !j->computing;
+  if (give)
+    atomic_store (&j->cancel, 1);
+  pthread_cond_broadcast (&wd->compute_cv);
+  pthread_mutex_unlock (&wd->compute_mu);
+  if (!give)
+    {
+      fct_log (wd->log, FCT_LOG_INFO, "RECALL job=%s attempt=%" PRIu32 ": kept, it is computing",
+               m->job, m->attempt);
+      return;
+    }
+  j->released = true;
+  send_release (L, j->job, j->attempt, "recalled before it started");
+}
+
 static void
 close_sock (loop_t *L)
 {
@@ -453,6 +488,7 @@ on_message (loop_t *L, const fct_msg_t *m)
     case FCT_CMD_JOB: on_job (L, m); break;
     case FCT_CMD_JOB_ACK: on_ack (L, m); break;
     case FCT_CMD_ABORT: on_abort (L, m); break;
+    case FCT_CMD_RECALL: on_recall (L, m); break;
     default: fct_log (wd->log, FCT_LOG_DEBUG, "ignored %s", fct_proto_cmd_name (m->cmd)); break;
     }
 }

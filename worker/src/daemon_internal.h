@@ -60,6 +60,7 @@ typedef struct wjob
   /* shared with the thread */
   _Atomic int cancel;
   _Atomic unsigned permille;
+  bool computing; /* holds a compute slot, or has held one (under compute_mu) */
   /* the thread's outcome */
   bool failed;
   char code[FCT_PROTO_KIND_MAX + 1];

@@ -190,6 +190,47 @@ parse_params (wjob_t *j, fct_json_t **root, fct_err_t *err)
   return 0;
 }
 
+/* Takes one of the worker's compute slots, waiting while the others'
+ * fits hold them all (a prefetched job has its inputs by then); a job
+ * handed back or aborted meanwhile stops waiting (FCT_ECANCELED). */
+static int
+compute_acquire (wjob_t *j, fct_err_t *err)
+{
+  fct_wd_t *wd = j->wd;
+  pthread_mutex_lock (&wd->compute_mu);
+  if (wd->compute_free == 0)
+    fct_log (wd->log, FCT_LOG_INFO, "job %s: inputs fetched, waiting for a compute slot", j->job);
+  while (wd->compute_free == 0 && !atomic_load (&j->cancel))
+    {
+      struct timespec ts;
+      clock_gettime (CLOCK_REALTIME, &ts);
+      ts.tv_nsec += 100 * 1000000L; /* the cancel flag is polled every 0.1 s */
+      if (ts.tv_nsec >= 1000000000L)
+        {
+          ts.tv_sec++;
+          ts.tv_nsec -= 1000000000L;
+        }
+      (void)pthread_cond_timedwait (&wd->compute_cv, &wd->compute_mu, &ts);
+    }
+  bool got = wd->compute_free > 0 && !atomic_load (&j->cancel);
+  if (got)
+    {
+      wd->compute_free--;
+      j->computing = true; /* from here on a RECALL leaves the job alone */
+    }
+  pthread_mutex_unlock (&wd->compute_mu);
+  return got ? 0 : fct_err_set (err, FCT_ECANCELED, "job handed back while waiting for a slot");
+}
+
+static void
+compute_release (fct_wd_t *wd)
+{
+  pthread_mutex_lock (&wd->compute_mu);
+  wd->compute_free++;
+  pthread_cond_signal (&wd->compute_cv);
+  pthread_mutex_unlock (&wd->compute_mu);
+}
+
 static int
 run_noop (wjob_t *j, fct_err_t *err)
 {
@@ -201,6 +242,8 @@ run_noop (wjob_t *j, fct_err_t *err)
   int rc = 0;
   if (!(ms >= 0 && ms <= 60000))
     rc = fct_err_set (err, FCT_EINVAL, "JOB.params: sleep_ms must be 0..60000");
+  /* A noop stands in for a computing job: it takes a compute slot too. */
+  bool slot = rc == 0 && (rc = compute_acquire (j, err)) == 0;
   for (int waited = 0; rc == 0 && waited < (int)ms; waited += 10)
     {
       if (atomic_load (&j->cancel))
@@ -209,6 +252,8 @@ run_noop (wjob_t *j, fct_err_t *err)
         sleep_ms ((int)ms - waited < 10 ? (int)ms - waited : 10);
       atomic_store (&j->permille, (unsigned)(300 + 600 * waited / (ms > 0 ? ms : 1)));
     }
+  if (slot)
+    compute_release (j->wd);
   if (rc == 0 && fail)
     rc = fct_err_set (err, FCT_EINVAL, "%s", fail);
   fct_json_free (&root);
@@ -327,43 +372,6 @@ fit_thread (void *arg)
   return NULL;
 }
 
-/* Takes one of the worker's compute slots, waiting while the others'
- * fits hold them all (a prefetched job has its inputs by then); a job
- * handed back or aborted meanwhile stops waiting (FCT_ECANCELED). */
-static int
-compute_acquire (wjob_t *j, fct_err_t *err)
-{
-  fct_wd_t *wd = j->wd;
-  pthread_mutex_lock (&wd->compute_mu);
-  if (wd->compute_free == 0)
-    fct_log (wd->log, FCT_LOG_INFO, "job %s: inputs fetched, waiting for a compute slot", j->job);
-  while (wd->compute_free == 0 && !atomic_load (&j->cancel))
-    {
-      struct timespec ts;
-      clock_gettime (CLOCK_REALTIME, &ts);
-      ts.tv_nsec += 100 * 1000000L; /* the cancel flag is polled every 0.1 s */
-      if (ts.tv_nsec >= 1000000000L)
-        {
-          ts.tv_sec++;
-          ts.tv_nsec -= 1000000000L;
-        }
-      (void)pthread_cond_timedwait (&wd->compute_cv, &wd->compute_mu, &ts);
-    }
-  bool got = wd->compute_free > 0 && !atomic_load (&j->cancel);
-  if (got)
-    wd->compute_free--;
-  pthread_mutex_unlock (&wd->compute_mu);
-  return got ? 0 : fct_err_set (err, FCT_ECANCELED, "job handed back while waiting for a slot");
-}
-
-static void
-compute_release (fct_wd_t *wd)
-{
-  pthread_mutex_lock (&wd->compute_mu);
-  wd->compute_free++;
-  pthread_cond_signal (&wd->compute_cv);
-  pthread_mutex_unlock (&wd->compute_mu);
-}
 
 /* fct_fit_tile at the worker's nice (in this thread when none is asked or
  * no thread can be made). */

@@ -68,6 +68,7 @@ extern "C"
     FCT_CMD_RELEASE = 0x09,
     FCT_CMD_JOB_ACK = 0x0A,
     FCT_CMD_ABORT = 0x0B,
+    FCT_CMD_RECALL = 0x0C,
     /* blob store */
     FCT_CMD_BLOB_HAVE = 0x20,
     FCT_CMD_BLOB_HAVE_REP = 0x21,

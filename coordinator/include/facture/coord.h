@@ -67,7 +67,7 @@ extern "C"
     uint64_t unexpected, identity, no_session, messages_in, messages_out, send_eagain, send_fail;
     uint64_t submits, submits_dup, submits_conflict, leases, releases, results, duplicate_results,
         stale_results, missing_results, invalid_results, failures, lost_workers, lease_expiries,
-        held, canceled, retried, aborts;
+        held, canceled, retried, aborts, recalls;
     uint64_t blob_bytes_in, blob_bytes_out, blobs_stored, blob_bad_hash, commits;
   } fct_coord_counters_t;
 

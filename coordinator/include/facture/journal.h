@@ -137,6 +137,11 @@ extern "C"
   /* Jobs leased to worker. */
   int fct_journal_leased_by (fct_journal_t *j, const char *worker, fct_journal_lease_t **out,
                              size_t *n, fct_err_t *err);
+  /* The job of one of the kinds leased to worker most recently (*found
+   * false: none), the one a RECALL asks back. */
+  int fct_journal_newest_lease (fct_journal_t *j, const char *worker,
+                                const char kinds[][FCT_PROTO_KIND_MAX + 1], size_t nkinds,
+                                fct_journal_lease_t *out, bool *found, fct_err_t *err);
 
   /* CANCEL: queued/leased/held jobs of the scope become canceled; the leases
    * that were live are returned in *aborted (caller frees) so their holders
