@@ -15,11 +15,14 @@
  * cache costs far more CPU per byte; the profile is in docs/farm.md, and
  * bench_farm (b) measures the transfer against a raw copy written the same way).
  *
- * The sync thread (fct_blobstore_sync_start, the coordinator's mode): the
+ * The sync threads (fct_blobstore_sync_start, the coordinator's mode): the
  * last chunk of an upload is hashed and checked on the caller's thread;
  * the fsync, the rename and the directory's fsync — milliseconds of disk
- * wait per blob — run on the store's thread, so the coordinator serves the
- * other peers meanwhile.  The session stays in the table (owner, blob,
+ * wait per blob — run on one of the store's threads (sync_threads), so the
+ * coordinator serves the other peers meanwhile, and the uploads of
+ * several peers are made durable side by side (their fsyncs share the
+ * device's queue and the file system's journal commits) instead of each
+ * waiting behind the others'.  The session stays in the table (owner, blob,
  * descriptor) until fct_blobstore_synced hands its outcome back, and while
  * it syncs only that thread touches its descriptor: PUT_BEGIN of the blob
  * answers BUSY, a chunk RESYNC, eviction and drop_owner leave it alone.
@@ -65,8 +68,8 @@ typedef struct
   int fd;
   fct_sha256_t *ctx;
   int64_t last_ms;
-  /* sync thread */
-  bool syncing;   /* handed to the sync thread: only it touches fd */
+  /* sync threads */
+  bool syncing;   /* handed to a sync thread: only that thread touches fd */
   bool synced;    /* its outcome waits for fct_blobstore_synced */
   uint64_t tag;
   int sync_status;
@@ -89,11 +92,12 @@ struct fct_blobstore
   uint64_t read_size;
   fct_blobpool_t *read_pool;
   size_t read_chunk; /* the read pool's buffer size */
-  /* sync thread (NULL queue: synchronous) */
+  /* sync threads (NULL queue: synchronous) */
   uint32_t *queue; /* indices into up[], a ring of max_uploads */
   size_t qhead, qlen;
   bool stop, thread_up;
-  pthread_t th;
+  pthread_t *th;
+  unsigned nthreads;
   pthread_mutex_t mu;
   pthread_cond_t cv;      /* work for the thread */
   pthread_cond_t done_cv; /* an upload synced */
@@ -169,9 +173,11 @@ fct_blobstore_close (fct_blobstore_t **bsp)
        * yet collected are dropped with their sessions. */
       pthread_mutex_lock (&bs->mu);
       bs->stop = true;
-      pthread_cond_signal (&bs->cv);
+      pthread_cond_broadcast (&bs->cv);
       pthread_mutex_unlock (&bs->mu);
-      pthread_join (bs->th, NULL);
+      for (unsigned i = 0; i < bs->nthreads; i++)
+        pthread_join (bs->th[i], NULL);
+      free (bs->th);
       pthread_mutex_destroy (&bs->mu);
       pthread_cond_destroy (&bs->cv);
       pthread_cond_destroy (&bs->done_cv);
@@ -209,7 +215,7 @@ part_path (const fct_blobstore_t *bs, const uint8_t sha[FCT_SHA_LEN], char *out,
   snprintf (out, cap, "%s/tmp/%s.part", bs->root, hex);
 }
 
-/* Waits until no upload of this blob is on the sync thread, so that a
+/* Waits until no upload of this blob is on a sync thread, so that a
  * message that follows a blob's last chunk on its connection (a RESULT or
  * SUBMIT sent without waiting for the PUT_ACK) sees it stored, as it did
  * when the store synced in line.  Rare: uploaders wait for the PUT_ACK. */
@@ -250,7 +256,7 @@ fct_blobstore_has (fct_blobstore_t *bs, const uint8_t sha[FCT_SHA_LEN], uint64_t
 }
 
 /* Moves a verified, synced temporary file into objects/ durably.  Reads
- * only the root: the sync thread calls it too. */
+ * only the root: the sync threads call it too. */
 static int
 publish_file (const fct_blobstore_t *bs, const char *tmp, const uint8_t sha[FCT_SHA_LEN],
               fct_err_t *err)
@@ -320,7 +326,7 @@ sync_main (void *arg)
 }
 
 int
-fct_blobstore_sync_start (fct_blobstore_t *bs, int *fd, fct_err_t *err)
+fct_blobstore_sync_start (fct_blobstore_t *bs, unsigned threads, int *fd, fct_err_t *err)
 {
   *fd = -1;
   if (bs->thread_up)
@@ -328,32 +334,43 @@ fct_blobstore_sync_start (fct_blobstore_t *bs, int *fd, fct_err_t *err)
       *fd = bs->evfd;
       return 0;
     }
+  if (threads < 1)
+    threads = 1;
   bs->queue = calloc (bs->max_uploads, sizeof *bs->queue);
+  bs->th = calloc (threads, sizeof *bs->th);
   bs->evfd = eventfd (0, EFD_NONBLOCK | EFD_CLOEXEC);
-  if (!bs->queue || bs->evfd < 0)
+  if (!bs->queue || !bs->th || bs->evfd < 0)
     {
-      int e = errno;
+      int e = bs->evfd < 0 ? errno : ENOMEM;
       free (bs->queue);
+      free (bs->th);
       bs->queue = NULL;
+      bs->th = NULL;
       if (bs->evfd >= 0)
         close (bs->evfd);
       bs->evfd = -1;
-      return fct_err_errno (err, e, "blob store: cannot start the sync thread");
+      return fct_err_errno (err, e, "blob store: cannot start its sync threads");
     }
   pthread_mutex_init (&bs->mu, NULL);
   pthread_cond_init (&bs->cv, NULL);
   pthread_cond_init (&bs->done_cv, NULL);
-  int rc = pthread_create (&bs->th, NULL, sync_main, bs);
-  if (rc != 0)
+  int rc = 0;
+  bs->nthreads = 0;
+  while (bs->nthreads < threads
+         && (rc = pthread_create (&bs->th[bs->nthreads], NULL, sync_main, bs)) == 0)
+    bs->nthreads++;
+  if (bs->nthreads == 0)
     {
       pthread_mutex_destroy (&bs->mu);
       pthread_cond_destroy (&bs->cv);
       pthread_cond_destroy (&bs->done_cv);
       free (bs->queue);
+      free (bs->th);
       bs->queue = NULL;
+      bs->th = NULL;
       close (bs->evfd);
       bs->evfd = -1;
-      return fct_err_errno (err, rc, "blob store: cannot start the sync thread");
+      return fct_err_errno (err, rc, "blob store: cannot start its sync threads");
     }
   bs->thread_up = true;
   *fd = bs->evfd;
@@ -403,7 +420,7 @@ fct_blobstore_synced (fct_blobstore_t *bs, fct_blob_synced_t *out, size_t cap)
   return n;
 }
 
-/* A session the sync thread has (or whose outcome waits): hands off. */
+/* A session a sync thread has (or whose outcome waits): hands off. */
 static bool
 syncing (const upload_t *u)
 {

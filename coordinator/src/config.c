@@ -29,6 +29,7 @@ fct_coord_config_default (fct_coord_config_t *cfg)
   cfg->chunk_max = 1u << 20;
   cfg->window = 16u << 20;
   cfg->max_uploads = 64;
+  cfg->sync_threads = 4;
   cfg->disk_reserve_mb = 256;
   snprintf (cfg->curve, sizeof cfg->curve, "auto");
   cfg->log_level = FCT_LOG_INFO;
@@ -116,6 +117,7 @@ fct_coord_config_set (fct_coord_config_t *cfg, const char *key, const char *valu
     { "max_uploads", 1, 4096 },
     { "disk_reserve_mb", 0, 1u << 30 },
     { "seed", 0, UINT64_MAX },
+    { "sync_threads", 1, 64 },
   };
   for (size_t i = 0; i < sizeof N / sizeof N[0]; i++)
     {
@@ -137,6 +139,7 @@ fct_coord_config_set (fct_coord_config_t *cfg, const char *key, const char *valu
         case 9: cfg->max_uploads = (uint32_t)v; break;
         case 10: cfg->disk_reserve_mb = v; break;
         case 11: cfg->policy.seed = v; break;
+        case 12: cfg->sync_threads = (uint32_t)v; break;
         }
       return 0;
     }

@@ -11,7 +11,8 @@
  *                                          [--tile-size WxH] [--lights K] [--only a|b|c]
  *                                          [--capture DIR] [--worker-nice N]
  *                                          [--painting-rounds N] [--compare-flats]
- *                                          [--compare-prefetch] [--prefetch N]
+ *                                          [--compare-prefetch] [--compare-sync]
+ *                                          [--prefetch N]
  * (--only b: the blob legs alone, R rounds of them, default 5.  --capture:
  * (c) on that capture instead of making one; it must be what
  * `facture synth DIR --tiles 4x2 --seed 5` writes, with the size and
@@ -49,7 +50,9 @@
  * model on its first tile (~1.2 s a worker, paid in parallel by both
  * workers of the two-worker run); with --compare-prefetch, with workers
  * that take a second job while they compute (--prefetch 1: its inputs
- * fetched, the last one's outputs uploaded meanwhile).  --painting-rounds N (default 2)
+ * fetched, the last one's outputs uploaded meanwhile); with --compare-sync,
+ * with the coordinator's blob store making one upload durable at a time
+ * (sync_threads = 1) instead of four.  --painting-rounds N (default 2)
  * alternates the runs N times and reports the best of each, since the
  * machine's speed wanders between runs minutes apart.  Tiles much
  * smaller than the default measure fixed costs, not the farm's scaling:
@@ -543,9 +546,13 @@ tile_time (fct_hc_t *hc, const char *job, int64_t t0_ms, tile_time_t *t)
 
 /* The painting run's variant: the default, the flats listed instead of
  * the model (--compare-flats), workers with --prefetch 1
- * (--compare-prefetch). */
-enum { V_DEFAULT, V_FLATS, V_PREFETCH, V_COUNT };
-static const char *const V_TAG[V_COUNT] = { "", "-flats", "-prefetch" };
+ * (--compare-prefetch), the coordinator with one sync thread
+ * (--compare-sync). */
+enum { V_DEFAULT, V_FLATS, V_PREFETCH, V_SYNC1, V_COUNT };
+static const char *const V_TAG[V_COUNT] = { "", "-flats", "-prefetch", "-sync1" };
+static const char *const V_WHAT[V_COUNT]
+    = { "", "flats listed (--no-flat-model)", "workers with --prefetch 1",
+        "coordinator with sync_threads = 1" };
 
 static double
 painting_run (fct_h_t *h, const char *cap, int workers, int round, int variant)
@@ -560,6 +567,8 @@ painting_run (fct_h_t *h, const char *cap, int workers, int round, int variant)
                     farm_endpoint,
                     "--state",
                     (char *)fct_h_path (h, state),
+                    variant == V_SYNC1 ? "--set" : NULL,
+                    "sync_threads=1",
                     NULL };
   fct_proc_t *coord = fct_h_spawn (h, state, cargv);
   char agent[48];
@@ -579,10 +588,8 @@ painting_run (fct_h_t *h, const char *cap, int workers, int round, int variant)
   fct_hc_open (&hc, farm_endpoint, 10);
   proc_use_t coord0 = proc_use (coord->pid);
   trace (workers == 1 ? "painting 1 worker" : "painting 2 workers");
-  printf ("    round %d, %d worker%s%s:\n", round + 1, workers, workers > 1 ? "s" : "",
-          flats                       ? ", flats listed (--no-flat-model)"
-          : variant == V_PREFETCH     ? ", workers with --prefetch 1"
-                                      : "");
+  printf ("    round %d, %d worker%s%s%s:\n", round + 1, workers, workers > 1 ? "s" : "",
+          variant ? ", " : "", V_WHAT[variant]);
   int64_t t0 = fct_h_now_ms ();
   struct timespec wall; /* the journal's event times are wall-clock ms */
   clock_gettime (CLOCK_REALTIME, &wall);
@@ -727,7 +734,7 @@ control_run (fct_h_t *h, const char *cap, const fct_flat_t *model, int streams)
 
 static void
 bench_painting (fct_h_t *h, const char *size, const char *lights, const char *reuse, int rounds,
-                bool compare_flats, bool compare_prefetch)
+                const bool want[V_COUNT])
 {
   static char cap[1024];
   snprintf (cap, sizeof cap, "%s", reuse ? reuse : fct_h_path (h, "capture8"));
@@ -774,14 +781,16 @@ bench_painting (fct_h_t *h, const char *size, const char *lights, const char *re
   }
   /* Best of each, the legs alternating: 1, 2 (then the same with the
    * flats listed), then the control's 1 and 2, per round. */
-  double best[V_COUNT][2] = { { -1, -1 }, { -1, -1 }, { -1, -1 } }; /* [variant][workers - 1] */
+  double best[V_COUNT][2]; /* [variant][workers - 1] */
+  for (int v = 0; v < V_COUNT; v++)
+    best[v][0] = best[v][1] = -1;
   double ctl[2] = { -1, -1 };
   for (int r = 0; r < rounds; r++)
     {
       for (int v = 0; v < V_COUNT; v++)
         for (int w = 1; w <= 2; w++)
           {
-            if ((v == V_FLATS && !compare_flats) || (v == V_PREFETCH && !compare_prefetch))
+            if (!want[v])
               continue;
             double t = painting_run (h, cap, w, r, v);
             if (t > 0 && (best[v][w - 1] < 0 || t < best[v][w - 1]))
@@ -804,16 +813,13 @@ bench_painting (fct_h_t *h, const char *size, const char *lights, const char *re
           "the machine's own speed-up %.2fx; the farm's is %.0f %% of it\n",
           ctl[0], ctl[1], ctl[0] / ctl[1], 100 * (best[0][0] / best[0][1]) / (ctl[0] / ctl[1]));
   fct_flat_destroy (&model);
-  if (compare_flats)
-    printf ("    flats listed (--no-flat-model): 1 worker: %.2f s   2 workers: %.2f s   speed-up "
-            "%.2fx; model shipped / flats listed: 1 worker %.2f, 2 workers %.2f\n",
-            best[1][0], best[1][1], best[1][0] / best[1][1], best[0][0] / best[1][0],
-            best[0][1] / best[1][1]);
-  if (compare_prefetch)
-    printf ("    workers with --prefetch 1: 1 worker: %.2f s   2 workers: %.2f s   speed-up %.2fx; "
-            "default / prefetch: 1 worker %.2f, 2 workers %.2f\n",
-            best[2][0], best[2][1], best[2][0] / best[2][1], best[0][0] / best[2][0],
-            best[0][1] / best[2][1]);
+  /* Each variant against the default: > 1 means the variant is faster. */
+  for (int v = 1; v < V_COUNT; v++)
+    if (want[v])
+      printf ("    %s: 1 worker: %.2f s   2 workers: %.2f s   speed-up %.2fx; default / variant: "
+              "1 worker %.2f, 2 workers %.2f\n",
+              V_WHAT[v], best[v][0], best[v][1], best[v][0] / best[v][1],
+              best[0][0] / best[v][0], best[0][1] / best[v][1]);
   fflush (stdout);
 }
 
@@ -825,17 +831,13 @@ main (int argc, char **argv)
   const char *only = NULL, *slots = "32", *tile_size = "1224x816", *lights = "90";
   const char *capture = NULL;
   int rounds = 5, painting_rounds = 2;
-  bool compare_flats = false, compare_prefetch = false;
+  bool want[V_COUNT] = { true, false, false, false };
   for (int i = 1; i < argc; i++)
     {
-      if (!strcmp (argv[i], "--compare-flats"))
+      if (!strcmp (argv[i], "--compare-flats") || !strcmp (argv[i], "--compare-prefetch")
+          || !strcmp (argv[i], "--compare-sync"))
         {
-          compare_flats = true;
-          continue;
-        }
-      if (!strcmp (argv[i], "--compare-prefetch"))
-        {
-          compare_prefetch = true;
+          want[argv[i][10] == 'f' ? V_FLATS : argv[i][10] == 'p' ? V_PREFETCH : V_SYNC1] = true;
           continue;
         }
       if (i + 1 == argc)
@@ -873,7 +875,7 @@ main (int argc, char **argv)
   if (!only || strchr (only, 'c'))
     bench_painting (&h, tile_size, lights, capture,
                     painting_rounds < 1 ? 1 : (painting_rounds > 8 ? 8 : painting_rounds),
-                    compare_flats, compare_prefetch);
+                    want);
   fct_h_cleanup (&h);
   return 0;
 }

@@ -14,6 +14,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <time.h>
 #include <unistd.h>
 
 #include "check.h"
@@ -210,8 +211,8 @@ main (void)
    * over finishes it (durable) before the thread stops. */
   REQUIRE (fct_blobstore_open (root, 4, 1, &bs, &err) == 0);
   int sfd = -1, sfd2 = -2;
-  REQUIRE (fct_blobstore_sync_start (bs, &sfd, &err) == 0 && sfd >= 0);
-  REQUIRE (fct_blobstore_sync_start (bs, &sfd2, &err) == 0 && sfd2 == sfd); /* idempotent */
+  REQUIRE (fct_blobstore_sync_start (bs, 4, &sfd, &err) == 0 && sfd >= 0);
+  REQUIRE (fct_blobstore_sync_start (bs, 4, &sfd2, &err) == 0 && sfd2 == sfd); /* idempotent */
   uint8_t *d4 = pattern (SIZE, 4), sha4[32];
   REQUIRE (fct_sha256 (d4, SIZE, sha4, &err) == 0);
   REQUIRE (fct_blobstore_put_begin (bs, "peerS", 5, sha4, SIZE, &status, &offset, note,
@@ -252,6 +253,61 @@ main (void)
            == 0);
   CHECK (upload (bs, "peerS", sha5, d4, 0, SIZE, &next) == FCT_PUTACK_BAD_HASH);
   CHECK (!fct_blobstore_has (bs, sha5, NULL));
+  /* Four peers' uploads handed over together (the store's limit of 4):
+   * the sync threads make them durable side by side; every outcome comes
+   * back once, to its owner with its tag, and every blob is visible. */
+  {
+    uint8_t *dq[4], shaq[4][32];
+    char owner[4][8];
+    for (int q = 0; q < 4; q++)
+      {
+        dq[q] = pattern (SIZE, 10 + q);
+        REQUIRE (fct_sha256 (dq[q], SIZE, shaq[q], &err) == 0);
+        memcpy (owner[q], "peer", 4), owner[q][4] = (char)('0' + q), owner[q][5] = 0;
+        REQUIRE (fct_blobstore_put_begin (bs, owner[q], 5, shaq[q], SIZE, &status, &offset, note,
+                                          sizeof note, &err)
+                 == 0);
+        CHECK (status == FCT_PUT_SEND);
+      }
+    for (int q = 0; q < 4; q++)
+      {
+        int lastq = -1;
+        for (size_t off = 0; off < SIZE; off += CHUNK)
+          {
+            size_t len = SIZE - off < CHUNK ? SIZE - off : CHUNK;
+            fct_blobstore_put_chunk (bs, owner[q], 5, shaq[q], off, dq[q] + off, len,
+                                     (uint64_t)(7000 + q), &lastq, &next, note, sizeof note);
+          }
+        CHECK (lastq == FCT_PUTACK_SYNCING);
+      }
+    bool seen[4] = { false, false, false, false };
+    size_t nq = 0;
+    int64_t until = (int64_t)time (NULL) + 20;
+    while (nq < 4 && (int64_t)time (NULL) < until)
+      {
+        struct pollfd qfd = { sfd, POLLIN, 0 };
+        if (poll (&qfd, 1, 1000) != 1)
+          continue;
+        size_t k = fct_blobstore_synced (bs, out, 4);
+        for (size_t i = 0; i < k; i++)
+          {
+            int q = (int)out[i].tag - 7000;
+            CHECK (q >= 0 && q < 4 && !seen[q]);
+            if (q < 0 || q >= 4 || seen[q])
+              continue;
+            seen[q] = true;
+            nq++;
+            CHECK (out[i].status == FCT_PUTACK_STORED && out[i].owner_len == 5
+                   && !memcmp (out[i].owner, owner[q], 5) && !memcmp (out[i].sha, shaq[q], 32));
+          }
+      }
+    CHECK (nq == 4);
+    for (int q = 0; q < 4; q++)
+      {
+        CHECK (fct_blobstore_has (bs, shaq[q], &size) && size == SIZE);
+        free (dq[q]);
+      }
+  }
   /* Handed over, then closed at once: the thread finishes it first. */
   uint8_t *d6 = pattern (SIZE, 6), sha6[32];
   REQUIRE (fct_sha256 (d6, SIZE, sha6, &err) == 0);

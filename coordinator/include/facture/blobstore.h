@@ -15,10 +15,11 @@
  * over by another owner.  Reads are stateless for the peer (pread by
  * offset); the store keeps the last blob read open.
  *
- * Threads: a store belongs to one thread, apart from its sync thread
- * (fct_blobstore_sync_start), which makes completed uploads durable and
- * visible (fsync, rename, fsync of the directory) while the owner thread
- * goes on serving; it touches only the uploads handed to it.
+ * Threads: a store belongs to one thread, apart from its sync threads
+ * (fct_blobstore_sync_start), which make completed uploads durable and
+ * visible (fsync, rename, fsync of the directory), several at once, while
+ * the owner thread goes on serving; each touches only the uploads handed
+ * to it.
  */
 #ifndef FACTURE_BLOBSTORE_H
 #define FACTURE_BLOBSTORE_H
@@ -76,12 +77,13 @@ extern "C"
 /* Internal status of fct_blobstore_put_chunk, never on the wire (above). */
 #define FCT_PUTACK_SYNCING 100
 
-  /* Starts the sync thread (the coordinator does; tests may not).  *fd gets
+  /* Starts `threads` sync threads (at least 1; the coordinator does, tests
+   * may not): that many uploads are made durable at once.  *fd gets
    * a descriptor to poll: readable while outcomes wait for
    * fct_blobstore_synced.  Idempotent. */
-  int fct_blobstore_sync_start (fct_blobstore_t *bs, int *fd, fct_err_t *err);
+  int fct_blobstore_sync_start (fct_blobstore_t *bs, unsigned threads, int *fd, fct_err_t *err);
 
-  /* The outcome of an upload the sync thread finished: send it as the
+  /* The outcome of an upload a sync thread finished: send it as the
    * PUT_ACK of the request `tag` to `owner`, offset `size`. */
   typedef struct
   {

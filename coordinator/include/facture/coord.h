@@ -45,6 +45,7 @@ extern "C"
     uint32_t chunk_max;   /* chunk_max (4096..4 MiB, 1 MiB) */
     uint32_t window;      /* window (chunk_max..256 MiB, 16 MiB) */
     uint32_t max_uploads; /* max_uploads (1..4096, 64) */
+    uint32_t sync_threads; /* sync_threads (1..64, 4): uploads made durable at once */
     uint64_t disk_reserve_mb;      /* disk_reserve_mb (256) */
     char curve[8];                 /* curve: auto | on | off */
     char secret_key[FCT_PATH_MAX]; /* secret_key: the coordinator's .key file */
