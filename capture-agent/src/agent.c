@@ -102,6 +102,7 @@ typedef struct
   size_t nmodels;
   fct_input_color_t input; /* the params' "input" */
   bool no_flat;            /* the params' "no_flat" */
+  bool has_flat_model;     /* the params name "flat_model" themselves */
 } agent_t;
 
 static int64_t
@@ -324,13 +325,13 @@ add_images (agent_t *A, const char *dir, fct_entry_t *ents, size_t *n, size_t *c
 /* --- the flat-field model (facture/agent.h) --- */
 
 /* The params' "input" and "no_flat", which decide the model as they decide
- * the fit; params the coordinator or worker would refuse are theirs to
+ * the fit, and whether they name "flat_model" (then it is not added); params the coordinator or worker would refuse are theirs to
  * report, so a parse error here leaves the defaults. */
 static void
 read_params (agent_t *A)
 {
   A->input = FCT_INPUT_AUTO;
-  A->no_flat = false;
+  A->no_flat = A->has_flat_model = false;
   const char *js = A->o->params_json;
   if (!js)
     return;
@@ -342,6 +343,7 @@ read_params (agent_t *A)
   (void)fct_input_color_parse (fct_json_string (fct_json_get (root, "input"), "auto"),
                                &A->input);
   A->no_flat = fct_json_bool (fct_json_get (root, "no_flat"), false);
+  A->has_flat_model = fct_json_get (root, "flat_model") != NULL;
   fct_json_free (&root);
 }
 
@@ -487,6 +489,7 @@ declare (agent_t *A, fct_err_t *err)
 static int
 submit_tile (agent_t *A, const char *tile, fct_err_t *err)
 {
+  char *with_model = NULL; /* the params with "flat_model" */
   fct_entry_t *ents = calloc (FCT_PROTO_MANIFEST_MAX, sizeof *ents);
   uint8_t (*shas)[FCT_SHA_LEN] = calloc (FCT_PROTO_MANIFEST_MAX, FCT_SHA_LEN);
   uint8_t *present = calloc (FCT_PROTO_MANIFEST_MAX, 1);
@@ -590,7 +593,26 @@ submit_tile (agent_t *A, const char *tile, fct_err_t *err)
     snprintf (m.collection, sizeof m.collection, "%s", A->o->collection);
   snprintf (m.painting, sizeof m.painting, "%s", A->painting);
   snprintf (m.tile, sizeof m.tile, "%s", tile);
-  m.json = A->o->params_json ? A->o->params_json : "{}";
+  /* With the model listed instead of the flats, the params say so
+   * ("flat_model": true): a worker that predates the model refuses the
+   * unknown member and the job fails with that message, where it would
+   * otherwise fit without any flat-field correction. */
+  const char *params = A->o->params_json ? A->o->params_json : "{}";
+  if (model && model->ok && !A->has_flat_model)
+    {
+      size_t open = strspn (params, " \t\r\n");
+      bool empty = params[open] == '{' && params[open + 1 + strspn (params + open + 1, " \t\r\n")] == '}';
+      size_t len = strlen (params) + 32;
+      if (params[open] != '{' || !(with_model = malloc (len)))
+        {
+          rc = fct_err_set (err, FCT_EINVAL, "params: not a JSON object: %.80s", params);
+          goto out;
+        }
+      snprintf (with_model, len, "{\"flat_model\": true%s%s", empty ? "}" : ", ",
+                empty ? "" : params + open + 1);
+      params = with_model;
+    }
+  m.json = params;
   m.json_len = strlen (m.json);
   m.entries = ents;
   m.nentries = n;
@@ -613,6 +635,7 @@ submit_tile (agent_t *A, const char *tile, fct_err_t *err)
                       r.text);
   fct_msg_clear (&r);
 out:
+  free (with_model);
   free (ents);
   free (shas);
   free (present);

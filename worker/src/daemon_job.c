@@ -301,6 +301,20 @@ fit_options (wjob_t *j, fct_fit_opts_t *o, bool *rti, fct_err_t *err)
           else
             o->flatten = (int)n;
         }
+      else if (strcmp (k, "flat_model") == 0 && t == FCT_JSON_BOOL)
+        {
+          /* Set by the capture agent when it lists the model instead of
+           * the flats: the model must be there (it is used by
+           * run_fit). */
+          bool listed = false;
+          for (size_t e = 0; e < j->ninputs && !listed; e++)
+            listed = strcmp (j->inputs[e].name, FCT_FLAT_MODEL_NAME) == 0;
+          if (fct_json_bool (v, false) && !listed)
+            rc = fct_err_set (err, FCT_EINVAL,
+                              "JOB.params.flat_model is true but the inputs list no %s; "
+                              "import the capture again",
+                              FCT_FLAT_MODEL_NAME);
+        }
       else if (strcmp (k, "no_flat") == 0 && t == FCT_JSON_BOOL)
         o->no_flat = fct_json_bool (v, false);
       else if (strcmp (k, "rti") == 0 && t == FCT_JSON_BOOL)
