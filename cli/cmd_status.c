@@ -156,6 +156,18 @@ fct_cmd_status (int argc, char **argv)
                       num (w, "busy"), num (w, "slots"), num (w, "threads"),
                       num (w, "last_seen_ms") / 1000);
             }
+          /* Peers refused for an unknown key: what to add to the
+           * allow-list once they are known (docs/farm.md, Keys). */
+          const fct_json_t *rk = fct_json_get (body, "refused_keys");
+          if (fct_json_len (rk))
+            printf ("refused keys (to admit one, add \"<key> <name> <role>\" to the "
+                    "allow-list):\n");
+          for (size_t i = 0; i < fct_json_len (rk); i++)
+            {
+              const fct_json_t *k = fct_json_at (rk, i);
+              printf ("  %s from %s, %.0f attempts\n", str (k, "public_key"), str (k, "address"),
+                      num (k, "attempts"));
+            }
         }
       if (m.scope <= FCT_SCOPE_PAINTING)
         {

@@ -541,7 +541,51 @@ write_counters (fct_coord_t *c, fct_jw_t *w)
       fct_jw_key (w, T[i].name);
       fct_jw_int (w, (long long)T[i].v);
     }
+  /* The ZAP handler's, when CURVE is on (its own thread's atomics). */
+  if (c->zap)
+    {
+      fct_zap_stats_t z;
+      fct_zap_stats (c->zap, &z);
+      const struct
+      {
+        const char *name;
+        uint64_t v;
+      } Z[] = { { "zap_accepted", z.accepted },
+                { "zap_refused", z.refused },
+                { "zap_malformed", z.malformed },
+                { "zap_reloads", z.reloads } };
+      for (size_t i = 0; i < sizeof Z / sizeof Z[0]; i++)
+        {
+          fct_jw_key (w, Z[i].name);
+          fct_jw_int (w, (long long)Z[i].v);
+        }
+    }
   fct_jw_object_end (w);
+}
+
+/* The keys the ZAP handler refused, newest first: what an admin checks
+ * and then adds to the allow-list ("pending keys"). */
+static void
+write_refused_keys (fct_coord_t *c, fct_jw_t *w)
+{
+  if (!c->zap)
+    return;
+  fct_zap_refused_t r[FCT_ZAP_REFUSED_MAX];
+  size_t n = fct_zap_refused (c->zap, r, sizeof r / sizeof r[0]);
+  fct_jw_key (w, "refused_keys");
+  fct_jw_array_begin (w);
+  for (size_t i = 0; i < n; i++)
+    {
+      fct_jw_object_begin (w);
+      fct_jw_key (w, "public_key");
+      fct_jw_string (w, r[i].public_z85);
+      fct_jw_key (w, "address");
+      fct_jw_string (w, r[i].address);
+      fct_jw_key (w, "attempts");
+      fct_jw_int (w, (long long)r[i].attempts);
+      fct_jw_object_end (w);
+    }
+  fct_jw_array_end (w);
 }
 
 static void
@@ -590,6 +634,7 @@ on_status (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m, fct_err_t *e
       fct_jw_key (&w, "session");
       fct_jw_string (&w, hex);
       write_counters (c, &w);
+      write_refused_keys (c, &w);
     }
   if (m->scope == FCT_SCOPE_FARM || (m->flags & FCT_STATUS_WORKERS))
     write_workers (c, &w);

@@ -208,6 +208,47 @@ main (void)
            fct_h_log_count (coord, "refused unknown key"));
   if (identity < 1)
     fct_h_fail (&h, "the false-name READY was not counted as identity");
+  /* The refusals in STATUS too (counters and the refused keys an admin
+   * would add): the intruder's public key, with its attempts. */
+  long long zap_ok = fct_hc_counter (&hc, "zap_accepted"),
+            zap_no = fct_hc_counter (&hc, "zap_refused");
+  fprintf (stderr, "zap_accepted %lld, zap_refused %lld\n", zap_ok, zap_no);
+  if (zap_ok < 2 || zap_no < 1)
+    fct_h_fail (&h, "the ZAP counters do not show the accepted peers and the refused intruder");
+  char intrpub[1100];
+  snprintf (intrpub, sizeof intrpub, "%s.key", intrk);
+  fct_curve_keypair_t ikp;
+  if (fct_curve_keypair_load (intrpub, &ikp, &err))
+    fct_h_fail (&h, "%s", err.msg);
+  fct_json_t *farm = fct_hc_farm_status (&hc);
+  const fct_json_t *keys = fct_json_get (farm, "refused_keys");
+  bool listed = false;
+  for (size_t i = 0; i < fct_json_len (keys); i++)
+    {
+      const fct_json_t *k = fct_json_at (keys, i);
+      if (!strcmp (fct_json_string (fct_json_get (k, "public_key"), ""), ikp.public_z85)
+          && fct_json_number (fct_json_get (k, "attempts"), 0) >= 1
+          && strcmp (fct_json_string (fct_json_get (k, "address"), ""), "127.0.0.1") == 0)
+        listed = true;
+    }
+  fct_json_free (&farm);
+  if (!listed)
+    fct_h_fail (&h, "STATUS refused_keys does not list the intruder's key from 127.0.0.1");
+  /* And `facture status` shows them to the admin. */
+  char *sargv[] = { (char *)fct_h_binpath (&h, "facture"),
+                    "status",
+                    "--coordinator",
+                    farm_endpoint,
+                    "--key",
+                    testkey,
+                    "--server-key",
+                    coordpub,
+                    NULL };
+  fct_proc_t *st = fct_h_spawn (&h, "status-cli", sargv);
+  if (fct_h_wait (st, 20000) != 0)
+    fct_h_fail (&h, "facture status failed");
+  if (fct_h_log_count (st, "refused keys") != 1 || fct_h_log_count (st, ikp.public_z85) != 1)
+    fct_h_fail (&h, "facture status does not list the refused intruder key");
   farm_collect (&h, &hc, &ck, jobs, 2 * N);
   fct_ck_report_t r;
   fct_ck_check (&ck, &r);

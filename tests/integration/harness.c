@@ -688,6 +688,26 @@ fct_hc_job_state (fct_hc_t *hc, const char *job, char *state, size_t scap, char 
   return st;
 }
 
+fct_json_t *
+fct_hc_farm_status (fct_hc_t *hc)
+{
+  fct_msg_t m;
+  fct_msg_init (&m, FCT_CMD_STATUS);
+  m.scope = FCT_SCOPE_FARM;
+  char *json = NULL;
+  size_t len = 0;
+  fct_json_t *root = NULL;
+  if (hc_request (hc, &m, &json, &len, NULL, 0) == 200 && json)
+    {
+      fct_err_t err;
+      fct_err_clear (&err);
+      if (fct_json_parse (json, len, NULL, "STATUS", &root, &err) != 0)
+        root = NULL;
+    }
+  free (json);
+  return root;
+}
+
 long long
 fct_hc_counter (fct_hc_t *hc, const char *name)
 {

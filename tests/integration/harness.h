@@ -21,7 +21,9 @@
 #include <stdint.h>
 #include <sys/types.h>
 
-#define FCT_H_MAX_PROCS 64
+#include "facture/json.h"
+
+#define FCT_H_MAX_PROCS 256 /* bench_farm with every variant starts ~100 */
 
 typedef struct
 {
@@ -186,6 +188,9 @@ int fct_hc_submit_noop (fct_hc_t *hc, const char *job, const char *painting, con
 int fct_hc_job_state (fct_hc_t *hc, const char *job, char *state, size_t scap, char *reason,
                       size_t rcap, int *attempt);
 /* A farm-wide counter from STATUS scope farm ("bad_frames", ...), -1 if absent. */
+/* The farm-scope STATUS body, parsed (caller frees with fct_json_free);
+ * NULL when there is no answer. */
+fct_json_t *fct_hc_farm_status (fct_hc_t *hc);
 long long fct_hc_counter (fct_hc_t *hc, const char *name);
 /* A string member of STATUS job ("worker", "state", "reason", ...) into
  * out ("" when absent).  Returns the REPLY status, -1 when unreachable. */
