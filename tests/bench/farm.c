@@ -12,7 +12,7 @@
  *                                          [--capture DIR] [--worker-nice N]
  *                                          [--painting-rounds N] [--compare-flats]
  *                                          [--compare-prefetch] [--compare-sync]
- *                                          [--prefetch N]
+ *                                          [--compare-streams] [--prefetch N]
  * (--only b: the blob legs alone, R rounds of them, default 5.  --capture:
  * (c) on that capture instead of making one; it must be what
  * `facture synth DIR --tiles 4x2 --seed 5` writes, with the size and
@@ -52,7 +52,9 @@
  * that take a second job while they compute (--prefetch 1: its inputs
  * fetched, the last one's outputs uploaded meanwhile); with --compare-sync,
  * with the coordinator's blob store making one upload durable at a time
- * (sync_threads = 1) instead of four.  --painting-rounds N (default 2)
+ * (sync_threads = 1) instead of four; with --compare-streams, with workers
+ * that upload a job's outputs one file at a time (--upload-streams 1)
+ * instead of three at once.  --painting-rounds N (default 2)
  * alternates the runs N times and reports the best of each, since the
  * machine's speed wanders between runs minutes apart.  Tiles much
  * smaller than the default measure fixed costs, not the farm's scaling:
@@ -548,11 +550,11 @@ tile_time (fct_hc_t *hc, const char *job, int64_t t0_ms, tile_time_t *t)
  * the model (--compare-flats), workers with --prefetch 1
  * (--compare-prefetch), the coordinator with one sync thread
  * (--compare-sync). */
-enum { V_DEFAULT, V_FLATS, V_PREFETCH, V_SYNC1, V_COUNT };
-static const char *const V_TAG[V_COUNT] = { "", "-flats", "-prefetch", "-sync1" };
+enum { V_DEFAULT, V_FLATS, V_PREFETCH, V_SYNC1, V_STREAMS1, V_COUNT };
+static const char *const V_TAG[V_COUNT] = { "", "-flats", "-prefetch", "-sync1", "-streams1" };
 static const char *const V_WHAT[V_COUNT]
     = { "", "flats listed (--no-flat-model)", "workers with --prefetch 1",
-        "coordinator with sync_threads = 1" };
+        "coordinator with sync_threads = 1", "workers with --upload-streams 1" };
 
 static double
 painting_run (fct_h_t *h, const char *cap, int workers, int round, int variant)
@@ -599,11 +601,14 @@ painting_run (fct_h_t *h, const char *cap, int workers, int round, int variant)
     {
       char name[32];
       snprintf (name, sizeof name, "worker-c%d-%d-r%d%s", workers, i, round, V_TAG[variant]);
-      const char *keep = farm_worker_prefetch;
+      const char *keep = farm_worker_prefetch, *keep_streams = farm_worker_streams;
       if (variant == V_PREFETCH)
         farm_worker_prefetch = "1";
+      if (variant == V_STREAMS1)
+        farm_worker_streams = "1";
       ws[i] = farm_start_worker (h, name, "1", "1");
       farm_worker_prefetch = keep;
+      farm_worker_streams = keep_streams;
     }
   long done = 0;
   while (done < 8 && fct_h_now_ms () - t0 < 600000)
@@ -831,15 +836,17 @@ main (int argc, char **argv)
   const char *only = NULL, *slots = "32", *tile_size = "1224x816", *lights = "90";
   const char *capture = NULL;
   int rounds = 5, painting_rounds = 2;
-  bool want[V_COUNT] = { true, false, false, false };
+  bool want[V_COUNT] = { true, false, false, false, false };
   for (int i = 1; i < argc; i++)
     {
-      if (!strcmp (argv[i], "--compare-flats") || !strcmp (argv[i], "--compare-prefetch")
-          || !strcmp (argv[i], "--compare-sync"))
-        {
-          want[argv[i][10] == 'f' ? V_FLATS : argv[i][10] == 'p' ? V_PREFETCH : V_SYNC1] = true;
-          continue;
-        }
+      static const char *const FLAG[V_COUNT] = { NULL, "--compare-flats", "--compare-prefetch",
+                                                 "--compare-sync", "--compare-streams" };
+      bool flag = false;
+      for (int v = 1; v < V_COUNT; v++)
+        if (!strcmp (argv[i], FLAG[v]))
+          want[v] = flag = true;
+      if (flag)
+        continue;
       if (i + 1 == argc)
         break;
       if (!strcmp (argv[i], "--jobs"))

@@ -20,6 +20,8 @@ static char farm_endpoint[128];
 static const char *farm_worker_nice;
 /* --prefetch for the workers farm_start_worker starts (NULL: the default). */
 static const char *farm_worker_prefetch;
+/* --upload-streams for them (NULL: the default). */
+static const char *farm_worker_streams;
 
 static inline fct_proc_t *
 farm_start_coordinator (fct_h_t *h, int port, const char *extra_set)
@@ -88,6 +90,11 @@ farm_start_worker (fct_h_t *h, const char *name, const char *slots, const char *
     {
       argv[n++] = "--prefetch";
       argv[n++] = (char *)farm_worker_prefetch;
+    }
+  if (farm_worker_streams)
+    {
+      argv[n++] = "--upload-streams";
+      argv[n++] = (char *)farm_worker_streams;
     }
   argv[n] = NULL;
   return fct_h_spawn (h, name, argv);

@@ -623,6 +623,11 @@ setup (fct_wd_t *wd, const fct_daemon_opts_t *opts, fct_err_t *err)
   if (wd->o.slots > FCT_DAEMON_MAX_SLOTS)
     return fct_err_set (err, FCT_EINVAL, "--slots %d: at most %d", wd->o.slots,
                         FCT_DAEMON_MAX_SLOTS);
+  if (wd->o.upload_streams == 0)
+    wd->o.upload_streams = FCT_DAEMON_STREAMS;
+  if (wd->o.upload_streams < 1 || wd->o.upload_streams > FCT_DAEMON_MAX_STREAMS)
+    return fct_err_set (err, FCT_EINVAL, "--upload-streams %d: must be 1..%d",
+                        wd->o.upload_streams, FCT_DAEMON_MAX_STREAMS);
   if (wd->o.prefetch < 0 || wd->o.prefetch > FCT_DAEMON_MAX_SLOTS)
     return fct_err_set (err, FCT_EINVAL, "--prefetch %d: must be 0..%d", wd->o.prefetch,
                         FCT_DAEMON_MAX_SLOTS);

@@ -529,11 +529,10 @@ run_fit (wjob_t *j, const char *out_dir, fct_err_t *err)
   return rc;
 }
 
-/* Uploads every file under dir (names relative to root), appending to the
- * outputs manifest. */
+/* Lists every file under root/rel into the outputs manifest (names
+ * relative to root; sizes and digests come with the upload). */
 static int
-upload_tree (wjob_t *j, fct_farmlink_t *link, const char *root, const char *rel, size_t *cap,
-             fct_err_t *err)
+list_outputs (wjob_t *j, const char *root, const char *rel, size_t *cap, fct_err_t *err)
 {
   char dir[FCT_PATH_MAX];
   snprintf (dir, sizeof dir, "%.3000s%s%.1000s", root, rel[0] ? "/" : "", rel);
@@ -544,11 +543,6 @@ upload_tree (wjob_t *j, fct_farmlink_t *link, const char *root, const char *rel,
   int rc = 0;
   for (size_t i = 0; i < nf && rc == 0; i++)
     {
-      if (atomic_load (&j->cancel))
-        {
-          rc = fct_err_set (err, FCT_ECANCELED, "job handed back while uploading");
-          break;
-        }
       char name[FCT_PROTO_PATH_MAX + 2];
       if (snprintf (name, sizeof name, "%s%s%s", rel, rel[0] ? "/" : "", files[i])
               > FCT_PROTO_PATH_MAX
@@ -575,19 +569,9 @@ upload_tree (wjob_t *j, fct_farmlink_t *link, const char *root, const char *rel,
           j->outputs = ne;
           *cap = ncap;
         }
-      fct_entry_t *e = &j->outputs[j->noutputs];
+      fct_entry_t *e = &j->outputs[j->noutputs++];
       memset (e, 0, sizeof *e);
       snprintf (e->name, sizeof e->name, "%s", name);
-      char path[FCT_PATH_MAX];
-      snprintf (path, sizeof path, "%.3800s/%s", dir, files[i]);
-      if (fct_sha256_file (path, e->sha, &e->size, err) != 0
-          || fct_farmlink_put_file (link, path, e->sha, NULL, err) != 0)
-        {
-          fct_err_prefix (err, "output %s", name);
-          rc = -1;
-          break;
-        }
-      j->noutputs++;
     }
   fct_strv_free (&files, nf);
   if (rc == 0 && fct_list_dirs (dir, &dirs, &nd, err) != 0)
@@ -596,9 +580,111 @@ upload_tree (wjob_t *j, fct_farmlink_t *link, const char *root, const char *rel,
     {
       char sub[1100];
       snprintf (sub, sizeof sub, "%s%s%.255s", rel, rel[0] ? "/" : "", dirs[i]);
-      rc = upload_tree (j, link, root, sub, cap, err);
+      rc = list_outputs (j, root, sub, cap, err);
     }
   fct_strv_free (&dirs, nd);
+  return rc;
+}
+
+/* The outputs go up on --upload-streams links at once, each taking the
+ * next file: one blob's last PUT_ACK waits for the coordinator's fsync,
+ * and meanwhile the other streams send theirs (the coordinator syncs
+ * several at once, coordinator.md sync_threads). */
+
+typedef struct
+{
+  wjob_t *j;
+  const char *root;
+  fct_farmlink_t *link;
+  _Atomic size_t *next;
+  _Atomic int *stop; /* set by the first stream that fails */
+  int rc;
+  fct_err_t err;
+} upload_stream_t;
+
+static void *
+upload_stream (void *arg)
+{
+  upload_stream_t *u = arg;
+  wjob_t *j = u->j;
+  for (;;)
+    {
+      if (atomic_load (u->stop))
+        break;
+      if (atomic_load (&j->cancel))
+        {
+          u->rc = fct_err_set (&u->err, FCT_ECANCELED, "job handed back while uploading");
+          break;
+        }
+      size_t i = atomic_fetch_add (u->next, 1);
+      if (i >= j->noutputs)
+        break;
+      fct_entry_t *e = &j->outputs[i];
+      char path[FCT_PATH_MAX];
+      snprintf (path, sizeof path, "%.3800s/%s", u->root, e->name);
+      if (fct_sha256_file (path, e->sha, &e->size, &u->err) != 0
+          || fct_farmlink_put_file (u->link, path, e->sha, NULL, &u->err) != 0)
+        {
+          fct_err_prefix (&u->err, "output %s", e->name);
+          u->rc = -1;
+          break;
+        }
+    }
+  if (u->rc != 0)
+    atomic_store (u->stop, 1);
+  return NULL;
+}
+
+/* Uploads every file under root and fills the outputs manifest. */
+static int
+upload_outputs (wjob_t *j, fct_farmlink_t *link, const char *root, fct_err_t *err)
+{
+  size_t cap = 0;
+  if (list_outputs (j, root, "", &cap, err) != 0)
+    return -1;
+  _Atomic size_t next = 0;
+  _Atomic int stop = 0;
+  upload_stream_t u[FCT_DAEMON_MAX_STREAMS];
+  pthread_t th[FCT_DAEMON_MAX_STREAMS];
+  bool started[FCT_DAEMON_MAX_STREAMS] = { false };
+  size_t streams = (size_t)j->wd->o.upload_streams;
+  size_t n = j->noutputs < streams ? j->noutputs : streams;
+  for (size_t i = 0; i < FCT_DAEMON_MAX_STREAMS; i++)
+    {
+      u[i] = (upload_stream_t){ .j = j, .root = root, .next = &next, .stop = &stop };
+      fct_err_clear (&u[i].err);
+    }
+  /* Stream 0 is this thread on the job's link; the others get links and
+   * threads of their own (none when they cannot be made: fewer streams). */
+  u[0].link = link;
+  for (size_t i = 1; i < n; i++)
+    {
+      fct_err_t e;
+      fct_err_clear (&e);
+      if (open_link (j, &u[i].link, &e) != 0)
+        break;
+      if (pthread_create (&th[i], NULL, upload_stream, &u[i]) != 0)
+        {
+          fct_farmlink_destroy (&u[i].link);
+          break;
+        }
+      started[i] = true;
+    }
+  upload_stream (&u[0]);
+  int rc = u[0].rc;
+  if (rc != 0)
+    *err = u[0].err;
+  for (size_t i = 1; i < n; i++)
+    if (started[i])
+      {
+        pthread_join (th[i], NULL);
+        if (u[i].rc != 0 && rc == 0)
+          {
+            rc = u[i].rc;
+            *err = u[i].err;
+          }
+        fct_farmlink_destroy (&u[i].link);
+      }
   return rc;
 }
 
@@ -741,12 +827,11 @@ run (wjob_t *j, fct_err_t *err)
   atomic_store (&j->permille, 900);
   if (rc == 0)
     {
-      size_t cap = 0;
       free (j->outputs);
       j->outputs = NULL;
       j->noutputs = 0;
       if (fct_is_dir (out_dir))
-        rc = upload_tree (j, link, out_dir, "", &cap, err);
+        rc = upload_outputs (j, link, out_dir, err);
       free (j->report);
       j->report = NULL;
       if (rc == 0)
