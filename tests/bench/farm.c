@@ -573,7 +573,7 @@ painting_run (fct_h_t *h, const char *cap, int workers, int round, int variant)
                     "sync_threads=1",
                     NULL };
   fct_proc_t *coord = fct_h_spawn (h, state, cargv);
-  char agent[48];
+  char agent[64];
   snprintf (agent, sizeof agent, "agent-c%d-%d%s", workers, round, V_TAG[variant]);
   char *aargv[] = { (char *)fct_h_binpath (h, "facture-capture"),
                     "import",
@@ -599,7 +599,7 @@ painting_run (fct_h_t *h, const char *cap, int workers, int round, int variant)
   fct_proc_t *ws[2];
   for (int i = 0; i < workers; i++)
     {
-      char name[32];
+      char name[64];
       snprintf (name, sizeof name, "worker-c%d-%d-r%d%s", workers, i, round, V_TAG[variant]);
       const char *keep = farm_worker_prefetch, *keep_streams = farm_worker_streams;
       if (variant == V_PREFETCH)
