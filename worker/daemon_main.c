@@ -20,7 +20,9 @@ usage (FILE *out)
                 "  --slots N           jobs computed at once (default 1)\n"
                 "  --prefetch N        jobs taken beyond the slots, to fetch and upload while\n"
                 "                      the slots compute (default 0; 1 hides the transfers)\n"
-                "  --upload-streams N  a job's outputs uploaded on N links at once (default 3)\n"
+                "  --transfer-streams N\n"
+                "                      a job's inputs fetched and outputs uploaded on N links\n"
+                "                      at once (default 3)\n"
                 "  --threads N         cores to compute with, split between slots (default: all)\n"
                 "  --mem-mb N          memory to announce (default: MemTotal)\n"
                 "  --work DIR          cache/ and scratch/ (default /tmp/facture-worker-NAME)\n"
@@ -107,11 +109,11 @@ main (int argc, char **argv)
             return 2;
           o.prefetch = (int)n;
         }
-      else if (strcmp (a, "--upload-streams") == 0)
+      else if (strcmp (a, "--transfer-streams") == 0)
         {
           if (num (a, v, 1, FCT_DAEMON_MAX_STREAMS, &n))
             return 2;
-          o.upload_streams = (int)n;
+          o.transfer_streams = (int)n;
         }
       else if (strcmp (a, "--threads") == 0)
         {

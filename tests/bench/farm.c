@@ -53,8 +53,8 @@
  * fetched, the last one's outputs uploaded meanwhile); with --compare-sync,
  * with the coordinator's blob store making one upload durable at a time
  * (sync_threads = 1) instead of four; with --compare-streams, with workers
- * that upload a job's outputs one file at a time (--upload-streams 1)
- * instead of three at once.  --painting-rounds N (default 2)
+ * that fetch a job's inputs and upload its outputs one file at a time
+ * (--transfer-streams 1) instead of three at once.  --painting-rounds N (default 2)
  * alternates the runs N times and reports the best of each, since the
  * machine's speed wanders between runs minutes apart.  Tiles much
  * smaller than the default measure fixed costs, not the farm's scaling:
@@ -554,7 +554,7 @@ enum { V_DEFAULT, V_FLATS, V_PREFETCH, V_SYNC1, V_STREAMS1, V_COUNT };
 static const char *const V_TAG[V_COUNT] = { "", "-flats", "-prefetch", "-sync1", "-streams1" };
 static const char *const V_WHAT[V_COUNT]
     = { "", "flats listed (--no-flat-model)", "workers with --prefetch 1",
-        "coordinator with sync_threads = 1", "workers with --upload-streams 1" };
+        "coordinator with sync_threads = 1", "workers with --transfer-streams 1" };
 
 static double
 painting_run (fct_h_t *h, const char *cap, int workers, int round, int variant)

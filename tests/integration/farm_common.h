@@ -20,7 +20,7 @@ static char farm_endpoint[128];
 static const char *farm_worker_nice;
 /* --prefetch for the workers farm_start_worker starts (NULL: the default). */
 static const char *farm_worker_prefetch;
-/* --upload-streams for them (NULL: the default). */
+/* --transfer-streams for them (NULL: the default). */
 static const char *farm_worker_streams;
 
 static inline fct_proc_t *
@@ -93,7 +93,7 @@ farm_start_worker (fct_h_t *h, const char *name, const char *slots, const char *
     }
   if (farm_worker_streams)
     {
-      argv[n++] = "--upload-streams";
+      argv[n++] = "--transfer-streams";
       argv[n++] = (char *)farm_worker_streams;
     }
   argv[n] = NULL;

@@ -71,14 +71,17 @@ main (void)
            "part 1: done %lld ms after worker-2 started; recalls %lld, releases %lld, "
            "failures %lld, lease expiries %lld\n",
            (long long)took, recalls, releases, failures, expiries);
-  /* worker-1 hands back exactly the job it had not started (n001, leased
-   * second), worker-2 stores it, and the computing one (n000) stays. */
-  if (fct_h_log_count (w1, "RELEASE job=rc.n001") != 1
-      || fct_h_log_count (w1, "RELEASE job=rc.n000") != 0)
-    fct_h_fail (&h, "worker-1 did not hand back just the job waiting for its slot");
-  if (fct_h_log_count (w2, "RESULT job=rc.n001") != 1
-      || fct_h_log_count (w1, "RESULT job=rc.n000") != 1)
-    fct_h_fail (&h, "the jobs were not stored by worker-2 (n001) and worker-1 (n000)");
+  /* worker-1 hands back exactly the job it had not started (which of the
+   * two took its slot first is the threads' race), worker-2 stores that
+   * one, and worker-1 the one it computed. */
+  size_t r0 = fct_h_log_count (w1, "RELEASE job=rc.n000"),
+         r1 = fct_h_log_count (w1, "RELEASE job=rc.n001");
+  if (r0 + r1 != 1)
+    fct_h_fail (&h, "worker-1 handed back %zu jobs, not the one waiting for its slot", r0 + r1);
+  const char *moved = r1 ? "RESULT job=rc.n001" : "RESULT job=rc.n000",
+             *stayed = r1 ? "RESULT job=rc.n000" : "RESULT job=rc.n001";
+  if (fct_h_log_count (w2, moved) != 1 || fct_h_log_count (w1, stayed) != 1)
+    fct_h_fail (&h, "the handed-back job was not stored by worker-2, or the other by worker-1");
   if (recalls != 1 || releases != 1 || failures != 0 || expiries != 0)
     fct_h_fail (&h, "expected one recall and one release, no failure or expiry");
   /* Both jobs ran side by side: well under the 6 s of one after the
@@ -103,7 +106,7 @@ main (void)
   long long recalls2 = fct_hc_counter (&hc, "recalls"),
             releases2 = fct_hc_counter (&hc, "releases");
   fprintf (stderr, "part 2: recalls %lld, releases %lld\n", recalls2, releases2);
-  if (recalls2 != 2 || releases2 != 1 || fct_h_log_count (w3, "kept, it is computing") != 1
+  if (recalls2 != 2 || releases2 != 1 || fct_h_log_count (w3, "kept, every job held is computing") != 1
       || fct_h_log_count (w3, "RESULT job=rd.n00") != 2 || fct_h_log_count (w4, "RESULT job=") != 0)
     fct_h_fail (&h, "a computing job was recalled, or not exactly once");
 

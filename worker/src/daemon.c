@@ -409,37 +409,44 @@ on_abort (loop_t *L, const fct_msg_t *m)
     forget (L, j);
 }
 
+static bool
+recallable (const wjob_t *j)
+{
+  return j->state == J_RUNNING && !j->released && !j->aborted && !j->upload_only;
+}
+
 /* RECALL: the coordinator has an idle worker and no queued job for it.  A
  * job that has not taken a compute slot (its inputs still coming, or
- * waiting for a slot) is handed back with RELEASE; one that computes or
- * has computed stays.  The test and the cancel are one step under
- * compute_mu, so compute_acquire either took the slot before (the job
- * stays) or sees the cancel (it never starts). */
+ * waiting for a slot) is handed back with RELEASE: the one named, or, when
+ * that one computes (the slots need not go in lease order), the newest
+ * other job that has not started; if every job held computes, none.  The
+ * test and the cancel are one step under compute_mu, so compute_acquire
+ * either took the slot before (the job stays) or sees the cancel (it never
+ * starts). */
 static void
 on_recall (loop_t *L, const fct_msg_t *m)
 {
-  wjob_t *j = find_job (L, m->job, m->attempt);
-  if (!j || j->state != J_RUNNING || j->released || j->aborted || j->upload_only)
-    {
-      fct_log (L->wd->log, FCT_LOG_DEBUG, "RECALL job=%s attempt=%" PRIu32 ": not held", m->job,
-               m->attempt);
-      return;
-    }
   fct_wd_t *wd = L->wd;
+  wjob_t *named = find_job (L, m->job, m->attempt), *give = NULL;
   pthread_mutex_lock (&wd->compute_mu);
-  bool give = !j->computing;
+  if (named && recallable (named) && !named->computing)
+    give = named;
+  for (wjob_t *j = L->jobs; j && !give; j = j->next)
+    if (j != named && recallable (j) && !j->computing)
+      give = j; /* the list is newest first */
   if (give)
-    atomic_store (&j->cancel, 1);
+    atomic_store (&give->cancel, 1);
   pthread_cond_broadcast (&wd->compute_cv);
   pthread_mutex_unlock (&wd->compute_mu);
   if (!give)
     {
-      fct_log (wd->log, FCT_LOG_INFO, "RECALL job=%s attempt=%" PRIu32 ": kept, it is computing",
-               m->job, m->attempt);
+      fct_log (wd->log, FCT_LOG_INFO,
+               "RECALL job=%s attempt=%" PRIu32 ": kept, every job held is computing", m->job,
+               m->attempt);
       return;
     }
-  j->released = true;
-  send_release (L, j->job, j->attempt, "recalled before it started");
+  give->released = true;
+  send_release (L, give->job, give->attempt, "recalled before it started");
 }
 
 static void
@@ -623,11 +630,11 @@ setup (fct_wd_t *wd, const fct_daemon_opts_t *opts, fct_err_t *err)
   if (wd->o.slots > FCT_DAEMON_MAX_SLOTS)
     return fct_err_set (err, FCT_EINVAL, "--slots %d: at most %d", wd->o.slots,
                         FCT_DAEMON_MAX_SLOTS);
-  if (wd->o.upload_streams == 0)
-    wd->o.upload_streams = FCT_DAEMON_STREAMS;
-  if (wd->o.upload_streams < 1 || wd->o.upload_streams > FCT_DAEMON_MAX_STREAMS)
-    return fct_err_set (err, FCT_EINVAL, "--upload-streams %d: must be 1..%d",
-                        wd->o.upload_streams, FCT_DAEMON_MAX_STREAMS);
+  if (wd->o.transfer_streams == 0)
+    wd->o.transfer_streams = FCT_DAEMON_STREAMS;
+  if (wd->o.transfer_streams < 1 || wd->o.transfer_streams > FCT_DAEMON_MAX_STREAMS)
+    return fct_err_set (err, FCT_EINVAL, "--transfer-streams %d: must be 1..%d",
+                        wd->o.transfer_streams, FCT_DAEMON_MAX_STREAMS);
   if (wd->o.prefetch < 0 || wd->o.prefetch > FCT_DAEMON_MAX_SLOTS)
     return fct_err_set (err, FCT_EINVAL, "--prefetch %d: must be 0..%d", wd->o.prefetch,
                         FCT_DAEMON_MAX_SLOTS);

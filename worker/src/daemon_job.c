@@ -99,26 +99,184 @@ open_link (wjob_t *j, fct_farmlink_t **link, fct_err_t *err)
   return fct_farmlink_new (&lo, link, err);
 }
 
+/* --- transfers on several links at once --- */
+
+/* A job's transfers (its missing inputs, its outputs) run on
+ * --transfer-streams links at once, each taking the next item: one blob's
+ * round trips and, for an upload, the coordinator's fsync before its last
+ * PUT_ACK are waited out while the other streams move theirs (the
+ * coordinator syncs several at once, coordinator.md sync_threads).  The
+ * first failure stops the others and is the job's error. */
+typedef int (*stream_fn) (wjob_t *j, fct_farmlink_t *link, size_t i, void *ctx, fct_err_t *err);
+
+typedef struct
+{
+  wjob_t *j;
+  fct_farmlink_t *link;
+  size_t n;
+  stream_fn fn;
+  void *ctx;
+  const char *what;
+  _Atomic size_t *next;
+  _Atomic int *stop; /* set by the first stream that fails */
+  int rc;
+  fct_err_t err;
+} stream_t;
+
+static void *
+stream_main (void *arg)
+{
+  stream_t *u = arg;
+  while (u->rc == 0 && !atomic_load (u->stop))
+    {
+      if (atomic_load (&u->j->cancel))
+        {
+          u->rc = fct_err_set (&u->err, FCT_ECANCELED, "job handed back while %s", u->what);
+          break;
+        }
+      size_t i = atomic_fetch_add (u->next, 1);
+      if (i >= u->n)
+        break;
+      u->rc = u->fn (u->j, u->link, i, u->ctx, &u->err);
+    }
+  if (u->rc != 0)
+    atomic_store (u->stop, 1);
+  return NULL;
+}
+
+/* fn (j, link, i, ctx) for i in [0, n): stream 0 in this thread on the
+ * job's link, the others on links and threads of their own (fewer
+ * streams when those cannot be made). */
+static int
+run_streams (wjob_t *j, fct_farmlink_t *link, size_t n, stream_fn fn, void *ctx, const char *what,
+             fct_err_t *err)
+{
+  _Atomic size_t next = 0;
+  _Atomic int stop = 0;
+  stream_t u[FCT_DAEMON_MAX_STREAMS];
+  pthread_t th[FCT_DAEMON_MAX_STREAMS];
+  bool started[FCT_DAEMON_MAX_STREAMS] = { false };
+  size_t streams = (size_t)j->wd->o.transfer_streams;
+  if (streams > n)
+    streams = n;
+  for (size_t i = 0; i < FCT_DAEMON_MAX_STREAMS; i++)
+    {
+      u[i] = (stream_t){ .j = j, .n = n, .fn = fn, .ctx = ctx, .what = what, .next = &next,
+                         .stop = &stop };
+      fct_err_clear (&u[i].err);
+    }
+  u[0].link = link;
+  for (size_t i = 1; i < streams; i++)
+    {
+      fct_err_t e;
+      fct_err_clear (&e);
+      if (open_link (j, &u[i].link, &e) != 0)
+        break;
+      if (pthread_create (&th[i], NULL, stream_main, &u[i]) != 0)
+        {
+          fct_farmlink_destroy (&u[i].link);
+          break;
+        }
+      started[i] = true;
+    }
+  stream_main (&u[0]);
+  int rc = u[0].rc;
+  if (rc != 0)
+    *err = u[0].err;
+  for (size_t i = 1; i < streams; i++)
+    if (started[i])
+      {
+        pthread_join (th[i], NULL);
+        if (u[i].rc != 0 && rc == 0)
+          {
+            rc = u[i].rc;
+            *err = u[i].err;
+          }
+        fct_farmlink_destroy (&u[i].link);
+      }
+  return rc;
+}
+
 /* --- phases --- */
 
+/* What the fetch's streams share. */
+typedef struct
+{
+  const uint8_t (*pins)[FCT_SHA_LEN]; /* every input's digest: kept from eviction */
+  const char *dl;                     /* scratch/dl: downloads in progress */
+  const size_t *todo;                 /* the inputs to download, by index */
+  size_t ntodo;
+  _Atomic size_t done; /* downloads finished: the job's progress */
+} fetch_t;
+
+/* Downloads input e into the blob cache (checked against its digest by
+ * the download, moved in whole). */
+static int
+fetch_blob (wjob_t *j, fct_farmlink_t *link, const fct_entry_t *e, const fetch_t *f,
+            fct_err_t *err)
+{
+  fct_wd_t *wd = j->wd;
+  char cpath[FCT_PATH_MAX], tmp[FCT_PATH_MAX], hex[2 * FCT_SHA_LEN + 1];
+  if (fct_blobcache_path (wd->cache, e->sha, cpath, sizeof cpath, err) != 0)
+    return -1;
+  fct_proto_hex (e->sha, hex);
+  snprintf (tmp, sizeof tmp, "%.4000s/%s", f->dl, hex);
+  if (fct_farmlink_get_file (link, e->sha, e->size, tmp, err) != 0)
+    {
+      fct_err_prefix (err, "input %s", e->name);
+      return -1;
+    }
+  /* Same file system: the cache sees the blob appear whole. */
+  if (rename (tmp, cpath) != 0)
+    return fct_err_errno (err, errno, "%s: move into the blob cache", cpath);
+  return fct_blobcache_added (wd->cache, e->sha, e->size, f->pins, j->ninputs, err);
+}
+
+/* Download k of the fetch, and the job's progress (up to 290 of 1000). */
+static int
+fetch_one (wjob_t *j, fct_farmlink_t *link, size_t k, void *ctx, fct_err_t *err)
+{
+  fetch_t *f = ctx;
+  if (fetch_blob (j, link, &j->inputs[f->todo[k]], f, err) != 0)
+    return -1;
+  atomic_store (&j->permille, (unsigned)(290 * (atomic_fetch_add (&f->done, 1) + 1) / f->ntodo));
+  return 0;
+}
+
+/* The inputs not in the cache are downloaded on the job's streams (each
+ * digest once), then every input is linked into scratch/in/ with its
+ * name; one evicted meanwhile by another job is fetched again here. */
 static int
 fetch_inputs (wjob_t *j, fct_farmlink_t *link, fct_err_t *err)
 {
   fct_wd_t *wd = j->wd;
-  uint8_t (*pins)[FCT_SHA_LEN] = NULL;
-  if (j->ninputs)
+  if (!j->ninputs)
+    return 0;
+  uint8_t (*pins)[FCT_SHA_LEN] = calloc (j->ninputs, FCT_SHA_LEN);
+  size_t *todo = calloc (j->ninputs, sizeof *todo), ntodo = 0;
+  if (!pins || !todo)
     {
-      pins = calloc (j->ninputs, FCT_SHA_LEN);
-      if (!pins)
-        return fct_err_set (err, FCT_ENOMEM, "no memory for %zu input names", j->ninputs);
-      for (size_t i = 0; i < j->ninputs; i++)
-        memcpy (pins[i], j->inputs[i].sha, FCT_SHA_LEN);
+      free (pins);
+      free (todo);
+      return fct_err_set (err, FCT_ENOMEM, "no memory for %zu input names", j->ninputs);
     }
-  char dl[FCT_PATH_MAX], cpath[FCT_PATH_MAX], dest[FCT_PATH_MAX];
-  int rc = 0;
+  for (size_t i = 0; i < j->ninputs; i++)
+    memcpy (pins[i], j->inputs[i].sha, FCT_SHA_LEN);
+  char dl[FCT_PATH_MAX], dest[FCT_PATH_MAX];
   snprintf (dl, sizeof dl, "%.4000s/dl", j->scratch);
-  if (j->ninputs && fct_mkdir_p (dl, err) != 0)
-    rc = -1;
+  fetch_t f = { .pins = (const uint8_t (*)[FCT_SHA_LEN])pins, .dl = dl, .todo = todo };
+  int rc = fct_mkdir_p (dl, err);
+  for (size_t i = 0; i < j->ninputs && rc == 0; i++)
+    {
+      bool seen = false; /* the same digest twice: one download */
+      for (size_t k = 0; k < ntodo && !seen; k++)
+        seen = memcmp (pins[todo[k]], pins[i], FCT_SHA_LEN) == 0;
+      if (!seen && !fct_blobcache_lookup (wd->cache, pins[i]))
+        todo[ntodo++] = i;
+    }
+  f.ntodo = ntodo;
+  if (rc == 0)
+    rc = run_streams (j, link, ntodo, fetch_one, &f, "fetching inputs", err);
   for (size_t i = 0; i < j->ninputs && rc == 0; i++)
     {
       const fct_entry_t *e = &j->inputs[i];
@@ -127,50 +285,18 @@ fetch_inputs (wjob_t *j, fct_farmlink_t *link, fct_err_t *err)
           rc = fct_err_set (err, FCT_ECANCELED, "job handed back while fetching inputs");
           break;
         }
-      if (fct_blobcache_path (wd->cache, e->sha, cpath, sizeof cpath, err) != 0)
-        {
-          rc = -1;
-          break;
-        }
-      if (!fct_blobcache_lookup (wd->cache, e->sha))
-        {
-          char hex[2 * FCT_SHA_LEN + 1];
-          fct_proto_hex (e->sha, hex);
-          char tmp[FCT_PATH_MAX];
-          snprintf (tmp, sizeof tmp, "%.4000s/%s", dl, hex);
-          if (fct_farmlink_get_file (link, e->sha, e->size, tmp, err) != 0)
-            {
-              fct_err_prefix (err, "input %s", e->name);
-              rc = -1;
-              break;
-            }
-          /* Same file system: the cache sees the blob appear whole. */
-          if (rename (tmp, cpath) != 0)
-            {
-              rc = fct_err_errno (err, errno, "%s: move into the blob cache", cpath);
-              break;
-            }
-          if (fct_blobcache_added (wd->cache, e->sha, e->size, (const uint8_t (*)[FCT_SHA_LEN])pins,
-                                   j->ninputs, err)
-              != 0)
-            {
-              rc = -1;
-              break;
-            }
-        }
-      if (snprintf (dest, sizeof dest, "%.3800s/in/%s", j->scratch, e->name) >= (int)sizeof dest)
-        {
-          rc = fct_err_set (err, FCT_ERANGE, "%s: scratch path too long", e->name);
-          break;
-        }
-      if (fct_blobcache_materialize (wd->cache, e->sha, dest, err) != 0)
-        {
-          rc = -1;
-          break;
-        }
-      atomic_store (&j->permille, (unsigned)(300 * (i + 1) / j->ninputs));
+      if (!fct_blobcache_lookup (wd->cache, e->sha) && fetch_blob (j, link, e, &f, err) != 0)
+        rc = -1;
+      else if (snprintf (dest, sizeof dest, "%.3800s/in/%s", j->scratch, e->name)
+               >= (int)sizeof dest)
+        rc = fct_err_set (err, FCT_ERANGE, "%s: scratch path too long", e->name);
+      else if (fct_blobcache_materialize (wd->cache, e->sha, dest, err) != 0)
+        rc = -1;
     }
+  if (rc == 0)
+    atomic_store (&j->permille, 300);
   free (pins);
+  free (todo);
   return rc;
 }
 
@@ -586,53 +712,21 @@ list_outputs (wjob_t *j, const char *root, const char *rel, size_t *cap, fct_err
   return rc;
 }
 
-/* The outputs go up on --upload-streams links at once, each taking the
- * next file: one blob's last PUT_ACK waits for the coordinator's fsync,
- * and meanwhile the other streams send theirs (the coordinator syncs
- * several at once, coordinator.md sync_threads). */
-
-typedef struct
+/* Output i: its digest, then the upload. */
+static int
+upload_one (wjob_t *j, fct_farmlink_t *link, size_t i, void *ctx, fct_err_t *err)
 {
-  wjob_t *j;
-  const char *root;
-  fct_farmlink_t *link;
-  _Atomic size_t *next;
-  _Atomic int *stop; /* set by the first stream that fails */
-  int rc;
-  fct_err_t err;
-} upload_stream_t;
-
-static void *
-upload_stream (void *arg)
-{
-  upload_stream_t *u = arg;
-  wjob_t *j = u->j;
-  for (;;)
+  const char *root = ctx;
+  fct_entry_t *e = &j->outputs[i];
+  char path[FCT_PATH_MAX];
+  snprintf (path, sizeof path, "%.3800s/%s", root, e->name);
+  if (fct_sha256_file (path, e->sha, &e->size, err) != 0
+      || fct_farmlink_put_file (link, path, e->sha, NULL, err) != 0)
     {
-      if (atomic_load (u->stop))
-        break;
-      if (atomic_load (&j->cancel))
-        {
-          u->rc = fct_err_set (&u->err, FCT_ECANCELED, "job handed back while uploading");
-          break;
-        }
-      size_t i = atomic_fetch_add (u->next, 1);
-      if (i >= j->noutputs)
-        break;
-      fct_entry_t *e = &j->outputs[i];
-      char path[FCT_PATH_MAX];
-      snprintf (path, sizeof path, "%.3800s/%s", u->root, e->name);
-      if (fct_sha256_file (path, e->sha, &e->size, &u->err) != 0
-          || fct_farmlink_put_file (u->link, path, e->sha, NULL, &u->err) != 0)
-        {
-          fct_err_prefix (&u->err, "output %s", e->name);
-          u->rc = -1;
-          break;
-        }
+      fct_err_prefix (err, "output %s", e->name);
+      return -1;
     }
-  if (u->rc != 0)
-    atomic_store (u->stop, 1);
-  return NULL;
+  return 0;
 }
 
 /* Uploads every file under root and fills the outputs manifest. */
@@ -642,50 +736,7 @@ upload_outputs (wjob_t *j, fct_farmlink_t *link, const char *root, fct_err_t *er
   size_t cap = 0;
   if (list_outputs (j, root, "", &cap, err) != 0)
     return -1;
-  _Atomic size_t next = 0;
-  _Atomic int stop = 0;
-  upload_stream_t u[FCT_DAEMON_MAX_STREAMS];
-  pthread_t th[FCT_DAEMON_MAX_STREAMS];
-  bool started[FCT_DAEMON_MAX_STREAMS] = { false };
-  size_t streams = (size_t)j->wd->o.upload_streams;
-  size_t n = j->noutputs < streams ? j->noutputs : streams;
-  for (size_t i = 0; i < FCT_DAEMON_MAX_STREAMS; i++)
-    {
-      u[i] = (upload_stream_t){ .j = j, .root = root, .next = &next, .stop = &stop };
-      fct_err_clear (&u[i].err);
-    }
-  /* Stream 0 is this thread on the job's link; the others get links and
-   * threads of their own (none when they cannot be made: fewer streams). */
-  u[0].link = link;
-  for (size_t i = 1; i < n; i++)
-    {
-      fct_err_t e;
-      fct_err_clear (&e);
-      if (open_link (j, &u[i].link, &e) != 0)
-        break;
-      if (pthread_create (&th[i], NULL, upload_stream, &u[i]) != 0)
-        {
-          fct_farmlink_destroy (&u[i].link);
-          break;
-        }
-      started[i] = true;
-    }
-  upload_stream (&u[0]);
-  int rc = u[0].rc;
-  if (rc != 0)
-    *err = u[0].err;
-  for (size_t i = 1; i < n; i++)
-    if (started[i])
-      {
-        pthread_join (th[i], NULL);
-        if (u[i].rc != 0 && rc == 0)
-          {
-            rc = u[i].rc;
-            *err = u[i].err;
-          }
-        fct_farmlink_destroy (&u[i].link);
-      }
-  return rc;
+  return run_streams (j, link, j->noutputs, upload_one, (void *)root, "uploading", err);
 }
 
 /* RESULT.report: {"kind", "seconds"} and, for fit_tile, the members of the

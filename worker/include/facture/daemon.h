@@ -43,7 +43,7 @@ extern "C"
 #endif
 
 #define FCT_DAEMON_MAX_SLOTS 64
-#define FCT_DAEMON_STREAMS 3 /* upload streams per job, by default */
+#define FCT_DAEMON_STREAMS 3 /* transfer streams per job, by default */
 #define FCT_DAEMON_MAX_STREAMS 8
 
   typedef struct
@@ -54,8 +54,8 @@ extern "C"
     int prefetch;         /* jobs taken beyond the slots, 0..FCT_DAEMON_MAX_SLOTS: their
                              inputs are fetched (and the last one's outputs uploaded)
                              while the slots compute; 0: none */
-    int upload_streams;   /* a job's outputs uploaded on this many links at once,
-                             1..FCT_DAEMON_MAX_STREAMS; 0: FCT_DAEMON_STREAMS */
+    int transfer_streams; /* a job's transfers (missing inputs, outputs) on this many
+                             links at once, 1..FCT_DAEMON_MAX_STREAMS; 0: FCT_DAEMON_STREAMS */
     int threads;          /* cores for computing, split between slots; 0: all */
     uint32_t mem_mb;      /* announced memory; 0: from /proc/meminfo */
     const char *work_dir; /* cache/ and scratch/ live here; NULL: /tmp/facture-worker-<name> */
