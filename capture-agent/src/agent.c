@@ -69,9 +69,9 @@ typedef struct
 typedef struct
 {
   uint8_t key[FCT_SHA_LEN];
-  bool ok;                  /* false: it could not be made; the flats are listed */
-  char path[FCT_PATH_MAX];  /* STATE_DIR/flat-models/<key>.bin */
-  fct_entry_t entry;        /* FCT_FLAT_MODEL_NAME, its size and digest */
+  bool ok;                 /* false: it could not be made; the flats are listed */
+  char path[FCT_PATH_MAX]; /* STATE_DIR/flat-models/<key>.bin */
+  fct_entry_t entry;       /* FCT_FLAT_MODEL_NAME, its size and digest */
 } model_t;
 
 typedef struct
@@ -325,8 +325,9 @@ add_images (agent_t *A, const char *dir, fct_entry_t *ents, size_t *n, size_t *c
 /* --- the flat-field model (facture/agent.h) --- */
 
 /* The params' "input" and "no_flat", which decide the model as they decide
- * the fit, and whether they name "flat_model" (then it is not added); params the coordinator or worker would refuse are theirs to
- * report, so a parse error here leaves the defaults. */
+ * the fit, and whether they name "flat_model" (then it is not added);
+ * params the coordinator or worker would refuse are theirs to report, so a
+ * parse error here leaves the defaults. */
 static void
 read_params (agent_t *A)
 {
@@ -340,8 +341,7 @@ read_params (agent_t *A)
   fct_err_clear (&e);
   if (fct_json_parse (js, strlen (js), NULL, "params", &root, &e) != 0)
     return;
-  (void)fct_input_color_parse (fct_json_string (fct_json_get (root, "input"), "auto"),
-                               &A->input);
+  (void)fct_input_color_parse (fct_json_string (fct_json_get (root, "input"), "auto"), &A->input);
   A->no_flat = fct_json_bool (fct_json_get (root, "no_flat"), false);
   A->has_flat_model = fct_json_get (root, "flat_model") != NULL;
   fct_json_free (&root);
@@ -601,7 +601,8 @@ submit_tile (agent_t *A, const char *tile, fct_err_t *err)
   if (model && model->ok && !A->has_flat_model)
     {
       size_t open = strspn (params, " \t\r\n");
-      bool empty = params[open] == '{' && params[open + 1 + strspn (params + open + 1, " \t\r\n")] == '}';
+      bool empty
+          = params[open] == '{' && params[open + 1 + strspn (params + open + 1, " \t\r\n")] == '}';
       size_t len = strlen (params) + 32;
       if (params[open] != '{' || !(with_model = malloc (len)))
         {

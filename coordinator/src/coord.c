@@ -345,7 +345,7 @@ recall (fct_coord_t *c, fct_err_t *err)
       fct_journal_lease_t l;
       bool found;
       if (fct_journal_newest_lease (c->journal, v->name,
-                                    (const char (*)[FCT_PROTO_KIND_MAX + 1])idle->kinds,
+                                    (const char (*)[FCT_PROTO_KIND_MAX + 1]) idle->kinds,
                                     idle->nkinds, &l, &found, err))
         return -1;
       if (!found || (!strcmp (l.job, v->recalled) && l.attempt == v->recalled_attempt))
@@ -479,7 +479,8 @@ flush (fct_coord_t *c, fct_err_t *err)
 int
 fct_coord_step (fct_coord_t *c, int timeout_ms, fct_err_t *err)
 {
-  zmq_pollitem_t item[2] = { { c->sock, 0, ZMQ_POLLIN, 0 }, { NULL, c->blob_sync_fd, ZMQ_POLLIN, 0 } };
+  zmq_pollitem_t item[2]
+      = { { c->sock, 0, ZMQ_POLLIN, 0 }, { NULL, c->blob_sync_fd, ZMQ_POLLIN, 0 } };
   int64_t now = mono_ms ();
   int64_t until = c->next_expiry - now;
   if (until < 0)

@@ -120,7 +120,8 @@ main (void)
     fct_h_fail (&h, "the job without its model did not end");
   fct_hc_job_state (&hc, job2, state, sizeof state, reason, sizeof reason, NULL);
   fprintf (stderr, "a job saying flat_model without the model: %s: %s\n", state, reason);
-  if (strcmp (state, "held") != 0 || !strstr (reason, "flat_model") || !strstr (reason, "flat-model.bin"))
+  if (strcmp (state, "held") != 0 || !strstr (reason, "flat_model")
+      || !strstr (reason, "flat-model.bin"))
     fct_h_fail (&h, "expected it held with a reason naming flat_model and flat-model.bin");
   fct_hc_close (&hc);
   fct_h_cleanup (&h);

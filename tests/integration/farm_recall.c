@@ -25,8 +25,7 @@ jobs_on (fct_hc_t *hc, const char **jobs, size_t n, const char *worker)
 
 /* Waits until `worker` holds `want` of the jobs (15 s). */
 static void
-wait_held (fct_h_t *h, fct_hc_t *hc, const char **jobs, size_t n, const char *worker,
-           size_t want)
+wait_held (fct_h_t *h, fct_hc_t *hc, const char **jobs, size_t n, const char *worker, size_t want)
 {
   int64_t until = fct_h_now_ms () + 15000;
   while (jobs_on (hc, jobs, n, worker) != want)
@@ -106,7 +105,8 @@ main (void)
   long long recalls2 = fct_hc_counter (&hc, "recalls"),
             releases2 = fct_hc_counter (&hc, "releases");
   fprintf (stderr, "part 2: recalls %lld, releases %lld\n", recalls2, releases2);
-  if (recalls2 != 2 || releases2 != 1 || fct_h_log_count (w3, "kept, every job held is computing") != 1
+  if (recalls2 != 2 || releases2 != 1
+      || fct_h_log_count (w3, "kept, every job held is computing") != 1
       || fct_h_log_count (w3, "RESULT job=rd.n00") != 2 || fct_h_log_count (w4, "RESULT job=") != 0)
     fct_h_fail (&h, "a computing job was recalled, or not exactly once");
 

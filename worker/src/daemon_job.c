@@ -32,8 +32,8 @@
 
 #include "daemon_internal.h"
 #include "facture/fit.h"
-#include "facture/fs.h"
 #include "facture/flatfield.h"
+#include "facture/fs.h"
 #include "facture/image.h"
 #include "facture/json.h"
 #include "facture/rti_fit.h"
@@ -161,8 +161,9 @@ run_streams (wjob_t *j, fct_farmlink_t *link, size_t n, stream_fn fn, void *ctx,
     streams = n;
   for (size_t i = 0; i < FCT_DAEMON_MAX_STREAMS; i++)
     {
-      u[i] = (stream_t){ .j = j, .n = n, .fn = fn, .ctx = ctx, .what = what, .next = &next,
-                         .stop = &stop };
+      u[i] = (stream_t){
+        .j = j, .n = n, .fn = fn, .ctx = ctx, .what = what, .next = &next, .stop = &stop
+      };
       fct_err_clear (&u[i].err);
     }
   u[0].link = link;
@@ -212,8 +213,7 @@ typedef struct
 /* Downloads input e into the blob cache (checked against its digest by
  * the download, moved in whole). */
 static int
-fetch_blob (wjob_t *j, fct_farmlink_t *link, const fct_entry_t *e, const fetch_t *f,
-            fct_err_t *err)
+fetch_blob (wjob_t *j, fct_farmlink_t *link, const fct_entry_t *e, const fetch_t *f, fct_err_t *err)
 {
   fct_wd_t *wd = j->wd;
   char cpath[FCT_PATH_MAX], tmp[FCT_PATH_MAX], hex[2 * FCT_SHA_LEN + 1];
@@ -511,7 +511,6 @@ fit_thread (void *arg)
   t->rc = fct_fit_tile (t->tile_dir, t->out_dir, t->o, &t->err);
   return NULL;
 }
-
 
 /* fct_fit_tile at the worker's nice (in this thread when none is asked or
  * no thread can be made). */

@@ -41,10 +41,10 @@ extern "C"
     uint32_t heartbeat_ms;            /* heartbeat_ms (100..60000, 1000) */
     uint32_t liveness;                /* liveness (2..10, 3) */
     fct_journal_policy_t
-        policy;           /* max_attempts, backoff_base_ms, backoff_max_ms, lease_ms, max_run_ms */
-    uint32_t chunk_max;   /* chunk_max (4096..4 MiB, 1 MiB) */
-    uint32_t window;      /* window (chunk_max..256 MiB, 16 MiB) */
-    uint32_t max_uploads; /* max_uploads (1..4096, 64) */
+        policy;            /* max_attempts, backoff_base_ms, backoff_max_ms, lease_ms, max_run_ms */
+    uint32_t chunk_max;    /* chunk_max (4096..4 MiB, 1 MiB) */
+    uint32_t window;       /* window (chunk_max..256 MiB, 16 MiB) */
+    uint32_t max_uploads;  /* max_uploads (1..4096, 64) */
     uint32_t sync_threads; /* sync_threads (1..64, 4): uploads made durable at once */
     uint64_t disk_reserve_mb;      /* disk_reserve_mb (256) */
     char curve[8];                 /* curve: auto | on | off */
