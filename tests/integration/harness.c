@@ -545,6 +545,7 @@ fct_ck_ok (const fct_ck_report_t *r)
 #include "facture/curve.h"
 #include "facture/json.h"
 #include "facture/proto.h"
+#include "facture/sha256.h"
 
 int
 fct_hc_open (fct_hc_t *hc, const char *endpoint, int tries)
@@ -649,6 +650,35 @@ fct_hc_submit_noop (fct_hc_t *hc, const char *job, const char *painting, const c
   snprintf (m.painting, sizeof m.painting, "%s", painting);
   m.json = params ? params : "{}";
   m.json_len = strlen (m.json);
+  return hc_request (hc, &m, NULL, NULL, NULL, 0);
+}
+
+int
+fct_hc_submit_noop_files (fct_hc_t *hc, const char *job, const char *painting, const char *params,
+                          const char *const *names, const char *const *paths, size_t n)
+{
+  fct_entry_t e[16];
+  if (n > sizeof e / sizeof e[0])
+    return -1;
+  fct_err_t err;
+  fct_err_clear (&err);
+  for (size_t i = 0; i < n; i++)
+    {
+      memset (&e[i], 0, sizeof e[i]);
+      snprintf (e[i].name, sizeof e[i].name, "%s", names[i]);
+      if (fct_sha256_file (paths[i], e[i].sha, &e[i].size, &err) != 0
+          || fct_farmlink_put_file (hc->link, paths[i], e[i].sha, NULL, &err) != 0)
+        return -1;
+    }
+  fct_msg_t m;
+  fct_msg_init (&m, FCT_CMD_SUBMIT);
+  snprintf (m.job, sizeof m.job, "%s", job);
+  snprintf (m.kind, sizeof m.kind, "noop");
+  snprintf (m.painting, sizeof m.painting, "%s", painting);
+  m.json = params ? params : "{}";
+  m.json_len = strlen (m.json);
+  m.entries = e;
+  m.nentries = n;
   return hc_request (hc, &m, NULL, NULL, NULL, 0);
 }
 

@@ -183,14 +183,20 @@ int fct_hc_declare (fct_hc_t *hc, const char *painting, unsigned tiles_expected)
 /* SUBMIT a noop job with params JSON.  Returns the REPLY status (201, 208,
  * ...), -1 when the coordinator could not be reached. */
 int fct_hc_submit_noop (fct_hc_t *hc, const char *job, const char *painting, const char *params);
+/* The same with inputs: each paths[i] uploaded (once per digest: the
+ * store answers present) and listed as names[i] (at most 16).  -1 when an
+ * upload failed. */
+int fct_hc_submit_noop_files (fct_hc_t *hc, const char *job, const char *painting,
+                              const char *params, const char *const *names,
+                              const char *const *paths, size_t n);
 /* STATUS of one job: state ("queued", "done", "held", ...; "" when
  * unknown) and reason.  Returns the REPLY status, -1 when unreachable. */
 int fct_hc_job_state (fct_hc_t *hc, const char *job, char *state, size_t scap, char *reason,
                       size_t rcap, int *attempt);
-/* A farm-wide counter from STATUS scope farm ("bad_frames", ...), -1 if absent. */
 /* The farm-scope STATUS body, parsed (caller frees with fct_json_free);
  * NULL when there is no answer. */
 fct_json_t *fct_hc_farm_status (fct_hc_t *hc);
+/* A farm-wide counter from STATUS scope farm ("bad_frames", ...), -1 if absent. */
 long long fct_hc_counter (fct_hc_t *hc, const char *name);
 /* A string member of STATUS job ("worker", "state", "reason", ...) into
  * out ("" when absent).  Returns the REPLY status, -1 when unreachable. */
