@@ -21,30 +21,6 @@
 static const char *TILES[4] = { "r00_c00", "r00_c01", "r01_c00", "r01_c01" };
 
 static void
-synth (fct_h_t *h, const char *dir, const char *seed)
-{
-  char *argv[] = { (char *)fct_h_binpath (h, "facture"),
-                   "synth",
-                   (char *)dir,
-                   "--tiles",
-                   "2x2",
-                   "--tile-size",
-                   "160x120",
-                   "--lights",
-                   "24",
-                   "--seed",
-                   (char *)seed,
-                   "--quiet",
-                   "--no-painting-truth",
-                   "--no-ir",
-                   "--threads",
-                   "2",
-                   NULL };
-  if (fct_h_run (h, "synth", argv, 60000) != 0)
-    fct_h_fail (h, "facture synth failed");
-}
-
-static void
 copy (fct_h_t *h, const char *from, const char *to)
 {
   char *d = NULL;
@@ -70,8 +46,8 @@ main (void)
   snprintf (cap, sizeof cap, "%s", fct_h_path (&h, "capture"));
   snprintf (cap2, sizeof cap2, "%s", fct_h_path (&h, "capture2"));
   snprintf (hot, sizeof hot, "%s", fct_h_path (&h, "hot"));
-  synth (&h, cap, "6");
-  synth (&h, cap2, "7");
+  farm_synth (&h, cap, "2x2", "6");
+  farm_synth (&h, cap2, "2x2", "7");
   farm_start_coordinator (&h, fct_h_free_port (), NULL);
   farm_start_worker (&h, "worker-1", "1", "2");
   fct_hc_t hc;

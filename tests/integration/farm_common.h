@@ -100,6 +100,32 @@ farm_start_worker (fct_h_t *h, const char *name, const char *slots, const char *
   return fct_h_spawn (h, name, argv);
 }
 
+/* A small virtual painting of `tiles` (e.g. "2x2") 160x120 tiles under 24
+ * lights in dir (facture synth; no painting truth, no technical images). */
+static inline void
+farm_synth (fct_h_t *h, const char *dir, const char *tiles, const char *seed)
+{
+  char *argv[] = { (char *)fct_h_binpath (h, "facture"),
+                   "synth",
+                   (char *)dir,
+                   "--tiles",
+                   (char *)tiles,
+                   "--tile-size",
+                   "160x120",
+                   "--lights",
+                   "24",
+                   "--seed",
+                   (char *)seed,
+                   "--quiet",
+                   "--no-painting-truth",
+                   "--no-ir",
+                   "--threads",
+                   "2",
+                   NULL };
+  if (fct_h_run (h, "synth", argv, 60000) != 0)
+    fct_h_fail (h, "facture synth failed");
+}
+
 typedef struct
 {
   fct_hc_t *hc;

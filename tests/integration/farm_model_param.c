@@ -18,28 +18,6 @@
 #include "farm_common.h"
 
 static void
-synth (fct_h_t *h, const char *dir, const char *seed)
-{
-  char *argv[] = { (char *)fct_h_binpath (h, "facture"),
-                   "synth",
-                   (char *)dir,
-                   "--tiles",
-                   "1x1",
-                   "--tile-size",
-                   "160x120",
-                   "--lights",
-                   "24",
-                   "--seed",
-                   (char *)seed,
-                   "--quiet",
-                   "--no-painting-truth",
-                   "--no-ir",
-                   NULL };
-  if (fct_h_run (h, "synth", argv, 60000) != 0)
-    fct_h_fail (h, "facture synth failed");
-}
-
-static void
 import (fct_h_t *h, const char *name, const char *cap, const char *params, bool no_model)
 {
   char *argv[] = { (char *)fct_h_binpath (h, "facture-capture"),
@@ -90,7 +68,7 @@ main (void)
   /* --- 1 --- */
   static char cap[1024], cap2[1024], params[4096];
   snprintf (cap, sizeof cap, "%s", fct_h_path (&h, "model"));
-  synth (&h, cap, "3");
+  farm_synth (&h, cap, "1x1", "3");
   import (&h, "agent-1", cap, "{ \"flatten\": 20 }", false);
   const char *painting = "synth-3"; /* painting.json's id, from the seed */
   job_params (&h, painting, params, sizeof params);
@@ -111,7 +89,7 @@ main (void)
 
   /* --- 2 --- */
   snprintf (cap2, sizeof cap2, "%s", fct_h_path (&h, "flats"));
-  synth (&h, cap2, "4");
+  farm_synth (&h, cap2, "1x1", "4");
   import (&h, "agent-2", cap2, "{\"flat_model\": true}", true);
   const char *job2 = "synth-4.r00_c00";
   const char *jobs2[1] = { job2 };

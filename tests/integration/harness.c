@@ -643,14 +643,7 @@ fct_hc_declare (fct_hc_t *hc, const char *painting, unsigned tiles_expected)
 int
 fct_hc_submit_noop (fct_hc_t *hc, const char *job, const char *painting, const char *params)
 {
-  fct_msg_t m;
-  fct_msg_init (&m, FCT_CMD_SUBMIT);
-  snprintf (m.job, sizeof m.job, "%s", job);
-  snprintf (m.kind, sizeof m.kind, "noop");
-  snprintf (m.painting, sizeof m.painting, "%s", painting);
-  m.json = params ? params : "{}";
-  m.json_len = strlen (m.json);
-  return hc_request (hc, &m, NULL, NULL, NULL, 0);
+  return fct_hc_submit_noop_files (hc, job, painting, params, NULL, NULL, 0);
 }
 
 int
