@@ -11,8 +11,9 @@
  *   3. timers: heartbeats to idle workers, lost workers (silent for
  *      liveness x heartbeat), expired leases (every 250 ms), a resync of
  *      each worker's busy count from the journal (every 2 s);
- *   4. dispatch: lease queued jobs to workers with free slots, the one
- *      given work longest ago first;
+ *   4. dispatch: lease queued jobs to workers with free slots, the least
+ *      busy first, then the one given work longest ago; RECALL for an
+ *      idle worker (recall below);
  *   5. flush: commit (one fsync for the whole batch), then send the
  *      outbox.  If the commit fails, the outbox is dropped: nothing that
  *      was not stored is acknowledged, and the peers retry.
