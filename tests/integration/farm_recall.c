@@ -106,7 +106,7 @@ main (void)
             releases2 = fct_hc_counter (&hc, "releases");
   fprintf (stderr, "part 2: recalls %lld, releases %lld\n", recalls2, releases2);
   if (recalls2 != 2 || releases2 != 1
-      || fct_h_log_count (w3, "kept, every job held is computing") != 1
+      || fct_h_log_count (w3, "kept, no job of its kind is waiting") != 1
       || fct_h_log_count (w3, "RESULT job=rd.n00") != 2 || fct_h_log_count (w4, "RESULT job=") != 0)
     fct_h_fail (&h, "a computing job was recalled, or not exactly once");
 

@@ -419,7 +419,7 @@ recallable (const wjob_t *j)
  * job that has not taken a compute slot (its inputs still coming, or
  * waiting for a slot) is handed back with RELEASE: the one named, or, when
  * that one computes (the slots need not go in lease order), the newest
- * other job that has not started; if every job held computes, none.  The
+ * other job of its kind that has not started; if none, nothing.  The
  * test and the cancel are one step under compute_mu, so compute_acquire
  * either took the slot before (the job stays) or sees the cancel (it never
  * starts). */
@@ -431,8 +431,9 @@ on_recall (loop_t *L, const fct_msg_t *m)
   pthread_mutex_lock (&wd->compute_mu);
   if (named && recallable (named) && !named->computing)
     give = named;
-  for (wjob_t *j = L->jobs; j && !give; j = j->next)
-    if (j != named && recallable (j) && !j->computing)
+  /* Another of the same kind (the idle worker runs the named one's). */
+  for (wjob_t *j = L->jobs; j && !give && named; j = j->next)
+    if (j != named && recallable (j) && !j->computing && !strcmp (j->kind, named->kind))
       give = j; /* the list is newest first */
   if (give)
     atomic_store (&give->cancel, 1);
@@ -441,7 +442,7 @@ on_recall (loop_t *L, const fct_msg_t *m)
   if (!give)
     {
       fct_log (wd->log, FCT_LOG_INFO,
-               "RECALL job=%s attempt=%" PRIu32 ": kept, every job held is computing", m->job,
+               "RECALL job=%s attempt=%" PRIu32 ": kept, no job of its kind is waiting", m->job,
                m->attempt);
       return;
     }
