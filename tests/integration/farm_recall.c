@@ -6,11 +6,17 @@
  * the painting takes one job's time, not two; the computing job stays.
  * Part 2: worker-3 with two slots computes both jobs of another painting
  * when worker-4 joins: the recall of a computing job is refused and both
- * stay on worker-3.  The checker: every job stored once.  Bounded: 60 s. */
+ * stay on worker-3.
+ * Part 3: worker-5 (one slot, --prefetch 4) takes five jobs at once; they
+ * compute in the order they were leased, as the coordinator ordered them
+ * (priority, then submission), not in the order their threads happen to
+ * reach the slot.  The checker: every job stored once.  Bounded: 60 s. */
 #include <signal.h>
 #include <stdio.h>
+#include <stdlib.h>
 #include <string.h>
 
+#include "facture/fs.h"
 #include "farm_common.h"
 
 static size_t
@@ -48,8 +54,8 @@ main (void)
     fct_h_fail (&h, "DECLARE");
   static fct_checker_t ck;
   fct_ck_init (&ck);
-  static char names[4][64];
-  const char *jobs[4];
+  static char names[9][64];
+  const char *jobs[9];
 
   /* --- part 1 --- */
   farm_worker_prefetch = "1";
@@ -110,10 +116,45 @@ main (void)
       || fct_h_log_count (w3, "RESULT job=rd.n00") != 2 || fct_h_log_count (w4, "RESULT job=") != 0)
     fct_h_fail (&h, "a computing job was recalled, or not exactly once");
 
-  farm_collect (&h, &hc, &ck, jobs, 4);
+  /* --- part 3 --- */
+  fct_h_signal (w3, SIGTERM);
+  fct_h_signal (w4, SIGTERM);
+  if (fct_h_wait (w3, 5000) != 0 || fct_h_wait (w4, 5000) != 0)
+    fct_h_fail (&h, "worker-3 or worker-4 did not exit on SIGTERM");
+  if (fct_hc_declare (&hc, "re", 0) / 100 != 2)
+    fct_h_fail (&h, "DECLARE re");
+  farm_submit_noops (&h, &hc, &ck, names, jobs, 4, 5, "re", "{\"sleep_ms\": 200}");
+  farm_worker_prefetch = "4";
+  fct_proc_t *w5 = farm_start_worker (&h, "worker-5", "1", "1");
+  farm_worker_prefetch = NULL;
+  farm_wait_t wt3 = { &hc, jobs + 4, 5, 0 };
+  if (!fct_h_wait_until (farm_all_finished, &wt3, 20000, 50))
+    fct_h_fail (&h, "painting re did not finish");
+  /* One slot, five jobs leased at once: they compute, hence finish, in
+   * the order they were leased (the coordinator's order: submission). */
+  char *log = NULL;
+  size_t len = 0;
+  fct_err_t err;
+  fct_err_clear (&err);
+  if (fct_read_file (w5->log, 1u << 24, &log, &len, &err) != 0)
+    fct_h_fail (&h, "%s", err.msg);
+  const char *prev = log;
+  for (int i = 4; i < 9; i++)
+    {
+      char needle[64];
+      snprintf (needle, sizeof needle, "RESULT job=re.n%03d", i);
+      const char *at = strstr (log, needle);
+      if (!at || at < prev)
+        fct_h_fail (&h, "worker-5 did not store re.n%03d after re.n%03d", i, i - 1);
+      prev = at;
+    }
+  free (log);
+  fprintf (stderr, "part 3: five jobs held at once were computed in lease order\n");
+
+  farm_collect (&h, &hc, &ck, jobs, 9);
   fct_ck_report_t r;
   fct_ck_check (&ck, &r);
-  if (!fct_ck_ok (&r) || r.done != 4)
+  if (!fct_ck_ok (&r) || r.done != 9)
     fct_h_fail (&h, "checker");
   fct_hc_close (&hc);
   fct_h_cleanup (&h);

@@ -339,6 +339,7 @@ on_job (loop_t *L, const fct_msg_t *m)
   snprintf (j->scratch, sizeof j->scratch, "%.3900s/%s.%" PRIu32, wd->scratch_dir, j->job,
             j->attempt);
   remove_scratch (j);
+  j->seq = wd->next_seq++;
   j->next = L->jobs;
   L->jobs = j;
   fct_log (wd->log, FCT_LOG_DEBUG, "JOB job=%s attempt=%" PRIu32 " kind=%s inputs=%zu", j->job,

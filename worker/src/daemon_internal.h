@@ -61,6 +61,7 @@ typedef struct wjob
   _Atomic int cancel;
   _Atomic unsigned permille;
   bool computing; /* holds a compute slot, or has held one (under compute_mu) */
+  uint64_t seq;   /* arrival order of the JOB: compute slots go in this order */
   /* the thread's outcome */
   bool failed;
   char code[FCT_PROTO_KIND_MAX + 1];
@@ -102,6 +103,12 @@ struct fct_wd
   pthread_mutex_t compute_mu;
   pthread_cond_t compute_cv;
   int compute_free;
+  /* The seq of every job waiting for a compute slot (under compute_mu):
+   * a free slot goes to the smallest, so jobs compute in the order the
+   * coordinator leased them (its priority order). */
+  uint64_t waiting[2 * FCT_DAEMON_MAX_SLOTS];
+  size_t nwaiting;
+  uint64_t next_seq; /* the socket loop's */
 };
 
 /* A DEALER to the coordinator with our keys (job threads use their own). */

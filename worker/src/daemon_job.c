@@ -316,9 +316,20 @@ parse_params (wjob_t *j, fct_json_t **root, fct_err_t *err)
   return 0;
 }
 
+/* Whether j is the first (smallest seq) of the jobs waiting for a slot. */
+static bool
+first_waiting (const fct_wd_t *wd, const wjob_t *j)
+{
+  for (size_t i = 0; i < wd->nwaiting; i++)
+    if (wd->waiting[i] < j->seq)
+      return false;
+  return true;
+}
+
 /* Takes one of the worker's compute slots, waiting while the others'
- * fits hold them all (a prefetched job has its inputs by then); a job
- * handed back or aborted meanwhile stops waiting (FCT_ECANCELED). */
+ * fits hold them all (a prefetched job has its inputs by then) or a job
+ * that arrived earlier waits for one too; a job handed back or aborted
+ * meanwhile stops waiting (FCT_ECANCELED). */
 static int
 compute_acquire (wjob_t *j, fct_err_t *err)
 {
@@ -326,7 +337,13 @@ compute_acquire (wjob_t *j, fct_err_t *err)
   pthread_mutex_lock (&wd->compute_mu);
   if (wd->compute_free == 0)
     fct_log (wd->log, FCT_LOG_INFO, "job %s: inputs fetched, waiting for a compute slot", j->job);
-  while (wd->compute_free == 0 && !atomic_load (&j->cancel))
+  /* At most slots + prefetch jobs run, each waits once: room for all
+   * (a superseded attempt winding down may add one; past the room a job
+   * waits unordered). */
+  const size_t room = sizeof wd->waiting / sizeof wd->waiting[0];
+  if (wd->nwaiting < room)
+    wd->waiting[wd->nwaiting++] = j->seq;
+  while ((wd->compute_free == 0 || !first_waiting (wd, j)) && !atomic_load (&j->cancel))
     {
       struct timespec ts;
       clock_gettime (CLOCK_REALTIME, &ts);
@@ -344,6 +361,13 @@ compute_acquire (wjob_t *j, fct_err_t *err)
       wd->compute_free--;
       j->computing = true; /* from here on a RECALL leaves the job alone */
     }
+  for (size_t i = 0; i < wd->nwaiting; i++)
+    if (wd->waiting[i] == j->seq)
+      {
+        wd->waiting[i] = wd->waiting[--wd->nwaiting];
+        break;
+      }
+  pthread_cond_broadcast (&wd->compute_cv); /* the next in line */
   pthread_mutex_unlock (&wd->compute_mu);
   return got ? 0 : fct_err_set (err, FCT_ECANCELED, "job handed back while waiting for a slot");
 }
@@ -353,7 +377,7 @@ compute_release (fct_wd_t *wd)
 {
   pthread_mutex_lock (&wd->compute_mu);
   wd->compute_free++;
-  pthread_cond_signal (&wd->compute_cv);
+  pthread_cond_broadcast (&wd->compute_cv); /* the first in line takes it */
   pthread_mutex_unlock (&wd->compute_mu);
 }
 
