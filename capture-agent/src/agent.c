@@ -102,7 +102,10 @@ typedef struct
   size_t nmodels;
   fct_input_color_t input; /* the params' "input" */
   bool no_flat;            /* the params' "no_flat" */
-  bool has_flat_model;     /* the params name "flat_model" themselves */
+  /* The params of a tile that lists the flat-field model: the user's with
+   * "flat_model": true added (NULL: the user's own, which name it or are
+   * not an object; read_params). */
+  char *params_model;
 } agent_t;
 
 static int64_t
@@ -325,26 +328,40 @@ add_images (agent_t *A, const char *dir, fct_entry_t *ents, size_t *n, size_t *c
 /* --- the flat-field model (facture/agent.h) --- */
 
 /* The params' "input" and "no_flat", which decide the model as they decide
- * the fit, and whether they name "flat_model" (then it is not added);
- * params the coordinator or worker would refuse are theirs to report, so a
- * parse error here leaves the defaults. */
-static void
-read_params (agent_t *A)
+ * the fit, and the params a tile that lists the model is submitted with:
+ * with the model listed instead of the flats they say so ("flat_model":
+ * true), so that a worker that predates the model refuses the unknown
+ * member and the job fails with that message, where it would otherwise
+ * fit without any flat-field correction.  Params that name "flat_model"
+ * themselves are sent as they are.  Params the coordinator or worker would
+ * refuse are theirs to report, so a parse error here leaves the defaults.
+ * 0, or -1 without memory. */
+static int
+read_params (agent_t *A, fct_err_t *err)
 {
   A->input = FCT_INPUT_AUTO;
-  A->no_flat = A->has_flat_model = false;
-  const char *js = A->o->params_json;
-  if (!js)
-    return;
+  A->no_flat = false;
+  A->params_model = NULL;
+  const char *js = A->o->params_json ? A->o->params_json : "{}";
   fct_json_t *root = NULL;
   fct_err_t e;
   fct_err_clear (&e);
   if (fct_json_parse (js, strlen (js), NULL, "params", &root, &e) != 0)
-    return;
+    return 0;
   (void)fct_input_color_parse (fct_json_string (fct_json_get (root, "input"), "auto"), &A->input);
   A->no_flat = fct_json_bool (fct_json_get (root, "no_flat"), false);
-  A->has_flat_model = fct_json_get (root, "flat_model") != NULL;
+  bool splice = fct_json_type (root) == FCT_JSON_OBJECT && !fct_json_get (root, "flat_model");
+  bool empty = fct_json_len (root) == 0;
   fct_json_free (&root);
+  if (!splice)
+    return 0;
+  /* "{" + the member + (", " + the rest after the user's "{" | "}") */
+  size_t len = strlen (js) + 32;
+  if (!(A->params_model = malloc (len)))
+    return fct_err_set (err, FCT_ENOMEM, "no memory for the tiles' params");
+  snprintf (A->params_model, len, "{\"flat_model\": true%s%s", empty ? "}" : ", ",
+            empty ? "" : strchr (js, '{') + 1);
+  return 0;
 }
 
 /* Makes (or finds in the state folder) the model of the flats
@@ -489,7 +506,6 @@ declare (agent_t *A, fct_err_t *err)
 static int
 submit_tile (agent_t *A, const char *tile, fct_err_t *err)
 {
-  char *with_model = NULL; /* the params with "flat_model" */
   fct_entry_t *ents = calloc (FCT_PROTO_MANIFEST_MAX, sizeof *ents);
   uint8_t (*shas)[FCT_SHA_LEN] = calloc (FCT_PROTO_MANIFEST_MAX, FCT_SHA_LEN);
   uint8_t *present = calloc (FCT_PROTO_MANIFEST_MAX, 1);
@@ -593,26 +609,9 @@ submit_tile (agent_t *A, const char *tile, fct_err_t *err)
     snprintf (m.collection, sizeof m.collection, "%s", A->o->collection);
   snprintf (m.painting, sizeof m.painting, "%s", A->painting);
   snprintf (m.tile, sizeof m.tile, "%s", tile);
-  /* With the model listed instead of the flats, the params say so
-   * ("flat_model": true): a worker that predates the model refuses the
-   * unknown member and the job fails with that message, where it would
-   * otherwise fit without any flat-field correction. */
   const char *params = A->o->params_json ? A->o->params_json : "{}";
-  if (model && model->ok && !A->has_flat_model)
-    {
-      size_t open = strspn (params, " \t\r\n");
-      bool empty
-          = params[open] == '{' && params[open + 1 + strspn (params + open + 1, " \t\r\n")] == '}';
-      size_t len = strlen (params) + 32;
-      if (params[open] != '{' || !(with_model = malloc (len)))
-        {
-          rc = fct_err_set (err, FCT_EINVAL, "params: not a JSON object: %.80s", params);
-          goto out;
-        }
-      snprintf (with_model, len, "{\"flat_model\": true%s%s", empty ? "}" : ", ",
-                empty ? "" : params + open + 1);
-      params = with_model;
-    }
+  if (model && model->ok && A->params_model)
+    params = A->params_model; /* read_params */
   m.json = params;
   m.json_len = strlen (m.json);
   m.entries = ents;
@@ -636,7 +635,6 @@ submit_tile (agent_t *A, const char *tile, fct_err_t *err)
                       r.text);
   fct_msg_clear (&r);
 out:
-  free (with_model);
   free (ents);
   free (shas);
   free (present);
@@ -682,8 +680,7 @@ agent_open (agent_t *A, const char *capture, const fct_agent_opts_t *o, fct_agen
   if (fct_farmlink_new (&lo, &A->link, err) != 0)
     return -1;
   memo_open (A);
-  read_params (A);
-  return 0;
+  return read_params (A, err);
 }
 
 static void
@@ -698,6 +695,7 @@ agent_close (agent_t *A)
     free (A->memo[i].path);
   free (A->memo);
   free (A->painting_json);
+  free (A->params_model);
 }
 
 int

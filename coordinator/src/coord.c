@@ -329,20 +329,20 @@ timers (fct_coord_t *c, fct_err_t *err)
 static int
 recall (fct_coord_t *c, fct_err_t *err)
 {
+  session_t *v = NULL; /* the busiest (an idle one is never it: busy 0) */
+  for (size_t k = 0; k < c->nsess; k++)
+    {
+      session_t *s = &c->sess[k];
+      if (s->used && !s->gone && s->busy >= 2 && (!v || s->busy > v->busy))
+        v = s;
+    }
+  if (!v)
+    return 0;
   for (size_t i = 0; i < c->nsess; i++)
     {
       session_t *idle = &c->sess[i];
       if (!idle->used || idle->gone || idle->busy != 0 || idle->slots == 0)
         continue;
-      session_t *v = NULL;
-      for (size_t k = 0; k < c->nsess; k++)
-        {
-          session_t *s = &c->sess[k];
-          if (s != idle && s->used && !s->gone && s->busy >= 2 && (!v || s->busy > v->busy))
-            v = s;
-        }
-      if (!v)
-        return 0;
       fct_journal_lease_t l;
       bool found;
       if (fct_journal_newest_lease (c->journal, v->name,

@@ -7,10 +7,10 @@
  * Part 2: worker-3 with two slots computes both jobs of another painting
  * when worker-4 joins: the recall of a computing job is refused and both
  * stay on worker-3.
- * Part 3: worker-5 (one slot, --prefetch 4) takes five jobs at once; they
- * compute in the order they were leased, as the coordinator ordered them
- * (priority, then submission), not in the order their threads happen to
- * reach the slot.  The checker: every job stored once.  Bounded: 60 s. */
+ * Part 3: worker-5 (one slot, --prefetch 4) takes five jobs at once; the
+ * four that wait for its slot compute in the order they were leased, as
+ * the coordinator ordered them (priority, then submission), not in the
+ * order their threads happen to ask for it.  The checker: every job stored once.  Bounded: 60 s. */
 #include <signal.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -130,26 +130,37 @@ main (void)
   farm_wait_t wt3 = { &hc, jobs + 4, 5, 0 };
   if (!fct_h_wait_until (farm_all_finished, &wt3, 20000, 50))
     fct_h_fail (&h, "painting re did not finish");
-  /* One slot, five jobs leased at once: they compute, hence finish, in
-   * the order they were leased (the coordinator's order: submission). */
+  /* One slot, five jobs leased at once.  The first to reach the free slot
+   * is whichever thread gets there first; the four that then wait for it
+   * compute, hence finish, in the order they were leased (the
+   * coordinator's order: submission). */
   char *log = NULL;
   size_t len = 0;
   fct_err_t err;
   fct_err_clear (&err);
   if (fct_read_file (w5->log, 1u << 24, &log, &len, &err) != 0)
     fct_h_fail (&h, "%s", err.msg);
-  const char *prev = log;
+  const char *at[9] = { NULL }, *first = NULL;
   for (int i = 4; i < 9; i++)
     {
       char needle[64];
       snprintf (needle, sizeof needle, "RESULT job=re.n%03d", i);
-      const char *at = strstr (log, needle);
-      if (!at || at < prev)
-        fct_h_fail (&h, "worker-5 did not store re.n%03d after re.n%03d", i, i - 1);
-      prev = at;
+      if (!(at[i] = strstr (log, needle)))
+        fct_h_fail (&h, "worker-5 did not store re.n%03d", i);
+      if (!first || at[i] < first)
+        first = at[i];
+    }
+  const char *prev = first;
+  for (int i = 4; i < 9; i++)
+    {
+      if (at[i] == first)
+        continue;
+      if (at[i] < prev)
+        fct_h_fail (&h, "worker-5 stored re.n%03d before a job leased ahead of it", i);
+      prev = at[i];
     }
   free (log);
-  fprintf (stderr, "part 3: five jobs held at once were computed in lease order\n");
+  fprintf (stderr, "part 3: the jobs that waited for the slot were computed in lease order\n");
 
   farm_collect (&h, &hc, &ck, jobs, 9);
   fct_ck_report_t r;

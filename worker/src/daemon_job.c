@@ -159,7 +159,7 @@ run_streams (wjob_t *j, fct_farmlink_t *link, size_t n, stream_fn fn, void *ctx,
   size_t streams = (size_t)j->wd->o.transfer_streams;
   if (streams > n)
     streams = n;
-  for (size_t i = 0; i < FCT_DAEMON_MAX_STREAMS; i++)
+  for (size_t i = 0; i < streams || i == 0; i++)
     {
       u[i] = (stream_t){
         .j = j, .n = n, .fn = fn, .ctx = ctx, .what = what, .next = &next, .stop = &stop
