@@ -24,13 +24,14 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/stat.h>
 #include <time.h>
 #include <unistd.h>
 #include <zmq.h>
 
 #include "commands.h"
-#include "facture/args.h"
 #include "facture/agent.h"
+#include "facture/args.h"
 #include "facture/blobclient.h"
 #include "facture/coord.h"
 #include "facture/daemon.h"
@@ -48,7 +49,7 @@ usage (FILE *out)
            "usage: facture run CAPTURE --out OUT [options]\n"
            "  Fits every tile of CAPTURE on an embedded farm (coordinator, workers and the\n"
            "  import agent in this process); OUT/tiles/<tile>/ holds what `facture fit` writes.\n"
-           "  --workers N     worker threads (default 2, at most the cores)\n"
+           "  --workers N     worker threads (default 2; never more than the tiles or the cores)\n"
            "  --threads N     cores in all, split between the workers (default: all)\n"
            "  --params JSON   fit options for every tile (docs/fit.md), e.g. '{\"flatten\":20}'\n"
            "  --timeout S     give up after S seconds (default 86400)\n"
@@ -107,12 +108,18 @@ typedef struct
   char reason[FCT_PROTO_TEXT_MAX + 1];
 } tile_t;
 
-/* Downloads a done job's outputs into OUT/tiles/<tile>/. */
+/* Puts a done job's outputs into OUT/tiles/<tile>/.  Each output is a
+ * hard link to its object in the embedded coordinator's blob store (one
+ * copy on disk: the store fsynced it and checked its SHA-256 when the
+ * worker uploaded it, and objects never change); where the store is on
+ * another file system, or the link fails for any other reason, it is
+ * downloaded by GET like `facture fetch` does (hashed, fsynced).  *linked
+ * and *fetched count the files each way. */
 static int
-fetch_outputs (fct_farmlink_t *link, const fct_json_t *job, const char *out, const char *tile,
-               fct_err_t *err)
+fetch_outputs (fct_farmlink_t *fl, const fct_coord_t *coord, const fct_json_t *job, const char *out,
+               const char *tile, size_t *linked, size_t *fetched, fct_err_t *err)
 {
-  char part[FCT_PATH_MAX], dest[FCT_PATH_MAX], file[FCT_PATH_MAX];
+  char part[FCT_PATH_MAX], dest[FCT_PATH_MAX], file[FCT_PATH_MAX], blob[FCT_PATH_MAX];
   snprintf (part, sizeof part, "%.3800s/tiles/.%s.part", out, tile);
   snprintf (dest, sizeof dest, "%.3800s/tiles/%s", out, tile);
   if (fct_is_dir (part) && fct_rm_rf (part, err) != 0)
@@ -134,14 +141,31 @@ fetch_outputs (fct_farmlink_t *link, const fct_json_t *job, const char *out, con
         return fct_err_set (err, FCT_EPROTO, "job %s: output %zu is malformed in STATUS", tile, i);
       snprintf (file, sizeof file, "%.3800s/%s", part, name);
       char parent[FCT_PATH_MAX];
-      if (fct_path_dirname (parent, sizeof parent, file, err) != 0 || fct_mkdir_p (parent, err) != 0
-          || fct_farmlink_get_file (link, sha, (uint64_t)size, file, err) != 0)
+      if (fct_path_dirname (parent, sizeof parent, file, err) != 0
+          || fct_mkdir_p (parent, err) != 0)
         return -1;
+      struct stat st;
+      if (fct_coord_blob_path (coord, sha, blob, sizeof blob, NULL) == 0 && link (blob, file) == 0)
+        {
+          if (stat (file, &st) == 0 && S_ISREG (st.st_mode) && (double)st.st_size == size)
+            {
+              (*linked)++;
+              continue;
+            }
+          unlink (file); /* not the blob STATUS describes: fetch it instead */
+        }
+      if (fct_farmlink_get_file (fl, sha, (uint64_t)size, file, err) != 0)
+        return -1;
+      (*fetched)++;
     }
+  /* The folder's entries durable before it is renamed into place. */
+  if (fct_fsync_path (part, true) != 0)
+    return fct_err_errno (err, errno, "%s: fsync", part);
   if (fct_is_dir (dest) && fct_rm_rf (dest, err) != 0)
     return -1;
   if (rename (part, dest) != 0)
     return fct_err_errno (err, errno, "%s: rename into place", dest);
+  fct_fsync_parent (dest);
   return 0;
 }
 
@@ -163,6 +187,69 @@ job_status (fct_farmlink_t *link, const char *job, fct_json_t **root, fct_err_t 
                          root, err);
   fct_msg_clear (&r);
   return rc;
+}
+
+/* A job of the painting's list (borrowed from the STATUS reply). */
+typedef struct
+{
+  const char *id, *state, *reason;
+} job_brief_t;
+
+static int
+brief_cmp (const void *a, const void *b)
+{
+  return strcmp (((const job_brief_t *)a)->id, ((const job_brief_t *)b)->id);
+}
+
+/* STATUS of the painting with its job list: *brief (sorted by id, caller
+ * frees; the strings live in *root, which the caller frees too).  -1 when
+ * there is no such painting yet or the list is cut at its cap: then ask
+ * per job. */
+static int
+painting_jobs (fct_farmlink_t *link, const char *painting, fct_json_t **root, job_brief_t **brief,
+               size_t *n, fct_err_t *err)
+{
+  fct_msg_t m, r;
+  fct_msg_init (&m, FCT_CMD_STATUS);
+  m.scope = FCT_SCOPE_PAINTING;
+  m.flags = FCT_STATUS_JOBS;
+  snprintf (m.id, sizeof m.id, "%s", painting);
+  if (fct_farmlink_request (link, &m, &r, err) != 0)
+    return -1;
+  int rc = 0;
+  if (r.status != 200)
+    rc = fct_err_set (err, FCT_EPROTO, "STATUS painting %s: %u %s", painting, (unsigned)r.status,
+                      r.text);
+  else
+    rc = fct_json_parse (r.json ? r.json : "{}", r.json ? r.json_len : 2, NULL, "STATUS reply",
+                         root, err);
+  fct_msg_clear (&r);
+  const fct_json_t *list = rc == 0 ? fct_json_get (*root, "job_list") : NULL;
+  if (rc == 0
+      && (fct_json_type (list) != FCT_JSON_ARRAY || fct_json_get (*root, "truncated") != NULL))
+    rc = fct_err_set (err, FCT_EPROTO, "STATUS painting %s: no complete job list", painting);
+  size_t len = rc == 0 ? fct_json_len (list) : 0;
+  if (rc == 0 && !(*brief = calloc (len ? len : 1, sizeof **brief)))
+    rc = fct_err_set (err, FCT_ENOMEM, "out of memory");
+  for (size_t i = 0; rc == 0 && i < len; i++)
+    {
+      const fct_json_t *o = fct_json_at (list, i);
+      job_brief_t b = { fct_json_string (fct_json_get (o, "id"), NULL),
+                        fct_json_string (fct_json_get (o, "state"), ""),
+                        fct_json_string (fct_json_get (o, "reason"), NULL) };
+      if (b.id)
+        (*brief)[(*n)++] = b;
+    }
+  if (rc != 0)
+    {
+      free (*brief);
+      *brief = NULL;
+      *n = 0;
+      fct_json_free (root);
+      return -1;
+    }
+  qsort (*brief, *n, sizeof **brief, brief_cmp);
+  return 0;
 }
 
 static int64_t
@@ -230,8 +317,6 @@ fct_cmd_run (int argc, char **argv)
     }
   if (threads <= 0)
     threads = fct_cpu_count ();
-  if (nworkers > threads)
-    nworkers = threads;
 
   fct_err_t err;
   fct_err_clear (&err);
@@ -256,6 +341,12 @@ fct_cmd_run (int argc, char **argv)
       fct_strv_free (&tiles_dirs, ntiles);
       return fct_code_exit_status (err.code);
     }
+  /* No more workers than tiles (an idle worker would keep its cores from
+   * the others: one tile is fitted on all of them) or than cores. */
+  if ((size_t)nworkers > ntiles && ntiles > 0)
+    nworkers = (int)ntiles;
+  if (nworkers > threads)
+    nworkers = threads;
 
   /* The coordinator. */
   fct_coord_config_t cfg;
@@ -341,7 +432,7 @@ fct_cmd_run (int argc, char **argv)
   lo.tries = 3;
   if (!tiles || fct_farmlink_new (&lo, &link, &err) != 0)
     status = 4;
-  size_t pending = 0, done = 0, held = 0;
+  size_t pending = 0, done = 0, held = 0, linked = 0, fetched = 0;
   for (size_t i = 0; tiles && i < ntiles; i++)
     {
       snprintf (tiles[i].tile, sizeof tiles[i].tile, "%s", tiles_dirs[i]);
@@ -352,33 +443,63 @@ fct_cmd_run (int argc, char **argv)
   int64_t last_print = 0;
   while (status == 0 && pending > 0)
     {
+      /* One STATUS of the painting a round (its jobs' states), then the
+       * detail of each job just done; per job only when the list cannot
+       * say (no painting yet, or a list cut at its cap). */
+      fct_json_t *proot = NULL;
+      job_brief_t *brief = NULL;
+      size_t nbrief = 0;
+      fct_err_clear (&err);
+      bool listed = painting_jobs (link, painting, &proot, &brief, &nbrief, &err) == 0;
       for (size_t i = 0; i < ntiles && status == 0; i++)
         {
           tile_t *t = &tiles[i];
           if (t->state != 0)
             continue;
-          fct_json_t *root = NULL;
-          fct_err_clear (&err);
-          if (job_status (link, t->job, &root, &err) != 0)
+          const char *state = NULL, *reason = NULL;
+          if (listed)
             {
-              if (err.code == FCT_EPROTO && strstr (err.msg, " 404 "))
+              job_brief_t key = { .id = t->job };
+              const job_brief_t *b = bsearch (&key, brief, nbrief, sizeof *brief, brief_cmp);
+              if (!b)
                 {
-                  /* never submitted (the import refused it) */
+                  /* the import has returned: never submitted (it refused the tile) */
                   t->state = 3;
                   snprintf (t->reason, sizeof t->reason, "not submitted");
                   pending--;
                   continue;
                 }
-              fprintf (stderr, "facture run: %s\n", err.msg);
-              status = 4;
-              break;
+              state = b->state;
+              reason = b->reason;
+              if (strcmp (state, "done") && strcmp (state, "held") && strcmp (state, "canceled"))
+                continue;
             }
-          const fct_json_t *job = fct_json_get (root, "job");
-          const char *state = fct_json_string (fct_json_get (job, "state"), "");
+          fct_json_t *root = NULL;
+          const fct_json_t *job = NULL;
+          if (!listed || !strcmp (state, "done"))
+            {
+              fct_err_clear (&err);
+              if (job_status (link, t->job, &root, &err) != 0)
+                {
+                  if (!listed && err.code == FCT_EPROTO && strstr (err.msg, " 404 "))
+                    {
+                      t->state = 3; /* never submitted (the import refused it) */
+                      snprintf (t->reason, sizeof t->reason, "not submitted");
+                      pending--;
+                      continue;
+                    }
+                  fprintf (stderr, "facture run: %s\n", err.msg);
+                  status = 4;
+                  break;
+                }
+              job = fct_json_get (root, "job");
+              state = fct_json_string (fct_json_get (job, "state"), "");
+              reason = fct_json_string (fct_json_get (job, "reason"), NULL);
+            }
           if (!strcmp (state, "done"))
             {
               fct_err_clear (&err);
-              if (fetch_outputs (link, job, out, t->tile, &err) != 0)
+              if (fetch_outputs (link, ct.coord, job, out, t->tile, &linked, &fetched, &err) != 0)
                 {
                   fprintf (stderr, "facture run: tile %s: %s\n", t->tile, err.msg);
                   status = 4;
@@ -393,13 +514,14 @@ fct_cmd_run (int argc, char **argv)
           else if (!strcmp (state, "held") || !strcmp (state, "canceled"))
             {
               t->state = state[0] == 'h' ? 2 : 3;
-              snprintf (t->reason, sizeof t->reason, "%s",
-                        fct_json_string (fct_json_get (job, "reason"), state));
+              snprintf (t->reason, sizeof t->reason, "%s", reason && *reason ? reason : state);
               held++;
               pending--;
             }
           fct_json_free (&root);
         }
+      free (brief);
+      fct_json_free (&proot);
       if (status || pending == 0)
         break;
       if (now_ms () > deadline)
@@ -454,6 +576,10 @@ fct_cmd_run (int argc, char **argv)
     if (tiles[i].state >= 2)
       fprintf (stderr, "facture run: tile %s %s: %s\n", tiles[i].tile,
                tiles[i].state == 2 ? "held" : "not done", tiles[i].reason);
+  fct_log (&log, FCT_LOG_INFO,
+           "%zu result files hard-linked from the farm's blob store (one copy on disk), %zu "
+           "downloaded",
+           linked, fetched);
   printf ("facture run: %zu of %zu tiles done, %zu held or failed; results in %s/tiles/\n", done,
           ntiles, ntiles - done, out);
   free (tiles);

@@ -267,6 +267,10 @@ publish_file (const fct_blobstore_t *bs, const char *tmp, const uint8_t sha[FCT_
   if (fct_mkdir_p (dir, err))
     return -1;
   snprintf (path, sizeof path, "%s/%s", dir, hex);
+  /* Read-only from here on: nothing rewrites an object, and a hard link
+   * to it (facture run's results) cannot be edited in place by mistake. */
+  if (chmod (tmp, 0444) != 0)
+    return fct_err_errno (err, errno, "%s: cannot make the blob read-only", tmp);
   if (rename (tmp, path) != 0)
     return fct_err_errno (err, errno, "%s: cannot move blob into place", path);
   if (fct_fsync_path (dir, true) != 0)

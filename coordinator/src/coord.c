@@ -678,6 +678,13 @@ fct_coord_endpoint (const fct_coord_t *c)
   return c->endpoint;
 }
 
+int
+fct_coord_blob_path (const fct_coord_t *c, const uint8_t sha[FCT_SHA_LEN], char *out, size_t cap,
+                     fct_err_t *err)
+{
+  return fct_blobstore_path (c->blobs, sha, out, cap, err);
+}
+
 void
 fct_coord_counters (const fct_coord_t *c, fct_coord_counters_t *out)
 {

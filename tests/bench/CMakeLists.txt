@@ -44,3 +44,10 @@ add_executable(ps_kernel ps_kernel.c)
 target_link_libraries(ps_kernel PRIVATE fct_worker fct_common m)
 fct_add_test(NAME bench.ps_kernel_smoke LABELS slow
   COMMAND ps_kernel --rows 3 --width 101 --repeat 1 TIMEOUT 60)
+
+# run_farm: `facture run` (the embedded farm) against the same fits without
+# a farm, and against another build's `facture run`, side by side:
+#   run_farm --capture /tmp/full [--against OTHER/bin/facture]
+add_executable(run_farm run_farm.c)
+target_link_libraries(run_farm PRIVATE fct_common)
+add_dependencies(run_farm facture)

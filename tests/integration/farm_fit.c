@@ -17,17 +17,20 @@
  * worker's main thread, its socket loop, stays at the test's.
  * Bounded: 120 s (synth and four fits on a shared 2-core machine). */
 #include <dirent.h>
+#include <errno.h>
 #include <pthread.h>
 #include <stdatomic.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 #include <sys/resource.h>
+#include <sys/stat.h>
 #include <unistd.h>
 
 #include "check.h"
 #include "facture/fs.h"
 #include "facture/image.h"
+#include "facture/sha256.h"
 #include "farm_common.h"
 
 static const char *TILES[4] = { "r00_c00", "r00_c01", "r01_c00", "r01_c01" };
@@ -149,6 +152,60 @@ same_products (const char *a, const char *b)
   fct_strv_free (&fa, na);
   fct_strv_free (&fb, nb);
   return bad ? -1 : 0;
+}
+
+/* Every file of OUT/tiles/<tile>/ for the four tiles: with `linked`, a
+ * read-only hard link to the object of its SHA-256 in the run's blob store
+ * (OUT/.farm/coordinator/blobs), the same inode; without, a file of its
+ * own (downloaded: one link, writable).  The number of files that are not
+ * so. */
+static int
+check_links (const char *out, bool linked)
+{
+  int bad = 0;
+  for (int i = 0; i < 4; i++)
+    {
+      char dir[1200];
+      snprintf (dir, sizeof dir, "%s/tiles/%s", out, TILES[i]);
+      char **names = NULL;
+      size_t n = 0;
+      fct_err_t err;
+      fct_err_clear (&err);
+      if (fct_list_files (dir, NULL, &names, &n, &err) != 0 || n == 0)
+        {
+          fprintf (stderr, "%s: no files (%s)\n", dir, err.msg);
+          bad++;
+          continue;
+        }
+      for (size_t k = 0; k < n; k++)
+        {
+          char path[2400], obj[2400], hex[65];
+          snprintf (path, sizeof path, "%s/%s", dir, names[k]);
+          uint8_t sha[FCT_SHA256_LEN];
+          struct stat sf, so;
+          if (fct_sha256_file (path, sha, NULL, &err) != 0 || stat (path, &sf) != 0)
+            {
+              fprintf (stderr, "%s: %s\n", path, err.msg);
+              bad++;
+              continue;
+            }
+          for (int b = 0; b < FCT_SHA256_LEN; b++)
+            snprintf (hex + 2 * b, 3, "%02x", sha[b]);
+          snprintf (obj, sizeof obj, "%s/.farm/coordinator/blobs/objects/%.2s/%s", out, hex, hex);
+          bool same = stat (obj, &so) == 0 && so.st_ino == sf.st_ino && so.st_dev == sf.st_dev;
+          bool ok = linked ? same && sf.st_nlink >= 2 && (sf.st_mode & 0222) == 0
+                           : !same && sf.st_nlink == 1 && (sf.st_mode & 0200) != 0;
+          if (!ok)
+            {
+              fprintf (stderr, "%s: %s (links %lu, mode %o)\n", path,
+                       linked ? "not a read-only link to its blob" : "not a file of its own",
+                       (unsigned long)sf.st_nlink, (unsigned)(sf.st_mode & 0777));
+              bad++;
+            }
+        }
+      fct_strv_free (&names, n);
+    }
+  return bad;
 }
 
 int
@@ -309,6 +366,90 @@ main (void)
       if (same_products (a, b) != 0)
         fct_h_fail (&h, "facture run: tile %s differs from facture fit", TILES[i]);
     }
+  /* The run's results are hard links to its blob store's objects (one
+   * copy on disk), read-only as the objects are. */
+  if (check_links (out, true) != 0)
+    fct_h_fail (&h, "facture run: the results are not links to the blob store");
+  /* Run again on the same OUT: nothing left to fit, every tile's folder
+   * put in place again, the same files. */
+  if (fct_h_run (&h, "run-again", rargv, 90000) != 0)
+    fct_h_fail (&h, "facture run (again, on the same OUT) failed");
+  for (int i = 0; i < 4; i++)
+    {
+      char a[1100], b[1100], rel[64];
+      snprintf (rel, sizeof rel, "ref/%s", TILES[i]);
+      snprintf (a, sizeof a, "%s", fct_h_path (&h, rel));
+      snprintf (b, sizeof b, "%s/tiles/%s", out, TILES[i]);
+      if (same_products (a, b) != 0)
+        fct_h_fail (&h, "facture run again: tile %s differs from facture fit", TILES[i]);
+    }
+  if (check_links (out, true) != 0)
+    fct_h_fail (&h, "facture run again: the results are not links to the blob store");
+  /* OUT/tiles on another file system (tmpfs): no link can cross it, so
+   * the results are downloaded through the blob protocol instead, with
+   * the same content. */
+  {
+    static char out2[1024], shm[64] = "/dev/shm/facture-farm-fit-XXXXXX";
+    snprintf (out2, sizeof out2, "%s", fct_h_path (&h, "run-xfs"));
+    struct stat s1, s2;
+    fct_err_t err;
+    fct_err_clear (&err);
+    if (fct_mkdir_p (out2, &err) != 0)
+      fct_h_fail (&h, "%s", err.msg);
+    if (stat (out2, &s1) != 0 || !mkdtemp (shm) || stat (shm, &s2) != 0 || s1.st_dev == s2.st_dev)
+      fprintf (stderr, "SKIP part: no /dev/shm on another file system; the download path of "
+                       "facture run is not tested\n");
+    else
+      {
+        char tiles[1100];
+        snprintf (tiles, sizeof tiles, "%s/tiles", out2);
+        if (symlink (shm, tiles) != 0)
+          fct_h_fail (&h, "symlink %s: %s", tiles, strerror (errno));
+        char *xargv[] = { (char *)fct_h_binpath (&h, "facture"), "run", cap, "--out", out2, NULL };
+        int rc = fct_h_run (&h, "run-xfs", xargv, 90000);
+        int wrong = rc != 0;
+        for (int i = 0; i < 4 && !wrong; i++)
+          {
+            char a[1100], b[1200], rel[64];
+            snprintf (rel, sizeof rel, "ref/%s", TILES[i]);
+            snprintf (a, sizeof a, "%s", fct_h_path (&h, rel));
+            snprintf (b, sizeof b, "%s/%s", tiles, TILES[i]);
+            wrong += same_products (a, b) != 0;
+          }
+        wrong += !wrong && check_links (out2, false) != 0;
+        fct_rm_rf (shm, &err);
+        if (wrong)
+          fct_h_fail (&h, "facture run with OUT/tiles on tmpfs: %s",
+                      rc ? "failed" : "wrong results");
+      }
+  }
+  /* A capture of one tile runs one worker with every core (a second
+   * worker would hold a core that nothing uses). */
+  {
+    static char cap1[1024], out1[1024];
+    snprintf (cap1, sizeof cap1, "%s", fct_h_path (&h, "cap1"));
+    snprintf (out1, sizeof out1, "%s", fct_h_path (&h, "run1"));
+    farm_synth (&h, cap1, "1x1", "4");
+    char *oargv[] = { (char *)fct_h_binpath (&h, "facture"),
+                      "run",
+                      cap1,
+                      "--out",
+                      out1,
+                      "--threads",
+                      "2",
+                      "--log",
+                      "info",
+                      NULL };
+    fct_proc_t *p = fct_h_spawn (&h, "run1", oargv);
+    if (fct_h_wait (p, 90000) != 0)
+      fct_h_fail (&h, "facture run of a one-tile capture failed");
+    size_t one = fct_h_log_count (p, "worker run-w1: 1 slot(s) + 0 prefetched, 2 thread(s)");
+    size_t two = fct_h_log_count (p, "worker run-w2");
+    fprintf (stderr, "one-tile run: %zu worker run-w1 with 2 threads, %zu lines of run-w2\n", one,
+             two);
+    if (one != 1 || two != 0)
+      fct_h_fail (&h, "facture run of one tile: not one worker with both cores");
+  }
   /* The flat-field model is built once for the capture by the import
    * step and shipped: every tile's fit was given it, none read the flats. */
   int given = 0;

@@ -8,7 +8,8 @@
  * acknowledgement (STORED job, JOB_ACK, REPLY 201) leaves only after what it
  * acknowledges is durable.  Timers in the same loop send heartbeats, detect
  * lost workers, expire leases, and lease queued jobs to workers with free
- * slots (the longest-idle first).
+ * slots (the least busy first; RECALL moves a job a busy worker holds to an
+ * idle one).
  *
  * Threads: a coordinator belongs to the thread that runs it; the ZAP handler
  * (CURVE) runs in a thread of its own (facture/curve.h).
@@ -83,6 +84,14 @@ extern "C"
   /* The endpoint actually bound (tcp://127.0.0.1:0 resolves to a port).
    * Borrowed, valid until destroy. */
   const char *fct_coord_endpoint (const fct_coord_t *c);
+
+  /* Where this coordinator's blob store keeps the blob named sha (whether
+   * or not it is stored), for a caller in the same process: `facture run`
+   * hard-links its results from there.  A stored blob never changes and is
+   * read-only (mode 0444).  Safe from any thread (the store's root does not
+   * change while the coordinator lives). */
+  int fct_coord_blob_path (const fct_coord_t *c, const uint8_t sha[FCT_SHA_LEN], char *out,
+                           size_t cap, fct_err_t *err);
 
   /* One loop iteration, waiting at most timeout_ms for traffic. */
   int fct_coord_step (fct_coord_t *c, int timeout_ms, fct_err_t *err);
