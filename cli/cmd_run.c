@@ -564,6 +564,15 @@ fct_cmd_run (int argc, char **argv)
           close (ws[i].pipe[0]);
           close (ws[i].pipe[1]);
         }
+      /* Every tile done or held: the worker's folder is only a cache now
+       * (inputs, the flat model; up to --cache-mb each), so it goes.  A
+       * later run fetches again what it needs; an interrupted run keeps
+       * it for its resume. */
+      fct_err_t rerr;
+      fct_err_clear (&rerr);
+      if (status == 0 && pending == 0 && ws[i].started && ws[i].rc == 0 && fct_is_dir (ws[i].work)
+          && fct_rm_rf (ws[i].work, &rerr) != 0)
+        fprintf (stderr, "facture run: %s\n", rerr.msg);
     }
   free (ws);
   atomic_store (&ct.stop, 1);

@@ -370,6 +370,14 @@ main (void)
    * copy on disk), read-only as the objects are. */
   if (check_links (out, true) != 0)
     fct_h_fail (&h, "facture run: the results are not links to the blob store");
+  /* Every tile done: the workers' folders (their blob caches) are gone. */
+  for (int i = 1; i <= 2; i++)
+    {
+      char wdir[1200];
+      snprintf (wdir, sizeof wdir, "%s/.farm/run-w%d", out, i);
+      if (fct_is_dir (wdir))
+        fct_h_fail (&h, "facture run: %s (a worker's cache) is left behind", wdir);
+    }
   /* Run again on the same OUT: nothing left to fit, every tile's folder
    * put in place again, the same files. */
   if (fct_h_run (&h, "run-again", rargv, 90000) != 0)
