@@ -66,17 +66,21 @@ typedef struct
   int rc;
 } coord_thread_t;
 
+static bool
+coord_stopped (void *arg)
+{
+  return atomic_load (&((coord_thread_t *)arg)->stop) != 0;
+}
+
+/* The coordinator's loop as the daemon runs it: a step that fails (its
+ * journal cannot commit: disk full, ...) is rolled back and logged, and
+ * the loop goes on serving. */
 static void *
 coord_main (void *arg)
 {
   coord_thread_t *ct = arg;
   fct_err_clear (&ct->err);
-  while (!atomic_load (&ct->stop))
-    if (fct_coord_step (ct->coord, 50, &ct->err) != 0)
-      {
-        ct->rc = -1;
-        break;
-      }
+  ct->rc = fct_coord_serve (ct->coord, coord_stopped, ct, &ct->err);
   return NULL;
 }
 
@@ -87,6 +91,7 @@ typedef struct
   int pipe[2];
   pthread_t thr;
   bool started;
+  _Atomic bool exited; /* fct_daemon_run returned (rc, err say why) */
   fct_err_t err;
   int rc;
 } worker_thread_t;
@@ -97,6 +102,7 @@ worker_main (void *arg)
   worker_thread_t *w = arg;
   fct_err_clear (&w->err);
   w->rc = fct_daemon_run (&w->o, &w->err);
+  atomic_store (&w->exited, true);
   return NULL;
 }
 
@@ -104,7 +110,8 @@ typedef struct
 {
   char tile[FCT_PROTO_ID_MAX + 1];
   char job[FCT_PROTO_ID_MAX + 1];
-  int state; /* 0 pending, 1 done (fetched), 2 held, 3 canceled */
+  int state;     /* 0 pending, 1 done (fetched), 2 held, 3 canceled */
+  bool was_held; /* held or canceled when this run began */
   char reason[FCT_PROTO_TEXT_MAX + 1];
 } tile_t;
 
@@ -250,6 +257,65 @@ painting_jobs (fct_farmlink_t *link, const char *painting, fct_json_t **root, jo
     }
   qsort (*brief, *n, sizeof **brief, brief_cmp);
   return 0;
+}
+
+/* Marks the tiles whose job is held or canceled now (was_held). */
+static void
+mark_held (fct_farmlink_t *link, const char *painting, tile_t *tiles, size_t ntiles)
+{
+  fct_json_t *root = NULL;
+  job_brief_t *brief = NULL;
+  size_t n = 0;
+  fct_err_t err;
+  fct_err_clear (&err);
+  if (painting_jobs (link, painting, &root, &brief, &n, &err) != 0)
+    return; /* a first run: no painting yet */
+  for (size_t i = 0; i < ntiles; i++)
+    {
+      job_brief_t key = { .id = tiles[i].job };
+      const job_brief_t *b = bsearch (&key, brief, n, sizeof *brief, brief_cmp);
+      tiles[i].was_held = b && (!strcmp (b->state, "held") || !strcmp (b->state, "canceled"));
+    }
+  free (brief);
+  fct_json_free (&root);
+}
+
+/* RETRY of each tile marked by mark_held (a job the import replaced is
+ * queued already and stays as it is); says how many were queued again. */
+static void
+retry_held (fct_farmlink_t *link, const tile_t *tiles, size_t ntiles)
+{
+  double again = 0;
+  for (size_t i = 0; i < ntiles; i++)
+    {
+      if (!tiles[i].was_held)
+        continue;
+      fct_msg_t m, r;
+      fct_msg_init (&m, FCT_CMD_RETRY);
+      m.scope = FCT_SCOPE_JOB;
+      snprintf (m.id, sizeof m.id, "%s", tiles[i].job);
+      fct_err_t err;
+      fct_err_clear (&err);
+      if (fct_farmlink_request (link, &m, &r, &err) != 0)
+        {
+          fprintf (stderr, "facture run: RETRY %s: %s\n", tiles[i].job, err.msg);
+          return;
+        }
+      fct_json_t *body = NULL;
+      if (r.status == 200 && r.json
+          && fct_json_parse (r.json, r.json_len, NULL, "RETRY reply", &body, &err) == 0)
+        again += fct_json_number (fct_json_get (body, "changed"), 0);
+      else if (r.status != 200)
+        fprintf (stderr, "facture run: RETRY %s: %u %s\n", tiles[i].job, (unsigned)r.status,
+                 r.text);
+      fct_json_free (&body);
+      fct_msg_clear (&r);
+    }
+  if (again > 0)
+    fprintf (stderr,
+             "facture run: %.0f tile(s) an earlier run left held or canceled are queued "
+             "again\n",
+             again);
 }
 
 static int64_t
@@ -406,6 +472,35 @@ fct_cmd_run (int argc, char **argv)
       w->started = pthread_create (&w->thr, NULL, worker_main, w) == 0;
     }
 
+  /* The run's own link to the coordinator (STATUS, RETRY, GET). */
+  void *ctx = zmq_ctx_new ();
+  fct_farmlink_t *link = NULL;
+  fct_farmlink_opts_t lo = { 0 };
+  lo.zmq_ctx = ctx;
+  lo.endpoint = endpoint;
+  lo.tries = 3;
+  if (fct_farmlink_new (&lo, &link, &err) != 0)
+    fprintf (stderr, "facture run: %s\n", err.msg);
+  tile_t *tiles = calloc (ntiles ? ntiles : 1, sizeof *tiles);
+  if (!tiles || !link)
+    status = 4;
+  size_t pending = 0, done = 0, held = 0, linked = 0, fetched = 0;
+  for (size_t i = 0; tiles && i < ntiles; i++)
+    {
+      snprintf (tiles[i].tile, sizeof tiles[i].tile, "%s", tiles_dirs[i]);
+      snprintf (tiles[i].job, sizeof tiles[i].job, "%s.%s", painting, tiles_dirs[i]);
+      pending++;
+    }
+  /* Running again asks for the whole capture: the tiles an earlier run
+   * left held (their reasons were printed then) or canceled are tried
+   * again.  Before the import, which of them they are; the import then
+   * submits each tile again, and a tile whose photographs or params were
+   * mended replaces its held job (protocol.md §6); the rest are queued
+   * again by RETRY after it, their failures cleared: a full disk freed, a
+   * worker that kept failing mended. */
+  if (status == 0)
+    mark_held (link, painting, tiles, ntiles);
+
   /* The agent. */
   fct_agent_opts_t ao;
   fct_agent_opts_default (&ao);
@@ -421,24 +516,10 @@ fct_cmd_run (int argc, char **argv)
   int arc = fct_agent_import (capture, &ao, &ast, &aerr);
   if (arc != 0)
     fprintf (stderr, "facture run: import: %s\n", aerr.msg);
+  if (status == 0)
+    retry_held (link, tiles, ntiles);
 
   /* Wait for every submitted tile, fetching each as it is done. */
-  tile_t *tiles = calloc (ntiles ? ntiles : 1, sizeof *tiles);
-  void *ctx = zmq_ctx_new ();
-  fct_farmlink_t *link = NULL;
-  fct_farmlink_opts_t lo = { 0 };
-  lo.zmq_ctx = ctx;
-  lo.endpoint = endpoint;
-  lo.tries = 3;
-  if (!tiles || fct_farmlink_new (&lo, &link, &err) != 0)
-    status = 4;
-  size_t pending = 0, done = 0, held = 0, linked = 0, fetched = 0;
-  for (size_t i = 0; tiles && i < ntiles; i++)
-    {
-      snprintf (tiles[i].tile, sizeof tiles[i].tile, "%s", tiles_dirs[i]);
-      snprintf (tiles[i].job, sizeof tiles[i].job, "%s.%s", painting, tiles_dirs[i]);
-      pending++;
-    }
   int64_t deadline = now_ms () + timeout_s * 1000;
   int64_t last_print = 0;
   while (status == 0 && pending > 0)
@@ -524,6 +605,18 @@ fct_cmd_run (int argc, char **argv)
       fct_json_free (&proot);
       if (status || pending == 0)
         break;
+      int alive = 0;
+      for (int i = 0; ws && i < nworkers; i++)
+        alive += ws[i].started && !atomic_load (&ws[i].exited);
+      if (alive == 0)
+        {
+          fprintf (stderr,
+                   "facture run: no worker is running, %zu tile(s) not done (the workers' "
+                   "errors follow)\n",
+                   pending);
+          status = 4;
+          break;
+        }
       if (now_ms () > deadline)
         {
           fprintf (stderr,

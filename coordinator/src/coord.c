@@ -436,13 +436,13 @@ flush (fct_coord_t *c, fct_err_t *err)
   fct_err_clear (&cerr);
   if (fct_journal_commit (c->journal, &cerr))
     {
-      fct_log (&c->log, FCT_LOG_ERROR, "journal commit failed, %zu replies dropped: %s", c->nout,
-               cerr.msg);
+      size_t dropped = c->nout;
       for (size_t i = 0; i < c->nout; i++)
         fct_wire_free (&c->out[i].w);
       c->nout = 0;
       c->outbytes = 0;
-      return fct_err_set (err, cerr.code, "%s", cerr.msg);
+      return fct_err_set (err, cerr.code, "journal commit failed, %zu replies dropped: %s", dropped,
+                          cerr.msg);
     }
   c->n.commits++;
   size_t release_n = 0;
@@ -546,20 +546,49 @@ fct_coord_step (fct_coord_t *c, int timeout_ms, fct_err_t *err)
   return flush (c, err);
 }
 
+static bool
+stop_flag (void *ctx)
+{
+  return *(volatile sig_atomic_t *)ctx != 0;
+}
+
 int
 fct_coord_run (fct_coord_t *c, volatile sig_atomic_t *stop, fct_err_t *err)
 {
-  while (!*stop)
+  return fct_coord_serve (c, stop_flag, (void *)stop, err);
+}
+
+int
+fct_coord_serve (fct_coord_t *c, bool (*stop) (void *ctx), void *ctx, fct_err_t *err)
+{
+  int64_t last_log = 0;
+  unsigned long unlogged = 0;
+  while (!stop (ctx))
     {
       fct_err_t e;
       fct_err_clear (&e);
       if (fct_coord_step (c, 1000, &e))
         {
-          /* A failed batch was rolled back and not acknowledged; the peers
-           * retry.  Keep serving unless the socket itself is gone. */
-          fct_log (&c->log, FCT_LOG_ERROR, "%s", e.msg);
           if (e.code == FCT_EIO && errno == ETERM)
             return fct_err_set (err, FCT_EIO, "%s", e.msg);
+          /* A failed batch was rolled back and not acknowledged; the peers
+           * retry.  Keep serving.  A cause that lasts (a full disk) fails
+           * every step: one line per 10 s says so, with the count. */
+          int64_t now = mono_ms ();
+          if (!last_log || now - last_log >= 10000)
+            {
+              if (unlogged)
+                fct_log (&c->log, FCT_LOG_ERROR,
+                         "%s (and %lu more failed steps since the last "
+                         "message)",
+                         e.msg, unlogged);
+              else
+                fct_log (&c->log, FCT_LOG_ERROR, "%s", e.msg);
+              last_log = now;
+              unlogged = 0;
+            }
+          else
+            unlogged++;
           struct timespec ts = { 0, 100 * 1000 * 1000 };
           nanosleep (&ts, NULL);
         }

@@ -67,6 +67,7 @@ enum
 {
   Q_EVENT,
   Q_JOB_GET,
+  Q_JOB_SUBMITTED, /* what SUBMIT compares against (fct_journal_submit) */
   Q_COLL_INS,
   Q_PAINT_GET,
   Q_PAINT_INS,
@@ -490,6 +491,50 @@ insert_files (fct_journal_t *j, const char *job, int role, const fct_entry_t *e,
   return 0;
 }
 
+/* SUBMIT's new content for a held or canceled job (fct_journal_submit):
+ * params, digest and inputs replaced, queued again with its failures
+ * cleared as RETRY does; the attempt number goes on, so a result of an old
+ * attempt stays stale. */
+static int
+replace_job (fct_journal_t *j, const fct_msg_t *m, const uint8_t digest[FCT_SHA_LEN],
+             int64_t now_ms, int *status, char *note, size_t cap, fct_err_t *err)
+{
+  sqlite3_stmt *u = NULL;
+  if (sqlite3_prepare_v2 (
+          j->db,
+          "UPDATE jobs SET params = ?2, digest = ?3, state = 'queued', failures = 0, "
+          "not_before_ms = 0, reason = '', worker = '', note = '', permille = 0, "
+          "updated_ms = ?4 WHERE id = ?1",
+          -1, &u, NULL)
+      != SQLITE_OK)
+    return fct_jerr (j, err, "prepare");
+  bind_text (u, 1, m->job);
+  sqlite3_bind_text (u, 2, m->json_len ? m->json : "{}", m->json_len ? (int)m->json_len : 2,
+                     SQLITE_TRANSIENT);
+  sqlite3_bind_blob (u, 3, digest, FCT_SHA_LEN, SQLITE_TRANSIENT);
+  sqlite3_bind_int64 (u, 4, now_ms);
+  int rc = sqlite3_step (u);
+  sqlite3_finalize (u);
+  if (rc != SQLITE_DONE)
+    return fct_jerr (j, err, "replace job");
+  sqlite3_stmt *d = NULL;
+  if (sqlite3_prepare_v2 (j->db, "DELETE FROM files WHERE job = ?1 AND role = 0", -1, &d, NULL)
+      != SQLITE_OK)
+    return fct_jerr (j, err, "prepare");
+  bind_text (d, 1, m->job);
+  rc = sqlite3_step (d);
+  sqlite3_finalize (d);
+  if (rc != SQLITE_DONE)
+    return fct_jerr (j, err, "replace inputs");
+  if (insert_files (j, m->job, 0, m->entries, m->nentries, err)
+      || event (j, m->job, "replaced", 0, "", "submitted again with new content", now_ms, err))
+    return -1;
+  *status = 201;
+  snprintf (note, cap,
+            "job %s replaced: it was held or canceled, and is queued with the new content", m->job);
+  return 0;
+}
+
 int
 fct_journal_submit (fct_journal_t *j, const fct_msg_t *m, int64_t now_ms, int *status, char *note,
                     size_t cap, fct_err_t *err)
@@ -498,24 +543,40 @@ fct_journal_submit (fct_journal_t *j, const fct_msg_t *m, int64_t now_ms, int *s
   if (fct_proto_submit_digest (m, digest, err))
     return -1;
   note[0] = 0;
-  sqlite3_stmt *s = fct_jq (j, Q_JOB_GET, "SELECT digest FROM jobs WHERE id = ?1", err);
+  sqlite3_stmt *s
+      = fct_jq (j, Q_JOB_SUBMITTED,
+                "SELECT digest, state, kind, painting, tile FROM jobs WHERE id = ?1", err);
   if (!s)
     return -1;
   bind_text (s, 1, m->job);
   int rc = step_row (j, s, err, "look up job");
   if (rc < 0)
     return -1;
+  bool replace = false;
   if (rc)
     {
       bool same = sqlite3_column_bytes (s, 0) == FCT_SHA_LEN
                   && memcmp (sqlite3_column_blob (s, 0), digest, FCT_SHA_LEN) == 0;
+      const char *state = (const char *)sqlite3_column_text (s, 1);
+      /* A job that is held or canceled, submitted again with other inputs
+       * or params for the same kind, painting and tile: the capture was
+       * mended (a photograph copied again, as a decoder's message asks), so
+       * the job takes the new content and is queued again. */
+      replace = !same && state && (!strcmp (state, "held") || !strcmp (state, "canceled"))
+                && !strcmp ((const char *)sqlite3_column_text (s, 2), m->kind)
+                && !strcmp ((const char *)sqlite3_column_text (s, 3), m->painting)
+                && !strcmp ((const char *)sqlite3_column_text (s, 4), m->tile);
       sqlite3_reset (s);
-      *status = same ? 208 : 409;
-      snprintf (note, cap,
-                same ? "job %s is already stored"
-                     : "job %s exists with other content; use a new id",
-                m->job);
-      return 0;
+      if (!replace)
+        {
+          *status = same ? 208 : 409;
+          snprintf (note, cap,
+                    same ? "job %s is already stored"
+                         : "job %s exists with other content and is not held or canceled; use a "
+                           "new id",
+                    m->job);
+          return 0;
+        }
     }
   bool conflict;
   int priority = 5;
@@ -526,6 +587,8 @@ fct_journal_submit (fct_journal_t *j, const fct_msg_t *m, int64_t now_ms, int *s
       *status = 409;
       return 0;
     }
+  if (replace)
+    return replace_job (j, m, digest, now_ms, status, note, cap, err);
   s = fct_jq (j, Q_JOB_INS,
               "INSERT INTO jobs (id, kind, painting, tile, params, digest, state, priority, "
               "max_attempts, created_ms, updated_ms) "

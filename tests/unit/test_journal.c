@@ -319,6 +319,24 @@ test_lifecycle (void)
   CHECK (fct_json_len (fct_json_get (root, "job_list")) == 2);
   fct_json_free (&root);
   fct_jw_free (&w);
+
+  /* SUBMIT of other content for the same kind, painting and tile: the
+   * canceled A takes it and is queued again, its attempt number going on
+   * (a late result of attempt 5 stays stale); a done job (B) and a queued
+   * one (A, then) are 409. */
+  CHECK (submit (j, "B", "P2", "{\"x\": 2}", t) == 409);
+  CHECK (submit (j, "A", "P1", "{\"x\": 2}", t) == 201);
+  job_field (j, "A", "state", v, sizeof v);
+  CHECK (strcmp (v, "queued") == 0);
+  CHECK (submit (j, "A", "P1", "{\"x\": 2}", t) == 208);
+  CHECK (submit (j, "A", "P1", "{\"x\": 3}", t) == 409);
+  REQUIRE (fct_journal_begin (j, &err) == 0);
+  REQUIRE (lease (j, "w1", t, &job));
+  CHECK (strcmp (job.msg.job, "A") == 0 && job.msg.attempt == 6);
+  CHECK (job.msg.json_len == 8 && memcmp (job.msg.json, "{\"x\": 2}", 8) == 0);
+  fct_journal_job_clear (&job);
+  CHECK (result (j, "A", 5, "w1", t) == FCT_OUTCOME_STALE);
+  REQUIRE (fct_journal_commit (j, &err) == 0);
   REQUIRE (fct_journal_check (j, &err) == 0);
   fct_journal_close (&j);
 

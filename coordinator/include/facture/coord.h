@@ -99,6 +99,13 @@ extern "C"
   /* Runs until *stop becomes non-zero (a signal handler sets it). */
   int fct_coord_run (fct_coord_t *c, volatile sig_atomic_t *stop, fct_err_t *err);
 
+  /* The same loop until stop(ctx) is true (another thread's flag: facture
+   * run).  A step that fails (the journal cannot commit: disk full, ...)
+   * is rolled back and logged, and the loop goes on serving after 100 ms:
+   * nothing was acknowledged, so the peers retry.  Returns -1 only when
+   * the socket itself is gone. */
+  int fct_coord_serve (fct_coord_t *c, bool (*stop) (void *ctx), void *ctx, fct_err_t *err);
+
   void fct_coord_counters (const fct_coord_t *c, fct_coord_counters_t *out);
 
   void fct_coord_destroy (fct_coord_t **c_p);
