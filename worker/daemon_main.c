@@ -14,27 +14,31 @@
 static void
 usage (FILE *out)
 {
-  fprintf (out, "usage: facture-worker [options]\n"
-                "  --coordinator EP    coordinator endpoint (default tcp://127.0.0.1:5570)\n"
-                "  --name NAME         worker name (default: the key's base name, else host-pid)\n"
-                "  --slots N           jobs computed at once (default 1)\n"
-                "  --prefetch N        jobs taken beyond the slots, to fetch and upload while\n"
-                "                      the slots compute (default 0; 1 hides the transfers)\n"
-                "  --transfer-streams N\n"
-                "                      a job's inputs fetched and outputs uploaded on N links\n"
-                "                      at once (default 3)\n"
-                "  --threads N         cores to compute with, split between slots (default: all)\n"
-                "  --mem-mb N          memory to announce (default: MemTotal)\n"
-                "  --work DIR          cache/ and scratch/ (default /tmp/facture-worker-NAME)\n"
-                "  --cache-mb N        blob cache limit (default 8192)\n"
-                "  --key FILE.key      our CURVE key pair (facture keygen); required off loopback\n"
-                "  --server-key F.pub  the coordinator's public key\n"
-                "  --heartbeat-ms N    heartbeat offered before WELCOME (default 1000)\n"
-                "  --kinds LIST        job kinds, comma-separated (default fit_tile,noop)\n"
-                "  --finish-on-term    on SIGTERM finish running jobs (default: hand them back)\n"
-                "  --max-jobs N        exit after N jobs are answered (benches)\n"
-                "  --nice N            added to the computing threads' nice value, 0..19 (default 10)\n"
-                "  --log-level L       error, warn, info (default) or debug\n");
+  fprintf (out,
+           "usage: facture-worker [options]\n"
+           "  --coordinator EP    coordinator endpoint (default tcp://127.0.0.1:5570)\n"
+           "  --name NAME         worker name (default: the key's base name, else host-pid)\n"
+           "  --slots N           jobs computed at once (default 1)\n"
+           "  --prefetch N        jobs taken beyond the slots, to fetch and upload while\n"
+           "                      the slots compute (default 0; 1 hides the transfers)\n"
+           "  --transfer-streams N\n"
+           "                      a job's inputs fetched and outputs uploaded on N links\n"
+           "                      at once (default 3)\n"
+           "  --threads N         cores to compute with, split between slots (default: all)\n"
+           "  --mem-mb N          memory to announce (default: MemTotal)\n"
+           "  --work DIR          cache/ and scratch/ (default /tmp/facture-worker-NAME)\n"
+           "  --cache-mb N        blob cache limit (default 8192)\n"
+           "  --disk-free-mb N    keep N MB free on the work folder's disk: cached blobs\n"
+           "                      are evicted before a job's inputs are fetched (default\n"
+           "                      2048; 0: off)\n"
+           "  --key FILE.key      our CURVE key pair (facture keygen); required off loopback\n"
+           "  --server-key F.pub  the coordinator's public key\n"
+           "  --heartbeat-ms N    heartbeat offered before WELCOME (default 1000)\n"
+           "  --kinds LIST        job kinds, comma-separated (default fit_tile,noop)\n"
+           "  --finish-on-term    on SIGTERM finish running jobs (default: hand them back)\n"
+           "  --max-jobs N        exit after N jobs are answered (benches)\n"
+           "  --nice N            added to the computing threads' nice value, 0..19 (default 10)\n"
+           "  --log-level L       error, warn, info (default) or debug\n");
 }
 
 static int
@@ -132,6 +136,12 @@ main (int argc, char **argv)
           if (num (a, v, 1, 1L << 30, &n))
             return 2;
           o.cache_max = (uint64_t)n << 20;
+        }
+      else if (strcmp (a, "--disk-free-mb") == 0)
+        {
+          if (num (a, v, 0, 1L << 30, &n))
+            return 2;
+          o.disk_free = (uint64_t)n << 20;
         }
       else if (strcmp (a, "--heartbeat-ms") == 0)
         {

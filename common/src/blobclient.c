@@ -42,6 +42,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <sys/stat.h>
+#include <sys/statvfs.h>
 #include <sys/syscall.h>
 #include <time.h>
 #include <unistd.h>
@@ -743,8 +744,8 @@ get (fct_blobclient_t *bc, const uint8_t sha[FCT_SHA_LEN], uint64_t size, const 
           if (sink->mem)
             memcpy (sink->mem + got, m.data, m.data_len);
           else
-            rc = fct_write_full (sink->fd, m.data, m.data_len, (long long)got,
-                                 FCT_BLOB_WRITE_PIECE, sink->what, err);
+            rc = fct_write_full (sink->fd, m.data, m.data_len, (long long)got, FCT_BLOB_WRITE_PIECE,
+                                 sink->what, err);
           if (rc == 0 && fct_sha256_update (h, m.data, m.data_len, err) != 0)
             rc = -1;
           got += m.data_len;
@@ -1370,6 +1371,48 @@ fct_blobcache_added (fct_blobcache_t *c, const uint8_t sha[FCT_SHA_LEN], uint64_
     }
   pthread_mutex_unlock (&c->lock);
   return rc;
+}
+
+/* Bytes available to unprivileged users on dir's file system; UINT64_MAX
+ * when statvfs fails (then nothing is evicted for space). */
+static uint64_t
+disk_avail (const char *dir)
+{
+  struct statvfs v;
+  if (statvfs (dir, &v) != 0)
+    return UINT64_MAX;
+  return (uint64_t)v.f_bavail * (uint64_t)v.f_frsize;
+}
+
+size_t
+fct_blobcache_make_room (fct_blobcache_t *c, uint64_t need, uint64_t keep_free,
+                         const uint8_t (*pins)[FCT_SHA_LEN], size_t npins, uint64_t *avail)
+{
+  size_t evicted = 0;
+  uint64_t want = need + keep_free < need ? UINT64_MAX : need + keep_free;
+  pthread_mutex_lock (&c->lock);
+  uint64_t have = disk_avail (c->dir);
+  while (have < want)
+    {
+      centry_t *victim = NULL;
+      for (size_t i = 0; i < c->n; i++)
+        if (!pinned (c->e[i].sha, pins, npins) && (!victim || c->e[i].used_ns < victim->used_ns))
+          victim = &c->e[i];
+      if (!victim)
+        break;
+      char path[FCT_PATH_MAX];
+      fct_blobcache_path (c, victim->sha, path, sizeof path, NULL);
+      if (unlink (path) != 0 && errno != ENOENT)
+        break;
+      cremove (c, victim);
+      c->st.evictions++;
+      evicted++;
+      have = disk_avail (c->dir);
+    }
+  pthread_mutex_unlock (&c->lock);
+  if (avail)
+    *avail = have;
+  return evicted;
 }
 
 static int

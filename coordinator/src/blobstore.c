@@ -69,8 +69,8 @@ typedef struct
   fct_sha256_t *ctx;
   int64_t last_ms;
   /* sync threads */
-  bool syncing;   /* handed to a sync thread: only that thread touches fd */
-  bool synced;    /* its outcome waits for fct_blobstore_synced */
+  bool syncing; /* handed to a sync thread: only that thread touches fd */
+  bool synced;  /* its outcome waits for fct_blobstore_synced */
   uint64_t tag;
   int sync_status;
   char sync_note[160];
@@ -518,7 +518,9 @@ fct_blobstore_put_begin (fct_blobstore_t *bs, const void *owner, size_t owner_le
       if (avail < bs->reserve || size > avail - bs->reserve)
         {
           bs->st.refused++;
-          snprintf (note, cap, "disk full: %llu MB free, blob needs %llu MB plus %llu MB reserve",
+          snprintf (note, cap,
+                    "disk full on the coordinator: %llu MB free, the blob needs %llu MB and "
+                    "%llu MB are kept free (disk_reserve_mb); free some space there",
                     (unsigned long long)(avail >> 20), (unsigned long long)(size >> 20),
                     (unsigned long long)(bs->reserve >> 20));
           return 0;

@@ -10,11 +10,17 @@
  * half of blobclient.h is tested against the real coordinator in
  * tests/integration/farm_blobs.c.  The crash check: blobs hashed again,
  * and a damaged one deleted, only after the machine (not the process)
- * went down with the cache open. */
+ * went down with the cache open.  Room on the disk (make_room, on a small
+ * tmpfs of its own; skipped, saying so, where mounting is not allowed):
+ * least recently used blobs go first, pinned ones never, no more than
+ * asked. */
+#include <errno.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/mount.h>
 #include <sys/stat.h>
+#include <sys/statvfs.h>
 #include <time.h>
 #include <unistd.h>
 
@@ -201,6 +207,62 @@ test_pool (void)
   zmq_ctx_term (ctx);
 }
 
+static uint64_t
+avail_of (const char *dir)
+{
+  struct statvfs v;
+  REQUIRE (statvfs (dir, &v) == 0);
+  return (uint64_t)v.f_bavail * v.f_frsize;
+}
+
+/* fct_blobcache_make_room on a file system of its own (an 8 MiB tmpfs, so
+ * that nothing else changes its free space): least recently used blobs go
+ * first, pinned ones never, and no more than the room asked for. */
+static void
+test_room (const char *dir)
+{
+  char mnt[512], cdir[600];
+  snprintf (mnt, sizeof mnt, "%s/small", dir);
+  snprintf (cdir, sizeof cdir, "%s/cache", mnt);
+  REQUIRE (mkdir (mnt, 0755) == 0);
+  if (mount ("tmpfs", mnt, "tmpfs", 0, "size=8m") != 0)
+    {
+      fprintf (stderr,
+               "SKIP part: cannot mount a small tmpfs here (%s): "
+               "fct_blobcache_make_room is not tested\n",
+               strerror (errno));
+      return;
+    }
+  fct_blobcache_t *c = NULL;
+  REQUIRE (fct_blobcache_open (cdir, 0, &c, &err) == 0);
+  for (uint8_t tag = 11; tag <= 16; tag++)
+    {
+      put_blob (c, tag, 1 << 20, NULL, 0);
+      tick ();
+    }
+  const uint64_t mib = 1 << 20, before = avail_of (cdir);
+  uint8_t pin[1][FCT_SHA_LEN] = { { 11 } };
+  uint64_t after = 0;
+  /* Room for 1 MiB with (before + 1.5 MiB) to stay free: 2.5 MiB to free,
+   * three blobs of 1 MiB: 12, 13 and 14 (11, the oldest, is pinned). */
+  size_t n = fct_blobcache_make_room (c, mib, before + mib + mib / 2,
+                                      (const uint8_t (*)[FCT_SHA_LEN])pin, 1, &after);
+  CHECK_MSG (n == 3, "evicted %zu", n);
+  CHECK (after >= before + 2 * mib + mib / 2 && after < before + 4 * mib);
+  CHECK (has (c, 11) && !has (c, 12) && !has (c, 13) && !has (c, 14) && has (c, 15) && has (c, 16));
+  /* Enough room already: nothing goes. */
+  CHECK (fct_blobcache_make_room (c, 0, mib, NULL, 0, NULL) == 0);
+  /* More than eviction can free: every blob but the pinned one goes, and
+   * the space left says the room is not there. */
+  n = fct_blobcache_make_room (c, 64 * mib, 0, (const uint8_t (*)[FCT_SHA_LEN])pin, 1, &after);
+  CHECK (n == 2 && after < 64 * mib && has (c, 11));
+  fct_blobcache_stats_t st;
+  fct_blobcache_stats (c, &st);
+  CHECK (st.blobs == 1 && st.evictions == 5);
+  fct_blobcache_destroy (&c);
+  CHECK (umount (mnt) == 0);
+}
+
 int
 main (void)
 {
@@ -211,6 +273,7 @@ main (void)
   fct_err_clear (&err);
   test_pool ();
   test_crash (dir);
+  test_room (dir);
 
   fct_blobcache_t *c = NULL;
   REQUIRE (fct_blobcache_open (cdir, 3000, &c, &err) == 0);

@@ -61,6 +61,7 @@ fct_daemon_opts_default (fct_daemon_opts_t *o)
   o->endpoint = "tcp://127.0.0.1:5570";
   o->stop_fd = -1;
   o->nice = FCT_DAEMON_NICE;
+  o->disk_free = FCT_DAEMON_DISK_FREE;
 }
 
 int

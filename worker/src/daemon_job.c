@@ -243,6 +243,33 @@ fetch_one (wjob_t *j, fct_farmlink_t *link, size_t k, void *ctx, fct_err_t *err)
   return 0;
 }
 
+/* Before the downloads: cached blobs evicted while the work folder's disk
+ * would keep less than --disk-free-mb after them; a warning when even that
+ * is not enough (the job may then fail for want of space, and says so). */
+static void
+make_room (wjob_t *j, const size_t *todo, size_t ntodo, const uint8_t (*pins)[FCT_SHA_LEN])
+{
+  fct_wd_t *wd = j->wd;
+  uint64_t need = 0, avail = 0;
+  for (size_t k = 0; k < ntodo; k++)
+    need += j->inputs[todo[k]].size;
+  size_t evicted
+      = fct_blobcache_make_room (wd->cache, need, wd->o.disk_free, pins, j->ninputs, &avail);
+  if (evicted)
+    fct_log (wd->log, FCT_LOG_INFO,
+             "job %s: %zu cached blob(s) evicted to keep %llu MB free on the disk of %s (%llu MB "
+             "available, %llu MB to fetch)",
+             j->job, evicted, (unsigned long long)(wd->o.disk_free >> 20), wd->work,
+             (unsigned long long)(avail >> 20), (unsigned long long)(need >> 20));
+  if (avail != UINT64_MAX && avail < need + wd->o.disk_free)
+    fct_log (wd->log, FCT_LOG_WARN,
+             "job %s: %llu MB available on the disk of %s, its inputs need %llu MB and %llu MB "
+             "are to stay free: it may fail for want of space (free some, or lower "
+             "--disk-free-mb)",
+             j->job, (unsigned long long)(avail >> 20), wd->work, (unsigned long long)(need >> 20),
+             (unsigned long long)(wd->o.disk_free >> 20));
+}
+
 /* The inputs not in the cache are downloaded on the job's streams (each
  * digest once), then every input is linked into scratch/in/ with its
  * name; one evicted meanwhile by another job is fetched again here. */
@@ -275,6 +302,8 @@ fetch_inputs (wjob_t *j, fct_farmlink_t *link, fct_err_t *err)
         todo[ntodo++] = i;
     }
   f.ntodo = ntodo;
+  if (rc == 0 && wd->o.disk_free && ntodo)
+    make_room (j, todo, ntodo, (const uint8_t (*)[FCT_SHA_LEN])pins);
   if (rc == 0)
     rc = run_streams (j, link, ntodo, fetch_one, &f, "fetching inputs", err);
   for (size_t i = 0; i < j->ninputs && rc == 0; i++)

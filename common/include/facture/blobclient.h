@@ -244,6 +244,17 @@ extern "C"
   int fct_blobcache_added (fct_blobcache_t *cache, const uint8_t sha[FCT_SHA_LEN], uint64_t size,
                            const uint8_t (*pins)[FCT_SHA_LEN], size_t npins, fct_err_t *err);
 
+  /* Keeps the cache's disk from filling: evicts least recently used blobs,
+   * never one of pins[0..npins), while the file system of the cache has
+   * less than need + keep_free bytes available (statvfs, for unprivileged
+   * users).  Returns the number of blobs evicted; *avail (may be NULL) gets
+   * the bytes available afterwards.  Only space that eviction can free
+   * counts: a blob that a job's scratch still links keeps its bytes until
+   * that job ends. */
+  size_t fct_blobcache_make_room (fct_blobcache_t *cache, uint64_t need, uint64_t keep_free,
+                                  const uint8_t (*pins)[FCT_SHA_LEN], size_t npins,
+                                  uint64_t *avail);
+
   /* Makes dest (creating its parent directories) a hard link to the cached
    * blob, or a copy when linking is not possible (another file system).  The
    * job's scratch tree then survives eviction. */

@@ -60,6 +60,10 @@ extern "C"
     uint32_t mem_mb;      /* announced memory; 0: from /proc/meminfo */
     const char *work_dir; /* cache/ and scratch/ live here; NULL: /tmp/facture-worker-<name> */
     uint64_t cache_max;   /* blob cache limit in bytes; 0: 8 GiB */
+    uint64_t disk_free;   /* bytes kept free on the work folder's disk: before a job's
+                             inputs are fetched, cached blobs are evicted (least recently
+                             used first) while less would be left; 0: off; default
+                             FCT_DAEMON_DISK_FREE */
     const char *key_path; /* our CURVE .key file, or NULL (loopback only) */
     const char *server_key_path; /* the coordinator's .pub file (with key_path) */
     uint32_t heartbeat_ms;       /* the interval we offer before WELCOME; 0: 1000 */
@@ -79,7 +83,12 @@ extern "C"
  * served before a fit. */
 #define FCT_DAEMON_NICE 10
 
-  /* Fills the defaults (stop_fd -1, nice FCT_DAEMON_NICE). */
+/* Default of fct_daemon_opts_t.disk_free: room for a full-size tile's maps
+ * (about 1 GB) and more, on a disk the cache shares with the machine. */
+#define FCT_DAEMON_DISK_FREE (2ull << 30)
+
+  /* Fills the defaults (stop_fd -1, nice FCT_DAEMON_NICE, disk_free
+   * FCT_DAEMON_DISK_FREE). */
   void fct_daemon_opts_default (fct_daemon_opts_t *opts);
 
   /* Runs the worker until stop_fd becomes readable (or max_jobs are done).
