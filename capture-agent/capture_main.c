@@ -9,8 +9,8 @@
 #include <sys/signalfd.h>
 #include <unistd.h>
 
-#include "facture/args.h"
 #include "facture/agent.h"
+#include "facture/args.h"
 
 static void
 usage (FILE *out)
@@ -30,6 +30,7 @@ usage (FILE *out)
       "  --no-flat-model     send the flats with every tile instead of the flat-field\n"
       "                      model built once here (each worker then builds it)\n"
       "  --timeout-ms N      silence before a request is resent (default 5000)\n"
+      "  --upload-streams N  a tile's files uploaded on N links at once (default 3, at most 8)\n"
       "  --stable-ms N       watch: a tile must be unchanged this long (default 2000)\n"
       "  --poll-ms N         watch: scan interval (default 500)\n"
       "  --idle-exit-ms N    watch: exit when everything is submitted and idle this long\n"
@@ -111,6 +112,11 @@ main (int argc, char **argv)
       else if (strcmp (a, "--timeout-ms") == 0)
         {
           if (num (a, v, 100, 600000, &o.timeout_ms))
+            return 2;
+        }
+      else if (strcmp (a, "--upload-streams") == 0)
+        {
+          if (num (a, v, 1, FCT_AGENT_MAX_STREAMS, &o.upload_streams))
             return 2;
         }
       else if (strcmp (a, "--stable-ms") == 0)

@@ -21,6 +21,8 @@
 #include <fcntl.h>
 #include <inttypes.h>
 #include <poll.h>
+#include <pthread.h>
+#include <stdatomic.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -85,6 +87,10 @@ typedef struct
   char server_pub[FCT_CURVE_Z85_LEN + 1];
   bool curve;
   fct_farmlink_t *link;
+  fct_farmlink_t *up[FCT_AGENT_MAX_STREAMS]; /* upload links; up[0] is link, the others
+                                                made at the first upload that needs them */
+  int streams;
+  fct_farmlink_opts_t lo;
   fct_agent_stats_t *st;
   char painting[FCT_PROTO_ID_MAX + 1];
   char *painting_json;
@@ -503,6 +509,101 @@ declare (agent_t *A, fct_err_t *err)
 }
 
 /* Submits one tile.  Returns 0 when stored (201/208). */
+
+/* Uploads ents[todo[0..ntodo)] on up to A->streams links at once, each
+ * stream taking the next blob; the first failure stops the others (its
+ * message is the one returned).  The coordinator makes each blob durable
+ * on its own sync threads, so while one blob is fsynced there the others
+ * are sent. */
+typedef struct
+{
+  agent_t *A;
+  const fct_entry_t *ents;
+  const size_t *todo;
+  size_t ntodo;
+  _Atomic size_t next;
+  _Atomic bool failed;
+  pthread_mutex_t mu; /* the stats and err */
+  fct_err_t err;
+} upload_t;
+
+typedef struct
+{
+  upload_t *u;
+  fct_farmlink_t *link;
+} upload_stream_t;
+
+static void *
+upload_main (void *arg)
+{
+  upload_stream_t *s = arg;
+  upload_t *u = s->u;
+  for (;;)
+    {
+      size_t k = atomic_fetch_add (&u->next, 1);
+      if (k >= u->ntodo || atomic_load (&u->failed))
+        break;
+      const fct_entry_t *e = &u->ents[u->todo[k]];
+      char path[FCT_PATH_MAX];
+      bool was = false;
+      fct_err_t e2;
+      fct_err_clear (&e2);
+      if (entry_path (u->A, e, path, sizeof path, &e2) != 0
+          || fct_farmlink_put_file (s->link, path, e->sha, &was, &e2) != 0)
+        {
+          pthread_mutex_lock (&u->mu);
+          if (!atomic_exchange (&u->failed, true))
+            u->err = e2;
+          pthread_mutex_unlock (&u->mu);
+          break;
+        }
+      pthread_mutex_lock (&u->mu);
+      if (was)
+        u->A->st->blobs_present++;
+      else
+        {
+          u->A->st->blobs_uploaded++;
+          u->A->st->bytes_uploaded += e->size;
+        }
+      pthread_mutex_unlock (&u->mu);
+    }
+  return NULL;
+}
+
+static int
+upload (agent_t *A, const fct_entry_t *ents, const size_t *todo, size_t ntodo, fct_err_t *err)
+{
+  int streams = A->streams < (int)ntodo ? A->streams : (int)ntodo;
+  for (int i = 1; i < streams; i++)
+    if (!A->up[i] && fct_farmlink_new (&A->lo, &A->up[i], err) != 0)
+      return -1;
+  upload_t u = { .A = A, .ents = ents, .todo = todo, .ntodo = ntodo };
+  pthread_mutex_init (&u.mu, NULL);
+  fct_err_clear (&u.err);
+  upload_stream_t s[FCT_AGENT_MAX_STREAMS];
+  pthread_t th[FCT_AGENT_MAX_STREAMS];
+  bool started[FCT_AGENT_MAX_STREAMS] = { false };
+  for (int i = 1; i < streams; i++)
+    {
+      s[i] = (upload_stream_t){ &u, A->up[i] };
+      started[i] = pthread_create (&th[i], NULL, upload_main, &s[i]) == 0;
+    }
+  s[0] = (upload_stream_t){ &u, A->link };
+  upload_main (&s[0]); /* this thread is stream 0; a stream that did not start leaves
+                          its blobs to the others */
+  for (int i = 1; i < streams; i++)
+    if (started[i])
+      pthread_join (th[i], NULL);
+  pthread_mutex_destroy (&u.mu);
+  if (atomic_load (&u.failed))
+    {
+      if (err)
+        *err = u.err;
+      return -1;
+    }
+  return 0;
+}
+
 static int
 submit_tile (agent_t *A, const char *tile, fct_err_t *err)
 {
@@ -572,33 +673,26 @@ submit_tile (agent_t *A, const char *tile, fct_err_t *err)
       rc = -1;
       goto out;
     }
-  for (size_t i = 0; i < n && rc == 0; i++)
+  /* The blobs to send: not present, each digest once (two identical files
+   * are one blob). */
+  size_t *todo = calloc (n ? n : 1, sizeof *todo), ntodo = 0;
+  if (!todo)
     {
-      /* The same blob may be listed twice (two identical files): upload once. */
+      rc = fct_err_set (err, FCT_ENOMEM, "out of memory");
+      goto out;
+    }
+  for (size_t i = 0; i < n; i++)
+    {
       bool dup = false;
       for (size_t k = 0; k < i && !dup; k++)
         dup = memcmp (shas[k], shas[i], FCT_SHA_LEN) == 0 && !present[k];
-      if (present[i] || dup)
-        {
-          A->st->blobs_present += present[i] ? 1 : 0;
-          continue;
-        }
-      char path[FCT_PATH_MAX];
-      bool was = false;
-      if (entry_path (A, &ents[i], path, sizeof path, err) != 0
-          || fct_farmlink_put_file (A->link, path, ents[i].sha, &was, err) != 0)
-        {
-          rc = -1;
-          break;
-        }
-      if (was)
+      if (present[i])
         A->st->blobs_present++;
-      else
-        {
-          A->st->blobs_uploaded++;
-          A->st->bytes_uploaded += ents[i].size;
-        }
+      else if (!dup)
+        todo[ntodo++] = i;
     }
+  rc = upload (A, ents, todo, ntodo, err);
+  free (todo);
   if (rc != 0)
     goto out;
   fct_msg_t m, r;
@@ -679,6 +773,12 @@ agent_open (agent_t *A, const char *capture, const fct_agent_opts_t *o, fct_agen
   lo.tries = o->tries > 0 ? o->tries : 12;
   if (fct_farmlink_new (&lo, &A->link, err) != 0)
     return -1;
+  A->lo = lo;
+  A->up[0] = A->link;
+  A->streams = o->upload_streams > 0 ? o->upload_streams : FCT_AGENT_STREAMS;
+  if (A->streams > FCT_AGENT_MAX_STREAMS)
+    return fct_err_set (err, FCT_EINVAL, "upload streams %d: at most %d", A->streams,
+                        FCT_AGENT_MAX_STREAMS);
   memo_open (A);
   return read_params (A, err);
 }
@@ -686,6 +786,8 @@ agent_open (agent_t *A, const char *capture, const fct_agent_opts_t *o, fct_agen
 static void
 agent_close (agent_t *A)
 {
+  for (int i = 1; i < FCT_AGENT_MAX_STREAMS; i++)
+    fct_farmlink_destroy (&A->up[i]);
   fct_farmlink_destroy (&A->link);
   if (A->own_ctx && A->ctx)
     zmq_ctx_term (A->ctx);

@@ -63,6 +63,8 @@ extern "C"
     const char *state_dir;       /* NULL: CAPTURE/.facture-agent */
     int timeout_ms;              /* per request try; 0: 5000 */
     int tries;                   /* tries per request or transfer; 0: 12 (rides over a restart) */
+    int upload_streams;          /* a tile's blobs uploaded on this many links at once
+                                    (1..FCT_AGENT_MAX_STREAMS); 0: FCT_AGENT_STREAMS */
     bool no_flat_model;          /* list the flats in every job instead of the flat-field
                                     model built once here (docs/farm.md, "The flat-field
                                     model") */
@@ -73,6 +75,9 @@ extern "C"
     int idle_exit_ms; /* watch returns after this long with every tile submitted and
                          nothing new; 0: never */
   } fct_agent_opts_t;
+
+#define FCT_AGENT_STREAMS 3
+#define FCT_AGENT_MAX_STREAMS 8
 
   void fct_agent_opts_default (fct_agent_opts_t *opts);
 
