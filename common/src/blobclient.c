@@ -1347,28 +1347,38 @@ pinned (const uint8_t sha[FCT_SHA_LEN], const uint8_t (*pins)[FCT_SHA_LEN], size
   return false;
 }
 
+/* Evicts the least recently used blob that is neither one of pins nor
+ * keep (may be NULL); false when there is none or it cannot be unlinked.
+ * Under c->lock. */
+static bool
+evict_lru (fct_blobcache_t *c, const uint8_t (*pins)[FCT_SHA_LEN], size_t npins,
+           const uint8_t *keep)
+{
+  centry_t *victim = NULL;
+  for (size_t i = 0; i < c->n; i++)
+    if (!pinned (c->e[i].sha, pins, npins) && !(keep && !memcmp (c->e[i].sha, keep, FCT_SHA_LEN))
+        && (!victim || c->e[i].used_ns < victim->used_ns))
+      victim = &c->e[i];
+  if (!victim)
+    return false;
+  char path[FCT_PATH_MAX];
+  fct_blobcache_path (c, victim->sha, path, sizeof path, NULL);
+  if (unlink (path) != 0 && errno != ENOENT)
+    return false;
+  cremove (c, victim);
+  c->st.evictions++;
+  return true;
+}
+
 int
 fct_blobcache_added (fct_blobcache_t *c, const uint8_t sha[FCT_SHA_LEN], uint64_t size,
                      const uint8_t (*pins)[FCT_SHA_LEN], size_t npins, fct_err_t *err)
 {
   pthread_mutex_lock (&c->lock);
   int rc = cadd (c, sha, size, real_ns (), err);
-  while (rc == 0 && c->max_bytes && c->st.bytes > c->max_bytes)
-    {
-      centry_t *victim = NULL;
-      for (size_t i = 0; i < c->n; i++)
-        if (!pinned (c->e[i].sha, pins, npins) && memcmp (c->e[i].sha, sha, FCT_SHA_LEN) != 0
-            && (!victim || c->e[i].used_ns < victim->used_ns))
-          victim = &c->e[i];
-      if (!victim)
-        break; /* everything left is in use: over the limit until the job ends */
-      char path[FCT_PATH_MAX];
-      fct_blobcache_path (c, victim->sha, path, sizeof path, NULL);
-      if (unlink (path) != 0 && errno != ENOENT)
-        break;
-      cremove (c, victim);
-      c->st.evictions++;
-    }
+  /* Everything left in use: over the limit until the job ends. */
+  while (rc == 0 && c->max_bytes && c->st.bytes > c->max_bytes && evict_lru (c, pins, npins, sha))
+    ;
   pthread_mutex_unlock (&c->lock);
   return rc;
 }
@@ -1392,20 +1402,8 @@ fct_blobcache_make_room (fct_blobcache_t *c, uint64_t need, uint64_t keep_free,
   uint64_t want = need + keep_free < need ? UINT64_MAX : need + keep_free;
   pthread_mutex_lock (&c->lock);
   uint64_t have = disk_avail (c->dir);
-  while (have < want)
+  while (have < want && evict_lru (c, pins, npins, NULL))
     {
-      centry_t *victim = NULL;
-      for (size_t i = 0; i < c->n; i++)
-        if (!pinned (c->e[i].sha, pins, npins) && (!victim || c->e[i].used_ns < victim->used_ns))
-          victim = &c->e[i];
-      if (!victim)
-        break;
-      char path[FCT_PATH_MAX];
-      fct_blobcache_path (c, victim->sha, path, sizeof path, NULL);
-      if (unlink (path) != 0 && errno != ENOENT)
-        break;
-      cremove (c, victim);
-      c->st.evictions++;
       evicted++;
       have = disk_avail (c->dir);
     }

@@ -1,13 +1,18 @@
 /* bench.h: the little the benchmark programs share — a clock in seconds,
- * the path of a program of this build, and the decode leg that fit_tile
- * and stack_read both measure.  Header-only; benches only. */
+ * the path of a program of this build, a child run and timed, and the
+ * decode leg that fit_tile and stack_read both measure.  Header-only;
+ * benches only. */
 #ifndef FACTURE_BENCH_H
 #define FACTURE_BENCH_H
 
+#include <errno.h>
+#include <fcntl.h>
 #include <stdbool.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/resource.h>
+#include <sys/wait.h>
 #include <time.h>
 #include <unistd.h>
 
@@ -43,6 +48,56 @@ fct_bench_sibling (char *out, size_t cap, const char *name)
     }
   int k = snprintf (out, cap, "%s/%s", bin, name);
   return k > 0 && (size_t)k < cap ? 0 : -1;
+}
+
+/* What fct_bench_run measured of a child. */
+typedef struct
+{
+  double secs; /* wall time */
+  double cpu;  /* user + system seconds (wait4) */
+  long rss_kb; /* peak RSS */
+} fct_bench_child_t;
+
+/* Runs argv as a child and waits for it: its stdout and stderr appended to
+ * log (NULL: this program's), and env (NULL, or name, value pairs ending
+ * with a NULL name; a NULL value unsets) set in it first.  Returns its exit
+ * status, -1 when it could not run or was killed; *out what it took. */
+static inline int
+fct_bench_run (char *const argv[], const char *log, const char *const *env, fct_bench_child_t *out)
+{
+  double t0 = fct_bench_clock (CLOCK_MONOTONIC);
+  pid_t pid = fork ();
+  if (pid < 0)
+    return -1;
+  if (pid == 0)
+    {
+      int fd = log ? open (log, O_WRONLY | O_CREAT | O_APPEND, 0644) : -1;
+      if (fd >= 0)
+        {
+          dup2 (fd, 1);
+          dup2 (fd, 2);
+        }
+      for (size_t i = 0; env && env[i]; i += 2)
+        {
+          if (env[i + 1])
+            setenv (env[i], env[i + 1], 1);
+          else
+            unsetenv (env[i]);
+        }
+      execv (argv[0], argv);
+      fprintf (stderr, "cannot run %s: %s\n", argv[0], strerror (errno));
+      _exit (127);
+    }
+  int st = 0;
+  struct rusage ru;
+  memset (&ru, 0, sizeof ru);
+  if (wait4 (pid, &st, 0, &ru) < 0)
+    return -1;
+  out->secs = fct_bench_clock (CLOCK_MONOTONIC) - t0;
+  out->cpu = (double)ru.ru_utime.tv_sec + ru.ru_utime.tv_usec * 1e-6 + (double)ru.ru_stime.tv_sec
+             + ru.ru_stime.tv_usec * 1e-6;
+  out->rss_kb = ru.ru_maxrss;
+  return WIFEXITED (st) ? WEXITSTATUS (st) : -1;
 }
 
 /* The decode leg: each image of paths read whole through the image

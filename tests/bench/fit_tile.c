@@ -49,29 +49,17 @@
 #include "facture/json.h"
 #include "facture/pool.h"
 
-/* Runs argv, waits; *secs wall time, *rss_kb peak RSS of the child. */
+/* Runs argv, waits; *secs wall time, *rss_kb (may be NULL) peak RSS of the
+ * child. */
 static int
 run (char *const argv[], double *secs, long *rss_kb)
 {
-  double t0 = fct_bench_clock (CLOCK_MONOTONIC);
-  pid_t pid = fork ();
-  if (pid < 0)
-    return -1;
-  if (pid == 0)
-    {
-      execv (argv[0], argv);
-      fprintf (stderr, "fit_tile: cannot run %s: %s\n", argv[0], strerror (errno));
-      _exit (127);
-    }
-  int st = 0;
-  struct rusage ru;
-  memset (&ru, 0, sizeof ru);
-  if (wait4 (pid, &st, 0, &ru) < 0)
-    return -1;
-  *secs = fct_bench_clock (CLOCK_MONOTONIC) - t0;
+  fct_bench_child_t c = { 0 };
+  int rc = fct_bench_run (argv, NULL, NULL, &c);
+  *secs = c.secs;
   if (rss_kb)
-    *rss_kb = ru.ru_maxrss;
-  return WIFEXITED (st) ? WEXITSTATUS (st) : -1;
+    *rss_kb = c.rss_kb;
+  return rc;
 }
 
 static void

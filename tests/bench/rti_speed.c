@@ -148,29 +148,12 @@ io_bench (long mb, const char *dir)
 static int
 run (char *const argv[], bool generic, double *secs, double *cpu)
 {
-  double t0 = fct_bench_clock (CLOCK_MONOTONIC);
-  pid_t pid = fork ();
-  if (pid < 0)
-    return -1;
-  if (pid == 0)
-    {
-      if (generic)
-        setenv ("FCT_RTI_KERNEL", "generic", 1);
-      else
-        unsetenv ("FCT_RTI_KERNEL");
-      execv (argv[0], argv);
-      fprintf (stderr, "rti_speed: cannot run %s: %s\n", argv[0], strerror (errno));
-      _exit (127);
-    }
-  int st = 0;
-  struct rusage ru;
-  memset (&ru, 0, sizeof ru);
-  if (wait4 (pid, &st, 0, &ru) < 0)
-    return -1;
-  *secs = fct_bench_clock (CLOCK_MONOTONIC) - t0;
-  *cpu = (double)ru.ru_utime.tv_sec + ru.ru_utime.tv_usec * 1e-6 + (double)ru.ru_stime.tv_sec
-         + ru.ru_stime.tv_usec * 1e-6;
-  return WIFEXITED (st) ? WEXITSTATUS (st) : -1;
+  const char *env[] = { "FCT_RTI_KERNEL", generic ? "generic" : NULL, NULL };
+  fct_bench_child_t c = { 0 };
+  int rc = fct_bench_run (argv, NULL, env, &c);
+  *secs = c.secs;
+  *cpu = c.cpu;
+  return rc;
 }
 
 static const char *const STAGES[] = { "fit", "blocks", "temp_write", "temp_read", "quantise",

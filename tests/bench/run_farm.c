@@ -33,35 +33,17 @@
 #include "facture/fs.h"
 #include "facture/pool.h"
 
-/* Runs argv with stdout and stderr to log; *secs wall, *rss_kb peak RSS. */
+/* Runs argv with stdout and stderr to log; *secs wall, *rss_kb peak RSS
+ * (may be NULL). */
 static int
 run (char *const argv[], const char *log, double *secs, long *rss_kb)
 {
-  double t0 = fct_bench_clock (CLOCK_MONOTONIC);
-  pid_t pid = fork ();
-  if (pid < 0)
-    return -1;
-  if (pid == 0)
-    {
-      FILE *f = fopen (log, "a");
-      if (f)
-        {
-          dup2 (fileno (f), 1);
-          dup2 (fileno (f), 2);
-        }
-      execv (argv[0], argv);
-      fprintf (stderr, "run_farm: cannot run %s: %s\n", argv[0], strerror (errno));
-      _exit (127);
-    }
-  int st = 0;
-  struct rusage ru;
-  memset (&ru, 0, sizeof ru);
-  if (wait4 (pid, &st, 0, &ru) < 0)
-    return -1;
-  *secs = fct_bench_clock (CLOCK_MONOTONIC) - t0;
+  fct_bench_child_t c = { 0 };
+  int rc = fct_bench_run (argv, log, NULL, &c);
+  *secs = c.secs;
   if (rss_kb)
-    *rss_kb = ru.ru_maxrss;
-  return WIFEXITED (st) ? WEXITSTATUS (st) : -1;
+    *rss_kb = c.rss_kb;
+  return rc;
 }
 
 /* Bytes on disk under a folder, each inode once (nftw has no context

@@ -154,6 +154,27 @@ same_products (const char *a, const char *b)
   return bad ? -1 : 0;
 }
 
+/* How many of the four tiles of OUT/tiles differ from facture fit's in
+ * ref/ (same_products). */
+static int
+run_tiles_differ (fct_h_t *h, const char *out)
+{
+  int bad = 0;
+  for (int i = 0; i < 4; i++)
+    {
+      char a[1100], b[1200], rel[64];
+      snprintf (rel, sizeof rel, "ref/%s", TILES[i]);
+      snprintf (a, sizeof a, "%s", fct_h_path (h, rel));
+      snprintf (b, sizeof b, "%s/tiles/%s", out, TILES[i]);
+      if (same_products (a, b) != 0)
+        {
+          fprintf (stderr, "tile %s of %s differs from facture fit's\n", TILES[i], out);
+          bad++;
+        }
+    }
+  return bad;
+}
+
 /* Every file of OUT/tiles/<tile>/ for the four tiles: with `linked`, a
  * read-only hard link to the object of its SHA-256 in the run's blob store
  * (OUT/.farm/coordinator/blobs), the same inode; without, a file of its
@@ -357,15 +378,8 @@ main (void)
                     NULL };
   if (fct_h_run (&h, "run", rargv, 90000) != 0)
     fct_h_fail (&h, "facture run failed");
-  for (int i = 0; i < 4; i++)
-    {
-      char a[1100], b[1100], rel[64];
-      snprintf (rel, sizeof rel, "ref/%s", TILES[i]);
-      snprintf (a, sizeof a, "%s", fct_h_path (&h, rel));
-      snprintf (b, sizeof b, "%s/tiles/%s", out, TILES[i]);
-      if (same_products (a, b) != 0)
-        fct_h_fail (&h, "facture run: tile %s differs from facture fit", TILES[i]);
-    }
+  if (run_tiles_differ (&h, out) != 0)
+    fct_h_fail (&h, "facture run: a tile differs from facture fit");
   /* The run's results are hard links to its blob store's objects (one
    * copy on disk), read-only as the objects are. */
   if (check_links (out, true) != 0)
@@ -382,15 +396,8 @@ main (void)
    * put in place again, the same files. */
   if (fct_h_run (&h, "run-again", rargv, 90000) != 0)
     fct_h_fail (&h, "facture run (again, on the same OUT) failed");
-  for (int i = 0; i < 4; i++)
-    {
-      char a[1100], b[1100], rel[64];
-      snprintf (rel, sizeof rel, "ref/%s", TILES[i]);
-      snprintf (a, sizeof a, "%s", fct_h_path (&h, rel));
-      snprintf (b, sizeof b, "%s/tiles/%s", out, TILES[i]);
-      if (same_products (a, b) != 0)
-        fct_h_fail (&h, "facture run again: tile %s differs from facture fit", TILES[i]);
-    }
+  if (run_tiles_differ (&h, out) != 0)
+    fct_h_fail (&h, "facture run again: a tile differs from facture fit");
   if (check_links (out, true) != 0)
     fct_h_fail (&h, "facture run again: the results are not links to the blob store");
   /* OUT/tiles on another file system (tmpfs): no link can cross it, so
@@ -415,15 +422,7 @@ main (void)
           fct_h_fail (&h, "symlink %s: %s", tiles, strerror (errno));
         char *xargv[] = { (char *)fct_h_binpath (&h, "facture"), "run", cap, "--out", out2, NULL };
         int rc = fct_h_run (&h, "run-xfs", xargv, 90000);
-        int wrong = rc != 0;
-        for (int i = 0; i < 4 && !wrong; i++)
-          {
-            char a[1100], b[1200], rel[64];
-            snprintf (rel, sizeof rel, "ref/%s", TILES[i]);
-            snprintf (a, sizeof a, "%s", fct_h_path (&h, rel));
-            snprintf (b, sizeof b, "%s/%s", tiles, TILES[i]);
-            wrong += same_products (a, b) != 0;
-          }
+        int wrong = rc != 0 || run_tiles_differ (&h, out2) != 0;
         wrong += !wrong && check_links (out2, false) != 0;
         fct_rm_rf (shm, &err);
         if (wrong)
