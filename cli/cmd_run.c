@@ -50,7 +50,8 @@ usage (FILE *out)
            "  Fits every tile of CAPTURE on an embedded farm (coordinator, workers and the\n"
            "  import agent in this process); OUT/tiles/<tile>/ holds what `facture fit` writes.\n"
            "  --workers N     worker threads (default 2; never more than the tiles or the cores)\n"
-           "  --threads N     cores in all, split between the workers (default: all)\n"
+           "  --threads N     cores a tile's fit may use (default: all); the workers share\n"
+           "                  them, so a tile left alone at the end has every one\n"
            "  --params JSON   fit options for every tile (docs/fit.md), e.g. '{\"flatten\":20}'\n"
            "  --timeout S     give up after S seconds (default 86400)\n"
            "  --log LEVEL     error|warn|info|debug (default warn)\n"
@@ -407,8 +408,7 @@ fct_cmd_run (int argc, char **argv)
       fct_strv_free (&tiles_dirs, ntiles);
       return fct_code_exit_status (err.code);
     }
-  /* No more workers than tiles (an idle worker would keep its cores from
-   * the others: one tile is fitted on all of them) or than cores. */
+  /* No more workers than tiles or than cores. */
   if ((size_t)nworkers > ntiles && ntiles > 0)
     nworkers = (int)ntiles;
   if (nworkers > threads)
@@ -465,7 +465,11 @@ fct_cmd_run (int argc, char **argv)
       w->o.endpoint = endpoint;
       w->o.name = w->name;
       w->o.work_dir = w->work;
-      w->o.threads = threads / nworkers > 0 ? threads / nworkers : 1;
+      /* Every worker's fits may use every core: while two run they share
+       * the cores, and the last tile of a run, alone, has them all (with
+       * the cores split, it ran on half of them while the other worker
+       * idled). */
+      w->o.threads = threads;
       w->o.stop_fd = w->pipe[0];
       w->o.finish_on_stop = false;
       w->o.log = &wlog;
