@@ -635,7 +635,10 @@ fct_cmd_run (int argc, char **argv)
           fprintf (stderr, "facture run: %zu/%zu tiles done, %zu held\n", done, ntiles, held);
           last_print = now_ms ();
         }
-      struct timespec ts = { 0, 200 * 1000000L };
+      /* 200 ms between rounds, up to 1 s for large paintings: a round's
+       * job list grows with the tiles (~300 bytes each). */
+      long pause_ms = 200 + (long)(pending < 800 ? pending : 800);
+      struct timespec ts = { 0, pause_ms * 1000000L };
       nanosleep (&ts, NULL);
     }
   fct_farmlink_destroy (&link);
