@@ -557,12 +557,13 @@ fct_journal_submit (fct_journal_t *j, const fct_msg_t *m, int64_t now_ms, int *s
     {
       bool same = sqlite3_column_bytes (s, 0) == FCT_SHA_LEN
                   && memcmp (sqlite3_column_blob (s, 0), digest, FCT_SHA_LEN) == 0;
-      const char *state = (const char *)sqlite3_column_text (s, 1);
+      char state[16];
+      snprintf (state, sizeof state, "%s", (const char *)sqlite3_column_text (s, 1));
       /* A job that is held or canceled, submitted again with other inputs
        * or params for the same kind, painting and tile: the capture was
        * mended (a photograph copied again, as a decoder's message asks), so
        * the job takes the new content and is queued again. */
-      replace = !same && state && (!strcmp (state, "held") || !strcmp (state, "canceled"))
+      replace = !same && (!strcmp (state, "held") || !strcmp (state, "canceled"))
                 && !strcmp ((const char *)sqlite3_column_text (s, 2), m->kind)
                 && !strcmp ((const char *)sqlite3_column_text (s, 3), m->painting)
                 && !strcmp ((const char *)sqlite3_column_text (s, 4), m->tile);
@@ -570,11 +571,18 @@ fct_journal_submit (fct_journal_t *j, const fct_msg_t *m, int64_t now_ms, int *s
       if (!replace)
         {
           *status = same ? 208 : 409;
-          snprintf (note, cap,
-                    same ? "job %s is already stored"
-                         : "job %s exists with other content and is not held or canceled; use a "
-                           "new id",
-                    m->job);
+          if (same)
+            snprintf (note, cap, "job %s is already stored", m->job);
+          else if (!strcmp (state, "done"))
+            snprintf (note, cap,
+                      "job %s is done with other content: its results stand; to fit the new "
+                      "content give it a new job id (for a capture, a new painting id)",
+                      m->job);
+          else
+            snprintf (note, cap,
+                      "job %s is %s with other content; it can take new content only once held "
+                      "or canceled (facture cancel), or give it a new job id",
+                      m->job, state);
           return 0;
         }
     }
