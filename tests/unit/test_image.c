@@ -21,12 +21,12 @@
 #include <time.h>
 #include <unistd.h>
 
+#include "../../common/src/image_conv.h" /* the backends' conversions, private */
 #include "check.h"
 #include "facture/alloc.h"
 #include "facture/color.h"
 #include "facture/fs.h"
 #include "facture/image.h"
-#include "../../common/src/image_conv.h" /* the backends' conversions, private */
 
 static char root[512];
 
@@ -1154,8 +1154,8 @@ test_png_encoder (void)
              * is held to 0.8. */
             if (l == 2 && n >= (bits == 8 ? 1000u : 100000u))
               CHECK_MSG (file_size (p) < (bits == 8 ? raw / 2 : raw * 4 / 5),
-                         "%s: %lld bytes for %lld raw: not deflated",
-                         name, (long long)file_size (p), (long long)raw);
+                         "%s: %lld bytes for %lld raw: not deflated", name,
+                         (long long)file_size (p), (long long)raw);
             files++;
             fct_image_free (&img);
             fct_image_free (&back);
@@ -1213,8 +1213,8 @@ test_srgb_writer (void)
       float t = (float)i / (float)(n - 1);
       img.data[i] = i % 2 ? frand () : t * t * t; /* t^3: dense near 0 */
     }
-  const float special[] = { 0.0f, 1.0f, 0.0031308f, 0.0031307f, 1e-9f, 4.7e-7f, 6e-7f,
-                            -0.5f, 2.0f, NAN, 0.999999f, 0.5f };
+  const float special[] = { 0.0f,  1.0f,  0.0031308f, 0.0031307f, 1e-9f,     4.7e-7f,
+                            6e-7f, -0.5f, 2.0f,       NAN,        0.999999f, 0.5f };
   for (size_t i = 0; i < sizeof special / sizeof special[0]; i++)
     img.data[i * 7] = special[i];
   for (int bits = 8; bits <= 16; bits += 8)
@@ -1279,9 +1279,27 @@ ref_half (float f)
   if (a >= 65520.0f) /* half-way from 65504 to 65536 and beyond: infinity */
     return copysignf (INFINITY, f);
   int e;
-  (void)frexpf (a, &e); /* a in [2^(e-1), 2^e) */
+  (void)frexpf (a, &e);                                       /* a in [2^(e-1), 2^e) */
   float q = a >= 0x1p-14f ? ldexpf (1.0f, e - 11) : 0x1p-24f; /* 11 bits, or subnormal step */
   return copysignf (nearbyintf (a / q) * q, f);
+}
+
+/* Zeroes the value of an EXR header's capDate attribute (name, type
+ * "string", 4-byte little-endian size, then the value), if there is one. */
+static void
+blank_cap_date (char *b, size_t n)
+{
+  static const char key[] = "capDate\0string\0";
+  const size_t k = sizeof key - 1;
+  for (size_t i = 0; i + k + 4 <= n; i++)
+    if (!memcmp (b + i, key, k))
+      {
+        const unsigned char *z = (const unsigned char *)b + i + k;
+        size_t v = (size_t)z[0] | (size_t)z[1] << 8 | (size_t)z[2] << 16 | (size_t)z[3] << 24;
+        if (i + k + 4 + v <= n)
+          memset (b + i + k + 4, 0, v);
+        return;
+      }
 }
 
 /* fct_image_writer_set_scratch: the same bytes as a durable write (only
@@ -1318,13 +1336,17 @@ test_scratch_writer (void)
           fct_err_clear (&e2);
           CHECK (fct_image_writer_set_scratch (w, &e2) == -1 && e2.code == FCT_EINVAL
                  && strstr (e2.msg, names[f]));
-          REQUIRE (fct_image_writer_write_rows (w, H / 2, H, img.data + (size_t)W * 3 * (H / 2),
-                                                &err)
-                   == 0);
+          REQUIRE (
+              fct_image_writer_write_rows (w, H / 2, H, img.data + (size_t)W * 3 * (H / 2), &err)
+              == 0);
           REQUIRE (fct_image_writer_close (&w, &err) == 0);
           CHECK (access (tmp, F_OK) != 0);
           REQUIRE (fct_read_file (p, 1 << 24, &bytes[scratch], &len[scratch], &err) == 0);
         }
+      /* An EXR header holds the time of writing to the second (capDate):
+       * two writes a second boundary apart differ there and nowhere else. */
+      for (int k = 0; k < 2 && !f; k++)
+        blank_cap_date (bytes[k], len[k]);
       CHECK_MSG (len[0] == len[1] && len[0] > 0 && !memcmp (bytes[0], bytes[1], len[0]),
                  "%s: the scratch write differs from the durable one", names[f]);
       free (bytes[0]);
@@ -1345,9 +1367,11 @@ test_half_rounding (void)
   fct_image_t img = { 0 }, back = { 0 };
   REQUIRE (fct_image_alloc (&img, W, H, 1, &err) == 0);
   size_t n = (size_t)W * H, k = 0;
-  const float special[] = { 0.0f, -0.0f, 65504.0f, 65519.99f, 65520.0f, 1e6f, -1e6f,
-                            INFINITY, -INFINITY, 0x1p-14f, 0x1p-24f, 0x1p-25f, 0x1.8p-25f,
-                            0x1p-26f, 1.0f + 0x1p-11f, 1.0f + 0x3p-11f, 2048.5f, 2049.5f, 1e-30f };
+  const float special[]
+      = { 0.0f,       -0.0f,    65504.0f,        65519.99f,       65520.0f, 1e6f,
+          -1e6f,      INFINITY, -INFINITY,       0x1p-14f,        0x1p-24f, 0x1p-25f,
+          0x1.8p-25f, 0x1p-26f, 1.0f + 0x1p-11f, 1.0f + 0x3p-11f, 2048.5f,  2049.5f,
+          1e-30f };
   for (size_t i = 0; i < sizeof special / sizeof special[0]; i++)
     img.data[k++] = special[i];
   for (; k < n; k++)
@@ -1466,8 +1490,8 @@ test_native_backend (void)
           CHECK (w1 == w2 && h1 == h2 && i1.channels == i2.channels && i1.type == i2.type
                  && !strcmp (i1.format, i2.format) && i1.is_raw == i2.is_raw);
           CHECK_MSG (w1 == w2 && h1 == h2 && memcmp (a, b, (size_t)w1 * h1 * want) == 0,
-                     "%s, %d channels: the own reader's codes differ from the module's",
-                     jp[k].name, want);
+                     "%s, %d channels: the own reader's codes differ from the module's", jp[k].name,
+                     want);
           /* A restart (rows already passed) and a skip. */
           fct_image_reader_t *r = NULL;
           REQUIRE (fct_image_reader_open (p, &r, &err) == 0);
@@ -1560,9 +1584,9 @@ test_native_backend (void)
                   if (srgb)
                     REQUIRE (fct_image_writer_set_srgb (w, &err) == 0);
                   REQUIRE (fct_image_writer_write_rows (w, 0, 17, img.data, &err) == 0);
-                  REQUIRE (fct_image_writer_write_rows (w, 17, MH, img.data + (size_t)17 * MW * ch,
-                                                        &err)
-                           == 0);
+                  REQUIRE (
+                      fct_image_writer_write_rows (w, 17, MH, img.data + (size_t)17 * MW * ch, &err)
+                      == 0);
                   REQUIRE_MSG (fct_image_writer_close (&w, &err) == 0, "%s", err.msg);
                   unsetenv ("FCT_IMAGE_NATIVE");
                 }
@@ -1904,8 +1928,7 @@ loader_child (const char *code_name)
       CHECK (!r);
       CHECK_MSG (strcmp (fct_code_name (err.code), code_name) == 0, "code %s, expected %s: %s",
                  fct_code_name (err.code), code_name, err.msg);
-      CHECK_MSG (strstr (err.msg, module) != NULL, "message does not name %s: %s", module,
-                 err.msg);
+      CHECK_MSG (strstr (err.msg, module) != NULL, "message does not name %s: %s", module, err.msg);
       CHECK_MSG (strstr (err.msg, "FCT_IMAGE_MODULE") != NULL, "message says nothing to do: %s",
                  err.msg);
       fct_err_clear (&err);
@@ -2106,17 +2129,17 @@ test_jpeg_scaled (void)
   for (int s = 1; s <= 8; s *= 2)
     {
       fct_err_clear (&err);
-      CHECK_MSG (fct_image_read_jpeg_scaled (q, s, &r, &rw, &rh, NULL, &err) == -1 && err.code == FCT_EFORMAT
-                     && strstr (err.msg, "scaled-cut.jpg") && strstr (err.msg, "truncated")
-                     && !r,
+      CHECK_MSG (fct_image_read_jpeg_scaled (q, s, &r, &rw, &rh, NULL, &err) == -1
+                     && err.code == FCT_EFORMAT && strstr (err.msg, "scaled-cut.jpg")
+                     && strstr (err.msg, "truncated") && !r,
                  "1/%d truncated: %s", s, err.msg);
     }
   printf ("truncated JPEG: %s\n", err.msg);
   /* Header only (cut inside the header). */
   truncate_file (q, 0.02);
   fct_err_clear (&err);
-  CHECK (fct_image_read_jpeg_scaled (q, 4, &r, &rw, &rh, NULL, &err) == -1 && err.code == FCT_EFORMAT
-         && strstr (err.msg, "scaled-cut.jpg") && !r);
+  CHECK (fct_image_read_jpeg_scaled (q, 4, &r, &rw, &rh, NULL, &err) == -1
+         && err.code == FCT_EFORMAT && strstr (err.msg, "scaled-cut.jpg") && !r);
   /* Not a JPEG: a PNG, a 2-byte file, a missing file. */
   fct_image_t png;
   REQUIRE (fct_image_alloc (&png, 16, 8, 3, &err) == 0);
@@ -2126,8 +2149,9 @@ test_jpeg_scaled (void)
   fct_image_free (&png);
   fct_err_clear (&err);
   CHECK (fct_image_is_jpeg (q, &jpeg, &err) == 0 && !jpeg);
-  CHECK (fct_image_read_jpeg_scaled (q, 2, &r, &rw, &rh, NULL, &err) == -1 && err.code == FCT_EFORMAT
-         && strstr (err.msg, "scaled.png") && strstr (err.msg, "not a JPEG") && !r);
+  CHECK (fct_image_read_jpeg_scaled (q, 2, &r, &rw, &rh, NULL, &err) == -1
+         && err.code == FCT_EFORMAT && strstr (err.msg, "scaled.png")
+         && strstr (err.msg, "not a JPEG") && !r);
   path_in (q, sizeof q, "short.jpg");
   write_bytes (q, "\xff\xd8", 2);
   fct_err_clear (&err);
@@ -2164,7 +2188,7 @@ main (int argc, char **argv)
     void (*fn) (void);
   } parts[] = { { "loader errors", test_loader_errors },
                 { "loader threads", test_loader_threads }, /* the first image calls */
-                { "streaming", test_streaming_memory }, /* peak RSS still low */
+                { "streaming", test_streaming_memory },    /* peak RSS still low */
                 { "round trips", test_round_trips },
                 { "strips", test_strips },
                 { "channels", test_channels },
