@@ -1,6 +1,7 @@
 /* fit_tile.c: the tile-fit benchmark of issue 2.
  *
  *   fit_tile [--size WxH] [--threads N] [--dir DIR] [--keep] [--capture CAP] [--rounds R]
+ *            [--against OTHER_FACTURE]
  *
  * --capture CAP uses an existing capture folder (its tiles/r00_c00 and
  * flat/) instead of making one; --size is then ignored.
@@ -24,6 +25,8 @@
  *      map still written: RATIO_LSQ), and the best warm fit's wall time less
  *      its kernel stage (time_s.fit of its report: what the ratio would be
  *      if the photometric-stereo kernel cost nothing, RATIO_NO_KERNEL).
+ * With --against, another build's `facture fit` (its warm fit, the same
+ * arguments) is a fifth leg of the rounds: RATIO other / this.
  * The decode leg and the warm runs are repeated --rounds times (default
  * 3; the fits interleaved: fit, --rti --no-web, --rti, --method lsq, fit, ...) and each
  * figure is the best of its rounds, printed with the worst.
@@ -75,13 +78,13 @@ print_stage_times (const char *report)
   if (t)
     {
       const char *e = strchr (t, '}');
-      printf ("  fit stages: %.*s\n", (int) (e ? e - t + 1 : 200), t);
+      printf ("  fit stages: %.*s\n", (int)(e ? e - t + 1 : 200), t);
     }
   const char *m = strstr (text, "\"memory\"");
   if (m)
     {
       const char *e = strchr (m, '}');
-      printf ("  fit memory: %.*s\n", (int) (e ? e - m + 1 : 200), m);
+      printf ("  fit memory: %.*s\n", (int)(e ? e - m + 1 : 200), m);
     }
   free (text);
 }
@@ -109,7 +112,7 @@ main (int argc, char **argv)
 {
   int w = 4896, h = 3263, threads = 0, rounds = 3;
   bool keep = false;
-  char dir[1024] = "", given[1024] = "";
+  char dir[1024] = "", given[1024] = "", against[1024] = "";
   for (int i = 1; i < argc; i++)
     {
       if (!strcmp (argv[i], "--size") && i + 1 < argc && sscanf (argv[i + 1], "%dx%d", &w, &h) == 2)
@@ -124,10 +127,12 @@ main (int argc, char **argv)
         snprintf (given, sizeof given, "%s", argv[++i]);
       else if (!strcmp (argv[i], "--rounds") && i + 1 < argc)
         rounds = atoi (argv[++i]);
+      else if (!strcmp (argv[i], "--against") && i + 1 < argc)
+        snprintf (against, sizeof against, "%s", argv[++i]);
       else
         {
           fprintf (stderr, "usage: fit_tile [--size WxH] [--threads N] [--dir DIR] [--keep] "
-                           "[--capture CAP] [--rounds R]\n");
+                           "[--capture CAP] [--rounds R] [--against OTHER_FACTURE]\n");
           return 2;
         }
     }
@@ -176,8 +181,9 @@ main (int argc, char **argv)
     {
       printf ("fit_tile: %dx%d, %d cores, in %s\n", w, h, threads > 0 ? threads : fct_cpu_count (),
               dir);
-      char *synth_argv[] = { facture, "synth", cap, "--tiles", "1x1", "--tile-size", sz, "--quiet",
-                             "--no-ir", "--no-painting-truth", "--threads", th, NULL };
+      char *synth_argv[] = { facture,       "synth", cap,       "--tiles", "1x1",
+                             "--tile-size", sz,      "--quiet", "--no-ir", "--no-painting-truth",
+                             "--threads",   th,      NULL };
       if (run (synth_argv, &t_synth, NULL) != 0)
         {
           fprintf (stderr, "fit_tile: facture synth failed\n");
@@ -198,9 +204,9 @@ main (int argc, char **argv)
     if (fct_pool_new (threads, &pool, &err) != 0)
       goto done;
     int nt = fct_pool_threads (pool);
-    fct_bench_decode_t d = { .rows = 64, .cap = (size_t) 64 * w * 3 };
+    fct_bench_decode_t d = { .rows = 64, .cap = (size_t)64 * w * 3 };
     d.paths = calloc (count, sizeof *d.paths);
-    d.buf = calloc ((size_t) nt, sizeof *d.buf);
+    d.buf = calloc ((size_t)nt, sizeof *d.buf);
     bool ok = d.paths && d.buf;
     for (size_t k = 0; ok && k < count; k++)
       {
@@ -209,8 +215,7 @@ main (int argc, char **argv)
         ok = (d.paths[k] = strdup (p)) != NULL;
       }
     for (int t = 0; ok && t < nt; t++)
-      ok = (d.buf[t] = fct_alloc_array ((size_t) d.rows * w * 3, 1, "decode buffer", &err))
-           != NULL;
+      ok = (d.buf[t] = fct_alloc_array ((size_t)d.rows * w * 3, 1, "decode buffer", &err)) != NULL;
     t_dec = 1e30;
     for (int r = 0; ok && r < rounds; r++)
       {
@@ -257,21 +262,36 @@ main (int argc, char **argv)
       goto done;
     }
   printf ("  fit, flat model built and cached: %.2f s, peak RSS %.0f MiB\n", t_fit1, rss1 / 1024.0);
-  enum { LEGS = 4 };
-  static const char *const what[LEGS] = { "fit, flat model from the cache",
-                                          "fit --rti --no-web (HSH3 .rti + PTM-LRGB)",
-                                          "fit --rti (HSH3 .rti + PTM-LRGB + web RTIs)",
-                                          "fit --method lsq (plain least squares)" };
+  enum
+  {
+    LEGS = 5
+  };
+  static const char *const what[LEGS]
+      = { "fit, flat model from the cache", "fit --rti --no-web (HSH3 .rti + PTM-LRGB)",
+          "fit --rti (HSH3 .rti + PTM-LRGB + web RTIs)", "fit --method lsq (plain least squares)",
+          "the other build's fit (--against)" };
   static const char *const extra[LEGS][3] = { { NULL },
                                               { "--rti", "--no-web", NULL },
                                               { "--rti", NULL },
-                                              { "--method", "lsq", NULL } };
-  double best[LEGS] = { 1e30, 1e30, 1e30, 1e30 }, worst[LEGS] = { 0 };
+                                              { "--method", "lsq", NULL },
+                                              { NULL } };
+  double best[LEGS] = { 1e30, 1e30, 1e30, 1e30, 1e30 }, worst[LEGS] = { 0 };
+  long rss_other = 0;
   for (int r = 0; r < rounds; r++)
-    for (int leg = 0; leg < LEGS; leg++)
+    for (int leg = 0; leg < (against[0] ? LEGS : LEGS - 1); leg++)
       {
-        char *argv3[] = { facture, "fit", tile, "--out", out2, "--threads", th, "--log", "warn",
-                          (char *)extra[leg][0], (char *)extra[leg][1], NULL };
+        char *argv3[] = { leg == 4 ? against : facture,
+                          "fit",
+                          tile,
+                          "--out",
+                          out2,
+                          "--threads",
+                          th,
+                          "--log",
+                          "warn",
+                          (char *)extra[leg][0],
+                          (char *)extra[leg][1],
+                          NULL };
         double t = 0;
         long rss = 0;
         if (run (argv3, &t, &rss) != 0)
@@ -289,10 +309,13 @@ main (int argc, char **argv)
           }
         best[leg] = t < best[leg] ? t : best[leg];
         worst[leg] = t > worst[leg] ? t : worst[leg];
-        rss2 = rss > rss2 ? rss : rss2;
+        if (leg == 4)
+          rss_other = rss > rss_other ? rss : rss_other;
+        else
+          rss2 = rss > rss2 ? rss : rss2;
       }
   t_fit2 = best[0];
-  for (int leg = 0; leg < LEGS; leg++)
+  for (int leg = 0; leg < (against[0] ? LEGS : LEGS - 1); leg++)
     printf ("  %-44s %.2f s (best of %d; worst %.2f s)\n", what[leg], best[leg], rounds,
             worst[leg]);
   char rep[1200];
@@ -314,6 +337,10 @@ main (int argc, char **argv)
   printf ("RTI_WEB_ADDS = %.0f %% (with the web RTIs as well: fit --rti / fit - 1)\n",
           100 * (best[2] / t_fit2 - 1));
   printf ("PEAK_RSS = %.0f MiB (target <= 2048)\n", (rss1 > rss2 ? rss1 : rss2) / 1024.0);
+  if (against[0])
+    printf ("RATIO other / this = %.2f (the warm fit of %s against this build's, best of %d "
+            "each, interleaved; > 1: this build is faster); the other's peak RSS %.0f MiB\n",
+            best[4] / t_fit2, against, rounds, rss_other / 1024.0);
   status = 0;
 done:
   fct_strv_free (&names, count);
