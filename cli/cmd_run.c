@@ -50,8 +50,9 @@ usage (FILE *out)
            "  Fits every tile of CAPTURE on an embedded farm (coordinator, workers and the\n"
            "  import agent in this process); OUT/tiles/<tile>/ holds what `facture fit` writes.\n"
            "  --workers N     worker threads (default 2; never more than the tiles or the cores)\n"
-           "  --threads N     cores a tile's fit may use (default: all); the workers share\n"
-           "                  them, so a tile left alone at the end has every one\n"
+           "  --threads N     use at most N cores in all, split between the workers (default:\n"
+           "                  every core, which each worker's fits may use: a tile left alone\n"
+           "                  at the end of the run has them all)\n"
            "  --params JSON   fit options for every tile (docs/fit.md), e.g. '{\"flatten\":20}'\n"
            "  --timeout S     give up after S seconds (default 86400)\n"
            "  --log LEVEL     error|warn|info|debug (default warn)\n"
@@ -382,6 +383,7 @@ fct_cmd_run (int argc, char **argv)
       usage (stderr);
       return 2;
     }
+  bool capped = threads > 0; /* --threads: a limit, so split between the workers */
   if (threads <= 0)
     threads = fct_cpu_count ();
 
@@ -465,11 +467,12 @@ fct_cmd_run (int argc, char **argv)
       w->o.endpoint = endpoint;
       w->o.name = w->name;
       w->o.work_dir = w->work;
-      /* Every worker's fits may use every core: while two run they share
-       * the cores, and the last tile of a run, alone, has them all (with
-       * the cores split, it ran on half of them while the other worker
-       * idled). */
-      w->o.threads = threads;
+      /* By default every worker's fits may use every core: while two run
+       * they share the cores, and the last tile of a run, alone, has them
+       * all (with the cores split, it ran on half of them while the other
+       * worker idled).  --threads N is a limit on the machine's cores, so
+       * it is split. */
+      w->o.threads = capped ? (threads / nworkers > 0 ? threads / nworkers : 1) : threads;
       w->o.stop_fd = w->pipe[0];
       w->o.finish_on_stop = false;
       w->o.log = &wlog;

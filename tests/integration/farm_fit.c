@@ -375,9 +375,16 @@ main (void)
                     "2",
                     "--threads",
                     "2",
+                    "--log",
+                    "info",
                     NULL };
-  if (fct_h_run (&h, "run", rargv, 90000) != 0)
+  fct_proc_t *runp = fct_h_spawn (&h, "run", rargv);
+  if (fct_h_wait (runp, 90000) != 0)
     fct_h_fail (&h, "facture run failed");
+  /* --threads is a limit on the cores in all: split between the two. */
+  size_t split = fct_h_log_count (runp, "1 slot(s) + 0 prefetched, 1 thread(s) per job");
+  if (split != 2)
+    fct_h_fail (&h, "facture run --workers 2 --threads 2: %zu of 2 workers with 1 thread", split);
   if (run_tiles_differ (&h, out) != 0)
     fct_h_fail (&h, "facture run: a tile differs from facture fit");
   /* The run's results are hard links to its blob store's objects (one
