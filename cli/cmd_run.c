@@ -528,6 +528,8 @@ fct_cmd_run (int argc, char **argv)
 
   /* Wait for every submitted tile, fetching each as it is done. */
   int64_t deadline = now_ms () + timeout_s * 1000;
+  int64_t first_ms = 0; /* when the first tile was done (the pace is taken from there) */
+  size_t first_done = 0;
   int64_t last_print = 0;
   while (status == 0 && pending > 0)
     {
@@ -597,6 +599,8 @@ fct_cmd_run (int argc, char **argv)
                   t->state = 1;
                   done++;
                   pending--;
+                  if (!first_ms)
+                    first_ms = now_ms (), first_done = done;
                 }
             }
           else if (!strcmp (state, "held") || !strcmp (state, "canceled"))
@@ -635,7 +639,15 @@ fct_cmd_run (int argc, char **argv)
         }
       if (now_ms () - last_print > 5000)
         {
-          fprintf (stderr, "facture run: %zu/%zu tiles done, %zu held\n", done, ntiles, held);
+          /* The pace since the first tile came back (the import and the
+           * first fits are not in it). */
+          char eta[64] = "";
+          if (first_ms && done > first_done)
+            snprintf (eta, sizeof eta, ", about %.0f s left",
+                      (double)pending * (double)(now_ms () - first_ms) / (double)(done - first_done)
+                          / 1000.0);
+          fprintf (stderr, "facture run: %zu/%zu tiles done, %zu held%s\n", done, ntiles, held,
+                   eta);
           last_print = now_ms ();
         }
       /* 200 ms between rounds, up to 1 s for large paintings: a round's
