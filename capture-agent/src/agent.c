@@ -87,8 +87,8 @@ typedef struct
   char server_pub[FCT_CURVE_Z85_LEN + 1];
   bool curve;
   fct_farmlink_t *link;
-  fct_farmlink_t *up[FCT_AGENT_MAX_STREAMS]; /* upload links; up[0] is link, the others
-                                                made at the first upload that needs them */
+  fct_farmlink_t *up[FCT_AGENT_MAX_STREAMS]; /* upload links 1.. (stream 0 is link), made
+                                                at the first upload that needs them */
   int streams;
   fct_farmlink_opts_t lo;
   fct_agent_stats_t *st;
@@ -774,7 +774,6 @@ agent_open (agent_t *A, const char *capture, const fct_agent_opts_t *o, fct_agen
   if (fct_farmlink_new (&lo, &A->link, err) != 0)
     return -1;
   A->lo = lo;
-  A->up[0] = A->link;
   A->streams = o->upload_streams > 0 ? o->upload_streams : FCT_AGENT_STREAMS;
   if (A->streams > FCT_AGENT_MAX_STREAMS)
     return fct_err_set (err, FCT_EINVAL, "upload streams %d: at most %d", A->streams,

@@ -30,6 +30,7 @@
 #include "check.h"
 #include "facture/fs.h"
 #include "facture/image.h"
+#include "facture/pool.h"
 #include "facture/sha256.h"
 #include "farm_common.h"
 
@@ -399,10 +400,23 @@ main (void)
       if (fct_is_dir (wdir))
         fct_h_fail (&h, "facture run: %s (a worker's cache) is left behind", wdir);
     }
-  /* Run again on the same OUT: nothing left to fit, every tile's folder
-   * put in place again, the same files. */
-  if (fct_h_run (&h, "run-again", rargv, 90000) != 0)
-    fct_h_fail (&h, "facture run (again, on the same OUT) failed");
+  /* Run again on the same OUT, with the defaults: nothing left to fit,
+   * every tile's folder put in place again, the same files; without
+   * --threads each of the two workers may use every core. */
+  {
+    char *dargv[] = {
+      (char *)fct_h_binpath (&h, "facture"), "run", cap, "--out", out, "--log", "info", NULL
+    };
+    fct_proc_t *ap = fct_h_spawn (&h, "run-again", dargv);
+    if (fct_h_wait (ap, 90000) != 0)
+      fct_h_fail (&h, "facture run (again, on the same OUT) failed");
+    char every[96];
+    snprintf (every, sizeof every, "1 slot(s) + 0 prefetched, %d thread(s) per job",
+              fct_cpu_count ());
+    size_t n = fct_h_log_count (ap, every);
+    if (n != 2)
+      fct_h_fail (&h, "facture run by default: %zu of 2 workers with every core (%s)", n, every);
+  }
   if (run_tiles_differ (&h, out) != 0)
     fct_h_fail (&h, "facture run again: a tile differs from facture fit");
   if (check_links (out, true) != 0)
