@@ -4,6 +4,30 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/mman.h>
+
+/* Buffers of at least this many bytes are asked for on 2 MiB boundaries
+ * and advised as transparent huge pages (docs/fit.md, "Huge pages for
+ * large buffers"): one page fault per 2 MiB instead of one per 4 KiB. */
+#define HUGE_MIN ((size_t) 4 << 20)
+#define HUGE_PAGE ((size_t) 2 << 20)
+
+static void *
+alloc_bytes (size_t bytes)
+{
+#ifdef MADV_HUGEPAGE
+  if (bytes >= HUGE_MIN)
+    {
+      void *p = NULL;
+      if (posix_memalign (&p, HUGE_PAGE, bytes) != 0)
+        return NULL;
+      /* Advice only: where the kernel has no huge pages it is ignored. */
+      (void) madvise (p, bytes & ~(HUGE_PAGE - 1), MADV_HUGEPAGE);
+      return p;
+    }
+#endif
+  return malloc (bytes ? bytes : 1);
+}
 
 static int
 checked_size (size_t n, size_t size, const char *what, size_t *bytes, fct_err_t *err)
@@ -21,7 +45,7 @@ fct_alloc_array (size_t n, size_t size, const char *what, fct_err_t *err)
   size_t bytes;
   if (checked_size (n, size, what, &bytes, err) < 0)
     return NULL;
-  void *p = malloc (bytes ? bytes : 1);
+  void *p = alloc_bytes (bytes);
   if (!p)
     fct_err_set (err, FCT_ENOMEM, "%s: out of memory allocating %.1f MiB",
                  what ? what : "buffer", bytes / 1048576.0);
@@ -34,7 +58,15 @@ fct_calloc_array (size_t n, size_t size, const char *what, fct_err_t *err)
   size_t bytes;
   if (checked_size (n, size, what, &bytes, err) < 0)
     return NULL;
-  void *p = calloc (n ? n : 1, size ? size : 1);
+  void *p;
+  if (bytes >= HUGE_MIN)
+    {
+      p = alloc_bytes (bytes);
+      if (p)
+        memset (p, 0, bytes);
+    }
+  else
+    p = calloc (n ? n : 1, size ? size : 1);
   if (!p)
     fct_err_set (err, FCT_ENOMEM, "%s: out of memory allocating %.1f MiB",
                  what ? what : "buffer", bytes / 1048576.0);

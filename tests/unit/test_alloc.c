@@ -32,6 +32,32 @@ main (void)
   CHECK (all_zero);
   free (z);
 
+  /* Large buffers take the huge-page path (alloc.c): still zero-filled
+   * when the memory is a freed dirty block handed out again (after a
+   * larger block was freed, glibc serves blocks of this size from its
+   * heap and reuses them), and usable to their last byte. */
+  free (fct_alloc_array ((size_t) 20 << 20, 1, "larger", &err));
+  size_t big = ((size_t) 5 << 20) + 12345;
+  for (int round = 0; round < 3; round++)
+    {
+      fct_err_clear (&err);
+      unsigned char *d = fct_alloc_array (big, 1, "large", &err);
+      REQUIRE (d);
+      volatile unsigned char *dirty = d; /* volatile: no store is left out */
+      for (size_t i = 0; i < big; i++)
+        dirty[i] = 0xa5;
+      free (d);
+      unsigned char *c = fct_calloc_array (big / 3 + 1, 3, "large zeroed", &err);
+      REQUIRE (c);
+      size_t nonzero = 0;
+      for (size_t i = 0; i < big; i++)
+        nonzero += c[i] != 0;
+      CHECK_MSG (nonzero == 0, "round %d: %zu bytes of a large calloc are not zero", round,
+                 nonzero);
+      c[big - 1] = 1;
+      free (c);
+    }
+
   CHECK (fct_peak_rss_bytes () > 0);
   return fct_check_done ();
 }
