@@ -1,12 +1,14 @@
-/* facture cancel / facture retry: the two verbs that change the state of
- * every job of a TARGET (docs/coordinator.md "Client verbs").  They differ
- * only in the command sent and the words printed, so one function runs both
- * from a small description.  Both are idempotent: a second run changes
- * nothing and says so.
+/* facture cancel / retry / forget: the verbs that act on every job of a
+ * TARGET (docs/coordinator.md "Client verbs").  They differ only in the
+ * command sent and the words printed, so one function runs them from a
+ * small description.  All are idempotent: a second run changes nothing and
+ * says so.
  *   cancel: the queued, leased and held jobs of TARGET (a leased job's
  *           worker is told to stop);
  *   retry:  the held and canceled jobs of TARGET are queued again, with
- *           their failure count reset. */
+ *           their failure count reset;
+ *   forget: the finished jobs of TARGET leave the journal and the blobs
+ *           only they listed leave the store (docs/protocol.md §3). */
 #include <stdio.h>
 #include <string.h>
 
@@ -19,18 +21,27 @@ typedef struct {
   fct_cmd_t command;   /* FCT_CMD_CANCEL */
   const char *what;    /* one line for the help */
   const char *done;    /* printed after the count of changed jobs */
+  bool blobs;          /* the reply counts deleted blobs too */
 } target_verb_t;
 
 static const target_verb_t CANCEL = {
   "cancel", FCT_CMD_CANCEL,
   "Cancels the queued, leased and held jobs of TARGET (a leased job's worker is told to stop).",
-  "canceled"
+  "canceled", false
 };
 
 static const target_verb_t RETRY = {
   "retry", FCT_CMD_RETRY,
   "Queues the held and canceled jobs of TARGET again, with their failure count reset.",
-  "queued again"
+  "queued again", false
+};
+
+static const target_verb_t FORGET = {
+  "forget", FCT_CMD_FORGET,
+  "Deletes the finished jobs of TARGET (and a painting's or collection's record) from the farm,\n"
+  "and the stored blobs that only they used; fetch the results first. No job may be queued or\n"
+  "leased. \"forget farm\" deletes the blobs no job uses (uploads that never became jobs).",
+  "forgotten", true
 };
 
 static void
@@ -104,7 +115,18 @@ run_target_verb (const target_verb_t *v, int argc, char **argv)
     {
       rc = fct_client_exit_for_status (status);
       if (status == 200)
-        printf ("%.0f job(s) %s\n", fct_json_number (fct_json_get (body, "changed"), 0), v->done);
+        {
+          printf ("%.0f job(s) %s", fct_json_number (fct_json_get (body, "changed"), 0), v->done);
+          if (v->blobs)
+            printf ("; %.0f blob(s) deleted, %.1f MB freed; %.0f kept (used within the "
+                    "coordinator's forget_grace_s)",
+                    fct_json_number (fct_json_get (body, "blobs_deleted"), 0),
+                    fct_json_number (fct_json_get (body, "bytes_freed"), 0) / 1e6,
+                    fct_json_number (fct_json_get (body, "blobs_kept_recent"), 0));
+          printf ("\n");
+          if (text[0] && strcmp (text, v->done) != 0)
+            fprintf (stderr, "facture %s: %s\n", v->verb, text);
+        }
       else
         fprintf (stderr, "facture %s: %d %s\n", v->verb, status, text);
     }
@@ -123,4 +145,10 @@ int
 fct_cmd_retry (int argc, char **argv)
 {
   return run_target_verb (&RETRY, argc, argv);
+}
+
+int
+fct_cmd_forget (int argc, char **argv)
+{
+  return run_target_verb (&FORGET, argc, argv);
 }

@@ -31,6 +31,7 @@ int fct_cmd_status (int argc, char **argv);
 int fct_cmd_watch (int argc, char **argv);
 int fct_cmd_cancel (int argc, char **argv);
 int fct_cmd_retry (int argc, char **argv);
+int fct_cmd_forget (int argc, char **argv);
 int fct_cmd_fetch (int argc, char **argv);
 
 /* The arguments every farm client verb shares (client_args.c): returns

@@ -18,6 +18,7 @@ const fct_command_t FCT_COMMANDS[] = {
   { "cancel", fct_cmd_cancel, "cancel the unfinished jobs of a target" },
   { "retry", fct_cmd_retry, "queue held or canceled jobs of a target again" },
   { "fetch", fct_cmd_fetch, "download the results of a target into a folder" },
+  { "forget", fct_cmd_forget, "delete finished jobs of a target and the blobs only they used" },
   { "synth", fct_cmd_synth, "make a virtual painting (a synthetic capture with its truth)" },
   { NULL, NULL, NULL },
 };

@@ -284,6 +284,11 @@ static const cspec_t SPECS[] = {
     false,
     { { F_REQ, 0, U64M }, { F_STATUS16, 100, 599 }, { F_TEXT, 0, 0 }, { F_JSONBIG, 0, 0 } },
     4 },
+  { FCT_CMD_FORGET,
+    "FORGET",
+    false,
+    { { F_REQ, 0, U64M }, { F_SCOPE, 0, 4 }, { F_ID, 0, 0 }, { F_TILE, 0, 0 } },
+    4 },
 };
 #define NSPECS (sizeof SPECS / sizeof SPECS[0])
 
@@ -655,6 +660,7 @@ cross_check (const cspec_t *s, const fct_msg_t *m, size_t data_len, fct_proto_re
     case FCT_CMD_STATUS:
     case FCT_CMD_CANCEL:
     case FCT_CMD_RETRY:
+    case FCT_CMD_FORGET:
       {
         bool has_id = m->id[0] != 0, has_tile = m->tile[0] != 0;
         bool ok = m->scope == FCT_SCOPE_FARM   ? !has_id && !has_tile

@@ -910,3 +910,79 @@ fct_blobstore_stats (const fct_blobstore_t *bs, fct_blobstore_stats_t *st)
 {
   *st = bs->st;
 }
+
+void
+fct_blobstore_touch (fct_blobstore_t *bs, const uint8_t sha[FCT_SHA_LEN])
+{
+  char path[FCT_PATH_MAX];
+  if (fct_blobstore_path (bs, sha, path, sizeof path, NULL) == 0)
+    (void)utimensat (AT_FDCWD, path, NULL, 0); /* objects are 0444: the owner may still touch */
+}
+
+int
+fct_blobstore_remove (fct_blobstore_t *bs, const uint8_t sha[FCT_SHA_LEN], int64_t grace_ms,
+                      int *outcome, uint64_t *bytes, fct_err_t *err)
+{
+  *outcome = FCT_BLOB_ABSENT;
+  *bytes = 0;
+  char path[FCT_PATH_MAX];
+  if (fct_blobstore_path (bs, sha, path, sizeof path, err))
+    return -1;
+  struct stat st;
+  if (stat (path, &st) != 0)
+    return errno == ENOENT ? 0 : fct_err_errno (err, errno, "%s: cannot read the blob", path);
+  struct timespec now;
+  clock_gettime (CLOCK_REALTIME, &now);
+  int64_t age_ms = ((int64_t)now.tv_sec - st.st_mtim.tv_sec) * 1000
+                   + (now.tv_nsec - st.st_mtim.tv_nsec) / 1000000;
+  if (age_ms < grace_ms)
+    {
+      *outcome = FCT_BLOB_RECENT;
+      return 0;
+    }
+  if (unlink (path) != 0)
+    return errno == ENOENT ? 0 : fct_err_errno (err, errno, "%s: cannot delete the blob", path);
+  if (bs->read_fd >= 0 && memcmp (bs->read_sha, sha, FCT_SHA_LEN) == 0)
+    {
+      close (bs->read_fd);
+      bs->read_fd = -1;
+    }
+  *outcome = FCT_BLOB_REMOVED;
+  *bytes = (uint64_t)st.st_size;
+  return 0;
+}
+
+int
+fct_blobstore_each (fct_blobstore_t *bs, int (*fn) (void *ctx, const uint8_t *sha), void *ctx,
+                    fct_err_t *err)
+{
+  char dir[FCT_PATH_MAX];
+  snprintf (dir, sizeof dir, "%s/objects", bs->root);
+  char **subs = NULL;
+  size_t nsubs = 0;
+  if (fct_list_dirs (dir, &subs, &nsubs, err))
+    return -1;
+  int rc = 0;
+  for (size_t i = 0; i < nsubs && rc == 0; i++)
+    {
+      char sub[FCT_PATH_MAX];
+      snprintf (sub, sizeof sub, "%.3800s/%.255s", dir, subs[i]);
+      char **names = NULL;
+      size_t n = 0;
+      if (fct_list_files (sub, NULL, &names, &n, err))
+        {
+          rc = -1;
+          break;
+        }
+      for (size_t k = 0; k < n && rc == 0; k++)
+        {
+          uint8_t sha[FCT_SHA_LEN];
+          if (strlen (names[k]) == 2 * FCT_SHA_LEN && strncmp (names[k], subs[i], 2) == 0
+              && fct_proto_unhex (names[k], sha) == 0)
+            rc = fn (ctx, sha);
+        }
+      fct_strv_free (&names, n);
+    }
+  fct_strv_free (&subs, nsubs);
+  return rc;
+}

@@ -428,8 +428,8 @@ dispatch (fct_coord_t *c, fct_err_t *err)
 }
 
 /* Commit, then send.  After a failed commit nothing is sent. */
-static int
-flush (fct_coord_t *c, fct_err_t *err)
+int
+co_flush (fct_coord_t *c, fct_err_t *err)
 {
   int rc = 0;
   fct_err_t cerr;
@@ -543,7 +543,7 @@ fct_coord_step (fct_coord_t *c, int timeout_ms, fct_err_t *err)
       c->outbytes = 0;
       return -1;
     }
-  return flush (c, err);
+  return co_flush (c, err);
 }
 
 static bool

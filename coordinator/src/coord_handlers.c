@@ -375,7 +375,8 @@ on_blob (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m)
       {
         uint8_t present[FCT_PROTO_HASHES_MAX];
         for (size_t i = 0; i < m->nhashes; i++)
-          present[i] = fct_blobstore_has (c->blobs, m->hashes[i], NULL) ? 1 : 0;
+          if ((present[i] = fct_blobstore_has (c->blobs, m->hashes[i], NULL) ? 1 : 0))
+            fct_blobstore_touch (c->blobs, m->hashes[i]); /* FORGET's grace */
         fct_msg_init (&r, FCT_CMD_BLOB_HAVE_REP);
         r.req = m->req;
         r.present = present;
@@ -390,6 +391,8 @@ on_blob (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m)
         if (fct_blobstore_put_begin (c->blobs, p->id, p->len, m->sha, m->size, &status, &offset,
                                      note, sizeof note, &err))
           fct_log (&c->log, FCT_LOG_ERROR, "blob store: %s", err.msg);
+        if (status == FCT_PUT_PRESENT)
+          fct_blobstore_touch (c->blobs, m->sha); /* FORGET's grace */
         fct_msg_init (&r, FCT_CMD_PUT_STATE);
         r.req = m->req;
         memcpy (r.sha, m->sha, FCT_SHA_LEN);
@@ -528,6 +531,8 @@ write_counters (fct_coord_t *c, fct_jw_t *w)
     { "retried", n->retried },
     { "aborts", n->aborts },
     { "recalls", n->recalls },
+    { "forgotten", n->forgotten },
+    { "blobs_deleted", n->blobs_deleted },
     { "blob_bytes_in", n->blob_bytes_in },
     { "blob_bytes_out", n->blob_bytes_out },
     { "blobs_stored", n->blobs_stored },
@@ -655,6 +660,120 @@ on_status (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m, fct_err_t *e
   return 0;
 }
 
+/* What FORGET deleted from the store. */
+typedef struct
+{
+  fct_coord_t *c;
+  int64_t grace_ms;
+  size_t deleted, recent, failed;
+  uint64_t bytes;
+} forget_t;
+
+static void
+forget_blob (forget_t *f, const uint8_t *sha)
+{
+  int outcome;
+  uint64_t bytes;
+  fct_err_t e;
+  fct_err_clear (&e);
+  if (fct_blobstore_remove (f->c->blobs, sha, f->grace_ms, &outcome, &bytes, &e))
+    {
+      f->failed++;
+      fct_log (&f->c->log, FCT_LOG_WARN, "forget: %s", e.msg);
+      return;
+    }
+  f->deleted += outcome == FCT_BLOB_REMOVED;
+  f->recent += outcome == FCT_BLOB_RECENT;
+  f->bytes += bytes;
+}
+
+/* The farm-scope sweep: a blob no job lists. */
+static int
+sweep_one (void *ctx, const uint8_t *sha)
+{
+  forget_t *f = ctx;
+  bool listed;
+  fct_err_t e;
+  fct_err_clear (&e);
+  if (fct_journal_blob_listed (f->c->journal, sha, &listed, &e))
+    {
+      fct_log (&f->c->log, FCT_LOG_WARN, "forget: %s", e.msg);
+      return -1;
+    }
+  if (!listed)
+    forget_blob (f, sha);
+  return 0;
+}
+
+/* FORGET (docs/protocol.md §3): the journal first, committed, then the
+ * blobs, so a crash in between leaves blobs nobody lists (the next
+ * farm-scope FORGET deletes them), never a job whose blobs are gone. */
+static int
+on_forget (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m, fct_err_t *err)
+{
+  size_t changed, paintings, busy, nshas;
+  uint8_t *shas = NULL;
+  int status;
+  if (co_txn (c, err)
+      || fct_journal_forget (c->journal, m->scope, m->id, m->tile, &status, &changed, &paintings,
+                             &busy, &shas, &nshas, err))
+    return -1;
+  char note[FCT_PROTO_TEXT_MAX + 1];
+  if (status == 404)
+    {
+      co_reply (c, p, m->req, 404, "no such collection, painting, tile or job", NULL, 0);
+      return 0;
+    }
+  if (status == 409)
+    {
+      snprintf (note, sizeof note,
+                "%zu job(s) of this target are queued or leased; cancel them (facture cancel) or "
+                "wait until they finish, then forget",
+                busy);
+      co_reply (c, p, m->req, 409, note, NULL, 0);
+      return 0;
+    }
+  if ((changed || paintings) && co_flush (c, err))
+    {
+      free (shas);
+      return -1;
+    }
+  forget_t f = { .c = c, .grace_ms = (int64_t)c->cfg.forget_grace_s * 1000 };
+  for (size_t i = 0; i < nshas; i++)
+    forget_blob (&f, shas + i * FCT_SHA_LEN);
+  free (shas);
+  int rc = 0;
+  if (m->scope == FCT_SCOPE_FARM)
+    {
+      fct_err_t e;
+      fct_err_clear (&e);
+      rc = fct_blobstore_each (c->blobs, sweep_one, &f, &e);
+      if (rc && e.msg[0])
+        fct_log (&c->log, FCT_LOG_WARN, "forget: %s", e.msg);
+    }
+  c->n.forgotten += changed;
+  c->n.blobs_deleted += f.deleted;
+  fct_log (&c->log, FCT_LOG_INFO,
+           "forget %s%s%s: %zu job(s), %zu painting(s); %zu blob(s) deleted (%.1f MB), %zu kept "
+           "(used within forget_grace_s), %zu failed",
+           m->scope == FCT_SCOPE_FARM ? "farm" : m->id, m->tile[0] ? "/" : "", m->tile, changed,
+           paintings, f.deleted, f.bytes / 1e6, f.recent, f.failed);
+  char body[320];
+  snprintf (body, sizeof body,
+            "{\"changed\": %zu, \"paintings\": %zu, \"blobs_deleted\": %zu, \"bytes_freed\": "
+            "%llu, \"blobs_kept_recent\": %zu, \"blobs_failed\": %zu}",
+            changed, paintings, f.deleted, (unsigned long long)f.bytes, f.recent, f.failed);
+  if (rc || f.failed)
+    snprintf (note, sizeof note,
+              "forgotten, but %zu blob(s) could not be deleted: the coordinator's log says why; "
+              "forget farm deletes them later",
+              f.failed + (rc != 0));
+  else
+    snprintf (note, sizeof note, "forgotten");
+  co_reply (c, p, m->req, 200, note, body, strlen (body));
+  return 0;
+}
+
 static int
 on_request (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m, fct_err_t *err)
 {
@@ -665,6 +784,14 @@ on_request (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m, fct_err_t *
     {
       c->n.identity++;
       co_reply (c, p, m->req, 400, "your key's role may not send this request", NULL, 0);
+      return 0;
+    }
+  if (m->cmd == FCT_CMD_FORGET && !role_ok (p, "client", NULL))
+    {
+      c->n.identity++;
+      co_reply (c, p, m->req, 400,
+                "only a client key may forget (facture keygen NAME --allow FILE --role client)",
+                NULL, 0);
       return 0;
     }
   switch (m->cmd)
@@ -763,6 +890,7 @@ on_request (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m, fct_err_t *
         return 0;
       }
     case FCT_CMD_STATUS: return on_status (c, p, m, err);
+    case FCT_CMD_FORGET: return on_forget (c, p, m, err);
     default: return 0;
     }
 }
@@ -826,6 +954,7 @@ co_handle (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m, fct_err_t *e
     case FCT_CMD_STATUS:
     case FCT_CMD_CANCEL:
     case FCT_CMD_RETRY:
+    case FCT_CMD_FORGET:
     case FCT_CMD_PRIORITY: return on_request (c, p, m, err);
     default:
       /* Commands the coordinator sends, never receives. */

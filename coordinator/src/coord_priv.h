@@ -90,6 +90,9 @@ session_t *co_new_session (fct_coord_t *c);
 void co_drop_session (fct_coord_t *c, session_t *s);
 void co_busy_dec (fct_coord_t *c, const char *worker);
 int co_txn (fct_coord_t *c, fct_err_t *err);
+/* Commits the batch and sends its outbox now (a handler that must act
+ * only on what is durable: FORGET); after a failed commit nothing is sent. */
+int co_flush (fct_coord_t *c, fct_err_t *err);
 int co_fail_leases_of (fct_coord_t *c, const char *worker, const char *what, const char *message,
                        fct_err_t *err);
 /* coord_handlers.c: one received, valid message. */

@@ -61,7 +61,11 @@ static const char *const SCHEMA
       "CREATE TABLE events (seq INTEGER PRIMARY KEY AUTOINCREMENT, t_ms INTEGER NOT NULL,"
       "  job TEXT NOT NULL, what TEXT NOT NULL, attempt INTEGER NOT NULL, worker TEXT NOT NULL,"
       "  text TEXT NOT NULL);"
-      "CREATE INDEX events_job ON events (job, seq);";
+      "CREATE INDEX events_job ON events (job, seq);"
+      "CREATE INDEX files_sha ON files (sha);";
+
+/* Added to journals made before FORGET (an index only: schema 1 still). */
+static const char *const SCHEMA_ADDED = "CREATE INDEX IF NOT EXISTS files_sha ON files (sha);";
 
 enum
 {
@@ -308,6 +312,8 @@ fct_journal_open (const char *path, const fct_journal_policy_t *policy, fct_jour
                        path, v, FCT_JOURNAL_SCHEMA);
           goto fail;
         }
+      if (exec (j, SCHEMA_ADDED, err))
+        goto fail;
     }
   *jp = j;
   return 0;
@@ -1302,6 +1308,146 @@ fct_journal_retry (fct_journal_t *j, int scope, const char *id, const char *tile
     return fct_jerr (j, err, "retry");
   *changed = (size_t)sqlite3_changes (j->db);
   *status = 200;
+  return 0;
+}
+
+/* Runs sql (?1 id, ?2 tile of the scope); *changes gets the rows changed. */
+static int
+scoped_exec (fct_journal_t *j, const char *sql, int scope, const char *id, const char *tile,
+             size_t *changes, fct_err_t *err)
+{
+  sqlite3_stmt *s = NULL;
+  if (sqlite3_prepare_v2 (j->db, sql, -1, &s, NULL) != SQLITE_OK)
+    return fct_jerr (j, err, "prepare forget");
+  if (scope != FCT_SCOPE_FARM)
+    bind_text (s, 1, id);
+  if (scope == FCT_SCOPE_TILE)
+    bind_text (s, 2, tile);
+  int rc = sqlite3_step (s);
+  sqlite3_finalize (s);
+  if (rc != SQLITE_DONE && rc != SQLITE_ROW)
+    return fct_jerr (j, err, "forget");
+  if (changes)
+    *changes = (size_t)sqlite3_changes (j->db);
+  return 0;
+}
+
+int
+fct_journal_forget (fct_journal_t *j, int scope, const char *id, const char *tile, int *status,
+                    size_t *changed, size_t *paintings, size_t *busy, uint8_t **shas,
+                    size_t *nshas, fct_err_t *err)
+{
+  *changed = *paintings = *busy = *nshas = 0;
+  *shas = NULL;
+  bool exists;
+  if (fct_jscope_exists (j, scope, id, tile, &exists, err))
+    return -1;
+  if (!exists)
+    {
+      *status = 404;
+      return 0;
+    }
+  *status = 200;
+  if (scope == FCT_SCOPE_FARM)
+    return 0;
+  const char *where = scope_where (scope);
+  char sql[1024];
+  snprintf (sql, sizeof sql, "SELECT count(*) FROM jobs WHERE (%s) AND state IN ('queued','leased')",
+            where);
+  sqlite3_stmt *s = NULL;
+  if (sqlite3_prepare_v2 (j->db, sql, -1, &s, NULL) != SQLITE_OK)
+    return fct_jerr (j, err, "prepare forget");
+  if (scope != FCT_SCOPE_FARM)
+    bind_text (s, 1, id);
+  if (scope == FCT_SCOPE_TILE)
+    bind_text (s, 2, tile);
+  int rc = sqlite3_step (s);
+  *busy = rc == SQLITE_ROW ? (size_t)sqlite3_column_int64 (s, 0) : 0;
+  sqlite3_finalize (s);
+  if (rc != SQLITE_ROW)
+    return fct_jerr (j, err, "forget");
+  if (*busy)
+    {
+      *status = 409;
+      return 0;
+    }
+  /* The blobs the jobs list, kept aside while their rows go. */
+  if (exec (j, "CREATE TEMP TABLE IF NOT EXISTS forget_sha (sha BLOB PRIMARY KEY) WITHOUT ROWID;"
+               "DELETE FROM forget_sha;",
+            err))
+    return -1;
+  /* "<head> (SELECT id FROM jobs WHERE <scope>)", the last step the jobs. */
+  static const char *const STEPS[]
+      = { "INSERT OR IGNORE INTO forget_sha SELECT sha FROM files WHERE job IN",
+          "DELETE FROM events WHERE job IN", "DELETE FROM results WHERE job IN",
+          "DELETE FROM files WHERE job IN", "DELETE FROM jobs WHERE id IN" };
+  for (size_t i = 0; i < sizeof STEPS / sizeof STEPS[0]; i++)
+    {
+      snprintf (sql, sizeof sql, "%s (SELECT id FROM jobs WHERE %s)", STEPS[i], where);
+      if (scoped_exec (j, sql, scope, id, tile, i == 4 ? changed : NULL, err))
+        return -1;
+    }
+  if (scope == FCT_SCOPE_PAINTING
+      && scoped_exec (j, "DELETE FROM paintings WHERE id = ?1", scope, id, tile, paintings, err))
+    return -1;
+  if (scope == FCT_SCOPE_COLLECTION
+      && (scoped_exec (j, "DELETE FROM paintings WHERE collection = ?1", scope, id, tile,
+                       paintings, err)
+          || scoped_exec (j, "DELETE FROM collections WHERE id = ?1", scope, id, tile, NULL, err)))
+    return -1;
+  if (sqlite3_prepare_v2 (j->db,
+                          "SELECT sha FROM forget_sha WHERE sha NOT IN (SELECT sha FROM files)", -1,
+                          &s, NULL)
+      != SQLITE_OK)
+    return fct_jerr (j, err, "prepare forget");
+  size_t cap = 0;
+  while ((rc = sqlite3_step (s)) == SQLITE_ROW)
+    {
+      if (sqlite3_column_bytes (s, 0) != FCT_SHA_LEN)
+        continue;
+      if (*nshas == cap)
+        {
+          size_t ncap = cap ? cap * 2 : 64;
+          uint8_t *n = realloc (*shas, ncap * FCT_SHA_LEN);
+          if (!n)
+            {
+              sqlite3_finalize (s);
+              free (*shas);
+              *shas = NULL;
+              *nshas = 0;
+              return fct_err_set (err, FCT_ENOMEM, "no memory for the blobs to forget");
+            }
+          *shas = n;
+          cap = ncap;
+        }
+      memcpy (*shas + *nshas * FCT_SHA_LEN, sqlite3_column_blob (s, 0), FCT_SHA_LEN);
+      (*nshas)++;
+    }
+  sqlite3_finalize (s);
+  if (rc != SQLITE_DONE)
+    {
+      free (*shas);
+      *shas = NULL;
+      *nshas = 0;
+      return fct_jerr (j, err, "forget");
+    }
+  return 0;
+}
+
+int
+fct_journal_blob_listed (fct_journal_t *j, const uint8_t sha[FCT_SHA_LEN], bool *listed,
+                         fct_err_t *err)
+{
+  sqlite3_stmt *s = NULL;
+  if (sqlite3_prepare_v2 (j->db, "SELECT 1 FROM files WHERE sha = ?1 LIMIT 1", -1, &s, NULL)
+      != SQLITE_OK)
+    return fct_jerr (j, err, "prepare blob lookup");
+  sqlite3_bind_blob (s, 1, sha, FCT_SHA_LEN, SQLITE_STATIC);
+  int rc = sqlite3_step (s);
+  sqlite3_finalize (s);
+  if (rc != SQLITE_ROW && rc != SQLITE_DONE)
+    return fct_jerr (j, err, "blob lookup");
+  *listed = rc == SQLITE_ROW;
   return 0;
 }
 

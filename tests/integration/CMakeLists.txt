@@ -55,6 +55,7 @@ fct_add_test(NAME integration.synth_cli LABELS integration COMMAND synth_cli TIM
 fct_farm_test(sigterm "integration;fault" 60)
 fct_farm_test(recall integration 60)
 fct_farm_test(inputs integration 40)
+fct_farm_test(forget integration 60)
 pkg_check_modules(TEST_SQLITE REQUIRED IMPORTED_TARGET sqlite3)
 fct_farm_test(model_param integration 90 PkgConfig::TEST_SQLITE)
 fct_farm_test(agent "integration;fault" 180)

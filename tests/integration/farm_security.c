@@ -1,8 +1,8 @@
 /* farm.security (fault): a coordinator with CURVE on and an allow-list,
  * attacked while it serves.
  *
- * Keys are made with `facture keygen` (coordinator; worker-1 and tester
- * allow-listed; an intruder key that is not).  Checked:
+ * Keys are made with `facture keygen` (coordinator; worker-1, tester and
+ * dome-agent allow-listed; an intruder key that is not).  Checked:
  * - the allow-listed worker connects over CURVE and runs jobs;
  * - a worker with an unknown key never gets a WELCOME, and the
  *   coordinator's ZAP handler logs the refusal of that key;
@@ -13,7 +13,9 @@
  *   unknown-command and empty frames has them counted (bad_frames) and
  *   dropped, and one that sends more than ZMQ_MAXMSGSIZE (16 MiB) is cut
  *   off by libzmq — while all of it happens, the jobs submitted before and
- *   after still complete.  Bounded: 60 s. */
+ *   after still complete;
+ * - FORGET from an agent key (the dome's) is refused and changes nothing;
+ *   from the client key it forgets the painting.  Bounded: 60 s. */
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -61,6 +63,9 @@ main (void)
   keygen (&h, coordk, NULL, NULL, NULL);
   keygen (&h, w1k, allow, "worker-1", "worker");
   keygen (&h, testerk, allow, "tester", "client");
+  char agentk[1100];
+  snprintf (agentk, sizeof agentk, "%s", fct_h_path (&h, "dome-agent"));
+  keygen (&h, agentk, allow, "dome-agent", "agent");
   keygen (&h, intrk, NULL, NULL, NULL);
   snprintf (coordpub, sizeof coordpub, "%s.pub", coordk);
   snprintf (setk, sizeof setk, "secret_key=%s.key", coordk);
@@ -257,6 +262,33 @@ main (void)
   if (fct_h_log_count (w1, "outcome=stored") != 2 * N)
     fct_h_fail (&h, "worker-1 stored %zu jobs, expected %d", fct_h_log_count (w1, "outcome=stored"),
                 2 * N);
+  /* FORGET is for client keys only: the dome's agent key is refused (400,
+   * exit 3) and nothing is forgotten; the tester's client key may. */
+  char agentkey[1200];
+  snprintf (agentkey, sizeof agentkey, "%s.key", agentk);
+  char *fargs[] = { (char *)fct_h_binpath (&h, "facture"),
+                    "forget",
+                    "painting",
+                    "sec",
+                    "--coordinator",
+                    farm_endpoint,
+                    "--key",
+                    agentkey,
+                    "--server-key",
+                    coordpub,
+                    NULL };
+  int frc = fct_h_run (&h, "forget-agent", fargs, 20000);
+  char state[32], reason[256];
+  int attempt;
+  if (frc != 3 || fct_hc_job_state (&hc, jobs[0], state, sizeof state, reason, sizeof reason,
+                                    &attempt)
+                      != 200)
+    fct_h_fail (&h, "forget with an agent key: exit %d (expected 3), and the job must stay", frc);
+  fargs[7] = testkey;
+  if ((frc = fct_h_run (&h, "forget-client", fargs, 20000)) != 0
+      || fct_hc_job_state (&hc, jobs[0], state, sizeof state, reason, sizeof reason, &attempt)
+             != 404)
+    fct_h_fail (&h, "forget with the client key: exit %d (expected 0), the job must be gone", frc);
   fct_hc_close (&hc);
   fct_h_cleanup (&h);
   fprintf (stderr, "PASS\n");

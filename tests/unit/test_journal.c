@@ -464,6 +464,141 @@ test_scale (void)
   fct_journal_close (&j);
 }
 
+/* FORGET: refused while a job of the target is queued or leased; each
+ * scope deletes just its jobs (and painting / collection records); the
+ * blobs returned are those the forgotten jobs listed that no other job
+ * lists. */
+static size_t
+forget (fct_journal_t *j, int scope, const char *id, const char *tile, int *status,
+        size_t *changed, size_t *paintings, size_t *busy, uint8_t **shas)
+{
+  size_t n = 0;
+  fct_err_t err;
+  fct_err_clear (&err);
+  REQUIRE (fct_journal_begin (j, &err) == 0);
+  REQUIRE (fct_journal_forget (j, scope, id, tile, status, changed, paintings, busy, shas, &n,
+                               &err)
+           == 0);
+  REQUIRE (fct_journal_commit (j, &err) == 0);
+  return n;
+}
+
+static int
+scope_status (fct_journal_t *j, int scope, const char *id)
+{
+  fct_jw_t w;
+  fct_jw_init (&w);
+  fct_jw_object_begin (&w);
+  int status = 0;
+  fct_err_t err;
+  fct_err_clear (&err);
+  REQUIRE (fct_journal_status (j, scope, id, "", 0, 0, &w, &status, &err) == 0);
+  fct_jw_free (&w);
+  return status;
+}
+
+static void
+test_forget (void)
+{
+  char path[512];
+  snprintf (path, sizeof path, "%s/forget.db", dir);
+  fct_journal_t *j = NULL;
+  fct_err_t err;
+  fct_err_clear (&err);
+  REQUIRE (fct_journal_open (path, NULL, &j, &err) == 0);
+  int64_t t = 1000;
+  CHECK (submit (j, "A", "P1", "{}", t) == 201); /* inputs sha 1, 2 */
+  CHECK (submit (j, "B", "P1", "{}", t) == 201);
+  CHECK (submit (j, "C", "P2", "{}", t) == 201);
+  /* D: another collection, listing sha 1 only. */
+  fct_msg_t m;
+  fct_entry_t e1 = { "a.jpg", 10, { 1 } };
+  submit_msg (&m, "D", "P3", "{}", &e1, 1);
+  snprintf (m.collection, sizeof m.collection, "other");
+  int status = 0;
+  char note[256];
+  REQUIRE (fct_journal_begin (j, &err) == 0);
+  REQUIRE (fct_journal_submit (j, &m, t, &status, note, sizeof note, &err) == 0);
+  REQUIRE (fct_journal_commit (j, &err) == 0);
+  CHECK (status == 201);
+
+  size_t changed, paintings, busy;
+  uint8_t *shas = NULL;
+  size_t n = forget (j, FCT_SCOPE_TILE, "P1", "r00_c00", &status, &changed, &paintings, &busy,
+                     &shas);
+  CHECK (status == 409 && busy == 2 && changed == 0 && n == 0);
+  /* A and C done (output sha 9), B canceled, D stays queued. */
+  for (int i = 0; i < 2; i++)
+    {
+      fct_journal_job_t job;
+      REQUIRE (fct_journal_begin (j, &err) == 0);
+      REQUIRE (lease (j, "w", t, &job));
+      CHECK (result (j, job.msg.job, job.msg.attempt, "w", t) == FCT_OUTCOME_STORED);
+      REQUIRE (fct_journal_commit (j, &err) == 0);
+      fct_journal_job_clear (&job);
+    }
+  char state[32];
+  job_field (j, "C", "state", state, sizeof state);
+  if (strcmp (state, "done") != 0) /* the leases took A and B: make C the done one */
+    {
+      fct_journal_job_t job;
+      REQUIRE (fct_journal_begin (j, &err) == 0);
+      REQUIRE (lease (j, "w", t, &job));
+      CHECK (result (j, job.msg.job, job.msg.attempt, "w", t) == FCT_OUTCOME_STORED);
+      REQUIRE (fct_journal_commit (j, &err) == 0);
+      fct_journal_job_clear (&job);
+    }
+  fct_journal_lease_t *ab = NULL;
+  size_t nab = 0;
+  REQUIRE (fct_journal_begin (j, &err) == 0);
+  REQUIRE (fct_journal_cancel (j, FCT_SCOPE_PAINTING, "P1", "", t, &status, &changed, &ab, &nab,
+                               &err)
+           == 0);
+  REQUIRE (fct_journal_commit (j, &err) == 0);
+  free (ab);
+  job_field (j, "C", "state", state, sizeof state);
+  CHECK (strcmp (state, "done") == 0);
+
+  /* Job scope: A goes; its blobs are listed by B, C, D. */
+  n = forget (j, FCT_SCOPE_JOB, "A", "", &status, &changed, &paintings, &busy, &shas);
+  CHECK (status == 200 && changed == 1 && paintings == 0 && n == 0);
+  free (shas);
+  CHECK (scope_status (j, FCT_SCOPE_JOB, "A") == 404);
+  /* Painting scope: B and the painting P1. */
+  n = forget (j, FCT_SCOPE_PAINTING, "P1", "", &status, &changed, &paintings, &busy, &shas);
+  CHECK (status == 200 && changed == 1 && paintings == 1 && n == 0);
+  free (shas);
+  CHECK (scope_status (j, FCT_SCOPE_PAINTING, "P1") == 404);
+  /* Collection scope: C, P2 and the collection; sha 2 and 9 are free, sha
+   * 1 is still D's. */
+  n = forget (j, FCT_SCOPE_COLLECTION, "coll", "", &status, &changed, &paintings, &busy, &shas);
+  CHECK (status == 200 && changed == 1 && paintings == 1 && n == 2);
+  bool saw2 = false, saw9 = false;
+  for (size_t i = 0; i < n; i++)
+    {
+      saw2 |= shas[i * FCT_SHA_LEN] == 2;
+      saw9 |= shas[i * FCT_SHA_LEN] == 9;
+    }
+  CHECK (saw2 && saw9);
+  free (shas);
+  CHECK (scope_status (j, FCT_SCOPE_COLLECTION, "coll") == 404);
+  CHECK (scope_status (j, FCT_SCOPE_PAINTING, "P3") == 200);
+  n = forget (j, FCT_SCOPE_COLLECTION, "coll", "", &status, &changed, &paintings, &busy, &shas);
+  CHECK (status == 404 && n == 0);
+  uint8_t one[FCT_SHA_LEN] = { 1 }, two[FCT_SHA_LEN] = { 2 };
+  bool listed = false;
+  REQUIRE (fct_journal_blob_listed (j, one, &listed, &err) == 0);
+  CHECK (listed);
+  REQUIRE (fct_journal_blob_listed (j, two, &listed, &err) == 0);
+  CHECK (!listed);
+  /* D, queued, is untouched and blocks its own painting's forget. */
+  job_field (j, "D", "state", state, sizeof state);
+  CHECK (strcmp (state, "queued") == 0);
+  n = forget (j, FCT_SCOPE_PAINTING, "P3", "", &status, &changed, &paintings, &busy, &shas);
+  CHECK (status == 409 && busy == 1);
+  fct_journal_close (&j);
+}
+
 int
 main (void)
 {
@@ -474,6 +609,7 @@ main (void)
   test_lifecycle ();
   test_crash ();
   test_scale ();
+  test_forget ();
   fct_rm_rf (dir, &err);
   return fct_check_done ();
 }

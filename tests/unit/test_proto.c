@@ -245,6 +245,7 @@ sample (fct_cmd_t cmd, fct_msg_t *m)
       break;
     case FCT_CMD_CANCEL:
     case FCT_CMD_RETRY:
+    case FCT_CMD_FORGET:
       m->req = 7;
       m->scope = FCT_SCOPE_PAINTING;
       snprintf (m->id, sizeof m->id, "P1");
@@ -272,7 +273,7 @@ static const fct_cmd_t ALL[] = {
   FCT_CMD_BLOB_HAVE_REP, FCT_CMD_PUT_BEGIN, FCT_CMD_PUT_STATE, FCT_CMD_PUT_CHUNK,
   FCT_CMD_PUT_ACK,       FCT_CMD_GET,       FCT_CMD_CHUNK,     FCT_CMD_SUBMIT,
   FCT_CMD_DECLARE,       FCT_CMD_STATUS,    FCT_CMD_CANCEL,    FCT_CMD_RETRY,
-  FCT_CMD_PRIORITY,      FCT_CMD_REPLY,     FCT_CMD_RECALL,
+  FCT_CMD_PRIORITY,      FCT_CMD_REPLY,     FCT_CMD_RECALL,    FCT_CMD_FORGET,
 };
 #define NALL (sizeof ALL / sizeof ALL[0])
 

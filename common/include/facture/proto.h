@@ -86,6 +86,7 @@ extern "C"
     FCT_CMD_RETRY = 0x44,
     FCT_CMD_PRIORITY = 0x45,
     FCT_CMD_REPLY = 0x46,
+    FCT_CMD_FORGET = 0x47,
   } fct_cmd_t;
 
   /* JOB_ACK.outcome */

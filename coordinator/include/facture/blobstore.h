@@ -126,6 +126,28 @@ extern "C"
 
   void fct_blobstore_stats (const fct_blobstore_t *bs, fct_blobstore_stats_t *st);
 
+  /* Refreshes a stored blob's modification time: the store has just told
+   * an uploader it is present, so a SUBMIT listing it may follow and
+   * FORGET keeps it for its grace period.  No-op when absent. */
+  void fct_blobstore_touch (fct_blobstore_t *bs, const uint8_t sha[FCT_SHA_LEN]);
+
+  /* FORGET (docs/protocol.md §3): deletes a stored blob unless its
+   * modification time is within grace_ms of now (wall clock).
+   * *outcome is one of these; *bytes its size when removed. */
+  enum
+  {
+    FCT_BLOB_REMOVED = 0,
+    FCT_BLOB_RECENT = 1,
+    FCT_BLOB_ABSENT = 2,
+  };
+  int fct_blobstore_remove (fct_blobstore_t *bs, const uint8_t sha[FCT_SHA_LEN], int64_t grace_ms,
+                            int *outcome, uint64_t *bytes, fct_err_t *err);
+
+  /* Calls fn for every stored blob; stops early when fn returns non-zero
+   * (and returns that).  Names in objects/ that are not blobs are skipped. */
+  int fct_blobstore_each (fct_blobstore_t *bs, int (*fn) (void *ctx, const uint8_t *sha),
+                          void *ctx, fct_err_t *err);
+
 #ifdef __cplusplus
 }
 #endif

@@ -48,6 +48,7 @@ extern "C"
     uint32_t max_uploads;  /* max_uploads (1..4096, 64) */
     uint32_t sync_threads; /* sync_threads (1..64, 4): uploads made durable at once */
     uint64_t disk_reserve_mb;      /* disk_reserve_mb (256) */
+    uint32_t forget_grace_s; /* forget_grace_s (0..30 days, 3600): FORGET keeps blobs touched since */
     char curve[8];                 /* curve: auto | on | off */
     char secret_key[FCT_PATH_MAX]; /* secret_key: the coordinator's .key file */
     char allow_list[FCT_PATH_MAX]; /* allow_list: public keys allowed in */
@@ -69,8 +70,8 @@ extern "C"
     uint64_t unexpected, identity, no_session, messages_in, messages_out, send_eagain, send_fail;
     uint64_t submits, submits_dup, submits_conflict, leases, releases, results, duplicate_results,
         stale_results, missing_results, invalid_results, failures, lost_workers, lease_expiries,
-        held, canceled, retried, aborts, recalls;
-    uint64_t blob_bytes_in, blob_bytes_out, blobs_stored, blob_bad_hash, commits;
+        held, canceled, retried, aborts, recalls, forgotten;
+    uint64_t blob_bytes_in, blob_bytes_out, blobs_stored, blob_bad_hash, blobs_deleted, commits;
   } fct_coord_counters_t;
 
   typedef struct fct_coord fct_coord_t;

@@ -155,6 +155,21 @@ extern "C"
   int fct_journal_retry (fct_journal_t *j, int scope, const char *id, const char *tile,
                          int64_t now_ms, int *status, size_t *changed, fct_err_t *err);
 
+  /* FORGET (docs/protocol.md §3): the finished jobs of the scope (and for
+   * scope painting / collection those records too) are deleted.  *status
+   * 200, 404, or 409 when some job of the scope is queued or leased (then
+   * *busy counts them and nothing changes).  On 200, *shas (caller frees;
+   * FCT_SHA_LEN bytes each) lists the blobs those jobs listed that no
+   * remaining job lists: delete them from the store after the commit.
+   * Scope farm changes nothing and lists nothing. */
+  int fct_journal_forget (fct_journal_t *j, int scope, const char *id, const char *tile,
+                          int *status, size_t *changed, size_t *paintings, size_t *busy,
+                          uint8_t **shas, size_t *nshas, fct_err_t *err);
+
+  /* Whether any job lists the blob (as an input or an output). */
+  int fct_journal_blob_listed (fct_journal_t *j, const uint8_t sha[FCT_SHA_LEN], bool *listed,
+                               fct_err_t *err);
+
   /* Earliest not_before_ms of a queued job, or INT64_MAX when none. */
   int fct_journal_next_ready (fct_journal_t *j, int64_t *when_ms, fct_err_t *err);
 
