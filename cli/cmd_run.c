@@ -427,7 +427,11 @@ fct_cmd_run (int argc, char **argv)
   if (fct_coord_config_set (&cfg, "bind", "tcp://127.0.0.1:0", "facture run", &err) != 0
       || fct_coord_config_set (&cfg, "state_dir", path, "facture run", &err) != 0
       || fct_coord_config_set (&cfg, "curve", "off", "facture run", &err) != 0
-      || fct_coord_config_set (&cfg, "log_level", lvl, "facture run", &err) != 0)
+      || fct_coord_config_set (&cfg, "log_level", lvl, "facture run", &err) != 0
+      /* Nobody would free space during the run: a tile whose maps cannot be
+       * stored is held with the store's "disk full" message, and the run
+       * ends with status 3, rather than waiting for space. */
+      || fct_coord_config_set (&cfg, "dispatch_reserve_mb", "0", "facture run", &err) != 0)
     {
       fprintf (stderr, "facture run: %s\n", err.msg);
       fct_strv_free (&tiles_dirs, ntiles);

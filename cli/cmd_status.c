@@ -147,6 +147,8 @@ fct_cmd_status (int argc, char **argv)
       if (m.scope == FCT_SCOPE_FARM)
         {
           printf ("coordinator %s (session %s)\n", fct_client_endpoint (cl), str (body, "session"));
+          if (fct_json_get (body, "paused"))
+            printf ("PAUSED: %s; free some space there (facture forget)\n", str (body, "paused"));
           const fct_json_t *ws = fct_json_get (body, "workers");
           printf ("workers: %zu\n", fct_json_len (ws));
           for (size_t i = 0; i < fct_json_len (ws); i++)

@@ -986,3 +986,12 @@ fct_blobstore_each (fct_blobstore_t *bs, int (*fn) (void *ctx, const uint8_t *sh
   fct_strv_free (&subs, nsubs);
   return rc;
 }
+
+uint64_t
+fct_blobstore_free_bytes (const fct_blobstore_t *bs)
+{
+  struct statvfs vfs;
+  if (statvfs (bs->root, &vfs) != 0)
+    return UINT64_MAX;
+  return (uint64_t)vfs.f_bavail * vfs.f_frsize;
+}

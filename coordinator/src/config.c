@@ -32,6 +32,7 @@ fct_coord_config_default (fct_coord_config_t *cfg)
   cfg->sync_threads = 4;
   cfg->disk_reserve_mb = 256;
   cfg->forget_grace_s = 3600;
+  cfg->dispatch_reserve_mb = 1024;
   snprintf (cfg->curve, sizeof cfg->curve, "auto");
   cfg->log_level = FCT_LOG_INFO;
 }
@@ -120,6 +121,7 @@ fct_coord_config_set (fct_coord_config_t *cfg, const char *key, const char *valu
     { "seed", 0, UINT64_MAX },
     { "sync_threads", 1, 64 },
     { "forget_grace_s", 0, 30 * 86400 },
+    { "dispatch_reserve_mb", 0, 1u << 30 },
   };
   for (size_t i = 0; i < sizeof N / sizeof N[0]; i++)
     {
@@ -143,6 +145,7 @@ fct_coord_config_set (fct_coord_config_t *cfg, const char *key, const char *valu
         case 11: cfg->policy.seed = v; break;
         case 12: cfg->sync_threads = (uint32_t)v; break;
         case 13: cfg->forget_grace_s = (uint32_t)v; break;
+        case 14: cfg->dispatch_reserve_mb = v; break;
         }
       return 0;
     }

@@ -366,12 +366,44 @@ recall (fct_coord_t *c, fct_err_t *err)
   return 0;
 }
 
+/* Whether the store's disk is too full to lease (dispatch_reserve_mb):
+ * a job's results could not be stored, so its compute would be lost.
+ * Logged when it starts, every minute while it lasts, and when it ends. */
+static bool
+disk_paused (fct_coord_t *c)
+{
+  if (!c->cfg.dispatch_reserve_mb)
+    return false;
+  uint64_t free_b = fct_blobstore_free_bytes (c->blobs);
+  bool paused = free_b != UINT64_MAX && (free_b >> 20) < c->cfg.dispatch_reserve_mb;
+  if (paused && (!c->paused || c->mono - c->paused_logged >= 60000))
+    {
+      fct_log (&c->log, FCT_LOG_WARN,
+               "no new leases: the coordinator's disk (%s) has %llu MB free, under "
+               "dispatch_reserve_mb %llu; free some space (facture forget) and leasing resumes",
+               c->cfg.state_dir, (unsigned long long)(free_b >> 20),
+               (unsigned long long)c->cfg.dispatch_reserve_mb);
+      c->paused_logged = c->mono;
+    }
+  else if (!paused && c->paused)
+    fct_log (&c->log, FCT_LOG_INFO, "leasing resumed: %llu MB free",
+             (unsigned long long)(free_b >> 20));
+  c->paused = paused;
+  c->paused_mb = paused ? free_b >> 20 : 0;
+  return paused;
+}
+
 static int
 dispatch (fct_coord_t *c, fct_err_t *err)
 {
   if (!c->may_dispatch)
     return 0;
   c->may_dispatch = false;
+  if (disk_paused (c))
+    {
+      c->next_ready = c->wall + 1000; /* look again in a second */
+      return 0;
+    }
   for (size_t i = 0; i < c->nsess; i++)
     c->sess[i].skip = false;
   for (;;)

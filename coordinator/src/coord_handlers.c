@@ -638,6 +638,17 @@ on_status (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m, fct_err_t *e
       snprintf (hex, sizeof hex, "%016" PRIx64, c->session_id);
       fct_jw_key (&w, "session");
       fct_jw_string (&w, hex);
+      if (c->paused)
+        {
+          char why[200];
+          snprintf (why, sizeof why,
+                    "no new leases: %llu MB free on the coordinator's disk, under "
+                    "dispatch_reserve_mb %llu",
+                    (unsigned long long)c->paused_mb,
+                    (unsigned long long)c->cfg.dispatch_reserve_mb);
+          fct_jw_key (&w, "paused");
+          fct_jw_string (&w, why);
+        }
       write_counters (c, &w);
       write_refused_keys (c, &w);
     }

@@ -65,6 +65,11 @@ struct fct_coord
   int64_t mono, wall;
   int64_t next_expiry, next_resync, next_ready;
   bool may_dispatch;
+  /* No leases while the store's disk is under dispatch_reserve_mb: the
+   * results could not be stored.  paused_mb: the free space then. */
+  bool paused;
+  uint64_t paused_mb;
+  int64_t paused_logged; /* monotonic ms */
   uint8_t *chunk_buf;
 };
 

@@ -126,6 +126,9 @@ extern "C"
 
   void fct_blobstore_stats (const fct_blobstore_t *bs, fct_blobstore_stats_t *st);
 
+  /* Bytes free for the store on its disk (UINT64_MAX when unknown). */
+  uint64_t fct_blobstore_free_bytes (const fct_blobstore_t *bs);
+
   /* Refreshes a stored blob's modification time: the store has just told
    * an uploader it is present, so a SUBMIT listing it may follow and
    * FORGET keeps it for its grace period.  No-op when absent. */

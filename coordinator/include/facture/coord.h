@@ -49,6 +49,7 @@ extern "C"
     uint32_t sync_threads; /* sync_threads (1..64, 4): uploads made durable at once */
     uint64_t disk_reserve_mb;      /* disk_reserve_mb (256) */
     uint32_t forget_grace_s; /* forget_grace_s (0..30 days, 3600): FORGET keeps blobs touched since */
+    uint64_t dispatch_reserve_mb; /* dispatch_reserve_mb (1024; 0 never): no leases below it */
     char curve[8];                 /* curve: auto | on | off */
     char secret_key[FCT_PATH_MAX]; /* secret_key: the coordinator's .key file */
     char allow_list[FCT_PATH_MAX]; /* allow_list: public keys allowed in */
