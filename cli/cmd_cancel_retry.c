@@ -51,8 +51,63 @@ help (const target_verb_t *v, FILE *out)
            "usage: facture %s TARGET [options]\n%s\n"
            "TARGET: collection ID | painting ID | tile PAINTING/TILE | job ID | farm\n"
            FCT_CLIENT_OPTIONS_HELP
-           "Exit: 0 done, 7 no answer, 8 not found, 9 conflict (docs/coordinator.md).\n",
+           "Exit: 0 done, 1 (forget) some blob could not be deleted, 7 no answer, 8 not found,\n"
+           "9 conflict (docs/coordinator.md).\n",
            v->verb, v->what);
+}
+
+/* FORGET's answer: the coordinator deletes blobs for at most half a second
+ * per request and says "more" when some are left; those are no longer
+ * listed, so FORGET farm, asked until it says no more, deletes them.
+ * Exit 1 when some blob could not be deleted (the coordinator's log says
+ * why). */
+static int
+forget_rest (const target_verb_t *v, fct_client_t *cl, fct_json_t *first, char *text,
+             size_t text_cap)
+{
+  double jobs = fct_json_number (fct_json_get (first, "changed"), 0);
+  double deleted = 0, bytes = 0, recent = 0, failed = 0;
+  fct_json_t *body = first;
+  int rc = 0;
+  for (;;)
+    {
+      deleted += fct_json_number (fct_json_get (body, "blobs_deleted"), 0);
+      bytes += fct_json_number (fct_json_get (body, "bytes_freed"), 0);
+      recent += fct_json_number (fct_json_get (body, "blobs_kept_recent"), 0);
+      failed += fct_json_number (fct_json_get (body, "blobs_failed"), 0);
+      bool more = fct_json_bool (fct_json_get (body, "more"), false);
+      if (body != first)
+        fct_json_free (&body);
+      if (!more)
+        break;
+      fct_msg_t m;
+      fct_msg_init (&m, FCT_CMD_FORGET);
+      m.scope = FCT_SCOPE_FARM;
+      int status;
+      fct_err_t err;
+      fct_err_clear (&err);
+      body = NULL;
+      if (fct_client_call (cl, &m, &status, &body, NULL, text, text_cap, &err) || status != 200)
+        {
+          fprintf (stderr, "facture %s: deleting the rest of the blobs: %s\n", v->verb,
+                   err.msg[0] ? err.msg : text);
+          fct_json_free (&body);
+          rc = err.msg[0] ? fct_client_exit_for_error (&err) : fct_client_exit_for_status (status);
+          break;
+        }
+    }
+  printf ("%.0f job(s) %s; %.0f blob(s) deleted, %.1f MB freed; %.0f kept (used within the "
+          "coordinator's forget_grace_s)\n",
+          jobs, v->done, deleted, bytes / 1e6, recent);
+  if (failed > 0)
+    {
+      fprintf (stderr,
+               "facture %s: %.0f blob(s) could not be deleted; the coordinator's log says why, "
+               "and \"facture forget farm\" deletes them once that is mended\n",
+               v->verb, failed);
+      return rc ? rc : 1;
+    }
+  return rc;
 }
 
 static int
@@ -114,19 +169,10 @@ run_target_verb (const target_verb_t *v, int argc, char **argv)
   else
     {
       rc = fct_client_exit_for_status (status);
-      if (status == 200)
-        {
-          printf ("%.0f job(s) %s", fct_json_number (fct_json_get (body, "changed"), 0), v->done);
-          if (v->blobs)
-            printf ("; %.0f blob(s) deleted, %.1f MB freed; %.0f kept (used within the "
-                    "coordinator's forget_grace_s)",
-                    fct_json_number (fct_json_get (body, "blobs_deleted"), 0),
-                    fct_json_number (fct_json_get (body, "bytes_freed"), 0) / 1e6,
-                    fct_json_number (fct_json_get (body, "blobs_kept_recent"), 0));
-          printf ("\n");
-          if (text[0] && strcmp (text, v->done) != 0)
-            fprintf (stderr, "facture %s: %s\n", v->verb, text);
-        }
+      if (status == 200 && v->blobs)
+        rc = forget_rest (v, cl, body, text, sizeof text);
+      else if (status == 200)
+        printf ("%.0f job(s) %s\n", fct_json_number (fct_json_get (body, "changed"), 0), v->done);
       else
         fprintf (stderr, "facture %s: %d %s\n", v->verb, status, text);
     }

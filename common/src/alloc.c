@@ -9,8 +9,8 @@
 /* Buffers of at least this many bytes are asked for on 2 MiB boundaries
  * and advised as transparent huge pages (docs/fit.md, "Huge pages for
  * large buffers"): one page fault per 2 MiB instead of one per 4 KiB. */
-#define HUGE_MIN ((size_t) 4 << 20)
-#define HUGE_PAGE ((size_t) 2 << 20)
+#define HUGE_MIN ((size_t)4 << 20)
+#define HUGE_PAGE ((size_t)2 << 20)
 
 static void *
 alloc_bytes (size_t bytes)
@@ -22,7 +22,7 @@ alloc_bytes (size_t bytes)
       if (posix_memalign (&p, HUGE_PAGE, bytes) != 0)
         return NULL;
       /* Advice only: where the kernel has no huge pages it is ignored. */
-      (void) madvise (p, bytes & ~(HUGE_PAGE - 1), MADV_HUGEPAGE);
+      (void)madvise (p, bytes & ~(HUGE_PAGE - 1), MADV_HUGEPAGE);
       return p;
     }
 #endif
@@ -59,6 +59,7 @@ fct_calloc_array (size_t n, size_t size, const char *what, fct_err_t *err)
   if (checked_size (n, size, what, &bytes, err) < 0)
     return NULL;
   void *p;
+#ifdef MADV_HUGEPAGE
   if (bytes >= HUGE_MIN)
     {
       p = alloc_bytes (bytes);
@@ -66,6 +67,7 @@ fct_calloc_array (size_t n, size_t size, const char *what, fct_err_t *err)
         memset (p, 0, bytes);
     }
   else
+#endif
     p = calloc (n ? n : 1, size ? size : 1);
   if (!p)
     fct_err_set (err, FCT_ENOMEM, "%s: out of memory allocating %.1f MiB",

@@ -29,6 +29,12 @@
  * The queue holds indices into the table (at most max_uploads), behind one
  * mutex; an eventfd is readable while outcomes wait.
  *
+ * Objects leave only by FORGET (fct_blobstore_remove, after the journal
+ * no longer lists them): unlinked, never rewritten, so a hard link or an
+ * open descriptor keeps the bytes.  A "present" answer refreshes an
+ * object's modification time (fct_blobstore_touch), which FORGET's grace
+ * reads; hard links to it (facture run's results) share that time.
+ *
  * Reads keep the descriptor of the blob last read (a download is a run of
  * GETs of one blob; visible blobs never change), and lend GET replies
  * buffers from a pool that libzmq sends without a copy
@@ -85,8 +91,9 @@ struct fct_blobstore
   fct_blobstore_stats_t st;
   uint64_t tmp_seq;
   /* The blob last read: a download is a run of GETs of one blob, and a
-   * visible blob never changes (nothing rewrites or removes objects/), so
-   * its descriptor is kept instead of an open + fstat + close per chunk. */
+   * visible blob never changes (nothing rewrites objects/; FORGET's removal
+   * closes it), so its descriptor is kept instead of an open + fstat +
+   * close per chunk. */
   int read_fd;
   uint8_t read_sha[FCT_SHA_LEN];
   uint64_t read_size;
@@ -511,10 +518,9 @@ fct_blobstore_put_begin (fct_blobstore_t *bs, const void *owner, size_t owner_le
     }
   if (u)
     session_close (u); /* a new PUT_BEGIN restarts the session from the file */
-  struct statvfs vfs;
-  if (statvfs (bs->root, &vfs) == 0)
+  uint64_t avail = fct_blobstore_free_bytes (bs);
+  if (avail != UINT64_MAX)
     {
-      uint64_t avail = (uint64_t)vfs.f_bavail * vfs.f_frsize;
       if (avail < bs->reserve || size > avail - bs->reserve)
         {
           bs->st.refused++;
@@ -953,37 +959,26 @@ fct_blobstore_remove (fct_blobstore_t *bs, const uint8_t sha[FCT_SHA_LEN], int64
 }
 
 int
-fct_blobstore_each (fct_blobstore_t *bs, int (*fn) (void *ctx, const uint8_t *sha), void *ctx,
-                    fct_err_t *err)
+fct_blobstore_each (fct_blobstore_t *bs, int prefix, int (*fn) (void *ctx, const uint8_t *sha),
+                    void *ctx, fct_err_t *err)
 {
-  char dir[FCT_PATH_MAX];
-  snprintf (dir, sizeof dir, "%s/objects", bs->root);
-  char **subs = NULL;
-  size_t nsubs = 0;
-  if (fct_list_dirs (dir, &subs, &nsubs, err))
+  char sub[FCT_PATH_MAX];
+  snprintf (sub, sizeof sub, "%s/objects/%02x", bs->root, prefix & 0xff);
+  if (!fct_is_dir (sub))
+    return 0;
+  char **names = NULL;
+  size_t n = 0;
+  if (fct_list_files (sub, NULL, &names, &n, err))
     return -1;
   int rc = 0;
-  for (size_t i = 0; i < nsubs && rc == 0; i++)
+  for (size_t k = 0; k < n && rc == 0; k++)
     {
-      char sub[FCT_PATH_MAX];
-      snprintf (sub, sizeof sub, "%.3800s/%.255s", dir, subs[i]);
-      char **names = NULL;
-      size_t n = 0;
-      if (fct_list_files (sub, NULL, &names, &n, err))
-        {
-          rc = -1;
-          break;
-        }
-      for (size_t k = 0; k < n && rc == 0; k++)
-        {
-          uint8_t sha[FCT_SHA_LEN];
-          if (strlen (names[k]) == 2 * FCT_SHA_LEN && strncmp (names[k], subs[i], 2) == 0
-              && fct_proto_unhex (names[k], sha) == 0)
-            rc = fn (ctx, sha);
-        }
-      fct_strv_free (&names, n);
+      uint8_t sha[FCT_SHA_LEN];
+      if (strlen (names[k]) == 2 * FCT_SHA_LEN && fct_proto_unhex (names[k], sha) == 0
+          && sha[0] == (prefix & 0xff))
+        rc = fn (ctx, sha);
     }
-  fct_strv_free (&subs, nsubs);
+  fct_strv_free (&names, n);
   return rc;
 }
 

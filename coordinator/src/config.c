@@ -33,6 +33,7 @@ fct_coord_config_default (fct_coord_config_t *cfg)
   cfg->disk_reserve_mb = 256;
   cfg->forget_grace_s = 3600;
   cfg->dispatch_reserve_mb = 1024;
+  cfg->forget_budget_ms = 500;
   snprintf (cfg->curve, sizeof cfg->curve, "auto");
   cfg->log_level = FCT_LOG_INFO;
 }
@@ -122,6 +123,7 @@ fct_coord_config_set (fct_coord_config_t *cfg, const char *key, const char *valu
     { "sync_threads", 1, 64 },
     { "forget_grace_s", 0, 30 * 86400 },
     { "dispatch_reserve_mb", 0, 1u << 30 },
+    { "forget_budget_ms", 1, 60000 },
   };
   for (size_t i = 0; i < sizeof N / sizeof N[0]; i++)
     {
@@ -146,6 +148,7 @@ fct_coord_config_set (fct_coord_config_t *cfg, const char *key, const char *valu
         case 12: cfg->sync_threads = (uint32_t)v; break;
         case 13: cfg->forget_grace_s = (uint32_t)v; break;
         case 14: cfg->dispatch_reserve_mb = v; break;
+        case 15: cfg->forget_budget_ms = (uint32_t)v; break;
         }
       return 0;
     }

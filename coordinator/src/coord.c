@@ -16,7 +16,9 @@
  *      idle worker (recall below);
  *   5. flush: commit (one fsync for the whole batch), then send the
  *      outbox.  If the commit fails, the outbox is dropped: nothing that
- *      was not stored is acknowledged, and the peers retry.
+ *      was not stored is acknowledged, and the peers retry.  (FORGET
+ *      flushes in the middle of a batch, co_flush: it deletes blobs only
+ *      once the journal no longer lists them durably.)
  *
  * Sends use ZMQ_DONTWAIT with ROUTER_MANDATORY, so a dead or slow peer
  * costs a counted EAGAIN/EHOSTUNREACH, never a stalled loop; a JOB that
@@ -41,8 +43,8 @@
 #include "facture/json.h"
 #include "facture/proto.h"
 
-static int64_t
-mono_ms (void)
+int64_t
+co_mono_ms (void)
 {
   struct timespec ts;
   clock_gettime (CLOCK_MONOTONIC, &ts);
@@ -514,7 +516,7 @@ fct_coord_step (fct_coord_t *c, int timeout_ms, fct_err_t *err)
 {
   zmq_pollitem_t item[2]
       = { { c->sock, 0, ZMQ_POLLIN, 0 }, { NULL, c->blob_sync_fd, ZMQ_POLLIN, 0 } };
-  int64_t now = mono_ms ();
+  int64_t now = co_mono_ms ();
   int64_t until = c->next_expiry - now;
   if (until < 0)
     until = 0;
@@ -526,7 +528,7 @@ fct_coord_step (fct_coord_t *c, int timeout_ms, fct_err_t *err)
     return fct_err_set (err, FCT_EIO, "poll: %s", zmq_strerror (errno));
   if (c->blob_sync_fd >= 0 && (item[1].revents & ZMQ_POLLIN))
     co_blob_synced (c);
-  c->mono = mono_ms ();
+  c->mono = co_mono_ms ();
   c->wall = wall_ms ();
   int rc = 0;
   fct_msg_t m;
@@ -606,7 +608,7 @@ fct_coord_serve (fct_coord_t *c, bool (*stop) (void *ctx), void *ctx, fct_err_t 
           /* A failed batch was rolled back and not acknowledged; the peers
            * retry.  Keep serving.  A cause that lasts (a full disk) fails
            * every step: one line per 10 s says so, with the count. */
-          int64_t now = mono_ms ();
+          int64_t now = co_mono_ms ();
           if (!last_log || now - last_log >= 10000)
             {
               if (unlogged)
@@ -696,7 +698,7 @@ fct_coord_new (const fct_coord_config_t *cfg, const fct_log_t *log, fct_coord_t 
       goto fail;
     }
   if (getrandom (&c->session_id, sizeof c->session_id, 0) != sizeof c->session_id)
-    c->session_id = (uint64_t)wall_ms () ^ ((uint64_t)mono_ms () << 20);
+    c->session_id = (uint64_t)wall_ms () ^ ((uint64_t)co_mono_ms () << 20);
   char path[FCT_PATH_MAX];
   if (fct_mkdir_p (cfg->state_dir, err))
     goto fail;
@@ -720,7 +722,7 @@ fct_coord_new (const fct_coord_config_t *cfg, const fct_log_t *log, fct_coord_t 
   if (cfg->endpoint_file[0]
       && fct_write_file (cfg->endpoint_file, c->endpoint, strlen (c->endpoint), err))
     goto fail;
-  c->mono = mono_ms ();
+  c->mono = co_mono_ms ();
   c->next_expiry = c->mono;
   c->next_resync = c->mono + RESYNC_EVERY_MS;
   c->may_dispatch = true;

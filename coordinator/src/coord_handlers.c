@@ -4,7 +4,8 @@
  * change to the journal (whose SQL checks state, attempt and holder), and
  * queues its answer in the outbox, which coord.c sends only after the
  * commit.  Blob replies, which depend on no journal change, are sent at
- * once (see blob_reply).  A handler returns -1 only for our own failures
+ * once (see blob_reply).  FORGET commits and sends what is queued before
+ * it deletes blobs (on_forget).  A handler returns -1 only for our own failures
  * (journal I/O): the whole batch is then rolled back and nothing of it
  * acknowledged.
  */
@@ -671,11 +672,11 @@ on_status (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m, fct_err_t *e
   return 0;
 }
 
-/* What FORGET deleted from the store. */
+/* What FORGET deleted from the store, within its time budget. */
 typedef struct
 {
   fct_coord_t *c;
-  int64_t grace_ms;
+  int64_t grace_ms, deadline; /* deadline: monotonic ms */
   size_t deleted, recent, failed;
   uint64_t bytes;
 } forget_t;
@@ -698,7 +699,7 @@ forget_blob (forget_t *f, const uint8_t *sha)
   f->bytes += bytes;
 }
 
-/* The farm-scope sweep: a blob no job lists. */
+/* The farm-scope sweep: a blob no job lists.  1: the budget is spent. */
 static int
 sweep_one (void *ctx, const uint8_t *sha)
 {
@@ -708,17 +709,21 @@ sweep_one (void *ctx, const uint8_t *sha)
   fct_err_clear (&e);
   if (fct_journal_blob_listed (f->c->journal, sha, &listed, &e))
     {
+      f->failed++;
       fct_log (&f->c->log, FCT_LOG_WARN, "forget: %s", e.msg);
       return -1;
     }
   if (!listed)
     forget_blob (f, sha);
-  return 0;
+  return co_mono_ms () >= f->deadline;
 }
 
 /* FORGET (docs/protocol.md §3): the journal first, committed, then the
  * blobs, so a crash in between leaves blobs nobody lists (the next
- * farm-scope FORGET deletes them), never a job whose blobs are gone. */
+ * farm-scope FORGET deletes them), never a job whose blobs are gone.  The
+ * loop is not held for more than forget_budget_ms of deletions (heartbeats
+ * wait meanwhile): what is left is answered "more", and the client asks
+ * again with scope farm, which goes on folder by folder of the store. */
 static int
 on_forget (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m, fct_err_t *err)
 {
@@ -749,40 +754,64 @@ on_forget (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m, fct_err_t *e
       free (shas);
       return -1;
     }
-  forget_t f = { .c = c, .grace_ms = (int64_t)c->cfg.forget_grace_s * 1000 };
-  for (size_t i = 0; i < nshas; i++)
+  forget_t f = { .c = c,
+                 .grace_ms = (int64_t)c->cfg.forget_grace_s * 1000,
+                 .deadline = co_mono_ms () + c->cfg.forget_budget_ms };
+  size_t i = 0;
+  for (; i < nshas && co_mono_ms () < f.deadline; i++)
     forget_blob (&f, shas + i * FCT_SHA_LEN);
+  bool more = i < nshas; /* unlisted now: the farm sweep takes the rest */
   free (shas);
-  int rc = 0;
   if (m->scope == FCT_SCOPE_FARM)
     {
-      fct_err_t e;
-      fct_err_clear (&e);
-      rc = fct_blobstore_each (c->blobs, sweep_one, &f, &e);
-      if (rc && e.msg[0])
-        fct_log (&c->log, FCT_LOG_WARN, "forget: %s", e.msg);
+      /* Folder by folder of objects/, from where the last sweep stopped;
+       * "more" until a pass comes round to folder 00 again. */
+      more = true;
+      for (int k = 0; k < 256; k++)
+        {
+          fct_err_t e;
+          fct_err_clear (&e);
+          int rc = fct_blobstore_each (c->blobs, c->sweep_prefix, sweep_one, &f, &e);
+          if (rc < 0 && e.msg[0])
+            {
+              f.failed++;
+              fct_log (&c->log, FCT_LOG_WARN, "forget: %s", e.msg);
+            }
+          if (rc > 0)
+            break; /* the budget ran out inside this folder: again from its start */
+          c->sweep_prefix = (c->sweep_prefix + 1) & 0xff;
+          if (c->sweep_prefix == 0)
+            {
+              more = false;
+              break;
+            }
+          if (co_mono_ms () >= f.deadline)
+            break;
+        }
     }
   c->n.forgotten += changed;
   c->n.blobs_deleted += f.deleted;
   fct_log (&c->log, FCT_LOG_INFO,
            "forget %s%s%s: %zu job(s), %zu painting(s); %zu blob(s) deleted (%.1f MB), %zu kept "
-           "(used within forget_grace_s), %zu failed",
+           "(used within forget_grace_s), %zu failed%s",
            m->scope == FCT_SCOPE_FARM ? "farm" : m->id, m->tile[0] ? "/" : "", m->tile, changed,
-           paintings, f.deleted, f.bytes / 1e6, f.recent, f.failed);
+           paintings, f.deleted, f.bytes / 1e6, f.recent, f.failed, more ? "; more to do" : "");
   char body[320];
   snprintf (body, sizeof body,
             "{\"changed\": %zu, \"paintings\": %zu, \"blobs_deleted\": %zu, \"bytes_freed\": "
-            "%llu, \"blobs_kept_recent\": %zu, \"blobs_failed\": %zu}",
-            changed, paintings, f.deleted, (unsigned long long)f.bytes, f.recent, f.failed);
-  if (rc || f.failed)
+            "%llu, \"blobs_kept_recent\": %zu, \"blobs_failed\": %zu, \"more\": %s}",
+            changed, paintings, f.deleted, (unsigned long long)f.bytes, f.recent, f.failed,
+            more ? "true" : "false");
+  if (f.failed)
     snprintf (note, sizeof note,
-              "forgotten, but %zu blob(s) could not be deleted: the coordinator's log says why; "
-              "forget farm deletes them later",
-              f.failed + (rc != 0));
+              "forgotten, but %zu blob(s) could not be deleted: the coordinator's log says why",
+              f.failed);
   else
     snprintf (note, sizeof note, "forgotten");
   co_reply (c, p, m->req, 200, note, body, strlen (body));
-  return 0;
+  /* Sent now: a later message's failure in this batch must not lose the
+   * answer to a change already made. */
+  return co_flush (c, err);
 }
 
 static int

@@ -70,6 +70,7 @@ struct fct_coord
   bool paused;
   uint64_t paused_mb;
   int64_t paused_logged; /* monotonic ms */
+  int sweep_prefix;      /* FORGET farm: the objects/ folder it goes on from */
   uint8_t *chunk_buf;
 };
 
@@ -95,6 +96,8 @@ session_t *co_new_session (fct_coord_t *c);
 void co_drop_session (fct_coord_t *c, session_t *s);
 void co_busy_dec (fct_coord_t *c, const char *worker);
 int co_txn (fct_coord_t *c, fct_err_t *err);
+/* CLOCK_MONOTONIC in ms (c->mono is the loop iteration's). */
+int64_t co_mono_ms (void);
 /* Commits the batch and sends its outbox now (a handler that must act
  * only on what is durable: FORGET); after a failed commit nothing is sent. */
 int co_flush (fct_coord_t *c, fct_err_t *err);

@@ -99,6 +99,7 @@ enum
   Q_COUNTS,
   Q_RECOVER,
   Q_DUPSUM,
+  Q_BLOB_LISTED,
   Q_COUNT_
 };
 
@@ -1311,18 +1312,15 @@ fct_journal_retry (fct_journal_t *j, int scope, const char *id, const char *tile
   return 0;
 }
 
-/* Runs sql (?1 id, ?2 tile of the scope); *changes gets the rows changed. */
+/* Runs "<head> WHERE <scope> <tail>"; *changes (may be NULL) gets the
+ * rows changed. */
 static int
-scoped_exec (fct_journal_t *j, const char *sql, int scope, const char *id, const char *tile,
-             size_t *changes, fct_err_t *err)
+scoped_exec (fct_journal_t *j, const char *head, int scope, const char *tail, const char *id,
+             const char *tile, size_t *changes, fct_err_t *err)
 {
-  sqlite3_stmt *s = NULL;
-  if (sqlite3_prepare_v2 (j->db, sql, -1, &s, NULL) != SQLITE_OK)
-    return fct_jerr (j, err, "prepare forget");
-  if (scope != FCT_SCOPE_FARM)
-    bind_text (s, 1, id);
-  if (scope == FCT_SCOPE_TILE)
-    bind_text (s, 2, tile);
+  sqlite3_stmt *s = scoped (j, head, scope, tail, id, tile, err);
+  if (!s)
+    return -1;
   int rc = sqlite3_step (s);
   sqlite3_finalize (s);
   if (rc != SQLITE_DONE && rc != SQLITE_ROW)
@@ -1332,10 +1330,27 @@ scoped_exec (fct_journal_t *j, const char *sql, int scope, const char *id, const
   return 0;
 }
 
+/* Runs sql with ?1 = id; *changes (may be NULL) gets the rows changed. */
+static int
+delete_by_id (fct_journal_t *j, const char *sql, const char *id, size_t *changes, fct_err_t *err)
+{
+  sqlite3_stmt *s = NULL;
+  if (sqlite3_prepare_v2 (j->db, sql, -1, &s, NULL) != SQLITE_OK)
+    return fct_jerr (j, err, "prepare forget");
+  bind_text (s, 1, id);
+  int rc = sqlite3_step (s);
+  sqlite3_finalize (s);
+  if (rc != SQLITE_DONE)
+    return fct_jerr (j, err, "forget");
+  if (changes)
+    *changes = (size_t)sqlite3_changes (j->db);
+  return 0;
+}
+
 int
 fct_journal_forget (fct_journal_t *j, int scope, const char *id, const char *tile, int *status,
-                    size_t *changed, size_t *paintings, size_t *busy, uint8_t **shas,
-                    size_t *nshas, fct_err_t *err)
+                    size_t *changed, size_t *paintings, size_t *busy, uint8_t **shas, size_t *nshas,
+                    fct_err_t *err)
 {
   *changed = *paintings = *busy = *nshas = 0;
   *shas = NULL;
@@ -1350,17 +1365,10 @@ fct_journal_forget (fct_journal_t *j, int scope, const char *id, const char *til
   *status = 200;
   if (scope == FCT_SCOPE_FARM)
     return 0;
-  const char *where = scope_where (scope);
-  char sql[1024];
-  snprintf (sql, sizeof sql, "SELECT count(*) FROM jobs WHERE (%s) AND state IN ('queued','leased')",
-            where);
-  sqlite3_stmt *s = NULL;
-  if (sqlite3_prepare_v2 (j->db, sql, -1, &s, NULL) != SQLITE_OK)
-    return fct_jerr (j, err, "prepare forget");
-  if (scope != FCT_SCOPE_FARM)
-    bind_text (s, 1, id);
-  if (scope == FCT_SCOPE_TILE)
-    bind_text (s, 2, tile);
+  sqlite3_stmt *s = scoped (j, "SELECT count(*) FROM jobs", scope,
+                            "AND state IN ('queued','leased')", id, tile, err);
+  if (!s)
+    return -1;
   int rc = sqlite3_step (s);
   *busy = rc == SQLITE_ROW ? (size_t)sqlite3_column_int64 (s, 0) : 0;
   sqlite3_finalize (s);
@@ -1372,28 +1380,33 @@ fct_journal_forget (fct_journal_t *j, int scope, const char *id, const char *til
       return 0;
     }
   /* The blobs the jobs list, kept aside while their rows go. */
-  if (exec (j, "CREATE TEMP TABLE IF NOT EXISTS forget_sha (sha BLOB PRIMARY KEY) WITHOUT ROWID;"
-               "DELETE FROM forget_sha;",
+  if (exec (j,
+            "CREATE TEMP TABLE IF NOT EXISTS forget_sha (sha BLOB PRIMARY KEY) WITHOUT ROWID;"
+            "DELETE FROM forget_sha;",
             err))
     return -1;
-  /* "<head> (SELECT id FROM jobs WHERE <scope>)", the last step the jobs. */
+  /* "<head> (SELECT id FROM jobs WHERE <scope>)"; the last step, the
+   * jobs themselves, "DELETE FROM jobs WHERE <scope>". */
   static const char *const STEPS[]
       = { "INSERT OR IGNORE INTO forget_sha SELECT sha FROM files WHERE job IN",
           "DELETE FROM events WHERE job IN", "DELETE FROM results WHERE job IN",
-          "DELETE FROM files WHERE job IN", "DELETE FROM jobs WHERE id IN" };
+          "DELETE FROM files WHERE job IN" };
   for (size_t i = 0; i < sizeof STEPS / sizeof STEPS[0]; i++)
     {
-      snprintf (sql, sizeof sql, "%s (SELECT id FROM jobs WHERE %s)", STEPS[i], where);
-      if (scoped_exec (j, sql, scope, id, tile, i == 4 ? changed : NULL, err))
+      char head[160];
+      snprintf (head, sizeof head, "%s (SELECT id FROM jobs", STEPS[i]);
+      if (scoped_exec (j, head, scope, ")", id, tile, NULL, err))
         return -1;
     }
+  if (scoped_exec (j, "DELETE FROM jobs", scope, "", id, tile, changed, err))
+    return -1;
+  /* The records: a painting's, or a collection's and its paintings'. */
   if (scope == FCT_SCOPE_PAINTING
-      && scoped_exec (j, "DELETE FROM paintings WHERE id = ?1", scope, id, tile, paintings, err))
+      && delete_by_id (j, "DELETE FROM paintings WHERE id = ?1", id, paintings, err))
     return -1;
   if (scope == FCT_SCOPE_COLLECTION
-      && (scoped_exec (j, "DELETE FROM paintings WHERE collection = ?1", scope, id, tile,
-                       paintings, err)
-          || scoped_exec (j, "DELETE FROM collections WHERE id = ?1", scope, id, tile, NULL, err)))
+      && (delete_by_id (j, "DELETE FROM paintings WHERE collection = ?1", id, paintings, err)
+          || delete_by_id (j, "DELETE FROM collections WHERE id = ?1", id, NULL, err)))
     return -1;
   if (sqlite3_prepare_v2 (j->db,
                           "SELECT sha FROM forget_sha WHERE sha NOT IN (SELECT sha FROM files)", -1,
@@ -1438,13 +1451,12 @@ int
 fct_journal_blob_listed (fct_journal_t *j, const uint8_t sha[FCT_SHA_LEN], bool *listed,
                          fct_err_t *err)
 {
-  sqlite3_stmt *s = NULL;
-  if (sqlite3_prepare_v2 (j->db, "SELECT 1 FROM files WHERE sha = ?1 LIMIT 1", -1, &s, NULL)
-      != SQLITE_OK)
-    return fct_jerr (j, err, "prepare blob lookup");
+  sqlite3_stmt *s = fct_jq (j, Q_BLOB_LISTED, "SELECT 1 FROM files WHERE sha = ?1 LIMIT 1", err);
+  if (!s)
+    return -1;
   sqlite3_bind_blob (s, 1, sha, FCT_SHA_LEN, SQLITE_STATIC);
   int rc = sqlite3_step (s);
-  sqlite3_finalize (s);
+  sqlite3_reset (s);
   if (rc != SQLITE_ROW && rc != SQLITE_DONE)
     return fct_jerr (j, err, "blob lookup");
   *listed = rc == SQLITE_ROW;

@@ -96,7 +96,7 @@ main (void)
   fct_h_sleep_ms (2000);
   if (!all_queued (&hc, jobs, 3))
     fct_h_fail (&h, "a job was leased while the coordinator's disk was under "
-                "dispatch_reserve_mb");
+                    "dispatch_reserve_mb");
   fct_json_t *farm = fct_hc_farm_status (&hc);
   const char *paused = fct_json_string (fct_json_get (farm, "paused"), "");
   bool says = strstr (paused, "dispatch_reserve_mb") != NULL;
@@ -104,8 +104,8 @@ main (void)
   fct_json_free (&farm);
   if (!says)
     fct_h_fail (&h, "farm STATUS does not say that leasing is paused");
-  char *sargv[] = { (char *)fct_h_binpath (&h, "facture"), "status", "--coordinator",
-                    farm_endpoint, NULL };
+  char *sargv[]
+      = { (char *)fct_h_binpath (&h, "facture"), "status", "--coordinator", farm_endpoint, NULL };
   fct_proc_t *st = fct_h_spawn (&h, "status-cli", sargv);
   if (fct_h_wait (st, 20000) != 0 || fct_h_log_count (st, "PAUSED: no new leases") != 1)
     fct_h_fail (&h, "facture status does not print the pause");
@@ -121,14 +121,13 @@ main (void)
     {
       fct_hc_close (&hc);
       fct_h_kill9 (coord);
-      coord = farm_start_coordinator (&h, port, NULL);
+      coord = farm_start_coordinator (&h, port, "dispatch_reserve_mb=0");
       if (fct_hc_open (&hc, farm_endpoint, 10) != 0)
         fct_h_fail (&h, "client after the restart");
     }
   farm_wait_t w = { &hc, jobs, 3, 0 };
   if (!fct_h_wait_until (farm_all_finished, &w, 15000, 100))
-    fct_h_fail (&h, "only %zu of 3 jobs finished within 15 s of the space coming back",
-                w.finished);
+    fct_h_fail (&h, "only %zu of 3 jobs finished within 15 s of the space coming back", w.finished);
   for (size_t i = 0; i < 3; i++)
     {
       char state[32], reason[256];

@@ -13,6 +13,9 @@
  *     (kept as recent).  With their times set two hours back, `forget
  *     farm` deletes them, except one that an uploader was just told is
  *     present (PUT_BEGIN answered present refreshes its time).
+ *   - 3000 blobs no job lists, two hours old, and forget_budget_ms = 1:
+ *     each FORGET answers "more" and `facture forget farm` asks again
+ *     until all are deleted (the sweep goes on folder by folder).
  * The store is checked on disk, by each blob's object file. */
 #include <fcntl.h>
 #include <stdio.h>
@@ -23,6 +26,7 @@
 #include <zmq.h>
 
 #include "facture/blobclient.h"
+#include "facture/fs.h"
 #include "facture/proto.h"
 #include "facture/sha256.h"
 #include "farm_common.h"
@@ -145,8 +149,10 @@ main (void)
   /* Queued, no worker: refused, nothing changed. */
   int rc = forget (&h, "forget-queued", "painting", "P1");
   if (rc != 9 || !log_has (&h, "forget-queued", "queued or leased"))
-    fct_h_fail (&h, "forget of a painting with a queued job: exit %d (expected 9, \"queued or "
-                "leased\")", rc);
+    fct_h_fail (&h,
+                "forget of a painting with a queued job: exit %d (expected 9, \"queued or "
+                "leased\")",
+                rc);
   char state[32];
   if (job_status (&hc, "P1.a", state, sizeof state) != 200 || strcmp (state, "queued") != 0)
     fct_h_fail (&h, "P1.a after the refused forget: %s", state);
@@ -183,8 +189,7 @@ main (void)
   rc = forget (&h, "forget-p2", "painting", "P2");
   if (rc != 0 || !log_has (&h, "forget-p2", "1 job(s) forgotten")
       || !log_has (&h, "forget-p2", "2 kept"))
-    fct_h_fail (&h, "forget painting P2 (grace 3600 s): exit %d; its two blobs should be kept",
-                rc);
+    fct_h_fail (&h, "forget painting P2 (grace 3600 s): exit %d; its two blobs should be kept", rc);
   if (!exists (o_shared) || !exists (o_only2))
     fct_h_fail (&h, "blobs uploaded seconds ago were deleted despite forget_grace_s");
 
@@ -215,6 +220,47 @@ main (void)
   if (fct_hc_counter (&hc, "blobs_deleted") != 1)
     fct_h_fail (&h, "counter blobs_deleted is %lld after the restart, expected 1",
                 fct_hc_counter (&hc, "blobs_deleted"));
+
+  /* Many blobs no job lists (3000 uploads that never became jobs, two
+   * hours old), and a coordinator that may spend 1 ms per FORGET: each
+   * answer says "more", the store is swept folder by folder, and
+   * `facture forget farm` asks until every one is gone. */
+  fct_hc_close (&hc);
+  fct_h_kill9 (coord);
+  enum
+  {
+    ORPHANS = 3000
+  };
+  static char orphan[ORPHANS][1200];
+  for (int i = 0; i < ORPHANS; i++)
+    {
+      char text[64], hex[2 * FCT_SHA_LEN + 1], dir[1100];
+      int len = snprintf (text, sizeof text, "an upload that never became a job, %d\n", i);
+      if (fct_sha256 (text, (size_t)len, sha, &err))
+        fct_h_fail (&h, "%s", err.msg);
+      fct_proto_hex (sha, hex);
+      snprintf (dir, sizeof dir, "%s/blobs/objects/%.2s", fct_h_path (&h, "coord"), hex);
+      if (fct_mkdir_p (dir, &err))
+        fct_h_fail (&h, "%s", err.msg);
+      snprintf (orphan[i], sizeof orphan[i], "%s/%s", dir, hex);
+      write_file (&h, orphan[i], text);
+      age (&h, orphan[i]);
+    }
+  coord = farm_start_coordinator (&h, port, "forget_budget_ms=1");
+  if (fct_hc_open (&hc, farm_endpoint, 10) != 0)
+    fct_h_fail (&h, "client after the second restart");
+  rc = forget (&h, "forget-orphans", "farm", NULL);
+  if (rc != 0 || !log_has (&h, "forget-orphans", "3000 blob(s) deleted"))
+    fct_h_fail (&h, "forget farm of %d orphans in 1 ms slices: exit %d", ORPHANS, rc);
+  size_t left = 0;
+  for (int i = 0; i < ORPHANS; i++)
+    left += exists (orphan[i]);
+  size_t rounds = fct_h_log_count (coord, "more to do");
+  fprintf (stderr, "%d orphans deleted in %zu FORGET requests\n", ORPHANS, rounds + 1);
+  if (left || rounds < 2)
+    fct_h_fail (&h, "%zu orphans left, %zu answers said more (expected several)", left, rounds);
+  if (!exists (o_shared))
+    fct_h_fail (&h, "the sweep deleted shared.bin, touched within forget_grace_s");
 
   fct_hc_close (&hc);
   fct_h_cleanup (&h);

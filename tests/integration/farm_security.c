@@ -280,9 +280,9 @@ main (void)
   int frc = fct_h_run (&h, "forget-agent", fargs, 20000);
   char state[32], reason[256];
   int attempt;
-  if (frc != 3 || fct_hc_job_state (&hc, jobs[0], state, sizeof state, reason, sizeof reason,
-                                    &attempt)
-                      != 200)
+  if (frc != 3
+      || fct_hc_job_state (&hc, jobs[0], state, sizeof state, reason, sizeof reason, &attempt)
+             != 200)
     fct_h_fail (&h, "forget with an agent key: exit %d (expected 3), and the job must stay", frc);
   fargs[7] = testkey;
   if ((frc = fct_h_run (&h, "forget-client", fargs, 20000)) != 0

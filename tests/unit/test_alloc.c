@@ -36,8 +36,8 @@ main (void)
    * when the memory is a freed dirty block handed out again (after a
    * larger block was freed, glibc serves blocks of this size from its
    * heap and reuses them), and usable to their last byte. */
-  free (fct_alloc_array ((size_t) 20 << 20, 1, "larger", &err));
-  size_t big = ((size_t) 5 << 20) + 12345;
+  free (fct_alloc_array ((size_t)20 << 20, 1, "larger", &err));
+  size_t big = ((size_t)5 << 20) + 12345;
   for (int round = 0; round < 3; round++)
     {
       fct_err_clear (&err);

@@ -10,10 +10,13 @@
  * with the sync thread the same outcomes arrive through its descriptor.
  * All checks are exact byte comparisons.
  */
+#include <dirent.h>
+#include <fcntl.h>
 #include <poll.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/stat.h>
 #include <time.h>
 #include <unistd.h>
 
@@ -55,6 +58,21 @@ upload (fct_blobstore_t *bs, const char *owner, const uint8_t sha[32], const uin
         break;
     }
   return status;
+}
+
+typedef struct
+{
+  uint8_t want[32];
+  size_t calls, found;
+} seen_t;
+
+static int
+each_seen (void *ctx, const uint8_t *sha)
+{
+  seen_t *s = ctx;
+  s->calls++;
+  s->found += memcmp (s->want, sha, 32) == 0;
+  return 0;
 }
 
 int
@@ -318,6 +336,70 @@ main (void)
   fct_blobstore_close (&bs);
   REQUIRE (fct_blobstore_open (root, 4, 1, &bs, &err) == 0);
   CHECK (fct_blobstore_has (bs, sha6, &size) && size == SIZE);
+
+  /* FORGET's removal: a blob within the grace stays; one past it goes, and
+   * a read of it is then NOT_FOUND, not served from the descriptor kept
+   * for the last blob read; removing again finds it absent. */
+  fct_blobstore_read (bs, sha6, 0, 10, buf, &n, &size, &status);
+  CHECK (status == FCT_CHUNK_OK);
+  int outcome;
+  uint64_t freed;
+  REQUIRE (fct_blobstore_remove (bs, sha6, 3600000, &outcome, &freed, &err) == 0);
+  CHECK (outcome == FCT_BLOB_RECENT && freed == 0 && fct_blobstore_has (bs, sha6, NULL));
+  REQUIRE (fct_blobstore_path (bs, sha6, path, sizeof path, &err) == 0);
+  struct timespec old[2];
+  clock_gettime (CLOCK_REALTIME, &old[0]);
+  old[0].tv_sec -= 7200;
+  old[1] = old[0];
+  REQUIRE (utimensat (AT_FDCWD, path, old, 0) == 0);
+  fct_blobstore_touch (bs, sha6); /* "present": its time is now again */
+  REQUIRE (fct_blobstore_remove (bs, sha6, 3600000, &outcome, &freed, &err) == 0);
+  CHECK (outcome == FCT_BLOB_RECENT);
+  REQUIRE (utimensat (AT_FDCWD, path, old, 0) == 0);
+  REQUIRE (fct_blobstore_remove (bs, sha6, 3600000, &outcome, &freed, &err) == 0);
+  CHECK (outcome == FCT_BLOB_REMOVED && freed == SIZE && !fct_blobstore_has (bs, sha6, NULL));
+  fct_blobstore_read (bs, sha6, 0, 10, buf, &n, &size, &status);
+  CHECK (status == FCT_CHUNK_NOT_FOUND);
+  REQUIRE (fct_blobstore_remove (bs, sha6, 0, &outcome, &freed, &err) == 0);
+  CHECK (outcome == FCT_BLOB_ABSENT);
+  /* each: the blobs of one objects/ folder, other names skipped. */
+  char stray[4200];
+  snprintf (stray, sizeof stray, "%s/objects/%02x/not-a-blob", root, sha[0]);
+  FILE *sf = fopen (stray, "w");
+  REQUIRE (sf && fclose (sf) == 0);
+  seen_t seen = { 0 };
+  memcpy (seen.want, sha, 32);
+  REQUIRE (fct_blobstore_each (bs, sha[0], each_seen, &seen, &err) == 0);
+  CHECK (seen.calls >= 1 && seen.found == 1);
+  size_t all = 0;
+  for (int k = 0; k < 256; k++)
+    {
+      seen_t per = { 0 };
+      REQUIRE (fct_blobstore_each (bs, k, each_seen, &per, &err) == 0);
+      all += per.calls;
+    }
+  /* Against a count of the 64-hex-digit files under objects/. */
+  size_t files = 0;
+  char odir[4200];
+  snprintf (odir, sizeof odir, "%s/objects", root);
+  DIR *top = opendir (odir);
+  REQUIRE (top);
+  struct dirent *d;
+  while ((d = readdir (top)))
+    {
+      if (d->d_name[0] == '.')
+        continue;
+      char sub[4600];
+      snprintf (sub, sizeof sub, "%.4200s/%.255s", odir, d->d_name);
+      DIR *in = opendir (sub);
+      struct dirent *f;
+      while (in && (f = readdir (in)))
+        files += strlen (f->d_name) == 64 && strspn (f->d_name, "0123456789abcdef") == 64;
+      if (in)
+        closedir (in);
+    }
+  closedir (top);
+  CHECK_MSG (all == files && files >= 5, "each found %zu blobs, objects/ holds %zu", all, files);
   fct_blobstore_close (&bs);
   free (d4);
   free (d6);

@@ -469,15 +469,14 @@ test_scale (void)
  * blobs returned are those the forgotten jobs listed that no other job
  * lists. */
 static size_t
-forget (fct_journal_t *j, int scope, const char *id, const char *tile, int *status,
-        size_t *changed, size_t *paintings, size_t *busy, uint8_t **shas)
+forget (fct_journal_t *j, int scope, const char *id, const char *tile, int *status, size_t *changed,
+        size_t *paintings, size_t *busy, uint8_t **shas)
 {
   size_t n = 0;
   fct_err_t err;
   fct_err_clear (&err);
   REQUIRE (fct_journal_begin (j, &err) == 0);
-  REQUIRE (fct_journal_forget (j, scope, id, tile, status, changed, paintings, busy, shas, &n,
-                               &err)
+  REQUIRE (fct_journal_forget (j, scope, id, tile, status, changed, paintings, busy, shas, &n, &err)
            == 0);
   REQUIRE (fct_journal_commit (j, &err) == 0);
   return n;
@@ -524,8 +523,8 @@ test_forget (void)
 
   size_t changed, paintings, busy;
   uint8_t *shas = NULL;
-  size_t n = forget (j, FCT_SCOPE_TILE, "P1", "r00_c00", &status, &changed, &paintings, &busy,
-                     &shas);
+  size_t n
+      = forget (j, FCT_SCOPE_TILE, "P1", "r00_c00", &status, &changed, &paintings, &busy, &shas);
   CHECK (status == 409 && busy == 2 && changed == 0 && n == 0);
   /* A and C done (output sha 9), B canceled, D stays queued. */
   for (int i = 0; i < 2; i++)
@@ -551,9 +550,9 @@ test_forget (void)
   fct_journal_lease_t *ab = NULL;
   size_t nab = 0;
   REQUIRE (fct_journal_begin (j, &err) == 0);
-  REQUIRE (fct_journal_cancel (j, FCT_SCOPE_PAINTING, "P1", "", t, &status, &changed, &ab, &nab,
-                               &err)
-           == 0);
+  REQUIRE (
+      fct_journal_cancel (j, FCT_SCOPE_PAINTING, "P1", "", t, &status, &changed, &ab, &nab, &err)
+      == 0);
   REQUIRE (fct_journal_commit (j, &err) == 0);
   free (ab);
   job_field (j, "C", "state", state, sizeof state);
@@ -564,6 +563,39 @@ test_forget (void)
   CHECK (status == 200 && changed == 1 && paintings == 0 && n == 0);
   free (shas);
   CHECK (scope_status (j, FCT_SCOPE_JOB, "A") == 404);
+  /* Its events and result went too: the same id submitted again is a new
+   * job with one event (submitted), no outputs, at attempt 0. */
+  CHECK (submit (j, "A", "P1", "{\"again\": 1}", t) == 201);
+  {
+    fct_jw_t w;
+    fct_jw_init (&w);
+    fct_jw_object_begin (&w);
+    REQUIRE (fct_journal_status (j, FCT_SCOPE_JOB, "A", "", 0, 0, &w, &status, &err) == 0);
+    fct_jw_object_end (&w);
+    fct_json_t *root = NULL;
+    REQUIRE (fct_json_parse (w.buf, w.len, NULL, "status", &root, &err) == 0);
+    const fct_json_t *job = fct_json_get (root, "job");
+    CHECK_MSG (fct_json_len (fct_json_get (job, "events")) == 1
+                   && fct_json_len (fct_json_get (job, "outputs")) == 0
+                   && fct_json_number (fct_json_get (job, "attempt"), -1) == 0,
+               "the resubmitted A has %zu events, %zu outputs",
+               fct_json_len (fct_json_get (job, "events")),
+               fct_json_len (fct_json_get (job, "outputs")));
+    fct_json_free (&root);
+    fct_jw_free (&w);
+  }
+  n = forget (j, FCT_SCOPE_JOB, "A", "", &status, &changed, &paintings, &busy, &shas);
+  CHECK (status == 409); /* queued again: refused */
+  fct_journal_lease_t *ab2 = NULL;
+  size_t nab2 = 0;
+  REQUIRE (fct_journal_begin (j, &err) == 0);
+  REQUIRE (fct_journal_cancel (j, FCT_SCOPE_JOB, "A", "", t, &status, &changed, &ab2, &nab2, &err)
+           == 0);
+  REQUIRE (fct_journal_commit (j, &err) == 0);
+  free (ab2);
+  n = forget (j, FCT_SCOPE_JOB, "A", "", &status, &changed, &paintings, &busy, &shas);
+  CHECK (status == 200 && changed == 1 && n == 0);
+  free (shas);
   /* Painting scope: B and the painting P1. */
   n = forget (j, FCT_SCOPE_PAINTING, "P1", "", &status, &changed, &paintings, &busy, &shas);
   CHECK (status == 200 && changed == 1 && paintings == 1 && n == 0);

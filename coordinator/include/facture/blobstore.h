@@ -146,10 +146,11 @@ extern "C"
   int fct_blobstore_remove (fct_blobstore_t *bs, const uint8_t sha[FCT_SHA_LEN], int64_t grace_ms,
                             int *outcome, uint64_t *bytes, fct_err_t *err);
 
-  /* Calls fn for every stored blob; stops early when fn returns non-zero
-   * (and returns that).  Names in objects/ that are not blobs are skipped. */
-  int fct_blobstore_each (fct_blobstore_t *bs, int (*fn) (void *ctx, const uint8_t *sha),
-                          void *ctx, fct_err_t *err);
+  /* Calls fn for every stored blob whose digest starts with the byte
+   * prefix (0..255: one folder of objects/); stops early when fn returns
+   * non-zero (and returns that).  Names that are not blobs are skipped. */
+  int fct_blobstore_each (fct_blobstore_t *bs, int prefix,
+                          int (*fn) (void *ctx, const uint8_t *sha), void *ctx, fct_err_t *err);
 
 #ifdef __cplusplus
 }
