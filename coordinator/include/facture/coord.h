@@ -48,9 +48,9 @@ extern "C"
     uint32_t max_uploads;  /* max_uploads (1..4096, 64) */
     uint32_t sync_threads; /* sync_threads (1..64, 4): uploads made durable at once */
     uint64_t disk_reserve_mb;      /* disk_reserve_mb (256) */
-    uint32_t forget_grace_s;      /* forget_grace_s (0..30 days, 3600 s) */
-    uint64_t dispatch_reserve_mb; /* dispatch_reserve_mb (1024; 0: never pause) */
-    uint32_t forget_budget_ms;    /* forget_budget_ms (1..60000, 500) */
+    uint32_t forget_grace_s;       /* forget_grace_s (0..30 days, 3600 s) */
+    uint64_t dispatch_reserve_mb;  /* dispatch_reserve_mb (1024; 0: never pause) */
+    uint32_t forget_budget_ms;     /* forget_budget_ms (1..60000, 500) */
     char curve[8];                 /* curve: auto | on | off */
     char secret_key[FCT_PATH_MAX]; /* secret_key: the coordinator's .key file */
     char allow_list[FCT_PATH_MAX]; /* allow_list: public keys allowed in */
