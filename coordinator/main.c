@@ -99,6 +99,9 @@ main (int argc, char **argv)
   sigaction (SIGINT, &sa, NULL);
   sigaction (SIGTERM, &sa, NULL);
   signal (SIGPIPE, SIG_IGN);
+  /* A file size limit (ulimit -f) makes writes fail with EFBIG, which the
+   * journal and the store report, instead of killing the daemon. */
+  signal (SIGXFSZ, SIG_IGN);
   fct_coord_t *c = NULL;
   if (fct_coord_new (&cfg, &log, &c, &err))
     {

@@ -724,7 +724,10 @@ submit_tile (agent_t *A, const char *tile, fct_err_t *err)
   else if (r.status == 208)
     A->st->tiles_already++;
   else
-    rc = fct_err_set (err, r.status == 409 ? FCT_EINVAL : FCT_EPROTO,
+    rc = fct_err_set (err,
+                      r.status == 409   ? FCT_EINVAL
+                      : r.status == 503 ? FCT_EBUSY /* its journal failed: retried, as silence is */
+                                        : FCT_EPROTO,
                       "SUBMIT %s: the coordinator answered %u: %s", job, (unsigned)r.status,
                       r.text);
   fct_msg_clear (&r);

@@ -104,7 +104,48 @@ co_reply (fct_coord_t *c, const fct_peer_t *peer, uint64_t req, int status, cons
   snprintf (m.text, sizeof m.text, "%s", text ? text : "");
   m.json = json;
   m.json_len = json_len;
-  co_enqueue (c, peer, &m);
+  out_t *o = co_enqueue (c, peer, &m);
+  if (o && peer)
+    {
+      o->is_reply = true;
+      o->req = req;
+      o->peer = *peer;
+    }
+}
+
+/* The commit failed: nothing of the batch is stored.  Each request that
+ * was to be answered gets 503 with the reason, so a client learns it at
+ * once instead of after its timeouts; every other message (JOB, JOB_ACK,
+ * ...) is dropped, and its peer retries. */
+static void
+answer_unavailable (fct_coord_t *c, const char *why)
+{
+  for (size_t i = 0; i < c->nout; i++)
+    {
+      out_t *o = &c->out[i];
+      if (o->is_reply)
+        {
+          fct_msg_t m;
+          fct_msg_init (&m, FCT_CMD_REPLY);
+          m.req = o->req;
+          m.status = 503;
+          snprintf (m.text, sizeof m.text,
+                    "not done: the coordinator could not store it (%.200s); free space on its "
+                    "disk or see its log, then retry",
+                    why);
+          fct_wire_t w;
+          fct_err_t e;
+          fct_err_clear (&e);
+          if (fct_proto_wire (&m, &o->peer, &w, &e) == 0)
+            {
+              co_count_send (c, &o->peer, fct_proto_send_wire (c->sock, &w, ZMQ_DONTWAIT, &e));
+              fct_wire_free (&w);
+            }
+        }
+      fct_wire_free (&o->w);
+    }
+  c->nout = 0;
+  c->outbytes = 0;
 }
 
 void
@@ -471,12 +512,10 @@ co_flush (fct_coord_t *c, fct_err_t *err)
   if (fct_journal_commit (c->journal, &cerr))
     {
       size_t dropped = c->nout;
-      for (size_t i = 0; i < c->nout; i++)
-        fct_wire_free (&c->out[i].w);
-      c->nout = 0;
-      c->outbytes = 0;
-      return fct_err_set (err, cerr.code, "journal commit failed, %zu replies dropped: %s", dropped,
-                          cerr.msg);
+      answer_unavailable (c, cerr.msg);
+      return fct_err_set (err, cerr.code,
+                          "journal commit failed, %zu messages not sent (requests answered 503): %s",
+                          dropped, cerr.msg);
     }
   c->n.commits++;
   size_t release_n = 0;
@@ -571,10 +610,7 @@ fct_coord_step (fct_coord_t *c, int timeout_ms, fct_err_t *err)
   if (rc)
     {
       fct_journal_rollback (c->journal);
-      for (size_t i = 0; i < c->nout; i++)
-        fct_wire_free (&c->out[i].w);
-      c->nout = 0;
-      c->outbytes = 0;
+      answer_unavailable (c, err && err->msg[0] ? err->msg : "journal error");
       return -1;
     }
   return co_flush (c, err);

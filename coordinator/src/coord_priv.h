@@ -41,6 +41,9 @@ typedef struct
 {
   fct_wire_t w;
   bool is_job; /* a JOB: release the lease if it cannot be sent */
+  bool is_reply; /* a REPLY (req): answered 503 instead when the commit fails */
+  uint64_t req;
+  fct_peer_t peer;
   char job[FCT_PROTO_ID_MAX + 1];
   uint32_t attempt;
   char worker[FCT_PROTO_ID_MAX + 1];
