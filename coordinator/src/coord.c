@@ -762,6 +762,12 @@ fct_coord_new (const fct_coord_config_t *cfg, const fct_log_t *log, fct_coord_t 
   c->next_expiry = c->mono;
   c->next_resync = c->mono + RESYNC_EVERY_MS;
   c->may_dispatch = true;
+  if (c->cfg.dispatch_reserve_mb && c->cfg.dispatch_reserve_mb < c->cfg.disk_reserve_mb)
+    fct_log (&c->log, FCT_LOG_WARN,
+             "dispatch_reserve_mb %llu is below disk_reserve_mb %llu: jobs may be leased whose "
+             "results the store will refuse; set it above",
+             (unsigned long long)c->cfg.dispatch_reserve_mb,
+             (unsigned long long)c->cfg.disk_reserve_mb);
   fct_log (&c->log, FCT_LOG_INFO, "coordinator %016" PRIx64 " serving %s, state in %s",
            c->session_id, c->endpoint, cfg->state_dir);
   *cp = c;
