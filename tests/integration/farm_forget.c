@@ -15,7 +15,8 @@
  *     present (PUT_BEGIN answered present refreshes its time).
  *   - 3000 blobs no job lists, two hours old, and forget_budget_ms = 1:
  *     each FORGET answers "more" and `facture forget farm` asks again
- *     until all are deleted (the sweep goes on folder by folder).
+ *     until all are deleted (the sweep goes on folder by folder), but not
+ *     a blob BLOB_HAVE has just answered present.
  * The store is checked on disk, by each blob's object file. */
 #include <fcntl.h>
 #include <stdio.h>
@@ -249,6 +250,18 @@ main (void)
   coord = farm_start_coordinator (&h, port, "forget_budget_ms=1");
   if (fct_hc_open (&hc, farm_endpoint, 10) != 0)
     fct_h_fail (&h, "client after the second restart");
+  /* shared.bin two hours old again, then asked for by BLOB_HAVE: the
+   * "present" answer keeps it through the sweep. */
+  age (&h, o_shared);
+  zctx = zmq_ctx_new ();
+  lo.zmq_ctx = zctx;
+  uint8_t present = 0;
+  if (fct_farmlink_new (&lo, &link, &err)
+      || fct_farmlink_have (link, (const uint8_t (*)[FCT_SHA_LEN])sha_shared, 1, &present, &err)
+      || !present)
+    fct_h_fail (&h, "BLOB_HAVE of shared.bin: %s (present %d)", err.msg, present);
+  fct_farmlink_destroy (&link);
+  zmq_ctx_term (zctx);
   rc = forget (&h, "forget-orphans", "farm", NULL);
   if (rc != 0 || !log_has (&h, "forget-orphans", "3000 blob(s) deleted"))
     fct_h_fail (&h, "forget farm of %d orphans in 1 ms slices: exit %d", ORPHANS, rc);
@@ -260,7 +273,7 @@ main (void)
   if (left || rounds < 2)
     fct_h_fail (&h, "%zu orphans left, %zu answers said more (expected several)", left, rounds);
   if (!exists (o_shared))
-    fct_h_fail (&h, "the sweep deleted shared.bin, touched within forget_grace_s");
+    fct_h_fail (&h, "the sweep deleted shared.bin, answered present by BLOB_HAVE just before");
 
   fct_hc_close (&hc);
   fct_h_cleanup (&h);
