@@ -31,9 +31,9 @@
  *
  * Objects leave only by FORGET (fct_blobstore_remove, after the journal
  * no longer lists them): unlinked, never rewritten, so a hard link or an
- * open descriptor keeps the bytes.  A "present" answer refreshes an
- * object's modification time (fct_blobstore_touch), which FORGET's grace
- * reads; hard links to it (facture run's results) share that time.
+ * open descriptor keeps the bytes.  "Present" answers are remembered in
+ * memory (fct_blobstore_touch) for FORGET's grace; an object's
+ * modification time is when it was stored.
  *
  * Reads keep the descriptor of the blob last read (a download is a run of
  * GETs of one blob; visible blobs never change), and lend GET replies
@@ -82,6 +82,12 @@ typedef struct
   char sync_note[160];
 } upload_t;
 
+typedef struct
+{
+  uint8_t sha[FCT_SHA_LEN];
+  int64_t ms; /* wall clock; 0: a free slot */
+} touch_t;
+
 struct fct_blobstore
 {
   char root[FCT_PATH_MAX - 256]; /* leaves room for objects/ab/<64 hex> */
@@ -96,6 +102,9 @@ struct fct_blobstore
    * close per chunk. */
   int read_fd;
   uint8_t read_sha[FCT_SHA_LEN];
+  /* "present" answers (fct_blobstore_touch): FORGET's grace */
+  touch_t *touch;
+  size_t touch_cap, touch_n;
   uint64_t read_size;
   fct_blobpool_t *read_pool;
   size_t read_chunk; /* the read pool's buffer size */
@@ -197,6 +206,7 @@ fct_blobstore_close (fct_blobstore_t **bsp)
   if (bs->read_fd >= 0)
     close (bs->read_fd);
   fct_blobpool_destroy (&bs->read_pool);
+  free (bs->touch);
   free (bs->up);
   free (bs);
   *bsp = NULL;
@@ -917,17 +927,90 @@ fct_blobstore_stats (const fct_blobstore_t *bs, fct_blobstore_stats_t *st)
   *st = bs->st;
 }
 
+static int64_t
+wall_ms (void)
+{
+  struct timespec ts;
+  clock_gettime (CLOCK_REALTIME, &ts);
+  return (int64_t)ts.tv_sec * 1000 + ts.tv_nsec / 1000000;
+}
+
+/* The "present" answers: an open-addressing table keyed by digest. */
+#define TOUCH_MAX ((size_t)1 << 20)
+
+static size_t
+touch_slot (const touch_t *t, size_t cap, const uint8_t sha[FCT_SHA_LEN])
+{
+  uint64_t h;
+  memcpy (&h, sha, sizeof h); /* a digest: its bytes are already uniform */
+  size_t i = (size_t)h & (cap - 1);
+  while (t[i].ms && memcmp (t[i].sha, sha, FCT_SHA_LEN) != 0)
+    i = (i + 1) & (cap - 1);
+  return i;
+}
+
+/* Doubles the table (to TOUCH_MAX); at TOUCH_MAX keeps the newer half. */
+static void
+touch_grow (fct_blobstore_t *bs)
+{
+  size_t cap = bs->touch_cap ? bs->touch_cap * 2 : 1024;
+  int64_t keep_after = 0;
+  if (cap > 2 * TOUCH_MAX)
+    {
+      cap = 2 * TOUCH_MAX;
+      int64_t lo = INT64_MAX, hi = 0; /* the median time, roughly: the midpoint */
+      for (size_t i = 0; i < bs->touch_cap; i++)
+        if (bs->touch[i].ms)
+          {
+            lo = bs->touch[i].ms < lo ? bs->touch[i].ms : lo;
+            hi = bs->touch[i].ms > hi ? bs->touch[i].ms : hi;
+          }
+      keep_after = lo + (hi - lo) / 2;
+    }
+  touch_t *n = calloc (cap, sizeof *n);
+  if (!n)
+    return; /* keep the old table: FORGET is only more careful */
+  size_t count = 0;
+  for (size_t i = 0; i < bs->touch_cap; i++)
+    if (bs->touch[i].ms > keep_after)
+      {
+        n[touch_slot (n, cap, bs->touch[i].sha)] = bs->touch[i];
+        count++;
+      }
+  free (bs->touch);
+  bs->touch = n;
+  bs->touch_cap = cap;
+  bs->touch_n = count;
+}
+
 void
 fct_blobstore_touch (fct_blobstore_t *bs, const uint8_t sha[FCT_SHA_LEN])
 {
-  char path[FCT_PATH_MAX];
-  if (fct_blobstore_path (bs, sha, path, sizeof path, NULL) == 0)
-    (void)utimensat (AT_FDCWD, path, NULL, 0); /* objects are 0444: the owner may still touch */
+  if (2 * (bs->touch_n + 1) > bs->touch_cap)
+    touch_grow (bs);
+  if (2 * (bs->touch_n + 1) > bs->touch_cap)
+    return;
+  size_t i = touch_slot (bs->touch, bs->touch_cap, sha);
+  if (!bs->touch[i].ms)
+    {
+      memcpy (bs->touch[i].sha, sha, FCT_SHA_LEN);
+      bs->touch_n++;
+    }
+  bs->touch[i].ms = wall_ms ();
+}
+
+/* When the blob was last answered present (0: not in this process). */
+static int64_t
+touched_ms (const fct_blobstore_t *bs, const uint8_t sha[FCT_SHA_LEN])
+{
+  if (!bs->touch_cap)
+    return 0;
+  return bs->touch[touch_slot (bs->touch, bs->touch_cap, sha)].ms;
 }
 
 int
 fct_blobstore_remove (fct_blobstore_t *bs, const uint8_t sha[FCT_SHA_LEN], int64_t grace_ms,
-                      int *outcome, uint64_t *bytes, fct_err_t *err)
+                      bool by_upload, int *outcome, uint64_t *bytes, fct_err_t *err)
 {
   *outcome = FCT_BLOB_ABSENT;
   *bytes = 0;
@@ -937,11 +1020,10 @@ fct_blobstore_remove (fct_blobstore_t *bs, const uint8_t sha[FCT_SHA_LEN], int64
   struct stat st;
   if (stat (path, &st) != 0)
     return errno == ENOENT ? 0 : fct_err_errno (err, errno, "%s: cannot read the blob", path);
-  struct timespec now;
-  clock_gettime (CLOCK_REALTIME, &now);
-  int64_t age_ms = ((int64_t)now.tv_sec - st.st_mtim.tv_sec) * 1000
-                   + (now.tv_nsec - st.st_mtim.tv_nsec) / 1000000;
-  if (age_ms < grace_ms)
+  int64_t now = wall_ms ();
+  int64_t stored = (int64_t)st.st_mtim.tv_sec * 1000 + st.st_mtim.tv_nsec / 1000000;
+  int64_t touched = touched_ms (bs, sha);
+  if ((touched && now - touched < grace_ms) || (by_upload && now - stored < grace_ms))
     {
       *outcome = FCT_BLOB_RECENT;
       return 0;

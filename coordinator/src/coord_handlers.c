@@ -370,13 +370,17 @@ on_blob (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m)
   char note[FCT_PROTO_TEXT_MAX];
   fct_err_t err;
   fct_err_clear (&err);
+  /* A producer told "present" may SUBMIT a job listing the blob next, so
+   * FORGET keeps it for its grace.  A worker needs no such care: a RESULT
+   * whose output is gone is answered "missing" and uploaded again. */
+  bool producer = co_by_peer (c, p) == NULL;
   switch (m->cmd)
     {
     case FCT_CMD_BLOB_HAVE:
       {
         uint8_t present[FCT_PROTO_HASHES_MAX];
         for (size_t i = 0; i < m->nhashes; i++)
-          if ((present[i] = fct_blobstore_has (c->blobs, m->hashes[i], NULL) ? 1 : 0))
+          if ((present[i] = fct_blobstore_has (c->blobs, m->hashes[i], NULL) ? 1 : 0) && producer)
             fct_blobstore_touch (c->blobs, m->hashes[i]); /* FORGET's grace */
         fct_msg_init (&r, FCT_CMD_BLOB_HAVE_REP);
         r.req = m->req;
@@ -392,7 +396,7 @@ on_blob (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m)
         if (fct_blobstore_put_begin (c->blobs, p->id, p->len, m->sha, m->size, &status, &offset,
                                      note, sizeof note, &err))
           fct_log (&c->log, FCT_LOG_ERROR, "blob store: %s", err.msg);
-        if (status == FCT_PUT_PRESENT)
+        if (status == FCT_PUT_PRESENT && producer)
           fct_blobstore_touch (c->blobs, m->sha); /* FORGET's grace */
         fct_msg_init (&r, FCT_CMD_PUT_STATE);
         r.req = m->req;
@@ -676,6 +680,7 @@ on_status (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m, fct_err_t *e
 typedef struct
 {
   fct_coord_t *c;
+  bool sweep;                 /* farm scope: keep fresh uploads too */
   int64_t grace_ms, deadline; /* deadline: monotonic ms */
   size_t deleted, recent, failed;
   uint64_t bytes;
@@ -688,7 +693,7 @@ forget_blob (forget_t *f, const uint8_t *sha)
   uint64_t bytes;
   fct_err_t e;
   fct_err_clear (&e);
-  if (fct_blobstore_remove (f->c->blobs, sha, f->grace_ms, &outcome, &bytes, &e))
+  if (fct_blobstore_remove (f->c->blobs, sha, f->grace_ms, f->sweep, &outcome, &bytes, &e))
     {
       f->failed++;
       fct_log (&f->c->log, FCT_LOG_WARN, "forget: %s", e.msg);
@@ -755,6 +760,7 @@ on_forget (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m, fct_err_t *e
       return -1;
     }
   forget_t f = { .c = c,
+                 .sweep = m->scope == FCT_SCOPE_FARM,
                  .grace_ms = (int64_t)c->cfg.forget_grace_s * 1000,
                  .deadline = co_mono_ms () + c->cfg.forget_budget_ms };
   size_t i = 0;

@@ -8,11 +8,11 @@
  *     only2.bin stay; STATUS of the job is then 404, and again after a
  *     kill -9 and restart of the coordinator; forgetting P1 again is 404
  *     (exit 8).
- *   - After the restart with forget_grace_s = 3600, `forget painting P2`
- *     deletes P2's records but keeps its blobs, uploaded seconds ago
- *     (kept as recent).  With their times set two hours back, `forget
- *     farm` deletes them, except one that an uploader was just told is
- *     present (PUT_BEGIN answered present refreshes its time).
+ *   - After the restart (forget_grace_s = 3600), an uploader is told
+ *     shared.bin is present and uploads fresh.bin (no SUBMIT yet).
+ *     `forget painting P2` deletes only2.bin, stored minutes ago for P2
+ *     alone, and keeps shared.bin; `forget farm` keeps both shared.bin
+ *     (answered present) and fresh.bin (stored within the grace).
  *   - 3000 blobs no job lists, two hours old, and forget_budget_ms = 1:
  *     each FORGET answers "more" and `facture forget farm` asks again
  *     until all are deleted (the sweep goes on folder by folder), but not
@@ -187,17 +187,10 @@ main (void)
   if (job_status (&hc, "P1.a", state, sizeof state) != 404)
     fct_h_fail (&h, "P1.a is back after the coordinator's restart");
 
-  rc = forget (&h, "forget-p2", "painting", "P2");
-  if (rc != 0 || !log_has (&h, "forget-p2", "1 job(s) forgotten")
-      || !log_has (&h, "forget-p2", "2 kept"))
-    fct_h_fail (&h, "forget painting P2 (grace 3600 s): exit %d; its two blobs should be kept", rc);
-  if (!exists (o_shared) || !exists (o_only2))
-    fct_h_fail (&h, "blobs uploaded seconds ago were deleted despite forget_grace_s");
-
-  /* Two hours later: the sweep deletes both, except the one an uploader
-   * was just told is present. */
-  age (&h, o_shared);
-  age (&h, o_only2);
+  /* An uploader is told shared.bin is present (PUT_BEGIN), as an agent
+   * about to SUBMIT a new painting that lists it would be.  Forgetting P2
+   * then deletes only2.bin, stored minutes ago for P2 alone, and keeps
+   * shared.bin for the grace. */
   void *zctx = zmq_ctx_new ();
   fct_farmlink_opts_t lo = { 0 };
   lo.zmq_ctx = zctx;
@@ -206,18 +199,31 @@ main (void)
   fct_err_t err;
   fct_err_clear (&err);
   bool was_present = false;
+  char fresh[1024];
+  snprintf (fresh, sizeof fresh, "%s", fct_h_path (&h, "fresh.bin"));
+  write_file (&h, fresh, "an upload whose SUBMIT has not come yet\n");
+  uint8_t sha_fresh[FCT_SHA_LEN];
+  char o_fresh[1200];
+  object_of (&h, fresh, o_fresh, sizeof o_fresh, sha_fresh);
   if (fct_farmlink_new (&lo, &link, &err)
-      || fct_farmlink_put_file (link, shared, sha_shared, &was_present, &err) || !was_present)
-    fct_h_fail (&h, "upload of shared.bin again: %s (present %d)", err.msg, was_present);
+      || fct_farmlink_put_file (link, shared, sha_shared, &was_present, &err) || !was_present
+      || fct_farmlink_put_file (link, fresh, sha_fresh, &was_present, &err) || was_present)
+    fct_h_fail (&h, "uploads of shared.bin (present) and fresh.bin (new): %s", err.msg);
   fct_farmlink_destroy (&link);
   zmq_ctx_term (zctx);
+  rc = forget (&h, "forget-p2", "painting", "P2");
+  if (rc != 0 || !log_has (&h, "forget-p2", "1 job(s) forgotten; 1 blob(s) deleted")
+      || !log_has (&h, "forget-p2", "1 kept"))
+    fct_h_fail (&h, "forget painting P2: exit %d; expected only2.bin deleted, shared.bin kept", rc);
+  if (exists (o_only2) || !exists (o_shared))
+    fct_h_fail (&h, "after forgetting P2: only2.bin %s, shared.bin %s", exists (o_only2) ? "kept" : "gone",
+                exists (o_shared) ? "kept" : "gone");
+  /* The sweep: fresh.bin (no job lists it, stored seconds ago) and
+   * shared.bin (answered present) stay; nothing else is left to delete. */
   rc = forget (&h, "forget-farm", "farm", NULL);
-  if (rc != 0 || !log_has (&h, "forget-farm", "1 blob(s) deleted"))
-    fct_h_fail (&h, "forget farm: exit %d; expected 1 blob deleted", rc);
-  if (exists (o_only2))
-    fct_h_fail (&h, "only2.bin (no job lists it, two hours old) was not deleted");
-  if (!exists (o_shared))
-    fct_h_fail (&h, "shared.bin was deleted although it was just answered present");
+  if (rc != 0 || !log_has (&h, "forget-farm", "0 blob(s) deleted") || !exists (o_fresh)
+      || !exists (o_shared))
+    fct_h_fail (&h, "forget farm: exit %d; a fresh upload and a present blob must stay", rc);
   if (fct_hc_counter (&hc, "blobs_deleted") != 1)
     fct_h_fail (&h, "counter blobs_deleted is %lld after the restart, expected 1",
                 fct_hc_counter (&hc, "blobs_deleted"));
@@ -250,9 +256,11 @@ main (void)
   coord = farm_start_coordinator (&h, port, "forget_budget_ms=1");
   if (fct_hc_open (&hc, farm_endpoint, 10) != 0)
     fct_h_fail (&h, "client after the second restart");
-  /* shared.bin two hours old again, then asked for by BLOB_HAVE: the
-   * "present" answer keeps it through the sweep. */
+  /* After the restart nothing is remembered as present: shared.bin, two
+   * hours old, is asked for by BLOB_HAVE, and that answer keeps it
+   * through the sweep; fresh.bin, aged, goes with the orphans. */
   age (&h, o_shared);
+  age (&h, o_fresh);
   zctx = zmq_ctx_new ();
   lo.zmq_ctx = zctx;
   uint8_t present = 0;
@@ -263,7 +271,7 @@ main (void)
   fct_farmlink_destroy (&link);
   zmq_ctx_term (zctx);
   rc = forget (&h, "forget-orphans", "farm", NULL);
-  if (rc != 0 || !log_has (&h, "forget-orphans", "3000 blob(s) deleted"))
+  if (rc != 0 || !log_has (&h, "forget-orphans", "3001 blob(s) deleted") || exists (o_fresh))
     fct_h_fail (&h, "forget farm of %d orphans in 1 ms slices: exit %d", ORPHANS, rc);
   size_t left = 0;
   for (int i = 0; i < ORPHANS; i++)

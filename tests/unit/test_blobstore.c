@@ -60,6 +60,13 @@ upload (fct_blobstore_t *bs, const char *owner, const uint8_t sha[32], const uin
   return status;
 }
 
+static void
+fct_h_sleep (int ms)
+{
+  struct timespec ts = { 0, (long)ms * 1000000L };
+  nanosleep (&ts, NULL);
+}
+
 typedef struct
 {
   uint8_t want[32];
@@ -337,31 +344,56 @@ main (void)
   REQUIRE (fct_blobstore_open (root, 4, 1, &bs, &err) == 0);
   CHECK (fct_blobstore_has (bs, sha6, &size) && size == SIZE);
 
-  /* FORGET's removal: a blob within the grace stays; one past it goes, and
-   * a read of it is then NOT_FOUND, not served from the descriptor kept
+  /* FORGET's removal.  Scope removal (by_upload false): a blob answered
+   * present within the grace stays, one only stored stays no longer; the
+   * sweep (by_upload true) keeps one stored within the grace too.  A
+   * removed blob is then NOT_FOUND, not served from the descriptor kept
    * for the last blob read; removing again finds it absent. */
   fct_blobstore_read (bs, sha6, 0, 10, buf, &n, &size, &status);
   CHECK (status == FCT_CHUNK_OK);
   int outcome;
   uint64_t freed;
-  REQUIRE (fct_blobstore_remove (bs, sha6, 3600000, &outcome, &freed, &err) == 0);
+  REQUIRE (fct_blobstore_remove (bs, sha6, 3600000, true, &outcome, &freed, &err) == 0);
   CHECK (outcome == FCT_BLOB_RECENT && freed == 0 && fct_blobstore_has (bs, sha6, NULL));
+  fct_blobstore_touch (bs, sha6); /* "present" */
   REQUIRE (fct_blobstore_path (bs, sha6, path, sizeof path, &err) == 0);
   struct timespec old[2];
   clock_gettime (CLOCK_REALTIME, &old[0]);
   old[0].tv_sec -= 7200;
   old[1] = old[0];
-  REQUIRE (utimensat (AT_FDCWD, path, old, 0) == 0);
-  fct_blobstore_touch (bs, sha6); /* "present": its time is now again */
-  REQUIRE (fct_blobstore_remove (bs, sha6, 3600000, &outcome, &freed, &err) == 0);
-  CHECK (outcome == FCT_BLOB_RECENT);
-  REQUIRE (utimensat (AT_FDCWD, path, old, 0) == 0);
-  REQUIRE (fct_blobstore_remove (bs, sha6, 3600000, &outcome, &freed, &err) == 0);
+  REQUIRE (utimensat (AT_FDCWD, path, old, 0) == 0); /* stored two hours ago */
+  REQUIRE (fct_blobstore_remove (bs, sha6, 3600000, false, &outcome, &freed, &err) == 0);
+  CHECK (outcome == FCT_BLOB_RECENT); /* the present answer */
+  REQUIRE (fct_blobstore_remove (bs, sha6, 10, true, &outcome, &freed, &err) == 0);
+  CHECK (outcome == FCT_BLOB_RECENT || outcome == FCT_BLOB_REMOVED);
+  if (outcome == FCT_BLOB_RECENT) /* the touch was under 10 ms ago */
+    {
+      fct_h_sleep (20);
+      REQUIRE (fct_blobstore_remove (bs, sha6, 10, true, &outcome, &freed, &err) == 0);
+    }
   CHECK (outcome == FCT_BLOB_REMOVED && freed == SIZE && !fct_blobstore_has (bs, sha6, NULL));
   fct_blobstore_read (bs, sha6, 0, 10, buf, &n, &size, &status);
   CHECK (status == FCT_CHUNK_NOT_FOUND);
-  REQUIRE (fct_blobstore_remove (bs, sha6, 0, &outcome, &freed, &err) == 0);
+  REQUIRE (fct_blobstore_remove (bs, sha6, 0, true, &outcome, &freed, &err) == 0);
   CHECK (outcome == FCT_BLOB_ABSENT);
+  /* Stored just now, never answered present: the scope removal takes it. */
+  uint8_t fresh[32];
+  REQUIRE (fct_blobstore_put_bytes (bs, "fresh", 5, fresh, &err) == 0);
+  REQUIRE (fct_blobstore_remove (bs, fresh, 3600000, false, &outcome, &freed, &err) == 0);
+  CHECK (outcome == FCT_BLOB_REMOVED && freed == 5);
+  /* A present answer survives the table's growth (5000 more answers). */
+  uint8_t kept[32];
+  REQUIRE (fct_blobstore_put_bytes (bs, "kept", 4, kept, &err) == 0);
+  fct_blobstore_touch (bs, kept);
+  for (int k = 0; k < 5000; k++)
+    {
+      uint8_t t[32] = { 0 };
+      memcpy (t, &k, sizeof k);
+      t[31] = 0x77;
+      fct_blobstore_touch (bs, t);
+    }
+  REQUIRE (fct_blobstore_remove (bs, kept, 3600000, false, &outcome, &freed, &err) == 0);
+  CHECK (outcome == FCT_BLOB_RECENT && fct_blobstore_has (bs, kept, NULL));
   /* each: the blobs of one objects/ folder, other names skipped. */
   char stray[4200];
   snprintf (stray, sizeof stray, "%s/objects/%02x/not-a-blob", root, sha[0]);

@@ -129,14 +129,17 @@ extern "C"
   /* Bytes free for the store on its disk (UINT64_MAX when unknown). */
   uint64_t fct_blobstore_free_bytes (const fct_blobstore_t *bs);
 
-  /* Refreshes a stored blob's modification time: the store has just told
-   * an uploader it is present, so a SUBMIT listing it may follow and
-   * FORGET keeps it for its grace period.  No-op when absent. */
+  /* Records that the store has just told an uploader the blob is present,
+   * so a SUBMIT listing it may follow: FORGET keeps it for its grace
+   * period.  In memory (this process's answers; at most 1 << 20 kept, the
+   * oldest dropped first). */
   void fct_blobstore_touch (fct_blobstore_t *bs, const uint8_t sha[FCT_SHA_LEN]);
 
-  /* FORGET (docs/protocol.md §3): deletes a stored blob unless its
-   * modification time is within grace_ms of now (wall clock).
-   * *outcome is one of these; *bytes its size when removed. */
+  /* FORGET (docs/protocol.md §3): deletes a stored blob unless it was
+   * answered present (fct_blobstore_touch) within grace_ms of now, or, with
+   * by_upload, stored within it (its file's modification time: an upload
+   * whose SUBMIT may still come).  *outcome is one of these; *bytes its
+   * size when removed. */
   enum
   {
     FCT_BLOB_REMOVED = 0,
@@ -144,7 +147,7 @@ extern "C"
     FCT_BLOB_ABSENT = 2,
   };
   int fct_blobstore_remove (fct_blobstore_t *bs, const uint8_t sha[FCT_SHA_LEN], int64_t grace_ms,
-                            int *outcome, uint64_t *bytes, fct_err_t *err);
+                            bool by_upload, int *outcome, uint64_t *bytes, fct_err_t *err);
 
   /* Calls fn for every stored blob whose digest starts with the byte
    * prefix (0..255: one folder of objects/); stops early when fn returns
