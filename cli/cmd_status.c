@@ -147,6 +147,9 @@ fct_cmd_status (int argc, char **argv)
       if (m.scope == FCT_SCOPE_FARM)
         {
           printf ("coordinator %s (session %s)\n", fct_client_endpoint (cl), str (body, "session"));
+          if (fct_json_get (body, "store_free_mb"))
+            printf ("blob store: %.0f MB free on the coordinator's disk\n",
+                    num (body, "store_free_mb"));
           if (fct_json_get (body, "paused"))
             printf ("PAUSED: %s; free some space there (facture forget)\n", str (body, "paused"));
           const fct_json_t *ws = fct_json_get (body, "workers");

@@ -643,6 +643,12 @@ on_status (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m, fct_err_t *e
       snprintf (hex, sizeof hex, "%016" PRIx64, c->session_id);
       fct_jw_key (&w, "session");
       fct_jw_string (&w, hex);
+      uint64_t free_b = fct_blobstore_free_bytes (c->blobs);
+      if (free_b != UINT64_MAX)
+        {
+          fct_jw_key (&w, "store_free_mb");
+          fct_jw_int (&w, (long long)(free_b >> 20));
+        }
       if (c->paused)
         {
           char why[200];

@@ -101,14 +101,18 @@ main (void)
   const char *paused = fct_json_string (fct_json_get (farm, "paused"), "");
   bool says = strstr (paused, "dispatch_reserve_mb") != NULL;
   fprintf (stderr, "farm STATUS paused: \"%s\"\n", paused);
+  bool has_free = fct_json_get (farm, "store_free_mb") != NULL;
   fct_json_free (&farm);
+  if (!has_free)
+    fct_h_fail (&h, "farm STATUS has no store_free_mb");
   if (!says)
     fct_h_fail (&h, "farm STATUS does not say that leasing is paused");
   char *sargv[]
       = { (char *)fct_h_binpath (&h, "facture"), "status", "--coordinator", farm_endpoint, NULL };
   fct_proc_t *st = fct_h_spawn (&h, "status-cli", sargv);
-  if (fct_h_wait (st, 20000) != 0 || fct_h_log_count (st, "PAUSED: no new leases") != 1)
-    fct_h_fail (&h, "facture status does not print the pause");
+  if (fct_h_wait (st, 20000) != 0 || fct_h_log_count (st, "PAUSED: no new leases") != 1
+      || fct_h_log_count (st, "blob store: ") != 1)
+    fct_h_fail (&h, "facture status does not print the pause and the free space");
   if (fct_h_log_count (coord, "no new leases") < 1)
     fct_h_fail (&h, "the coordinator did not log the pause");
 
