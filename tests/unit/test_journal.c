@@ -526,37 +526,37 @@ test_forget (void)
   size_t n
       = forget (j, FCT_SCOPE_TILE, "P1", "r00_c00", &status, &changed, &paintings, &busy, &shas);
   CHECK (status == 409 && busy == 2 && changed == 0 && n == 0);
-  /* A and C done (output sha 9), B canceled, D stays queued. */
-  for (int i = 0; i < 2; i++)
+  /* Leases go in submission order: A done (output sha 9), B leased then
+   * canceled with its painting, C done; D stays queued. */
+  for (int k = 0; k < 3; k++)
     {
-      fct_journal_job_t job;
+      fct_journal_job_t leased;
       REQUIRE (fct_journal_begin (j, &err) == 0);
-      REQUIRE (lease (j, "w", t, &job));
-      CHECK (result (j, job.msg.job, job.msg.attempt, "w", t) == FCT_OUTCOME_STORED);
+      REQUIRE (lease (j, "w", t, &leased));
+      if (k != 1)
+        CHECK (result (j, leased.msg.job, leased.msg.attempt, "w", t) == FCT_OUTCOME_STORED);
       REQUIRE (fct_journal_commit (j, &err) == 0);
-      fct_journal_job_clear (&job);
+      fct_journal_job_clear (&leased);
+      if (k == 1)
+        {
+          fct_journal_lease_t *ab = NULL;
+          size_t nab = 0;
+          REQUIRE (fct_journal_begin (j, &err) == 0);
+          REQUIRE (fct_journal_cancel (j, FCT_SCOPE_PAINTING, "P1", "", t, &status, &changed, &ab,
+                                       &nab, &err)
+                   == 0);
+          REQUIRE (fct_journal_commit (j, &err) == 0);
+          free (ab);
+        }
     }
   char state[32];
-  job_field (j, "C", "state", state, sizeof state);
-  if (strcmp (state, "done") != 0) /* the leases took A and B: make C the done one */
+  static const char *const WANT[][2]
+      = { { "A", "done" }, { "B", "canceled" }, { "C", "done" }, { "D", "queued" } };
+  for (size_t k = 0; k < 4; k++)
     {
-      fct_journal_job_t job;
-      REQUIRE (fct_journal_begin (j, &err) == 0);
-      REQUIRE (lease (j, "w", t, &job));
-      CHECK (result (j, job.msg.job, job.msg.attempt, "w", t) == FCT_OUTCOME_STORED);
-      REQUIRE (fct_journal_commit (j, &err) == 0);
-      fct_journal_job_clear (&job);
+      job_field (j, WANT[k][0], "state", state, sizeof state);
+      CHECK_MSG (strcmp (state, WANT[k][1]) == 0, "%s is %s", WANT[k][0], state);
     }
-  fct_journal_lease_t *ab = NULL;
-  size_t nab = 0;
-  REQUIRE (fct_journal_begin (j, &err) == 0);
-  REQUIRE (
-      fct_journal_cancel (j, FCT_SCOPE_PAINTING, "P1", "", t, &status, &changed, &ab, &nab, &err)
-      == 0);
-  REQUIRE (fct_journal_commit (j, &err) == 0);
-  free (ab);
-  job_field (j, "C", "state", state, sizeof state);
-  CHECK (strcmp (state, "done") == 0);
 
   /* Job scope: A goes; its blobs are listed by B, C, D. */
   n = forget (j, FCT_SCOPE_JOB, "A", "", &status, &changed, &paintings, &busy, &shas);
