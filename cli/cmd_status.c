@@ -188,6 +188,10 @@ fct_cmd_status (int argc, char **argv)
                       num (p, "tiles_expected") > 0 ? " (tiles declared)" : "");
             }
         }
+      if (fct_json_get (body, "store_bytes"))
+        printf ("  its jobs list %.1f MB of blobs in the store (forget frees what no other job "
+                "lists)\n",
+                num (body, "store_bytes") / 1e6);
       const fct_json_t *jl = fct_json_get (body, "job_list");
       for (size_t i = 0; i < fct_json_len (jl); i++)
         print_job (fct_json_at (jl, i), m.scope >= FCT_SCOPE_TILE);

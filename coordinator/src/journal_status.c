@@ -73,6 +73,31 @@ counts (fct_journal_t *j, fct_jw_t *w, const char *where, const char *id, const 
   return 0;
 }
 
+/* "store_bytes": the bytes of the distinct blobs the painting's jobs list
+ * (inputs and outputs): what `facture forget` of it frees at most (a blob
+ * another painting lists stays).  Painting scope only: it reads every file
+ * row of the painting. */
+static int
+store_bytes (fct_journal_t *j, fct_jw_t *w, const char *painting, fct_err_t *err)
+{
+  sqlite3_stmt *s = fct_jq_text (j,
+                                 "SELECT coalesce (sum (size), 0) FROM (SELECT sha, max (size) AS "
+                                 "size FROM files WHERE job IN (SELECT id FROM jobs WHERE "
+                                 "painting = ?1) GROUP BY sha)",
+                                 err);
+  if (!s)
+    return -1;
+  sqlite3_bind_text (s, 1, painting, -1, SQLITE_TRANSIENT);
+  int rc = sqlite3_step (s);
+  if (rc == SQLITE_ROW)
+    {
+      fct_jw_key (w, "store_bytes");
+      fct_jw_int (w, sqlite3_column_int64 (s, 0));
+    }
+  fct_jq_release (j, s);
+  return rc == SQLITE_ROW ? 0 : fct_jerr (j, err, "store bytes");
+}
+
 static int
 paintings (fct_journal_t *j, fct_jw_t *w, const char *where, const char *id, fct_err_t *err)
 {
@@ -325,7 +350,8 @@ fct_journal_status (fct_journal_t *j, int scope, const char *id, const char *til
             *status = 404;
             return 0;
           }
-        if (counts (j, w, "painting = ?1", id, NULL, err) || paintings (j, w, "p.id = ?1", id, err))
+        if (counts (j, w, "painting = ?1", id, NULL, err) || paintings (j, w, "p.id = ?1", id, err)
+            || store_bytes (j, w, id, err))
           return -1;
         if ((flags & FCT_STATUS_JOBS)
             && job_list (j, w, "j.painting = ?1", id, NULL, now_ms, false, err))

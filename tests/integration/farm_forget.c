@@ -28,6 +28,7 @@
 
 #include "facture/blobclient.h"
 #include "facture/fs.h"
+#include "facture/json.h"
 #include "facture/proto.h"
 #include "facture/sha256.h"
 #include "farm_common.h"
@@ -70,6 +71,39 @@ age (fct_h_t *h, const char *path)
   t[1] = t[0];
   if (utimensat (AT_FDCWD, path, t, 0) != 0)
     fct_h_fail (h, "cannot set the times of %s", path);
+}
+
+static long long
+file_bytes (const char *path)
+{
+  struct stat st;
+  return stat (path, &st) == 0 ? (long long)st.st_size : -1;
+}
+
+/* The sum of a done job's output sizes, from STATUS. */
+static long long
+output_bytes (fct_hc_t *hc, const char *job)
+{
+  fct_msg_t m, r;
+  fct_msg_init (&m, FCT_CMD_STATUS);
+  m.scope = FCT_SCOPE_JOB;
+  snprintf (m.id, sizeof m.id, "%s", job);
+  fct_err_t err;
+  fct_err_clear (&err);
+  if (fct_farmlink_request (hc->link, &m, &r, &err) != 0)
+    return -1;
+  fct_json_t *root = NULL;
+  long long sum = -1;
+  if (fct_json_parse (r.json, r.json_len, NULL, "status", &root, &err) == 0)
+    {
+      const fct_json_t *outs = fct_json_get (fct_json_get (root, "job"), "outputs");
+      sum = 0;
+      for (size_t i = 0; i < fct_json_len (outs); i++)
+        sum += (long long)fct_json_number (fct_json_get (fct_json_at (outs, i), "size"), 0);
+    }
+  fct_json_free (&root);
+  fct_msg_clear (&r);
+  return sum;
 }
 
 static bool
@@ -163,6 +197,20 @@ main (void)
   farm_wait_t w = { &hc, jobs, 2, 0 };
   if (!fct_h_wait_until (farm_all_finished, &w, 20000, 100))
     fct_h_fail (&h, "the two jobs did not finish within 20 s");
+
+  /* What forgetting P1 frees at most: the distinct blobs its job lists
+   * (shared.bin, only1.bin and the job's outputs), in its STATUS. */
+  long long want = file_bytes (shared) + file_bytes (only1) + output_bytes (&hc, "P1.a");
+  char wanttext[64];
+  snprintf (wanttext, sizeof wanttext, "\"store_bytes\": %lld", want);
+  char *stargv[] = { (char *)fct_h_binpath (&h, "facture"), "status", "painting", "P1", "--json",
+                     "--coordinator", farm_endpoint, NULL };
+  if (fct_h_run (&h, "status-p1", stargv, 20000) != 0 || !log_has (&h, "status-p1", wanttext))
+    fct_h_fail (&h, "STATUS of painting P1 does not say %s", wanttext);
+  stargv[4] = "--coordinator", stargv[5] = farm_endpoint, stargv[6] = NULL;
+  if (fct_h_run (&h, "status-p1-text", stargv, 20000) != 0
+      || !log_has (&h, "status-p1-text", "MB of blobs in the store"))
+    fct_h_fail (&h, "facture status painting P1 does not print the bytes its jobs list");
 
   rc = forget (&h, "forget-p1", "painting", "P1");
   if (rc != 0 || !log_has (&h, "forget-p1", "1 job(s) forgotten"))
