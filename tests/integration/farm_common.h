@@ -26,7 +26,12 @@ static const char *farm_worker_streams;
 static inline fct_proc_t *
 farm_start_coordinator (fct_h_t *h, int port, const char *extra_set)
 {
-  snprintf (farm_endpoint, sizeof farm_endpoint, "tcp://127.0.0.1:%d", port);
+  /* A restart on the same port leaves the endpoint as it is: a client
+   * thread of the test may be reading it meanwhile. */
+  char ep[sizeof farm_endpoint];
+  snprintf (ep, sizeof ep, "tcp://127.0.0.1:%d", port);
+  if (strcmp (ep, farm_endpoint) != 0)
+    memcpy (farm_endpoint, ep, sizeof ep);
   static char state[1024];
   snprintf (state, sizeof state, "%s", fct_h_path (h, "coord"));
   char *argv[32];
