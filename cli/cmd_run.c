@@ -56,6 +56,9 @@ usage (FILE *out)
            "  --params JSON   fit options for every tile (docs/fit.md), e.g. '{\"flatten\":20}'\n"
            "  --timeout S     give up after S seconds (default 86400)\n"
            "  --log LEVEL     error|warn|info|debug (default warn)\n"
+           "  --keep-inputs   keep the farm's copy of the capture's files in OUT/.farm when every\n"
+           "                  tile is done (by default it is deleted: the capture has them, and\n"
+           "                  a later run uploads again what it needs)\n"
            "Exit status: 0 every tile done; 3 some tile held (its reason is printed);\n"
            "4 the farm could not run.\n");
 }
@@ -333,6 +336,7 @@ fct_cmd_run (int argc, char **argv)
 {
   const char *capture = NULL, *out = NULL, *params = NULL;
   int nworkers = 2, threads = 0;
+  bool keep_inputs = false;
   long timeout_s = 86400;
   fct_log_t log = { NULL, FCT_LOG_WARN, "run" };
   for (int i = 1; i < argc; i++)
@@ -342,6 +346,11 @@ fct_cmd_run (int argc, char **argv)
         {
           usage (stdout);
           return 0;
+        }
+      if (!strcmp (a, "--keep-inputs"))
+        {
+          keep_inputs = true;
+          continue;
         }
       if (a[0] != '-')
         {
@@ -698,6 +707,23 @@ fct_cmd_run (int argc, char **argv)
   pthread_join (cthr, NULL);
   if (ct.rc != 0)
     fprintf (stderr, "facture run: coordinator: %s\n", ct.err.msg);
+  /* Every tile done: the store's copies of the photographs and the flat
+   * model are read by nothing any more (the results are links to their
+   * own objects), so OUT holds the results only. */
+  if (status == 0 && pending == 0 && !keep_inputs)
+    {
+      size_t dropped = 0;
+      uint64_t dropped_bytes = 0;
+      fct_err_t derr;
+      fct_err_clear (&derr);
+      if (fct_coord_drop_done_inputs (ct.coord, &dropped, &dropped_bytes, &derr) != 0)
+        fprintf (stderr, "facture run: %s\n", derr.msg);
+      else
+        fct_log (&log, FCT_LOG_INFO,
+                 "%zu input copies (%.1f MB) deleted from the farm's store; the capture keeps "
+                 "the originals (--keep-inputs keeps them)",
+                 dropped, dropped_bytes / 1e6);
+    }
   fct_coord_destroy (&ct.coord);
 
   for (size_t i = 0; tiles && i < ntiles; i++)

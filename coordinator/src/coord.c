@@ -796,6 +796,31 @@ fct_coord_counters (const fct_coord_t *c, fct_coord_counters_t *out)
   *out = c->n;
 }
 
+int
+fct_coord_drop_done_inputs (fct_coord_t *c, size_t *n, uint64_t *bytes, fct_err_t *err)
+{
+  *n = 0;
+  *bytes = 0;
+  uint8_t *shas = NULL;
+  size_t count = 0;
+  if (fct_journal_done_inputs (c->journal, &shas, &count, err))
+    return -1;
+  int rc = 0;
+  for (size_t i = 0; i < count && rc == 0; i++)
+    {
+      int outcome;
+      uint64_t b;
+      rc = fct_blobstore_remove (c->blobs, shas + i * FCT_SHA_LEN, 0, false, &outcome, &b, err);
+      if (rc == 0 && outcome == FCT_BLOB_REMOVED)
+        {
+          (*n)++;
+          *bytes += b;
+        }
+    }
+  free (shas);
+  return rc;
+}
+
 void
 fct_coord_destroy (fct_coord_t **cp)
 {

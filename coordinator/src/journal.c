@@ -1347,6 +1347,49 @@ delete_by_id (fct_journal_t *j, const char *sql, const char *id, size_t *changes
   return 0;
 }
 
+/* Runs sql (one column of digests) into *shas (FCT_SHA_LEN bytes each;
+ * caller frees), *nshas. */
+static int
+collect_shas (fct_journal_t *j, const char *sql, uint8_t **shas, size_t *nshas, fct_err_t *err)
+{
+  *shas = NULL;
+  *nshas = 0;
+  sqlite3_stmt *s = NULL;
+  if (sqlite3_prepare_v2 (j->db, sql, -1, &s, NULL) != SQLITE_OK)
+    return fct_jerr (j, err, "prepare blob list");
+  size_t cap = 0;
+  int rc;
+  while ((rc = sqlite3_step (s)) == SQLITE_ROW)
+    {
+      if (sqlite3_column_bytes (s, 0) != FCT_SHA_LEN)
+        continue;
+      if (*nshas == cap)
+        {
+          size_t ncap = cap ? cap * 2 : 64;
+          uint8_t *n = realloc (*shas, ncap * FCT_SHA_LEN);
+          if (!n)
+            {
+              rc = SQLITE_NOMEM;
+              break;
+            }
+          *shas = n;
+          cap = ncap;
+        }
+      memcpy (*shas + *nshas * FCT_SHA_LEN, sqlite3_column_blob (s, 0), FCT_SHA_LEN);
+      (*nshas)++;
+    }
+  sqlite3_finalize (s);
+  if (rc != SQLITE_DONE)
+    {
+      free (*shas);
+      *shas = NULL;
+      *nshas = 0;
+      return rc == SQLITE_NOMEM ? fct_err_set (err, FCT_ENOMEM, "no memory for the blob list")
+                                : fct_jerr (j, err, "blob list");
+    }
+  return 0;
+}
+
 int
 fct_journal_forget (fct_journal_t *j, int scope, const char *id, const char *tile, int *status,
                     size_t *changed, size_t *paintings, size_t *busy, uint8_t **shas, size_t *nshas,
@@ -1408,43 +1451,19 @@ fct_journal_forget (fct_journal_t *j, int scope, const char *id, const char *til
       && (delete_by_id (j, "DELETE FROM paintings WHERE collection = ?1", id, paintings, err)
           || delete_by_id (j, "DELETE FROM collections WHERE id = ?1", id, NULL, err)))
     return -1;
-  if (sqlite3_prepare_v2 (j->db,
-                          "SELECT sha FROM forget_sha WHERE sha NOT IN (SELECT sha FROM files)", -1,
-                          &s, NULL)
-      != SQLITE_OK)
-    return fct_jerr (j, err, "prepare forget");
-  size_t cap = 0;
-  while ((rc = sqlite3_step (s)) == SQLITE_ROW)
-    {
-      if (sqlite3_column_bytes (s, 0) != FCT_SHA_LEN)
-        continue;
-      if (*nshas == cap)
-        {
-          size_t ncap = cap ? cap * 2 : 64;
-          uint8_t *n = realloc (*shas, ncap * FCT_SHA_LEN);
-          if (!n)
-            {
-              sqlite3_finalize (s);
-              free (*shas);
-              *shas = NULL;
-              *nshas = 0;
-              return fct_err_set (err, FCT_ENOMEM, "no memory for the blobs to forget");
-            }
-          *shas = n;
-          cap = ncap;
-        }
-      memcpy (*shas + *nshas * FCT_SHA_LEN, sqlite3_column_blob (s, 0), FCT_SHA_LEN);
-      (*nshas)++;
-    }
-  sqlite3_finalize (s);
-  if (rc != SQLITE_DONE)
-    {
-      free (*shas);
-      *shas = NULL;
-      *nshas = 0;
-      return fct_jerr (j, err, "forget");
-    }
-  return 0;
+  return collect_shas (j, "SELECT sha FROM forget_sha WHERE sha NOT IN (SELECT sha FROM files)",
+                       shas, nshas, err);
+}
+
+int
+fct_journal_done_inputs (fct_journal_t *j, uint8_t **shas, size_t *nshas, fct_err_t *err)
+{
+  return collect_shas (j,
+                       "SELECT DISTINCT f.sha FROM files f JOIN jobs jb ON jb.id = f.job "
+                       "WHERE f.role = 0 AND jb.state = 'done' AND f.sha NOT IN "
+                       "(SELECT g.sha FROM files g JOIN jobs k ON k.id = g.job "
+                       "WHERE g.role = 1 OR k.state != 'done')",
+                       shas, nshas, err);
 }
 
 int

@@ -181,6 +181,24 @@ run_tiles_differ (fct_h_t *h, const char *out)
  * (OUT/.farm/coordinator/blobs), the same inode; without, a file of its
  * own (downloaded: one link, writable).  The number of files that are not
  * so. */
+/* Whether OUT's farm store holds a copy of the file (an object named by
+ * its digest); -1 when the file cannot be read. */
+static int
+store_has_copy (const char *out, const char *file)
+{
+  uint8_t sha[FCT_SHA256_LEN];
+  fct_err_t err;
+  fct_err_clear (&err);
+  if (fct_sha256_file (file, sha, NULL, &err) != 0)
+    return -1;
+  char hex[65], obj[2400];
+  for (int b = 0; b < FCT_SHA256_LEN; b++)
+    snprintf (hex + 2 * b, 3, "%02x", sha[b]);
+  snprintf (obj, sizeof obj, "%s/.farm/coordinator/blobs/objects/%.2s/%s", out, hex, hex);
+  struct stat st;
+  return stat (obj, &st) == 0;
+}
+
 static int
 check_links (const char *out, bool linked)
 {
@@ -400,6 +418,24 @@ main (void)
       if (fct_is_dir (wdir))
         fct_h_fail (&h, "facture run: %s (a worker's cache) is left behind", wdir);
     }
+  /* Every tile done: the store's copies of the capture's photographs are
+   * deleted (the capture keeps them); the results are still there. */
+  char photo[1200];
+  {
+    char tdir[1100];
+    snprintf (tdir, sizeof tdir, "%s/tiles/%s", cap, TILES[0]);
+    char **names = NULL;
+    size_t nn = 0;
+    fct_err_t lerr;
+    fct_err_clear (&lerr);
+    if (fct_list_files (tdir, NULL, &names, &nn, &lerr) != 0 || nn == 0)
+      fct_h_fail (&h, "%s: no photographs (%s)", tdir, lerr.msg);
+    snprintf (photo, sizeof photo, "%s/%s", tdir, names[0]);
+    fct_strv_free (&names, nn);
+  }
+  if (store_has_copy (out, photo) != 0 || fct_h_log_count (runp, "input copies") != 1)
+    fct_h_fail (&h, "facture run: the store still holds a copy of %s when every tile is done",
+                photo);
   /* Run again on the same OUT, with the defaults: nothing left to fit,
    * every tile's folder put in place again, the same files; without
    * --threads each of the two workers may use every core. */
@@ -465,6 +501,7 @@ main (void)
                       out1,
                       "--threads",
                       "2",
+                      "--keep-inputs",
                       "--log",
                       "info",
                       NULL };
@@ -477,6 +514,19 @@ main (void)
              two);
     if (one != 1 || two != 0)
       fct_h_fail (&h, "facture run of one tile: not one worker with both cores");
+    /* --keep-inputs: the copies stay. */
+    char photo1[1200], tdir1[1100];
+    snprintf (tdir1, sizeof tdir1, "%s/tiles/r00_c00", cap1);
+    char **names = NULL;
+    size_t nn = 0;
+    fct_err_t lerr;
+    fct_err_clear (&lerr);
+    if (fct_list_files (tdir1, NULL, &names, &nn, &lerr) != 0 || nn == 0)
+      fct_h_fail (&h, "%s: no photographs (%s)", tdir1, lerr.msg);
+    snprintf (photo1, sizeof photo1, "%s/%s", tdir1, names[0]);
+    fct_strv_free (&names, nn);
+    if (store_has_copy (out1, photo1) != 1)
+      fct_h_fail (&h, "facture run --keep-inputs: the store's copy of %s is gone", photo1);
   }
   /* The flat-field model is built once for the capture by the import
    * step and shipped: every tile's fit was given it, none read the flats. */

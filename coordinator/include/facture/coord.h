@@ -111,6 +111,13 @@ extern "C"
 
   void fct_coord_counters (const fct_coord_t *c, fct_coord_counters_t *out);
 
+  /* Deletes from the store the blobs that only done jobs list, and only as
+   * inputs (fct_journal_done_inputs): `facture run`, once every tile is
+   * done, so OUT keeps the results and not a second copy of the capture.
+   * Only while no loop runs (after fct_coord_serve returned).  *n and
+   * *bytes: what was deleted. */
+  int fct_coord_drop_done_inputs (fct_coord_t *c, size_t *n, uint64_t *bytes, fct_err_t *err);
+
   void fct_coord_destroy (fct_coord_t **c_p);
 
 #ifdef __cplusplus

@@ -166,6 +166,12 @@ extern "C"
                           int *status, size_t *changed, size_t *paintings, size_t *busy,
                           uint8_t **shas, size_t *nshas, fct_err_t *err);
 
+  /* The blobs that only done jobs list, and only as inputs: copies of a
+   * capture's files nothing will read again (a done job is not retried;
+   * new content is a new job, whose SUBMIT uploads what is missing).
+   * *shas: FCT_SHA_LEN bytes each, caller frees. */
+  int fct_journal_done_inputs (fct_journal_t *j, uint8_t **shas, size_t *nshas, fct_err_t *err);
+
   /* Whether any job lists the blob (as an input or an output). */
   int fct_journal_blob_listed (fct_journal_t *j, const uint8_t sha[FCT_SHA_LEN], bool *listed,
                                fct_err_t *err);
