@@ -181,6 +181,20 @@ run_tiles_differ (fct_h_t *h, const char *out)
  * (OUT/.farm/coordinator/blobs), the same inode; without, a file of its
  * own (downloaded: one link, writable).  The number of files that are not
  * so. */
+/* The path of the first photograph of a tile folder. */
+static void
+first_photo (fct_h_t *h, const char *tile_dir, char *out, size_t cap)
+{
+  char **names = NULL;
+  size_t n = 0;
+  fct_err_t err;
+  fct_err_clear (&err);
+  if (fct_list_files (tile_dir, NULL, &names, &n, &err) != 0 || n == 0)
+    fct_h_fail (h, "%s: no photographs (%s)", tile_dir, err.msg);
+  snprintf (out, cap, "%s/%s", tile_dir, names[0]);
+  fct_strv_free (&names, n);
+}
+
 /* Whether OUT's farm store holds a copy of the file (an object named by
  * its digest); -1 when the file cannot be read. */
 static int
@@ -420,19 +434,9 @@ main (void)
     }
   /* Every tile done: the store's copies of the capture's photographs are
    * deleted (the capture keeps them); the results are still there. */
-  char photo[1200];
-  {
-    char tdir[1100];
-    snprintf (tdir, sizeof tdir, "%s/tiles/%s", cap, TILES[0]);
-    char **names = NULL;
-    size_t nn = 0;
-    fct_err_t lerr;
-    fct_err_clear (&lerr);
-    if (fct_list_files (tdir, NULL, &names, &nn, &lerr) != 0 || nn == 0)
-      fct_h_fail (&h, "%s: no photographs (%s)", tdir, lerr.msg);
-    snprintf (photo, sizeof photo, "%s/%s", tdir, names[0]);
-    fct_strv_free (&names, nn);
-  }
+  char photo[1400], tdir[1100];
+  snprintf (tdir, sizeof tdir, "%s/tiles/%s", cap, TILES[0]);
+  first_photo (&h, tdir, photo, sizeof photo);
   if (store_has_copy (out, photo) != 0 || fct_h_log_count (runp, "input copies") != 1)
     fct_h_fail (&h, "facture run: the store still holds a copy of %s when every tile is done",
                 photo);
@@ -515,16 +519,9 @@ main (void)
     if (one != 1 || two != 0)
       fct_h_fail (&h, "facture run of one tile: not one worker with both cores");
     /* --keep-inputs: the copies stay. */
-    char photo1[1200], tdir1[1100];
+    char photo1[1400], tdir1[1100];
     snprintf (tdir1, sizeof tdir1, "%s/tiles/r00_c00", cap1);
-    char **names = NULL;
-    size_t nn = 0;
-    fct_err_t lerr;
-    fct_err_clear (&lerr);
-    if (fct_list_files (tdir1, NULL, &names, &nn, &lerr) != 0 || nn == 0)
-      fct_h_fail (&h, "%s: no photographs (%s)", tdir1, lerr.msg);
-    snprintf (photo1, sizeof photo1, "%s/%s", tdir1, names[0]);
-    fct_strv_free (&names, nn);
+    first_photo (&h, tdir1, photo1, sizeof photo1);
     if (store_has_copy (out1, photo1) != 1)
       fct_h_fail (&h, "facture run --keep-inputs: the store's copy of %s is gone", photo1);
   }
