@@ -7,6 +7,7 @@
  *     client's retries ran out);
  *   - the coordinator keeps serving: STATUS, which writes nothing, is
  *     answered 200, and the process is alive;
+ *   - `facture submit` then ends with exit 7 at once, printing the reason;
  *   - after a restart without the limit, every job answered 201 is there
  *     and the refused one is not; submitted again it is 201.
  * Bounded: 60 s. */
@@ -85,8 +86,15 @@ main (void)
   /* The refusal told the client what happened, through `facture submit` too. */
   char *sargv[] = { (char *)fct_h_binpath (&h, "facture"), "submit", "--noop", "1", "--painting",
                     "full", "--prefix", "full.cli", "--coordinator", farm_endpoint, NULL };
-  int crc = fct_h_run (&h, "submit-cli", sargv, 30000);
-  fprintf (stderr, "facture submit while the journal is full: exit %d\n", crc);
+  int64_t c0 = fct_h_now_ms ();
+  fct_proc_t *cli = fct_h_spawn (&h, "submit-cli", sargv);
+  int crc = fct_h_wait (cli, 30000);
+  int64_t cms = fct_h_now_ms () - c0;
+  fprintf (stderr, "facture submit while the journal is full: exit %d after %lld ms\n", crc,
+           (long long)cms);
+  if (crc != 7 || cms > 10000 || fct_h_log_count (cli, "not done: the coordinator could not") != 1)
+    fct_h_fail (&h, "facture submit while the journal is full: exit %d after %lld ms (expected 7 "
+                "at once, with the coordinator's reason)", crc, (long long)cms);
 
   fct_hc_close (&hc);
   fct_h_kill9 (coord);
