@@ -93,8 +93,10 @@ main (void)
   fprintf (stderr, "facture submit while the journal is full: exit %d after %lld ms\n", crc,
            (long long)cms);
   if (crc != 7 || cms > 10000 || fct_h_log_count (cli, "not done: the coordinator could not") != 1)
-    fct_h_fail (&h, "facture submit while the journal is full: exit %d after %lld ms (expected 7 "
-                "at once, with the coordinator's reason)", crc, (long long)cms);
+    fct_h_fail (&h,
+                "facture submit while the journal is full: exit %d after %lld ms (expected 7 "
+                "at once, with the coordinator's reason)",
+                crc, (long long)cms);
 
   fct_hc_close (&hc);
   fct_h_kill9 (coord);
