@@ -41,7 +41,13 @@
  * of the per-round ratios, with their range (the cores are shared, so a
  * single pair of runs can be off by 2x either way).
  * (c) Inputs are uploaded before the clock starts; the clock runs from the
- * workers' start to the last tile done, blob fetches included.  Tiles of
+ * workers' start to the last tile's "done" event in the journal (its
+ * RESULT), blob fetches included; STATUS is asked only every 250 ms so as
+ * not to load the cores being measured.  Each run prints the CPU-s of the
+ * coordinator and workers and the cores they kept busy, and the summary
+ * writes the speed-up as 2 x (share of the cores busy with two workers) /
+ * (cores busy with one) x (CPU-s of the one-worker run / the two-worker
+ * run's): which of the three keeps it from 1.8x.  Tiles of
  * 1224x816 x 90 lights by default (--tile-size, --lights): a sixteenth of
  * a full tile's area.  The import ships the flat-field model the agent
  * built once (facture/agent.h) instead of the 90 flats; with
@@ -501,7 +507,7 @@ bench_blob (fct_h_t *h, size_t mb, int rounds)
 typedef struct
 {
   char worker[64];
-  double start, fetch, fit, upload; /* start: s after t0_ms */
+  double start, end, fetch, fit, upload; /* start, end: s after t0_ms */
 } tile_time_t;
 
 static int
@@ -534,6 +540,7 @@ tile_time (fct_hc_t *hc, const char *job, int64_t t0_ms, tile_time_t *t)
           snprintf (t->worker, sizeof t->worker, "%s",
                     fct_json_string (fct_json_get (j, "result_worker"), "?"));
           t->start = (leased - (double)t0_ms) / 1000.0;
+          t->end = (done - (double)t0_ms) / 1000.0;
           t->fetch = secs - fit;
           t->fit = fit;
           t->upload = (done - leased) / 1000.0 - secs;
@@ -557,7 +564,7 @@ static const char *const V_WHAT[V_COUNT]
         "coordinator with sync_threads = 1", "workers with --transfer-streams 1" };
 
 static double
-painting_run (fct_h_t *h, const char *cap, int workers, int round, int variant)
+painting_run (fct_h_t *h, const char *cap, int workers, int round, int variant, double *cpu)
 {
   bool flats = variant == V_FLATS;
   char state[64];
@@ -610,13 +617,20 @@ painting_run (fct_h_t *h, const char *cap, int workers, int round, int variant)
       farm_worker_prefetch = keep;
       farm_worker_streams = keep_streams;
     }
+  /* The run ends at the last tile's "done" event (the journal's time of
+   * its RESULT); the bench only asks every 250 ms whether it came, as a
+   * STATUS costs the coordinator ~1-2 ms of the two cores the run is
+   * measured on (20 a second would be 2-4 % of one core). */
   long done = 0;
   while (done < 8 && fct_h_now_ms () - t0 < 600000)
     {
-      fct_h_sleep_ms (50);
+      fct_h_sleep_ms (250);
       done = painting_done (&hc, "synth-5");
     }
   double s = (fct_h_now_ms () - t0) / 1000.0;
+  proc_use_t cu = proc_use (coord->pid), wu[2];
+  for (int i = 0; i < workers; i++)
+    wu[i] = proc_use (ws[i]->pid);
   trace ("painting end");
   /* Each tile, in lease order: the first tile of each worker carries the
    * worker's fixed costs (flats fetched, flat model built, image library
@@ -641,23 +655,30 @@ painting_run (fct_h_t *h, const char *cap, int workers, int round, int variant)
               tt[a] = tt[b];
               tt[b] = x;
             }
+      double end = 0;
       for (int i = 0; i < n; i++)
-        printf ("      tile %d %-14s leased at %5.2f s: fetch %.2f, fit %.2f, upload + result "
-                "%.2f s\n",
-                i + 1, tt[i].worker, tt[i].start, tt[i].fetch, tt[i].fit, tt[i].upload);
+        {
+          printf ("      tile %d %-14s leased at %5.2f s: fetch %.2f, fit %.2f, upload + result "
+                  "%.2f s\n",
+                  i + 1, tt[i].worker, tt[i].start, tt[i].fetch, tt[i].fit, tt[i].upload);
+          if (tt[i].end > end)
+            end = tt[i].end;
+        }
+      if (n == 8 && end > 0 && end <= s)
+        s = end;
     }
   fct_hc_close (&hc);
   /* Where the CPU went while the clock ran: what the two-worker run has
    * to share between its two cores. */
-  proc_use_t cu = proc_use (coord->pid);
+  *cpu = cu.cpu - coord0.cpu;
   printf ("    %d worker%s: %.2f s; CPU s (minor page faults): coordinator %.2f (%lu)", workers,
           workers > 1 ? "s" : "", s, cu.cpu - coord0.cpu, cu.faults - coord0.faults);
   for (int i = 0; i < workers; i++)
     {
-      proc_use_t wu = proc_use (ws[i]->pid);
-      printf (", worker %d %.2f (%lu)", i + 1, wu.cpu, wu.faults);
+      printf (", worker %d %.2f (%lu)", i + 1, wu[i].cpu, wu[i].faults);
+      *cpu += wu[i].cpu;
     }
-  printf ("\n");
+  printf ("; %.2f cores busy\n", *cpu / s);
   fflush (stdout);
   for (int i = 0; i < workers; i++)
     fct_h_kill9 (ws[i]);
@@ -786,7 +807,7 @@ bench_painting (fct_h_t *h, const char *size, const char *lights, const char *re
   }
   /* Best of each, the legs alternating: 1, 2 (then the same with the
    * flats listed), then the control's 1 and 2, per round. */
-  double best[V_COUNT][2]; /* [variant][workers - 1] */
+  double best[V_COUNT][2], best_cpu[2] = { 0, 0 }; /* [variant][workers - 1] */
   for (int v = 0; v < V_COUNT; v++)
     best[v][0] = best[v][1] = -1;
   double ctl[2] = { -1, -1 };
@@ -797,9 +818,13 @@ bench_painting (fct_h_t *h, const char *size, const char *lights, const char *re
           {
             if (!want[v])
               continue;
-            double t = painting_run (h, cap, w, r, v);
+            double cpu = 0, t = painting_run (h, cap, w, r, v, &cpu);
             if (t > 0 && (best[v][w - 1] < 0 || t < best[v][w - 1]))
-              best[v][w - 1] = t;
+              {
+                best[v][w - 1] = t;
+                if (v == V_DEFAULT)
+                  best_cpu[w - 1] = cpu;
+              }
           }
       for (int w = 1; w <= 2; w++)
         {
@@ -817,6 +842,16 @@ bench_painting (fct_h_t *h, const char *size, const char *lights, const char *re
   printf ("    control, the same fits without the farm: 1 at a time %.2f s, 2 at a time %.2f s: "
           "the machine's own speed-up %.2fx; the farm's is %.0f %% of it\n",
           ctl[0], ctl[1], ctl[0] / ctl[1], 100 * (best[0][0] / best[0][1]) / (ctl[0] / ctl[1]));
+  /* The speed-up is exactly 2 * e2 / u1 * C1 / C2, with C the CPU-s the
+   * farm's processes used, u1 = C1 / T1 the cores the one-worker run kept
+   * busy (above 1: its worker's map writer, transfers and the coordinator
+   * run beside the fit on the second core) and e2 = C2 / (2 T2) the share
+   * of the two cores the two-worker run kept busy. */
+  if (best[0][0] > 0 && best[0][1] > 0 && best_cpu[0] > 0 && best_cpu[1] > 0)
+    printf ("    = 2 x %.2f (share of the 2 cores busy, 2 workers) / %.2f (cores busy, 1 worker) x "
+            "%.2f (CPU-s of 1 worker's run / 2 workers', %.2f / %.2f)\n",
+            best_cpu[1] / (2 * best[0][1]), best_cpu[0] / best[0][0], best_cpu[0] / best_cpu[1],
+            best_cpu[0], best_cpu[1]);
   fct_flat_destroy (&model);
   /* Each variant against the default: > 1 means the variant is faster. */
   for (int v = 1; v < V_COUNT; v++)
