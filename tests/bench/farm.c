@@ -96,6 +96,7 @@
 #include "facture/curve.h"
 #include "facture/fit.h"
 #include "facture/flatfield.h"
+#include "facture/fs.h"
 #include "facture/json.h"
 #include "facture/proto.h"
 #include "facture/sha256.h"
@@ -563,6 +564,15 @@ static const char *const V_WHAT[V_COUNT]
     = { "", "flats listed (--no-flat-model)", "workers with --prefetch 1",
         "coordinator with sync_threads = 1", "workers with --transfer-streams 1" };
 
+static void
+remove_tree (fct_h_t *h, const char *rel)
+{
+  fct_err_t err;
+  fct_err_clear (&err);
+  if (fct_rm_rf (fct_h_path (h, rel), &err) != 0)
+    fprintf (stderr, "bench_farm: %s\n", err.msg);
+}
+
 static double
 painting_run (fct_h_t *h, const char *cap, int workers, int round, int variant, double *cpu)
 {
@@ -683,6 +693,16 @@ painting_run (fct_h_t *h, const char *cap, int workers, int round, int variant, 
   for (int i = 0; i < workers; i++)
     fct_h_kill9 (ws[i]);
   fct_h_kill9 (coord);
+  /* The run's store, agent state and worker folders (logs stay): with
+   * full-size tiles a run leaves ~17 GB. */
+  char rel[96];
+  remove_tree (h, state);
+  remove_tree (h, agent);
+  for (int i = 0; i < workers; i++)
+    {
+      snprintf (rel, sizeof rel, "work-worker-c%d-%d-r%d%s", workers, i, round, V_TAG[variant]);
+      remove_tree (h, rel);
+    }
   return done == 8 ? s : -1;
 }
 
@@ -752,6 +772,12 @@ control_run (fct_h_t *h, const char *cap, const fct_flat_t *model, int streams)
       failed |= c[s].failed;
     }
   double secs = (fct_h_now_ms () - t0) / 1000.0;
+  for (int i = 0; i < 8; i++)
+    {
+      char out[64];
+      snprintf (out, sizeof out, "control-%d-%d", streams, i);
+      remove_tree (h, out);
+    }
   printf ("    control, %d fit%s at a time in one process (no farm): %.2f s\n", streams,
           streams > 1 ? "s" : "", secs);
   fflush (stdout);
