@@ -64,7 +64,10 @@
  * alternates the runs N times and reports the best of each, since the
  * machine's speed wanders between runs minutes apart.  Tiles much
  * smaller than the default measure fixed costs, not the farm's scaling:
- * 640x427 x 45 gave 1.2x once the fit took 0.26 s a tile.  The
+ * 640x427 x 45 gave 1.2x once the fit took 0.26 s a tile.  Full-size
+ * tiles (--tile-size 4896x3263, with --capture of a synth made once: ~30
+ * minutes on 2 cores, 6 GB) measure what a real painting gives: a round
+ * takes ~13 minutes and a run's store ~17 GB, deleted after it.  The
  * ratio also measures the machine's other load, which takes its share of
  * the two-worker run but only the idle core of the one-worker run
  * (docs/farm.md has a run where the fit stage alone took 1.8x longer per
@@ -875,9 +878,10 @@ bench_painting (fct_h_t *h, const char *size, const char *lights, const char *re
    * of the two cores the two-worker run kept busy. */
   if (best[0][0] > 0 && best[0][1] > 0 && best_cpu[0] > 0 && best_cpu[1] > 0)
     printf ("    = 2 x %.2f (share of the 2 cores busy, 2 workers) / %.2f (cores busy, 1 worker) x "
-            "%.2f (CPU-s of 1 worker's run / 2 workers', %.2f / %.2f)\n",
+            "%.2f (CPU-s of 1 worker's run / 2 workers', %.2f / %.2f); with no core idle at all "
+            "it would be %.2fx\n",
             best_cpu[1] / (2 * best[0][1]), best_cpu[0] / best[0][0], best_cpu[0] / best_cpu[1],
-            best_cpu[0], best_cpu[1]);
+            best_cpu[0], best_cpu[1], 2 * best[0][0] / best_cpu[1]);
   fct_flat_destroy (&model);
   /* Each variant against the default: > 1 means the variant is faster. */
   for (int v = 1; v < V_COUNT; v++)
