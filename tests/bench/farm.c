@@ -39,7 +39,12 @@
  * store must (a stored blob is durable), so the raw copy does too.  Rounds
  * of raw copy, upload and download, interleaved; the figure is the median
  * of the per-round ratios, with their range (the cores are shared, so a
- * single pair of runs can be off by 2x either way).
+ * single pair of runs can be off by 2x either way).  Each round also
+ * uploads two new blobs at once on two connections, as two workers' maps
+ * arrive, and prints their bytes per second together against one
+ * upload's and the cores the coordinator kept busy: one loop thread
+ * receives, hashes and writes every chunk, so on a machine with cores to
+ * spare this is where its ingest stops scaling.
  * (c) Inputs are uploaded before the clock starts; the clock runs from the
  * workers' start to the last tile's "done" event in the journal (its
  * RESULT), blob fetches included; STATUS is asked only every 250 ms so as
@@ -387,6 +392,36 @@ by_value (const void *a, const void *b)
   return x < y ? -1 : x > y;
 }
 
+/* One of the concurrent uploads of (b): its own socket and client. */
+typedef struct
+{
+  void *ctx;
+  const unsigned char *buf;
+  size_t n;
+  uint8_t sha[FCT_SHA_LEN];
+  int rc;
+  fct_err_t err;
+} upload_t;
+
+static void *
+upload_main (void *arg)
+{
+  upload_t *u = arg;
+  void *s = NULL;
+  fct_blobclient_t *bc = NULL;
+  fct_blobclient_opts_t bo = { .timeout_ms = 30000, .first_req = 1 };
+  fct_err_clear (&u->err);
+  u->rc = fct_curve_dealer (u->ctx, farm_endpoint, NULL, NULL, &s, &u->err) != 0
+                  || fct_blobclient_new (s, &bo, &bc, &u->err) != 0
+                  || fct_blob_put_mem (bc, u->buf, u->n, u->sha, NULL, NULL, &u->err) != 0
+              ? -1
+              : 0;
+  fct_blobclient_destroy (&bc);
+  if (s)
+    zmq_close (s);
+  return NULL;
+}
+
 static void
 bench_blob (fct_h_t *h, size_t mb, int rounds)
 {
@@ -431,7 +466,13 @@ bench_blob (fct_h_t *h, size_t mb, int rounds)
    * this VM, whose balloon hands free memory back to the host, its pwrite
    * cost 10-20x more CPU per byte than theirs, in perf, for the same
    * code.) */
-  double raw[16], up[16], down[16], rup[16], rdown[16];
+  double raw[16], up[16], down[16], rup[16], rdown[16], up2[16], busy2[16];
+  /* The two-at-once leg's second blob: the same bytes, its last one
+   * changed per round. */
+  unsigned char *buf2 = malloc (n);
+  if (!buf2)
+    fct_h_fail (h, "no memory for %zu MB", mb);
+  memcpy (buf2, buf, n);
   /* CPU seconds per leg, summed over the rounds: [raw, upload, download]
    * x [this process (the sender, or the downloader), the other end (the
    * raw copy's child, or the coordinator)] */
@@ -473,14 +514,45 @@ bench_blob (fct_h_t *h, size_t mb, int rounds)
       down[r] = (fct_h_now_ms () - t0) / 1000.0;
       proc_use_t k2 = proc_use (coord->pid);
       cpu[2][0] += self_cpu () - c2, cpu[2][1] += k2.cpu - k1.cpu;
+      /* Two new blobs uploaded at once, each on its own connection (as
+       * two workers' maps arrive): their bytes per second together
+       * against one upload's, and how many cores the coordinator kept
+       * busy (its loop thread receives, hashes and writes every chunk). */
+      trace ("upload x2");
+      upload_t u2[2] = { { .ctx = ctx, .buf = buf, .n = n }, { .ctx = ctx, .buf = buf2, .n = n } };
+      buf[0] = (unsigned char)(r + 64);
+      buf2[0] = (unsigned char)(r + 128);
+      for (int k = 0; k < 2; k++)
+        fct_sha256 (u2[k].buf, n, u2[k].sha, &err);
+      pthread_t th[2];
+      proc_use_t k3 = proc_use (coord->pid);
+      t0 = fct_h_now_ms ();
+      for (int k = 0; k < 2; k++)
+        if (pthread_create (&th[k], NULL, upload_main, &u2[k]) != 0)
+          fct_h_fail (h, "cannot start an upload thread");
+      for (int k = 0; k < 2; k++)
+        pthread_join (th[k], NULL);
+      up2[r] = (fct_h_now_ms () - t0) / 1000.0;
+      proc_use_t k4 = proc_use (coord->pid);
+      for (int k = 0; k < 2; k++)
+        if (u2[k].rc != 0)
+          fct_h_fail (h, "upload x2: %s", u2[k].err.msg);
+      busy2[r] = (k4.cpu - k3.cpu) / up2[r];
       trace ("end");
       rup[r] = 100.0 * raw[r] / up[r];
       rdown[r] = 100.0 * raw[r] / down[r];
       printf ("    round %d: raw TCP copy + fsync %6.0f MB/s; upload %6.0f MB/s = %3.0f %%; "
-              "download %6.0f MB/s = %3.0f %%\n",
-              r + 1, mb / raw[r], mb / up[r], rup[r], mb / down[r], rdown[r]);
+              "download %6.0f MB/s = %3.0f %%; two uploads at once %6.0f MB/s together "
+              "(%.2fx one), the coordinator %.2f cores busy\n",
+              r + 1, mb / raw[r], mb / up[r], rup[r], mb / down[r], rdown[r], 2 * mb / up2[r],
+              up[r] * 2 / up2[r], busy2[r]);
       fflush (stdout);
     }
+  double x2[16];
+  for (int r = 0; r < rounds; r++)
+    x2[r] = up[r] * 2 / up2[r];
+  qsort (x2, (size_t)rounds, sizeof *x2, by_value);
+  qsort (busy2, (size_t)rounds, sizeof *busy2, by_value);
   qsort (rup, (size_t)rounds, sizeof *rup, by_value);
   qsort (rdown, (size_t)rounds, sizeof *rdown, by_value);
   printf (
@@ -489,6 +561,9 @@ bench_blob (fct_h_t *h, size_t mb, int rounds)
   printf (
       "    download (GET, hash-verified, fsynced): median %3.0f %% of raw (range %.0f-%.0f %%)\n",
       rdown[rounds / 2], rdown[0], rdown[rounds - 1]);
+  printf ("    two uploads at once: median %.2fx the bytes per second of one (range "
+          "%.2f-%.2f), the coordinator %.2f cores busy (range %.2f-%.2f)\n",
+          x2[rounds / 2], x2[0], x2[rounds - 1], busy2[rounds / 2], busy2[0], busy2[rounds - 1]);
   /* CPU per MB moved, the CPU a farm spends beside its jobs: it competes
    * with the fits wherever the coordinator and workers share cores. */
   const double per = 1000.0 / ((double)mb * rounds);
@@ -503,6 +578,7 @@ bench_blob (fct_h_t *h, size_t mb, int rounds)
   zmq_ctx_term (ctx);
   fct_h_kill9 (coord);
   free (buf);
+  free (buf2);
 }
 
 /* Where one tile's time went, from STATUS scope job: the lease and done
