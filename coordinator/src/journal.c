@@ -1185,6 +1185,21 @@ scoped (fct_journal_t *j, const char *head, int scope, const char *tail, const c
   return s;
 }
 
+/* 1 with *status 404 when the target of a verb does not exist, 0 when it
+ * does, -1 on error. */
+static int
+scope_missing (fct_journal_t *j, int scope, const char *id, const char *tile, int *status,
+               fct_err_t *err)
+{
+  bool exists;
+  if (fct_jscope_exists (j, scope, id, tile, &exists, err))
+    return -1;
+  if (exists)
+    return 0;
+  *status = 404;
+  return 1;
+}
+
 int
 fct_journal_cancel (fct_journal_t *j, int scope, const char *id, const char *tile, int64_t now_ms,
                     int *status, size_t *changed, fct_journal_lease_t **aborted, size_t *naborted,
@@ -1193,14 +1208,9 @@ fct_journal_cancel (fct_journal_t *j, int scope, const char *id, const char *til
   *changed = 0;
   *aborted = NULL;
   *naborted = 0;
-  bool exists;
-  if (fct_jscope_exists (j, scope, id, tile, &exists, err))
-    return -1;
-  if (!exists)
-    {
-      *status = 404;
-      return 0;
-    }
+  int missing = scope_missing (j, scope, id, tile, status, err);
+  if (missing)
+    return missing < 0 ? -1 : 0;
   sqlite3_stmt *s = scoped (j, "SELECT id, attempt, worker FROM jobs", scope,
                             "AND state = 'leased'", id, tile, err);
   if (!s)
@@ -1254,14 +1264,9 @@ fct_journal_retry (fct_journal_t *j, int scope, const char *id, const char *tile
                    int *status, size_t *changed, fct_err_t *err)
 {
   *changed = 0;
-  bool exists;
-  if (fct_jscope_exists (j, scope, id, tile, &exists, err))
-    return -1;
-  if (!exists)
-    {
-      *status = 404;
-      return 0;
-    }
+  int missing = scope_missing (j, scope, id, tile, status, err);
+  if (missing)
+    return missing < 0 ? -1 : 0;
   if (scope == FCT_SCOPE_JOB)
     {
       sqlite3_stmt *g = NULL;
@@ -1397,14 +1402,9 @@ fct_journal_forget (fct_journal_t *j, int scope, const char *id, const char *til
 {
   *changed = *paintings = *busy = *nshas = 0;
   *shas = NULL;
-  bool exists;
-  if (fct_jscope_exists (j, scope, id, tile, &exists, err))
-    return -1;
-  if (!exists)
-    {
-      *status = 404;
-      return 0;
-    }
+  int missing = scope_missing (j, scope, id, tile, status, err);
+  if (missing)
+    return missing < 0 ? -1 : 0;
   *status = 200;
   if (scope == FCT_SCOPE_FARM)
     return 0;

@@ -31,6 +31,7 @@
 #include "facture/fs.h"
 #include "facture/image.h"
 #include "facture/pool.h"
+#include "facture/proto.h"
 #include "facture/sha256.h"
 #include "farm_common.h"
 
@@ -205,9 +206,8 @@ store_has_copy (const char *out, const char *file)
   fct_err_clear (&err);
   if (fct_sha256_file (file, sha, NULL, &err) != 0)
     return -1;
-  char hex[65], obj[2400];
-  for (int b = 0; b < FCT_SHA256_LEN; b++)
-    snprintf (hex + 2 * b, 3, "%02x", sha[b]);
+  char hex[2 * FCT_SHA_LEN + 1], obj[2400];
+  fct_proto_hex (sha, hex);
   snprintf (obj, sizeof obj, "%s/.farm/coordinator/blobs/objects/%.2s/%s", out, hex, hex);
   struct stat st;
   return stat (obj, &st) == 0;
