@@ -74,8 +74,11 @@ main (void)
     }
   if (refused < 0)
     fct_h_fail (&h, "%d SUBMITs were all committed: the file size limit did not bite", acked);
+  /* The 503 goes out before the line is logged: wait for it (bounded). */
+  for (int k = 0; k < 200 && fct_h_log_count (coord, "journal commit failed") < 1; k++)
+    fct_h_sleep_ms (10);
   if (fct_h_log_count (coord, "journal commit failed") < 1)
-    fct_h_fail (&h, "the coordinator did not log the failed commit");
+    fct_h_fail (&h, "the coordinator did not log the failed commit within 2 s");
   char state[32], reason[256];
   int attempt;
   if (fct_hc_job_state (&hc, names[0], state, sizeof state, reason, sizeof reason, &attempt) != 200
