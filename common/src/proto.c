@@ -352,14 +352,27 @@ fct_msg_clear (fct_msg_t *m)
       free (m->hashes);
       free (m->present);
     }
-  hold_t *h = m->hold_;
-  if (h)
-    {
-      for (int i = 0; i < h->n; i++)
-        zmq_msg_close (&h->frames[i]);
-      free (h);
-    }
+  fct_msg_hold_free (m->hold_);
   memset (m, 0, sizeof *m);
+}
+
+void *
+fct_msg_detach (fct_msg_t *m)
+{
+  void *h = m->hold_;
+  m->hold_ = NULL;
+  return h;
+}
+
+void
+fct_msg_hold_free (void *hold)
+{
+  hold_t *h = hold;
+  if (!h)
+    return;
+  for (int i = 0; i < h->n; i++)
+    zmq_msg_close (&h->frames[i]);
+  free (h);
 }
 
 void

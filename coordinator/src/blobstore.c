@@ -15,19 +15,24 @@
  * cache costs far more CPU per byte; the profile is in docs/farm.md, and
  * bench_farm (b) measures the transfer against a raw copy written the same way).
  *
- * The sync threads (fct_blobstore_sync_start, the coordinator's mode): the
- * last chunk of an upload is hashed and checked on the caller's thread;
- * the fsync, the rename and the directory's fsync — milliseconds of disk
- * wait per blob — run on one of the store's threads (sync_threads), so the
- * coordinator serves the other peers meanwhile, and the uploads of
- * several peers are made durable side by side (their fsyncs share the
- * device's queue and the file system's journal commits) instead of each
- * waiting behind the others'.  The session stays in the table (owner, blob,
- * descriptor) until fct_blobstore_synced hands its outcome back, and while
- * it syncs only that thread touches its descriptor: PUT_BEGIN of the blob
- * answers BUSY, a chunk RESYNC, eviction and drop_owner leave it alone.
- * The queue holds indices into the table (at most max_uploads), behind one
- * mutex; an eventfd is readable while outcomes wait.
+ * The ingest threads (fct_blobstore_start_threads, the coordinator's mode):
+ * the owner thread checks each chunk's offset and queues it, without a
+ * copy (the received message's frames travel with it), on its upload; an
+ * upload with chunks waiting is in the ready ring, and one thread at a
+ * time takes it and writes, hashes and (after the last chunk) verifies,
+ * fsyncs, renames and fsyncs the directory, in order.  So the uploads of
+ * several peers are received side by side on several cores and made
+ * durable side by side (their fsyncs share the device's queue), and the
+ * owner thread, which alone touches the socket, serves the other peers
+ * meanwhile.  The answers go back through fct_blobstore_done (an eventfd
+ * is readable while they wait): `more` once bytes are on disk, which
+ * returns the peer's credit, so a peer never has more than its window
+ * queued here (checked: more is RESYNC), and the outcome.  While an upload
+ * is on a thread only that thread touches its descriptor and digest; the
+ * owner thread ends such an upload (a lost peer, a new PUT_BEGIN) by
+ * marking it doomed: its thread skips the rest of its chunks, and
+ * fct_blobstore_done ends it.  A PUT_BEGIN of a blob whose last chunk is
+ * in, or whose doomed upload is still on a thread, answers BUSY.
  *
  * Objects leave only by FORGET (fct_blobstore_remove, after the journal
  * no longer lists them): unlinked, never rewritten, so a hard link or an
@@ -64,22 +69,42 @@
  * with the default 16 MiB window); beyond that replies are copied. */
 #define READ_POOL_BYTES (64u << 20)
 
+/* A chunk waiting for an ingest thread: its bytes stay where libzmq
+ * received them (hold), not copied. */
+typedef struct task
+{
+  struct task *next;
+  uint64_t off;
+  const uint8_t *data;
+  size_t len;
+  void *hold;
+  void (*hold_free) (void *);
+} task_t;
+
 typedef struct
 {
   bool used;
   uint8_t owner[FCT_PROTO_PEER_MAX];
   size_t owner_len;
   uint8_t sha[FCT_SHA_LEN];
-  uint64_t size, offset;
+  uint64_t size;
+  uint64_t offset; /* the next byte expected from the peer */
   int fd;
   fct_sha256_t *ctx;
   int64_t last_ms;
-  /* sync threads */
-  bool syncing; /* handed to a sync thread: only that thread touches fd */
-  bool synced;  /* its outcome waits for fct_blobstore_synced */
-  uint64_t tag;
-  int sync_status;
-  char sync_note[160];
+  /* With the ingest threads.  The owner thread's alone: */
+  bool syncing;   /* the last chunk is in: no more are taken */
+  bool doomed;    /* to end once no thread has it (also read by them, under mu) */
+  uint64_t tag;   /* the request its answers carry */
+  uint64_t acked; /* the offset last answered `more` */
+  /* Under mu: */
+  task_t *head, *tail; /* chunks not yet written, in order */
+  bool active;         /* in the ready ring or on a thread: only that thread touches fd, ctx */
+  bool notify;         /* an answer (or the end of a doomed session) waits for fct_blobstore_done */
+  uint64_t written;    /* bytes written and hashed */
+  bool finished;       /* the outcome is known: */
+  int status;          /* FCT_PUTACK_STORED, _BAD_HASH or _IO */
+  char note[160];
 } upload_t;
 
 typedef struct
@@ -108,15 +133,16 @@ struct fct_blobstore
   uint64_t read_size;
   fct_blobpool_t *read_pool;
   size_t read_chunk; /* the read pool's buffer size */
-  /* sync threads (NULL queue: synchronous) */
-  uint32_t *queue; /* indices into up[], a ring of max_uploads */
+  /* ingest threads (NULL queue: none, every chunk written in line) */
+  uint32_t *queue; /* indices into up[] of active uploads, a ring of max_uploads */
+  uint64_t window; /* bytes a peer may have queued (its credit) */
   size_t qhead, qlen;
   bool stop, thread_up;
   pthread_t *th;
   unsigned nthreads;
   pthread_mutex_t mu;
   pthread_cond_t cv;      /* work for the thread */
-  pthread_cond_t done_cv; /* an upload synced */
+  pthread_cond_t done_cv; /* an upload finished */
   int evfd;
 };
 
@@ -173,8 +199,34 @@ session_close (upload_t *u)
   if (u->fd >= 0)
     close (u->fd);
   fct_sha256_destroy (&u->ctx);
+  for (task_t *t = u->head, *next; t; t = next)
+    {
+      next = t->next;
+      if (t->hold_free)
+        t->hold_free (t->hold);
+      free (t);
+    }
   memset (u, 0, sizeof *u);
   u->fd = -1;
+}
+
+/* Ends a session now, or, while a thread has chunks of it, marks it to end
+ * once they are done with (skipped).  true when it ended now. */
+static bool
+release (fct_blobstore_t *bs, upload_t *u)
+{
+  if (bs->thread_up)
+    {
+      pthread_mutex_lock (&bs->mu);
+      bool busy = u->active || u->head;
+      if (busy)
+        u->doomed = true;
+      pthread_mutex_unlock (&bs->mu);
+      if (busy)
+        return false;
+    }
+  session_close (u);
+  return true;
 }
 
 void
@@ -185,8 +237,8 @@ fct_blobstore_close (fct_blobstore_t **bsp)
   fct_blobstore_t *bs = *bsp;
   if (bs->thread_up)
     {
-      /* Finishes what it was given (durable), then stops; outcomes not
-       * yet collected are dropped with their sessions. */
+      /* Writes and syncs what it was given, then stops; answers not yet
+       * collected are dropped with their sessions. */
       pthread_mutex_lock (&bs->mu);
       bs->stop = true;
       pthread_cond_broadcast (&bs->cv);
@@ -232,10 +284,11 @@ part_path (const fct_blobstore_t *bs, const uint8_t sha[FCT_SHA_LEN], char *out,
   snprintf (out, cap, "%s/tmp/%s.part", bs->root, hex);
 }
 
-/* Waits until no upload of this blob is on a sync thread, so that a
- * message that follows a blob's last chunk on its connection (a RESULT or
- * SUBMIT sent without waiting for the PUT_ACK) sees it stored, as it did
- * when the store synced in line.  Rare: uploaders wait for the PUT_ACK. */
+/* Waits until no upload of this blob whose last chunk is in is still on a
+ * thread, so that a message that follows a blob's last chunk on its
+ * connection (a RESULT or SUBMIT sent without waiting for the PUT_ACK)
+ * sees it stored, as it did when the store wrote in line.  Rare:
+ * uploaders wait for the PUT_ACK. */
 static void
 wait_synced (fct_blobstore_t *bs, const uint8_t sha[FCT_SHA_LEN])
 {
@@ -246,7 +299,7 @@ wait_synced (fct_blobstore_t *bs, const uint8_t sha[FCT_SHA_LEN])
     {
       upload_t *u = &bs->up[i];
       if (u->used && u->syncing && memcmp (u->sha, sha, FCT_SHA_LEN) == 0)
-        while (!u->synced)
+        while (!u->finished)
           pthread_cond_wait (&bs->done_cv, &bs->mu);
     }
   pthread_mutex_unlock (&bs->mu);
@@ -273,7 +326,7 @@ fct_blobstore_has (fct_blobstore_t *bs, const uint8_t sha[FCT_SHA_LEN], uint64_t
 }
 
 /* Moves a verified, synced temporary file into objects/ durably.  Reads
- * only the root: the sync threads call it too. */
+ * only the root: the ingest threads call it too. */
 static int
 publish_file (const fct_blobstore_t *bs, const char *tmp, const uint8_t sha[FCT_SHA_LEN],
               fct_err_t *err)
@@ -304,8 +357,81 @@ publish (fct_blobstore_t *bs, const char *tmp, const uint8_t sha[FCT_SHA_LEN], f
   return 0;
 }
 
+static void
+wake (fct_blobstore_t *bs)
+{
+  uint64_t one = 1;
+  if (write (bs->evfd, &one, sizeof one) < 0)
+    {
+      /* Only a full counter (2^64 - 2 wakes) fails; the flags stay set. */
+    }
+}
+
+/* Writes a chunk at off and adds it to the running digest:
+ * FCT_PUTACK_MORE, or _IO with the note. */
+static int
+write_chunk (upload_t *u, uint64_t off, const uint8_t *data, size_t len, char *note, size_t cap)
+{
+  size_t done = 0;
+  while (done < len)
+    {
+      size_t piece = len - done < FCT_BLOB_WRITE_PIECE ? len - done : FCT_BLOB_WRITE_PIECE;
+      ssize_t n = pwrite (u->fd, data + done, piece, (off_t)(off + done));
+      if (n < 0 && errno == EINTR)
+        continue;
+      if (n <= 0)
+        {
+          snprintf (note, cap, "write failed: %s", n < 0 ? strerror (errno) : "no space");
+          return FCT_PUTACK_IO;
+        }
+      done += (size_t)n;
+    }
+  fct_sha256_update (u->ctx, data, len, NULL);
+  return FCT_PUTACK_MORE;
+}
+
+/* After the last chunk: the digest compared, then the file fsynced and
+ * moved into objects/ (FCT_PUTACK_STORED); on a mismatch it is removed
+ * (_BAD_HASH).  Reads only the root of bs: the ingest threads call it. */
+static int
+finish (const fct_blobstore_t *bs, upload_t *u, char *note, size_t cap)
+{
+  uint8_t got[FCT_SHA_LEN];
+  char part[FCT_PATH_MAX];
+  part_path (bs, u->sha, part, sizeof part);
+  fct_err_t e;
+  fct_err_clear (&e);
+  if (fct_sha256_final (u->ctx, got, &e))
+    {
+      snprintf (note, cap, "cannot hash the upload: %s", e.msg);
+      return FCT_PUTACK_IO;
+    }
+  if (memcmp (got, u->sha, FCT_SHA_LEN) != 0)
+    {
+      unlink (part);
+      char hex[2 * FCT_SHA_LEN + 1];
+      fct_proto_hex (got, hex);
+      snprintf (note, cap, "the bytes hash to %s, not to the blob's name; discarded", hex);
+      return FCT_PUTACK_BAD_HASH;
+    }
+  if (fsync (u->fd) != 0)
+    {
+      snprintf (note, cap, "cannot fsync the upload: %s", strerror (errno));
+      return FCT_PUTACK_IO;
+    }
+  if (publish_file (bs, part, u->sha, &e))
+    {
+      snprintf (note, cap, "%s", e.msg);
+      return FCT_PUTACK_IO;
+    }
+  return FCT_PUTACK_STORED;
+}
+
+/* An ingest thread: takes an upload from the ready ring and writes its
+ * queued chunks in order, the last one also hashed, synced and published,
+ * until none is left; one upload is on one thread at a time. */
 static void *
-sync_main (void *arg)
+ingest_main (void *arg)
 {
   fct_blobstore_t *bs = arg;
   pthread_mutex_lock (&bs->mu);
@@ -318,36 +444,49 @@ sync_main (void *arg)
       upload_t *u = &bs->up[bs->queue[bs->qhead]];
       bs->qhead = (bs->qhead + 1) % bs->max_uploads;
       bs->qlen--;
-      pthread_mutex_unlock (&bs->mu);
-      /* u->fd, u->sha are this thread's until synced is set. */
-      char part[FCT_PATH_MAX];
-      part_path (bs, u->sha, part, sizeof part);
-      fct_err_t e;
-      fct_err_clear (&e);
-      int status = FCT_PUTACK_STORED;
-      if (fsync (u->fd) != 0)
-        fct_err_errno (&e, errno, "cannot fsync the upload");
-      else
-        publish_file (bs, part, u->sha, &e);
-      if (e.code != FCT_OK)
-        status = FCT_PUTACK_IO;
-      pthread_mutex_lock (&bs->mu);
-      u->sync_status = status;
-      snprintf (u->sync_note, sizeof u->sync_note, "%.150s", status == FCT_PUTACK_IO ? e.msg : "");
-      u->synced = true;
-      pthread_cond_broadcast (&bs->done_cv);
-      uint64_t one = 1;
-      if (write (bs->evfd, &one, sizeof one) < 0)
+      while (u->head)
         {
-          /* Only a full counter (2^64 - 2 wakes) fails; the flag stays set. */
+          task_t *t = u->head;
+          u->head = t->next;
+          if (!u->head)
+            u->tail = NULL;
+          bool skip = u->doomed || u->finished;
+          pthread_mutex_unlock (&bs->mu);
+          /* u->fd and u->ctx are this thread's while u->active. */
+          char note[sizeof u->note] = "";
+          uint64_t end = t->off + t->len;
+          int status = FCT_PUTACK_MORE;
+          if (!skip)
+            status = write_chunk (u, t->off, t->data, t->len, note, sizeof note);
+          if (!skip && status == FCT_PUTACK_MORE && end == u->size)
+            status = finish (bs, u, note, sizeof note);
+          if (t->hold_free)
+            t->hold_free (t->hold);
+          free (t);
+          pthread_mutex_lock (&bs->mu);
+          if (!skip && (status == FCT_PUTACK_MORE || status == FCT_PUTACK_STORED))
+            u->written = end;
+          if (!skip && status != FCT_PUTACK_MORE)
+            {
+              u->finished = true;
+              u->status = status;
+              memcpy (u->note, note, sizeof note);
+              pthread_cond_broadcast (&bs->done_cv);
+            }
+          if (!u->head)
+            u->active = false;
+          u->notify = true;
+          wake (bs);
         }
+      u->active = false;
     }
   pthread_mutex_unlock (&bs->mu);
   return NULL;
 }
 
 int
-fct_blobstore_sync_start (fct_blobstore_t *bs, unsigned threads, int *fd, fct_err_t *err)
+fct_blobstore_start_threads (fct_blobstore_t *bs, unsigned threads, uint32_t window, int *fd,
+                             fct_err_t *err)
 {
   *fd = -1;
   if (bs->thread_up)
@@ -357,6 +496,7 @@ fct_blobstore_sync_start (fct_blobstore_t *bs, unsigned threads, int *fd, fct_er
     }
   if (threads < 1)
     threads = 1;
+  bs->window = window ? window : FCT_BLOB_WINDOW_DEFAULT;
   bs->queue = calloc (bs->max_uploads, sizeof *bs->queue);
   bs->th = calloc (threads, sizeof *bs->th);
   bs->evfd = eventfd (0, EFD_NONBLOCK | EFD_CLOEXEC);
@@ -370,7 +510,7 @@ fct_blobstore_sync_start (fct_blobstore_t *bs, unsigned threads, int *fd, fct_er
       if (bs->evfd >= 0)
         close (bs->evfd);
       bs->evfd = -1;
-      return fct_err_errno (err, e, "blob store: cannot start its sync threads");
+      return fct_err_errno (err, e, "blob store: cannot start its ingest threads");
     }
   pthread_mutex_init (&bs->mu, NULL);
   pthread_cond_init (&bs->cv, NULL);
@@ -378,7 +518,7 @@ fct_blobstore_sync_start (fct_blobstore_t *bs, unsigned threads, int *fd, fct_er
   int rc = 0;
   bs->nthreads = 0;
   while (bs->nthreads < threads
-         && (rc = pthread_create (&bs->th[bs->nthreads], NULL, sync_main, bs)) == 0)
+         && (rc = pthread_create (&bs->th[bs->nthreads], NULL, ingest_main, bs)) == 0)
     bs->nthreads++;
   if (bs->nthreads == 0)
     {
@@ -391,7 +531,7 @@ fct_blobstore_sync_start (fct_blobstore_t *bs, unsigned threads, int *fd, fct_er
       bs->th = NULL;
       close (bs->evfd);
       bs->evfd = -1;
-      return fct_err_errno (err, rc, "blob store: cannot start its sync threads");
+      return fct_err_errno (err, rc, "blob store: cannot start its ingest threads");
     }
   bs->thread_up = true;
   *fd = bs->evfd;
@@ -399,7 +539,7 @@ fct_blobstore_sync_start (fct_blobstore_t *bs, unsigned threads, int *fd, fct_er
 }
 
 size_t
-fct_blobstore_synced (fct_blobstore_t *bs, fct_blob_synced_t *out, size_t cap)
+fct_blobstore_done (fct_blobstore_t *bs, fct_blob_done_t *out, size_t cap)
 {
   if (!bs->thread_up)
     return 0;
@@ -409,43 +549,66 @@ fct_blobstore_synced (fct_blobstore_t *bs, fct_blob_synced_t *out, size_t cap)
       /* EAGAIN: nothing signalled since the last call; the flags decide. */
     }
   size_t n = 0;
+  bool more = false;
   pthread_mutex_lock (&bs->mu);
-  for (uint32_t i = 0; i < bs->max_uploads && n < cap; i++)
+  for (uint32_t i = 0; i < bs->max_uploads; i++)
     {
       upload_t *u = &bs->up[i];
-      if (!u->used || !u->synced)
+      if (!u->used || !u->notify)
         continue;
-      fct_blob_synced_t *o = &out[n++];
-      memcpy (o->owner, u->owner, u->owner_len);
-      o->owner_len = u->owner_len;
-      memcpy (o->sha, u->sha, FCT_SHA_LEN);
-      o->size = u->size;
-      o->tag = u->tag;
-      o->status = u->sync_status;
-      snprintf (o->note, sizeof o->note, "%s", u->sync_note);
-      if (u->sync_status == FCT_PUTACK_STORED)
-        bs->st.stored++;
-      session_close (u);
+      if (n == cap)
+        {
+          more = true; /* the rest at the next call */
+          break;
+        }
+      u->notify = false;
+      /* A finished or doomed upload ends once its thread lets go of it (the
+       * thread sets notify again then); a doomed one is not answered. */
+      bool ends = !u->active && (u->finished || u->doomed);
+      fct_blob_done_t *o = &out[n];
+      if (u->finished && !u->doomed)
+        {
+          if (!ends)
+            continue;
+          o->status = u->status;
+          o->offset = u->status == FCT_PUTACK_STORED ? u->size : 0;
+          snprintf (o->note, sizeof o->note, "%s", u->note);
+          if (u->status == FCT_PUTACK_STORED)
+            bs->st.stored++;
+          if (u->status == FCT_PUTACK_BAD_HASH)
+            bs->st.bad_hash++;
+        }
+      else if (!u->doomed && u->written > u->acked)
+        {
+          o->status = FCT_PUTACK_MORE;
+          o->offset = u->acked = u->written;
+          o->note[0] = 0;
+        }
+      else
+        o = NULL;
+      if (o)
+        {
+          memcpy (o->owner, u->owner, u->owner_len);
+          o->owner_len = u->owner_len;
+          memcpy (o->sha, u->sha, FCT_SHA_LEN);
+          o->tag = u->tag;
+          n++;
+        }
+      if (ends)
+        session_close (u);
     }
-  bool more = false;
-  for (uint32_t i = 0; i < bs->max_uploads && !more; i++)
-    more = bs->up[i].used && bs->up[i].synced;
   pthread_mutex_unlock (&bs->mu);
   if (more)
-    {
-      uint64_t one = 1; /* the caller's cap was reached: poll again */
-      if (write (bs->evfd, &one, sizeof one) < 0)
-        {
-        }
-    }
+    wake (bs);
   return n;
 }
 
-/* A session a sync thread has (or whose outcome waits): hands off. */
+/* An upload that takes no chunk and no new PUT_BEGIN yet: its last chunk is
+ * in, or it waits for a thread to let go of it. */
 static bool
-syncing (const upload_t *u)
+busy (const upload_t *u)
 {
-  return u->used && u->syncing;
+  return u->used && (u->syncing || u->doomed);
 }
 
 static upload_t *
@@ -508,26 +671,42 @@ fct_blobstore_put_begin (fct_blobstore_t *bs, const void *owner, size_t owner_le
     }
   upload_t *other = NULL, *u = find (bs, owner, owner_len, sha, &other);
   int64_t now = mono_ms ();
-  if ((u && syncing (u)) || (!u && other && syncing (other)))
+  /* An upload ended while a thread had its chunks goes once they are done. */
+  if (u && u->doomed && release (bs, u))
+    u = NULL;
+  if (other && other->doomed && release (bs, other))
+    other = NULL;
+  if ((u && busy (u)) || (!u && other && busy (other)))
     {
       bs->st.refused++;
       *status = FCT_PUT_BUSY;
-      snprintf (note, cap, "this blob is complete and being made durable; retry in a moment");
+      snprintf (note, cap, "%s",
+                (u ? u : other)->syncing
+                  ? "this blob is complete and being made durable; retry in a moment"
+                  : "chunks of an earlier upload of this blob are still being written; retry "
+                    "in a moment");
       return 0;
     }
   if (!u && other)
     {
-      if (now - other->last_ms < IDLE_TAKEOVER_MS)
+      if (now - other->last_ms < IDLE_TAKEOVER_MS || !release (bs, other)) /* idle: take over */
         {
           bs->st.refused++;
           *status = FCT_PUT_BUSY;
           snprintf (note, cap, "this blob is being uploaded by another connection; retry later");
           return 0;
         }
-      session_close (other); /* idle: take over */
     }
-  if (u)
-    session_close (u); /* a new PUT_BEGIN restarts the session from the file */
+  /* A new PUT_BEGIN restarts the session from the file. */
+  if (u && !release (bs, u))
+    {
+      bs->st.refused++;
+      *status = FCT_PUT_BUSY;
+      snprintf (note, cap,
+                "chunks of an earlier upload of this blob are still being written; retry in a "
+                "moment");
+      return 0;
+    }
   uint64_t avail = fct_blobstore_free_bytes (bs);
   if (avail != UINT64_MAX)
     {
@@ -551,13 +730,10 @@ fct_blobstore_put_begin (fct_blobstore_t *bs, const void *owner, size_t owner_le
       /* Evict the longest-idle session if it is idle long enough. */
       upload_t *old = NULL;
       for (uint32_t i = 0; i < bs->max_uploads; i++)
-        if (!syncing (&bs->up[i]) && (!old || bs->up[i].last_ms < old->last_ms))
+        if (!busy (&bs->up[i]) && (!old || bs->up[i].last_ms < old->last_ms))
           old = &bs->up[i];
-      if (old && now - old->last_ms >= IDLE_TAKEOVER_MS)
-        {
-          session_close (old);
-          u = old;
-        }
+      if (old && now - old->last_ms >= IDLE_TAKEOVER_MS && release (bs, old))
+        u = old;
       else
         {
           bs->st.refused++;
@@ -626,6 +802,7 @@ fct_blobstore_put_begin (fct_blobstore_t *bs, const void *owner, size_t owner_le
   memcpy (u->sha, sha, FCT_SHA_LEN);
   u->size = size;
   u->offset = have;
+  u->written = u->acked = have;
   u->fd = fd;
   u->ctx = ctx;
   u->last_ms = now;
@@ -634,117 +811,128 @@ fct_blobstore_put_begin (fct_blobstore_t *bs, const void *owner, size_t owner_le
   return 0;
 }
 
-int
-fct_blobstore_put_chunk (fct_blobstore_t *bs, const void *owner, size_t owner_len,
-                         const uint8_t sha[FCT_SHA_LEN], uint64_t offset, const uint8_t *data,
-                         size_t len, uint64_t tag, int *status, uint64_t *next, char *note,
-                         size_t cap)
+/* Hands a chunk that fits its upload to the ingest threads. */
+static int
+queue_chunk (fct_blobstore_t *bs, upload_t *u, const uint8_t *data, size_t len, void **hold,
+             void (**hold_free) (void *), uint64_t tag, int *status, char *note, size_t cap)
 {
-  note[0] = 0;
-  upload_t *u = find (bs, owner, owner_len, sha, NULL);
-  if (!u)
+  /* Credit is counted against the answers sent: what docs/protocol.md
+   * asks of an uploader, and it bounds the bytes queued here. */
+  if (u->offset - u->acked + len > bs->window)
     {
       *status = FCT_PUTACK_RESYNC;
-      *next = 0;
-      snprintf (note, cap, "no upload of this blob in progress on this connection; send PUT_BEGIN");
+      snprintf (note, cap,
+                "more than the window of %llu bytes sent before their PUT_ACK; send PUT_BEGIN",
+                (unsigned long long)bs->window);
+      release (bs, u);
       return 0;
     }
-  if (syncing (u))
+  task_t *t = malloc (sizeof *t);
+  if (t && !*hold)
     {
-      *status = FCT_PUTACK_RESYNC;
-      *next = u->size;
-      snprintf (note, cap, "the blob is complete and being made durable; send PUT_BEGIN");
-      return 0;
+      /* Bytes the caller keeps: copied. */
+      uint8_t *copy = malloc (len ? len : 1);
+      if (copy)
+        memcpy (copy, data, len);
+      *hold = copy;
+      *hold_free = free;
+      data = copy;
     }
-  *next = u->offset;
-  if (offset != u->offset || len > u->size - u->offset)
+  if (!t || !*hold)
     {
-      *status = FCT_PUTACK_RESYNC;
-      snprintf (note, cap, "chunk at %llu+%zu, expected offset %llu of %llu",
-                (unsigned long long)offset, len, (unsigned long long)u->offset,
-                (unsigned long long)u->size);
-      session_close (u);
-      return 0;
-    }
-  size_t done = 0;
-  while (done < len)
-    {
-      size_t piece = len - done < FCT_BLOB_WRITE_PIECE ? len - done : FCT_BLOB_WRITE_PIECE;
-      ssize_t n = pwrite (u->fd, data + done, piece, (off_t)(offset + done));
-      if (n < 0 && errno == EINTR)
-        continue;
-      if (n <= 0)
-        {
-          *status = FCT_PUTACK_IO;
-          snprintf (note, cap, "write failed: %s", strerror (errno));
-          session_close (u);
-          return -1;
-        }
-      done += (size_t)n;
-    }
-  fct_sha256_update (u->ctx, data, len, NULL);
-  u->offset += len;
-  u->last_ms = mono_ms ();
-  bs->st.bytes_in += len;
-  *next = u->offset;
-  if (u->offset < u->size)
-    {
-      *status = FCT_PUTACK_MORE;
-      return 0;
-    }
-  /* Complete: verified, durable, then visible (the last two on the sync
-   * thread when there is one). */
-  uint8_t got[FCT_SHA_LEN];
-  char part[FCT_PATH_MAX];
-  part_path (bs, sha, part, sizeof part);
-  fct_err_t e;
-  fct_err_clear (&e);
-  if (fct_sha256_final (u->ctx, got, &e))
-    {
+      free (t);
       *status = FCT_PUTACK_IO;
-      snprintf (note, cap, "cannot hash the upload: %s", e.msg);
-      session_close (u);
+      snprintf (note, cap, "no memory for a %zu-byte chunk", len);
+      release (bs, u);
       return -1;
     }
-  if (memcmp (got, sha, FCT_SHA_LEN) == 0 && bs->thread_up)
+  *t = (task_t){ .off = u->offset, .data = data, .len = len, .hold = *hold, .hold_free = *hold_free };
+  pthread_mutex_lock (&bs->mu);
+  if (u->tail)
+    u->tail->next = t;
+  else
+    u->head = t;
+  u->tail = t;
+  if (!u->active)
     {
-      u->syncing = true;
-      u->tag = tag;
-      pthread_mutex_lock (&bs->mu);
+      u->active = true;
       bs->queue[(bs->qhead + bs->qlen) % bs->max_uploads] = (uint32_t)(u - bs->up);
       bs->qlen++;
       pthread_cond_signal (&bs->cv);
-      pthread_mutex_unlock (&bs->mu);
-      *status = FCT_PUTACK_SYNCING;
-      return 0;
     }
-  if (memcmp (got, sha, FCT_SHA_LEN) == 0 && fsync (u->fd) != 0)
-    {
-      *status = FCT_PUTACK_IO;
-      snprintf (note, cap, "cannot fsync the upload: %s", strerror (errno));
-      session_close (u);
-      return -1;
-    }
-  session_close (u);
-  if (memcmp (got, sha, FCT_SHA_LEN) != 0)
-    {
-      unlink (part);
-      bs->st.bad_hash++;
-      *status = FCT_PUTACK_BAD_HASH;
-      *next = 0;
-      char hex[2 * FCT_SHA_LEN + 1];
-      fct_proto_hex (got, hex);
-      snprintf (note, cap, "the bytes hash to %s, not to the blob's name; discarded", hex);
-      return 0;
-    }
-  if (publish (bs, part, sha, &e))
-    {
-      *status = FCT_PUTACK_IO;
-      snprintf (note, cap, "%s", e.msg);
-      return -1;
-    }
-  *status = FCT_PUTACK_STORED;
+  pthread_mutex_unlock (&bs->mu);
+  *hold = NULL; /* the thread's now */
+  u->offset += len;
+  u->tag = tag;
+  u->syncing = u->offset == u->size;
+  *status = FCT_PUTACK_QUEUED;
   return 0;
+}
+
+int
+fct_blobstore_put_chunk (fct_blobstore_t *bs, const void *owner, size_t owner_len,
+                         const uint8_t sha[FCT_SHA_LEN], uint64_t offset, const uint8_t *data,
+                         size_t len, void *hold, void (*hold_free) (void *), uint64_t tag,
+                         int *status, uint64_t *next, char *note, size_t cap)
+{
+  note[0] = 0;
+  int rc = 0;
+  upload_t *u = find (bs, owner, owner_len, sha, NULL);
+  *next = 0;
+  *status = FCT_PUTACK_RESYNC;
+  if (!u || u->doomed)
+    snprintf (note, cap, "no upload of this blob in progress on this connection; send PUT_BEGIN");
+  else if (u->syncing)
+    {
+      *next = u->size;
+      snprintf (note, cap, "the blob is complete and being made durable; send PUT_BEGIN");
+    }
+  else if (offset != u->offset || len > u->size - u->offset)
+    {
+      *next = u->offset;
+      snprintf (note, cap, "chunk at %llu+%zu, expected offset %llu of %llu",
+                (unsigned long long)offset, len, (unsigned long long)u->offset,
+                (unsigned long long)u->size);
+      release (bs, u);
+    }
+  else if (bs->thread_up)
+    {
+      rc = queue_chunk (bs, u, data, len, &hold, &hold_free, tag, status, note, cap);
+      if (*status == FCT_PUTACK_QUEUED)
+        {
+          bs->st.bytes_in += len;
+          u->last_ms = mono_ms ();
+        }
+      *next = *status == FCT_PUTACK_QUEUED ? offset + len : offset;
+    }
+  else
+    {
+      /* In line: written, and after the last chunk verified, durable and
+       * visible, before the answer. */
+      *status = write_chunk (u, offset, data, len, note, cap);
+      if (*status == FCT_PUTACK_MORE)
+        {
+          u->offset += len;
+          u->last_ms = mono_ms ();
+          bs->st.bytes_in += len;
+          *next = u->offset;
+          if (u->offset == u->size)
+            *status = finish (bs, u, note, cap);
+        }
+      if (*status == FCT_PUTACK_STORED)
+        bs->st.stored++;
+      if (*status == FCT_PUTACK_BAD_HASH)
+        bs->st.bad_hash++;
+      if (*status != FCT_PUTACK_MORE)
+        {
+          *next = *status == FCT_PUTACK_STORED ? u->size : 0;
+          rc = *status == FCT_PUTACK_IO ? -1 : 0;
+          session_close (u);
+        }
+    }
+  if (hold && hold_free)
+    hold_free (hold);
+  return rc;
 }
 
 void
@@ -753,9 +941,9 @@ fct_blobstore_drop_owner (fct_blobstore_t *bs, const void *owner, size_t owner_l
   for (uint32_t i = 0; i < bs->max_uploads; i++)
     {
       upload_t *u = &bs->up[i];
-      if (u->used && !u->syncing && u->owner_len == owner_len
+      if (u->used && !busy (u) && u->owner_len == owner_len
           && memcmp (u->owner, owner, owner_len) == 0)
-        session_close (u);
+        release (bs, u);
     }
 }
 

@@ -554,7 +554,7 @@ int
 fct_coord_step (fct_coord_t *c, int timeout_ms, fct_err_t *err)
 {
   zmq_pollitem_t item[2]
-      = { { c->sock, 0, ZMQ_POLLIN, 0 }, { NULL, c->blob_sync_fd, ZMQ_POLLIN, 0 } };
+      = { { c->sock, 0, ZMQ_POLLIN, 0 }, { NULL, c->blob_done_fd, ZMQ_POLLIN, 0 } };
   int64_t now = co_mono_ms ();
   int64_t until = c->next_expiry - now;
   if (until < 0)
@@ -563,10 +563,10 @@ fct_coord_step (fct_coord_t *c, int timeout_ms, fct_err_t *err)
   int hb = (int)c->cfg.heartbeat_ms / 4;
   if (t > hb)
     t = hb;
-  if (zmq_poll (item, c->blob_sync_fd >= 0 ? 2 : 1, t) < 0 && errno != EINTR)
+  if (zmq_poll (item, c->blob_done_fd >= 0 ? 2 : 1, t) < 0 && errno != EINTR)
     return fct_err_set (err, FCT_EIO, "poll: %s", zmq_strerror (errno));
-  if (c->blob_sync_fd >= 0 && (item[1].revents & ZMQ_POLLIN))
-    co_blob_synced (c);
+  if (c->blob_done_fd >= 0 && (item[1].revents & ZMQ_POLLIN))
+    co_blob_done (c);
   c->mono = co_mono_ms ();
   c->wall = wall_ms ();
   int rc = 0;
@@ -720,7 +720,7 @@ fct_coord_new (const fct_coord_config_t *cfg, const fct_log_t *log, fct_coord_t 
   fct_coord_t *c = calloc (1, sizeof *c);
   if (!c)
     return fct_err_set (err, FCT_ENOMEM, "no memory for the coordinator");
-  c->blob_sync_fd = -1;
+  c->blob_done_fd = -1;
   c->cfg = *cfg;
   if (log)
     c->log = *log;
@@ -743,7 +743,8 @@ fct_coord_new (const fct_coord_config_t *cfg, const fct_log_t *log, fct_coord_t 
     goto fail;
   if (fct_path_join (path, sizeof path, cfg->state_dir, "blobs", err)
       || fct_blobstore_open (path, cfg->max_uploads, cfg->disk_reserve_mb << 20, &c->blobs, err)
-      || fct_blobstore_sync_start (c->blobs, c->cfg.sync_threads, &c->blob_sync_fd, err))
+      || fct_blobstore_start_threads (c->blobs, c->cfg.sync_threads, c->cfg.window, &c->blob_done_fd,
+                                      err))
     goto fail;
   size_t n = 0;
   c->wall = wall_ms ();

@@ -338,10 +338,10 @@ blob_reply (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *r)
 }
 
 void
-co_blob_synced (fct_coord_t *c)
+co_blob_done (fct_coord_t *c)
 {
-  fct_blob_synced_t done[16];
-  size_t n = fct_blobstore_synced (c->blobs, done, sizeof done / sizeof done[0]);
+  fct_blob_done_t done[16];
+  size_t n = fct_blobstore_done (c->blobs, done, sizeof done / sizeof done[0]);
   for (size_t i = 0; i < n; i++)
     {
       fct_peer_t p;
@@ -350,21 +350,23 @@ co_blob_synced (fct_coord_t *c)
       p.len = done[i].owner_len;
       if (done[i].status == FCT_PUTACK_STORED)
         c->n.blobs_stored++;
-      else
+      else if (done[i].status == FCT_PUTACK_BAD_HASH)
+        c->n.blob_bad_hash++;
+      else if (done[i].status == FCT_PUTACK_IO)
         fct_log (&c->log, FCT_LOG_ERROR, "blob store: %s", done[i].note);
       fct_msg_t r;
       fct_msg_init (&r, FCT_CMD_PUT_ACK);
       r.req = done[i].tag;
       memcpy (r.sha, done[i].sha, FCT_SHA_LEN);
       r.status = (uint16_t)done[i].status;
-      r.offset = done[i].status == FCT_PUTACK_STORED ? done[i].size : 0;
+      r.offset = done[i].offset;
       snprintf (r.text, sizeof r.text, "%s", done[i].note);
       blob_reply (c, &p, &r);
     }
 }
 
 static void
-on_blob (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m)
+on_blob (fct_coord_t *c, const fct_peer_t *p, fct_msg_t *m)
 {
   fct_msg_t r;
   char note[FCT_PROTO_TEXT_MAX];
@@ -422,11 +424,12 @@ on_blob (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m)
             fct_blobstore_drop_owner (c->blobs, p->id, p->len);
           }
         else if (fct_blobstore_put_chunk (c->blobs, p->id, p->len, m->sha, m->offset, m->data,
-                                          m->data_len, m->req, &status, &next, note, sizeof note))
+                                          m->data_len, fct_msg_detach (m), fct_msg_hold_free,
+                                          m->req, &status, &next, note, sizeof note))
           fct_log (&c->log, FCT_LOG_ERROR, "blob store: %s", note);
         c->n.blob_bytes_in += status == FCT_PUTACK_RESYNC ? 0 : m->data_len;
-        if (status == FCT_PUTACK_SYNCING)
-          return; /* answered by co_blob_synced once durable */
+        if (status == FCT_PUTACK_QUEUED)
+          return; /* answered by co_blob_done once written */
         if (status == FCT_PUTACK_STORED)
           c->n.blobs_stored++;
         if (status == FCT_PUTACK_BAD_HASH)
@@ -948,7 +951,7 @@ on_request (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m, fct_err_t *
 }
 
 int
-co_handle (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m, fct_err_t *err)
+co_handle (fct_coord_t *c, const fct_peer_t *p, fct_msg_t *m, fct_err_t *err)
 {
   session_t *s = co_by_peer (c, p);
   if (s)

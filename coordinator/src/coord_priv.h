@@ -59,7 +59,7 @@ struct fct_coord
   uint64_t session_id;
   fct_journal_t *journal;
   fct_blobstore_t *blobs;
-  int blob_sync_fd; /* readable: uploads made durable wait for their PUT_ACK */
+  int blob_done_fd; /* readable: PUT_ACKs of the blob store's ingest threads wait */
   session_t *sess;
   size_t nsess;
   out_t *out;
@@ -92,7 +92,7 @@ session_t *co_by_peer (fct_coord_t *c, const fct_peer_t *p);
  * (p may be NULL).  Leaves errno as it found it. */
 /* Sends the PUT_ACKs of the uploads the blob store's sync thread has
  * finished (coord_handlers.c). */
-void co_blob_synced (fct_coord_t *c);
+void co_blob_done (fct_coord_t *c);
 void co_count_send (fct_coord_t *c, const fct_peer_t *p, int rc);
 session_t *co_by_name (fct_coord_t *c, const char *name);
 session_t *co_new_session (fct_coord_t *c);
@@ -107,6 +107,6 @@ int co_flush (fct_coord_t *c, fct_err_t *err);
 int co_fail_leases_of (fct_coord_t *c, const char *worker, const char *what, const char *message,
                        fct_err_t *err);
 /* coord_handlers.c: one received, valid message. */
-int co_handle (fct_coord_t *c, const fct_peer_t *p, const fct_msg_t *m, fct_err_t *err);
+int co_handle (fct_coord_t *c, const fct_peer_t *p, fct_msg_t *m, fct_err_t *err);
 
 #endif

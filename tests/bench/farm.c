@@ -13,6 +13,7 @@
  *                                          [--painting-rounds N] [--compare-flats]
  *                                          [--compare-prefetch] [--compare-sync]
  *                                          [--compare-streams] [--prefetch N]
+ *                                          [--compare-coordinator PATH]
  * (--only b: the blob legs alone, R rounds of them, default 5.  --capture:
  * (c) on that capture instead of making one; it must be what
  * `facture synth DIR --tiles 4x2 --seed 5` writes, with the size and
@@ -44,7 +45,11 @@
  * arrive, and prints their bytes per second together against one
  * upload's and the cores the coordinator kept busy: one loop thread
  * receives, hashes and writes every chunk, so on a machine with cores to
- * spare this is where its ingest stops scaling.
+ * spare this is where its ingest stops scaling.  With
+ * --compare-coordinator PATH (another build's facture-coordinator) each
+ * round also runs one upload and two at once against that coordinator,
+ * and prints this build's speed against it; (c) then runs it as one more
+ * variant.
  * (c) Inputs are uploaded before the clock starts; the clock runs from the
  * workers' start to the last tile's "done" event in the journal (its
  * RESULT), blob fetches included; STATUS is asked only every 250 ms so as
@@ -396,6 +401,7 @@ by_value (const void *a, const void *b)
 typedef struct
 {
   void *ctx;
+  const char *endpoint;
   const unsigned char *buf;
   size_t n;
   uint8_t sha[FCT_SHA_LEN];
@@ -411,7 +417,7 @@ upload_main (void *arg)
   fct_blobclient_t *bc = NULL;
   fct_blobclient_opts_t bo = { .timeout_ms = 30000, .first_req = 1 };
   fct_err_clear (&u->err);
-  u->rc = fct_curve_dealer (u->ctx, farm_endpoint, NULL, NULL, &s, &u->err) != 0
+  u->rc = fct_curve_dealer (u->ctx, u->endpoint, NULL, NULL, &s, &u->err) != 0
                   || fct_blobclient_new (s, &bo, &bc, &u->err) != 0
                   || fct_blob_put_mem (bc, u->buf, u->n, u->sha, NULL, NULL, &u->err) != 0
               ? -1
@@ -420,6 +426,43 @@ upload_main (void *arg)
   if (s)
     zmq_close (s);
   return NULL;
+}
+
+/* --compare-coordinator: another build's facture-coordinator, run beside
+ * this build's in (b) and as a variant of (c), for a before/after in one
+ * run. */
+static const char *compare_coord;
+
+/* Uploads `k` new blobs at once, each on its own connection to endpoint
+ * (as k workers' maps arrive); their first bytes become salt + i.  Returns
+ * the seconds; *busy gets the cores the coordinator `pid` kept busy. */
+static double
+uploads_at_once (fct_h_t *h, void *ctx, const char *endpoint, pid_t pid, unsigned char **bufs,
+                 int k, size_t n, int salt, double *busy)
+{
+  upload_t u[2];
+  pthread_t th[2];
+  fct_err_t err;
+  for (int i = 0; i < k; i++)
+    {
+      u[i] = (upload_t){ .ctx = ctx, .endpoint = endpoint, .buf = bufs[i], .n = n };
+      bufs[i][0] = (unsigned char)(salt + i);
+      fct_sha256 (bufs[i], n, u[i].sha, &err); /* the uploader's job anyway: not timed */
+    }
+  proc_use_t k0 = proc_use (pid);
+  int64_t t0 = fct_h_now_ms ();
+  for (int i = 0; i < k; i++)
+    if (pthread_create (&th[i], NULL, upload_main, &u[i]) != 0)
+      fct_h_fail (h, "cannot start an upload thread");
+  for (int i = 0; i < k; i++)
+    pthread_join (th[i], NULL);
+  double secs = (fct_h_now_ms () - t0) / 1000.0;
+  proc_use_t k1 = proc_use (pid);
+  for (int i = 0; i < k; i++)
+    if (u[i].rc != 0)
+      fct_h_fail (h, "upload at once: %s", u[i].err.msg);
+  *busy = (k1.cpu - k0.cpu) / secs;
+  return secs;
 }
 
 static void
@@ -467,6 +510,16 @@ bench_blob (fct_h_t *h, size_t mb, int rounds)
    * cost 10-20x more CPU per byte than theirs, in perf, for the same
    * code.) */
   double raw[16], up[16], down[16], rup[16], rdown[16], up2[16], busy2[16];
+  double up_b[16], up2_b[16], busy_b[16], busy2_b[16], ab1[16], ab2[16];
+  fct_proc_t *coord_b = NULL;
+  char endpoint_b[64];
+  if (compare_coord)
+    {
+      snprintf (endpoint_b, sizeof endpoint_b, "tcp://127.0.0.1:%d", fct_h_free_port ());
+      char *bargv[] = { (char *)compare_coord, "--bind", endpoint_b, "--state",
+                        (char *)fct_h_path (h, "coord-b-other"), NULL };
+      coord_b = fct_h_spawn (h, "coord-b-other", bargv);
+    }
   /* The two-at-once leg's second blob: the same bytes, its last one
    * changed per round. */
   unsigned char *buf2 = malloc (n);
@@ -519,25 +572,19 @@ bench_blob (fct_h_t *h, size_t mb, int rounds)
        * against one upload's, and how many cores the coordinator kept
        * busy (its loop thread receives, hashes and writes every chunk). */
       trace ("upload x2");
-      upload_t u2[2] = { { .ctx = ctx, .buf = buf, .n = n }, { .ctx = ctx, .buf = buf2, .n = n } };
-      buf[0] = (unsigned char)(r + 64);
-      buf2[0] = (unsigned char)(r + 128);
-      for (int k = 0; k < 2; k++)
-        fct_sha256 (u2[k].buf, n, u2[k].sha, &err);
-      pthread_t th[2];
-      proc_use_t k3 = proc_use (coord->pid);
-      t0 = fct_h_now_ms ();
-      for (int k = 0; k < 2; k++)
-        if (pthread_create (&th[k], NULL, upload_main, &u2[k]) != 0)
-          fct_h_fail (h, "cannot start an upload thread");
-      for (int k = 0; k < 2; k++)
-        pthread_join (th[k], NULL);
-      up2[r] = (fct_h_now_ms () - t0) / 1000.0;
-      proc_use_t k4 = proc_use (coord->pid);
-      for (int k = 0; k < 2; k++)
-        if (u2[k].rc != 0)
-          fct_h_fail (h, "upload x2: %s", u2[k].err.msg);
-      busy2[r] = (k4.cpu - k3.cpu) / up2[r];
+      unsigned char *two[2] = { buf, buf2 };
+      up2[r] = uploads_at_once (h, ctx, farm_endpoint, coord->pid, two, 2, n, 64 + 2 * r,
+                                &busy2[r]);
+      if (coord_b)
+        {
+          /* The same legs against the other build's coordinator (its own
+           * store: the same bytes are new there). */
+          trace ("other coordinator");
+          up_b[r] = uploads_at_once (h, ctx, endpoint_b, coord_b->pid, two, 1, n, 128 + r,
+                                     &busy_b[r]);
+          up2_b[r] = uploads_at_once (h, ctx, endpoint_b, coord_b->pid, two, 2, n, 160 + 2 * r,
+                                      &busy2_b[r]);
+        }
       trace ("end");
       rup[r] = 100.0 * raw[r] / up[r];
       rdown[r] = 100.0 * raw[r] / down[r];
@@ -546,6 +593,15 @@ bench_blob (fct_h_t *h, size_t mb, int rounds)
               "(%.2fx one), the coordinator %.2f cores busy\n",
               r + 1, mb / raw[r], mb / up[r], rup[r], mb / down[r], rdown[r], 2 * mb / up2[r],
               up[r] * 2 / up2[r], busy2[r]);
+      if (coord_b)
+        {
+          ab1[r] = up_b[r] / up[r];
+          ab2[r] = up2_b[r] / up2[r];
+          printf ("             %s: upload %6.0f MB/s, two at once %6.0f MB/s together (the "
+                  "coordinator %.2f cores busy); this build / that one: one upload %.2fx, two at "
+                  "once %.2fx\n",
+                  compare_coord, mb / up_b[r], 2 * mb / up2_b[r], busy2_b[r], ab1[r], ab2[r]);
+        }
       fflush (stdout);
     }
   double x2[16];
@@ -564,6 +620,17 @@ bench_blob (fct_h_t *h, size_t mb, int rounds)
   printf ("    two uploads at once: median %.2fx the bytes per second of one (range "
           "%.2f-%.2f), the coordinator %.2f cores busy (range %.2f-%.2f)\n",
           x2[rounds / 2], x2[0], x2[rounds - 1], busy2[rounds / 2], busy2[0], busy2[rounds - 1]);
+  if (coord_b)
+    {
+      qsort (ab1, (size_t)rounds, sizeof *ab1, by_value);
+      qsort (ab2, (size_t)rounds, sizeof *ab2, by_value);
+      qsort (busy2_b, (size_t)rounds, sizeof *busy2_b, by_value);
+      printf ("    this build against %s: one upload median %.2fx as fast (range %.2f-%.2f); two "
+              "at once median %.2fx (range %.2f-%.2f), that coordinator %.2f cores busy\n",
+              compare_coord, ab1[rounds / 2], ab1[0], ab1[rounds - 1], ab2[rounds / 2], ab2[0],
+              ab2[rounds - 1], busy2_b[rounds / 2]);
+      fct_h_kill9 (coord_b);
+    }
   /* CPU per MB moved, the CPU a farm spends beside its jobs: it competes
    * with the fits wherever the coordinator and workers share cores. */
   const double per = 1000.0 / ((double)mb * rounds);
@@ -637,11 +704,13 @@ tile_time (fct_hc_t *hc, const char *job, int64_t t0_ms, tile_time_t *t)
  * the model (--compare-flats), workers with --prefetch 1
  * (--compare-prefetch), the coordinator with one sync thread
  * (--compare-sync). */
-enum { V_DEFAULT, V_FLATS, V_PREFETCH, V_SYNC1, V_STREAMS1, V_COUNT };
-static const char *const V_TAG[V_COUNT] = { "", "-flats", "-prefetch", "-sync1", "-streams1" };
+enum { V_DEFAULT, V_FLATS, V_PREFETCH, V_SYNC1, V_STREAMS1, V_COORD, V_COUNT };
+static const char *const V_TAG[V_COUNT]
+    = { "", "-flats", "-prefetch", "-sync1", "-streams1", "-coord" };
 static const char *const V_WHAT[V_COUNT]
     = { "", "flats listed (--no-flat-model)", "workers with --prefetch 1",
-        "coordinator with sync_threads = 1", "workers with --transfer-streams 1" };
+        "coordinator with sync_threads = 1", "workers with --transfer-streams 1",
+        "the other build's coordinator (--compare-coordinator)" };
 
 static void
 remove_tree (fct_h_t *h, const char *rel)
@@ -660,7 +729,8 @@ painting_run (fct_h_t *h, const char *cap, int workers, int round, int variant, 
   snprintf (state, sizeof state, "coord-c%d-%d%s", workers, round, V_TAG[variant]);
   int port = fct_h_free_port ();
   snprintf (farm_endpoint, sizeof farm_endpoint, "tcp://127.0.0.1:%d", port);
-  char *cargv[] = { (char *)fct_h_binpath (h, "facture-coordinator"),
+  char *cargv[] = { variant == V_COORD ? (char *)compare_coord
+                                       : (char *)fct_h_binpath (h, "facture-coordinator"),
                     "--bind",
                     farm_endpoint,
                     "--state",
@@ -977,14 +1047,14 @@ main (int argc, char **argv)
   const char *only = NULL, *slots = "32", *tile_size = "1224x816", *lights = "90";
   const char *capture = NULL;
   int rounds = 5, painting_rounds = 2;
-  bool want[V_COUNT] = { true, false, false, false, false };
+  bool want[V_COUNT] = { true, false, false, false, false, false };
   for (int i = 1; i < argc; i++)
     {
       static const char *const FLAG[V_COUNT] = { NULL, "--compare-flats", "--compare-prefetch",
-                                                 "--compare-sync", "--compare-streams" };
+                                                 "--compare-sync", "--compare-streams", NULL };
       bool flag = false;
       for (int v = 1; v < V_COUNT; v++)
-        if (!strcmp (argv[i], FLAG[v]))
+        if (FLAG[v] && !strcmp (argv[i], FLAG[v]))
           want[v] = flag = true;
       if (flag)
         continue;
@@ -1012,6 +1082,8 @@ main (int argc, char **argv)
         farm_worker_prefetch = argv[i + 1];
       else if (!strcmp (argv[i], "--painting-rounds"))
         painting_rounds = atoi (argv[i + 1]);
+      else if (!strcmp (argv[i], "--compare-coordinator"))
+        want[V_COORD] = (compare_coord = argv[i + 1]) != NULL;
       i++;
     }
   fct_h_t h;

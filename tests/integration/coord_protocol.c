@@ -403,10 +403,16 @@ main (void)
         m.data_len = len - off < 5 ? len - off : 5;
         send (w1, &m);
       }
-    for (size_t off = 0; off < len; off += 5)
+    /* `more` acknowledges every byte up to its offset, so one may cover
+     * several chunks: offsets only grow, then `stored`. */
+    uint64_t acked = 0;
+    for (int k = 0; k < 8 && last != FCT_PUTACK_STORED; k++)
       {
         REQUIRE (recv_cmd (w1, FCT_CMD_PUT_ACK, &a, 5000));
         last = a.status;
+        CHECK (a.req == 77 && (last == FCT_PUTACK_STORED || last == FCT_PUTACK_MORE));
+        CHECK (last == FCT_PUTACK_STORED ? a.offset == len : a.offset > acked && a.offset < len);
+        acked = a.offset;
         fct_msg_clear (&a);
       }
     CHECK (last == FCT_PUTACK_STORED);

@@ -7,7 +7,9 @@
  * from the partial file and still verifies; a second connection cannot
  * interleave an upload of the same blob; the upload limit refuses; reads
  * are exact, bounded and report range and absence; size-0 blobs work; and
- * with the sync thread the same outcomes arrive through its descriptor.
+ * with the ingest threads the same outcomes arrive through their
+ * descriptor, a peer over its credit is stopped, and an upload ended while
+ * its chunks are queued resumes from the bytes written.
  * All checks are exact byte comparisons.
  */
 #include <dirent.h>
@@ -52,9 +54,9 @@ upload (fct_blobstore_t *bs, const char *owner, const uint8_t sha[32], const uin
   for (size_t off = from; off < to; off += CHUNK)
     {
       size_t len = to - off < CHUNK ? to - off : CHUNK;
-      fct_blobstore_put_chunk (bs, owner, strlen (owner), sha, off, data + off, len, 0, &status, next,
-                               note, sizeof note);
-      if (status != FCT_PUTACK_MORE)
+      fct_blobstore_put_chunk (bs, owner, strlen (owner), sha, off, data + off, len, NULL, NULL, 0,
+                               &status, next, note, sizeof note);
+      if (status != FCT_PUTACK_MORE && status != FCT_PUTACK_QUEUED)
         break;
     }
   return status;
@@ -65,6 +67,127 @@ fct_h_sleep (int ms)
 {
   struct timespec ts = { 0, (long)ms * 1000000L };
   nanosleep (&ts, NULL);
+}
+
+/* With the ingest threads: collects answers until every one of the n
+ * uploads tagged tag0..tag0+n-1 has its outcome (out[k]), or 20 s pass
+ * (bounded: a few fsyncs of 3 MB).  Checks that the `more` answers of each
+ * only grow, end at a chunk's end within its size and come before its
+ * outcome, and that
+ * every answer names its upload's owner ("peer<k>" or `owner1` for n = 1). */
+static size_t
+outcomes (fct_blobstore_t *bs, int fd, uint64_t tag0, size_t n, const char *owner1,
+          fct_blob_done_t *out)
+{
+  uint64_t more[8] = { 0 };
+  bool have[8] = { false };
+  size_t got = 0;
+  int64_t until = (int64_t)time (NULL) + 20;
+  while (got < n && (int64_t)time (NULL) < until)
+    {
+      struct pollfd pfd = { fd, POLLIN, 0 };
+      if (poll (&pfd, 1, 1000) != 1)
+        continue;
+      fct_blob_done_t d[4];
+      size_t k = fct_blobstore_done (bs, d, 4);
+      for (size_t i = 0; i < k; i++)
+        {
+          uint64_t q = d[i].tag - tag0;
+          CHECK (q < n && !have[q]);
+          if (q >= n || have[q])
+            continue;
+          char owner[8];
+          snprintf (owner, sizeof owner, "peer%u", (unsigned)q);
+          const char *want = n == 1 ? owner1 : owner;
+          CHECK (d[i].owner_len == strlen (want) && !memcmp (d[i].owner, want, d[i].owner_len));
+          if (d[i].status == FCT_PUTACK_MORE)
+            {
+              /* bytes on disk: the end of a chunk */
+              CHECK (d[i].offset > more[q] && d[i].offset < SIZE && d[i].offset % CHUNK == 0);
+              more[q] = d[i].offset;
+              continue;
+            }
+          out[q] = d[i];
+          have[q] = true;
+          got++;
+        }
+    }
+  return got;
+}
+
+/* PUT_BEGIN until it is no longer BUSY (an ended upload still on a thread),
+ * collecting answers meanwhile, none of which may carry `gone` (the ended
+ * upload's tag); the offset to resume from. */
+static uint64_t
+resume (fct_blobstore_t *bs, int fd, const char *owner, const uint8_t sha[32], uint64_t size,
+        uint64_t gone)
+{
+  int status;
+  uint64_t offset = UINT64_MAX;
+  char note[256];
+  fct_err_t err;
+  int64_t until = (int64_t)time (NULL) + 20;
+  do
+    {
+      fct_blob_done_t d[4];
+      for (size_t k = fct_blobstore_done (bs, d, 4), i = 0; i < k; i++)
+        CHECK (d[i].tag != gone);
+      REQUIRE (fct_blobstore_put_begin (bs, owner, strlen (owner), sha, size, &status, &offset,
+                                        note, sizeof note, &err)
+               == 0);
+      if (status == FCT_PUT_BUSY)
+        {
+          CHECK (strstr (note, "still being written"));
+          struct pollfd pfd = { fd, POLLIN, 0 };
+          poll (&pfd, 1, 100);
+        }
+    }
+  while (status == FCT_PUT_BUSY && (int64_t)time (NULL) < until);
+  CHECK (status == FCT_PUT_SEND);
+  return offset;
+}
+
+/* Sends data[from, size) as a well-behaved uploader does: never more than
+ * `window` bytes beyond the last `more`; returns the outcome's status. */
+static int
+send_credit (fct_blobstore_t *bs, int fd, const char *owner, const uint8_t sha[32],
+             const uint8_t *data, uint64_t from, uint64_t size, uint64_t window)
+{
+  uint64_t acked = from, off = from;
+  int final = -1;
+  int64_t until = (int64_t)time (NULL) + 20;
+  while (final < 0 && (int64_t)time (NULL) < until)
+    {
+      while (off < size && off + CHUNK - acked <= window)
+        {
+          size_t len = size - off < CHUNK ? (size_t)(size - off) : CHUNK;
+          int status = -1;
+          uint64_t next;
+          char note[256];
+          fct_blobstore_put_chunk (bs, owner, strlen (owner), sha, off, data + off, len, NULL, NULL,
+                                   99, &status, &next, note, sizeof note);
+          CHECK (status == FCT_PUTACK_QUEUED);
+          if (status != FCT_PUTACK_QUEUED)
+            return status;
+          off += len;
+        }
+      struct pollfd pfd = { fd, POLLIN, 0 };
+      if (poll (&pfd, 1, 1000) != 1)
+        continue;
+      fct_blob_done_t d[4];
+      for (size_t k = fct_blobstore_done (bs, d, 4), i = 0; i < k; i++)
+        {
+          CHECK (d[i].tag == 99);
+          if (d[i].status == FCT_PUTACK_MORE)
+            {
+              CHECK (d[i].offset > acked && d[i].offset <= off && d[i].offset % CHUNK == 0);
+              acked = d[i].offset;
+            }
+          else
+            final = d[i].status;
+        }
+    }
+  return final;
 }
 
 typedef struct
@@ -112,7 +235,8 @@ main (void)
       == 0);
   CHECK (status == FCT_PUT_BUSY && strstr (note, "another connection"));
   /* Out of order: resync, then resume from the partial file. */
-  fct_blobstore_put_chunk (bs, "peerA", 5, sha, 5, data + 5, 10, 0, &status, &next, note, sizeof note);
+  fct_blobstore_put_chunk (bs, "peerA", 5, sha, 5, data + 5, 10, NULL, NULL, 0, &status, &next, note,
+                           sizeof note);
   CHECK (status == FCT_PUTACK_RESYNC && next == 2 * CHUNK);
   REQUIRE (
       fct_blobstore_put_begin (bs, "peerA", 5, sha, SIZE, &status, &offset, note, sizeof note, &err)
@@ -163,7 +287,8 @@ main (void)
   CHECK (status == FCT_PUT_SEND && offset == 0);
 
   /* A chunk without a session, and the upload limit (2). */
-  fct_blobstore_put_chunk (bs, "peerZ", 5, sha, 0, data, 10, 0, &status, &next, note, sizeof note);
+  fct_blobstore_put_chunk (bs, "peerZ", 5, sha, 0, data, 10, NULL, NULL, 0, &status, &next, note,
+                           sizeof note);
   CHECK (status == FCT_PUTACK_RESYNC);
   uint8_t s2[32] = { 2 }, s3[32] = { 3 };
   REQUIRE (
@@ -229,58 +354,61 @@ main (void)
   fct_blobstore_close (&bs);
   CHECK (bs == NULL);
 
-  /* The sync thread: the last chunk answers SYNCING, the descriptor turns
-   * readable, the outcome carries owner, tag and size, and the blob is
-   * then visible and whole; a bad hash is still answered at once; PUT_BEGIN
-   * of a blob already synced is PRESENT.  Closing with an upload handed
-   * over finishes it (durable) before the thread stops. */
+  /* The ingest threads: every chunk answers QUEUED, the descriptor turns
+   * readable, the answers carry owner and tag: `more` as bytes reach the
+   * disk, then the outcome with the size; the blob is then visible and
+   * whole; a bad hash comes the same way; PUT_BEGIN of a blob already
+   * stored is PRESENT.  Closing with an upload handed over finishes it
+   * (durable) before the threads stop. */
   REQUIRE (fct_blobstore_open (root, 4, 1, &bs, &err) == 0);
   int sfd = -1, sfd2 = -2;
-  REQUIRE (fct_blobstore_sync_start (bs, 4, &sfd, &err) == 0 && sfd >= 0);
-  REQUIRE (fct_blobstore_sync_start (bs, 4, &sfd2, &err) == 0 && sfd2 == sfd); /* idempotent */
+  REQUIRE (fct_blobstore_start_threads (bs, 4, 16 * CHUNK, &sfd, &err) == 0 && sfd >= 0);
+  REQUIRE (fct_blobstore_start_threads (bs, 4, 16 * CHUNK, &sfd2, &err) == 0
+           && sfd2 == sfd); /* idempotent */
   uint8_t *d4 = pattern (SIZE, 4), sha4[32];
   REQUIRE (fct_sha256 (d4, SIZE, sha4, &err) == 0);
   REQUIRE (fct_blobstore_put_begin (bs, "peerS", 5, sha4, SIZE, &status, &offset, note,
                                     sizeof note, &err)
            == 0);
   CHECK (status == FCT_PUT_SEND && offset == 0);
-  int last = -1;
   for (size_t off = 0; off < SIZE; off += CHUNK)
     {
       size_t len = SIZE - off < CHUNK ? SIZE - off : CHUNK;
-      fct_blobstore_put_chunk (bs, "peerS", 5, sha4, off, d4 + off, len, 4242, &last, &next, note,
-                               sizeof note);
+      status = -1;
+      fct_blobstore_put_chunk (bs, "peerS", 5, sha4, off, d4 + off, len, NULL, NULL, 4242, &status,
+                               &next, note, sizeof note);
+      CHECK (status == FCT_PUTACK_QUEUED && next == off + len);
     }
-  CHECK (last == FCT_PUTACK_SYNCING);
-  struct pollfd pfd = { sfd, POLLIN, 0 };
-  CHECK (poll (&pfd, 1, 10000) == 1); /* bounded: one fsync of 3 MB */
-  fct_blob_synced_t out[4];
-  size_t nsync = fct_blobstore_synced (bs, out, 4);
-  CHECK (nsync == 1);
-  if (nsync == 1)
-    CHECK (out[0].status == FCT_PUTACK_STORED && out[0].tag == 4242 && out[0].size == SIZE
-           && out[0].owner_len == 5 && !memcmp (out[0].owner, "peerS", 5)
-           && !memcmp (out[0].sha, sha4, 32));
+  fct_blob_done_t out[4];
+  CHECK (outcomes (bs, sfd, 4242, 1, "peerS", out) == 1);
+  CHECK (out[0].status == FCT_PUTACK_STORED && out[0].offset == SIZE
+         && !memcmp (out[0].sha, sha4, 32));
   CHECK (fct_blobstore_has (bs, sha4, &size) && size == SIZE);
   fct_blobstore_read (bs, sha4, SIZE - 100, 100, buf, &n, &size, &status);
   CHECK (status == FCT_CHUNK_OK && n == 100 && !memcmp (buf, d4 + SIZE - 100, 100));
-  CHECK (fct_blobstore_synced (bs, out, 4) == 0); /* nothing more */
+  CHECK (fct_blobstore_done (bs, out, 4) == 0); /* nothing more */
   REQUIRE (fct_blobstore_put_begin (bs, "peerT", 5, sha4, SIZE, &status, &offset, note,
                                     sizeof note, &err)
            == 0);
   CHECK (status == FCT_PUT_PRESENT);
-  /* Wrong bytes under the sync thread: BAD_HASH at once, nothing queued. */
+  /* Wrong bytes: BAD_HASH through the same answers, offset 0, never visible. */
   uint8_t sha5[32];
   memcpy (sha5, sha4, 32);
   sha5[0] ^= 1;
   REQUIRE (fct_blobstore_put_begin (bs, "peerS", 5, sha5, SIZE, &status, &offset, note,
                                     sizeof note, &err)
            == 0);
-  CHECK (upload (bs, "peerS", sha5, d4, 0, SIZE, &next) == FCT_PUTACK_BAD_HASH);
+  for (size_t off = 0; off < SIZE; off += CHUNK)
+    fct_blobstore_put_chunk (bs, "peerS", 5, sha5, off, d4 + off, SIZE - off < CHUNK ? SIZE - off : CHUNK,
+                             NULL, NULL, 55, &status, &next, note, sizeof note);
+  CHECK (outcomes (bs, sfd, 55, 1, "peerS", out) == 1);
+  CHECK (out[0].status == FCT_PUTACK_BAD_HASH && out[0].offset == 0
+         && strstr (out[0].note, "not to the blob's name"));
   CHECK (!fct_blobstore_has (bs, sha5, NULL));
-  /* Four peers' uploads handed over together (the store's limit of 4):
-   * the sync threads make them durable side by side; every outcome comes
-   * back once, to its owner with its tag, and every blob is visible. */
+  /* Four peers' uploads at once (the store's limit of 4), their chunks
+   * interleaved as they arrive from four connections: the threads write
+   * them side by side; every outcome comes back once, to its owner with its
+   * tag, and every blob is visible and whole. */
   {
     uint8_t *dq[4], shaq[4][32];
     char owner[4][8];
@@ -288,61 +416,90 @@ main (void)
       {
         dq[q] = pattern (SIZE, 10 + q);
         REQUIRE (fct_sha256 (dq[q], SIZE, shaq[q], &err) == 0);
-        memcpy (owner[q], "peer", 4), owner[q][4] = (char)('0' + q), owner[q][5] = 0;
+        snprintf (owner[q], sizeof owner[q], "peer%d", q);
         REQUIRE (fct_blobstore_put_begin (bs, owner[q], 5, shaq[q], SIZE, &status, &offset, note,
                                           sizeof note, &err)
                  == 0);
         CHECK (status == FCT_PUT_SEND);
       }
+    for (size_t off = 0; off < SIZE; off += CHUNK)
+      for (int q = 0; q < 4; q++)
+        {
+          size_t len = SIZE - off < CHUNK ? SIZE - off : CHUNK;
+          status = -1;
+          fct_blobstore_put_chunk (bs, owner[q], 5, shaq[q], off, dq[q] + off, len, NULL, NULL,
+                                   (uint64_t)(7000 + q), &status, &next, note, sizeof note);
+          CHECK (status == FCT_PUTACK_QUEUED);
+        }
+    fct_blob_done_t outq[4];
+    CHECK (outcomes (bs, sfd, 7000, 4, NULL, outq) == 4);
     for (int q = 0; q < 4; q++)
       {
-        int lastq = -1;
-        for (size_t off = 0; off < SIZE; off += CHUNK)
-          {
-            size_t len = SIZE - off < CHUNK ? SIZE - off : CHUNK;
-            fct_blobstore_put_chunk (bs, owner[q], 5, shaq[q], off, dq[q] + off, len,
-                                     (uint64_t)(7000 + q), &lastq, &next, note, sizeof note);
-          }
-        CHECK (lastq == FCT_PUTACK_SYNCING);
-      }
-    bool seen[4] = { false, false, false, false };
-    size_t nq = 0;
-    int64_t until = (int64_t)time (NULL) + 20;
-    while (nq < 4 && (int64_t)time (NULL) < until)
-      {
-        struct pollfd qfd = { sfd, POLLIN, 0 };
-        if (poll (&qfd, 1, 1000) != 1)
-          continue;
-        size_t k = fct_blobstore_synced (bs, out, 4);
-        for (size_t i = 0; i < k; i++)
-          {
-            int q = (int)out[i].tag - 7000;
-            CHECK (q >= 0 && q < 4 && !seen[q]);
-            if (q < 0 || q >= 4 || seen[q])
-              continue;
-            seen[q] = true;
-            nq++;
-            CHECK (out[i].status == FCT_PUTACK_STORED && out[i].owner_len == 5
-                   && !memcmp (out[i].owner, owner[q], 5) && !memcmp (out[i].sha, shaq[q], 32));
-          }
-      }
-    CHECK (nq == 4);
-    for (int q = 0; q < 4; q++)
-      {
+        CHECK (outq[q].status == FCT_PUTACK_STORED && !memcmp (outq[q].sha, shaq[q], 32));
         CHECK (fct_blobstore_has (bs, shaq[q], &size) && size == SIZE);
+        fct_blobstore_read (bs, shaq[q], 1000, 100, buf, &n, &size, &status);
+        CHECK (status == FCT_CHUNK_OK && n == 100 && !memcmp (buf, dq[q] + 1000, 100));
         free (dq[q]);
       }
   }
-  /* Handed over, then closed at once: the thread finishes it first. */
+  {
+    fct_blobstore_stats_t stt;
+    fct_blobstore_stats (bs, &stt);
+    CHECK (stt.stored == 5 && stt.bad_hash == 1);
+  }
+  /* Handed over, then closed at once: the threads finish it first. */
   uint8_t *d6 = pattern (SIZE, 6), sha6[32];
   REQUIRE (fct_sha256 (d6, SIZE, sha6, &err) == 0);
   REQUIRE (fct_blobstore_put_begin (bs, "peerS", 5, sha6, SIZE, &status, &offset, note,
                                     sizeof note, &err)
            == 0);
-  CHECK (upload (bs, "peerS", sha6, d6, 0, SIZE, &next) == FCT_PUTACK_SYNCING);
+  CHECK (upload (bs, "peerS", sha6, d6, 0, SIZE, &next) == FCT_PUTACK_QUEUED);
   fct_blobstore_close (&bs);
   REQUIRE (fct_blobstore_open (root, 4, 1, &bs, &err) == 0);
   CHECK (fct_blobstore_has (bs, sha6, &size) && size == SIZE);
+  fct_blobstore_close (&bs);
+
+  /* Credit, with a window of 4 chunks: a peer that sends a fifth before
+   * any answer gets RESYNC at once, and its upload ends once its thread
+   * lets go of the chunks queued (skipped or written, never half); until
+   * then PUT_BEGIN answers BUSY, after it resumes from the bytes on disk.
+   * A lost peer (drop_owner) with a chunk queued: the same, resumed on
+   * another connection, which then completes it keeping to its credit.
+   * Neither ended upload is ever answered. */
+  {
+    REQUIRE (fct_blobstore_open (root, 4, 1, &bs, &err) == 0);
+    REQUIRE (fct_blobstore_start_threads (bs, 2, 4 * CHUNK, &sfd, &err) == 0);
+    size_t big = 6 * CHUNK;
+    uint8_t *d7 = pattern (big, 7), sha7[32];
+    REQUIRE (fct_sha256 (d7, big, sha7, &err) == 0);
+    REQUIRE (fct_blobstore_put_begin (bs, "peerW", 5, sha7, big, &status, &offset, note,
+                                      sizeof note, &err)
+             == 0);
+    size_t off = 0;
+    for (; off < 5 * CHUNK; off += CHUNK)
+      {
+        fct_blobstore_put_chunk (bs, "peerW", 5, sha7, off, d7 + off, CHUNK, NULL, NULL, 77,
+                                 &status, &next, note, sizeof note);
+        if (status != FCT_PUTACK_QUEUED)
+          break;
+      }
+    CHECK (off == 4 * CHUNK && status == FCT_PUTACK_RESYNC && strstr (note, "window"));
+    uint64_t o1 = resume (bs, sfd, "peerW", sha7, big, 77);
+    CHECK (o1 <= 4 * CHUNK && o1 % CHUNK == 0);
+    fct_blobstore_put_chunk (bs, "peerW", 5, sha7, o1, d7 + o1, CHUNK, NULL, NULL, 78, &status,
+                             &next, note, sizeof note);
+    CHECK (status == FCT_PUTACK_QUEUED);
+    fct_blobstore_drop_owner (bs, "peerW", 5);
+    uint64_t o2 = resume (bs, sfd, "peer0", sha7, big, 78);
+    CHECK (o2 == o1 || o2 == o1 + CHUNK);
+    CHECK (send_credit (bs, sfd, "peer0", sha7, d7, o2, big, 4 * CHUNK) == FCT_PUTACK_STORED);
+    CHECK (fct_blobstore_has (bs, sha7, &size) && size == big);
+    fct_blobstore_read (bs, sha7, big - 100, 100, buf, &n, &size, &status);
+    CHECK (status == FCT_CHUNK_OK && n == 100 && !memcmp (buf, d7 + big - 100, 100));
+    free (d7);
+  }
+
+  REQUIRE (fct_blobstore_open (root, 4, 1, &bs, &err) == 0);
 
   /* FORGET's removal.  Scope removal (by_upload false): a blob answered
    * present within the grace stays, one only stored stays no longer; the

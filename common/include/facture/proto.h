@@ -232,6 +232,13 @@ extern "C"
   /* Frees what decode/recv allocated or kept and zeroes *m.  Safe on a
    * message that was only initialised.  Does not free the struct itself. */
   void fct_msg_clear (fct_msg_t *m);
+  /* Takes the frames fct_proto_recv kept in *m away from it, so that
+   * m->data (and json) stay valid after fct_msg_clear, until
+   * fct_msg_hold_free of the result, which any one thread may call: a
+   * received chunk handed to another thread without a copy.  NULL when the
+   * message holds no frames (decoded from the caller's memory). */
+  void *fct_msg_detach (fct_msg_t *m);
+  void fct_msg_hold_free (void *hold);
 
   /* A raw frame, for the codec without ZeroMQ (tests, the fuzzer). */
   typedef struct

@@ -15,11 +15,11 @@
  * over by another owner.  Reads are stateless for the peer (pread by
  * offset); the store keeps the last blob read open.
  *
- * Threads: a store belongs to one thread, apart from its sync threads
- * (fct_blobstore_sync_start), which make completed uploads durable and
- * visible (fsync, rename, fsync of the directory), several at once, while
- * the owner thread goes on serving; each touches only the uploads handed
- * to it.
+ * Threads: a store belongs to one thread, apart from its ingest threads
+ * (fct_blobstore_start_threads), which write and hash the chunks of
+ * uploads and make completed ones durable and visible (fsync, rename,
+ * fsync of the directory), several uploads at once, while the owner
+ * thread goes on serving; each touches only the upload it has.
  */
 #ifndef FACTURE_BLOBSTORE_H
 #define FACTURE_BLOBSTORE_H
@@ -64,41 +64,51 @@ extern "C"
                                const uint8_t sha[FCT_SHA_LEN], uint64_t size, int *status,
                                uint64_t *offset, char *note, size_t note_cap, fct_err_t *err);
 
-  /* PUT_CHUNK: *status FCT_PUTACK_MORE, _STORED, _BAD_HASH, _RESYNC or _IO;
-   * *next is the next offset expected (or where to resume).  With the sync
-   * thread running, the last chunk of a blob that hashes right gives
-   * FCT_PUTACK_SYNCING instead of _STORED: answer nothing yet, the outcome
-   * comes from fct_blobstore_synced with this tag (the request id). */
+  /* PUT_CHUNK.  hold (may be NULL) keeps data alive: the store takes it
+   * and calls hold_free on it once done with the bytes (fct_msg_detach of
+   * the received message, so a chunk is not copied).  Without the ingest
+   * threads: *status FCT_PUTACK_MORE, _STORED, _BAD_HASH, _RESYNC or _IO
+   * at once, *next the next offset expected (or where to resume).  With
+   * them, a chunk that fits its upload gives FCT_PUTACK_QUEUED: answer
+   * nothing; a thread writes and hashes it (and after the last chunk
+   * verifies, syncs and publishes the blob), and the answers come from
+   * fct_blobstore_done with this tag: `more` up to the bytes written, then
+   * the outcome.  _RESYNC is still answered at once, also for a peer that
+   * sent more than the window before its PUT_ACK. */
   int fct_blobstore_put_chunk (fct_blobstore_t *bs, const void *owner, size_t owner_len,
                                const uint8_t sha[FCT_SHA_LEN], uint64_t offset, const uint8_t *data,
-                               size_t len, uint64_t tag, int *status, uint64_t *next, char *note,
-                               size_t note_cap);
+                               size_t len, void *hold, void (*hold_free) (void *), uint64_t tag,
+                               int *status, uint64_t *next, char *note, size_t note_cap);
 
 /* Internal status of fct_blobstore_put_chunk, never on the wire (above). */
-#define FCT_PUTACK_SYNCING 100
+#define FCT_PUTACK_QUEUED 100
 
-  /* Starts `threads` sync threads (at least 1; the coordinator does, tests
-   * may not): that many uploads are made durable at once.  *fd gets
-   * a descriptor to poll: readable while outcomes wait for
-   * fct_blobstore_synced.  Idempotent. */
-  int fct_blobstore_sync_start (fct_blobstore_t *bs, unsigned threads, int *fd, fct_err_t *err);
+  /* Starts `threads` ingest threads (at least 1; the coordinator does,
+   * tests may not): that many uploads are written, hashed and made durable
+   * at once, each upload's chunks in order on one thread at a time.
+   * window: the bytes of credit a peer has (the coordinator's `window`).
+   * *fd gets a descriptor to poll: readable while answers wait for
+   * fct_blobstore_done.  Idempotent. */
+  int fct_blobstore_start_threads (fct_blobstore_t *bs, unsigned threads, uint32_t window, int *fd,
+                                   fct_err_t *err);
 
-  /* The outcome of an upload a sync thread finished: send it as the
-   * PUT_ACK of the request `tag` to `owner`, offset `size`. */
+  /* An answer the ingest threads produced: send it as the PUT_ACK of the
+   * request `tag` to `owner`. */
   typedef struct
   {
     uint8_t owner[FCT_PROTO_PEER_MAX];
     size_t owner_len;
     uint8_t sha[FCT_SHA_LEN];
-    uint64_t size;
+    uint64_t offset; /* _MORE: bytes written; _STORED: the size; else 0 */
     uint64_t tag;
-    int status;     /* FCT_PUTACK_STORED or FCT_PUTACK_IO */
-    char note[160]; /* why, for _IO */
-  } fct_blob_synced_t;
+    int status;     /* FCT_PUTACK_MORE, _STORED, _BAD_HASH or _IO */
+    char note[160]; /* why, for _BAD_HASH and _IO */
+  } fct_blob_done_t;
 
-  /* Up to cap finished outcomes (their sessions then end); the descriptor
-   * stays readable while more wait.  0 without the sync thread. */
-  size_t fct_blobstore_synced (fct_blobstore_t *bs, fct_blob_synced_t *out, size_t cap);
+  /* Up to cap answers, at most one per upload (its latest `more`, or its
+   * outcome: the upload then ends); the descriptor stays readable while
+   * more wait.  0 without the threads. */
+  size_t fct_blobstore_done (fct_blobstore_t *bs, fct_blob_done_t *out, size_t cap);
 
   /* Forgets the uploads of an owner (a lost peer); their partial files stay
    * for a resume. */
