@@ -438,7 +438,7 @@ static const char *compare_coord;
  * the seconds; *busy gets the cores the coordinator `pid` kept busy. */
 static double
 uploads_at_once (fct_h_t *h, void *ctx, const char *endpoint, pid_t pid, unsigned char **bufs,
-                 int k, size_t n, int salt, double *busy)
+                 int k, size_t n, int salt, double *busy, double *faults_mb)
 {
   upload_t u[2];
   pthread_t th[2];
@@ -462,6 +462,7 @@ uploads_at_once (fct_h_t *h, void *ctx, const char *endpoint, pid_t pid, unsigne
     if (u[i].rc != 0)
       fct_h_fail (h, "upload at once: %s", u[i].err.msg);
   *busy = (k1.cpu - k0.cpu) / secs;
+  *faults_mb = (double)(k1.faults - k0.faults) / (double)(k * (n >> 20));
   return secs;
 }
 
@@ -511,6 +512,8 @@ bench_blob (fct_h_t *h, size_t mb, int rounds)
    * code.) */
   double raw[16], up[16], down[16], rup[16], rdown[16], up2[16], busy2[16];
   double up_b[16], up2_b[16], busy_b[16], busy2_b[16], ab1[16], ab2[16];
+  /* the coordinators' minor page faults per MB received: [this, other] x [one, two at once] */
+  double flt[2][2][16];
   fct_proc_t *coord_b = NULL;
   char endpoint_b[64];
   if (compare_coord)
@@ -560,6 +563,7 @@ bench_blob (fct_h_t *h, size_t mb, int rounds)
       double c2 = self_cpu ();
       proc_use_t k1 = proc_use (coord->pid);
       cpu[1][0] += c2 - c1, cpu[1][1] += k1.cpu - k0.cpu;
+      flt[0][0][r] = (double)(k1.faults - k0.faults) / (double)mb;
       trace ("download");
       t0 = fct_h_now_ms ();
       if (fct_blob_get_file (bc, sha, n, fct_h_path (h, downp), &err) != 0)
@@ -574,16 +578,16 @@ bench_blob (fct_h_t *h, size_t mb, int rounds)
       trace ("upload x2");
       unsigned char *two[2] = { buf, buf2 };
       up2[r] = uploads_at_once (h, ctx, farm_endpoint, coord->pid, two, 2, n, 64 + 2 * r,
-                                &busy2[r]);
+                                &busy2[r], &flt[0][1][r]);
       if (coord_b)
         {
           /* The same legs against the other build's coordinator (its own
            * store: the same bytes are new there). */
           trace ("other coordinator");
           up_b[r] = uploads_at_once (h, ctx, endpoint_b, coord_b->pid, two, 1, n, 128 + r,
-                                     &busy_b[r]);
+                                     &busy_b[r], &flt[1][0][r]);
           up2_b[r] = uploads_at_once (h, ctx, endpoint_b, coord_b->pid, two, 2, n, 160 + 2 * r,
-                                      &busy2_b[r]);
+                                      &busy2_b[r], &flt[1][1][r]);
         }
       trace ("end");
       rup[r] = 100.0 * raw[r] / up[r];
@@ -599,8 +603,10 @@ bench_blob (fct_h_t *h, size_t mb, int rounds)
           ab2[r] = up2_b[r] / up2[r];
           printf ("             %s: upload %6.0f MB/s, two at once %6.0f MB/s together (the "
                   "coordinator %.2f cores busy); this build / that one: one upload %.2fx, two at "
-                  "once %.2fx\n",
-                  compare_coord, mb / up_b[r], 2 * mb / up2_b[r], busy2_b[r], ab1[r], ab2[r]);
+                  "once %.2fx; coordinators' page faults per MB, one upload / two at once: this "
+                  "%.0f / %.0f, that %.0f / %.0f\n",
+                  compare_coord, mb / up_b[r], 2 * mb / up2_b[r], busy2_b[r], ab1[r], ab2[r],
+                  flt[0][0][r], flt[0][1][r], flt[1][0][r], flt[1][1][r]);
         }
       fflush (stdout);
     }
