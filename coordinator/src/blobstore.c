@@ -20,7 +20,9 @@
  * copy (the received message's frames travel with it), on its upload; an
  * upload with chunks waiting is in the ready ring, and one thread at a
  * time takes it and writes, hashes and (after the last chunk) verifies,
- * fsyncs, renames and fsyncs the directory, in order.  So the uploads of
+ * fsyncs, renames and fsyncs the directory, in order (an upload alone
+ * is written by the owner thread itself but for its last chunk: in_line).
+ * So the uploads of
  * several peers are received side by side on several cores and made
  * durable side by side (their fsyncs share the device's queue), and the
  * owner thread, which alone touches the socket, serves the other peers
@@ -869,6 +871,26 @@ queue_chunk (fct_blobstore_t *bs, upload_t *u, const uint8_t *data, size_t len, 
   return 0;
 }
 
+/* With the threads, a chunk the owner thread still writes itself: when
+ * its upload is the only one in progress and has nothing queued, and the
+ * chunk is not its last (whose fsync must not hold the loop).  One upload
+ * alone gains nothing from a thread but a hand-off per chunk (bench_farm
+ * (b) on 2 cores: 0.91x the bytes per second); several at once gain the
+ * cores. */
+static bool
+in_line (fct_blobstore_t *bs, upload_t *u, size_t len)
+{
+  if (u->offset + len == u->size)
+    return false;
+  for (uint32_t i = 0; i < bs->max_uploads; i++)
+    if (&bs->up[i] != u && bs->up[i].used && !busy (&bs->up[i]))
+      return false;
+  pthread_mutex_lock (&bs->mu);
+  bool idle = !u->active && !u->head;
+  pthread_mutex_unlock (&bs->mu);
+  return idle;
+}
+
 int
 fct_blobstore_put_chunk (fct_blobstore_t *bs, const void *owner, size_t owner_len,
                          const uint8_t sha[FCT_SHA_LEN], uint64_t offset, const uint8_t *data,
@@ -895,7 +917,7 @@ fct_blobstore_put_chunk (fct_blobstore_t *bs, const void *owner, size_t owner_le
                 (unsigned long long)u->size);
       release (bs, u);
     }
-  else if (bs->thread_up)
+  else if (bs->thread_up && !in_line (bs, u, len))
     {
       rc = queue_chunk (bs, u, data, len, &hold, &hold_free, tag, status, note, cap);
       if (*status == FCT_PUTACK_QUEUED)
@@ -907,12 +929,13 @@ fct_blobstore_put_chunk (fct_blobstore_t *bs, const void *owner, size_t owner_le
     }
   else
     {
-      /* In line: written, and after the last chunk verified, durable and
-       * visible, before the answer. */
+      /* In line: written, and (without the threads) after the last chunk
+       * verified, durable and visible, before the answer. */
       *status = write_chunk (u, offset, data, len, note, cap);
       if (*status == FCT_PUTACK_MORE)
         {
           u->offset += len;
+          u->written = u->acked = u->offset; /* answered now */
           u->last_ms = mono_ms ();
           bs->st.bytes_in += len;
           *next = u->offset;

@@ -354,11 +354,12 @@ main (void)
   fct_blobstore_close (&bs);
   CHECK (bs == NULL);
 
-  /* The ingest threads: every chunk answers QUEUED, the descriptor turns
-   * readable, the answers carry owner and tag: `more` as bytes reach the
-   * disk, then the outcome with the size; the blob is then visible and
-   * whole; a bad hash comes the same way; PUT_BEGIN of a blob already
-   * stored is PRESENT.  Closing with an upload handed over finishes it
+  /* The ingest threads: an upload alone is written in line but for its
+   * last chunk; with others in progress every chunk answers QUEUED.  The
+   * descriptor turns readable, the answers carry owner and tag: `more` as
+   * bytes reach the disk, then the outcome with the size; the blob is then
+   * visible and whole; a bad hash comes the same way; PUT_BEGIN of a blob
+   * already stored is PRESENT.  Closing with an upload handed over finishes it
    * (durable) before the threads stop. */
   REQUIRE (fct_blobstore_open (root, 4, 1, &bs, &err) == 0);
   int sfd = -1, sfd2 = -2;
@@ -377,7 +378,10 @@ main (void)
       status = -1;
       fct_blobstore_put_chunk (bs, "peerS", 5, sha4, off, d4 + off, len, NULL, NULL, 4242, &status,
                                &next, note, sizeof note);
-      CHECK (status == FCT_PUTACK_QUEUED && next == off + len);
+      /* The only upload in progress: written in line and answered at
+       * once, but for the last chunk, which goes to a thread. */
+      CHECK ((off + len < SIZE ? status == FCT_PUTACK_MORE : status == FCT_PUTACK_QUEUED)
+             && next == off + len);
     }
   fct_blob_done_t out[4];
   CHECK (outcomes (bs, sfd, 4242, 1, "peerS", out) == 1);
@@ -472,6 +476,12 @@ main (void)
     size_t big = 6 * CHUNK;
     uint8_t *d7 = pattern (big, 7), sha7[32];
     REQUIRE (fct_sha256 (d7, big, sha7, &err) == 0);
+    /* Another upload in progress (idle), so that no chunk is written in line. */
+    uint8_t shad[32] = { 0xd };
+    REQUIRE (fct_blobstore_put_begin (bs, "peerD", 5, shad, SIZE, &status, &offset, note,
+                                      sizeof note, &err)
+             == 0);
+    CHECK (status == FCT_PUT_SEND);
     REQUIRE (fct_blobstore_put_begin (bs, "peerW", 5, sha7, big, &status, &offset, note,
                                       sizeof note, &err)
              == 0);

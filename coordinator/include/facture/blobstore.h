@@ -69,8 +69,9 @@ extern "C"
    * the received message, so a chunk is not copied).  Without the ingest
    * threads: *status FCT_PUTACK_MORE, _STORED, _BAD_HASH, _RESYNC or _IO
    * at once, *next the next offset expected (or where to resume).  With
-   * them, a chunk that fits its upload gives FCT_PUTACK_QUEUED: answer
-   * nothing; a thread writes and hashes it (and after the last chunk
+   * them, the same for a chunk of the only upload in progress, if it is not
+   * the last; any other chunk that fits its upload gives FCT_PUTACK_QUEUED:
+   * answer nothing; a thread writes and hashes it (and after the last chunk
    * verifies, syncs and publishes the blob), and the answers come from
    * fct_blobstore_done with this tag: `more` up to the bytes written, then
    * the outcome.  _RESYNC is still answered at once, also for a peer that
