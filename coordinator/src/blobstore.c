@@ -70,6 +70,9 @@
 /* GET replies in flight without a copy: 64 MiB of buffers (four downloads
  * with the default 16 MiB window); beyond that replies are copied. */
 #define READ_POOL_BYTES (64u << 20)
+/* Chunks an ingest thread writes of one upload before it lets another
+ * waiting upload have its turn. */
+#define FAIR_CHUNKS 4
 
 /* A chunk waiting for an ingest thread: its bytes stay where libzmq
  * received them (hold), not copied. */
@@ -431,7 +434,9 @@ finish (const fct_blobstore_t *bs, upload_t *u, char *note, size_t cap)
 
 /* An ingest thread: takes an upload from the ready ring and writes its
  * queued chunks in order, the last one also hashed, synced and published,
- * until none is left; one upload is on one thread at a time. */
+ * until none is left, or after FAIR_CHUNKS of them when other uploads wait
+ * (more uploads than threads take turns); one upload is on one thread at a
+ * time. */
 static void *
 ingest_main (void *arg)
 {
@@ -446,8 +451,17 @@ ingest_main (void *arg)
       upload_t *u = &bs->up[bs->queue[bs->qhead]];
       bs->qhead = (bs->qhead + 1) % bs->max_uploads;
       bs->qlen--;
-      while (u->head)
+      for (unsigned turn = 0; u->head; turn++)
         {
+          if (turn == FAIR_CHUNKS && bs->qlen > 0)
+            {
+              /* Others wait for a thread: this one goes to the back of the
+               * ring (still active, so no other thread has it meanwhile). */
+              bs->queue[(bs->qhead + bs->qlen) % bs->max_uploads] = (uint32_t)(u - bs->up);
+              bs->qlen++;
+              pthread_cond_signal (&bs->cv);
+              break;
+            }
           task_t *t = u->head;
           u->head = t->next;
           if (!u->head)
@@ -480,7 +494,8 @@ ingest_main (void *arg)
           u->notify = true;
           wake (bs);
         }
-      u->active = false;
+      if (!u->head)
+        u->active = false;
     }
   pthread_mutex_unlock (&bs->mu);
   return NULL;

@@ -43,9 +43,10 @@
  * single pair of runs can be off by 2x either way).  Each round also
  * uploads two new blobs at once on two connections, as two workers' maps
  * arrive, and prints their bytes per second together against one
- * upload's and the cores the coordinator kept busy: one loop thread
- * receives, hashes and writes every chunk, so on a machine with cores to
- * spare this is where its ingest stops scaling.  With
+ * upload's and the cores the coordinator kept busy (its blob store's
+ * threads write and hash uploads side by side; before 14 Dec 2026 its one
+ * loop thread did every chunk, and two uploads came in no faster than
+ * one).  With
  * --compare-coordinator PATH (another build's facture-coordinator) each
  * round also runs one upload and two at once against that coordinator,
  * and prints this build's speed against it; (c) then runs it as one more
@@ -574,7 +575,7 @@ bench_blob (fct_h_t *h, size_t mb, int rounds)
       /* Two new blobs uploaded at once, each on its own connection (as
        * two workers' maps arrive): their bytes per second together
        * against one upload's, and how many cores the coordinator kept
-       * busy (its loop thread receives, hashes and writes every chunk). */
+       * busy (each upload on one of its blob store's threads). */
       trace ("upload x2");
       unsigned char *two[2] = { buf, buf2 };
       up2[r] = uploads_at_once (h, ctx, farm_endpoint, coord->pid, two, 2, n, 64 + 2 * r,

@@ -507,6 +507,54 @@ main (void)
     fct_blobstore_read (bs, sha7, big - 100, 100, buf, &n, &size, &status);
     CHECK (status == FCT_CHUNK_OK && n == 100 && !memcmp (buf, d7 + big - 100, 100));
     free (d7);
+    fct_blobstore_close (&bs);
+  }
+  /* More uploads than threads (3 on 1): they take turns (FAIR_CHUNKS at a
+   * time), each still written in order, all stored and whole. */
+  {
+    REQUIRE (fct_blobstore_open (root, 4, 1, &bs, &err) == 0);
+    REQUIRE (fct_blobstore_start_threads (bs, 1, 16 * CHUNK, &sfd, &err) == 0);
+    size_t len3 = 6 * CHUNK;
+    uint8_t *d3[3], sha3[3][32];
+    char owner[3][8];
+    for (int q = 0; q < 3; q++)
+      {
+        d3[q] = pattern (len3, 30 + q);
+        REQUIRE (fct_sha256 (d3[q], len3, sha3[q], &err) == 0);
+        snprintf (owner[q], sizeof owner[q], "peer%d", q);
+        REQUIRE (fct_blobstore_put_begin (bs, owner[q], 5, sha3[q], len3, &status, &offset, note,
+                                          sizeof note, &err)
+                 == 0);
+      }
+    for (size_t off = 0; off < len3; off += CHUNK)
+      for (int q = 0; q < 3; q++)
+        {
+          fct_blobstore_put_chunk (bs, owner[q], 5, sha3[q], off, d3[q] + off, CHUNK, NULL, NULL,
+                                   (uint64_t)(300 + q), &status, &next, note, sizeof note);
+          CHECK (status == FCT_PUTACK_QUEUED);
+        }
+    int64_t until = (int64_t)time (NULL) + 20;
+    size_t stored = 0;
+    while (stored < 3 && (int64_t)time (NULL) < until)
+      {
+        struct pollfd pfd = { sfd, POLLIN, 0 };
+        if (poll (&pfd, 1, 1000) != 1)
+          continue;
+        fct_blob_done_t d[4];
+        for (size_t k = fct_blobstore_done (bs, d, 4), i = 0; i < k; i++)
+          if (d[i].status != FCT_PUTACK_MORE)
+            {
+              CHECK (d[i].status == FCT_PUTACK_STORED && d[i].tag >= 300 && d[i].tag < 303);
+              stored++;
+            }
+      }
+    CHECK (stored == 3);
+    for (int q = 0; q < 3; q++)
+      {
+        CHECK (fct_blobstore_has (bs, sha3[q], &size) && size == len3);
+        free (d3[q]);
+      }
+    fct_blobstore_close (&bs);
   }
 
   REQUIRE (fct_blobstore_open (root, 4, 1, &bs, &err) == 0);
