@@ -699,9 +699,9 @@ fct_blobstore_put_begin (fct_blobstore_t *bs, const void *owner, size_t owner_le
       *status = FCT_PUT_BUSY;
       snprintf (note, cap, "%s",
                 (u ? u : other)->syncing
-                  ? "this blob is complete and being made durable; retry in a moment"
-                  : "chunks of an earlier upload of this blob are still being written; retry "
-                    "in a moment");
+                    ? "this blob is complete and being made durable; retry in a moment"
+                    : "chunks of an earlier upload of this blob are still being written; retry "
+                      "in a moment");
       return 0;
     }
   if (!u && other)
@@ -863,7 +863,9 @@ queue_chunk (fct_blobstore_t *bs, upload_t *u, const uint8_t *data, size_t len, 
       release (bs, u);
       return -1;
     }
-  *t = (task_t){ .off = u->offset, .data = data, .len = len, .hold = *hold, .hold_free = *hold_free };
+  *t = (task_t){
+    .off = u->offset, .data = data, .len = len, .hold = *hold, .hold_free = *hold_free
+  };
   pthread_mutex_lock (&bs->mu);
   if (u->tail)
     u->tail->next = t;

@@ -743,8 +743,8 @@ fct_coord_new (const fct_coord_config_t *cfg, const fct_log_t *log, fct_coord_t 
     goto fail;
   if (fct_path_join (path, sizeof path, cfg->state_dir, "blobs", err)
       || fct_blobstore_open (path, cfg->max_uploads, cfg->disk_reserve_mb << 20, &c->blobs, err)
-      || fct_blobstore_start_threads (c->blobs, c->cfg.sync_threads, c->cfg.window, &c->blob_done_fd,
-                                      err))
+      || fct_blobstore_start_threads (c->blobs, c->cfg.sync_threads, c->cfg.window,
+                                      &c->blob_done_fd, err))
     goto fail;
   size_t n = 0;
   c->wall = wall_ms ();

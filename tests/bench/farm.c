@@ -520,8 +520,12 @@ bench_blob (fct_h_t *h, size_t mb, int rounds)
   if (compare_coord)
     {
       snprintf (endpoint_b, sizeof endpoint_b, "tcp://127.0.0.1:%d", fct_h_free_port ());
-      char *bargv[] = { (char *)compare_coord, "--bind", endpoint_b, "--state",
-                        (char *)fct_h_path (h, "coord-b-other"), NULL };
+      char *bargv[] = { (char *)compare_coord,
+                        "--bind",
+                        endpoint_b,
+                        "--state",
+                        (char *)fct_h_path (h, "coord-b-other"),
+                        NULL };
       coord_b = fct_h_spawn (h, "coord-b-other", bargv);
     }
   /* The two-at-once leg's second blob: the same bytes, its last one
@@ -578,8 +582,8 @@ bench_blob (fct_h_t *h, size_t mb, int rounds)
        * busy (each upload on one of its blob store's threads). */
       trace ("upload x2");
       unsigned char *two[2] = { buf, buf2 };
-      up2[r] = uploads_at_once (h, ctx, farm_endpoint, coord->pid, two, 2, n, 64 + 2 * r,
-                                &busy2[r], &flt[0][1][r]);
+      up2[r] = uploads_at_once (h, ctx, farm_endpoint, coord->pid, two, 2, n, 64 + 2 * r, &busy2[r],
+                                &flt[0][1][r]);
       if (coord_b)
         {
           /* The same legs against the other build's coordinator (its own
@@ -711,12 +715,24 @@ tile_time (fct_hc_t *hc, const char *job, int64_t t0_ms, tile_time_t *t)
  * the model (--compare-flats), workers with --prefetch 1
  * (--compare-prefetch), the coordinator with one sync thread
  * (--compare-sync). */
-enum { V_DEFAULT, V_FLATS, V_PREFETCH, V_SYNC1, V_STREAMS1, V_COORD, V_COUNT };
+enum
+{
+  V_DEFAULT,
+  V_FLATS,
+  V_PREFETCH,
+  V_SYNC1,
+  V_STREAMS1,
+  V_COORD,
+  V_COUNT
+};
 static const char *const V_TAG[V_COUNT]
     = { "", "-flats", "-prefetch", "-sync1", "-streams1", "-coord" };
 static const char *const V_WHAT[V_COUNT]
-    = { "", "flats listed (--no-flat-model)", "workers with --prefetch 1",
-        "coordinator with sync_threads = 1", "workers with --transfer-streams 1",
+    = { "",
+        "flats listed (--no-flat-model)",
+        "workers with --prefetch 1",
+        "coordinator with sync_threads = 1",
+        "workers with --transfer-streams 1",
         "the other build's coordinator (--compare-coordinator)" };
 
 static void
@@ -1057,8 +1073,9 @@ main (int argc, char **argv)
   bool want[V_COUNT] = { true, false, false, false, false, false };
   for (int i = 1; i < argc; i++)
     {
-      static const char *const FLAG[V_COUNT] = { NULL, "--compare-flats", "--compare-prefetch",
-                                                 "--compare-sync", "--compare-streams", NULL };
+      static const char *const FLAG[V_COUNT]
+          = { NULL, "--compare-flats", "--compare-prefetch", "--compare-sync", "--compare-streams",
+              NULL };
       bool flag = false;
       for (int v = 1; v < V_COUNT; v++)
         if (FLAG[v] && !strcmp (argv[i], FLAG[v]))

@@ -235,8 +235,8 @@ main (void)
       == 0);
   CHECK (status == FCT_PUT_BUSY && strstr (note, "another connection"));
   /* Out of order: resync, then resume from the partial file. */
-  fct_blobstore_put_chunk (bs, "peerA", 5, sha, 5, data + 5, 10, NULL, NULL, 0, &status, &next, note,
-                           sizeof note);
+  fct_blobstore_put_chunk (bs, "peerA", 5, sha, 5, data + 5, 10, NULL, NULL, 0, &status, &next,
+                           note, sizeof note);
   CHECK (status == FCT_PUTACK_RESYNC && next == 2 * CHUNK);
   REQUIRE (
       fct_blobstore_put_begin (bs, "peerA", 5, sha, SIZE, &status, &offset, note, sizeof note, &err)
@@ -403,8 +403,9 @@ main (void)
                                     sizeof note, &err)
            == 0);
   for (size_t off = 0; off < SIZE; off += CHUNK)
-    fct_blobstore_put_chunk (bs, "peerS", 5, sha5, off, d4 + off, SIZE - off < CHUNK ? SIZE - off : CHUNK,
-                             NULL, NULL, 55, &status, &next, note, sizeof note);
+    fct_blobstore_put_chunk (bs, "peerS", 5, sha5, off, d4 + off,
+                             SIZE - off < CHUNK ? SIZE - off : CHUNK, NULL, NULL, 55, &status,
+                             &next, note, sizeof note);
   CHECK (outcomes (bs, sfd, 55, 1, "peerS", out) == 1);
   CHECK (out[0].status == FCT_PUTACK_BAD_HASH && out[0].offset == 0
          && strstr (out[0].note, "not to the blob's name"));

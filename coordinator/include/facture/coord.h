@@ -46,7 +46,7 @@ extern "C"
     uint32_t chunk_max;    /* chunk_max (4096..4 MiB, 1 MiB) */
     uint32_t window;       /* window (chunk_max..256 MiB, 16 MiB) */
     uint32_t max_uploads;  /* max_uploads (1..4096, 64) */
-    uint32_t sync_threads; /* sync_threads (1..64, 4): uploads received (written, hashed, synced) at once */
+    uint32_t sync_threads; /* sync_threads (1..64, 4): uploads received at once */
     uint64_t disk_reserve_mb;      /* disk_reserve_mb (256) */
     uint32_t forget_grace_s;       /* forget_grace_s (0..30 days, 3600 s) */
     uint64_t dispatch_reserve_mb;  /* dispatch_reserve_mb (1024; 0: never pause) */
