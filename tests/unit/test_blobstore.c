@@ -18,6 +18,8 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <signal.h>
+#include <sys/resource.h>
 #include <sys/stat.h>
 #include <time.h>
 #include <unistd.h>
@@ -555,6 +557,52 @@ main (void)
         CHECK (fct_blobstore_has (bs, sha3[q], &size) && size == len3);
         free (d3[q]);
       }
+    fct_blobstore_close (&bs);
+  }
+
+  /* A write that fails on a thread (a file size limit: EFBIG, as a full
+   * disk gives ENOSPC): the upload's outcome is IO naming the error, sent
+   * once the chunks queued after it are skipped; nothing is visible; with
+   * the limit lifted, PUT_BEGIN resumes from the bytes written. */
+  {
+    REQUIRE (fct_blobstore_open (root, 4, 1, &bs, &err) == 0);
+    REQUIRE (fct_blobstore_start_threads (bs, 2, 16 * CHUNK, &sfd, &err) == 0);
+    uint8_t *d8 = pattern (SIZE, 8), sha8[32], shad[32] = { 0xe };
+    REQUIRE (fct_sha256 (d8, SIZE, sha8, &err) == 0);
+    REQUIRE (fct_blobstore_put_begin (bs, "peerD", 5, shad, SIZE, &status, &offset, note,
+                                      sizeof note, &err)
+             == 0); /* another upload in progress: every chunk goes to a thread */
+    REQUIRE (fct_blobstore_put_begin (bs, "peer0", 5, sha8, SIZE, &status, &offset, note,
+                                      sizeof note, &err)
+             == 0);
+    struct rlimit old, lim;
+    REQUIRE (getrlimit (RLIMIT_FSIZE, &old) == 0);
+    lim = old;
+    lim.rlim_cur = CHUNK + CHUNK / 2; /* the second chunk fails */
+    signal (SIGXFSZ, SIG_IGN);
+    REQUIRE (setrlimit (RLIMIT_FSIZE, &lim) == 0);
+    for (size_t off = 0; off < SIZE; off += CHUNK)
+      {
+        fct_blobstore_put_chunk (bs, "peer0", 5, sha8, off, d8 + off,
+                                 SIZE - off < CHUNK ? SIZE - off : CHUNK, NULL, NULL, 0, &status,
+                                 &next, note, sizeof note);
+        CHECK (status == FCT_PUTACK_QUEUED);
+      }
+    CHECK (outcomes (bs, sfd, 0, 1, "peer0", out) == 1);
+    REQUIRE (setrlimit (RLIMIT_FSIZE, &old) == 0);
+    CHECK (out[0].status == FCT_PUTACK_IO && out[0].offset == 0
+           && strstr (out[0].note, "write failed") && strstr (out[0].note, "too large"));
+    CHECK (!fct_blobstore_has (bs, sha8, NULL));
+    uint64_t o = resume (bs, sfd, "peer0", sha8, SIZE, 0);
+    CHECK (o >= CHUNK && o <= CHUNK + CHUNK / 2);
+    fct_blobstore_drop_owner (bs, "peerD", 5); /* alone now: in line, the last on a thread */
+    CHECK (upload (bs, "peer0", sha8, d8, o, SIZE, &next) == FCT_PUTACK_QUEUED);
+    CHECK (outcomes (bs, sfd, 0, 1, "peer0", out) == 1);
+    CHECK (out[0].status == FCT_PUTACK_STORED && fct_blobstore_has (bs, sha8, &size)
+           && size == SIZE);
+    fct_blobstore_read (bs, sha8, 0, 100, buf, &n, &size, &status);
+    CHECK (status == FCT_CHUNK_OK && n == 100 && !memcmp (buf, d8, 100));
+    free (d8);
     fct_blobstore_close (&bs);
   }
 
