@@ -68,7 +68,7 @@
  * workers of the two-worker run); with --compare-prefetch, with workers
  * that take a second job while they compute (--prefetch 1: its inputs
  * fetched, the last one's outputs uploaded meanwhile); with --compare-sync,
- * with the coordinator's blob store making one upload durable at a time
+ * with the coordinator's blob store receiving one upload at a time
  * (sync_threads = 1) instead of four; with --compare-streams, with workers
  * that fetch a job's inputs and upload its outputs one file at a time
  * (--transfer-streams 1) instead of three at once.  --painting-rounds N (default 2)
@@ -713,7 +713,7 @@ tile_time (fct_hc_t *hc, const char *job, int64_t t0_ms, tile_time_t *t)
 
 /* The painting run's variant: the default, the flats listed instead of
  * the model (--compare-flats), workers with --prefetch 1
- * (--compare-prefetch), the coordinator with one sync thread
+ * (--compare-prefetch), the coordinator with one ingest thread
  * (--compare-sync). */
 enum
 {
