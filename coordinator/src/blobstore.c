@@ -215,6 +215,20 @@ session_close (upload_t *u)
   u->fd = -1;
 }
 
+/* No thread has the upload or chunks of it, and it has no outcome yet
+ * (one that failed on a thread waits for fct_blobstore_done to answer it):
+ * the owner thread may write to it, or end it without losing an answer. */
+static bool
+settled (fct_blobstore_t *bs, upload_t *u)
+{
+  if (!bs->thread_up)
+    return true;
+  pthread_mutex_lock (&bs->mu);
+  bool idle = !u->active && !u->head && !u->finished;
+  pthread_mutex_unlock (&bs->mu);
+  return idle;
+}
+
 /* Ends a session now, or, while a thread has chunks of it, marks it to end
  * once they are done with (skipped).  true when it ended now. */
 static bool
@@ -706,7 +720,9 @@ fct_blobstore_put_begin (fct_blobstore_t *bs, const void *owner, size_t owner_le
     }
   if (!u && other)
     {
-      if (now - other->last_ms < IDLE_TAKEOVER_MS || !release (bs, other)) /* idle: take over */
+      /* Idle and settled: taken over (a backlog on a thread is not idle). */
+      if (now - other->last_ms < IDLE_TAKEOVER_MS || !settled (bs, other)
+          || !release (bs, other))
         {
           bs->st.refused++;
           *status = FCT_PUT_BUSY;
@@ -749,7 +765,7 @@ fct_blobstore_put_begin (fct_blobstore_t *bs, const void *owner, size_t owner_le
       for (uint32_t i = 0; i < bs->max_uploads; i++)
         if (!busy (&bs->up[i]) && (!old || bs->up[i].last_ms < old->last_ms))
           old = &bs->up[i];
-      if (old && now - old->last_ms >= IDLE_TAKEOVER_MS && release (bs, old))
+      if (old && now - old->last_ms >= IDLE_TAKEOVER_MS && settled (bs, old) && release (bs, old))
         u = old;
       else
         {
@@ -889,7 +905,7 @@ queue_chunk (fct_blobstore_t *bs, upload_t *u, const uint8_t *data, size_t len, 
 }
 
 /* With the threads, a chunk the owner thread still writes itself: when
- * its upload is the only one in progress and has nothing queued, and the
+ * its upload is the only one in progress, settled, and the
  * chunk is not its last (whose fsync must not hold the loop).  One upload
  * alone gains nothing from a thread but a hand-off per chunk (bench_farm
  * (b) on 2 cores: 0.91x the bytes per second); several at once gain the
@@ -902,10 +918,7 @@ in_line (fct_blobstore_t *bs, upload_t *u, size_t len)
   for (uint32_t i = 0; i < bs->max_uploads; i++)
     if (&bs->up[i] != u && bs->up[i].used && !busy (&bs->up[i]))
       return false;
-  pthread_mutex_lock (&bs->mu);
-  bool idle = !u->active && !u->head;
-  pthread_mutex_unlock (&bs->mu);
-  return idle;
+  return settled (bs, u);
 }
 
 int

@@ -512,8 +512,9 @@ main (void)
     free (d7);
     fct_blobstore_close (&bs);
   }
-  /* More uploads than threads (3 on 1): they take turns (FAIR_CHUNKS at a
-   * time), each still written in order, all stored and whole. */
+  /* More uploads than threads (3 on 1): the path where an upload goes
+   * back to the ring after FAIR_CHUNKS chunks keeps each one in order, all
+   * stored and whole (that they take turns is not timed here). */
   {
     REQUIRE (fct_blobstore_open (root, 4, 1, &bs, &err) == 0);
     REQUIRE (fct_blobstore_start_threads (bs, 1, 16 * CHUNK, &sfd, &err) == 0);
@@ -602,6 +603,49 @@ main (void)
            && size == SIZE);
     fct_blobstore_read (bs, sha8, 0, 100, buf, &n, &size, &status);
     CHECK (status == FCT_CHUNK_OK && n == 100 && !memcmp (buf, d8, 100));
+    /* The failure answered only later: another upload ends after the
+     * thread failed this one's chunk but before fct_blobstore_done ran, and
+     * the next chunk arrives.  It must not be written in line past the
+     * failed bytes (that left a hole and answered `more` beyond the bytes
+     * on disk): it is queued and skipped, and the answer is io. */
+    uint8_t *d9 = pattern (4 * CHUNK, 9), sha9[32];
+    REQUIRE (fct_sha256 (d9, 4 * CHUNK, sha9, &err) == 0);
+    REQUIRE (fct_blobstore_put_begin (bs, "peerD", 5, shad, SIZE, &status, &offset, note,
+                                      sizeof note, &err)
+             == 0);
+    REQUIRE (fct_blobstore_put_begin (bs, "peer1", 5, sha9, 4 * CHUNK, &status, &offset, note,
+                                      sizeof note, &err)
+             == 0);
+    REQUIRE (setrlimit (RLIMIT_FSIZE, &lim) == 0);
+    for (size_t off = 0; off < 2 * CHUNK; off += CHUNK)
+      {
+        fct_blobstore_put_chunk (bs, "peer1", 5, sha9, off, d9 + off, CHUNK, NULL, NULL, 9, &status,
+                                 &next, note, sizeof note);
+        CHECK (status == FCT_PUTACK_QUEUED);
+      }
+    /* Both chunks done on the thread (one wake each), nothing collected. */
+    uint64_t wakes = 0;
+    for (int64_t until = (int64_t)time (NULL) + 20; wakes < 2 && (int64_t)time (NULL) < until;)
+      {
+        struct pollfd pfd = { sfd, POLLIN, 0 };
+        uint64_t v;
+        if (poll (&pfd, 1, 1000) == 1 && read (sfd, &v, sizeof v) == sizeof v)
+          wakes += v;
+      }
+    CHECK (wakes >= 2);
+    REQUIRE (setrlimit (RLIMIT_FSIZE, &old) == 0);
+    fct_blobstore_drop_owner (bs, "peerD", 5); /* peer1 is alone now */
+    fct_blobstore_put_chunk (bs, "peer1", 5, sha9, 2 * CHUNK, d9 + 2 * CHUNK, CHUNK, NULL, NULL, 9,
+                             &status, &next, note, sizeof note);
+    CHECK (status == FCT_PUTACK_QUEUED);
+    CHECK (outcomes (bs, sfd, 9, 1, "peer1", out) == 1);
+    CHECK (out[0].status == FCT_PUTACK_IO);
+    char part9[4300], hex9[65];
+    fct_proto_hex (sha9, hex9);
+    snprintf (part9, sizeof part9, "%s/tmp/%s.part", root, hex9);
+    struct stat st9;
+    CHECK (stat (part9, &st9) == 0 && st9.st_size == (off_t)(CHUNK + CHUNK / 2));
+    free (d9);
     free (d8);
     fct_blobstore_close (&bs);
   }
