@@ -73,6 +73,8 @@
 /* Chunks an ingest thread writes of one upload before it lets another
  * waiting upload have its turn. */
 #define FAIR_CHUNKS 4
+#define NOTE_STILL_WRITTEN                                                                          \
+  "chunks of an earlier upload of this blob are still being written; retry in a moment"
 
 /* A chunk waiting for an ingest thread: its bytes stay where libzmq
  * received them (hold), not copied. */
@@ -503,11 +505,11 @@ ingest_main (void *arg)
               memcpy (u->note, note, sizeof note);
               pthread_cond_broadcast (&bs->done_cv);
             }
-          if (!u->head)
-            u->active = false;
           u->notify = true;
           wake (bs);
         }
+      /* Still under mu since the last chunk's notify: fct_blobstore_done
+       * sees the upload let go together with its last answer. */
       if (!u->head)
         u->active = false;
     }
@@ -714,8 +716,7 @@ fct_blobstore_put_begin (fct_blobstore_t *bs, const void *owner, size_t owner_le
       snprintf (note, cap, "%s",
                 (u ? u : other)->syncing
                     ? "this blob is complete and being made durable; retry in a moment"
-                    : "chunks of an earlier upload of this blob are still being written; retry "
-                      "in a moment");
+                    : NOTE_STILL_WRITTEN);
       return 0;
     }
   if (!u && other)
@@ -735,9 +736,7 @@ fct_blobstore_put_begin (fct_blobstore_t *bs, const void *owner, size_t owner_le
     {
       bs->st.refused++;
       *status = FCT_PUT_BUSY;
-      snprintf (note, cap,
-                "chunks of an earlier upload of this blob are still being written; retry in a "
-                "moment");
+      snprintf (note, cap, "%s", NOTE_STILL_WRITTEN);
       return 0;
     }
   uint64_t avail = fct_blobstore_free_bytes (bs);

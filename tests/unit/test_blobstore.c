@@ -74,12 +74,12 @@ fct_h_sleep (int ms)
 /* With the ingest threads: collects answers until every one of the n
  * uploads tagged tag0..tag0+n-1 has its outcome (out[k]), or 20 s pass
  * (bounded: a few fsyncs of 3 MB).  Checks that the `more` answers of each
- * only grow, end at a chunk's end within its size and come before its
+ * only grow, end at a chunk's end within `size` and come before its
  * outcome, and that
  * every answer names its upload's owner ("peer<k>" or `owner1` for n = 1). */
 static size_t
 outcomes (fct_blobstore_t *bs, int fd, uint64_t tag0, size_t n, const char *owner1,
-          fct_blob_done_t *out)
+          uint64_t size, fct_blob_done_t *out)
 {
   uint64_t more[8] = { 0 };
   bool have[8] = { false };
@@ -105,7 +105,7 @@ outcomes (fct_blobstore_t *bs, int fd, uint64_t tag0, size_t n, const char *owne
           if (d[i].status == FCT_PUTACK_MORE)
             {
               /* bytes on disk: the end of a chunk */
-              CHECK (d[i].offset > more[q] && d[i].offset < SIZE && d[i].offset % CHUNK == 0);
+              CHECK (d[i].offset > more[q] && d[i].offset < size && d[i].offset % CHUNK == 0);
               more[q] = d[i].offset;
               continue;
             }
@@ -115,6 +115,49 @@ outcomes (fct_blobstore_t *bs, int fd, uint64_t tag0, size_t n, const char *owne
         }
     }
   return got;
+}
+
+/* Begins uploads by "peer0".."peer<n-1>" of n new blobs of len bytes
+ * (patterns seed0 + q): d[q], sha[q], owner[q] get their bytes, names and
+ * owners. */
+static void
+begin_peers (fct_blobstore_t *bs, int n, size_t len, unsigned seed0, uint8_t **d,
+             uint8_t (*sha)[32], char (*owner)[8])
+{
+  fct_err_t err;
+  for (int q = 0; q < n; q++)
+    {
+      int status;
+      uint64_t offset;
+      char note[256];
+      d[q] = pattern (len, seed0 + (unsigned)q);
+      REQUIRE (fct_sha256 (d[q], len, sha[q], &err) == 0);
+      snprintf (owner[q], 8, "peer%d", q);
+      REQUIRE (fct_blobstore_put_begin (bs, owner[q], 5, sha[q], len, &status, &offset, note,
+                                        sizeof note, &err)
+               == 0);
+      CHECK (status == FCT_PUT_SEND && offset == 0);
+    }
+}
+
+/* Sends the n uploads of begin_peers chunk by chunk, interleaved as they
+ * arrive from n connections (upload q's requests tagged tag0 + q); with
+ * several in progress every chunk must be QUEUED. */
+static void
+interleave (fct_blobstore_t *bs, int n, size_t len, uint8_t **d, uint8_t (*sha)[32],
+            char (*owner)[8], uint64_t tag0)
+{
+  for (size_t off = 0; off < len; off += CHUNK)
+    for (int q = 0; q < n; q++)
+      {
+        int status = -1;
+        uint64_t next;
+        char note[256];
+        fct_blobstore_put_chunk (bs, owner[q], 5, sha[q], off, d[q] + off,
+                                 len - off < CHUNK ? len - off : CHUNK, NULL, NULL,
+                                 tag0 + (uint64_t)q, &status, &next, note, sizeof note);
+        CHECK (status == FCT_PUTACK_QUEUED);
+      }
 }
 
 /* PUT_BEGIN until it is no longer BUSY (an ended upload still on a thread),
@@ -386,7 +429,7 @@ main (void)
              && next == off + len);
     }
   fct_blob_done_t out[4];
-  CHECK (outcomes (bs, sfd, 4242, 1, "peerS", out) == 1);
+  CHECK (outcomes (bs, sfd, 4242, 1, "peerS", SIZE, out) == 1);
   CHECK (out[0].status == FCT_PUTACK_STORED && out[0].offset == SIZE
          && !memcmp (out[0].sha, sha4, 32));
   CHECK (fct_blobstore_has (bs, sha4, &size) && size == SIZE);
@@ -408,7 +451,7 @@ main (void)
     fct_blobstore_put_chunk (bs, "peerS", 5, sha5, off, d4 + off,
                              SIZE - off < CHUNK ? SIZE - off : CHUNK, NULL, NULL, 55, &status,
                              &next, note, sizeof note);
-  CHECK (outcomes (bs, sfd, 55, 1, "peerS", out) == 1);
+  CHECK (outcomes (bs, sfd, 55, 1, "peerS", SIZE, out) == 1);
   CHECK (out[0].status == FCT_PUTACK_BAD_HASH && out[0].offset == 0
          && strstr (out[0].note, "not to the blob's name"));
   CHECK (!fct_blobstore_has (bs, sha5, NULL));
@@ -419,27 +462,10 @@ main (void)
   {
     uint8_t *dq[4], shaq[4][32];
     char owner[4][8];
-    for (int q = 0; q < 4; q++)
-      {
-        dq[q] = pattern (SIZE, 10 + q);
-        REQUIRE (fct_sha256 (dq[q], SIZE, shaq[q], &err) == 0);
-        snprintf (owner[q], sizeof owner[q], "peer%d", q);
-        REQUIRE (fct_blobstore_put_begin (bs, owner[q], 5, shaq[q], SIZE, &status, &offset, note,
-                                          sizeof note, &err)
-                 == 0);
-        CHECK (status == FCT_PUT_SEND);
-      }
-    for (size_t off = 0; off < SIZE; off += CHUNK)
-      for (int q = 0; q < 4; q++)
-        {
-          size_t len = SIZE - off < CHUNK ? SIZE - off : CHUNK;
-          status = -1;
-          fct_blobstore_put_chunk (bs, owner[q], 5, shaq[q], off, dq[q] + off, len, NULL, NULL,
-                                   (uint64_t)(7000 + q), &status, &next, note, sizeof note);
-          CHECK (status == FCT_PUTACK_QUEUED);
-        }
+    begin_peers (bs, 4, SIZE, 10, dq, shaq, owner);
+    interleave (bs, 4, SIZE, dq, shaq, owner, 7000);
     fct_blob_done_t outq[4];
-    CHECK (outcomes (bs, sfd, 7000, 4, NULL, outq) == 4);
+    CHECK (outcomes (bs, sfd, 7000, 4, NULL, SIZE, outq) == 4);
     for (int q = 0; q < 4; q++)
       {
         CHECK (outq[q].status == FCT_PUTACK_STORED && !memcmp (outq[q].sha, shaq[q], 32));
@@ -521,40 +547,13 @@ main (void)
     size_t len3 = 6 * CHUNK;
     uint8_t *d3[3], sha3[3][32];
     char owner[3][8];
+    begin_peers (bs, 3, len3, 30, d3, sha3, owner);
+    interleave (bs, 3, len3, d3, sha3, owner, 300);
+    fct_blob_done_t out3[3];
+    CHECK (outcomes (bs, sfd, 300, 3, NULL, len3, out3) == 3);
     for (int q = 0; q < 3; q++)
       {
-        d3[q] = pattern (len3, 30 + q);
-        REQUIRE (fct_sha256 (d3[q], len3, sha3[q], &err) == 0);
-        snprintf (owner[q], sizeof owner[q], "peer%d", q);
-        REQUIRE (fct_blobstore_put_begin (bs, owner[q], 5, sha3[q], len3, &status, &offset, note,
-                                          sizeof note, &err)
-                 == 0);
-      }
-    for (size_t off = 0; off < len3; off += CHUNK)
-      for (int q = 0; q < 3; q++)
-        {
-          fct_blobstore_put_chunk (bs, owner[q], 5, sha3[q], off, d3[q] + off, CHUNK, NULL, NULL,
-                                   (uint64_t)(300 + q), &status, &next, note, sizeof note);
-          CHECK (status == FCT_PUTACK_QUEUED);
-        }
-    int64_t until = (int64_t)time (NULL) + 20;
-    size_t stored = 0;
-    while (stored < 3 && (int64_t)time (NULL) < until)
-      {
-        struct pollfd pfd = { sfd, POLLIN, 0 };
-        if (poll (&pfd, 1, 1000) != 1)
-          continue;
-        fct_blob_done_t d[4];
-        for (size_t k = fct_blobstore_done (bs, d, 4), i = 0; i < k; i++)
-          if (d[i].status != FCT_PUTACK_MORE)
-            {
-              CHECK (d[i].status == FCT_PUTACK_STORED && d[i].tag >= 300 && d[i].tag < 303);
-              stored++;
-            }
-      }
-    CHECK (stored == 3);
-    for (int q = 0; q < 3; q++)
-      {
+        CHECK (out3[q].status == FCT_PUTACK_STORED && out3[q].offset == len3);
         CHECK (fct_blobstore_has (bs, sha3[q], &size) && size == len3);
         free (d3[q]);
       }
@@ -589,7 +588,7 @@ main (void)
                                  &next, note, sizeof note);
         CHECK (status == FCT_PUTACK_QUEUED);
       }
-    CHECK (outcomes (bs, sfd, 0, 1, "peer0", out) == 1);
+    CHECK (outcomes (bs, sfd, 0, 1, "peer0", SIZE, out) == 1);
     REQUIRE (setrlimit (RLIMIT_FSIZE, &old) == 0);
     CHECK (out[0].status == FCT_PUTACK_IO && out[0].offset == 0
            && strstr (out[0].note, "write failed") && strstr (out[0].note, "too large"));
@@ -598,7 +597,7 @@ main (void)
     CHECK (o >= CHUNK && o <= CHUNK + CHUNK / 2);
     fct_blobstore_drop_owner (bs, "peerD", 5); /* alone now: in line, the last on a thread */
     CHECK (upload (bs, "peer0", sha8, d8, o, SIZE, &next) == FCT_PUTACK_QUEUED);
-    CHECK (outcomes (bs, sfd, 0, 1, "peer0", out) == 1);
+    CHECK (outcomes (bs, sfd, 0, 1, "peer0", SIZE, out) == 1);
     CHECK (out[0].status == FCT_PUTACK_STORED && fct_blobstore_has (bs, sha8, &size)
            && size == SIZE);
     fct_blobstore_read (bs, sha8, 0, 100, buf, &n, &size, &status);
@@ -638,7 +637,7 @@ main (void)
     fct_blobstore_put_chunk (bs, "peer1", 5, sha9, 2 * CHUNK, d9 + 2 * CHUNK, CHUNK, NULL, NULL, 9,
                              &status, &next, note, sizeof note);
     CHECK (status == FCT_PUTACK_QUEUED);
-    CHECK (outcomes (bs, sfd, 9, 1, "peer1", out) == 1);
+    CHECK (outcomes (bs, sfd, 9, 1, "peer1", 4 * CHUNK, out) == 1);
     CHECK (out[0].status == FCT_PUTACK_IO);
     char part9[4300], hex9[65];
     fct_proto_hex (sha9, hex9);
